@@ -1,0 +1,170 @@
+"""HAL message types and capability protocols shared by flight code, drivers and simulation.
+
+Flight code (`fsw.*`) meets hardware (`drivers.*`) and plant models (`sim.*`) only through the
+frozen dataclasses and Protocols in this module. Every input sample carries one timestamp and one
+sequence number. Units are SI and carried in the field names.
+
+Sign convention (stated once, used everywhere): a wheel's rate ``rate_rad_s`` is its spin rate
+relative to the vehicle about its own axis; a positive motor torque ``torque_nm`` accelerates the
+wheel toward positive rate; the vehicle feels the reaction ``T_r = -J * d(rate)/dt``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import IntEnum
+from typing import Protocol, runtime_checkable
+
+
+class SampleStatus(IntEnum):
+    """Validity of one input sample, as reported by the device or its driver."""
+
+    OK = 0
+    STALE = 1      # device answered but the value did not refresh (same sequence number)
+    TIMEOUT = 2    # no answer within the driver's deadline
+    ERROR = 3      # corrupt frame, CRC error, out-of-range value, device fault
+
+
+class Mode(IntEnum):
+    """Flight software modes (a wheel drive only produces torque in CONTROL)."""
+
+    OFF = 0
+    STANDBY = 1
+    CONTROL = 2
+    SAFE = 3
+
+
+@dataclass(frozen=True, slots=True)
+class TachFormat:
+    """A digital tachometer word: ``magnitude_bits`` of magnitude plus one sign bit.
+
+    Full scale ``full_scale_rad_s`` maps to the largest magnitude code ``2**bits - 1``; one LSB is
+    ``full_scale_rad_s / (2**bits - 1)`` (Table 1: 6000 rpm / 4095 = 0.1534 rad/s).
+
+    ``quantization`` is ``"truncate"`` (the default: a counter of whole LSBs, so a reading of 0 covers
+    ``|w| < 1 LSB``) or ``"round"`` (a reading of 0 covers ``|w| < 1/2 LSB``). Magnitudes beyond full
+    scale saturate at the largest code. The sign bit is 1 for negative rate and is kept even when the
+    magnitude is 0 (a direction-sensing encoder knows the direction of the last edge).
+    """
+
+    magnitude_bits: int = 12
+    full_scale_rad_s: float = 6000.0 * 2.0 * math.pi / 60.0
+    quantization: str = "truncate"
+
+    @property
+    def max_counts(self) -> int:
+        return (1 << self.magnitude_bits) - 1
+
+    @property
+    def lsb_rad_s(self) -> float:
+        return self.full_scale_rad_s / self.max_counts
+
+    def encode(self, rate_rad_s: float) -> tuple[int, int]:
+        """True rate -> (magnitude counts, sign bit). Exact at LSB edges (see tests)."""
+        mag = abs(rate_rad_s) / self.lsb_rad_s
+        if self.quantization == "round":
+            counts = int(math.floor(mag + 0.5))
+        else:
+            counts = int(math.floor(mag))
+        counts = min(counts, self.max_counts)
+        return counts, (1 if rate_rad_s < 0.0 else 0)
+
+    def decode(self, counts: int, sign: int) -> float:
+        """(magnitude counts, sign bit) -> rate in rad/s. A zero magnitude decodes to 0.0."""
+        if counts < 0 or counts > self.max_counts:
+            raise ValueError(f"tach magnitude {counts} outside 0..{self.max_counts}")
+        rate = counts * self.lsb_rad_s
+        return -rate if sign else rate
+
+
+@dataclass(frozen=True, slots=True)
+class TachSample:
+    """One tachometer reading of one wheel, sampled at ``t_s`` (mission time)."""
+
+    t_s: float
+    counts: int
+    sign: int
+    seq: int
+    status: SampleStatus = SampleStatus.OK
+
+
+@dataclass(frozen=True, slots=True)
+class TorqueSample:
+    """One reaction-torque sensor reading (N-m about the wheel axis), time-stamped on arrival."""
+
+    t_s: float
+    torque_nm: float
+    seq: int
+    status: SampleStatus = SampleStatus.OK
+
+
+@dataclass(frozen=True, slots=True)
+class AttitudeSample:
+    """Attitude of the body frame B relative to the LVLH frame L, and body inertial rate.
+
+    ``q_bl`` is the scalar-last unit quaternion (x, y, z, w) rotating L into B;
+    ``rate_rad_s`` is the body's inertial angular rate in body axes (a rate-gyro output).
+    """
+
+    t_s: float
+    q_bl: tuple[float, float, float, float]
+    rate_rad_s: tuple[float, float, float]
+    seq: int
+    status: SampleStatus = SampleStatus.OK
+
+
+@dataclass(frozen=True, slots=True)
+class WheelCommand:
+    """What the flight code asks of one wheel drive for the coming control period.
+
+    ``torque_nm`` is the motor torque setpoint held until the next command (zero-order hold); it
+    already includes any flight-software dither. The electronics dither fields switch on a
+    continuous generator in the wheel drive electronics that adds
+    ``dither_amplitude_nm * sin(dither_freq_rad_s * (t - dither_t0_s))`` to the setpoint at the
+    drive's own (high) rate; ``dither_t0_s`` is the mission time at which the flight code enabled
+    it, so the generator's phase is a function of logged state.
+    ``enable`` False asks the drive to produce no torque at all (safe / standby).
+    """
+
+    t_s: float
+    torque_nm: float
+    seq: int
+    enable: bool = True
+    dither_enabled: bool = False
+    dither_amplitude_nm: float = 0.0
+    dither_freq_rad_s: float = 0.0
+    dither_t0_s: float = 0.0
+
+    def electronics_dither_nm(self, t_s: float) -> float:
+        """The electronics generator's output at mission time ``t_s`` (0 when disabled)."""
+        if not (self.enable and self.dither_enabled):
+            return 0.0
+        return self.dither_amplitude_nm * math.sin(self.dither_freq_rad_s * (t_s - self.dither_t0_s))
+
+
+@runtime_checkable
+class TachSensor(Protocol):
+    """A source of tachometer samples for one wheel."""
+
+    def read_tach(self) -> TachSample: ...
+
+
+@runtime_checkable
+class TorqueSensor(Protocol):
+    """A source of reaction-torque samples; ``None`` when no new sample arrived since the last call."""
+
+    def read_torque(self) -> TorqueSample | None: ...
+
+
+@runtime_checkable
+class AttitudeSensor(Protocol):
+    """A source of attitude + body-rate samples."""
+
+    def read_attitude(self) -> AttitudeSample: ...
+
+
+@runtime_checkable
+class WheelActuator(Protocol):
+    """A wheel drive that accepts torque commands. Implementations clamp torque again."""
+
+    def write_command(self, cmd: WheelCommand) -> None: ...
