@@ -1,0 +1,518 @@
+"""The project's telemetry log format: crash-safe CSV with a JSON metadata header.
+
+File layout (UTF-8, ``\\n`` line ends)::
+
+    # rwdither-log v1
+    # meta: {"config": {...}, "code_version": "0.1.0", "config_hash": "...", ...}
+    t_s,tach_counts,tach_sign,reaction_torque_nm,...
+    0.0,195,0,0.284,...
+    0.01,195,0,0.2838,...
+
+Line 1 is the magic/version line, line 2 one line of JSON (the caller's metadata: config mapping,
+code version, config hash, anything else), line 3 the CSV column header, then one row per record.
+Any CSV tool reads the file by skipping the two ``#`` comment lines.
+
+Values (TLM-LOG-002): ints as ints, bools as ``0``/``1``, floats as ``repr(float)`` -- Python's
+shortest string that parses back to the *same* float64, so a write/read round trip is bit-exact
+(no hex floats needed; ``repr`` is also what a spreadsheet reads). Strings are written unquoted
+when safe and CSV-quoted otherwise; only columns named in ``text_columns`` may hold strings, every
+other column is numeric. Non-finite floats are refused by the writer and by the reader.
+
+Crash safety (TLM-LOG-001): each row is encoded completely in memory and handed to the kernel with
+one ``os.write`` call, so after the writing process is killed (even by SIGKILL) the file holds
+every row whose write returned plus at most one torn last line (the write in progress). The
+kernel keeps written data across a process kill; ``fsync`` every ``fsync_every`` rows and on
+close bounds what a power loss can take. :func:`read_log` returns every complete record and
+reports the torn last line (``truncated``, ``warnings``) instead of failing.
+
+This module lives in ``fsw/``: it reads no clock and imports neither ``drivers`` nor ``sim``.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import math
+import os
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+MAGIC = "# rwdither-log v1"
+MAGIC_PREFIX = "# rwdither-log v"
+META_PREFIX = "# meta: "
+HEADER_LINES = 3            # magic, meta, column header
+_NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_.]*$")
+_CHUNK_LINES = 20000        # rows parsed per chunk (bounds the memory of Python string objects)
+
+
+class LogError(ValueError):
+    """A log file that cannot be read; the message names the file and the line (1-based)."""
+
+
+@dataclass
+class LogData:
+    """The content of one log.
+
+    ``data[column]`` is an ``int64`` array when every value of the column is an integer literal,
+    ``float64`` otherwise, and an object array of ``str`` for the log's text columns.
+    ``truncated`` is True when a torn last line (an interrupted write) was dropped; ``warnings``
+    says where.
+    """
+
+    path: str
+    meta: dict
+    columns: list[str]
+    data: dict[str, np.ndarray]
+    n_records: int
+    truncated: bool = False
+    warnings: list[str] = field(default_factory=list)
+
+    def __getitem__(self, column: str) -> np.ndarray:
+        return self.data[column]
+
+
+# ------------------------------------------------------------------------------------------
+# writing
+# ------------------------------------------------------------------------------------------
+
+def _code_version() -> str:
+    try:
+        from importlib.metadata import version
+        return version("rwdither")
+    except Exception:  # not installed as a distribution (source checkout)
+        return "unknown"
+
+
+def make_meta(config: Any = None, **extra: Any) -> dict:
+    """Standard metadata: code version, and (given a ``fsw.config.Config``) its mapping and hash."""
+    meta: dict = {"code_version": _code_version()}
+    if config is not None:
+        meta["config"] = config.raw
+        meta["config_hash"] = config.hash
+    meta.update(extra)
+    return meta
+
+
+def _unsafe_text(s: str) -> bool:
+    return s == "" or s != s.strip() or s[0] == "#" or "," in s or '"' in s
+
+
+def _quote(s: str) -> str:
+    return '"' + s.replace('"', '""') + '"'
+
+
+class TelemetryLogWriter:
+    """Append-only writer of one log file (TLM-LOG-001, TLM-LOG-002).
+
+    ``columns`` fixes the field order; ``write(record)`` takes a mapping with exactly those keys
+    (a missing or an extra key raises ``ValueError`` naming it, and nothing is written). Each row
+    goes to the file with one ``os.write`` call (no user-space buffer can hold records back);
+    ``fsync`` runs after the header, every ``fsync_every`` rows and on ``close``.
+
+    ``text_columns`` names the columns that may hold strings (recorded in the metadata as
+    ``"text_columns"``); all others must hold ints, bools or finite floats. An existing file is
+    refused unless ``overwrite=True`` (a log is never clobbered by accident).
+
+    ``counters``: ``records``, ``bytes``, ``fsyncs``, ``write_errors``, ``rejected`` (records
+    refused by validation). An ``OSError`` from the file system is counted, logged and re-raised
+    with its cause; the caller decides whether the loop continues without a log.
+    """
+
+    def __init__(self, path: str | os.PathLike, meta: Mapping[str, Any], columns: Sequence[str],
+                 fsync_every: int = 50, *, text_columns: Iterable[str] = (),
+                 overwrite: bool = False) -> None:
+        self.path = Path(path)
+        cols = list(columns)
+        if not cols:
+            raise ValueError("log columns: at least one column is required")
+        seen: set[str] = set()
+        for c in cols:
+            if not isinstance(c, str) or not _NAME_RE.match(c):
+                raise ValueError(f"log column {c!r}: must match {_NAME_RE.pattern}")
+            if c in seen:
+                raise ValueError(f"log column {c!r}: duplicate")
+            seen.add(c)
+        text = list(text_columns)
+        for c in text:
+            if c not in seen:
+                raise ValueError(f"text column {c!r}: not among the columns")
+        if isinstance(fsync_every, bool) or not isinstance(fsync_every, int) or fsync_every < 1:
+            raise ValueError(f"fsync_every: must be an integer >= 1, got {fsync_every!r}")
+        self.columns = cols
+        self.text_columns = frozenset(text)
+        self.fsync_every = fsync_every
+        self.counters = {"records": 0, "bytes": 0, "fsyncs": 0, "write_errors": 0, "rejected": 0}
+        m = dict(meta)
+        if text:
+            m["text_columns"] = sorted(text)
+        try:
+            meta_json = json.dumps(m, separators=(",", ":"), allow_nan=False, default=str)
+        except ValueError as e:
+            raise ValueError(f"log meta: not serializable as JSON ({e})") from e
+        self.meta = json.loads(meta_json)
+        self._since_sync = 0
+        flags = os.O_WRONLY | os.O_CREAT | (os.O_TRUNC if overwrite else os.O_EXCL)
+        try:
+            self._fd: int | None = os.open(self.path, flags, 0o644)
+        except FileExistsError as e:
+            raise ValueError(f"{self.path}: log file exists (pass overwrite=True to replace it)") from e
+        header = f"{MAGIC}\n{META_PREFIX}{meta_json}\n{','.join(cols)}\n".encode()
+        self._write_bytes(header)
+        self._fsync()
+
+    # -- low level -------------------------------------------------------------------------
+    def _write_bytes(self, b: bytes) -> None:
+        assert self._fd is not None
+        try:
+            n = os.write(self._fd, b)
+            while n < len(b):  # a short write on a regular file (disk nearly full): finish it
+                n += os.write(self._fd, b[n:])
+        except OSError as e:
+            self.counters["write_errors"] += 1
+            log.error("telemetry log %s: write failed: %s", self.path, e)
+            raise
+        self.counters["bytes"] += len(b)
+
+    def _fsync(self) -> None:
+        assert self._fd is not None
+        try:
+            os.fsync(self._fd)
+        except OSError as e:
+            self.counters["write_errors"] += 1
+            log.error("telemetry log %s: fsync failed: %s", self.path, e)
+            raise
+        self.counters["fsyncs"] += 1
+        self._since_sync = 0
+
+    def _format(self, name: str, v: Any) -> str:
+        # bool before int: bool is an int subclass
+        if isinstance(v, (bool, np.bool_)):
+            return "1" if v else "0"
+        if isinstance(v, (int, np.integer)):
+            return str(int(v))
+        if isinstance(v, (float, np.floating)):
+            f = float(v)
+            if not math.isfinite(f):
+                raise ValueError(f"log record: column {name!r} is not finite ({f!r})")
+            return repr(f)
+        if isinstance(v, str):
+            if name not in self.text_columns:
+                raise ValueError(f"log record: column {name!r} is numeric, got string {v!r}")
+            if "\n" in v or "\r" in v:
+                # one record is one line: a line end inside a value would split it
+                raise ValueError(f"log record: column {name!r}: line end inside a string")
+            return _quote(v) if _unsafe_text(v) else v
+        raise ValueError(f"log record: column {name!r}: unsupported value type {type(v).__name__}")
+
+    def encode(self, record: Mapping[str, Any]) -> bytes:
+        """The row for ``record`` (validated), without writing it."""
+        if len(record) != len(self.columns) or any(k not in record for k in self.columns):
+            for k in self.columns:
+                if k not in record:
+                    raise ValueError(f"log record: missing key {k!r}")
+            cols = set(self.columns)
+            for k in record:
+                if k not in cols:
+                    raise ValueError(f"log record: unknown key {k!r}")
+        return (",".join([self._format(c, record[c]) for c in self.columns]) + "\n").encode()
+
+    # -- public ----------------------------------------------------------------------------
+    def write(self, record: Mapping[str, Any]) -> None:
+        """Validate and append one record (whole row, one write call)."""
+        if self._fd is None:
+            raise ValueError(f"{self.path}: log is closed")
+        try:
+            row = self.encode(record)
+        except ValueError:
+            self.counters["rejected"] += 1
+            raise
+        self._write_bytes(row)
+        self.counters["records"] += 1
+        self._since_sync += 1
+        if self._since_sync >= self.fsync_every:
+            self._fsync()
+
+    def flush(self) -> None:
+        """Force the rows written so far to stable storage (fsync)."""
+        if self._fd is not None:
+            self._fsync()
+
+    def close(self) -> None:
+        """fsync and close; idempotent."""
+        if self._fd is None:
+            return
+        try:
+            self._fsync()
+        finally:
+            os.close(self._fd)
+            self._fd = None
+
+    @property
+    def closed(self) -> bool:
+        return self._fd is None
+
+    def __enter__(self) -> "TelemetryLogWriter":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+# ------------------------------------------------------------------------------------------
+# reading
+# ------------------------------------------------------------------------------------------
+
+def _err(path: Any, lineno: int, msg: str) -> LogError:
+    return LogError(f"{path}:{lineno}: {msg}")
+
+
+def _split_lines(raw: bytes, path: Any) -> tuple[list[str], bool]:
+    """Decode and split; returns (lines without '\\n', last_line_complete)."""
+    try:
+        text_ = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        lineno = raw[: e.start].count(b"\n") + 1
+        raise _err(path, lineno, f"not UTF-8 text ({e.reason})") from None
+    lines = text_.split("\n")
+    complete = lines[-1] == ""
+    if complete:
+        lines.pop()
+    return lines, complete
+
+
+def _strict_number(s: str) -> bool:
+    try:
+        return math.isfinite(float(s))
+    except ValueError:
+        return False
+
+
+def _parse_numeric(path: Any, name: str, vals: Sequence[str], first_lineno: int) -> np.ndarray:
+    """Strings of one numeric column -> int64 (all integer literals) or float64 array."""
+    try:
+        return np.array(vals, dtype=np.int64)
+    except (ValueError, OverflowError):
+        pass
+    try:
+        arr = np.array(vals, dtype=np.float64)
+    except ValueError:
+        for i, s in enumerate(vals):
+            if not _strict_number(s):
+                raise _err(path, first_lineno + i,
+                           f"column {name!r}: not a number: {s!r}") from None
+        raise AssertionError("unreachable")  # pragma: no cover
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise _err(path, first_lineno + i, f"column {name!r}: non-finite value {vals[i]!r}")
+    return arr
+
+
+def _parse_rows(path: Any, lines: list[str], first_lineno: int, columns: list[str],
+                text_cols: frozenset[str]) -> dict[str, np.ndarray]:
+    """Parse body lines (chunked) into column arrays; every error names its line."""
+    ncol = len(columns)
+    parts: dict[str, list[np.ndarray]] = {c: [] for c in columns}
+    for start in range(0, len(lines), _CHUNK_LINES):
+        chunk = lines[start:start + _CHUNK_LINES]
+        lineno0 = first_lineno + start
+        try:
+            rows = list(csv.reader(chunk, strict=True))
+        except csv.Error as e:
+            raise _err(path, lineno0, f"malformed CSV in rows from here on: {e}") from None
+        if len(rows) != len(chunk):  # a quoted field swallowed a line end: corrupt
+            raise _err(path, lineno0, "malformed CSV (unbalanced quote) in rows from here on")
+        for i, r in enumerate(rows):
+            if len(r) != ncol:
+                if not chunk[i]:
+                    raise _err(path, lineno0 + i, "empty line")
+                raise _err(path, lineno0 + i, f"expected {ncol} fields, got {len(r)}")
+        cols = list(zip(*rows)) if rows else [()] * ncol
+        for c, vals in zip(columns, cols):
+            if c in text_cols:
+                parts[c].append(np.array(vals, dtype=object))
+            else:
+                parts[c].append(_parse_numeric(path, c, vals, lineno0))
+    out: dict[str, np.ndarray] = {}
+    for c in columns:
+        if not parts[c]:
+            out[c] = np.array([], dtype=object if c in text_cols else np.float64)
+        elif len(parts[c]) == 1:
+            out[c] = parts[c][0]
+        else:
+            kinds = {p.dtype.kind for p in parts[c]}
+            if kinds == {"i", "f"}:
+                out[c] = np.concatenate([p.astype(np.float64) for p in parts[c]])
+            else:
+                out[c] = np.concatenate(parts[c])
+    return out
+
+
+def _check_time(path: Any, data: Mapping[str, np.ndarray], first_lineno: int) -> None:
+    if "t_s" not in data or data["t_s"].size < 2:
+        return
+    t = data["t_s"]
+    if t.dtype == object:
+        raise _err(path, first_lineno, "column 't_s' must be numeric")
+    d = np.diff(t)
+    bad = ~(d > 0)
+    if bad.any():
+        i = int(np.argmax(bad)) + 1
+        raise _err(path, first_lineno + i,
+                   f"t_s not increasing (record {i}: {t[i]!r} after {t[i - 1]!r})")
+
+
+def _check_header(path: Any, lineno: int, line: str) -> list[str]:
+    try:
+        cols = next(csv.reader([line], strict=True))
+    except (csv.Error, StopIteration):
+        raise _err(path, lineno, "missing or malformed column header") from None
+    cols = [c.strip() for c in cols]
+    if not cols or any(c == "" for c in cols):
+        raise _err(path, lineno, "column header has an empty column name")
+    seen: set[str] = set()
+    for c in cols:
+        if c in seen:
+            raise _err(path, lineno, f"duplicate column {c!r}")
+        seen.add(c)
+    return cols
+
+
+def read_log(path: str | os.PathLike, *, allow_truncated: bool = True) -> LogData:
+    """Read a log written by :class:`TelemetryLogWriter` (TLM-LOG-001, TLM-LOG-003).
+
+    Raises ``LogError`` (naming file and line) for: a missing or garbled magic or meta line, a
+    missing/duplicate column header, a row with the wrong field count, a non-numeric or non-finite
+    value in a numeric column (named), a ``t_s`` column that is not strictly increasing.
+    A last line without its ``\\n`` (or a tail of NUL bytes left by a power loss) is a torn write:
+    with ``allow_truncated`` it is dropped and reported in ``truncated``/``warnings``, otherwise
+    it raises.
+    """
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except OSError as e:
+        raise LogError(f"{p}: cannot read log: {e}") from e
+    lines, complete = _split_lines(raw, p)
+    if not lines:
+        raise _err(p, 1, f"empty file (expected {MAGIC!r})")
+    if lines[0].rstrip("\r") != MAGIC:
+        if lines[0].startswith(MAGIC_PREFIX):
+            raise _err(p, 1, f"unsupported log version {lines[0]!r} (this reader: {MAGIC!r})")
+        raise _err(p, 1, f"missing or garbled magic line (expected {MAGIC!r}, got {lines[0][:40]!r})")
+    if len(lines) < 2 or not lines[1].startswith(META_PREFIX) or (len(lines) == 2 and not complete):
+        raise _err(p, 2, f"missing or garbled meta line (expected '{META_PREFIX}{{...}}')")
+    try:
+        meta = json.loads(lines[1][len(META_PREFIX):])
+    except json.JSONDecodeError as e:
+        raise _err(p, 2, f"meta line is not valid JSON ({e.msg} at column {e.colno})") from None
+    if not isinstance(meta, dict):
+        raise _err(p, 2, "meta line must hold a JSON object")
+    if len(lines) < 3 or (len(lines) == 3 and not complete):
+        raise _err(p, 3, "missing column header")
+    columns = _check_header(p, 3, lines[2].rstrip("\r"))
+    tc = meta.get("text_columns", [])
+    text_cols = frozenset(tc if isinstance(tc, list) else [])
+    body = lines[HEADER_LINES:]
+    first_lineno = HEADER_LINES + 1
+    warnings: list[str] = []
+    truncated = False
+    # a tail of NUL-only lines: blocks allocated but never written before a power loss
+    while body and body[-1] and body[-1].strip("\x00") == "":
+        lineno = first_lineno + len(body) - 1
+        if not allow_truncated:
+            raise _err(p, lineno, "NUL-filled tail (interrupted write)")
+        warnings.append(f"{p}:{lineno}: NUL-filled tail dropped (interrupted write)")
+        truncated = True
+        body.pop()
+        complete = True
+    if body and not complete:
+        lineno = first_lineno + len(body) - 1
+        if not allow_truncated:
+            raise _err(p, lineno, "torn last line (no line end: interrupted write)")
+        warnings.append(f"{p}:{lineno}: torn last line dropped ({len(body[-1])} chars, "
+                        f"no line end: interrupted write)")
+        truncated = True
+        body.pop()
+    body = [b[:-1] if b.endswith("\r") else b for b in body]
+    data = _parse_rows(p, body, first_lineno, columns, text_cols)
+    _check_time(p, data, first_lineno)
+    for w in warnings:
+        log.warning("%s", w)
+    return LogData(str(p), meta, columns, data, len(body), truncated, warnings)
+
+
+def check_columns(log_data: LogData, required: Iterable[str]) -> None:
+    """Raise ``LogError`` naming every required column the log lacks."""
+    missing = [c for c in required if c not in log_data.data]
+    if missing:
+        raise LogError(f"{log_data.path}: missing column(s) {', '.join(missing)} "
+                       f"(has: {', '.join(log_data.columns)})")
+
+
+# ------------------------------------------------------------------------------------------
+# plain tach CSV import
+# ------------------------------------------------------------------------------------------
+
+TACH_CSV_DOC = """\
+Plain tach CSV (data recorded by other tools): optional leading '#' comment lines, then a header
+row, then one row per sample. Required: 't_s' (strictly increasing, seconds) and either
+'tach_counts' (integer magnitude >= 0) + 'tach_sign' (0 or 1, 1 = negative rate) or 'rate_rad_s'.
+Optional: 'torque_nm' (reaction torque, N-m), 'motor_torque_nm'. Other columns are read as
+numbers too. A last line without a line end is accepted when it parses."""
+
+
+def read_tach_csv(path: str | os.PathLike) -> LogData:
+    """Import a plain CSV of tach data (format: ``TACH_CSV_DOC``), with the log's error rules.
+
+    Returns a ``LogData`` with ``meta = {"source": "tach_csv"}``. Raises ``LogError`` naming file
+    and line for a missing header or required column, a wrong field count, a non-numeric or
+    non-finite value (column named), a negative or non-integer ``tach_counts``, a ``tach_sign``
+    other than 0/1, and a ``t_s`` that is not strictly increasing.
+    """
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except OSError as e:
+        raise LogError(f"{p}: cannot read tach CSV: {e}") from e
+    lines, _ = _split_lines(raw, p)
+    i = 0
+    while i < len(lines) and (lines[i].startswith("#") or lines[i].strip() == ""):
+        i += 1
+    if i >= len(lines):
+        raise _err(p, i + 1, "missing header row")
+    columns = _check_header(p, i + 1, lines[i].rstrip("\r"))
+    if "t_s" not in columns:
+        raise _err(p, i + 1, f"missing column t_s (has: {', '.join(columns)})")
+    has_tach = "tach_counts" in columns or "tach_sign" in columns
+    if has_tach and not ("tach_counts" in columns and "tach_sign" in columns):
+        missing = "tach_sign" if "tach_counts" in columns else "tach_counts"
+        raise _err(p, i + 1, f"missing column {missing} (tach data needs tach_counts and tach_sign)")
+    if not has_tach and "rate_rad_s" not in columns:
+        raise _err(p, i + 1, "missing columns: need tach_counts + tach_sign or rate_rad_s")
+    body = [b[:-1] if b.endswith("\r") else b for b in lines[i + 1:]]
+    while body and body[-1].strip() == "":  # trailing blank lines of an edited file
+        body.pop()
+    first = i + 2
+    data = _parse_rows(p, body, first, columns, frozenset())
+    if has_tach:
+        for name, ok, what in (("tach_counts", lambda a: a >= 0, "a non-negative integer"),
+                               ("tach_sign", lambda a: (a == 0) | (a == 1), "0 or 1")):
+            a = data[name]
+            good = ok(a) & (a == np.round(a))
+            if not good.all():
+                k = int(np.argmax(~good))
+                raise _err(p, first + k, f"column {name!r}: must be {what}, got {a[k]!r}")
+            data[name] = a.astype(np.int64)
+    _check_time(p, data, first)
+    return LogData(str(p), {"source": "tach_csv"}, columns, data, len(body))
+
+
+__all__ = ["LogError", "LogData", "TelemetryLogWriter", "read_log", "check_columns", "read_tach_csv",
+           "make_meta", "MAGIC", "TACH_CSV_DOC"]
