@@ -1,0 +1,376 @@
+"""Reaction-torque sensor on a serial port (pyserial), speaking ``drivers.torque_protocol``.
+
+``SerialTorqueSensor`` is a ``fsw.interfaces.TorqueSensor``. It opens any pyserial URL (a device
+such as ``/dev/ttyUSB0``, a pty path, ``socket://127.0.0.1:port``, ``loop://``), decodes the frame
+stream and serves the newest sample. Samples are time-stamped on arrival with the injected clock
+(``clock.now_s()`` when the bytes were read) and carry the device's sequence number.
+
+It runs either on its own reader thread (``threaded=True``: bench, real time) or in lockstep
+(``threaded=False``: ``poll()`` reads what is waiting without blocking; ``read_torque()`` polls
+first). Serial errors never propagate out of ``read_torque``/``poll``: they are counted, logged
+(throttled), the port is closed and reopened after ``reopen_interval_s``.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import threading
+from dataclasses import dataclass, field, fields
+from typing import Any, Mapping
+
+import serial
+
+from drivers.base import DriverError
+from drivers.torque_protocol import SEQ_MODULUS, DecodedSample, FrameDecoder
+from fsw.config import ConfigError, build_table, integer, num, text
+from fsw.interfaces import SampleStatus, TorqueSample
+
+log = logging.getLogger(__name__)
+
+
+def _default(f: Any, value: Any) -> Any:
+    """A ``fsw.config`` field spec with a dataclass default (build_table still validates it)."""
+    return field(default=value, metadata=f.metadata)
+
+
+@dataclass(frozen=True)
+class TorqueSensorParams:
+    """Serial reaction-torque sensor (config section ``torque_sensor``).
+
+    The reported torque is ``torque_nm = scale * raw - offset_nm`` where ``raw`` is the frame's
+    float32 value: ``scale`` converts sensor units to N-m and ``offset_nm`` is the reading (N-m,
+    after scaling) at zero torque, subtracted.
+    """
+
+    port: str = text(doc="pyserial URL: /dev/ttyUSB0, a pty path, socket://127.0.0.1:5000, loop://")
+    baudrate: int = _default(integer(ge=1200, le=4_000_000, doc="line rate, bit/s (ignored by socket://)"),
+                             115200)
+    timeout_s: float = _default(num(gt=0, le=5, doc="blocking read timeout of the reader thread"), 0.05)
+    stale_after_s: float = _default(num(gt=0, le=60, doc="no frame for this long -> silent"), 0.1)
+    scale: float = _default(num(doc="N-m per sensor unit"), 1.0)
+    offset_nm: float = _default(num(doc="zero-torque reading, subtracted"), 0.0)
+
+    def validate(self, path: str) -> None:
+        if not self.port.strip():
+            raise ConfigError(f"{path}.port: must not be empty")
+        if self.scale == 0.0:
+            raise ConfigError(f"{path}.scale: must be non-zero")
+
+
+DEFAULTS: dict[str, Any] = {f.name: f.default for f in fields(TorqueSensorParams)
+                            if f.name != "port"}
+
+
+def load_params(data: Mapping[str, Any], path: str = "torque_sensor") -> TorqueSensorParams:
+    """Validate a ``torque_sensor`` mapping; absent optional keys take ``DEFAULTS``.
+
+    Raises ``ConfigError`` naming the field (``torque_sensor.baudrate: must be >= 1200, got 9``).
+    """
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{path}: must be a mapping, got {type(data).__name__}")
+    return build_table(TorqueSensorParams, {**DEFAULTS, **dict(data)}, path)
+
+
+COUNTER_NAMES = (
+    "frames",          # accepted frames
+    "crc_errors",      # frames rejected by the CRC
+    "bad_length",      # chunks of the wrong length
+    "cobs_errors",     # chunks that are not valid COBS
+    "bad_version",     # CRC-valid frames of another protocol version
+    "garbage_bytes",   # received bytes not part of an accepted frame
+    "gaps",            # device sequence numbers missed (modulo 2**16)
+    "duplicates",      # frames repeating the previous sequence number (dropped)
+    "seq_resets",      # backward jumps of more than half the sequence range (device restart)
+    "status_errors",   # samples whose device status byte was not OK
+    "range_errors",    # samples with a non-finite torque value
+    "overwritten",     # samples replaced by a newer one before read_torque collected them
+    "timeouts",        # transitions into the silent state (one per outage)
+    "serial_errors",   # pyserial / OS exceptions on open, read or close
+    "reopens",         # successful reopens after an error
+)
+
+
+class SerialTorqueSensor:
+    """Serial reaction-torque sensor driver; implements ``TorqueSensor.read_torque()``.
+
+    ``clock`` is any object with ``now_s()`` (mission time, s); it time-stamps samples on arrival
+    and measures silence. ``counters`` (dict, cumulative) holds ``COUNTER_NAMES``.
+
+    Lifecycle: ``start()`` opens the port (``DriverError`` with the pyserial cause if the first
+    open fails) and, when threaded, starts the reader; ``stop()`` is idempotent and safe in
+    ``finally``. After start, no method raises on device or line faults.
+    """
+
+    def __init__(self, params: TorqueSensorParams, clock: Any, threaded: bool = True,
+                 *, reopen_interval_s: float = 0.5) -> None:
+        self.params = params
+        self.clock = clock
+        self.threaded = bool(threaded)
+        self.reopen_interval_s = float(reopen_interval_s)
+        self.counters: dict[str, int] = {k: 0 for k in COUNTER_NAMES}
+        self._decoder = FrameDecoder(synced=False)
+        self._lock = threading.Lock()
+        self._ser: Any = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._latest: TorqueSample | None = None       # newest sample not yet collected
+        self._last: TorqueSample | None = None         # newest sample ever (for telemetry)
+        self._last_device: DecodedSample | None = None
+        self._last_seq: int | None = None
+        self._last_frame_s: float | None = None
+        self._started_s: float | None = None
+        self._silent_latched = False
+        self._next_reopen_s = 0.0
+        self._fault: str | None = None
+        self._running = False
+
+    # ---------------------------------------------------------------- lifecycle
+    def start(self) -> None:
+        """Open the port and, if threaded, start the reader thread. Raises DriverError on open."""
+        if self._running:
+            return
+        try:
+            self._open()
+        except (serial.SerialException, OSError, ValueError) as e:
+            self._count_error("serial_errors", f"open {self.params.port!r} failed: {e}")
+            raise DriverError(f"torque sensor: cannot open {self.params.port!r}: {e}") from e
+        self._started_s = self.clock.now_s()
+        self._running = True
+        if self.threaded:
+            self._stop.clear()
+            self._thread = threading.Thread(target=self._run, name="torque-sensor-rx", daemon=True)
+            self._thread.start()
+
+    def stop(self) -> None:
+        """Stop the reader and close the port. Idempotent."""
+        self._running = False
+        self._stop.set()
+        ser = self._ser
+        if ser is not None:
+            cancel = getattr(ser, "cancel_read", None)
+            if cancel is not None:
+                try:
+                    cancel()
+                except Exception:               # best effort: the read times out anyway
+                    pass
+        if self._thread is not None:
+            self._thread.join(timeout=self.params.timeout_s + 2.0)
+            self._thread = None
+        self._close()
+
+    def __enter__(self) -> "SerialTorqueSensor":
+        self.start()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.stop()
+
+    # ---------------------------------------------------------------- HAL
+    def read_torque(self) -> TorqueSample | None:
+        """The newest sample that arrived since the previous call, else ``None``.
+
+        In lockstep mode this first ``poll()``s. Never raises.
+        """
+        if not self.threaded and self._running:
+            self.poll()
+        with self._lock:
+            s, self._latest = self._latest, None
+        self._update_silent(self.clock.now_s())
+        return s
+
+    def poll(self) -> int:
+        """Lockstep: read whatever bytes are waiting (non-blocking), decode; returns new samples.
+
+        Also retries a closed port once ``reopen_interval_s`` has passed on ``clock``. Never raises.
+        """
+        now = self.clock.now_s()
+        if not self._running:
+            return 0
+        if self._ser is None:
+            self._try_reopen(now)
+        n = 0
+        if self._ser is not None:
+            try:
+                waiting = self._ser.in_waiting
+                data = self._ser.read(max(waiting, 4096))
+            except (serial.SerialException, OSError, ValueError, TypeError) as e:
+                self._on_port_error(now, e)
+                data = b""
+            if data:
+                n = self._ingest(data, self.clock.now_s())
+        self._update_silent(self.clock.now_s())
+        return n
+
+    # ---------------------------------------------------------------- status
+    @property
+    def silent(self) -> bool:
+        """True when no frame arrived for more than ``stale_after_s`` (or the port is not running)."""
+        return self._is_silent(self.clock.now_s())
+
+    @property
+    def fault(self) -> str | None:
+        """None while frames flow; else ``"silent"`` or the last port error text."""
+        if self._fault is not None:
+            return self._fault
+        return "silent" if self.silent else None
+
+    @property
+    def last_sample(self) -> TorqueSample | None:
+        """The newest sample ever received (not consumed by ``read_torque``)."""
+        return self._last
+
+    @property
+    def last_device_sample(self) -> DecodedSample | None:
+        """The newest accepted frame as sent (device seq, device clock, raw value, status)."""
+        return self._last_device
+
+    # ---------------------------------------------------------------- internals
+    def _open(self) -> None:
+        p = self.params
+        timeout = p.timeout_s if self.threaded else 0
+        ser = serial.serial_for_url(p.port, baudrate=p.baudrate, timeout=timeout)
+        try:
+            # A backlog queued while nobody listened is old news: drop it.
+            ser.reset_input_buffer()
+        except (serial.SerialException, OSError, NotImplementedError, AttributeError):
+            pass
+        self._ser = ser
+        self._decoder.reset(synced=False)
+        self._fault = None
+        log.info("torque sensor: opened %s at %d bit/s", p.port, p.baudrate)
+
+    def _close(self) -> None:
+        ser, self._ser = self._ser, None
+        if ser is not None:
+            try:
+                ser.close()
+            except (serial.SerialException, OSError) as e:
+                self._count_error("serial_errors", f"close failed: {e}")
+
+    def _on_port_error(self, now_s: float, e: BaseException) -> None:
+        self._fault = f"serial: {e}"
+        self._count_error("serial_errors", f"port {self.params.port!r}: {e!r}; closing, reopen in "
+                                           f"{self.reopen_interval_s:g} s")
+        self._close()
+        self._next_reopen_s = now_s + self.reopen_interval_s
+
+    def _try_reopen(self, now_s: float) -> None:
+        if now_s < self._next_reopen_s:
+            return
+        try:
+            self._open()
+        except (serial.SerialException, OSError, ValueError) as e:
+            self._fault = f"serial: {e}"
+            self._count_error("serial_errors", f"reopen {self.params.port!r} failed: {e}")
+            self._next_reopen_s = now_s + self.reopen_interval_s
+            return
+        self.counters["reopens"] += 1
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            if self._ser is None:
+                self._try_reopen(self.clock.now_s())
+                if self._ser is None:
+                    self._stop.wait(min(self.reopen_interval_s, 0.05))
+                    self._update_silent(self.clock.now_s())
+                    continue
+            try:
+                data = self._ser.read(1)                       # blocks up to timeout_s
+                if data:
+                    waiting = self._ser.in_waiting
+                    if waiting:
+                        data += self._ser.read(waiting)
+            except (serial.SerialException, OSError, ValueError, TypeError, AttributeError) as e:
+                if self._stop.is_set():
+                    break
+                self._on_port_error(self.clock.now_s(), e)
+                continue
+            now = self.clock.now_s()
+            if data:
+                self._ingest(data, now)
+            self._update_silent(now)
+
+    def _ingest(self, data: bytes, t_s: float) -> int:
+        frames = self._decoder.feed(data)
+        for k, v in self._decoder.counters.items():
+            if k in self.counters:
+                before = self.counters[k]
+                # Log when an error count crosses a power of two (1, 2, 4, ...): throttled.
+                if (k in ("crc_errors", "bad_length", "cobs_errors", "bad_version")
+                        and v.bit_length() > before.bit_length()):
+                    log.warning("torque sensor: %s now %d", k, v)
+                self.counters[k] = v
+        n = 0
+        for f in frames:
+            s = self._accept(f, t_s)
+            if s is not None:
+                n += 1
+        if frames:
+            with self._lock:
+                self._last_frame_s = t_s
+                self._silent_latched = False
+        return n
+
+    def _accept(self, f: DecodedSample, t_s: float) -> TorqueSample | None:
+        c = self.counters
+        if self._last_seq is not None:
+            delta = (f.seq - self._last_seq) % SEQ_MODULUS
+            if delta == 0:
+                c["duplicates"] += 1
+                return None
+            if delta > SEQ_MODULUS // 2:
+                c["seq_resets"] += 1
+                log.warning("torque sensor: sequence jumped back %d -> %d (device restart?)",
+                            self._last_seq, f.seq)
+            else:
+                c["gaps"] += delta - 1
+        self._last_seq = f.seq
+        self._last_device = f
+        status = SampleStatus.OK
+        torque = self.params.scale * f.torque_nm - self.params.offset_nm
+        if not math.isfinite(torque):
+            c["range_errors"] += 1
+            status = SampleStatus.ERROR
+            self._log_throttled("range_errors", c["range_errors"],
+                                f"torque sensor: non-finite torque {f.torque_nm!r}")
+        if f.status != 0:
+            c["status_errors"] += 1
+            status = SampleStatus.ERROR
+            self._log_throttled("status_errors", c["status_errors"],
+                                f"torque sensor: device status 0x{f.status:02x}")
+        sample = TorqueSample(t_s=t_s, torque_nm=torque, seq=f.seq, status=status)
+        with self._lock:
+            if self._latest is not None:
+                c["overwritten"] += 1
+            self._latest = sample
+            self._last = sample
+        return sample
+
+    def _is_silent(self, now_s: float) -> bool:
+        if not self._running:
+            return True
+        ref = self._last_frame_s if self._last_frame_s is not None else self._started_s
+        return ref is None or (now_s - ref) > self.params.stale_after_s
+
+    def _update_silent(self, now_s: float) -> None:
+        # Called from the reader thread and from read_torque(): the latch is checked under the lock
+        # so one outage counts one timeout.
+        with self._lock:
+            if self._running and self._is_silent(now_s):
+                if not self._silent_latched:
+                    self._silent_latched = True
+                    self.counters["timeouts"] += 1
+                    log.warning("torque sensor: silent (no frame for > %g s)",
+                                self.params.stale_after_s)
+            else:
+                self._silent_latched = False
+
+    def _count_error(self, name: str, msg: str) -> None:
+        self.counters[name] += 1
+        self._log_throttled(name, self.counters[name], "torque sensor: " + msg)
+
+    @staticmethod
+    def _log_throttled(name: str, count: int, msg: str) -> None:
+        # Log the 1st, 2nd, 4th, 8th ... occurrence: a storm stays visible but cannot flood the log.
+        if count & (count - 1) == 0:
+            log.warning("%s (%s #%d)", msg, name, count)

@@ -1,0 +1,243 @@
+"""Simulated reaction-torque sensor that speaks the real serial protocol (``drivers.torque_protocol``).
+
+The device samples ``source()`` (the true reaction torque, N-m), adds seeded Gaussian noise,
+saturates at ``full_scale_nm`` (status OVERRANGE) and writes one 16-byte frame per sample through
+``write(bytes)``. It runs on its own thread at ``rate_hz`` (absolute deadlines, whole periods
+skipped on a host overrun, without using up sequence numbers) or one sample at a time in lockstep (``emit_once(t_s)``).
+
+``open_pty`` presents the device on a pseudo-terminal: the driver opens the returned slave path
+exactly as it would open ``/dev/ttyUSB0``.
+
+Faults are injected from outside the flight code:
+  ``go_silent()`` / ``resume()``  line outage: the device keeps sampling and counting sequence
+                                  numbers, nothing reaches the wire (the receiver sees a gap)
+  ``skip_next(n)``                drop the next n frames (sequence numbers advance: a gap of n)
+  ``inject_garbage(n_bytes)``     write n random bytes (may contain 0x00) between frames
+  ``corrupt_next_crc()``          the next frame goes out with a wrong CRC
+"""
+from __future__ import annotations
+
+import errno
+import logging
+import math
+import os
+import termios
+import threading
+import time
+import tty
+from typing import Callable
+
+import numpy as np
+from cobs import cobs
+
+from drivers.torque_protocol import DeviceStatus, encode_packet
+
+log = logging.getLogger(__name__)
+
+
+class TorqueSensorDevice:
+    """A reaction-torque sensor streaming frames.
+
+    ``write(data: bytes)`` puts bytes on the line (may raise; counted in ``counters["write_errors"]``).
+    ``source() -> float`` is the true torque in N-m at the moment of sampling (an exception sets
+    status SENSOR_FAULT). ``noise_nm`` is the 1-sigma Gaussian noise, drawn from
+    ``numpy.random.default_rng`` seeded with ``seed`` (garbage bytes come from an independent
+    stream of the same seed, so injecting garbage does not change the noise sequence).
+    """
+
+    def __init__(self, write: Callable[[bytes], object], source: Callable[[], float],
+                 rate_hz: float = 100.0, noise_nm: float = 0.0, seed: int = 1, *,
+                 full_scale_nm: float = 2.0) -> None:
+        if not (rate_hz > 0 and math.isfinite(rate_hz)):
+            raise ValueError(f"rate_hz must be > 0, got {rate_hz!r}")
+        if not noise_nm >= 0:
+            raise ValueError(f"noise_nm must be >= 0, got {noise_nm!r}")
+        if not full_scale_nm > 0:
+            raise ValueError(f"full_scale_nm must be > 0, got {full_scale_nm!r}")
+        self._write = write
+        self.source = source
+        self.rate_hz = float(rate_hz)
+        self.noise_nm = float(noise_nm)
+        self.full_scale_nm = float(full_scale_nm)
+        noise_seq, garbage_seq = np.random.SeedSequence(seed).spawn(2)
+        self._rng = np.random.default_rng(noise_seq)
+        self._garbage_rng = np.random.default_rng(garbage_seq)
+        self.seq = 0                      # sequence number of the next sample
+        self.counters: dict[str, int] = {k: 0 for k in (
+            "samples", "frames_sent", "frames_suppressed", "garbage_bytes", "crc_corrupted",
+            "write_errors", "source_errors", "overruns")}
+        self._silent = False
+        self._skip = 0
+        self._corrupt_next = False
+        self._lock = threading.Lock()     # one frame or garbage burst on the line at a time
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._fds: tuple[int, int] | None = None
+        self.slave_path: str | None = None
+
+    # ---------------------------------------------------------------- pty
+    @classmethod
+    def open_pty(cls, source: Callable[[], float], rate_hz: float = 100.0, noise_nm: float = 0.0,
+                 seed: int = 1) -> tuple["TorqueSensorDevice", str]:
+        """A device writing to the master side of a new pty; returns ``(device, slave_path)``.
+
+        The slave is set raw (no echo, no line discipline, 8-bit clean). The master is
+        non-blocking: when nobody reads and the pty buffer fills, frames are dropped and counted
+        in ``write_errors`` rather than stalling the device. ``close()`` releases both ends.
+        """
+        master, slave = os.openpty()
+        try:
+            tty.setraw(slave, termios.TCSANOW)
+            os.set_blocking(master, False)
+            path = os.ttyname(slave)
+        except OSError:
+            os.close(master)
+            os.close(slave)
+            raise
+
+        def write(data: bytes) -> None:
+            view = memoryview(data)
+            while view:
+                n = os.write(master, view)
+                view = view[n:]
+
+        dev = cls(write, source, rate_hz=rate_hz, noise_nm=noise_nm, seed=seed)
+        # The device keeps its own slave fd open so the pty (and its raw settings) persists while
+        # a driver closes and reopens the path.
+        dev._fds = (master, slave)
+        dev.slave_path = path
+        return dev, path
+
+    # ---------------------------------------------------------------- lifecycle
+    def start(self) -> None:
+        """Stream at ``rate_hz`` on a thread; device time (``t_device_us``) counts from here."""
+        if self._thread is not None:
+            return
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="torque-sensor-device", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop streaming (idempotent); the line stays open, ``start()`` may be called again."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+
+    def close(self) -> None:
+        """Stop and release the pty (the driver then sees the port vanish). Idempotent."""
+        self.stop()
+        fds, self._fds = self._fds, None
+        if fds is not None:
+            for fd in fds:
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+
+    def __enter__(self) -> "TorqueSensorDevice":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ---------------------------------------------------------------- faults
+    def go_silent(self) -> None:
+        """Line outage: keep sampling and counting, send nothing until ``resume()``."""
+        self._silent = True
+
+    def resume(self) -> None:
+        self._silent = False
+
+    @property
+    def is_silent(self) -> bool:
+        return self._silent
+
+    def skip_next(self, n: int = 1) -> None:
+        """Drop the next ``n`` frames (their sequence numbers are used up: a gap of ``n``)."""
+        self._skip += int(n)
+
+    def corrupt_next_crc(self) -> None:
+        """Send the next frame with its CRC inverted (the receiver must count one CRC error)."""
+        self._corrupt_next = True
+
+    def inject_garbage(self, n_bytes: int) -> bytes:
+        """Write ``n_bytes`` uniformly random bytes (0x00 included) now; returns them."""
+        junk = self._garbage_rng.integers(0, 256, size=int(n_bytes), dtype=np.uint8).tobytes()
+        if junk:
+            self._send(junk)
+            self.counters["garbage_bytes"] += len(junk)
+        return junk
+
+    # ---------------------------------------------------------------- sampling
+    def emit_once(self, t_s: float) -> bytes | None:
+        """Take one sample at device time ``t_s`` and send it; returns the frame or None if not sent.
+
+        The sequence number advances whether or not the frame reaches the line.
+        """
+        status = DeviceStatus.OK
+        try:
+            torque = float(self.source())
+            if not math.isfinite(torque):
+                raise ValueError(f"non-finite source torque {torque!r}")
+        except Exception as e:                          # a broken source is a sensor fault, not a crash
+            self.counters["source_errors"] += 1
+            if self.counters["source_errors"] == 1:
+                log.warning("torque sensor device: source failed: %r", e)
+            torque, status = 0.0, DeviceStatus.SENSOR_FAULT
+        if self.noise_nm > 0.0:
+            torque += self.noise_nm * float(self._rng.standard_normal())
+        if abs(torque) > self.full_scale_nm:
+            torque = math.copysign(self.full_scale_nm, torque)
+            status |= DeviceStatus.OVERRANGE
+        seq = self.seq
+        self.seq = (self.seq + 1) % 65536
+        self.counters["samples"] += 1
+        t_us = int(math.floor(t_s * 1e6))
+        packet = bytearray(encode_packet(seq, t_us, torque, int(status)))
+        if self._silent or self._skip > 0:
+            if not self._silent:
+                self._skip -= 1
+            self.counters["frames_suppressed"] += 1
+            return None
+        if self._corrupt_next:
+            self._corrupt_next = False
+            packet[-2] ^= 0xFF
+            packet[-1] ^= 0xFF
+            self.counters["crc_corrupted"] += 1
+        frame = cobs.encode(bytes(packet)) + b"\x00"
+        if self._send(frame):
+            self.counters["frames_sent"] += 1
+            return frame
+        return None
+
+    def _send(self, data: bytes) -> bool:
+        with self._lock:
+            try:
+                self._write(data)
+                return True
+            except OSError as e:
+                self.counters["write_errors"] += 1
+                n = self.counters["write_errors"]
+                if n & (n - 1) == 0 and e.errno not in (errno.EAGAIN, errno.EWOULDBLOCK):
+                    log.warning("torque sensor device: write failed: %r (#%d)", e, n)
+                return False
+
+    def _run(self) -> None:
+        period_s = 1.0 / self.rate_hz
+        t0 = time.monotonic()
+        k = 0
+        while not self._stop.is_set():
+            self.emit_once(k * period_s)
+            k += 1
+            deadline = t0 + k * period_s
+            now = time.monotonic()
+            if now > deadline + period_s:
+                # The host (not the sensor) fell behind by whole periods: skip them instead of
+                # bursting catch-up frames. Sequence numbers are not used up, so a receiver's gap
+                # counter measures line faults only; t_device_us still shows the late sample.
+                missed = int((now - deadline) / period_s)
+                self.counters["overruns"] += 1
+                k += missed
+                deadline = t0 + k * period_s
+            self._stop.wait(max(0.0, deadline - time.monotonic()))
