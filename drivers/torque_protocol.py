@@ -131,9 +131,10 @@ class FrameDecoder:
     """Streaming frame decoder; ``feed`` never raises on any byte string.
 
     ``synced=True`` assumes the stream starts on a frame boundary (a file, a test vector).
-    ``synced=False`` (what a driver that opens a port mid-stream wants) discards bytes up to the
-    first ``0x00`` as ``garbage_bytes`` without counting a frame error, so a partial first frame
-    is not reported as a CRC or length error.
+    ``synced=False`` (what a driver that opens a port mid-stream wants) puts the first chunk on
+    probation: if it is a valid frame it is accepted, otherwise its bytes count as
+    ``garbage_bytes`` but no frame error is counted, so the partial frame that a mid-stream open
+    almost always sees is not reported as a CRC or length error.
 
     Counters (``.counters``, cumulative):
       frames          accepted frames
@@ -150,7 +151,7 @@ class FrameDecoder:
         self.counters: dict[str, int] = {k: 0 for k in COUNTER_NAMES}
         self._buf = bytearray()
         self._overflow = 0          # bytes of the current chunk already dropped (too long)
-        self._hunting = not synced
+        self._probation = not synced
 
     @property
     def pending(self) -> int:
@@ -158,35 +159,28 @@ class FrameDecoder:
         return len(self._buf)
 
     def reset(self, synced: bool = False) -> None:
-        """Drop any partial chunk (counted as garbage) and, unless ``synced``, hunt for a delimiter.
+        """Drop any partial chunk (counted as garbage); unless ``synced``, the next chunk is on probation.
 
         A driver calls this after reopening a port; counters are kept.
         """
         self.counters["garbage_bytes"] += len(self._buf)
         self._buf.clear()
         self._overflow = 0
-        self._hunting = not synced
+        self._probation = not synced
 
     def feed(self, data: bytes) -> list[DecodedSample]:
         """Consume ``data`` (any length, may split frames anywhere); return the accepted samples."""
         out: list[DecodedSample] = []
         buf = bytes(data)
-        c = self.counters
         pos = 0
         n = len(buf)
         while pos < n:
             z = buf.find(b"\x00", pos)
-            end = n if z < 0 else z
-            if self._hunting:
-                c["garbage_bytes"] += end - pos
-                if z < 0:
-                    break
-                self._hunting = False
-            else:
-                self._append(buf[pos:end])
-                if z < 0:
-                    break
-                self._end_chunk(out)
+            if z < 0:
+                self._append(buf[pos:])
+                break
+            self._append(buf[pos:z])
+            self._end_chunk(out)
             pos = z + 1
         return out
 
@@ -205,6 +199,7 @@ class FrameDecoder:
         overflow = self._overflow
         self._buf.clear()
         self._overflow = 0
+        probation, self._probation = self._probation, False
         if not chunk:
             return                      # idle delimiter
         result = self._decode_chunk(chunk)
@@ -215,7 +210,8 @@ class FrameDecoder:
             out.append(result)
             return
         c["garbage_bytes"] += len(chunk)
-        c["bad_length" if overflow else result] += 1
+        if not probation:
+            c["bad_length" if overflow else result] += 1
 
     @staticmethod
     def _decode_chunk(chunk: bytes) -> DecodedSample | str:

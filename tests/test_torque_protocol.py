@@ -274,6 +274,16 @@ def test_TSP_004_unsynced_start_discards_partial_frame_without_error():
     assert len(d2.feed(stream)) == 2 and errors(d2) == 1
 
 
+def test_TSP_004_unsynced_start_on_a_frame_boundary_keeps_the_first_frame():
+    f = encode_sample(1, 1, 0.5, 0)
+    d = FrameDecoder(synced=False)
+    assert [s.seq for s in d.feed(f + f)] == [1, 1]
+    assert errors(d) == 0 and d.counters["garbage_bytes"] == 0
+    d = FrameDecoder(synced=False)           # probation ends at the first delimiter, even idle
+    d.feed(b"\x00" + b"\x07\x07\x00")
+    assert d.counters["cobs_errors"] == 1
+
+
 def test_TSP_004_reset_drops_partial_chunk_and_hunts():
     f = encode_sample(3, 3, 0.5, 0)
     d = FrameDecoder()
