@@ -6,8 +6,8 @@ wheel:                         # Table 1, GE small reaction wheel
   viscous_nm_s_rad: 0.009
   beta1_per_nm_rad: 12200.0
   beta2_nm: 0.014
-  alpha: 0.88                  # chosen from the coast-down evidence: see docs/physics.md
-  signum_rate_unit: rad_s
+  alpha: 0.98                  # with w in rpm: reproduces the 8 s coast-down decay (docs/physics.md)
+  signum_rate_unit: rpm
   friction_model: dahl         # sign-preserving Dahl form (Eq. 3 as printed: dahl_literal)
   coulomb_smoothing_rad_s: 0.001
   # Table 1's D makes 0.19-0.27 N-m of drag at the scenario's 200-283 rpm, above a 0.14 N-m motor.
@@ -32,7 +32,7 @@ vehicle:                       # Table 2
 
 controller:
   rate_hz: 5.0
-  bandwidth_rad_s: 0.1
+  bandwidth_rad_s: 0.15        # the uncompensated case then sticks ~30 s as in Fig. 5 (docs/physics.md)
   damping_ratio: 0.7
   integral_time_s: 60.0
   gyroscopic_ff: true
@@ -44,7 +44,7 @@ compensation:                  # the compensated baseline; cases below switch pa
   wheels: [true, true, true]
   viscous_ff: true
   viscous_nm_s_rad: 0.009
-  coulomb_ff: false
+  coulomb_ff: true             # beta2*sign(tach) outside the window (0 while the tach reads 0)
   coulomb_nm: 0.014
   offset: true
   offset_nm: 0.014             # C1 = beta2
@@ -72,9 +72,9 @@ scenario:
   initial_rate_error_rad_s: [0.0, 0.0, 0.0]
 
 cases:
-  uncompensated:
-    compensation: {offset: false, dither: false}
-  offset:
+  uncompensated:                # no coulomb compensation at all (viscous drag FF stays on)
+    compensation: {coulomb_ff: false, offset: false, dither: false}
+  offset:                       # coulomb FF at speed + offset C1 inside the window
     compensation: {offset: true, dither: false}
   offset_dither:
     compensation: {offset: true, dither: true, dither_placement: electronics}

@@ -143,8 +143,8 @@ def _vehicle_deriv(x, t, cmd, damp, dfreq, dt0, vp, wp, dx, tr):
     eta, etad = x[ETA], x[ETAD]
     w0 = vp[VP_W0]
     # C_BL from q (scalar last, C = (s^2 - v.v) I + 2 v v^T - 2 s [v x]); third column = C_BL * z_L
-    c13 = 2.0 * (qx * qz + qw * qy)
-    c23 = 2.0 * (qy * qz - qw * qx)
+    c13 = 2.0 * (qx * qz - qw * qy)
+    c23 = 2.0 * (qy * qz + qw * qx)
     c33 = qw * qw - qx * qx - qy * qy + qz * qz
     # body rate relative to LVLH
     rx = wx - w0 * c13

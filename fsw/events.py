@@ -1,0 +1,54 @@
+"""Events declared as data (F Prime style): id, severity, format, throttle.
+
+``EventLog.emit`` records an event unless its throttle (max per id) has been reached, in which case
+it only counts it. Records are plain tuples so they go straight into telemetry.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+
+class Severity(IntEnum):
+    DIAGNOSTIC = 0
+    ACTIVITY = 1
+    WARNING_LO = 2
+    WARNING_HI = 3
+    FATAL = 4
+
+
+@dataclass(frozen=True)
+class EventDef:
+    id: int
+    name: str
+    severity: Severity
+    fmt: str
+    throttle: int = 20
+
+
+TACH_REJECTED = EventDef(1, "TACH_REJECTED", Severity.WARNING_HI, "wheel {wheel}: tach sample rejected ({reason}); torque zeroed")
+TACH_RECOVERED = EventDef(2, "TACH_RECOVERED", Severity.ACTIVITY, "wheel {wheel}: tach valid again")
+CMD_CLAMPED = EventDef(3, "CMD_CLAMPED", Severity.WARNING_LO, "wheel {wheel}: command clamped to {limit} N-m")
+MODE_CHANGE = EventDef(4, "MODE_CHANGE", Severity.ACTIVITY, "mode {old} -> {new} ({why})")
+WINDOW_ENTER = EventDef(5, "WINDOW_ENTER", Severity.DIAGNOSTIC, "wheel {wheel}: entered the zero-rate window, sign {sign}", throttle=200)
+WINDOW_EXIT = EventDef(6, "WINDOW_EXIT", Severity.DIAGNOSTIC, "wheel {wheel}: left the zero-rate window", throttle=200)
+ATT_REJECTED = EventDef(7, "ATT_REJECTED", Severity.WARNING_HI, "attitude sample rejected ({reason}); holding torque zero")
+DRIVE_FAULT = EventDef(8, "DRIVE_FAULT", Severity.WARNING_HI, "wheel {wheel}: drive fault {fault}; SAFE")
+
+ALL = [TACH_REJECTED, TACH_RECOVERED, CMD_CLAMPED, MODE_CHANGE, WINDOW_ENTER, WINDOW_EXIT, ATT_REJECTED, DRIVE_FAULT]
+
+
+@dataclass
+class EventLog:
+    records: list = field(default_factory=list)       # (t_s, id, name, severity, text)
+    counts: dict = field(default_factory=dict)        # id -> total emitted (incl. throttled)
+
+    def emit(self, t_s: float, ev: EventDef, **kw) -> None:
+        n = self.counts.get(ev.id, 0) + 1
+        self.counts[ev.id] = n
+        if n <= ev.throttle:
+            self.records.append((t_s, ev.id, ev.name, int(ev.severity), ev.fmt.format(**kw)))
+
+    def drain(self) -> list:
+        out, self.records = self.records, []
+        return out

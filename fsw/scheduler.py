@@ -1,0 +1,40 @@
+"""Rate group on absolute deadlines (REQ SCH-001..003).
+
+Cycle k is due at ``t0 + k * period``. If a cycle overruns past the next deadline, the missed
+periods are skipped whole (never run in a burst) and counted as slips; the next cycle runs at the
+next future deadline. Works on any ``Clock``: with ``SimClock`` it never sleeps.
+"""
+from __future__ import annotations
+
+import math
+
+from fsw.clock import Clock
+
+
+class RateGroup:
+    def __init__(self, clock: Clock, rate_hz: float, t0_s: float | None = None) -> None:
+        if not (rate_hz > 0):
+            raise ValueError("rate_hz must be > 0")
+        self.clock = clock
+        self.period_s = 1.0 / rate_hz
+        self.t0_s = clock.now_s() if t0_s is None else t0_s
+        self.k = -1          # index of the last cycle started
+        self.slips = 0       # periods skipped because a cycle overran
+        self.max_lag_s = 0.0
+
+    def deadline_s(self, k: int) -> float:
+        return self.t0_s + k * self.period_s
+
+    def wait_next(self) -> tuple[int, float]:
+        """Block until the next due cycle; -> (k, its absolute deadline t_k)."""
+        k = self.k + 1
+        now = self.clock.now_s()
+        if now > self.deadline_s(k) + 1e-9 and self.k >= 0:
+            # overran: the first deadline at or after now
+            k_due = int(math.ceil((now - self.t0_s) / self.period_s - 1e-9))
+            self.slips += max(0, k_due - k)
+            k = max(k, k_due)
+        self.clock.sleep_until(self.deadline_s(k))
+        self.max_lag_s = max(self.max_lag_s, self.clock.now_s() - self.deadline_s(k))
+        self.k = k
+        return k, self.deadline_s(k)

@@ -1,0 +1,164 @@
+"""Flexible spacecraft with three body-axis reaction wheels, Earth-pointing in a circular orbit.
+
+Frames: LVLH L (x toward Earth = yaw, y aft = roll, z along the positive orbit normal = pitch),
+rotating at +orbit_rate about z_L relative to inertial space; body B, attitude ``q_BL`` (scalar
+last). Hybrid-coordinate (Likins) equations with one array mode eta::
+
+    I w_dot + delta eta_ddot = T_ext - h_w_dot - w x H,    H = I w + delta eta_dot + h_w
+    eta_ddot + 2 zeta Om eta_dot + Om^2 eta + delta . w_dot = 0
+    J dW_i/dt = T_m,i - y_i - D W_i     (each wheel; h_w,i = J W_i, W relative to the body)
+
+I (Table 2) includes the wheels' inertia; the wheels' momentum is their rate relative to the body,
+so total momentum H is exactly conserved without external torque. ``Om`` is the cantilever
+(fixed-base) frequency; with ``mode_frequency_basis: free`` it is chosen so the coupled free
+vehicle oscillates at ``mode_frequency_rad_s``: Om = f * sqrt(1 - delta^T I^-1 delta).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from fsw.config import Config, VehicleParams, RPM
+from sim import kernels as K
+from sim.wheel import equilibrium_friction_nm, param_row
+
+
+def coupling_fraction(v: VehicleParams) -> float:
+    """delta^T I^-1 delta: the share of the mode's modal mass carried by rigid rotation."""
+    return float(sum(d * d / i for d, i in zip(v.mode_coupling_sqrt_kg_m2, v.inertia_kg_m2)))
+
+
+def cantilever_frequency_rad_s(v: VehicleParams) -> float:
+    """The Om of the modal equation for the configured frequency and basis."""
+    if v.mode_frequency_basis == "fixed_base":
+        return v.mode_frequency_rad_s
+    return v.mode_frequency_rad_s * math.sqrt(1.0 - coupling_fraction(v))
+
+
+def free_frequency_rad_s(v: VehicleParams) -> float:
+    """Frequency of the free (unconstrained) vehicle's flexible mode."""
+    return cantilever_frequency_rad_s(v) / math.sqrt(1.0 - coupling_fraction(v))
+
+
+def vehicle_param_row(v: VehicleParams) -> np.ndarray:
+    row = np.zeros(K.N_VP)
+    row[K.VP_I:K.VP_I + 3] = v.inertia_kg_m2
+    row[K.VP_DELTA:K.VP_DELTA + 3] = v.mode_coupling_sqrt_kg_m2
+    row[K.VP_OM] = cantilever_frequency_rad_s(v)
+    row[K.VP_ZETA] = v.mode_damping
+    row[K.VP_W0] = v.orbit_rate_rad_s
+    row[K.VP_GG] = 1.0 if v.gravity_gradient else 0.0
+    m = np.zeros((4, 4))
+    m[:3, :3] = np.diag(v.inertia_kg_m2)
+    m[:3, 3] = v.mode_coupling_sqrt_kg_m2
+    m[3, :3] = v.mode_coupling_sqrt_kg_m2
+    m[3, 3] = 1.0
+    row[K.VP_MINV:K.VP_MINV + 16] = np.linalg.inv(m).ravel()
+    return row
+
+
+def small_angle_quaternion(theta_rad) -> np.ndarray:
+    """Scalar-last quaternion for a rotation vector theta (exact axis-angle)."""
+    th = np.asarray(theta_rad, float)
+    a = float(np.linalg.norm(th))
+    if a < 1e-300:
+        return np.array([0.0, 0.0, 0.0, 1.0])
+    v = th / a * math.sin(a / 2)
+    return np.array([v[0], v[1], v[2], math.cos(a / 2)])
+
+
+def dcm_bl(q) -> np.ndarray:
+    """C_BL from scalar-last q: (s^2 - v.v) I + 2 v v^T - 2 s [v x]."""
+    v = np.asarray(q[:3], float)
+    s = float(q[3])
+    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return (s * s - v @ v) * np.eye(3) + 2.0 * np.outer(v, v) - 2.0 * s * vx
+
+
+class VehiclePlant:
+    """N independent copies of the spacecraft (batched), each with its own config if given a list."""
+
+    def __init__(self, configs: Config | list[Config], n: int | None = None) -> None:
+        cl = configs if isinstance(configs, list) else [configs] * (n or 1)
+        self.configs = cl
+        self.n = len(cl)
+        self.dt_s = cl[0].plant.dt_s
+        for c in cl:
+            if c.plant.dt_s != self.dt_s:
+                raise ValueError("plant.dt_s must be the same for every vehicle in a batch")
+        self.vp = np.stack([vehicle_param_row(c.vehicle) for c in cl])
+        self.wp = np.stack([np.stack([param_row(c.wheel)] * 3) for c in cl])
+        self.x = np.zeros((self.n, K.N_VS))
+        for i, c in enumerate(cl):
+            s = c.scenario
+            self.x[i, K.QX:K.QW + 1] = small_angle_quaternion(s.initial_attitude_error_rad)
+            c_bl = dcm_bl(self.x[i, :4])
+            self.x[i, K.WX:K.WZ + 1] = c_bl @ np.array([0.0, 0.0, c.vehicle.orbit_rate_rad_s]) \
+                + np.asarray(s.initial_rate_error_rad_s)
+            for j in range(3):
+                w = s.wheel_speed_rpm[j] * RPM
+                self.x[i, K.RW0 + j] = w
+                self.x[i, K.FY0 + j] = equilibrium_friction_nm(w, c.wheel)
+        self.t_s = cl[0].scenario.t0_s
+        self.stats = np.zeros((self.n, 12))
+
+    # --- truth accessors -------------------------------------------------------------------
+    @property
+    def q_bl(self) -> np.ndarray:
+        return self.x[:, K.QX:K.QW + 1]
+
+    @property
+    def body_rate_rad_s(self) -> np.ndarray:
+        return self.x[:, K.WX:K.WZ + 1]
+
+    @property
+    def wheel_rate_rad_s(self) -> np.ndarray:
+        return self.x[:, K.RW0:K.RW2 + 1]
+
+    @property
+    def friction_nm(self) -> np.ndarray:
+        return self.x[:, K.FY0:K.FY2 + 1]
+
+    @property
+    def modal(self) -> np.ndarray:
+        return self.x[:, K.ETA]
+
+    def attitude_error_rad(self) -> np.ndarray:
+        """Small-angle attitude error of B relative to L, (N, 3): 2 * vec(q) with q_w >= 0."""
+        sgn = np.where(self.x[:, K.QW] >= 0, 1.0, -1.0)
+        return 2.0 * sgn[:, None] * self.x[:, K.QX:K.QZ + 1]
+
+    def momentum_inertial(self) -> np.ndarray:
+        """Total angular momentum in inertial axes (N, 3); constant without external torque."""
+        out = np.zeros((self.n, 3))
+        for i in range(self.n):
+            v = self.vp[i]
+            h_b = v[K.VP_I:K.VP_I + 3] * self.x[i, K.WX:K.WZ + 1] \
+                + v[K.VP_DELTA:K.VP_DELTA + 3] * self.x[i, K.ETAD] \
+                + self.wp[i, :, K.WP_J] * self.x[i, K.RW0:K.RW2 + 1]
+            c_bl = dcm_bl(self.x[i, :4])
+            a = v[K.VP_W0] * self.t_s   # L relative to inertial: rotation by +a about z
+            c_il = np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
+            out[i] = c_il @ c_bl.T @ h_b
+        return out
+
+    # --- stepping ----------------------------------------------------------------------------
+    def advance(self, duration_s: float, motor_cmd_nm, dither_amp_nm=None, dither_freq_rad_s=None,
+                dither_t0_s=None) -> np.ndarray:
+        """Integrate ``duration_s`` with held motor setpoints (N, 3) and electronics dither.
+
+        Returns the interval statistics (N, 12): mean wheel rate (3), max |attitude error| (3),
+        mean reaction torque (3), reaction torque at the end (3).
+        """
+        nsteps = int(round(duration_s / self.dt_s))
+        if abs(nsteps * self.dt_s - duration_s) > 1e-9 * max(1.0, duration_s):
+            raise ValueError(f"duration {duration_s} s is not a multiple of plant.dt_s {self.dt_s} s")
+        z = np.zeros((self.n, 3))
+        cmd = np.ascontiguousarray(np.broadcast_to(motor_cmd_nm, (self.n, 3)), float)
+        da = z if dither_amp_nm is None else np.ascontiguousarray(np.broadcast_to(dither_amp_nm, (self.n, 3)), float)
+        df = z if dither_freq_rad_s is None else np.ascontiguousarray(np.broadcast_to(dither_freq_rad_s, (self.n, 3)), float)
+        d0 = z if dither_t0_s is None else np.ascontiguousarray(np.broadcast_to(dither_t0_s, (self.n, 3)), float)
+        K.run_vehicles(self.x, self.t_s, self.dt_s, nsteps, cmd, da, df, d0, self.vp, self.wp, self.stats)
+        self.t_s += nsteps * self.dt_s
+        return self.stats

@@ -1,0 +1,150 @@
+"""Lockstep simulation runner: flight code + simulated spacecraft, and the paper's metrics.
+
+The composition root for simulation (fsw may not import sim, so they meet here): for each of N
+vehicles a ``FlightSoftware`` instance talks to its devices in ``SimSpacecraft`` through the HAL
+adapters; one rate group on a ``SimClock`` drives all of them; the plant is advanced as one batch.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from fsw.app import FlightSoftware, FlightTables
+from fsw.clock import SimClock
+from fsw.config import Config
+from fsw.scheduler import RateGroup
+from sim.backend import SimAttitudeSensor, SimSpacecraft, SimTach, SimWheelDrive
+
+ARCSEC = 180.0 / math.pi * 3600.0
+ROLL = 1   # body y axis / wheel index of the roll wheel
+
+
+@dataclass
+class RunResult:
+    config: Config
+    t_s: np.ndarray                 # (K,) start time of each control period
+    att_err_rad: np.ndarray         # (K, 3) truth at the tick
+    att_err_max_rad: np.ndarray     # (K, 3) max |err| over the period that starts at the tick
+    body_rate_rad_s: np.ndarray     # (K, 3)
+    wheel_rate_rad_s: np.ndarray    # (K, 3) truth at the tick
+    wheel_rate_mean_rad_s: np.ndarray  # (K, 3) mean over the period
+    reaction_torque_mean_nm: np.ndarray  # (K, 3)
+    modal: np.ndarray               # (K,)
+    cmd_torque_nm: np.ndarray       # (K, 3)
+    records: list = field(default_factory=list)   # telemetry records (if kept)
+    events: list = field(default_factory=list)
+    metrics: dict = field(default_factory=dict)
+
+
+def run(configs: Config | list[Config], *, keep_records: bool = False,
+        progress: Callable[[float, float], None] | None = None,
+        record_sink: list[Callable[[dict], None]] | None = None) -> list[RunResult]:
+    """Run N scenarios in lockstep (all must share rate, duration and plant step)."""
+    cl = configs if isinstance(configs, list) else [configs]
+    n = len(cl)
+    c0 = cl[0]
+    for c in cl:
+        if (c.controller.rate_hz, c.scenario.duration_s, c.scenario.t0_s) != \
+                (c0.controller.rate_hz, c0.scenario.duration_s, c0.scenario.t0_s):
+            raise ValueError("a batch must share controller.rate_hz and scenario duration/t0")
+    sc = SimSpacecraft(cl)
+    fsws = [FlightSoftware(FlightTables.from_config(c), 3) for c in cl]
+    tachs = [[SimTach(sc, i, j) for j in range(3)] for i in range(n)]
+    atts = [SimAttitudeSensor(sc, i) for i in range(n)]
+    drives = [[SimWheelDrive(sc, i, j) for j in range(3)] for i in range(n)]
+    clock = SimClock(c0.scenario.t0_s)
+    rg = RateGroup(clock, c0.controller.rate_hz, t0_s=c0.scenario.t0_s)
+    period = rg.period_s
+    ncyc = int(round(c0.scenario.duration_s / period))
+    arr = lambda *s: np.zeros((n, ncyc) + s)  # noqa: E731
+    t = np.zeros(ncyc)
+    att, attmax, brate, wrate, wmean, trm, modal, cmdt = arr(3), arr(3), arr(3), arr(3), arr(3), arr(3), arr(), arr(3)
+    results_records: list[list] = [[] for _ in range(n)]
+    every = max(1, ncyc // 50)
+    for k in range(ncyc):
+        _, t_k = rg.wait_next()
+        t[k] = t_k
+        att[:, k] = sc.plant.attitude_error_rad()
+        brate[:, k] = sc.plant.body_rate_rad_s
+        wrate[:, k] = sc.plant.wheel_rate_rad_s
+        modal[:, k] = sc.plant.modal
+        for i in range(n):
+            samples = [tachs[i][j].read_tach() for j in range(3)]
+            cmds, rec = fsws[i].step(t_k, samples, atts[i].read_attitude(), None, slips=rg.slips)
+            for j in range(3):
+                drives[i][j].write_command(cmds[j])
+                cmdt[i, k, j] = cmds[j].torque_nm
+            if keep_records:
+                results_records[i].append(rec)
+            if record_sink:
+                record_sink[i](rec)
+        st = sc.advance(period)
+        clock.advance(period)
+        wmean[:, k] = st[:, 0:3]
+        attmax[:, k] = st[:, 3:6]
+        trm[:, k] = st[:, 6:9]
+        if progress and (k % every == 0 or k == ncyc - 1):
+            progress(t_k + period - c0.scenario.t0_s, c0.scenario.duration_s)
+    out = []
+    for i in range(n):
+        r = RunResult(cl[i], t, att[i], attmax[i], brate[i], wrate[i], wmean[i], trm[i], modal[i], cmdt[i],
+                      results_records[i], fsws[i].events.drain())
+        r.metrics = crossing_metrics(r)
+        out.append(r)
+    return out
+
+
+def moving_average(x: np.ndarray, n: int) -> np.ndarray:
+    """Centered moving average over n samples (edges use the available samples)."""
+    if n <= 1:
+        return x.copy()
+    c = np.cumsum(np.concatenate([[0.0], x]))
+    lo = np.clip(np.arange(len(x)) - n // 2, 0, len(x))
+    hi = np.clip(lo + n, 0, len(x))
+    return (c[hi] - c[lo]) / (hi - lo)
+
+
+def crossing_metrics(r: RunResult, wheel: int = ROLL, stuck_band_rad_s: float = 0.01,
+                     window_s: float = 2.0) -> dict:
+    """The paper's zero-crossing metrics for one run (REQ MET-001..003).
+
+    - ``crossing_t_s``: first time the 2 s moving average of the roll wheel's true rate changes sign
+      (the middle of the stuck interval when it dwells at zero);
+    - ``stuck_s``: length of the contiguous interval around the crossing where that moving average
+      stays within 0.01 rad/s of zero;
+    - ``peak_roll_error_arcsec``: largest |roll error| from 60 s before the crossing to the end.
+    """
+    period = r.t_s[1] - r.t_s[0] if len(r.t_s) > 1 else 1.0
+    w = moving_average(r.wheel_rate_mean_rad_s[:, wheel], max(1, int(round(window_s / period))))
+    inband = np.abs(w) < stuck_band_rad_s
+    s = np.sign(w)
+    idx = np.nonzero((s[:-1] * s[1:] < 0) | ((s[:-1] != 0) & (s[1:] == 0)))[0]
+    if len(idx) == 0:
+        k0 = int(np.argmin(np.abs(w)))
+        crossed = False
+    else:
+        k0 = int(idx[0])
+        crossed = True
+    a = b = k0
+    if inband[k0]:
+        while a > 0 and inband[a - 1]:
+            a -= 1
+        while b < len(w) - 1 and inband[b + 1]:
+            b += 1
+        stuck = (b - a + 1) * period
+        crossing_t = 0.5 * (r.t_s[a] + r.t_s[b] + period)
+    else:
+        stuck = 0.0
+        # interpolate the sign change
+        if crossed and k0 + 1 < len(w):
+            f = w[k0] / (w[k0] - w[k0 + 1])
+            crossing_t = r.t_s[k0] + (0.5 + f) * period
+        else:
+            crossing_t = r.t_s[k0] + 0.5 * period
+    k_from = int(np.searchsorted(r.t_s, crossing_t - 60.0))
+    peak = float(np.max(r.att_err_max_rad[k_from:, wheel])) if k_from < len(r.t_s) else 0.0
+    return {"peak_roll_error_arcsec": peak * ARCSEC, "stuck_s": float(stuck), "crossing_t_s": float(crossing_t),
+            "crossed": bool(crossed)}
