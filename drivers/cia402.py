@@ -1,0 +1,393 @@
+"""CiA 402 (CANopen drives and motion control) constants and pure helpers.
+
+Shared by the bench master (``drivers.canopen_wheel``) and the simulated drive
+(``sim.cia402_drive``) so both sides speak from one table. Nothing here touches a bus.
+
+Contents: object indices, the statusword -> state decoding of CiA 402 (Table "state coding"),
+controlword commands and the step that moves a drive toward OPERATION ENABLED from any state
+(fault reset on a rising edge of bit 7), torque per-mille scaling, velocity unit scaling and
+EMCY error-code names (CiA 301 / CiA 402 error code classes).
+"""
+from __future__ import annotations
+
+import math
+from enum import IntEnum
+
+# --------------------------------------------------------------------------------------------
+# Object dictionary indices
+# --------------------------------------------------------------------------------------------
+DEVICE_TYPE = 0x1000
+ERROR_REGISTER = 0x1001
+COB_ID_SYNC = 0x1005
+CYCLE_PERIOD = 0x1006            # communication cycle period, UNSIGNED32 in microseconds
+DEVICE_NAME = 0x1008
+COB_ID_EMCY = 0x1014
+HEARTBEAT_CONSUMER = 0x1016      # sub n: (node_id << 16) | time_ms
+HEARTBEAT_PRODUCER = 0x1017      # UNSIGNED16 in milliseconds
+IDENTITY = 0x1018
+RPDO1_COMM = 0x1400
+RPDO1_MAP = 0x1600
+TPDO1_COMM = 0x1800
+TPDO1_MAP = 0x1A00
+
+ERROR_CODE = 0x603F
+CONTROLWORD = 0x6040
+STATUSWORD = 0x6041
+QUICK_STOP_OPTION = 0x605A
+MODES_OF_OPERATION = 0x6060
+MODES_OF_OPERATION_DISPLAY = 0x6061
+VELOCITY_ACTUAL = 0x606C
+TARGET_TORQUE = 0x6071
+MAX_TORQUE = 0x6072              # per mille of rated torque
+TORQUE_DEMAND = 0x6074
+RATED_TORQUE = 0x6076            # UNSIGNED32 in mN-m
+TORQUE_ACTUAL = 0x6077
+TORQUE_SLOPE = 0x6087            # per mille per second (0 = step)
+SUPPORTED_DRIVE_MODES = 0x6502
+
+#: Modes of operation (0x6060) used here.
+MODE_PROFILE_TORQUE = 4          # "tq"
+MODE_CYCLIC_SYNC_TORQUE = 10     # "cst"
+MODES = {"tq": MODE_PROFILE_TORQUE, "cst": MODE_CYCLIC_SYNC_TORQUE}
+
+#: Supported drive modes bits (0x6502): bit 3 tq, bit 9 cst.
+SUPPORTED_MODES_BITS = (1 << 3) | (1 << 9)
+
+#: NMT states as heartbeat state bytes (CiA 301).
+NMT_BOOTUP = 0x00
+NMT_STOPPED = 0x04
+NMT_OPERATIONAL = 0x05
+NMT_PRE_OPERATIONAL = 0x7F
+NMT_STATE_NAMES = {NMT_BOOTUP: "boot-up", NMT_STOPPED: "stopped", NMT_OPERATIONAL: "operational",
+                   NMT_PRE_OPERATIONAL: "pre-operational"}
+
+#: Predefined connection set COB-ID bases (CiA 301).
+COB_NMT = 0x000
+COB_SYNC = 0x080
+COB_EMCY = 0x080
+COB_TPDO1 = 0x180
+COB_RPDO1 = 0x200
+COB_SDO_TX = 0x580               # server -> client
+COB_SDO_RX = 0x600               # client -> server
+COB_HEARTBEAT = 0x700
+
+#: Layout of the PDOs this project configures (see docs/bench_can.md, "PDO map").
+RPDO1_MAPPING = ((CONTROLWORD, 0, 16), (TARGET_TORQUE, 0, 16))
+TPDO1_MAPPING = ((STATUSWORD, 0, 16), (VELOCITY_ACTUAL, 0, 32), (TORQUE_ACTUAL, 0, 16))
+RPDO1_DLC = 4
+TPDO1_DLC = 8
+
+INT16_MIN, INT16_MAX = -32768, 32767
+INT32_MIN, INT32_MAX = -(1 << 31), (1 << 31) - 1
+
+
+# --------------------------------------------------------------------------------------------
+# State machine
+# --------------------------------------------------------------------------------------------
+class State(IntEnum):
+    """CiA 402 power drive system states."""
+
+    NOT_READY_TO_SWITCH_ON = 0
+    SWITCH_ON_DISABLED = 1
+    READY_TO_SWITCH_ON = 2
+    SWITCHED_ON = 3
+    OPERATION_ENABLED = 4
+    QUICK_STOP_ACTIVE = 5
+    FAULT_REACTION_ACTIVE = 6
+    FAULT = 7
+
+
+# (mask, value) pairs of the statusword coding, CiA 402-2 Table 30.
+_STATE_CODING = (
+    (0x4F, 0x00, State.NOT_READY_TO_SWITCH_ON),
+    (0x4F, 0x40, State.SWITCH_ON_DISABLED),
+    (0x6F, 0x21, State.READY_TO_SWITCH_ON),
+    (0x6F, 0x23, State.SWITCHED_ON),
+    (0x6F, 0x27, State.OPERATION_ENABLED),
+    (0x6F, 0x07, State.QUICK_STOP_ACTIVE),
+    (0x4F, 0x0F, State.FAULT_REACTION_ACTIVE),
+    (0x4F, 0x08, State.FAULT),
+)
+
+#: Statusword bits.
+SW_READY_TO_SWITCH_ON = 1 << 0
+SW_SWITCHED_ON = 1 << 1
+SW_OPERATION_ENABLED = 1 << 2
+SW_FAULT = 1 << 3
+SW_VOLTAGE_ENABLED = 1 << 4
+SW_QUICK_STOP = 1 << 5           # 1 = quick stop NOT active
+SW_SWITCH_ON_DISABLED = 1 << 6
+SW_WARNING = 1 << 7
+SW_REMOTE = 1 << 9
+SW_TARGET_REACHED = 1 << 10
+SW_INTERNAL_LIMIT = 1 << 11
+
+#: The state bits a drive reports in each state (bit 4 voltage enabled where the power stage is on).
+STATE_STATUSWORD = {
+    State.NOT_READY_TO_SWITCH_ON: 0x0000,
+    State.SWITCH_ON_DISABLED: 0x0040,
+    State.READY_TO_SWITCH_ON: 0x0021,
+    State.SWITCHED_ON: 0x0033,
+    State.OPERATION_ENABLED: 0x0037,
+    State.QUICK_STOP_ACTIVE: 0x0017,
+    State.FAULT_REACTION_ACTIVE: 0x001F,
+    State.FAULT: 0x0008,
+}
+
+
+def decode_statusword(sw: int) -> State:
+    """Statusword (0x6041) -> CiA 402 state. Every 16-bit word decodes to exactly one state."""
+    sw &= 0xFFFF
+    for mask, value, state in _STATE_CODING:
+        if sw & mask == value:
+            return state
+    # The codings above cover every combination of bits 0-3, 5, 6 that a drive may show except
+    # the ones that mean nothing in CiA 402; a drive showing those is not ready.
+    return State.NOT_READY_TO_SWITCH_ON
+
+
+#: Controlword (0x6040) commands, CiA 402-2 Table 27.
+CW_DISABLE_VOLTAGE = 0x0000
+CW_QUICK_STOP = 0x0002
+CW_SHUTDOWN = 0x0006
+CW_SWITCH_ON = 0x0007
+CW_DISABLE_OPERATION = 0x0007
+CW_ENABLE_OPERATION = 0x000F
+CW_FAULT_RESET = 0x0080
+
+
+class Command(IntEnum):
+    """A decoded controlword command (what the drive's state machine acts on)."""
+
+    NONE = 0
+    SHUTDOWN = 1
+    SWITCH_ON = 2
+    ENABLE_OPERATION = 3
+    DISABLE_VOLTAGE = 4
+    QUICK_STOP = 5
+    DISABLE_OPERATION = 6
+
+
+def decode_controlword(cw: int) -> Command:
+    """Controlword bits 0-3 -> command (bit 7 fault reset is edge-triggered: see ``fault_reset_edge``).
+
+    ``SWITCH_ON`` and ``DISABLE_OPERATION`` share a code (0x07); the state decides which applies.
+    """
+    if cw & 0x02 == 0:                    # bit 1 enable voltage low
+        return Command.DISABLE_VOLTAGE
+    if cw & 0x04 == 0:                    # bit 2 quick stop low (active low)
+        return Command.QUICK_STOP
+    if cw & 0x01 == 0:                    # xxx0 x110
+        return Command.SHUTDOWN
+    if cw & 0x08 == 0:                    # xxx0 0111
+        return Command.SWITCH_ON
+    return Command.ENABLE_OPERATION       # xxx0 1111
+
+
+def fault_reset_edge(previous_cw: int, cw: int) -> bool:
+    """True on a 0 -> 1 transition of controlword bit 7 (the fault reset command)."""
+    return bool(cw & CW_FAULT_RESET) and not (previous_cw & CW_FAULT_RESET)
+
+
+def next_state(state: State, previous_cw: int, cw: int) -> State:
+    """The drive side of the state machine: state after writing ``cw`` (transitions 2-16).
+
+    Automatic transitions (0, 1 after power-up, 13/14 fault reaction, 12 after quick stop) are
+    the drive's business and not made here.
+    """
+    if state == State.FAULT:
+        return State.SWITCH_ON_DISABLED if fault_reset_edge(previous_cw, cw) else state
+    if state in (State.NOT_READY_TO_SWITCH_ON, State.FAULT_REACTION_ACTIVE):
+        return state
+    cmd = decode_controlword(cw)
+    if state == State.SWITCH_ON_DISABLED:
+        return State.READY_TO_SWITCH_ON if cmd == Command.SHUTDOWN else state
+    if state == State.READY_TO_SWITCH_ON:
+        if cmd == Command.SWITCH_ON:
+            return State.SWITCHED_ON
+        if cmd == Command.ENABLE_OPERATION:       # 3 + 4 in one write, allowed by CiA 402
+            return State.OPERATION_ENABLED
+        if cmd in (Command.DISABLE_VOLTAGE, Command.QUICK_STOP):
+            return State.SWITCH_ON_DISABLED
+        return state
+    if state == State.SWITCHED_ON:
+        if cmd == Command.ENABLE_OPERATION:
+            return State.OPERATION_ENABLED
+        if cmd == Command.SHUTDOWN:
+            return State.READY_TO_SWITCH_ON
+        if cmd in (Command.DISABLE_VOLTAGE, Command.QUICK_STOP):
+            return State.SWITCH_ON_DISABLED
+        return state
+    if state == State.OPERATION_ENABLED:
+        if cmd == Command.SWITCH_ON:               # i.e. disable operation
+            return State.SWITCHED_ON
+        if cmd == Command.SHUTDOWN:
+            return State.READY_TO_SWITCH_ON
+        if cmd == Command.DISABLE_VOLTAGE:
+            return State.SWITCH_ON_DISABLED
+        if cmd == Command.QUICK_STOP:
+            return State.QUICK_STOP_ACTIVE
+        return state
+    if state == State.QUICK_STOP_ACTIVE:
+        if cmd == Command.DISABLE_VOLTAGE:
+            return State.SWITCH_ON_DISABLED
+        if cmd == Command.ENABLE_OPERATION:
+            return State.OPERATION_ENABLED
+        return state
+    return state
+
+
+def controlword_toward_enabled(state: State, previous_cw: int) -> int | None:
+    """Master side: the next controlword that moves a drive in ``state`` toward OPERATION ENABLED.
+
+    Returns ``None`` while the drive must be left alone (NOT READY, FAULT REACTION ACTIVE: both
+    end by themselves). In FAULT the reset needs a rising edge of bit 7, so if the previous
+    controlword already had bit 7 set the step is 0x0000 first and 0x0080 on the next call.
+    QUICK STOP ACTIVE is left through DISABLE VOLTAGE (transition 12), which every drive
+    supports, rather than transition 16, which depends on the quick stop option code.
+    """
+    if state in (State.NOT_READY_TO_SWITCH_ON, State.FAULT_REACTION_ACTIVE):
+        return None
+    if state == State.FAULT:
+        return CW_DISABLE_VOLTAGE if previous_cw & CW_FAULT_RESET else CW_FAULT_RESET
+    if state == State.QUICK_STOP_ACTIVE:
+        return CW_DISABLE_VOLTAGE
+    if state == State.SWITCH_ON_DISABLED:
+        return CW_SHUTDOWN
+    if state == State.READY_TO_SWITCH_ON:
+        return CW_SWITCH_ON
+    return CW_ENABLE_OPERATION   # SWITCHED_ON, OPERATION_ENABLED (hold)
+
+
+def state_name(state: State) -> str:
+    return state.name.lower()
+
+
+# --------------------------------------------------------------------------------------------
+# Scaling
+# --------------------------------------------------------------------------------------------
+def torque_nm_to_permille(torque_nm: float, rated_nm: float) -> int:
+    """Torque in N-m -> CiA 402 torque value (INTEGER16, per mille of rated torque).
+
+    Rounds to the nearest per mille (half away from zero) and saturates to the INTEGER16 range.
+    Raises ValueError for a non-finite torque or a non-positive rated torque.
+    """
+    if not math.isfinite(torque_nm):
+        raise ValueError(f"torque must be finite, got {torque_nm!r}")
+    if not (rated_nm > 0.0 and math.isfinite(rated_nm)):
+        raise ValueError(f"rated torque must be > 0, got {rated_nm!r}")
+    x = torque_nm / rated_nm * 1000.0
+    pm = math.floor(abs(x) + 0.5)
+    pm = int(math.copysign(pm, x)) if pm else 0
+    return max(INT16_MIN, min(INT16_MAX, pm))
+
+
+def permille_to_torque_nm(permille: int, rated_nm: float) -> float:
+    """CiA 402 torque value (per mille of rated) -> N-m."""
+    return permille * rated_nm / 1000.0
+
+
+def max_permille_within(limit_nm: float, rated_nm: float) -> int:
+    """Largest per-mille value whose torque does not exceed ``limit_nm`` (saturated to INTEGER16).
+
+    Used to clamp in the per-mille domain, so rounding can never put a torque above the limit
+    on the wire.
+    """
+    if limit_nm <= 0.0:
+        return 0
+    # The small relative slack absorbs float error when the limit is an exact per-mille multiple.
+    return int(min(INT16_MAX, math.floor(limit_nm / rated_nm * 1000.0 * (1.0 + 1e-12))))
+
+
+_TWO_PI = 2.0 * math.pi
+
+
+def velocity_raw_per_rad_s(unit: str, scale: float) -> float:
+    """Velocity-actual (0x606C) increments per rad/s.
+
+    ``rpm``: raw = rpm * scale; ``rad_s``: raw = rad/s * scale; ``counts``: raw is encoder
+    counts per second with ``scale`` counts per revolution.
+    """
+    if not scale > 0.0:
+        raise ValueError(f"velocity scale must be > 0, got {scale!r}")
+    if unit == "rpm":
+        return scale * 60.0 / _TWO_PI
+    if unit == "rad_s":
+        return scale
+    if unit == "counts":
+        return scale / _TWO_PI
+    raise ValueError(f"velocity unit must be rpm, rad_s or counts, got {unit!r}")
+
+
+def encode_velocity(rate_rad_s: float, unit: str, scale: float) -> int:
+    """rad/s -> INTEGER32 velocity actual (rounded, saturated)."""
+    raw = round(rate_rad_s * velocity_raw_per_rad_s(unit, scale))
+    return max(INT32_MIN, min(INT32_MAX, int(raw)))
+
+
+def decode_velocity(raw: int, unit: str, scale: float) -> float:
+    """INTEGER32 velocity actual -> rad/s."""
+    return raw / velocity_raw_per_rad_s(unit, scale)
+
+
+# --------------------------------------------------------------------------------------------
+# EMCY
+# --------------------------------------------------------------------------------------------
+EMCY_NAMES = {
+    0x0000: "error reset / no error",
+    0x1000: "generic error",
+    0x2310: "continuous over-current",
+    0x2320: "short circuit at outputs",
+    0x3210: "DC link over-voltage",
+    0x3220: "DC link under-voltage",
+    0x4210: "excess temperature device",
+    0x4310: "excess temperature drive",
+    0x5000: "device hardware",
+    0x6010: "software reset (watchdog)",
+    0x6320: "parameter error",
+    0x7121: "motor blocked",
+    0x7300: "sensor",
+    0x7305: "incremental sensor 1 fault",
+    0x8110: "CAN overrun (objects lost)",
+    0x8120: "CAN in error passive mode",
+    0x8130: "life guard or heartbeat error",
+    0x8140: "recovered from bus off",
+    0x8210: "PDO not processed due to length error",
+    0x8220: "PDO length exceeded",
+    0x8250: "RPDO timeout",
+    0x8400: "velocity speed controller",
+    0x8611: "following error",
+    0xFF00: "device specific",
+}
+
+_EMCY_CLASSES = (
+    (0xFF00, 0x0000, "error reset / no error"),
+    (0xFF00, 0x1000, "generic error"),
+    (0xF000, 0x2000, "current"),
+    (0xF000, 0x3000, "voltage"),
+    (0xF000, 0x4000, "temperature"),
+    (0xFF00, 0x5000, "device hardware"),
+    (0xF000, 0x6000, "device software"),
+    (0xFF00, 0x7000, "additional modules"),
+    (0xF000, 0x7000, "additional modules"),
+    (0xF000, 0x8000, "monitoring"),
+    (0xFF00, 0x9000, "external error"),
+    (0xFF00, 0xF000, "additional functions"),
+    (0xFF00, 0xFF00, "device specific"),
+)
+
+
+def emcy_name(code: int) -> str:
+    """A readable name for an EMCY error code: exact if known, else its CiA 301 class."""
+    code &= 0xFFFF
+    if code in EMCY_NAMES:
+        return EMCY_NAMES[code]
+    for mask, value, name in _EMCY_CLASSES:
+        if code & mask == value:
+            return name
+    return "unknown"
+
+
+def fault_reason_for_emcy(code: int) -> str:
+    """The fault string a driver reports for an EMCY (``emcy:0x2310``)."""
+    return f"emcy:0x{code & 0xFFFF:04X}"
