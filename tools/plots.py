@@ -1,0 +1,101 @@
+"""Figures (matplotlib, Agg backend): the paper's Figs. 5-7 layout for each case and a comparison."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+ARCSEC = 180.0 / np.pi * 3600.0
+RPM = 60.0 / (2.0 * np.pi)
+
+
+def case_figure(r, name: str, path: Path, paper: dict | None = None, span_s: float = 300.0) -> Path:
+    """Four panels as in the paper's Figs. 5-7: (a) attitude, (b) body rates, (c) wheel speeds,
+    (d) modal displacement, over the whole run, with an inset-free zoom band around the crossing."""
+    m = r.metrics
+    t = r.t_s
+    fig, ax = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
+    lab = ["yaw x", "roll y", "pitch z"]
+    for j in range(3):
+        ax[0].plot(t, r.att_err_rad[:, j] * ARCSEC, lw=1, label=lab[j])
+    ax[0].set_ylabel("attitude error [arcsec]")
+    wl = r.config.vehicle.orbit_rate_rad_s
+    for j in range(3):
+        ref = wl if j == 2 else 0.0
+        ax[1].plot(t, (r.body_rate_rad_s[:, j] - ref) * 1e6, lw=1, label=lab[j])
+    ax[1].set_ylabel("body rate - LVLH rate [urad/s]")
+    for j in range(3):
+        ax[2].plot(t, r.wheel_rate_mean_rad_s[:, j] * RPM, lw=1, label=f"wheel {lab[j]}")
+    ax[2].set_ylabel("wheel speed [rpm]")
+    ax[3].plot(t, r.modal, lw=1, color="k")
+    ax[3].set_ylabel("modal coord. [sqrt(kg m^2)]")
+    ax[3].set_xlabel("time [s]")
+    for a in ax:
+        a.grid(alpha=0.3)
+        a.axvline(m["crossing_t_s"], color="r", lw=0.8, ls=":")
+    ax[0].legend(loc="upper right", fontsize=8)
+    ax[2].legend(loc="upper right", fontsize=8)
+    title = (f"{name}: peak roll error {m['peak_roll_error_arcsec']:.2f} arcsec, roll wheel stuck "
+             f"{m['stuck_s']:.1f} s, crossing at {m['crossing_t_s']:.0f} s")
+    if paper:
+        title += f"\npaper: {paper['peak_roll_error_arcsec']} arcsec, stuck ~{paper['stuck_s']} s"
+    fig.suptitle(title, fontsize=10)
+    # zoomed roll panel to the right
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    zoom = path.with_name(path.stem + "_zoom.png")
+    _zoom_figure(r, name, zoom, span_s)
+    return path
+
+
+def _zoom_figure(r, name: str, path: Path, span_s: float) -> None:
+    m = r.metrics
+    t = r.t_s
+    sel = (t > m["crossing_t_s"] - span_s / 3) & (t < m["crossing_t_s"] + 2 * span_s / 3)
+    fig, ax = plt.subplots(3, 1, figsize=(9, 7.5), sharex=True)
+    ax[0].plot(t[sel], r.att_err_rad[sel, 1] * ARCSEC, color="C1")
+    ax[0].set_ylabel("roll error [arcsec]")
+    ax[1].plot(t[sel], r.wheel_rate_mean_rad_s[sel, 1], color="C1", label="true (period mean)")
+    lsb = r.config.tach_format().lsb_rad_s
+    ax[1].axhspan(-lsb, lsb, color="0.85", label="tach reads 0")
+    ax[1].set_ylabel("roll wheel rate [rad/s]")
+    ax[1].legend(fontsize=8)
+    ax[2].plot(t[sel], r.cmd_torque_nm[sel, 1] * 1e3, color="C2", lw=0.8, label="command")
+    ax[2].plot(t[sel], -r.reaction_torque_mean_nm[sel, 1] * 1e3, color="k", lw=0.8, label="-T_r (period mean)")
+    ax[2].set_ylabel("roll wheel torque [mN-m]")
+    ax[2].set_xlabel("time [s]")
+    ax[2].legend(fontsize=8)
+    for a in ax:
+        a.grid(alpha=0.3)
+    fig.suptitle(f"{name}: around the roll wheel crossing", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def comparison_figure(results: dict, path: Path, span_s: float = 300.0) -> Path:
+    fig, ax = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
+    tc = np.mean([r.metrics["crossing_t_s"] for r in results.values()])
+    for name, r in results.items():
+        sel = (r.t_s > tc - span_s / 3) & (r.t_s < tc + 2 * span_s / 3)
+        ax[0].plot(r.t_s[sel], r.att_err_rad[sel, 1] * ARCSEC, lw=1,
+                   label=f"{name} ({r.metrics['peak_roll_error_arcsec']:.1f}\")")
+        ax[1].plot(r.t_s[sel], r.wheel_rate_mean_rad_s[sel, 1], lw=1, label=name)
+    ax[0].set_ylabel("roll error [arcsec]")
+    ax[0].set_yscale("symlog", linthresh=1.0)
+    ax[0].legend(fontsize=8)
+    ax[1].set_ylabel("roll wheel rate [rad/s]")
+    ax[1].set_xlabel("time [s]")
+    ax[1].axhline(0, color="k", lw=0.5)
+    for a in ax:
+        a.grid(alpha=0.3)
+    fig.suptitle("Roll wheel zero crossing: all cases", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
