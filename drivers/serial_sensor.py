@@ -78,6 +78,7 @@ COUNTER_NAMES = (
     "cobs_errors",     # chunks that are not valid COBS
     "bad_version",     # CRC-valid frames of another protocol version
     "garbage_bytes",   # received bytes not part of an accepted frame
+    "tail_recoveries", # frames recovered from the end of an over-long chunk (garbage ran into them)
     "gaps",            # device sequence numbers missed (modulo 2**16)
     "duplicates",      # frames repeating the previous sequence number (dropped)
     "seq_resets",      # backward jumps of more than half the sequence range (device restart)
@@ -205,7 +206,9 @@ class SerialTorqueSensor:
     @property
     def silent(self) -> bool:
         """True when no frame arrived for more than ``stale_after_s`` (or the port is not running)."""
-        return self._is_silent(self.clock.now_s())
+        now = self.clock.now_s()
+        self._update_silent(now)        # so the outage is counted the moment anyone sees it
+        return self._is_silent(now)
 
     @property
     def fault(self) -> str | None:
