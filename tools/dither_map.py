@@ -220,11 +220,11 @@ def paper_table(grid: list[dict[str, float]], params: WheelParams) -> list[dict[
         gam = e["gamma_rad_s"]
         ratio = gam / params.rest_frequency_rad_s
         if gam <= 0.5:
-            paper = "relay +/-0.014 N-m (Fig. 4, low gamma)"
-        elif gam >= 20.0 and abs(f - 1.0) < 1e-9:
-            paper = "ellipse, |y| < beta2/2 (Fig. 4, 22 rad/s)"
-        elif 3.0 <= ratio * 1.01 and ratio <= 5.0 * 1.01:
-            paper = "design rule: 3-5 x rest freq" + (", C2 <= 2 beta2" if f <= 2 else "")
+            paper = "Fig. 4 low gamma: relay +/-0.014 N-m with hysteresis"
+        elif abs(gam - 22.0) < 1e-9 and abs(f - 1.0) < 1e-9:
+            paper = "Fig. 4 high gamma: ellipse, |y| < beta2/2"
+        elif 2.9 <= ratio <= 5.05:
+            paper = f"design rule: C2 <= 2 beta2, gamma 3-5 x rest ({ratio:.1f} x)"
         elif abs(ratio - 1.0) < 0.05:
             paper = "rest (solid friction) frequency"
         else:
