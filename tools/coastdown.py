@@ -1,0 +1,172 @@
+"""``rwdither coastdown``: Eq. 7 eigenvalues and the simulated coast-to-rest reaction torque (Fig. 3b).
+
+The wheel spins down from ``--rate`` with no motor torque; after it stops, the pre-sliding spring
+rings at the rest frequency. Reported:
+
+- ``eigenvalues``: Eq. 7 (linearized about w = y = 0);
+- ``damped_freq_rad_s``: from the zero crossings of the reaction torque after the stop;
+- ``decay_s``: from the stop until the reaction-torque peaks stay below 3 % of beta2;
+- ``linear_decay_s``: the same threshold for the linear model's envelope, ln(beta2/(0.03 beta2))/(D/2J);
+- a sensitivity table of decay time and frequency against alpha and the rate unit inside tanh.
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from fsw import config as cfgmod
+
+ALPHAS = [0.0, 0.5, 0.88, 0.95, 0.98, 0.99, 0.995, 0.998, 0.999]
+UNITS = ["rad_s", "rpm"]
+
+
+def register(sub) -> None:
+    p = sub.add_parser("coastdown", help="eigenvalues (Eq. 7) and the coast-to-rest torque history (Fig. 3b)")
+    p.add_argument("--config", help="config YAML (default: embedded)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    p.add_argument("--rate", type=float, default=10.0, help="initial wheel rate, rad/s (default 10)")
+    p.add_argument("--duration", type=float, default=60.0, help="simulated seconds (default 60)")
+    p.add_argument("--out", default="rwdither-out")
+    p.add_argument("--log", help="write the high-rate coast-down record (tach + reaction torque) to this log")
+    p.add_argument("--no-sensitivity", action="store_true", help="skip the alpha sensitivity table")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=main)
+
+
+def simulate(wheel, rate_rad_s: float, duration_s: float, dt_s: float = 5e-4, record_s: float = 0.002):
+    from sim.wheel import WheelBatch
+    b = WheelBatch(wheel, 1, rate_rad_s, dt_s=dt_s)
+    r = b.run(duration_s, record_every_s=record_s)
+    return r["t_s"], r["rate_rad_s"][:, 0], r["reaction_torque_nm"][:, 0], r["motor_torque_nm"][:, 0]
+
+
+def analyze(t, w, tr, beta2_nm: float, threshold: float = 0.03) -> dict:
+    """Stop time, damped frequency and decay time of a coast-down record (REQ CD-001)."""
+    ks = np.nonzero(w <= 0.0)[0] if w[0] > 0 else np.nonzero(w >= 0.0)[0]
+    if len(ks) == 0:
+        return {"stop_t_s": None, "damped_freq_rad_s": None, "decay_s": None}
+    k0 = int(ks[0])
+    a = np.abs(tr[k0:])
+    pk = np.nonzero((a[1:-1] >= a[:-2]) & (a[1:-1] > a[2:]))[0] + 1
+    big = pk[a[pk] >= threshold * beta2_nm]
+    decay = float(t[k0 + big[-1]] - t[k0]) if len(big) else 0.0
+    x = tr[k0:]
+    zc = np.nonzero(np.sign(x[1:]) * np.sign(x[:-1]) < 0)[0]
+    # interpolated zero-crossing times while the ringing is above the threshold
+    tz = t[k0 + zc] + (t[1] - t[0]) * x[zc] / (x[zc] - x[zc + 1])
+    if len(big):
+        tz = tz[tz <= t[k0 + big[-1]]]
+    freq = float(math.pi / np.mean(np.diff(tz))) if len(tz) >= 3 else None
+    return {"stop_t_s": float(t[k0]), "damped_freq_rad_s": freq, "decay_s": decay}
+
+
+def sensitivity(wheel, rate_rad_s: float, duration_s: float) -> list[dict]:
+    """Decay time and frequency for each (alpha, unit): one batched run per unit."""
+    from sim.wheel import WheelBatch
+    rows = []
+    for unit in UNITS:
+        plist = [cfgmod.WheelParams(**{**cfgmod.to_dict(wheel), "alpha": a, "signum_rate_unit": unit,
+                                       "friction_model": "dahl"}) for a in ALPHAS]
+        b = WheelBatch(plist, rate_rad_s=rate_rad_s, dt_s=5e-4)
+        r = b.run(duration_s, record_every_s=0.002)
+        for i, a in enumerate(ALPHAS):
+            m = analyze(r["t_s"], r["rate_rad_s"][:, i], r["reaction_torque_nm"][:, i], wheel.beta2_nm)
+            rows.append({"alpha": a, "unit": unit, "tanh_width_rad_s": 1.0 / plist[i].signum_scale, **m})
+    return rows
+
+
+def main(args) -> int:
+    from sim.wheel import eigenvalues
+    cfg = cfgmod.load(args.config)
+    if args.set:
+        cfg = cfg.with_overrides(cfgmod.parse_set(args.set))
+    wp = cfg.wheel
+    ev = eigenvalues(wp)
+    t, w, tr, tm = simulate(wp, args.rate, args.duration)
+    m = analyze(t, w, tr, wp.beta2_nm)
+    zeta_w = wp.viscous_nm_s_rad / (2 * wp.inertia_kg_m2)
+    linear_decay = math.log(1 / 0.03) / zeta_w
+    sens = [] if args.no_sensitivity else sensitivity(wp, args.rate, args.duration)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    fig = out / "coastdown.png"
+    _figure(t, w, tr, m, wp, linear_decay, fig)
+    if args.log:
+        from fsw.telemetry.log import TelemetryLogWriter, make_meta
+        fmt = cfg.tach_format()
+        cols = ["t_s", "tach_counts", "tach_sign", "rate_rad_s", "reaction_torque_nm", "motor_torque_nm"]
+        with TelemetryLogWriter(args.log, make_meta(cfg, kind="coastdown", initial_rate_rad_s=args.rate),
+                                cols, overwrite=True) as lw:
+            for i in range(len(t)):
+                c, s = fmt.encode(float(w[i]))
+                lw.write({"t_s": float(t[i]), "tach_counts": c, "tach_sign": s, "rate_rad_s": float(w[i]),
+                          "reaction_torque_nm": float(tr[i]), "motor_torque_nm": float(tm[i])})
+    result = {"eigenvalues": [[float(e.real), float(e.imag)] for e in ev],
+              "damped_freq_rad_s": m["damped_freq_rad_s"], "decay_s": m["decay_s"],
+              "stop_t_s": m["stop_t_s"], "linear_decay_s": linear_decay,
+              "rest_frequency_rad_s": wp.rest_frequency_rad_s,
+              "alpha": wp.alpha, "signum_rate_unit": wp.signum_rate_unit,
+              "paper": {"eigenvalues": [[-0.1, 7.45], [-0.1, -7.45]], "damped_freq_rad_s": 7.2,
+                        "decay_s_measured": 8.0, "decay_s_linear": 33.0},
+              "sensitivity": sens, "figure": str(fig), "log": args.log}
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    print(f"rwdither coastdown: Table 1 wheel from {args.rate:g} rad/s, alpha {wp.alpha:g} "
+          f"(w in {wp.signum_rate_unit} inside tanh), friction model {wp.friction_model}")
+    print()
+    print(f"{'':<34}{'ours':>16}{'paper':>16}")
+    print(f"{'eigenvalues (Eq. 7) [rad/s]':<34}{f'{ev[0].real:.3f} +/- j{abs(ev[0].imag):.3f}':>16}"
+          f"{'-0.1 +/- j7.45':>16}")
+    fd = m["damped_freq_rad_s"]
+    print(f"{'damped frequency [rad/s]':<34}{(f'{fd:.2f}' if fd else '-'):>16}{'7.2 (measured)':>16}")
+    print(f"{'decay to 3% beta2 [s]':<34}{m['decay_s']:>16.1f}{'8 (measured)':>16}")
+    print(f"{'decay, linear model [s]':<34}{linear_decay:>16.1f}{'33':>16}")
+    if sens:
+        print()
+        print("sensitivity: decay to 3 % of beta2 after the stop, against the tanh smoothing")
+        print(f"{'alpha':>8}{'unit':>8}{'tanh width [rad/s]':>20}{'decay [s]':>12}{'freq [rad/s]':>14}")
+        for row in sens:
+            f = row["damped_freq_rad_s"]
+            print(f"{row['alpha']:>8g}{row['unit']:>8}{row['tanh_width_rad_s']:>20.4g}{row['decay_s']:>12.1f}"
+                  f"{(f'{f:.2f}' if f else '-'):>14}")
+    print()
+    print(f"figure: {fig}" + (f"; log: {args.log}" if args.log else ""))
+    return 0
+
+
+def _figure(t, w, tr, m, wp, linear_decay, path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(2, 1, figsize=(9, 6.5))
+    ax[0].plot(t, tr * 1e3, lw=0.7, color="k", label="simulated reaction torque T_r")
+    if m["stop_t_s"] is not None:
+        ts = m["stop_t_s"]
+        tt = t[t >= ts]
+        env = wp.beta2_nm * np.exp(-wp.viscous_nm_s_rad / (2 * wp.inertia_kg_m2) * (tt - ts)) * 1e3
+        ax[0].plot(tt, env, "C3--", lw=1, label="linear-model envelope (Eq. 7 real part)")
+        ax[0].plot(tt, -env, "C3--", lw=1)
+        ax[0].axvline(ts, color="C0", ls=":", lw=1, label=f"stop at {ts:.1f} s")
+        ax[0].axvline(ts + m["decay_s"], color="C2", ls=":", lw=1, label=f"decayed (3 %) after {m['decay_s']:.1f} s")
+    ax[0].axhspan(-0.03 * wp.beta2_nm * 1e3, 0.03 * wp.beta2_nm * 1e3, color="0.85")
+    if m["stop_t_s"] is not None:
+        ax[0].set_xlim(m["stop_t_s"] - 2.0, m["stop_t_s"] + max(15.0, 1.5 * linear_decay))
+        ax[0].set_ylim(-1.6 * wp.beta2_nm * 1e3, 1.6 * wp.beta2_nm * 1e3)
+    ax[0].set_xlabel("time [s] (zoom on the stop)")
+    ax[0].set_ylabel("reaction torque [mN-m]")
+    ax[0].legend(fontsize=8, loc="upper right")
+    ax[1].plot(t, w, lw=0.8)
+    ax[1].set_ylabel("wheel rate [rad/s]")
+    ax[1].set_xlabel("time [s]")
+    for a in ax:
+        a.grid(alpha=0.3)
+    fd = m["damped_freq_rad_s"]
+    fig.suptitle(f"Coast-down to rest (cf. paper Fig. 3b): ringing at {fd:.2f} rad/s, decays in {m['decay_s']:.1f} s "
+                 f"(linear model {linear_decay:.0f} s)" if fd else "Coast-down to rest", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
