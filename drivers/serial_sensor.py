@@ -183,9 +183,10 @@ class SerialTorqueSensor:
         """Lockstep: read whatever bytes are waiting (non-blocking), decode; returns new samples.
 
         Also retries a closed port once ``reopen_interval_s`` has passed on ``clock``. Never raises.
+        A threaded driver's reader owns the port: there ``poll()`` does nothing and returns 0.
         """
         now = self.clock.now_s()
-        if not self._running:
+        if not self._running or self.threaded:
             return 0
         if self._ser is None:
             self._try_reopen(now)
@@ -363,8 +364,9 @@ class SerialTorqueSensor:
                 if not self._silent_latched:
                     self._silent_latched = True
                     self.counters["timeouts"] += 1
-                    log.warning("torque sensor: silent (no frame for > %g s)",
-                                self.params.stale_after_s)
+                    self._log_throttled("timeouts", self.counters["timeouts"],
+                                        f"torque sensor: silent (no frame for > "
+                                        f"{self.params.stale_after_s:g} s)")
             else:
                 self._silent_latched = False
 
