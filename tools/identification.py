@@ -1,0 +1,640 @@
+"""Friction identification from logged wheel data: Dahl parameters by least squares (ID-001..ID-005).
+
+Model (``sim.wheel``, our sign convention)::
+
+    J dw/dt = T_m - y - D w,    dy/dt = beta1 w u |u|,  u = beta2 - y tanh(k w),  k = 1/(1-alpha)
+    T_r = -J dw/dt = y + D w - T_m      (what the reaction-torque sensor measures)
+
+Method:
+
+1. Physics-based start (ID-002). While the wheel slides (``|w|`` well above the tanh width and a
+   few tach LSBs) ``y = beta2 sign(w)``, so ``T_r + T_m = beta2 sign(w) + D w``: a linear fit
+   of that deceleration torque against rate gives beta2 and D. Without a torque sensor the
+   deceleration comes from the differentiated (Savitzky-Golay) tach rate. After the stop the
+   bearing is a torsional spring, ``sigma = beta1 beta2^2 = J omega_n^2``; the rest oscillation's
+   frequency (FFT peak refined by a damped-sine fit, ``omega_n^2 = omega_d^2 + (D/2J)^2``) gives
+   beta1. J always comes from the configuration; it is not fitted.
+2. Least squares (``scipy.optimize.least_squares``, trust-region reflective, bounded) on the Dahl
+   model: the wheel is simulated with ``sim.wheel.WheelBatch`` from the log's initial state (rate
+   ``w0`` fitted as a nuisance parameter, friction at its sliding equilibrium) under the logged
+   motor torque (row k's motor torque is held over [t_k, t_k+1)). The finite-difference Jacobian
+   simulates the base and every perturbed parameter set as one batch. The local search starts
+   from the best point of a coarse (beta1, alpha) grid (one batch simulation) and runs in two
+   stages (slide + first seconds of rest, then the whole record): the phase of the rest
+   oscillation makes the cost multi-modal in beta1.
+3. Residuals (ID-003): reaction torque minus model, over the torque-noise sigma. The rate
+   residual is quantization-aware. With a torque sensor, the tach is a consistency constraint:
+   the residual is the distance by which the model leaves each reading's quantization bin (zero
+   inside), over LSB/sqrt(12); comparing with bin centres would bias the fit wherever the wheel
+   lingers in one bin, since quantization errors are then strongly correlated. Without a torque
+   sensor the tach carries all the information: a reading ``c > 0`` is compared at the centre of
+   its bin with sigma = LSB/sqrt(12) (the spread of a uniform quantization error), a zero reading
+   (``|w| < 1 LSB``, 1/2 LSB rounded; its sign bit is the last edge's, not the present sign) by
+   its interval distance. An unquantized ``rate_rad_s`` input uses its own noise sigma. Channel
+   sigmas start from a second-difference noise estimate and are re-estimated from the residuals
+   of a first fit (one reweighting step), so the reduced chi-square is near 1.
+4. Uncertainty (ID-004): covariance ``s^2 (J^T J)^-1`` from the Jacobian at the optimum, ``s^2``
+   the residual variance (chi-square per degree of freedom of the noise-carrying channel: the
+   torque sensor when present); 1-sigma = sqrt of its diagonal. Quantization errors of
+   neighbouring samples are correlated, so tach-only sigmas are optimistic (about 2x).
+5. Identifiability (ID-005): alpha is only seen while the wheel approaches rest (``|w| < 3/k``)
+   and beta1 only in the rest oscillation of the reaction torque. If the data hold no stop (or no
+   torque sensor for beta1), or its Jacobian column vanishes, or its relative 1-sigma exceeds 1,
+   the parameter is kept at its initial value, the fit is repeated and a note says so.
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.signal import savgol_filter
+
+from fsw.config import WheelParams
+from fsw.interfaces import TachFormat
+from sim.wheel import WheelBatch
+
+log = logging.getLogger(__name__)
+
+#: fit names -> WheelParams fields
+PARAM_FIELDS = {"beta1": "beta1_per_nm_rad", "beta2": "beta2_nm", "D": "viscous_nm_s_rad",
+                "alpha": "alpha"}
+ALL_PARAMS = ("beta1", "beta2", "D", "alpha")
+_LOWER = {"beta1": 1e-6, "beta2": 1e-9, "D": 0.0, "alpha": 0.0, "w0": -np.inf}
+_UPPER = {"beta1": np.inf, "beta2": np.inf, "D": np.inf, "alpha": 0.9999, "w0": np.inf}
+_MAX_REL_SIGMA = 1.0       # a fitted value with a larger relative 1-sigma is "not constrained"
+_STAGE1_REST_S = 3.0       # stage 1 covers the slide plus this much of the rest
+
+
+class IdentError(ValueError):
+    """Data that cannot identify the requested parameters (message says why)."""
+
+
+@dataclass
+class IdentResult:
+    """Outcome of :func:`identify`.
+
+    ``values``: all four parameters (fitted or kept fixed) and the fitted initial rate ``w0``;
+    ``sigmas``: 1-sigma of each fitted value, ``None`` for a fixed one; ``fitted``: the names
+    actually fitted (in ``covariance`` order, ``w0`` last); ``residuals``: per channel, in the
+    channel's units (``torque_nm``: measured - model; ``rate_rad_s``: measured bin centre - model,
+    zero readings excluded); ``model``: the model's ``rate_rad_s`` and ``reaction_torque_nm`` at the
+    samples; ``params``: the identified ``WheelParams``.
+    """
+
+    values: dict[str, float]
+    sigmas: dict[str, float | None]
+    fitted: tuple[str, ...]
+    covariance: np.ndarray
+    residuals: dict[str, np.ndarray]
+    model: dict[str, np.ndarray]
+    params: WheelParams
+    initial: dict[str, float]
+    channel_sigma: dict[str, float]
+    rate_weighting: str
+    notes: list[str] = field(default_factory=list)
+    rms_torque_residual_nm: float | None = None
+    rms_rate_residual_rad_s: float | None = None
+    nfev: int = 0
+    success: bool = False
+
+    def relative_sigma(self, name: str) -> float | None:
+        s = self.sigmas.get(name)
+        v = self.values[name]
+        return None if s is None or v == 0 else abs(s / v)
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for n in ALL_PARAMS:
+            out[n] = self.values[n]
+        for n in ALL_PARAMS:
+            out[f"{n}_sigma"] = self.sigmas.get(n)
+        out["w0_rad_s"] = self.values["w0"]
+        out["w0_sigma"] = self.sigmas.get("w0")
+        out["fitted"] = list(self.fitted)
+        out["rms_torque_residual_nm"] = self.rms_torque_residual_nm
+        out["rms_rate_residual_rad_s"] = self.rms_rate_residual_rad_s
+        out["channel_sigma"] = self.channel_sigma
+        out["rate_weighting"] = self.rate_weighting
+        out["initial"] = self.initial
+        out["notes"] = list(self.notes)
+        out["success"] = self.success
+        out["nfev"] = self.nfev
+        return out
+
+
+# ------------------------------------------------------------------------------------------
+# data preparation
+# ------------------------------------------------------------------------------------------
+
+@dataclass
+class _Data:
+    t: np.ndarray                 # s, relative to the first sample
+    tm: np.ndarray                # motor torque held over [t_k, t_k+1), N-m
+    tr: np.ndarray | None         # reaction torque, N-m (NaN = no sample)
+    w_meas: np.ndarray            # best point estimate of the rate (bin centre for a tach)
+    lo: np.ndarray | None         # tach bin bounds (None for a plain rate input)
+    hi: np.ndarray | None
+    zero: np.ndarray              # reading of zero magnitude (tach) / |w| tiny (rate)
+    lsb: float | None
+    quantized: bool
+
+
+def _noise_sigma(x: np.ndarray) -> float:
+    """White-noise sigma from second differences (robust MAD; smooth signals cancel)."""
+    x = x[np.isfinite(x)]
+    if x.size < 8:
+        return float("nan")
+    d2 = np.diff(x, 2)
+    mad = np.median(np.abs(d2 - np.median(d2)))
+    return float(1.4826 * mad / math.sqrt(6.0))
+
+
+def _prepare(t_s, rate, reaction_torque_nm, motor_torque_nm) -> _Data:
+    t = np.asarray(t_s, dtype=float)
+    n = t.size
+    if t.ndim != 1 or n < 20:
+        raise IdentError(f"need at least 20 samples, got {n}")
+    if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+        raise IdentError("t_s must be finite and strictly increasing")
+    t = t - t[0]
+    if motor_torque_nm is None:
+        tm = np.zeros(n)
+    else:
+        tm = np.asarray(motor_torque_nm, dtype=float)
+        if tm.shape != (n,) or not np.all(np.isfinite(tm)):
+            raise IdentError("motor_torque_nm must be finite with one value per sample")
+    tr = None
+    if reaction_torque_nm is not None:
+        tr = np.asarray(reaction_torque_nm, dtype=float)
+        if tr.shape != (n,):
+            raise IdentError("reaction_torque_nm must have one value per sample")
+        if np.isfinite(tr).sum() < 10:
+            tr = None
+    if isinstance(rate, tuple):
+        counts, sign, fmt = rate
+        if not isinstance(fmt, TachFormat):
+            raise IdentError("tach input must be (counts, sign, TachFormat)")
+        c = np.asarray(counts)
+        s = np.asarray(sign)
+        if c.shape != (n,) or s.shape != (n,):
+            raise IdentError("tach counts and sign must have one value per sample")
+        if np.any(c < 0) or np.any(c > fmt.max_counts) or np.any((s != 0) & (s != 1)):
+            raise IdentError(f"tach counts outside 0..{fmt.max_counts} or sign not 0/1")
+        c = c.astype(float)
+        sgn = np.where(s == 1, -1.0, 1.0)
+        L = fmt.lsb_rad_s
+        if fmt.quantization == "round":
+            mag_lo, mag_hi = np.maximum(c - 0.5, 0.0) * L, (c + 0.5) * L
+            centre = c * L
+            centre[c == 0] = 0.25 * L
+        else:
+            mag_lo, mag_hi = c * L, (c + 1.0) * L
+            centre = (c + 0.5) * L
+        mag_hi = np.where(c >= fmt.max_counts, np.inf, mag_hi)
+        lo = np.where(sgn > 0, mag_lo, -mag_hi)
+        hi = np.where(sgn > 0, mag_hi, -mag_lo)
+        # a zero magnitude says only |w| < 1 LSB: its sign bit is the direction of the last
+        # edge (fsw.interfaces.TachFormat), not the present sign of the rate
+        z = c == 0
+        lo[z] = -mag_hi[z]
+        hi[z] = mag_hi[z]
+        return _Data(t, tm, tr, sgn * centre, lo, hi, c == 0, L, True)
+    w = np.asarray(rate, dtype=float)
+    if w.shape != (n,) or not np.all(np.isfinite(w)):
+        raise IdentError("rate_rad_s must be finite with one value per sample")
+    return _Data(t, tm, tr, w, None, None, np.zeros(n, bool), None, False)
+
+
+# ------------------------------------------------------------------------------------------
+# physics-based initial guess (ID-002)
+# ------------------------------------------------------------------------------------------
+
+def _decel_torque(d: _Data, J: float) -> np.ndarray:
+    """y + D w at each sample: from the torque sensor when there is one, else from the tach."""
+    if d.tr is not None:
+        return d.tr + d.tm
+    dt = float(np.median(np.diff(d.t)))
+    win = max(5, int(round(0.5 / dt)) | 1)
+    win = min(win, (d.t.size // 2) * 2 - 1)
+    dw = savgol_filter(d.w_meas, win, 2, deriv=1, delta=dt)
+    return d.tm - J * dw
+
+
+def _rest_frequency(d: _Data, i_stop: int) -> tuple[float, float] | None:
+    """Damped frequency (rad/s) and decay rate (1/s) of the reaction torque after the stop."""
+    if d.tr is None:
+        return None
+    t = d.t[i_stop:]
+    x = d.tr[i_stop:]
+    ok = np.isfinite(x)
+    t, x = t[ok], x[ok]
+    if t.size < 64 or t[-1] - t[0] < 2.0:
+        return None
+    dt = float(np.median(np.diff(t)))
+    seg = x[: int(min(t.size, 15.0 / dt))] - np.mean(x)
+    nfft = 16 * (1 << int(math.ceil(math.log2(seg.size))))
+    spec = np.abs(np.fft.rfft(seg * np.hanning(seg.size), nfft))
+    freqs = 2 * math.pi * np.fft.rfftfreq(nfft, dt)
+    band = freqs > 2 * math.pi * 2.0 / (seg.size * dt)
+    if not band.any():
+        return None
+    k = int(np.argmax(np.where(band, spec, 0.0)))
+    wd0 = float(freqs[k])
+    noise = _noise_sigma(x)
+    if not spec[k] > 0 or not wd0 > 0:
+        return None
+    # refine with a damped sine over the first seconds, where the oscillation is above the noise
+    tt = t[: int(min(t.size, 6.0 / dt))] - t[0]
+    xx = x[: tt.size]
+    a0 = float(np.max(np.abs(xx - np.mean(xx))))
+    if noise == noise and a0 < 4 * noise:
+        return None
+
+    def f(p):
+        a, b, lam, wd, c = p
+        return np.exp(-lam * tt) * (a * np.cos(wd * tt) + b * np.sin(wd * tt)) + c - xx
+
+    try:
+        r = least_squares(f, [a0, 0.0, 0.1, wd0, 0.0], x_scale=[a0, a0, 0.1, wd0, a0])
+        wd, lam = float(r.x[3]), float(r.x[2])
+        if r.success and 0.5 * wd0 < wd < 2.0 * wd0:
+            return wd, max(lam, 0.0)
+    except (ValueError, np.linalg.LinAlgError):
+        pass
+    return wd0, 0.0
+
+
+def initial_guess(d: _Data, p0: WheelParams, notes: list[str]) -> tuple[dict[str, float], int | None]:
+    """Physics-based start values (beta2, D from the slide; beta1 from the rest frequency)."""
+    J = p0.inertia_kg_m2
+    guess = {n: float(getattr(p0, PARAM_FIELDS[n])) for n in ALL_PARAMS}
+    k = p0.signum_scale
+    w_slide = max(3.0 / k, 5.0 * d.lsb if d.lsb else 0.0)
+    f = _decel_torque(d, J)
+    w = d.w_meas
+    m = (np.abs(w) > w_slide) & np.isfinite(f)
+    if d.quantized:
+        m &= d.hi < np.inf
+    # the stop: first sample the rate reading reaches zero / changes sign
+    zero_like = d.zero | (np.abs(w) < (d.lsb or 0.0)) | (np.sign(w) != np.sign(w[0]))
+    if not d.quantized:
+        zero_like |= np.abs(w) < min(0.5 / k, 0.01)
+    i_stop = int(np.argmax(zero_like)) if zero_like.any() else None
+    if m.sum() >= 10:
+        sw = np.sign(w[m])
+        if np.ptp(np.abs(w[m])) > 2 * w_slide:
+            A = np.column_stack([sw, w[m]])
+            (b2, D), *_ = np.linalg.lstsq(A, f[m], rcond=None)
+            if b2 > 0:
+                guess["beta2"] = float(b2)
+            if D >= 0:
+                guess["D"] = float(D)
+        else:
+            b2 = float(np.mean(f[m] * sw - guess["D"] * np.abs(w[m])))
+            if b2 > 0:
+                guess["beta2"] = b2
+            notes.append("rate span at speed too small for a D start value; D starts from the config")
+    else:
+        notes.append("too few samples at speed for a slide fit; beta2 and D start from the config")
+    if i_stop is not None:
+        # the rest oscillation starts once the slide has ended: a few tanh widths later
+        decel = max(abs(f[max(i_stop - 1, 0)]) / J, 1e-6)
+        t_settle = d.t[i_stop] + (d.lsb or 0.0) / decel + 0.2
+        i_rest = int(np.searchsorted(d.t, t_settle))
+        fr = _rest_frequency(d, i_rest) if i_rest < d.t.size else None
+        if fr is not None:
+            wd, _ = fr
+            zeta = guess["D"] / (2 * J)
+            sigma = J * (wd * wd + zeta * zeta)
+            guess["beta1"] = sigma / guess["beta2"] ** 2
+    return guess, i_stop
+
+
+# ------------------------------------------------------------------------------------------
+# model evaluation
+# ------------------------------------------------------------------------------------------
+
+class _Model:
+    """Simulates the wheel at the log's samples for many parameter sets at once."""
+
+    def __init__(self, d: _Data, p0: WheelParams, dt_max_s: float) -> None:
+        self.d = d
+        self.p0 = p0
+        steps = np.diff(d.t)
+        T = float(np.median(steps))
+        self.uniform = bool(np.all(np.abs(steps - T) <= 1e-6 * T))
+        self.T = T
+        self.dt = T / math.ceil(T / dt_max_s - 1e-9) if self.uniform else None
+        self.dt_max = dt_max_s
+        # runs of constant motor torque over the intervals [k, k+1)
+        tm = d.tm[:-1]
+        brk = np.flatnonzero(np.diff(tm) != 0) + 1
+        self.segments = list(zip(np.r_[0, brk], np.r_[brk, tm.size]))
+
+    def params(self, vals: dict[str, float]) -> WheelParams:
+        return dataclasses.replace(self.p0, **{PARAM_FIELDS[n]: float(vals[n]) for n in ALL_PARAMS})
+
+    def simulate(self, plist: list[WheelParams], w0: np.ndarray, n_samples: int) -> tuple[np.ndarray, np.ndarray]:
+        """(rate, friction) arrays of shape (n_samples, n_sets)."""
+        d = self.d
+        n = len(plist)
+        W = np.empty((n_samples, n))
+        Y = np.empty((n_samples, n))
+        dt0 = self.dt if self.uniform else min(self.dt_max, float(np.min(np.diff(d.t))))
+        b = WheelBatch(plist, None, w0, dt_s=dt0)
+        W[0] = b.w
+        Y[0] = b.y
+        if self.uniform:
+            for k0, k1 in self.segments:
+                if k0 >= n_samples - 1:
+                    break
+                k1 = min(k1, n_samples - 1)
+                rec = b.run((k1 - k0) * self.T, d.tm[k0], record_every_s=self.T)
+                W[k0 + 1:k1 + 1] = rec["rate_rad_s"]
+                Y[k0 + 1:k1 + 1] = rec["friction_nm"]
+        else:
+            for k in range(n_samples - 1):
+                h = d.t[k + 1] - d.t[k]
+                b.dt_s = h / math.ceil(h / self.dt_max - 1e-9)
+                b.t_s = d.t[k]
+                rec = b.run(h, d.tm[k], record_every_s=h)
+                W[k + 1] = rec["rate_rad_s"][-1]
+                Y[k + 1] = rec["friction_nm"][-1]
+        return W, Y
+
+    def torque(self, plist: list[WheelParams], W: np.ndarray, Y: np.ndarray) -> np.ndarray:
+        """Model reaction torque T_r = y + D w - T_m (motor torque clamped as the drive does)."""
+        n = W.shape[0]
+        D = np.array([p.viscous_nm_s_rad for p in plist])
+        tmax = np.array([p.motor_torque_limit_nm for p in plist])
+        tm = np.clip(self.d.tm[:n, None], -tmax, tmax)
+        return Y + D * W - tm
+
+
+# ------------------------------------------------------------------------------------------
+# the fit
+# ------------------------------------------------------------------------------------------
+
+def scale_of(names: Sequence[str], x: np.ndarray, lsb: float | None = None) -> np.ndarray:
+    """Typical magnitude of each fitted quantity (finite-difference steps, x_scale)."""
+    out = np.array([max(abs(v), 1e-3) if n != "alpha" else 0.05 for n, v in zip(names, x)])
+    if "w0" in names:
+        out[list(names).index("w0")] = max(lsb or 0.0, 1e-3)
+    return out
+
+
+def _batch_residuals(model: _Model, names: Sequence[str], fixed: dict[str, float], n_samples: int,
+                     sig_t: float, sig_w: float):
+    """A function X (n_sets, len(names)) -> weighted residuals (n_sets, m), one batch simulation."""
+    d = model.d
+    tr = d.tr[:n_samples] if d.tr is not None else None
+    tr_ok = np.isfinite(tr) if tr is not None else None
+    lo = d.lo[:n_samples] if d.quantized else None
+    hi = d.hi[:n_samples] if d.quantized else None
+    nz = ~d.zero[:n_samples]
+    wm = d.w_meas[:n_samples]
+
+    def batch(X: np.ndarray) -> np.ndarray:
+        plist = []
+        w0 = np.empty(X.shape[0])
+        for i, x in enumerate(X):
+            vals = dict(fixed)
+            vals.update(zip(names, x))
+            plist.append(model.params(vals))
+            w0[i] = vals["w0"]
+        W, Y = model.simulate(plist, w0, n_samples)
+        parts = []
+        if tr is not None:
+            T = model.torque(plist, W, Y)
+            parts.append(((T - tr[:, None]) / sig_t)[tr_ok])
+        if d.quantized:
+            # interval distance (zero inside the reading's quantization bin); without a torque
+            # sensor, nonzero readings are compared at their bin centre instead
+            r = W - np.clip(W, lo[:, None], hi[:, None])
+            if tr is None:
+                r = np.where(nz[:, None], W - wm[:, None], r)
+            parts.append(r / sig_w)
+        else:
+            parts.append((W - wm[:, None]) / sig_w)
+        return np.concatenate(parts, axis=0).T
+
+    batch.n_torque = int(tr_ok.sum()) if tr is not None else 0  # type: ignore[attr-defined]
+    return batch
+
+
+def _grid_start(model: _Model, names: list[str], x0: np.ndarray, fixed: dict[str, float],
+                n_samples: int, sig_t: float, sig_w: float, beta1_config: float) -> np.ndarray:
+    """Best of a coarse grid over beta1 and alpha (one batch simulation) as the LS start.
+
+    The rest oscillation's phase makes the cost multi-modal in beta1 (and, through the stop
+    time, in alpha); a grid around the physics-based start puts the local search in the right
+    basin. beta2, D and w0 are well determined by the slide and stay at their start values.
+    beta1 spans 0.3..3 times both its rest-frequency estimate and its configured value.
+    """
+    axes = []
+    for j, n in enumerate(names):
+        if n == "beta1":
+            # around the rest-frequency estimate and around the configured value
+            f = np.geomspace(0.3, 3.0, 25)
+            axes.append(np.unique(np.r_[x0[j] * f, beta1_config * f]))
+        elif n == "alpha":
+            one_minus = np.r_[1.0 - x0[j], [0.5, 0.3, 0.2, 0.12, 0.08, 0.05, 0.03, 0.02, 0.01]]
+            axes.append(np.clip(1.0 - one_minus, 0.0, _UPPER["alpha"]))
+        else:
+            axes.append(np.array([x0[j]]))
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(names))
+    if grid.shape[0] == 1:
+        return x0
+    grid = np.vstack([x0, grid])
+    batch = _batch_residuals(model, names, fixed, n_samples, sig_t, sig_w)
+    cost = np.sum(batch(grid) ** 2, axis=1)
+    return grid[int(np.argmin(cost))]
+
+
+def _fit(model: _Model, names: list[str], x0: np.ndarray, fixed: dict[str, float], n_samples: int,
+         sig_t: float, sig_w: float) -> tuple[Any, Any]:
+    d = model.d
+    batch = _batch_residuals(model, names, fixed, n_samples, sig_t, sig_w)
+    scale = scale_of(names, x0, d.lsb)
+
+    def fun(x):
+        return batch(x[None, :])[0]
+
+    def jac(x):
+        h = 1e-6 * scale
+        X = np.vstack([x] + [x + h[j] * np.eye(x.size)[j] for j in range(x.size)])
+        hi_b = np.array([_UPPER[n] for n in names])
+        # step backwards where a forward step would leave the bounds
+        back = X[1:].diagonal() > hi_b
+        if back.any():
+            for j in np.flatnonzero(back):
+                X[1 + j, j] = x[j] - h[j]
+        R = batch(X)
+        return ((R[1:] - R[0]) / np.where(back, -h, h)[:, None]).T
+
+    lb = [_LOWER[n] for n in names]
+    ub = [_UPPER[n] for n in names]
+    x0c = np.clip(x0, np.array(lb) + 1e-12 * scale, np.array(ub) - 1e-12 * scale)
+    res = least_squares(fun, x0c, jac=jac, bounds=(lb, ub), x_scale=scale, method="trf",
+                        xtol=1e-10, ftol=1e-10, gtol=1e-10, max_nfev=200)
+
+    def channels(x):
+        r = fun(x)
+        nt = batch.n_torque
+        return r[:nt] * sig_t, r[nt:] * sig_w
+
+    channels.n_torque = batch.n_torque  # type: ignore[attr-defined]
+
+    return res, channels
+
+
+def identify(t_s: Sequence[float], rate: Any, reaction_torque_nm: Sequence[float] | None,
+             motor_torque_nm: Sequence[float] | None, wheel_params_initial: WheelParams,
+             fit: Sequence[str] = ALL_PARAMS, *, dt_max_s: float = 2.5e-3) -> IdentResult:
+    """Identify Dahl friction parameters of one wheel from a logged record (ID-001).
+
+    ``t_s`` sample times (s, strictly increasing); ``rate`` either the measured rate (rad/s array)
+    or a tuple ``(tach_counts, tach_sign, TachFormat)``; ``reaction_torque_nm`` the torque sensor
+    (N-m, NaN where missing) or None; ``motor_torque_nm`` the motor torque held from each sample
+    to the next (N-m) or None (= 0, a coast-down); ``wheel_params_initial`` gives J (never fitted),
+    the model form and the start/fixed values; ``fit`` a subset of ``beta1, beta2, D, alpha``.
+    ``dt_max_s`` bounds the RK4 step of the simulation. Raises ``IdentError`` for unusable data.
+    """
+    p0 = wheel_params_initial
+    if p0.friction_model not in ("dahl", "dahl_literal"):
+        raise IdentError(f"friction model {p0.friction_model!r}: identification needs a Dahl model")
+    fit = list(dict.fromkeys(fit))
+    for n in fit:
+        if n not in PARAM_FIELDS:
+            raise IdentError(f"unknown parameter {n!r} (choose from {', '.join(ALL_PARAMS)})")
+    d = _prepare(t_s, rate, reaction_torque_nm, motor_torque_nm)
+    notes: list[str] = []
+    guess, i_stop = initial_guess(d, p0, notes)
+    # ID-005: what the data can constrain
+    k = p0.signum_scale
+    approaches_rest = i_stop is not None
+    if "alpha" in fit and not approaches_rest:
+        fit.remove("alpha")
+        notes.append("alpha: the data hold no stop (the rate never nears zero); alpha kept fixed")
+    if "beta1" in fit and (not approaches_rest or d.tr is None):
+        fit.remove("beta1")
+        why = "no torque sensor" if d.tr is None else "the data hold no stop"
+        notes.append(f"beta1: {why}, so no rest oscillation to see; beta1 kept fixed")
+    for n in ALL_PARAMS:
+        if n not in fit:
+            guess[n] = float(getattr(p0, PARAM_FIELDS[n]))
+    w0_guess = float(d.w_meas[0])
+    if d.tr is not None and guess["D"] > 0 and abs(w0_guess) > 3.0 / k:
+        # the torque sensor pins the first rate better than one quantized reading
+        w_tr = (d.tr[0] + d.tm[0] - guess["beta2"] * math.copysign(1.0, w0_guess)) / guess["D"]
+        if d.quantized and d.lo[0] <= w_tr <= d.hi[0]:
+            w0_guess = float(w_tr)
+    initial = dict(guess, w0=w0_guess)
+
+    # channel sigmas: second-difference noise estimates, floored to keep weights finite
+    sig_t = 1.0
+    if d.tr is not None:
+        s = _noise_sigma(d.tr)
+        sig_t = s if s > 0 else 1e-6 * float(np.nanmax(np.abs(d.tr)) or 1.0)
+    if d.quantized:
+        sig_w = d.lsb / math.sqrt(12.0)
+        if d.tr is not None:
+            rate_weighting = ("tach interval: distance of the model outside each reading's "
+                              "quantization bin, over LSB/sqrt(12) (the torque sensor carries the noise)")
+        else:
+            rate_weighting = ("tach bin centre, sigma = LSB/sqrt(12); zero readings: distance "
+                              "outside |w| < 1 LSB")
+    else:
+        s = _noise_sigma(d.w_meas)
+        sig_w = s if s > 0 else 1e-6 * max(float(np.max(np.abs(d.w_meas))), 1e-3)
+        rate_weighting = "rate samples, sigma from second differences"
+    model = _Model(d, p0, dt_max_s)
+    n_all = d.t.size
+    vals = dict(initial)
+    res = None
+    nfev = 0
+    for attempt in range(3):
+        names = fit + ["w0"]
+        fixed = {n: vals[n] for n in ALL_PARAMS if n not in fit}
+        x = np.array([vals[n] for n in names])
+        stages = []
+        if i_stop is not None and "beta1" in fit:
+            n1 = int(np.searchsorted(d.t, d.t[i_stop] + _STAGE1_REST_S))
+            if n1 < n_all - 10:
+                stages.append(n1)
+        stages.append(n_all)
+        if attempt == 0:
+            x = _grid_start(model, names, x, fixed, stages[0], sig_t, sig_w, p0.beta1_per_nm_rad)
+        for n_s in stages:
+            res, channels = _fit(model, names, x, fixed, n_s, sig_t, sig_w)
+            x = res.x
+        # reweight once with each channel's residual spread, then refit the whole record
+        r_t, r_w = channels(x)
+        if d.tr is not None and r_t.size > len(names):
+            sig_t = float(np.sqrt(np.sum(r_t ** 2) / (r_t.size - len(names))))
+        if not d.quantized and r_w.size > len(names):
+            sig_w = float(np.sqrt(np.sum(r_w ** 2) / (r_w.size - len(names))))
+        res, channels = _fit(model, names, x, fixed, n_all, sig_t, sig_w)
+        # residual variance of the channel that carries the noise: the torque sensor when there
+        # is one (the tach interval residuals are then consistency terms, mostly exactly zero)
+        nt = getattr(channels, "n_torque", 0)
+        r_noise = res.fun[:nt] if nt > len(names) else res.fun
+        s2 = float(np.sum(r_noise ** 2) / max(r_noise.size - len(names), 1))
+        JtJ = res.jac.T @ res.jac
+        try:
+            cov = np.linalg.inv(JtJ) * s2
+        except np.linalg.LinAlgError:
+            cov = np.linalg.pinv(JtJ) * s2
+        sig = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+        nfev += int(res.nfev)
+        vals = dict(fixed)
+        vals.update(zip(names, res.x))
+        # ID-005: a parameter the data do not constrain (a Jacobian column that vanishes, or a
+        # relative 1-sigma above the limit) is fixed at its start value and the fit repeated
+        colnorm = np.linalg.norm(res.jac * scale_of(names, res.x, d.lsb), axis=0)
+        weak = [n for j, (n, v, s_) in enumerate(zip(names, res.x, sig))
+                if n in ("alpha", "beta1")
+                and (colnorm[j] <= 1e-6 * colnorm.max()
+                     or not (abs(s_) <= _MAX_REL_SIGMA * max(abs(v), 1e-12)))]
+        if not weak:
+            break
+        for n in weak:
+            fit.remove(n)
+            vals[n] = initial[n]
+            notes.append(f"{n}: not constrained by the data (no sensitivity or relative 1-sigma > "
+                         f"{_MAX_REL_SIGMA:g}); "
+                         f"kept fixed at {initial[n]:.6g}")
+    assert res is not None
+    sigmas: dict[str, float | None] = {n: None for n in ALL_PARAMS}
+    sigmas.update({n: float(s_) for n, s_ in zip(names, sig)})
+    params = model.params(vals)
+    W, Y = model.simulate([params], np.array([vals["w0"]]), n_all)
+    T = model.torque([params], W, Y)[:, 0]
+    w_model = W[:, 0]
+    residuals: dict[str, np.ndarray] = {}
+    rms_t = None
+    if d.tr is not None:
+        residuals["torque_nm"] = d.tr - T
+        rms_t = float(np.sqrt(np.nanmean(residuals["torque_nm"] ** 2)))
+    rw = np.where(d.zero, np.nan, d.w_meas - w_model)
+    residuals["rate_rad_s"] = rw
+    rms_w = float(np.sqrt(np.nanmean(rw ** 2))) if np.isfinite(rw).any() else None
+    if not res.success:
+        notes.append(f"least squares did not converge: {res.message}")
+    return IdentResult(values={**{n: float(vals[n]) for n in ALL_PARAMS}, "w0": float(vals["w0"])},
+                       sigmas=sigmas, fitted=tuple(names), covariance=cov, residuals=residuals,
+                       model={"t_s": d.t, "rate_rad_s": w_model, "reaction_torque_nm": T,
+                              "rate_meas_rad_s": d.w_meas},
+                       params=params, initial=initial,
+                       channel_sigma={"torque_nm": sig_t if d.tr is not None else None,
+                                      "rate_rad_s": sig_w},
+                       rate_weighting=rate_weighting, notes=notes, rms_torque_residual_nm=rms_t,
+                       rms_rate_residual_rad_s=rms_w, nfev=nfev, success=bool(res.success))
+
+
+__all__ = ["identify", "IdentResult", "IdentError", "initial_guess", "PARAM_FIELDS", "ALL_PARAMS"]
