@@ -339,14 +339,19 @@ class NspTable:
             return self.setpoint.speed_rad_s_per_lsb
         return 1.0
 
-    def pack_mode(self, mode_name: str, setpoint_si: float = 0.0) -> bytes:
+    def pack_mode(self, mode_name: str, setpoint_si: float = 0.0, limit_si: float | None = None) -> bytes:
         """write_mode data: mode code + setpoint (N-m in torque mode, rad/s in speed mode).
 
-        The setpoint is rounded to the nearest LSB and saturates at the wire type's range; the
-        caller clamps to its physical limits *before* this (drivers never rely on saturation).
+        The setpoint is rounded to the nearest LSB and saturates at the wire type's range. With
+        ``limit_si`` the encoded value is also held within ``+/-limit_si`` *after* rounding (the
+        limit is floored to whole LSBs), so rounding can never put more than the limit on the wire.
         """
         lsb = self.setpoint_lsb(mode_name)
-        return bytes((self.modes[mode_name],)) + _pack_value(self.setpoint.type, setpoint_si / lsb)
+        raw = setpoint_si / lsb if math.isfinite(setpoint_si) else 0.0
+        if limit_si is not None:
+            lim = math.floor(abs(limit_si) / lsb)
+            raw = min(max(round(raw), -lim), lim)
+        return bytes((self.modes[mode_name],)) + _pack_value(self.setpoint.type, raw)
 
     @property
     def mode_payload_bytes(self) -> int:

@@ -172,6 +172,8 @@ class NspWheel:
         self.last_setpoint_nm = 0.0                          # last torque setpoint encoded
         self.max_lag_s = 0.0                                 # worst cycle start lateness (threaded)
         self.fault_detail: str | None = None
+        # Set to a list to record (start time s, command, round trip s, outcome) per exchange (benchmarks).
+        self.rtt_log: list[tuple[float, str, float, str]] | None = None
         self._transport = transport
         self._own_transport = transport is None
         self._host = table.addresses.host
@@ -225,10 +227,14 @@ class NspWheel:
         log.info("NSP wheel %#04x on %s: torque mode", self.params.address, self.params.port)
 
     def _boot(self) -> None:
+        # Boot is not time-critical: allow a wheel that is still coming up ten reply timeouts
+        # (at least 0.1 s) per exchange.
+        timeout_s = max(10.0 * self.params.reply_timeout_s, 0.1)
+
         def step(name: str, data: bytes = b"", tries: int = 1) -> Packet:
             outcome, pkt = "timeout", None
             for _ in range(tries):
-                outcome, pkt = self._transact(name, data)
+                outcome, pkt = self._transact(name, data, timeout_s)
                 if outcome == "ok":
                     return pkt
             raise DriverError(f"NSP wheel {self.params.address:#04x}: {name} failed ({outcome})")
@@ -327,7 +333,8 @@ class NspWheel:
         failure: str | None = None
         if self._fault is None:
             tq = self.setpoint_nm(t_s)
-            out, _ = self._transact("write_mode", self.table.pack_mode("torque", tq))
+            # NSW-003: clamped in setpoint_nm() and again in LSBs while encoding
+            out, _ = self._transact("write_mode", self.table.pack_mode("torque", tq, self.params.torque_limit_nm))
             self.last_setpoint_nm = tq
         else:
             out, _ = self._transact("write_mode", self.table.pack_mode("idle", 0.0))
@@ -411,49 +418,56 @@ class NspWheel:
     # ---------------------------------------------------------------------------------------
     # one request/reply exchange
     # ---------------------------------------------------------------------------------------
-    def _transact(self, name: str, data: bytes = b"") -> tuple[str, Packet | None]:
+    def _transact(self, name: str, data: bytes = b"", timeout_s: float | None = None) -> tuple[str, Packet | None]:
         """Send one polled request, wait for its reply. Returns (outcome, packet).
 
         outcome: ok, nack, timeout, crc (a corrupt frame arrived instead of the reply), io.
         Bytes left over from an earlier exchange (late replies) are decoded and counted first.
+        Never raises: transport errors are counted (``io_errors``) and logged with their cause.
         """
         tr = self._transport
         if tr is None:
             return "io", None
-        code = self.table.command(name)
-        addr = self.params.address
+        t_send = time.monotonic()
         try:
-            stale = tr.drain() if hasattr(tr, "drain") else b""
-            if stale:
-                self._count_packets(self.decoder.feed(stale), None)
-            wire = encode_packet(addr, self._host, code, poll=True, ack=False, data=data)
-            self.counters["requests"] += 1
-            tr.write(wire)
-            bad0 = self.decoder.bad_frames
-            deadline = time.monotonic() + self.params.reply_timeout_s
-            while True:
-                remaining = deadline - time.monotonic() if tr.realtime else self.params.reply_timeout_s
-                chunk = tr.read(max(remaining, 0.0)) if remaining > 0 else b""
-                if chunk:
-                    reply = self._count_packets(self.decoder.feed(chunk), code)
-                    if reply is not None:
-                        self.counters["replies"] += 1
-                        if reply.ack:
-                            self.counters["acks"] += 1
-                            return "ok", reply
-                        self.counters["nacks"] += 1
-                        return "nack", reply
-                    if self.decoder.bad_frames != bad0:
-                        return "crc", None
-                if not chunk and (not tr.realtime or time.monotonic() >= deadline):
-                    self.counters["timeouts"] += 1
-                    return "timeout", None
-        except Exception as e:  # noqa: BLE001 - SerialException, OSError: count, keep the cause in the log
+            outcome, pkt = self._exchange(tr, name, data,
+                                          self.params.reply_timeout_s if timeout_s is None else timeout_s)
+        except Exception as e:  # noqa: BLE001 - SerialException, OSError, ...
             self.counters["io_errors"] += 1
-            log.warning("NSP wheel %#04x %s: I/O error: %r", addr, name, e)
-            return "io", None
-        finally:
-            self._sync_decoder_counters()
+            log.warning("NSP wheel %#04x %s: I/O error: %r", self.params.address, name, e)
+            outcome, pkt = "io", None
+        self._sync_decoder_counters()
+        if self.rtt_log is not None:
+            self.rtt_log.append((t_send, name, time.monotonic() - t_send, outcome))
+        return outcome, pkt
+
+    def _exchange(self, tr: NspTransport, name: str, data: bytes, timeout_s: float) -> tuple[str, Packet | None]:
+        code = self.table.command(name)
+        stale = tr.drain() if hasattr(tr, "drain") else b""
+        if stale:
+            self._count_packets(self.decoder.feed(stale), None)
+        wire = encode_packet(self.params.address, self._host, code, poll=True, ack=False, data=data)
+        self.counters["requests"] += 1
+        tr.write(wire)
+        bad0 = self.decoder.bad_frames
+        deadline = time.monotonic() + timeout_s
+        while True:
+            remaining = deadline - time.monotonic() if tr.realtime else timeout_s
+            chunk = tr.read(remaining) if remaining > 0 else b""
+            if chunk:
+                reply = self._count_packets(self.decoder.feed(chunk), code)
+                if reply is not None:
+                    self.counters["replies"] += 1
+                    if reply.ack:
+                        self.counters["acks"] += 1
+                        return "ok", reply
+                    self.counters["nacks"] += 1
+                    return "nack", reply
+                if self.decoder.bad_frames != bad0:
+                    return "crc", None          # the reply came back corrupt; no second one follows
+            elif not tr.realtime or time.monotonic() >= deadline:
+                self.counters["timeouts"] += 1
+                return "timeout", None
 
     def _count_packets(self, pkts: list[Packet], code: int | None) -> Packet | None:
         reply = None

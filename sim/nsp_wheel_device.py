@@ -101,6 +101,8 @@ class NspWheelDevice:
         self.baudrate = int(baudrate)
         self.address = self.table.addresses.wheel if address is None else int(address)
         self.wheel = WheelModel(wheel_params, rate_rad_s=rate_rad_s, dt_s=dt_s)
+        # Load the compiled kernel now, not on the first request (a real-time reply would miss).
+        WheelModel(wheel_params, rate_rad_s=0.0, dt_s=dt_s).advance(dt_s, 0.0)
         self.dt_s = dt_s
         self.command_timeout_s = command_timeout_s
         self.speed_kp_nm_per_rad_s = speed_kp_nm_per_rad_s
