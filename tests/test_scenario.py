@@ -1,0 +1,58 @@
+"""End to end: the flight code flies a short version of the paper's crossing (Figs. 5-7)."""
+import json
+
+import pytest
+
+from fsw import config
+from tools.runner import run
+
+SHORT = {"scenario": {"duration_s": 300.0, "wheel_speed_rpm": [283.0, 20.0, 0.0]}}
+CASES = ["uncompensated", "offset", "offset_dither", "offset_dither_fsw"]
+
+
+@pytest.fixture(scope="module")
+def results():
+    c = config.load()
+    return dict(zip(CASES, run([c.with_case(k).with_overrides(SHORT) for k in CASES])))
+
+
+def test_E2E_001_uncompensated_wheel_sticks_about_30_s(results):
+    m = results["uncompensated"].metrics
+    assert m["crossed"]
+    # paper Fig. 5: stuck ~30 s; tolerance +/- 10 s (the paper's controller gains are not given)
+    assert 20.0 <= m["stuck_s"] <= 40.0
+    assert m["peak_roll_error_arcsec"] > 36.0       # violates the paper's 0.01 deg allocation
+
+
+def test_E2E_002_compensation_improves_by_an_order_of_magnitude(results):
+    unc = results["uncompensated"].metrics["peak_roll_error_arcsec"]
+    for k in ("offset", "offset_dither", "offset_dither_fsw"):
+        m = results[k].metrics
+        assert m["crossed"], k
+        assert m["peak_roll_error_arcsec"] < unc / 10.0, k
+        assert m["stuck_s"] < 5.0, k
+
+
+def test_E2E_003_dither_never_sticks_longer_than_offset_alone(results):
+    assert results["offset_dither"].metrics["stuck_s"] <= results["offset"].metrics["stuck_s"]
+
+
+def test_E2E_004_commands_never_exceed_the_flight_limit(results):
+    for r in results.values():
+        assert abs(r.cmd_torque_nm).max() <= r.config.controller.torque_limit_nm
+
+
+def test_E2E_005_sim_cli_json_contract(tmp_path, capsys):
+    from tools.cli import main
+    rc = main(["sim", "--set", "scenario.duration_s=300", "--set", "scenario.wheel_speed_rpm=[283,20,0]",
+               "--out", str(tmp_path), "--json"])
+    assert rc == 0
+    d = json.loads(capsys.readouterr().out)
+    assert set(d["cases"]) == set(CASES)
+    for v in d["cases"].values():
+        assert set(v) >= {"peak_roll_error_arcsec", "stuck_s", "crossing_t_s"}
+    assert set(d["ratios"]) == {"uncompensated_over_offset", "uncompensated_over_offset_dither",
+                                "offset_over_offset_dither"}
+    assert d["ratios"]["uncompensated_over_offset_dither"] > 10
+    for f in d["figures"] + d["logs"]:
+        assert (tmp_path / f.split("/")[-1]).stat().st_size > 1000

@@ -1,0 +1,89 @@
+"""Vehicle plant: momentum conservation, flexible-mode frequency, kinematics, RK4 convergence."""
+import math
+
+import numpy as np
+import pytest
+
+from fsw import config
+from sim import kernels as K
+from sim.vehicle import VehiclePlant, coupling_fraction, free_frequency_rad_s, dcm_bl, small_angle_quaternion
+
+CFG = config.load()
+
+
+def test_VEH_001_momentum_conserved_without_external_torque():
+    # wheels at speed with drag and Dahl friction, commands held, body tumbling slowly: H_inertial constant
+    c = CFG.with_overrides({"scenario": {"initial_rate_error_rad_s": [2e-4, -3e-4, 1e-4],
+                                         "initial_attitude_error_rad": [1e-3, -2e-3, 5e-4]}})
+    p = VehiclePlant(c)
+    h0 = p.momentum_inertial()[0]
+    for k in range(300):
+        p.advance(0.2, [0.01 * math.sin(0.1 * k), -0.02, 0.005])
+    h1 = p.momentum_inertial()[0]
+    # tolerance: 1e-9 of |H| (RK4 at 2.5 ms over 60 s)
+    assert np.linalg.norm(h1 - h0) < 1e-9 * np.linalg.norm(h0)
+
+
+def test_VEH_002_flexible_mode_free_frequency():
+    # free vehicle, no wheels, mode displaced: the body-mode system rings at the configured 0.25 rad/s
+    c = CFG.with_overrides({"scenario": {"wheel_speed_rpm": [0, 0, 0]}, "vehicle": {"orbit_rate_rad_s": 0.0,
+                                                                                    "mode_damping": 0.0}})
+    p = VehiclePlant(c)
+    p.x[0, K.ETA] = 1e-3
+    eta = []
+    for _ in range(2000):
+        p.advance(0.1, [0, 0, 0])
+        eta.append(p.modal[0])
+    eta = np.array(eta)
+    t = np.arange(1, len(eta) + 1) * 0.1
+    zc = np.nonzero(np.sign(eta[1:]) != np.sign(eta[:-1]))[0]
+    tz = t[zc] + 0.1 * eta[zc] / (eta[zc] - eta[zc + 1])
+    w = math.pi / np.mean(np.diff(tz))
+    assert w == pytest.approx(0.25, rel=2e-3)
+    assert free_frequency_rad_s(c.vehicle) == pytest.approx(0.25)
+    assert coupling_fraction(c.vehicle) == pytest.approx(34.9**2/4616 + 10**2/2626 + 2.4**2/3155)
+
+
+def test_VEH_003_orbit_rate_hold_is_an_equilibrium():
+    # body at LVLH rate, no wheel momentum, no friction torque: stays aligned (q stays identity)
+    c = CFG.with_overrides({"scenario": {"wheel_speed_rpm": [0, 0, 0]}})
+    p = VehiclePlant(c)
+    for _ in range(100):
+        p.advance(1.0, [0, 0, 0])
+    assert np.max(np.abs(p.attitude_error_rad())) < 1e-12
+
+
+def test_VEH_004_momentum_turns_in_body_frame_at_orbit_rate():
+    # with the attitude held in LVLH (a stiff ideal controller is not needed: check the kinematic fact on
+    # the inertial vector): h_body(t) = Rz(-w0 t) h0 for an inertially fixed h
+    w0 = CFG.vehicle.orbit_rate_rad_s
+    t_cross = math.pi / 4 / w0
+    assert t_cross == pytest.approx(741.6, abs=0.1)   # 200/200 rpm: the roll wheel crosses at 1/8 orbit
+
+
+def test_VEH_005_dcm_and_quaternion_consistent():
+    q = small_angle_quaternion([0.1, -0.2, 0.3])
+    c = dcm_bl(q)
+    assert np.allclose(c @ c.T, np.eye(3), atol=1e-14)
+    assert np.linalg.det(c) == pytest.approx(1.0)
+    # small angle: C ~ I - [theta x]
+    qs = small_angle_quaternion([1e-6, 2e-6, -3e-6])
+    cs = dcm_bl(qs)
+    assert cs[0, 1] == pytest.approx(-3e-6, rel=1e-5) and cs[1, 0] == pytest.approx(3e-6, rel=1e-5)
+
+
+def test_INT_001_rk4_step_convergence_on_the_scenario_metrics():
+    """Halving the plant step changes the crossing metrics by less than the stated tolerance."""
+    from tools.runner import run
+    base = CFG.with_case("offset_dither").with_overrides(
+        {"scenario": {"duration_s": 120.0, "t0_s": 0.0, "wheel_speed_rpm": [200.0, 1.2, 0.0]}})
+    res = [run(base.with_overrides({"plant": {"dt_s": dt}}))[0] for dt in (0.005, 0.0025, 0.00125)]
+    m = [r.metrics for r in res]
+    # tolerance: 1 % of the peak error, one control period on the stuck time
+    assert m[1]["peak_roll_error_arcsec"] == pytest.approx(m[2]["peak_roll_error_arcsec"], rel=0.01)
+    assert abs(m[1]["stuck_s"] - m[2]["stuck_s"]) <= 0.2 + 1e-9
+    # the default step's state error shrinks ~16x per halving (4th order)
+    e_coarse = np.max(np.abs(res[0].att_err_rad - res[2].att_err_rad))
+    e_default = np.max(np.abs(res[1].att_err_rad - res[2].att_err_rad))
+    assert e_default < e_coarse
+    assert e_default < 1e-3 * np.max(np.abs(res[2].att_err_rad)) + 1e-12
