@@ -1,0 +1,611 @@
+"""A simulated CiA 402 reaction wheel torque drive on a CANopen bus.
+
+``SimCia402Drive`` is a canopen ``LocalNode`` (object dictionary from
+``configs/rwdither_drive.eds``) that speaks the drive's own protocol on the bus it is given
+(python-can ``virtual`` in tests, the emulator's internal bus behind an SLCAN pty):
+
+* SDO server (canopen), with write hooks for controlword, mode of operation, PDO parameters,
+  heartbeat producer/consumer and cycle period.
+* NMT slave: the drive runs NMT itself (boot-up, pre-operational, operational, stopped, resets)
+  so that its heartbeat can follow the drive's own time base (see below).
+* CiA 402 state machine on every controlword write (SDO or RPDO); fault reset on the rising
+  edge of bit 7; torque only in OPERATION ENABLED and modes 10 (cst) or 4 (tq).
+* RPDO1 reception through ``node.rpdo`` callbacks, copying the received data into the object
+  dictionary (canopen 2.x ``LocalNode`` does not); synchronous RPDOs (transmission type
+  0..240) are applied at the next SYNC, as CiA 301 prescribes.
+* On each SYNC: advance the Dahl wheel (``sim.wheel.WheelModel``) over the drive period that
+  just ended with the torque latched at the previous SYNC, apply the pending RPDO, latch the
+  torque for the coming period, send the heartbeat if due, then send TPDO1 (``LocalNode`` does
+  not send TPDOs on SYNC).
+
+Time base. The drive's time is ``sync_count * period_s`` where ``period_s`` is the
+communication cycle period 0x1006 (written by the master at boot; ``1 / cycle_hz`` until then).
+With ``heartbeat_clock="sync"`` (default) the heartbeat producer and the heartbeat consumer of
+the master run on this time, which makes lockstep runs repeat exactly; the emulator uses
+``heartbeat_clock="wall"`` so the heartbeat continues while the bench master is silent. Without
+SYNC the wheel does not advance: the plant lives on the drive's time.
+
+Fault injection (immediate, or at a drive time with ``schedule``): ``stop_heartbeat``,
+``emit_emcy``, ``stop_tpdo``, ``enter_fault``, ``send_malformed``.
+"""
+from __future__ import annotations
+
+import logging
+import struct
+import threading
+import time
+from importlib import resources
+from pathlib import Path
+from typing import Any, Callable
+
+import can
+import canopen
+from canopen.sdo import SdoAbortedError
+
+from drivers import cia402 as C
+from fsw.config import WheelParams
+from sim.wheel import WheelModel
+
+log = logging.getLogger(__name__)
+
+_NMT_CMD_TO_STATE = {0x01: C.NMT_OPERATIONAL, 0x02: C.NMT_STOPPED, 0x80: C.NMT_PRE_OPERATIONAL}
+_NMT_RESET_NODE, _NMT_RESET_COMM = 0x81, 0x82
+
+# SDO abort codes used here (CiA 301).
+_ABORT_VALUE_RANGE = 0x06090030
+_ABORT_PARAM_INCOMPATIBLE = 0x06040043
+
+
+def default_eds_path() -> str:
+    """Path of the packaged EDS of this drive."""
+    return str(resources.files("configs").joinpath("rwdither_drive.eds"))
+
+
+class SimCia402Drive:
+    """A CiA 402 torque drive with a Dahl-friction wheel behind it.
+
+    ``network_or_bus``: a connected ``canopen.Network`` (shared; the drive only adds its node)
+    or a python-can bus (the drive makes its own ``Network`` on it; the bus stays the caller's).
+    ``cycle_hz``: the drive period until the master writes 0x1006. ``wheel_dt_s``: integration
+    step of the wheel model (a divisor of the drive period). Velocity actual 0x606C is reported
+    in ``velocity_unit`` x ``velocity_scale`` (see ``drivers.cia402.velocity_raw_per_rad_s``).
+    ``rated_torque_nm`` (0x6076) defaults to the wheel's motor torque limit. More than
+    ``rpdo_miss_limit`` SYNCs without an RPDO in OPERATION ENABLED fault the drive (EMCY 0x8250).
+    """
+
+    def __init__(self, network_or_bus: canopen.Network | can.BusABC, node_id: int,
+                 wheel_params: WheelParams, eds_path: str | None = None, cycle_hz: float = 100.0, *,
+                 rate_rad_s: float = 0.0, wheel_dt_s: float = 1e-3, velocity_unit: str = "rpm",
+                 velocity_scale: float = 100.0, rated_torque_nm: float | None = None,
+                 heartbeat_clock: str = "sync", rpdo_miss_limit: int = 5) -> None:
+        if heartbeat_clock not in ("sync", "wall"):
+            raise ValueError(f"heartbeat_clock must be 'sync' or 'wall', got {heartbeat_clock!r}")
+        C.velocity_raw_per_rad_s(velocity_unit, velocity_scale)  # validates
+        if isinstance(network_or_bus, canopen.Network):
+            self.network = network_or_bus
+            self._own_network = False
+        elif isinstance(network_or_bus, can.BusABC):
+            self.network = canopen.Network(network_or_bus)
+            self._own_network = True
+        else:
+            raise TypeError("network_or_bus must be a canopen.Network or a python-can bus")
+        self.node_id = int(node_id)
+        self.params = wheel_params
+        self.velocity_unit = velocity_unit
+        self.velocity_scale = float(velocity_scale)
+        self.rpdo_miss_limit = int(rpdo_miss_limit)
+        self.heartbeat_clock = heartbeat_clock
+        self._default_period_s = 1.0 / float(cycle_hz)
+        self._wheel_dt_s = float(wheel_dt_s)
+        # Compile (or load) the wheel kernel now, not on the first SYNC: a first SYNC answered
+        # seconds late would look like a dead drive to the master.
+        WheelModel(wheel_params, 0.0, wheel_dt_s).advance(wheel_dt_s, 0.0)
+        self.wheel = WheelModel(wheel_params, rate_rad_s, wheel_dt_s)
+
+        self.node = canopen.LocalNode(self.node_id, eds_path or default_eds_path())
+        # The drive runs NMT and the heartbeat itself (on its own time base), so canopen's
+        # wall-clock heartbeat task, started by a write of 0x1017, is taken off.
+        if self.node.nmt.on_write in self.node._write_callbacks:
+            self.node._write_callbacks.remove(self.node.nmt.on_write)
+        self.node.add_write_callback(self._on_write)
+
+        self._lock = threading.RLock()
+        self.counters: dict[str, int] = {k: 0 for k in (
+            "sync_rx", "rpdo_rx", "tpdo_tx", "heartbeat_tx", "emcy_tx", "malformed_rx",
+            "rpdo_missed", "nmt_rx", "state_changes", "send_errors")}
+        self._nmt = C.NMT_BOOTUP
+        self._state = C.State.SWITCH_ON_DISABLED
+        self._cw = 0
+        self._sync_count = 0
+        self._drive_t_s = 0.0
+        self._applied_nm = 0.0
+        self._demand_pm = 0
+        self._limited = False
+        self._pending_rpdo: bytes | None = None
+        self._syncs_since_rpdo = 0
+        self._rpdo_cob: int | None = None
+        self._rpdo_cb_added = False
+        self._pdo_dirty = True
+        self._hb_last_t_s = -1e300
+        self._hb_stopped = False
+        self._tpdo_stopped = False
+        self._consumer_node: int | None = None
+        self._consumer_time_s = 0.0
+        self._consumer_last_s: float | None = None
+        self._schedule: list[tuple[float, Callable[..., Any], tuple]] = []
+        self._wall_hb_thread: threading.Thread | None = None
+        self._wall_stop = threading.Event()
+        self._started = False
+
+        rated = wheel_params.motor_torque_limit_nm if rated_torque_nm is None else rated_torque_nm
+        self._store(C.RATED_TORQUE, int(round(rated * 1000.0)))
+        self._store(C.CYCLE_PERIOD, int(round(self._default_period_s * 1e6)))
+        self._store(C.STATUSWORD, self._statusword())
+
+    # ----------------------------------------------------------------------------------------
+    # lifecycle
+    # ----------------------------------------------------------------------------------------
+    def start(self) -> None:
+        """Join the bus: boot-up message, then PRE-OPERATIONAL (CiA 301 automatic transition)."""
+        if self._started:
+            return
+        self.network.add_node(self.node)
+        # The drive's own NMT handler replaces the LocalNode's (see module docstring).
+        self.network.unsubscribe(0, self.node.nmt.on_command)
+        self.network.subscribe(0, self._on_nmt)
+        self.network.subscribe(C.COB_SYNC, self._on_sync)
+        if self._own_network:
+            self.network.connect()
+        self._started = True
+        self._boot()
+        if self.heartbeat_clock == "wall":
+            self._wall_stop.clear()
+            self._wall_hb_thread = threading.Thread(target=self._wall_heartbeat, daemon=True,
+                                                    name=f"sim-drive-{self.node_id}-hb")
+            self._wall_hb_thread.start()
+
+    def stop(self) -> None:
+        """Leave the bus (idempotent). A bus passed in is not shut down."""
+        if not self._started:
+            return
+        self._started = False
+        self._wall_stop.set()
+        if self._wall_hb_thread is not None:
+            self._wall_hb_thread.join(timeout=2.0)
+            self._wall_hb_thread = None
+        net = self.network
+        for cob, cb in ((0, self._on_nmt), (C.COB_SYNC, self._on_sync)):
+            try:
+                net.unsubscribe(cob, cb)
+            except (KeyError, ValueError):
+                pass
+        self._unsubscribe_consumer()
+        if self._rpdo_cob is not None:
+            try:
+                net.unsubscribe(self._rpdo_cob, self.node.rpdo[1].on_message)
+            except (KeyError, ValueError):
+                pass
+            self._rpdo_cob = None
+        if self._own_network and net.notifier is not None:
+            net.notifier.stop(canopen.Network.NOTIFIER_SHUTDOWN_TIMEOUT)
+            net.notifier = None
+        # LocalNode.remove_network unsubscribes its own NMT handler, which start() replaced.
+        net.subscribe(0, self.node.nmt.on_command)
+        try:
+            del net[self.node_id]
+        except KeyError:
+            pass
+
+    def __enter__(self) -> "SimCia402Drive":
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    # ----------------------------------------------------------------------------------------
+    # state read-out
+    # ----------------------------------------------------------------------------------------
+    @property
+    def state(self) -> C.State:
+        return self._state
+
+    @property
+    def nmt_state(self) -> int:
+        return self._nmt
+
+    @property
+    def drive_t_s(self) -> float:
+        """The drive's time: SYNC count x drive period."""
+        return self._drive_t_s
+
+    @property
+    def applied_torque_nm(self) -> float:
+        """Motor torque setpoint latched for the current drive period (0 unless enabled)."""
+        return self._applied_nm
+
+    @property
+    def period_s(self) -> float:
+        us = self._load(C.CYCLE_PERIOD)
+        return us * 1e-6 if us > 0 else self._default_period_s
+
+    @property
+    def rated_torque_nm(self) -> float:
+        return self._load(C.RATED_TORQUE) / 1000.0
+
+    # ----------------------------------------------------------------------------------------
+    # fault injection
+    # ----------------------------------------------------------------------------------------
+    def schedule(self, at_t_s: float, action: Callable[..., Any] | str, *args: Any) -> None:
+        """Run ``action(*args)`` at the first SYNC at which drive time >= ``at_t_s``.
+
+        ``action`` may be a method name of this class (``"enter_fault"``) or a callable.
+        """
+        fn = getattr(self, action) if isinstance(action, str) else action
+        with self._lock:
+            self._schedule.append((float(at_t_s), fn, args))
+            self._schedule.sort(key=lambda e: e[0])
+
+    def stop_heartbeat(self) -> None:
+        self._hb_stopped = True
+
+    def resume_heartbeat(self) -> None:
+        self._hb_stopped = False
+
+    def stop_tpdo(self) -> None:
+        self._tpdo_stopped = True
+
+    def resume_tpdo(self) -> None:
+        self._tpdo_stopped = False
+
+    def emit_emcy(self, code: int, register: int | None = None, data: bytes = b"") -> None:
+        """Send an EMCY (error register defaults to generic error, bit 0)."""
+        reg = 0x01 if register is None else register
+        with self._lock:
+            self._store(C.ERROR_REGISTER, reg & 0xFF)
+            self._send_emcy(code, reg, data)
+
+    def enter_fault(self, code: int = 0x1000, emcy: bool = True) -> None:
+        """Go to FAULT now (torque off), set 0x603F = ``code``, and send the EMCY unless told not to."""
+        with self._lock:
+            self._store(C.ERROR_CODE, code & 0xFFFF)
+            self._store(C.ERROR_REGISTER, 0x01)
+            self._set_state(C.State.FAULT)
+            if emcy:
+                self._send_emcy(code, 0x01, b"")
+
+    def send_malformed(self, n: int = 1, kind: str = "tpdo_dlc") -> None:
+        """Put ``n`` malformed frames on the bus: ``tpdo_dlc`` (TPDO1 COB-ID with 3 bytes),
+        ``emcy_dlc`` (EMCY with 2 bytes) or ``heartbeat_dlc`` (heartbeat with no data)."""
+        frames = {"tpdo_dlc": (C.COB_TPDO1 + self.node_id, b"\x37\x00\x00"),
+                  "emcy_dlc": (C.COB_EMCY + self.node_id, b"\x10\x23"),
+                  "heartbeat_dlc": (C.COB_HEARTBEAT + self.node_id, b"")}
+        if kind not in frames:
+            raise ValueError(f"kind must be one of {', '.join(frames)}")
+        cob, data = frames[kind]
+        for _ in range(n):
+            self._send(cob, data)
+
+    # ----------------------------------------------------------------------------------------
+    # object dictionary helpers
+    # ----------------------------------------------------------------------------------------
+    def _od(self, index: int, sub: int = 0):
+        obj = self.node.object_dictionary[index]
+        if not isinstance(obj, canopen.objectdictionary.ODVariable):
+            obj = obj[sub]
+        return obj
+
+    def _store(self, index: int, value: int, sub: int = 0) -> None:
+        self.node.data_store.setdefault(index, {})[sub] = self._od(index, sub).encode_raw(value)
+
+    def _load(self, index: int, sub: int = 0) -> int:
+        return self._od(index, sub).decode_raw(self.node.get_data(index, sub))
+
+    def _send(self, cob_id: int, data: bytes) -> None:
+        try:
+            self.network.send_message(cob_id, data)
+        except (can.CanError, RuntimeError) as e:   # bus gone at shutdown, buffer full
+            self.counters["send_errors"] += 1
+            log.debug("drive %d: send 0x%03X failed: %s", self.node_id, cob_id, e)
+
+    def _send_emcy(self, code: int, register: int, data: bytes) -> None:
+        cob = self._load(C.COB_ID_EMCY) & 0x7FF
+        self._send(cob, struct.pack("<HB5s", code & 0xFFFF, register & 0xFF, data[:5]))
+        self.counters["emcy_tx"] += 1
+        log.info("drive %d: EMCY 0x%04X (%s)", self.node_id, code, C.emcy_name(code))
+
+    def _statusword(self) -> int:
+        sw = C.STATE_STATUSWORD[self._state] | C.SW_REMOTE
+        if self._limited:
+            sw |= C.SW_INTERNAL_LIMIT
+        if self._state == C.State.OPERATION_ENABLED and self._demand_pm == self._load(C.TARGET_TORQUE):
+            sw |= C.SW_TARGET_REACHED
+        return sw
+
+    def _set_state(self, new: C.State) -> None:
+        if new == self._state:
+            return
+        log.info("drive %d: %s -> %s", self.node_id, C.state_name(self._state), C.state_name(new))
+        self.counters["state_changes"] += 1
+        self._state = new
+        if new != C.State.OPERATION_ENABLED:
+            # The power stage is off outside OPERATION ENABLED: no torque from this instant.
+            self._applied_nm = 0.0
+            self._demand_pm = 0
+        if new == C.State.OPERATION_ENABLED:
+            self._syncs_since_rpdo = 0
+        self._store(C.STATUSWORD, self._statusword())
+
+    # ----------------------------------------------------------------------------------------
+    # SDO write hooks (called before canopen stores the value)
+    # ----------------------------------------------------------------------------------------
+    def _on_write(self, index: int, subindex: int, od: Any, data: bytes) -> None:
+        with self._lock:
+            if index == C.CONTROLWORD:
+                cw, = struct.unpack("<H", bytes(data))
+                self._apply_controlword(cw)
+            elif index == C.MODES_OF_OPERATION:
+                mode, = struct.unpack("<b", bytes(data))
+                if mode not in (0, C.MODE_PROFILE_TORQUE, C.MODE_CYCLIC_SYNC_TORQUE):
+                    raise SdoAbortedError(_ABORT_VALUE_RANGE)
+                if self._state == C.State.OPERATION_ENABLED:
+                    raise SdoAbortedError(_ABORT_PARAM_INCOMPATIBLE)
+                self._store(C.MODES_OF_OPERATION_DISPLAY, mode)
+            elif index == C.CYCLE_PERIOD:
+                us, = struct.unpack("<I", bytes(data))
+                if us != 0 and us < 1000:
+                    raise SdoAbortedError(_ABORT_VALUE_RANGE)
+            elif index == C.HEARTBEAT_CONSUMER and subindex == 1:
+                val, = struct.unpack("<I", bytes(data))
+                self._configure_consumer((val >> 16) & 0x7F, (val & 0xFFFF) / 1000.0)
+            elif 0x1400 <= index <= 0x1BFF:
+                self._pdo_dirty = True
+
+    def _apply_controlword(self, cw: int) -> None:
+        prev = self._cw
+        self._cw = cw
+        self._set_state(C.next_state(self._state, prev, cw))
+        if prev & C.CW_FAULT_RESET == 0 and cw & C.CW_FAULT_RESET and self._state == C.State.SWITCH_ON_DISABLED:
+            if self._load(C.ERROR_CODE):
+                self._store(C.ERROR_CODE, 0)
+                self._store(C.ERROR_REGISTER, 0)
+                self._send_emcy(0x0000, 0, b"")   # error reset
+
+    # ----------------------------------------------------------------------------------------
+    # NMT and heartbeat
+    # ----------------------------------------------------------------------------------------
+    def _boot(self) -> None:
+        with self._lock:
+            self._nmt = C.NMT_BOOTUP
+            self._send(C.COB_HEARTBEAT + self.node_id, bytes([C.NMT_BOOTUP]))
+            self._nmt = C.NMT_PRE_OPERATIONAL
+
+    def _on_nmt(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        if len(data) != 2:
+            self.counters["malformed_rx"] += 1
+            return
+        cmd, target = data[0], data[1]
+        if target not in (0, self.node_id):
+            return
+        with self._lock:
+            self.counters["nmt_rx"] += 1
+            if cmd in (_NMT_RESET_NODE, _NMT_RESET_COMM):
+                self._leave_operational()
+                self._pending_rpdo = None
+                self._pdo_dirty = True
+                self._boot()
+                return
+            new = _NMT_CMD_TO_STATE.get(cmd)
+            if new is None or new == self._nmt:
+                return
+            log.info("drive %d: NMT %s -> %s", self.node_id, C.NMT_STATE_NAMES[self._nmt],
+                     C.NMT_STATE_NAMES[new])
+            if self._nmt == C.NMT_OPERATIONAL:
+                self._leave_operational()
+            self._nmt = new
+            if new == C.NMT_OPERATIONAL:
+                self._reload_pdo()
+                self._syncs_since_rpdo = 0
+
+    def _leave_operational(self) -> None:
+        # Communication lost to the drive's PDOs: a torque drive removes torque (CiA 402 0x6007
+        # "disable voltage" reaction) rather than hold the last setpoint.
+        if self._state in (C.State.OPERATION_ENABLED, C.State.QUICK_STOP_ACTIVE,
+                           C.State.SWITCHED_ON, C.State.READY_TO_SWITCH_ON):
+            self._set_state(C.State.SWITCH_ON_DISABLED)
+        self._pending_rpdo = None
+
+    def _heartbeat_period_s(self) -> float:
+        return self._load(C.HEARTBEAT_PRODUCER) / 1000.0
+
+    def _send_heartbeat(self) -> None:
+        if self._hb_stopped:
+            return
+        self._send(C.COB_HEARTBEAT + self.node_id, bytes([self._nmt]))
+        self.counters["heartbeat_tx"] += 1
+
+    def _wall_heartbeat(self) -> None:
+        while not self._wall_stop.is_set():
+            period = self._heartbeat_period_s()
+            if period <= 0:
+                self._wall_stop.wait(0.05)
+                continue
+            with self._lock:
+                self._send_heartbeat()
+                self._check_consumer(time.monotonic())
+            self._wall_stop.wait(period)
+
+    def _configure_consumer(self, node: int, time_s: float) -> None:
+        self._unsubscribe_consumer()
+        self._consumer_last_s = None
+        if node and time_s > 0:
+            self._consumer_node, self._consumer_time_s = node, time_s
+            self.network.subscribe(C.COB_HEARTBEAT + node, self._on_master_heartbeat)
+
+    def _unsubscribe_consumer(self) -> None:
+        if self._consumer_node is not None:
+            try:
+                self.network.unsubscribe(C.COB_HEARTBEAT + self._consumer_node, self._on_master_heartbeat)
+            except (KeyError, ValueError):
+                pass
+            self._consumer_node = None
+
+    def _now_s(self) -> float:
+        return self._drive_t_s if self.heartbeat_clock == "sync" else time.monotonic()
+
+    def _on_master_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        with self._lock:
+            self._consumer_last_s = self._now_s()
+
+    def _check_consumer(self, now_s: float) -> None:
+        # CiA 301: monitoring starts with the first heartbeat received.
+        if self._consumer_node is None or self._consumer_last_s is None:
+            return
+        if now_s - self._consumer_last_s > self._consumer_time_s + 1e-9:
+            self._consumer_last_s = None
+            log.warning("drive %d: master heartbeat lost", self.node_id)
+            if self._state == C.State.OPERATION_ENABLED:
+                self.enter_fault(0x8130)
+            else:
+                self._send_emcy(0x8130, 0x11, b"")
+
+    # ----------------------------------------------------------------------------------------
+    # PDOs
+    # ----------------------------------------------------------------------------------------
+    def _reload_pdo(self) -> None:
+        """Re-read RPDO1/TPDO1 parameters from the object dictionary (after SDO configuration)."""
+        if not self._pdo_dirty:
+            return
+        rpdo = self.node.rpdo[1]
+        if self._rpdo_cob is not None:
+            try:
+                self.network.unsubscribe(self._rpdo_cob, rpdo.on_message)
+            except (KeyError, ValueError):
+                pass
+            self._rpdo_cob = None
+        rpdo.read(from_od=False)       # subscribes on_message when the PDO is valid
+        if rpdo.enabled:
+            self._rpdo_cob = rpdo.cob_id
+        if not self._rpdo_cb_added:
+            rpdo.add_callback(self._on_rpdo)
+            self._rpdo_cb_added = True
+        tpdo = self.node.tpdo[1]
+        tpdo.read(from_od=False)
+        if tpdo.enabled:
+            # A LocalNode "receives" its own TPDO COB-ID otherwise; the drive only sends it.
+            try:
+                self.network.unsubscribe(tpdo.cob_id, tpdo.on_message)
+            except (KeyError, ValueError):
+                pass
+        self._pdo_dirty = False
+        log.info("drive %d: RPDO1 0x%03X type %s (%d bits), TPDO1 0x%03X type %s (%d bits)",
+                 self.node_id, rpdo.cob_id or 0, rpdo.trans_type, rpdo.length, tpdo.cob_id or 0,
+                 tpdo.trans_type, tpdo.length)
+
+    def _on_rpdo(self, pdo_map: Any) -> None:
+        data = bytes(pdo_map.data)
+        with self._lock:
+            if self._nmt != C.NMT_OPERATIONAL:
+                return
+            if len(data) != (pdo_map.length + 7) // 8:
+                self.counters["malformed_rx"] += 1
+                self._send_emcy(0x8210, 0x11, b"")
+                return
+            self.counters["rpdo_rx"] += 1
+            if pdo_map.trans_type is not None and pdo_map.trans_type <= 240:
+                self._pending_rpdo = data          # synchronous: acts at the next SYNC
+            else:
+                self._apply_rpdo(data)
+
+    def _apply_rpdo(self, data: bytes) -> None:
+        pdo_map = self.node.rpdo[1]
+        pdo_map.data = bytearray(data)
+        self._syncs_since_rpdo = 0
+        for var in pdo_map.map:
+            # Copy into the object dictionary through set_data so the write hooks run
+            # (controlword -> state machine), as an SDO write would.
+            self.node.set_data(var.index, var.subindex, var.get_data())
+
+    def _send_tpdo(self) -> None:
+        tpdo = self.node.tpdo[1]
+        if self._tpdo_stopped or not tpdo.enabled or tpdo.trans_type is None:
+            return
+        tt = tpdo.trans_type
+        if 1 <= tt <= 240 and self._sync_count % tt:
+            return
+        if tt > 240:
+            return       # event-driven types are not produced by this drive
+        for var in tpdo.map:
+            var.set_data(self.node.get_data(var.index, var.subindex))
+        self._send(tpdo.cob_id, bytes(tpdo.data))
+        self.counters["tpdo_tx"] += 1
+
+    # ----------------------------------------------------------------------------------------
+    # SYNC: the drive period
+    # ----------------------------------------------------------------------------------------
+    def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        with self._lock:
+            self.counters["sync_rx"] += 1
+            period = self.period_s
+            if self._sync_count > 0:
+                # The period that just ended, with the torque latched at its start.
+                self.wheel.advance(period, self._applied_nm)
+                self._drive_t_s += period
+            self._sync_count += 1
+            while self._schedule and self._schedule[0][0] <= self._drive_t_s + 1e-9:
+                _, fn, args = self._schedule.pop(0)
+                fn(*args)
+            operational = self._nmt == C.NMT_OPERATIONAL
+            if operational and self._pdo_dirty:
+                self._reload_pdo()
+            if operational and self._pending_rpdo is not None:
+                data_, self._pending_rpdo = self._pending_rpdo, None
+                self._apply_rpdo(data_)
+            elif self._state == C.State.OPERATION_ENABLED and operational:
+                self._syncs_since_rpdo += 1
+                if self._syncs_since_rpdo > self.rpdo_miss_limit:
+                    self.counters["rpdo_missed"] += 1
+                    log.warning("drive %d: no RPDO for %d SYNCs", self.node_id, self._syncs_since_rpdo)
+                    self.enter_fault(0x8250)
+            if self.heartbeat_clock == "sync":
+                self._check_consumer(self._drive_t_s)
+            if self._state == C.State.QUICK_STOP_ACTIVE:
+                # Quick stop option 2 for a torque drive: torque off, then SWITCH ON DISABLED.
+                self._set_state(C.State.SWITCH_ON_DISABLED)
+            self._latch_torque(period)
+            self._publish()
+            if self.heartbeat_clock == "sync":
+                hb = self._heartbeat_period_s()
+                if hb > 0 and self._drive_t_s - self._hb_last_t_s >= hb - 1e-9:
+                    self._hb_last_t_s = self._drive_t_s
+                    # Before the TPDO, so a master waiting for the TPDO has seen it.
+                    self._send_heartbeat()
+            if operational:
+                self._send_tpdo()
+
+    def _latch_torque(self, period_s: float) -> None:
+        mode = self._load(C.MODES_OF_OPERATION_DISPLAY)
+        target = self._load(C.TARGET_TORQUE)
+        max_pm = self._load(C.MAX_TORQUE)
+        if self._state != C.State.OPERATION_ENABLED or mode not in (C.MODE_PROFILE_TORQUE,
+                                                                    C.MODE_CYCLIC_SYNC_TORQUE):
+            self._demand_pm, self._applied_nm, self._limited = 0, 0.0, False
+            return
+        demand = max(-max_pm, min(max_pm, target))
+        self._limited = demand != target
+        if mode == C.MODE_PROFILE_TORQUE:
+            slope = self._load(C.TORQUE_SLOPE)          # per mille per second, 0 = step
+            if slope > 0:
+                step = slope * period_s
+                demand = int(round(max(self._demand_pm - step, min(self._demand_pm + step, demand))))
+        self._demand_pm = demand
+        self._applied_nm = C.permille_to_torque_nm(demand, self.rated_torque_nm)
+
+    def _publish(self) -> None:
+        rated = self.rated_torque_nm
+        self._store(C.VELOCITY_ACTUAL, C.encode_velocity(self.wheel.rate_rad_s, self.velocity_unit,
+                                                         self.velocity_scale))
+        self._store(C.TORQUE_DEMAND, self._demand_pm)
+        self._store(C.TORQUE_ACTUAL, C.torque_nm_to_permille(self.wheel.motor_torque_nm, rated)
+                    if self._sync_count > 1 else 0)
+        self._store(C.STATUSWORD, self._statusword())
