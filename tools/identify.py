@@ -163,7 +163,7 @@ def _write_config(cfg, res: IdentResult, out: str, source: str) -> None:
     fconfig.from_mapping(raw)  # never write a table that would fail to load
     text = (f"# wheel friction identified from {source} (rwdither identify; fitted: "
             f"{', '.join(n for n in res.fitted if n != 'w0')})\n"
-            + yaml.safe_dump(raw, sort_keys=False, default_flow_style=None))
+            + yaml.safe_dump(raw, sort_keys=False, default_flow_style=False))
     Path(out).write_text(text)
 
 

@@ -365,7 +365,7 @@ def _check_time(path: Any, data: Mapping[str, np.ndarray], first_lineno: int) ->
     if bad.any():
         i = int(np.argmax(bad)) + 1
         raise _err(path, first_lineno + i,
-                   f"t_s not increasing (record {i}: {t[i]!r} after {t[i - 1]!r})")
+                   f"t_s not increasing (record {i}: {t[i].item()!r} after {t[i - 1].item()!r})")
 
 
 def _check_header(path: Any, lineno: int, line: str) -> list[str]:
@@ -508,7 +508,7 @@ def read_tach_csv(path: str | os.PathLike) -> LogData:
             good = ok(a) & (a == np.round(a))
             if not good.all():
                 k = int(np.argmax(~good))
-                raise _err(p, first + k, f"column {name!r}: must be {what}, got {a[k]!r}")
+                raise _err(p, first + k, f"column {name!r}: must be {what}, got {a[k].item()!r}")
             data[name] = a.astype(np.int64)
     _check_time(p, data, first)
     return LogData(str(p), {"source": "tach_csv"}, columns, data, len(body))
