@@ -1,0 +1,482 @@
+"""Replay backend: logged inputs served back to the flight code as HAL samples (REQ RPL-001..006).
+
+The telemetry record is the replay format (``fsw.app.record_columns``): each record holds, next to
+what the flight code computed, exactly the inputs it was given in that cycle. ``ReplayBackend``
+serves those inputs, cycle by cycle, as the same HAL messages a real or simulated backend
+publishes (``TachSample``, ``AttitudeSample``, ``TorqueSample``), runs a ``SimClock`` at the
+logged cycle times, and captures the ``WheelCommand`` objects the flight code writes, so a fresh
+``FlightSoftware`` fed from it recomputes the logged outputs bit for bit (REQ RPL-002).
+
+Input columns per cycle ``k`` (``i`` = wheel index):
+
+- ``t_s``, ``slips``: cycle time and the rate group's slip count (given to ``FlightSoftware.step``);
+- ``tach_t_s_i, tach_counts_i, tach_sign_i, tach_seq_i, tach_status_i``: one ``TachSample``; a
+  logged missing sample (status TIMEOUT, counts -1, seq -1: what the flight code logs for ``None``)
+  is served as ``None`` (REQ RPL-003);
+- ``att_t_s, att_seq, att_status, q_x..q_w, rate_x_rad_s..rate_z_rad_s``: one ``AttitudeSample``;
+  the logged absence (status TIMEOUT, seq -1, t -1) is served as ``None``;
+- ``torque_sensor_t_s, torque_sensor_seq, torque_sensor_nm, torque_sensor_status``: one
+  ``TorqueSample``; status TIMEOUT is served as ``None``;
+- ``request_nm_i`` only for logs whose meta says ``"attitude": false`` (torque-profile runs: the
+  request came from outside the flight code);
+- optional ``drive_fault_i`` (text or int; empty / ``0`` = healthy): a backend supervision verdict.
+
+Every value is served as the Python ``int``/``float`` parsed from the log; the log format's
+``repr`` floats round-trip exactly, so the served samples are bit-identical to the original ones.
+
+``CsvTachReplay`` turns a plain tach CSV (``fsw.telemetry.log.read_tach_csv``) into one wheel's
+``TachSample`` stream; ``replay_can_log`` plays a raw CAN log (BLF, ASC, candump, ...) read with
+``can.LogReader`` onto a python-can bus (``virtual`` in tests) for a CAN driver to decode.
+"""
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+import numpy as np
+
+from fsw.clock import SimClock
+from fsw.interfaces import AttitudeSample, SampleStatus, TachFormat, TachSample, TorqueSample, WheelCommand
+from fsw.telemetry.log import LogData, LogError
+
+log = logging.getLogger(__name__)
+
+HEADER_LINES = 3     # magic, meta, column header: record k is on line k + 4
+
+ATT_COLUMNS = ["att_t_s", "att_seq", "att_status", "q_x", "q_y", "q_z", "q_w",
+               "rate_x_rad_s", "rate_y_rad_s", "rate_z_rad_s"]
+TORQUE_COLUMNS = ["torque_sensor_t_s", "torque_sensor_seq", "torque_sensor_nm", "torque_sensor_status"]
+TACH_FIELDS = ["tach_t_s", "tach_counts", "tach_sign", "tach_seq", "tach_status"]
+_INT_COLUMNS_BASE = ["att_seq", "att_status", "torque_sensor_seq", "torque_sensor_status", "slips"]
+_STATUS_VALUES = frozenset(int(s) for s in SampleStatus)
+
+
+class ReplayError(LogError):
+    """A log that cannot be replayed; the message names the file and the record / line."""
+
+
+def where(path: Any, k: int) -> str:
+    """``"<path>: record k (line n)"`` for record index ``k`` (0-based) of a telemetry log."""
+    return f"{path}: record {k} (line {k + HEADER_LINES + 1})"
+
+
+def wheel_count(log_data: LogData) -> int:
+    """Number of wheels in a telemetry log: the consecutive ``tach_t_s_<i>`` columns from 0."""
+    n = 0
+    while f"tach_t_s_{n}" in log_data.data:
+        n += 1
+    return n
+
+
+def input_columns(n_wheels: int, request_inputs: bool = False) -> list[str]:
+    """The columns a replay of an ``n_wheels`` log needs as inputs."""
+    cols = ["t_s", "slips"] + ATT_COLUMNS + TORQUE_COLUMNS
+    for i in range(n_wheels):
+        cols += [f"{c}_{i}" for c in TACH_FIELDS]
+        if request_inputs:
+            cols.append(f"request_nm_{i}")
+    return cols
+
+
+def _int_list(log_data: LogData, name: str) -> list[int]:
+    """An integer column as Python ints; a non-integer value raises naming its record."""
+    a = log_data.data[name]
+    if a.dtype.kind == "i":
+        return a.tolist()
+    if a.dtype.kind != "f":
+        raise ReplayError(f"{where(log_data.path, 0)}: column {name!r} must be numeric")
+    bad = a != np.round(a)
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise ReplayError(f"{where(log_data.path, k)}: column {name!r} must hold integers, got {a[k]!r}")
+    return a.astype(np.int64).tolist()
+
+
+def _float_list(log_data: LogData, name: str) -> list[float]:
+    a = log_data.data[name]
+    if a.dtype.kind not in "if":
+        raise ReplayError(f"{where(log_data.path, 0)}: column {name!r} must be numeric")
+    out = a.astype(np.float64)
+    bad = ~np.isfinite(out)
+    if bad.any():    # read_log refuses these already; a LogData built elsewhere may not
+        k = int(np.argmax(bad))
+        raise ReplayError(f"{where(log_data.path, k)}: column {name!r}: non-finite value {out[k]!r}")
+    return out.tolist()
+
+
+def _check_status(path: Any, name: str, vals: list[int]) -> None:
+    for k, v in enumerate(vals):
+        if v not in _STATUS_VALUES:
+            raise ReplayError(f"{where(path, k)}: column {name!r}: {v} is not a sample status "
+                              f"({', '.join(f'{int(s)}={s.name}' for s in SampleStatus)})")
+
+
+class ReplayTach:
+    """``TachSensor`` of wheel ``i`` over a ``ReplayBackend`` (serves the current cycle's sample)."""
+
+    def __init__(self, backend: "ReplayBackend", i: int) -> None:
+        self.backend = backend
+        self.i = i
+
+    def read_tach(self) -> TachSample | None:
+        return self.backend.tach(self.i)
+
+
+class ReplayWheel:
+    """``WheelActuator`` of wheel ``i``: captures every command written (nothing is driven).
+
+    The commands are kept as written, unclamped, because a replay compares what the flight code
+    computed; a command above ``torque_limit_nm`` (the flight code's own limit) is counted in the
+    backend's ``counters["over_limit"]`` and logged, since it means the limiter was bypassed.
+    """
+
+    def __init__(self, backend: "ReplayBackend", i: int) -> None:
+        self.backend = backend
+        self.i = i
+        self.commands: list[WheelCommand] = []
+
+    def write_command(self, cmd: WheelCommand) -> None:
+        lim = self.backend.torque_limit_nm
+        if lim is not None and not (abs(cmd.torque_nm) + cmd.dither_amplitude_nm <= lim * (1.0 + 1e-12)):
+            self.backend.counters["over_limit"] += 1
+            log.error("replay wheel %d: command %.6g N-m (+ dither %.6g) above the limit %.6g N-m",
+                      self.i, cmd.torque_nm, cmd.dither_amplitude_nm, lim)
+        self.commands.append(cmd)
+        self.backend.counters["commands"] += 1
+
+
+@dataclass
+class CycleInputs:
+    """Everything ``FlightSoftware.step`` is given in one cycle."""
+
+    k: int
+    t_s: float
+    tachs: list
+    att: AttitudeSample | None
+    torque: TorqueSample | None
+    request_nm: list[float] | None
+    drive_faults: list[str | None] | None
+    slips: int
+
+
+class ReplayBackend:
+    """Serves a telemetry log's inputs cycle by cycle on a ``SimClock`` (REQ RPL-001).
+
+    ``ReplayBackend(log, n_wheels)`` validates the inputs up front (columns present, integer
+    columns integral, statuses known, ``cycle`` column consecutive from its first value, times
+    finite and strictly increasing) and raises ``ReplayError`` naming the record and line of the
+    first problem. ``request_inputs=True`` also serves ``request_nm_i`` (torque-profile logs).
+
+    Use: ``for k in range(b.n_cycles): inp = b.advance(); cmds, rec = fsw.step(inp.t_s, inp.tachs,
+    inp.att, inp.torque, inp.request_nm, inp.drive_faults, inp.slips); b.write(cmds)`` or the
+    per-wheel ``tachs[i].read_tach()`` / ``wheels[i].write_command(cmd)`` HAL objects.
+    ``clock`` (a ``SimClock`` started at the first logged time) reads the current cycle's time.
+
+    ``counters``: ``cycles`` served, ``commands`` captured, ``tach_missing`` / ``att_missing`` /
+    ``torque_missing`` (logged absences served as ``None``), ``over_limit`` (see ``ReplayWheel``).
+    """
+
+    def __init__(self, log_data: LogData, n_wheels: int, *, request_inputs: bool = False,
+                 torque_limit_nm: float | None = None, clock: SimClock | None = None) -> None:
+        self.log = log_data
+        self.path = log_data.path
+        self.n = int(n_wheels)
+        if self.n < 1:
+            raise ReplayError(f"{self.path}: n_wheels must be >= 1, got {n_wheels}")
+        need = input_columns(self.n, request_inputs)
+        missing = [c for c in need if c not in log_data.data]
+        if missing:
+            raise ReplayError(f"{self.path}: not a replayable telemetry log for {self.n} wheel(s): "
+                              f"missing column(s) {', '.join(missing)}")
+        self.n_cycles = int(log_data.n_records)
+        if self.n_cycles < 1:
+            raise ReplayError(f"{self.path}: the log holds no records")
+        self.torque_limit_nm = torque_limit_nm
+        self.request_inputs = request_inputs
+        L = log_data
+        self._t = _float_list(L, "t_s")
+        d = np.diff(np.asarray(self._t))
+        if (d <= 0).any():
+            k = int(np.argmax(d <= 0)) + 1
+            raise ReplayError(f"{where(self.path, k)}: t_s not increasing ({self._t[k]!r} after "
+                              f"{self._t[k - 1]!r})")
+        if "cycle" in L.data:
+            cyc = _int_list(L, "cycle")
+            exp = np.arange(cyc[0], cyc[0] + len(cyc))
+            bad = np.asarray(cyc) != exp
+            if bad.any():
+                k = int(np.argmax(bad))
+                raise ReplayError(f"{where(self.path, k)}: cycle {cyc[k]} where {int(exp[k])} was expected "
+                                  f"(records missing, duplicated or reordered)")
+        self._slips = _int_list(L, "slips")
+        self._att_ints = {c: _int_list(L, c) for c in ("att_seq", "att_status")}
+        _check_status(self.path, "att_status", self._att_ints["att_status"])
+        self._att_f = {c: _float_list(L, c) for c in ATT_COLUMNS if c not in ("att_seq", "att_status")}
+        self._tq_ints = {c: _int_list(L, c) for c in ("torque_sensor_seq", "torque_sensor_status")}
+        _check_status(self.path, "torque_sensor_status", self._tq_ints["torque_sensor_status"])
+        self._tq_f = {c: _float_list(L, c) for c in ("torque_sensor_t_s", "torque_sensor_nm")}
+        self._tach: list[tuple[list, list, list, list, list]] = []
+        for i in range(self.n):
+            st = _int_list(L, f"tach_status_{i}")
+            _check_status(self.path, f"tach_status_{i}", st)
+            self._tach.append((_float_list(L, f"tach_t_s_{i}"), _int_list(L, f"tach_counts_{i}"),
+                               _int_list(L, f"tach_sign_{i}"), _int_list(L, f"tach_seq_{i}"), st))
+        self._req = [_float_list(L, f"request_nm_{i}") for i in range(self.n)] if request_inputs else None
+        self._faults: list[list[str | None]] | None = None
+        if any(f"drive_fault_{i}" in L.data for i in range(self.n)):
+            self._faults = []
+            for i in range(self.n):
+                col = L.data.get(f"drive_fault_{i}")
+                if col is None:
+                    self._faults.append([None] * self.n_cycles)
+                else:
+                    self._faults.append([None if (v is None or str(v) in ("", "0")) else str(v)
+                                         for v in col.tolist()])
+        self.clock = clock if clock is not None else SimClock(self._t[0])
+        self.k = -1
+        self.counters = {"cycles": 0, "commands": 0, "tach_missing": 0, "att_missing": 0,
+                         "torque_missing": 0, "over_limit": 0}
+        self.tachs = [ReplayTach(self, i) for i in range(self.n)]
+        self.wheels = [ReplayWheel(self, i) for i in range(self.n)]
+
+    # -- per-cycle access ----------------------------------------------------------------------
+    @property
+    def times_s(self) -> list[float]:
+        """Logged cycle times (s), as served."""
+        return self._t
+
+    def tach(self, i: int) -> TachSample | None:
+        """Wheel ``i``'s logged tach sample of the current cycle (``None`` for a logged absence)."""
+        k = self.k
+        t, c, s, q, st = self._tach[i]
+        if st[k] == SampleStatus.TIMEOUT and c[k] == -1:
+            self.counters["tach_missing"] += 1
+            return None
+        return TachSample(t[k], c[k], s[k], q[k], SampleStatus(st[k]))
+
+    def read_attitude(self) -> AttitudeSample | None:
+        k = self.k
+        seq, st = self._att_ints["att_seq"][k], self._att_ints["att_status"][k]
+        f = self._att_f
+        if st == SampleStatus.TIMEOUT and seq == -1 and f["att_t_s"][k] == -1.0:
+            self.counters["att_missing"] += 1
+            return None
+        return AttitudeSample(f["att_t_s"][k], (f["q_x"][k], f["q_y"][k], f["q_z"][k], f["q_w"][k]),
+                              (f["rate_x_rad_s"][k], f["rate_y_rad_s"][k], f["rate_z_rad_s"][k]),
+                              seq, SampleStatus(st))
+
+    def read_torque(self) -> TorqueSample | None:
+        k = self.k
+        st = self._tq_ints["torque_sensor_status"][k]
+        if st == SampleStatus.TIMEOUT:
+            self.counters["torque_missing"] += 1
+            return None
+        return TorqueSample(self._tq_f["torque_sensor_t_s"][k], self._tq_f["torque_sensor_nm"][k],
+                            self._tq_ints["torque_sensor_seq"][k], SampleStatus(st))
+
+    def advance(self) -> CycleInputs:
+        """Step to the next logged cycle (the clock jumps to its time) and return its inputs."""
+        if self.k + 1 >= self.n_cycles:
+            raise IndexError(f"{self.path}: replay past the last record ({self.n_cycles} cycles)")
+        self.k += 1
+        k = self.k
+        self.clock.sleep_until(self._t[k])
+        self.counters["cycles"] += 1
+        return CycleInputs(
+            k, self._t[k], [tc.read_tach() for tc in self.tachs], self.read_attitude(), self.read_torque(),
+            [r[k] for r in self._req] if self._req is not None else None,
+            [f[k] for f in self._faults] if self._faults is not None else None, self._slips[k])
+
+    def write(self, cmds: Iterable[WheelCommand]) -> None:
+        """Capture one cycle's commands (one per wheel, in wheel order)."""
+        for w, c in zip(self.wheels, cmds):
+            w.write_command(c)
+
+
+# ----------------------------------------------------------------------------------------------
+# plain tach CSV
+# ----------------------------------------------------------------------------------------------
+
+class CsvTachReplay:
+    """One wheel's ``TachSample`` stream from a plain tach CSV (``read_tach_csv``) (REQ RPL-005).
+
+    Row ``k`` becomes ``TachSample(t_s[k], counts[k], sign[k], seq=k, OK)``: the sample is taken at
+    the cycle instant (age 0). A file with ``rate_rad_s`` instead of ``tach_counts``/``tach_sign``
+    is quantized with ``fmt`` (the configured tach word, truncation and sign bit as a real tach);
+    counts above ``fmt.max_counts`` are served as they are so the validator rejects them (RANGE).
+    ``request_nm`` (per row, N-m) comes from an optional ``request_nm`` column, else 0.
+    """
+
+    def __init__(self, data: LogData, fmt: TachFormat) -> None:
+        self.path = data.path
+        self.fmt = fmt
+        self.n_cycles = int(data.n_records)
+        if self.n_cycles < 1:
+            raise ReplayError(f"{self.path}: the tach CSV holds no samples")
+        self.times_s = data["t_s"].astype(np.float64).tolist()
+        if "tach_counts" in data.data:
+            self.counts = data["tach_counts"].astype(np.int64).tolist()
+            self.signs = data["tach_sign"].astype(np.int64).tolist()
+            self.source = "tach_counts"
+        else:
+            enc = [fmt.encode(w) for w in data["rate_rad_s"].astype(np.float64).tolist()]
+            self.counts = [c for c, _ in enc]
+            self.signs = [s for _, s in enc]
+            self.source = "rate_rad_s"
+        if "request_nm" in data.data:
+            self.request_nm = data["request_nm"].astype(np.float64).tolist()
+        else:
+            self.request_nm = [0.0] * self.n_cycles
+        self.clock = SimClock(self.times_s[0])
+        self.k = -1
+        self.counters = {"cycles": 0}
+
+    def advance(self) -> tuple[float, TachSample, float]:
+        """Next row: -> (t_s, its TachSample, request_nm)."""
+        if self.k + 1 >= self.n_cycles:
+            raise IndexError(f"{self.path}: replay past the last sample ({self.n_cycles})")
+        self.k += 1
+        k = self.k
+        self.clock.sleep_until(self.times_s[k])
+        self.counters["cycles"] += 1
+        return self.times_s[k], TachSample(self.times_s[k], self.counts[k], self.signs[k], k), self.request_nm[k]
+
+    def read_tach(self) -> TachSample:
+        k = max(self.k, 0)
+        return TachSample(self.times_s[k], self.counts[k], self.signs[k], k)
+
+
+# ----------------------------------------------------------------------------------------------
+# raw CAN logs
+# ----------------------------------------------------------------------------------------------
+
+CAN_SUFFIXES = (".blf", ".asc", ".log", ".trc", ".mf4")
+
+# CANopen predefined connection set: function code (COB-ID bits 10..7) -> name (CiA 301)
+_FUNCTION_NAMES = {0x0: "NMT", 0x1: "SYNC/EMCY", 0x2: "TIME", 0x3: "TPDO1", 0x4: "RPDO1", 0x5: "TPDO2",
+                   0x6: "RPDO2", 0x7: "TPDO3", 0x8: "RPDO3", 0x9: "TPDO4", 0xA: "RPDO4", 0xB: "SDO tx",
+                   0xC: "SDO rx", 0xE: "NMT error control"}
+
+
+def canopen_kind(arbitration_id: int, is_extended_id: bool = False) -> str:
+    """The CANopen service a standard COB-ID belongs to (``"SYNC"``, ``"TPDO1 node 5"``, ...)."""
+    if is_extended_id:
+        return "extended"
+    fc, node = (arbitration_id >> 7) & 0xF, arbitration_id & 0x7F
+    if arbitration_id == 0x000:
+        return "NMT"
+    if arbitration_id == 0x080:
+        return "SYNC"
+    name = _FUNCTION_NAMES.get(fc, f"fc{fc:x}")
+    if fc == 0x1:
+        name = "EMCY"
+    if fc == 0xE:
+        name = "heartbeat"
+    return f"{name} node {node}"
+
+
+@dataclass
+class CanReplayStats:
+    """What ``replay_can_log`` sent."""
+
+    path: str
+    channel: str
+    messages: int = 0
+    first_timestamp_s: float | None = None
+    last_timestamp_s: float | None = None
+    by_kind: dict = field(default_factory=dict)
+    wall_s: float = 0.0
+
+
+def read_can_log(path: str | Path) -> list:
+    """All messages of a raw CAN log (any ``can.LogReader`` format), checked (REQ RPL-006).
+
+    Raises ``ReplayError`` naming the file and message index for an unreadable or corrupt file
+    (the reader's exception is kept as ``__cause__``), an empty log, or a timestamp that goes
+    backward (a reordered log cannot be played in time).
+    """
+    import can
+
+    p = Path(path)
+    if not p.exists():
+        raise ReplayError(f"{p}: no such CAN log")
+    msgs = []
+    try:
+        reader = can.LogReader(str(p))
+        try:
+            for m in reader:
+                msgs.append(m)
+        finally:
+            stop = getattr(reader, "stop", None)
+            if stop:
+                stop()
+    except ReplayError:
+        raise
+    except Exception as e:  # python-can readers raise many types on corrupt input
+        raise ReplayError(f"{p}: message {len(msgs)}: cannot read CAN log: {type(e).__name__}: {e}") from e
+    if not msgs:
+        raise ReplayError(f"{p}: the CAN log holds no messages")
+    for k in range(1, len(msgs)):
+        if msgs[k].timestamp < msgs[k - 1].timestamp:
+            raise ReplayError(f"{p}: message {k}: timestamp {msgs[k].timestamp!r} before the previous "
+                              f"{msgs[k - 1].timestamp!r} (reordered log)")
+        if not math.isfinite(msgs[k].timestamp):
+            raise ReplayError(f"{p}: message {k}: non-finite timestamp")
+    return msgs
+
+
+def replay_can_log(path: str | Path, channel: str, realtime: bool = False, *, bus: Any = None,
+                   on_message: Callable[[Any], None] | None = None, gap_s: float = 0.0) -> CanReplayStats:
+    """Play a raw CAN log onto a python-can bus (REQ RPL-006).
+
+    ``bus`` (any ``can.BusABC``) or else a new ``virtual`` bus on ``channel`` (closed on return);
+    whoever listens on that channel (a CAN driver, a ``can.Notifier``) receives the frames.
+    ``realtime`` keeps the logged spacing with ``can.MessageSync`` (long gaps capped at 60 s);
+    otherwise frames go out as fast as possible (``gap_s`` apart). Frames are sent with their
+    logged id, data, DLC and flags; ``on_message`` sees each frame after it was sent.
+    Errors of the log raise ``ReplayError`` before anything is sent; a send error raises
+    ``ReplayError`` naming the message index, with the bus error as cause.
+    """
+    import time
+
+    import can
+
+    msgs = read_can_log(path)
+    own = bus is None
+    if own:
+        bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    st = CanReplayStats(str(path), channel)
+    t0 = time.perf_counter()
+    try:
+        src = can.MessageSync(msgs, timestamps=True, skip=60.0) if realtime else \
+            (can.MessageSync(msgs, timestamps=False, gap=gap_s) if gap_s > 0 else msgs)
+        for k, m in enumerate(src):
+            out = can.Message(timestamp=m.timestamp, arbitration_id=m.arbitration_id,
+                              is_extended_id=m.is_extended_id, is_remote_frame=m.is_remote_frame,
+                              is_error_frame=m.is_error_frame, is_fd=m.is_fd, bitrate_switch=m.bitrate_switch,
+                              dlc=m.dlc, data=bytes(m.data), channel=channel)
+            try:
+                bus.send(out)
+            except can.CanError as e:
+                raise ReplayError(f"{path}: message {k}: send failed: {e}") from e
+            st.messages += 1
+            if st.first_timestamp_s is None:
+                st.first_timestamp_s = m.timestamp
+            st.last_timestamp_s = m.timestamp
+            kind = canopen_kind(m.arbitration_id, m.is_extended_id)
+            st.by_kind[kind] = st.by_kind.get(kind, 0) + 1
+            if on_message:
+                on_message(out)
+    finally:
+        if own:
+            bus.shutdown()
+    st.wall_s = time.perf_counter() - t0
+    return st
+
+
+__all__ = ["ReplayBackend", "ReplayTach", "ReplayWheel", "ReplayError", "CycleInputs", "CsvTachReplay",
+           "replay_can_log", "read_can_log", "canopen_kind", "CanReplayStats", "wheel_count",
+           "input_columns", "where", "CAN_SUFFIXES"]

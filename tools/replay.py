@@ -1,0 +1,486 @@
+"""``rwdither replay LOG``: logged inputs through a fresh flight code, deterministically (REQ RPL-001..007).
+
+What LOG is decides what happens (the first line is sniffed, then the suffix):
+
+- a telemetry log (``# rwdither-log v1``, as ``rwdither sim`` writes): its config is rebuilt from the
+  meta (``fsw.config.from_mapping(meta["config"])``; a sim log's meta holds the case config already
+  merged), a fresh ``FlightSoftware`` is fed the logged inputs through ``drivers.replay.ReplayBackend``
+  and the recomputed records are kept; ``--diff`` compares them with the logged ones over
+  ``fsw.app.output_columns(n)``, bit for bit; ``--config``/``--set`` with ``--force`` is a what-if
+  replay (table + plot); ``--update-reference`` rewrites LOG with the recomputed records;
+- a raw CAN log (``.blf``, ``.asc``, candump ``.log``, ``.trc``, ``.mf4``): played onto a python-can
+  ``virtual`` bus (``--channel``) for a CAN driver listening there; a summary by CANopen service;
+- any other file: a plain tach CSV (``fsw.telemetry.log.TACH_CSV_DOC``): one wheel's compensation
+  without attitude control, ``request_nm`` from an optional column, commands written to a log in --out.
+
+Exit status: 0 done; 1 ``--diff`` found differences with the log's own config (a regression);
+2 bad input (unreadable, truncated, corrupt, reordered or mismatched log, NaN, config-hash mismatch
+without ``--force``), with one message on stderr naming the file and the line or record.
+"""
+from __future__ import annotations
+
+import copy
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from fsw import config as cfgmod
+
+MAX_PRINTED = 20
+REPLAY_SUFFIX = ".replay.log.csv"
+
+
+def register(sub) -> None:
+    p = sub.add_parser("replay", help="replay a telemetry, CAN or tach log through the flight code",
+                       description="Feed the inputs recorded in LOG to a fresh flight software instance, "
+                                   "cycle by cycle on a simulated clock, and compare what it computes with "
+                                   "what was logged (bit for bit). Also: what-if replays with another config, "
+                                   "raw CAN logs onto a virtual bus, plain tach CSV files through one wheel's "
+                                   "compensation.")
+    p.add_argument("log", metavar="LOG", help="telemetry log (.log.csv), raw CAN log (.blf/.asc/.log) or tach CSV")
+    p.add_argument("--diff", action="store_true", help="compare recomputed outputs with the logged ones")
+    p.add_argument("--config", metavar="OTHER.yaml", help="replay with this config instead of the log's")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a config value (repeatable)")
+    p.add_argument("--force", action="store_true",
+                   help="replay although the config differs from the log's (what-if) or the log is truncated")
+    p.add_argument("--realtime", action="store_true", help="pace the cycles at the logged times")
+    p.add_argument("--json", action="store_true", help="print machine-readable results on stdout")
+    p.add_argument("--out", help="output directory (replayed log, what-if plot; default rwdither-out for "
+                                 "what-if and tach CSV runs, nothing written otherwise)")
+    p.add_argument("--update-reference", action="store_true",
+                   help="rewrite LOG with the recomputed records (after an intended change of the flight code)")
+    p.add_argument("--channel", default="rwdither-replay", help="virtual CAN channel for a raw CAN log")
+    p.set_defaults(func=main)
+
+
+class ReplayInputError(Exception):
+    """Bad input: printed as one message, exit 2."""
+
+
+# ----------------------------------------------------------------------------------------------
+# the replay itself (also used by the benchmark)
+# ----------------------------------------------------------------------------------------------
+
+@dataclass
+class ReplayRun:
+    records: list
+    backend: object
+    wall_s: float
+    events: list = field(default_factory=list)
+
+
+def log_kind(path: str | os.PathLike) -> str:
+    """``"telemetry"``, ``"can"`` or ``"tach_csv"`` for a file (sniffs the first line, then the suffix)."""
+    from drivers.replay import CAN_SUFFIXES
+    from fsw.telemetry.log import MAGIC_PREFIX
+
+    p = Path(path)
+    try:
+        with open(p, "rb") as f:
+            head = f.read(len(MAGIC_PREFIX))
+    except OSError as e:
+        raise ReplayInputError(f"{p}: cannot read: {e}") from e
+    if head.startswith(MAGIC_PREFIX.encode()):
+        return "telemetry"
+    if p.suffix.lower() in CAN_SUFFIXES:
+        return "can"
+    return "tach_csv"
+
+
+def replay_log(log_data, cfg, *, n_wheels: int | None = None, realtime: bool = False,
+               attitude: bool | None = None) -> ReplayRun:
+    """Run a fresh ``FlightSoftware`` built from ``cfg`` over a telemetry log's inputs (REQ RPL-002).
+
+    ``attitude`` None: from the meta (``"attitude": false`` = a torque-profile log whose logged
+    ``request_nm_i`` are inputs). ``realtime`` paces cycle k at ``t_k - t_0`` seconds after the start
+    (``MonotonicClock.sleep_until``); otherwise cycles run back to back on the backend's SimClock.
+    Returns the recomputed records (one dict per cycle, ``fsw.app.record_columns`` keys).
+    """
+    from drivers.replay import ReplayBackend, wheel_count
+    from fsw.app import FlightSoftware, FlightTables
+    from fsw.clock import MonotonicClock
+
+    n = n_wheels if n_wheels is not None else wheel_count(log_data)
+    if attitude is None:
+        attitude = log_data.meta.get("attitude", True) is not False
+    be = ReplayBackend(log_data, n, request_inputs=not attitude, torque_limit_nm=cfg.controller.torque_limit_nm)
+    fsw = FlightSoftware(FlightTables.from_config(cfg, attitude=attitude), n)
+    step, advance, write = fsw.step, be.advance, be.write
+    records = []
+    append = records.append
+    wall = MonotonicClock() if realtime else None
+    t_first = be.times_s[0]
+    t0 = time.perf_counter()
+    for _ in range(be.n_cycles):
+        inp = advance()
+        if wall is not None:
+            wall.sleep_until(inp.t_s - t_first)
+        cmds, rec = step(inp.t_s, inp.tachs, inp.att, inp.torque, inp.request_nm, inp.drive_faults, inp.slips)
+        write(cmds)
+        append(rec)
+    return ReplayRun(records, be, time.perf_counter() - t0, fsw.events.drain())
+
+
+@dataclass
+class Diff:
+    cycles: int
+    fields: list
+    differences: int
+    per_field: dict
+    first: list
+    cycles_with_differences: int
+    diff_cycles: np.ndarray          # sorted cycle indices with at least one difference
+
+
+def _as_bits(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float64).view(np.uint64)
+
+
+def diff_records(log_data, records: list, fields: list[str], max_first: int = MAX_PRINTED) -> Diff:
+    """Field-by-field, bit-for-bit comparison of logged and recomputed records (REQ RPL-004).
+
+    Values are compared as IEEE-754 float64 bit patterns (integers are exact in float64), so
+    ``0.0`` and ``-0.0`` differ and nothing is compared with a tolerance. ``first`` lists the first
+    ``max_first`` differences in (cycle, field) order as ``{cycle, field, logged, replayed}``.
+    """
+    n = len(records)
+    per_field: dict[str, int] = {}
+    masks = {}
+    for f in fields:
+        lg = log_data.data[f]
+        rp = np.array([r[f] for r in records], dtype=np.float64)
+        m = _as_bits(lg) != _as_bits(rp)
+        c = int(m.sum())
+        if c:
+            per_field[f] = c
+            masks[f] = m
+    total = sum(per_field.values())
+    first: list[dict] = []
+    any_mask = np.zeros(n, dtype=bool)
+    for m in masks.values():
+        any_mask |= m
+    cyc = np.nonzero(any_mask)[0]
+    for k in cyc:
+        for f in fields:
+            if f in masks and masks[f][k]:
+                lv = log_data.data[f][k].item()
+                first.append({"cycle": int(log_data.data["cycle"][k]) if "cycle" in log_data.data else int(k),
+                              "record": int(k), "field": f, "logged": lv, "replayed": records[k][f]})
+                if len(first) >= max_first:
+                    break
+        if len(first) >= max_first:
+            break
+    return Diff(n, list(fields), total, per_field, first, int(len(cyc)), cyc)
+
+
+def whatif_table(log_data, records: list, n_wheels: int) -> list[dict]:
+    """Per wheel: rms / max of the cmd_torque difference (replayed - logged) and on-times (s).
+
+    Offset on-time: cycles with a nonzero ``offset_nm_i``; dither on-time: cycles with the
+    electronics dither enabled or a nonzero flight-software dither term; each times the median
+    logged cycle period.
+    """
+    t = log_data.data["t_s"].astype(np.float64)
+    period = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    rows = []
+    for i in range(n_wheels):
+        col = lambda name: np.array([r[f"{name}_{i}"] for r in records], dtype=np.float64)  # noqa: E731
+        lg = lambda name: log_data.data[f"{name}_{i}"].astype(np.float64)  # noqa: E731
+        d = col("cmd_torque_nm") - lg("cmd_torque_nm")
+        dith_l = (lg("dither_enabled") != 0) | (lg("dither_fsw_nm") != 0)
+        dith_r = (col("dither_enabled") != 0) | (col("dither_fsw_nm") != 0)
+        rows.append({"wheel": i, "rms_diff_nm": float(np.sqrt(np.mean(d * d))),
+                     "max_abs_diff_nm": float(np.max(np.abs(d))),
+                     "cycles_differing": int(np.count_nonzero(_as_bits(col("cmd_torque_nm"))
+                                                              != _as_bits(lg("cmd_torque_nm")))),
+                     "offset_on_s_logged": float(np.count_nonzero(lg("offset_nm")) * period),
+                     "offset_on_s_replayed": float(np.count_nonzero(col("offset_nm")) * period),
+                     "dither_on_s_logged": float(np.count_nonzero(dith_l) * period),
+                     "dither_on_s_replayed": float(np.count_nonzero(dith_r) * period)})
+    return rows
+
+
+def whatif_plot(log_data, records: list, wheels: list[int], path: Path, title: str) -> Path:
+    """PNG of the logged and replayed command streams of ``wheels`` (one panel each)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = log_data.data["t_s"].astype(np.float64)
+    fig, axes = plt.subplots(len(wheels), 1, figsize=(10, 3.2 * len(wheels)), sharex=True, squeeze=False)
+    for ax, i in zip(axes[:, 0], wheels):
+        ax.step(t, log_data.data[f"cmd_torque_nm_{i}"].astype(np.float64), where="post", label="logged", lw=1.2)
+        ax.step(t, [r[f"cmd_torque_nm_{i}"] for r in records], where="post", label="replayed", lw=1.0, ls="--")
+        inw = log_data.data[f"in_window_{i}"].astype(bool)
+        if inw.any():
+            ax.fill_between(t, 0, 1, where=inw, step="post", color="0.85", transform=ax.get_xaxis_transform(),
+                            label="tach in window (logged)")
+        ax.set_ylabel(f"wheel {i} cmd [N-m]")
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize=8)
+    axes[-1, 0].set_xlabel("mission time [s]")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def write_records(path: Path, meta: dict, columns: list[str], records: list, *, text_columns=(),
+                  extra: dict | None = None) -> Path:
+    """Write records as a telemetry log, atomically (temp file, then rename over ``path``)."""
+    from fsw.telemetry.log import TelemetryLogWriter
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    w = TelemetryLogWriter(tmp, meta, columns, fsync_every=1 << 30, text_columns=text_columns, overwrite=True)
+    try:
+        for k, r in enumerate(records):
+            if extra:
+                r = {**r, **{c: v[k] for c, v in extra.items()}}
+            w.write({c: r[c] for c in columns})
+    finally:
+        w.close()
+    os.replace(tmp, path)
+    return path
+
+
+# ----------------------------------------------------------------------------------------------
+# CLI
+# ----------------------------------------------------------------------------------------------
+
+def _fail(msg: str) -> int:
+    print(f"rwdither replay: {msg}", file=sys.stderr)
+    return 2
+
+
+def main(args) -> int:
+    from drivers.replay import ReplayError
+    from fsw.telemetry.log import LogError
+
+    try:
+        kind = log_kind(args.log)
+        if kind == "telemetry":
+            return _main_telemetry(args)
+        if kind == "can":
+            return _main_can(args)
+        return _main_tach_csv(args)
+    except (ReplayInputError, LogError, ReplayError) as e:   # ReplayError is a LogError
+        return _fail(str(e))
+    except cfgmod.ConfigError as e:
+        return _fail(f"config error: {e}")
+
+
+def _other_config(args, meta: dict):
+    """The config to replay with: --config (with the log's case applied if it has it) and --set."""
+    if args.config:
+        cfg = cfgmod.load(args.config)
+        case = meta.get("case")
+        if case and case in cfg.cases:
+            cfg = cfg.with_case(case)
+    else:
+        cfg = None
+    return cfg
+
+
+def _main_telemetry(args) -> int:
+    from drivers.replay import wheel_count
+    from fsw.app import output_columns, record_columns
+    from fsw.telemetry.log import make_meta, read_log
+
+    log_data = read_log(args.log)
+    path = log_data.path
+    if log_data.truncated:
+        msg = "; ".join(log_data.warnings)
+        if not args.force:
+            raise ReplayInputError(f"truncated log: {msg} (pass --force to replay the "
+                                   f"{log_data.n_records} complete records)")
+        print(f"rwdither replay: warning: {msg}", file=sys.stderr)
+    meta = log_data.meta
+    if "config" not in meta:
+        raise ReplayInputError(f"{path}:2: the meta line holds no 'config' (not a flight-software log?)")
+    try:
+        log_cfg = cfgmod.from_mapping(meta["config"])
+    except cfgmod.ConfigError as e:
+        raise ReplayInputError(f"{path}:2: the logged config does not validate: {e}") from None
+    logged_hash = meta.get("config_hash")
+    if logged_hash != log_cfg.hash and not args.force:
+        raise ReplayInputError(f"{path}:2: the logged config hashes to {log_cfg.hash} but the meta says "
+                               f"config_hash {logged_hash!r} (edited or corrupt meta; --force replays anyway)")
+    n = wheel_count(log_data)
+    if n < 1:
+        raise ReplayInputError(f"{path}:3: no tach_t_s_0 column: not a flight-software telemetry log")
+    missing = [c for c in record_columns(n) if c not in log_data.data]
+    if missing:
+        raise ReplayInputError(f"{path}:3: column(s) missing for a {n}-wheel record: {', '.join(missing)}")
+    cfg = _other_config(args, meta) or log_cfg
+    if args.set:
+        cfg = cfg.with_overrides(cfgmod.parse_set(args.set))
+    what_if = cfg.hash != logged_hash
+    if what_if and (args.config or args.set) and not args.force:
+        raise ReplayInputError(f"{args.config or '--set'}: config hash {cfg.hash} differs from the log's "
+                               f"{logged_hash} (a what-if replay: pass --force)")
+    run = replay_log(log_data, cfg, n_wheels=n, realtime=args.realtime)
+    recs = run.records
+    res: dict = {"log": path, "kind": "telemetry", "case": meta.get("case"), "cycles": len(recs), "wheels": n,
+                 "config_hash_log": logged_hash, "config_hash_replay": cfg.hash, "what_if": what_if,
+                 "wall_s": run.wall_s, "cycles_per_s": len(recs) / run.wall_s if run.wall_s > 0 else None,
+                 "differences": None, "counters": dict(run.backend.counters), "warnings": log_data.warnings}
+    d = None
+    if args.diff or what_if:
+        d = diff_records(log_data, recs, output_columns(n))
+        res.update({"differences": d.differences, "cycles_with_differences": d.cycles_with_differences,
+                    "first_difference_cycle": d.first[0]["cycle"] if d.first else None,
+                    "per_field": d.per_field, "first": d.first})
+    out = Path(args.out) if args.out else None
+    if what_if:
+        table = whatif_table(log_data, recs, n)
+        res["whatif"] = table
+        wheels = [r["wheel"] for r in table if r["cycles_differing"]]
+        if wheels:
+            out = out or Path("rwdither-out")
+            png = whatif_plot(log_data, recs, wheels, out / f"{Path(path).name.split('.')[0]}.whatif.png",
+                              f"what-if replay of {Path(path).name}: config {logged_hash} -> {cfg.hash}")
+            res["plot"] = str(png)
+    if out is not None:
+        rp = out / (Path(path).name.split(".")[0] + REPLAY_SUFFIX)
+        m = make_meta(cfg, kind="replay", source=path, case=meta.get("case"),
+                      attitude=meta.get("attitude", True))
+        res["replayed_log"] = str(write_records(rp, m, record_columns(n), recs))
+    if args.update_reference:
+        cols = log_data.columns
+        extra = {c: log_data.data[c].tolist() for c in cols if c not in recs[0]}
+        m = copy.deepcopy(meta)
+        m.pop("text_columns", None)
+        m.update(make_meta(cfg))
+        m["reference_updated_from"] = logged_hash
+        write_records(Path(path), m, cols, recs, text_columns=meta.get("text_columns", []), extra=extra)
+        res["reference_updated"] = path
+    if args.json:
+        print(json.dumps(res, indent=2, default=str))
+    else:
+        _print_telemetry(res, d)
+    if d is not None and d.differences and not what_if and not args.update_reference:
+        return 1
+    return 0
+
+
+def _fmt(v) -> str:
+    return repr(v) if isinstance(v, float) else str(v)
+
+
+def _print_telemetry(res: dict, d) -> None:
+    rate = f"{res['cycles_per_s']:.0f} cycles/s" if res["cycles_per_s"] else "-"
+    print(f"rwdither replay: {res['cycles']} cycles, {res['wheels']} wheel(s) of {res['log']} "
+          f"in {res['wall_s']:.2f} s ({rate}); config {res['config_hash_replay']}"
+          + (f" (what-if; log: {res['config_hash_log']})" if res["what_if"] else ""))
+    if d is not None:
+        if d.differences == 0:
+            print(f"diff: 0 differences over {len(d.fields)} fields x {d.cycles} cycles (bit for bit)")
+        else:
+            print(f"diff: {d.differences} differences in {d.cycles_with_differences} of {d.cycles} cycles "
+                  f"(first {len(d.first)} shown)")
+            print(f"{'cycle':>8}  {'field':<22}{'logged':>26}{'replayed':>26}")
+            for x in d.first:
+                print(f"{x['cycle']:>8}  {x['field']:<22}{_fmt(x['logged']):>26}{_fmt(x['replayed']):>26}")
+            print("per field: " + ", ".join(f"{k} {v}" for k, v in d.per_field.items()))
+    if res.get("whatif"):
+        print()
+        print(f"{'wheel':>5}{'rms dcmd [N-m]':>16}{'max dcmd [N-m]':>16}{'cycles':>8}"
+              f"{'offset on [s]':>20}{'dither on [s]':>20}")
+        print(f"{'':>5}{'':>16}{'':>16}{'':>8}{'logged':>10}{'replayed':>10}{'logged':>10}{'replayed':>10}")
+        for r in res["whatif"]:
+            print(f"{r['wheel']:>5}{r['rms_diff_nm']:>16.3e}{r['max_abs_diff_nm']:>16.3e}{r['cycles_differing']:>8}"
+                  f"{r['offset_on_s_logged']:>10.1f}{r['offset_on_s_replayed']:>10.1f}"
+                  f"{r['dither_on_s_logged']:>10.1f}{r['dither_on_s_replayed']:>10.1f}")
+        print("note: open-loop replay: the logged inputs do not respond to the changed commands")
+    if res.get("plot"):
+        print(f"plot: {res['plot']}")
+    if res.get("replayed_log"):
+        print(f"replayed log: {res['replayed_log']}")
+    if res.get("reference_updated"):
+        print(f"reference updated: {res['reference_updated']}")
+
+
+def _main_can(args) -> int:
+    from drivers.replay import replay_can_log
+
+    if args.diff or args.config or args.set or args.update_reference:
+        raise ReplayInputError(f"{args.log}: --diff/--config/--set/--update-reference apply to telemetry "
+                               f"logs, not raw CAN logs")
+    st = replay_can_log(args.log, args.channel, realtime=args.realtime)
+    res = {"log": st.path, "kind": "can", "channel": st.channel, "messages": st.messages,
+           "first_timestamp_s": st.first_timestamp_s, "last_timestamp_s": st.last_timestamp_s,
+           "by_kind": st.by_kind, "wall_s": st.wall_s}
+    if args.json:
+        print(json.dumps(res, indent=2))
+        return 0
+    span = (st.last_timestamp_s or 0.0) - (st.first_timestamp_s or 0.0)
+    print(f"rwdither replay: {st.messages} CAN frames ({span:.3f} s logged) of {st.path} onto virtual "
+          f"channel {st.channel!r} in {st.wall_s:.3f} s")
+    for k, v in sorted(st.by_kind.items()):
+        print(f"  {k:<24}{v:>8}")
+    return 0
+
+
+def _main_tach_csv(args) -> int:
+    from drivers.replay import CsvTachReplay
+    from fsw.app import FlightSoftware, FlightTables, record_columns
+    from fsw.clock import MonotonicClock
+    from fsw.telemetry.log import make_meta, read_tach_csv
+
+    if args.diff or args.update_reference:
+        raise ReplayInputError(f"{args.log}: a plain tach CSV has no logged outputs to --diff or update "
+                               f"(replay the log this run writes instead)")
+    data = read_tach_csv(args.log)
+    cfg = cfgmod.load(args.config) if args.config else cfgmod.load()
+    if args.set:
+        cfg = cfg.with_overrides(cfgmod.parse_set(args.set))
+    src = CsvTachReplay(data, cfg.tach_format())
+    tables = FlightTables(cfg.controller, cfg.compensation, cfg.tach_format(), None, cfg.wheel.inertia_kg_m2)
+    fsw = FlightSoftware(tables, 1)
+    out = Path(args.out or "rwdither-out")
+    lp = out / (Path(args.log).name.split(".")[0] + REPLAY_SUFFIX)
+    meta = make_meta(cfg, kind="tach_csv_replay", source=str(args.log), attitude=False, tach_source=src.source)
+    recs = []
+    wall = MonotonicClock() if args.realtime else None
+    t0 = time.perf_counter()
+    for _ in range(src.n_cycles):
+        t_s, s, req = src.advance()
+        if wall is not None:
+            wall.sleep_until(t_s - src.times_s[0])
+        _, rec = fsw.step(t_s, [s], None, None, request_nm=[req])
+        recs.append(rec)
+    wall_s = time.perf_counter() - t0
+    write_records(lp, meta, record_columns(1), recs)
+    cmd = np.array([r["cmd_torque_nm_0"] for r in recs])
+    t = np.asarray(src.times_s)
+    period = float(np.median(np.diff(t))) if len(t) > 1 else 1.0 / cfg.controller.rate_hz
+    res = {"log": str(args.log), "kind": "tach_csv", "cycles": len(recs), "tach_source": src.source,
+           "config_hash": cfg.hash, "wall_s": wall_s, "output_log": str(lp),
+           "in_window_cycles": int(sum(r["in_window_0"] for r in recs)),
+           "offset_on_s": float(sum(1 for r in recs if r["offset_nm_0"] != 0.0) * period),
+           "dither_on_s": float(sum(1 for r in recs if r["dither_enabled_0"] or r["dither_fsw_nm_0"] != 0.0)
+                                * period),
+           "max_abs_cmd_nm": float(np.max(np.abs(cmd))), "tach_rejects": recs[-1]["tach_rejects"],
+           "sample_period_s": period, "control_period_s": 1.0 / cfg.controller.rate_hz}
+    if args.json:
+        print(json.dumps(res, indent=2))
+        return 0
+    print(f"rwdither replay: {res['cycles']} tach samples of {args.log} ({src.source}) through one wheel's "
+          f"compensation (config {cfg.hash}, no attitude control)")
+    print(f"  tach within the window: {res['in_window_cycles']} cycles; offset on {res['offset_on_s']:.1f} s, "
+          f"dither on {res['dither_on_s']:.1f} s; max |cmd| {res['max_abs_cmd_nm']:.4g} N-m; "
+          f"tach rejects {res['tach_rejects']}")
+    if abs(period - res["control_period_s"]) > 0.01 * res["control_period_s"]:
+        print(f"  note: samples every {period:.4g} s; the flight code is configured for "
+              f"{cfg.controller.rate_hz:g} Hz (cycles run at the sample times)")
+    print(f"commands: {lp}")
+    return 0
