@@ -1,0 +1,252 @@
+"""Friction identification (tools.identification) and ``rwdither identify``.
+
+Synthetic truth: a Table 1 wheel (J 0.043 kg-m^2, D 0.009 N-m-s/rad, beta1 12200 (N-m-rad)^-1,
+beta2 0.014 N-m, alpha 0.98 with w in rpm, sign-preserving Dahl) coasting from 30 rad/s with zero
+motor torque for 60 s, simulated with RK4 at 0.25 ms (ten times finer than the identification's
+2.5 ms), recorded at 100 Hz. Measurements: the 12-bit magnitude + sign tach of Table 1
+(truncating, 1 LSB = 0.1534 rad/s) and a reaction-torque sensor with white Gaussian noise,
+sigma 1 mN-m, numpy default_rng(seed 1993). Start values are deliberately wrong (beta1 8000,
+beta2 0.020, D 0.006, alpha 0.9): the physics-based start must find its way.
+
+Tolerances (ID-001): beta2 and D within 1 % (the brief asks 5 %; measured error ~0.02 %),
+beta1 within 3 % (measured ~0.2 %), alpha within 0.01; each also within 4 of its own 1-sigma
+(the uncertainties are honest). Requirements:
+  ID-001 identify recovers the parameters of a coast-down
+  ID-002 the physics-based start (slide line fit, rest frequency) is close on its own
+  ID-003 quantization-aware rate residuals (tach-only identification works)
+  ID-005 parameters the data cannot see are kept fixed and said so
+  ID-006 CLI: table, --json, --write-config, --plot, bad log -> exit 2
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from fsw import config
+from fsw.telemetry.log import TelemetryLogWriter, make_meta
+from sim.wheel import WheelBatch, equilibrium_friction_nm
+from tools import cli
+from tools import identification as ident
+from tools.identification import IdentError, identify
+
+SEED = 1993
+TORQUE_NOISE_NM = 1e-3
+RATE0_RAD_S = 30.0
+
+
+def truth_params():
+    base = config.load().wheel
+    return dataclasses.replace(base, inertia_kg_m2=0.043, viscous_nm_s_rad=0.009,
+                               beta1_per_nm_rad=12200.0, beta2_nm=0.014, alpha=0.98,
+                               signum_rate_unit="rpm", friction_model="dahl",
+                               motor_torque_limit_nm=0.5)
+
+
+def start_params():
+    return dataclasses.replace(truth_params(), beta1_per_nm_rad=8000.0, beta2_nm=0.020,
+                               viscous_nm_s_rad=0.006, alpha=0.9)
+
+
+def make_config():
+    """The embedded config with the truth wheel, so the test does not drift with configs/."""
+    t = truth_params()
+    return config.load().with_overrides({"wheel": dataclasses.asdict(t),
+                                         "tach": {"magnitude_bits": 12, "full_scale_rpm": 6000.0,
+                                                  "quantization": "truncate"}})
+
+
+@pytest.fixture(scope="module")
+def coastdown():
+    p = truth_params()
+    tf = make_config().tach_format()
+    b = WheelBatch(p, 1, RATE0_RAD_S, dt_s=2.5e-4)
+    rec = b.run(60.0, 0.0, record_every_s=0.01)
+    t = np.r_[0.0, rec["t_s"]]
+    w = np.r_[RATE0_RAD_S, rec["rate_rad_s"][:, 0]]
+    tr0 = equilibrium_friction_nm(RATE0_RAD_S, p) + p.viscous_nm_s_rad * RATE0_RAD_S
+    tr = np.r_[tr0, rec["reaction_torque_nm"][:, 0]]
+    rng = np.random.default_rng(SEED)
+    tr_meas = tr + rng.normal(0.0, TORQUE_NOISE_NM, tr.size)
+    enc = [tf.encode(float(x)) for x in w]
+    counts = np.array([c for c, _ in enc])
+    sign = np.array([s for _, s in enc])
+    return {"t": t, "w": w, "tr": tr, "tr_meas": tr_meas, "counts": counts, "sign": sign, "tf": tf}
+
+
+TRUE = {"beta1": 12200.0, "beta2": 0.014, "D": 0.009, "alpha": 0.98}
+
+
+def rel_err(res, name):
+    return abs(res.values[name] / TRUE[name] - 1.0)
+
+
+@pytest.fixture(scope="module")
+def full_fit(coastdown):
+    c = coastdown
+    return identify(c["t"], (c["counts"], c["sign"], c["tf"]), c["tr_meas"], None, start_params())
+
+
+def test_ID_001_coastdown_recovers_all_four_parameters(full_fit):
+    r = full_fit
+    assert r.success
+    assert set(r.fitted) == {"beta1", "beta2", "D", "alpha", "w0"}
+    assert rel_err(r, "beta2") < 0.01 and rel_err(r, "D") < 0.01
+    assert rel_err(r, "beta1") < 0.03
+    assert abs(r.values["alpha"] - TRUE["alpha"]) < 0.01
+    for n in ("beta1", "beta2", "D", "alpha"):
+        assert r.sigmas[n] is not None and r.sigmas[n] > 0
+        assert abs(r.values[n] - TRUE[n]) < 4.0 * r.sigmas[n], (n, r.values[n], r.sigmas[n])
+    assert abs(r.values["w0"] - RATE0_RAD_S) < 4.0 * r.sigmas["w0"]
+    # the residual is the sensor noise, no model error left
+    assert r.rms_torque_residual_nm == pytest.approx(TORQUE_NOISE_NM, rel=0.05)
+    assert r.covariance.shape == (5, 5) and np.allclose(r.covariance, r.covariance.T)
+    p = r.params
+    assert p.inertia_kg_m2 == 0.043                     # J from the config, never fitted
+    assert p.beta2_nm == r.values["beta2"] and p.viscous_nm_s_rad == r.values["D"]
+    assert r.notes == []
+
+
+def test_ID_002_physics_based_start_is_close(coastdown):
+    c = coastdown
+    d = ident._prepare(c["t"], (c["counts"], c["sign"], c["tf"]), c["tr_meas"], None)
+    notes: list[str] = []
+    g, i_stop = ident.initial_guess(d, start_params(), notes)
+    # slide line fit: beta2 and D within 1 %; rest frequency: beta1 within 10 %
+    assert abs(g["beta2"] / TRUE["beta2"] - 1) < 0.01
+    assert abs(g["D"] / TRUE["D"] - 1) < 0.01
+    assert abs(g["beta1"] / TRUE["beta1"] - 1) < 0.10
+    # the stop: analytic coast-down time to 1 LSB, J/D ln((w0 + b2/D)/(LSB + b2/D))
+    J, D, b2, lsb = 0.043, 0.009, 0.014, c["tf"].lsb_rad_s
+    t_lsb = J / D * np.log((RATE0_RAD_S + b2 / D) / (lsb + b2 / D))
+    assert abs(c["t"][i_stop] - t_lsb) < 0.05
+
+
+def test_ID_003_tach_only_identifies_slide_and_keeps_beta1_fixed(coastdown):
+    c = coastdown
+    r = identify(c["t"], (c["counts"], c["sign"], c["tf"]), None, None, start_params())
+    assert rel_err(r, "beta2") < 0.01 and rel_err(r, "D") < 0.01
+    assert r.sigmas["beta1"] is None and r.values["beta1"] == 8000.0
+    assert any("beta1" in n and "no torque sensor" in n for n in r.notes)
+    assert r.rms_torque_residual_nm is None
+
+
+def test_ID_003_unquantized_rate_input(coastdown):
+    c = coastdown
+    r = identify(c["t"], c["w"], c["tr_meas"], np.zeros(c["t"].size), start_params(),
+                 fit=("beta2", "D"))
+    assert rel_err(r, "beta2") < 0.01 and rel_err(r, "D") < 0.01
+    assert r.sigmas["beta1"] is None and r.sigmas["alpha"] is None
+    assert "second differences" in r.rate_weighting
+
+
+def test_ID_005_no_stop_keeps_alpha_and_beta1_fixed(coastdown):
+    c = coastdown
+    n = 1000                                           # first 10 s: still at 2-30 rad/s
+    r = identify(c["t"][:n], (c["counts"][:n], c["sign"][:n], c["tf"]), c["tr_meas"][:n], None,
+                 start_params())
+    assert rel_err(r, "beta2") < 0.02 and rel_err(r, "D") < 0.01
+    assert r.sigmas["alpha"] is None and r.values["alpha"] == 0.9
+    assert r.sigmas["beta1"] is None
+    assert any(n_.startswith("alpha: the data hold no stop") for n_ in r.notes)
+
+
+def test_identify_rejects_unusable_input(coastdown):
+    c = coastdown
+    with pytest.raises(IdentError, match="at least 20 samples"):
+        identify(c["t"][:5], c["w"][:5], None, None, start_params())
+    with pytest.raises(IdentError, match="strictly increasing"):
+        identify(c["t"][::-1], c["w"], None, None, start_params())
+    with pytest.raises(IdentError, match="unknown parameter 'J'"):
+        identify(c["t"], c["w"], None, None, start_params(), fit=("J",))
+    with pytest.raises(IdentError, match="tach counts outside"):
+        identify(c["t"], (c["counts"] + 5000, c["sign"], c["tf"]), None, None, start_params())
+
+
+# --- ID-006 CLI ----------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def log_file(coastdown, tmp_path_factory):
+    """A two-wheel log; wheel 2 holds the coast-down, wheel 1 is parked at rest."""
+    c = coastdown
+    p = tmp_path_factory.mktemp("ident") / "coastdown.csv"
+    cols = ["t_s", "tach_counts_1", "tach_sign_1", "reaction_torque_nm_1",
+            "tach_counts_2", "tach_sign_2", "reaction_torque_nm_2", "motor_torque_nm_2"]
+    with TelemetryLogWriter(p, make_meta(make_config(), scenario="coast-down"), cols) as w:
+        for k in range(c["t"].size):
+            w.write({"t_s": float(c["t"][k]), "tach_counts_1": 0, "tach_sign_1": 0,
+                     "reaction_torque_nm_1": 0.0, "tach_counts_2": int(c["counts"][k]),
+                     "tach_sign_2": int(c["sign"][k]), "reaction_torque_nm_2": float(c["tr_meas"][k]),
+                     "motor_torque_nm_2": 0.0})
+    return p
+
+
+def test_ID_006_cli_json_and_write_config(log_file, tmp_path, capsys):
+    out_cfg = tmp_path / "identified.yaml"
+    png = tmp_path / "resid.png"
+    rc = cli.main(["identify", str(log_file), "--wheel", "2", "--json",
+                   "--write-config", str(out_cfg), "--plot", str(png)])
+    assert rc == 0
+    j = json.loads(capsys.readouterr().out)
+    for k in ("beta1", "beta2", "D", "alpha", "beta1_sigma", "beta2_sigma", "D_sigma", "alpha_sigma",
+              "rms_torque_residual_nm"):
+        assert k in j
+    assert abs(j["beta2"] / 0.014 - 1) < 0.01 and abs(j["D"] / 0.009 - 1) < 0.01
+    assert abs(j["beta1"] / 12200 - 1) < 0.03 and all(j[f"{n}_sigma"] > 0 for n in TRUE)
+    assert j["config_source"] == "log metadata"
+    cfg = config.load(out_cfg)                         # a complete, valid table
+    assert cfg.wheel.beta2_nm == j["beta2"] and cfg.wheel.viscous_nm_s_rad == j["D"]
+    assert cfg.wheel.beta1_per_nm_rad == j["beta1"] and cfg.wheel.alpha == j["alpha"]
+    assert cfg.compensation.offset_nm == j["beta2"] and cfg.compensation.coulomb_nm == j["beta2"]
+    assert cfg.compensation.viscous_nm_s_rad == j["D"]
+    assert cfg.vehicle == make_config().vehicle        # the rest of the config is carried over
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_ID_006_cli_fit_subset_and_table(log_file, tmp_path, capsys):
+    cfg_path = tmp_path / "cfg.yaml"
+    import yaml
+    cfg_path.write_text(yaml.safe_dump(make_config().raw))
+    rc = cli.main(["identify", str(log_file), "--wheel", "2", "--config", str(cfg_path),
+                   "--fit", "beta2,D", "--json"])
+    assert rc == 0
+    j = json.loads(capsys.readouterr().out)
+    assert j["beta1_sigma"] is None and j["alpha_sigma"] is None
+    assert j["beta1"] == 12200.0 and j["config_source"] == str(cfg_path)
+    assert abs(j["beta2"] / 0.014 - 1) < 0.01
+    rc = cli.main(["identify", str(log_file), "--wheel", "2", "--fit", "beta2,D"])
+    out = capsys.readouterr().out
+    assert rc == 0 and "beta2" in out and "fixed" in out and "1-sigma" in out
+
+
+def test_ID_006_cli_plain_tach_csv(coastdown, tmp_path, capsys):
+    c = coastdown
+    p = tmp_path / "tach.csv"
+    rows = ["t_s,tach_counts,tach_sign,torque_nm"]
+    rows += [f"{float(t)!r},{n},{s},{float(q)!r}"
+             for t, n, s, q in zip(c["t"], c["counts"], c["sign"], c["tr_meas"])]
+    p.write_text("\n".join(rows) + "\n")
+    cfg_path = tmp_path / "cfg.yaml"
+    import yaml
+    cfg_path.write_text(yaml.safe_dump(make_config().raw))
+    rc = cli.main(["identify", str(p), "--config", str(cfg_path), "--fit", "beta2,D", "--json"])
+    j = json.loads(capsys.readouterr().out)
+    assert rc == 0 and j["log_kind"] == "tach_csv" and abs(j["D"] / 0.009 - 1) < 0.01
+
+
+@pytest.mark.parametrize("content,args,pattern", [
+    ("# rwdither-log v1\n# meta: {}\nt_s,x\n0.0,1\n0.0,2\n", [], "t_s not increasing"),
+    ("# rwdither-log v1\n# meta: {}\nt_s,x\n0.0,1\n0.1,2\n", [], "missing columns: need tach_counts"),
+    ("# rwdither-log v1\n# meta: {oops}\n", [], "meta line is not valid JSON"),
+    ("t_s,rate_rad_s\n0.0,1.0\n0.1,0.9\n", [], "at least 20 samples"),
+    ("t_s,rate_rad_s\n0.0,1.0\n", ["--fit", "beta3"], "--fit 'beta3'"),
+])
+def test_ID_006_cli_bad_log_one_message_exit_2(tmp_path, capsys, content, args, pattern):
+    p = tmp_path / "bad.csv"
+    p.write_text(content)
+    rc = cli.main(["identify", str(p)] + args)
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert pattern in err and err.count("\n") == 1 and "Traceback" not in err
