@@ -18,7 +18,7 @@ from fsw import config
 from sim import kernels as K
 from sim.wheel import WheelBatch, WheelModel, eigenvalues, equilibrium_friction_nm, param_row
 
-P = config.load().wheel                     # Table 1 wheel, alpha = 0.88 (k = 8.33 s/rad)
+P = config.load().wheel                     # Table 1 wheel with the shipped alpha / rate unit
 J, D, B1, B2, KS = (P.inertia_kg_m2, P.viscous_nm_s_rad, P.beta1_per_nm_rad, P.beta2_nm,
                     P.signum_scale)
 SIGMA = B1 * B2 ** 2                        # pre-sliding stiffness, 2.39 N-m/rad
@@ -61,35 +61,40 @@ def test_WHL_001_rest_frequency_property_matches_eq7():
 # Sliding equilibrium at constant rate
 # --------------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("rate_rad_s", [5.0, -5.0, 0.05, -0.05, 0.2])
-def test_WHL_002_sliding_friction_follows_exact_solution_at_constant_rate(rate_rad_s):
-    """With the rate held (J = 1e12 kg-m^2), y(t) from 0 has the closed form
+@pytest.mark.parametrize("kw", [40.0, -40.0, 0.4, -0.4, 1.7])
+def test_WHL_002_sliding_friction_follows_exact_solution_at_constant_rate(kw):
+    """With the rate held (J = 1e15 kg-m^2), y(t) from 0 has the closed form
     u(t) = beta2 / (1 + c beta2 t), c = beta1 w tanh(k w), y = (beta2 - u) / tanh(k w);
-    it tends to beta2 / tanh(k w) (-> beta2 sign(w) well above the smoothing width 1/k)."""
-    b = WheelBatch(wheel(inertia_kg_m2=1e12), 1, rate_rad_s, dt_s=1e-4)
-    b.y[:] = 0.0                                          # unstrained bearing at t = 0
-    rec = b.run(20.0, record_every_s=0.01)
-    th = math.tanh(KS * rate_rad_s)
+    it tends to beta2 / tanh(k w) (-> beta2 sign(w) well above the smoothing width 1/k).
+    Rates are set as multiples of 1/k so the test holds for any alpha and rate unit."""
+    rate_rad_s = kw / KS
+    th = math.tanh(kw)
     c = B1 * rate_rad_s * th
+    rel_time = 1.0 / (c * B2)                             # time for u to halve
+    dt = min(1e-3, 0.02 * rel_time)
+    b = WheelBatch(wheel(inertia_kg_m2=1e15), 1, rate_rad_s, dt_s=dt)
+    b.y[:] = 0.0                                          # unstrained bearing at t = 0
+    rec = b.run(100.0 * rel_time, record_every_s=0.05 * rel_time)
     u = B2 / (1.0 + c * B2 * rec["t_s"])
     y_exact = (B2 - u) / th
-    # the rate is held to 1e-9 relative, so the closed form applies; RK4 error at 1e-4 s is < 1e-7
+    # the rate is held to 1e-9 relative, so the closed form applies; RK4 at 1/50 of the relaxation
+    # time is accurate to < 1e-7 of the final value
     assert np.max(np.abs(rec["rate_rad_s"][:, 0] / rate_rad_s - 1.0)) < 1e-9
-    assert np.max(np.abs(rec["friction_nm"][:, 0] - y_exact)) < 1e-7 * abs(y_exact[-1]) + 1e-10
+    assert np.max(np.abs(rec["friction_nm"][:, 0] - y_exact)) < 1e-7 * abs(y_exact[-1])
     y_eq = equilibrium_friction_nm(rate_rad_s, P)
     assert y_eq == pytest.approx(B2 / th, rel=1e-12)
-    assert rec["friction_nm"][-1, 0] == pytest.approx(y_eq, rel=2e-2)
-    if abs(rate_rad_s) >= 1.0:
-        # well above 1/k = 0.12 rad/s the sliding friction is coulomb: beta2 * sign(w)
-        assert rec["friction_nm"][-1, 0] == pytest.approx(math.copysign(B2, rate_rad_s), rel=1e-4)
-    elif abs(rate_rad_s) <= 0.05:
-        # at low speed the smoothed signum makes the steady friction larger than beta2 (2.5x here)
+    assert rec["friction_nm"][-1, 0] == pytest.approx(y_eq, rel=2e-2)   # u(100 t_half) = u0/101
+    if abs(kw) >= 20:
+        # well above the smoothing width the sliding friction is coulomb: beta2 * sign(w)
+        assert y_eq == pytest.approx(math.copysign(B2, rate_rad_s), rel=1e-12)
+    elif abs(kw) <= 0.5:
+        # at low speed the smoothed signum makes the steady friction larger than beta2 (2.6x here)
         assert abs(y_eq) > 2.0 * B2
 
 
 def test_WHL_002_equilibrium_is_a_fixed_point():
     """A wheel started in its sliding equilibrium (the WheelBatch default) stays there."""
-    b = WheelBatch(wheel(inertia_kg_m2=1e9), 1, 0.3, dt_s=1e-3)
+    b = WheelBatch(wheel(inertia_kg_m2=1e15), 1, 2.0 / KS, dt_s=1e-3)
     y0 = float(b.y[0])
     b.run(5.0)
     assert float(b.y[0]) == pytest.approx(y0, rel=1e-9)
@@ -143,21 +148,24 @@ def test_WHL_003_small_oscillation_decays_at_D_over_2J():
 # --------------------------------------------------------------------------------------------
 
 def test_WHL_004_literal_square_runs_away_where_dahl_does_not():
-    """Speeding up from 0.05 rad/s under 0.1 N-m: tanh(k w) grows, so y tanh(k w) > beta2 and
-    u < 0. The printed beta1 w u^2 keeps pushing y up (runaway, > 100 beta2); Dahl's
+    """Speeding up from 0.4/k under 0.1 N-m: tanh(k w) grows, so y tanh(k w) > beta2 and u < 0.
+    The printed beta1 w u^2 keeps pushing y up (runaway: > 100 beta2 or non-finite); Dahl's
     beta1 w u |u| relaxes y toward beta2 / tanh(k w) and never exceeds its starting value."""
+    w0 = 0.4 / KS
     out = {}
     for model in ("dahl", "dahl_literal"):
-        b = WheelBatch(wheel(friction_model=model), 1, 0.05, dt_s=1e-3)
+        b = WheelBatch(wheel(friction_model=model), 1, w0, dt_s=1e-4)
         y0 = float(b.y[0])
-        rec = b.run(5.0, cmd_nm=0.1, record_every_s=1e-3)
+        rec = b.run(2.0, cmd_nm=0.1, record_every_s=1e-3)
         out[model] = (y0, rec["friction_nm"][:, 0], rec["rate_rad_s"][:, 0])
     y0, y, w = out["dahl"]
-    assert y0 == pytest.approx(B2 / math.tanh(KS * 0.05), rel=1e-12)
+    assert y0 == pytest.approx(B2 / math.tanh(0.4), rel=1e-12)
     assert np.all(np.isfinite(y))
     assert np.max(np.abs(y)) <= y0 * (1 + 1e-9)
-    assert y[-1] == pytest.approx(B2, rel=1e-3)           # sliding fast: coulomb level
-    assert w[-1] > 5.0
+    # sliding fast: y tends to the coulomb level from above (algebraically: u ~ 1/(beta1 * angle))
+    assert B2 <= y[-1] <= 1.005 * B2
+    assert np.all(np.diff(y) <= 1e-15)
+    assert w[-1] > 20 * w0
     _, y_lit, _ = out["dahl_literal"]
     assert (not np.all(np.isfinite(y_lit))) or np.nanmax(np.abs(y_lit)) > 100 * B2
 
@@ -295,14 +303,20 @@ def _final_state(dt_s: float) -> np.ndarray:
 
 
 def test_WHL_007_rk4_converges_fourth_order():
-    """Halving the step cuts the error of (w, y) at t = 4 s by ~16 (accepted 10..22: 4th order
-    with a C1 |u| term); at the config step 2.5 ms the error is < 1e-8 (w rad/s, y N-m; measured 2e-10)."""
-    ref = _final_state(1.25e-4)
-    errs = {dt: np.abs(_final_state(dt) - ref) for dt in (4e-3, 2e-3, 1e-3)}
+    """Spring regime (wheel 0): halving the step from 2 ms cuts the error of (w, y) at t = 4 s by 16
+    (accepted 14..18; measured 15.9, 15.9). Sliding through the sharp tanh (wheel 1): the error
+    falls at least 12x per halving from 4 ms to 1 ms (measured 89x, 1346x: pre-asymptotic). At the config step 2.5 ms: error < 1e-8 (spring) and < 1e-6
+    (sliding), in rad/s and N-m. Reference: 1/64 of the coarsest step."""
+    ref = _final_state(6.25e-5)
+    errs = {dt: np.abs(_final_state(dt) - ref) for dt in (4e-3, 2e-3, 1e-3, 5e-4)}
+    spring, slide = [0, 2], [1, 3]                        # (w0, w1, y0, y1) layout
+    for a, c in ((2e-3, 1e-3), (1e-3, 5e-4)):
+        ratio = np.max(errs[a][spring]) / np.max(errs[c][spring])
+        assert 14.0 < ratio < 18.0, (a, ratio)
     for a, c in ((4e-3, 2e-3), (2e-3, 1e-3)):
-        ratio = np.max(errs[a]) / np.max(errs[c])
-        assert 10.0 < ratio < 22.0, (a, ratio)
-    assert np.max(np.abs(_final_state(2.5e-3) - ref)) < 1e-8
+        assert np.max(errs[a][slide]) >= 12.0 * np.max(errs[c][slide]), a
+    e = np.abs(_final_state(2.5e-3) - ref)
+    assert np.max(e[spring]) < 1e-8 and np.max(e[slide]) < 1e-6
 
 
 def test_WHL_008_batch_equals_single_runs_bitwise():
@@ -328,10 +342,14 @@ def test_WHL_008_batch_equals_single_runs_bitwise():
 
 def test_WHL_009_param_row_packs_table():
     row = param_row(P)
-    assert row[K.WP_J] == J and row[K.WP_B2] == B2 and row[K.WP_K] == pytest.approx(1 / 0.12)
+    assert row[K.WP_J] == J and row[K.WP_B2] == B2
     assert row[K.WP_WMAX] == pytest.approx(6000 * 2 * math.pi / 60)
-    rpm = param_row(wheel(signum_rate_unit="rpm"))
+    rad = param_row(wheel(signum_rate_unit="rad_s", alpha=0.88))
+    assert rad[K.WP_K] == pytest.approx(1 / 0.12)
+    rpm = param_row(wheel(signum_rate_unit="rpm", alpha=0.88))
     assert rpm[K.WP_K] == pytest.approx(60 / (2 * math.pi) / 0.12)
+    assert row[K.WP_MODEL] == {"dahl": K.DAHL, "dahl_literal": K.DAHL_LITERAL,
+                               "coulomb": K.COULOMB}[P.friction_model]
 
 
 @pytest.mark.xfail(strict=True, reason=(
