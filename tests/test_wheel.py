@@ -354,8 +354,9 @@ def test_WHL_009_param_row_packs_table():
 
 @pytest.mark.xfail(strict=True, reason=(
     "sim/wheel.py WheelBatch.__init__ starts a wheel at rate w in the sliding equilibrium "
-    "y = beta2/tanh(k w), unbounded as w -> 0 (1680 N-m at 1e-6 rad/s); the first RK4 step "
-    "then throws the wheel to a huge reverse rate and the friction ODE overflows to NaN"))
+    "y = beta2/tanh(k w), unbounded as w -> 0 (29 N-m at 1e-6 rad/s for the shipped wheel); the "
+    "first RK4 steps throw the wheel to a large reverse rate and the friction ODE overflows to NaN "
+    "(at 1e-4 rad/s the wheel is kicked to 0.09 rad/s)"))
 def test_WHL_010_small_initial_rate_gives_finite_bounded_state():
     """A coasting wheel started at 1e-6 rad/s with no torque must stay finite and slow."""
     b = WheelBatch(P, 1, 1e-6, dt_s=1e-3)
