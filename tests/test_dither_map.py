@@ -190,3 +190,13 @@ def test_DMAP_012_paper_table_rows():
     assert "beta2/2" in next(r for r in rows if r["gamma_rad_s"] == 22.0 and r["c2_over_beta2"] == 1)["paper"]
     text = dm.format_table(rows, P)
     assert text.count("\n") == 13
+
+
+def test_DMAP_013_small_slow_dither_is_held_by_the_spring():
+    """C2 = beta2/2 at 0.25 rad/s never breaks the bearing away: y follows the drive torque
+    quasi-statically, so peak |y| = C2 and mean |y| = 2 C2 / pi (both within 1 %)."""
+    grid, _ = dm.run_grid(P, [0.5 * B2], [0.25])
+    e = grid[0]
+    assert e["peak_friction_nm"] == pytest.approx(0.5 * B2, rel=0.01)
+    assert e["mean_abs_friction_nm"] == pytest.approx(2 * 0.5 * B2 / math.pi, rel=0.01)
+    assert e["peak_rate_rad_s"] < 0.01
