@@ -1,0 +1,123 @@
+"""Benchmark: simulated seconds per wall second of the scenario, compiled kernels vs solve_ivp.
+
+Measured side by side in one run, medians of --repeat:
+  1. plant kernel alone (3 wheels + flexible vehicle, RK4 2.5 ms), commands held;
+  2. one full case: flight code at 5 Hz + plant (tools.runner.run), the main job's unit of work;
+  3. the whole default `rwdither sim` (four cases, figures, logs) wall time;
+  4. baseline: the same model with a plain-Python right-hand side integrated by
+     scipy.integrate.solve_ivp (RK45, rtol 1e-8) over each 0.2 s control period, flight code in the loop.
+Usage: python benchmarks/bench_sim.py [--repeat 3] [--baseline-s 20] [--json]
+"""
+import argparse
+import json
+import math
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from fsw import config
+from fsw.app import FlightSoftware, FlightTables
+from sim import kernels as K
+from sim.backend import SimSpacecraft
+from sim.vehicle import VehiclePlant
+from tools.runner import run
+
+
+def rhs_python(t, x, cmd, vp, wp):
+    """Plain-Python port of sim.kernels._vehicle_deriv (no electronics dither)."""
+    qx, qy, qz, qw = x[0:4]
+    w = x[4:7]
+    eta, etad = x[7], x[8]
+    w0 = vp[K.VP_W0]
+    c3 = np.array([2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), qw * qw - qx * qx - qy * qy + qz * qz])
+    r = w - w0 * c3
+    v = np.array([qx, qy, qz])
+    dq = np.concatenate([0.5 * (-np.cross(r, v) + qw * r), [-0.5 * r @ v]])
+    dx = np.zeros(15)
+    dx[0:4] = dq
+    hd = np.zeros(3)
+    for j in range(3):
+        p = wp[j]
+        wj, yj = x[9 + j], x[12 + j]
+        tm = max(-p[K.WP_TMAX], min(p[K.WP_TMAX], cmd[j]))
+        acc = (tm - yj - p[K.WP_D] * wj) / p[K.WP_J]
+        u = p[K.WP_B2] - yj * math.tanh(p[K.WP_K] * wj)
+        dx[9 + j] = acc
+        dx[12 + j] = p[K.WP_B1] * wj * u * abs(u)
+        hd[j] = p[K.WP_J] * acc
+    inertia = vp[K.VP_I:K.VP_I + 3]
+    delta = vp[K.VP_DELTA:K.VP_DELTA + 3]
+    h = inertia * w + delta * etad + wp[:, K.WP_J] * x[9:12]
+    rr = np.concatenate([-hd - np.cross(w, h), [-2 * vp[K.VP_ZETA] * vp[K.VP_OM] * etad - vp[K.VP_OM] ** 2 * eta]])
+    acc = vp[K.VP_MINV:K.VP_MINV + 16].reshape(4, 4) @ rr
+    dx[4:7] = acc[:3]
+    dx[8] = acc[3]
+    dx[7] = etad
+    return dx
+
+
+def baseline(cfg, sim_s):
+    from scipy.integrate import solve_ivp
+    sc = SimSpacecraft(cfg)
+    fs = FlightSoftware(FlightTables.from_config(cfg), 3)
+    x = sc.plant.x[0].copy()
+    vp, wp = sc.plant.vp[0], sc.plant.wp[0]
+    period = 1 / cfg.controller.rate_hz
+    t = 0.0
+    t0 = time.perf_counter()
+    for k in range(int(sim_s / period)):
+        sc.plant.x[0] = x
+        cmds, _ = fs.step(t, [sc.read_tach(0, j) for j in range(3)], sc.read_attitude(0))
+        sc.seq += 1
+        cmd = [c.torque_nm for c in cmds]
+        sol = solve_ivp(rhs_python, (t, t + period), x, args=(cmd, vp, wp), rtol=1e-8, atol=1e-12)
+        x = sol.y[:, -1]
+        x[:4] /= np.linalg.norm(x[:4])
+        t += period
+    return sim_s / (time.perf_counter() - t0)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--baseline-s", type=float, default=20.0)
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args()
+    c = config.load()
+    cfg = c.with_case("offset_dither")
+    run(cfg.with_overrides({"scenario": {"duration_s": 2.0}}))   # compile
+    plant, case, whole = [], [], []
+    for _ in range(a.repeat):
+        p = VehiclePlant(cfg)
+        t0 = time.perf_counter()
+        for _ in range(1500):
+            p.advance(0.2, [0.01, -0.01, 0.0])
+        plant.append(300.0 / (time.perf_counter() - t0))
+        t0 = time.perf_counter()
+        run(cfg)
+        case.append(cfg.scenario.duration_s / (time.perf_counter() - t0))
+        with tempfile.TemporaryDirectory() as d:
+            t0 = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "tools.cli", "sim", "--out", d], check=True,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            whole.append(time.perf_counter() - t0)
+    base = [baseline(cfg, a.baseline_s) for _ in range(max(1, a.repeat // 2))]
+    res = {"plant_sim_s_per_wall_s": statistics.median(plant),
+           "case_sim_s_per_wall_s": statistics.median(case),
+           "solve_ivp_sim_s_per_wall_s": statistics.median(base),
+           "speedup_case_over_solve_ivp": statistics.median(case) / statistics.median(base),
+           "rwdither_sim_wall_s": statistics.median(whole), "repeat": a.repeat}
+    if a.json:
+        print(json.dumps(res, indent=2))
+        return
+    print(f"{'measure':<44}{'median':>14}")
+    for k, v in res.items():
+        print(f"{k:<44}{v:>14.1f}")
+
+
+if __name__ == "__main__":
+    main()
