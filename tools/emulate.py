@@ -1,0 +1,393 @@
+"""``rwdither emulate``: the bench hardware, emulated, for trying the bench without hardware.
+
+One process presents
+
+* an SLCAN (LAWICEL ASCII) CAN adapter on a pty, bridged to an internal python-can ``virtual``
+  bus on which a ``SimCia402Drive`` runs (its SYNC comes from the bench master through the
+  adapter), or with ``--wheel-bus serial`` an NSP serial wheel on a pty;
+* the reaction-torque sensor on a second pty, reading the emulated wheel's reaction torque.
+
+It prints both pty paths and, with ``--write-config FILE``, writes a bench config that
+connects to them. Ctrl-C stops cleanly.
+
+``SlcanBridge`` speaks the LAWICEL commands python-can's ``slcan`` interface sends (``C``,
+``O``, ``L``, ``S0``-``S8``, ``s``, ``V``, ``v``, ``N``, ``F``, ``Z``, ``M``, ``m``, frames
+``t``/``T``/``r``/``R``), answering ``\\r`` for OK and ``\\a`` for an error; transmitted frames
+are acknowledged ``z\\r`` / ``Z\\r``. Frames from the bus reach the serial side only while the
+channel is open.
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import select
+import signal
+import sys
+import termios
+import threading
+import time
+import tty
+import uuid
+from pathlib import Path
+from typing import Any
+
+import can
+import yaml
+
+log = logging.getLogger(__name__)
+
+_BITRATES = {0: 10_000, 1: 20_000, 2: 50_000, 3: 100_000, 4: 125_000, 5: 250_000, 6: 500_000,
+             7: 750_000, 8: 1_000_000, 9: 83_300}
+_HEX = set("0123456789abcdefABCDEF")
+
+
+class SlcanBridge:
+    """A LAWICEL/SLCAN adapter on the master side of a pty, bridged to a python-can bus.
+
+    ``bus`` is the bus side (typically a ``virtual`` bus shared with simulated nodes). Use
+    ``open_pty(bus)`` to get ``(bridge, slave_path)``; point ``can.Bus(interface="slcan",
+    channel=slave_path)`` at the path. ``counters``: commands, frames_to_bus, frames_to_serial,
+    errors (answered with BEL), dropped (bus frames while closed or pty full), bus_errors.
+    """
+
+    HW_VERSION = "10"
+    SW_VERSION = "13"
+    SERIAL = "RWD1"
+
+    def __init__(self, bus: can.BusABC, master_fd: int, slave_fd: int) -> None:
+        self.bus = bus
+        self._master = master_fd
+        self._slave = slave_fd
+        self.slave_path = os.ttyname(slave_fd)
+        self._open = False
+        self._listen_only = False
+        self._timestamps = False
+        self.bitrate = 500_000
+        self._buf = bytearray()
+        self._wlock = threading.Lock()
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self.counters: dict[str, int] = {k: 0 for k in (
+            "commands", "frames_to_bus", "frames_to_serial", "errors", "dropped", "bus_errors")}
+
+    @classmethod
+    def open_pty(cls, bus: can.BusABC) -> tuple["SlcanBridge", str]:
+        master, slave = os.openpty()
+        try:
+            tty.setraw(slave, termios.TCSANOW)
+            tty.setraw(master, termios.TCSANOW)
+            os.set_blocking(master, False)
+        except OSError:
+            os.close(master)
+            os.close(slave)
+            raise
+        # The bridge keeps the slave open itself so the pty survives a client closing and
+        # reopening the path (and reading the master never sees EIO).
+        br = cls(bus, master, slave)
+        return br, br.slave_path
+
+    @property
+    def is_open(self) -> bool:
+        return self._open
+
+    def start(self) -> None:
+        if self._threads:
+            return
+        self._stop.clear()
+        for target, name in ((self._serial_loop, "slcan-serial"), (self._bus_loop, "slcan-bus")):
+            t = threading.Thread(target=target, name=name, daemon=True)
+            t.start()
+            self._threads.append(t)
+
+    def stop(self) -> None:
+        """Stop both directions and release the pty (idempotent). The bus stays the caller's."""
+        self._stop.set()
+        for t in self._threads:
+            t.join(timeout=2.0)
+        self._threads = []
+        for fd in (self._master, self._slave):
+            if fd >= 0:
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+        self._master = self._slave = -1
+
+    # -------------------------------------------------------------------- serial -> bus
+    def _serial_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                r, _, _ = select.select([self._master], [], [], 0.05)
+                if not r:
+                    continue
+                chunk = os.read(self._master, 4096)
+            except (OSError, ValueError):
+                if self._stop.is_set():
+                    return
+                time.sleep(0.01)
+                continue
+            self._buf.extend(chunk)
+            while True:
+                i = self._buf.find(b"\r")
+                if i < 0:
+                    if len(self._buf) > 64:             # no terminator in a line's worth: junk
+                        self._buf.clear()
+                        self.counters["errors"] += 1
+                    break
+                line = bytes(self._buf[:i]).replace(b"\n", b"")
+                del self._buf[:i + 1]
+                self._write(self.handle(line.decode("ascii", "replace")))
+
+    def handle(self, line: str) -> bytes:
+        """One LAWICEL command (without its CR) -> the reply bytes."""
+        self.counters["commands"] += 1
+        ok, err = b"\r", b"\a"
+        if not line:
+            return ok
+        c, arg = line[0], line[1:]
+        if c == "O" or c == "L":
+            self._open, self._listen_only = True, c == "L"
+            return ok
+        if c == "C":
+            self._open = False
+            try:
+                # A new client starts clean: drop what the last one left unread.
+                termios.tcflush(self._slave, termios.TCIFLUSH)
+            except (OSError, termios.error):
+                pass
+            return ok
+        if c == "S":
+            if self._open or len(arg) != 1 or not arg.isdigit() or int(arg) not in _BITRATES:
+                return self._error()
+            self.bitrate = _BITRATES[int(arg)]
+            return ok
+        if c == "s":
+            if self._open or len(arg) != 4 or not set(arg) <= _HEX:
+                return self._error()
+            return ok
+        if c == "V":
+            return f"V{self.HW_VERSION}{self.SW_VERSION}\r".encode()
+        if c == "v":
+            return f"v{self.SW_VERSION}{self.HW_VERSION}\r".encode()
+        if c == "N":
+            return f"N{self.SERIAL}\r".encode()
+        if c == "F":
+            flags = 0x08 if self.counters["dropped"] else 0x00       # bit 3: data overrun
+            return f"F{flags:02X}\r".encode()
+        if c == "Z":
+            if arg not in ("0", "1"):
+                return self._error()
+            self._timestamps = arg == "1"
+            return ok
+        if c in "Mm":
+            return ok if len(arg) == 8 and set(arg) <= _HEX else self._error()
+        if c in "tTrR":
+            return self._frame_to_bus(c, arg)
+        return self._error()
+
+    def _error(self) -> bytes:
+        self.counters["errors"] += 1
+        return b"\a"
+
+    def _frame_to_bus(self, c: str, arg: str) -> bytes:
+        if not self._open or self._listen_only:
+            return self._error()
+        ext = c in "TR"
+        n_id = 8 if ext else 3
+        if len(arg) < n_id + 1 or not set(arg) <= _HEX:
+            return self._error()
+        try:
+            can_id = int(arg[:n_id], 16)
+            dlc = int(arg[n_id])
+        except ValueError:
+            return self._error()
+        if dlc > 8 or can_id > (0x1FFFFFFF if ext else 0x7FF):
+            return self._error()
+        remote = c in "rR"
+        data = b""
+        if not remote:
+            hexdata = arg[n_id + 1:]
+            if len(hexdata) != 2 * dlc:
+                return self._error()
+            data = bytes.fromhex(hexdata)
+        elif len(arg) != n_id + 1:
+            return self._error()
+        msg = can.Message(arbitration_id=can_id, is_extended_id=ext, is_remote_frame=remote,
+                          dlc=dlc, data=data)
+        try:
+            self.bus.send(msg)
+        except can.CanError as e:
+            self.counters["bus_errors"] += 1
+            log.warning("SLCAN bridge: bus send failed: %s", e)
+            return self._error()
+        self.counters["frames_to_bus"] += 1
+        return b"Z\r" if ext else b"z\r"
+
+    # -------------------------------------------------------------------- bus -> serial
+    def _bus_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                msg = self.bus.recv(timeout=0.05)
+            except can.CanError as e:
+                self.counters["bus_errors"] += 1
+                log.warning("SLCAN bridge: bus receive failed: %s", e)
+                time.sleep(0.05)
+                continue
+            if msg is None or msg.is_error_frame:
+                continue
+            if not self._open:
+                self.counters["dropped"] += 1
+                continue
+            if self._write(self.encode(msg)):
+                self.counters["frames_to_serial"] += 1
+
+    def encode(self, msg: can.Message) -> bytes:
+        """A bus frame as the LAWICEL line the adapter sends (with a ms timestamp after ``Z1``)."""
+        dlc = min(msg.dlc, 8)
+        if msg.is_extended_id:
+            head = f"{'R' if msg.is_remote_frame else 'T'}{msg.arbitration_id:08X}{dlc:d}"
+        else:
+            head = f"{'r' if msg.is_remote_frame else 't'}{msg.arbitration_id:03X}{dlc:d}"
+        body = "" if msg.is_remote_frame else bytes(msg.data[:dlc]).hex().upper()
+        stamp = f"{int(time.monotonic() * 1000) % 60000:04X}" if self._timestamps else ""
+        return f"{head}{body}{stamp}\r".encode()
+
+    def _write(self, data: bytes) -> bool:
+        with self._wlock:
+            try:
+                view = memoryview(data)
+                while view:
+                    n = os.write(self._master, view)
+                    view = view[n:]
+                return True
+            except BlockingIOError:
+                # Nobody reads the pty: drop rather than stall the bus side.
+                self.counters["dropped"] += 1
+                return False
+            except OSError:
+                return False
+
+
+# ------------------------------------------------------------------------------------------
+# The emulator process
+# ------------------------------------------------------------------------------------------
+def bench_config(wheel_bus: str, port: str, torque_port: str | None, can_section: dict[str, Any]
+                 ) -> dict[str, Any]:
+    """The bench config mapping that connects to this emulator."""
+    out: dict[str, Any] = {"bench": {"wheel_bus": wheel_bus}}
+    if wheel_bus == "can":
+        out["can"] = can_section
+    else:
+        out["serial_wheel"] = {"port": port, "baudrate": 115200}
+    if torque_port is not None:
+        out["torque_sensor"] = {"port": torque_port, "baudrate": 115200}
+    return out
+
+
+def _start_torque_sensor(source):
+    try:
+        from sim.torque_sensor_device import TorqueSensorDevice
+    except ImportError as e:
+        print(f"note: no torque sensor emulated ({e})", flush=True)
+        return None, None
+    dev, path = TorqueSensorDevice.open_pty(source=source, rate_hz=100.0, noise_nm=0.0, seed=1)
+    dev.start()
+    return dev, path
+
+
+def run(args: argparse.Namespace) -> int:
+    import canopen
+
+    from drivers.canopen_wheel import can_params
+    from fsw import config
+    from sim.cia402_drive import SimCia402Drive
+
+    logging.basicConfig(level=logging.WARNING if not args.verbose else logging.INFO,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    cfg = config.load(args.config)
+    if args.set:
+        cfg = cfg.with_overrides(config.parse_set(args.set))
+    wheel_params = cfg.wheel
+    rate0 = args.rate_rpm * 2.0 * 3.141592653589793 / 60.0
+    stop = threading.Event()
+    cleanups: list = []
+    try:
+        if args.wheel_bus == "can":
+            channel = f"rwdither-emulate-{os.getpid()}-{uuid.uuid4().hex[:6]}"
+            drive_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+            bridge_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+            cleanups += [drive_bus.shutdown, bridge_bus.shutdown]
+            drive = SimCia402Drive(drive_bus, args.node_id, wheel_params, cycle_hz=args.cycle_hz,
+                                   rate_rad_s=rate0, velocity_unit="rpm", velocity_scale=100.0,
+                                   heartbeat_clock="wall")
+            drive.start()
+            cleanups.append(drive.stop)
+            bridge, port = SlcanBridge.open_pty(bridge_bus)
+            bridge.start()
+            cleanups.append(bridge.stop)
+            wheel = drive.wheel
+            can_section = can_params({
+                "interface": "slcan", "channel": port, "node_id": args.node_id,
+                "cycle_hz": args.cycle_hz, "rated_torque_nm": drive.rated_torque_nm,
+                "torque_limit_nm": min(wheel_params.motor_torque_limit_nm, drive.rated_torque_nm),
+                "velocity_unit": "rpm", "velocity_scale": 100.0}).__dict__
+            print(f"CAN wheel (SLCAN adapter, node {args.node_id}): {port}", flush=True)
+        else:
+            from sim.nsp_wheel_device import NspWheelDevice
+            dev, port = NspWheelDevice.open_pty(wheel_params, baudrate=115200)
+            dev.start()
+            cleanups.append(dev.stop)
+            wheel = dev.wheel
+            can_section = {}
+            print(f"serial wheel (NSP): {port}", flush=True)
+        tdev, tport = _start_torque_sensor(lambda: wheel.reaction_torque_nm)
+        if tdev is not None:
+            cleanups.append(getattr(tdev, "close", tdev.stop))
+            print(f"torque sensor: {tport}", flush=True)
+        if args.write_config:
+            doc = bench_config(args.wheel_bus, port, tport, dict(can_section))
+            Path(args.write_config).write_text(
+                "# Bench config for the running `rwdither emulate` (pty paths change every run).\n"
+                + yaml.safe_dump(doc, sort_keys=False))
+            print(f"bench config: {args.write_config}", flush=True)
+        print("emulating; Ctrl-C to stop", flush=True)
+
+        def _term(*_a):
+            stop.set()
+        signal.signal(signal.SIGTERM, _term)
+        end = time.monotonic() + args.duration if args.duration > 0 else None
+        try:
+            while not stop.is_set():
+                if end is not None and time.monotonic() >= end:
+                    break
+                stop.wait(0.2)
+        except KeyboardInterrupt:
+            pass
+        if args.wheel_bus == "can":
+            print(f"drive: {drive.counters}; bridge: {bridge.counters}", flush=True)
+        return 0
+    finally:
+        for fn in reversed(cleanups):
+            try:
+                fn()
+            except Exception as e:      # keep cleaning up the rest
+                log.warning("cleanup: %s", e)
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "emulate", help="emulate the bench hardware (CAN wheel drive behind an SLCAN pty, torque sensor pty)",
+        description="Emulate the bench: a CiA 402 wheel drive behind an SLCAN adapter on a pty "
+                    "(or an NSP serial wheel) and a reaction-torque sensor on a second pty.")
+    p.add_argument("--wheel-bus", choices=("can", "serial"), default="can")
+    p.add_argument("--node-id", type=int, default=5, help="CANopen node id of the drive")
+    p.add_argument("--cycle-hz", type=float, default=100.0, help="drive period until the master sets 0x1006")
+    p.add_argument("--rate-rpm", type=float, default=0.0, help="initial wheel speed")
+    p.add_argument("--config", default=None, help="config file for the wheel table (default: embedded paper)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a config value, e.g. --set wheel.alpha=0.9")
+    p.add_argument("--write-config", default=None, metavar="FILE", help="write a bench config that connects here")
+    p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0 = until Ctrl-C)")
+    p.add_argument("-v", "--verbose", action="store_true")
+    p.set_defaults(func=run)
