@@ -32,10 +32,13 @@ from __future__ import annotations
 
 import logging
 import math
+import struct
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
+import can
 import numpy as np
 
 from fsw.clock import SimClock
@@ -398,8 +401,6 @@ def read_can_log(path: str | Path) -> list:
     (the reader's exception is kept as ``__cause__``), an empty log, or a timestamp that goes
     backward (a reordered log cannot be played in time).
     """
-    import can
-
     p = Path(path)
     if not p.exists():
         raise ReplayError(f"{p}: no such CAN log")
@@ -442,8 +443,6 @@ def replay_can_log(path: str | Path, channel: str, realtime: bool = False, *, bu
     """
     import time
 
-    import can
-
     msgs = read_can_log(path)
     own = bus is None
     if own:
@@ -477,6 +476,108 @@ def replay_can_log(path: str | Path, channel: str, realtime: bool = False, *, bu
     return st
 
 
+class CanLogDecoder(can.Listener):
+    """Passive decoder of the project's CiA 402 PDO map for one drive node (REQ RPL-006).
+
+    A ``can.Listener`` for frames replayed from a
+    raw CAN log: it only listens (a replay cannot answer the driver's SDO boot sequence, so a
+    ``CanopenWheel`` is not started on a replayed bus) and decodes, with ``drivers.cia402``:
+
+    - TPDO1 (statusword u16, velocity actual i32, torque actual i16 per mille; the layout of
+      ``cia402.TPDO1_MAPPING``) -> a ``TachSample`` re-quantized to ``tach_format`` (status ERROR
+      while the statusword says FAULT) and a ``TorqueSample``, both stamped with the frame time;
+    - RPDO1 (controlword u16, target torque i16 per mille) -> ``(t_s, controlword, torque_nm)``;
+    - EMCY -> ``(t_s, code)``; heartbeats and SYNCs are counted.
+
+    A frame of the right COB-ID with the wrong length is counted in ``counters["malformed"]``
+    and logged, never raised; frames of other nodes or services in ``counters["other"]``.
+    """
+
+    _TPDO = struct.Struct("<Hih")
+    _RPDO = struct.Struct("<Hh")
+
+    def __init__(self, tach_format: TachFormat, node_id: int = 5, velocity_unit: str = "rpm",
+                 velocity_scale: float = 100.0, rated_torque_nm: float = 0.5) -> None:
+        from drivers import cia402 as C
+
+        assert self._TPDO.size * 8 == sum(b for _, _, b in C.TPDO1_MAPPING)
+        assert self._RPDO.size * 8 == sum(b for _, _, b in C.RPDO1_MAPPING)
+        self.C = C
+        self.fmt = tach_format
+        self.node_id = node_id
+        self.velocity_unit = velocity_unit
+        self.velocity_scale = velocity_scale
+        self.rated_torque_nm = rated_torque_nm
+        self.tach: list[TachSample] = []
+        self.torque: list[TorqueSample] = []
+        self.targets: list[tuple[float, int, float]] = []
+        self.emcy: list[tuple[float, int]] = []
+        self.counters = {"received": 0, "tpdo1": 0, "rpdo1": 0, "sync": 0, "emcy": 0, "heartbeat": 0,
+                         "malformed": 0, "other": 0}
+        self._lock = threading.Lock()
+
+    @classmethod
+    def from_params(cls, params: Any, tach_format: TachFormat) -> "CanLogDecoder":
+        """From a ``drivers.canopen_wheel.CanBusParams`` (the bus config that made the log)."""
+        return cls(tach_format, params.node_id, params.velocity_unit, params.velocity_scale,
+                   params.rated_torque_nm or 0.5)
+
+    def on_message_received(self, msg: Any) -> None:
+        C, nid = self.C, self.node_id
+        with self._lock:
+            self.counters["received"] += 1
+            cob, data, t = msg.arbitration_id, bytes(msg.data), float(msg.timestamp)
+            if msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
+                self.counters["other"] += 1
+            elif cob == C.COB_SYNC:
+                self.counters["sync"] += 1
+            elif cob == C.COB_TPDO1 + nid:
+                if len(data) != self._TPDO.size:
+                    return self._malformed("TPDO1", data)
+                sw, vel, tq = self._TPDO.unpack(data)
+                self.counters["tpdo1"] += 1
+                counts, sign = self.fmt.encode(C.decode_velocity(vel, self.velocity_unit, self.velocity_scale))
+                st = C.decode_statusword(sw)
+                status = SampleStatus.ERROR if st in (C.State.FAULT, C.State.FAULT_REACTION_ACTIVE) \
+                    else SampleStatus.OK
+                seq = self.counters["tpdo1"]
+                self.tach.append(TachSample(t, counts, sign, seq, status))
+                self.torque.append(TorqueSample(t, C.permille_to_torque_nm(tq, self.rated_torque_nm), seq, status))
+            elif cob == C.COB_RPDO1 + nid:
+                if len(data) != self._RPDO.size:
+                    return self._malformed("RPDO1", data)
+                cw, tq = self._RPDO.unpack(data)
+                self.counters["rpdo1"] += 1
+                self.targets.append((t, cw, C.permille_to_torque_nm(tq, self.rated_torque_nm)))
+            elif cob == C.COB_EMCY + nid:
+                if len(data) != 8:
+                    return self._malformed("EMCY", data)
+                self.counters["emcy"] += 1
+                self.emcy.append((t, int.from_bytes(data[:2], "little")))
+            elif cob == C.COB_HEARTBEAT + nid:
+                self.counters["heartbeat"] += 1
+            else:
+                self.counters["other"] += 1
+
+    def _malformed(self, what: str, data: bytes) -> None:
+        self.counters["malformed"] += 1
+        log.warning("replayed CAN log: malformed %s frame of node %d (%d bytes: %s)", what, self.node_id,
+                    len(data), data.hex())
+
+    def stop(self) -> None:
+        pass
+
+    def wait_for(self, n_messages: int, timeout_s: float = 5.0) -> bool:
+        """Wait (wall time) until ``n_messages`` frames were received; -> whether they were."""
+        import time
+        end = time.monotonic() + timeout_s
+        while self.counters["received"] < n_messages:
+            if time.monotonic() > end:
+                return False
+            time.sleep(0.002)
+        return True
+
+
 __all__ = ["ReplayBackend", "ReplayTach", "ReplayWheel", "ReplayError", "CycleInputs", "CsvTachReplay",
-           "replay_can_log", "read_can_log", "canopen_kind", "CanReplayStats", "wheel_count",
+           "replay_can_log", "read_can_log", "CanLogDecoder", "canopen_kind", "CanReplayStats", "wheel_count",
            "input_columns", "where", "CAN_SUFFIXES"]

@@ -86,7 +86,9 @@ def log_kind(path: str | os.PathLike) -> str:
             head = f.read(len(MAGIC_PREFIX))
     except OSError as e:
         raise ReplayInputError(f"{p}: cannot read: {e}") from e
-    if head.startswith(MAGIC_PREFIX.encode()):
+    # An empty file, a garbled magic line or the telemetry log's own name: read as a telemetry
+    # log, so the reader's message (naming the line) is the one the user sees.
+    if not head or head.startswith(b"# rwdither") or p.name.endswith(".log.csv"):
         return "telemetry"
     if p.suffix.lower() in CAN_SUFFIXES:
         return "can"
@@ -410,23 +412,57 @@ def _print_telemetry(res: dict, d) -> None:
 
 
 def _main_can(args) -> int:
-    from drivers.replay import replay_can_log
+    """Play a raw CAN log onto a virtual bus; a passive CiA 402 decoder listens on the same channel."""
+    import can
 
-    if args.diff or args.config or args.set or args.update_reference:
-        raise ReplayInputError(f"{args.log}: --diff/--config/--set/--update-reference apply to telemetry "
+    from drivers.replay import CanLogDecoder, replay_can_log
+
+    if args.diff or args.config or args.update_reference:
+        raise ReplayInputError(f"{args.log}: --diff/--config/--update-reference apply to telemetry "
                                f"logs, not raw CAN logs")
-    st = replay_can_log(args.log, args.channel, realtime=args.realtime)
+    try:
+        from drivers.canopen_wheel import can_params
+        params = can_params(cfgmod.parse_set(args.set).get("can", {}) if args.set else None)
+    except ImportError:            # the CAN backend is optional for replay
+        params = None
+    fmt = cfgmod.load().tach_format()
+    dec = CanLogDecoder.from_params(params, fmt) if params is not None else CanLogDecoder(fmt)
+    rx = can.Bus(interface="virtual", channel=args.channel, receive_own_messages=False)
+    notifier = can.Notifier(rx, [dec], timeout=0.01)
+    try:
+        st = replay_can_log(args.log, args.channel, realtime=args.realtime)
+        complete = dec.wait_for(st.messages, timeout_s=5.0)
+    finally:
+        notifier.stop()
+        rx.shutdown()
+    rates = [fmt.decode(s.counts, s.sign) for s in dec.tach]
     res = {"log": st.path, "kind": "can", "channel": st.channel, "messages": st.messages,
+           "received": dec.counters["received"], "complete": complete,
            "first_timestamp_s": st.first_timestamp_s, "last_timestamp_s": st.last_timestamp_s,
-           "by_kind": st.by_kind, "wall_s": st.wall_s}
+           "by_kind": st.by_kind, "wall_s": st.wall_s, "node_id": dec.node_id,
+           "decoded": dict(dec.counters), "tach_samples": len(dec.tach),
+           "tach_rate_min_rad_s": min(rates) if rates else None, "tach_rate_max_rad_s": max(rates) if rates else None,
+           "target_torque_max_abs_nm": max((abs(x[2]) for x in dec.targets), default=None),
+           "emcy_codes": sorted({f"0x{c:04X}" for _, c in dec.emcy})}
     if args.json:
         print(json.dumps(res, indent=2))
-        return 0
-    span = (st.last_timestamp_s or 0.0) - (st.first_timestamp_s or 0.0)
-    print(f"rwdither replay: {st.messages} CAN frames ({span:.3f} s logged) of {st.path} onto virtual "
-          f"channel {st.channel!r} in {st.wall_s:.3f} s")
-    for k, v in sorted(st.by_kind.items()):
-        print(f"  {k:<24}{v:>8}")
+    else:
+        span = (st.last_timestamp_s or 0.0) - (st.first_timestamp_s or 0.0)
+        print(f"rwdither replay: {st.messages} CAN frames ({span:.3f} s logged) of {st.path} onto virtual "
+              f"channel {st.channel!r} in {st.wall_s:.3f} s; decoder received {dec.counters['received']}")
+        for k, v in sorted(st.by_kind.items()):
+            print(f"  {k:<24}{v:>8}")
+        c = dec.counters
+        print(f"node {dec.node_id}: {c['tpdo1']} TPDO1 -> tach samples"
+              + (f" ({res['tach_rate_min_rad_s']:.4g} .. {res['tach_rate_max_rad_s']:.4g} rad/s)" if rates else "")
+              + f", {c['rpdo1']} RPDO1 targets"
+              + (f" (max |torque| {res['target_torque_max_abs_nm']:.4g} N-m)" if dec.targets else "")
+              + f", {c['emcy']} EMCY {' '.join(res['emcy_codes'])}, {c['heartbeat']} heartbeats, "
+                f"{c['sync']} SYNC, {c['malformed']} malformed")
+    if not complete:
+        print(f"rwdither replay: only {dec.counters['received']} of {st.messages} frames reached the decoder",
+              file=sys.stderr)
+        return 2
     return 0
 
 

@@ -1,0 +1,469 @@
+"""Replay: logged inputs through a fresh flight code, bit for bit (REQ RPL-001..007).
+
+The reference log is a 60 s run of the offset+dither (flight-software dither) case with the roll
+wheel starting at 1.5 rpm and crossing zero within the run, written through ``record_sink``.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+import struct
+import time
+import uuid
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+import yaml
+
+from drivers import cia402 as C
+from drivers.replay import (CanLogDecoder, ReplayBackend, ReplayError, read_can_log, replay_can_log,
+                            wheel_count)
+from fsw import config
+from fsw.app import FlightSoftware, FlightTables, output_columns, record_columns
+from fsw.interfaces import AttitudeSample, SampleStatus, TachSample, WheelCommand
+from fsw.telemetry.log import TelemetryLogWriter, make_meta, read_log
+from tools import cli, runner
+from tools.replay import diff_records, replay_log
+
+CASE = "offset_dither_fsw"
+
+
+def case_config():
+    return config.load().with_case(CASE).with_overrides(
+        {"scenario": {"duration_s": 60.0, "t0_s": 700.0, "wheel_speed_rpm": [200.0, 1.5, 0.0]}})
+
+
+@pytest.fixture(scope="module")
+def sim_log(tmp_path_factory) -> Path:
+    cfg = case_config()
+    p = tmp_path_factory.mktemp("replay") / f"{CASE}.log.csv"
+    with TelemetryLogWriter(p, make_meta(cfg, case=CASE, kind="sim"), record_columns(3)) as w:
+        res = runner.run(cfg, record_sink=[w.write])[0]
+    assert res.metrics["crossed"]
+    return p
+
+
+@pytest.fixture
+def log_copy(sim_log, tmp_path) -> Path:
+    p = tmp_path / sim_log.name
+    shutil.copy(sim_log, p)
+    return p
+
+
+def run_cli(capsys, *argv) -> tuple[int, str, str]:
+    rc = cli.main(["replay", *map(str, argv)])
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+def synthetic_log(path: Path, n_cycles: int, missing: set[int] = frozenset()) -> Path:
+    """A log written by FlightSoftware fed directly, with tach/attitude/torque absences."""
+    cfg = case_config()
+    fsw = FlightSoftware(FlightTables.from_config(cfg), 3)
+    fmt = cfg.tach_format()
+    with TelemetryLogWriter(path, make_meta(cfg, case=CASE, kind="test"), record_columns(3)) as w:
+        for k in range(n_cycles):
+            t = 10.0 + 0.2 * k
+            rate = 0.4 - 0.01 * k
+            tachs = [None if (k in missing and j == 0) else TachSample(t, *fmt.encode(rate * (j - 1)), k)
+                     for j in range(3)]
+            att = None if k in missing else AttitudeSample(t, (1e-6 * k, -2e-6, 0.0, 1.0), (1e-5, 0.0, -1e-5), k)
+            _, rec = fsw.step(t, tachs, att, None)
+            w.write(rec)
+    return path
+
+
+# ------------------------------------------------------------------------------------------------
+# round trip
+# ------------------------------------------------------------------------------------------------
+
+def test_RPL_002_replay_of_sim_log_has_zero_differences(sim_log, capsys):
+    rc, out, _ = run_cli(capsys, sim_log, "--diff", "--json")
+    assert rc == 0
+    res = json.loads(out)
+    assert res["cycles"] == 300 and res["wheels"] == 3
+    assert res["differences"] == 0 and res["per_field"] == {} and res["first"] == []
+    assert res["what_if"] is False
+    assert res["config_hash_replay"] == res["config_hash_log"] == case_config().hash
+    # the roll wheel really went through the window during the run
+    assert read_log(sim_log)["in_window_1"].sum() > 10
+    rc, out, _ = run_cli(capsys, sim_log, "--diff")
+    assert rc == 0 and "0 differences" in out
+
+
+def test_RPL_001_backend_serves_logged_inputs_on_a_simclock(sim_log):
+    ld = read_log(sim_log)
+    be = ReplayBackend(ld, wheel_count(ld), torque_limit_nm=0.5)
+    assert be.n_cycles == ld.n_records == 300
+    for k in range(be.n_cycles):
+        inp = be.advance()
+        assert be.clock.now_s() == ld["t_s"][k] == inp.t_s
+        for i in range(3):
+            s = inp.tachs[i]
+            assert (s.t_s, s.counts, s.sign, s.seq, int(s.status)) == tuple(
+                ld[f"tach_{f}_{i}"][k] for f in ("t_s", "counts", "sign", "seq", "status"))
+        assert inp.att.q_bl == tuple(ld[c][k] for c in ("q_x", "q_y", "q_z", "q_w"))
+        assert inp.torque is None          # the sim run has no torque sensor: logged TIMEOUT
+        be.write([WheelCommand(inp.t_s, 0.1, k)] * 3)
+    assert [len(w.commands) for w in be.wheels] == [300] * 3
+    assert be.counters["torque_missing"] == 300 and be.counters["over_limit"] == 0
+    with pytest.raises(IndexError):
+        be.advance()
+
+
+def test_RPL_002_replay_is_deterministic(sim_log):
+    ld = read_log(sim_log)
+    a = replay_log(ld, case_config()).records
+    b = replay_log(ld, case_config()).records
+    assert a == b
+
+
+def test_RPL_003_logged_absences_are_served_as_none(tmp_path, capsys):
+    missing = {3, 4, 9}
+    p = synthetic_log(tmp_path / "syn.log.csv", 20, missing)
+    ld = read_log(p)
+    assert all(ld["tach_counts_0"][k] == -1 and ld["tach_status_0"][k] == SampleStatus.TIMEOUT for k in missing)
+    run = replay_log(ld, case_config())
+    assert run.backend.counters["tach_missing"] == len(missing)
+    assert run.backend.counters["att_missing"] == len(missing)
+    # served as a TIMEOUT *sample* the validator would say DEVICE_STATUS, not MISSING: the diff sees it
+    assert diff_records(ld, run.records, output_columns(3)).differences == 0
+    rc, out, _ = run_cli(capsys, p, "--diff", "--json")
+    assert rc == 0 and json.loads(out)["differences"] == 0
+
+
+def test_RPL_001_command_above_limit_is_counted(sim_log):
+    be = ReplayBackend(read_log(sim_log), 3, torque_limit_nm=0.5)
+    be.advance()
+    be.wheels[1].write_command(WheelCommand(0.0, 0.6, 0))
+    be.wheels[1].write_command(WheelCommand(0.0, -0.5, 1))
+    assert be.counters["over_limit"] == 1 and len(be.wheels[1].commands) == 2
+
+
+# ------------------------------------------------------------------------------------------------
+# what-if
+# ------------------------------------------------------------------------------------------------
+
+def other_yaml(tmp_path: Path, offset_nm: float) -> Path:
+    raw = case_config().raw
+    raw["compensation"] = dict(raw["compensation"], offset_nm=offset_nm)
+    p = tmp_path / "other.yaml"
+    p.write_text(yaml.safe_dump(raw))
+    return p
+
+
+def test_RPL_004_config_hash_mismatch_is_refused_without_force(sim_log, tmp_path, capsys):
+    rc, out, err = run_cli(capsys, sim_log, "--diff", "--config", other_yaml(tmp_path, 0.02))
+    assert rc == 2 and "differs from the log's" in err and "--force" in err and out == ""
+    rc, _, err = run_cli(capsys, sim_log, "--set", "compensation.offset_nm=0.02")
+    assert rc == 2 and "--force" in err
+
+
+def test_RPL_004_same_config_file_is_not_a_what_if(sim_log, tmp_path, capsys):
+    rc, out, _ = run_cli(capsys, sim_log, "--diff", "--json", "--config", other_yaml(tmp_path, 0.014))
+    res = json.loads(out)
+    assert rc == 0 and res["what_if"] is False and res["differences"] == 0
+
+
+def test_RPL_005_whatif_offset_differs_only_where_the_roll_tach_is_in_window(sim_log, tmp_path, capsys):
+    ld = read_log(sim_log)
+    out_dir = tmp_path / "out"
+    rc, out, _ = run_cli(capsys, sim_log, "--diff", "--json", "--force", "--config",
+                         other_yaml(tmp_path, 0.02), "--out", out_dir)
+    assert rc == 0
+    res = json.loads(out)
+    assert res["what_if"] and res["differences"] > 0 and len(res["first"]) == 20
+    assert set(res["per_field"]) <= {f"{c}_{i}" for c in ("offset_nm", "cmd_torque_nm") for i in (1, 2)}
+    inw1 = (ld["in_window_1"] == 1) & (ld["comp_sign_1"] != 0)
+    assert res["per_field"]["offset_nm_1"] == res["per_field"]["cmd_torque_nm_1"] == int(inw1.sum())
+    # the exact cycles, through the API
+    cfg = config.load(other_yaml(tmp_path, 0.02)).with_case(CASE)
+    run = replay_log(ld, cfg)
+    rec = np.array([r["cmd_torque_nm_1"] for r in run.records])
+    changed = rec != ld["cmd_torque_nm_1"]
+    assert np.array_equal(changed, inw1)
+    # the change is the offset step times the compensation sign
+    np.testing.assert_allclose((rec - ld["cmd_torque_nm_1"])[inw1], 0.006 * ld["comp_sign_1"][inw1], atol=1e-15)
+    t0 = res["first"][0]
+    assert {"cycle", "field", "logged", "replayed"} <= set(t0)
+    roll = res["whatif"][1]
+    assert roll["max_abs_diff_nm"] == pytest.approx(0.006, rel=1e-9)
+    assert roll["offset_on_s_logged"] == pytest.approx(inw1.sum() * 0.2)
+    assert res["whatif"][0]["cycles_differing"] == 0
+    png = Path(res["plot"])
+    assert png.exists() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert Path(res["replayed_log"]).exists()
+    rc, out, _ = run_cli(capsys, sim_log, "--force", "--set", "compensation.offset_nm=0.02", "--out", out_dir)
+    assert rc == 0 and "offset on [s]" in out and "what-if" in out
+
+
+def test_RPL_007_update_reference_then_replays_clean(log_copy, capsys):
+    rc, _, _ = run_cli(capsys, log_copy, "--force", "--set", "compensation.offset_nm=0.02", "--update-reference")
+    assert rc == 0
+    ld = read_log(log_copy)
+    assert ld.meta["config"]["compensation"]["offset_nm"] == 0.02 and ld.meta["reference_updated_from"]
+    rc, out, _ = run_cli(capsys, log_copy, "--diff", "--json")
+    assert rc == 0 and json.loads(out)["differences"] == 0
+
+
+def test_RPL_004_regression_exits_1_with_cycle_field_and_values(log_copy, capsys):
+    # an edited output value stands for a changed flight code: the diff must name it
+    lines = log_copy.read_text().split("\n")
+    cols = lines[2].split(",")
+    j = cols.index("cmd_torque_nm_0")
+    row = lines[3 + 17].split(",")
+    logged = row[j]
+    row[j] = repr(float(logged) + 1e-12)
+    lines[3 + 17] = ",".join(row)
+    log_copy.write_text("\n".join(lines))
+    rc, out, _ = run_cli(capsys, log_copy, "--diff", "--json")
+    res = json.loads(out)
+    assert rc == 1 and res["differences"] == 1 and res["per_field"] == {"cmd_torque_nm_0": 1}
+    assert res["first"][0]["cycle"] == 17 and res["first"][0]["replayed"] == float(logged)
+    rc, out, _ = run_cli(capsys, log_copy, "--diff")
+    assert rc == 1 and "cmd_torque_nm_0" in out and logged in out
+
+
+def test_RPL_002_realtime_paces_at_logged_rate(tmp_path, capsys):
+    p = synthetic_log(tmp_path / "rt.log.csv", 4)
+    t0 = time.monotonic()
+    rc, out, _ = run_cli(capsys, p, "--realtime", "--diff", "--json")
+    wall = time.monotonic() - t0
+    assert rc == 0 and json.loads(out)["differences"] == 0
+    assert 0.6 - 0.01 <= wall < 3.0        # 3 periods of 0.2 s between the 4 cycles
+
+
+# ------------------------------------------------------------------------------------------------
+# bad input: one clear message naming the line or record, exit 2
+# ------------------------------------------------------------------------------------------------
+
+def _edit(p: Path, fn) -> None:
+    lines = p.read_text().split("\n")
+    p.write_text("\n".join(fn(lines)))
+
+
+def _set_field(lines, rec, col, val):
+    cols = lines[2].split(",")
+    row = lines[3 + rec].split(",")
+    row[cols.index(col)] = val
+    lines[3 + rec] = ",".join(row)
+    return lines
+
+
+def _drop_column(lines, col):
+    j = lines[2].split(",").index(col)
+    return lines[:2] + [",".join(c for i, c in enumerate(ln.split(",")) if i != j) if ln else ln
+                        for ln in lines[2:]]
+
+
+def _meta(lines, fn):
+    m = json.loads(lines[1][len("# meta: "):])
+    fn(m)
+    lines[1] = "# meta: " + json.dumps(m)
+    return lines
+
+
+BAD = {
+    "truncated": (lambda ls: ls[:-2] + [ls[-2][:25]], ["truncated", ":303:"]),
+    "corrupt_value": (lambda ls: _set_field(ls, 40, "q_x", "0.0x1"), [":44:", "q_x", "not a number"]),
+    "nan": (lambda ls: _set_field(ls, 12, "tach_t_s_1", "nan"), [":16:", "tach_t_s_1", "non-finite"]),
+    "reordered": (lambda ls: ls[:3] + [ls[4], ls[3]] + ls[5:], [":5:", "t_s not increasing"]),
+    "missing_record": (lambda ls: ls[:50] + ls[51:], ["record 47 (line 51)", "cycle 48"]),
+    "wrong_columns": (lambda ls: _drop_column(ls, "tach_seq_2"), [":3:", "tach_seq_2"]),
+    "float_counts": (lambda ls: _set_field(ls, 7, "tach_counts_0", "1.5"), ["record 7 (line 11)", "tach_counts_0"]),
+    "bad_status": (lambda ls: _set_field(ls, 9, "tach_status_2", "7"), ["record 9 (line 13)", "sample status"]),
+    "hash_mismatch": (lambda ls: _meta(ls, lambda m: m.update(config_hash="0123456789abcdef")),
+                      [":2:", "config_hash", "0123456789abcdef"]),
+    "no_config": (lambda ls: _meta(ls, lambda m: m.pop("config")), [":2:", "'config'"]),
+    "bad_config": (lambda ls: _meta(ls, lambda m: m["config"]["controller"].update(rate_hz=50.0)),
+                   [":2:", "rate_hz"]),
+    "garbled_meta": (lambda ls: [ls[0], "# meta: {not json"] + ls[2:], [":2:", "JSON"]),
+    "empty": (lambda ls: [""], ["empty file"]),
+    "header_only": (lambda ls: ls[:3] + [""], ["no records"]),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD))
+def test_RPL_006_bad_log_gives_one_clear_message(log_copy, capsys, case):
+    fn, needles = BAD[case]
+    _edit(log_copy, fn)
+    rc, out, err = run_cli(capsys, log_copy, "--diff")
+    assert rc == 2, (case, out, err)
+    assert out == "" and err.count("\n") == 1 and err.startswith("rwdither replay: ")
+    for n in needles:
+        assert n in err, (case, err)
+
+
+def test_RPL_006_truncated_log_replays_complete_records_with_force(log_copy, capsys):
+    _edit(log_copy, BAD["truncated"][0])
+    rc, out, err = run_cli(capsys, log_copy, "--diff", "--force", "--json")
+    assert rc == 0 and "torn last line" in err
+    res = json.loads(out)
+    assert res["cycles"] == 299 and res["differences"] == 0
+
+
+def test_RPL_006_missing_file(tmp_path, capsys):
+    rc, _, err = run_cli(capsys, tmp_path / "nope.log.csv")
+    assert rc == 2 and "nope.log.csv" in err
+
+
+def test_RPL_006_backend_refuses_logdata_with_missing_columns(sim_log):
+    ld = read_log(sim_log)
+    del ld.data["att_seq"]
+    with pytest.raises(ReplayError, match="att_seq"):
+        ReplayBackend(ld, 3)
+
+
+# ------------------------------------------------------------------------------------------------
+# plain tach CSV import
+# ------------------------------------------------------------------------------------------------
+
+def test_RPL_005_tach_csv_runs_one_wheel_compensation(tmp_path, capsys):
+    fmt = config.load().tach_format()
+    t = (5.0 + 0.2 * np.arange(40)).tolist()
+    rate = np.linspace(0.6, -0.6, 40).tolist()
+    rows = ["# exported from a bench recorder", "t_s,tach_counts,tach_sign,request_nm"]
+    for k in range(40):
+        c, s = fmt.encode(rate[k])
+        rows.append(f"{t[k]!r},{c},{s},{0.001 * (k % 3)!r}")
+    csv_p = tmp_path / "bench.csv"
+    csv_p.write_text("\n".join(rows) + "\n")
+    out_dir = tmp_path / "out"
+    rc, out, _ = run_cli(capsys, csv_p, "--json", "--out", out_dir)
+    assert rc == 0
+    res = json.loads(out)
+    assert res["cycles"] == 40 and res["tach_source"] == "tach_counts" and res["tach_rejects"] == 0
+    ld = read_log(res["output_log"])
+    assert ld.n_records == 40 and ld.meta["attitude"] is False and wheel_count(ld) == 1
+    assert list(ld["request_nm_0"]) == [0.001 * (k % 3) for k in range(40)]
+    inw = ld["in_window_0"] == 1
+    # in the window exactly where the tach reads 0 counts (|w| < 1 LSB = window)
+    assert np.array_equal(inw, ld["tach_counts_0"] == 0) and inw.sum() > 0
+    assert res["in_window_cycles"] == int(inw.sum())
+    assert np.all(np.abs(ld["offset_nm_0"][inw]) == 0.014) and np.all(ld["offset_nm_0"][~inw] == 0.0)
+    assert np.all(np.abs(ld["cmd_torque_nm_0"]) <= 0.5)
+    # the written log is itself replayable, bit for bit (request_nm served from the log)
+    rc, out, _ = run_cli(capsys, res["output_log"], "--diff", "--json")
+    assert rc == 0 and json.loads(out)["differences"] == 0
+
+
+def test_RPL_005_tach_csv_with_rates_is_quantized(tmp_path, capsys):
+    p = tmp_path / "rates.csv"
+    p.write_text("t_s,rate_rad_s\n0.0,0.5\n0.2,0.1\n0.4,-0.1\n0.6,-0.5\n")
+    rc, out, _ = run_cli(capsys, p, "--json", "--out", tmp_path)
+    res = json.loads(out)
+    assert rc == 0 and res["tach_source"] == "rate_rad_s"
+    ld = read_log(res["output_log"])
+    assert list(ld["tach_counts_0"]) == [3, 0, 0, 3] and list(ld["tach_sign_0"]) == [0, 0, 1, 1]
+    assert list(ld["in_window_0"]) == [0, 1, 1, 0]
+
+
+@pytest.mark.parametrize("body, needle", [
+    ("t_s,tach_counts,tach_sign\n0.0,5,0\n0.2,-1,0\n", [":3:", "tach_counts"]),
+    ("t_s,tach_counts,tach_sign\n0.0,5,0\n0.0,5,0\n", [":3:", "t_s not increasing"]),
+    ("t_s,tach_counts\n0.0,5\n", [":1:", "tach_sign"]),
+    ("t_s,rate_rad_s\n0.0,nan\n", [":2:", "non-finite"]),
+])
+def test_RPL_006_bad_tach_csv(tmp_path, capsys, body, needle):
+    p = tmp_path / "bad.csv"
+    p.write_text(body)
+    rc, out, err = run_cli(capsys, p, "--out", tmp_path)
+    assert rc == 2 and out == ""
+    for n in needle:
+        assert n in err
+
+
+# ------------------------------------------------------------------------------------------------
+# raw CAN logs
+# ------------------------------------------------------------------------------------------------
+
+VEL_SCALE = 100.0     # DEFAULT_CAN: rpm x 100
+
+
+def write_can_log(path: Path, n: int = 30) -> list[can.Message]:
+    msgs = []
+    for k in range(n):
+        t = 1000.0 + 0.01 * k
+        vel = C.encode_velocity(0.5 - 0.035 * k, "rpm", VEL_SCALE)
+        msgs += [can.Message(timestamp=t, arbitration_id=0x080, data=b"", is_extended_id=False),
+                 can.Message(timestamp=t + 0.001, arbitration_id=0x185, is_extended_id=False,
+                             data=struct.pack("<Hih", 0x0027, vel, 20)),
+                 can.Message(timestamp=t + 0.002, arbitration_id=0x205, is_extended_id=False,
+                             data=struct.pack("<Hh", 0x000F, -28))]
+    msgs.append(can.Message(timestamp=1000.5, arbitration_id=0x185, data=b"\x01\x02", is_extended_id=False))
+    with can.Logger(str(path)) as lg:
+        for m in msgs:
+            lg.on_message_received(m)
+    return msgs
+
+
+@pytest.mark.parametrize("suffix", [".asc", ".blf", ".log"])
+def test_RPL_006_can_log_replayed_into_virtual_bus(tmp_path, suffix):
+    p = tmp_path / f"wheel{suffix}"
+    sent = write_can_log(p)
+    ch = f"rpl-{uuid.uuid4().hex}"
+    rx = can.Bus(interface="virtual", channel=ch)
+    buf = can.BufferedReader()
+    fmt = config.load().tach_format()
+    dec = CanLogDecoder(fmt, node_id=5, velocity_unit="rpm", velocity_scale=VEL_SCALE, rated_torque_nm=0.5)
+    notifier = can.Notifier(rx, [buf, dec], timeout=0.01)
+    try:
+        st = replay_can_log(p, ch)
+        assert dec.wait_for(len(sent), 5.0)
+    finally:
+        notifier.stop()
+        rx.shutdown()
+    got = []
+    while (m := buf.get_message(0.0)) is not None:
+        got.append(m)
+    assert st.messages == len(sent) == len(got)
+    assert [(m.arbitration_id, bytes(m.data)) for m in got] == [(m.arbitration_id, bytes(m.data)) for m in sent]
+    assert st.by_kind == {"SYNC": 30, "TPDO1 node 5": 31, "RPDO1 node 5": 30}
+    assert dec.counters["tpdo1"] == 30 and dec.counters["malformed"] == 1 and dec.counters["sync"] == 30
+    exp = [fmt.encode(C.decode_velocity(C.encode_velocity(0.5 - 0.035 * k, "rpm", VEL_SCALE), "rpm", VEL_SCALE))
+           for k in range(30)]
+    assert [(s.counts, s.sign) for s in dec.tach] == exp
+    assert [s.seq for s in dec.tach] == list(range(1, 31))
+    assert all(tq == pytest.approx(-0.014) for _, _, tq in dec.targets)
+    assert dec.torque[0].torque_nm == pytest.approx(0.01)
+
+
+def test_RPL_006_can_log_cli_decodes(tmp_path, capsys):
+    p = tmp_path / "wheel.asc"
+    write_can_log(p)
+    rc, out, _ = run_cli(capsys, p, "--json", "--channel", f"rpl-{uuid.uuid4().hex}")
+    res = json.loads(out)
+    assert rc == 0 and res["messages"] == res["received"] == 91 and res["complete"]
+    assert res["tach_samples"] == 30 and res["decoded"]["malformed"] == 1
+    lsb = config.load().tach_format().lsb_rad_s
+    assert res["tach_rate_max_rad_s"] == pytest.approx(3 * lsb) and res["tach_rate_min_rad_s"] == pytest.approx(-3 * lsb)
+    assert res["target_torque_max_abs_nm"] == pytest.approx(0.014)
+
+
+def test_RPL_006_can_log_realtime_keeps_spacing(tmp_path):
+    p = tmp_path / "short.asc"
+    with can.Logger(str(p)) as lg:
+        for k in range(4):
+            lg.on_message_received(can.Message(timestamp=50.0 + 0.1 * k, arbitration_id=0x080, data=b""))
+    t0 = time.monotonic()
+    st = replay_can_log(p, f"rpl-{uuid.uuid4().hex}", realtime=True)
+    assert st.messages == 4 and 0.29 <= time.monotonic() - t0 < 2.0
+
+
+def test_RPL_006_bad_can_logs(tmp_path, capsys):
+    p = tmp_path / "rev.asc"
+    with can.Logger(str(p)) as lg:
+        for t in (1.0, 2.0, 1.5):
+            lg.on_message_received(can.Message(timestamp=t, arbitration_id=0x080, data=b""))
+    with pytest.raises(ReplayError, match="message 2"):
+        read_can_log(p)
+    rc, out, err = run_cli(capsys, p, "--channel", f"rpl-{uuid.uuid4().hex}")
+    assert rc == 2 and "message 2" in err and "reordered" in err
+    e = tmp_path / "empty.blf"
+    e.write_bytes(b"LOGG garbage")
+    rc, _, err = run_cli(capsys, e, "--channel", f"rpl-{uuid.uuid4().hex}")
+    assert rc == 2 and "empty.blf" in err
+    rc, _, err = run_cli(capsys, p, "--diff")
+    assert rc == 2 and "telemetry logs" in err
