@@ -60,6 +60,10 @@ def make_config():
 
 @pytest.fixture(scope="module")
 def coastdown():
+    return synthetic_coastdown()
+
+
+def synthetic_coastdown() -> dict:
     p = truth_params()
     tf = make_config().tach_format()
     b = WheelBatch(p, 1, RATE0_RAD_S, dt_s=2.5e-4)

@@ -220,7 +220,21 @@ class TelemetryLogWriter:
             for k in record:
                 if k not in cols:
                     raise ValueError(f"log record: unknown key {k!r}")
-        return (",".join([self._format(c, record[c]) for c in self.columns]) + "\n").encode()
+        out = []
+        for c in self.columns:
+            v = record[c]
+            t = type(v)
+            # fast paths for the plain Python types a flight loop logs; the rest go through
+            # _format (numpy scalars, strings, validation errors)
+            if t is float and v - v == 0.0:     # finite (inf - inf and nan - nan are nan)
+                out.append(repr(v))
+            elif t is int:
+                out.append(str(v))
+            elif t is bool:
+                out.append("1" if v else "0")
+            else:
+                out.append(self._format(c, v))
+        return (",".join(out) + "\n").encode()
 
     # -- public ----------------------------------------------------------------------------
     def write(self, record: Mapping[str, Any]) -> None:
@@ -314,44 +328,53 @@ def _parse_numeric(path: Any, name: str, vals: Sequence[str], first_lineno: int)
     return arr
 
 
+def _parse_chunk(path: Any, lines: list[str], lineno0: int, columns: list[str],
+                 text_cols: frozenset[str], parts: dict[str, list[np.ndarray]]) -> None:
+    """Parse body lines starting at file line ``lineno0``; append one array per column to parts."""
+    ncol = len(columns)
+    try:
+        rows = list(csv.reader(lines, strict=True))
+    except csv.Error as e:
+        raise _err(path, lineno0, f"malformed CSV in rows from here on: {e}") from None
+    if len(rows) != len(lines):  # a quoted field swallowed a line end: corrupt
+        raise _err(path, lineno0, "malformed CSV (unbalanced quote) in rows from here on")
+    for i, r in enumerate(rows):
+        if len(r) != ncol:
+            if not lines[i]:
+                raise _err(path, lineno0 + i, "empty line")
+            raise _err(path, lineno0 + i, f"expected {ncol} fields, got {len(r)}")
+    cols = list(zip(*rows)) if rows else [()] * ncol
+    for c, vals in zip(columns, cols):
+        if c in text_cols:
+            parts[c].append(np.array(vals, dtype=object))
+        else:
+            parts[c].append(_parse_numeric(path, c, vals, lineno0))
+
+
+def _merge(columns: list[str], text_cols: frozenset[str],
+           parts: dict[str, list[np.ndarray]]) -> dict[str, np.ndarray]:
+    out: dict[str, np.ndarray] = {}
+    for c in columns:
+        ps = [q for q in parts[c] if q.size] or parts[c][:1]
+        if not ps:
+            out[c] = np.array([], dtype=object if c in text_cols else np.float64)
+        elif len(ps) == 1:
+            out[c] = ps[0]
+        elif {q.dtype.kind for q in ps} == {"i", "f"}:  # ints in one chunk, floats in another
+            out[c] = np.concatenate([q.astype(np.float64) for q in ps])
+        else:
+            out[c] = np.concatenate(ps)
+    return out
+
+
 def _parse_rows(path: Any, lines: list[str], first_lineno: int, columns: list[str],
                 text_cols: frozenset[str]) -> dict[str, np.ndarray]:
     """Parse body lines (chunked) into column arrays; every error names its line."""
-    ncol = len(columns)
     parts: dict[str, list[np.ndarray]] = {c: [] for c in columns}
     for start in range(0, len(lines), _CHUNK_LINES):
-        chunk = lines[start:start + _CHUNK_LINES]
-        lineno0 = first_lineno + start
-        try:
-            rows = list(csv.reader(chunk, strict=True))
-        except csv.Error as e:
-            raise _err(path, lineno0, f"malformed CSV in rows from here on: {e}") from None
-        if len(rows) != len(chunk):  # a quoted field swallowed a line end: corrupt
-            raise _err(path, lineno0, "malformed CSV (unbalanced quote) in rows from here on")
-        for i, r in enumerate(rows):
-            if len(r) != ncol:
-                if not chunk[i]:
-                    raise _err(path, lineno0 + i, "empty line")
-                raise _err(path, lineno0 + i, f"expected {ncol} fields, got {len(r)}")
-        cols = list(zip(*rows)) if rows else [()] * ncol
-        for c, vals in zip(columns, cols):
-            if c in text_cols:
-                parts[c].append(np.array(vals, dtype=object))
-            else:
-                parts[c].append(_parse_numeric(path, c, vals, lineno0))
-    out: dict[str, np.ndarray] = {}
-    for c in columns:
-        if not parts[c]:
-            out[c] = np.array([], dtype=object if c in text_cols else np.float64)
-        elif len(parts[c]) == 1:
-            out[c] = parts[c][0]
-        else:
-            kinds = {p.dtype.kind for p in parts[c]}
-            if kinds == {"i", "f"}:
-                out[c] = np.concatenate([p.astype(np.float64) for p in parts[c]])
-            else:
-                out[c] = np.concatenate(parts[c])
-    return out
+        _parse_chunk(path, lines[start:start + _CHUNK_LINES], first_lineno + start, columns,
+                     text_cols, parts)
+    return _merge(columns, text_cols, parts)
 
 
 def _check_time(path: Any, data: Mapping[str, np.ndarray], first_lineno: int) -> None:
@@ -384,68 +407,97 @@ def _check_header(path: Any, lineno: int, line: str) -> list[str]:
     return cols
 
 
+def _decode(path: Any, raw: bytes, lineno0: int) -> str:
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise _err(path, lineno0 + raw[: e.start].count(b"\n"), f"not UTF-8 text ({e.reason})") from None
+
+
 def read_log(path: str | os.PathLike, *, allow_truncated: bool = True) -> LogData:
     """Read a log written by :class:`TelemetryLogWriter` (TLM-LOG-001, TLM-LOG-003).
 
     Raises ``LogError`` (naming file and line) for: a missing or garbled magic or meta line, a
     missing/duplicate column header, a row with the wrong field count, a non-numeric or non-finite
     value in a numeric column (named), a ``t_s`` column that is not strictly increasing.
-    A last line without its ``\\n`` (or a tail of NUL bytes left by a power loss) is a torn write:
+    A last line without its ``\n`` (or a tail of NUL bytes left by a power loss) is a torn write:
     with ``allow_truncated`` it is dropped and reported in ``truncated``/``warnings``, otherwise
-    it raises.
+    it raises. The file is streamed in chunks of ``_CHUNK_LINES`` rows, so memory stays near the
+    size of the resulting arrays.
     """
     p = Path(path)
     try:
-        raw = p.read_bytes()
+        f = p.open("rb")
     except OSError as e:
         raise LogError(f"{p}: cannot read log: {e}") from e
-    lines, complete = _split_lines(raw, p)
-    if not lines:
-        raise _err(p, 1, f"empty file (expected {MAGIC!r})")
-    if lines[0].rstrip("\r") != MAGIC:
-        if lines[0].startswith(MAGIC_PREFIX):
-            raise _err(p, 1, f"unsupported log version {lines[0]!r} (this reader: {MAGIC!r})")
-        raise _err(p, 1, f"missing or garbled magic line (expected {MAGIC!r}, got {lines[0][:40]!r})")
-    if len(lines) < 2 or not lines[1].startswith(META_PREFIX) or (len(lines) == 2 and not complete):
-        raise _err(p, 2, f"missing or garbled meta line (expected '{META_PREFIX}{{...}}')")
-    try:
-        meta = json.loads(lines[1][len(META_PREFIX):])
-    except json.JSONDecodeError as e:
-        raise _err(p, 2, f"meta line is not valid JSON ({e.msg} at column {e.colno})") from None
-    if not isinstance(meta, dict):
-        raise _err(p, 2, "meta line must hold a JSON object")
-    if len(lines) < 3 or (len(lines) == 3 and not complete):
-        raise _err(p, 3, "missing column header")
-    columns = _check_header(p, 3, lines[2].rstrip("\r"))
-    tc = meta.get("text_columns", [])
-    text_cols = frozenset(tc if isinstance(tc, list) else [])
-    body = lines[HEADER_LINES:]
-    first_lineno = HEADER_LINES + 1
-    warnings: list[str] = []
-    truncated = False
-    # a tail of NUL-only lines: blocks allocated but never written before a power loss
-    while body and body[-1] and body[-1].strip("\x00") == "":
-        lineno = first_lineno + len(body) - 1
-        if not allow_truncated:
-            raise _err(p, lineno, "NUL-filled tail (interrupted write)")
-        warnings.append(f"{p}:{lineno}: NUL-filled tail dropped (interrupted write)")
-        truncated = True
-        body.pop()
-        complete = True
-    if body and not complete:
-        lineno = first_lineno + len(body) - 1
-        if not allow_truncated:
-            raise _err(p, lineno, "torn last line (no line end: interrupted write)")
-        warnings.append(f"{p}:{lineno}: torn last line dropped ({len(body[-1])} chars, "
-                        f"no line end: interrupted write)")
-        truncated = True
-        body.pop()
-    body = [b[:-1] if b.endswith("\r") else b for b in body]
-    data = _parse_rows(p, body, first_lineno, columns, text_cols)
+    with f:
+        head = [f.readline() for _ in range(HEADER_LINES)]
+        first = _decode(p, head[0], 1).rstrip("\n").rstrip("\r")
+        if not head[0]:
+            raise _err(p, 1, f"empty file (expected {MAGIC!r})")
+        if first != MAGIC:
+            if first.startswith(MAGIC_PREFIX):
+                raise _err(p, 1, f"unsupported log version {first!r} (this reader: {MAGIC!r})")
+            raise _err(p, 1, f"missing or garbled magic line (expected {MAGIC!r}, got {first[:40]!r})")
+        meta_line = _decode(p, head[1], 2)
+        if not meta_line.startswith(META_PREFIX) or not meta_line.endswith("\n"):
+            raise _err(p, 2, f"missing or garbled meta line (expected '{META_PREFIX}{{...}}')")
+        try:
+            meta = json.loads(meta_line[len(META_PREFIX):])
+        except json.JSONDecodeError as e:
+            raise _err(p, 2, f"meta line is not valid JSON ({e.msg} at column {e.colno})") from None
+        if not isinstance(meta, dict):
+            raise _err(p, 2, "meta line must hold a JSON object")
+        header = _decode(p, head[2], 3)
+        if not header.endswith("\n"):
+            raise _err(p, 3, "missing column header")
+        columns = _check_header(p, 3, header.rstrip("\n").rstrip("\r"))
+        tc = meta.get("text_columns", [])
+        text_cols = frozenset(tc if isinstance(tc, list) else [])
+        parts: dict[str, list[np.ndarray]] = {c: [] for c in columns}
+        warnings: list[str] = []
+        truncated = False
+        first_lineno = HEADER_LINES + 1
+        lineno = first_lineno
+        hint = 1 << 22
+        chunk = f.readlines(hint)
+        while chunk:
+            nxt = f.readlines(hint)
+            text_ = _decode(p, b"".join(chunk), lineno)
+            lines = text_.split("\n")
+            complete = lines[-1] == ""
+            if complete:
+                lines.pop()
+            if not nxt:
+                # end of file: a NUL-only tail (allocated, never written) and a torn last line
+                while lines and lines[-1] and lines[-1].strip("\x00") == "":
+                    at = lineno + len(lines) - 1
+                    if not allow_truncated:
+                        raise _err(p, at, "NUL-filled tail (interrupted write)")
+                    warnings.append(f"{p}:{at}: NUL-filled tail dropped (interrupted write)")
+                    truncated = True
+                    lines.pop()
+                    complete = True
+                if lines and not complete:
+                    at = lineno + len(lines) - 1
+                    if not allow_truncated:
+                        raise _err(p, at, "torn last line (no line end: interrupted write)")
+                    warnings.append(f"{p}:{at}: torn last line dropped ({len(lines[-1])} chars, "
+                                    f"no line end: interrupted write)")
+                    truncated = True
+                    lines.pop()
+            lines = [ln[:-1] if ln.endswith("\r") else ln for ln in lines]
+            for start in range(0, len(lines), _CHUNK_LINES):
+                _parse_chunk(p, lines[start:start + _CHUNK_LINES], lineno + start, columns,
+                             text_cols, parts)
+            lineno += len(lines)
+            chunk = nxt
+    data = _merge(columns, text_cols, parts)
     _check_time(p, data, first_lineno)
     for w in warnings:
         log.warning("%s", w)
-    return LogData(str(p), meta, columns, data, len(body), truncated, warnings)
+    n = lineno - first_lineno
+    return LogData(str(p), meta, columns, data, n, truncated, warnings)
 
 
 def check_columns(log_data: LogData, required: Iterable[str]) -> None:
