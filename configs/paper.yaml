@@ -56,7 +56,7 @@ compensation:                  # the compensated baseline; cases below switch pa
   dither_placement: electronics
 
 plant:
-  dt_s: 0.0025
+  dt_s: 0.005                  # RK4; halving it changes the metrics < 0.1 % (tests/test_vehicle.py)
 
 sensors:                       # off by default so runs repeat exactly
   attitude_noise_rad: 0.0

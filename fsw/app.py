@@ -33,6 +33,11 @@ from fsw.interfaces import AttitudeSample, Mode, SampleStatus, TachFormat, TachS
 AXES = "xyz"
 
 
+_WHEEL_FIELDS = ("tach_t_s", "tach_counts", "tach_sign", "tach_seq", "tach_status", "tach_verdict", "rate_meas_rad_s",
+                 "request_nm", "viscous_nm", "coulomb_nm", "offset_nm", "dither_fsw_nm", "in_window", "comp_sign",
+                 "dither_enabled", "dither_amp_nm", "dither_freq_rad_s", "dither_t0_s", "cmd_torque_nm", "enable")
+
+
 def record_columns(n_wheels: int) -> list[str]:
     """The telemetry record's columns (one record per cycle); also the replay format."""
     cols = ["cycle", "t_s", "mode", "slips",
@@ -42,10 +47,7 @@ def record_columns(n_wheels: int) -> list[str]:
             "torque_sensor_t_s", "torque_sensor_seq", "torque_sensor_nm", "torque_sensor_status",
             "tach_rejects", "clamps", "events"]
     for i in range(n_wheels):
-        cols += [f"{c}_{i}" for c in (
-            "tach_t_s", "tach_counts", "tach_sign", "tach_seq", "tach_status", "tach_verdict", "rate_meas_rad_s",
-            "request_nm", "viscous_nm", "coulomb_nm", "offset_nm", "dither_fsw_nm", "in_window", "comp_sign",
-            "dither_enabled", "dither_amp_nm", "dither_freq_rad_s", "dither_t0_s", "cmd_torque_nm", "enable")]
+        cols += [f"{c}_{i}" for c in _WHEEL_FIELDS]
     return cols
 
 
@@ -96,6 +98,7 @@ class FlightSoftware:
         self.clamps = 0
         self.events = ev.EventLog()
         self.columns = record_columns(n_wheels)
+        self._keys = [{c: f"{c}_{i}" for c in _WHEEL_FIELDS} for i in range(n_wheels)]
 
     def set_mode(self, t_s: float, mode: Mode, why: str) -> None:
         if mode != self.mode:
@@ -133,10 +136,14 @@ class FlightSoftware:
             elif self.last_verdict[i] != Verdict.OK:
                 self.events.emit(t_s, ev.TACH_RECOVERED, wheel=i)
             self.last_verdict[i] = verdict
-            rec.update({f"tach_t_s_{i}": s.t_s if s else -1.0, f"tach_counts_{i}": s.counts if s else -1,
-                        f"tach_sign_{i}": s.sign if s else 0, f"tach_seq_{i}": s.seq if s else -1,
-                        f"tach_status_{i}": int(s.status) if s else int(SampleStatus.TIMEOUT),
-                        f"tach_verdict_{i}": int(verdict), f"rate_meas_rad_s_{i}": rate})
+            kk = self._keys[i]
+            rec[kk["tach_t_s"]] = s.t_s if s else -1.0
+            rec[kk["tach_counts"]] = s.counts if s else -1
+            rec[kk["tach_sign"]] = s.sign if s else 0
+            rec[kk["tach_seq"]] = s.seq if s else -1
+            rec[kk["tach_status"]] = int(s.status) if s else int(SampleStatus.TIMEOUT)
+            rec[kk["tach_verdict"]] = int(verdict)
+            rec[kk["rate_meas_rad_s"]] = rate
         # --- attitude control
         att_ok = False
         err = (0.0, 0.0, 0.0)
@@ -190,13 +197,20 @@ class FlightSoftware:
                                dither_freq_rad_s=co.dither_freq_rad_s if d_on else 0.0,
                                dither_t0_s=co.dither_t0_s if d_on else 0.0)
             cmds.append(cmd)
-            rec.update({f"request_nm_{i}": requests[i], f"viscous_nm_{i}": co.viscous_nm,
-                        f"coulomb_nm_{i}": co.coulomb_nm, f"offset_nm_{i}": co.offset_nm,
-                        f"dither_fsw_nm_{i}": co.dither_fsw_nm, f"in_window_{i}": int(co.in_window),
-                        f"comp_sign_{i}": co.sign, f"dither_enabled_{i}": int(cmd.dither_enabled),
-                        f"dither_amp_nm_{i}": cmd.dither_amplitude_nm,
-                        f"dither_freq_rad_s_{i}": cmd.dither_freq_rad_s, f"dither_t0_s_{i}": cmd.dither_t0_s,
-                        f"cmd_torque_nm_{i}": cmd.torque_nm, f"enable_{i}": int(cmd.enable)})
+            kk = self._keys[i]
+            rec[kk["request_nm"]] = requests[i]
+            rec[kk["viscous_nm"]] = co.viscous_nm
+            rec[kk["coulomb_nm"]] = co.coulomb_nm
+            rec[kk["offset_nm"]] = co.offset_nm
+            rec[kk["dither_fsw_nm"]] = co.dither_fsw_nm
+            rec[kk["in_window"]] = int(co.in_window)
+            rec[kk["comp_sign"]] = co.sign
+            rec[kk["dither_enabled"]] = int(cmd.dither_enabled)
+            rec[kk["dither_amp_nm"]] = cmd.dither_amplitude_nm
+            rec[kk["dither_freq_rad_s"]] = cmd.dither_freq_rad_s
+            rec[kk["dither_t0_s"]] = cmd.dither_t0_s
+            rec[kk["cmd_torque_nm"]] = cmd.torque_nm
+            rec[kk["enable"]] = int(cmd.enable)
         if torque is not None:
             rec.update({"torque_sensor_t_s": torque.t_s, "torque_sensor_seq": torque.seq,
                         "torque_sensor_nm": torque.torque_nm, "torque_sensor_status": int(torque.status)})

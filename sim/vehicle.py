@@ -155,10 +155,15 @@ class VehiclePlant:
         if abs(nsteps * self.dt_s - duration_s) > 1e-9 * max(1.0, duration_s):
             raise ValueError(f"duration {duration_s} s is not a multiple of plant.dt_s {self.dt_s} s")
         z = np.zeros((self.n, 3))
-        cmd = np.ascontiguousarray(np.broadcast_to(motor_cmd_nm, (self.n, 3)), float)
-        da = z if dither_amp_nm is None else np.ascontiguousarray(np.broadcast_to(dither_amp_nm, (self.n, 3)), float)
-        df = z if dither_freq_rad_s is None else np.ascontiguousarray(np.broadcast_to(dither_freq_rad_s, (self.n, 3)), float)
-        d0 = z if dither_t0_s is None else np.ascontiguousarray(np.broadcast_to(dither_t0_s, (self.n, 3)), float)
+
+        def arr(v):
+            if v is None:
+                return z
+            if isinstance(v, np.ndarray) and v.shape == (self.n, 3) and v.dtype == np.float64 \
+                    and v.flags.c_contiguous:
+                return v
+            return np.ascontiguousarray(np.broadcast_to(v, (self.n, 3)), float)
+        cmd, da, df, d0 = arr(motor_cmd_nm), arr(dither_amp_nm), arr(dither_freq_rad_s), arr(dither_t0_s)
         K.run_vehicles(self.x, self.t_s, self.dt_s, nsteps, cmd, da, df, d0, self.vp, self.wp, self.stats)
         self.t_s += nsteps * self.dt_s
         return self.stats

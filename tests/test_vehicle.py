@@ -20,7 +20,7 @@ def test_VEH_001_momentum_conserved_without_external_torque():
     for k in range(300):
         p.advance(0.2, [0.01 * math.sin(0.1 * k), -0.02, 0.005])
     h1 = p.momentum_inertial()[0]
-    # tolerance: 1e-9 of |H| (RK4 at 2.5 ms over 60 s)
+    # tolerance: 1e-9 of |H| (RK4 at 5 ms over 60 s)
     assert np.linalg.norm(h1 - h0) < 1e-9 * np.linalg.norm(h0)
 
 
@@ -77,7 +77,7 @@ def test_INT_001_rk4_step_convergence_on_the_scenario_metrics():
     from tools.runner import run
     base = CFG.with_case("offset_dither").with_overrides(
         {"scenario": {"duration_s": 120.0, "t0_s": 0.0, "wheel_speed_rpm": [200.0, 1.2, 0.0]}})
-    res = [run(base.with_overrides({"plant": {"dt_s": dt}}))[0] for dt in (0.005, 0.0025, 0.00125)]
+    res = [run(base.with_overrides({"plant": {"dt_s": dt}}))[0] for dt in (0.01, 0.005, 0.0025)]
     m = [r.metrics for r in res]
     # tolerance: 1 % of the peak error, one control period on the stuck time
     assert m[1]["peak_roll_error_arcsec"] == pytest.approx(m[2]["peak_roll_error_arcsec"], rel=0.01)
