@@ -200,3 +200,12 @@ def test_DMAP_013_small_slow_dither_is_held_by_the_spring():
     assert e["peak_friction_nm"] == pytest.approx(0.5 * B2, rel=0.01)
     assert e["mean_abs_friction_nm"] == pytest.approx(2 * 0.5 * B2 / math.pi, rel=0.01)
     assert e["peak_rate_rad_s"] < 0.01
+
+
+def test_DMAP_014_json_writer_turns_non_finite_into_null():
+    """A diverging run (e.g. dahl_literal) must still give strict JSON: NaN/inf -> null."""
+    doc = dm._json_safe({"grid": [{"peak_friction_nm": float("nan"), "c2_nm": np.float64(0.014),
+                                   "periods_averaged": np.int64(3)}], "x": [math.inf, 1.0]})
+    text = json.dumps(doc, allow_nan=False)
+    assert json.loads(text) == {"grid": [{"peak_friction_nm": None, "c2_nm": 0.014,
+                                          "periods_averaged": 3}], "x": [None, 1.0]}

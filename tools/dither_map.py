@@ -110,7 +110,8 @@ def sweep_summary(rec: dict[str, np.ndarray], params: WheelParams, c2_nm: float,
         "duration_s": duration_s, "gamma_rate_rad_s2": rate, "dt_s": dt_s,
         "start": "rest (rate 0, friction 0), zero mean command",
         "low_gamma": {"window": f"first dither cycle, t <= {t_cycle:.2f} s, "
-                                f"gamma <= {g0 + rate * t_cycle:.3f} rad/s", **_window_stats(low, rec)},
+                                f"gamma <= {g0 + rate * t_cycle:.3f} rad/s", "t_end_s": t_cycle,
+                      **_window_stats(low, rec)},
         "high_gamma": {"window": f"gamma >= {0.9 * g1:.2f} rad/s", **_window_stats(high, rec)},
         "overall": {"peak_friction_nm": float(abs(y[i_pk])),
                     "gamma_at_peak_rad_s": float(rec["gamma_rad_s"][i_pk]),
@@ -196,6 +197,8 @@ def run_grid(params: WheelParams, amps_nm: Sequence[float], gammas_rad_s: Sequen
                      "periods_averaged": int(n_per[i])})
     bad = [e for e in grid if not all(math.isfinite(v) for v in e.values())]
     if bad:
+        # a diverging friction model (dahl_literal) is reported, not hidden; the JSON writer
+        # turns the NaN entries into null
         log.warning("dither map: %d grid points non-finite (first at C2=%g, gamma=%g)",
                     len(bad), bad[0]["c2_nm"], bad[0]["gamma_rad_s"])
     return grid, plan
@@ -296,7 +299,7 @@ def plot_sweep(sweep: dict[str, Any], params: WheelParams, path: Path, dpi: int 
     for v in (b2, -b2):
         ax.axhline(v, color="k", lw=0.5, ls="--")
     fig.colorbar(lc, ax=ax, label="gamma (rad/s)")
-    low = t <= float(s["low_gamma"]["window"].split("t <= ")[1].split(" s")[0]) + 1e-9
+    low = t <= s["low_gamma"]["t_end_s"]
     ax = axs[1, 0]
     _colored_line(ax, w[low], y[low], g[low], norm=norm)
     ax.set(xlabel="wheel rate (rad/s)", ylabel="y (N-m)",
@@ -384,6 +387,19 @@ def compute(params: WheelParams, *, dt_s: float, sweep_s: float = SWEEP_DURATION
     return {"sweep": sweep, "grid": grid, "plan": plan}
 
 
+def _json_safe(obj: Any) -> Any:
+    """Non-finite floats -> None (strict JSON has no NaN/inf); numpy scalars -> Python."""
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
+
+
 def _main(args: argparse.Namespace) -> int:
     cfg = fsw_config.load(args.config)
     params = cfg.wheel
@@ -411,9 +427,9 @@ def _main(args: argparse.Namespace) -> int:
         figs.append(str(plot_grid(res["grid"], params, out / "dither_map.png")))
     doc["figures"] = figs
     out.mkdir(parents=True, exist_ok=True)
-    (out / "dither_map.json").write_text(json.dumps(doc, indent=1))
+    (out / "dither_map.json").write_text(json.dumps(_json_safe(doc), indent=1, allow_nan=False))
     if args.json:
-        json.dump(doc, sys.stdout, indent=1)
+        json.dump(_json_safe(doc), sys.stdout, indent=1, allow_nan=False)
         sys.stdout.write("\n")
         return 0
     s = doc["sweep"]
