@@ -572,6 +572,7 @@ def identify(t_s: Sequence[float], rate: Any, reaction_torque_nm: Sequence[float
             x = _grid_start(model, names, x, fixed, stages[0], sig_t, sig_w, p0.beta1_per_nm_rad)
         for n_s in stages:
             res, channels = _fit(model, names, x, fixed, n_s, sig_t, sig_w)
+            nfev += int(res.nfev)
             x = res.x
         # reweight once with each channel's residual spread, then refit the whole record
         r_t, r_w = channels(x)
