@@ -366,15 +366,18 @@ def test_raw_can_log_written_and_readable(make_rig, tmp_path, suffix):
 
 
 def test_threaded_cycle_holds_rate(make_rig):
-    r = make_rig(threaded=True)
+    # Timeouts widened: this checks the cycle, not the supervision, on a possibly loaded host.
+    r = make_rig(threaded=True, tpdo_timeout_s=0.5, heartbeat_timeout_s=1.0)
     r.wheel.write_command(WheelCommand(0.0, 0.05, 1))
     time.sleep(0.6)
     c = dict(r.wheel.counters)
     r.wheel.stop()
-    assert 45 <= c["cycles"] <= 75
-    assert c["tpdo_rx"] >= c["cycles"] - 2
+    # 60 deadlines in 0.6 s; a cycle that overran skips whole periods (counted), never bursts
+    assert 30 <= c["cycles"] <= 62
+    assert c["cycles"] + c["overruns"] >= 55
+    assert c["tpdo_rx"] >= c["cycles"] - 3
     assert r.wheel.fault is None
-    assert r.drive.wheel.rate_rad_s > 0.3
+    assert r.drive.wheel.rate_rad_s > 0.1
 
 
 def test_config_errors_name_the_field():

@@ -331,7 +331,9 @@ def run(args: argparse.Namespace) -> int:
                 "interface": "slcan", "channel": port, "node_id": args.node_id,
                 "cycle_hz": args.cycle_hz, "rated_torque_nm": drive.rated_torque_nm,
                 "torque_limit_nm": min(wheel_params.motor_torque_limit_nm, drive.rated_torque_nm),
-                "velocity_unit": "rpm", "velocity_scale": 100.0}).__dict__
+                "velocity_unit": "rpm", "velocity_scale": 100.0,
+                # a pty and two processes between master and drive: allow ten cycles
+                "tpdo_timeout_s": 10.0 / args.cycle_hz}).__dict__
             print(f"CAN wheel (SLCAN adapter, node {args.node_id}): {port}", flush=True)
         else:
             from sim.nsp_wheel_device import NspWheelDevice

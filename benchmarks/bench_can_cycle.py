@@ -1,0 +1,134 @@
+"""Timing of the threaded 100 Hz CAN wheel cycle against the simulated CiA 402 drive.
+
+Runs ``CanopenWheel`` (threaded, ``MonotonicClock``) against ``SimCia402Drive`` on a python-can
+``virtual`` bus for ``--seconds`` (default 600) with a held setpoint plus electronics dither,
+and sniffs the wire with a third bus. Reports, from the send timestamps of the frames:
+
+* SYNC period jitter: SYNC-to-SYNC interval minus the nominal period (median of |dev|, p99, max);
+* SYNC-to-TPDO latency: time from each SYNC to the TPDO1 answering it (median, p99, max);
+* missed cycles: SYNC gaps longer than 1.5 periods, the driver's ``overruns`` counter, TPDOs
+  missing, and the driver's fault (none expected).
+
+    python benchmarks/bench_can_cycle.py --seconds 60 [--json]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import threading
+import time
+import uuid
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import can  # noqa: E402
+import canopen  # noqa: E402
+
+from drivers import cia402 as C  # noqa: E402
+from drivers.canopen_wheel import CanopenWheel, can_params  # noqa: E402
+from fsw import config  # noqa: E402
+from fsw.clock import MonotonicClock  # noqa: E402
+from fsw.interfaces import WheelCommand  # noqa: E402
+from sim.cia402_drive import SimCia402Drive  # noqa: E402
+
+
+class _Sniffer(can.Listener):
+    def __init__(self, node_id: int) -> None:
+        self.sync: list[float] = []
+        self.tpdo: list[float] = []
+        self._tpdo_id = C.COB_TPDO1 + node_id
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if msg.arbitration_id == C.COB_SYNC:
+            self.sync.append(msg.timestamp)
+        elif msg.arbitration_id == self._tpdo_id:
+            self.tpdo.append(msg.timestamp)
+
+
+def _stats(x: np.ndarray) -> dict[str, float]:
+    if x.size == 0:
+        return {"median": float("nan"), "p99": float("nan"), "max": float("nan"), "n": 0}
+    return {"median": float(np.median(x)), "p99": float(np.percentile(x, 99)), "max": float(np.max(x)),
+            "n": int(x.size)}
+
+
+def run(seconds: float, cycle_hz: float = 100.0) -> dict:
+    canopen.Network.NOTIFIER_CYCLE = 0.05
+    cfg = config.load()
+    ch = f"bench-{uuid.uuid4().hex[:8]}"
+    mk = lambda: can.Bus(interface="virtual", channel=ch, receive_own_messages=False)  # noqa: E731
+    drive_bus, sniff_bus = mk(), mk()
+    node = 5
+    drive = SimCia402Drive(drive_bus, node, cfg.wheel, cycle_hz=cycle_hz)
+    drive.start()
+    sniffer = _Sniffer(node)
+    notifier = can.Notifier(sniff_bus, [sniffer], timeout=0.05)
+    params = can_params({"channel": ch, "node_id": node, "cycle_hz": cycle_hz})
+    wheel = CanopenWheel(params, cfg.tach_format(), MonotonicClock(), threaded=True)
+    try:
+        wheel.start()
+        wheel.write_command(WheelCommand(0.0, 0.02, 1, dither_enabled=True, dither_amplitude_nm=0.014,
+                                         dither_freq_rad_s=22.0))
+        t_end = time.monotonic() + seconds
+        while time.monotonic() < t_end:
+            time.sleep(min(1.0, max(0.0, t_end - time.monotonic())))
+        counters = dict(wheel.counters)
+        fault = wheel.fault
+    finally:
+        wheel.stop()
+        notifier.stop()
+        drive.stop()
+        drive_bus.shutdown()
+        sniff_bus.shutdown()
+    period = 1.0 / cycle_hz
+    # the two SYNCs of the orderly stop are not part of the cycle
+    sync = np.asarray(sniffer.sync[:counters["sync_tx"]])
+    tpdo = np.asarray(sniffer.tpdo)
+    dt = np.diff(sync)
+    jitter = np.abs(dt - period)
+    # each TPDO answers the latest SYNC before it
+    idx = np.searchsorted(sync, tpdo, side="right") - 1
+    ok = idx >= 0
+    latency = tpdo[ok] - sync[idx[ok]]
+    answered = np.unique(idx[ok]).size
+    return {
+        "seconds": seconds, "cycle_hz": cycle_hz, "cycles": counters["cycles"],
+        "period_jitter_s": _stats(jitter), "sync_interval_s": _stats(dt),
+        "sync_to_tpdo_latency_s": _stats(latency),
+        "missed": {"sync_gaps_over_1p5_periods": int(np.sum(dt > 1.5 * period)),
+                   "overruns": counters["overruns"], "syncs_unanswered": int(sync.size - answered),
+                   "tpdo_timeouts": counters["tpdo_timeouts"]},
+        "fault": fault, "python": sys.version.split()[0], "cpus": os.cpu_count(),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=600.0)
+    ap.add_argument("--cycle-hz", type=float, default=100.0)
+    ap.add_argument("--json", action="store_true", help="print the result as JSON")
+    a = ap.parse_args(argv)
+    res = run(a.seconds, a.cycle_hz)
+    if a.json:
+        print(json.dumps(res, indent=2))
+        return 0
+    ms = lambda v: f"{v * 1e3:8.3f}"  # noqa: E731
+    print(f"CAN wheel cycle {res['cycle_hz']:g} Hz, {res['seconds']:g} s, {res['cycles']} cycles "
+          f"(python {res['python']}, {res['cpus']} cpus)")
+    print(f"{'metric (ms)':28s} {'median':>8s} {'p99':>8s} {'max':>8s}")
+    for key, label in (("period_jitter_s", "|SYNC period - nominal|"), ("sync_interval_s", "SYNC interval"),
+                       ("sync_to_tpdo_latency_s", "SYNC -> TPDO1 latency")):
+        s = res[key]
+        print(f"{label:28s} {ms(s['median'])} {ms(s['p99'])} {ms(s['max'])}")
+    m = res["missed"]
+    print(f"missed: {m['sync_gaps_over_1p5_periods']} SYNC gaps > 1.5 T, {m['overruns']} overrun periods, "
+          f"{m['syncs_unanswered']} SYNCs unanswered, {m['tpdo_timeouts']} TPDO timeouts; fault: {res['fault']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
