@@ -18,7 +18,8 @@ Requirements implemented here (ids used in tests/test_nsp_wheel.py):
 * NSW-005 timeouts, NACKs, CRC errors, late/unexpected replies and garbage are counted and
   survived; the cycle never raises.
 * NSW-006 supervision: no byte from the wheel for ``silent_timeout_s`` -> fault ``"silent"``;
-  ``max_consecutive_errors`` failed cycles in a row -> fault ``"errors"`` (``fault_detail`` names
+  ``max_consecutive_errors`` failed cycles in a row -> fault ``"errors"``, or ``"silent"`` when not
+  one byte arrived during that run (``fault_detail`` names
   the last failure: timeout, nack, crc, stale, io, payload). A fault latches; from the cycle it is
   detected the backend commands 0 N-m in idle mode every cycle until ``clear_fault()``.
 * NSW-007 ``stop()``: torque 0, idle mode, close. Idempotent.
@@ -185,6 +186,7 @@ class NspWheel:
         self._last_count: int | None = None
         self._last_errors = 0
         self._consecutive = 0
+        self._heard_in_run = False
         self._last_rx_s = 0.0
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -218,6 +220,7 @@ class NspWheel:
         self._fault = None
         self.fault_detail = None
         self._consecutive = 0
+        self._heard_in_run = False
         self._last_rx_s = self.clock.now_s()
         if self.threaded:
             self._stop.clear()
@@ -292,6 +295,7 @@ class NspWheel:
         self._fault = None
         self.fault_detail = None
         self._consecutive = 0
+        self._heard_in_run = False
         self._last_rx_s = self.clock.now_s()
 
     def cycle_once(self, t_s: float) -> None:
@@ -349,9 +353,10 @@ class NspWheel:
             if out != "stale":
                 self._tach = TachSample(self._tach.t_s, self._tach.counts, self._tach.sign, self._seq,
                                         _FAIL_STATUS[out])
-        if self._rx_marker() != rx_before:
+        heard = self._rx_marker() != rx_before
+        if heard:
             self._last_rx_s = t_s
-        self._supervise(t_s, failure)
+        self._supervise(t_s, failure, heard)
 
     def _rx_marker(self) -> int:
         c = self.decoder.counters
@@ -388,18 +393,23 @@ class NspWheel:
             self._last_errors = errs
         return "ok"
 
-    def _supervise(self, t_s: float, failure: str | None) -> None:
+    def _supervise(self, t_s: float, failure: str | None, heard: bool) -> None:
+        """NSW-006. ``heard``: some byte arrived from the wheel in this cycle."""
         if failure is None:
             self._consecutive = 0
+            self._heard_in_run = False
             return
         self._consecutive += 1
+        self._heard_in_run = self._heard_in_run or heard
         if self._fault is not None:
             return
         # small epsilon so that k whole periods compare as intended despite float sums
         if t_s - self._last_rx_s >= self.params.silent_timeout_s - 1e-9:
             self._trip("silent", failure, t_s)
         elif self._consecutive >= self.params.max_consecutive_errors:
-            self._trip("errors", failure, t_s)
+            # A run of failed cycles in which the wheel said nothing at all is silence, whichever
+            # limit is reached first (in real time the two race when they are equal).
+            self._trip("errors" if self._heard_in_run else "silent", failure, t_s)
 
     def _trip(self, reason: str, detail: str, t_s: float) -> None:
         self._fault = reason
@@ -408,8 +418,8 @@ class NspWheel:
         log.error("NSP wheel %#04x fault %s (last failure: %s) at t=%.3f s: commanding 0 N-m, idle",
                   self.params.address, reason, detail, t_s)
         # Command zero torque now rather than one period later.
-        self._transact("write_mode", self.table.pack_mode("idle", 0.0))
         self.last_setpoint_nm = 0.0
+        self._transact("write_mode", self.table.pack_mode("idle", 0.0))
 
     def _error_names(self, word: int) -> str:
         names = [k for k, b in self.table.errors.items() if word & (1 << b)]

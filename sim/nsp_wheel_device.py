@@ -73,6 +73,8 @@ class FaultSpec:
             return False
         if self.count is not None and self.count <= 0:
             return False
+        if self.kind is FaultKind.STUCK and command != "read_telemetry":
+            return False                    # only telemetry can be stuck
         return self.commands is None or command in self.commands
 
 
