@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 
 from fsw import config  # noqa: E402
 from fsw.app import output_columns, record_columns  # noqa: E402
-from fsw.telemetry.log import LogData, TelemetryLogWriter, make_meta, read_log  # noqa: E402
+from fsw.telemetry.log import LogData, make_meta, read_log  # noqa: E402
 from tools import runner  # noqa: E402
 from tools.replay import diff_records, replay_log, write_records  # noqa: E402
 

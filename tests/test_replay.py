@@ -438,7 +438,8 @@ def test_RPL_006_can_log_cli_decodes(tmp_path, capsys):
     assert rc == 0 and res["messages"] == res["received"] == 91 and res["complete"]
     assert res["tach_samples"] == 30 and res["decoded"]["malformed"] == 1
     lsb = config.load().tach_format().lsb_rad_s
-    assert res["tach_rate_max_rad_s"] == pytest.approx(3 * lsb) and res["tach_rate_min_rad_s"] == pytest.approx(-3 * lsb)
+    assert res["tach_rate_max_rad_s"] == pytest.approx(3 * lsb)
+    assert res["tach_rate_min_rad_s"] == pytest.approx(-3 * lsb)
     assert res["target_torque_max_abs_nm"] == pytest.approx(0.014)
 
 
