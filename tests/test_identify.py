@@ -223,6 +223,11 @@ def test_ID_006_cli_fit_subset_and_table(log_file, tmp_path, capsys):
     rc = cli.main(["identify", str(log_file), "--wheel", "2", "--fit", "beta2,D"])
     out = capsys.readouterr().out
     assert rc == 0 and "beta2" in out and "fixed" in out and "1-sigma" in out
+    # a window that ends before the stop: no stop, alpha cannot be fitted and says so
+    rc = cli.main(["identify", str(log_file), "--wheel", "2", "--window", ":10", "--json"])
+    j = json.loads(capsys.readouterr().out)
+    assert rc == 0 and j["alpha_sigma"] is None and any("alpha" in n for n in j["notes"])
+    assert abs(j["D"] / 0.009 - 1) < 0.01
 
 
 def test_ID_006_cli_plain_tach_csv(coastdown, tmp_path, capsys):
@@ -246,6 +251,7 @@ def test_ID_006_cli_plain_tach_csv(coastdown, tmp_path, capsys):
     ("# rwdither-log v1\n# meta: {oops}\n", [], "meta line is not valid JSON"),
     ("t_s,rate_rad_s\n0.0,1.0\n0.1,0.9\n", [], "at least 20 samples"),
     ("t_s,rate_rad_s\n0.0,1.0\n", ["--fit", "beta3"], "--fit 'beta3'"),
+    ("t_s,rate_rad_s\n0.0,1.0\n", ["--window", "5"], "--window '5'"),
 ])
 def test_ID_006_cli_bad_log_one_message_exit_2(tmp_path, capsys, content, args, pattern):
     p = tmp_path / "bad.csv"

@@ -1,7 +1,7 @@
 """``rwdither identify``: Dahl friction parameters of one wheel from a telemetry log or tach CSV.
 
     rwdither identify LOG [--wheel N] [--config CFG] [--fit beta1,beta2,D,alpha]
-                          [--write-config OUT.yaml] [--json] [--plot PNG]
+                          [--window T0:T1] [--write-config OUT.yaml] [--json] [--plot PNG]
 
 LOG is a project log (``fsw.telemetry.log``) or a plain tach CSV (``TACH_CSV_DOC``). Columns:
 ``t_s``; ``tach_counts`` + ``tach_sign`` (or ``rate_rad_s``); ``reaction_torque_nm`` (the torque
@@ -41,6 +41,8 @@ def register(subparsers) -> None:
                    help="parameters to fit, comma separated (default: beta1,beta2,D,alpha)")
     p.add_argument("--write-config", default=None, metavar="OUT.yaml",
                    help="write the config with the identified wheel and compensation values")
+    p.add_argument("--window", default=None, metavar="T0:T1",
+                   help="use only the records with T0 <= t_s <= T1 (s, log time; either may be empty)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--plot", default=None, metavar="PNG", help="write a residual plot")
     p.set_defaults(func=run)
@@ -91,6 +93,19 @@ def _columns(data, kind: str, wheel: int | None) -> dict[str, str | None]:
     out["torque"] = torque
     out["motor"] = f"motor_torque_nm{suf}" if f"motor_torque_nm{suf}" in cols else None
     return out
+
+
+def _window(spec: str | None, t: np.ndarray) -> np.ndarray:
+    """Boolean row selection for ``--window T0:T1``."""
+    if spec is None:
+        return np.ones(t.size, dtype=bool)
+    try:
+        a, b = spec.split(":")
+        t0 = float(a) if a.strip() else -np.inf
+        t1 = float(b) if b.strip() else np.inf
+    except ValueError:
+        raise IdentError(f"--window {spec!r}: expected T0:T1 in seconds") from None
+    return (t >= t0) & (t <= t1)
 
 
 def _table(res: IdentResult) -> str:
@@ -178,13 +193,14 @@ def run(args) -> int:
         data, kind = _load_any(args.log)
         cols = _columns(data, kind, args.wheel)
         cfg, cfg_source = _pick_config(args, data.meta)
-        t = data[cols["t"]]
+        sel = _window(args.window, data[cols["t"]])
+        t = data[cols["t"]][sel]
         if cols["rate"] is None:
-            rate = (data[cols["counts"]], data[cols["sign"]], cfg.tach_format())
+            rate = (data[cols["counts"]][sel], data[cols["sign"]][sel], cfg.tach_format())
         else:
-            rate = data[cols["rate"]]
-        torque = data[cols["torque"]] if cols["torque"] else None
-        motor = data[cols["motor"]] if cols["motor"] else None
+            rate = data[cols["rate"]][sel]
+        torque = data[cols["torque"]][sel] if cols["torque"] else None
+        motor = data[cols["motor"]][sel] if cols["motor"] else None
         res = identify(t, rate, torque, motor, cfg.wheel, fit)
     except (LogError, IdentError) as e:
         print(f"{prog}: {e}", file=sys.stderr)
