@@ -13,6 +13,10 @@ Wire format (NSP-001 .. NSP-006, see docs/serial_wheel.md)::
 * NSP-004 values are little-endian; command, mode and telemetry layouts come from
   ``configs/nsp.yaml`` (``NspTable``), so a wheel variant is a table change.
 * NSP-005 the streaming decoder never raises: every byte it throws away is counted.
+
+A property of a CRC without final XOR: ``crc16(M + crc_le(M)) == 0``, so a frame with one spurious
+0x00 after its CRC still checks (as a packet with one more data byte). Payload lengths are
+therefore checked by the table (``unpack_telemetry``, ``unpack_mode``), never assumed.
 """
 from __future__ import annotations
 
