@@ -29,6 +29,7 @@ frames are counted and never raise; DRV-005 ``stop()`` is orderly and idempotent
 """
 from __future__ import annotations
 
+import copy
 import logging
 import math
 import struct
@@ -123,11 +124,22 @@ class _LockedLogger(can.Listener):
         self._writer = can.Logger(path)
         self._lock = threading.Lock()
         self._closed = False
+        self.errors = 0
 
     def on_message_received(self, msg: can.Message) -> None:
+        # One bus per log: the channel is left to the writer's default, since python-can turns a
+        # channel name's trailing digits into the BLF channel number (which then may not fit).
+        rec = copy.copy(msg)
+        rec.channel = None
         with self._lock:
-            if not self._closed:
-                self._writer.on_message_received(msg)
+            if self._closed:
+                return
+            try:
+                self._writer.on_message_received(rec)
+            except Exception as e:       # a log must never stop the bus
+                self.errors += 1
+                if self.errors == 1:
+                    log.error("raw CAN log write failed: %s", e)
 
     def stop(self) -> None:
         with self._lock:

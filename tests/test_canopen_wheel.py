@@ -84,7 +84,8 @@ def make_rig():
     rigs = []
 
     def make(threaded=False, start=True, **over):
-        r = Rig(f"cw-{uuid.uuid4().hex[:10]}", threaded, **over)
+        # trailing digits on purpose: python-can derives a BLF channel number from them
+        r = Rig(f"cw-{uuid.uuid4().hex[:10]}-4294967296", threaded, **over)
         rigs.append(r)
         if start:
             r.wheel.start()
