@@ -369,6 +369,9 @@ class NspWheel:
             self.counters["bad_payloads"] += 1
             log.debug("NSP wheel telemetry: %s", e)
             return "payload"
+        if not all(math.isfinite(float(v)) for v in tel.values()):
+            self.counters["bad_payloads"] += 1        # possible with float32 fields in a variant table
+            return "payload"
         count = int(tel["count"])
         if self._last_count is not None and count == self._last_count:
             self.counters["stale_telemetry"] += 1
