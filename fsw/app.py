@@ -153,7 +153,8 @@ class FlightSoftware:
                         "rate_x_rad_s": att.rate_rad_s[0], "rate_y_rad_s": att.rate_rad_s[1],
                         "rate_z_rad_s": att.rate_rad_s[2]})
             att_ok = (att.status == SampleStatus.OK and t_s - att.t_s <= c.tach_timeout_s
-                      and att.seq != self.last_att_seq and all(map(math.isfinite, att.q_bl + att.rate_rad_s)))
+                      and att.seq != self.last_att_seq
+                      and math.isfinite(sum(att.q_bl) + sum(att.rate_rad_s)))
             if not att_ok:
                 self.events.emit(t_s, ev.ATT_REJECTED, reason="status/age/seq/finite")
             self.last_att_seq = att.seq

@@ -60,14 +60,32 @@ class TachFormat:
         return self.full_scale_rad_s / self.max_counts
 
     def encode(self, rate_rad_s: float) -> tuple[int, int]:
-        """True rate -> (magnitude counts, sign bit). Exact at LSB edges (see tests)."""
-        mag = abs(rate_rad_s) / self.lsb_rad_s
+        """True rate -> (magnitude counts, sign bit).
+
+        Exact at LSB edges: the count is corrected against the same products ``k * lsb`` that
+        ``decode`` uses, so ``encode(decode(k)) == k`` for every code. Infinite rates saturate;
+        NaN raises ValueError.
+        """
+        if rate_rad_s != rate_rad_s:
+            raise ValueError("tach rate is NaN")
+        sign = 1 if rate_rad_s < 0.0 else 0
+        a = abs(rate_rad_s)
+        lsb = self.lsb_rad_s
+        if a >= (self.max_counts + 1) * lsb:
+            return self.max_counts, sign
         if self.quantization == "round":
-            counts = int(math.floor(mag + 0.5))
+            counts = int(math.floor(a / lsb + 0.5))
+            while counts > 0 and a < (counts - 0.5) * lsb:
+                counts -= 1
+            while a >= (counts + 0.5) * lsb:
+                counts += 1
         else:
-            counts = int(math.floor(mag))
-        counts = min(counts, self.max_counts)
-        return counts, (1 if rate_rad_s < 0.0 else 0)
+            counts = int(math.floor(a / lsb))
+            while counts > 0 and a < counts * lsb:
+                counts -= 1
+            while a >= (counts + 1) * lsb:
+                counts += 1
+        return min(counts, self.max_counts), sign
 
     def decode(self, counts: int, sign: int) -> float:
         """(magnitude counts, sign bit) -> rate in rad/s. A zero magnitude decodes to 0.0."""

@@ -21,7 +21,7 @@ import numpy as np
 
 from fsw.config import Config, VehicleParams, RPM
 from sim import kernels as K
-from sim.wheel import equilibrium_friction_nm, param_row
+from sim.wheel import initial_friction_nm, param_row
 
 
 def coupling_fraction(v: VehicleParams) -> float:
@@ -99,7 +99,7 @@ class VehiclePlant:
             for j in range(3):
                 w = s.wheel_speed_rpm[j] * RPM
                 self.x[i, K.RW0 + j] = w
-                self.x[i, K.FY0 + j] = equilibrium_friction_nm(w, c.wheel)
+                self.x[i, K.FY0 + j] = initial_friction_nm(w, c.wheel)
         self.t_s = cl[0].scenario.t0_s
         self.stats = np.zeros((self.n, 12))
 

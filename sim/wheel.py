@@ -39,10 +39,10 @@ def param_row(p: WheelParams) -> np.ndarray:
 
 
 def equilibrium_friction_nm(rate_rad_s: float, p: WheelParams) -> float:
-    """Steady sliding friction at constant rate: the state a run starts in (not y = 0).
+    """Steady sliding friction at constant rate.
 
-    Dahl: u = 0, so y = beta2 / tanh(k w) (-> beta2*sign(w) well above the smoothing width);
-    coulomb: beta2 * tanh(w / w_s). At w = 0 the bearing is unstrained: y = 0.
+    Dahl: u = 0, so y = beta2 / tanh(k w) (-> beta2*sign(w) well above the smoothing width; it
+    grows without bound as w -> 0); coulomb: beta2 * tanh(w / w_s). At w = 0: 0 (unstrained).
     """
     if p.friction_model == "coulomb":
         return p.beta2_nm * math.tanh(rate_rad_s / p.coulomb_smoothing_rad_s)
@@ -50,6 +50,21 @@ def equilibrium_friction_nm(rate_rad_s: float, p: WheelParams) -> float:
     if abs(th) < 1e-12:
         return 0.0
     return p.beta2_nm / th
+
+
+def initial_friction_nm(rate_rad_s: float, p: WheelParams) -> float:
+    """The friction state a run starts in (not y = 0, which is unphysical at speed and stiff).
+
+    While sliding (``|tanh(k w)| >= 0.5``, at most 2 beta2) it is the sliding equilibrium. Closer
+    to rest the steady value grows without bound and is never reached from rest, so the start is
+    the bounded, partially strained ``beta2 * tanh(k w)`` (0 at rest).
+    """
+    if p.friction_model == "coulomb":
+        return equilibrium_friction_nm(rate_rad_s, p)
+    th = math.tanh(p.signum_scale * rate_rad_s)
+    if abs(th) >= 0.5:
+        return p.beta2_nm / th
+    return p.beta2_nm * th
 
 
 def eigenvalues(p: WheelParams) -> np.ndarray:
@@ -71,7 +86,7 @@ class WheelBatch:
         self.n = len(plist)
         self.wp = np.stack([param_row(p) for p in plist])
         self.w = np.broadcast_to(np.asarray(rate_rad_s, float), (self.n,)).copy()
-        self.y = np.array([equilibrium_friction_nm(wi, p) for wi, p in zip(self.w, plist)])
+        self.y = np.array([initial_friction_nm(wi, p) for wi, p in zip(self.w, plist)])
         self.t_s = 0.0
         self.dt_s = dt_s
 

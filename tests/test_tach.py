@@ -51,18 +51,11 @@ def test_TACH_003_round_counts_around_every_half_lsb_edge():
     assert ROUND.encode(0.5 * LSB - EPS) == (0, 0)    # a reading of 0 covers |w| < 1/2 LSB
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "fsw/interfaces.py TachFormat.encode floors abs(rate)/lsb: for 291 of the 4095 counts "
-    "(k = 7, 14, 28, 56, 63, ...) (k*lsb)/lsb rounds to just below k, so encode(decode(k)) "
-    "gives k-1 although the docstring promises exactness at LSB edges"))
 def test_TACH_004_truncate_exact_at_lsb_edge_and_roundtrip():
     bad = [k for k in range(4096) if TRUNC.encode(TRUNC.decode(k, 0)) != (k, 0)]
     assert bad == []
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "fsw/interfaces.py TachFormat.encode (round): floor(abs(rate)/lsb + 0.5) at the tie "
-    "(k + 1/2)*lsb reads k instead of k+1 for 293 counts (k = 3, 31, 52, ...)"))
 def test_TACH_005_round_ties_at_half_lsb_read_up():
     bad = [k for k in range(4095) if ROUND.encode((k + 0.5) * LSB)[0] != k + 1]
     assert bad == []
@@ -91,9 +84,6 @@ def test_TACH_007_saturates_beyond_full_scale(fmt):
     assert fmt.decode(*fmt.encode(1e9)) == pytest.approx(fs, rel=1e-15)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "fsw/interfaces.py TachFormat.encode(inf) raises OverflowError from int(floor(inf)) instead "
-    "of saturating at 4095 as its docstring states for magnitudes beyond full scale"))
 def test_TACH_008_infinite_rate_saturates():
     assert TRUNC.encode(math.inf) == (4095, 0)
     assert TRUNC.encode(-math.inf) == (4095, 1)

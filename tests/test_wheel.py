@@ -154,7 +154,9 @@ def test_WHL_004_literal_square_runs_away_where_dahl_does_not():
     w0 = 0.4 / KS
     out = {}
     for model in ("dahl", "dahl_literal"):
-        b = WheelBatch(wheel(friction_model=model), 1, w0, dt_s=1e-4)
+        p = wheel(friction_model=model)
+        b = WheelBatch(p, 1, w0, dt_s=1e-4)
+        b.y[:] = equilibrium_friction_nm(w0, p)   # sliding equilibrium below the smoothing width
         y0 = float(b.y[0])
         rec = b.run(2.0, cmd_nm=0.1, record_every_s=1e-3)
         out[model] = (y0, rec["friction_nm"][:, 0], rec["rate_rad_s"][:, 0])
@@ -352,11 +354,6 @@ def test_WHL_009_param_row_packs_table():
                                "coulomb": K.COULOMB}[P.friction_model]
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "sim/wheel.py WheelBatch.__init__ starts a wheel at rate w in the sliding equilibrium "
-    "y = beta2/tanh(k w), unbounded as w -> 0 (29 N-m at 1e-6 rad/s for the shipped wheel); the "
-    "first RK4 steps throw the wheel to a large reverse rate and the friction ODE overflows to NaN "
-    "(at 1e-4 rad/s the wheel is kicked to 0.09 rad/s)"))
 def test_WHL_010_small_initial_rate_gives_finite_bounded_state():
     """A coasting wheel started at 1e-6 rad/s with no torque must stay finite and slow."""
     b = WheelBatch(P, 1, 1e-6, dt_s=1e-3)
