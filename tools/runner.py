@@ -39,62 +39,94 @@ class RunResult:
     metrics: dict = field(default_factory=dict)
 
 
+class Recorder:
+    """Per-cycle truth of N vehicles, appended each control period (for metrics and figures)."""
+
+    FIELDS = ("att", "attmax", "brate", "wrate", "wmean", "trm", "modal", "cmd")
+
+    def __init__(self) -> None:
+        self.t: list[float] = []
+        self.data: dict[str, list] = {f: [] for f in self.FIELDS}
+
+    def add(self, t_s: float, **rows) -> None:
+        self.t.append(t_s)
+        for f in self.FIELDS:
+            self.data[f].append(rows[f])
+
+    def result(self, i: int, config: Config, records=None, events=None) -> RunResult:
+        a = {f: np.asarray(v)[:, i] for f, v in self.data.items()}
+        r = RunResult(config, np.asarray(self.t), a["att"], a["attmax"], a["brate"], a["wrate"], a["wmean"],
+                      a["trm"], a["modal"], a["cmd"], records or [], events or [])
+        r.metrics = crossing_metrics(r)
+        return r
+
+
+class SimLoop:
+    """N vehicles, each flown by its own FlightSoftware through the HAL, on one SimClock rate group."""
+
+    def __init__(self, configs: Config | list[Config]) -> None:
+        cl = configs if isinstance(configs, list) else [configs]
+        c0 = cl[0]
+        for c in cl:
+            if (c.controller.rate_hz, c.scenario.duration_s, c.scenario.t0_s) != \
+                    (c0.controller.rate_hz, c0.scenario.duration_s, c0.scenario.t0_s):
+                raise ValueError("a batch must share controller.rate_hz and scenario duration/t0")
+        self.configs = cl
+        self.n = n = len(cl)
+        self.sc = SimSpacecraft(cl)
+        self.fsws = [FlightSoftware(FlightTables.from_config(c), 3) for c in cl]
+        self.tachs = [[SimTach(self.sc, i, j) for j in range(3)] for i in range(n)]
+        self.atts = [SimAttitudeSensor(self.sc, i) for i in range(n)]
+        self.drives = [[SimWheelDrive(self.sc, i, j) for j in range(3)] for i in range(n)]
+        self.clock = SimClock(c0.scenario.t0_s)
+        self.rg = RateGroup(self.clock, c0.controller.rate_hz, t0_s=c0.scenario.t0_s)
+        self.period_s = self.rg.period_s
+        self.ncyc = int(round(c0.scenario.duration_s / self.period_s))
+        self.rec = Recorder()
+        self.records: list[list] = [[] for _ in range(n)]
+
+    def step(self, keep_records: bool = False, record_sink=None) -> float:
+        """One control cycle for every vehicle, then the plant over one period; -> t_k."""
+        sc, n = self.sc, self.n
+        _, t_k = self.rg.wait_next()
+        att = sc.plant.attitude_error_rad()
+        brate = sc.plant.body_rate_rad_s.copy()
+        wrate = sc.plant.wheel_rate_rad_s.copy()
+        modal = sc.plant.modal.copy()
+        cmdt = np.zeros((n, 3))
+        for i in range(n):
+            samples = [self.tachs[i][j].read_tach() for j in range(3)]
+            cmds, rec = self.fsws[i].step(t_k, samples, self.atts[i].read_attitude(), None, slips=self.rg.slips)
+            for j in range(3):
+                self.drives[i][j].write_command(cmds[j])
+                cmdt[i, j] = cmds[j].torque_nm
+            if keep_records:
+                self.records[i].append(rec)
+            if record_sink:
+                record_sink[i](rec)
+        st = sc.advance(self.period_s)
+        self.clock.advance(self.period_s)
+        self.rec.add(t_k, att=att, attmax=st[:, 3:6].copy(), brate=brate, wrate=wrate, wmean=st[:, 0:3].copy(),
+                     trm=st[:, 6:9].copy(), modal=modal, cmd=cmdt)
+        return t_k
+
+    def results(self) -> list[RunResult]:
+        return [self.rec.result(i, self.configs[i], self.records[i], self.fsws[i].events.drain())
+                for i in range(self.n)]
+
+
 def run(configs: Config | list[Config], *, keep_records: bool = False,
         progress: Callable[[float, float], None] | None = None,
         record_sink: list[Callable[[dict], None]] | None = None) -> list[RunResult]:
     """Run N scenarios in lockstep (all must share rate, duration and plant step)."""
-    cl = configs if isinstance(configs, list) else [configs]
-    n = len(cl)
-    c0 = cl[0]
-    for c in cl:
-        if (c.controller.rate_hz, c.scenario.duration_s, c.scenario.t0_s) != \
-                (c0.controller.rate_hz, c0.scenario.duration_s, c0.scenario.t0_s):
-            raise ValueError("a batch must share controller.rate_hz and scenario duration/t0")
-    sc = SimSpacecraft(cl)
-    fsws = [FlightSoftware(FlightTables.from_config(c), 3) for c in cl]
-    tachs = [[SimTach(sc, i, j) for j in range(3)] for i in range(n)]
-    atts = [SimAttitudeSensor(sc, i) for i in range(n)]
-    drives = [[SimWheelDrive(sc, i, j) for j in range(3)] for i in range(n)]
-    clock = SimClock(c0.scenario.t0_s)
-    rg = RateGroup(clock, c0.controller.rate_hz, t0_s=c0.scenario.t0_s)
-    period = rg.period_s
-    ncyc = int(round(c0.scenario.duration_s / period))
-    arr = lambda *s: np.zeros((n, ncyc) + s)  # noqa: E731
-    t = np.zeros(ncyc)
-    att, attmax, brate, wrate, wmean, trm, modal, cmdt = arr(3), arr(3), arr(3), arr(3), arr(3), arr(3), arr(), arr(3)
-    results_records: list[list] = [[] for _ in range(n)]
-    every = max(1, ncyc // 50)
-    for k in range(ncyc):
-        _, t_k = rg.wait_next()
-        t[k] = t_k
-        att[:, k] = sc.plant.attitude_error_rad()
-        brate[:, k] = sc.plant.body_rate_rad_s
-        wrate[:, k] = sc.plant.wheel_rate_rad_s
-        modal[:, k] = sc.plant.modal
-        for i in range(n):
-            samples = [tachs[i][j].read_tach() for j in range(3)]
-            cmds, rec = fsws[i].step(t_k, samples, atts[i].read_attitude(), None, slips=rg.slips)
-            for j in range(3):
-                drives[i][j].write_command(cmds[j])
-                cmdt[i, k, j] = cmds[j].torque_nm
-            if keep_records:
-                results_records[i].append(rec)
-            if record_sink:
-                record_sink[i](rec)
-        st = sc.advance(period)
-        clock.advance(period)
-        wmean[:, k] = st[:, 0:3]
-        attmax[:, k] = st[:, 3:6]
-        trm[:, k] = st[:, 6:9]
-        if progress and (k % every == 0 or k == ncyc - 1):
-            progress(t_k + period - c0.scenario.t0_s, c0.scenario.duration_s)
-    out = []
-    for i in range(n):
-        r = RunResult(cl[i], t, att[i], attmax[i], brate[i], wrate[i], wmean[i], trm[i], modal[i], cmdt[i],
-                      results_records[i], fsws[i].events.drain())
-        r.metrics = crossing_metrics(r)
-        out.append(r)
-    return out
+    loop = SimLoop(configs)
+    c0 = loop.configs[0]
+    every = max(1, loop.ncyc // 50)
+    for k in range(loop.ncyc):
+        t_k = loop.step(keep_records, record_sink)
+        if progress and (k % every == 0 or k == loop.ncyc - 1):
+            progress(t_k + loop.period_s - c0.scenario.t0_s, c0.scenario.duration_s)
+    return loop.results()
 
 
 def moving_average(x: np.ndarray, n: int) -> np.ndarray:
