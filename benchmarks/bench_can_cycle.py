@@ -56,6 +56,20 @@ def _stats(x: np.ndarray) -> dict[str, float]:
             "n": int(x.size)}
 
 
+def host_baseline(seconds: float, period_s: float) -> dict[str, float]:
+    """Lateness of a bare sleep loop on absolute deadlines: what the host itself allows."""
+    late = []
+    t_next = time.monotonic()
+    end = t_next + seconds
+    while t_next < end:
+        t_next += period_s
+        d = t_next - time.monotonic()
+        if d > 0:
+            time.sleep(d)
+        late.append(time.monotonic() - t_next)
+    return _stats(np.asarray(late))
+
+
 def run(seconds: float, cycle_hz: float = 100.0) -> dict:
     canopen.Network.NOTIFIER_CYCLE = 0.05
     cfg = config.load()
@@ -85,6 +99,7 @@ def run(seconds: float, cycle_hz: float = 100.0) -> dict:
         drive_bus.shutdown()
         sniff_bus.shutdown()
     period = 1.0 / cycle_hz
+    baseline = host_baseline(min(10.0, max(1.0, seconds / 10.0)), period)
     # the two SYNCs of the orderly stop are not part of the cycle
     sync = np.asarray(sniffer.sync[:counters["sync_tx"]])
     tpdo = np.asarray(sniffer.tpdo)
@@ -102,6 +117,7 @@ def run(seconds: float, cycle_hz: float = 100.0) -> dict:
         "missed": {"sync_gaps_over_1p5_periods": int(np.sum(dt > 1.5 * period)),
                    "overruns": counters["overruns"], "syncs_unanswered": int(sync.size - answered),
                    "tpdo_timeouts": counters["tpdo_timeouts"]},
+        "host_sleep_lateness_s": baseline,
         "fault": fault, "python": sys.version.split()[0], "cpus": os.cpu_count(),
     }
 
@@ -120,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"CAN wheel cycle {res['cycle_hz']:g} Hz, {res['seconds']:g} s, {res['cycles']} cycles "
           f"(python {res['python']}, {res['cpus']} cpus)")
     print(f"{'metric (ms)':28s} {'median':>8s} {'p99':>8s} {'max':>8s}")
-    for key, label in (("period_jitter_s", "|SYNC period - nominal|"), ("sync_interval_s", "SYNC interval"),
+    for key, label in (("host_sleep_lateness_s", "host: bare sleep lateness"),("period_jitter_s", "|SYNC period - nominal|"), ("sync_interval_s", "SYNC interval"),
                        ("sync_to_tpdo_latency_s", "SYNC -> TPDO1 latency")):
         s = res[key]
         print(f"{label:28s} {ms(s['median'])} {ms(s['p99'])} {ms(s['max'])}")

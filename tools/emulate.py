@@ -332,8 +332,9 @@ def run(args: argparse.Namespace) -> int:
                 "cycle_hz": args.cycle_hz, "rated_torque_nm": drive.rated_torque_nm,
                 "torque_limit_nm": min(wheel_params.motor_torque_limit_nm, drive.rated_torque_nm),
                 "velocity_unit": "rpm", "velocity_scale": 100.0,
-                # a pty and two processes between master and drive: allow ten cycles
-                "tpdo_timeout_s": 10.0 / args.cycle_hz}).__dict__
+                # A pty and two processes sit between master and drive, often on a shared host
+                # that stalls threads for tens of ms: 25 cycles and 1 s, not a flight margin.
+                "tpdo_timeout_s": 25.0 / args.cycle_hz, "heartbeat_timeout_s": 1.0}).__dict__
             print(f"CAN wheel (SLCAN adapter, node {args.node_id}): {port}", flush=True)
         else:
             from sim.nsp_wheel_device import NspWheelDevice
