@@ -210,11 +210,15 @@ class CanopenWheel:
     python-can bus to use instead of opening one from ``params`` (it is not shut down by
     ``stop()``). ``malformed_limit`` / ``unexpected_limit``: frames per second of mission time
     that make a fault. ``boot_timeout_s``: wall-time bound of the CiA 402 enable sequence.
+    ``lockstep_wait_s``: wall-time bound of the wait for the TPDO in ``cycle_once`` (default
+    ``max(tpdo_timeout_s, 0.25)``): it only keeps lockstep runs deterministic on a host that
+    stalls threads for tens of ms; supervision runs on mission time regardless.
     """
 
     def __init__(self, params: CanBusParams, tach_format: TachFormat, clock: Any, threaded: bool = True,
                  bus: can.BusABC | None = None, *, eds_path: str | None = None, malformed_limit: int = 5,
-                 unexpected_limit: int = 50, boot_timeout_s: float = 2.0) -> None:
+                 unexpected_limit: int = 50, boot_timeout_s: float = 2.0,
+                 lockstep_wait_s: float | None = None) -> None:
         self.params = params
         self.tach_format = tach_format
         self.clock = clock
@@ -222,6 +226,8 @@ class CanopenWheel:
         self._bus_in = bus
         self._eds = eds_path or _default_eds()
         self._boot_timeout_s = boot_timeout_s
+        self._lockstep_wait_s = (max(params.tpdo_timeout_s, 0.25) if lockstep_wait_s is None
+                                 else float(lockstep_wait_s))
         self.counters: dict[str, int] = {k: 0 for k in (
             "tpdo_rx", "tpdo_timeouts", "emcy", "malformed", "unexpected", "heartbeat_lost",
             "sdo_errors", "cycles", "clamped", "rpdo_tx", "sync_tx", "heartbeat_tx", "heartbeat_rx",
@@ -365,7 +371,8 @@ class CanopenWheel:
 
     def cycle_once(self, t_s: float) -> None:
         """Lockstep: one drive cycle at mission time ``t_s``; returns once the TPDO answering
-        this cycle's SYNC arrived (at most tpdo_timeout_s of wall time)."""
+        this cycle's SYNC arrived (at most ``lockstep_wait_s`` of wall time; no wait after three
+        unanswered cycles in a row, until the drive answers again)."""
         if self.threaded:
             raise DriverError("cycle_once is for lockstep use (threaded=False)")
         if not self._cycling:
@@ -538,7 +545,7 @@ class CanopenWheel:
         if self._tx(C.COB_SYNC, b""):
             self.counters["sync_tx"] += 1
         if wait:
-            deadline = time.monotonic() + p.tpdo_timeout_s
+            deadline = time.monotonic() + self._lockstep_wait_s
             with self._tpdo_cond:
                 while self._tpdo_count == gen:
                     left = deadline - time.monotonic()
