@@ -1,0 +1,572 @@
+"""``rwdither bench CONFIG``: the paper's experiments on a wheel bench, with the same flight code.
+
+The bench is a wheel backend (CANopen CiA 402 drive or NSP serial wheel, ``bench.wheel_bus``) plus an
+optional reaction-torque sensor on a serial port. One loop ticks at the drive's cycle (100 Hz CAN,
+50 Hz serial) and runs the flight code every ``drive_hz / controller.rate_hz`` ticks; each tick
+records the high-rate samples (drive rate, tach, measured and drive-reported torque).
+
+Experiments (``--experiment``):
+- ``coastdown``: spin up, then coast with zero torque; damped frequency and decay of the reaction
+  torque at rest (Fig. 3a);
+- ``reversal``: a slow torque ramp through zero rate, once per compensation case
+  (uncompensated, offset, offset_dither); stuck time of the wheel (Figs. 5-7 in miniature);
+- ``dither-sweep``: the wheel at rest under the dither alone at the paper's frequencies (Fig. 4);
+- ``zero-crossing``: hardware in the loop: the paper's spacecraft simulated around the bench wheel as
+  the roll wheel, driven by the *measured* reaction torque (or the drive's torque), the flight code's
+  attitude controller commanding the real wheel. The run starts shortly before the crossing from a
+  warm start of the simulation (``--start``), after spinning the bench wheel to the roll wheel's rate.
+
+``--emulated`` runs everything in this process in lockstep on a simulated clock against the
+emulated drive (virtual CAN bus or an in-process serial loopback) and a simulated torque sensor on
+a pty: no hardware, fast and repeatable (this is what the tests use). Without it the bench runs in
+real time against whatever the config names (``rwdither emulate --write-config`` for a try-out).
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+import uuid
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from fsw import config as cfgmod
+from fsw.app import FlightSoftware, FlightTables, record_columns
+from fsw.clock import MonotonicClock, SimClock
+from fsw.config import ConfigError, build_table, choice, flag, text
+from fsw.interfaces import Mode, SampleStatus, TorqueSample, WheelCommand
+
+EXPERIMENTS = ("coastdown", "reversal", "dither-sweep", "zero-crossing")
+REVERSAL_CASES = ("uncompensated", "offset", "offset_dither")
+ROLL = 1
+
+
+@dataclass(frozen=True)
+class BenchParams:
+    """Section ``bench`` of a bench config."""
+
+    wheel_bus: str = choice("can", "serial", doc="which wheel backend")
+    flight_config: str = text(doc="'paper' or a path: the flight code's tables (controller, compensation, tach)")
+    hil_torque_source: str = choice("sensor", "drive", doc="zero-crossing: which torque drives the vehicle")
+    can_log: str = text(doc="raw CAN log for CAN benches (.asc/.blf), '' = <out>/bench_can.asc")
+
+
+BENCH_DEFAULTS = {"wheel_bus": "can", "flight_config": "paper", "hil_torque_source": "sensor", "can_log": ""}
+
+
+def load_bench(path: str | None) -> dict:
+    """Read a bench YAML: sections bench, can | serial_wheel, torque_sensor (optional)."""
+    if path is None:
+        data: dict = {}
+    else:
+        p = Path(path)
+        if not p.exists():
+            raise ConfigError(f"{p}: no such bench config")
+        data = cfgmod.load_yaml_text(p.read_text(), str(p)) or {}
+    if not isinstance(data, dict):
+        raise ConfigError("bench config: top level must be a mapping")
+    for k in data:
+        if k not in ("bench", "can", "serial_wheel", "torque_sensor"):
+            raise ConfigError(f"{k}: unknown section (known: bench, can, serial_wheel, torque_sensor)")
+    bench = build_table(BenchParams, {**BENCH_DEFAULTS, **(data.get("bench") or {})}, "bench")
+    flight = cfgmod.load(None if bench.flight_config == "paper" else bench.flight_config)
+    return {"bench": bench, "flight": flight, "raw": data}
+
+
+# ------------------------------------------------------------------------------------------------
+# Rigs: real (threaded, real time) and emulated (in-process lockstep)
+# ------------------------------------------------------------------------------------------------
+class Rig:
+    """A wheel backend + optional torque sensor + the clock and tick that drive them."""
+
+    backend: Any
+    sensor: Any
+    clock: Any
+    drive_hz: float
+    lockstep: bool
+    truth: Any = None            # WheelModel of an emulated wheel (tests only read it)
+
+    def tick(self, t_s: float) -> None:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def drive_rate_rad_s(self) -> float:
+        b = self.backend
+        r = getattr(b, "drive_rate_rad_s", None)
+        if r is not None and not callable(r):
+            return float(r)
+        tel = getattr(b, "telemetry", None)
+        if tel and "speed" in tel:
+            return float(tel["speed"])
+        s = b.read_tach()
+        return b.tach_format.decode(s.counts, s.sign) if hasattr(b, "tach_format") else 0.0
+
+    def torque_sample(self, source: str) -> TorqueSample | None:
+        if source == "sensor" and self.sensor is not None:
+            return self.sensor.read_torque()
+        return self.backend.read_drive_torque()
+
+    def close(self) -> None:
+        pass
+
+
+class RealRig(Rig):
+    def __init__(self, bench: dict, out: Path) -> None:
+        raw = bench["raw"]
+        fmt = bench["flight"].tach_format()
+        self.clock = MonotonicClock()
+        self.lockstep = False
+        self.sensor = None
+        if bench["bench"].wheel_bus == "can":
+            from drivers.canopen_wheel import CanopenWheel, can_params
+            can_raw = dict(raw.get("can") or {})
+            if not can_raw.get("can_log_path"):
+                can_raw["can_log_path"] = bench["bench"].can_log or str(out / "bench_can.asc")
+            p = can_params(can_raw)
+            self.backend = CanopenWheel(p, fmt, self.clock, threaded=True)
+            self.drive_hz = p.cycle_hz
+        else:
+            from drivers.nsp import NspTable
+            from drivers.nsp_wheel import NspWheel, SerialWheelParams
+            if "serial_wheel" not in raw:
+                raise ConfigError("serial_wheel: missing section (bench.wheel_bus is serial)")
+            p = SerialWheelParams.from_mapping(raw["serial_wheel"])
+            self.backend = NspWheel(p, NspTable.load(), fmt, self.clock, threaded=True)
+            self.drive_hz = p.poll_hz
+        if raw.get("torque_sensor"):
+            from drivers.serial_sensor import SerialTorqueSensor, load_params
+            self.sensor = SerialTorqueSensor(load_params(raw["torque_sensor"]), self.clock, threaded=True)
+
+    def start(self) -> None:
+        self.backend.start()
+        if self.sensor is not None:
+            self.sensor.start()
+
+    def tick(self, t_s: float) -> None:
+        self.clock.sleep_until(t_s)
+
+    def close(self) -> None:
+        try:
+            self.backend.stop()
+        finally:
+            if self.sensor is not None:
+                self.sensor.stop()
+
+
+class EmulatedRig(Rig):
+    """Emulated drive + torque sensor in this process, stepped in lockstep on a SimClock."""
+
+    def __init__(self, flight: cfgmod.Config, wheel_bus: str = "can", *, sensor: bool = True,
+                 sensor_noise_nm: float = 0.0, drive_hz: float | None = None, rate_rad_s: float = 0.0) -> None:
+        self.clock = SimClock(0.0)
+        self.lockstep = True
+        fmt = flight.tach_format()
+        wp = flight.wheel
+        self._closers: list[Callable[[], None]] = []
+        if wheel_bus == "can":
+            import can
+            import canopen
+            from drivers.canopen_wheel import CanopenWheel, can_params
+            from sim.cia402_drive import SimCia402Drive
+            canopen.Network.NOTIFIER_CYCLE = 0.01
+            ch = f"rwdither-bench-{uuid.uuid4().hex[:10]}"
+            self.drive_hz = drive_hz or 100.0
+            self._drive_bus = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
+            self.drive = SimCia402Drive(self._drive_bus, 5, wp, cycle_hz=self.drive_hz, rate_rad_s=rate_rad_s,
+                                        rated_torque_nm=wp.motor_torque_limit_nm)
+            self.drive.start()
+            self._closers += [self.drive.stop, self._drive_bus.shutdown]
+            p = can_params({"channel": ch, "node_id": 5, "cycle_hz": self.drive_hz,
+                            "rated_torque_nm": wp.motor_torque_limit_nm,
+                            "torque_limit_nm": wp.motor_torque_limit_nm,
+                            "tpdo_timeout_s": max(0.05, 3.0 / self.drive_hz)})
+            self.backend = CanopenWheel(p, fmt, self.clock, threaded=False)
+            self.truth = self.drive.wheel
+        else:
+            from drivers.nsp import NspTable
+            from drivers.nsp_wheel import NspWheel, SerialWheelParams
+            from sim.nsp_wheel_device import NspWheelDevice
+            self.drive_hz = drive_hz or 50.0
+            self.device = NspWheelDevice(None, wp, rate_rad_s=rate_rad_s)
+            p = SerialWheelParams.from_mapping({"port": "loopback", "torque_limit_nm": wp.motor_torque_limit_nm,
+                                                "poll_hz": self.drive_hz})
+            self.backend = NspWheel(p, NspTable.load(), fmt, self.clock, threaded=False,
+                                    transport=self.device.loopback(self.clock))
+            self.truth = self.device.wheel
+        self.sensor = None
+        self.sensor_device = None
+        if sensor:
+            from drivers.serial_sensor import SerialTorqueSensor, load_params
+            from sim.torque_sensor_device import TorqueSensorDevice
+            truth = self.truth
+            self.sensor_device, path = TorqueSensorDevice.open_pty(
+                source=lambda: truth.reaction_torque_nm, rate_hz=self.drive_hz, noise_nm=sensor_noise_nm, seed=7)
+            self._closers.insert(0, self.sensor_device.close)
+            self.sensor = SerialTorqueSensor(load_params({"port": path, "stale_after_s": 5.0 / self.drive_hz}),
+                                             self.clock, threaded=False)
+
+    def start(self) -> None:
+        self.backend.start()
+        if self.sensor is not None:
+            self.sensor.start()
+
+    def tick(self, t_s: float) -> None:
+        self.clock.sleep_until(t_s)
+        self.backend.cycle_once(t_s)
+        if self.sensor_device is not None:
+            self.sensor_device.emit_once(t_s)
+            self.sensor.poll()
+
+    def close(self) -> None:
+        try:
+            self.backend.stop()
+        finally:
+            if self.sensor is not None:
+                self.sensor.stop()
+            for c in self._closers:
+                try:
+                    c()
+                except Exception:  # noqa: BLE001 - teardown must finish
+                    pass
+
+
+# ------------------------------------------------------------------------------------------------
+# The bench loop
+# ------------------------------------------------------------------------------------------------
+HR_COLUMNS = ["t_s", "rate_rad_s", "tach_counts", "tach_sign", "reaction_torque_nm", "drive_torque_nm",
+              "motor_torque_nm", "fault"]
+
+
+class BenchLoop:
+    """Ticks the rig at its drive rate and runs ``fsw`` every ``decim`` ticks."""
+
+    def __init__(self, rig: Rig, fsw: FlightSoftware, rate_hz: float, torque_source: str = "sensor",
+                 progress: Callable[[dict], None] | None = None) -> None:
+        ratio = rig.drive_hz / rate_hz
+        if abs(ratio - round(ratio)) > 1e-9:
+            raise ConfigError(f"controller.rate_hz: the drive cycle ({rig.drive_hz:g} Hz) must be a multiple "
+                              f"of the control rate ({rate_hz:g} Hz)")
+        self.rig, self.fsw, self.decim = rig, fsw, int(round(ratio))
+        self.dt = 1.0 / rig.drive_hz
+        self.torque_source = torque_source
+        self.k = 0
+        self.t0 = rig.clock.now_s()
+        self.hr: list[dict] = []
+        self.records: list[dict] = []
+        self.faults = 0
+        self.progress = progress
+        self.last_cmd = WheelCommand(0.0, 0.0, 0, enable=False)
+        self.slips = 0
+
+    def t(self) -> float:
+        return self.t0 + self.k * self.dt
+
+    def run(self, duration_s: float, request: Callable[[float, float], float], stop_when=None,
+            on_cycle=None) -> None:
+        """``request(t, rate)`` -> motor torque request (N-m) each control cycle."""
+        n = int(round(duration_s / self.dt))
+        for _ in range(n):
+            t = self.t()
+            self.rig.tick(t)
+            if self.rig.lockstep is False and self.rig.clock.now_s() - t > self.dt:
+                self.slips += 1
+            rate = self.rig.drive_rate_rad_s()
+            tq = self.rig.torque_sample(self.torque_source)
+            if self.k % self.decim == 0:
+                tach = self.rig.backend.read_tach()
+                fault = self.rig.backend.fault
+                if on_cycle is not None:
+                    cmds, rec = on_cycle(t, tach, tq, fault)
+                else:
+                    cmds, rec = self.fsw.step(t, [tach], None, tq, request_nm=[request(t, rate)],
+                                              drive_faults=[fault], slips=self.slips)
+                self.rig.backend.write_command(cmds[0] if len(cmds) == 1 else cmds[ROLL])
+                self.last_cmd = cmds[0] if len(cmds) == 1 else cmds[ROLL]
+                self.records.append(rec)
+                if fault:
+                    self.faults += 1
+                if self.progress:
+                    self.progress({"t_s": t - self.t0, "rate_rad_s": rate, "torque_nm": self.last_cmd.torque_nm,
+                                   "mode": self.fsw.mode.name, "fault": fault})
+            tach = self.rig.backend.read_tach()
+            self.hr.append({"t_s": t, "rate_rad_s": rate, "tach_counts": tach.counts, "tach_sign": tach.sign,
+                            "reaction_torque_nm": (tq.torque_nm if tq is not None and tq.status == SampleStatus.OK
+                                                   else (self.hr[-1]["reaction_torque_nm"] if self.hr else 0.0)),
+                            "drive_torque_nm": _val(self.rig.backend.read_drive_torque()),
+                            "motor_torque_nm": self.last_cmd.torque_nm if self.last_cmd.enable else 0.0,
+                            "fault": 1 if self.rig.backend.fault else 0})
+            self.k += 1
+            if stop_when is not None and stop_when(t, rate):
+                break
+
+    def zero(self) -> None:
+        """Zero torque now (SAFE exit path and end of experiment)."""
+        self.rig.backend.write_command(WheelCommand(self.t(), 0.0, self.fsw.cycle, enable=False))
+
+
+def _val(s) -> float:
+    return float(s.torque_nm) if s is not None and s.status == SampleStatus.OK else 0.0
+
+
+def _flight(flight: cfgmod.Config, case: str | None = None, comp: dict | None = None) -> FlightSoftware:
+    c = flight.with_case(case) if case else flight
+    if comp:
+        c = c.with_overrides({"compensation": comp})
+    return FlightSoftware(FlightTables.from_config(c, attitude=False), 1)
+
+
+OFF = {"viscous_ff": False, "coulomb_ff": False, "offset": False, "dither": False}
+
+
+def spin_to(loop: BenchLoop, target_rad_s: float, timeout_s: float = 60.0, kp: float = 0.05) -> None:
+    """Bring the wheel to ``target_rad_s``: P control plus drag and coulomb feed-forward (the loop's
+    own compensation is off), until within 2 % (or 0.01 rad/s)."""
+    lim = loop.fsw.t.controller.torque_limit_nm
+    comp = loop.fsw.t.compensation
+    sgn = 1.0 if target_rad_s >= 0 else -1.0
+
+    def request(t, w):
+        u = kp * (target_rad_s - w) + comp.viscous_nm_s_rad * w + comp.coulomb_nm * sgn
+        return max(-lim, min(lim, u))
+    loop.run(timeout_s, request,
+             stop_when=lambda t, w: abs(w - target_rad_s) < max(0.02 * abs(target_rad_s), 0.01))
+
+
+def stuck_time_s(t, rate, window_s: float = 2.0, band: float = 0.01) -> float:
+    """Longest run where the 2 s moving average of the rate stays within 0.01 rad/s of zero."""
+    from tools.runner import moving_average
+    if len(t) < 2:
+        return 0.0
+    dt = t[1] - t[0]
+    w = moving_average(np.asarray(rate), max(1, int(round(window_s / dt))))
+    inb = np.abs(w) < band
+    best = cur = 0
+    for v in inb:
+        cur = cur + 1 if v else 0
+        best = max(best, cur)
+    return best * dt
+
+
+def experiment_coastdown(rig, flight, args, prog) -> dict:
+    from tools.coastdown import analyze
+    loop = BenchLoop(rig, _flight(flight, comp=OFF), flight.controller.rate_hz, progress=prog)
+    spin_to(loop, args.rate)
+    k0 = len(loop.hr)
+    loop.run(args.duration or 40.0, lambda t, w: 0.0)
+    hr = loop.hr[k0:]
+    t = np.array([h["t_s"] for h in hr])
+    w = np.array([h["rate_rad_s"] for h in hr])
+    tr = np.array([h["reaction_torque_nm"] for h in hr])
+    m = analyze(t, w, tr, flight.wheel.beta2_nm)
+    loop.zero()
+    return {"loop": loop, "metrics": {**m, "cycles": len(loop.records), "faults": loop.faults}}
+
+
+def experiment_reversal(rig, flight, args, prog, cases=REVERSAL_CASES) -> dict:
+    """Per case: from +w0, a torque ramp from -0.3 beta2 to -2 beta2 over the run."""
+    b2 = flight.wheel.beta2_nm
+    dur = args.duration or 40.0
+    out, loops = {}, {}
+    for case in cases:
+        loop = BenchLoop(rig, _flight(flight, comp=OFF), flight.controller.rate_hz, progress=prog)
+        spin_to(loop, args.rate if args.rate else 0.5)
+        loop.fsw = _flight(flight, case)
+        loop.fsw.cycle = loop.records[-1]["cycle"] + 1 if loop.records else 0
+        k0 = len(loop.hr)
+        t_start = loop.t()
+        visc = flight.compensation.viscous_nm_s_rad
+        loop.run(dur, lambda t, w: -b2 * (0.3 + 1.7 * (t - t_start) / dur) - 0.0 * visc)
+        hr = loop.hr[k0:]
+        t = np.array([h["t_s"] for h in hr])
+        w = np.array([h["rate_rad_s"] for h in hr])
+        out[case] = {"stuck_s": stuck_time_s(t, w), "cycles": len(loop.records), "faults": loop.faults,
+                     "min_rate_rad_s": float(w.min()), "max_rate_rad_s": float(w.max())}
+        loops[case] = loop
+        loop.zero()
+    return {"loop": loops, "metrics": {"cases": out, "stuck_s": out[cases[-1]]["stuck_s"],
+                                       "cycles": sum(v["cycles"] for v in out.values()),
+                                       "faults": sum(v["faults"] for v in out.values())}}
+
+
+def experiment_dither_sweep(rig, flight, args, prog) -> dict:
+    b2 = flight.wheel.beta2_nm
+    dwell = args.duration / 5 if args.duration else 8.0
+    rows, all_loops = [], []
+    for gamma in (0.25, 2.0, 7.45, 15.0, 22.0):
+        comp = {**OFF, "dither": True, "dither_amplitude_nm": b2, "dither_freq_rad_s": gamma,
+                "window_rad_s": 1e6, "dither_placement": "electronics"}
+        loop = BenchLoop(rig, _flight(flight, comp=comp), flight.controller.rate_hz, progress=prog)
+        loop.run(max(dwell, 2 * 2 * math.pi / gamma), lambda t, w: 0.0)
+        hr = loop.hr[len(loop.hr) // 2:]
+        tr = np.array([h["reaction_torque_nm"] for h in hr])
+        w = np.array([h["rate_rad_s"] for h in hr])
+        # bearing torque y + D w = T_m + T_r (motor torque as the drive reports it, dither included)
+        fr = np.array([h["drive_torque_nm"] for h in hr]) + tr
+        rows.append({"gamma_rad_s": gamma, "peak_reaction_torque_nm": float(np.max(np.abs(tr))),
+                     "peak_friction_nm": float(np.max(np.abs(fr))),
+                     "peak_rate_rad_s": float(np.max(np.abs(w)))})
+        all_loops.append(loop)
+        loop.zero()
+    return {"loop": all_loops, "metrics": {"sweep": rows, "cycles": sum(len(lp.records) for lp in all_loops),
+                                           "faults": sum(lp.faults for lp in all_loops)}}
+
+
+def experiment_zero_crossing(rig, flight, args, prog, case: str = "offset_dither", source: str = "sensor") -> dict:
+    """Hardware in the loop: the simulated spacecraft around the bench wheel (REQ HIL-001..003)."""
+    from sim import kernels as K
+    from tools.runner import Recorder, SimLoop, crossing_metrics
+    cfg = flight.with_case(case)
+    sim = SimLoop(cfg)
+    period = sim.period_s
+    t_start = args.start
+    while sim.sc.t_s < t_start - 1e-9:          # warm start: the pure simulation up to --start
+        sim.step()
+    sc, fs = sim.sc, sim.fsws[0]
+    w_roll = float(sc.plant.wheel_rate_rad_s[0, ROLL])
+    # bench wheel to the roll wheel's rate, the spacecraft frozen meanwhile
+    spin_loop = BenchLoop(rig, _flight(flight, comp=OFF), cfg.controller.rate_hz, progress=prog)
+    spin_to(spin_loop, w_roll)
+    # the plant's roll wheel becomes a momentum proxy: frictionless, driven by -T_r measured
+    wp = sc.plant.wp[0, ROLL]
+    wp[K.WP_MODEL] = K.COULOMB
+    wp[K.WP_B2] = 0.0
+    wp[K.WP_D] = 0.0
+    wp[K.WP_TMAX] = 1e9
+    rec = Recorder()
+    loop = BenchLoop(rig, fs, cfg.controller.rate_hz, torque_source=source, progress=prog)
+    loop.t0 = spin_loop.t()
+    loop.k = 0
+    offset = sc.t_s - loop.t0                   # mission time = bench time + offset
+    samples: list[float] = []
+    state = {"att": None}
+
+    def on_cycle(t, tach, tq, fault):
+        sc.plant.x[0, K.RW0 + ROLL] = rig.drive_rate_rad_s()
+        att = replace(sc.read_attitude(0), t_s=t)
+        tachs = [replace(sc.read_tach(0, j), t_s=t) for j in range(3)]
+        tachs[ROLL] = tach
+        state["att"] = sc.plant.attitude_error_rad()[0].copy()
+        cmds, r = fs.step(t, tachs, att, tq, drive_faults=[None, fault, None], slips=loop.slips)
+        for j in (0, 2):
+            sc.write_command(0, j, cmds[j])
+        return cmds, r
+
+    dur = args.duration or 300.0
+    n_cyc = int(round(dur / period))
+    for _ in range(n_cyc):
+        k0 = len(loop.hr)
+        loop.run(period, None, on_cycle=on_cycle)
+        tr = [h["reaction_torque_nm"] if source == "sensor" else -h["drive_torque_nm"] for h in loop.hr[k0:]]
+        tr_mean = float(np.mean(tr)) if tr else 0.0
+        cmd = sc.cmd.copy()
+        cmd[0, ROLL] = -tr_mean
+        sc.cmd[0, ROLL] = -tr_mean
+        sc.damp[0, ROLL] = 0.0
+        brate = sc.plant.body_rate_rad_s[0].copy()
+        wrate = sc.plant.wheel_rate_rad_s[0].copy()
+        modal = sc.plant.modal.copy()
+        st = sc.advance(period)
+        wm = st[0, 0:3].copy()
+        wm[ROLL] = float(np.mean([h["rate_rad_s"] for h in loop.hr[k0:]]))
+        rec.add(loop.records[-1]["t_s"] + offset, att=state["att"][None, :], attmax=st[:, 3:6].copy(),
+                brate=brate[None, :], wrate=wrate[None, :], wmean=wm[None, :], trm=st[:, 6:9].copy(),
+                modal=modal, cmd=cmd)
+        samples.append(tr_mean)
+    loop.zero()
+    r = rec.result(0, cfg)
+    m = crossing_metrics(r)
+    return {"loop": loop, "result": r, "metrics": {**{k: m[k] for k in ("peak_roll_error_arcsec", "stuck_s",
+                                                                      "crossing_t_s", "crossed")},
+                                                   "case": case, "cycles": len(loop.records),
+                                                   "faults": loop.faults, "start_s": t_start}}
+
+
+def register(sub) -> None:
+    p = sub.add_parser("bench", help="run the paper's experiments on a wheel bench (CAN or serial)",
+                       description=__doc__.split("\n\n")[0])
+    p.add_argument("config", nargs="?", help="bench config YAML (from `rwdither emulate --write-config`)")
+    p.add_argument("--experiment", choices=EXPERIMENTS, default="reversal")
+    p.add_argument("--duration", type=float, help="bound the experiment (s)")
+    p.add_argument("--rate", type=float, default=10.0, help="coast-down start rate / reversal start rate (rad/s)")
+    p.add_argument("--start", type=float, default=700.0, help="zero-crossing: mission time to hand over (s)")
+    p.add_argument("--case", default="offset_dither", help="zero-crossing: compensation case")
+    p.add_argument("--emulated", choices=("can", "serial"), help="lockstep against an in-process emulator")
+    p.add_argument("--out", default="rwdither-out")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=main)
+
+
+def main(args) -> int:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if args.emulated:
+        bench = load_bench(args.config) if args.config else {"bench": build_table(BenchParams, BENCH_DEFAULTS, "bench"),
+                                                             "flight": cfgmod.load(), "raw": {}}
+        rig: Rig = EmulatedRig(bench["flight"], args.emulated)
+    else:
+        if not args.config:
+            raise ConfigError("bench: a bench config is required (or --emulated can|serial)")
+        bench = load_bench(args.config)
+        rig = RealRig(bench, out)
+    flight = bench["flight"]
+    if args.experiment == "reversal" and args.rate == 10.0:
+        args.rate = 0.5
+    tty = sys.stderr.isatty() and not args.json
+    last = [0.0]
+
+    def prog(s: dict) -> None:
+        now = time.monotonic()
+        if now - last[0] < 0.25:
+            return
+        last[0] = now
+        line = (f"t {s['t_s']:7.1f} s  rate {s['rate_rad_s']:+8.3f} rad/s  torque {s['torque_nm'] * 1e3:+7.2f} mN-m"
+                f"  mode {s['mode']:<8} fault {s['fault'] or '-'}")
+        if tty:
+            sys.stderr.write("\r" + line)
+            sys.stderr.flush()
+    res = None
+    try:
+        rig.start()
+        fn = {"coastdown": experiment_coastdown, "reversal": experiment_reversal,
+              "dither-sweep": experiment_dither_sweep}.get(args.experiment)
+        if fn is not None:
+            res = fn(rig, flight, args, prog)
+        else:
+            res = experiment_zero_crossing(rig, flight, args, prog, args.case, bench["bench"].hil_torque_source)
+    except KeyboardInterrupt:
+        print("\nbench: interrupted: zero torque, disabling", file=sys.stderr)
+    finally:
+        rig.close()
+        if tty:
+            sys.stderr.write("\n")
+    if res is None:
+        return 130
+    _write_logs(res, flight, args, out)
+    metrics = res["metrics"]
+    if args.json:
+        print(json.dumps({"experiment": args.experiment, **metrics}, indent=2, default=float))
+    else:
+        print(f"rwdither bench {args.experiment}: " + json.dumps(metrics, default=float))
+    return 0
+
+
+def _write_logs(res, flight, args, out: Path) -> None:
+    from fsw.telemetry.log import TelemetryLogWriter, make_meta
+    loops = res["loop"]
+    loops = list(loops.values()) if isinstance(loops, dict) else (loops if isinstance(loops, list) else [loops])
+    for i, lp in enumerate(loops):
+        stem = out / f"bench_{args.experiment}_{i}"
+        if lp.records:
+            n = 3 if args.experiment == "zero-crossing" else 1
+            with TelemetryLogWriter(f"{stem}.log.csv", make_meta(flight, kind="bench", experiment=args.experiment,
+                                                                 attitude=args.experiment == "zero-crossing"),
+                                    record_columns(n), overwrite=True) as w:
+                for r in lp.records:
+                    w.write(r)
+        with TelemetryLogWriter(f"{stem}.hr.csv", make_meta(flight, kind="bench-high-rate"), HR_COLUMNS,
+                                overwrite=True) as w:
+            for h in lp.hr:
+                w.write(h)
