@@ -33,7 +33,8 @@ from fsw.interfaces import AttitudeSample, Mode, SampleStatus, TachFormat, TachS
 AXES = "xyz"
 
 
-_WHEEL_FIELDS = ("tach_t_s", "tach_counts", "tach_sign", "tach_seq", "tach_status", "tach_verdict", "rate_meas_rad_s",
+_WHEEL_FIELDS = ("tach_t_s", "tach_counts", "tach_sign", "tach_seq", "tach_status", "drive_fault", "tach_verdict",
+                 "rate_meas_rad_s",
                  "request_nm", "viscous_nm", "coulomb_nm", "offset_nm", "dither_fsw_nm", "in_window", "comp_sign",
                  "dither_enabled", "dither_amp_nm", "dither_freq_rad_s", "dither_t0_s", "cmd_torque_nm", "enable")
 
@@ -143,6 +144,7 @@ class FlightSoftware:
             rec[kk["tach_seq"]] = s.seq if s else -1
             rec[kk["tach_status"]] = int(s.status) if s else int(SampleStatus.TIMEOUT)
             rec[kk["tach_verdict"]] = int(verdict)
+            rec[kk["drive_fault"]] = 1 if (drive_faults and i < len(drive_faults) and drive_faults[i]) else 0
             rec[kk["rate_meas_rad_s"]] = rate
         # --- attitude control
         att_ok = False

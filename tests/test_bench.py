@@ -110,7 +110,7 @@ def test_BEN_004_dither_sweep_relay_at_low_and_under_half_at_high_frequency():
 def test_BEN_005_drive_fault_puts_flight_code_in_safe_with_zero_torque():
     r = rig("can")
     try:
-        loop = bench.BenchLoop(r, bench._flight(FLIGHT, "offset_dither"), FLIGHT.controller.rate_hz)
+        loop = bench.BenchLoop(r, bench._flight(FLIGHT, "offset_dither"))
         loop.run(1.0, lambda t, w: 0.05)
         assert loop.fsw.mode == Mode.CONTROL and loop.last_cmd.torque_nm > 0.0
         r.drive.enter_fault(0x2310)
@@ -147,3 +147,17 @@ def test_BEN_007_bench_config_errors_named(tmp_path, capsys):
     p.write_text("bench: {wheel_bus: serial}\n")
     assert main(["bench", str(p)]) == 2
     assert "serial_wheel: missing section" in capsys.readouterr().err
+
+
+def test_BEN_008_bench_log_replays_bit_for_bit(tmp_path, capsys):
+    """A bench session's telemetry log, replayed through the flight code, gives zero differences."""
+    from tools.cli import main
+    assert main(["bench", "--emulated", "can", "--experiment", "reversal", "--duration", "10",
+                 "--out", str(tmp_path), "--json"]) == 0
+    capsys.readouterr()
+    logs = sorted(tmp_path.glob("bench_reversal_*.log.csv"))
+    assert len(logs) == 3
+    for lp in logs:
+        rc = main(["replay", str(lp), "--diff", "--json", "--out", str(tmp_path / "r")])
+        d = json.loads(capsys.readouterr().out)
+        assert rc == 0 and d["differences"] == 0 and d["cycles"] > 40, lp.name

@@ -89,6 +89,13 @@ class Rig:
     drive_hz: float
     lockstep: bool
     truth: Any = None            # WheelModel of an emulated wheel (tests only read it)
+    last_tick_s: float | None = None
+
+    def next_tick_s(self) -> float:
+        now = self.clock.now_s()
+        if self.last_tick_s is None:
+            return now
+        return max(now, self.last_tick_s + 1.0 / self.drive_hz)
 
     def tick(self, t_s: float) -> None:  # pragma: no cover - overridden
         raise NotImplementedError
@@ -147,6 +154,7 @@ class RealRig(Rig):
 
     def tick(self, t_s: float) -> None:
         self.clock.sleep_until(t_s)
+        self.last_tick_s = t_s
 
     def close(self) -> None:
         try:
@@ -215,6 +223,7 @@ class EmulatedRig(Rig):
 
     def tick(self, t_s: float) -> None:
         self.clock.sleep_until(t_s)
+        self.last_tick_s = t_s
         self.backend.cycle_once(t_s)
         if self.sensor_device is not None:
             self.sensor_device.emit_once(t_s)
@@ -243,8 +252,11 @@ HR_COLUMNS = ["t_s", "rate_rad_s", "tach_counts", "tach_sign", "reaction_torque_
 class BenchLoop:
     """Ticks the rig at its drive rate and runs ``fsw`` every ``decim`` ticks."""
 
-    def __init__(self, rig: Rig, fsw: FlightSoftware, rate_hz: float, torque_source: str = "sensor",
-                 progress: Callable[[dict], None] | None = None) -> None:
+    def __init__(self, rig: Rig, cfg: cfgmod.Config, fsw: FlightSoftware | None = None, torque_source: str = "sensor",
+                 progress: Callable[[dict], None] | None = None, t0_s: float | None = None) -> None:
+        rate_hz = cfg.controller.rate_hz
+        self.cfg = cfg
+        fsw = fsw if fsw is not None else FlightSoftware(FlightTables.from_config(cfg, attitude=False), 1)
         ratio = rig.drive_hz / rate_hz
         if abs(ratio - round(ratio)) > 1e-9:
             raise ConfigError(f"controller.rate_hz: the drive cycle ({rig.drive_hz:g} Hz) must be a multiple "
@@ -253,7 +265,8 @@ class BenchLoop:
         self.dt = 1.0 / rig.drive_hz
         self.torque_source = torque_source
         self.k = 0
-        self.t0 = rig.clock.now_s()
+        # first tick: strictly after the rig's last one (a new phase never repeats a drive cycle)
+        self.t0 = rig.next_tick_s() if t0_s is None else t0_s
         self.hr: list[dict] = []
         self.records: list[dict] = []
         self.faults = 0
@@ -311,11 +324,12 @@ def _val(s) -> float:
     return float(s.torque_nm) if s is not None and s.status == SampleStatus.OK else 0.0
 
 
-def _flight(flight: cfgmod.Config, case: str | None = None, comp: dict | None = None) -> FlightSoftware:
+def _flight(flight: cfgmod.Config, case: str | None = None, comp: dict | None = None) -> cfgmod.Config:
+    """The flight config of one bench phase: a case of the flight config, or explicit compensation."""
     c = flight.with_case(case) if case else flight
     if comp:
         c = c.with_overrides({"compensation": comp})
-    return FlightSoftware(FlightTables.from_config(c, attitude=False), 1)
+    return c
 
 
 OFF = {"viscous_ff": False, "coulomb_ff": False, "offset": False, "dither": False}
@@ -325,7 +339,7 @@ def spin_to(loop: BenchLoop, target_rad_s: float, timeout_s: float = 60.0, kp: f
     """Bring the wheel to ``target_rad_s``: P control plus drag and coulomb feed-forward (the loop's
     own compensation is off), until within 2 % (or 0.01 rad/s)."""
     lim = loop.fsw.t.controller.torque_limit_nm
-    comp = loop.fsw.t.compensation
+    comp = loop.cfg.compensation
     sgn = 1.0 if target_rad_s >= 0 else -1.0
 
     def request(t, w):
@@ -352,11 +366,11 @@ def stuck_time_s(t, rate, window_s: float = 2.0, band: float = 0.01) -> float:
 
 def experiment_coastdown(rig, flight, args, prog) -> dict:
     from tools.coastdown import analyze
-    loop = BenchLoop(rig, _flight(flight, comp=OFF), flight.controller.rate_hz, progress=prog)
-    spin_to(loop, args.rate)
-    k0 = len(loop.hr)
+    spin = BenchLoop(rig, _flight(flight, comp=OFF), progress=prog)
+    spin_to(spin, args.rate)
+    loop = BenchLoop(rig, _flight(flight, comp=OFF), progress=prog, t0_s=spin.t())
     loop.run(args.duration or 40.0, lambda t, w: 0.0)
-    hr = loop.hr[k0:]
+    hr = loop.hr
     t = np.array([h["t_s"] for h in hr])
     w = np.array([h["rate_rad_s"] for h in hr])
     tr = np.array([h["reaction_torque_nm"] for h in hr])
@@ -371,15 +385,12 @@ def experiment_reversal(rig, flight, args, prog, cases=REVERSAL_CASES) -> dict:
     dur = args.duration or 40.0
     out, loops = {}, {}
     for case in cases:
-        loop = BenchLoop(rig, _flight(flight, comp=OFF), flight.controller.rate_hz, progress=prog)
-        spin_to(loop, args.rate if args.rate else 0.5)
-        loop.fsw = _flight(flight, case)
-        loop.fsw.cycle = loop.records[-1]["cycle"] + 1 if loop.records else 0
-        k0 = len(loop.hr)
-        t_start = loop.t()
-        visc = flight.compensation.viscous_nm_s_rad
-        loop.run(dur, lambda t, w: -b2 * (0.3 + 1.7 * (t - t_start) / dur) - 0.0 * visc)
-        hr = loop.hr[k0:]
+        spin = BenchLoop(rig, _flight(flight, comp=OFF), progress=prog)
+        spin_to(spin, args.rate if args.rate else 0.5)
+        t_start = spin.t()
+        loop = BenchLoop(rig, _flight(flight, case), progress=prog, t0_s=t_start)
+        loop.run(dur, lambda t, w: -b2 * (0.3 + 1.7 * (t - t_start) / dur))
+        hr = loop.hr
         t = np.array([h["t_s"] for h in hr])
         w = np.array([h["rate_rad_s"] for h in hr])
         out[case] = {"stuck_s": stuck_time_s(t, w), "cycles": len(loop.records), "faults": loop.faults,
@@ -398,7 +409,7 @@ def experiment_dither_sweep(rig, flight, args, prog) -> dict:
     for gamma in (0.25, 2.0, 7.45, 15.0, 22.0):
         comp = {**OFF, "dither": True, "dither_amplitude_nm": b2, "dither_freq_rad_s": gamma,
                 "window_rad_s": 1e6, "dither_placement": "electronics"}
-        loop = BenchLoop(rig, _flight(flight, comp=comp), flight.controller.rate_hz, progress=prog)
+        loop = BenchLoop(rig, _flight(flight, comp=comp), progress=prog)
         loop.run(max(dwell, 2 * 2 * math.pi / gamma), lambda t, w: 0.0)
         hr = loop.hr[len(loop.hr) // 2:]
         tr = np.array([h["reaction_torque_nm"] for h in hr])
@@ -427,7 +438,7 @@ def experiment_zero_crossing(rig, flight, args, prog, case: str = "offset_dither
     sc, fs = sim.sc, sim.fsws[0]
     w_roll = float(sc.plant.wheel_rate_rad_s[0, ROLL])
     # bench wheel to the roll wheel's rate, the spacecraft frozen meanwhile
-    spin_loop = BenchLoop(rig, _flight(flight, comp=OFF), cfg.controller.rate_hz, progress=prog)
+    spin_loop = BenchLoop(rig, _flight(flight, comp=OFF), progress=prog)
     spin_to(spin_loop, w_roll)
     # the plant's roll wheel becomes a momentum proxy: frictionless, driven by -T_r measured
     wp = sc.plant.wp[0, ROLL]
@@ -436,9 +447,7 @@ def experiment_zero_crossing(rig, flight, args, prog, case: str = "offset_dither
     wp[K.WP_D] = 0.0
     wp[K.WP_TMAX] = 1e9
     rec = Recorder()
-    loop = BenchLoop(rig, fs, cfg.controller.rate_hz, torque_source=source, progress=prog)
-    loop.t0 = spin_loop.t()
-    loop.k = 0
+    loop = BenchLoop(rig, cfg, fs, torque_source=source, progress=prog, t0_s=spin_loop.t())
     offset = sc.t_s - loop.t0                   # mission time = bench time + offset
     samples: list[float] = []
     state = {"att": None}
@@ -561,12 +570,12 @@ def _write_logs(res, flight, args, out: Path) -> None:
         stem = out / f"bench_{args.experiment}_{i}"
         if lp.records:
             n = 3 if args.experiment == "zero-crossing" else 1
-            with TelemetryLogWriter(f"{stem}.log.csv", make_meta(flight, kind="bench", experiment=args.experiment,
+            with TelemetryLogWriter(f"{stem}.log.csv", make_meta(lp.cfg, kind="bench", experiment=args.experiment,
                                                                  attitude=args.experiment == "zero-crossing"),
                                     record_columns(n), overwrite=True) as w:
                 for r in lp.records:
                     w.write(r)
-        with TelemetryLogWriter(f"{stem}.hr.csv", make_meta(flight, kind="bench-high-rate"), HR_COLUMNS,
+        with TelemetryLogWriter(f"{stem}.hr.csv", make_meta(lp.cfg, kind="bench-high-rate"), HR_COLUMNS,
                                 overwrite=True) as w:
             for h in lp.hr:
                 w.write(h)
