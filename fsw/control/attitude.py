@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 Vec3 = tuple[float, float, float]
 
@@ -32,8 +33,7 @@ class AttitudeGains:
         return AttitudeGains(kp, kd, ki)  # type: ignore[arg-type]
 
 
-@dataclass(frozen=True, slots=True)
-class AttitudeState:
+class AttitudeState(NamedTuple):
     integral_rad_s: Vec3 = (0.0, 0.0, 0.0)
 
 

@@ -21,19 +21,17 @@ Pure step function, one wheel (REQ COMP-001..008):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 
-@dataclass(frozen=True, slots=True)
-class CompState:
+class CompState(NamedTuple):
     last_tach_sign: int = 0       # +1 / -1 of the last nonzero reading, 0 before any
     last_sign: int = 0            # last sign used for the offset
     in_window: bool = False
     dither_t0_s: float = 0.0
 
 
-@dataclass(frozen=True, slots=True)
-class CompOut:
+class CompOut(NamedTuple):
     viscous_nm: float
     coulomb_nm: float
     offset_nm: float

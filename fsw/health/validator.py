@@ -7,7 +7,7 @@ failsafe can zero the wheel and the telemetry can count it.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 from enum import IntEnum
 
 from fsw.interfaces import SampleStatus, TachFormat, TachSample
@@ -22,8 +22,7 @@ class Verdict(IntEnum):
     MISSING = 5
 
 
-@dataclass(frozen=True, slots=True)
-class ValidatorState:
+class ValidatorState(NamedTuple):
     last_seq: int | None = None
 
 
