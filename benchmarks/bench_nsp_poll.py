@@ -3,8 +3,8 @@
 Runs ``drivers.nsp_wheel.NspWheel`` (threaded, MonotonicClock) against the threaded
 ``sim.nsp_wheel_device.NspWheelDevice`` on a pseudo-terminal at 115200 baud, with a held torque
 command and electronics dither, and reports per-exchange round trip (write_mode, read_telemetry:
-median, p99, max), poll cycles run, periods skipped on overrun (missed polls), timeouts and the
-worst cycle start lag. The device holds each reply for the wire time of request + reply, so the
+median, p99, max), poll cycles run, periods skipped on overrun (missed polls), timeouts, the
+worst cycle start lag, and supervision faults (each recorded and cleared so the run goes on). The device holds each reply for the wire time of request + reply, so the
 round trip floor is the bus time (1.65 ms write_mode, 2.08 ms read_telemetry at 115200 8N1).
 
     python benchmarks/bench_nsp_poll.py                 # 600 s
@@ -46,8 +46,13 @@ def run(seconds: float, poll_hz: float, baudrate: int) -> dict:
         w.write_command(WheelCommand(0.0, 0.0, 1, dither_enabled=True, dither_amplitude_nm=0.014,
                                      dither_freq_rad_s=22.0))
         t_end = time.monotonic() + seconds
+        faults: list[tuple[float, str, str | None]] = []
         while time.monotonic() < t_end:
-            time.sleep(min(0.5, max(0.0, t_end - time.monotonic())))
+            time.sleep(min(0.05, max(0.0, t_end - time.monotonic())))
+            if w.fault is not None:
+                # record and release, so one scheduling stall does not end the measurement
+                faults.append((round(w.clock.now_s(), 3), w.fault, w.fault_detail))
+                w.clear_fault()
     finally:
         w.stop()
         dev.stop()
@@ -56,7 +61,8 @@ def run(seconds: float, poll_hz: float, baudrate: int) -> dict:
                  "polls": w.counters["polls"], "expected_polls": int(seconds * poll_hz),
                  "missed_polls": w.counters["poll_slips"], "timeouts": w.counters["timeouts"],
                  "late_replies": w.counters["late_replies"], "crc_errors": w.counters["crc_errors"],
-                 "fault": w.fault, "max_cycle_lag_ms": 1e3 * w.max_lag_s,
+                 "io_errors": w.counters["io_errors"], "faults": faults,
+                 "max_cycle_lag_ms": 1e3 * w.max_lag_s,
                  "bus_budget": bus_budget(table, baudrate)}
     for name in ("write_mode", "read_telemetry"):
         r = np.array([x[2] for x in log if x[1] == name and x[3] == "ok"]) * 1e3
@@ -85,7 +91,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name:<16}{r['n']:>8}  {fmt(r['median_ms'])}{fmt(r['p99_ms'])}{fmt(r['max_ms'])}")
     print(f"polls {res['polls']} of {res['expected_polls']}, missed (skipped periods) {res['missed_polls']}, "
           f"timeouts {res['timeouts']}, late replies {res['late_replies']}, "
-          f"max cycle lag {res['max_cycle_lag_ms']:.2f} ms, fault {res['fault']}")
+          f"io errors {res['io_errors']}, max cycle lag {res['max_cycle_lag_ms']:.2f} ms")
+    print(f"faults (recorded, then cleared): {len(res['faults'])} {res['faults'][:5]}")
     b = res["bus_budget"]
     print(f"bus budget: {b['total_bytes']} bytes/poll, {1e3 * b['poll_time_s']:.2f} ms, "
           f"max {b['max_poll_hz']:.0f} Hz")
