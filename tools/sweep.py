@@ -26,6 +26,7 @@ GRID = {
     "dither_freq_rad_s": ("compensation.dither_freq_rad_s", [7.45, 15.0, 22.0, 37.0], ["offset_dither"]),
     "window_lsb": ("compensation.window_rad_s", [1.0, 2.0, 3.0], COMP_CASES),
     "offset_x_beta2": ("compensation.offset_nm", [0.8, 1.0, 1.2, 1.5], ["offset", "offset_dither"]),
+    "tach_bits": ("tach.magnitude_bits", [12, 14, 16], ALL_CASES),
 }
 
 
@@ -55,7 +56,7 @@ def points(base, params) -> list[dict]:
             if pname.endswith("x_beta2"):
                 real = v * b2
             elif pname == "window_lsb":
-                real = v * lsb
+                real = v * lsb      # LSB of the configured tach; tach_bits keeps the window at 0.1534 rad/s
             for case in cases:
                 cfg = base.with_case(case).with_overrides(_override(path, real))
                 pts.append({"param": pname, "value": v, "case": case, "cfg": cfg})
