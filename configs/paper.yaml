@@ -49,6 +49,7 @@ compensation:                  # the compensated baseline; cases below switch pa
   offset: true
   offset_nm: 0.014             # C1 = beta2
   window_rad_s: 0.1534         # one tach LSB
+  rate_estimator: false        # beyond the paper: rate estimate inside the window (docs/physics.md)
   sign_rule: command
   dither: true
   dither_amplitude_nm: 0.014   # C2 = beta2

@@ -34,7 +34,7 @@ AXES = "xyz"
 
 
 _WHEEL_FIELDS = ("tach_t_s", "tach_counts", "tach_sign", "tach_seq", "tach_status", "drive_fault", "tach_verdict",
-                 "rate_meas_rad_s",
+                 "rate_meas_rad_s", "rate_est_rad_s",
                  "request_nm", "viscous_nm", "coulomb_nm", "offset_nm", "dither_fsw_nm", "in_window", "comp_sign",
                  "dither_enabled", "dither_amp_nm", "dither_freq_rad_s", "dither_t0_s", "cmd_torque_nm", "enable")
 
@@ -57,7 +57,7 @@ def output_columns(n_wheels: int) -> list[str]:
     cols = ["mode", "att_err_x_rad", "att_err_y_rad", "att_err_z_rad", "tach_rejects", "clamps"]
     for i in range(n_wheels):
         cols += [f"{c}_{i}" for c in (
-            "tach_verdict", "rate_meas_rad_s", "request_nm", "viscous_nm", "coulomb_nm", "offset_nm",
+            "tach_verdict", "rate_meas_rad_s", "rate_est_rad_s", "request_nm", "viscous_nm", "coulomb_nm", "offset_nm",
             "dither_fsw_nm", "in_window", "comp_sign", "dither_enabled", "dither_amp_nm", "dither_freq_rad_s",
             "dither_t0_s", "cmd_torque_nm", "enable")]
     return cols
@@ -99,6 +99,7 @@ class FlightSoftware:
         self.clamps = 0
         self.events = ev.EventLog()
         self.columns = record_columns(n_wheels)
+        self._tach_bias = 0.5 * tables.tach.lsb_rad_s if tables.tach.quantization == "truncate" else 0.0
         self._keys = [{c: f"{c}_{i}" for c in _WHEEL_FIELDS} for i in range(n_wheels)]
 
     def set_mode(self, t_s: float, mode: Mode, why: str) -> None:
@@ -182,7 +183,8 @@ class FlightSoftware:
             was_in = self.comp_state[i].in_window
             self.comp_state[i], co = compensation_step(
                 self.comp_state[i], tb.compensation, tb.compensation.wheels[i] if i < 3 else True,
-                rates[i], tachs[i].sign if (valid[i] and tachs[i] is not None) else 0, requests[i], t_s)
+                rates[i], tachs[i].sign if (valid[i] and tachs[i] is not None) else 0, requests[i], t_s,
+                self._tach_bias)
             if co.in_window != was_in:
                 if co.in_window:
                     self.events.emit(t_s, ev.WINDOW_ENTER, wheel=i, sign=co.sign)
@@ -202,6 +204,7 @@ class FlightSoftware:
             cmds.append(cmd)
             kk = self._keys[i]
             rec[kk["request_nm"]] = requests[i]
+            rec[kk["rate_est_rad_s"]] = co.rate_est_rad_s
             rec[kk["viscous_nm"]] = co.viscous_nm
             rec[kk["coulomb_nm"]] = co.coulomb_nm
             rec[kk["offset_nm"]] = co.offset_nm

@@ -234,7 +234,8 @@ class CompensationParams:
     offset: bool = flag(doc="add offset_nm * sign inside the window (C1)")
     offset_nm: float = num(ge=0)
     window_rad_s: float = num(gt=0, doc="window half-width: active while |w_meas| < window")
-    sign_rule: str = choice("command", "last_nonzero", "sign_bit",
+    rate_estimator: bool = flag(doc="estimate the rate inside the window for the viscous feed-forward")
+    sign_rule: str = choice("command", "last_nonzero", "sign_bit", "estimate",
                             doc="sign of the offset while the tach reads within the window")
     dither: bool = flag(doc="add C2 sin(gamma t) inside the window")
     dither_amplitude_nm: float = num(ge=0)

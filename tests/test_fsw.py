@@ -205,3 +205,37 @@ def test_APP_003_flight_code_is_deterministic():
             out.append(rec)
         return out
     assert run() == run()
+
+
+def test_COMP_009_estimator_uses_bin_centre_outside_window():
+    p = comp(rate_estimator=True)
+    _, out = compensation_step(CompState(), p, True, 3 * LSB, 0, 0.0, 0.0, 0.5 * LSB)
+    assert out.viscous_nm == pytest.approx(p.viscous_nm_s_rad * 3.5 * LSB)
+    _, out = compensation_step(CompState(), p, True, -3 * LSB, 1, 0.0, 0.0, 0.5 * LSB)
+    assert out.viscous_nm == pytest.approx(-p.viscous_nm_s_rad * 3.5 * LSB)
+    _, out = compensation_step(CompState(), comp(rate_estimator=False), True, 3 * LSB, 0, 0.0, 0.0, 0.5 * LSB)
+    assert out.viscous_nm == pytest.approx(P.viscous_nm_s_rad * 3 * LSB)
+
+
+def test_COMP_009_estimator_extrapolates_the_tach_ramp_through_the_window():
+    """Readings 3, 2, 1, 0 LSB with edges every 5 s: inside the window the estimate continues the
+    ramp at LSB / 5 s through zero and clamps at the window edge."""
+    p = comp(rate_estimator=True, sign_rule="estimate")
+    st = CompState()
+    est = {}
+    for k in range(200):
+        t = 0.2 * k
+        counts = max(0, 3 - int(t // 5.0))
+        st, out = compensation_step(st, p, True, counts * LSB, 0, -0.001, t, 0.5 * LSB)
+        est[round(t, 1)] = (out.rate_est_rad_s, out.sign, out.in_window)
+    assert est[15.0][2] and est[15.0][0] == pytest.approx(p.window_rad_s)       # entry: one LSB
+    assert est[17.6][0] == pytest.approx(p.window_rad_s * (1 - 2.6 / 5.0), rel=1e-9)
+    assert est[17.6][1] == +1
+    assert est[22.6][0] < 0 and est[22.6][1] == -1                              # through zero: sign flips
+    assert est[39.8][0] == pytest.approx(-p.window_rad_s)                        # clamped
+
+
+def test_COMP_009_estimator_without_known_edges_estimates_zero():
+    p = comp(rate_estimator=True)
+    _, out = compensation_step(CompState(), p, True, 0.0, 0, -0.001, 5.0, 0.5 * LSB)
+    assert out.rate_est_rad_s == 0.0 and out.viscous_nm == 0.0

@@ -27,6 +27,8 @@ GRID = {
     "window_lsb": ("compensation.window_rad_s", [1.0, 2.0, 3.0], COMP_CASES),
     "offset_x_beta2": ("compensation.offset_nm", [0.8, 1.0, 1.2, 1.5], ["offset", "offset_dither"]),
     "tach_bits": ("tach.magnitude_bits", [12, 14, 16], ALL_CASES),
+    # beyond the paper: unbiased viscous feed-forward (bin centre + in-window ramp), with a sign rule
+    "rate_estimator/sign_rule": ("estimator", ["off/command", "on/command", "on/estimate", "on/sign_bit"], ALL_CASES),
 }
 
 
@@ -41,6 +43,9 @@ def register(sub) -> None:
 
 
 def _override(path: str, value) -> dict:
+    if path == "estimator":
+        onoff, rule = str(value).split("/")
+        return {"compensation": {"rate_estimator": onoff == "on", "sign_rule": rule}}
     sec, key = path.split(".")
     return {sec: {key: value}}
 

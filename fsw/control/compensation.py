@@ -12,6 +12,13 @@ Pure step function, one wheel (REQ COMP-001..008):
       the wheel is about to move); when that is exactly zero, the last sign used;
     * ``last_nonzero``: the sign of the last nonzero tach reading (the direction the wheel came from);
     * ``sign_bit``: the tach's direction bit, which a direction-sensing tach keeps at zero magnitude;
+    * ``estimate``: the sign of the in-window rate estimate (COMP-009), else as ``command``;
+- optionally (``rate_estimator``, COMP-009) unbiased rates for the viscous feed-forward: outside the
+  window the centre of the tach's bin (a truncating tach reads half an LSB low on average, and that
+  bias flips sign with the wheel: a D*LSB step at every reversal); inside the window, where the tach says
+  only ``|w| < 1 LSB``: the ramp the tach showed on its way in is extrapolated from its last two
+  count edges, ``w_est = s window (1 - (t - t_edge) / dt_edge)``, clamped to the window (0 when
+  no edge interval is known); the viscous feed-forward then uses ``w_est``;
 - the dither ``C2 sin(gamma (t - t0))`` inside the window only (COMP-005), zero mean, with
   ``t0`` the cycle time at which the wheel entered the window, so every value is a function of
   logged state (COMP-006). Placement ``fsw``: sampled at the control instant and held; placement
@@ -29,6 +36,9 @@ class CompState(NamedTuple):
     last_sign: int = 0            # last sign used for the offset
     in_window: bool = False
     dither_t0_s: float = 0.0
+    last_rate_rad_s: float = 0.0  # last decoded reading (edge detection, COMP-009)
+    edge_t_s: float = 0.0         # time of the last count change
+    edge_dt_s: float = 0.0        # interval between the last two count changes (0: unknown)
 
 
 class CompOut(NamedTuple):
@@ -42,6 +52,7 @@ class CompOut(NamedTuple):
     dither_amplitude_nm: float
     dither_freq_rad_s: float
     dither_t0_s: float
+    rate_est_rad_s: float = 0.0
 
     @property
     def total_fsw_nm(self) -> float:
@@ -54,16 +65,35 @@ def _sgn(x: float) -> int:
 
 
 def compensation_step(state: CompState, p, enabled: bool, rate_meas_rad_s: float, tach_sign_bit: int,
-                      request_nm: float, t_s: float) -> tuple[CompState, CompOut]:
+                      request_nm: float, t_s: float, tach_bias_rad_s: float = 0.0) -> tuple[CompState, CompOut]:
     """One cycle for one wheel. ``p`` is a ``CompensationParams`` table; ``request_nm`` the
-    controller's motor torque request before compensation."""
+    controller's motor torque request before compensation; ``tach_bias_rad_s`` how far below the
+    true rate a reading lies on average (half an LSB for a truncating tach, 0 when rounding)."""
     tsign = _sgn(rate_meas_rad_s)
     last_tach = tsign if tsign != 0 else state.last_tach_sign
     in_window = abs(rate_meas_rad_s) < p.window_rad_s
+    edge_t, edge_dt = state.edge_t_s, state.edge_dt_s
+    if rate_meas_rad_s != state.last_rate_rad_s:
+        edge_dt = t_s - state.edge_t_s if state.edge_t_s > 0.0 or state.last_rate_rad_s != 0.0 else 0.0
+        edge_t = t_s
     if not enabled:
-        return (CompState(last_tach, state.last_sign, in_window, state.dither_t0_s),
-                CompOut(0.0, 0.0, 0.0, 0.0, in_window, 0, False, 0.0, 0.0, 0.0))
-    viscous = p.viscous_nm_s_rad * rate_meas_rad_s if p.viscous_ff else 0.0
+        return (CompState(last_tach, state.last_sign, in_window, state.dither_t0_s, rate_meas_rad_s, edge_t,
+                          edge_dt),
+                CompOut(0.0, 0.0, 0.0, 0.0, in_window, 0, False, 0.0, 0.0, 0.0, rate_meas_rad_s))
+    rate = rate_meas_rad_s
+    est = rate_meas_rad_s
+    if p.rate_estimator and not in_window and tach_bias_rad_s > 0.0:
+        # a truncating tach reads low by half an LSB on average: the bin centre is the unbiased rate
+        est = rate_meas_rad_s + tach_bias_rad_s * tsign
+        rate = est
+    if in_window and p.rate_estimator:
+        est = 0.0
+        if edge_dt > 0.0 and last_tach != 0:
+            slope = p.window_rad_s / edge_dt          # one reading step (the window) per edge interval
+            est = last_tach * (p.window_rad_s - (t_s - edge_t) * slope)
+        est = max(-p.window_rad_s, min(p.window_rad_s, est))
+        rate = est
+    viscous = p.viscous_nm_s_rad * rate if p.viscous_ff else 0.0
     coulomb = 0.0
     offset = 0.0
     dither_fsw = 0.0
@@ -75,7 +105,9 @@ def compensation_step(state: CompState, p, enabled: bool, rate_meas_rad_s: float
             coulomb = p.coulomb_nm * tsign
         sign = tsign
     else:
-        if p.sign_rule == "command":
+        if p.sign_rule == "estimate" and p.rate_estimator and est != 0.0:
+            sign = _sgn(est)
+        elif p.sign_rule in ("command", "estimate"):
             sign = _sgn(request_nm) or state.last_sign or last_tach
         elif p.sign_rule == "last_nonzero":
             sign = last_tach
@@ -92,5 +124,6 @@ def compensation_step(state: CompState, p, enabled: bool, rate_meas_rad_s: float
                 d_on = True
     out = CompOut(viscous, coulomb, offset, dither_fsw, in_window, sign, d_on,
                   p.dither_amplitude_nm if d_on else 0.0, p.dither_freq_rad_s if d_on else 0.0,
-                  t0 if d_on else 0.0)
-    return CompState(last_tach, sign if sign != 0 else state.last_sign, in_window, t0), out
+                  t0 if d_on else 0.0, est)
+    return CompState(last_tach, sign if sign != 0 else state.last_sign, in_window, t0, rate_meas_rad_s, edge_t,
+                     edge_dt), out
