@@ -156,8 +156,29 @@ def test_BEN_008_bench_log_replays_bit_for_bit(tmp_path, capsys):
                  "--out", str(tmp_path), "--json"]) == 0
     capsys.readouterr()
     logs = sorted(tmp_path.glob("bench_reversal_*.log.csv"))
-    assert len(logs) == 3
+    assert len(logs) == 6            # per case: the spin-up phase and the ramp phase
     for lp in logs:
         rc = main(["replay", str(lp), "--diff", "--json", "--out", str(tmp_path / "r")])
         d = json.loads(capsys.readouterr().out)
-        assert rc == 0 and d["differences"] == 0 and d["cycles"] > 40, lp.name
+        assert rc == 0 and d["differences"] == 0 and d["cycles"] > 0, lp.name
+
+
+def test_BEN_009_ctrl_c_zero_torque_disable_logs_flushed(tmp_path, monkeypatch, capsys):
+    """Ctrl-C mid-experiment: exit 130, the drive ends with zero torque and disabled, every record
+    written so far is in the log."""
+    from fsw.telemetry.log import read_log
+    from tools.cli import main
+    seen = {}
+
+    def interrupted(rig, flight, args, prog):
+        loop = bench.BenchLoop(rig, bench._flight(flight, "offset"))
+        loop.run(2.0, lambda t, w: 0.05)
+        seen["rig"], seen["n"] = rig, len(loop.records)
+        raise KeyboardInterrupt
+    monkeypatch.setattr(bench, "experiment_coastdown", interrupted)
+    assert main(["bench", "--emulated", "can", "--experiment", "coastdown", "--out", str(tmp_path)]) == 130
+    assert "interrupted" in capsys.readouterr().err
+    drive = seen["rig"].drive
+    assert drive.applied_torque_nm == 0.0 and drive.state.name != "OPERATION_ENABLED"
+    log = read_log(tmp_path / "bench_coastdown_0.log.csv")
+    assert log.n_records == seen["n"] > 0 and not log.truncated

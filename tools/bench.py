@@ -90,6 +90,8 @@ class Rig:
     lockstep: bool
     truth: Any = None            # WheelModel of an emulated wheel (tests only read it)
     last_tick_s: float | None = None
+    log_prefix: str | None = None     # every BenchLoop on this rig streams its logs to <prefix>_<n>.*
+    loops: list | None = None
 
     def next_tick_s(self) -> float:
         now = self.clock.now_s()
@@ -97,8 +99,15 @@ class Rig:
             return now
         return max(now, self.last_tick_s + 1.0 / self.drive_hz)
 
-    def tick(self, t_s: float) -> None:  # pragma: no cover - overridden
-        raise NotImplementedError
+    def start(self) -> None:
+        self.backend.start()
+        if self.sensor is not None:
+            self.sensor.start()
+
+    def tick(self, t_s: float) -> None:
+        """Wait for (real) or jump to (lockstep) drive cycle ``t_s``."""
+        self.clock.sleep_until(t_s)
+        self.last_tick_s = t_s
 
     def drive_rate_rad_s(self) -> float:
         b = self.backend
@@ -117,7 +126,11 @@ class Rig:
         return self.backend.read_drive_torque()
 
     def close(self) -> None:
-        pass
+        try:
+            self.backend.stop()
+        finally:
+            if self.sensor is not None:
+                self.sensor.stop()
 
 
 class RealRig(Rig):
@@ -146,22 +159,6 @@ class RealRig(Rig):
         if raw.get("torque_sensor"):
             from drivers.serial_sensor import SerialTorqueSensor, load_params
             self.sensor = SerialTorqueSensor(load_params(raw["torque_sensor"]), self.clock, threaded=True)
-
-    def start(self) -> None:
-        self.backend.start()
-        if self.sensor is not None:
-            self.sensor.start()
-
-    def tick(self, t_s: float) -> None:
-        self.clock.sleep_until(t_s)
-        self.last_tick_s = t_s
-
-    def close(self) -> None:
-        try:
-            self.backend.stop()
-        finally:
-            if self.sensor is not None:
-                self.sensor.stop()
 
 
 class EmulatedRig(Rig):
@@ -216,14 +213,8 @@ class EmulatedRig(Rig):
             self.sensor = SerialTorqueSensor(load_params({"port": path, "stale_after_s": 5.0 / self.drive_hz}),
                                              self.clock, threaded=False)
 
-    def start(self) -> None:
-        self.backend.start()
-        if self.sensor is not None:
-            self.sensor.start()
-
     def tick(self, t_s: float) -> None:
-        self.clock.sleep_until(t_s)
-        self.last_tick_s = t_s
+        super().tick(t_s)
         self.backend.cycle_once(t_s)
         if self.sensor_device is not None:
             self.sensor_device.emit_once(t_s)
@@ -231,10 +222,8 @@ class EmulatedRig(Rig):
 
     def close(self) -> None:
         try:
-            self.backend.stop()
+            super().close()
         finally:
-            if self.sensor is not None:
-                self.sensor.stop()
             for c in self._closers:
                 try:
                     c()
@@ -273,6 +262,28 @@ class BenchLoop:
         self.progress = progress
         self.last_cmd = WheelCommand(0.0, 0.0, 0, enable=False)
         self.slips = 0
+        self._logs = None
+        if rig.loops is None:
+            rig.loops = []
+        rig.loops.append(self)
+        if rig.log_prefix:
+            self._open_logs(f"{rig.log_prefix}_{len(rig.loops) - 1}")
+
+    def _open_logs(self, stem: str) -> None:
+        """Stream every record as it is made (a Ctrl-C or a crash loses nothing already written)."""
+        from fsw.telemetry.log import TelemetryLogWriter, make_meta
+        attitude = self.fsw.t.vehicle is not None
+        meta = make_meta(self.cfg, kind="bench", attitude=attitude)
+        self._logs = (TelemetryLogWriter(f"{stem}.log.csv", meta, record_columns(self.fsw.n), overwrite=True),
+                      TelemetryLogWriter(f"{stem}.hr.csv", {**meta, "kind": "bench-high-rate"}, HR_COLUMNS,
+                                         overwrite=True))
+        self.log_paths = [str(w.path) for w in self._logs]
+
+    def close_logs(self) -> None:
+        if self._logs:
+            for w in self._logs:
+                w.close()
+            self._logs = None
 
     def t(self) -> float:
         return self.t0 + self.k * self.dt
@@ -299,6 +310,8 @@ class BenchLoop:
                 self.rig.backend.write_command(cmds[0] if len(cmds) == 1 else cmds[ROLL])
                 self.last_cmd = cmds[0] if len(cmds) == 1 else cmds[ROLL]
                 self.records.append(rec)
+                if self._logs:
+                    self._logs[0].write(rec)
                 if fault:
                     self.faults += 1
                 if self.progress:
@@ -311,6 +324,8 @@ class BenchLoop:
                             "drive_torque_nm": _val(self.rig.backend.read_drive_torque()),
                             "motor_torque_nm": self.last_cmd.torque_nm if self.last_cmd.enable else 0.0,
                             "fault": 1 if self.rig.backend.fault else 0})
+            if self._logs:
+                self._logs[1].write(self.hr[-1])
             self.k += 1
             if stop_when is not None and stop_when(t, rate):
                 break
@@ -504,6 +519,8 @@ def register(sub) -> None:
     p.add_argument("--case", default="offset_dither", help="zero-crossing: compensation case")
     p.add_argument("--emulated", choices=("can", "serial"), help="lockstep against an in-process emulator")
     p.add_argument("--out", default="rwdither-out")
+    p.add_argument("--log", metavar="PREFIX", help="telemetry logs <PREFIX>_<n>.log.csv / .hr.csv "
+                                                  "(default <out>/bench_<experiment>)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=main)
 
@@ -520,6 +537,7 @@ def main(args) -> int:
             raise ConfigError("bench: a bench config is required (or --emulated can|serial)")
         bench = load_bench(args.config)
         rig = RealRig(bench, out)
+    rig.log_prefix = args.log or str(out / f"bench_{args.experiment}")
     flight = bench["flight"]
     if args.experiment == "reversal" and args.rate == 10.0:
         args.rate = 0.5
@@ -549,33 +567,17 @@ def main(args) -> int:
         print("\nbench: interrupted: zero torque, disabling", file=sys.stderr)
     finally:
         rig.close()
+        logs = []
+        for lp in rig.loops or []:
+            lp.close_logs()
+            logs += getattr(lp, "log_paths", [])
         if tty:
             sys.stderr.write("\n")
     if res is None:
         return 130
-    _write_logs(res, flight, args, out)
-    metrics = res["metrics"]
+    metrics = {**res["metrics"], "logs": logs}
     if args.json:
         print(json.dumps({"experiment": args.experiment, **metrics}, indent=2, default=float))
     else:
         print(f"rwdither bench {args.experiment}: " + json.dumps(metrics, default=float))
     return 0
-
-
-def _write_logs(res, flight, args, out: Path) -> None:
-    from fsw.telemetry.log import TelemetryLogWriter, make_meta
-    loops = res["loop"]
-    loops = list(loops.values()) if isinstance(loops, dict) else (loops if isinstance(loops, list) else [loops])
-    for i, lp in enumerate(loops):
-        stem = out / f"bench_{args.experiment}_{i}"
-        if lp.records:
-            n = 3 if args.experiment == "zero-crossing" else 1
-            with TelemetryLogWriter(f"{stem}.log.csv", make_meta(lp.cfg, kind="bench", experiment=args.experiment,
-                                                                 attitude=args.experiment == "zero-crossing"),
-                                    record_columns(n), overwrite=True) as w:
-                for r in lp.records:
-                    w.write(r)
-        with TelemetryLogWriter(f"{stem}.hr.csv", make_meta(lp.cfg, kind="bench-high-rate"), HR_COLUMNS,
-                                overwrite=True) as w:
-            for h in lp.hr:
-                w.write(h)
