@@ -190,3 +190,6 @@ def test_bench_config_shapes():
     assert d["torque_sensor"] == {"port": "/dev/pts/10", "baudrate": 115200}
     s = bench_config("serial", "/dev/pts/3", None, {})
     assert s == {"bench": {"wheel_bus": "serial"}, "serial_wheel": {"port": "/dev/pts/3", "baudrate": 115200}}
+    s = bench_config("serial", "/dev/pts/3", None, {}, torque_limit_nm=0.5)
+    from drivers.nsp_wheel import SerialWheelParams
+    assert SerialWheelParams.from_mapping(s["serial_wheel"]).torque_limit_nm == 0.5

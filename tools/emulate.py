@@ -272,14 +272,18 @@ class SlcanBridge:
 # ------------------------------------------------------------------------------------------
 # The emulator process
 # ------------------------------------------------------------------------------------------
-def bench_config(wheel_bus: str, port: str, torque_port: str | None, can_section: dict[str, Any]
-                 ) -> dict[str, Any]:
+def bench_config(wheel_bus: str, port: str, torque_port: str | None, can_section: dict[str, Any],
+                 torque_limit_nm: float | None = None) -> dict[str, Any]:
     """The bench config mapping that connects to this emulator."""
     out: dict[str, Any] = {"bench": {"wheel_bus": wheel_bus}}
     if wheel_bus == "can":
         out["can"] = can_section
     else:
         out["serial_wheel"] = {"port": port, "baudrate": 115200}
+        if torque_limit_nm is not None:
+            # the wheel's motor limit; a pty and two processes in between: a relaxed silence timeout
+            out["serial_wheel"].update({"torque_limit_nm": float(torque_limit_nm), "silent_timeout_s": 0.5,
+                                        "max_consecutive_errors": 10})
     if torque_port is not None:
         out["torque_sensor"] = {"port": torque_port, "baudrate": 115200}
     return out
@@ -349,7 +353,8 @@ def run(args: argparse.Namespace) -> int:
             cleanups.append(getattr(tdev, "close", tdev.stop))
             print(f"torque sensor: {tport}", flush=True)
         if args.write_config:
-            doc = bench_config(args.wheel_bus, port, tport, dict(can_section))
+            doc = bench_config(args.wheel_bus, port, tport, dict(can_section),
+                               torque_limit_nm=wheel_params.motor_torque_limit_nm)
             Path(args.write_config).write_text(
                 "# Bench config for the running `rwdither emulate` (pty paths change every run).\n"
                 + yaml.safe_dump(doc, sort_keys=False))
