@@ -96,8 +96,10 @@ def main(args) -> int:
     try:
         for c, name in zip(cfgs, cases):
             lp = log_path_for(args, out, name, len(cases))
+            # every record reaches the kernel with one write (a killed run keeps all complete rows);
+            # fsync, which only guards against power loss, every 1000 rows keeps the run fast
             writers.append(TelemetryLogWriter(lp, make_meta(c, case=name, kind="sim"), record_columns(3),
-                                              overwrite=True) if lp else None)
+                                              fsync_every=1000, overwrite=True) if lp else None)
         sinks = [(w.write if w else (lambda rec: None)) for w in writers]
         t0 = time.monotonic()
         results = runner.run(cfgs, progress=Progress(f"sim {'+'.join(cases)}"), record_sink=sinks)
