@@ -391,7 +391,8 @@ def experiment_coastdown(rig, flight, args, prog) -> dict:
     tr = np.array([h["reaction_torque_nm"] for h in hr])
     m = analyze(t, w, tr, flight.wheel.beta2_nm)
     loop.zero()
-    return {"loop": loop, "metrics": {**m, "cycles": len(loop.records), "faults": loop.faults}}
+    return {"loop": loop, "series": (t, w, tr, m),
+            "metrics": {**m, "cycles": len(loop.records), "faults": loop.faults}}
 
 
 def experiment_reversal(rig, flight, args, prog, cases=REVERSAL_CASES) -> dict:
@@ -575,9 +576,62 @@ def main(args) -> int:
             sys.stderr.write("\n")
     if res is None:
         return 130
-    metrics = {**res["metrics"], "logs": logs}
+    metrics = {**res["metrics"], "logs": logs, "figures": _figures(res, flight, args, out)}
     if args.json:
         print(json.dumps({"experiment": args.experiment, **metrics}, indent=2, default=float))
     else:
         print(f"rwdither bench {args.experiment}: " + json.dumps(metrics, default=float))
     return 0
+
+
+def _figures(res, flight, args, out: Path) -> list[str]:
+    """The simulation's figures for the bench's experiments (matplotlib Agg)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    path = out / f"bench_{args.experiment}.png"
+    if args.experiment == "coastdown":
+        from tools.coastdown import _figure
+        t, w, tr, m = res["series"]
+        wp = flight.wheel
+        if m["stop_t_s"] is None:
+            return []
+        _figure(t, w, tr, m, wp, math.log(1 / 0.03) / (wp.viscous_nm_s_rad / (2 * wp.inertia_kg_m2)), path)
+        return [str(path)]
+    if args.experiment == "zero-crossing":
+        from tools import plots
+        return [str(plots.case_figure(res["result"], f"bench HIL {res['metrics']['case']}", path))]
+    fig, ax = plt.subplots(2, 1, figsize=(9, 6.5), sharex=args.experiment == "reversal")
+    loops = res["loop"]
+    items = loops.items() if isinstance(loops, dict) else [
+        (f"gamma {row['gamma_rad_s']:g} rad/s", lp) for row, lp in zip(res["metrics"]["sweep"], loops)]
+    for name, lp in items:
+        t = np.array([h["t_s"] for h in lp.hr]) - lp.t0
+        w = np.array([h["rate_rad_s"] for h in lp.hr])
+        tr = np.array([h["reaction_torque_nm"] for h in lp.hr])
+        if args.experiment == "reversal":
+            ax[0].plot(t, w, lw=1, label=f"{name} (stuck {res['metrics']['cases'][name]['stuck_s']:.1f} s)")
+            ax[1].plot(t, tr * 1e3, lw=0.7, label=name)
+        else:
+            fr = np.array([h["drive_torque_nm"] for h in lp.hr]) + tr
+            ax[0].plot(t, fr * 1e3, lw=0.7, label=name)
+            ax[1].plot(w, fr * 1e3, lw=0.7, label=name)
+    if args.experiment == "reversal":
+        ax[0].set_ylabel("wheel rate [rad/s]")
+        ax[0].axhline(0, color="k", lw=0.5)
+        ax[1].set_ylabel("reaction torque [mN-m]")
+        ax[1].set_xlabel("time from ramp start [s]")
+        fig.suptitle("Bench reversal through zero rate under a torque ramp", fontsize=10)
+    else:
+        ax[0].set_ylabel("bearing torque T_m + T_r [mN-m]")
+        ax[0].set_xlabel("time in dwell [s]")
+        ax[1].set_xlabel("wheel rate [rad/s]")
+        ax[1].set_ylabel("bearing torque [mN-m]")
+        fig.suptitle("Bench dither sweep (C2 = beta2): bearing torque (cf. paper Fig. 4b)", fontsize=10)
+    for a in ax:
+        a.grid(alpha=0.3)
+        a.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return [str(path)]
