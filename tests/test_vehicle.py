@@ -87,3 +87,54 @@ def test_INT_001_rk4_step_convergence_on_the_scenario_metrics():
     e_default = np.max(np.abs(res[1].att_err_rad - res[2].att_err_rad))
     assert e_default < e_coarse
     assert e_default < 1e-3 * np.max(np.abs(res[2].att_err_rad)) + 1e-12
+
+
+def test_VEH_006_gravity_gradient_torque_matches_analytic():
+    """A 1 mrad tilt about each body axis in turn: the initial body acceleration equals
+    3 w0^2 n x (I n) / I for n the nadir vector in body axes (flexible coupling off); tolerance
+    0.1 % or 1e-12 rad/s^2 (the signal is ~2e-9)."""
+    w0 = CFG.vehicle.orbit_rate_rad_s
+    th = 1e-3
+    for axis in range(3):
+        e = [0.0, 0.0, 0.0]
+        e[axis] = th
+        over = {"scenario": {"wheel_speed_rpm": [0, 0, 0], "initial_attitude_error_rad": e},
+                "vehicle": {"gravity_gradient": True, "mode_coupling_sqrt_kg_m2": [0.0, 0.0, 0.0]}}
+        p_on = VehiclePlant(CFG.with_overrides(over))
+        over["vehicle"]["gravity_gradient"] = False
+        p_off = VehiclePlant(CFG.with_overrides(over))
+        dt = 1e-3
+        p_on.advance(dt * 10, [0, 0, 0])
+        p_off.advance(dt * 10, [0, 0, 0])
+        acc = (p_on.body_rate_rad_s[0] - p_off.body_rate_rad_s[0]) / (10 * dt)
+        inertia = np.array(CFG.vehicle.inertia_kg_m2)
+        n = dcm_bl(small_angle_quaternion(e)) @ np.array([1.0, 0.0, 0.0])
+        expected = 3 * w0 ** 2 * np.cross(n, inertia * n) / inertia
+        np.testing.assert_allclose(acc, expected, rtol=1e-3, atol=1e-12)
+    # aligned: no torque
+    p = VehiclePlant(CFG.with_overrides({"scenario": {"wheel_speed_rpm": [0, 0, 0]},
+                                         "vehicle": {"gravity_gradient": True}}))
+    p.advance(10.0, [0, 0, 0])
+    assert np.max(np.abs(p.attitude_error_rad())) < 1e-12
+
+
+def test_SNS_001_sensor_noise_seeded_and_off_by_default():
+    from sim.backend import SimSpacecraft
+    assert CFG.sensors.attitude_noise_rad == 0 and CFG.sensors.rate_noise_rad_s == 0
+    noisy = CFG.with_overrides({"sensors": {"attitude_noise_rad": 1e-6, "rate_noise_rad_s": 1e-7}})
+    a = [SimSpacecraft(noisy).read_attitude(0) for _ in range(2)]
+    assert a[0] == a[1]                                            # same seed, same noise
+    b = SimSpacecraft(noisy.with_overrides({"sensors": {"seed": 2}})).read_attitude(0)
+    assert b.q_bl != a[0].q_bl
+    clean = SimSpacecraft(CFG).read_attitude(0)
+    assert clean.q_bl == (0.0, 0.0, 0.0, 1.0)
+
+
+def test_ATT_001_closed_loop_poles_at_the_stated_bandwidth():
+    from fsw.control.attitude import closed_loop_poles
+    c = CFG.controller
+    poles = closed_loop_poles(c.bandwidth_rad_s, c.damping_ratio, c.integral_time_s)
+    assert all(p.real < 0 for p in poles)
+    # the complex pair sits near wn (the integrator pole is slow: ~1/Ti)
+    pair = max(poles, key=lambda p: abs(p.imag))
+    assert abs(pair) == pytest.approx(c.bandwidth_rad_s, rel=0.1)

@@ -99,3 +99,44 @@ def comparison_figure(results: dict, path: Path, span_s: float = 300.0) -> Path:
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path
+
+
+def aliasing_figure(cfg, path: Path) -> Path:
+    """What a 2-5 Hz flight computer makes of the dither: the continuous C2 sin(gamma t) of the drive
+    electronics against the same signal sampled and held at 5 Hz and 2 Hz, in time and in frequency."""
+    c = cfg.compensation
+    amp, gamma = c.dither_amplitude_nm, c.dither_freq_rad_s
+    rest = cfg.wheel.rest_frequency_rad_s
+    dt = 1e-3
+    t = np.arange(0.0, 400.0, dt)
+    cont = amp * np.sin(gamma * t)
+    fig, ax = plt.subplots(2, 1, figsize=(9, 6.5))
+    sel = t < 4.0
+    ax[0].plot(t[sel], cont[sel] * 1e3, "k", lw=1, label=f"electronics: continuous, {gamma:g} rad/s")
+    spectra = [("electronics", cont, "k")]
+    for hz, col in ((5.0, "C0"), (2.0, "C3")):
+        held = amp * np.sin(gamma * np.floor(t * hz) / hz)
+        alias = abs(gamma - round(gamma / (2 * np.pi * hz)) * 2 * np.pi * hz)
+        ax[0].step(t[sel], held[sel] * 1e3, where="post", color=col, lw=1,
+                   label=f"fsw at {hz:g} Hz, held (alias at {alias:.1f} rad/s)")
+        spectra.append((f"fsw {hz:g} Hz", held, col))
+    ax[0].set_xlabel("time [s]")
+    ax[0].set_ylabel("dither torque [mN-m]")
+    ax[0].legend(fontsize=8, loc="upper right")
+    f = np.fft.rfftfreq(len(t), dt) * 2 * np.pi
+    for name, x, col in spectra:
+        a = np.abs(np.fft.rfft(x)) * 2 / len(x)
+        ax[1].semilogy(f, a * 1e3 + 1e-9, color=col, lw=0.8, label=name)
+    ax[1].axvline(rest, color="C2", ls="--", lw=1, label=f"rest frequency {rest:.2f} rad/s")
+    ax[1].set_xlim(0, 40)
+    ax[1].set_ylim(1e-4, 2 * amp * 1e3)
+    ax[1].set_xlabel("frequency [rad/s]")
+    ax[1].set_ylabel("amplitude [mN-m]")
+    ax[1].legend(fontsize=8)
+    for a in ax:
+        a.grid(alpha=0.3)
+    fig.suptitle("Dither synthesized by the flight computer aliases below the rest frequency at 2 Hz", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path

@@ -118,6 +118,7 @@ def main(args) -> int:
         for name, r in res.items():
             figs.append(str(plots.case_figure(r, name, out / f"{name}.png", PAPER.get(name))))
         figs.append(str(plots.comparison_figure(res, out / "comparison.png")))
+        figs.append(str(plots.aliasing_figure(base, out / "dither_aliasing.png")))
     if args.json:
         print(json.dumps({"cases": metrics, "ratios": rat, "config_hash": base.hash, "wall_s": wall,
                           "figures": figs, "logs": [str(w.path) for w in writers if w]}, indent=2))
