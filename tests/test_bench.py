@@ -18,7 +18,7 @@ FLIGHT = config.load()
 
 
 def args(**kw):
-    d = {"duration": None, "rate": 0.5, "start": 720.0}
+    d = {"duration": None, "rate": 0.5, "start": 700.0}
     d.update(kw)
     return argparse.Namespace(**d)
 
@@ -45,7 +45,7 @@ def test_HIL_001_zero_crossing_matches_simulation(bus, case, sim_ref):
     10 % and stuck time within 3 s (REQ HIL-003)."""
     r = rig(bus)
     try:
-        res = bench.experiment_zero_crossing(r, FLIGHT, args(duration=120.0 if case == "uncompensated" else 60.0),
+        res = bench.experiment_zero_crossing(r, FLIGHT, args(duration=120.0 if case == "uncompensated" else 90.0),
                                              None, case, "sensor")
     finally:
         r.close()

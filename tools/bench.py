@@ -468,8 +468,12 @@ def experiment_zero_crossing(rig, flight, args, prog, case: str = "offset_dither
     samples: list[float] = []
     state = {"att": None}
 
+    # hand over: the proxy starts at the bench wheel's rate (spin-up gets within 2 %: a slightly
+    # different initial condition, not a momentum injection); from then on only the measured
+    # torque moves it, so the vehicle's momentum balance is exactly the measured reaction torque.
+    sc.plant.x[0, K.RW0 + ROLL] = rig.drive_rate_rad_s()
+
     def on_cycle(t, tach, tq, fault):
-        sc.plant.x[0, K.RW0 + ROLL] = rig.drive_rate_rad_s()
         att = replace(sc.read_attitude(0), t_s=t)
         tachs = [replace(sc.read_tach(0, j), t_s=t) for j in range(3)]
         tachs[ROLL] = tach
