@@ -8,7 +8,7 @@ motor torque for 60 s, simulated with RK4 at 0.25 ms (ten times finer than the i
 sigma 1 mN-m, numpy default_rng(seed 1993). Start values are deliberately wrong (beta1 8000,
 beta2 0.020, D 0.006, alpha 0.9): the physics-based start must find its way.
 
-Tolerances (ID-001): beta2 and D within 1 % (the brief asks 5 %; measured error ~0.02 %),
+Tolerances (ID-001): beta2 and D within 1 % (the requirement asks 5 %; measured error ~0.02 %),
 beta1 within 3 % (measured ~0.2 %), alpha within 0.01; each also within 4 of its own 1-sigma
 (the uncertainties are honest). Requirements:
   ID-001 identify recovers the parameters of a coast-down
