@@ -261,7 +261,9 @@ class BenchLoop:
         self.faults = 0
         self.progress = progress
         self.last_cmd = WheelCommand(0.0, 0.0, 0, enable=False)
-        self.slips = 0
+        self.slips = 0               # drive ticks skipped because the loop ran late
+        self.control_slips = 0       # control cycles among them (deadline slips of the 2-5 Hz loop)
+        self.max_lag_s = 0.0
         self._logs = None
         if rig.loops is None:
             rig.loops = []
@@ -291,12 +293,20 @@ class BenchLoop:
     def run(self, duration_s: float, request: Callable[[float, float], float], stop_when=None,
             on_cycle=None) -> None:
         """``request(t, rate)`` -> motor torque request (N-m) each control cycle."""
-        n = int(round(duration_s / self.dt))
-        for _ in range(n):
+        k_end = self.k + int(round(duration_s / self.dt))
+        while self.k < k_end:
             t = self.t()
             self.rig.tick(t)
-            if self.rig.lockstep is False and self.rig.clock.now_s() - t > self.dt:
-                self.slips += 1
+            lag = self.rig.clock.now_s() - t
+            self.max_lag_s = max(self.max_lag_s, lag)
+            if not self.rig.lockstep and lag > self.dt:
+                # overran: skip the missed drive ticks whole (never burst), count them and any
+                # control cycle among them (ros2_control / F Prime rate-group semantics)
+                skip = min(int(lag // self.dt), k_end - self.k)
+                self.control_slips += sum(1 for j in range(self.k, self.k + skip) if j % self.decim == 0)
+                self.slips += skip
+                self.k += skip
+                continue
             rate = self.rig.drive_rate_rad_s()
             tq = self.rig.torque_sample(self.torque_source)
             if self.k % self.decim == 0:
@@ -306,7 +316,7 @@ class BenchLoop:
                     cmds, rec = on_cycle(t, tach, tq, fault)
                 else:
                     cmds, rec = self.fsw.step(t, [tach], None, tq, request_nm=[request(t, rate)],
-                                              drive_faults=[fault], slips=self.slips)
+                                              drive_faults=[fault], slips=self.control_slips)
                 self.rig.backend.write_command(cmds[0] if len(cmds) == 1 else cmds[ROLL])
                 self.last_cmd = cmds[0] if len(cmds) == 1 else cmds[ROLL]
                 self.records.append(rec)
@@ -580,7 +590,11 @@ def main(args) -> int:
             sys.stderr.write("\n")
     if res is None:
         return 130
-    metrics = {**res["metrics"], "logs": logs, "figures": _figures(res, flight, args, out)}
+    loops = rig.loops or []
+    metrics = {**res["metrics"], "tick_slips": sum(lp.slips for lp in loops),
+               "deadline_slips": sum(lp.control_slips for lp in loops),
+               "max_lag_s": max((lp.max_lag_s for lp in loops), default=0.0),
+               "logs": logs, "figures": _figures(res, flight, args, out)}
     if args.json:
         print(json.dumps({"experiment": args.experiment, **metrics}, indent=2, default=float))
     else:
