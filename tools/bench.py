@@ -488,7 +488,7 @@ def experiment_zero_crossing(rig, flight, args, prog, case: str = "offset_dither
         tachs = [replace(sc.read_tach(0, j), t_s=t) for j in range(3)]
         tachs[ROLL] = tach
         state["att"] = sc.plant.attitude_error_rad()[0].copy()
-        cmds, r = fs.step(t, tachs, att, tq, drive_faults=[None, fault, None], slips=loop.slips)
+        cmds, r = fs.step(t, tachs, att, tq, drive_faults=[None, fault, None], slips=loop.control_slips)
         for j in (0, 2):
             sc.write_command(0, j, cmds[j])
         return cmds, r
