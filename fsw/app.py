@@ -23,7 +23,7 @@ import math
 from dataclasses import dataclass
 
 from fsw import events as ev
-from fsw.config import CompensationParams, ControllerParams, WheelParams, VehicleParams
+from fsw.config import CompensationParams, ControllerParams, VehicleParams
 from fsw.control.attitude import AttitudeGains, AttitudeState, allocate, attitude_step
 from fsw.control.compensation import CompState, compensation_step
 from fsw.control.limiter import limit_torque

@@ -16,14 +16,6 @@ from fsw.interfaces import AttitudeSample, SampleStatus, TachSample, WheelComman
 from sim.vehicle import VehiclePlant, small_angle_quaternion
 
 
-def _qmul(a, b):
-    """Scalar-last quaternion product matching C(a*b) = C(a) C(b) for the Shuster convention."""
-    av, aw = np.asarray(a[:3]), a[3]
-    bv, bw = np.asarray(b[:3]), b[3]
-    v = aw * bv + bw * av - np.cross(av, bv)
-    return np.array([v[0], v[1], v[2], aw * bw - av @ bv])
-
-
 class SimSpacecraft:
     def __init__(self, configs: Config | list[Config], n: int | None = None) -> None:
         cl = configs if isinstance(configs, list) else [configs] * (n or 1)

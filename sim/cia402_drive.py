@@ -35,7 +35,6 @@ import struct
 import threading
 import time
 from importlib import resources
-from pathlib import Path
 from typing import Any, Callable
 
 import can

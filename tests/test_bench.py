@@ -110,7 +110,7 @@ def test_BEN_004_dither_sweep_relay_at_low_and_under_half_at_high_frequency():
 def test_BEN_005_drive_fault_puts_flight_code_in_safe_with_zero_torque():
     r = rig("can")
     try:
-        loop = bench.BenchLoop(r, bench._flight(FLIGHT, "offset_dither"))
+        loop = bench.BenchLoop(r, bench._phase_config(FLIGHT, "offset_dither"))
         loop.run(1.0, lambda t, w: 0.05)
         assert loop.fsw.mode == Mode.CONTROL and loop.last_cmd.torque_nm > 0.0
         r.drive.enter_fault(0x2310)
@@ -171,7 +171,7 @@ def test_BEN_009_ctrl_c_zero_torque_disable_logs_flushed(tmp_path, monkeypatch, 
     seen = {}
 
     def interrupted(rig, flight, args, prog):
-        loop = bench.BenchLoop(rig, bench._flight(flight, "offset"))
+        loop = bench.BenchLoop(rig, bench._phase_config(flight, "offset"))
         loop.run(2.0, lambda t, w: 0.05)
         seen["rig"], seen["n"] = rig, len(loop.records)
         raise KeyboardInterrupt

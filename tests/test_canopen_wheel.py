@@ -5,7 +5,6 @@ from it, never from the driver's own state). Lockstep cycles are at 100 Hz missi
 """
 from __future__ import annotations
 
-import itertools
 import math
 import struct
 import time

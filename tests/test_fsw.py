@@ -12,7 +12,7 @@ from fsw.clock import SimClock
 from fsw.control.compensation import CompState, compensation_step
 from fsw.control.limiter import limit_torque
 from fsw.health.validator import ValidatorState, Verdict, validate_tach
-from fsw.interfaces import SampleStatus, TachFormat, TachSample
+from fsw.interfaces import SampleStatus, TachSample
 from fsw.scheduler import RateGroup
 
 CFG = config.load()

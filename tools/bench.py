@@ -37,8 +37,8 @@ import numpy as np
 from fsw import config as cfgmod
 from fsw.app import FlightSoftware, FlightTables, record_columns
 from fsw.clock import MonotonicClock, SimClock
-from fsw.config import ConfigError, build_table, choice, flag, text
-from fsw.interfaces import Mode, SampleStatus, TorqueSample, WheelCommand
+from fsw.config import ConfigError, build_table, choice, text
+from fsw.interfaces import SampleStatus, TorqueSample, WheelCommand
 
 EXPERIMENTS = ("coastdown", "reversal", "dither-sweep", "zero-crossing")
 REVERSAL_CASES = ("uncompensated", "offset", "offset_dither")
@@ -349,7 +349,7 @@ def _val(s) -> float:
     return float(s.torque_nm) if s is not None and s.status == SampleStatus.OK else 0.0
 
 
-def _flight(flight: cfgmod.Config, case: str | None = None, comp: dict | None = None) -> cfgmod.Config:
+def _phase_config(flight: cfgmod.Config, case: str | None = None, comp: dict | None = None) -> cfgmod.Config:
     """The flight config of one bench phase: a case of the flight config, or explicit compensation."""
     c = flight.with_case(case) if case else flight
     if comp:
@@ -391,9 +391,9 @@ def stuck_time_s(t, rate, window_s: float = 2.0, band: float = 0.01) -> float:
 
 def experiment_coastdown(rig, flight, args, prog) -> dict:
     from tools.coastdown import analyze
-    spin = BenchLoop(rig, _flight(flight, comp=OFF), progress=prog)
+    spin = BenchLoop(rig, _phase_config(flight, comp=OFF), progress=prog)
     spin_to(spin, args.rate)
-    loop = BenchLoop(rig, _flight(flight, comp=OFF), progress=prog, t0_s=spin.t())
+    loop = BenchLoop(rig, _phase_config(flight, comp=OFF), progress=prog, t0_s=spin.t())
     loop.run(args.duration or 40.0, lambda t, w: 0.0)
     hr = loop.hr
     t = np.array([h["t_s"] for h in hr])
@@ -411,10 +411,10 @@ def experiment_reversal(rig, flight, args, prog, cases=REVERSAL_CASES) -> dict:
     dur = args.duration or 40.0
     out, loops = {}, {}
     for case in cases:
-        spin = BenchLoop(rig, _flight(flight, comp=OFF), progress=prog)
+        spin = BenchLoop(rig, _phase_config(flight, comp=OFF), progress=prog)
         spin_to(spin, args.rate if args.rate else 0.5)
         t_start = spin.t()
-        loop = BenchLoop(rig, _flight(flight, case), progress=prog, t0_s=t_start)
+        loop = BenchLoop(rig, _phase_config(flight, case), progress=prog, t0_s=t_start)
         loop.run(dur, lambda t, w: -b2 * (0.3 + 1.7 * (t - t_start) / dur))
         hr = loop.hr
         t = np.array([h["t_s"] for h in hr])
@@ -435,7 +435,7 @@ def experiment_dither_sweep(rig, flight, args, prog) -> dict:
     for gamma in (0.25, 2.0, 7.45, 15.0, 22.0):
         comp = {**OFF, "dither": True, "dither_amplitude_nm": b2, "dither_freq_rad_s": gamma,
                 "window_rad_s": 1e6, "dither_placement": "electronics"}
-        loop = BenchLoop(rig, _flight(flight, comp=comp), progress=prog)
+        loop = BenchLoop(rig, _phase_config(flight, comp=comp), progress=prog)
         loop.run(max(dwell, 2 * 2 * math.pi / gamma), lambda t, w: 0.0)
         hr = loop.hr[len(loop.hr) // 2:]
         tr = np.array([h["reaction_torque_nm"] for h in hr])
@@ -464,7 +464,7 @@ def experiment_zero_crossing(rig, flight, args, prog, case: str = "offset_dither
     sc, fs = sim.sc, sim.fsws[0]
     w_roll = float(sc.plant.wheel_rate_rad_s[0, ROLL])
     # bench wheel to the roll wheel's rate, the spacecraft frozen meanwhile
-    spin_loop = BenchLoop(rig, _flight(flight, comp=OFF), progress=prog)
+    spin_loop = BenchLoop(rig, _phase_config(flight, comp=OFF), progress=prog)
     spin_to(spin_loop, w_roll)
     # the plant's roll wheel becomes a momentum proxy: frictionless, driven by -T_r measured
     wp = sc.plant.wp[0, ROLL]

@@ -23,7 +23,6 @@ import logging
 import os
 import select
 import signal
-import sys
 import termios
 import threading
 import time
@@ -142,7 +141,7 @@ class SlcanBridge:
     def handle(self, line: str) -> bytes:
         """One LAWICEL command (without its CR) -> the reply bytes."""
         self.counters["commands"] += 1
-        ok, err = b"\r", b"\a"
+        ok = b"\r"
         if not line:
             return ok
         c, arg = line[0], line[1:]
@@ -301,7 +300,6 @@ def _start_torque_sensor(source):
 
 
 def run(args: argparse.Namespace) -> int:
-    import canopen
 
     from drivers.canopen_wheel import can_params
     from fsw import config

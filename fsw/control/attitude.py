@@ -12,7 +12,6 @@ The integrator is clamped so Ki*int(e) never exceeds the torque limit (anti-wind
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -88,5 +87,3 @@ def closed_loop_poles(wn_rad_s: float, zeta: float, ti_s: float) -> list[complex
     import numpy as np
     return list(np.roots([1.0, 2 * zeta * wn_rad_s, wn_rad_s ** 2, wn_rad_s ** 2 / ti_s]))
 
-
-_ = math
