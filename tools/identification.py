@@ -51,8 +51,6 @@ from dataclasses import dataclass, field
 from typing import Any, Sequence
 
 import numpy as np
-from scipy.optimize import least_squares
-from scipy.signal import savgol_filter
 
 from fsw.config import WheelParams
 from fsw.interfaces import TachFormat
@@ -221,6 +219,7 @@ def _decel_torque(d: _Data, J: float) -> np.ndarray:
     dt = float(np.median(np.diff(d.t)))
     win = max(5, int(round(0.5 / dt)) | 1)
     win = min(win, (d.t.size // 2) * 2 - 1)
+    from scipy.signal import savgol_filter   # imported on use: keeps `rwdither` start-up fast
     dw = savgol_filter(d.w_meas, win, 2, deriv=1, delta=dt)
     return d.tm - J * dw
 
@@ -260,6 +259,7 @@ def _rest_frequency(d: _Data, i_stop: int) -> tuple[float, float] | None:
         return np.exp(-lam * tt) * (a * np.cos(wd * tt) + b * np.sin(wd * tt)) + c - xx
 
     try:
+        from scipy.optimize import least_squares
         r = least_squares(f, [a0, 0.0, 0.1, wd0, 0.0], x_scale=[a0, a0, 0.1, wd0, a0])
         wd, lam = float(r.x[3]), float(r.x[2])
         if r.success and 0.5 * wd0 < wd < 2.0 * wd0:
@@ -480,6 +480,7 @@ def _fit(model: _Model, names: list[str], x0: np.ndarray, fixed: dict[str, float
     lb = [_LOWER[n] for n in names]
     ub = [_UPPER[n] for n in names]
     x0c = np.clip(x0, np.array(lb) + 1e-12 * scale, np.array(ub) - 1e-12 * scale)
+    from scipy.optimize import least_squares
     res = least_squares(fun, x0c, jac=jac, bounds=(lb, ub), x_scale=scale, method="trf",
                         xtol=1e-10, ftol=1e-10, gtol=1e-10, max_nfev=200)
 

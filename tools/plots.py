@@ -107,8 +107,8 @@ def aliasing_figure(cfg, path: Path) -> Path:
     c = cfg.compensation
     amp, gamma = c.dither_amplitude_nm, c.dither_freq_rad_s
     rest = cfg.wheel.rest_frequency_rad_s
-    dt = 1e-3
-    t = np.arange(0.0, 400.0, dt)
+    dt = 2e-3
+    t = np.arange(0.0, 100.0, dt)
     cont = amp * np.sin(gamma * t)
     fig, ax = plt.subplots(2, 1, figsize=(9, 6.5))
     sel = t < 4.0
@@ -124,9 +124,10 @@ def aliasing_figure(cfg, path: Path) -> Path:
     ax[0].set_ylabel("dither torque [mN-m]")
     ax[0].legend(fontsize=8, loc="upper right")
     f = np.fft.rfftfreq(len(t), dt) * 2 * np.pi
+    band = f <= 40.0
     for name, x, col in spectra:
         a = np.abs(np.fft.rfft(x)) * 2 / len(x)
-        ax[1].semilogy(f, a * 1e3 + 1e-9, color=col, lw=0.8, label=name)
+        ax[1].semilogy(f[band], a[band] * 1e3 + 1e-9, color=col, lw=0.8, label=name)
     ax[1].axvline(rest, color="C2", ls="--", lw=1, label=f"rest frequency {rest:.2f} rad/s")
     ax[1].set_xlim(0, 40)
     ax[1].set_ylim(1e-4, 2 * amp * 1e3)
