@@ -63,6 +63,7 @@ sensors:                       # off by default so runs repeat exactly
   attitude_noise_rad: 0.0
   rate_noise_rad_s: 0.0
   attitude_quantum_rad: 0.0
+  tach_noise_rad_s: 0.0
   seed: 1
 
 scenario:

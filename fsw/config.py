@@ -253,6 +253,7 @@ class SensorParams:
     attitude_noise_rad: float = num(ge=0)
     rate_noise_rad_s: float = num(ge=0)
     attitude_quantum_rad: float = num(ge=0, doc="0 = no quantization")
+    tach_noise_rad_s: float = num(ge=0, doc="Gaussian rate noise before the tach quantizes (0 = off)")
     seed: int = integer(ge=0)
 
 

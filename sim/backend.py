@@ -13,6 +13,7 @@ import numpy as np
 
 from fsw.config import Config
 from fsw.interfaces import AttitudeSample, SampleStatus, TachSample, WheelCommand
+from sim import kernels as K
 from sim.vehicle import VehiclePlant, small_angle_quaternion
 
 
@@ -39,7 +40,11 @@ class SimSpacecraft:
 
     # --- sensors ----------------------------------------------------------------------------
     def read_tach(self, i: int, j: int) -> TachSample:
-        counts, sign = self.fmt[i].encode(float(self.plant.wheel_rate_rad_s[i, j]))
+        w = float(self.plant.x[i, K.RW0 + j])
+        sd = self.configs[i].sensors.tach_noise_rad_s
+        if sd > 0.0:
+            w += float(self.rng[i].normal(0.0, sd))
+        counts, sign = self.fmt[i].encode(w)
         return TachSample(self.t_s, counts, sign, self.seq)
 
     def read_attitude(self, i: int) -> AttitudeSample:

@@ -182,3 +182,25 @@ def test_BEN_009_ctrl_c_zero_torque_disable_logs_flushed(tmp_path, monkeypatch, 
     assert drive.applied_torque_nm == 0.0 and drive.state.name != "OPERATION_ENABLED"
     log = read_log(tmp_path / "bench_coastdown_0.log.csv")
     assert log.n_records == seen["n"] > 0 and not log.truncated
+
+
+def test_BEN_010_silent_torque_sensor_ends_in_zero_torque_garbage_survived():
+    """Garbage on the sensor line is counted and survived; a sensor that goes silent is a fault within
+    SENSOR_SILENT_CYCLES + 1 control cycles, and the flight code ends in SAFE with zero torque."""
+    r = rig("can")
+    try:
+        loop = bench.BenchLoop(r, bench._phase_config(FLIGHT, "offset"))
+        loop.run(1.0, lambda t, w: 0.02)
+        r.sensor_device.inject_garbage(500)
+        loop.run(1.0, lambda t, w: 0.02)
+        assert r.sensor.counters["garbage_bytes"] > 0
+        assert loop.fsw.mode == Mode.CONTROL and loop.last_cmd.torque_nm > 0.0
+        n0 = len(loop.records)
+        r.sensor_device.go_silent()
+        loop.run(2.0, lambda t, w: 0.02)
+        safe_at = next(i for i, rec in enumerate(loop.records[n0:]) if rec["mode"] == int(Mode.SAFE))
+        assert safe_at <= bench.BenchLoop.SENSOR_SILENT_CYCLES + 1
+        assert loop.last_cmd.torque_nm == 0.0 and not loop.last_cmd.enable
+        assert r.drive.applied_torque_nm == 0.0
+    finally:
+        r.close()

@@ -128,6 +128,14 @@ def test_SNS_001_sensor_noise_seeded_and_off_by_default():
     assert b.q_bl != a[0].q_bl
     clean = SimSpacecraft(CFG).read_attitude(0)
     assert clean.q_bl == (0.0, 0.0, 0.0, 1.0)
+    # tach noise: off by default (exact counts), seeded when on
+    exact = SimSpacecraft(CFG).read_tach(0, 1)
+    assert exact.counts == CFG.tach_format().encode(200 * 2 * 3.141592653589793 / 60)[0]
+    tn = CFG.with_overrides({"sensors": {"tach_noise_rad_s": 0.5}})
+    c1 = [SimSpacecraft(tn).read_tach(0, 1).counts for _ in range(2)]
+    assert c1[0] == c1[1]
+    many = SimSpacecraft(tn)
+    assert len({many.read_tach(0, 1).counts for _ in range(50)}) > 3
 
 
 def test_ATT_001_closed_loop_poles_at_the_stated_bandwidth():

@@ -264,6 +264,7 @@ class BenchLoop:
         self.slips = 0               # drive ticks skipped because the loop ran late
         self.control_slips = 0       # control cycles among them (deadline slips of the 2-5 Hz loop)
         self.max_lag_s = 0.0
+        self._silent_cycles = 0
         self._logs = None
         if rig.loops is None:
             rig.loops = []
@@ -280,6 +281,17 @@ class BenchLoop:
                       TelemetryLogWriter(f"{stem}.hr.csv", {**meta, "kind": "bench-high-rate"}, HR_COLUMNS,
                                          overwrite=True))
         self.log_paths = [str(w.path) for w in self._logs]
+
+    SENSOR_SILENT_CYCLES = 3     # control cycles of a silent torque sensor before it is a fault
+
+    def _sensor_fault(self) -> str | None:
+        """A torque sensor silent for SENSOR_SILENT_CYCLES control cycles in a row (after its first
+        frame) is a fault: the bench cannot see the reaction torque it is there to measure."""
+        sen = self.rig.sensor
+        if sen is None or sen.last_sample is None:
+            return None
+        self._silent_cycles = self._silent_cycles + 1 if sen.fault else 0
+        return "torque_sensor_silent" if self._silent_cycles >= self.SENSOR_SILENT_CYCLES else None
 
     def close_logs(self) -> None:
         if self._logs:
@@ -311,7 +323,7 @@ class BenchLoop:
             tq = self.rig.torque_sample(self.torque_source)
             if self.k % self.decim == 0:
                 tach = self.rig.backend.read_tach()
-                fault = self.rig.backend.fault
+                fault = self.rig.backend.fault or self._sensor_fault()
                 if on_cycle is not None:
                     cmds, rec = on_cycle(t, tach, tq, fault)
                 else:
