@@ -135,7 +135,7 @@ def run_wheels(w, y, t0_s, dt_s, nsteps, cmd, amp, gamma0, gamma_rate, t_ref, wp
     return nrec
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _vehicle_deriv(x, t, cmd, damp, dfreq, dt0, vp, wp, dx, tr):
     """State derivative of one flexible vehicle with three body-axis wheels. Fills dx, tr (T_r)."""
     qx, qy, qz, qw = x[QX], x[QY], x[QZ], x[QW]
