@@ -204,3 +204,21 @@ def test_BEN_010_silent_torque_sensor_ends_in_zero_torque_garbage_survived():
         assert r.drive.applied_torque_nm == 0.0
     finally:
         r.close()
+
+
+def test_HIL_002_vehicle_driven_by_the_drive_rate_matches_simulation(sim_ref):
+    """hil_torque_source drive_rate (-J dw/dt of the drive's reported rate) also reproduces rwdither sim
+    (10 % / 3 s); the drive's reported motor torque alone does not, since it leaves out the bearing
+    friction the vehicle feels (documented in docs/bench.md)."""
+    out = {}
+    for src in ("drive_rate", "drive"):
+        r = rig("can")
+        try:
+            out[src] = bench.experiment_zero_crossing(r, FLIGHT, args(duration=120.0), None, "uncompensated",
+                                                      src)["metrics"]
+        finally:
+            r.close()
+    ref = sim_ref["uncompensated"]
+    assert out["drive_rate"]["peak_roll_error_arcsec"] == pytest.approx(ref["peak_roll_error_arcsec"], rel=0.10)
+    assert abs(out["drive_rate"]["stuck_s"] - ref["stuck_s"]) <= 3.0
+    assert abs(out["drive"]["peak_roll_error_arcsec"] - ref["peak_roll_error_arcsec"]) > 0.2 * ref["peak_roll_error_arcsec"]

@@ -51,7 +51,10 @@ class BenchParams:
 
     wheel_bus: str = choice("can", "serial", doc="which wheel backend")
     flight_config: str = text(doc="'paper' or a path: the flight code's tables (controller, compensation, tach)")
-    hil_torque_source: str = choice("sensor", "drive", doc="zero-crossing: which torque drives the vehicle")
+    hil_torque_source: str = choice("sensor", "drive", "drive_rate",
+                                    doc="zero-crossing: what drives the vehicle: the measured reaction torque "
+                                        "(sensor), the drive's reported motor torque (drive: friction unseen), "
+                                        "or -J dw/dt of the drive's reported rate (drive_rate)")
     can_log: str = text(doc="raw CAN log for CAN benches (.asc/.blf), '' = <out>/bench_can.asc")
 
 
@@ -485,7 +488,8 @@ def experiment_zero_crossing(rig, flight, args, prog, case: str = "offset_dither
     wp[K.WP_D] = 0.0
     wp[K.WP_TMAX] = 1e9
     rec = Recorder()
-    loop = BenchLoop(rig, cfg, fs, torque_source=source, progress=prog, t0_s=spin_loop.t())
+    loop = BenchLoop(rig, cfg, fs, torque_source="sensor" if source == "sensor" else "drive", progress=prog,
+                     t0_s=spin_loop.t())
     offset = sc.t_s - loop.t0                   # mission time = bench time + offset
     samples: list[float] = []
     state = {"att": None}
@@ -493,7 +497,8 @@ def experiment_zero_crossing(rig, flight, args, prog, case: str = "offset_dither
     # hand over: the proxy starts at the bench wheel's rate (spin-up gets within 2 %: a slightly
     # different initial condition, not a momentum injection); from then on only the measured
     # torque moves it, so the vehicle's momentum balance is exactly the measured reaction torque.
-    sc.plant.x[0, K.RW0 + ROLL] = rig.drive_rate_rad_s()
+    w_hand_over = rig.drive_rate_rad_s()
+    sc.plant.x[0, K.RW0 + ROLL] = w_hand_over
 
     def on_cycle(t, tach, tq, fault):
         att = replace(sc.read_attitude(0), t_s=t)
@@ -510,8 +515,14 @@ def experiment_zero_crossing(rig, flight, args, prog, case: str = "offset_dither
     for _ in range(n_cyc):
         k0 = len(loop.hr)
         loop.run(period, None, on_cycle=on_cycle)
-        tr = [h["reaction_torque_nm"] if source == "sensor" else -h["drive_torque_nm"] for h in loop.hr[k0:]]
-        tr_mean = float(np.mean(tr)) if tr else 0.0
+        hr = loop.hr[k0:]
+        if source == "drive_rate":
+            # momentum exchanged over the period, from the drive's own rate: -J (w_end - w_start) / T
+            w_prev = loop.hr[k0 - 1]["rate_rad_s"] if k0 > 0 else w_hand_over
+            tr_mean = -cfg.wheel.inertia_kg_m2 * (hr[-1]["rate_rad_s"] - w_prev) / period if hr else 0.0
+        else:
+            tr = [h["reaction_torque_nm"] if source == "sensor" else -h["drive_torque_nm"] for h in hr]
+            tr_mean = float(np.mean(tr)) if tr else 0.0
         cmd = sc.cmd.copy()
         cmd[0, ROLL] = -tr_mean
         sc.cmd[0, ROLL] = -tr_mean
