@@ -57,7 +57,7 @@ compensation:                  # the compensated baseline; cases below switch pa
   dither_placement: electronics
 
 plant:
-  dt_s: 0.005                  # RK4; halving it changes the metrics < 0.1 % (tests/test_vehicle.py)
+  dt_s: 0.02                   # RK4; convergence table in docs/physics.md (tests/test_vehicle.py)
 
 sensors:                       # off by default so runs repeat exactly
   attitude_noise_rad: 0.0

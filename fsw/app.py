@@ -31,12 +31,24 @@ from fsw.health.validator import ValidatorState, Verdict, validate_tach
 from fsw.interfaces import AttitudeSample, Mode, SampleStatus, TachFormat, TachSample, TorqueSample, WheelCommand
 
 AXES = "xyz"
+_TIMEOUT = int(SampleStatus.TIMEOUT)
+_NO_ATTITUDE = {"att_t_s": -1.0, "att_seq": -1, "att_status": _TIMEOUT, "q_x": 0.0, "q_y": 0.0, "q_z": 0.0,
+                "q_w": 1.0, "rate_x_rad_s": 0.0, "rate_y_rad_s": 0.0, "rate_z_rad_s": 0.0}
+_NO_TORQUE = {"torque_sensor_t_s": -1.0, "torque_sensor_seq": -1, "torque_sensor_nm": 0.0,
+              "torque_sensor_status": _TIMEOUT}
 
 
 _WHEEL_FIELDS = ("tach_t_s", "tach_counts", "tach_sign", "tach_seq", "tach_status", "drive_fault", "tach_verdict",
                  "rate_meas_rad_s", "rate_est_rad_s",
                  "request_nm", "viscous_nm", "coulomb_nm", "offset_nm", "dither_fsw_nm", "in_window", "comp_sign",
                  "dither_enabled", "dither_amp_nm", "dither_freq_rad_s", "dither_t0_s", "cmd_torque_nm", "enable")
+
+_IN_FIELDS = ("tach_t_s", "tach_counts", "tach_sign", "tach_seq", "tach_status", "tach_verdict", "drive_fault",
+              "rate_meas_rad_s")
+_OUT_FIELDS = ("request_nm", "rate_est_rad_s", "viscous_nm", "coulomb_nm", "offset_nm", "dither_fsw_nm", "in_window",
+               "comp_sign", "dither_enabled", "dither_amp_nm", "dither_freq_rad_s", "dither_t0_s", "cmd_torque_nm",
+               "enable")
+assert sorted(_IN_FIELDS + _OUT_FIELDS) == sorted(_WHEEL_FIELDS)
 
 
 def record_columns(n_wheels: int) -> list[str]:
@@ -99,8 +111,11 @@ class FlightSoftware:
         self.clamps = 0
         self.events = ev.EventLog()
         self.columns = record_columns(n_wheels)
+        self._template = dict.fromkeys(self.columns)   # None: a column left unset fails the log encoder
         self._tach_bias = 0.5 * tables.tach.lsb_rad_s if tables.tach.quantization == "truncate" else 0.0
-        self._keys = [{c: f"{c}_{i}" for c in _WHEEL_FIELDS} for i in range(n_wheels)]
+        # the per-wheel record names as tuples, unpacked once per wheel and cycle (cheaper than 22 dict lookups)
+        self._in_keys = [tuple(f"{c}_{i}" for c in _IN_FIELDS) for i in range(n_wheels)]
+        self._out_keys = [tuple(f"{c}_{i}" for c in _OUT_FIELDS) for i in range(n_wheels)]
 
     def set_mode(self, t_s: float, mode: Mode, why: str) -> None:
         if mode != self.mode:
@@ -117,113 +132,137 @@ class FlightSoftware:
         """
         tb = self.t
         c = tb.controller
-        rec: dict = {"cycle": self.cycle, "t_s": t_s, "slips": slips}
+        n = self.n
+        emit = self.events.emit
+        rec: dict = self._template.copy()          # every column, in column order (values set below)
+        rec["cycle"] = self.cycle
+        rec["t_s"] = t_s
+        rec["slips"] = slips
         # --- supervision -> mode (latched SAFE)
         if drive_faults:
             for i, f in enumerate(drive_faults):
                 if f and self.mode != Mode.SAFE:
-                    self.events.emit(t_s, ev.DRIVE_FAULT, wheel=i, fault=f)
+                    emit(t_s, ev.DRIVE_FAULT, wheel=i, fault=f)
                     self.set_mode(t_s, Mode.SAFE, f"wheel {i}: {f}")
         # --- tach validation and decoding
-        rates = [0.0] * self.n
-        valid = [False] * self.n
-        for i in range(self.n):
-            s = tachs[i] if i < len(tachs) else None
-            self.val_state[i], verdict, rate = validate_tach(self.val_state[i], s, t_s, c.tach_timeout_s, tb.tach)
-            valid[i] = verdict == Verdict.OK
+        rates = [0.0] * n
+        valid = [False] * n
+        signs = [0] * n
+        fmt, timeout_s = tb.tach, c.tach_timeout_s
+        ntach = len(tachs)
+        for i in range(n):
+            s = tachs[i] if i < ntach else None
+            self.val_state[i], verdict, rate = validate_tach(self.val_state[i], s, t_s, timeout_s, fmt)
+            ok = verdict == Verdict.OK
+            valid[i] = ok
             rates[i] = rate
-            if not valid[i]:
+            if not ok:
                 self.tach_rejects += 1
-                self.events.emit(t_s, ev.TACH_REJECTED, wheel=i, reason=verdict.name)
-            elif self.last_verdict[i] != Verdict.OK:
-                self.events.emit(t_s, ev.TACH_RECOVERED, wheel=i)
+                emit(t_s, ev.TACH_REJECTED, wheel=i, reason=verdict.name)
+            else:
+                signs[i] = s.sign
+                if self.last_verdict[i] != Verdict.OK:
+                    emit(t_s, ev.TACH_RECOVERED, wheel=i)
             self.last_verdict[i] = verdict
-            kk = self._keys[i]
-            rec[kk["tach_t_s"]] = s.t_s if s else -1.0
-            rec[kk["tach_counts"]] = s.counts if s else -1
-            rec[kk["tach_sign"]] = s.sign if s else 0
-            rec[kk["tach_seq"]] = s.seq if s else -1
-            rec[kk["tach_status"]] = int(s.status) if s else int(SampleStatus.TIMEOUT)
-            rec[kk["tach_verdict"]] = int(verdict)
-            rec[kk["drive_fault"]] = 1 if (drive_faults and i < len(drive_faults) and drive_faults[i]) else 0
-            rec[kk["rate_meas_rad_s"]] = rate
+            k_t, k_counts, k_sign, k_seq, k_status, k_verdict, k_fault, k_rate = self._in_keys[i]
+            if s is not None:
+                rec[k_t] = s.t_s
+                rec[k_counts] = s.counts
+                rec[k_sign] = s.sign
+                rec[k_seq] = s.seq
+                rec[k_status] = int(s.status)
+            else:
+                rec[k_t] = -1.0
+                rec[k_counts] = -1
+                rec[k_sign] = 0
+                rec[k_seq] = -1
+                rec[k_status] = _TIMEOUT
+            rec[k_verdict] = int(verdict)
+            rec[k_fault] = 1 if (drive_faults and i < len(drive_faults) and drive_faults[i]) else 0
+            rec[k_rate] = rate
         # --- attitude control
         att_ok = False
         err = (0.0, 0.0, 0.0)
         if att is not None:
-            rec.update({"att_t_s": att.t_s, "att_seq": att.seq, "att_status": int(att.status),
-                        "q_x": att.q_bl[0], "q_y": att.q_bl[1], "q_z": att.q_bl[2], "q_w": att.q_bl[3],
-                        "rate_x_rad_s": att.rate_rad_s[0], "rate_y_rad_s": att.rate_rad_s[1],
-                        "rate_z_rad_s": att.rate_rad_s[2]})
-            att_ok = (att.status == SampleStatus.OK and t_s - att.t_s <= c.tach_timeout_s
+            q, w = att.q_bl, att.rate_rad_s
+            rec["att_t_s"] = att.t_s
+            rec["att_seq"] = att.seq
+            rec["att_status"] = int(att.status)
+            rec["q_x"], rec["q_y"], rec["q_z"], rec["q_w"] = q[0], q[1], q[2], q[3]
+            rec["rate_x_rad_s"], rec["rate_y_rad_s"], rec["rate_z_rad_s"] = w[0], w[1], w[2]
+            att_ok = (att.status == SampleStatus.OK and t_s - att.t_s <= timeout_s
                       and att.seq != self.last_att_seq
-                      and math.isfinite(sum(att.q_bl) + sum(att.rate_rad_s)))
+                      and math.isfinite(q[0] + q[1] + q[2] + q[3] + w[0] + w[1] + w[2]))
             if not att_ok:
-                self.events.emit(t_s, ev.ATT_REJECTED, reason="status/age/seq/finite")
+                emit(t_s, ev.ATT_REJECTED, reason="status/age/seq/finite")
             self.last_att_seq = att.seq
         else:
-            rec.update({"att_t_s": -1.0, "att_seq": -1, "att_status": int(SampleStatus.TIMEOUT),
-                        "q_x": 0.0, "q_y": 0.0, "q_z": 0.0, "q_w": 1.0,
-                        "rate_x_rad_s": 0.0, "rate_y_rad_s": 0.0, "rate_z_rad_s": 0.0})
+            rec.update(_NO_ATTITUDE)
         if request_nm is not None:
-            requests = [float(request_nm[i]) for i in range(self.n)]
+            requests = [float(request_nm[i]) for i in range(n)]
         elif att_ok and tb.vehicle is not None:
-            h = [tb.wheel_inertia_kg_m2 * rates[i] for i in range(self.n)] + [0.0] * (3 - self.n)
+            jw = tb.wheel_inertia_kg_m2
+            h = (jw * rates[0], jw * rates[1], jw * rates[2]) if n == 3 else \
+                tuple([jw * rates[i] for i in range(n)] + [0.0] * (3 - n))
             self.att_state, tau, err = attitude_step(
-                self.att_state, att.q_bl, att.rate_rad_s, (h[0], h[1], h[2]), self.period_s, self.gains,
+                self.att_state, att.q_bl, att.rate_rad_s, h, self.period_s, self.gains,
                 tb.vehicle.inertia_kg_m2, tb.vehicle.orbit_rate_rad_s, c.gyroscopic_ff, c.torque_limit_nm)
-            requests = list(allocate(tau))[: self.n]
+            requests = list(allocate(tau)) if n == 3 else list(allocate(tau))[:n]
         else:
-            requests = [0.0] * self.n
-        rec.update({"att_err_x_rad": err[0], "att_err_y_rad": err[1], "att_err_z_rad": err[2]})
+            requests = [0.0] * n
+        rec["att_err_x_rad"], rec["att_err_y_rad"], rec["att_err_z_rad"] = err
         # --- compensation, limiter, failsafe
         cmds: list[WheelCommand] = []
         gate_mode = self.mode == Mode.CONTROL
-        for i in range(self.n):
-            was_in = self.comp_state[i].in_window
-            self.comp_state[i], co = compensation_step(
-                self.comp_state[i], tb.compensation, tb.compensation.wheels[i] if i < 3 else True,
-                rates[i], tachs[i].sign if (valid[i] and tachs[i] is not None) else 0, requests[i], t_s,
-                self._tach_bias)
+        comp, wheels_on, bias, limit = tb.compensation, tb.compensation.wheels, self._tach_bias, c.torque_limit_nm
+        cycle = self.cycle
+        for i in range(n):
+            st = self.comp_state[i]
+            was_in = st.in_window
+            st, co = compensation_step(st, comp, wheels_on[i] if i < 3 else True, rates[i], signs[i],
+                                       requests[i], t_s, bias)
+            self.comp_state[i] = st
             if co.in_window != was_in:
                 if co.in_window:
-                    self.events.emit(t_s, ev.WINDOW_ENTER, wheel=i, sign=co.sign)
+                    emit(t_s, ev.WINDOW_ENTER, wheel=i, sign=co.sign)
                 else:
-                    self.events.emit(t_s, ev.WINDOW_EXIT, wheel=i)
+                    emit(t_s, ev.WINDOW_EXIT, wheel=i)
             gate = gate_mode and valid[i]
-            total = requests[i] + co.total_fsw_nm
-            tq, amp, clamped = limit_torque(total, co.dither_amplitude_nm, c.torque_limit_nm, gate)
+            tq, amp, clamped = limit_torque(requests[i] + co.total_fsw_nm, co.dither_amplitude_nm, limit, gate)
             if clamped:
                 self.clamps += 1
-                self.events.emit(t_s, ev.CMD_CLAMPED, wheel=i, limit=c.torque_limit_nm)
-            d_on = gate and co.dither_enabled and amp > 0.0
-            cmd = WheelCommand(t_s=t_s, torque_nm=tq, seq=self.cycle, enable=gate,
-                               dither_enabled=d_on, dither_amplitude_nm=amp if d_on else 0.0,
-                               dither_freq_rad_s=co.dither_freq_rad_s if d_on else 0.0,
-                               dither_t0_s=co.dither_t0_s if d_on else 0.0)
+                emit(t_s, ev.CMD_CLAMPED, wheel=i, limit=limit)
+            if gate and co.dither_enabled and amp > 0.0:
+                cmd = WheelCommand(t_s, tq, cycle, gate, True, amp, co.dither_freq_rad_s, co.dither_t0_s)
+            else:
+                cmd = WheelCommand(t_s, tq, cycle, gate, False, 0.0, 0.0, 0.0)
             cmds.append(cmd)
-            kk = self._keys[i]
-            rec[kk["request_nm"]] = requests[i]
-            rec[kk["rate_est_rad_s"]] = co.rate_est_rad_s
-            rec[kk["viscous_nm"]] = co.viscous_nm
-            rec[kk["coulomb_nm"]] = co.coulomb_nm
-            rec[kk["offset_nm"]] = co.offset_nm
-            rec[kk["dither_fsw_nm"]] = co.dither_fsw_nm
-            rec[kk["in_window"]] = int(co.in_window)
-            rec[kk["comp_sign"]] = co.sign
-            rec[kk["dither_enabled"]] = int(cmd.dither_enabled)
-            rec[kk["dither_amp_nm"]] = cmd.dither_amplitude_nm
-            rec[kk["dither_freq_rad_s"]] = cmd.dither_freq_rad_s
-            rec[kk["dither_t0_s"]] = cmd.dither_t0_s
-            rec[kk["cmd_torque_nm"]] = cmd.torque_nm
-            rec[kk["enable"]] = int(cmd.enable)
+            (k_req, k_est, k_visc, k_coul, k_off, k_dfsw, k_win, k_sgn, k_den, k_damp, k_dfreq, k_dt0, k_cmd,
+             k_en) = self._out_keys[i]
+            rec[k_req] = requests[i]
+            rec[k_est] = co.rate_est_rad_s
+            rec[k_visc] = co.viscous_nm
+            rec[k_coul] = co.coulomb_nm
+            rec[k_off] = co.offset_nm
+            rec[k_dfsw] = co.dither_fsw_nm
+            rec[k_win] = int(co.in_window)
+            rec[k_sgn] = co.sign
+            rec[k_den] = int(cmd.dither_enabled)
+            rec[k_damp] = cmd.dither_amplitude_nm
+            rec[k_dfreq] = cmd.dither_freq_rad_s
+            rec[k_dt0] = cmd.dither_t0_s
+            rec[k_cmd] = tq
+            rec[k_en] = int(gate)
         if torque is not None:
-            rec.update({"torque_sensor_t_s": torque.t_s, "torque_sensor_seq": torque.seq,
-                        "torque_sensor_nm": torque.torque_nm, "torque_sensor_status": int(torque.status)})
+            rec["torque_sensor_t_s"] = torque.t_s
+            rec["torque_sensor_seq"] = torque.seq
+            rec["torque_sensor_nm"] = torque.torque_nm
+            rec["torque_sensor_status"] = int(torque.status)
         else:
-            rec.update({"torque_sensor_t_s": -1.0, "torque_sensor_seq": -1, "torque_sensor_nm": 0.0,
-                        "torque_sensor_status": int(SampleStatus.TIMEOUT)})
-        rec.update({"mode": int(self.mode), "tach_rejects": self.tach_rejects, "clamps": self.clamps,
-                    "events": sum(self.events.counts.values())})
+            rec.update(_NO_TORQUE)
+        rec["mode"] = int(self.mode)
+        rec["tach_rejects"] = self.tach_rejects
+        rec["clamps"] = self.clamps
+        rec["events"] = self.events.total
         self.cycle += 1
         return cmds, rec

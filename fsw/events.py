@@ -42,10 +42,12 @@ ALL = [TACH_REJECTED, TACH_RECOVERED, CMD_CLAMPED, MODE_CHANGE, WINDOW_ENTER, WI
 class EventLog:
     records: list = field(default_factory=list)       # (t_s, id, name, severity, text)
     counts: dict = field(default_factory=dict)        # id -> total emitted (incl. throttled)
+    total: int = 0                                    # sum of counts
 
     def emit(self, t_s: float, ev: EventDef, **kw) -> None:
         n = self.counts.get(ev.id, 0) + 1
         self.counts[ev.id] = n
+        self.total += 1
         if n <= ev.throttle:
             self.records.append((t_s, ev.id, ev.name, int(ev.severity), ev.fmt.format(**kw)))
 

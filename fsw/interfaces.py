@@ -1,7 +1,8 @@
 """HAL message types and capability protocols shared by flight code, drivers and simulation.
 
 Flight code (`fsw.*`) meets hardware (`drivers.*`) and plant models (`sim.*`) only through the
-frozen dataclasses and Protocols in this module. Every input sample carries one timestamp and one
+immutable messages and Protocols in this module. Messages are ``NamedTuple``s: as immutable as a
+frozen dataclass, and about four times cheaper to build (a cycle builds seven of them). Every input sample carries one timestamp and one
 sequence number. Units are SI and carried in the field names.
 
 Sign convention (stated once, used everywhere): a wheel's rate ``rate_rad_s`` is its spin rate
@@ -11,9 +12,9 @@ wheel toward positive rate; the vehicle feels the reaction ``T_r = -J * d(rate)/
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import Protocol, runtime_checkable
+from typing import NamedTuple, Protocol, runtime_checkable
 
 
 class SampleStatus(IntEnum):
@@ -50,14 +51,14 @@ class TachFormat:
     magnitude_bits: int = 12
     full_scale_rad_s: float = 6000.0 * 2.0 * math.pi / 60.0
     quantization: str = "truncate"
+    # derived once (they are read several times per cycle): the largest code and one LSB
+    max_counts: int = field(init=False, repr=False, compare=False)
+    lsb_rad_s: float = field(init=False, repr=False, compare=False)
 
-    @property
-    def max_counts(self) -> int:
-        return (1 << self.magnitude_bits) - 1
-
-    @property
-    def lsb_rad_s(self) -> float:
-        return self.full_scale_rad_s / self.max_counts
+    def __post_init__(self) -> None:
+        mc = (1 << self.magnitude_bits) - 1
+        object.__setattr__(self, "max_counts", mc)
+        object.__setattr__(self, "lsb_rad_s", self.full_scale_rad_s / mc)
 
     def encode(self, rate_rad_s: float) -> tuple[int, int]:
         """True rate -> (magnitude counts, sign bit).
@@ -71,8 +72,9 @@ class TachFormat:
         sign = 1 if rate_rad_s < 0.0 else 0
         a = abs(rate_rad_s)
         lsb = self.lsb_rad_s
-        if a >= (self.max_counts + 1) * lsb:
-            return self.max_counts, sign
+        mc = self.max_counts
+        if a >= (mc + 1) * lsb:
+            return mc, sign
         if self.quantization == "round":
             counts = int(math.floor(a / lsb + 0.5))
             while counts > 0 and a < (counts - 0.5) * lsb:
@@ -85,7 +87,7 @@ class TachFormat:
                 counts -= 1
             while a >= (counts + 1) * lsb:
                 counts += 1
-        return min(counts, self.max_counts), sign
+        return (counts if counts < mc else mc), sign
 
     def decode(self, counts: int, sign: int) -> float:
         """(magnitude counts, sign bit) -> rate in rad/s. A zero magnitude decodes to 0.0."""
@@ -95,8 +97,7 @@ class TachFormat:
         return -rate if sign else rate
 
 
-@dataclass(frozen=True, slots=True)
-class TachSample:
+class TachSample(NamedTuple):
     """One tachometer reading of one wheel, sampled at ``t_s`` (mission time)."""
 
     t_s: float
@@ -106,8 +107,7 @@ class TachSample:
     status: SampleStatus = SampleStatus.OK
 
 
-@dataclass(frozen=True, slots=True)
-class TorqueSample:
+class TorqueSample(NamedTuple):
     """One reaction-torque sensor reading (N-m about the wheel axis), time-stamped on arrival."""
 
     t_s: float
@@ -116,8 +116,7 @@ class TorqueSample:
     status: SampleStatus = SampleStatus.OK
 
 
-@dataclass(frozen=True, slots=True)
-class AttitudeSample:
+class AttitudeSample(NamedTuple):
     """Attitude of the body frame B relative to the LVLH frame L, and body inertial rate.
 
     ``q_bl`` is the scalar-last unit quaternion (x, y, z, w) rotating L into B;
@@ -131,8 +130,7 @@ class AttitudeSample:
     status: SampleStatus = SampleStatus.OK
 
 
-@dataclass(frozen=True, slots=True)
-class WheelCommand:
+class WheelCommand(NamedTuple):
     """What the flight code asks of one wheel drive for the coming control period.
 
     ``torque_nm`` is the motor torque setpoint held until the next command (zero-order hold); it

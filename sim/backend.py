@@ -33,6 +33,10 @@ class SimSpacecraft:
         self.dt0 = z.copy()
         self._pending: list[list[WheelCommand | None]] = [[None] * 3 for _ in range(self.n)]
         self.seq = 0
+        self._nsteps: dict[float, tuple[int, float]] = {}
+        self._tach_sd = [c.sensors.tach_noise_rad_s for c in cl]
+        self._att_noisy = [c.sensors.attitude_noise_rad > 0 or c.sensors.attitude_quantum_rad > 0
+                           or c.sensors.rate_noise_rad_s > 0 for c in cl]
 
     @property
     def t_s(self) -> float:
@@ -40,15 +44,30 @@ class SimSpacecraft:
 
     # --- sensors ----------------------------------------------------------------------------
     def read_tach(self, i: int, j: int) -> TachSample:
-        w = float(self.plant.x[i, K.RW0 + j])
-        sd = self.configs[i].sensors.tach_noise_rad_s
+        w = self.plant.x[i, K.RW0 + j].item()
+        sd = self._tach_sd[i]
         if sd > 0.0:
             w += float(self.rng[i].normal(0.0, sd))
         counts, sign = self.fmt[i].encode(w)
-        return TachSample(self.t_s, counts, sign, self.seq)
+        return TachSample(self.plant.t_s, counts, sign, self.seq)
+
+    def read_tachs(self, i: int) -> list[TachSample]:
+        """The three tach samples of vehicle ``i`` (the same as three ``read_tach`` calls, in one pass)."""
+        if self._tach_sd[i] > 0.0:
+            return [self.read_tach(i, 0), self.read_tach(i, 1), self.read_tach(i, 2)]
+        w0, w1, w2 = self.plant.x[i, K.RW0:K.RW2 + 1].tolist()
+        enc, t, seq = self.fmt[i].encode, self.plant.t_s, self.seq
+        c0, s0 = enc(w0)
+        c1, s1 = enc(w1)
+        c2, s2 = enc(w2)
+        return [TachSample(t, c0, s0, seq), TachSample(t, c1, s1, seq), TachSample(t, c2, s2, seq)]
 
     def read_attitude(self, i: int) -> AttitudeSample:
         s = self.configs[i].sensors
+        if not self._att_noisy[i]:
+            xi = self.plant.x[i]
+            return AttitudeSample(self.plant.t_s, tuple(xi[K.QX:K.QW + 1].tolist()),
+                                  tuple(xi[K.WX:K.WZ + 1].tolist()), self.seq, SampleStatus.OK)
         q = self.plant.q_bl[i].copy()
         w = self.plant.body_rate_rad_s[i].copy()
         if s.attitude_noise_rad > 0 or s.attitude_quantum_rad > 0:
@@ -71,6 +90,15 @@ class SimSpacecraft:
                 return
         self._apply(i, j, cmd)
 
+    def write_commands(self, i: int, cmds: list[WheelCommand]) -> None:
+        """Vehicle ``i``'s three wheel commands (the same as three ``write_command`` calls)."""
+        if self.delay[i]:
+            for j in range(3):
+                self.write_command(i, j, cmds[j])
+            return
+        for j in range(3):
+            self._apply(i, j, cmds[j])
+
     def _apply(self, i: int, j: int, cmd: WheelCommand) -> None:
         on = cmd.enable
         self.cmd[i, j] = cmd.torque_nm if on else 0.0
@@ -82,7 +110,10 @@ class SimSpacecraft:
     # --- time -------------------------------------------------------------------------------
     def advance(self, duration_s: float) -> np.ndarray:
         """Integrate the plant over one control period with the held commands; -> interval stats."""
-        st = self.plant.advance(duration_s, self.cmd, self.damp, self.dfreq, self.dt0)
+        nh = self._nsteps.get(duration_s)
+        if nh is None:
+            nh = self._nsteps[duration_s] = self.plant.steps_for(duration_s)
+        st = self.plant.run_steps(nh[0], nh[1], self.cmd, self.damp, self.dfreq, self.dt0)
         self.seq += 1
         return st
 

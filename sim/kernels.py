@@ -214,7 +214,11 @@ def run_vehicles(x, t0_s, dt_s, nsteps, cmd, damp, dfreq, dt0, vp, wp, stats):
     x: (N, 15) state; cmd, damp, dfreq, dt0: (N, 3) held motor setpoints and electronics dither
     (amplitude, frequency, phase reference time); vp: (N, 26); wp: (N, 3, 9).
     stats (N, 12) receives, over the interval: mean wheel rate (3), max |attitude error| per axis
-    (3, small-angle 2*q_vec), mean reaction torque (3), and the reaction torque at the end (3).
+    (3, small-angle 2*q_vec, sampled at the steps), mean reaction torque (3), and the reaction
+    torque at the end (3). The means do not depend on the step beyond the state's own error: the
+    mean reaction torque is exactly -J (w_end - w_start) / T (T_r = -J dw/dt), and the mean rate
+    is the trapezoid rule with its end correction h^2/12 (w'(t0) - w'(tN)) (Euler-Maclaurin; the
+    same order as RK4's cubic dense output).
     """
     n = x.shape[0]
     k1 = np.empty(N_VS)
@@ -223,24 +227,32 @@ def run_vehicles(x, t0_s, dt_s, nsteps, cmd, damp, dfreq, dt0, vp, wp, stats):
     k4 = np.empty(N_VS)
     xs = np.empty(N_VS)
     tr = np.empty(3)
+    w_start = np.empty(3)
+    a_start = np.empty(3)
     for i in range(n):
         xi = x[i]
+        ci, dai, dfi, d0i, vpi, wpi = cmd[i], damp[i], dfreq[i], dt0[i], vp[i], wp[i]
         for j in range(12):
             stats[i, j] = 0.0
+        for j in range(3):
+            w_start[j] = xi[RW0 + j]
         for k in range(nsteps):
             t = t0_s + k * dt_s
-            _vehicle_deriv(xi, t, cmd[i], damp[i], dfreq[i], dt0[i], vp[i], wp[i], k1, tr)
+            _vehicle_deriv(xi, t, ci, dai, dfi, d0i, vpi, wpi, k1, tr)
+            if k == 0:
+                for j in range(3):
+                    a_start[j] = k1[RW0 + j]
             for j in range(3):
-                stats[i, 6 + j] += tr[j]
+                stats[i, j] += 0.5 * xi[RW0 + j]
             for j in range(N_VS):
                 xs[j] = xi[j] + 0.5 * dt_s * k1[j]
-            _vehicle_deriv(xs, t + 0.5 * dt_s, cmd[i], damp[i], dfreq[i], dt0[i], vp[i], wp[i], k2, tr)
+            _vehicle_deriv(xs, t + 0.5 * dt_s, ci, dai, dfi, d0i, vpi, wpi, k2, tr)
             for j in range(N_VS):
                 xs[j] = xi[j] + 0.5 * dt_s * k2[j]
-            _vehicle_deriv(xs, t + 0.5 * dt_s, cmd[i], damp[i], dfreq[i], dt0[i], vp[i], wp[i], k3, tr)
+            _vehicle_deriv(xs, t + 0.5 * dt_s, ci, dai, dfi, d0i, vpi, wpi, k3, tr)
             for j in range(N_VS):
                 xs[j] = xi[j] + dt_s * k3[j]
-            _vehicle_deriv(xs, t + dt_s, cmd[i], damp[i], dfreq[i], dt0[i], vp[i], wp[i], k4, tr)
+            _vehicle_deriv(xs, t + dt_s, ci, dai, dfi, d0i, vpi, wpi, k4, tr)
             for j in range(N_VS):
                 xi[j] = xi[j] + dt_s / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
             for j in range(3):
@@ -251,12 +263,13 @@ def run_vehicles(x, t0_s, dt_s, nsteps, cmd, damp, dfreq, dt0, vp, wp, stats):
                 xi[j] /= qn
             sgn = 1.0 if xi[QW] >= 0.0 else -1.0
             for j in range(3):
-                stats[i, j] += xi[RW0 + j]
+                stats[i, j] += 0.5 * xi[RW0 + j]
                 e = abs(2.0 * sgn * xi[QX + j])
                 if e > stats[i, 3 + j]:
                     stats[i, 3 + j] = e
-        _vehicle_deriv(xi, t0_s + nsteps * dt_s, cmd[i], damp[i], dfreq[i], dt0[i], vp[i], wp[i], k1, tr)
+        _vehicle_deriv(xi, t0_s + nsteps * dt_s, ci, dai, dfi, d0i, vpi, wpi, k1, tr)
+        span = nsteps * dt_s
         for j in range(3):
-            stats[i, j] /= nsteps
-            stats[i, 6 + j] /= nsteps
+            stats[i, j] = (stats[i, j] * dt_s + dt_s * dt_s / 12.0 * (a_start[j] - k1[RW0 + j])) / span
+            stats[i, 6 + j] = -wp[i, j, WP_J] * (xi[RW0 + j] - w_start[j]) / span
             stats[i, 9 + j] = tr[j]

@@ -148,12 +148,13 @@ class VehiclePlant:
                 dither_t0_s=None) -> np.ndarray:
         """Integrate ``duration_s`` with held motor setpoints (N, 3) and electronics dither.
 
+        The interval is split into the fewest equal RK4 steps no longer than ``plant.dt_s``, so any
+        control rate works (5 Hz and 20 ms: 10 steps of 20 ms; 3 Hz: 17 steps of 19.6 ms).
+
         Returns the interval statistics (N, 12): mean wheel rate (3), max |attitude error| (3),
         mean reaction torque (3), reaction torque at the end (3).
         """
-        nsteps = int(round(duration_s / self.dt_s))
-        if abs(nsteps * self.dt_s - duration_s) > 1e-9 * max(1.0, duration_s):
-            raise ValueError(f"duration {duration_s} s is not a multiple of plant.dt_s {self.dt_s} s")
+        nsteps, h_s = self.steps_for(duration_s)
         z = np.zeros((self.n, 3))
 
         def arr(v):
@@ -163,7 +164,20 @@ class VehiclePlant:
                     and v.flags.c_contiguous:
                 return v
             return np.ascontiguousarray(np.broadcast_to(v, (self.n, 3)), float)
-        cmd, da, df, d0 = arr(motor_cmd_nm), arr(dither_amp_nm), arr(dither_freq_rad_s), arr(dither_t0_s)
-        K.run_vehicles(self.x, self.t_s, self.dt_s, nsteps, cmd, da, df, d0, self.vp, self.wp, self.stats)
-        self.t_s += nsteps * self.dt_s
+        return self.run_steps(nsteps, h_s, arr(motor_cmd_nm), arr(dither_amp_nm), arr(dither_freq_rad_s),
+                              arr(dither_t0_s))
+
+    def steps_for(self, duration_s: float) -> tuple[int, float]:
+        """RK4 steps for an interval: the fewest equal steps no longer than ``plant.dt_s``."""
+        if not duration_s > 0.0:
+            raise ValueError(f"duration {duration_s} s must be > 0")
+        nsteps = max(1, math.ceil(duration_s / self.dt_s - 1e-9))
+        return nsteps, duration_s / nsteps
+
+    def run_steps(self, nsteps: int, h_s: float, cmd: np.ndarray, dither_amp_nm: np.ndarray,
+                  dither_freq_rad_s: np.ndarray, dither_t0_s: np.ndarray) -> np.ndarray:
+        """``advance`` without argument conversion: all four inputs are C-contiguous float (N, 3) arrays."""
+        K.run_vehicles(self.x, self.t_s, h_s, nsteps, cmd, dither_amp_nm, dither_freq_rad_s, dither_t0_s,
+                       self.vp, self.wp, self.stats)
+        self.t_s += nsteps * h_s
         return self.stats

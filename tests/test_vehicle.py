@@ -73,20 +73,62 @@ def test_VEH_005_dcm_and_quaternion_consistent():
 
 
 def test_INT_001_rk4_step_convergence_on_the_scenario_metrics():
-    """Halving the plant step changes the crossing metrics by less than the stated tolerance."""
+    """Halving the default plant step changes the crossing metrics by less than the stated tolerance.
+
+    A short run through the roll wheel's crossing with the electronics dither on (the hardest case
+    for the step: a 22 rad/s input). Steps: the default (20 ms), its half and quarter.
+    """
     from tools.runner import run
     base = CFG.with_case("offset_dither").with_overrides(
         {"scenario": {"duration_s": 120.0, "t0_s": 0.0, "wheel_speed_rpm": [200.0, 1.2, 0.0]}})
-    res = [run(base.with_overrides({"plant": {"dt_s": dt}}))[0] for dt in (0.01, 0.005, 0.0025)]
+    dt0 = CFG.plant.dt_s
+    res = [run(base.with_overrides({"plant": {"dt_s": dt}}))[0] for dt in (dt0, dt0 / 2, dt0 / 4)]
     m = [r.metrics for r in res]
-    # tolerance: 1 % of the peak error, one control period on the stuck time
-    assert m[1]["peak_roll_error_arcsec"] == pytest.approx(m[2]["peak_roll_error_arcsec"], rel=0.01)
-    assert abs(m[1]["stuck_s"] - m[2]["stuck_s"]) <= 0.2 + 1e-9
-    # the default step's state error shrinks ~16x per halving (4th order)
-    e_coarse = np.max(np.abs(res[0].att_err_rad - res[2].att_err_rad))
-    e_default = np.max(np.abs(res[1].att_err_rad - res[2].att_err_rad))
-    assert e_default < e_coarse
-    assert e_default < 1e-3 * np.max(np.abs(res[2].att_err_rad)) + 1e-12
+    # tolerance: 0.1 % of the peak error, one control period on the stuck time
+    assert m[0]["peak_roll_error_arcsec"] == pytest.approx(m[2]["peak_roll_error_arcsec"], rel=1e-3)
+    assert abs(m[0]["stuck_s"] - m[2]["stuck_s"]) <= 0.2 + 1e-9
+    # state error at the default step: < 1e-3 of the largest attitude error, < 1e-3 LSB on the wheel
+    # rates, and it falls when the step is halved
+    e_default = np.max(np.abs(res[0].att_err_rad - res[2].att_err_rad))
+    e_half = np.max(np.abs(res[1].att_err_rad - res[2].att_err_rad))
+    assert e_half < e_default < 1e-3 * np.max(np.abs(res[2].att_err_rad))
+    lsb = CFG.tach_format().lsb_rad_s
+    assert np.max(np.abs(res[0].wheel_rate_rad_s - res[2].wheel_rate_rad_s)) < 1e-3 * lsb
+
+
+def test_INT_002_interval_means_are_exact_quadratures():
+    """The per-period means add no error of their own: mean T_r = -J dw / T exactly, and the mean
+    wheel rate (trapezoid + end correction) is off by no more than the state itself, against a
+    16x finer step. Wheels at speed (smooth) and near zero (crossing inside the period), 22 rad/s
+    electronics dither on all three."""
+    dith = (np.full((1, 3), 0.014), np.full((1, 3), 22.0), np.zeros((1, 3)))
+    for speeds, tol in (([50.0, -30.0, 10.0], 1e-7), ([0.5, -0.3, 0.0], 1e-4)):
+        cfg = CFG.with_overrides({"scenario": {"wheel_speed_rpm": speeds}})
+        out = []
+        for dt in (0.02, 0.02 / 16):
+            p = VehiclePlant(cfg.with_overrides({"plant": {"dt_s": dt}}))
+            w_start = p.wheel_rate_rad_s.copy()
+            st = p.advance(0.2, [0.01, -0.005, 0.0], *dith).copy()
+            dw = p.wheel_rate_rad_s - w_start
+            assert np.allclose(st[:, 6:9], -CFG.wheel.inertia_kg_m2 * dw / 0.2, rtol=0, atol=1e-15)
+            out.append((st[0, 0:3], p.wheel_rate_rad_s[0].copy()))
+        mean_err = np.abs(out[0][0] - out[1][0])
+        end_err = np.abs(out[0][1] - out[1][1])
+        assert np.all(mean_err <= end_err + 1e-12), (speeds, mean_err, end_err)
+        assert np.max(mean_err) < tol
+
+
+def test_INT_003_any_control_rate_divides_into_equal_steps():
+    """A 3 Hz period (1/3 s) is not a multiple of 20 ms: the plant takes 17 equal steps of 19.6 ms."""
+    p = VehiclePlant(CFG)
+    assert p.steps_for(1.0 / 3.0) == (17, pytest.approx(1.0 / 3.0 / 17))
+    assert p.steps_for(0.2) == (10, pytest.approx(0.02))
+    t0 = p.t_s
+    for _ in range(3):
+        p.advance(1.0 / 3.0, [0.0, 0.0, 0.0])
+    assert p.t_s == pytest.approx(t0 + 1.0, abs=1e-12)
+    with pytest.raises(ValueError):
+        p.steps_for(0.0)
 
 
 def test_VEH_006_gravity_gradient_torque_matches_analytic():

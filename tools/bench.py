@@ -28,7 +28,7 @@ import math
 import sys
 import time
 import uuid
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
@@ -501,8 +501,8 @@ def experiment_zero_crossing(rig, flight, args, prog, case: str = "offset_dither
     sc.plant.x[0, K.RW0 + ROLL] = w_hand_over
 
     def on_cycle(t, tach, tq, fault):
-        att = replace(sc.read_attitude(0), t_s=t)
-        tachs = [replace(sc.read_tach(0, j), t_s=t) for j in range(3)]
+        att = sc.read_attitude(0)._replace(t_s=t)
+        tachs = [sc.read_tach(0, j)._replace(t_s=t) for j in range(3)]
         tachs[ROLL] = tach
         state["att"] = sc.plant.attitude_error_rad()[0].copy()
         cmds, r = fs.step(t, tachs, att, tq, drive_faults=[None, fault, None], slips=loop.control_slips)

@@ -32,6 +32,9 @@ from fsw import config as fsw_config
 from fsw.config import WheelParams
 from sim.wheel import WheelBatch
 
+# the isolated-wheel step: the map reaches 5x the rest frequency (37 rad/s), where the vehicle
+# plant's plant.dt_s (20 ms) would be too coarse; 2.5 ms leaves the map unchanged to 5 digits
+DEFAULT_DT_S = 2.5e-3
 log = logging.getLogger(__name__)
 
 SWEEP_GAMMA_START_RAD_S = 0.25
@@ -405,7 +408,7 @@ def _main(args: argparse.Namespace) -> int:
     params = cfg.wheel
     if params.friction_model == "dahl_literal":
         log.warning("dither map with the literal Eq. 3 square: may diverge")
-    dt_s = args.dt if args.dt is not None else cfg.plant.dt_s
+    dt_s = args.dt if args.dt is not None else DEFAULT_DT_S
     if not (0 < dt_s <= 0.01):
         print(f"rwdither dither-map: --dt must be in (0, 0.01] s, got {dt_s}", file=sys.stderr)
         return 2
@@ -463,7 +466,8 @@ def register(subparsers) -> None:
     p.add_argument("--config", default=None, help="config YAML (default: embedded paper config)")
     p.add_argument("--out", default="rwdither-out", help="output directory for figures and JSON")
     p.add_argument("--json", action="store_true", help="print the results as JSON on stdout")
-    p.add_argument("--dt", type=float, default=None, help="RK4 step in s (default: plant.dt_s)")
+    p.add_argument("--dt", type=float, default=None,
+                   help=f"RK4 step in s (default {DEFAULT_DT_S}: finer than the vehicle plant's, for dither up to 37 rad/s)")
     p.add_argument("--sweep-s", type=float, default=SWEEP_DURATION_S,
                    help=f"sweep duration in s (default {SWEEP_DURATION_S:g})")
     p.add_argument("--amp-points", type=int, default=7, help="amplitudes in 0.5..2 beta2 (+ paper's)")

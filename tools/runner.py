@@ -16,6 +16,7 @@ from fsw.app import FlightSoftware, FlightTables
 from fsw.clock import SimClock
 from fsw.config import Config
 from fsw.scheduler import RateGroup
+from sim import kernels as K
 from sim.backend import SimAttitudeSensor, SimSpacecraft, SimTach, SimWheelDrive
 
 ARCSEC = 180.0 / math.pi * 3600.0
@@ -82,36 +83,53 @@ class SimLoop:
         self.rg = RateGroup(self.clock, c0.controller.rate_hz, t0_s=c0.scenario.t0_s)
         self.period_s = self.rg.period_s
         self.ncyc = int(round(c0.scenario.duration_s / self.period_s))
-        self.rec = Recorder()
         self.records: list[list] = [[] for _ in range(n)]
+        # truth, appended per cycle and turned into arrays once in recorder()
+        self._t: list[float] = []
+        self._x: list[np.ndarray] = []       # (n, 15) plant state at each tick
+        self._st: list[np.ndarray] = []      # (n, 12) interval statistics of each period
+        self._cmd: list[list[float]] = []    # (n * 3) flight-code torque commands
 
     def step(self, keep_records: bool = False, record_sink=None) -> float:
         """One control cycle for every vehicle, then the plant over one period; -> t_k."""
-        sc, n = self.sc, self.n
+        sc = self.sc
         _, t_k = self.rg.wait_next()
-        att = sc.plant.attitude_error_rad()
-        brate = sc.plant.body_rate_rad_s.copy()
-        wrate = sc.plant.wheel_rate_rad_s.copy()
-        modal = sc.plant.modal.copy()
-        cmdt = np.zeros((n, 3))
-        for i in range(n):
-            samples = [self.tachs[i][j].read_tach() for j in range(3)]
-            cmds, rec = self.fsws[i].step(t_k, samples, self.atts[i].read_attitude(), None, slips=self.rg.slips)
-            for j in range(3):
-                self.drives[i][j].write_command(cmds[j])
-                cmdt[i, j] = cmds[j].torque_nm
+        self._t.append(t_k)
+        self._x.append(sc.plant.x.copy())
+        cmdt: list[float] = []
+        slips = self.rg.slips
+        for i in range(self.n):
+            # the bulk forms of the HAL adapters self.tachs[i][j].read_tach() / self.drives[i][j].write_command()
+            cmds, rec = self.fsws[i].step(t_k, sc.read_tachs(i), sc.read_attitude(i), None, slips=slips)
+            sc.write_commands(i, cmds)
+            cmdt += (cmds[0].torque_nm, cmds[1].torque_nm, cmds[2].torque_nm)
             if keep_records:
                 self.records[i].append(rec)
             if record_sink:
                 record_sink[i](rec)
-        st = sc.advance(self.period_s)
+        self._st.append(sc.advance(self.period_s).copy())
+        self._cmd.append(cmdt)
         self.clock.advance(self.period_s)
-        self.rec.add(t_k, att=att, attmax=st[:, 3:6].copy(), brate=brate, wrate=wrate, wmean=st[:, 0:3].copy(),
-                     trm=st[:, 6:9].copy(), modal=modal, cmd=cmdt)
         return t_k
 
+    def recorder(self) -> Recorder:
+        """The truth so far as a ``Recorder`` (for metrics and figures; its data are arrays)."""
+        rec = Recorder()
+        if not self._t:
+            return rec
+        x = np.stack(self._x)                        # (K, n, 15)
+        st = np.stack(self._st)                      # (K, n, 12)
+        sgn = np.where(x[:, :, K.QW] >= 0.0, 1.0, -1.0)
+        rec.t = list(self._t)
+        rec.data = {"att": 2.0 * sgn[:, :, None] * x[:, :, K.QX:K.QZ + 1], "attmax": st[:, :, 3:6],
+                    "brate": x[:, :, K.WX:K.WZ + 1], "wrate": x[:, :, K.RW0:K.RW2 + 1], "wmean": st[:, :, 0:3],
+                    "trm": st[:, :, 6:9], "modal": x[:, :, K.ETA],
+                    "cmd": np.asarray(self._cmd).reshape(len(self._t), self.n, 3)}
+        return rec
+
     def results(self) -> list[RunResult]:
-        return [self.rec.result(i, self.configs[i], self.records[i], self.fsws[i].events.drain())
+        rec = self.recorder()
+        return [rec.result(i, self.configs[i], self.records[i], self.fsws[i].events.drain())
                 for i in range(self.n)]
 
 

@@ -54,24 +54,38 @@ def attitude_step(state: AttitudeState, q_bl, rate_rad_s: Vec3, h_wheels_nms: Ve
                   gains: AttitudeGains, inertia_kg_m2: Vec3, orbit_rate_rad_s: float,
                   gyroscopic_ff: bool, torque_limit_nm: float) -> tuple[AttitudeState, Vec3, Vec3]:
     """One controller cycle -> (new state, body torque demand N-m, attitude error rad)."""
-    e = attitude_error(q_bl)
-    wl = lvlh_rate_in_body(q_bl, orbit_rate_rad_s)
-    werr = tuple(rate_rad_s[i] - wl[i] for i in range(3))
-    integ = []
-    for i in range(3):
-        v = state.integral_rad_s[i] + e[i] * dt_s
-        if gains.ki[i] > 0.0:
-            lim = torque_limit_nm / gains.ki[i]
-            v = max(-lim, min(lim, v))
-        integ.append(v)
-    tau = [-gains.kp[i] * e[i] - gains.kd[i] * werr[i] - gains.ki[i] * integ[i] for i in range(3)]
+    qx, qy, qz, qw = q_bl
+    s2 = 2.0 if qw >= 0.0 else -2.0
+    e0, e1, e2 = s2 * qx, s2 * qy, s2 * qz                     # attitude_error(q_bl)
+    w0 = orbit_rate_rad_s                                      # lvlh_rate_in_body(q_bl, w0)
+    wx, wy, wz = rate_rad_s
+    we0 = wx - w0 * 2.0 * (qx * qz - qw * qy)
+    we1 = wy - w0 * 2.0 * (qy * qz + qw * qx)
+    we2 = wz - w0 * (qw * qw - qx * qx - qy * qy + qz * qz)
+    kp, kd, ki = gains.kp, gains.kd, gains.ki
+    i0, i1, i2 = state.integral_rad_s
+    i0, i1, i2 = i0 + e0 * dt_s, i1 + e1 * dt_s, i2 + e2 * dt_s
+    # anti-windup: Ki * integral never exceeds the torque limit
+    if ki[0] > 0.0:
+        lim = torque_limit_nm / ki[0]
+        i0 = -lim if i0 < -lim else (lim if i0 > lim else i0)
+    if ki[1] > 0.0:
+        lim = torque_limit_nm / ki[1]
+        i1 = -lim if i1 < -lim else (lim if i1 > lim else i1)
+    if ki[2] > 0.0:
+        lim = torque_limit_nm / ki[2]
+        i2 = -lim if i2 < -lim else (lim if i2 > lim else i2)
+    t0 = -kp[0] * e0 - kd[0] * we0 - ki[0] * i0
+    t1 = -kp[1] * e1 - kd[1] * we1 - ki[1] * i1
+    t2 = -kp[2] * e2 - kd[2] * we2 - ki[2] * i2
     if gyroscopic_ff:
-        w = rate_rad_s
-        h = tuple(inertia_kg_m2[i] * w[i] + h_wheels_nms[i] for i in range(3))
-        tau[0] += w[1] * h[2] - w[2] * h[1]
-        tau[1] += w[2] * h[0] - w[0] * h[2]
-        tau[2] += w[0] * h[1] - w[1] * h[0]
-    return AttitudeState(tuple(integ)), (tau[0], tau[1], tau[2]), e  # type: ignore[return-value]
+        hx = inertia_kg_m2[0] * wx + h_wheels_nms[0]
+        hy = inertia_kg_m2[1] * wy + h_wheels_nms[1]
+        hz = inertia_kg_m2[2] * wz + h_wheels_nms[2]
+        t0 += wy * hz - wz * hy
+        t1 += wz * hx - wx * hz
+        t2 += wx * hy - wy * hx
+    return AttitudeState((i0, i1, i2)), (t0, t1, t2), (e0, e1, e2)
 
 
 def allocate(torque_body_nm: Vec3) -> Vec3:

@@ -69,9 +69,10 @@ def compensation_step(state: CompState, p, enabled: bool, rate_meas_rad_s: float
     """One cycle for one wheel. ``p`` is a ``CompensationParams`` table; ``request_nm`` the
     controller's motor torque request before compensation; ``tach_bias_rad_s`` how far below the
     true rate a reading lies on average (half an LSB for a truncating tach, 0 when rounding)."""
-    tsign = _sgn(rate_meas_rad_s)
+    tsign = 1 if rate_meas_rad_s > 0.0 else (-1 if rate_meas_rad_s < 0.0 else 0)
     last_tach = tsign if tsign != 0 else state.last_tach_sign
-    in_window = abs(rate_meas_rad_s) < p.window_rad_s
+    window = p.window_rad_s
+    in_window = -window < rate_meas_rad_s < window
     edge_t, edge_dt = state.edge_t_s, state.edge_dt_s
     if rate_meas_rad_s != state.last_rate_rad_s:
         edge_dt = t_s - state.edge_t_s if state.edge_t_s > 0.0 or state.last_rate_rad_s != 0.0 else 0.0

@@ -22,6 +22,10 @@ class Verdict(IntEnum):
     MISSING = 5
 
 
+_OK = SampleStatus.OK
+_V_OK = Verdict.OK
+
+
 class ValidatorState(NamedTuple):
     last_seq: int | None = None
 
@@ -31,12 +35,14 @@ def validate_tach(state: ValidatorState, sample: TachSample | None, t_now_s: flo
     """-> (state, verdict, decoded rate rad/s or 0.0 when rejected)."""
     if sample is None:
         return state, Verdict.MISSING, 0.0
-    if sample.status != SampleStatus.OK:
+    t_s, counts, sign, seq, status = sample
+    if status != _OK:
         return state, Verdict.DEVICE_STATUS, 0.0
-    if t_now_s - sample.t_s > timeout_s or sample.t_s > t_now_s + 1e-9:
+    if t_now_s - t_s > timeout_s or t_s > t_now_s + 1e-9:
         return state, Verdict.TIMEOUT, 0.0
-    if state.last_seq is not None and sample.seq == state.last_seq:
+    if seq == state.last_seq:
         return state, Verdict.STALE_SEQ, 0.0
-    if not (0 <= sample.counts <= fmt.max_counts) or sample.sign not in (0, 1):
-        return ValidatorState(sample.seq), Verdict.RANGE, 0.0
-    return ValidatorState(sample.seq), Verdict.OK, fmt.decode(sample.counts, sample.sign)
+    if not (0 <= counts <= fmt.max_counts) or (sign != 0 and sign != 1):
+        return ValidatorState(seq), Verdict.RANGE, 0.0
+    rate = counts * fmt.lsb_rad_s                       # fmt.decode, range already checked
+    return ValidatorState(seq), _V_OK, (-rate if sign else rate)
