@@ -1,7 +1,7 @@
 """Benchmark: simulated seconds per wall second of the scenario, compiled kernels vs solve_ivp.
 
 Measured side by side in one run, medians of --repeat:
-  1. plant kernel alone (3 wheels + flexible vehicle, RK4 2.5 ms), commands held;
+  1. plant kernel alone (3 wheels + flexible vehicle, RK4 at plant.dt_s = 20 ms), commands held;
   2. one full case: flight code at 5 Hz + plant (tools.runner.run), the main job's unit of work;
   3. the whole default `rwdither sim` (four cases, figures, logs) wall time;
   4. baseline: the same model with a plain-Python right-hand side integrated by

@@ -32,6 +32,8 @@ from fsw.interfaces import AttitudeSample, Mode, SampleStatus, TachFormat, TachS
 
 AXES = "xyz"
 _TIMEOUT = int(SampleStatus.TIMEOUT)
+_V_OK = Verdict.OK
+_S_OK = SampleStatus.OK
 _NO_ATTITUDE = {"att_t_s": -1.0, "att_seq": -1, "att_status": _TIMEOUT, "q_x": 0.0, "q_y": 0.0, "q_z": 0.0,
                 "q_w": 1.0, "rate_x_rad_s": 0.0, "rate_y_rad_s": 0.0, "rate_z_rad_s": 0.0}
 _NO_TORQUE = {"torque_sensor_t_s": -1.0, "torque_sensor_seq": -1, "torque_sensor_nm": 0.0,
@@ -153,7 +155,7 @@ class FlightSoftware:
         for i in range(n):
             s = tachs[i] if i < ntach else None
             self.val_state[i], verdict, rate = validate_tach(self.val_state[i], s, t_s, timeout_s, fmt)
-            ok = verdict == Verdict.OK
+            ok = verdict is _V_OK
             valid[i] = ok
             rates[i] = rate
             if not ok:
@@ -161,7 +163,7 @@ class FlightSoftware:
                 emit(t_s, ev.TACH_REJECTED, wheel=i, reason=verdict.name)
             else:
                 signs[i] = s.sign
-                if self.last_verdict[i] != Verdict.OK:
+                if self.last_verdict[i] is not _V_OK:
                     emit(t_s, ev.TACH_RECOVERED, wheel=i)
             self.last_verdict[i] = verdict
             k_t, k_counts, k_sign, k_seq, k_status, k_verdict, k_fault, k_rate = self._in_keys[i]
@@ -170,14 +172,14 @@ class FlightSoftware:
                 rec[k_counts] = s.counts
                 rec[k_sign] = s.sign
                 rec[k_seq] = s.seq
-                rec[k_status] = int(s.status)
+                rec[k_status] = 0 if s.status is _S_OK else int(s.status)
             else:
                 rec[k_t] = -1.0
                 rec[k_counts] = -1
                 rec[k_sign] = 0
                 rec[k_seq] = -1
                 rec[k_status] = _TIMEOUT
-            rec[k_verdict] = int(verdict)
+            rec[k_verdict] = 0 if ok else int(verdict)
             rec[k_fault] = 1 if (drive_faults and i < len(drive_faults) and drive_faults[i]) else 0
             rec[k_rate] = rate
         # --- attitude control
@@ -222,37 +224,40 @@ class FlightSoftware:
             st, co = compensation_step(st, comp, wheels_on[i] if i < 3 else True, rates[i], signs[i],
                                        requests[i], t_s, bias)
             self.comp_state[i] = st
-            if co.in_window != was_in:
-                if co.in_window:
-                    emit(t_s, ev.WINDOW_ENTER, wheel=i, sign=co.sign)
+            (visc, coul, off, dfsw, in_win, sgn, d_req, d_amp, d_freq, d_t0, est) = co
+            if in_win != was_in:
+                if in_win:
+                    emit(t_s, ev.WINDOW_ENTER, wheel=i, sign=sgn)
                 else:
                     emit(t_s, ev.WINDOW_EXIT, wheel=i)
             gate = gate_mode and valid[i]
-            tq, amp, clamped = limit_torque(requests[i] + co.total_fsw_nm, co.dither_amplitude_nm, limit, gate)
+            req = requests[i]
+            tq, amp, clamped = limit_torque(req + (visc + coul + off + dfsw), d_amp, limit, gate)
             if clamped:
                 self.clamps += 1
                 emit(t_s, ev.CMD_CLAMPED, wheel=i, limit=limit)
-            if gate and co.dither_enabled and amp > 0.0:
-                cmd = WheelCommand(t_s, tq, cycle, gate, True, amp, co.dither_freq_rad_s, co.dither_t0_s)
+            if gate and d_req and amp > 0.0:
+                cmds.append(WheelCommand(t_s, tq, cycle, gate, True, amp, d_freq, d_t0))
+                d_on = 1
             else:
-                cmd = WheelCommand(t_s, tq, cycle, gate, False, 0.0, 0.0, 0.0)
-            cmds.append(cmd)
+                cmds.append(WheelCommand(t_s, tq, cycle, gate, False, 0.0, 0.0, 0.0))
+                d_on, amp, d_freq, d_t0 = 0, 0.0, 0.0, 0.0
             (k_req, k_est, k_visc, k_coul, k_off, k_dfsw, k_win, k_sgn, k_den, k_damp, k_dfreq, k_dt0, k_cmd,
              k_en) = self._out_keys[i]
-            rec[k_req] = requests[i]
-            rec[k_est] = co.rate_est_rad_s
-            rec[k_visc] = co.viscous_nm
-            rec[k_coul] = co.coulomb_nm
-            rec[k_off] = co.offset_nm
-            rec[k_dfsw] = co.dither_fsw_nm
-            rec[k_win] = int(co.in_window)
-            rec[k_sgn] = co.sign
-            rec[k_den] = int(cmd.dither_enabled)
-            rec[k_damp] = cmd.dither_amplitude_nm
-            rec[k_dfreq] = cmd.dither_freq_rad_s
-            rec[k_dt0] = cmd.dither_t0_s
+            rec[k_req] = req
+            rec[k_est] = est
+            rec[k_visc] = visc
+            rec[k_coul] = coul
+            rec[k_off] = off
+            rec[k_dfsw] = dfsw
+            rec[k_win] = 1 if in_win else 0
+            rec[k_sgn] = sgn
+            rec[k_den] = d_on
+            rec[k_damp] = amp
+            rec[k_dfreq] = d_freq
+            rec[k_dt0] = d_t0
             rec[k_cmd] = tq
-            rec[k_en] = int(gate)
+            rec[k_en] = 1 if gate else 0
         if torque is not None:
             rec["torque_sensor_t_s"] = torque.t_s
             rec["torque_sensor_seq"] = torque.seq

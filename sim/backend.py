@@ -26,11 +26,10 @@ class SimSpacecraft:
         self.fmt = [c.tach_format() for c in cl]
         self.rng = [np.random.default_rng(c.sensors.seed + i) for i, c in enumerate(cl)]
         self.delay = [c.controller.command_delay == "one_cycle" for c in cl]
-        z = np.zeros((self.n, 3))
-        self.cmd = z.copy()
-        self.damp = z.copy()
-        self.dfreq = z.copy()
-        self.dt0 = z.copy()
+        # the drive electronics' held inputs, one (N, 4, 3) array for the plant kernel; the four
+        # names are views of its rows: setpoint, dither amplitude, frequency, phase reference time
+        self.u = np.zeros((self.n, 4, 3))
+        self.cmd, self.damp, self.dfreq, self.dt0 = (self.u[:, r, :] for r in range(4))
         self._pending: list[list[WheelCommand | None]] = [[None] * 3 for _ in range(self.n)]
         self.seq = 0
         self._nsteps: dict[float, tuple[int, float]] = {}
@@ -113,7 +112,7 @@ class SimSpacecraft:
         nh = self._nsteps.get(duration_s)
         if nh is None:
             nh = self._nsteps[duration_s] = self.plant.steps_for(duration_s)
-        st = self.plant.run_steps(nh[0], nh[1], self.cmd, self.damp, self.dfreq, self.dt0)
+        st = self.plant.run_steps(nh[0], nh[1], self.u)
         self.seq += 1
         return st
 

@@ -136,8 +136,12 @@ def run_wheels(w, y, t0_s, dt_s, nsteps, cmd, amp, gamma0, gamma_rate, t_ref, wp
 
 
 @njit(cache=True)
-def _vehicle_deriv(x, t, cmd, damp, dfreq, dt0, vp, wp, dx, tr):
-    """State derivative of one flexible vehicle with three body-axis wheels. Fills dx, tr (T_r)."""
+def _vehicle_deriv(x, t, u, vp, wp, dx):
+    """State derivative of one flexible vehicle with three body-axis wheels; fills dx.
+
+    u (12,): the held inputs, motor setpoints (3), electronics dither amplitude (3), frequency (3)
+    and phase reference time (3), in one array (fewer arguments: this is called 4x per step).
+    """
     qx, qy, qz, qw = x[QX], x[QY], x[QZ], x[QW]
     wx, wy, wz = x[WX], x[WY], x[WZ]
     eta, etad = x[ETA], x[ETAD]
@@ -163,14 +167,13 @@ def _vehicle_deriv(x, t, cmd, damp, dfreq, dt0, vp, wp, dx, tr):
         wj = x[RW0 + j]
         yj = x[FY0 + j]
         d = 0.0
-        if damp[j] != 0.0:
-            d = damp[j] * math.sin(dfreq[j] * (t - dt0[j]))
-        tm = motor_torque(cmd[j], d, wj, p)
+        if u[3 + j] != 0.0:
+            d = u[3 + j] * math.sin(u[6 + j] * (t - u[9 + j]))
+        tm = motor_torque(u[j], d, wj, p)
         acc = wheel_accel(wj, yj, tm, p)
         dx[RW0 + j] = acc
         dx[FY0 + j] = friction_rate(wj, yj, p)
         hdj = p[WP_J] * acc
-        tr[j] = -hdj
         if j == 0:
             hd0 = hdj
         elif j == 1:
@@ -208,11 +211,11 @@ def _vehicle_deriv(x, t, cmd, damp, dfreq, dt0, vp, wp, dx, tr):
 
 
 @njit(cache=True)
-def run_vehicles(x, t0_s, dt_s, nsteps, cmd, damp, dfreq, dt0, vp, wp, stats):
+def run_vehicles(x, t0_s, dt_s, nsteps, u_in, vp, wp, stats):
     """Advance N vehicles ``nsteps`` RK4 steps with held commands; in place.
 
-    x: (N, 15) state; cmd, damp, dfreq, dt0: (N, 3) held motor setpoints and electronics dither
-    (amplitude, frequency, phase reference time); vp: (N, 26); wp: (N, 3, 9).
+    x: (N, 15) state; u_in: (N, 4, 3) held inputs: motor setpoints, electronics dither amplitude,
+    frequency and phase reference time; vp: (N, 26); wp: (N, 3, 9).
     stats (N, 12) receives, over the interval: mean wheel rate (3), max |attitude error| per axis
     (3, small-angle 2*q_vec, sampled at the steps), mean reaction torque (3), and the reaction
     torque at the end (3). The means do not depend on the step beyond the state's own error: the
@@ -226,19 +229,22 @@ def run_vehicles(x, t0_s, dt_s, nsteps, cmd, damp, dfreq, dt0, vp, wp, stats):
     k3 = np.empty(N_VS)
     k4 = np.empty(N_VS)
     xs = np.empty(N_VS)
-    tr = np.empty(3)
+    u = np.empty(12)
     w_start = np.empty(3)
     a_start = np.empty(3)
     for i in range(n):
         xi = x[i]
-        ci, dai, dfi, d0i, vpi, wpi = cmd[i], damp[i], dfreq[i], dt0[i], vp[i], wp[i]
+        vpi, wpi = vp[i], wp[i]
+        for r in range(4):
+            for j in range(3):
+                u[3 * r + j] = u_in[i, r, j]
         for j in range(12):
             stats[i, j] = 0.0
         for j in range(3):
             w_start[j] = xi[RW0 + j]
         for k in range(nsteps):
             t = t0_s + k * dt_s
-            _vehicle_deriv(xi, t, ci, dai, dfi, d0i, vpi, wpi, k1, tr)
+            _vehicle_deriv(xi, t, u, vpi, wpi, k1)
             if k == 0:
                 for j in range(3):
                     a_start[j] = k1[RW0 + j]
@@ -246,13 +252,13 @@ def run_vehicles(x, t0_s, dt_s, nsteps, cmd, damp, dfreq, dt0, vp, wp, stats):
                 stats[i, j] += 0.5 * xi[RW0 + j]
             for j in range(N_VS):
                 xs[j] = xi[j] + 0.5 * dt_s * k1[j]
-            _vehicle_deriv(xs, t + 0.5 * dt_s, ci, dai, dfi, d0i, vpi, wpi, k2, tr)
+            _vehicle_deriv(xs, t + 0.5 * dt_s, u, vpi, wpi, k2)
             for j in range(N_VS):
                 xs[j] = xi[j] + 0.5 * dt_s * k2[j]
-            _vehicle_deriv(xs, t + 0.5 * dt_s, ci, dai, dfi, d0i, vpi, wpi, k3, tr)
+            _vehicle_deriv(xs, t + 0.5 * dt_s, u, vpi, wpi, k3)
             for j in range(N_VS):
                 xs[j] = xi[j] + dt_s * k3[j]
-            _vehicle_deriv(xs, t + dt_s, ci, dai, dfi, d0i, vpi, wpi, k4, tr)
+            _vehicle_deriv(xs, t + dt_s, u, vpi, wpi, k4)
             for j in range(N_VS):
                 xi[j] = xi[j] + dt_s / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
             for j in range(3):
@@ -267,9 +273,9 @@ def run_vehicles(x, t0_s, dt_s, nsteps, cmd, damp, dfreq, dt0, vp, wp, stats):
                 e = abs(2.0 * sgn * xi[QX + j])
                 if e > stats[i, 3 + j]:
                     stats[i, 3 + j] = e
-        _vehicle_deriv(xi, t0_s + nsteps * dt_s, ci, dai, dfi, d0i, vpi, wpi, k1, tr)
+        _vehicle_deriv(xi, t0_s + nsteps * dt_s, u, vpi, wpi, k1)
         span = nsteps * dt_s
         for j in range(3):
             stats[i, j] = (stats[i, j] * dt_s + dt_s * dt_s / 12.0 * (a_start[j] - k1[RW0 + j])) / span
             stats[i, 6 + j] = -wp[i, j, WP_J] * (xi[RW0 + j] - w_start[j]) / span
-            stats[i, 9 + j] = tr[j]
+            stats[i, 9 + j] = -wpi[j, WP_J] * k1[RW0 + j]

@@ -155,17 +155,11 @@ class VehiclePlant:
         mean reaction torque (3), reaction torque at the end (3).
         """
         nsteps, h_s = self.steps_for(duration_s)
-        z = np.zeros((self.n, 3))
-
-        def arr(v):
-            if v is None:
-                return z
-            if isinstance(v, np.ndarray) and v.shape == (self.n, 3) and v.dtype == np.float64 \
-                    and v.flags.c_contiguous:
-                return v
-            return np.ascontiguousarray(np.broadcast_to(v, (self.n, 3)), float)
-        return self.run_steps(nsteps, h_s, arr(motor_cmd_nm), arr(dither_amp_nm), arr(dither_freq_rad_s),
-                              arr(dither_t0_s))
+        u = np.zeros((self.n, 4, 3))
+        for r, v in enumerate((motor_cmd_nm, dither_amp_nm, dither_freq_rad_s, dither_t0_s)):
+            if v is not None:
+                u[:, r, :] = np.broadcast_to(np.asarray(v, float), (self.n, 3))
+        return self.run_steps(nsteps, h_s, u)
 
     def steps_for(self, duration_s: float) -> tuple[int, float]:
         """RK4 steps for an interval: the fewest equal steps no longer than ``plant.dt_s``."""
@@ -174,10 +168,9 @@ class VehiclePlant:
         nsteps = max(1, math.ceil(duration_s / self.dt_s - 1e-9))
         return nsteps, duration_s / nsteps
 
-    def run_steps(self, nsteps: int, h_s: float, cmd: np.ndarray, dither_amp_nm: np.ndarray,
-                  dither_freq_rad_s: np.ndarray, dither_t0_s: np.ndarray) -> np.ndarray:
-        """``advance`` without argument conversion: all four inputs are C-contiguous float (N, 3) arrays."""
-        K.run_vehicles(self.x, self.t_s, h_s, nsteps, cmd, dither_amp_nm, dither_freq_rad_s, dither_t0_s,
-                       self.vp, self.wp, self.stats)
+    def run_steps(self, nsteps: int, h_s: float, u: np.ndarray) -> np.ndarray:
+        """``advance`` without argument conversion: ``u`` is the C-contiguous float (N, 4, 3) input
+        array (motor setpoints, dither amplitude, frequency, phase reference time)."""
+        K.run_vehicles(self.x, self.t_s, h_s, nsteps, u, self.vp, self.wp, self.stats)
         self.t_s += nsteps * h_s
         return self.stats
