@@ -93,7 +93,7 @@ def table(res: dict) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeats", type=int, default=7)
-    ap.add_argument("--dt", type=float, default=2.5e-3, help="RK4 step (s), default the plant's 2.5 ms")
+    ap.add_argument("--dt", type=float, default=2.5e-3, help="RK4 step (s), default 2.5 ms, the dither map's step")
     ap.add_argument("--quick", action="store_true", help="10x shorter runs")
     ap.add_argument("--json", action="store_true", help="print JSON instead of the table")
     a = ap.parse_args(argv)

@@ -4,8 +4,10 @@ Measured side by side in one run, medians of --repeat:
   1. plant kernel alone (3 wheels + flexible vehicle, RK4 at plant.dt_s = 20 ms), commands held;
   2. one full case: flight code at 5 Hz + plant (tools.runner.run), the main job's unit of work;
   3. the whole default `rwdither sim` (four cases, figures, logs) wall time;
-  4. baseline: the same model with a plain-Python right-hand side integrated by
-     scipy.integrate.solve_ivp (RK45, rtol 1e-8) over each 0.2 s control period, flight code in the loop.
+  4. baseline: the same model (electronics dither, motor and speed limits included) with a
+     plain-Python right-hand side integrated by scipy.integrate.solve_ivp (RK45, rtol 1e-8) over each
+     0.2 s control period, the same flight code in the loop; ``baseline_max_state_diff`` is the largest
+     state difference from the compiled loop after the baseline's run (they integrate the same thing).
 Usage: python benchmarks/bench_sim.py [--repeat 3] [--baseline-s 20] [--json]
 """
 import argparse
@@ -27,8 +29,9 @@ from sim.vehicle import VehiclePlant
 from tools.runner import run
 
 
-def rhs_python(t, x, cmd, vp, wp):
-    """Plain-Python port of sim.kernels._vehicle_deriv (no electronics dither)."""
+def rhs_python(t, x, u, vp, wp):
+    """Plain-Python port of sim.kernels._vehicle_deriv: u = (setpoints, dither amplitude, frequency, t0)."""
+    cmd, damp, dfreq, dt0 = u
     qx, qy, qz, qw = x[0:4]
     w = x[4:7]
     eta, etad = x[7], x[8]
@@ -43,7 +46,10 @@ def rhs_python(t, x, cmd, vp, wp):
     for j in range(3):
         p = wp[j]
         wj, yj = x[9 + j], x[12 + j]
-        tm = max(-p[K.WP_TMAX], min(p[K.WP_TMAX], cmd[j]))
+        d = damp[j] * math.sin(dfreq[j] * (t - dt0[j])) if damp[j] != 0.0 else 0.0
+        tm = max(-p[K.WP_TMAX], min(p[K.WP_TMAX], cmd[j] + d))
+        if abs(wj) >= p[K.WP_WMAX] and tm * wj > 0.0:
+            tm = 0.0
         acc = (tm - yj - p[K.WP_D] * wj) / p[K.WP_J]
         u = p[K.WP_B2] - yj * math.tanh(p[K.WP_K] * wj)
         dx[9 + j] = acc
@@ -71,14 +77,26 @@ def baseline(cfg, sim_s):
     t0 = time.perf_counter()
     for k in range(int(sim_s / period)):
         sc.plant.x[0] = x
+        sc.plant.t_s = t
         cmds, _ = fs.step(t, [sc.read_tach(0, j) for j in range(3)], sc.read_attitude(0))
         sc.seq += 1
-        cmd = [c.torque_nm for c in cmds]
-        sol = solve_ivp(rhs_python, (t, t + period), x, args=(cmd, vp, wp), rtol=1e-8, atol=1e-12)
+        for j, c in enumerate(cmds):
+            sc.write_command(0, j, c)
+        u = (sc.cmd[0].copy(), sc.damp[0].copy(), sc.dfreq[0].copy(), sc.dt0[0].copy())
+        sol = solve_ivp(rhs_python, (t, t + period), x, args=(u, vp, wp), rtol=1e-8, atol=1e-12)
         x = sol.y[:, -1]
         x[:4] /= np.linalg.norm(x[:4])
         t += period
-    return sim_s / (time.perf_counter() - t0)
+    return sim_s / (time.perf_counter() - t0), x
+
+
+def agreement(cfg, sim_s, x_baseline) -> float:
+    """Largest state difference, compiled loop vs the solve_ivp baseline after ``sim_s`` (same flight code)."""
+    from tools.runner import SimLoop
+    loop = SimLoop(cfg)
+    for _ in range(int(sim_s * cfg.controller.rate_hz)):
+        loop.step()
+    return float(np.max(np.abs(loop.sc.plant.x[0] - x_baseline)))
 
 
 def main():
@@ -105,8 +123,10 @@ def main():
             subprocess.run([sys.executable, "-m", "tools.cli", "sim", "--out", d], check=True,
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             whole.append(time.perf_counter() - t0)
-    base = [baseline(cfg, a.baseline_s) for _ in range(max(1, a.repeat // 2))]
-    res = {"plant_sim_s_per_wall_s": statistics.median(plant),
+    runs = [baseline(cfg, a.baseline_s) for _ in range(max(1, a.repeat // 2))]
+    base = [r[0] for r in runs]
+    res = {"baseline_max_state_diff": agreement(cfg, a.baseline_s, runs[0][1]),
+           "plant_sim_s_per_wall_s": statistics.median(plant),
            "case_sim_s_per_wall_s": statistics.median(case),
            "solve_ivp_sim_s_per_wall_s": statistics.median(base),
            "speedup_case_over_solve_ivp": statistics.median(case) / statistics.median(base),
@@ -116,7 +136,7 @@ def main():
         return
     print(f"{'measure':<44}{'median':>14}")
     for k, v in res.items():
-        print(f"{k:<44}{v:>14.1f}")
+        print(f"{k:<44}{v:>14.3g}" if k == "baseline_max_state_diff" else f"{k:<44}{v:>14.1f}")
 
 
 if __name__ == "__main__":

@@ -1,5 +1,5 @@
 # The paper's zero-crossing scenario (Stetson 1993, Figs. 5-7): Table 2 vehicle, three Table 1 wheels.
-# Every field is required; docs/config.md explains each choice the paper leaves open.
+# Every field is required; docs/physics.md explains each choice the paper leaves open.
 
 wheel:                         # Table 1, GE small reaction wheel
   inertia_kg_m2: 0.043

@@ -383,7 +383,13 @@ def load(path: str | Path | None = None) -> Config:
             base = load_yaml_text(default_text(), "configs/paper.yaml")
         else:
             bp = (p.parent / str(base_name))
+            if not bp.is_file():
+                raise ConfigError(f"{p}: base: {base_name!r}: no such config file ({bp})")
             base = load_yaml_text(bp.read_text(), str(bp))
+            if isinstance(base, Mapping) and "base" in base:
+                raise ConfigError(f"{p}: base: {base_name!r} names a base itself (one level only)")
+        if not isinstance(base, Mapping):
+            raise ConfigError(f"{p}: base: {base_name!r} is not a mapping of sections")
         data = deep_merge(base, rest)
     try:
         return from_mapping(data)

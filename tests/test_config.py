@@ -73,6 +73,21 @@ def test_CFG_005_base_inheritance_and_set(tmp_path):
     assert c2.controller.rate_hz == 2.0 and c2.hash != c.hash
 
 
+@pytest.mark.parametrize("base_text, base_file, message", [
+    ("base: missing.yaml\n", None, "base: 'missing.yaml': no such config file"),
+    ("base: list.yaml\n", ("list.yaml", "- 1\n- 2\n"), "base: 'list.yaml' is not a mapping of sections"),
+    ("base: chained.yaml\n", ("chained.yaml", "base: paper\n"), "base: 'chained.yaml' names a base itself"),
+])
+def test_CFG_009_bad_base_gives_one_clear_message(tmp_path, base_text, base_file, message):
+    if base_file:
+        (tmp_path / base_file[0]).write_text(base_file[1])
+    p = tmp_path / "c.yaml"
+    p.write_text(base_text)
+    with pytest.raises(ConfigError) as e:
+        config.load(p)
+    assert message in str(e.value) and str(p) in str(e.value)
+
+
 def test_CFG_006_cli_reports_config_error_with_exit_2(capsys):
     from tools.cli import main
     assert main(["sim", "--case", "nope", "--no-plots", "--no-logs"]) == 2

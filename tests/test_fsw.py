@@ -100,11 +100,33 @@ def test_COMP_005_fsw_dither_gated_to_window_and_phase_from_entry():
 
 
 def test_COMP_005_dither_is_zero_mean_over_whole_periods():
-    # electronics generator: the continuous signal integrates to zero over its periods
-    p = comp()
-    t = np.linspace(0, 2 * math.pi / p.dither_freq_rad_s * 50, 200001)
-    s = p.dither_amplitude_nm * np.sin(p.dither_freq_rad_s * t)
-    assert abs(np.trapezoid(s, t) / t[-1]) < 1e-6 * p.dither_amplitude_nm
+    """Both placements, as the flight code produces them (the window held for 200 s at 5 Hz).
+
+    electronics: the generator the flight code's WheelCommand describes, evaluated continuously,
+    integrates to zero over whole periods (tolerance 1e-6 of the amplitude: trapezoid error);
+    fsw: the 5 Hz samples have a mean bounded by the geometric sum, 1 / (N |sin(gamma T / 2)|)
+    of the amplitude, so it vanishes as 1/N.
+    """
+    fs = FlightSoftware(FlightTables.from_config(CFG.with_case("offset_dither"), attitude=False), 1)
+    cmds = []
+    for k in range(1000):
+        t = k * 0.2
+        c, _ = fs.step(t, [TachSample(t, 0, 0, k)], request_nm=[-0.001])
+        cmds.append(c[0])
+    gen = cmds[-1]
+    assert gen.dither_enabled and gen.dither_t0_s == 0.0
+    assert all(c.dither_enabled and c.dither_t0_s == gen.dither_t0_s for c in cmds)  # one phase
+    n_per = 50
+    t = np.linspace(0.0, 2 * math.pi / gen.dither_freq_rad_s * n_per, 200001)
+    s = np.array([gen.electronics_dither_nm(x) for x in t])
+    assert np.max(np.abs(s)) == pytest.approx(gen.dither_amplitude_nm, rel=1e-6)
+    assert abs(np.trapezoid(s, t) / t[-1]) < 1e-6 * gen.dither_amplitude_nm
+
+    p = comp(dither_placement="fsw", offset=False)
+    vals, _ = _dither_series(p, 1000, 0.2, lambda t: 0.0)
+    bound = p.dither_amplitude_nm / (len(vals) * abs(math.sin(p.dither_freq_rad_s * 0.2 / 2)))
+    assert np.max(np.abs(vals)) > 0.9 * p.dither_amplitude_nm
+    assert abs(np.mean(vals)) <= bound
 
 
 def test_COMP_007_placements_differ_electronics_sends_generator_fsw_sends_samples():

@@ -20,7 +20,7 @@ def test_VEH_001_momentum_conserved_without_external_torque():
     for k in range(300):
         p.advance(0.2, [0.01 * math.sin(0.1 * k), -0.02, 0.005])
     h1 = p.momentum_inertial()[0]
-    # tolerance: 1e-9 of |H| (RK4 at 5 ms over 60 s)
+    # tolerance: 1e-9 of |H| (RK4 at the default plant.dt_s over 60 s)
     assert np.linalg.norm(h1 - h0) < 1e-9 * np.linalg.norm(h0)
 
 

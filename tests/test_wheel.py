@@ -307,8 +307,8 @@ def _final_state(dt_s: float) -> np.ndarray:
 def test_WHL_007_rk4_converges_fourth_order():
     """Spring regime (wheel 0): halving the step from 2 ms cuts the error of (w, y) at t = 4 s by 16
     (accepted 14..18; measured 15.9, 15.9). Sliding through the sharp tanh (wheel 1): the error
-    falls at least 12x per halving from 4 ms to 1 ms (measured 89x, 1346x: pre-asymptotic). At the config step 2.5 ms: error < 1e-8 (spring) and < 1e-6
-    (sliding), in rad/s and N-m. Reference: 1/64 of the coarsest step."""
+    falls at least 12x per halving from 4 ms to 1 ms (measured 89x, 1346x: pre-asymptotic). At the
+    dither map's step 2.5 ms: error < 1e-8 (spring) and < 1e-6 (sliding), in rad/s and N-m. Reference: 1/64 of the coarsest step."""
     ref = _final_state(6.25e-5)
     errs = {dt: np.abs(_final_state(dt) - ref) for dt in (4e-3, 2e-3, 1e-3, 5e-4)}
     spring, slide = [0, 2], [1, 3]                        # (w0, w1, y0, y1) layout
