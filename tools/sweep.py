@@ -20,6 +20,9 @@ ALL_CASES = ["uncompensated"] + COMP_CASES
 GRID = {
     "alpha (w in rpm)": ("wheel.alpha", [0.88, 0.95, 0.98, 0.99], ALL_CASES),
     "bandwidth_rad_s": ("controller.bandwidth_rad_s", [0.05, 0.1, 0.15, 0.2, 0.3], ALL_CASES),
+    "damping_ratio": ("controller.damping_ratio", [0.5, 0.7, 1.0], ALL_CASES),
+    # the integrator winds up while the wheel sticks: it sets the uncompensated peak (1e5 s: PD)
+    "integral_time_s": ("controller.integral_time_s", [30.0, 60.0, 200.0, 1e5], ALL_CASES),
     "rate_hz": ("controller.rate_hz", [2.0, 5.0], ALL_CASES),
     "sign_rule": ("compensation.sign_rule", ["command", "last_nonzero", "sign_bit"], COMP_CASES),
     "dither_amplitude_x_beta2": ("compensation.dither_amplitude_nm", [0.5, 1.0, 2.0], ["offset_dither"]),
