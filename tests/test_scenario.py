@@ -56,3 +56,29 @@ def test_E2E_005_sim_cli_json_contract(tmp_path, capsys):
     assert d["ratios"]["uncompensated_over_offset_dither"] > 10
     for f in d["figures"] + d["logs"]:
         assert (tmp_path / f.split("/")[-1]).stat().st_size > 1000
+
+
+def test_E2E_006_full_paper_scenario_against_fig5_and_the_orbit():
+    """The default main job's scenario (1,500 s, 200 rpm yaw and roll), all four cases in one batch.
+
+    - uncompensated stuck time: Fig. 5's ~30 s within 10 % (read off the figure);
+    - uncompensated peak: the paper's 61 arcsec is reproduced within -10 %..+50 % by the default PID;
+      the +39 % is the integrator's wind-up (docs/physics.md, "Fig. 5's peak and the integrator"),
+      and the PD variant of the same loop lands within 15 % of 61;
+    - compensated crossings: at 1/8 orbit, pi/4 / w0 = 741.6 s, within 3 s (the analytic time at which
+      the inertially fixed momentum has turned the roll wheel's share to zero);
+    - offset and dither improve on uncompensated by more than 10x (the paper: 17x and 34x).
+    """
+    import math
+    c = config.load()
+    names = CASES + ["pd_uncompensated"]
+    cfgs = [c.with_case(k) for k in CASES] + [
+        c.with_case("uncompensated").with_overrides({"controller": {"integral_time_s": 1e5}})]
+    m = {k: r.metrics for k, r in zip(names, run(cfgs))}
+    assert m["uncompensated"]["stuck_s"] == pytest.approx(30.0, rel=0.10)
+    assert 0.9 * 61.0 <= m["uncompensated"]["peak_roll_error_arcsec"] <= 1.5 * 61.0
+    assert m["pd_uncompensated"]["peak_roll_error_arcsec"] == pytest.approx(61.0, rel=0.15)
+    t_cross = (math.pi / 4) / c.vehicle.orbit_rate_rad_s
+    for k in ("offset", "offset_dither", "offset_dither_fsw"):
+        assert m[k]["crossing_t_s"] == pytest.approx(t_cross, abs=3.0), k
+        assert m["uncompensated"]["peak_roll_error_arcsec"] > 10.0 * m[k]["peak_roll_error_arcsec"], k
