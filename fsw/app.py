@@ -36,6 +36,7 @@ _V_OK = Verdict.OK
 _S_OK = SampleStatus.OK
 _NO_ATTITUDE = {"att_t_s": -1.0, "att_seq": -1, "att_status": _TIMEOUT, "q_x": 0.0, "q_y": 0.0, "q_z": 0.0,
                 "q_w": 1.0, "rate_x_rad_s": 0.0, "rate_y_rad_s": 0.0, "rate_z_rad_s": 0.0}
+_NO_TACH = (-1.0, -1, 0, -1, _TIMEOUT)    # t_s, counts, sign, seq, status of an absent sample
 _NO_TORQUE = {"torque_sensor_t_s": -1.0, "torque_sensor_seq": -1, "torque_sensor_nm": 0.0,
               "torque_sensor_status": _TIMEOUT}
 
@@ -166,22 +167,10 @@ class FlightSoftware:
                 if self.last_verdict[i] is not _V_OK:
                     emit(t_s, ev.TACH_RECOVERED, wheel=i)
             self.last_verdict[i] = verdict
-            k_t, k_counts, k_sign, k_seq, k_status, k_verdict, k_fault, k_rate = self._in_keys[i]
-            if s is not None:
-                rec[k_t] = s.t_s
-                rec[k_counts] = s.counts
-                rec[k_sign] = s.sign
-                rec[k_seq] = s.seq
-                rec[k_status] = 0 if s.status is _S_OK else int(s.status)
-            else:
-                rec[k_t] = -1.0
-                rec[k_counts] = -1
-                rec[k_sign] = 0
-                rec[k_seq] = -1
-                rec[k_status] = _TIMEOUT
-            rec[k_verdict] = 0 if ok else int(verdict)
-            rec[k_fault] = 1 if (drive_faults and i < len(drive_faults) and drive_faults[i]) else 0
-            rec[k_rate] = rate
+            fault = 1 if (drive_faults and i < len(drive_faults) and drive_faults[i]) else 0
+            head = _NO_TACH if s is None else (s.t_s, s.counts, s.sign, s.seq,
+                                               0 if s.status is _S_OK else int(s.status))
+            rec.update(zip(self._in_keys[i], (*head, 0 if ok else int(verdict), fault, rate)))  # _IN_FIELDS order
         # --- attitude control
         att_ok = False
         err = (0.0, 0.0, 0.0)
@@ -242,22 +231,9 @@ class FlightSoftware:
             else:
                 cmds.append(WheelCommand(t_s, tq, cycle, gate, False, 0.0, 0.0, 0.0))
                 d_on, amp, d_freq, d_t0 = 0, 0.0, 0.0, 0.0
-            (k_req, k_est, k_visc, k_coul, k_off, k_dfsw, k_win, k_sgn, k_den, k_damp, k_dfreq, k_dt0, k_cmd,
-             k_en) = self._out_keys[i]
-            rec[k_req] = req
-            rec[k_est] = est
-            rec[k_visc] = visc
-            rec[k_coul] = coul
-            rec[k_off] = off
-            rec[k_dfsw] = dfsw
-            rec[k_win] = 1 if in_win else 0
-            rec[k_sgn] = sgn
-            rec[k_den] = d_on
-            rec[k_damp] = amp
-            rec[k_dfreq] = d_freq
-            rec[k_dt0] = d_t0
-            rec[k_cmd] = tq
-            rec[k_en] = 1 if gate else 0
+            # _OUT_FIELDS order
+            rec.update(zip(self._out_keys[i], (req, est, visc, coul, off, dfsw, 1 if in_win else 0, sgn, d_on,
+                                               amp, d_freq, d_t0, tq, 1 if gate else 0)))
         if torque is not None:
             rec["torque_sensor_t_s"] = torque.t_s
             rec["torque_sensor_seq"] = torque.seq
