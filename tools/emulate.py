@@ -4,25 +4,29 @@ One process presents
 
 * an SLCAN (LAWICEL ASCII) CAN adapter on a pty, bridged to an internal python-can ``virtual``
   bus on which a ``SimCia402Drive`` runs (its SYNC comes from the bench master through the
-  adapter), or with ``--wheel-bus serial`` an NSP serial wheel on a pty;
+  adapter), or with ``--wheel-bus serial`` an NSP serial wheel on a pty, its replies timed at
+  ``--baudrate`` (8N1) and its faults chosen with ``--fault KIND[:NAME=VALUE...]`` (repeatable;
+  the fields of ``sim.nsp_wheel_device.FaultSpec``);
 * the reaction-torque sensor on a second pty, reading the emulated wheel's reaction torque.
 
-It prints both pty paths and, with ``--write-config FILE``, writes a bench config that
-connects to them. Ctrl-C stops cleanly.
+It prints both pty paths (and the active serial-wheel faults) and, with ``--write-config FILE``,
+writes a bench config that connects to them. Ctrl-C stops cleanly.
 
 ``SlcanBridge`` speaks the LAWICEL commands python-can's ``slcan`` interface sends (``C``,
-``O``, ``L``, ``S0``-``S8``, ``s``, ``V``, ``v``, ``N``, ``F``, ``Z``, ``M``, ``m``, frames
-``t``/``T``/``r``/``R``), answering ``\\r`` for OK and ``\\a`` for an error; transmitted frames
-are acknowledged ``z\\r`` / ``Z\\r``. Frames from the bus reach the serial side only while the
-channel is open.
+``O``, ``L``, ``S0``-``S9`` (``S9`` = 83.3 kbit/s), ``s``, ``V``, ``v``, ``N``, ``F``, ``Z``,
+``M``, ``m``, frames ``t``/``T``/``r``/``R``), answering ``\\r`` for OK and ``\\a`` for an
+error; transmitted frames are acknowledged ``z\\r`` / ``Z\\r``. Frames from the bus reach the
+serial side only while the channel is open.
 """
 from __future__ import annotations
 
 import argparse
 import logging
+import math
 import os
 import select
 import signal
+import sys
 import termios
 import threading
 import time
@@ -271,14 +275,158 @@ class SlcanBridge:
 # ------------------------------------------------------------------------------------------
 # The emulator process
 # ------------------------------------------------------------------------------------------
+SERIAL_BAUDRATE = 115200          # the serial wheel's default link rate (8N1)
+_SLACK_S = 0.005                  # reply-timeout margin over the wire time: pty, two processes
+_POLL_HZ = (50.0, 40.0, 30.0, 20.0)   # multiples of every control rate the bench's paper config uses
+
+
+def _baudrate_bounds() -> tuple[int, int]:
+    """The ``serial_wheel.baudrate`` bounds of the backend's validated table."""
+    from dataclasses import fields
+
+    from drivers.nsp_wheel import SerialWheelParams
+    spec = next(f for f in fields(SerialWheelParams) if f.name == "baudrate").metadata["spec"]
+    return int(spec["ge"]), int(spec["le"])
+
+
+def serial_link_settings(baudrate: int) -> dict[str, float]:
+    """``serial_wheel`` poll settings a bench needs at ``baudrate`` beyond the backend's defaults.
+
+    The longest exchange of a poll (read_telemetry request + reply, SLIP framed, 8N1) plus a
+    margin must fit the reply timeout, and two timeouts one poll period. Empty when the defaults
+    (50 Hz, 8 ms) fit; else a longer ``reply_timeout_s`` and the fastest ``poll_hz`` that fits it.
+    ``ValueError`` (naming the rate) when not even a 20 Hz poll fits.
+    """
+    from drivers.nsp import NspTable
+    from drivers.nsp_wheel import SerialWheelParams
+    t = NspTable.load()
+    frames = {"write_mode": (3 + t.mode_payload_bytes + 2 + 2) + (3 + 2 + 2),
+              "read_telemetry": (3 + 2 + 2) + (3 + t.telemetry_bytes + 2 + 2)}
+    wire_s = max(frames.values()) * 10 / baudrate
+    need_s = wire_s + _SLACK_S
+    if need_s <= SerialWheelParams.DEFAULTS["reply_timeout_s"]:
+        return {}
+    timeout_s = math.ceil(need_s * 1e4) / 1e4
+    for hz in _POLL_HZ:
+        if 2.0 * timeout_s < 1.0 / hz:
+            return {"poll_hz": hz, "reply_timeout_s": timeout_s}
+    slowest = _POLL_HZ[-1]
+    raise ValueError(f"{baudrate} baud is too slow for the bench's serial poll: one exchange takes "
+                     f"{wire_s * 1e3:.1f} ms on the wire, and two of them must fit a "
+                     f"{1e3 / slowest:.0f} ms period ({slowest:g} Hz, the slowest poll)")
+
+
+def parse_baudrate(text: str) -> int:
+    """``--baudrate``: a whole number of baud that the backend accepts and a bench poll fits."""
+    try:
+        n = int(text.strip(), 10)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: not a whole number of baud") from None
+    lo, hi = _baudrate_bounds()
+    if not lo <= n <= hi:
+        raise argparse.ArgumentTypeError(f"{text!r}: must be {lo}..{hi} baud")
+    try:
+        serial_link_settings(n)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"{text!r}: {e}") from None
+    return n
+
+
+def parse_fault(token: str):
+    """``--fault KIND[:NAME=VALUE...]`` -> ``sim.nsp_wheel_device.FaultSpec``.
+
+    KIND is a ``FaultKind`` value; the NAMEs are the ``FaultSpec`` fields: ``start_s`` and
+    ``end_s`` (device seconds since the emulator started), ``count`` (requests affected),
+    ``delay_s`` (delay only, required) and ``commands`` (NSP command names, comma separated).
+    ``delay:SECONDS`` is short for ``delay:delay_s=SECONDS``.
+    """
+    from dataclasses import fields
+
+    from drivers.nsp import NspTable
+    from sim.nsp_wheel_device import FaultKind, FaultSpec
+
+    def bad(msg: str) -> argparse.ArgumentTypeError:
+        return argparse.ArgumentTypeError(f"{token!r}: {msg}")
+
+    kinds = [k.value for k in FaultKind]
+    names = [f.name for f in fields(FaultSpec) if f.name != "kind"]
+    kind_s, *items = token.split(":")
+    if kind_s not in kinds:
+        raise bad(f"unknown fault kind {kind_s!r} (kinds: {', '.join(kinds)})")
+    kind = FaultKind(kind_s)
+    kw: dict = {}
+    for i, item in enumerate(items):
+        name, eq, value = item.partition("=")
+        if not eq:
+            if kind is FaultKind.DELAY and i == 0:
+                name, value = "delay_s", item
+            else:
+                raise bad(f"{item!r} is not NAME=VALUE (names: {', '.join(names)}); a fault applies to "
+                          f"every request in its window, limit it with count= or start_s=/end_s=")
+        name, value = name.strip(), value.strip()
+        if name not in names:
+            raise bad(f"unknown field {name!r} in {item!r} (names: {', '.join(names)})")
+        if name in kw:
+            raise bad(f"{name} given twice")
+        if name == "commands":
+            known = list(NspTable.load().commands)
+            cmds = tuple(c.strip() for c in value.split(","))
+            for c in cmds:
+                if c not in known:
+                    raise bad(f"unknown command {c!r} in {item!r} (commands: {', '.join(known)})")
+            if kind is FaultKind.STUCK and cmds != ("read_telemetry",):
+                raise bad("stuck freezes read_telemetry only: commands=read_telemetry or no commands")
+            kw[name] = cmds
+        elif name == "count":
+            try:
+                kw[name] = int(value, 10)
+            except ValueError:
+                raise bad(f"{item!r}: count must be a whole number of requests") from None
+            if kw[name] < 1:
+                raise bad(f"{item!r}: count must be >= 1")
+        else:
+            try:
+                x = float(value)
+            except ValueError:
+                raise bad(f"{item!r}: {name} must be a number of seconds") from None
+            if not math.isfinite(x) or x < 0 or (name == "delay_s" and x <= 0):
+                raise bad(f"{item!r}: {name} must be a finite number of seconds "
+                          f"{'> 0' if name == 'delay_s' else '>= 0'}")
+            kw[name] = x
+    if "delay_s" in kw and kind is not FaultKind.DELAY:
+        raise bad("delay_s applies to delay faults only")
+    if kind is FaultKind.DELAY and "delay_s" not in kw:
+        raise bad("delay needs a delay in seconds: delay:0.02 or delay:delay_s=0.02")
+    if "end_s" in kw and kw["end_s"] <= kw.get("start_s", 0.0):
+        raise bad("end_s must be after start_s")
+    return FaultSpec(kind, **kw)
+
+
+def describe_fault(spec) -> str:
+    """A ``FaultSpec`` as the ``--fault`` token that makes it (fields at their defaults left out)."""
+    parts = [spec.kind.value]
+    if spec.start_s:
+        parts.append(f"start_s={spec.start_s:g}")
+    if math.isfinite(spec.end_s):
+        parts.append(f"end_s={spec.end_s:g}")
+    if spec.count is not None:
+        parts.append(f"count={spec.count}")
+    if spec.delay_s:
+        parts.append(f"delay_s={spec.delay_s:g}")
+    if spec.commands is not None:
+        parts.append("commands=" + ",".join(spec.commands))
+    return ":".join(parts)
+
+
 def bench_config(wheel_bus: str, port: str, torque_port: str | None, can_section: dict[str, Any],
-                 torque_limit_nm: float | None = None) -> dict[str, Any]:
-    """The bench config mapping that connects to this emulator."""
+                 torque_limit_nm: float | None = None, baudrate: int = SERIAL_BAUDRATE) -> dict[str, Any]:
+    """The bench config mapping that connects to this emulator (``baudrate``: the serial wheel's
+    link; below ~80 kbaud it also sets the poll rate and reply timeout that fit it)."""
     out: dict[str, Any] = {"bench": {"wheel_bus": wheel_bus}}
     if wheel_bus == "can":
         out["can"] = can_section
     else:
-        out["serial_wheel"] = {"port": port, "baudrate": 115200}
+        out["serial_wheel"] = {"port": port, "baudrate": int(baudrate), **serial_link_settings(int(baudrate))}
         if torque_limit_nm is not None:
             # the wheel's motor limit; a pty and two processes in between: a relaxed silence timeout
             out["serial_wheel"].update({"torque_limit_nm": float(torque_limit_nm), "silent_timeout_s": 0.5,
@@ -307,6 +455,15 @@ def run(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=logging.WARNING if not args.verbose else logging.INFO,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    if args.wheel_bus != "serial":
+        extra = [o for o, v in (("--baudrate", getattr(args, "baudrate", None) is not None),
+                                ("--fault", bool(getattr(args, "fault", None)))) if v]
+        if extra:
+            verb = "apply" if len(extra) > 1 else "applies"
+            print(f"rwdither emulate: {' and '.join(extra)} {verb} to --wheel-bus serial only", file=sys.stderr)
+            return 2
+    baudrate = getattr(args, "baudrate", None) or SERIAL_BAUDRATE
+    faults = list(getattr(args, "fault", None) or [])
     cfg = config.load(args.config)
     if args.set:
         cfg = cfg.with_overrides(config.parse_set(args.set))
@@ -340,19 +497,20 @@ def run(args: argparse.Namespace) -> int:
             print(f"CAN wheel (SLCAN adapter, node {args.node_id}): {port}", flush=True)
         else:
             from sim.nsp_wheel_device import NspWheelDevice
-            dev, port = NspWheelDevice.open_pty(wheel_params, baudrate=115200)
+            dev, port = NspWheelDevice.open_pty(wheel_params, baudrate=baudrate, faults=faults)
             dev.start()
             cleanups.append(dev.stop)
             wheel = dev.wheel
             can_section = {}
-            print(f"serial wheel (NSP): {port}", flush=True)
+            print(f"serial wheel (NSP, {baudrate} baud): {port}", flush=True)
+            print("faults: " + (", ".join(describe_fault(f) for f in faults) or "none"), flush=True)
         tdev, tport = _start_torque_sensor(lambda: wheel.reaction_torque_nm)
         if tdev is not None:
             cleanups.append(getattr(tdev, "close", tdev.stop))
             print(f"torque sensor: {tport}", flush=True)
         if args.write_config:
             doc = bench_config(args.wheel_bus, port, tport, dict(can_section),
-                               torque_limit_nm=wheel_params.motor_torque_limit_nm)
+                               torque_limit_nm=wheel_params.motor_torque_limit_nm, baudrate=baudrate)
             Path(args.write_config).write_text(
                 "# Bench config for the running `rwdither emulate` (pty paths change every run).\n"
                 + yaml.safe_dump(doc, sort_keys=False))
@@ -372,6 +530,8 @@ def run(args: argparse.Namespace) -> int:
             pass
         if args.wheel_bus == "can":
             print(f"drive: {drive.counters}; bridge: {bridge.counters}", flush=True)
+        else:
+            print(f"wheel: {dev.counters}", flush=True)
         return 0
     finally:
         for fn in reversed(cleanups):
@@ -393,6 +553,13 @@ def register(subparsers) -> None:
     p.add_argument("--config", default=None, help="config file for the wheel table (default: embedded paper)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override a config value, e.g. --set wheel.alpha=0.9")
+    p.add_argument("--baudrate", type=parse_baudrate, default=None, metavar="N",
+                   help=f"serial wheel: link rate for the reply timing and the written config "
+                        f"(default {SERIAL_BAUDRATE})")
+    p.add_argument("--fault", type=parse_fault, action="append", default=[], metavar="KIND[:NAME=VALUE...]",
+                   help="serial wheel: inject a fault (repeatable). KIND: drop, corrupt_crc, delay, nack, stuck; "
+                        "NAME: start_s, end_s (s since start), count, delay_s, commands (comma separated), "
+                        "e.g. --fault delay:0.03 --fault nack:start_s=5:count=3 --fault stuck:start_s=10")
     p.add_argument("--write-config", default=None, metavar="FILE", help="write a bench config that connects here")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0 = until Ctrl-C)")
     p.add_argument("-v", "--verbose", action="store_true")
