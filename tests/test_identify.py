@@ -16,6 +16,9 @@ beta1 within 3 % (measured ~0.2 %), alpha within 0.01; each also within 4 of its
   ID-003 quantization-aware rate residuals (tach-only identification works)
   ID-005 parameters the data cannot see are kept fixed and said so
   ID-006 CLI: table, --json, --write-config, --plot, bad log -> exit 2
+  ID-007 a zero-crossing flight-software log (cmd_torque_nm_N, dither command, torque_sensor_nm)
+         is fitted with the torque the drive applied; a log without motor torque is refused
+  ID-008 the drive electronics' dither is modelled from its logged command
 """
 from __future__ import annotations
 
@@ -26,7 +29,7 @@ import numpy as np
 import pytest
 
 from fsw import config
-from fsw.telemetry.log import TelemetryLogWriter, make_meta
+from fsw.telemetry.log import TelemetryLogWriter, make_meta, read_log
 from sim.wheel import WheelBatch, equilibrium_friction_nm
 from tools import cli
 from tools import identification as ident
@@ -260,3 +263,183 @@ def test_ID_006_cli_bad_log_one_message_exit_2(tmp_path, capsys, content, args, 
     err = capsys.readouterr().err
     assert rc == 2
     assert pattern in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+# --- ID-007 zero-crossing flight-software log -----------------------------------------------------
+#
+# Synthetic truth: the Table 1 wheel above on a fixed base, flown by the flight code itself
+# (fsw.app.FlightSoftware, one wheel, case offset_dither: viscous and coulomb feed-forward, offset
+# C1 and the drive electronics' dither inside the one-LSB window) at 5 Hz, under a torque request
+# ramp of -0.5 mN-m/s from 3 rad/s: the wheel is driven through zero rate at ~23 s and on to
+# about -18 rad/s in 60 s. The plant is sim.wheel.WheelModel (RK4 at 0.25 ms, ten times finer than
+# the identification's 2.5 ms), and it applies each command as a drive does: the limited setpoint
+# plus dither_amp sin(dither_freq (t - dither_t0)) while the dither is enabled. Measurements,
+# numpy default_rng(seed 2024): the 12-bit truncating tach (1 LSB = 0.1534 rad/s) of the true
+# rate plus white noise, sigma 0.01 rad/s; the reaction-torque sensor with white noise, sigma
+# 1 mN-m, sampled at each cycle before its command acts. The records are written with
+# TelemetryLogWriter in the flight log format (record_columns(1)), as `rwdither bench --log` does.
+#
+# What 300 records at 5 Hz allow: the slide on both sides of zero pins beta2 and D (measured:
+# beta2 +0.30 % with 1-sigma 0.45 %, D -0.04 % with 1-sigma 0.23 %); the tolerance is 2 % (the
+# requirement asks 5 %) and 4 of the fit's own 1-sigma. beta1 and alpha are not fitted: the
+# compensated wheel never rests, and the rest oscillation (~1.2 Hz) is poorly sampled at 5 Hz.
+
+ZC_SEED = 2024
+ZC_RATE0_RAD_S = 3.0
+ZC_RAMP_NM_S = -5e-4
+ZC_DURATION_S = 60.0
+ZC_TACH_NOISE_RAD_S = 0.01
+
+
+def write_zero_crossing_log(path) -> dict:
+    from fsw.app import FlightSoftware, FlightTables, record_columns
+    from fsw.interfaces import TachSample, TorqueSample
+    from sim.wheel import WheelModel
+
+    cfg = make_config().with_case("offset_dither")
+    p = truth_params()
+    tf = cfg.tach_format()
+    fs = FlightSoftware(FlightTables.from_config(cfg, attitude=False), 1)
+    wm = WheelModel(p, ZC_RATE0_RAD_S, dt_s=2.5e-4)
+    rng = np.random.default_rng(ZC_SEED)
+    period = 1.0 / cfg.controller.rate_hz
+    tr = equilibrium_friction_nm(ZC_RATE0_RAD_S, p) + p.viscous_nm_s_rad * ZC_RATE0_RAD_S
+    dither_cycles = 0
+    with TelemetryLogWriter(path, make_meta(cfg, kind="bench"), record_columns(1)) as w:
+        for k in range(int(round(ZC_DURATION_S / period))):
+            t = k * period
+            counts, sign = tf.encode(wm.rate_rad_s + float(rng.normal(0.0, ZC_TACH_NOISE_RAD_S)))
+            tq = TorqueSample(t, tr + float(rng.normal(0.0, TORQUE_NOISE_NM)), k)
+            cmds, rec = fs.step(t, [TachSample(t, counts, sign, k)], None, tq,
+                                request_nm=[ZC_RAMP_NM_S * t])
+            w.write(rec)
+            c = cmds[0]
+            on = c.enable and c.dither_enabled
+            dither_cycles += bool(on)
+            wm.advance(period, c.torque_nm if c.enable else 0.0,
+                       c.dither_amplitude_nm if on else 0.0, c.dither_freq_rad_s if on else 0.0,
+                       c.dither_t0_s if on else 0.0)
+            tr = wm.reaction_torque_nm
+    return {"final_rate_rad_s": wm.rate_rad_s, "dither_cycles": dither_cycles, "config": cfg}
+
+
+@pytest.fixture(scope="module")
+def zero_crossing_log(tmp_path_factory):
+    p = tmp_path_factory.mktemp("zc") / "zero_crossing.log.csv"
+    info = write_zero_crossing_log(p)
+    return p, info
+
+
+def test_ID_007_zero_crossing_flight_log_recovers_beta2_and_D(zero_crossing_log, capsys):
+    path, info = zero_crossing_log
+    # the record really crosses zero, under a commanded electronics dither
+    assert ZC_RATE0_RAD_S > 0 > info["final_rate_rad_s"] + 5.0
+    assert info["dither_cycles"] >= 2
+    rc = cli.main(["identify", str(path), "--fit", "beta2,D", "--json"])
+    j = json.loads(capsys.readouterr().out)
+    assert rc == 0
+    cols = j["columns"]
+    assert cols["motor"] == "cmd_torque_nm_0" and cols["torque"] == "torque_sensor_nm"
+    assert cols["dither"] == ["dither_amp_nm_0", "dither_freq_rad_s_0", "dither_t0_s_0"]
+    for n in ("beta2", "D"):
+        assert abs(j[n] / TRUE[n] - 1) < 0.02, (n, j[n])
+        assert 0 < j[f"{n}_sigma"] and abs(j[n] - TRUE[n]) < 4.0 * j[f"{n}_sigma"], (n, j[n], j[f"{n}_sigma"])
+    assert j["beta1_sigma"] is None and j["alpha_sigma"] is None
+    # the residual is the sensor noise: the applied torque (setpoint + dither) is modelled right
+    assert j["rms_torque_residual_nm"] == pytest.approx(TORQUE_NOISE_NM, rel=0.15)
+
+
+def test_ID_007_zero_crossing_needs_the_logged_torque(zero_crossing_log):
+    """The same record fitted as if the wheel coasted (zero motor torque) is far off: the
+    flight-log path is what makes the fit right."""
+    path, info = zero_crossing_log
+    d = read_log(path)
+    tf = info["config"].tach_format()
+    r = identify(d["t_s"], (d["tach_counts_0"], d["tach_sign_0"], tf), d["torque_sensor_nm"], None,
+                 start_params(), fit=("beta2", "D"))
+    assert abs(r.values["D"] / TRUE["D"] - 1) > 0.2 or abs(r.values["beta2"] / TRUE["beta2"] - 1) > 0.2
+
+
+def _write(path, cols, rows, meta=None):
+    with TelemetryLogWriter(path, meta if meta is not None else {}, cols) as w:
+        for r in rows:
+            w.write(dict(zip(cols, r)))
+
+
+def test_ID_007_log_without_motor_torque_is_refused(tmp_path, capsys):
+    # a project log with tach (and even reaction torque) of wheel 1 but no motor torque: refused,
+    # never fitted as a coast-down
+    p = tmp_path / "no_motor.log.csv"
+    _write(p, ["t_s", "tach_counts_1", "tach_sign_1", "reaction_torque_nm_1"],
+           [(0.2 * k, 20, 0, 0.02) for k in range(50)])
+    rc = cli.main(["identify", str(p), "--wheel", "1"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "motor_torque_nm_1" in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_ID_007_flight_log_refusals(zero_crossing_log, tmp_path, capsys):
+    from fsw.app import record_columns
+    path, _ = zero_crossing_log
+    d = read_log(path)
+    # a flight record without its dither command columns: refused, the column named
+    cols = [c for c in d.columns if c != "dither_t0_s_0"]
+    p = tmp_path / "no_dither_t0.log.csv"
+    _write(p, cols, [tuple(d[c][k].item() for c in cols) for k in range(40)], d.meta)
+    rc = cli.main(["identify", str(p)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "dither_t0_s_0" in err and err.count("\n") == 1
+    # three wheels and no --wheel: refused, asks for one
+    p3 = tmp_path / "three.log.csv"
+    c3 = record_columns(3)
+    _write(p3, c3, [tuple(0.2 * k if c == "t_s" else 0 for c in c3) for k in range(30)], d.meta)
+    rc = cli.main(["identify", str(p3)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--wheel N" in err and err.count("\n") == 1
+    # a record whose tach sample is missing (status TIMEOUT, counts -1): refused, line named
+    p4 = tmp_path / "tach_gap.log.csv"
+    rows = [tuple(d[c][k].item() for c in d.columns) for k in range(40)]
+    i_st, i_ct = d.columns.index("tach_status_0"), d.columns.index("tach_counts_0")
+    r = list(rows[25])
+    r[i_st], r[i_ct] = 2, -1
+    rows[25] = tuple(r)
+    _write(p4, d.columns, rows, d.meta)
+    rc = cli.main(["identify", str(p4)])
+    err = capsys.readouterr().err
+    assert rc == 2 and f"{p4}:29:" in err and "tach_status_0 = 2" in err
+
+
+def test_ID_008_electronics_dither_is_modelled_from_the_command():
+    """A 5 Hz record cannot sample a 22 rad/s dither (above its 15.7 rad/s Nyquist rate), but it
+    carries the command (amplitude, frequency, t0), and identify evaluates the dither inside its
+    integration. Truth: the wheel above under a -0.5 mN-m/s ramp from 3 rad/s with the dither
+    (C2 = beta2, 22 rad/s) on throughout, so it lingers near zero rate for most of the 60 s;
+    12-bit tach with 0.01 rad/s noise and 1 mN-m torque noise, default_rng(seed 2024).
+    With the dither: beta2 and D within 5 % and 4 sigma (measured ~1 %, within 1 sigma here: the
+    slow, dithered crossing gives a small rate span), torque residual at the noise level. The same
+    data fitted without it: the residual is ten times the noise."""
+    p = truth_params()
+    tf = make_config().tach_format()
+    from sim.wheel import WheelModel
+    wm = WheelModel(p, ZC_RATE0_RAD_S, dt_s=2.5e-4)
+    rng = np.random.default_rng(ZC_SEED)
+    period, n = 0.2, 300
+    t = np.arange(n) * period
+    cmd = ZC_RAMP_NM_S * t
+    amp, freq, t0 = np.full(n, 0.014), np.full(n, 22.0), np.full(n, 0.37)
+    counts, sign, tr = np.empty(n, int), np.empty(n, int), np.empty(n)
+    tr_k = equilibrium_friction_nm(ZC_RATE0_RAD_S, p) + p.viscous_nm_s_rad * ZC_RATE0_RAD_S
+    for k in range(n):
+        counts[k], sign[k] = tf.encode(wm.rate_rad_s + float(rng.normal(0.0, ZC_TACH_NOISE_RAD_S)))
+        tr[k] = tr_k + rng.normal(0.0, TORQUE_NOISE_NM)
+        wm.advance(period, cmd[k], amp[k], freq[k], t0[k])
+        tr_k = wm.reaction_torque_nm
+    # the torque sensor samples before each cycle's command: the previous command and its dither
+    tm_at = np.r_[np.nan, cmd[:-1] + amp[:-1] * np.sin(freq[:-1] * (t[1:] - t0[:-1]))]
+    r = identify(t, (counts, sign, tf), tr, cmd, p, fit=("beta2", "D"), dither=(amp, freq, t0),
+                 motor_torque_at_sample_nm=tm_at)
+    for name in ("beta2", "D"):
+        assert rel_err(r, name) < 0.05, (name, r.values[name])
+        assert abs(r.values[name] - TRUE[name]) < 4.0 * r.sigmas[name]
+    assert r.rms_torque_residual_nm == pytest.approx(TORQUE_NOISE_NM, rel=0.15)
+    blind = identify(t, (counts, sign, tf), tr, cmd, p, fit=("beta2", "D"))
+    assert blind.rms_torque_residual_nm > 5.0 * TORQUE_NOISE_NM

@@ -97,6 +97,45 @@ def test_make_meta_records_config_and_code_version():
     assert isinstance(m["code_version"], str) and m["code_version"]
 
 
+def test_code_version_is_package_version_plus_source_hash():
+    import re
+    v = tlog._code_version()
+    assert re.fullmatch(r"(\d+(\.\d+)*|unknown)\+src\.[0-9a-f]{12}", v), v
+    assert v.split("+src.")[0] == tlog._package_version()
+    assert tlog._code_version() == v and make_meta()["code_version"] == v      # stable, cached
+
+
+def test_source_hash_follows_the_source_and_falls_back(tmp_path, monkeypatch):
+    """Over a stand-in tree: an edit or a rename changes the hash, other files do not count, and
+    without any source the code version is the package version alone."""
+    root = tmp_path / "site"
+    (root / "fsw" / "telemetry").mkdir(parents=True)
+    (root / "sim").mkdir()
+    (root / "fsw" / "telemetry" / "log.py").write_text("# log\n")
+    (root / "sim" / "wheel.py").write_text("J = 1\n")
+    monkeypatch.setattr(tlog, "__file__", str(root / "fsw" / "telemetry" / "log.py"))
+    h = tlog.source_hash.__wrapped__
+    h1 = h()
+    assert re_hex12(h1) and h() == h1
+    (root / "sim" / "notes.txt").write_text("not source")
+    assert h() == h1
+    (root / "sim" / "wheel.py").write_text("J = 2\n")
+    h2 = h()
+    assert re_hex12(h2) and h2 != h1
+    (root / "sim" / "wheel.py").rename(root / "sim" / "wheel2.py")
+    assert h() not in (h1, h2)
+    for f in root.rglob("*.py"):
+        f.unlink()
+    assert h() is None
+    monkeypatch.setattr(tlog, "source_hash", lambda: None)
+    assert tlog._code_version() == tlog._package_version()
+
+
+def re_hex12(s) -> bool:
+    import re
+    return isinstance(s, str) and re.fullmatch(r"[0-9a-f]{12}", s) is not None
+
+
 # --- writer contract ----------------------------------------------------------------------------
 
 def test_writer_rejects_missing_and_extra_keys_naming_them(tmp_path):

@@ -17,7 +17,8 @@ Method:
 2. Least squares (``scipy.optimize.least_squares``, trust-region reflective, bounded) on the Dahl
    model: the wheel is simulated with ``sim.wheel.WheelBatch`` from the log's initial state (rate
    ``w0`` fitted as a nuisance parameter, friction at its sliding equilibrium) under the logged
-   motor torque (row k's motor torque is held over [t_k, t_k+1)). The finite-difference Jacobian
+   motor torque (row k's motor torque is held over [t_k, t_k+1)) and the logged electronics dither
+   command (evaluated at every RK stage, as the drive does). The finite-difference Jacobian
    simulates the base and every perturbed parameter set as one batch. The local search starts
    from the best point of a coarse (beta1, alpha) grid (one batch simulation) and runs in two
    stages (slide + first seconds of rest, then the whole record): the phase of the rest
@@ -133,7 +134,10 @@ class IdentResult:
 class _Data:
     t: np.ndarray                 # s, relative to the first sample
     tm: np.ndarray                # motor torque held over [t_k, t_k+1), N-m
-    tr: np.ndarray | None         # reaction torque, N-m (NaN = no sample)
+    tm_at: np.ndarray             # motor torque at the instant of sample k (what the sensor saw), N-m
+    dither: np.ndarray | None     # (n, 3): electronics dither amplitude (N-m), frequency (rad/s),
+                                  # phase reference (s, relative time) held over [t_k, t_k+1)
+    tr: np.ndarray | None         # reaction torque, N-m (NaN = no sample or unknown tm_at)
     w_meas: np.ndarray            # best point estimate of the rate (bin centre for a tach)
     lo: np.ndarray | None         # tach bin bounds (None for a plain rate input)
     hi: np.ndarray | None
@@ -152,27 +156,49 @@ def _noise_sigma(x: np.ndarray) -> float:
     return float(1.4826 * mad / math.sqrt(6.0))
 
 
-def _prepare(t_s, rate, reaction_torque_nm, motor_torque_nm) -> _Data:
+def _prepare(t_s, rate, reaction_torque_nm, motor_torque_nm, dither=None,
+             motor_torque_at_sample_nm=None) -> _Data:
     t = np.asarray(t_s, dtype=float)
     n = t.size
     if t.ndim != 1 or n < 20:
         raise IdentError(f"need at least 20 samples, got {n}")
     if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
         raise IdentError("t_s must be finite and strictly increasing")
-    t = t - t[0]
+    t_first = float(t[0])
+    t = t - t_first
     if motor_torque_nm is None:
         tm = np.zeros(n)
     else:
         tm = np.asarray(motor_torque_nm, dtype=float)
         if tm.shape != (n,) or not np.all(np.isfinite(tm)):
             raise IdentError("motor_torque_nm must be finite with one value per sample")
+    dith = None
+    if dither is not None:
+        try:
+            amp, freq, t0 = (np.asarray(x, dtype=float) for x in dither)
+        except (TypeError, ValueError):
+            raise IdentError("dither must be (amplitude_nm, freq_rad_s, t0_s) arrays") from None
+        if any(x.shape != (n,) or not np.all(np.isfinite(x)) for x in (amp, freq, t0)):
+            raise IdentError("dither amplitude, frequency and t0 must be finite with one value per sample")
+        if np.any(amp != 0.0):
+            on = amp != 0.0
+            # the phase reference in the model's time base; irrelevant where the dither is off
+            dith = np.column_stack([amp, np.where(on, freq, 0.0), np.where(on, t0 - t_first, 0.0)])
+    if motor_torque_at_sample_nm is None:
+        tm_at = tm.copy()
+    else:
+        tm_at = np.asarray(motor_torque_at_sample_nm, dtype=float)
+        if tm_at.shape != (n,):
+            raise IdentError("motor_torque_at_sample_nm must have one value per sample")
     tr = None
     if reaction_torque_nm is not None:
         tr = np.asarray(reaction_torque_nm, dtype=float)
         if tr.shape != (n,):
             raise IdentError("reaction_torque_nm must have one value per sample")
+        tr = np.where(np.isfinite(tm_at), tr, np.nan)
         if np.isfinite(tr).sum() < 10:
             tr = None
+    tm_at = np.where(np.isfinite(tm_at), tm_at, tm)
     if isinstance(rate, tuple):
         counts, sign, fmt = rate
         if not isinstance(fmt, TachFormat):
@@ -201,11 +227,11 @@ def _prepare(t_s, rate, reaction_torque_nm, motor_torque_nm) -> _Data:
         z = c == 0
         lo[z] = -mag_hi[z]
         hi[z] = mag_hi[z]
-        return _Data(t, tm, tr, sgn * centre, lo, hi, c == 0, L, True)
+        return _Data(t, tm, tm_at, dith, tr, sgn * centre, lo, hi, c == 0, L, True)
     w = np.asarray(rate, dtype=float)
     if w.shape != (n,) or not np.all(np.isfinite(w)):
         raise IdentError("rate_rad_s must be finite with one value per sample")
-    return _Data(t, tm, tr, w, None, None, np.zeros(n, bool), None, False)
+    return _Data(t, tm, tm_at, dith, tr, w, None, None, np.zeros(n, bool), None, False)
 
 
 # ------------------------------------------------------------------------------------------
@@ -215,7 +241,7 @@ def _prepare(t_s, rate, reaction_torque_nm, motor_torque_nm) -> _Data:
 def _decel_torque(d: _Data, J: float) -> np.ndarray:
     """y + D w at each sample: from the torque sensor when there is one, else from the tach."""
     if d.tr is not None:
-        return d.tr + d.tm
+        return d.tr + d.tm_at
     dt = float(np.median(np.diff(d.t)))
     win = max(5, int(round(0.5 / dt)) | 1)
     win = min(win, (d.t.size // 2) * 2 - 1)
@@ -331,10 +357,16 @@ class _Model:
         self.T = T
         self.dt = T / math.ceil(T / dt_max_s - 1e-9) if self.uniform else None
         self.dt_max = dt_max_s
-        # runs of constant motor torque over the intervals [k, k+1)
-        tm = d.tm[:-1]
-        brk = np.flatnonzero(np.diff(tm) != 0) + 1
-        self.segments = list(zip(np.r_[0, brk], np.r_[brk, tm.size]))
+        # runs of constant motor torque (and electronics dither command) over the intervals [k, k+1)
+        u = d.tm[:-1, None] if d.dither is None else np.column_stack([d.tm, d.dither])[:-1]
+        brk = np.flatnonzero(np.any(np.diff(u, axis=0) != 0, axis=1)) + 1
+        self.segments = list(zip(np.r_[0, brk], np.r_[brk, u.shape[0]]))
+
+    def _dither(self, k: int) -> tuple[float, float, float]:
+        if self.d.dither is None:
+            return 0.0, 0.0, 0.0
+        a, g, t0 = self.d.dither[k]
+        return float(a), float(g), float(t0)
 
     def params(self, vals: dict[str, float]) -> WheelParams:
         return dataclasses.replace(self.p0, **{PARAM_FIELDS[n]: float(vals[n]) for n in ALL_PARAMS})
@@ -354,7 +386,8 @@ class _Model:
                 if k0 >= n_samples - 1:
                     break
                 k1 = min(k1, n_samples - 1)
-                rec = b.run((k1 - k0) * self.T, d.tm[k0], record_every_s=self.T)
+                a, g, t0 = self._dither(k0)
+                rec = b.run((k1 - k0) * self.T, d.tm[k0], a, g, 0.0, t0, record_every_s=self.T)
                 W[k0 + 1:k1 + 1] = rec["rate_rad_s"]
                 Y[k0 + 1:k1 + 1] = rec["friction_nm"]
         else:
@@ -362,17 +395,19 @@ class _Model:
                 h = d.t[k + 1] - d.t[k]
                 b.dt_s = h / math.ceil(h / self.dt_max - 1e-9)
                 b.t_s = d.t[k]
-                rec = b.run(h, d.tm[k], record_every_s=h)
+                a, g, t0 = self._dither(k)
+                rec = b.run(h, d.tm[k], a, g, 0.0, t0, record_every_s=h)
                 W[k + 1] = rec["rate_rad_s"][-1]
                 Y[k + 1] = rec["friction_nm"][-1]
         return W, Y
 
     def torque(self, plist: list[WheelParams], W: np.ndarray, Y: np.ndarray) -> np.ndarray:
-        """Model reaction torque T_r = y + D w - T_m (motor torque clamped as the drive does)."""
+        """Model reaction torque T_r = y + D w - T_m at the samples, T_m the motor torque at the
+        sample instant (``tm_at``, clamped as the drive does)."""
         n = W.shape[0]
         D = np.array([p.viscous_nm_s_rad for p in plist])
         tmax = np.array([p.motor_torque_limit_nm for p in plist])
-        tm = np.clip(self.d.tm[:n, None], -tmax, tmax)
+        tm = np.clip(self.d.tm_at[:n, None], -tmax, tmax)
         return Y + D * W - tm
 
 
@@ -496,7 +531,9 @@ def _fit(model: _Model, names: list[str], x0: np.ndarray, fixed: dict[str, float
 
 def identify(t_s: Sequence[float], rate: Any, reaction_torque_nm: Sequence[float] | None,
              motor_torque_nm: Sequence[float] | None, wheel_params_initial: WheelParams,
-             fit: Sequence[str] = ALL_PARAMS, *, dt_max_s: float = 2.5e-3) -> IdentResult:
+             fit: Sequence[str] = ALL_PARAMS, *, dither: Any = None,
+             motor_torque_at_sample_nm: Sequence[float] | None = None,
+             dt_max_s: float = 2.5e-3) -> IdentResult:
     """Identify Dahl friction parameters of one wheel from a logged record (ID-001).
 
     ``t_s`` sample times (s, strictly increasing); ``rate`` either the measured rate (rad/s array)
@@ -504,6 +541,12 @@ def identify(t_s: Sequence[float], rate: Any, reaction_torque_nm: Sequence[float
     (N-m, NaN where missing) or None; ``motor_torque_nm`` the motor torque held from each sample
     to the next (N-m) or None (= 0, a coast-down); ``wheel_params_initial`` gives J (never fitted),
     the model form and the start/fixed values; ``fit`` a subset of ``beta1, beta2, D, alpha``.
+    ``dither``: the drive electronics' dither command held from each sample to the next, a tuple
+    ``(amplitude_nm, freq_rad_s, t0_s)`` of arrays (``t0_s`` in the time base of ``t_s``), applied
+    as ``amplitude sin(freq (t - t0))`` at every integration stage, as the drive does; None = none.
+    ``motor_torque_at_sample_nm``: the motor torque at the instant each reaction-torque sample was
+    taken (default: ``motor_torque_nm``; NaN = unknown, that torque sample is not used), for
+    sensors sampled before the cycle's new command acts.
     ``dt_max_s`` bounds the RK4 step of the simulation. Raises ``IdentError`` for unusable data.
     """
     p0 = wheel_params_initial
@@ -513,7 +556,7 @@ def identify(t_s: Sequence[float], rate: Any, reaction_torque_nm: Sequence[float
     for n in fit:
         if n not in PARAM_FIELDS:
             raise IdentError(f"unknown parameter {n!r} (choose from {', '.join(ALL_PARAMS)})")
-    d = _prepare(t_s, rate, reaction_torque_nm, motor_torque_nm)
+    d = _prepare(t_s, rate, reaction_torque_nm, motor_torque_nm, dither, motor_torque_at_sample_nm)
     notes: list[str] = []
     guess, i_stop = initial_guess(d, p0, notes)
     # ID-005: what the data can constrain
@@ -532,7 +575,7 @@ def identify(t_s: Sequence[float], rate: Any, reaction_torque_nm: Sequence[float
     w0_guess = float(d.w_meas[0])
     if d.tr is not None and guess["D"] > 0 and abs(w0_guess) > 3.0 / k:
         # the torque sensor pins the first rate better than one quantized reading
-        w_tr = (d.tr[0] + d.tm[0] - guess["beta2"] * math.copysign(1.0, w0_guess)) / guess["D"]
+        w_tr = (d.tr[0] + d.tm_at[0] - guess["beta2"] * math.copysign(1.0, w0_guess)) / guess["D"]
         if d.quantized and d.lo[0] <= w_tr <= d.hi[0]:
             w0_guess = float(w_tr)
     initial = dict(guess, w0=w0_guess)

@@ -3,10 +3,20 @@
     rwdither identify LOG [--wheel N] [--config CFG] [--fit beta1,beta2,D,alpha]
                           [--window T0:T1] [--write-config OUT.yaml] [--json] [--plot PNG]
 
-LOG is a project log (``fsw.telemetry.log``) or a plain tach CSV (``TACH_CSV_DOC``). Columns:
-``t_s``; ``tach_counts`` + ``tach_sign`` (or ``rate_rad_s``); ``reaction_torque_nm`` (the torque
-sensor; ``torque_nm`` in a plain CSV); optional ``motor_torque_nm`` (absent = coast-down, 0).
-With ``--wheel N`` every column but ``t_s`` carries the suffix ``_N``.
+LOG is one of
+- a flight-software log (``rwdither sim --log``, ``rwdither bench --log``: the per-cycle record of
+  ``fsw.app.record_columns``). Wheel N's ``tach_counts_N``, ``tach_sign_N``; the motor torque the
+  drive applied: ``cmd_torque_nm_N`` (the limited command, control-rate dither included) while
+  ``enable_N``, plus the drive electronics' dither ``dither_amp_nm_N sin(dither_freq_rad_s_N (t -
+  dither_t0_s_N))`` while ``dither_enabled_N``, evaluated inside the model's integration; the
+  reaction torque ``torque_sensor_nm`` (samples with ``torque_sensor_status`` OK) for the bench
+  wheel (the only wheel of a one-wheel log, the roll wheel 1 of a three-wheel log). ``--wheel N``
+  picks the wheel (needed when the log has more than one);
+- another project log (``rwdither coastdown --log``, a bench ``.hr.csv``) or a plain tach CSV
+  (``TACH_CSV_DOC``): ``t_s``; ``tach_counts`` + ``tach_sign`` (or ``rate_rad_s``);
+  ``reaction_torque_nm`` (the torque sensor; ``torque_nm`` in a plain CSV); ``motor_torque_nm``
+  (required in a project log; a plain CSV without it is a coast-down, 0, and a note says so).
+  With ``--wheel N`` every column but ``t_s`` carries the suffix ``_N``.
 
 The wheel table (J, model form, start values) and the tach format come from ``--config``, else
 from the config mapping recorded in the log's metadata, else from the embedded paper config.
@@ -17,6 +27,7 @@ from __future__ import annotations
 import argparse
 import copy
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -25,7 +36,7 @@ import yaml
 
 from fsw import config as fconfig
 from fsw.config import ConfigError
-from fsw.telemetry.log import MAGIC_PREFIX, LogError, check_columns, read_log, read_tach_csv
+from fsw.telemetry.log import HEADER_LINES, MAGIC_PREFIX, LogError, check_columns, read_log, read_tach_csv
 from tools.identification import ALL_PARAMS, IdentError, IdentResult, identify
 
 
@@ -34,7 +45,7 @@ def register(subparsers) -> None:
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("log", metavar="LOG", help="telemetry log (rwdither-log v1) or plain tach CSV")
     p.add_argument("--wheel", type=int, default=None, metavar="N",
-                   help="use the columns of wheel N (suffix _N)")
+                   help="use the columns of wheel N (suffix _N; a flight log's wheels count from 0)")
     p.add_argument("--config", default=None, metavar="CFG",
                    help="config YAML (default: the log's recorded config, else the embedded one)")
     p.add_argument("--fit", default=",".join(ALL_PARAMS), metavar="LIST",
@@ -71,6 +82,15 @@ def _pick_config(args, meta: dict):
     return fconfig.load(), "embedded paper config"
 
 
+_FLIGHT_CMD_RE = re.compile(r"^cmd_torque_nm_(\d+)$")
+BENCH_WHEEL_OF_3 = 1        # the roll wheel: the bench wheel of a three-wheel (zero-crossing) bench log
+
+
+def _flight_wheels(data) -> list[int]:
+    """Wheel indices of a flight-software record (``cmd_torque_nm_<i>`` columns); [] otherwise."""
+    return sorted(int(m.group(1)) for c in data.columns if (m := _FLIGHT_CMD_RE.match(c)))
+
+
 def _columns(data, kind: str, wheel: int | None) -> dict[str, str | None]:
     suf = "" if wheel is None else f"_{wheel}"
     cols = set(data.columns)
@@ -92,7 +112,109 @@ def _columns(data, kind: str, wheel: int | None) -> dict[str, str | None]:
             break
     out["torque"] = torque
     out["motor"] = f"motor_torque_nm{suf}" if f"motor_torque_nm{suf}" in cols else None
+    if out["motor"] is None and kind == "log":
+        # a project log records the motor torque; without it a driven run would be fitted as a
+        # coast-down, so refuse rather than assume zero
+        raise LogError(f"{data.path}: missing column motor_torque_nm{suf}: the motor torque of the "
+                       f"wheel is needed (a flight-software log carries it as cmd_torque_nm_N)")
     return out
+
+
+def _no_hr_dither(data, meta: dict) -> None:
+    """A bench high-rate log's motor_torque_nm is the setpoint, without the electronics' dither."""
+    if meta.get("kind") != "bench-high-rate":
+        return
+    comp = (meta.get("config") or {}).get("compensation") if isinstance(meta.get("config"), dict) else None
+    if isinstance(comp, dict) and comp.get("dither") and comp.get("dither_placement") == "electronics":
+        raise LogError(f"{data.path}: motor_torque_nm of a high-rate bench log is the setpoint without "
+                       f"the drive electronics' dither, and this phase ran with compensation.dither "
+                       f"(electronics): identify from the flight log beside it (.log.csv), whose "
+                       f"dither_amp_nm_N, dither_freq_rad_s_N, dither_t0_s_N columns carry the dither")
+
+
+def _command_delay(meta: dict, cfg) -> int:
+    """Cycles between a logged command and the drive applying it (simulation backend only)."""
+    if meta.get("kind") == "bench":
+        return 0
+    delay = cfg.controller.command_delay
+    if isinstance(meta.get("config"), dict):
+        try:
+            delay = fconfig.from_mapping(meta["config"]).controller.command_delay
+        except ConfigError:
+            pass
+    return 1 if delay == "one_cycle" else 0
+
+
+def _flight_inputs(data, wheel: int | None, cfg, window: str | None) -> tuple[dict, dict, list[str]]:
+    """Inputs of ``identify`` from a flight-software record, columns used, notes."""
+    wheels = _flight_wheels(data)
+    if wheel is None:
+        if len(wheels) != 1:
+            raise LogError(f"{data.path}: a flight-software log of wheels "
+                           f"{', '.join(map(str, wheels))}: choose one with --wheel N")
+        wheel = wheels[0]
+    n = str(wheel)
+    need = ["t_s"] + [f"{c}_{n}" for c in ("tach_counts", "tach_sign", "tach_status", "cmd_torque_nm",
+                                          "enable", "dither_enabled", "dither_amp_nm",
+                                          "dither_freq_rad_s", "dither_t0_s")]
+    check_columns(data, need)
+    notes: list[str] = []
+    t_all = np.asarray(data["t_s"], dtype=float)
+    on = np.asarray(data[f"enable_{n}"]) != 0
+    cmd = np.where(on, data[f"cmd_torque_nm_{n}"], 0.0).astype(float)
+    d_on = on & (np.asarray(data[f"dither_enabled_{n}"]) != 0)
+    amp = np.where(d_on, data[f"dither_amp_nm_{n}"], 0.0).astype(float)
+    freq = np.where(d_on, data[f"dither_freq_rad_s_{n}"], 0.0).astype(float)
+    t0 = np.where(d_on, data[f"dither_t0_s_{n}"], 0.0).astype(float)
+    delay = _command_delay(data.meta, cfg)
+    if delay:
+        # the command logged at cycle k acts from cycle k+1 on; before the first, nothing acted
+        cmd, amp, freq, t0 = (np.r_[0.0, x[:-1]] for x in (cmd, amp, freq, t0))
+        notes.append("controller.command_delay one_cycle: each command applied from the next record on")
+    # what the drive applied just before sample k (a sensor sample precedes the cycle's command)
+    tm_at = np.full(t_all.size, np.nan)
+    if t_all.size > 1:
+        tm_at[1:] = cmd[:-1] + amp[:-1] * np.sin(freq[:-1] * (t_all[1:] - t0[:-1]))
+    sel = _window(window, t_all)
+    idx = np.flatnonzero(sel)
+    counts = np.asarray(data[f"tach_counts_{n}"])
+    status = np.asarray(data[f"tach_status_{n}"])
+    bad = (status[idx] != 0) | (counts[idx] < 0)
+    if bad.any():
+        k = int(idx[np.argmax(bad)])
+        raise LogError(f"{data.path}:{HEADER_LINES + k + 1}: wheel {n} has no valid tach sample "
+                       f"(tach_status_{n} = {int(status[k])}, tach_counts_{n} = {int(counts[k])}); "
+                       f"choose records without it with --window")
+    sensor_wheel = wheels[0] if len(wheels) == 1 else BENCH_WHEEL_OF_3
+    torque = None
+    used = None
+    ok = np.zeros(idx.size, dtype=bool)
+    if "torque_sensor_nm" in data.columns:
+        check_columns(data, ["torque_sensor_status"])
+        ok = np.asarray(data["torque_sensor_status"])[idx] == 0
+    if not ok.any():
+        notes.append("no reaction-torque samples (torque_sensor_nm absent or torque_sensor_status "
+                     "never OK): fitted from the tach and the motor torque")
+    elif wheel == sensor_wheel:
+        torque = np.where(ok, np.asarray(data["torque_sensor_nm"], dtype=float)[idx], np.nan)
+        used = "torque_sensor_nm"
+    else:
+        notes.append(f"torque_sensor_nm measures wheel {sensor_wheel} (the bench wheel), "
+                     f"not wheel {n}: not used")
+    dither = None
+    if np.any(amp[idx] != 0.0):
+        dither = (amp[idx], freq[idx], t0[idx])
+        notes.append("electronics dither (dither_amp_nm_N sin(dither_freq_rad_s_N (t - dither_t0_s_N))) "
+                     "evaluated inside the model's integration from the logged command")
+    inputs = {"t": t_all[idx], "rate": (counts[idx], np.asarray(data[f"tach_sign_{n}"])[idx],
+                                        cfg.tach_format()),
+              "torque": torque, "motor": cmd[idx], "dither": dither, "motor_at": tm_at[idx]}
+    cols = {"t": "t_s", "counts": f"tach_counts_{n}", "sign": f"tach_sign_{n}", "rate": None,
+            "torque": used, "motor": f"cmd_torque_nm_{n}",
+            "dither": ([f"dither_amp_nm_{n}", f"dither_freq_rad_s_{n}", f"dither_t0_s_{n}"]
+                       if dither is not None else None),
+            "format": "flight-software record", "wheel": wheel}
+    return inputs, cols, notes
 
 
 def _window(spec: str | None, t: np.ndarray) -> np.ndarray:
@@ -191,17 +313,29 @@ def run(args) -> int:
             print(f"{prog}: --fit {args.fit!r}: choose from {', '.join(ALL_PARAMS)}", file=sys.stderr)
             return 2
         data, kind = _load_any(args.log)
-        cols = _columns(data, kind, args.wheel)
-        cfg, cfg_source = _pick_config(args, data.meta)
-        sel = _window(args.window, data[cols["t"]])
-        t = data[cols["t"]][sel]
-        if cols["rate"] is None:
-            rate = (data[cols["counts"]][sel], data[cols["sign"]][sel], cfg.tach_format())
+        notes: list[str] = []
+        if kind == "log" and _flight_wheels(data):
+            cfg, cfg_source = _pick_config(args, data.meta)
+            inp, cols, notes = _flight_inputs(data, args.wheel, cfg, args.window)
+            t, rate, torque, motor = inp["t"], inp["rate"], inp["torque"], inp["motor"]
+            extra = {"dither": inp["dither"], "motor_torque_at_sample_nm": inp["motor_at"]}
         else:
-            rate = data[cols["rate"]][sel]
-        torque = data[cols["torque"]][sel] if cols["torque"] else None
-        motor = data[cols["motor"]][sel] if cols["motor"] else None
-        res = identify(t, rate, torque, motor, cfg.wheel, fit)
+            cols = _columns(data, kind, args.wheel)
+            _no_hr_dither(data, data.meta)
+            cfg, cfg_source = _pick_config(args, data.meta)
+            sel = _window(args.window, data[cols["t"]])
+            t = data[cols["t"]][sel]
+            if cols["rate"] is None:
+                rate = (data[cols["counts"]][sel], data[cols["sign"]][sel], cfg.tach_format())
+            else:
+                rate = data[cols["rate"]][sel]
+            torque = data[cols["torque"]][sel] if cols["torque"] else None
+            motor = data[cols["motor"]][sel] if cols["motor"] else None
+            if motor is None:
+                notes.append("no motor_torque_nm column: motor torque taken as zero (a coast-down)")
+            extra = {}
+        res = identify(t, rate, torque, motor, cfg.wheel, fit, **extra)
+        res.notes.extend(notes)
     except (LogError, IdentError) as e:
         print(f"{prog}: {e}", file=sys.stderr)
         return 2

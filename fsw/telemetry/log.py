@@ -3,13 +3,15 @@
 File layout (UTF-8, ``\\n`` line ends)::
 
     # rwdither-log v1
-    # meta: {"config": {...}, "code_version": "0.1.0", "config_hash": "...", ...}
+    # meta: {"config": {...}, "code_version": "0.1.0+src.1a2b3c4d5e6f", "config_hash": "...", ...}
     t_s,tach_counts,tach_sign,reaction_torque_nm,...
     0.0,195,0,0.284,...
     0.01,195,0,0.2838,...
 
 Line 1 is the magic/version line, line 2 one line of JSON (the caller's metadata: config mapping,
 code version, config hash, anything else), line 3 the CSV column header, then one row per record.
+The code version is the package version plus a hash of the project's source (``source_hash``), so
+two builds of one version tell apart.
 Any CSV tool reads the file by skipping the two ``#`` comment lines.
 
 Values (TLM-LOG-002): ints as ints, bools as ``0``/``1``, floats as ``repr(float)`` -- Python's
@@ -30,6 +32,8 @@ This module lives in ``fsw/``: it reads no clock and imports neither ``drivers``
 from __future__ import annotations
 
 import csv
+import functools
+import hashlib
 import json
 import logging
 import math
@@ -81,12 +85,50 @@ class LogData:
 # writing
 # ------------------------------------------------------------------------------------------
 
-def _code_version() -> str:
+#: the packages whose source identifies a build (hashed by :func:`source_hash`)
+SOURCE_PACKAGES = ("fsw", "sim", "drivers", "tools")
+
+
+def _package_version() -> str:
     try:
         from importlib.metadata import version
         return version("rwdither")
     except Exception:  # not installed as a distribution (source checkout)
         return "unknown"
+
+
+@functools.lru_cache(maxsize=1)
+def source_hash() -> str | None:
+    """First 12 hex digits of a SHA-256 over the project's source, or None if it cannot be read.
+
+    The ``.py`` files of ``SOURCE_PACKAGES``, found beside this package (the directory that holds
+    ``fsw/``, whether a checkout or site-packages), in sorted order of their relative paths; each
+    contributes its path and its bytes, so an edit, an added or a renamed file changes the hash.
+    Computed once per process. It reads no clock and runs no external program (no git).
+    """
+    try:
+        root = Path(__file__).resolve().parents[2]
+        files = sorted((f.relative_to(root).as_posix(), f)
+                       for pkg in SOURCE_PACKAGES if (root / pkg).is_dir()
+                       for f in (root / pkg).rglob("*.py") if f.is_file())
+        if not files:
+            return None
+        h = hashlib.sha256()
+        for rel, f in files:
+            data = f.read_bytes()
+            h.update(f"{rel}\0{len(data)}\0".encode())
+            h.update(data)
+        return h.hexdigest()[:12]
+    except (OSError, ValueError):  # a file vanished or cannot be read: no hash
+        return None
+
+
+def _code_version() -> str:
+    """Package version plus the source hash as a local version label: ``0.1.0+src.1a2b3c4d5e6f``
+    (the version alone when the source cannot be read)."""
+    v = _package_version()
+    h = source_hash()
+    return v if h is None else f"{v}+src.{h}"
 
 
 def make_meta(config: Any = None, **extra: Any) -> dict:
