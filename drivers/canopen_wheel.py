@@ -26,6 +26,19 @@ Requirements: DRV-001 torque clamped to torque_limit_nm and re-clamped in the pe
 before encoding; DRV-002 ``enable=False`` or a non-finite setpoint gives zero torque;
 DRV-003 supervision faults end with zero torque on the wire; DRV-004 malformed or unexpected
 frames are counted and never raise; DRV-005 ``stop()`` is orderly and idempotent.
+
+Listen-only mode (``listen_only=True``, for the replay of raw CAN logs): ``start()`` only opens
+the bus and listens; there is no NMT or SDO boot, no SYNC, RPDO or heartbeat is ever sent, and
+``cycle_once`` is refused. Every frame is handled by the same TPDO1 / EMCY / heartbeat code as in
+a live session, with the frame's own timestamp as mission time (the sender keeps the logged
+times: python-can ``virtual`` with ``preserve_timestamps=True``). The master's traffic that a live
+driver sends itself is read, not counted as unexpected: a SYNC starts a drive cycle (the
+supervision of the live cycle runs there, and the TPDO1 that follows is stamped with the SYNC's
+time), an RPDO1 gives the target torque that was on the wire (a controlword other than ENABLE
+OPERATION ends the cycling, as ``stop()`` does), NMT, SDO requests and the master's heartbeat are
+counted in ``listen_counters``. ``frames_seen`` / ``wait_frames(n)`` tell when the notifier thread
+has handled the frames sent so far; ``on_sample(tach, torque)`` and ``on_target(t_s, controlword,
+torque_nm)`` (optional) see every decoded TPDO1 and RPDO1.
 """
 from __future__ import annotations
 
@@ -176,6 +189,9 @@ class _FrameListener(can.Listener):
         except Exception:      # a receive thread must survive any frame
             self._owner.counters["malformed"] += 1
             log.exception("frame handling failed")
+        finally:
+            if self._owner.listen_only:
+                self._owner._frame_done()
 
     def stop(self) -> None:
         pass
@@ -213,13 +229,23 @@ class CanopenWheel:
     ``lockstep_wait_s``: wall-time bound of the wait for the TPDO in ``cycle_once`` (default
     ``max(tpdo_timeout_s, 0.25)``): it only keeps lockstep runs deterministic on a host that
     stalls threads for tens of ms; supervision runs on mission time regardless.
+    ``listen_only``: decode a bus (a replayed raw CAN log) without ever transmitting (module
+    docstring); needs ``params.rated_torque_nm`` (the drive's 0x6076 is not read).
     """
 
     def __init__(self, params: CanBusParams, tach_format: TachFormat, clock: Any, threaded: bool = True,
                  bus: can.BusABC | None = None, *, eds_path: str | None = None, malformed_limit: int = 5,
                  unexpected_limit: int = 50, boot_timeout_s: float = 2.0,
-                 lockstep_wait_s: float | None = None) -> None:
+                 lockstep_wait_s: float | None = None, listen_only: bool = False) -> None:
         self.params = params
+        self.listen_only = bool(listen_only)
+        self.listen_counters: dict[str, int] = {k: 0 for k in (
+            "sync", "rpdo", "nmt", "sdo_rx", "master_heartbeat")}
+        self.last_target: tuple[float, int, float] | None = None      # t_s, controlword, torque_nm
+        self.on_sample: Any = None
+        self.on_target: Any = None
+        self.frames_seen = 0
+        self._frames_cond = threading.Condition()
         self.tach_format = tach_format
         self.clock = clock
         self.threaded = threaded
@@ -261,6 +287,7 @@ class CanopenWheel:
         self._hb_stale = False
         self._hb_tx_t_s = -math.inf
         self._send_fail_row = 0
+        self._sync_seen = False
         self.rated_torque_nm = self.params.rated_torque_nm
         self.max_permille = 0
 
@@ -295,6 +322,9 @@ class CanopenWheel:
         """
         if self._started:
             return
+        if self.listen_only:
+            self._start_listening()
+            return
         self._reset_state()
         self._stop_evt.clear()
         try:
@@ -313,8 +343,9 @@ class CanopenWheel:
 
     def stop(self) -> None:
         """Zero torque, disable (disable operation, shutdown), NMT pre-operational, close the log
-        and the bus. Idempotent; never raises."""
-        if not self._started:
+        and the bus. Idempotent; never raises. Listen-only: only closes the bus."""
+        if not self._started or self.listen_only:
+            self._started = False
             self._close_bus()
             return
         self._started = False
@@ -375,6 +406,8 @@ class CanopenWheel:
         unanswered cycles in a row, until the drive answers again)."""
         if self.threaded:
             raise DriverError("cycle_once is for lockstep use (threaded=False)")
+        if self.listen_only:
+            raise DriverError("cycle_once: a listen-only CAN wheel never transmits")
         if not self._cycling:
             raise DriverError("CAN wheel not started")
         self._cycle(float(t_s))
@@ -382,7 +415,7 @@ class CanopenWheel:
     # ----------------------------------------------------------------------------------------
     # boot
     # ----------------------------------------------------------------------------------------
-    def _open(self) -> None:
+    def _open(self, notifier_cycle_s: float | None = None) -> None:
         p = self.params
         if self._bus_in is not None:
             self._bus = self._bus_in
@@ -409,6 +442,8 @@ class CanopenWheel:
         net.unsubscribe(C.COB_HEARTBEAT + p.node_id, self.node.nmt.on_heartbeat)
         net.unsubscribe(C.COB_EMCY + p.node_id, self.node.emcy.on_emcy)
         self._network = net
+        if notifier_cycle_s is not None:
+            net.NOTIFIER_CYCLE = notifier_cycle_s
         net.connect()
 
     def _sdo_read(self, index: int, sub: int = 0) -> int:
@@ -606,6 +641,8 @@ class CanopenWheel:
 
     def _tx(self, cob_id: int, data: bytes, must: bool = False) -> bool:
         net = self._network
+        if self.listen_only:                    # never reached: listen-only paths do not send
+            return False
         try:
             if net is None:
                 raise RuntimeError("not connected")
@@ -627,6 +664,8 @@ class CanopenWheel:
     # reception (notifier thread)
     # ----------------------------------------------------------------------------------------
     def _on_frame(self, msg: can.Message) -> None:
+        if self.listen_only and self._on_logged_frame(msg):
+            return
         if msg.is_error_frame:
             self.counters["error_frames"] += 1
             return
@@ -708,6 +747,100 @@ class CanopenWheel:
             if self._cycling and state != C.NMT_OPERATIONAL:
                 self._set_fault("drive_reset" if state == C.NMT_BOOTUP else "drive_not_operational")
         self.node.nmt.on_heartbeat(msg.arbitration_id, data, msg.timestamp)
+
+    # ----------------------------------------------------------------------------------------
+    # listen-only decoding (replay of raw CAN logs)
+    # ----------------------------------------------------------------------------------------
+    def _start_listening(self) -> None:
+        if not self.params.rated_torque_nm:
+            raise DriverError("listen-only CAN wheel: can.rated_torque_nm must be set (the drive's rated "
+                              "torque 0x6076 is not read without the SDO boot)")
+        self._reset_state()
+        self._stop_evt.clear()
+        with self._frames_cond:
+            self.frames_seen = 0
+        try:
+            self._open(notifier_cycle_s=0.01)
+        except Exception as e:
+            self._close_bus()
+            if isinstance(e, DriverError):
+                raise
+            raise DriverError(f"CAN wheel (listen-only) failed to open the bus: {e}") from e
+        self._started = True
+
+    def _frame_done(self) -> None:
+        with self._frames_cond:
+            self.frames_seen += 1
+            self._frames_cond.notify_all()
+
+    def wait_frames(self, n: int, timeout_s: float = 5.0) -> bool:
+        """Listen-only: wait (wall time) until ``n`` frames were handled; -> whether they were."""
+        deadline = time.monotonic() + timeout_s
+        with self._frames_cond:
+            while self.frames_seen < n:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._frames_cond.wait(left)
+        return True
+
+    def _on_logged_frame(self, msg: can.Message) -> bool:
+        """Listen-only: the frame's time becomes mission time; the master's own traffic and the
+        TPDO1 are handled here (True), everything else by the live path (False)."""
+        t = float(msg.timestamp)
+        with self._lock:
+            self._t_now_s = t
+        if msg.is_error_frame or msg.is_extended_id or msg.is_remote_frame:
+            return False
+        p = self.params
+        nid = p.node_id
+        cob = msg.arbitration_id
+        data = bytes(msg.data)
+        if cob == C.COB_SYNC:
+            with self._lock:
+                self.listen_counters["sync"] += 1
+                if not self._sync_seen:
+                    # the first SYNC is the first drive cycle: supervision starts (as _cycle)
+                    self._sync_seen = True
+                    self._hb_rx_t_s = self._tpdo_t_s = t
+                    self._cycling = True
+                self._supervise(t)
+                self._sync_t_s = t
+        elif cob == C.COB_TPDO1 + nid:
+            n = self._tpdo_count
+            self._on_tpdo(data)
+            cb = self.on_sample
+            if cb is not None and self._tpdo_count != n:
+                cb(self.read_tach(), self.read_drive_torque())
+        elif cob == C.COB_RPDO1 + nid:
+            if len(data) != _RPDO.size:
+                self._count_malformed("RPDO1", data)
+                return True
+            cw, pm = _RPDO.unpack(data)
+            torque = C.permille_to_torque_nm(pm, self.rated_torque_nm)
+            with self._lock:
+                self.listen_counters["rpdo"] += 1
+                self.last_target = (t, cw, torque)
+                if cw != C.CW_ENABLE_OPERATION:
+                    self._cycling = False       # the master disables the drive: stop() or fault reaction
+            cb = self.on_target
+            if cb is not None:
+                cb(t, cw, torque)
+        elif cob == C.COB_NMT:
+            with self._lock:
+                self.listen_counters["nmt"] += 1
+        elif cob == C.COB_SDO_RX + nid:
+            with self._lock:
+                self.listen_counters["sdo_rx"] += 1
+        elif cob == C.COB_HEARTBEAT + p.master_node_id:
+            if len(data) != 1:
+                self._count_malformed("master heartbeat", data)
+                return True
+            with self._lock:
+                self.listen_counters["master_heartbeat"] += 1
+        else:
+            return False
+        return True
 
     # ----------------------------------------------------------------------------------------
     def _close_bus(self) -> None:

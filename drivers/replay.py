@@ -25,15 +25,15 @@ Every value is served as the Python ``int``/``float`` parsed from the log; the l
 ``repr`` floats round-trip exactly, so the served samples are bit-identical to the original ones.
 
 ``CsvTachReplay`` turns a plain tach CSV (``fsw.telemetry.log.read_tach_csv``) into one wheel's
-``TachSample`` stream; ``replay_can_log`` plays a raw CAN log (BLF, ASC, candump, ...) read with
-``can.LogReader`` onto a python-can bus (``virtual`` in tests) for a CAN driver to decode.
+``TachSample`` stream; ``CanLogPlayer`` sends a raw CAN log (BLF, ASC, candump, ...) read with
+``can.LogReader`` onto a python-can ``virtual`` bus, frame by frame on the logged timeline, where
+a listen-only ``drivers.canopen_wheel.CanopenWheel`` decodes it (``tools.replay``);
+``replay_can_log`` plays a whole log onto a bus for any listener.
 """
 from __future__ import annotations
 
 import logging
 import math
-import struct
-import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable
@@ -392,15 +392,30 @@ class CanReplayStats:
     last_timestamp_s: float | None = None
     by_kind: dict = field(default_factory=dict)
     wall_s: float = 0.0
+    reordered: int = 0          # frames logged out of time order, sorted back (read_can_log)
 
 
-def read_can_log(path: str | Path) -> list:
-    """All messages of a raw CAN log (any ``can.LogReader`` format), checked (REQ RPL-006).
+#: A logger that writes sent and received frames from two threads (the CAN driver's raw log: sent
+#: frames from the cycle, received ones from the notifier thread) may write a frame after a later
+#: one; steps back in time up to this are put back in timestamp order, larger ones are refused.
+REORDER_TOLERANCE_S = 0.1
+
+
+def read_can_log(path: str | Path, reorder_tolerance_s: float = REORDER_TOLERANCE_S) -> list:
+    """All messages of a raw CAN log (any ``can.LogReader`` format), checked, in time order (REQ RPL-006).
 
     Raises ``ReplayError`` naming the file and message index for an unreadable or corrupt file
-    (the reader's exception is kept as ``__cause__``), an empty log, or a timestamp that goes
-    backward (a reordered log cannot be played in time).
+    (the reader's exception is kept as ``__cause__``), an empty log, a non-finite timestamp, or a
+    timestamp more than ``reorder_tolerance_s`` before the latest one so far (a reordered log
+    cannot be played in time). Smaller steps back are sorted back into place (a stable sort by
+    timestamp: frames with equal timestamps keep their logged order); ``read_can_log_counted``
+    also says how many frames were moved.
     """
+    return read_can_log_counted(path, reorder_tolerance_s)[0]
+
+
+def read_can_log_counted(path: str | Path, reorder_tolerance_s: float = REORDER_TOLERANCE_S) -> tuple[list, int]:
+    """``read_can_log`` -> (messages in time order, number of frames that were logged out of order)."""
     p = Path(path)
     if not p.exists():
         raise ReplayError(f"{p}: no such CAN log")
@@ -420,43 +435,136 @@ def read_can_log(path: str | Path) -> list:
         raise ReplayError(f"{p}: message {len(msgs)}: cannot read CAN log: {type(e).__name__}: {e}") from e
     if not msgs:
         raise ReplayError(f"{p}: the CAN log holds no messages")
-    for k in range(1, len(msgs)):
-        if msgs[k].timestamp < msgs[k - 1].timestamp:
-            raise ReplayError(f"{p}: message {k}: timestamp {msgs[k].timestamp!r} before the previous "
-                              f"{msgs[k - 1].timestamp!r} (reordered log)")
-        if not math.isfinite(msgs[k].timestamp):
+    back = 0
+    latest = -math.inf
+    for k, m in enumerate(msgs):
+        t = m.timestamp
+        if not math.isfinite(t):
             raise ReplayError(f"{p}: message {k}: non-finite timestamp")
-    return msgs
+        if t < latest:
+            if latest - t > reorder_tolerance_s:
+                raise ReplayError(f"{p}: message {k}: timestamp {t!r} before the previous {latest!r} "
+                                  f"(reordered log; steps back up to {reorder_tolerance_s:g} s are sorted)")
+            back += 1
+        else:
+            latest = t
+    if back:
+        msgs.sort(key=lambda m: m.timestamp)
+    return msgs, back
+
+
+def _frame(m: Any, channel: str, timestamp: float) -> can.Message:
+    """A copy of logged frame ``m`` to send: logged id, data, DLC and flags, the given timestamp."""
+    return can.Message(timestamp=timestamp, arbitration_id=m.arbitration_id, is_extended_id=m.is_extended_id,
+                       is_remote_frame=m.is_remote_frame, is_error_frame=m.is_error_frame, is_fd=m.is_fd,
+                       bitrate_switch=m.bitrate_switch, dlc=m.dlc, data=bytes(m.data), channel=channel)
+
+
+class CanLogPlayer:
+    """A raw CAN log sent frame by frame onto a python-can bus on a mission timeline (REQ RPL-006).
+
+    The log is read, checked and put in time order by ``read_can_log`` (a bad file raises
+    ``ReplayError`` before anything is sent). Frame ``k`` is at mission time ``times_s[k] = logged_k - logged_0`` (the
+    log's first frame is t = 0) and is sent stamped with that time, on ``bus`` or else a new
+    ``virtual`` bus on ``channel`` opened with ``preserve_timestamps=True``, so a listener (a
+    listen-only ``CanopenWheel``) reads the logged timeline from ``msg.timestamp``. Frames are
+    sent in logged order by ``send_until(t_s)`` (every frame at or before ``t_s``) and
+    ``send_all()``; ``realtime`` paces each frame at its mission time after the first send
+    (``MonotonicClock``), otherwise frames go out as fast as the bus takes them. ``stats``
+    counts what was sent by CANopen service (``canopen_kind``). ``close()`` shuts an own bus.
+    """
+
+    def __init__(self, path: str | Path, channel: str, *, bus: Any = None, realtime: bool = False) -> None:
+        self.path = str(path)
+        self.channel = channel
+        self.msgs, reordered = read_can_log_counted(path)
+        t0 = self.msgs[0].timestamp
+        self.logged_t0_s = float(t0)
+        self.times_s = [float(m.timestamp - t0) for m in self.msgs]
+        self._own = bus is None
+        self.bus = bus if bus is not None else can.Bus(interface="virtual", channel=channel,
+                                                       receive_own_messages=False, preserve_timestamps=True)
+        self.realtime = realtime
+        self._wall = None
+        self.k = 0
+        self.stats = CanReplayStats(self.path, channel, reordered=reordered)
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.msgs)
+
+    @property
+    def sent(self) -> int:
+        return self.k
+
+    def next_time_s(self) -> float | None:
+        """Mission time of the next frame to send (None when all were sent)."""
+        return self.times_s[self.k] if self.k < len(self.msgs) else None
+
+    def send_until(self, t_s: float) -> int:
+        """Send every frame at or before mission time ``t_s``; -> frames sent so far."""
+        import time
+
+        from fsw.clock import MonotonicClock
+
+        msgs, times, st = self.msgs, self.times_s, self.stats
+        t0 = time.perf_counter()
+        while self.k < len(msgs) and times[self.k] <= t_s:
+            k = self.k
+            m = msgs[k]
+            if self.realtime:
+                if self._wall is None:
+                    self._wall = MonotonicClock()
+                self._wall.sleep_until(times[k] - times[0])
+            try:
+                self.bus.send(_frame(m, self.channel, times[k]))
+            except can.CanError as e:
+                raise ReplayError(f"{self.path}: message {k}: send failed: {e}") from e
+            self.k += 1
+            st.messages += 1
+            if st.first_timestamp_s is None:
+                st.first_timestamp_s = m.timestamp
+            st.last_timestamp_s = m.timestamp
+            kind = canopen_kind(m.arbitration_id, m.is_extended_id)
+            st.by_kind[kind] = st.by_kind.get(kind, 0) + 1
+        st.wall_s += time.perf_counter() - t0
+        return self.k
+
+    def send_all(self) -> int:
+        return self.send_until(math.inf)
+
+    def close(self) -> None:
+        if self._own and self.bus is not None:
+            self.bus.shutdown()
+        self.bus = None
 
 
 def replay_can_log(path: str | Path, channel: str, realtime: bool = False, *, bus: Any = None,
                    on_message: Callable[[Any], None] | None = None, gap_s: float = 0.0) -> CanReplayStats:
-    """Play a raw CAN log onto a python-can bus (REQ RPL-006).
+    """Play a raw CAN log onto a python-can bus, for whatever listens there (REQ RPL-006).
 
-    ``bus`` (any ``can.BusABC``) or else a new ``virtual`` bus on ``channel`` (closed on return);
-    whoever listens on that channel (a CAN driver, a ``can.Notifier``) receives the frames.
+    ``bus`` (any ``can.BusABC``) or else a new ``virtual`` bus on ``channel`` (closed on return).
     ``realtime`` keeps the logged spacing with ``can.MessageSync`` (long gaps capped at 60 s);
     otherwise frames go out as fast as possible (``gap_s`` apart). Frames are sent with their
-    logged id, data, DLC and flags; ``on_message`` sees each frame after it was sent.
-    Errors of the log raise ``ReplayError`` before anything is sent; a send error raises
-    ``ReplayError`` naming the message index, with the bus error as cause.
+    logged id, data, DLC, flags and timestamp (an own virtual bus preserves it);
+    ``on_message`` sees each frame after it was sent. Errors of the log raise ``ReplayError``
+    before anything is sent; a send error raises ``ReplayError`` naming the message index, with
+    the bus error as cause. (``tools.replay`` uses ``CanLogPlayer`` and a listen-only
+    ``CanopenWheel`` instead, to run the flight code on the logged timeline.)
     """
     import time
 
     msgs = read_can_log(path)
     own = bus is None
     if own:
-        bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+        bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False, preserve_timestamps=True)
     st = CanReplayStats(str(path), channel)
     t0 = time.perf_counter()
     try:
         src = can.MessageSync(msgs, timestamps=True, skip=60.0) if realtime else \
             (can.MessageSync(msgs, timestamps=False, gap=gap_s) if gap_s > 0 else msgs)
         for k, m in enumerate(src):
-            out = can.Message(timestamp=m.timestamp, arbitration_id=m.arbitration_id,
-                              is_extended_id=m.is_extended_id, is_remote_frame=m.is_remote_frame,
-                              is_error_frame=m.is_error_frame, is_fd=m.is_fd, bitrate_switch=m.bitrate_switch,
-                              dlc=m.dlc, data=bytes(m.data), channel=channel)
+            out = _frame(m, channel, m.timestamp)
             try:
                 bus.send(out)
             except can.CanError as e:
@@ -476,108 +584,6 @@ def replay_can_log(path: str | Path, channel: str, realtime: bool = False, *, bu
     return st
 
 
-class CanLogDecoder(can.Listener):
-    """Passive decoder of the project's CiA 402 PDO map for one drive node (REQ RPL-006).
-
-    A ``can.Listener`` for frames replayed from a
-    raw CAN log: it only listens (a replay cannot answer the driver's SDO boot sequence, so a
-    ``CanopenWheel`` is not started on a replayed bus) and decodes, with ``drivers.cia402``:
-
-    - TPDO1 (statusword u16, velocity actual i32, torque actual i16 per mille; the layout of
-      ``cia402.TPDO1_MAPPING``) -> a ``TachSample`` re-quantized to ``tach_format`` (status ERROR
-      while the statusword says FAULT) and a ``TorqueSample``, both stamped with the frame time;
-    - RPDO1 (controlword u16, target torque i16 per mille) -> ``(t_s, controlword, torque_nm)``;
-    - EMCY -> ``(t_s, code)``; heartbeats and SYNCs are counted.
-
-    A frame of the right COB-ID with the wrong length is counted in ``counters["malformed"]``
-    and logged, never raised; frames of other nodes or services in ``counters["other"]``.
-    """
-
-    _TPDO = struct.Struct("<Hih")
-    _RPDO = struct.Struct("<Hh")
-
-    def __init__(self, tach_format: TachFormat, node_id: int = 5, velocity_unit: str = "rpm",
-                 velocity_scale: float = 100.0, rated_torque_nm: float = 0.5) -> None:
-        from drivers import cia402 as C
-
-        assert self._TPDO.size * 8 == sum(b for _, _, b in C.TPDO1_MAPPING)
-        assert self._RPDO.size * 8 == sum(b for _, _, b in C.RPDO1_MAPPING)
-        self.C = C
-        self.fmt = tach_format
-        self.node_id = node_id
-        self.velocity_unit = velocity_unit
-        self.velocity_scale = velocity_scale
-        self.rated_torque_nm = rated_torque_nm
-        self.tach: list[TachSample] = []
-        self.torque: list[TorqueSample] = []
-        self.targets: list[tuple[float, int, float]] = []
-        self.emcy: list[tuple[float, int]] = []
-        self.counters = {"received": 0, "tpdo1": 0, "rpdo1": 0, "sync": 0, "emcy": 0, "heartbeat": 0,
-                         "malformed": 0, "other": 0}
-        self._lock = threading.Lock()
-
-    @classmethod
-    def from_params(cls, params: Any, tach_format: TachFormat) -> "CanLogDecoder":
-        """From a ``drivers.canopen_wheel.CanBusParams`` (the bus config that made the log)."""
-        return cls(tach_format, params.node_id, params.velocity_unit, params.velocity_scale,
-                   params.rated_torque_nm or 0.5)
-
-    def on_message_received(self, msg: Any) -> None:
-        C, nid = self.C, self.node_id
-        with self._lock:
-            self.counters["received"] += 1
-            cob, data, t = msg.arbitration_id, bytes(msg.data), float(msg.timestamp)
-            if msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
-                self.counters["other"] += 1
-            elif cob == C.COB_SYNC:
-                self.counters["sync"] += 1
-            elif cob == C.COB_TPDO1 + nid:
-                if len(data) != self._TPDO.size:
-                    return self._malformed("TPDO1", data)
-                sw, vel, tq = self._TPDO.unpack(data)
-                self.counters["tpdo1"] += 1
-                counts, sign = self.fmt.encode(C.decode_velocity(vel, self.velocity_unit, self.velocity_scale))
-                st = C.decode_statusword(sw)
-                status = SampleStatus.ERROR if st in (C.State.FAULT, C.State.FAULT_REACTION_ACTIVE) \
-                    else SampleStatus.OK
-                seq = self.counters["tpdo1"]
-                self.tach.append(TachSample(t, counts, sign, seq, status))
-                self.torque.append(TorqueSample(t, C.permille_to_torque_nm(tq, self.rated_torque_nm), seq, status))
-            elif cob == C.COB_RPDO1 + nid:
-                if len(data) != self._RPDO.size:
-                    return self._malformed("RPDO1", data)
-                cw, tq = self._RPDO.unpack(data)
-                self.counters["rpdo1"] += 1
-                self.targets.append((t, cw, C.permille_to_torque_nm(tq, self.rated_torque_nm)))
-            elif cob == C.COB_EMCY + nid:
-                if len(data) != 8:
-                    return self._malformed("EMCY", data)
-                self.counters["emcy"] += 1
-                self.emcy.append((t, int.from_bytes(data[:2], "little")))
-            elif cob == C.COB_HEARTBEAT + nid:
-                self.counters["heartbeat"] += 1
-            else:
-                self.counters["other"] += 1
-
-    def _malformed(self, what: str, data: bytes) -> None:
-        self.counters["malformed"] += 1
-        log.warning("replayed CAN log: malformed %s frame of node %d (%d bytes: %s)", what, self.node_id,
-                    len(data), data.hex())
-
-    def stop(self) -> None:
-        pass
-
-    def wait_for(self, n_messages: int, timeout_s: float = 5.0) -> bool:
-        """Wait (wall time) until ``n_messages`` frames were received; -> whether they were."""
-        import time
-        end = time.monotonic() + timeout_s
-        while self.counters["received"] < n_messages:
-            if time.monotonic() > end:
-                return False
-            time.sleep(0.002)
-        return True
-
-
 __all__ = ["ReplayBackend", "ReplayTach", "ReplayWheel", "ReplayError", "CycleInputs", "CsvTachReplay",
-           "replay_can_log", "read_can_log", "CanLogDecoder", "canopen_kind", "CanReplayStats", "wheel_count",
+           "replay_can_log", "read_can_log", "read_can_log_counted", "CanLogPlayer", "canopen_kind", "CanReplayStats", "wheel_count",
            "input_columns", "where", "CAN_SUFFIXES"]

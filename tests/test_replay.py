@@ -18,14 +18,14 @@ import pytest
 import yaml
 
 from drivers import cia402 as C
-from drivers.replay import (CanLogDecoder, ReplayBackend, ReplayError, read_can_log, replay_can_log,
-                            wheel_count)
+from drivers.canopen_wheel import can_params
+from drivers.replay import ReplayBackend, ReplayError, read_can_log, replay_can_log, wheel_count
 from fsw import config
 from fsw.app import FlightSoftware, FlightTables, output_columns, record_columns
 from fsw.interfaces import AttitudeSample, SampleStatus, TachSample, WheelCommand
 from fsw.telemetry.log import TelemetryLogWriter, make_meta, read_log
 from tools import cli, runner
-from tools.replay import diff_records, replay_log
+from tools.replay import diff_records, replay_can, replay_log
 
 CASE = "offset_dither_fsw"
 
@@ -154,11 +154,41 @@ def other_yaml(tmp_path: Path, offset_nm: float) -> Path:
     return p
 
 
-def test_RPL_004_config_hash_mismatch_is_refused_without_force(sim_log, tmp_path, capsys):
-    rc, out, err = run_cli(capsys, sim_log, "--diff", "--config", other_yaml(tmp_path, 0.02))
-    assert rc == 2 and "differs from the log's" in err and "--force" in err and out == ""
-    rc, _, err = run_cli(capsys, sim_log, "--set", "compensation.offset_nm=0.02")
-    assert rc == 2 and "--force" in err
+def test_RPL_004_explicit_other_config_is_a_what_if_without_force(sim_log, tmp_path, capsys):
+    """--config / --set with another config is the user asking for a what-if: it runs (exit 0,
+    no --force), reports what_if, and writes the table and the plot."""
+    out_dir = tmp_path / "out"
+    rc, out, err = run_cli(capsys, sim_log, "--diff", "--json", "--config", other_yaml(tmp_path, 0.02),
+                           "--out", out_dir)
+    assert rc == 0 and err == ""
+    res = json.loads(out)
+    assert res["what_if"] is True and res["differences"] > 0
+    assert res["config_hash_log"] == case_config().hash != res["config_hash_replay"]
+    assert [r["wheel"] for r in res["whatif"]] == [0, 1, 2]
+    assert res["whatif"][1]["cycles_differing"] > 0
+    png = Path(res["plot"])
+    assert png.parent == out_dir and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    png.unlink()
+    rc, out, err = run_cli(capsys, sim_log, "--set", "compensation.offset_nm=0.02", "--out", out_dir)
+    assert rc == 0 and err == ""
+    assert "what-if" in out and "offset on [s]" in out and f"plot: {png}" in out and png.exists()
+
+
+def test_RPL_006_corrupt_meta_is_refused_for_a_what_if_too(log_copy, tmp_path, capsys):
+    """--force stays what lets a log whose meta config does not hash to its config_hash through;
+    an explicit --config does not bypass that check."""
+    _edit(log_copy, BAD["hash_mismatch"][0])
+    other = other_yaml(tmp_path, 0.02)
+    for extra in (["--config", other], ["--set", "compensation.offset_nm=0.02"]):
+        rc, out, err = run_cli(capsys, log_copy, "--json", *extra)
+        assert rc == 2 and out == "" and ":2:" in err and "config_hash" in err and "--force" in err, extra
+    rc, out, err = run_cli(capsys, log_copy, "--diff", "--json", "--force")
+    res = json.loads(out)
+    assert rc == 0 and res["what_if"] is False and res["differences"] == 0
+    assert res["config_hash_log"] == "0123456789abcdef"
+    rc, out, _ = run_cli(capsys, log_copy, "--json", "--force", "--config", other, "--out", tmp_path / "o")
+    res = json.loads(out)
+    assert rc == 0 and res["what_if"] is True and res["differences"] > 0 and Path(res["plot"]).exists()
 
 
 def test_RPL_004_same_config_file_is_not_a_what_if(sim_log, tmp_path, capsys):
@@ -170,7 +200,7 @@ def test_RPL_004_same_config_file_is_not_a_what_if(sim_log, tmp_path, capsys):
 def test_RPL_005_whatif_offset_differs_only_where_the_roll_tach_is_in_window(sim_log, tmp_path, capsys):
     ld = read_log(sim_log)
     out_dir = tmp_path / "out"
-    rc, out, _ = run_cli(capsys, sim_log, "--diff", "--json", "--force", "--config",
+    rc, out, _ = run_cli(capsys, sim_log, "--diff", "--json", "--config",
                          other_yaml(tmp_path, 0.02), "--out", out_dir)
     assert rc == 0
     res = json.loads(out)
@@ -195,12 +225,12 @@ def test_RPL_005_whatif_offset_differs_only_where_the_roll_tach_is_in_window(sim
     png = Path(res["plot"])
     assert png.exists() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert Path(res["replayed_log"]).exists()
-    rc, out, _ = run_cli(capsys, sim_log, "--force", "--set", "compensation.offset_nm=0.02", "--out", out_dir)
+    rc, out, _ = run_cli(capsys, sim_log, "--set", "compensation.offset_nm=0.02", "--out", out_dir)
     assert rc == 0 and "offset on [s]" in out and "what-if" in out
 
 
 def test_RPL_007_update_reference_then_replays_clean(log_copy, capsys):
-    rc, _, _ = run_cli(capsys, log_copy, "--force", "--set", "compensation.offset_nm=0.02", "--update-reference")
+    rc, _, _ = run_cli(capsys, log_copy, "--set", "compensation.offset_nm=0.02", "--update-reference")
     assert rc == 0
     ld = read_log(log_copy)
     assert ld.meta["config"]["compensation"]["offset_nm"] == 0.02 and ld.meta["reference_updated_from"]
@@ -399,35 +429,48 @@ def write_can_log(path: Path, n: int = 30) -> list[can.Message]:
     return msgs
 
 
+def expected_tach(k: int) -> tuple[int, int]:
+    """Frame k's velocity through the drive's encoding and the tach re-quantization."""
+    fmt = config.load().tach_format()
+    return fmt.encode(C.decode_velocity(C.encode_velocity(0.5 - 0.035 * k, "rpm", VEL_SCALE), "rpm", VEL_SCALE))
+
+
 @pytest.mark.parametrize("suffix", [".asc", ".blf", ".log"])
-def test_RPL_006_can_log_replayed_into_virtual_bus(tmp_path, suffix):
+def test_RPL_006_can_log_decoded_by_the_listen_only_can_driver(tmp_path, suffix):
+    """The frames go onto the virtual bus in order; the CAN driver (listen-only) decodes them and
+    transmits nothing; the flight code steps every 0.2 s from the first SYNC with the sample of
+    the drive cycle it falls in."""
     p = tmp_path / f"wheel{suffix}"
     sent = write_can_log(p)
     ch = f"rpl-{uuid.uuid4().hex}"
-    rx = can.Bus(interface="virtual", channel=ch)
-    buf = can.BufferedReader()
-    fmt = config.load().tach_format()
-    dec = CanLogDecoder(fmt, node_id=5, velocity_unit="rpm", velocity_scale=VEL_SCALE, rated_torque_nm=0.5)
-    notifier = can.Notifier(rx, [buf, dec], timeout=0.01)
+    mon = can.Bus(interface="virtual", channel=ch)
     try:
-        st = replay_can_log(p, ch)
-        assert dec.wait_for(len(sent), 5.0)
+        run = replay_can(p, config.load(), can_params(), channel=ch)
+        got = []
+        while (m := mon.recv(0.0)) is not None:
+            got.append(m)
     finally:
-        notifier.stop()
-        rx.shutdown()
-    got = []
-    while (m := buf.get_message(0.0)) is not None:
-        got.append(m)
-    assert st.messages == len(sent) == len(got)
+        mon.shutdown()
+    # every frame on the bus is a logged one, in order: the driver sent nothing
     assert [(m.arbitration_id, bytes(m.data)) for m in got] == [(m.arbitration_id, bytes(m.data)) for m in sent]
-    assert st.by_kind == {"SYNC": 30, "TPDO1 node 5": 31, "RPDO1 node 5": 30}
-    assert dec.counters["tpdo1"] == 30 and dec.counters["malformed"] == 1 and dec.counters["sync"] == 30
-    exp = [fmt.encode(C.decode_velocity(C.encode_velocity(0.5 - 0.035 * k, "rpm", VEL_SCALE), "rpm", VEL_SCALE))
-           for k in range(30)]
-    assert [(s.counts, s.sign) for s in dec.tach] == exp
-    assert [s.seq for s in dec.tach] == list(range(1, 31))
-    assert all(tq == pytest.approx(-0.014) for _, _, tq in dec.targets)
-    assert dec.torque[0].torque_nm == pytest.approx(0.01)
+    w = run.wheel
+    assert run.complete and run.received == run.stats.messages == len(sent)
+    assert run.stats.by_kind == {"SYNC": 30, "TPDO1 node 5": 31, "RPDO1 node 5": 30}
+    assert w.counters["tpdo_rx"] == 30 and w.counters["malformed"] == 1 and w.counters["unexpected"] == 0
+    assert w.listen_counters["sync"] == 30 and w.listen_counters["rpdo"] == 30
+    assert all(w.counters[k] == 0 for k in ("rpdo_tx", "sync_tx", "heartbeat_tx", "send_errors", "sdo_errors"))
+    assert w.fault is None and w.last_target[1:] == (C.CW_ENABLE_OPERATION, pytest.approx(-0.014))
+    # control cycles at t = 0.0 and 0.2 s of the 0.29 s of SYNCs: drive cycles 0 and 20
+    assert run.control_period_s == 0.2 and [r["t_s"] for r in run.records] == [0.0, 0.2]
+    for rec, k in zip(run.records, (0, 20)):
+        assert (rec["tach_counts_0"], rec["tach_sign_0"]) == expected_tach(k)
+        assert rec["tach_seq_0"] == k + 1 and rec["tach_status_0"] == 0 and rec["tach_verdict_0"] == 0
+        assert rec["tach_t_s_0"] == pytest.approx(0.01 * k, abs=1e-6)      # the SYNC's time (us in ASC)
+        assert rec["torque_sensor_nm"] == pytest.approx(0.01) and rec["drive_fault_0"] == 0
+    assert len(run.commands) == 2 and run.commands[0].enable
+    assert run.tach_samples == 30 and run.target_torque_max_abs_nm == pytest.approx(0.014)
+    # deterministic: a second replay gives the same records
+    assert replay_can(p, config.load(), can_params()).records == run.records
 
 
 def test_RPL_006_can_log_cli_decodes(tmp_path, capsys):
@@ -441,6 +484,25 @@ def test_RPL_006_can_log_cli_decodes(tmp_path, capsys):
     assert res["tach_rate_max_rad_s"] == pytest.approx(3 * lsb)
     assert res["tach_rate_min_rad_s"] == pytest.approx(-3 * lsb)
     assert res["target_torque_max_abs_nm"] == pytest.approx(0.014)
+    assert res["cycles"] == 2 and res["decoded"]["tpdo1"] == 30 and res["decoded"]["other"] == 0
+    assert res["drive_fault"] is None and res["safe_from_cycle"] is None
+
+
+def test_RPL_006_can_log_cli_can_and_flight_settings(tmp_path, capsys):
+    """--set can.* reaches the driver (another node id: no TPDO1 of that node, the driver's
+    tpdo_timeout; the frames are foreign, counted, and their density is a further fault,
+    unexpected_frames); other --set keys reach the flight code; an unknown can key is one message."""
+    p = tmp_path / "wheel.asc"
+    write_can_log(p)
+    rc, out, _ = run_cli(capsys, p, "--json", "--set", "can.node_id=7", "--set", "compensation.offset_nm=0.02")
+    res = json.loads(out)
+    assert rc == 0 and res["node_id"] == 7 and res["decoded"]["tpdo1"] == 0
+    assert res["decoded"]["unexpected"] == 61 and res["drive_fault"] == "tpdo_timeout"
+    assert [f["fault"] for f in res["fault_history"]] == ["tpdo_timeout", "unexpected_frames"]
+    assert res["config_hash"] == config.load().with_overrides({"compensation": {"offset_nm": 0.02}}).hash
+    assert res["safe_from_cycle"] == 1        # the fault came after cycle 0's frames
+    rc, out, err = run_cli(capsys, p, "--set", "can.bogus=1")
+    assert rc == 2 and out == "" and "can.bogus" in err and err.count("\n") == 1
 
 
 def test_RPL_006_can_log_realtime_keeps_spacing(tmp_path):

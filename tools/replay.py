@@ -6,21 +6,26 @@ What LOG is decides what happens (the first line is sniffed, then the suffix):
   meta (``fsw.config.from_mapping(meta["config"])``; a sim log's meta holds the case config already
   merged), a fresh ``FlightSoftware`` is fed the logged inputs through ``drivers.replay.ReplayBackend``
   and the recomputed records are kept; ``--diff`` compares them with the logged ones over
-  ``fsw.app.output_columns(n)``, bit for bit; ``--config``/``--set`` with ``--force`` is a what-if
-  replay (table + plot); ``--update-reference`` rewrites LOG with the recomputed records;
-- a raw CAN log (``.blf``, ``.asc``, candump ``.log``, ``.trc``, ``.mf4``): played onto a python-can
-  ``virtual`` bus (``--channel``) for a CAN driver listening there; a summary by CANopen service;
+  ``fsw.app.output_columns(n)``, bit for bit; ``--config``/``--set`` with a config that differs from
+  the log's is a what-if replay (diff, table + plot); ``--update-reference`` rewrites LOG with the
+  recomputed records;
+- a raw CAN log (``.blf``, ``.asc``, candump ``.log``, ``.trc``, ``.mf4``): its frames are sent, in
+  order and stamped with their logged times, onto a python-can ``virtual`` bus (``--channel``)
+  where a listen-only ``CanopenWheel`` decodes them; its tach samples go to a one-wheel flight
+  code at the control rate on the logged timeline; a summary of the frames and of the commands;
 - any other file: a plain tach CSV (``fsw.telemetry.log.TACH_CSV_DOC``): one wheel's compensation
   without attitude control, ``request_nm`` from an optional column, commands written to a log in --out.
 
-Exit status: 0 done; 1 ``--diff`` found differences with the log's own config (a regression);
-2 bad input (unreadable, truncated, corrupt, reordered or mismatched log, NaN, config-hash mismatch
-without ``--force``), with one message on stderr naming the file and the line or record.
+Exit status: 0 done (a what-if replay included); 1 ``--diff`` found differences with the log's own
+config (a regression); 2 bad input (unreadable, truncated, corrupt, reordered or mismatched log,
+NaN, a meta config that does not hash to the meta's ``config_hash``, each without ``--force`` where
+it applies), with one message on stderr naming the file and the line or record.
 """
 from __future__ import annotations
 
 import copy
 import json
+import math
 import os
 import sys
 import time
@@ -44,18 +49,21 @@ def register(sub) -> None:
                                    "compensation.")
     p.add_argument("log", metavar="LOG", help="telemetry log (.log.csv), raw CAN log (.blf/.asc/.log) or tach CSV")
     p.add_argument("--diff", action="store_true", help="compare recomputed outputs with the logged ones")
-    p.add_argument("--config", metavar="OTHER.yaml", help="replay with this config instead of the log's")
+    p.add_argument("--config", metavar="OTHER.yaml",
+                   help="replay with this config instead of the log's (a what-if replay if it differs)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override a config value (repeatable)")
     p.add_argument("--force", action="store_true",
-                   help="replay although the config differs from the log's (what-if) or the log is truncated")
+                   help="replay although the log is truncated or its meta config does not hash to its "
+                        "config_hash (edited or corrupt meta)")
     p.add_argument("--realtime", action="store_true", help="pace the cycles at the logged times")
     p.add_argument("--json", action="store_true", help="print machine-readable results on stdout")
     p.add_argument("--out", help="output directory (replayed log, what-if plot; default rwdither-out for "
                                  "what-if and tach CSV runs, nothing written otherwise)")
     p.add_argument("--update-reference", action="store_true",
                    help="rewrite LOG with the recomputed records (after an intended change of the flight code)")
-    p.add_argument("--channel", default="rwdither-replay", help="virtual CAN channel for a raw CAN log")
+    p.add_argument("--channel", default=None,
+                   help="virtual CAN channel for a raw CAN log (default: a new unique one)")
     p.set_defaults(func=main)
 
 
@@ -325,10 +333,10 @@ def _main_telemetry(args) -> int:
     cfg = _other_config(args, meta) or log_cfg
     if args.set:
         cfg = cfg.with_overrides(cfgmod.parse_set(args.set))
-    what_if = cfg.hash != logged_hash
-    if what_if and (args.config or args.set) and not args.force:
-        raise ReplayInputError(f"{args.config or '--set'}: config hash {cfg.hash} differs from the log's "
-                               f"{logged_hash} (a what-if replay: pass --force)")
+    # An explicit --config / --set that changes the config asks for a what-if replay. It is
+    # compared with the config rebuilt from the meta (not with the meta's hash, which --force may
+    # have let through as corrupt): without --config / --set a replay is always a regression check.
+    what_if = bool(args.config or args.set) and cfg.hash != log_cfg.hash
     run = replay_log(log_data, cfg, n_wheels=n, realtime=args.realtime)
     recs = run.records
     res: dict = {"log": path, "kind": "telemetry", "case": meta.get("case"), "cycles": len(recs), "wheels": n,
@@ -411,56 +419,213 @@ def _print_telemetry(res: dict, d) -> None:
         print(f"reference updated: {res['reference_updated']}")
 
 
-def _main_can(args) -> int:
-    """Play a raw CAN log onto a virtual bus; a passive CiA 402 decoder listens on the same channel."""
-    import can
+@dataclass
+class CanReplayRun:
+    """What ``replay_can`` produced: one record and one command per control cycle, the listen-only
+    driver (``counters``, ``listen_counters``, ``fault_history``), the player's ``stats``, and
+    statistics over every decoded TPDO1 / RPDO1 (all drive cycles, not only the control ones)."""
 
-    from drivers.replay import CanLogDecoder, replay_can_log
+    records: list
+    commands: list
+    wheel: object
+    stats: object
+    complete: bool
+    received: int
+    control_period_s: float
+    sync_period_s: float | None
+    wall_s: float
+    tach_samples: int = 0
+    tach_rate_min_rad_s: float | None = None
+    tach_rate_max_rad_s: float | None = None
+    target_torque_max_abs_nm: float | None = None
+    emcy_codes: list = field(default_factory=list)
+    events: list = field(default_factory=list)
 
-    if args.diff or args.config or args.update_reference:
-        raise ReplayInputError(f"{args.log}: --diff/--config/--update-reference apply to telemetry "
-                               f"logs, not raw CAN logs")
+
+class _DecodedStats:
+    """Min/max over the TPDO1 samples (re-quantized tach) and RPDO1 targets the driver decodes."""
+
+    def __init__(self, fmt) -> None:
+        self.fmt = fmt
+        self.n = 0
+        self.rate_min = self.rate_max = self.target_max = None
+
+    def sample(self, tach, _torque) -> None:
+        r = self.fmt.decode(tach.counts, tach.sign)
+        self.n += 1
+        self.rate_min = r if self.rate_min is None else min(self.rate_min, r)
+        self.rate_max = r if self.rate_max is None else max(self.rate_max, r)
+
+    def target(self, _t_s, _cw, torque_nm) -> None:
+        a = abs(torque_nm)
+        self.target_max = a if self.target_max is None else max(self.target_max, a)
+
+
+def replay_can(path, cfg, params=None, *, channel: str | None = None, realtime: bool = False,
+               request=None, wait_s: float = 5.0) -> CanReplayRun:
+    """A raw CAN log through the CAN driver and the flight code (REQ RPL-006).
+
+    ``drivers.replay.CanLogPlayer`` sends the logged frames, in order, stamped with their logged
+    times (mission time 0 at the log's first frame), onto a python-can ``virtual`` bus on
+    ``channel`` (default: a new unique one), where ``CanopenWheel(params, listen_only=True)``
+    decodes them with its live TPDO1 / EMCY / heartbeat handling. A ``SimClock`` follows the
+    logged timeline. Control cycle ``j`` is at ``t_j = t_sync0 + j / controller.rate_hz`` (the
+    first SYNC is the first drive cycle; cycles up to the last SYNC): every frame up to half a
+    drive period after ``t_j`` is sent and handled first (so the TPDO1 answering the SYNC at
+    ``t_j`` is in, the next SYNC is not, as on the bench), then a one-wheel ``FlightSoftware``
+    (no attitude control) steps at ``t_j`` with the driver's ``read_tach()`` (velocity actual
+    re-quantized to ``cfg``'s tach word), ``read_drive_torque()`` as the torque input, the
+    driver's fault as ``drive_faults`` and ``request(t_j)`` (default 0 N-m) as the request; its
+    command is written to the driver (which sends nothing) and kept. ``params``: the ``can``
+    section of the run that made the log (``can_params()`` by default); node id, velocity unit
+    and scale and the rated torque must match it. Deterministic: the records are a function of
+    the log, ``cfg``, ``params`` and ``request``.
+    """
+    import dataclasses
+    import uuid
+
+    from drivers import cia402 as C
+    from drivers.base import DriverError
+    from drivers.canopen_wheel import CanopenWheel, can_params
+    from drivers.replay import CanLogPlayer
+    from fsw.app import FlightSoftware, FlightTables
+    from fsw.clock import SimClock
+
+    params = params if params is not None else can_params()
+    channel = channel or f"rwdither-replay-{uuid.uuid4().hex[:12]}"
+    params = dataclasses.replace(params, interface="virtual", channel=channel, can_log_path="")
+    fmt = cfg.tach_format()
+    player = CanLogPlayer(path, channel, realtime=realtime)      # a bad log raises before any bus work
+    sync_t = [t for m, t in zip(player.msgs, player.times_s)
+              if m.arbitration_id == C.COB_SYNC and not (m.is_extended_id or m.is_error_frame or m.is_remote_frame)]
+    sync_period = float(np.median(np.diff(sync_t))) if len(sync_t) > 1 else None
+    half = 0.5 * (sync_period if sync_period else 1.0 / params.cycle_hz)
+    period = 1.0 / cfg.controller.rate_hz
+    clock = SimClock(0.0)
+    wheel = CanopenWheel(params, fmt, clock, threaded=False, listen_only=True)
+    dec = _DecodedStats(fmt)
+    wheel.on_sample, wheel.on_target = dec.sample, dec.target
+    fsw = FlightSoftware(FlightTables.from_config(cfg, attitude=False), 1)
+    records: list = []
+    commands: list = []
+    complete = True
+    t0 = time.perf_counter()
     try:
-        from drivers.canopen_wheel import can_params
-        params = can_params(cfgmod.parse_set(args.set).get("can", {}) if args.set else None)
-    except ImportError:            # the CAN backend is optional for replay
-        params = None
-    fmt = cfgmod.load().tach_format()
-    dec = CanLogDecoder.from_params(params, fmt) if params is not None else CanLogDecoder(fmt)
-    rx = can.Bus(interface="virtual", channel=args.channel, receive_own_messages=False)
-    notifier = can.Notifier(rx, [dec], timeout=0.01)
-    try:
-        st = replay_can_log(args.log, args.channel, realtime=args.realtime)
-        complete = dec.wait_for(st.messages, timeout_s=5.0)
+        try:
+            wheel.start()
+        except DriverError as e:
+            raise ReplayInputError(f"{path}: {e}") from e
+        if sync_t:
+            n_cycles = int(math.floor((sync_t[-1] - sync_t[0]) / period + 1e-9)) + 1
+            for j in range(n_cycles):
+                t_j = sync_t[0] + j * period
+                n = player.send_until(t_j + half)
+                if not wheel.wait_frames(n, wait_s):
+                    complete = False
+                    break
+                clock.sleep_until(t_j)
+                fault = wheel.fault
+                req = 0.0 if request is None else float(request(t_j))
+                cmds, rec = fsw.step(t_j, [wheel.read_tach()], None, wheel.read_drive_torque(), request_nm=[req],
+                                     drive_faults=[fault])
+                wheel.write_command(cmds[0])
+                commands.append(cmds[0])
+                records.append(rec)
+        if complete:
+            complete = wheel.wait_frames(player.send_all(), wait_s)
     finally:
-        notifier.stop()
-        rx.shutdown()
-    rates = [fmt.decode(s.counts, s.sign) for s in dec.tach]
+        wheel.stop()
+        player.close()
+    emcy = sorted({f"0x{e.code:04X}" for e in wheel.node.emcy.log}) if hasattr(wheel, "node") else []
+    return CanReplayRun(records, commands, wheel, player.stats, complete, wheel.frames_seen, period, sync_period,
+                        time.perf_counter() - t0, dec.n, dec.rate_min, dec.rate_max, dec.target_max, emcy,
+                        fsw.events.drain())
+
+
+def _main_can(args) -> int:
+    """Send a raw CAN log onto a virtual bus, decode it with a listen-only CanopenWheel, fly it."""
+    from drivers.canopen_wheel import can_params
+    from fsw.app import record_columns
+    from fsw.interfaces import Mode
+    from fsw.telemetry.log import make_meta
+
+    if args.diff or args.update_reference:
+        raise ReplayInputError(f"{args.log}: --diff/--update-reference apply to telemetry logs, not raw CAN "
+                               f"logs (--out writes the replayed records as a telemetry log)")
+    sets = cfgmod.parse_set(args.set) if args.set else {}
+    can_set = sets.pop("can", {}) or {}
+    params = can_params(can_set)
+    cfg = cfgmod.load(args.config) if args.config else cfgmod.load()
+    if sets:
+        cfg = cfg.with_overrides(sets)
+    run = replay_can(args.log, cfg, params, channel=args.channel, realtime=args.realtime)
+    st, w, recs = run.stats, run.wheel, run.records
+    c, lc = w.counters, w.listen_counters
+    period = run.control_period_s
+    cmd = [r["cmd_torque_nm_0"] for r in recs]
+    safe = next((k for k, r in enumerate(recs) if r["mode"] == int(Mode.SAFE)), None)
     res = {"log": st.path, "kind": "can", "channel": st.channel, "messages": st.messages,
-           "received": dec.counters["received"], "complete": complete,
+           "received": run.received, "complete": run.complete,
            "first_timestamp_s": st.first_timestamp_s, "last_timestamp_s": st.last_timestamp_s,
-           "by_kind": st.by_kind, "wall_s": st.wall_s, "node_id": dec.node_id,
-           "decoded": dict(dec.counters), "tach_samples": len(dec.tach),
-           "tach_rate_min_rad_s": min(rates) if rates else None, "tach_rate_max_rad_s": max(rates) if rates else None,
-           "target_torque_max_abs_nm": max((abs(x[2]) for x in dec.targets), default=None),
-           "emcy_codes": sorted({f"0x{c:04X}" for _, c in dec.emcy})}
+           "by_kind": st.by_kind, "reordered_frames": st.reordered, "wall_s": run.wall_s,
+           "node_id": params.node_id,
+           "decoded": {"received": run.received, "tpdo1": c["tpdo_rx"], "rpdo1": lc["rpdo"], "sync": lc["sync"],
+                       "emcy": c["emcy"], "heartbeat": c["heartbeat_rx"], "malformed": c["malformed"],
+                       "other": c["unexpected"] + c["error_frames"], "unexpected": c["unexpected"],
+                       "error_frames": c["error_frames"], "nmt": lc["nmt"], "sdo_rx": lc["sdo_rx"],
+                       "master_heartbeat": lc["master_heartbeat"]},
+           "tach_samples": run.tach_samples, "tach_rate_min_rad_s": run.tach_rate_min_rad_s,
+           "tach_rate_max_rad_s": run.tach_rate_max_rad_s, "target_torque_max_abs_nm": run.target_torque_max_abs_nm,
+           "emcy_codes": run.emcy_codes,
+           "cycles": len(recs), "control_period_s": period, "sync_period_s": run.sync_period_s,
+           "config_hash": cfg.hash, "drive_fault": w.fault,
+           "fault_history": [{"t_s": t, "fault": f} for t, f in w.fault_history],
+           "safe_from_cycle": safe,
+           "in_window_cycles": int(sum(r["in_window_0"] for r in recs)),
+           "offset_on_s": float(sum(1 for r in recs if r["offset_nm_0"] != 0.0) * period),
+           "dither_on_s": float(sum(1 for r in recs if r["dither_enabled_0"] or r["dither_fsw_nm_0"] != 0.0) * period),
+           "max_abs_cmd_nm": float(max((abs(x) for x in cmd), default=0.0)),
+           "tach_rejects": recs[-1]["tach_rejects"] if recs else 0}
+    warnings = []
+    if run.sync_period_s and abs(run.sync_period_s * params.cycle_hz - 1.0) > 0.2:
+        warnings.append(f"the log's SYNC period {run.sync_period_s:.4g} s is not can.cycle_hz "
+                        f"{params.cycle_hz:g} Hz (was the log stamped on another time base?)")
+    if not recs:
+        warnings.append("no SYNC frame in the log: no drive cycle, the flight code did not run")
+    res["warnings"] = warnings
+    if args.out and recs:
+        out = Path(args.out)
+        lp = out / (Path(args.log).name.split(".")[0] + REPLAY_SUFFIX)
+        meta = make_meta(cfg, kind="can_replay", source=str(args.log), attitude=False)
+        res["output_log"] = str(write_records(lp, meta, record_columns(1), recs))
     if args.json:
         print(json.dumps(res, indent=2))
     else:
         span = (st.last_timestamp_s or 0.0) - (st.first_timestamp_s or 0.0)
         print(f"rwdither replay: {st.messages} CAN frames ({span:.3f} s logged) of {st.path} onto virtual "
-              f"channel {st.channel!r} in {st.wall_s:.3f} s; decoder received {dec.counters['received']}")
+              f"channel {st.channel!r}; listen-only CAN driver handled {run.received}")
         for k, v in sorted(st.by_kind.items()):
             print(f"  {k:<24}{v:>8}")
-        c = dec.counters
-        print(f"node {dec.node_id}: {c['tpdo1']} TPDO1 -> tach samples"
-              + (f" ({res['tach_rate_min_rad_s']:.4g} .. {res['tach_rate_max_rad_s']:.4g} rad/s)" if rates else "")
-              + f", {c['rpdo1']} RPDO1 targets"
-              + (f" (max |torque| {res['target_torque_max_abs_nm']:.4g} N-m)" if dec.targets else "")
-              + f", {c['emcy']} EMCY {' '.join(res['emcy_codes'])}, {c['heartbeat']} heartbeats, "
-                f"{c['sync']} SYNC, {c['malformed']} malformed")
-    if not complete:
-        print(f"rwdither replay: only {dec.counters['received']} of {st.messages} frames reached the decoder",
+        d = res["decoded"]
+        print(f"node {params.node_id}: {d['tpdo1']} TPDO1 -> tach samples"
+              + (f" ({res['tach_rate_min_rad_s']:.4g} .. {res['tach_rate_max_rad_s']:.4g} rad/s)"
+                 if run.tach_samples else "")
+              + f", {d['rpdo1']} RPDO1 targets"
+              + (f" (max |torque| {res['target_torque_max_abs_nm']:.4g} N-m)" if d["rpdo1"] else "")
+              + f", {d['emcy']} EMCY {' '.join(res['emcy_codes'])}, {d['heartbeat']} heartbeats, "
+                f"{d['sync']} SYNC, {d['malformed']} malformed, {d['other']} other; "
+                f"driver fault: {w.fault or 'none'}")
+        print(f"flight code (config {cfg.hash}, one wheel, request 0): {res['cycles']} cycles of {period:g} s; "
+              f"tach in window {res['in_window_cycles']} cycles, offset on {res['offset_on_s']:.1f} s, "
+              f"dither on {res['dither_on_s']:.1f} s, max |cmd| {res['max_abs_cmd_nm']:.4g} N-m, "
+              f"tach rejects {res['tach_rejects']}"
+              + (f", SAFE from cycle {safe}" if safe is not None else ""))
+        if res.get("output_log"):
+            print(f"commands: {res['output_log']}")
+    for wmsg in warnings:
+        print(f"rwdither replay: warning: {wmsg}", file=sys.stderr)
+    if not run.complete:
+        print(f"rwdither replay: only {run.received} of {st.messages} frames reached the CAN driver",
               file=sys.stderr)
         return 2
     return 0
