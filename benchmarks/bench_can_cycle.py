@@ -1,13 +1,23 @@
-"""Timing of the threaded 100 Hz CAN wheel cycle against the simulated CiA 402 drive.
+"""Timing of the threaded 100 Hz CAN wheel cycle and the 5 Hz flight loop against the simulated drive.
 
 Runs ``CanopenWheel`` (threaded, ``MonotonicClock``) against ``SimCia402Drive`` on a python-can
-``virtual`` bus for ``--seconds`` (default 600) with a held setpoint plus electronics dither,
-and sniffs the wire with a third bus. Reports, from the send timestamps of the frames:
+``virtual`` bus for ``--seconds`` (default 600), with the bench's own ``tools.bench.BenchLoop`` on
+top in real time: it ticks at the drive cycle, runs the flight code (case ``offset_dither``) every
+``cycle_hz / controller.rate_hz`` ticks under a slow torque request through zero rate, and writes
+its commands to the driver, which holds them between control cycles and adds the electronics
+dither. A third bus sniffs the wire. Reports, from the send timestamps of the frames:
 
 * SYNC period jitter: SYNC-to-SYNC interval minus the nominal period (median of |dev|, p99, max);
 * SYNC-to-TPDO latency: time from each SYNC to the TPDO1 answering it (median, p99, max);
 * missed cycles: SYNC gaps longer than 1.5 periods, the driver's ``overruns`` counter, TPDOs
-  missing, and the driver's fault (none expected).
+  missing, and the driver's fault (none expected);
+
+and, from the flight loop:
+
+* deadline slips: control cycles the loop skipped because it woke later than one drive period
+  after their deadline (``BenchLoop.control_slips``), and drive ticks skipped (``slips``);
+* per-cycle lag of the control cycles: time from each control deadline to the command reaching
+  the driver (wake-up lateness + reading the drive + the flight step), median, p99, max.
 
     python benchmarks/bench_can_cycle.py --seconds 60 [--json]
 """
@@ -15,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -31,8 +42,8 @@ from drivers import cia402 as C  # noqa: E402
 from drivers.canopen_wheel import CanopenWheel, can_params  # noqa: E402
 from fsw import config  # noqa: E402
 from fsw.clock import MonotonicClock  # noqa: E402
-from fsw.interfaces import WheelCommand  # noqa: E402
 from sim.cia402_drive import SimCia402Drive  # noqa: E402
+from tools.bench import BenchLoop, Rig, _phase_config  # noqa: E402
 
 
 class _Sniffer(can.Listener):
@@ -69,6 +80,24 @@ def host_baseline(seconds: float, period_s: float) -> dict[str, float]:
     return _stats(np.asarray(late))
 
 
+class _TimedRig(Rig):
+    """The bench's real-time rig around an already built threaded ``CanopenWheel``, recording
+    when each control cycle's command reaches the driver relative to its deadline."""
+
+    def __init__(self, wheel: CanopenWheel, clock: MonotonicClock, drive_hz: float) -> None:
+        self.backend, self.sensor, self.clock = wheel, None, clock
+        self.drive_hz, self.lockstep = drive_hz, False
+        self.loops = None
+        self.command_lag_s: list[float] = []
+        write = wheel.write_command
+
+        def timed_write(cmd) -> None:
+            write(cmd)
+            if self.last_tick_s is not None:
+                self.command_lag_s.append(clock.now_s() - self.last_tick_s)
+        wheel.write_command = timed_write       # instance attribute: only this rig's writes are timed
+
+
 def run(seconds: float, cycle_hz: float = 100.0) -> dict:
     canopen.Network.NOTIFIER_CYCLE = 0.05
     cfg = config.load()
@@ -80,17 +109,23 @@ def run(seconds: float, cycle_hz: float = 100.0) -> dict:
     drive.start()
     sniffer = _Sniffer(node)
     notifier = can.Notifier(sniff_bus, [sniffer], timeout=0.05)
-    params = can_params({"channel": ch, "node_id": node, "cycle_hz": cycle_hz})
-    wheel = CanopenWheel(params, cfg.tach_format(), MonotonicClock(), threaded=True)
+    params = can_params({"channel": ch, "node_id": node, "cycle_hz": cycle_hz,
+                         "rated_torque_nm": cfg.wheel.motor_torque_limit_nm,
+                         "torque_limit_nm": cfg.wheel.motor_torque_limit_nm})
+    clock = MonotonicClock()
+    wheel = CanopenWheel(params, cfg.tach_format(), clock, threaded=True)
+    rig = _TimedRig(wheel, clock, cycle_hz)
+    b2 = cfg.wheel.beta2_nm
     try:
         wheel.start()
-        wheel.write_command(WheelCommand(0.0, 0.02, 1, dither_enabled=True, dither_amplitude_nm=0.014,
-                                         dither_freq_rad_s=22.0))
-        t_end = time.monotonic() + seconds
-        while time.monotonic() < t_end:
-            time.sleep(min(1.0, max(0.0, t_end - time.monotonic())))
+        loop = BenchLoop(rig, _phase_config(cfg, "offset_dither"))
+        # a slow torque request around zero: the wheel passes through zero rate every half period
+        # (compensation, the window and the electronics dither all exercised)
+        loop.run(seconds, lambda t, w: 1.5 * b2 * math.sin(2.0 * math.pi * (t - loop.t0) / 120.0))
+        loop.zero()
         counters = dict(wheel.counters)
         fault = wheel.fault
+        mode = loop.fsw.mode.name
     finally:
         wheel.stop()
         notifier.stop()
@@ -109,6 +144,7 @@ def run(seconds: float, cycle_hz: float = 100.0) -> dict:
     ok = idx >= 0
     latency = tpdo[ok] - sync[idx[ok]]
     answered = np.unique(idx[ok]).size
+    lag = np.asarray(rig.command_lag_s[:len(loop.records)])     # not the final zero-torque write
     return {
         "seconds": seconds, "cycle_hz": cycle_hz, "cycles": counters["cycles"],
         "period_jitter_s": _stats(jitter), "sync_interval_s": _stats(dt),
@@ -117,6 +153,12 @@ def run(seconds: float, cycle_hz: float = 100.0) -> dict:
                    "overruns": counters["overruns"], "syncs_unanswered": int(sync.size - answered),
                    "tpdo_timeouts": counters["tpdo_timeouts"]},
         "host_sleep_lateness_s": baseline,
+        "control_loop": {"rate_hz": cfg.controller.rate_hz, "cycles": len(loop.records),
+                         "deadline_slips": loop.control_slips, "tick_slips": loop.slips,
+                         "ticks": len(loop.hr), "command_lag_s": _stats(lag), "max_tick_lag_s": loop.max_lag_s,
+                         "faults": loop.faults, "mode": mode,
+                         "rate_range_rad_s": [min((h["rate_rad_s"] for h in loop.hr), default=0.0),
+                                              max((h["rate_rad_s"] for h in loop.hr), default=0.0)]},
         "fault": fault, "python": sys.version.split()[0], "cpus": os.cpu_count(),
     }
 
@@ -135,13 +177,20 @@ def main(argv: list[str] | None = None) -> int:
     print(f"CAN wheel cycle {res['cycle_hz']:g} Hz, {res['seconds']:g} s, {res['cycles']} cycles "
           f"(python {res['python']}, {res['cpus']} cpus)")
     print(f"{'metric (ms)':28s} {'median':>8s} {'p99':>8s} {'max':>8s}")
-    for key, label in (("host_sleep_lateness_s", "host: bare sleep lateness"),("period_jitter_s", "|SYNC period - nominal|"), ("sync_interval_s", "SYNC interval"),
-                       ("sync_to_tpdo_latency_s", "SYNC -> TPDO1 latency")):
-        s = res[key]
+    cl = res["control_loop"]
+    rows = [(res["host_sleep_lateness_s"], "host: bare sleep lateness"),
+            (res["period_jitter_s"], "|SYNC period - nominal|"), (res["sync_interval_s"], "SYNC interval"),
+            (res["sync_to_tpdo_latency_s"], "SYNC -> TPDO1 latency"),
+            (cl["command_lag_s"], f"{cl['rate_hz']:g} Hz loop: command lag")]
+    for s, label in rows:
         print(f"{label:28s} {ms(s['median'])} {ms(s['p99'])} {ms(s['max'])}")
     m = res["missed"]
     print(f"missed: {m['sync_gaps_over_1p5_periods']} SYNC gaps > 1.5 T, {m['overruns']} overrun periods, "
           f"{m['syncs_unanswered']} SYNCs unanswered, {m['tpdo_timeouts']} TPDO timeouts; fault: {res['fault']}")
+    print(f"{cl['rate_hz']:g} Hz flight loop: {cl['cycles']} control cycles, {cl['deadline_slips']} deadline slips, "
+          f"{cl['tick_slips']} of {cl['ticks'] + cl['tick_slips']} drive ticks skipped, max tick lag "
+          f"{cl['max_tick_lag_s'] * 1e3:.1f} ms, {cl['faults']} faulted cycles, mode {cl['mode']}, "
+          f"rate {cl['rate_range_rad_s'][0]:+.2f}..{cl['rate_range_rad_s'][1]:+.2f} rad/s")
     return 0
 
 

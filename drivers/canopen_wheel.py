@@ -130,13 +130,38 @@ def can_params(overrides: Mapping[str, Any] | None = None, path: str = "can") ->
     return build_table(CanBusParams, {**DEFAULT_CAN, **dict(overrides or {})}, path)
 
 
-class _LockedLogger(can.Listener):
-    """A python-can ``Logger`` (format from the file suffix) shared by the rx and tx paths."""
+class _ClockStamp:
+    """Log timestamps from a mission clock: its time, + 1 us per frame already stamped at that
+    time, so frames keep their bus order (ASC and candump files store microseconds)."""
 
-    def __init__(self, path: str) -> None:
+    def __init__(self, clock: Any) -> None:
+        self._clock = clock
+        self._last: float | None = None
+        self._n = 0
+
+    def __call__(self) -> float:          # called under the logger's lock
+        now = self._clock.now_s()
+        if now != self._last:
+            self._last, self._n = now, 0
+        else:
+            self._n += 1
+        return now + 1e-6 * self._n
+
+
+class _LockedLogger(can.Listener):
+    """A python-can ``Logger`` (format from the file suffix) shared by the rx and tx paths.
+
+    ``stamp``: where a frame's logged time comes from; None keeps the bus's own timestamps (a
+    real bus: the adapter's clock). A lockstep session on a simulated clock runs faster than real
+    time, so there the driver stamps frames with the mission clock: the log then has the
+    session's own timeline and replays at its drive cycle.
+    """
+
+    def __init__(self, path: str, stamp: Any = None) -> None:
         self._writer = can.Logger(path)
         self._lock = threading.Lock()
         self._closed = False
+        self._stamp = stamp
         self.errors = 0
 
     def on_message_received(self, msg: can.Message) -> None:
@@ -147,6 +172,8 @@ class _LockedLogger(can.Listener):
         with self._lock:
             if self._closed:
                 return
+            if self._stamp is not None:
+                rec.timestamp = self._stamp()
             try:
                 self._writer.on_message_received(rec)
             except Exception as e:       # a log must never stop the bus
@@ -432,7 +459,7 @@ class CanopenWheel:
         net = _MasterNetwork(self._bus)
         net.listeners.append(_FrameListener(self))
         if p.can_log_path:
-            self._can_log = _LockedLogger(p.can_log_path)
+            self._can_log = _LockedLogger(p.can_log_path, None if self.threaded else _ClockStamp(self.clock))
             net.listeners.append(self._can_log)
             net.tx_listener = self._can_log
         self.node = canopen.RemoteNode(p.node_id, self._eds)

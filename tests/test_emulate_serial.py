@@ -128,6 +128,19 @@ def test_stuck_telemetry_fault_ends_in_safe_mode(tmp_path):
     assert counters["stuck"] > 0 and counters["dropped"] == 0, counters
 
 
+def test_silent_wheel_at_start_up_is_one_message_not_a_traceback(tmp_path):
+    """A wheel that never answers (every request dropped from t = 0): the bench's start-up fails,
+    and `rwdither bench` says so in one line, zeroes and disables, and exits 3 (no traceback)."""
+    cfg_path = tmp_path / "bench.yaml"
+    proc, lines = _start_emulator(cfg_path, "--fault", "drop")
+    try:
+        rc, m, err, _ = _bench(cfg_path, tmp_path, "--duration", "1")
+    finally:
+        _stop_emulator(proc)
+    assert rc == 3 and m is None
+    assert "rwdither bench: device error:" in err and "Traceback" not in err, err
+
+
 def test_baudrate_reaches_written_config(tmp_path):
     cfg_path = tmp_path / "bench.yaml"
     r = subprocess.run([sys.executable, "-m", "tools.cli", "emulate", "--wheel-bus", "serial", "--baudrate", "57600",

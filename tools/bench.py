@@ -34,6 +34,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from drivers.base import DriverError
 from fsw import config as cfgmod
 from fsw.app import FlightSoftware, FlightTables, record_columns
 from fsw.clock import MonotonicClock, SimClock
@@ -76,6 +77,10 @@ def load_bench(path: str | None) -> dict:
         if k not in ("bench", "can", "serial_wheel", "torque_sensor"):
             raise ConfigError(f"{k}: unknown section (known: bench, can, serial_wheel, torque_sensor)")
     bench = build_table(BenchParams, {**BENCH_DEFAULTS, **(data.get("bench") or {})}, "bench")
+    if bench.can_log:
+        from drivers.canopen_wheel import LOG_SUFFIXES
+        if Path(bench.can_log).suffix.lower() not in LOG_SUFFIXES:
+            raise ConfigError(f"bench.can_log: must end in one of {', '.join(LOG_SUFFIXES)}, got {bench.can_log!r}")
     flight = cfgmod.load(None if bench.flight_config == "paper" else bench.flight_config)
     return {"bench": bench, "flight": flight, "raw": data}
 
@@ -93,7 +98,10 @@ class Rig:
     lockstep: bool
     truth: Any = None            # WheelModel of an emulated wheel (tests only read it)
     last_tick_s: float | None = None
-    log_prefix: str | None = None     # every BenchLoop on this rig streams its logs to <prefix>_<n>.*
+    # every BenchLoop on this rig streams its logs to log_files_for(n) = (record log, high-rate log),
+    # n = the loop's phase number on this rig (0, 1, ...); None = no logs
+    log_files_for: Callable[[int], tuple[str, str]] | None = None
+    can_log_path: str | None = None   # raw CAN log the backend writes (CAN benches), None = none
     loops: list | None = None
 
     def next_tick_s(self) -> float:
@@ -149,6 +157,7 @@ class RealRig(Rig):
             if not can_raw.get("can_log_path"):
                 can_raw["can_log_path"] = bench["bench"].can_log or str(out / "bench_can.asc")
             p = can_params(can_raw)
+            self.can_log_path = p.can_log_path or None
             self.backend = CanopenWheel(p, fmt, self.clock, threaded=True)
             self.drive_hz = p.cycle_hz
         else:
@@ -168,7 +177,9 @@ class EmulatedRig(Rig):
     """Emulated drive + torque sensor in this process, stepped in lockstep on a SimClock."""
 
     def __init__(self, flight: cfgmod.Config, wheel_bus: str = "can", *, sensor: bool = True,
-                 sensor_noise_nm: float = 0.0, drive_hz: float | None = None, rate_rad_s: float = 0.0) -> None:
+                 sensor_noise_nm: float = 0.0, drive_hz: float | None = None, rate_rad_s: float = 0.0,
+                 can_log_path: str = "") -> None:
+        """``can_log_path``: raw CAN log of the emulated bus (``.asc``, ``.blf``, ...; '' = none)."""
         self.clock = SimClock(0.0)
         self.lockstep = True
         fmt = flight.tach_format()
@@ -190,7 +201,9 @@ class EmulatedRig(Rig):
             p = can_params({"channel": ch, "node_id": 5, "cycle_hz": self.drive_hz,
                             "rated_torque_nm": wp.motor_torque_limit_nm,
                             "torque_limit_nm": wp.motor_torque_limit_nm,
-                            "tpdo_timeout_s": max(0.05, 3.0 / self.drive_hz)})
+                            "tpdo_timeout_s": max(0.05, 3.0 / self.drive_hz),
+                            "can_log_path": can_log_path})
+            self.can_log_path = p.can_log_path or None
             self.backend = CanopenWheel(p, fmt, self.clock, threaded=False)
             self.truth = self.drive.wheel
         else:
@@ -245,7 +258,8 @@ class BenchLoop:
     """Ticks the rig at its drive rate and runs ``fsw`` every ``decim`` ticks."""
 
     def __init__(self, rig: Rig, cfg: cfgmod.Config, fsw: FlightSoftware | None = None, torque_source: str = "sensor",
-                 progress: Callable[[dict], None] | None = None, t0_s: float | None = None) -> None:
+                 progress: Callable[[dict], None] | None = None, t0_s: float | None = None,
+                 phase: str = "") -> None:
         rate_hz = cfg.controller.rate_hz
         self.cfg = cfg
         fsw = fsw if fsw is not None else FlightSoftware(FlightTables.from_config(cfg, attitude=False), 1)
@@ -256,6 +270,7 @@ class BenchLoop:
         self.rig, self.fsw, self.decim = rig, fsw, int(round(ratio))
         self.dt = 1.0 / rig.drive_hz
         self.torque_source = torque_source
+        self.phase = phase
         self.k = 0
         # first tick: strictly after the rig's last one (a new phase never repeats a drive cycle)
         self.t0 = rig.next_tick_s() if t0_s is None else t0_s
@@ -269,19 +284,20 @@ class BenchLoop:
         self.max_lag_s = 0.0
         self._silent_cycles = 0
         self._logs = None
+        self.log_paths: list[str] = []
         if rig.loops is None:
             rig.loops = []
         rig.loops.append(self)
-        if rig.log_prefix:
-            self._open_logs(f"{rig.log_prefix}_{len(rig.loops) - 1}")
+        if rig.log_files_for is not None:
+            self._open_logs(*rig.log_files_for(len(rig.loops) - 1))
 
-    def _open_logs(self, stem: str) -> None:
+    def _open_logs(self, record_path: str, hr_path: str) -> None:
         """Stream every record as it is made (a Ctrl-C or a crash loses nothing already written)."""
         from fsw.telemetry.log import TelemetryLogWriter, make_meta
         attitude = self.fsw.t.vehicle is not None
-        meta = make_meta(self.cfg, kind="bench", attitude=attitude)
-        self._logs = (TelemetryLogWriter(f"{stem}.log.csv", meta, record_columns(self.fsw.n), overwrite=True),
-                      TelemetryLogWriter(f"{stem}.hr.csv", {**meta, "kind": "bench-high-rate"}, HR_COLUMNS,
+        meta = make_meta(self.cfg, kind="bench", attitude=attitude, phase=self.phase)
+        self._logs = (TelemetryLogWriter(record_path, meta, record_columns(self.fsw.n), overwrite=True),
+                      TelemetryLogWriter(hr_path, {**meta, "kind": "bench-high-rate"}, HR_COLUMNS,
                                          overwrite=True))
         self.log_paths = [str(w.path) for w in self._logs]
 
@@ -404,11 +420,53 @@ def stuck_time_s(t, rate, window_s: float = 2.0, band: float = 0.01) -> float:
     return best * dt
 
 
+START_RATE_RAD_S = {"coastdown": 10.0, "reversal": 0.5}    # --rate defaults per experiment
+
+
+def start_rate_rad_s(args, experiment: str) -> float:
+    """``--rate`` if given, else the experiment's default (START_RATE_RAD_S)."""
+    r = getattr(args, "rate", None)
+    return START_RATE_RAD_S[experiment] if r is None else float(r)
+
+
+def log_paths_at(path: str | Path) -> Callable[[int], tuple[str, str]]:
+    """Log names for ``--log PATH``: phase 0's record log is PATH itself; the rest are derived from
+    it: ``run.log.csv`` -> high-rate ``run.hr.csv``, phase n >= 1 ``run_<n>.log.csv`` / ``run_<n>.hr.csv``;
+    any other name ``run.csv`` (or ``run``) -> ``run.hr.csv``, ``run_<n>.csv`` / ``run_<n>.hr.csv``."""
+    p = Path(path)
+    name = p.name
+    if name.lower().endswith(".log.csv"):
+        base, ext, hr_ext = name[:-len(".log.csv")], name[-len(".log.csv"):], ".hr.csv"
+    else:
+        base, ext = p.stem, p.suffix
+        hr_ext = ".hr" + (ext or ".csv")
+
+    def paths(n: int) -> tuple[str, str]:
+        b = base if n == 0 else f"{base}_{n}"
+        return str(p if n == 0 else p.with_name(b + ext)), str(p.with_name(b + hr_ext))
+    return paths
+
+
+def default_log_paths(out: Path, experiment: str) -> Callable[[int], tuple[str, str]]:
+    """Without ``--log``: ``<out>/bench_<experiment>_<n>.log.csv`` / ``.hr.csv`` per phase n."""
+    def paths(n: int) -> tuple[str, str]:
+        stem = out / f"bench_{experiment}_{n}"
+        return f"{stem}.log.csv", f"{stem}.hr.csv"
+    return paths
+
+
+def crossing_time_s(t, rate) -> float | None:
+    """First sample time at which the rate, started positive, is at or below zero (the wheel reached
+    zero; ``stuck_time_s`` says how long it stayed). None if it never did."""
+    idx = np.flatnonzero(np.asarray(rate) <= 0.0)
+    return float(np.asarray(t)[idx[0]]) if idx.size else None
+
+
 def experiment_coastdown(rig, flight, args, prog) -> dict:
     from tools.coastdown import analyze
-    spin = BenchLoop(rig, _phase_config(flight, comp=OFF), progress=prog)
-    spin_to(spin, args.rate)
-    loop = BenchLoop(rig, _phase_config(flight, comp=OFF), progress=prog, t0_s=spin.t())
+    spin = BenchLoop(rig, _phase_config(flight, comp=OFF), progress=prog, phase="spin-up")
+    spin_to(spin, start_rate_rad_s(args, "coastdown"))
+    loop = BenchLoop(rig, _phase_config(flight, comp=OFF), progress=prog, t0_s=spin.t(), phase="coast")
     loop.run(args.duration or 40.0, lambda t, w: 0.0)
     hr = loop.hr
     t = np.array([h["t_s"] for h in hr])
@@ -426,15 +484,16 @@ def experiment_reversal(rig, flight, args, prog, cases=REVERSAL_CASES) -> dict:
     dur = args.duration or 40.0
     out, loops = {}, {}
     for case in cases:
-        spin = BenchLoop(rig, _phase_config(flight, comp=OFF), progress=prog)
-        spin_to(spin, args.rate if args.rate else 0.5)
+        spin = BenchLoop(rig, _phase_config(flight, comp=OFF), progress=prog, phase=f"spin-up {case}")
+        spin_to(spin, start_rate_rad_s(args, "reversal"))
         t_start = spin.t()
-        loop = BenchLoop(rig, _phase_config(flight, case), progress=prog, t0_s=t_start)
+        loop = BenchLoop(rig, _phase_config(flight, case), progress=prog, t0_s=t_start, phase=f"ramp {case}")
         loop.run(dur, lambda t, w: -b2 * (0.3 + 1.7 * (t - t_start) / dur))
         hr = loop.hr
         t = np.array([h["t_s"] for h in hr])
         w = np.array([h["rate_rad_s"] for h in hr])
-        out[case] = {"stuck_s": stuck_time_s(t, w), "cycles": len(loop.records), "faults": loop.faults,
+        out[case] = {"stuck_s": stuck_time_s(t, w), "crossing_s": crossing_time_s(t - t_start, w),
+                     "cycles": len(loop.records), "faults": loop.faults,
                      "min_rate_rad_s": float(w.min()), "max_rate_rad_s": float(w.max())}
         loops[case] = loop
         loop.zero()
@@ -450,7 +509,7 @@ def experiment_dither_sweep(rig, flight, args, prog) -> dict:
     for gamma in (0.25, 2.0, 7.45, 15.0, 22.0):
         comp = {**OFF, "dither": True, "dither_amplitude_nm": b2, "dither_freq_rad_s": gamma,
                 "window_rad_s": 1e6, "dither_placement": "electronics"}
-        loop = BenchLoop(rig, _phase_config(flight, comp=comp), progress=prog)
+        loop = BenchLoop(rig, _phase_config(flight, comp=comp), progress=prog, phase=f"dither {gamma:g} rad/s")
         loop.run(max(dwell, 2 * 2 * math.pi / gamma), lambda t, w: 0.0)
         hr = loop.hr[len(loop.hr) // 2:]
         tr = np.array([h["reaction_torque_nm"] for h in hr])
@@ -479,7 +538,7 @@ def experiment_zero_crossing(rig, flight, args, prog, case: str = "offset_dither
     sc, fs = sim.sc, sim.fsws[0]
     w_roll = float(sc.plant.wheel_rate_rad_s[0, ROLL])
     # bench wheel to the roll wheel's rate, the spacecraft frozen meanwhile
-    spin_loop = BenchLoop(rig, _phase_config(flight, comp=OFF), progress=prog)
+    spin_loop = BenchLoop(rig, _phase_config(flight, comp=OFF), progress=prog, phase="spin-up")
     spin_to(spin_loop, w_roll)
     # the plant's roll wheel becomes a momentum proxy: frictionless, driven by -T_r measured
     wp = sc.plant.wp[0, ROLL]
@@ -489,7 +548,7 @@ def experiment_zero_crossing(rig, flight, args, prog, case: str = "offset_dither
     wp[K.WP_TMAX] = 1e9
     rec = Recorder()
     loop = BenchLoop(rig, cfg, fs, torque_source="sensor" if source == "sensor" else "drive", progress=prog,
-                     t0_s=spin_loop.t())
+                     t0_s=spin_loop.t(), phase=f"hil {case}")
     offset = sc.t_s - loop.t0                   # mission time = bench time + offset
     samples: list[float] = []
     state = {"att": None}
@@ -552,33 +611,43 @@ def register(sub) -> None:
     p.add_argument("config", nargs="?", help="bench config YAML (from `rwdither emulate --write-config`)")
     p.add_argument("--experiment", choices=EXPERIMENTS, default="reversal")
     p.add_argument("--duration", type=float, help="bound the experiment (s)")
-    p.add_argument("--rate", type=float, default=10.0, help="coast-down start rate / reversal start rate (rad/s)")
+    p.add_argument("--rate", type=float, default=None,
+                   help="start rate (rad/s, > 0); default per experiment: coastdown "
+                        f"{START_RATE_RAD_S['coastdown']:g}, reversal {START_RATE_RAD_S['reversal']:g}")
     p.add_argument("--start", type=float, default=700.0, help="zero-crossing: mission time to hand over (s)")
     p.add_argument("--case", default="offset_dither", help="zero-crossing: compensation case")
     p.add_argument("--emulated", choices=("can", "serial"), help="lockstep against an in-process emulator")
     p.add_argument("--out", default="rwdither-out")
-    p.add_argument("--log", metavar="PREFIX", help="telemetry logs <PREFIX>_<n>.log.csv / .hr.csv "
-                                                  "(default <out>/bench_<experiment>)")
+    p.add_argument("--log", metavar="PATH",
+                   help="the experiment's telemetry log at PATH; further phases and the high-rate stream "
+                        "beside it (run.log.csv -> run.hr.csv, run_1.log.csv, ...; docs/bench.md). "
+                        "Default <out>/bench_<experiment>_<n>.log.csv / .hr.csv")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=main)
 
 
 def main(args) -> int:
     out = Path(args.out)
+    if args.rate is not None and not (math.isfinite(args.rate) and args.rate > 0.0):
+        raise ConfigError(f"--rate: must be a finite rate > 0 rad/s, got {args.rate:g}")
+    if args.log:
+        lp = Path(args.log)
+        if lp.is_dir() or not lp.name:
+            raise ConfigError(f"--log: {args.log} is a directory; give the log file's path (e.g. run.log.csv)")
+        lp.parent.mkdir(parents=True, exist_ok=True)
     out.mkdir(parents=True, exist_ok=True)
     if args.emulated:
         bench = load_bench(args.config) if args.config else {"bench": build_table(BenchParams, BENCH_DEFAULTS, "bench"),
                                                              "flight": cfgmod.load(), "raw": {}}
-        rig: Rig = EmulatedRig(bench["flight"], args.emulated)
+        rig: Rig = EmulatedRig(bench["flight"], args.emulated,
+                               can_log_path=bench["bench"].can_log or str(out / "bench_can.asc"))
     else:
         if not args.config:
             raise ConfigError("bench: a bench config is required (or --emulated can|serial)")
         bench = load_bench(args.config)
         rig = RealRig(bench, out)
-    rig.log_prefix = args.log or str(out / f"bench_{args.experiment}")
+    rig.log_files_for = log_paths_at(args.log) if args.log else default_log_paths(out, args.experiment)
     flight = bench["flight"]
-    if args.experiment == "reversal" and args.rate == 10.0:
-        args.rate = 0.5
     tty = sys.stderr.isatty() and not args.json
     last = [0.0]
 
@@ -593,6 +662,7 @@ def main(args) -> int:
             sys.stderr.write("\r" + line)
             sys.stderr.flush()
     res = None
+    device_error = None
     try:
         rig.start()
         fn = {"coastdown": experiment_coastdown, "reversal": experiment_reversal,
@@ -603,6 +673,8 @@ def main(args) -> int:
             res = experiment_zero_crossing(rig, flight, args, prog, args.case, bench["bench"].hil_torque_source)
     except KeyboardInterrupt:
         print("\nbench: interrupted: zero torque, disabling", file=sys.stderr)
+    except DriverError as e:          # the device failed to start or was lost beyond its own fault handling
+        device_error = str(e)
     finally:
         rig.close()
         logs = []
@@ -611,13 +683,19 @@ def main(args) -> int:
             logs += getattr(lp, "log_paths", [])
         if tty:
             sys.stderr.write("\n")
+    if device_error:
+        print(f"rwdither bench: device error: {device_error} (torque zeroed, drive disabled; logs: "
+              f"{', '.join(logs) or 'none'})", file=sys.stderr)
+        return 3
     if res is None:
         return 130
     loops = rig.loops or []
+    phases = [{"phase": lp.phase, "log": lp.log_paths[0], "hr": lp.log_paths[1]} for lp in loops if lp.log_paths]
     metrics = {**res["metrics"], "tick_slips": sum(lp.slips for lp in loops),
                "deadline_slips": sum(lp.control_slips for lp in loops),
                "max_lag_s": max((lp.max_lag_s for lp in loops), default=0.0),
-               "logs": logs, "figures": _figures(res, flight, args, out)}
+               "log": phases[0]["log"] if phases else None, "logs": logs, "phases": phases,
+               "can_log": rig.can_log_path, "figures": _figures(res, flight, args, out)}
     if args.json:
         print(json.dumps({"experiment": args.experiment, **metrics}, indent=2, default=float))
     else:
