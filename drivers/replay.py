@@ -9,7 +9,8 @@ logged cycle times, and captures the ``WheelCommand`` objects the flight code wr
 
 Input columns per cycle ``k`` (``i`` = wheel index):
 
-- ``t_s``, ``slips``: cycle time and the rate group's slip count (given to ``FlightSoftware.step``);
+- ``t_s``, ``slips``, ``lag_s``: cycle time, the rate group's slip count and how late the cycle
+  started (given to ``FlightSoftware.step``);
 - ``tach_t_s_i, tach_counts_i, tach_sign_i, tach_seq_i, tach_status_i``: one ``TachSample``; a
   logged missing sample (status TIMEOUT, counts -1, seq -1: what the flight code logs for ``None``)
   is served as ``None`` (REQ RPL-003);
@@ -76,7 +77,7 @@ def wheel_count(log_data: LogData) -> int:
 
 def input_columns(n_wheels: int, request_inputs: bool = False) -> list[str]:
     """The columns a replay of an ``n_wheels`` log needs as inputs."""
-    cols = ["t_s", "slips"] + ATT_COLUMNS + TORQUE_COLUMNS
+    cols = ["t_s", "slips", "lag_s"] + ATT_COLUMNS + TORQUE_COLUMNS
     for i in range(n_wheels):
         cols += [f"{c}_{i}" for c in TACH_FIELDS]
         if request_inputs:
@@ -163,6 +164,7 @@ class CycleInputs:
     request_nm: list[float] | None
     drive_faults: list[str | None] | None
     slips: int
+    lag_s: float = 0.0
 
 
 class ReplayBackend:
@@ -215,6 +217,7 @@ class ReplayBackend:
                 raise ReplayError(f"{where(self.path, k)}: cycle {cyc[k]} where {int(exp[k])} was expected "
                                   f"(records missing, duplicated or reordered)")
         self._slips = _int_list(L, "slips")
+        self._lag = _float_list(L, "lag_s")
         self._att_ints = {c: _int_list(L, c) for c in ("att_seq", "att_status")}
         _check_status(self.path, "att_status", self._att_ints["att_status"])
         self._att_f = {c: _float_list(L, c) for c in ATT_COLUMNS if c not in ("att_seq", "att_status")}
@@ -291,7 +294,7 @@ class ReplayBackend:
         return CycleInputs(
             k, self._t[k], [tc.read_tach() for tc in self.tachs], self.read_attitude(), self.read_torque(),
             [r[k] for r in self._req] if self._req is not None else None,
-            [f[k] for f in self._faults] if self._faults is not None else None, self._slips[k])
+            [f[k] for f in self._faults] if self._faults is not None else None, self._slips[k], self._lag[k])
 
     def write(self, cmds: Iterable[WheelCommand]) -> None:
         """Capture one cycle's commands (one per wheel, in wheel order)."""

@@ -56,7 +56,7 @@ assert sorted(_IN_FIELDS + _OUT_FIELDS) == sorted(_WHEEL_FIELDS)
 
 def record_columns(n_wheels: int) -> list[str]:
     """The telemetry record's columns (one record per cycle); also the replay format."""
-    cols = ["cycle", "t_s", "mode", "slips",
+    cols = ["cycle", "t_s", "mode", "slips", "lag_s",
             "att_t_s", "att_seq", "att_status", "q_x", "q_y", "q_z", "q_w",
             "rate_x_rad_s", "rate_y_rad_s", "rate_z_rad_s",
             "att_err_x_rad", "att_err_y_rad", "att_err_z_rad",
@@ -127,7 +127,7 @@ class FlightSoftware:
 
     def step(self, t_s: float, tachs: list[TachSample | None], att: AttitudeSample | None = None,
              torque: TorqueSample | None = None, request_nm: list[float] | None = None,
-             drive_faults: list[str | None] | None = None, slips: int = 0
+             drive_faults: list[str | None] | None = None, slips: int = 0, lag_s: float = 0.0
              ) -> tuple[list[WheelCommand], dict]:
         """One cycle at ``t_s``. ``request_nm`` (bench profiles) replaces the attitude controller.
 
@@ -141,6 +141,7 @@ class FlightSoftware:
         rec["cycle"] = self.cycle
         rec["t_s"] = t_s
         rec["slips"] = slips
+        rec["lag_s"] = float(lag_s)
         # --- supervision -> mode (latched SAFE)
         if drive_faults:
             for i, f in enumerate(drive_faults):

@@ -21,6 +21,7 @@ class RateGroup:
         self.k = -1          # index of the last cycle started
         self.slips = 0       # periods skipped because a cycle overran
         self.max_lag_s = 0.0
+        self.lag_s = 0.0     # how late the last cycle started past its deadline
 
     def deadline_s(self, k: int) -> float:
         return self.t0_s + k * self.period_s
@@ -35,6 +36,7 @@ class RateGroup:
             self.slips += max(0, k_due - k)
             k = max(k, k_due)
         self.clock.sleep_until(self.deadline_s(k))
-        self.max_lag_s = max(self.max_lag_s, self.clock.now_s() - self.deadline_s(k))
+        self.lag_s = self.clock.now_s() - self.deadline_s(k)
+        self.max_lag_s = max(self.max_lag_s, self.lag_s)
         self.k = k
         return k, self.deadline_s(k)

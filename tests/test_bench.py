@@ -473,8 +473,9 @@ def test_BEN_015_emulated_can_writes_raw_can_log(tmp_path, capsys):
     # log although the session ran faster than real time, and the log replays at its drive cycle
     syncs = [m.timestamp for m in can.ASCReader(str(asc)) if m.arbitration_id == C.COB_SYNC]
     gaps = [b - a for a, b in zip(syncs, syncs[1:])]
-    # all but the boot's first and the orderly disable's last few (sent at the final instant)
-    assert sum(1 for g in gaps if abs(g - 0.01) < 2e-6) >= len(gaps) - 4 and len(gaps) > 100
+    # all but the boot's first and the orderly disable's last few (sent at the final instant);
+    # 0.1 ms: frames at one instant are stamped 1 us apart to keep their bus order
+    assert sum(1 for g in gaps if abs(g - 0.01) < 1e-4) >= len(gaps) - 4 and len(gaps) > 100
     assert main(["replay", str(asc), "--json"]) == 0
     rp = json.loads(capsys.readouterr().out)
     assert rp["cycles"] >= 9 and not [w for w in rp.get("warnings", []) if "SYNC" in w]

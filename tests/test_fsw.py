@@ -217,6 +217,27 @@ def test_SCH_002_rate_group_never_drifts():
     assert t == pytest.approx(29999 / 3.0, abs=1e-9)
 
 
+def test_SCH_003_cycle_lag_measured_and_logged_in_the_record():
+    """The rate group reports how late each cycle starts (a real clock wakes up late; a cycle
+    later than a period is skipped as a slip instead); the flight code logs it (cycle timing)."""
+    class LateClock(SimClock):
+        def sleep_until(self, t_s: float) -> None:     # wakes 3 ms after the deadline
+            super().sleep_until(t_s + 0.003)
+
+    clk = LateClock(0.0)
+    rg = RateGroup(clk, 5.0, t0_s=0.0)
+    lags = []
+    for _ in range(5):
+        k, t = rg.wait_next()
+        lags.append(rg.lag_s)
+    assert (k, t) == (4, pytest.approx(0.8)) and rg.slips == 0
+    assert lags == pytest.approx([0.003] * 5) and rg.max_lag_s == pytest.approx(0.003)
+    fs = FlightSoftware(FlightTables.from_config(CFG, attitude=False), 1)
+    _, rec = fs.step(t, [TachSample(t, 3, 0, 1)], request_nm=[0.0], slips=rg.slips, lag_s=rg.lag_s)
+    assert rec["lag_s"] == pytest.approx(0.003)
+    assert "lag_s" in FlightSoftware(FlightTables.from_config(CFG), 3).columns
+
+
 def test_APP_003_flight_code_is_deterministic():
     def run():
         fs = FlightSoftware(FlightTables.from_config(CFG.with_case("offset_dither_fsw"), attitude=False), 1)

@@ -281,6 +281,7 @@ class BenchLoop:
         self.last_cmd = WheelCommand(0.0, 0.0, 0, enable=False)
         self.slips = 0               # drive ticks skipped because the loop ran late
         self.control_slips = 0       # control cycles among them (deadline slips of the 2-5 Hz loop)
+        self.lag_s = 0.0             # the last control cycle's start past its deadline (logged)
         self.max_lag_s = 0.0
         self._silent_cycles = 0
         self._logs = None
@@ -343,11 +344,12 @@ class BenchLoop:
             if self.k % self.decim == 0:
                 tach = self.rig.backend.read_tach()
                 fault = self.rig.backend.fault or self._sensor_fault()
+                self.lag_s = self.rig.clock.now_s() - t       # how late this control cycle starts
                 if on_cycle is not None:
                     cmds, rec = on_cycle(t, tach, tq, fault)
                 else:
                     cmds, rec = self.fsw.step(t, [tach], None, tq, request_nm=[request(t, rate)],
-                                              drive_faults=[fault], slips=self.control_slips)
+                                              drive_faults=[fault], slips=self.control_slips, lag_s=self.lag_s)
                 self.rig.backend.write_command(cmds[0] if len(cmds) == 1 else cmds[ROLL])
                 self.last_cmd = cmds[0] if len(cmds) == 1 else cmds[ROLL]
                 self.records.append(rec)
@@ -564,7 +566,8 @@ def experiment_zero_crossing(rig, flight, args, prog, case: str = "offset_dither
         tachs = [sc.read_tach(0, j)._replace(t_s=t) for j in range(3)]
         tachs[ROLL] = tach
         state["att"] = sc.plant.attitude_error_rad()[0].copy()
-        cmds, r = fs.step(t, tachs, att, tq, drive_faults=[None, fault, None], slips=loop.control_slips)
+        cmds, r = fs.step(t, tachs, att, tq, drive_faults=[None, fault, None], slips=loop.control_slips,
+                          lag_s=loop.lag_s)
         for j in (0, 2):
             sc.write_command(0, j, cmds[j])
         return cmds, r

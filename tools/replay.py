@@ -131,7 +131,8 @@ def replay_log(log_data, cfg, *, n_wheels: int | None = None, realtime: bool = F
         inp = advance()
         if wall is not None:
             wall.sleep_until(inp.t_s - t_first)
-        cmds, rec = step(inp.t_s, inp.tachs, inp.att, inp.torque, inp.request_nm, inp.drive_faults, inp.slips)
+        cmds, rec = step(inp.t_s, inp.tachs, inp.att, inp.torque, inp.request_nm, inp.drive_faults, inp.slips,
+                         inp.lag_s)
         write(cmds)
         append(rec)
     return ReplayRun(records, be, time.perf_counter() - t0, fsw.events.drain())

@@ -97,10 +97,11 @@ class SimLoop:
         self._t.append(t_k)
         self._x.append(sc.plant.x.copy())
         cmdt: list[float] = []
-        slips = self.rg.slips
+        slips, lag_s = self.rg.slips, self.rg.lag_s
         for i in range(self.n):
             # the bulk forms of the HAL adapters self.tachs[i][j].read_tach() / self.drives[i][j].write_command()
-            cmds, rec = self.fsws[i].step(t_k, sc.read_tachs(i), sc.read_attitude(i), None, slips=slips)
+            cmds, rec = self.fsws[i].step(t_k, sc.read_tachs(i), sc.read_attitude(i), None, slips=slips,
+                                          lag_s=lag_s)
             sc.write_commands(i, cmds)
             cmdt += (cmds[0].torque_nm, cmds[1].torque_nm, cmds[2].torque_nm)
             if keep_records:
