@@ -131,21 +131,37 @@ def can_params(overrides: Mapping[str, Any] | None = None, path: str = "can") ->
 
 
 class _ClockStamp:
-    """Log timestamps from a mission clock: its time, + 1 us per frame already stamped at that
-    time, so frames keep their bus order (ASC and candump files store microseconds)."""
+    """Log timestamps on a lockstep session's own timeline.
+
+    The cycle marks each drive cycle's start: (wall time, mission time). A frame's wall timestamp
+    (the bus's, or the send time for our own frames) maps to the mission time of the cycle it went
+    onto the bus in, plus 1 us for each frame already stamped in that cycle, so frames keep their
+    bus order (ASC and candump files store microseconds) and a frame logged late by the receive
+    thread still lands in its own cycle. Before the first cycle (boot), frames get the clock's time.
+    """
 
     def __init__(self, clock: Any) -> None:
         self._clock = clock
-        self._last: float | None = None
-        self._n = 0
+        self._marks: deque[tuple[float, float]] = deque(maxlen=256)
+        self._n: dict[float, int] = {}
 
-    def __call__(self) -> float:          # called under the logger's lock
-        now = self._clock.now_s()
-        if now != self._last:
-            self._last, self._n = now, 0
-        else:
-            self._n += 1
-        return now + 1e-6 * self._n
+    def mark(self, t_s: float) -> None:
+        self._marks.append((time.time(), t_s))
+
+    def __call__(self, wall_s: float) -> float:          # called under the logger's lock
+        t = None
+        for wall, tm in reversed(self._marks):
+            if wall <= wall_s:
+                t = tm
+                break
+        if t is None:
+            t = self._clock.now_s()
+        n = self._n.get(t, -1) + 1
+        self._n[t] = n
+        if len(self._n) > 512:
+            for old in sorted(self._n)[:256]:
+                del self._n[old]
+        return t + 1e-6 * n
 
 
 class _LockedLogger(can.Listener):
@@ -165,21 +181,38 @@ class _LockedLogger(can.Listener):
         self.errors = 0
 
     def on_message_received(self, msg: can.Message) -> None:
+        with self._lock:
+            self._write(msg)
+
+    def send_and_log(self, bus: can.BusABC, msg: can.Message) -> None:
+        """Send our own frame and log it. In lockstep (``stamp`` set) both happen under one lock,
+        so a reply the receive thread logs cannot get ahead of the frame it answers; on a real bus
+        the send stays outside the lock (a blocking send must never hold up the receive thread)."""
+        if self._stamp is None:
+            bus.send(msg)
+            msg.timestamp = time.time()
+            self.on_message_received(msg)
+            return
+        with self._lock:
+            bus.send(msg)
+            msg.timestamp = time.time()
+            self._write(msg)
+
+    def _write(self, msg: can.Message) -> None:
+        if self._closed:
+            return
         # One bus per log: the channel is left to the writer's default, since python-can turns a
         # channel name's trailing digits into the BLF channel number (which then may not fit).
         rec = copy.copy(msg)
         rec.channel = None
-        with self._lock:
-            if self._closed:
-                return
-            if self._stamp is not None:
-                rec.timestamp = self._stamp()
-            try:
-                self._writer.on_message_received(rec)
-            except Exception as e:       # a log must never stop the bus
-                self.errors += 1
-                if self.errors == 1:
-                    log.error("raw CAN log write failed: %s", e)
+        if self._stamp is not None:
+            rec.timestamp = self._stamp(msg.timestamp)
+        try:
+            self._writer.on_message_received(rec)
+        except Exception as e:       # a log must never stop the bus
+            self.errors += 1
+            if self.errors == 1:
+                log.error("raw CAN log write failed: %s", e)
 
     def stop(self) -> None:
         with self._lock:
@@ -199,10 +232,10 @@ class _MasterNetwork(canopen.Network):
         msg = can.Message(is_extended_id=can_id > 0x7FF, arbitration_id=can_id, data=data,
                           is_remote_frame=remote, is_rx=False)
         with self.send_lock:
-            self.bus.send(msg)
-        if self.tx_listener is not None:
-            msg.timestamp = time.time()
-            self.tx_listener.on_message_received(msg)
+            if self.tx_listener is not None:
+                self.tx_listener.send_and_log(self.bus, msg)
+            else:
+                self.bus.send(msg)
         self.check()
 
 
@@ -293,6 +326,7 @@ class CanopenWheel:
         self._network: _MasterNetwork | None = None
         self._bus: can.BusABC | None = None
         self._can_log: _LockedLogger | None = None
+        self._stamp: _ClockStamp | None = None
         self._thread: threading.Thread | None = None
         self._stop_evt = threading.Event()
         self._reset_state()
@@ -459,7 +493,8 @@ class CanopenWheel:
         net = _MasterNetwork(self._bus)
         net.listeners.append(_FrameListener(self))
         if p.can_log_path:
-            self._can_log = _LockedLogger(p.can_log_path, None if self.threaded else _ClockStamp(self.clock))
+            self._stamp = None if self.threaded else _ClockStamp(self.clock)
+            self._can_log = _LockedLogger(p.can_log_path, self._stamp)
             net.listeners.append(self._can_log)
             net.tx_listener = self._can_log
         self.node = canopen.RemoteNode(p.node_id, self._eds)
@@ -587,6 +622,8 @@ class CanopenWheel:
 
     def _cycle(self, t_s: float) -> None:
         p = self.params
+        if self._stamp is not None:
+            self._stamp.mark(t_s)
         with self._lock:
             if self._t_now_s is None:
                 # Supervision starts with the first cycle.

@@ -7,12 +7,11 @@ the wheel through zero rate, then a drive fault (EMCY 0x2310, statusword FAULT);
 ``can_log_path`` has python-can's ``Logger`` write every frame it sends and receives (ASC, BLF).
 
 Time base. A lockstep session runs as fast as the host, so its wall clock says nothing about the
-drive cycle; a real bench's wall clock *is* its mission time. To give the log the session's own
-timeline, python-can's virtual bus and the driver read ``time.time()`` from the rig's SimClock
-while the session runs (``_SimWallTime``): every frame is stamped with the time of the drive
-cycle it belongs to, plus 1 us for each frame stamped before it in that cycle, so the stamps
-keep the order in which the frames went onto the bus (as a real clock does; ASC and candump
-files store microseconds). Nothing else of the session is changed.
+drive cycle; a real bench's wall clock *is* its mission time. In lockstep the driver stamps the
+frames it logs with the session's SimClock (``drivers.canopen_wheel._ClockStamp``): every frame
+carries the time of the drive cycle it belongs to, plus 1 us for each frame stamped before it at
+that time, so the stamps keep the order in which the frames went onto the bus (as a real clock
+does; ASC and candump files store microseconds).
 
 Tolerances: tach counts, sign, sequence number, status and verdict, the drive's torque, the
 driver's fault, the flight mode, the compensation state and the commands are compared exactly,
@@ -26,15 +25,11 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import threading
-import time
 from pathlib import Path
 
 import can
-import can.interfaces.virtual as can_virtual
 import pytest
 
-import drivers.canopen_wheel as canopen_wheel
 from drivers import cia402 as C
 from fsw import config
 from fsw.interfaces import Mode
@@ -58,29 +53,6 @@ def replay_ramp(t_s: float) -> float:
     return ramp(round(t_s * 100.0) * 0.01)
 
 
-class _SimWallTime:
-    """``time`` with ``time()`` read from a SimClock, + 1 us per earlier call at the same SimClock
-    time (everything else is the real module)."""
-
-    def __init__(self, clock) -> None:
-        self._clock = clock
-        self._lock = threading.Lock()
-        self._last = None
-        self._n = 0
-
-    def time(self) -> float:
-        with self._lock:
-            now = self._clock.now_s()
-            if now != self._last:
-                self._last, self._n = now, 0
-            else:
-                self._n += 1
-            return now + 1e-6 * self._n
-
-    def __getattr__(self, name):
-        return getattr(time, name)
-
-
 @dataclasses.dataclass
 class Session:
     log: Path
@@ -97,18 +69,14 @@ def bench_session(out: Path, suffix: str) -> Session:
     log = out / f"bench_can{suffix}"
     rig.backend.params = dataclasses.replace(rig.backend.params, can_log_path=str(log))
     cfg = bench._phase_config(FLIGHT, CASE)
-    shim = _SimWallTime(rig.clock)
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(can_virtual, "time", shim)
-        mp.setattr(canopen_wheel, "time", shim)
-        try:
-            rig.start()
-            loop = bench.BenchLoop(rig, cfg)
-            loop.run(RAMP_S, ramp)
-            rig.drive.enter_fault(0x2310)
-            loop.run(FAULT_S, ramp)
-        finally:
-            rig.close()          # stop(): zero torque, disable, the log closed
+    try:
+        rig.start()
+        loop = bench.BenchLoop(rig, cfg)
+        loop.run(RAMP_S, ramp)
+        rig.drive.enter_fault(0x2310)
+        loop.run(FAULT_S, ramp)
+    finally:
+        rig.close()              # stop(): zero torque, disable, the log closed
     w = rig.backend
     return Session(log, loop.records, w.params, w.fault, list(w.fault_history), w.counters["tpdo_rx"], cfg)
 
