@@ -51,7 +51,7 @@ import time
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import can
 import canopen
@@ -388,14 +388,7 @@ class CanopenWheel:
             return
         self._reset_state()
         self._stop_evt.clear()
-        try:
-            self._open()
-            self._boot()
-        except Exception as e:
-            self._close_bus()
-            if isinstance(e, DriverError):
-                raise
-            raise DriverError(f"CAN wheel boot failed: {e}") from e
+        self._guarded(lambda: (self._open(), self._boot()), "CAN wheel boot failed")
         self._started = True
         self._cycling = True
         if self.threaded:
@@ -476,6 +469,16 @@ class CanopenWheel:
     # ----------------------------------------------------------------------------------------
     # boot
     # ----------------------------------------------------------------------------------------
+    def _guarded(self, fn: Callable[[], Any], what: str) -> None:
+        """Run a start-up step; on any failure close the bus and raise ``DriverError``."""
+        try:
+            fn()
+        except Exception as e:
+            self._close_bus()
+            if isinstance(e, DriverError):
+                raise
+            raise DriverError(f"{what}: {e}") from e
+
     def _open(self, notifier_cycle_s: float | None = None) -> None:
         p = self.params
         if self._bus_in is not None:
@@ -823,13 +826,7 @@ class CanopenWheel:
         self._stop_evt.clear()
         with self._frames_cond:
             self.frames_seen = 0
-        try:
-            self._open(notifier_cycle_s=0.01)
-        except Exception as e:
-            self._close_bus()
-            if isinstance(e, DriverError):
-                raise
-            raise DriverError(f"CAN wheel (listen-only) failed to open the bus: {e}") from e
+        self._guarded(lambda: self._open(notifier_cycle_s=0.01), "CAN wheel (listen-only) failed to open the bus")
         self._started = True
 
     def _frame_done(self) -> None:

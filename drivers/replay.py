@@ -397,6 +397,15 @@ class CanReplayStats:
     wall_s: float = 0.0
     reordered: int = 0          # frames logged out of time order, sorted back (read_can_log)
 
+    def count(self, m: can.Message) -> None:
+        """One frame sent: counts, time span, CANopen kind."""
+        self.messages += 1
+        if self.first_timestamp_s is None:
+            self.first_timestamp_s = m.timestamp
+        self.last_timestamp_s = m.timestamp
+        kind = canopen_kind(m.arbitration_id, m.is_extended_id)
+        self.by_kind[kind] = self.by_kind.get(kind, 0) + 1
+
 
 #: A logger that writes sent and received frames from two threads (the CAN driver's raw log: sent
 #: frames from the cycle, received ones from the notifier thread) may write a frame after a later
@@ -524,12 +533,7 @@ class CanLogPlayer:
             except can.CanError as e:
                 raise ReplayError(f"{self.path}: message {k}: send failed: {e}") from e
             self.k += 1
-            st.messages += 1
-            if st.first_timestamp_s is None:
-                st.first_timestamp_s = m.timestamp
-            st.last_timestamp_s = m.timestamp
-            kind = canopen_kind(m.arbitration_id, m.is_extended_id)
-            st.by_kind[kind] = st.by_kind.get(kind, 0) + 1
+            st.count(m)
         st.wall_s += time.perf_counter() - t0
         return self.k
 
@@ -572,12 +576,7 @@ def replay_can_log(path: str | Path, channel: str, realtime: bool = False, *, bu
                 bus.send(out)
             except can.CanError as e:
                 raise ReplayError(f"{path}: message {k}: send failed: {e}") from e
-            st.messages += 1
-            if st.first_timestamp_s is None:
-                st.first_timestamp_s = m.timestamp
-            st.last_timestamp_s = m.timestamp
-            kind = canopen_kind(m.arbitration_id, m.is_extended_id)
-            st.by_kind[kind] = st.by_kind.get(kind, 0) + 1
+            st.count(m)
             if on_message:
                 on_message(out)
     finally:
