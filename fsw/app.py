@@ -168,10 +168,16 @@ class FlightSoftware:
                 if self.last_verdict[i] is not _V_OK:
                     emit(t_s, ev.TACH_RECOVERED, wheel=i)
             self.last_verdict[i] = verdict
-            fault = 1 if (drive_faults and i < len(drive_faults) and drive_faults[i]) else 0
-            head = _NO_TACH if s is None else (s.t_s, s.counts, s.sign, s.seq,
-                                               0 if s.status is _S_OK else int(s.status))
-            rec.update(zip(self._in_keys[i], (*head, 0 if ok else int(verdict), fault, rate)))  # _IN_FIELDS order
+            # the record's per-wheel input fields (_IN_FIELDS); plain stores are the cheapest form
+            k_t, k_counts, k_sign, k_seq, k_status, k_verdict, k_fault, k_rate = self._in_keys[i]
+            if s is not None:
+                rec[k_t], rec[k_counts], rec[k_sign], rec[k_seq] = s.t_s, s.counts, s.sign, s.seq
+                rec[k_status] = 0 if s.status is _S_OK else int(s.status)
+            else:
+                rec[k_t], rec[k_counts], rec[k_sign], rec[k_seq], rec[k_status] = _NO_TACH
+            rec[k_verdict] = 0 if ok else int(verdict)
+            rec[k_fault] = 1 if (drive_faults and i < len(drive_faults) and drive_faults[i]) else 0
+            rec[k_rate] = rate
         # --- attitude control
         att_ok = False
         err = (0.0, 0.0, 0.0)
@@ -232,9 +238,12 @@ class FlightSoftware:
             else:
                 cmds.append(WheelCommand(t_s, tq, cycle, gate, False, 0.0, 0.0, 0.0))
                 d_on, amp, d_freq, d_t0 = 0, 0.0, 0.0, 0.0
-            # _OUT_FIELDS order
-            rec.update(zip(self._out_keys[i], (req, est, visc, coul, off, dfsw, 1 if in_win else 0, sgn, d_on,
-                                               amp, d_freq, d_t0, tq, 1 if gate else 0)))
+            # the record's per-wheel output fields (_OUT_FIELDS)
+            (k_req, k_est, k_visc, k_coul, k_off, k_dfsw, k_win, k_sgn, k_den, k_damp, k_dfreq, k_dt0, k_cmd,
+             k_en) = self._out_keys[i]
+            rec[k_req], rec[k_est], rec[k_visc], rec[k_coul], rec[k_off], rec[k_dfsw] = req, est, visc, coul, off, dfsw
+            rec[k_win], rec[k_sgn], rec[k_den] = (1 if in_win else 0), sgn, d_on
+            rec[k_damp], rec[k_dfreq], rec[k_dt0], rec[k_cmd], rec[k_en] = amp, d_freq, d_t0, tq, (1 if gate else 0)
         if torque is not None:
             rec["torque_sensor_t_s"] = torque.t_s
             rec["torque_sensor_seq"] = torque.seq
