@@ -24,28 +24,11 @@ from sim.nsp_wheel_device import FaultKind, FaultSpec
 from tools.cli import main
 from tools.emulate import bench_config, describe_fault, parse_fault, serial_link_settings
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
+from emulator_proc import REPO, start_emulator
 
 def _start_emulator(cfg_path: Path, *extra: str, duration_s: float = 60.0):
-    """Start the emulator; return (process, its start-up lines) once it says it is emulating."""
-    proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "emulate", "--wheel-bus", "serial",
-                             "--duration", str(duration_s), "--write-config", str(cfg_path), *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO)
-    lines: list[str] = []
-    end = time.monotonic() + 30
-    while time.monotonic() < end:
-        line = proc.stdout.readline()
-        if not line:
-            break
-        lines.append(line)
-        if line.startswith("emulating"):
-            break
-    if not any(line.startswith("emulating") for line in lines):
-        proc.kill()
-        out, _ = proc.communicate(timeout=10)
-        pytest.fail("emulator did not start:\n" + "".join(lines) + out)
-    return proc, lines
+    """Start the serial emulator; return (process, its start-up lines) once it says it is emulating."""
+    return start_emulator(cfg_path, "--wheel-bus", "serial", *extra, duration_s=duration_s)
 
 
 def _stop_emulator(proc) -> tuple[int, str, dict]:

@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
-import sys
 import time
 import uuid
 
@@ -23,6 +21,8 @@ from fsw.clock import MonotonicClock
 from fsw.interfaces import WheelCommand
 from sim.cia402_drive import SimCia402Drive
 from tools.emulate import SlcanBridge, bench_config
+
+from emulator_proc import start_emulator
 
 canopen.Network.NOTIFIER_CYCLE = 0.01
 CFG = config.load()
@@ -140,21 +140,8 @@ def test_can_wheel_over_slcan_to_sim_drive(bridge):
 def test_emulator_process_and_written_config(tmp_path):
     """``rwdither emulate`` as its own process; a bench master connects with the written config."""
     cfg_path = tmp_path / "bench.yaml"
-    proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "emulate", "--duration", "30",
-                             "--write-config", str(cfg_path)],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    proc, lines = start_emulator(cfg_path, duration_s=30)
     try:
-        lines = []
-        end = time.monotonic() + 30
-        while time.monotonic() < end:
-            line = proc.stdout.readline()
-            if not line:
-                break
-            lines.append(line)
-            if line.startswith("emulating"):
-                break
-        assert any(line.startswith("emulating") for line in lines), "".join(lines)
         doc = yaml.safe_load(cfg_path.read_text())
         assert doc["bench"]["wheel_bus"] == "can"
         params = build_table(CanBusParams, doc["can"], "can")
