@@ -81,17 +81,21 @@ def test_bench_reversal_against_emulator_process(tmp_path):
 def test_stuck_telemetry_fault_ends_in_safe_mode(tmp_path):
     """``--fault stuck`` at a non-default baud rate: the link boots (PING/INIT need no telemetry), the
     backend sees stale telemetry, the flight code goes SAFE with zero torque, the bench run ends
-    normally and reports the faulted cycles. ``--rate 0.005``: the frozen speed (rest) is already
-    within the spin-up tolerance, so a wheel that cannot be spun up does not hold the run."""
+    normally and reports the faulted cycles. The spin-ups stop once the flight code is in SAFE, so a
+    wheel that cannot be spun up does not hold the run for the spin-up timeout (60 s per case)."""
     cfg_path = tmp_path / "bench.yaml"
     proc, lines = _start_emulator(cfg_path, "--fault", "stuck", "--baudrate", "38400")
     try:
         assert "faults: stuck\n" in lines, lines
         assert any("38400 baud" in line for line in lines), lines
-        rc, m, err, logs = _bench(cfg_path, tmp_path, "--duration", "1", "--rate", "0.005")
+        rc, m, err, logs = _bench(cfg_path, tmp_path, "--duration", "1")
     finally:
         erc, out, counters = _stop_emulator(proc)
     assert rc == 0, err
+    spin_ups = [read_log(p) for p in logs if read_log(p).meta.get("phase", "").startswith("spin-up")]
+    assert len(spin_ups) == 3
+    # each spin-up ends within a few control cycles of SAFE, not at its 60 s (300-cycle) timeout
+    assert all(d.n_records < 25 for d in spin_ups), [d.n_records for d in spin_ups]
     assert m["cycles"] > 0 and "stuck_s" in m
     assert 0 < m["faults"] <= m["cycles"], m
     assert logs, "no telemetry logs written"

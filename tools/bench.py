@@ -39,7 +39,7 @@ from fsw import config as cfgmod
 from fsw.app import FlightSoftware, FlightTables, record_columns
 from fsw.clock import MonotonicClock, SimClock
 from fsw.config import ConfigError, build_table, choice, text
-from fsw.interfaces import SampleStatus, TorqueSample, WheelCommand
+from fsw.interfaces import Mode, SampleStatus, TorqueSample, WheelCommand
 
 EXPERIMENTS = ("coastdown", "reversal", "dither-sweep", "zero-crossing")
 REVERSAL_CASES = ("uncompensated", "offset", "offset_dither")
@@ -395,7 +395,7 @@ OFF = {"viscous_ff": False, "coulomb_ff": False, "offset": False, "dither": Fals
 
 def spin_to(loop: BenchLoop, target_rad_s: float, timeout_s: float = 60.0, kp: float = 0.05) -> None:
     """Bring the wheel to ``target_rad_s``: P control plus drag and coulomb feed-forward (the loop's
-    own compensation is off), until within 2 % (or 0.01 rad/s)."""
+    own compensation is off), until within 2 % (or 0.01 rad/s), or the flight code is in SAFE."""
     lim = loop.fsw.t.controller.torque_limit_nm
     comp = loop.cfg.compensation
     sgn = 1.0 if target_rad_s >= 0 else -1.0
@@ -403,8 +403,10 @@ def spin_to(loop: BenchLoop, target_rad_s: float, timeout_s: float = 60.0, kp: f
     def request(t, w):
         u = kp * (target_rad_s - w) + comp.viscous_nm_s_rad * w + comp.coulomb_nm * sgn
         return max(-lim, min(lim, u))
+    # a faulted wheel (SAFE: zero torque) will not get there: stop at once instead of at the timeout
     loop.run(timeout_s, request,
-             stop_when=lambda t, w: abs(w - target_rad_s) < max(0.02 * abs(target_rad_s), 0.01))
+             stop_when=lambda t, w: (abs(w - target_rad_s) < max(0.02 * abs(target_rad_s), 0.01)
+                                     or loop.fsw.mode == Mode.SAFE))
 
 
 def stuck_time_s(t, rate, window_s: float = 2.0, band: float = 0.01) -> float:
