@@ -423,9 +423,9 @@ def test_BEN_013_nsp_wheel_fault_puts_flight_code_in_safe_wheel_idle(kind):
 
 
 def test_BEN_014_log_path_is_exact_and_phases_derive_from_it(tmp_path, capsys):
-    """--log PATH: the experiment's first phase logs at exactly PATH, its high-rate stream and the
-    later phases beside it with names derived from PATH; --json names them all; --out holds no
-    default-named logs then."""
+    """--log PATH: the experiment's first measurement phase (not the spin-up) logs at exactly PATH,
+    its high-rate stream and the other phases beside it with names derived from PATH; --json names
+    them all; --out holds no default-named logs then."""
     from fsw.telemetry.log import read_log
     from tools.cli import main
     path = tmp_path / "logs" / "run.log.csv"
@@ -433,7 +433,7 @@ def test_BEN_014_log_path_is_exact_and_phases_derive_from_it(tmp_path, capsys):
     assert main(["bench", "--emulated", "serial", "--experiment", "coastdown", "--duration", "3",
                  "--out", str(out), "--log", str(path), "--json"]) == 0
     d = json.loads(capsys.readouterr().out)
-    want = [path, path.with_name("run.hr.csv"), path.with_name("run_1.log.csv"), path.with_name("run_1.hr.csv")]
+    want = [path.with_name("run_0.log.csv"), path.with_name("run_0.hr.csv"), path, path.with_name("run.hr.csv")]
     assert d["log"] == str(path)
     assert d["logs"] == [str(p) for p in want]
     assert d["phases"] == [{"phase": "spin-up", "log": str(want[0]), "hr": str(want[1])},
@@ -441,12 +441,15 @@ def test_BEN_014_log_path_is_exact_and_phases_derive_from_it(tmp_path, capsys):
     assert all(p.exists() for p in want)
     assert not list(out.glob("*.csv"))
     log = read_log(path)
-    assert log.n_records > 0 and log.meta["phase"] == "spin-up"
-    assert read_log(want[2]).meta["phase"] == "coast"
+    assert log.n_records > 0 and log.meta["phase"] == "coast"
+    assert read_log(want[0]).meta["phase"] == "spin-up"
     # other names: the suffix is kept, the high-rate stream is <stem>.hr<suffix>
-    assert bench.log_paths_at("a/run.csv")(0) == ("a/run.csv", "a/run.hr.csv")
-    assert bench.log_paths_at("a/run.csv")(2) == ("a/run_2.csv", "a/run_2.hr.csv")
-    assert bench.log_paths_at("run")(1) == ("run_1", "run_1.hr.csv")
+    assert bench.log_paths_at("a/run.csv")(0, "ramp offset") == ("a/run.csv", "a/run.hr.csv")
+    paths = bench.log_paths_at("a/run.csv")
+    assert paths(0, "spin-up offset") == ("a/run_0.csv", "a/run_0.hr.csv")
+    assert paths(1, "ramp offset") == ("a/run.csv", "a/run.hr.csv")
+    assert paths(3, "ramp uncompensated") == ("a/run_3.csv", "a/run_3.hr.csv")
+    assert bench.log_paths_at("run")(1, "spin-up") == ("run_1", "run_1.hr.csv")
     # a directory is refused with a message
     assert main(["bench", "--emulated", "serial", "--log", str(tmp_path)]) == 2
     assert "--log:" in capsys.readouterr().err

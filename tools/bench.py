@@ -98,9 +98,9 @@ class Rig:
     lockstep: bool
     truth: Any = None            # WheelModel of an emulated wheel (tests only read it)
     last_tick_s: float | None = None
-    # every BenchLoop on this rig streams its logs to log_files_for(n) = (record log, high-rate log),
-    # n = the loop's phase number on this rig (0, 1, ...); None = no logs
-    log_files_for: Callable[[int], tuple[str, str]] | None = None
+    # every BenchLoop on this rig streams its logs to log_files_for(n, phase) = (record log, high-rate
+    # log), n = the loop's phase number on this rig (0, 1, ...), phase its name; None = no logs
+    log_files_for: Callable[[int, str], tuple[str, str]] | None = None
     can_log_path: str | None = None   # raw CAN log the backend writes (CAN benches), None = none
     loops: list | None = None
 
@@ -290,7 +290,7 @@ class BenchLoop:
             rig.loops = []
         rig.loops.append(self)
         if rig.log_files_for is not None:
-            self._open_logs(*rig.log_files_for(len(rig.loops) - 1))
+            self._open_logs(*rig.log_files_for(len(rig.loops) - 1, phase))
 
     def _open_logs(self, record_path: str, hr_path: str) -> None:
         """Stream every record as it is made (a Ctrl-C or a crash loses nothing already written)."""
@@ -433,10 +433,11 @@ def start_rate_rad_s(args, experiment: str) -> float:
     return START_RATE_RAD_S[experiment] if r is None else float(r)
 
 
-def log_paths_at(path: str | Path) -> Callable[[int], tuple[str, str]]:
-    """Log names for ``--log PATH``: phase 0's record log is PATH itself; the rest are derived from
-    it: ``run.log.csv`` -> high-rate ``run.hr.csv``, phase n >= 1 ``run_<n>.log.csv`` / ``run_<n>.hr.csv``;
-    any other name ``run.csv`` (or ``run``) -> ``run.hr.csv``, ``run_<n>.csv`` / ``run_<n>.hr.csv``."""
+def log_paths_at(path: str | Path) -> Callable[[int, str], tuple[str, str]]:
+    """Log names for ``--log PATH``: the experiment's first measurement phase (the first that is not
+    a spin-up) logs at PATH itself; every other phase n beside it: ``run.log.csv`` -> high-rate
+    ``run.hr.csv``, phase n ``run_<n>.log.csv`` / ``run_<n>.hr.csv``; any other name ``run.csv`` (or
+    ``run``) -> ``run.hr.csv``, ``run_<n>.csv`` / ``run_<n>.hr.csv``."""
     p = Path(path)
     name = p.name
     if name.lower().endswith(".log.csv"):
@@ -444,16 +445,20 @@ def log_paths_at(path: str | Path) -> Callable[[int], tuple[str, str]]:
     else:
         base, ext = p.stem, p.suffix
         hr_ext = ".hr" + (ext or ".csv")
+    claimed = [False]
 
-    def paths(n: int) -> tuple[str, str]:
-        b = base if n == 0 else f"{base}_{n}"
-        return str(p if n == 0 else p.with_name(b + ext)), str(p.with_name(b + hr_ext))
+    def paths(n: int, phase: str = "") -> tuple[str, str]:
+        if not claimed[0] and not phase.startswith("spin-up"):
+            claimed[0] = True
+            return str(p), str(p.with_name(base + hr_ext))
+        b = f"{base}_{n}"
+        return str(p.with_name(b + ext)), str(p.with_name(b + hr_ext))
     return paths
 
 
-def default_log_paths(out: Path, experiment: str) -> Callable[[int], tuple[str, str]]:
+def default_log_paths(out: Path, experiment: str) -> Callable[[int, str], tuple[str, str]]:
     """Without ``--log``: ``<out>/bench_<experiment>_<n>.log.csv`` / ``.hr.csv`` per phase n."""
-    def paths(n: int) -> tuple[str, str]:
+    def paths(n: int, phase: str = "") -> tuple[str, str]:
         stem = out / f"bench_{experiment}_{n}"
         return f"{stem}.log.csv", f"{stem}.hr.csv"
     return paths
@@ -699,7 +704,9 @@ def main(args) -> int:
     metrics = {**res["metrics"], "tick_slips": sum(lp.slips for lp in loops),
                "deadline_slips": sum(lp.control_slips for lp in loops),
                "max_lag_s": max((lp.max_lag_s for lp in loops), default=0.0),
-               "log": phases[0]["log"] if phases else None, "logs": logs, "phases": phases,
+               "log": next((ph["log"] for ph in phases if not ph["phase"].startswith("spin-up")),
+                           phases[0]["log"] if phases else None),
+               "logs": logs, "phases": phases,
                "can_log": rig.can_log_path, "figures": _figures(res, flight, args, out)}
     if args.json:
         print(json.dumps({"experiment": args.experiment, **metrics}, indent=2, default=float))
