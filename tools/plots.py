@@ -24,10 +24,13 @@ def case_figure(r, name: str, path: Path, paper: dict | None = None, span_s: flo
         ax[0].plot(t, r.att_err_rad[:, j] * ARCSEC, lw=1, label=lab[j])
     ax[0].set_ylabel("attitude error [arcsec]")
     wl = r.config.vehicle.orbit_rate_rad_s
-    for j in range(3):
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for j in (2, 0, 1):      # pitch first and faint: its wheel sits at zero, dithered the whole run
         ref = wl if j == 2 else 0.0
-        ax[1].plot(t, (r.body_rate_rad_s[:, j] - ref) * 1e6, lw=1, label=lab[j])
+        ax[1].plot(t, (r.body_rate_rad_s[:, j] - ref) * 1e6, lw=1, label=lab[j], color=colors[j],
+                   alpha=0.35 if j == 2 else 1.0, zorder=1 if j == 2 else 2)
     ax[1].set_ylabel("body rate - LVLH rate [urad/s]")
+    ax[1].legend(loc="upper right", fontsize=8)
     for j in range(3):
         ax[2].plot(t, r.wheel_rate_mean_rad_s[:, j] * RPM, lw=1, label=f"wheel {lab[j]}")
     ax[2].set_ylabel("wheel speed [rpm]")
