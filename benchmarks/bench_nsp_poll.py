@@ -22,12 +22,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from drivers.nsp import NspTable  # noqa: E402
-from drivers.nsp_wheel import NspWheel, SerialWheelParams, bus_budget  # noqa: E402
-from fsw import config  # noqa: E402
-from fsw.clock import MonotonicClock  # noqa: E402
-from fsw.interfaces import WheelCommand  # noqa: E402
-from sim.nsp_wheel_device import NspWheelDevice  # noqa: E402
+from rwdither.drivers.nsp import NspTable  # noqa: E402
+from rwdither.drivers.nsp_wheel import NspWheel, SerialWheelParams, bus_budget  # noqa: E402
+from rwdither.fsw import config  # noqa: E402
+from rwdither.fsw.clock import MonotonicClock  # noqa: E402
+from rwdither.fsw.interfaces import WheelCommand  # noqa: E402
+from rwdither.sim.nsp_wheel_device import NspWheelDevice  # noqa: E402
 
 
 def run(seconds: float, poll_hz: float, baudrate: int) -> dict:

@@ -23,8 +23,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from fsw import config  # noqa: E402
-from sim.wheel import WheelBatch, WheelModel  # noqa: E402
+from rwdither.fsw import config  # noqa: E402
+from rwdither.sim.wheel import WheelBatch, WheelModel  # noqa: E402
 
 G0, G1 = 0.25, 22.0
 

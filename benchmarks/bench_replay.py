@@ -27,11 +27,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from fsw import config  # noqa: E402
-from fsw.app import output_columns, record_columns  # noqa: E402
-from fsw.telemetry.log import LogData, make_meta, read_log  # noqa: E402
-from tools import runner  # noqa: E402
-from tools.replay import diff_records, replay_log, write_records  # noqa: E402
+from rwdither.fsw import config  # noqa: E402
+from rwdither.fsw.app import output_columns, record_columns  # noqa: E402
+from rwdither.fsw.telemetry.log import LogData, make_meta, read_log  # noqa: E402
+from rwdither.tools import runner  # noqa: E402
+from rwdither.tools.replay import diff_records, replay_log, write_records  # noqa: E402
 
 CASE = "offset_dither_fsw"
 
@@ -93,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
         t = time.perf_counter()
         d = diff_records(ld, run.records, output_columns(3))
         t_diff = time.perf_counter() - t
-        from tools import cli
+        from rwdither.tools import cli
         buf = io.StringIO()
         t = time.perf_counter()
         with redirect_stdout(buf):

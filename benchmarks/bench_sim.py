@@ -21,12 +21,12 @@ import time
 
 import numpy as np
 
-from fsw import config
-from fsw.app import FlightSoftware, FlightTables
-from sim import kernels as K
-from sim.backend import SimSpacecraft
-from sim.vehicle import VehiclePlant
-from tools.runner import run
+from rwdither.fsw import config
+from rwdither.fsw.app import FlightSoftware, FlightTables
+from rwdither.sim import kernels as K
+from rwdither.sim.backend import SimSpacecraft
+from rwdither.sim.vehicle import VehiclePlant
+from rwdither.tools.runner import run
 
 
 def rhs_python(t, x, u, vp, wp):
@@ -92,7 +92,7 @@ def baseline(cfg, sim_s):
 
 def agreement(cfg, sim_s, x_baseline) -> float:
     """Largest state difference, compiled loop vs the solve_ivp baseline after ``sim_s`` (same flight code)."""
-    from tools.runner import SimLoop
+    from rwdither.tools.runner import SimLoop
     loop = SimLoop(cfg)
     for _ in range(int(sim_s * cfg.controller.rate_hz)):
         loop.step()
@@ -120,7 +120,7 @@ def main():
         case.append(cfg.scenario.duration_s / (time.perf_counter() - t0))
         with tempfile.TemporaryDirectory() as d:
             t0 = time.perf_counter()
-            subprocess.run([sys.executable, "-m", "tools.cli", "sim", "--out", d], check=True,
+            subprocess.run([sys.executable, "-m", "rwdither.tools.cli", "sim", "--out", d], check=True,
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             whole.append(time.perf_counter() - t0)
     runs = [baseline(cfg, a.baseline_s) for _ in range(max(1, a.repeat // 2))]

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Protocol, runtime_checkable
 
-from fsw.interfaces import TachSample, TorqueSample, WheelCommand
+from rwdither.fsw.interfaces import TachSample, TorqueSample, WheelCommand
 
 
 class DriverError(RuntimeError):

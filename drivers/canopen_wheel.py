@@ -57,10 +57,10 @@ import can
 import canopen
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
-from drivers import cia402 as C
-from drivers.base import DriverError
-from fsw.config import ConfigError, build_table, choice, integer, num, text
-from fsw.interfaces import SampleStatus, TachFormat, TachSample, TorqueSample, WheelCommand
+from rwdither.drivers import cia402 as C
+from rwdither.drivers.base import DriverError
+from rwdither.fsw.config import ConfigError, build_table, choice, integer, num, text
+from rwdither.fsw.interfaces import SampleStatus, TachFormat, TachSample, TorqueSample, WheelCommand
 
 log = logging.getLogger(__name__)
 
@@ -930,4 +930,4 @@ class CanopenWheel:
 
 def _default_eds() -> str:
     from importlib import resources
-    return str(resources.files("configs").joinpath("rwdither_drive.eds"))
+    return str(resources.files("rwdither.configs").joinpath("rwdither_drive.eds"))

@@ -31,7 +31,7 @@ from typing import Any, Mapping
 import crcmod.predefined
 import sliplib
 
-from fsw.config import ConfigError, build_table, integer, load_yaml_text, num, choice, text
+from rwdither.fsw.config import ConfigError, build_table, integer, load_yaml_text, num, choice, text
 
 log = logging.getLogger(__name__)
 
@@ -305,7 +305,7 @@ class NspTable:
     def load(cls, path: str | Path | None = None) -> "NspTable":
         """Load ``configs/nsp.yaml`` (embedded) or the file at ``path``; raises ConfigError."""
         if path is None:
-            txt, src = resources.files("configs").joinpath("nsp.yaml").read_text(), "configs/nsp.yaml"
+            txt, src = resources.files("rwdither.configs").joinpath("nsp.yaml").read_text(), "configs/nsp.yaml"
         else:
             p = Path(path)
             if not p.exists():

@@ -35,11 +35,11 @@ import time
 from dataclasses import dataclass
 from typing import Any, Mapping, Protocol
 
-from drivers.base import DriverError
-from drivers.nsp import NspDecoder, NspTable, Packet, encode_packet
-from fsw.clock import Clock
-from fsw.config import ConfigError, build_table, integer, num, text
-from fsw.interfaces import SampleStatus, TachFormat, TachSample, TorqueSample, WheelCommand
+from rwdither.drivers.base import DriverError
+from rwdither.drivers.nsp import NspDecoder, NspTable, Packet, encode_packet
+from rwdither.fsw.clock import Clock
+from rwdither.fsw.config import ConfigError, build_table, integer, num, text
+from rwdither.fsw.interfaces import SampleStatus, TachFormat, TachSample, TorqueSample, WheelCommand
 
 log = logging.getLogger(__name__)
 

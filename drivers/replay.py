@@ -42,9 +42,9 @@ from typing import Any, Callable, Iterable
 import can
 import numpy as np
 
-from fsw.clock import SimClock
-from fsw.interfaces import AttitudeSample, SampleStatus, TachFormat, TachSample, TorqueSample, WheelCommand
-from fsw.telemetry.log import LogData, LogError
+from rwdither.fsw.clock import SimClock
+from rwdither.fsw.interfaces import AttitudeSample, SampleStatus, TachFormat, TachSample, TorqueSample, WheelCommand
+from rwdither.fsw.telemetry.log import LogData, LogError
 
 log = logging.getLogger(__name__)
 
@@ -517,7 +517,7 @@ class CanLogPlayer:
         """Send every frame at or before mission time ``t_s``; -> frames sent so far."""
         import time
 
-        from fsw.clock import MonotonicClock
+        from rwdither.fsw.clock import MonotonicClock
 
         msgs, times, st = self.msgs, self.times_s, self.stats
         t0 = time.perf_counter()

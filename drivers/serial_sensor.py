@@ -20,10 +20,10 @@ from typing import Any, Mapping
 
 import serial
 
-from drivers.base import DriverError
-from drivers.torque_protocol import SEQ_MODULUS, DecodedSample, FrameDecoder
-from fsw.config import ConfigError, build_table, integer, num, text
-from fsw.interfaces import SampleStatus, TorqueSample
+from rwdither.drivers.base import DriverError
+from rwdither.drivers.torque_protocol import SEQ_MODULUS, DecodedSample, FrameDecoder
+from rwdither.fsw.config import ConfigError, build_table, integer, num, text
+from rwdither.fsw.interfaces import SampleStatus, TorqueSample
 
 log = logging.getLogger(__name__)
 

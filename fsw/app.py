@@ -22,13 +22,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from fsw import events as ev
-from fsw.config import CompensationParams, ControllerParams, VehicleParams
-from fsw.control.attitude import AttitudeGains, AttitudeState, allocate, attitude_step
-from fsw.control.compensation import CompState, compensation_step
-from fsw.control.limiter import limit_torque
-from fsw.health.validator import ValidatorState, Verdict, validate_tach
-from fsw.interfaces import AttitudeSample, Mode, SampleStatus, TachFormat, TachSample, TorqueSample, WheelCommand
+from rwdither.fsw import events as ev
+from rwdither.fsw.config import CompensationParams, ControllerParams, VehicleParams
+from rwdither.fsw.control.attitude import AttitudeGains, AttitudeState, allocate, attitude_step
+from rwdither.fsw.control.compensation import CompState, compensation_step
+from rwdither.fsw.control.limiter import limit_torque
+from rwdither.fsw.health.validator import ValidatorState, Verdict, validate_tach
+from rwdither.fsw.interfaces import AttitudeSample, Mode, SampleStatus, TachFormat, TachSample, TorqueSample, WheelCommand
 
 AXES = "xyz"
 _TIMEOUT = int(SampleStatus.TIMEOUT)

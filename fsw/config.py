@@ -296,7 +296,7 @@ class Config:
         return config_hash(self.raw)
 
     def tach_format(self):
-        from fsw.interfaces import TachFormat
+        from rwdither.fsw.interfaces import TachFormat
         return TachFormat(self.tach.magnitude_bits, self.tach.full_scale_rpm * RPM, self.tach.quantization)
 
     def with_case(self, name: str) -> "Config":
@@ -364,7 +364,7 @@ def load_yaml_text(text_: str, source: str = "<string>") -> Any:
 
 
 def default_text() -> str:
-    return resources.files("configs").joinpath("paper.yaml").read_text()
+    return resources.files("rwdither.configs").joinpath("paper.yaml").read_text()
 
 
 def load(path: str | Path | None = None) -> Config:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 
-from fsw.clock import Clock
+from rwdither.fsw.clock import Clock
 
 
 class RateGroup:

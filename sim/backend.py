@@ -11,10 +11,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from fsw.config import Config
-from fsw.interfaces import AttitudeSample, SampleStatus, TachSample, WheelCommand
-from sim import kernels as K
-from sim.vehicle import VehiclePlant, small_angle_quaternion
+from rwdither.fsw.config import Config
+from rwdither.fsw.interfaces import AttitudeSample, SampleStatus, TachSample, WheelCommand
+from rwdither.sim import kernels as K
+from rwdither.sim.vehicle import VehiclePlant, small_angle_quaternion
 
 
 class SimSpacecraft:

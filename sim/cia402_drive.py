@@ -41,9 +41,9 @@ import can
 import canopen
 from canopen.sdo import SdoAbortedError
 
-from drivers import cia402 as C
-from fsw.config import WheelParams
-from sim.wheel import WheelModel
+from rwdither.drivers import cia402 as C
+from rwdither.fsw.config import WheelParams
+from rwdither.sim.wheel import WheelModel
 
 log = logging.getLogger(__name__)
 
@@ -57,7 +57,7 @@ _ABORT_PARAM_INCOMPATIBLE = 0x06040043
 
 def default_eds_path() -> str:
     """Path of the packaged EDS of this drive."""
-    return str(resources.files("configs").joinpath("rwdither_drive.eds"))
+    return str(resources.files("rwdither.configs").joinpath("rwdither_drive.eds"))
 
 
 class SimCia402Drive:

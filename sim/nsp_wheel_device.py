@@ -39,9 +39,9 @@ from typing import Callable, Iterable
 
 import sliplib
 
-from drivers.nsp import NspDecoder, NspTable, Packet, encode_packet, packet_body
-from fsw.config import WheelParams
-from sim.wheel import WheelModel
+from rwdither.drivers.nsp import NspDecoder, NspTable, Packet, encode_packet, packet_body
+from rwdither.fsw.config import WheelParams
+from rwdither.sim.wheel import WheelModel
 
 log = logging.getLogger(__name__)
 

@@ -30,7 +30,7 @@ from typing import Callable
 import numpy as np
 from cobs import cobs
 
-from drivers.torque_protocol import DeviceStatus, encode_packet
+from rwdither.drivers.torque_protocol import DeviceStatus, encode_packet
 
 log = logging.getLogger(__name__)
 

@@ -19,9 +19,9 @@ import math
 
 import numpy as np
 
-from fsw.config import Config, VehicleParams, RPM
-from sim import kernels as K
-from sim.wheel import initial_friction_nm, param_row
+from rwdither.fsw.config import Config, VehicleParams, RPM
+from rwdither.sim import kernels as K
+from rwdither.sim.wheel import initial_friction_nm, param_row
 
 
 def coupling_fraction(v: VehicleParams) -> float:

@@ -17,8 +17,8 @@ import math
 
 import numpy as np
 
-from fsw.config import WheelParams
-from sim import kernels as K
+from rwdither.fsw.config import WheelParams
+from rwdither.sim import kernels as K
 
 MODEL_CODES = {"dahl": K.DAHL, "dahl_literal": K.DAHL_LITERAL, "coulomb": K.COULOMB}
 

@@ -15,7 +15,7 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 def start_emulator(cfg_path: Path, *extra: str, duration_s: float = 60.0, timeout_s: float = 30.0):
     """Start ``rwdither emulate --write-config CFG [extra...]``; return (process, its start-up
     lines) once it prints ``emulating``, or fail the test with what it printed."""
-    proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "emulate", "--duration", str(duration_s),
+    proc = subprocess.Popen([sys.executable, "-m", "rwdither.tools.cli", "emulate", "--duration", str(duration_s),
                              "--write-config", str(cfg_path), *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO)
     lines: list[str] = []

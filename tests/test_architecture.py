@@ -19,7 +19,7 @@ def test_ARCH_001_fsw_never_imports_drivers_or_sim():
     bad = []
     for f in (ROOT / "fsw").rglob("*.py"):
         for mod, line in _imports(f):
-            if mod.split(".")[0] in ("drivers", "sim", "tools"):
+            if mod.split(".")[:2] in (["rwdither", "drivers"], ["rwdither", "sim"], ["rwdither", "tools"]):
                 bad.append(f"{f.relative_to(ROOT)}:{line} imports {mod}")
     assert not bad, bad
 
@@ -39,6 +39,6 @@ def test_ARCH_003_sim_never_imports_fsw_control():
     bad = []
     for f in (ROOT / "sim").rglob("*.py"):
         for mod, line in _imports(f):
-            if mod.startswith("fsw.control") or mod.startswith("fsw.app"):
+            if mod.startswith("rwdither.fsw.control") or mod.startswith("rwdither.fsw.app"):
                 bad.append(f"{f.relative_to(ROOT)}:{line} imports {mod}")
     assert not bad, bad

@@ -11,14 +11,14 @@ import math
 import can
 import pytest
 
-from drivers import cia402 as C
-from fsw import config
-from fsw.clock import SimClock
-from fsw.interfaces import Mode, SampleStatus, TachSample, TorqueSample
-from sim.nsp_wheel_device import FaultKind
-from sim.wheel import WheelModel
-from tools import bench
-from tools.runner import run
+from rwdither.drivers import cia402 as C
+from rwdither.fsw import config
+from rwdither.fsw.clock import SimClock
+from rwdither.fsw.interfaces import Mode, SampleStatus, TachSample, TorqueSample
+from rwdither.sim.nsp_wheel_device import FaultKind
+from rwdither.sim.wheel import WheelModel
+from rwdither.tools import bench
+from rwdither.tools.runner import run
 
 FLIGHT = config.load()
 
@@ -280,7 +280,7 @@ def test_BEN_005_drive_fault_puts_flight_code_in_safe_with_zero_torque():
 
 
 def test_BEN_006_cli_json_contract(tmp_path, capsys):
-    from tools.cli import main
+    from rwdither.tools.cli import main
     rc = main(["bench", "--emulated", "serial", "--experiment", "coastdown", "--duration", "25",
                "--out", str(tmp_path), "--json"])
     assert rc == 0
@@ -295,7 +295,7 @@ def test_BEN_006_cli_json_contract(tmp_path, capsys):
 
 
 def test_BEN_007_bench_config_errors_named(tmp_path, capsys):
-    from tools.cli import main
+    from rwdither.tools.cli import main
     p = tmp_path / "b.yaml"
     p.write_text("bench: {wheel_bus: usb}\n")
     assert main(["bench", str(p)]) == 2
@@ -307,7 +307,7 @@ def test_BEN_007_bench_config_errors_named(tmp_path, capsys):
 
 def test_BEN_008_bench_log_replays_bit_for_bit(tmp_path, capsys):
     """A bench session's telemetry log, replayed through the flight code, gives zero differences."""
-    from tools.cli import main
+    from rwdither.tools.cli import main
     assert main(["bench", "--emulated", "can", "--experiment", "reversal", "--duration", "10",
                  "--out", str(tmp_path), "--json"]) == 0
     capsys.readouterr()
@@ -322,8 +322,8 @@ def test_BEN_008_bench_log_replays_bit_for_bit(tmp_path, capsys):
 def test_BEN_009_ctrl_c_zero_torque_disable_logs_flushed(tmp_path, monkeypatch, capsys):
     """Ctrl-C mid-experiment: exit 130, the drive ends with zero torque and disabled, every record
     written so far is in the log."""
-    from fsw.telemetry.log import read_log
-    from tools.cli import main
+    from rwdither.fsw.telemetry.log import read_log
+    from rwdither.tools.cli import main
     seen = {}
 
     def interrupted(rig, flight, args, prog):
@@ -426,8 +426,8 @@ def test_BEN_014_log_path_is_exact_and_phases_derive_from_it(tmp_path, capsys):
     """--log PATH: the experiment's first measurement phase (not the spin-up) logs at exactly PATH,
     its high-rate stream and the other phases beside it with names derived from PATH; --json names
     them all; --out holds no default-named logs then."""
-    from fsw.telemetry.log import read_log
-    from tools.cli import main
+    from rwdither.fsw.telemetry.log import read_log
+    from rwdither.tools.cli import main
     path = tmp_path / "logs" / "run.log.csv"
     out = tmp_path / "out"
     assert main(["bench", "--emulated", "serial", "--experiment", "coastdown", "--duration", "3",
@@ -458,7 +458,7 @@ def test_BEN_014_log_path_is_exact_and_phases_derive_from_it(tmp_path, capsys):
 def test_BEN_015_emulated_can_writes_raw_can_log(tmp_path, capsys):
     """`bench --emulated can` writes the raw CAN traffic to <out>/bench_can.asc (bench.can_log
     overrides it), and python-can's ASCReader reads the PDOs, SYNCs and heartbeats back."""
-    from tools.cli import main
+    from rwdither.tools.cli import main
     assert main(["bench", "--emulated", "can", "--experiment", "coastdown", "--duration", "2",
                  "--out", str(tmp_path), "--json"]) == 0
     d = json.loads(capsys.readouterr().out)
@@ -499,7 +499,7 @@ def test_BEN_015_emulated_can_writes_raw_can_log(tmp_path, capsys):
 def test_BEN_016_rate_default_per_experiment_explicit_value_kept(tmp_path, monkeypatch, capsys):
     """--rate: coast-down 10 rad/s and reversal 0.5 rad/s by default (shown in --help); an explicit
     value is used as given for either, 10 included; a non-positive one is refused by name."""
-    from tools.cli import main
+    from rwdither.tools.cli import main
     targets = []
     monkeypatch.setattr(bench, "spin_to", lambda loop, target, **kw: targets.append(target))
 

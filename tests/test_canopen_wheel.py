@@ -14,15 +14,15 @@ import can
 import canopen
 import pytest
 
-from drivers import cia402 as C
-from drivers.base import DriverError, WheelBackend
-from drivers.canopen_wheel import CanBusParams, CanopenWheel, can_params
-from fsw import config
-from fsw.clock import MonotonicClock, SimClock
-from fsw.config import ConfigError
-from fsw.interfaces import SampleStatus, WheelCommand
-from sim.cia402_drive import SimCia402Drive
-from sim.wheel import WheelModel
+from rwdither.drivers import cia402 as C
+from rwdither.drivers.base import DriverError, WheelBackend
+from rwdither.drivers.canopen_wheel import CanBusParams, CanopenWheel, can_params
+from rwdither.fsw import config
+from rwdither.fsw.clock import MonotonicClock, SimClock
+from rwdither.fsw.config import ConfigError
+from rwdither.fsw.interfaces import SampleStatus, WheelCommand
+from rwdither.sim.cia402_drive import SimCia402Drive
+from rwdither.sim.wheel import WheelModel
 
 canopen.Network.NOTIFIER_CYCLE = 0.01
 CFG = config.load()

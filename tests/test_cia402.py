@@ -7,8 +7,8 @@ import math
 import canopen
 import pytest
 
-from drivers import cia402 as C
-from sim.cia402_drive import default_eds_path
+from rwdither.drivers import cia402 as C
+from rwdither.sim.cia402_drive import default_eds_path
 
 S = C.State
 

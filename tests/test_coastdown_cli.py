@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from tools import cli
+from rwdither.tools import cli
 
 
 def test_COA_001_coastdown_json_contract_and_paper_numbers(tmp_path, capsys):

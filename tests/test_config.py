@@ -2,8 +2,8 @@
 import pytest
 import yaml
 
-from fsw import config
-from fsw.config import ConfigError
+from rwdither.fsw import config
+from rwdither.fsw.config import ConfigError
 
 
 def raw():
@@ -89,7 +89,7 @@ def test_CFG_009_bad_base_gives_one_clear_message(tmp_path, base_text, base_file
 
 
 def test_CFG_006_cli_reports_config_error_with_exit_2(capsys):
-    from tools.cli import main
+    from rwdither.tools.cli import main
     assert main(["sim", "--case", "nope", "--no-plots", "--no-logs"]) == 2
     assert "case 'nope': unknown" in capsys.readouterr().err
     assert main(["sim", "--set", "controller.rate_hz=50", "--no-plots", "--no-logs"]) == 2

@@ -12,10 +12,10 @@ import math
 import numpy as np
 import pytest
 
-from fsw import config
-from sim.wheel import WheelBatch
-from tools import cli
-from tools import dither_map as dm
+from rwdither.fsw import config
+from rwdither.sim.wheel import WheelBatch
+from rwdither.tools import cli
+from rwdither.tools import dither_map as dm
 
 P = config.load().wheel
 B2 = P.beta2_nm

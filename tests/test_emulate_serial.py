@@ -16,13 +16,13 @@ from pathlib import Path
 import pytest
 import yaml
 
-from drivers.nsp import NspTable, encode_packet
-from drivers.nsp_wheel import SerialWheelParams
-from fsw.interfaces import Mode
-from fsw.telemetry.log import read_log
-from sim.nsp_wheel_device import FaultKind, FaultSpec
-from tools.cli import main
-from tools.emulate import bench_config, describe_fault, parse_fault, serial_link_settings
+from rwdither.drivers.nsp import NspTable, encode_packet
+from rwdither.drivers.nsp_wheel import SerialWheelParams
+from rwdither.fsw.interfaces import Mode
+from rwdither.fsw.telemetry.log import read_log
+from rwdither.sim.nsp_wheel_device import FaultKind, FaultSpec
+from rwdither.tools.cli import main
+from rwdither.tools.emulate import bench_config, describe_fault, parse_fault, serial_link_settings
 
 from emulator_proc import REPO, start_emulator
 
@@ -46,7 +46,7 @@ def _bench(cfg_path: Path, tmp_path: Path, *extra: str):
     """``rwdither bench CFG --experiment reversal --json`` as a process; (rc, metrics, stderr, the
     per-phase telemetry logs it wrote under its --out directory)."""
     out_dir = tmp_path / "out"
-    r = subprocess.run([sys.executable, "-m", "tools.cli", "bench", str(cfg_path), "--experiment", "reversal",
+    r = subprocess.run([sys.executable, "-m", "rwdither.tools.cli", "bench", str(cfg_path), "--experiment", "reversal",
                         "--json", "--out", str(out_dir), *extra],
                        capture_output=True, text=True, cwd=REPO, timeout=120)
     metrics = json.loads(r.stdout) if r.returncode == 0 else None
@@ -130,7 +130,7 @@ def test_silent_wheel_at_start_up_is_one_message_not_a_traceback(tmp_path):
 
 def test_baudrate_reaches_written_config(tmp_path):
     cfg_path = tmp_path / "bench.yaml"
-    r = subprocess.run([sys.executable, "-m", "tools.cli", "emulate", "--wheel-bus", "serial", "--baudrate", "57600",
+    r = subprocess.run([sys.executable, "-m", "rwdither.tools.cli", "emulate", "--wheel-bus", "serial", "--baudrate", "57600",
                         "--duration", "0.2", "--write-config", str(cfg_path)],
                        capture_output=True, text=True, cwd=REPO, timeout=60)
     assert r.returncode == 0, r.stdout + r.stderr
@@ -196,7 +196,7 @@ def test_bad_option_is_one_message_and_exit_2(argv, token, capsys):
 
 
 def test_bad_fault_as_a_process_and_serial_options_on_can(capsys):
-    r = subprocess.run([sys.executable, "-m", "tools.cli", "emulate", "--wheel-bus", "serial",
+    r = subprocess.run([sys.executable, "-m", "rwdither.tools.cli", "emulate", "--wheel-bus", "serial",
                         "--fault", "corrupt_crc:0.05", "--duration", "0.1"],
                        capture_output=True, text=True, cwd=REPO, timeout=60)
     assert r.returncode == 2 and "'0.05'" in r.stderr and "Traceback" not in r.stderr, r.stderr

@@ -6,14 +6,14 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from fsw import config
-from fsw.app import FlightSoftware, FlightTables
-from fsw.clock import SimClock
-from fsw.control.compensation import CompState, compensation_step
-from fsw.control.limiter import limit_torque
-from fsw.health.validator import ValidatorState, Verdict, validate_tach
-from fsw.interfaces import SampleStatus, TachSample
-from fsw.scheduler import RateGroup
+from rwdither.fsw import config
+from rwdither.fsw.app import FlightSoftware, FlightTables
+from rwdither.fsw.clock import SimClock
+from rwdither.fsw.control.compensation import CompState, compensation_step
+from rwdither.fsw.control.limiter import limit_torque
+from rwdither.fsw.health.validator import ValidatorState, Verdict, validate_tach
+from rwdither.fsw.interfaces import SampleStatus, TachSample
+from rwdither.fsw.scheduler import RateGroup
 
 CFG = config.load()
 P = CFG.compensation

@@ -28,12 +28,12 @@ import json
 import numpy as np
 import pytest
 
-from fsw import config
-from fsw.telemetry.log import TelemetryLogWriter, make_meta, read_log
-from sim.wheel import WheelBatch, equilibrium_friction_nm
-from tools import cli
-from tools import identification as ident
-from tools.identification import IdentError, identify
+from rwdither.fsw import config
+from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta, read_log
+from rwdither.sim.wheel import WheelBatch, equilibrium_friction_nm
+from rwdither.tools import cli
+from rwdither.tools import identification as ident
+from rwdither.tools.identification import IdentError, identify
 
 SEED = 1993
 TORQUE_NOISE_NM = 1e-3
@@ -292,9 +292,9 @@ ZC_TACH_NOISE_RAD_S = 0.01
 
 
 def write_zero_crossing_log(path) -> dict:
-    from fsw.app import FlightSoftware, FlightTables, record_columns
-    from fsw.interfaces import TachSample, TorqueSample
-    from sim.wheel import WheelModel
+    from rwdither.fsw.app import FlightSoftware, FlightTables, record_columns
+    from rwdither.fsw.interfaces import TachSample, TorqueSample
+    from rwdither.sim.wheel import WheelModel
 
     cfg = make_config().with_case("offset_dither")
     p = truth_params()
@@ -378,7 +378,7 @@ def test_ID_007_log_without_motor_torque_is_refused(tmp_path, capsys):
 
 
 def test_ID_007_flight_log_refusals(zero_crossing_log, tmp_path, capsys):
-    from fsw.app import record_columns
+    from rwdither.fsw.app import record_columns
     path, _ = zero_crossing_log
     d = read_log(path)
     # a flight record without its dither command columns: refused, the column named
@@ -419,7 +419,7 @@ def test_ID_008_electronics_dither_is_modelled_from_the_command():
     data fitted without it: the residual is ten times the noise."""
     p = truth_params()
     tf = make_config().tach_format()
-    from sim.wheel import WheelModel
+    from rwdither.sim.wheel import WheelModel
     wm = WheelModel(p, ZC_RATE0_RAD_S, dt_s=2.5e-4)
     rng = np.random.default_rng(ZC_SEED)
     period, n = 0.2, 300

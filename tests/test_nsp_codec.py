@@ -6,9 +6,9 @@ import time
 
 import pytest
 
-from drivers.nsp import (ACK_BIT, END, ESC, ESC_END, ESC_ESC, POLL_BIT, NspDecoder, NspTable, Packet,
+from rwdither.drivers.nsp import (ACK_BIT, END, ESC, ESC_END, ESC_ESC, POLL_BIT, NspDecoder, NspTable, Packet,
                          crc16, encode_packet, packet_body)
-from fsw.config import ConfigError, load_yaml_text
+from rwdither.fsw.config import ConfigError, load_yaml_text
 
 TABLE = NspTable.load()
 
@@ -304,7 +304,7 @@ def test_NSP_004_telemetry_and_setpoint_round_trip_little_endian():
 
 def _table_text() -> dict:
     from importlib import resources
-    return load_yaml_text(resources.files("configs").joinpath("nsp.yaml").read_text())
+    return load_yaml_text(resources.files("rwdither.configs").joinpath("nsp.yaml").read_text())
 
 
 @pytest.mark.parametrize("mutate, needle", [

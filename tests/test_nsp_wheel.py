@@ -11,15 +11,15 @@ import time
 import pytest
 import serial
 
-from drivers.base import DriverError, WheelBackend
-from drivers.nsp import NspDecoder, NspTable, Packet, encode_packet
-from drivers.nsp_wheel import NspWheel, SerialWheelParams, bus_budget
-from fsw import config
-from fsw.clock import MonotonicClock, SimClock
-from fsw.config import ConfigError
-from fsw.interfaces import SampleStatus, WheelCommand
-from sim.nsp_wheel_device import FaultKind, FaultSpec, NspWheelDevice
-from sim.wheel import WheelModel
+from rwdither.drivers.base import DriverError, WheelBackend
+from rwdither.drivers.nsp import NspDecoder, NspTable, Packet, encode_packet
+from rwdither.drivers.nsp_wheel import NspWheel, SerialWheelParams, bus_budget
+from rwdither.fsw import config
+from rwdither.fsw.clock import MonotonicClock, SimClock
+from rwdither.fsw.config import ConfigError
+from rwdither.fsw.interfaces import SampleStatus, WheelCommand
+from rwdither.sim.nsp_wheel_device import FaultKind, FaultSpec, NspWheelDevice
+from rwdither.sim.wheel import WheelModel
 
 CFG = config.load()
 WHEEL = CFG.wheel

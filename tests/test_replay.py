@@ -17,15 +17,15 @@ import numpy as np
 import pytest
 import yaml
 
-from drivers import cia402 as C
-from drivers.canopen_wheel import can_params
-from drivers.replay import ReplayBackend, ReplayError, read_can_log, replay_can_log, wheel_count
-from fsw import config
-from fsw.app import FlightSoftware, FlightTables, output_columns, record_columns
-from fsw.interfaces import AttitudeSample, SampleStatus, TachSample, WheelCommand
-from fsw.telemetry.log import TelemetryLogWriter, make_meta, read_log
-from tools import cli, runner
-from tools.replay import diff_records, replay_can, replay_log
+from rwdither.drivers import cia402 as C
+from rwdither.drivers.canopen_wheel import can_params
+from rwdither.drivers.replay import ReplayBackend, ReplayError, read_can_log, replay_can_log, wheel_count
+from rwdither.fsw import config
+from rwdither.fsw.app import FlightSoftware, FlightTables, output_columns, record_columns
+from rwdither.fsw.interfaces import AttitudeSample, SampleStatus, TachSample, WheelCommand
+from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta, read_log
+from rwdither.tools import cli, runner
+from rwdither.tools.replay import diff_records, replay_can, replay_log
 
 CASE = "offset_dither_fsw"
 

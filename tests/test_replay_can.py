@@ -30,12 +30,12 @@ from pathlib import Path
 import can
 import pytest
 
-from drivers import cia402 as C
-from fsw import config
-from fsw.interfaces import Mode
-from fsw.telemetry.log import read_log
-from tools import bench, cli
-from tools.replay import replay_can
+from rwdither.drivers import cia402 as C
+from rwdither.fsw import config
+from rwdither.fsw.interfaces import Mode
+from rwdither.fsw.telemetry.log import read_log
+from rwdither.tools import bench, cli
+from rwdither.tools.replay import replay_can
 
 FLIGHT = config.load()
 CASE = "offset_dither"

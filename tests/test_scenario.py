@@ -3,8 +3,8 @@ import json
 
 import pytest
 
-from fsw import config
-from tools.runner import run
+from rwdither.fsw import config
+from rwdither.tools.runner import run
 
 SHORT = {"scenario": {"duration_s": 300.0, "wheel_speed_rpm": [283.0, 20.0, 0.0]}}
 CASES = ["uncompensated", "offset", "offset_dither", "offset_dither_fsw"]
@@ -43,7 +43,7 @@ def test_E2E_004_commands_never_exceed_the_flight_limit(results):
 
 
 def test_E2E_005_sim_cli_json_contract(tmp_path, capsys):
-    from tools.cli import main
+    from rwdither.tools.cli import main
     rc = main(["sim", "--set", "scenario.duration_s=300", "--set", "scenario.wheel_speed_rpm=[283,20,0]",
                "--out", str(tmp_path), "--json"])
     assert rc == 0

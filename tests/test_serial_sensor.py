@@ -18,12 +18,12 @@ import time
 
 import pytest
 
-from drivers.base import DriverError
-from drivers.serial_sensor import SerialTorqueSensor, TorqueSensorParams, load_params
-from fsw.clock import MonotonicClock, SimClock
-from fsw.config import ConfigError
-from fsw.interfaces import SampleStatus, TorqueSensor
-from sim.torque_sensor_device import TorqueSensorDevice
+from rwdither.drivers.base import DriverError
+from rwdither.drivers.serial_sensor import SerialTorqueSensor, TorqueSensorParams, load_params
+from rwdither.fsw.clock import MonotonicClock, SimClock
+from rwdither.fsw.config import ConfigError
+from rwdither.fsw.interfaces import SampleStatus, TorqueSensor
+from rwdither.sim.torque_sensor_device import TorqueSensorDevice
 
 
 class Source:

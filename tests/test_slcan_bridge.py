@@ -13,14 +13,14 @@ import canopen
 import pytest
 import yaml
 
-from drivers import cia402 as C
-from drivers.canopen_wheel import CanBusParams, CanopenWheel, can_params
-from fsw.config import build_table
-from fsw import config
-from fsw.clock import MonotonicClock
-from fsw.interfaces import WheelCommand
-from sim.cia402_drive import SimCia402Drive
-from tools.emulate import SlcanBridge, bench_config
+from rwdither.drivers import cia402 as C
+from rwdither.drivers.canopen_wheel import CanBusParams, CanopenWheel, can_params
+from rwdither.fsw.config import build_table
+from rwdither.fsw import config
+from rwdither.fsw.clock import MonotonicClock
+from rwdither.fsw.interfaces import WheelCommand
+from rwdither.sim.cia402_drive import SimCia402Drive
+from rwdither.tools.emulate import SlcanBridge, bench_config
 
 from emulator_proc import start_emulator
 
@@ -178,5 +178,5 @@ def test_bench_config_shapes():
     s = bench_config("serial", "/dev/pts/3", None, {})
     assert s == {"bench": {"wheel_bus": "serial"}, "serial_wheel": {"port": "/dev/pts/3", "baudrate": 115200}}
     s = bench_config("serial", "/dev/pts/3", None, {}, torque_limit_nm=0.5)
-    from drivers.nsp_wheel import SerialWheelParams
+    from rwdither.drivers.nsp_wheel import SerialWheelParams
     assert SerialWheelParams.from_mapping(s["serial_wheel"]).torque_limit_nm == 0.5

@@ -1,7 +1,7 @@
 """rwdither sweep: the sensitivity runs and their JSON."""
 import json
 
-from tools.cli import main
+from rwdither.tools.cli import main
 
 SHORT = ["--set", "scenario.duration_s=300", "--set", "scenario.wheel_speed_rpm=[283,20,0]"]
 

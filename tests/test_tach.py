@@ -11,8 +11,8 @@ import math
 import numpy as np
 import pytest
 
-from fsw import config
-from fsw.interfaces import TachFormat
+from rwdither.fsw import config
+from rwdither.fsw.interfaces import TachFormat
 
 TRUNC = TachFormat(12, 6000.0 * 2 * math.pi / 60, "truncate")
 ROUND = TachFormat(12, 6000.0 * 2 * math.pi / 60, "round")

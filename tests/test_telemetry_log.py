@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fsw.telemetry import log as tlog
-from fsw.telemetry.log import (LogError, TelemetryLogWriter, check_columns, make_meta, read_log,
+from rwdither.fsw.telemetry import log as tlog
+from rwdither.fsw.telemetry.log import (LogError, TelemetryLogWriter, check_columns, make_meta, read_log,
                                read_tach_csv)
 
 COLS = ["t_s", "count", "flag", "x", "y"]
@@ -90,7 +90,7 @@ def test_TLM_LOG_002_file_layout(tmp_path):
 
 
 def test_make_meta_records_config_and_code_version():
-    from fsw import config
+    from rwdither.fsw import config
     cfg = config.load()
     m = make_meta(cfg, run="x")
     assert m["config"] == cfg.raw and m["config_hash"] == cfg.hash and m["run"] == "x"
@@ -212,7 +212,7 @@ def test_writer_counts_and_reraises_os_errors(tmp_path, monkeypatch):
 
 CHILD = textwrap.dedent("""
     import math, sys
-    from fsw.telemetry.log import TelemetryLogWriter
+    from rwdither.fsw.telemetry.log import TelemetryLogWriter
     cols = ["t_s", "count", "flag", "x", "y"]
     w = TelemetryLogWriter(sys.argv[1], {"purpose": "kill test"}, cols, fsync_every=50)
     k = 0

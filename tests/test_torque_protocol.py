@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 from cobs import cobs
 
-from drivers import torque_protocol as tp
-from drivers.torque_protocol import FrameDecoder, encode_packet, encode_sample
+from rwdither.drivers import torque_protocol as tp
+from rwdither.drivers.torque_protocol import FrameDecoder, encode_packet, encode_sample
 
 ERRORS = ("crc_errors", "bad_length", "cobs_errors", "bad_version")
 

@@ -4,9 +4,9 @@ import math
 import numpy as np
 import pytest
 
-from fsw import config
-from sim import kernels as K
-from sim.vehicle import VehiclePlant, coupling_fraction, free_frequency_rad_s, dcm_bl, small_angle_quaternion
+from rwdither.fsw import config
+from rwdither.sim import kernels as K
+from rwdither.sim.vehicle import VehiclePlant, coupling_fraction, free_frequency_rad_s, dcm_bl, small_angle_quaternion
 
 CFG = config.load()
 
@@ -78,7 +78,7 @@ def test_INT_001_rk4_step_convergence_on_the_scenario_metrics():
     A short run through the roll wheel's crossing with the electronics dither on (the hardest case
     for the step: a 22 rad/s input). Steps: the default (20 ms), its half and quarter.
     """
-    from tools.runner import run
+    from rwdither.tools.runner import run
     base = CFG.with_case("offset_dither").with_overrides(
         {"scenario": {"duration_s": 120.0, "t0_s": 0.0, "wheel_speed_rpm": [200.0, 1.2, 0.0]}})
     dt0 = CFG.plant.dt_s
@@ -161,7 +161,7 @@ def test_VEH_006_gravity_gradient_torque_matches_analytic():
 
 
 def test_SNS_001_sensor_noise_seeded_and_off_by_default():
-    from sim.backend import SimSpacecraft
+    from rwdither.sim.backend import SimSpacecraft
     assert CFG.sensors.attitude_noise_rad == 0 and CFG.sensors.rate_noise_rad_s == 0
     noisy = CFG.with_overrides({"sensors": {"attitude_noise_rad": 1e-6, "rate_noise_rad_s": 1e-7}})
     a = [SimSpacecraft(noisy).read_attitude(0) for _ in range(2)]
@@ -181,7 +181,7 @@ def test_SNS_001_sensor_noise_seeded_and_off_by_default():
 
 
 def test_ATT_001_closed_loop_poles_at_the_stated_bandwidth():
-    from fsw.control.attitude import closed_loop_poles
+    from rwdither.fsw.control.attitude import closed_loop_poles
     c = CFG.controller
     poles = closed_loop_poles(c.bandwidth_rad_s, c.damping_ratio, c.integral_time_s)
     assert all(p.real < 0 for p in poles)

@@ -14,9 +14,9 @@ import math
 import numpy as np
 import pytest
 
-from fsw import config
-from sim import kernels as K
-from sim.wheel import WheelBatch, WheelModel, eigenvalues, equilibrium_friction_nm, param_row
+from rwdither.fsw import config
+from rwdither.sim import kernels as K
+from rwdither.sim.wheel import WheelBatch, WheelModel, eigenvalues, equilibrium_friction_nm, param_row
 
 P = config.load().wheel                     # Table 1 wheel with the shipped alpha / rate unit
 J, D, B1, B2, KS = (P.inertia_kg_m2, P.viscous_nm_s_rad, P.beta1_per_nm_rad, P.beta2_nm,

@@ -34,12 +34,12 @@ from typing import Any, Callable
 
 import numpy as np
 
-from drivers.base import DriverError
-from fsw import config as cfgmod
-from fsw.app import FlightSoftware, FlightTables, record_columns
-from fsw.clock import MonotonicClock, SimClock
-from fsw.config import ConfigError, build_table, choice, text
-from fsw.interfaces import Mode, SampleStatus, TorqueSample, WheelCommand
+from rwdither.drivers.base import DriverError
+from rwdither.fsw import config as cfgmod
+from rwdither.fsw.app import FlightSoftware, FlightTables, record_columns
+from rwdither.fsw.clock import MonotonicClock, SimClock
+from rwdither.fsw.config import ConfigError, build_table, choice, text
+from rwdither.fsw.interfaces import Mode, SampleStatus, TorqueSample, WheelCommand
 
 EXPERIMENTS = ("coastdown", "reversal", "dither-sweep", "zero-crossing")
 REVERSAL_CASES = ("uncompensated", "offset", "offset_dither")
@@ -78,7 +78,7 @@ def load_bench(path: str | None) -> dict:
             raise ConfigError(f"{k}: unknown section (known: bench, can, serial_wheel, torque_sensor)")
     bench = build_table(BenchParams, {**BENCH_DEFAULTS, **(data.get("bench") or {})}, "bench")
     if bench.can_log:
-        from drivers.canopen_wheel import LOG_SUFFIXES
+        from rwdither.drivers.canopen_wheel import LOG_SUFFIXES
         if Path(bench.can_log).suffix.lower() not in LOG_SUFFIXES:
             raise ConfigError(f"bench.can_log: must end in one of {', '.join(LOG_SUFFIXES)}, got {bench.can_log!r}")
     flight = cfgmod.load(None if bench.flight_config == "paper" else bench.flight_config)
@@ -152,7 +152,7 @@ class RealRig(Rig):
         self.lockstep = False
         self.sensor = None
         if bench["bench"].wheel_bus == "can":
-            from drivers.canopen_wheel import CanopenWheel, can_params
+            from rwdither.drivers.canopen_wheel import CanopenWheel, can_params
             can_raw = dict(raw.get("can") or {})
             if not can_raw.get("can_log_path"):
                 can_raw["can_log_path"] = bench["bench"].can_log or str(out / "bench_can.asc")
@@ -161,15 +161,15 @@ class RealRig(Rig):
             self.backend = CanopenWheel(p, fmt, self.clock, threaded=True)
             self.drive_hz = p.cycle_hz
         else:
-            from drivers.nsp import NspTable
-            from drivers.nsp_wheel import NspWheel, SerialWheelParams
+            from rwdither.drivers.nsp import NspTable
+            from rwdither.drivers.nsp_wheel import NspWheel, SerialWheelParams
             if "serial_wheel" not in raw:
                 raise ConfigError("serial_wheel: missing section (bench.wheel_bus is serial)")
             p = SerialWheelParams.from_mapping(raw["serial_wheel"])
             self.backend = NspWheel(p, NspTable.load(), fmt, self.clock, threaded=True)
             self.drive_hz = p.poll_hz
         if raw.get("torque_sensor"):
-            from drivers.serial_sensor import SerialTorqueSensor, load_params
+            from rwdither.drivers.serial_sensor import SerialTorqueSensor, load_params
             self.sensor = SerialTorqueSensor(load_params(raw["torque_sensor"]), self.clock, threaded=True)
 
 
@@ -188,8 +188,8 @@ class EmulatedRig(Rig):
         if wheel_bus == "can":
             import can
             import canopen
-            from drivers.canopen_wheel import CanopenWheel, can_params
-            from sim.cia402_drive import SimCia402Drive
+            from rwdither.drivers.canopen_wheel import CanopenWheel, can_params
+            from rwdither.sim.cia402_drive import SimCia402Drive
             canopen.Network.NOTIFIER_CYCLE = 0.01
             ch = f"rwdither-bench-{uuid.uuid4().hex[:10]}"
             self.drive_hz = drive_hz or 100.0
@@ -207,9 +207,9 @@ class EmulatedRig(Rig):
             self.backend = CanopenWheel(p, fmt, self.clock, threaded=False)
             self.truth = self.drive.wheel
         else:
-            from drivers.nsp import NspTable
-            from drivers.nsp_wheel import NspWheel, SerialWheelParams
-            from sim.nsp_wheel_device import NspWheelDevice
+            from rwdither.drivers.nsp import NspTable
+            from rwdither.drivers.nsp_wheel import NspWheel, SerialWheelParams
+            from rwdither.sim.nsp_wheel_device import NspWheelDevice
             self.drive_hz = drive_hz or 50.0
             self.device = NspWheelDevice(None, wp, rate_rad_s=rate_rad_s)
             p = SerialWheelParams.from_mapping({"port": "loopback", "torque_limit_nm": wp.motor_torque_limit_nm,
@@ -220,8 +220,8 @@ class EmulatedRig(Rig):
         self.sensor = None
         self.sensor_device = None
         if sensor:
-            from drivers.serial_sensor import SerialTorqueSensor, load_params
-            from sim.torque_sensor_device import TorqueSensorDevice
+            from rwdither.drivers.serial_sensor import SerialTorqueSensor, load_params
+            from rwdither.sim.torque_sensor_device import TorqueSensorDevice
             truth = self.truth
             self.sensor_device, path = TorqueSensorDevice.open_pty(
                 source=lambda: truth.reaction_torque_nm, rate_hz=self.drive_hz, noise_nm=sensor_noise_nm, seed=7)
@@ -294,7 +294,7 @@ class BenchLoop:
 
     def _open_logs(self, record_path: str, hr_path: str) -> None:
         """Stream every record as it is made (a Ctrl-C or a crash loses nothing already written)."""
-        from fsw.telemetry.log import TelemetryLogWriter, make_meta
+        from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta
         attitude = self.fsw.t.vehicle is not None
         meta = make_meta(self.cfg, kind="bench", attitude=attitude, phase=self.phase)
         self._logs = (TelemetryLogWriter(record_path, meta, record_columns(self.fsw.n), overwrite=True),
@@ -411,7 +411,7 @@ def spin_to(loop: BenchLoop, target_rad_s: float, timeout_s: float = 60.0, kp: f
 
 def stuck_time_s(t, rate, window_s: float = 2.0, band: float = 0.01) -> float:
     """Longest run where the 2 s moving average of the rate stays within 0.01 rad/s of zero."""
-    from tools.runner import moving_average
+    from rwdither.tools.runner import moving_average
     if len(t) < 2:
         return 0.0
     dt = t[1] - t[0]
@@ -472,7 +472,7 @@ def crossing_time_s(t, rate) -> float | None:
 
 
 def experiment_coastdown(rig, flight, args, prog) -> dict:
-    from tools.coastdown import analyze
+    from rwdither.tools.coastdown import analyze
     spin = BenchLoop(rig, _phase_config(flight, comp=OFF), progress=prog, phase="spin-up")
     spin_to(spin, start_rate_rad_s(args, "coastdown"))
     loop = BenchLoop(rig, _phase_config(flight, comp=OFF), progress=prog, t0_s=spin.t(), phase="coast")
@@ -536,8 +536,8 @@ def experiment_dither_sweep(rig, flight, args, prog) -> dict:
 
 def experiment_zero_crossing(rig, flight, args, prog, case: str = "offset_dither", source: str = "sensor") -> dict:
     """Hardware in the loop: the simulated spacecraft around the bench wheel (REQ HIL-001..003)."""
-    from sim import kernels as K
-    from tools.runner import Recorder, SimLoop, crossing_metrics
+    from rwdither.sim import kernels as K
+    from rwdither.tools.runner import Recorder, SimLoop, crossing_metrics
     cfg = flight.with_case(case)
     sim = SimLoop(cfg)
     period = sim.period_s
@@ -722,7 +722,7 @@ def _figures(res, flight, args, out: Path) -> list[str]:
     import matplotlib.pyplot as plt
     path = out / f"bench_{args.experiment}.png"
     if args.experiment == "coastdown":
-        from tools.coastdown import _figure
+        from rwdither.tools.coastdown import _figure
         t, w, tr, m = res["series"]
         wp = flight.wheel
         if m["stop_t_s"] is None:
@@ -730,7 +730,7 @@ def _figures(res, flight, args, out: Path) -> list[str]:
         _figure(t, w, tr, m, wp, math.log(1 / 0.03) / (wp.viscous_nm_s_rad / (2 * wp.inertia_kg_m2)), path)
         return [str(path)]
     if args.experiment == "zero-crossing":
-        from tools import plots
+        from rwdither.tools import plots
         return [str(plots.case_figure(res["result"], f"bench HIL {res['metrics']['case']}", path))]
     fig, ax = plt.subplots(2, 1, figsize=(9, 6.5), sharex=args.experiment == "reversal")
     loops = res["loop"]

@@ -20,9 +20,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMANDS:
         try:
-            mod = importlib.import_module(f"tools.{name}")
+            mod = importlib.import_module(f"rwdither.tools.{name}")
         except ModuleNotFoundError as e:
-            if e.name == f"tools.{name}":
+            if e.name == f"rwdither.tools.{name}":
                 continue
             raise
         mod.register(sub)
@@ -35,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    from fsw.config import ConfigError
+    from rwdither.fsw.config import ConfigError
     try:
         return int(args.func(args) or 0)
     except ConfigError as e:

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fsw import config as cfgmod
+from rwdither.fsw import config as cfgmod
 
 ALPHAS = [0.0, 0.5, 0.88, 0.95, 0.98, 0.99, 0.995, 0.998, 0.999]
 UNITS = ["rad_s", "rpm"]
@@ -37,7 +37,7 @@ def register(sub) -> None:
 
 
 def simulate(wheel, rate_rad_s: float, duration_s: float, dt_s: float = 5e-4, record_s: float = 0.002):
-    from sim.wheel import WheelBatch
+    from rwdither.sim.wheel import WheelBatch
     b = WheelBatch(wheel, 1, rate_rad_s, dt_s=dt_s)
     r = b.run(duration_s, record_every_s=record_s)
     return r["t_s"], r["rate_rad_s"][:, 0], r["reaction_torque_nm"][:, 0], r["motor_torque_nm"][:, 0]
@@ -65,7 +65,7 @@ def analyze(t, w, tr, beta2_nm: float, threshold: float = 0.03) -> dict:
 
 def sensitivity(wheel, rate_rad_s: float, duration_s: float) -> list[dict]:
     """Decay time and frequency for each (alpha, unit): one batched run per unit."""
-    from sim.wheel import WheelBatch
+    from rwdither.sim.wheel import WheelBatch
     rows = []
     for unit in UNITS:
         plist = [cfgmod.WheelParams(**{**cfgmod.to_dict(wheel), "alpha": a, "signum_rate_unit": unit,
@@ -79,7 +79,7 @@ def sensitivity(wheel, rate_rad_s: float, duration_s: float) -> list[dict]:
 
 
 def main(args) -> int:
-    from sim.wheel import eigenvalues
+    from rwdither.sim.wheel import eigenvalues
     cfg = cfgmod.load(args.config)
     if args.set:
         cfg = cfg.with_overrides(cfgmod.parse_set(args.set))
@@ -95,7 +95,7 @@ def main(args) -> int:
     fig = out / "coastdown.png"
     _figure(t, w, tr, m, wp, linear_decay, fig)
     if args.log:
-        from fsw.telemetry.log import TelemetryLogWriter, make_meta
+        from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta
         fmt = cfg.tach_format()
         cols = ["t_s", "tach_counts", "tach_sign", "rate_rad_s", "reaction_torque_nm", "motor_torque_nm"]
         with TelemetryLogWriter(args.log, make_meta(cfg, kind="coastdown", initial_rate_rad_s=args.rate),

@@ -28,9 +28,9 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from fsw import config as fsw_config
-from fsw.config import WheelParams
-from sim.wheel import WheelBatch
+from rwdither.fsw import config as fsw_config
+from rwdither.fsw.config import WheelParams
+from rwdither.sim.wheel import WheelBatch
 
 # the isolated-wheel step: the map reaches 5x the rest frequency (37 rad/s), where the vehicle
 # plant's plant.dt_s (20 ms) would be too coarse; 2.5 ms leaves the map unchanged to 5 digits

@@ -284,7 +284,7 @@ def _baudrate_bounds() -> tuple[int, int]:
     """The ``serial_wheel.baudrate`` bounds of the backend's validated table."""
     from dataclasses import fields
 
-    from drivers.nsp_wheel import SerialWheelParams
+    from rwdither.drivers.nsp_wheel import SerialWheelParams
     spec = next(f for f in fields(SerialWheelParams) if f.name == "baudrate").metadata["spec"]
     return int(spec["ge"]), int(spec["le"])
 
@@ -297,8 +297,8 @@ def serial_link_settings(baudrate: int) -> dict[str, float]:
     (50 Hz, 8 ms) fit; else a longer ``reply_timeout_s`` and the fastest ``poll_hz`` that fits it.
     ``ValueError`` (naming the rate) when not even a 20 Hz poll fits.
     """
-    from drivers.nsp import NspTable
-    from drivers.nsp_wheel import SerialWheelParams
+    from rwdither.drivers.nsp import NspTable
+    from rwdither.drivers.nsp_wheel import SerialWheelParams
     t = NspTable.load()
     frames = {"write_mode": (3 + t.mode_payload_bytes + 2 + 2) + (3 + 2 + 2),
               "read_telemetry": (3 + 2 + 2) + (3 + t.telemetry_bytes + 2 + 2)}
@@ -342,8 +342,8 @@ def parse_fault(token: str):
     """
     from dataclasses import fields
 
-    from drivers.nsp import NspTable
-    from sim.nsp_wheel_device import FaultKind, FaultSpec
+    from rwdither.drivers.nsp import NspTable
+    from rwdither.sim.nsp_wheel_device import FaultKind, FaultSpec
 
     def bad(msg: str) -> argparse.ArgumentTypeError:
         return argparse.ArgumentTypeError(f"{token!r}: {msg}")
@@ -438,7 +438,7 @@ def bench_config(wheel_bus: str, port: str, torque_port: str | None, can_section
 
 def _start_torque_sensor(source):
     try:
-        from sim.torque_sensor_device import TorqueSensorDevice
+        from rwdither.sim.torque_sensor_device import TorqueSensorDevice
     except ImportError as e:
         print(f"note: no torque sensor emulated ({e})", flush=True)
         return None, None
@@ -449,9 +449,9 @@ def _start_torque_sensor(source):
 
 def run(args: argparse.Namespace) -> int:
 
-    from drivers.canopen_wheel import can_params
-    from fsw import config
-    from sim.cia402_drive import SimCia402Drive
+    from rwdither.drivers.canopen_wheel import can_params
+    from rwdither.fsw import config
+    from rwdither.sim.cia402_drive import SimCia402Drive
 
     logging.basicConfig(level=logging.WARNING if not args.verbose else logging.INFO,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
@@ -496,7 +496,7 @@ def run(args: argparse.Namespace) -> int:
                 "tpdo_timeout_s": 25.0 / args.cycle_hz, "heartbeat_timeout_s": 1.0}).__dict__
             print(f"CAN wheel (SLCAN adapter, node {args.node_id}): {port}", flush=True)
         else:
-            from sim.nsp_wheel_device import NspWheelDevice
+            from rwdither.sim.nsp_wheel_device import NspWheelDevice
             dev, port = NspWheelDevice.open_pty(wheel_params, baudrate=baudrate, faults=faults)
             dev.start()
             cleanups.append(dev.stop)

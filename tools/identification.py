@@ -53,9 +53,9 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from fsw.config import WheelParams
-from fsw.interfaces import TachFormat
-from sim.wheel import WheelBatch
+from rwdither.fsw.config import WheelParams
+from rwdither.fsw.interfaces import TachFormat
+from rwdither.sim.wheel import WheelBatch
 
 log = logging.getLogger(__name__)
 

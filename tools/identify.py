@@ -34,10 +34,10 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from fsw import config as fconfig
-from fsw.config import ConfigError
-from fsw.telemetry.log import HEADER_LINES, MAGIC_PREFIX, LogError, check_columns, read_log, read_tach_csv
-from tools.identification import ALL_PARAMS, IdentError, IdentResult, identify
+from rwdither.fsw import config as fconfig
+from rwdither.fsw.config import ConfigError
+from rwdither.fsw.telemetry.log import HEADER_LINES, MAGIC_PREFIX, LogError, check_columns, read_log, read_tach_csv
+from rwdither.tools.identification import ALL_PARAMS, IdentError, IdentResult, identify
 
 
 def register(subparsers) -> None:

@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fsw import config as cfgmod
+from rwdither.fsw import config as cfgmod
 
 MAX_PRINTED = 20
 REPLAY_SUFFIX = ".replay.log.csv"
@@ -85,8 +85,8 @@ class ReplayRun:
 
 def log_kind(path: str | os.PathLike) -> str:
     """``"telemetry"``, ``"can"`` or ``"tach_csv"`` for a file (sniffs the first line, then the suffix)."""
-    from drivers.replay import CAN_SUFFIXES
-    from fsw.telemetry.log import MAGIC_PREFIX
+    from rwdither.drivers.replay import CAN_SUFFIXES
+    from rwdither.fsw.telemetry.log import MAGIC_PREFIX
 
     p = Path(path)
     try:
@@ -112,9 +112,9 @@ def replay_log(log_data, cfg, *, n_wheels: int | None = None, realtime: bool = F
     (``MonotonicClock.sleep_until``); otherwise cycles run back to back on the backend's SimClock.
     Returns the recomputed records (one dict per cycle, ``fsw.app.record_columns`` keys).
     """
-    from drivers.replay import ReplayBackend, wheel_count
-    from fsw.app import FlightSoftware, FlightTables
-    from fsw.clock import MonotonicClock
+    from rwdither.drivers.replay import ReplayBackend, wheel_count
+    from rwdither.fsw.app import FlightSoftware, FlightTables
+    from rwdither.fsw.clock import MonotonicClock
 
     n = n_wheels if n_wheels is not None else wheel_count(log_data)
     if attitude is None:
@@ -247,7 +247,7 @@ def whatif_plot(log_data, records: list, wheels: list[int], path: Path, title: s
 def write_records(path: Path, meta: dict, columns: list[str], records: list, *, text_columns=(),
                   extra: dict | None = None) -> Path:
     """Write records as a telemetry log, atomically (temp file, then rename over ``path``)."""
-    from fsw.telemetry.log import TelemetryLogWriter
+    from rwdither.fsw.telemetry.log import TelemetryLogWriter
 
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
@@ -273,8 +273,8 @@ def _fail(msg: str) -> int:
 
 
 def main(args) -> int:
-    from drivers.replay import ReplayError
-    from fsw.telemetry.log import LogError
+    from rwdither.drivers.replay import ReplayError
+    from rwdither.fsw.telemetry.log import LogError
 
     try:
         kind = log_kind(args.log)
@@ -302,9 +302,9 @@ def _other_config(args, meta: dict):
 
 
 def _main_telemetry(args) -> int:
-    from drivers.replay import wheel_count
-    from fsw.app import output_columns, record_columns
-    from fsw.telemetry.log import make_meta, read_log
+    from rwdither.drivers.replay import wheel_count
+    from rwdither.fsw.app import output_columns, record_columns
+    from rwdither.fsw.telemetry.log import make_meta, read_log
 
     log_data = read_log(args.log)
     path = log_data.path
@@ -485,12 +485,12 @@ def replay_can(path, cfg, params=None, *, channel: str | None = None, realtime: 
     import dataclasses
     import uuid
 
-    from drivers import cia402 as C
-    from drivers.base import DriverError
-    from drivers.canopen_wheel import CanopenWheel, can_params
-    from drivers.replay import CanLogPlayer
-    from fsw.app import FlightSoftware, FlightTables
-    from fsw.clock import SimClock
+    from rwdither.drivers import cia402 as C
+    from rwdither.drivers.base import DriverError
+    from rwdither.drivers.canopen_wheel import CanopenWheel, can_params
+    from rwdither.drivers.replay import CanLogPlayer
+    from rwdither.fsw.app import FlightSoftware, FlightTables
+    from rwdither.fsw.clock import SimClock
 
     params = params if params is not None else can_params()
     channel = channel or f"rwdither-replay-{uuid.uuid4().hex[:12]}"
@@ -545,10 +545,10 @@ def replay_can(path, cfg, params=None, *, channel: str | None = None, realtime: 
 
 def _main_can(args) -> int:
     """Send a raw CAN log onto a virtual bus, decode it with a listen-only CanopenWheel, fly it."""
-    from drivers.canopen_wheel import can_params
-    from fsw.app import record_columns
-    from fsw.interfaces import Mode
-    from fsw.telemetry.log import make_meta
+    from rwdither.drivers.canopen_wheel import can_params
+    from rwdither.fsw.app import record_columns
+    from rwdither.fsw.interfaces import Mode
+    from rwdither.fsw.telemetry.log import make_meta
 
     if args.diff or args.update_reference:
         raise ReplayInputError(f"{args.log}: --diff/--update-reference apply to telemetry logs, not raw CAN "
@@ -633,10 +633,10 @@ def _main_can(args) -> int:
 
 
 def _main_tach_csv(args) -> int:
-    from drivers.replay import CsvTachReplay
-    from fsw.app import FlightSoftware, FlightTables, record_columns
-    from fsw.clock import MonotonicClock
-    from fsw.telemetry.log import make_meta, read_tach_csv
+    from rwdither.drivers.replay import CsvTachReplay
+    from rwdither.fsw.app import FlightSoftware, FlightTables, record_columns
+    from rwdither.fsw.clock import MonotonicClock
+    from rwdither.fsw.telemetry.log import make_meta, read_tach_csv
 
     if args.diff or args.update_reference:
         raise ReplayInputError(f"{args.log}: a plain tach CSV has no logged outputs to --diff or update "

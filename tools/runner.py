@@ -12,12 +12,12 @@ from typing import Callable
 
 import numpy as np
 
-from fsw.app import FlightSoftware, FlightTables
-from fsw.clock import SimClock
-from fsw.config import Config
-from fsw.scheduler import RateGroup
-from sim import kernels as K
-from sim.backend import SimAttitudeSensor, SimSpacecraft, SimTach, SimWheelDrive
+from rwdither.fsw.app import FlightSoftware, FlightTables
+from rwdither.fsw.clock import SimClock
+from rwdither.fsw.config import Config
+from rwdither.fsw.scheduler import RateGroup
+from rwdither.sim import kernels as K
+from rwdither.sim.backend import SimAttitudeSensor, SimSpacecraft, SimTach, SimWheelDrive
 
 ARCSEC = 180.0 / math.pi * 3600.0
 ROLL = 1   # body y axis / wheel index of the roll wheel

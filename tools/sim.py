@@ -6,7 +6,7 @@ import sys
 import time
 from pathlib import Path
 
-from fsw import config as cfgmod
+from rwdither.fsw import config as cfgmod
 
 PAPER = {
     "uncompensated": {"peak_roll_error_arcsec": 61.0, "stuck_s": 30.0, "crossing_t_s": 620.0},
@@ -79,9 +79,9 @@ def log_path_for(args, out: Path, case: str, n_cases: int) -> Path | None:
 
 
 def main(args) -> int:
-    from fsw.app import record_columns
-    from fsw.telemetry.log import TelemetryLogWriter, make_meta
-    from tools import runner
+    from rwdither.fsw.app import record_columns
+    from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta
+    from rwdither.tools import runner
 
     base = cfgmod.load(args.config)
     if args.set:
@@ -114,7 +114,7 @@ def main(args) -> int:
     rat = ratios(metrics)
     figs = []
     if not args.no_plots:
-        from tools import plots
+        from rwdither.tools import plots
         for name, r in res.items():
             figs.append(str(plots.case_figure(r, name, out / f"{name}.png", PAPER.get(name))))
         figs.append(str(plots.comparison_figure(res, out / "comparison.png")))

@@ -11,7 +11,7 @@ import sys
 import time
 from pathlib import Path
 
-from fsw import config as cfgmod
+from rwdither.fsw import config as cfgmod
 
 COMP_CASES = ["offset", "offset_dither", "offset_dither_fsw"]
 ALL_CASES = ["uncompensated"] + COMP_CASES
@@ -72,7 +72,7 @@ def points(base, params) -> list[dict]:
 
 
 def main(args) -> int:
-    from tools import runner
+    from rwdither.tools import runner
     base = cfgmod.load(args.config)
     if args.set:
         base = base.with_overrides(cfgmod.parse_set(args.set))

@@ -10,7 +10,7 @@ from __future__ import annotations
 from typing import NamedTuple
 from enum import IntEnum
 
-from fsw.interfaces import SampleStatus, TachFormat, TachSample
+from rwdither.fsw.interfaces import SampleStatus, TachFormat, TachSample
 
 
 class Verdict(IntEnum):
