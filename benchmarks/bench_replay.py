@@ -30,7 +30,7 @@ sys.path.insert(0, str(ROOT))
 from rwdither.fsw import config  # noqa: E402
 from rwdither.fsw.app import output_columns, record_columns  # noqa: E402
 from rwdither.fsw.telemetry.log import LogData, make_meta, read_log  # noqa: E402
-from rwdither.tools import runner  # noqa: E402
+from rwdither.harness import simulation as runner  # noqa: E402
 from rwdither.tools.replay import diff_records, replay_log, write_records  # noqa: E402
 
 CASE = "offset_dither_fsw"

@@ -26,7 +26,7 @@ from rwdither.fsw.app import FlightSoftware, FlightTables
 from rwdither.sim import kernels as K
 from rwdither.sim.backend import SimSpacecraft
 from rwdither.sim.vehicle import VehiclePlant
-from rwdither.tools.runner import run
+from rwdither.harness.simulation import run
 
 
 def rhs_python(t, x, u, vp, wp):
@@ -92,7 +92,7 @@ def baseline(cfg, sim_s):
 
 def agreement(cfg, sim_s, x_baseline) -> float:
     """Largest state difference, compiled loop vs the solve_ivp baseline after ``sim_s`` (same flight code)."""
-    from rwdither.tools.runner import SimLoop
+    from rwdither.harness.simulation import SimLoop
     loop = SimLoop(cfg)
     for _ in range(int(sim_s * cfg.controller.rate_hz)):
         loop.step()

@@ -21,7 +21,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from rwdither.fsw import config  # noqa: E402
-from rwdither.tools.runner import run  # noqa: E402
+from rwdither.harness.simulation import run  # noqa: E402
 
 STEPS_S = (0.005, 0.01, 0.02, 0.04)
 REF_S = 0.00125

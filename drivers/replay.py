@@ -43,18 +43,15 @@ import can
 import numpy as np
 
 from rwdither.fsw.clock import SimClock
-from rwdither.fsw.interfaces import AttitudeSample, SampleStatus, TachFormat, TachSample, TorqueSample, WheelCommand
+from rwdither.fsw.interfaces import (AttitudeSample, CycleInputs, CycleOutputs, SampleStatus, TachFormat, TachSample,
+                                     TorqueSample, WheelCommand)
+from rwdither.fsw.telemetry.channels import ATTITUDE_COLUMNS as ATT_COLUMNS, TACH_FIELDS, TORQUE_COLUMNS, input_columns
 from rwdither.fsw.telemetry.log import LogData, LogError
 
 log = logging.getLogger(__name__)
 
 HEADER_LINES = 3     # magic, meta, column header: record k is on line k + 4
 
-ATT_COLUMNS = ["att_t_s", "att_seq", "att_status", "q_x", "q_y", "q_z", "q_w",
-               "rate_x_rad_s", "rate_y_rad_s", "rate_z_rad_s"]
-TORQUE_COLUMNS = ["torque_sensor_t_s", "torque_sensor_seq", "torque_sensor_nm", "torque_sensor_status"]
-TACH_FIELDS = ["tach_t_s", "tach_counts", "tach_sign", "tach_seq", "tach_status"]
-_INT_COLUMNS_BASE = ["att_seq", "att_status", "torque_sensor_seq", "torque_sensor_status", "slips"]
 _STATUS_VALUES = frozenset(int(s) for s in SampleStatus)
 
 
@@ -73,16 +70,6 @@ def wheel_count(log_data: LogData) -> int:
     while f"tach_t_s_{n}" in log_data.data:
         n += 1
     return n
-
-
-def input_columns(n_wheels: int, request_inputs: bool = False) -> list[str]:
-    """The columns a replay of an ``n_wheels`` log needs as inputs."""
-    cols = ["t_s", "slips", "lag_s"] + ATT_COLUMNS + TORQUE_COLUMNS
-    for i in range(n_wheels):
-        cols += [f"{c}_{i}" for c in TACH_FIELDS]
-        if request_inputs:
-            cols.append(f"request_nm_{i}")
-    return cols
 
 
 def _int_list(log_data: LogData, name: str) -> list[int]:
@@ -118,17 +105,6 @@ def _check_status(path: Any, name: str, vals: list[int]) -> None:
                               f"({', '.join(f'{int(s)}={s.name}' for s in SampleStatus)})")
 
 
-class ReplayTach:
-    """``TachSensor`` of wheel ``i`` over a ``ReplayBackend`` (serves the current cycle's sample)."""
-
-    def __init__(self, backend: "ReplayBackend", i: int) -> None:
-        self.backend = backend
-        self.i = i
-
-    def read_tach(self) -> TachSample | None:
-        return self.backend.tach(self.i)
-
-
 class ReplayWheel:
     """``WheelActuator`` of wheel ``i``: captures every command written (nothing is driven).
 
@@ -152,21 +128,6 @@ class ReplayWheel:
         self.backend.counters["commands"] += 1
 
 
-@dataclass
-class CycleInputs:
-    """Everything ``FlightSoftware.step`` is given in one cycle."""
-
-    k: int
-    t_s: float
-    tachs: list
-    att: AttitudeSample | None
-    torque: TorqueSample | None
-    request_nm: list[float] | None
-    drive_faults: list[str | None] | None
-    slips: int
-    lag_s: float = 0.0
-
-
 class ReplayBackend:
     """Serves a telemetry log's inputs cycle by cycle on a ``SimClock`` (REQ RPL-001).
 
@@ -175,9 +136,9 @@ class ReplayBackend:
     finite and strictly increasing) and raises ``ReplayError`` naming the record and line of the
     first problem. ``request_inputs=True`` also serves ``request_nm_i`` (torque-profile logs).
 
-    Use: ``for k in range(b.n_cycles): inp = b.advance(); cmds, rec = fsw.step(inp.t_s, inp.tachs,
-    inp.att, inp.torque, inp.request_nm, inp.drive_faults, inp.slips); b.write(cmds)`` or the
-    per-wheel ``tachs[i].read_tach()`` / ``wheels[i].write_command(cmd)`` HAL objects.
+    It is a ``fsw.loop.Backend`` (``sample`` serves the next logged cycle, ``apply`` captures the
+    commands, ``done`` after the last record); stand-alone, ``next_inputs()`` (or ``advance()``)
+    steps through the records and ``write(cmds)`` / ``wheels[i].write_command`` capture commands.
     ``clock`` (a ``SimClock`` started at the first logged time) reads the current cycle's time.
 
     ``counters``: ``cycles`` served, ``commands`` captured, ``tach_missing`` / ``att_missing`` /
@@ -242,10 +203,11 @@ class ReplayBackend:
                     self._faults.append([None if (v is None or str(v) in ("", "0")) else str(v)
                                          for v in col.tolist()])
         self.clock = clock if clock is not None else SimClock(self._t[0])
+        self.wall: Any = None        # a MonotonicClock paces cycles at the logged times (--realtime)
         self.k = -1
+        self.done = False
         self.counters = {"cycles": 0, "commands": 0, "tach_missing": 0, "att_missing": 0,
                          "torque_missing": 0, "over_limit": 0}
-        self.tachs = [ReplayTach(self, i) for i in range(self.n)]
         self.wheels = [ReplayWheel(self, i) for i in range(self.n)]
 
     # -- per-cycle access ----------------------------------------------------------------------
@@ -283,7 +245,7 @@ class ReplayBackend:
         return TorqueSample(self._tq_f["torque_sensor_t_s"][k], self._tq_f["torque_sensor_nm"][k],
                             self._tq_ints["torque_sensor_seq"][k], SampleStatus(st))
 
-    def advance(self) -> CycleInputs:
+    def next_inputs(self) -> CycleInputs:
         """Step to the next logged cycle (the clock jumps to its time) and return its inputs."""
         if self.k + 1 >= self.n_cycles:
             raise IndexError(f"{self.path}: replay past the last record ({self.n_cycles} cycles)")
@@ -292,9 +254,28 @@ class ReplayBackend:
         self.clock.sleep_until(self._t[k])
         self.counters["cycles"] += 1
         return CycleInputs(
-            k, self._t[k], [tc.read_tach() for tc in self.tachs], self.read_attitude(), self.read_torque(),
+            self._t[k], [self.tach(i) for i in range(self.n)], self.read_attitude(), self.read_torque(),
             [r[k] for r in self._req] if self._req is not None else None,
             [f[k] for f in self._faults] if self._faults is not None else None, self._slips[k], self._lag[k])
+
+    # -- the loop's backend interface (fsw.loop.Backend) -----------------------------------------
+    def sample(self, i: int, t_s: float, slips: int, lag_s: float) -> CycleInputs:
+        """The next logged cycle's inputs (its logged time, slips and lag: the loop only paces)."""
+        if self.wall is not None:
+            self.wall.sleep_until(self._t[self.k + 1] - self._t[0])
+        return self.next_inputs()
+
+    def apply(self, i: int, out: CycleOutputs) -> None:
+        self.write(out.commands)
+
+    def advance(self, t_s: float | None = None, period_s: float | None = None) -> CycleInputs | None:
+        """From the loop (after a cycle): nothing moves but the cursor; done after the last record.
+        Called with no arguments (stand-alone use): the same as ``next_inputs()``."""
+        if t_s is None:
+            return self.next_inputs()
+        if self.k + 1 >= self.n_cycles:
+            self.done = True
+        return None
 
     def write(self, cmds: Iterable[WheelCommand]) -> None:
         """Capture one cycle's commands (one per wheel, in wheel order)."""
@@ -340,7 +321,7 @@ class CsvTachReplay:
         self.k = -1
         self.counters = {"cycles": 0}
 
-    def advance(self) -> tuple[float, TachSample, float]:
+    def next_sample(self) -> tuple[float, TachSample, float]:
         """Next row: -> (t_s, its TachSample, request_nm)."""
         if self.k + 1 >= self.n_cycles:
             raise IndexError(f"{self.path}: replay past the last sample ({self.n_cycles})")
@@ -353,6 +334,24 @@ class CsvTachReplay:
     def read_tach(self) -> TachSample:
         k = max(self.k, 0)
         return TachSample(self.times_s[k], self.counts[k], self.signs[k], k)
+
+    # -- the loop's backend interface (fsw.loop.Backend) -----------------------------------------
+    done = False
+    wall: Any = None
+
+    def sample(self, i: int, t_s: float, slips: int, lag_s: float) -> CycleInputs:
+        """Row k as one wheel's cycle: its sample and request, at the row's own time."""
+        if self.wall is not None:
+            self.wall.sleep_until(self.times_s[self.k + 1] - self.times_s[0])
+        t, s, req = self.next_sample()
+        return CycleInputs(t, [s], None, None, [req], None, 0, 0.0)
+
+    def apply(self, i: int, out: CycleOutputs) -> None:
+        pass
+
+    def advance(self, t_s: float, period_s: float) -> None:
+        if self.k + 1 >= self.n_cycles:
+            self.done = True
 
 
 # ----------------------------------------------------------------------------------------------
@@ -546,6 +545,65 @@ class CanLogPlayer:
         self.bus = None
 
 
+class CanLogBackend:
+    """A raw CAN log decoded by a listen-only CAN wheel, behind the one loop (REQ RPL-006).
+
+    Control cycle ``j`` is at ``t_j = sync_t_s[0] + j * period_s``. Before it, every frame up to
+    ``half_period_s`` after ``t_j`` is sent by ``player`` and handled by ``wheel`` (so the TPDO1
+    answering the SYNC at ``t_j`` is in, the next SYNC is not, as on the bench); then the cycle sees
+    the wheel's ``read_tach()``, ``read_drive_torque()``, its fault and ``request(t_j)`` (0 N-m by
+    default). The command goes to the wheel (which sends nothing) and is kept in ``commands``.
+    ``done`` after the last SYNC's cycle, or when frames did not reach the wheel (``complete`` False).
+    """
+
+    def __init__(self, player: "CanLogPlayer", wheel: Any, clock: SimClock, sync_t_s: list[float],
+                 period_s: float, half_period_s: float, wait_s: float,
+                 request: Callable[[float], float] | None = None) -> None:
+        self.player, self.wheel, self.clock = player, wheel, clock
+        self.sync_t_s, self.period_s, self.half_s, self.wait_s = sync_t_s, period_s, half_period_s, wait_s
+        self.request = request
+        self.n_cycles = (int(math.floor((sync_t_s[-1] - sync_t_s[0]) / period_s + 1e-9)) + 1) if sync_t_s else 0
+        self.j = 0
+        self.complete = True
+        self.commands: list[WheelCommand] = []
+        self.done = self.n_cycles == 0
+        if not self.done:
+            self._send_for(0)
+
+    def t_cycle_s(self, j: int) -> float:
+        return self.sync_t_s[0] + j * self.period_s
+
+    def _send_for(self, j: int) -> None:
+        n = self.player.send_until(self.t_cycle_s(j) + self.half_s)
+        if not self.wheel.wait_frames(n, self.wait_s):
+            self.complete = False
+            self.done = True
+
+    def sample(self, i: int, t_s: float, slips: int, lag_s: float) -> CycleInputs:
+        t_j = self.t_cycle_s(self.j)
+        self.clock.sleep_until(t_j)
+        w = self.wheel
+        fault = w.fault
+        req = 0.0 if self.request is None else float(self.request(t_j))
+        return CycleInputs(t_j, [w.read_tach()], None, w.read_drive_torque(), [req], [fault], 0, 0.0)
+
+    def apply(self, i: int, out: CycleOutputs) -> None:
+        self.wheel.write_command(out.commands[0])
+        self.commands.append(out.commands[0])
+
+    def advance(self, t_s: float, period_s: float) -> None:
+        self.j += 1
+        if self.j >= self.n_cycles:
+            self.done = True
+        else:
+            self._send_for(self.j)
+
+    def finish(self) -> None:
+        """Send the frames after the last cycle (the log's tail) and wait for the wheel to see them."""
+        if self.complete:
+            self.complete = self.wheel.wait_frames(self.player.send_all(), self.wait_s)
+
+
 def replay_can_log(path: str | Path, channel: str, realtime: bool = False, *, bus: Any = None,
                    on_message: Callable[[Any], None] | None = None, gap_s: float = 0.0) -> CanReplayStats:
     """Play a raw CAN log onto a python-can bus, for whatever listens there (REQ RPL-006).
@@ -586,6 +644,6 @@ def replay_can_log(path: str | Path, channel: str, realtime: bool = False, *, bu
     return st
 
 
-__all__ = ["ReplayBackend", "ReplayTach", "ReplayWheel", "ReplayError", "CycleInputs", "CsvTachReplay",
+__all__ = ["ReplayBackend", "ReplayWheel", "ReplayError", "CycleInputs", "CsvTachReplay",
            "replay_can_log", "read_can_log", "read_can_log_counted", "CanLogPlayer", "canopen_kind", "CanReplayStats", "wheel_count",
            "input_columns", "where", "CAN_SUFFIXES"]

@@ -1,18 +1,20 @@
 """The flight software's control cycle: composition of the pure step functions.
 
-One call of ``FlightSoftware.step`` is one rate-group cycle (REQ APP-001)::
+One call of ``FlightSoftware.step(inputs)`` is one rate-group cycle (REQ APP-001); it is made only
+by ``fsw.loop.FlightLoop`` (tests/test_architecture.py). Four short stages::
 
-    validate inputs -> decode tach -> attitude control (or an external torque request)
-    -> allocation -> compensation (viscous/coulomb FF, offset, dither) -> limiter + failsafe
-    -> commands + one telemetry record
+    supervise (drive faults -> SAFE) -> read tachs (validate, decode) -> attitude (PID +
+    allocation, or an external torque request) -> wheels (compensation: viscous/coulomb FF,
+    offset, dither; limiter + failsafe) -> CycleOutputs (commands + status)
+
+``step`` builds no record: a telemetry sink (``fsw.telemetry.recorder``) turns the cycle's
+``CycleInputs`` and ``CycleOutputs`` into one row of the channel dictionary when there is one.
 
 Timing contract (REQ APP-002): the samples passed at cycle time ``t_k`` were taken at or before
 ``t_k``; the commands returned are meant to act from ``t_k`` until ``t_(k+1)`` (zero-order hold).
 A backend with computation delay applies them one cycle later (``controller.command_delay``).
 The first cycle after reset differences nothing: rates come from the gyro and the tach, never
 from differencing, and the integrator starts at zero.
-
-Absent inputs are logged as status TIMEOUT with time -1 and value 0 (never NaN).
 
 Determinism (REQ APP-003): the outputs are a function of the inputs and of the state carried in
 this object, which is itself a function of past inputs; nothing reads a clock or a random source.
@@ -28,54 +30,12 @@ from rwdither.fsw.control.attitude import AttitudeGains, AttitudeState, allocate
 from rwdither.fsw.control.compensation import CompState, compensation_step
 from rwdither.fsw.control.limiter import limit_torque
 from rwdither.fsw.health.validator import ValidatorState, Verdict, validate_tach
-from rwdither.fsw.interfaces import AttitudeSample, Mode, SampleStatus, TachFormat, TachSample, TorqueSample, WheelCommand
+from rwdither.fsw.interfaces import (CycleInputs, CycleOutputs, Mode, SampleStatus, TachFormat, WheelCommand,
+                                     WheelStatus)
+from rwdither.fsw.telemetry.channels import output_columns, record_columns  # noqa: F401 (re-exported)
 
-AXES = "xyz"
-_TIMEOUT = int(SampleStatus.TIMEOUT)
 _V_OK = Verdict.OK
-_S_OK = SampleStatus.OK
-_NO_ATTITUDE = {"att_t_s": -1.0, "att_seq": -1, "att_status": _TIMEOUT, "q_x": 0.0, "q_y": 0.0, "q_z": 0.0,
-                "q_w": 1.0, "rate_x_rad_s": 0.0, "rate_y_rad_s": 0.0, "rate_z_rad_s": 0.0}
-_NO_TACH = (-1.0, -1, 0, -1, _TIMEOUT)    # t_s, counts, sign, seq, status of an absent sample
-_NO_TORQUE = {"torque_sensor_t_s": -1.0, "torque_sensor_seq": -1, "torque_sensor_nm": 0.0,
-              "torque_sensor_status": _TIMEOUT}
-
-
-_WHEEL_FIELDS = ("tach_t_s", "tach_counts", "tach_sign", "tach_seq", "tach_status", "drive_fault", "tach_verdict",
-                 "rate_meas_rad_s", "rate_est_rad_s",
-                 "request_nm", "viscous_nm", "coulomb_nm", "offset_nm", "dither_fsw_nm", "in_window", "comp_sign",
-                 "dither_enabled", "dither_amp_nm", "dither_freq_rad_s", "dither_t0_s", "cmd_torque_nm", "enable")
-
-_IN_FIELDS = ("tach_t_s", "tach_counts", "tach_sign", "tach_seq", "tach_status", "tach_verdict", "drive_fault",
-              "rate_meas_rad_s")
-_OUT_FIELDS = ("request_nm", "rate_est_rad_s", "viscous_nm", "coulomb_nm", "offset_nm", "dither_fsw_nm", "in_window",
-               "comp_sign", "dither_enabled", "dither_amp_nm", "dither_freq_rad_s", "dither_t0_s", "cmd_torque_nm",
-               "enable")
-assert sorted(_IN_FIELDS + _OUT_FIELDS) == sorted(_WHEEL_FIELDS)
-
-
-def record_columns(n_wheels: int) -> list[str]:
-    """The telemetry record's columns (one record per cycle); also the replay format."""
-    cols = ["cycle", "t_s", "mode", "slips", "lag_s",
-            "att_t_s", "att_seq", "att_status", "q_x", "q_y", "q_z", "q_w",
-            "rate_x_rad_s", "rate_y_rad_s", "rate_z_rad_s",
-            "att_err_x_rad", "att_err_y_rad", "att_err_z_rad",
-            "torque_sensor_t_s", "torque_sensor_seq", "torque_sensor_nm", "torque_sensor_status",
-            "tach_rejects", "clamps", "events"]
-    for i in range(n_wheels):
-        cols += [f"{c}_{i}" for c in _WHEEL_FIELDS]
-    return cols
-
-
-# The columns a replay compares: everything the flight code computes.
-def output_columns(n_wheels: int) -> list[str]:
-    cols = ["mode", "att_err_x_rad", "att_err_y_rad", "att_err_z_rad", "tach_rejects", "clamps"]
-    for i in range(n_wheels):
-        cols += [f"{c}_{i}" for c in (
-            "tach_verdict", "rate_meas_rad_s", "rate_est_rad_s", "request_nm", "viscous_nm", "coulomb_nm", "offset_nm",
-            "dither_fsw_nm", "in_window", "comp_sign", "dither_enabled", "dither_amp_nm", "dither_freq_rad_s",
-            "dither_t0_s", "cmd_torque_nm", "enable")]
-    return cols
+_DISABLED = (0, 0.0, 0.0, 0.0)     # dither_enabled, amplitude, frequency, t0 of a command without dither
 
 
 @dataclass(frozen=True)
@@ -93,10 +53,15 @@ class FlightTables:
 
 
 class FlightSoftware:
-    """The flight application for ``n_wheels`` wheels. Deterministic given its inputs."""
+    """The flight application for ``n_wheels`` wheels. Deterministic given its inputs.
+
+    ``tables`` holds the validated configuration it flies; the state it carries between cycles is
+    exactly what ``snapshot()`` returns and ``restore()`` takes (a warm start handed from one backend
+    to another is logged with it, so a replay starts where the flight code started).
+    """
 
     def __init__(self, tables: FlightTables, n_wheels: int = 3, mode: Mode = Mode.CONTROL) -> None:
-        self.t = tables
+        self.tables = tables
         self.n = n_wheels
         self.mode = mode
         c = tables.controller
@@ -113,46 +78,76 @@ class FlightSoftware:
         self.tach_rejects = 0
         self.clamps = 0
         self.events = ev.EventLog()
-        self.columns = record_columns(n_wheels)
-        self._template = dict.fromkeys(self.columns)   # None: a column left unset fails the log encoder
         self._tach_bias = 0.5 * tables.tach.lsb_rad_s if tables.tach.quantization == "truncate" else 0.0
-        # the per-wheel record names as tuples, unpacked once per wheel and cycle (cheaper than 22 dict lookups)
-        self._in_keys = [tuple(f"{c}_{i}" for c in _IN_FIELDS) for i in range(n_wheels)]
-        self._out_keys = [tuple(f"{c}_{i}" for c in _OUT_FIELDS) for i in range(n_wheels)]
 
     def set_mode(self, t_s: float, mode: Mode, why: str) -> None:
         if mode != self.mode:
             self.events.emit(t_s, ev.MODE_CHANGE, old=self.mode.name, new=mode.name, why=why)
             self.mode = mode
 
-    def step(self, t_s: float, tachs: list[TachSample | None], att: AttitudeSample | None = None,
-             torque: TorqueSample | None = None, request_nm: list[float] | None = None,
-             drive_faults: list[str | None] | None = None, slips: int = 0, lag_s: float = 0.0
-             ) -> tuple[list[WheelCommand], dict]:
-        """One cycle at ``t_s``. ``request_nm`` (bench profiles) replaces the attitude controller.
+    # --- state hand-over (warm starts, replay) ---------------------------------------------
+    def snapshot(self) -> dict:
+        """The state carried between cycles as plain JSON values (floats round-trip exactly)."""
+        return {"mode": int(self.mode), "cycle": self.cycle, "tach_rejects": self.tach_rejects,
+                "clamps": self.clamps, "last_att_seq": self.last_att_seq,
+                "att_integral_rad_s": list(self.att_state.integral_rad_s),
+                "comp": [list(st) for st in self.comp_state],
+                "val_last_seq": [st.last_seq for st in self.val_state],
+                "last_verdict": [int(v) for v in self.last_verdict],
+                "event_counts": {str(k): v for k, v in self.events.counts.items()},
+                "events_total": self.events.total}
 
-        ``drive_faults``: a backend's supervision verdict per wheel; any fault -> SAFE (latched).
-        """
-        tb = self.t
-        c = tb.controller
+    def restore(self, state: dict) -> None:
+        """Take over a ``snapshot()`` (of a flight code with the same number of wheels)."""
+        try:
+            comp = [CompState(int(a), int(b), bool(c), float(d), float(e), float(f), float(g))
+                    for a, b, c, d, e, f, g in state["comp"]]
+            if len(comp) != self.n or len(state["val_last_seq"]) != self.n or len(state["last_verdict"]) != self.n:
+                raise ValueError(f"the state is for {len(comp)} wheel(s), this flight code has {self.n}")
+            self.mode = Mode(int(state["mode"]))
+            self.cycle = int(state["cycle"])
+            self.tach_rejects = int(state["tach_rejects"])
+            self.clamps = int(state["clamps"])
+            las = state["last_att_seq"]
+            self.last_att_seq = None if las is None else int(las)
+            self.att_state = AttitudeState(tuple(float(v) for v in state["att_integral_rad_s"]))
+            self.comp_state = comp
+            self.val_state = [ValidatorState(None if v is None else int(v)) for v in state["val_last_seq"]]
+            self.last_verdict = [Verdict(int(v)) for v in state["last_verdict"]]
+            self.events.counts = {int(k): int(v) for k, v in state["event_counts"].items()}
+            self.events.total = int(state["events_total"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"flight-software state does not restore: {e}") from None
+
+    # --- the cycle ---------------------------------------------------------------------------
+    def step(self, inputs: CycleInputs) -> CycleOutputs:
+        """One cycle (REQ APP-001). Called only by ``fsw.loop.FlightLoop``."""
+        t_s = inputs.t_s
+        if inputs.drive_faults:
+            self._supervise(t_s, inputs.drive_faults)
+        rates, valid, signs, verdicts = self._read_tachs(t_s, inputs.tachs)
+        requests, err = self._attitude(t_s, inputs, rates)
+        cmds, wheels = self._wheels(t_s, requests, rates, valid, signs, verdicts)
+        out = CycleOutputs(self.cycle, cmds, wheels, int(self.mode), err, self.tach_rejects, self.clamps,
+                           self.events.total)
+        self.cycle += 1
+        return out
+
+    def _supervise(self, t_s: float, drive_faults) -> None:
+        """A backend's drive-fault verdicts -> SAFE (latched)."""
+        for i, f in enumerate(drive_faults):
+            if f and self.mode != Mode.SAFE:
+                self.events.emit(t_s, ev.DRIVE_FAULT, wheel=i, fault=f)
+                self.set_mode(t_s, Mode.SAFE, f"wheel {i}: {f}")
+
+    def _read_tachs(self, t_s: float, tachs) -> tuple[list, list, list, list]:
+        """Validate and decode each wheel's tach sample; -> rates, validity, sign bits, verdicts."""
         n = self.n
-        emit = self.events.emit
-        rec: dict = self._template.copy()          # every column, in column order (values set below)
-        rec["cycle"] = self.cycle
-        rec["t_s"] = t_s
-        rec["slips"] = slips
-        rec["lag_s"] = float(lag_s)
-        # --- supervision -> mode (latched SAFE)
-        if drive_faults:
-            for i, f in enumerate(drive_faults):
-                if f and self.mode != Mode.SAFE:
-                    emit(t_s, ev.DRIVE_FAULT, wheel=i, fault=f)
-                    self.set_mode(t_s, Mode.SAFE, f"wheel {i}: {f}")
-        # --- tach validation and decoding
         rates = [0.0] * n
         valid = [False] * n
         signs = [0] * n
-        fmt, timeout_s = tb.tach, c.tach_timeout_s
+        verdicts = [0] * n
+        fmt, timeout_s, emit = self.tables.tach, self.tables.controller.tach_timeout_s, self.events.emit
         ntach = len(tachs)
         for i in range(n):
             s = tachs[i] if i < ntach else None
@@ -163,42 +158,34 @@ class FlightSoftware:
             if not ok:
                 self.tach_rejects += 1
                 emit(t_s, ev.TACH_REJECTED, wheel=i, reason=verdict.name)
+                verdicts[i] = int(verdict)
             else:
                 signs[i] = s.sign
                 if self.last_verdict[i] is not _V_OK:
                     emit(t_s, ev.TACH_RECOVERED, wheel=i)
             self.last_verdict[i] = verdict
-            # the record's per-wheel input fields (_IN_FIELDS); plain stores are the cheapest form
-            k_t, k_counts, k_sign, k_seq, k_status, k_verdict, k_fault, k_rate = self._in_keys[i]
-            if s is not None:
-                rec[k_t], rec[k_counts], rec[k_sign], rec[k_seq] = s.t_s, s.counts, s.sign, s.seq
-                rec[k_status] = 0 if s.status is _S_OK else int(s.status)
-            else:
-                rec[k_t], rec[k_counts], rec[k_sign], rec[k_seq], rec[k_status] = _NO_TACH
-            rec[k_verdict] = 0 if ok else int(verdict)
-            rec[k_fault] = 1 if (drive_faults and i < len(drive_faults) and drive_faults[i]) else 0
-            rec[k_rate] = rate
-        # --- attitude control
+        return rates, valid, signs, verdicts
+
+    def _attitude(self, t_s: float, inputs: CycleInputs, rates: list) -> tuple[list, tuple]:
+        """The wheels' torque requests: the attitude controller's, or an external request."""
+        n = self.n
+        tb = self.tables
+        att = inputs.att
         att_ok = False
         err = (0.0, 0.0, 0.0)
         if att is not None:
             q, w = att.q_bl, att.rate_rad_s
-            rec["att_t_s"] = att.t_s
-            rec["att_seq"] = att.seq
-            rec["att_status"] = int(att.status)
-            rec["q_x"], rec["q_y"], rec["q_z"], rec["q_w"] = q[0], q[1], q[2], q[3]
-            rec["rate_x_rad_s"], rec["rate_y_rad_s"], rec["rate_z_rad_s"] = w[0], w[1], w[2]
-            att_ok = (att.status == SampleStatus.OK and t_s - att.t_s <= timeout_s
+            att_ok = (att.status == SampleStatus.OK and t_s - att.t_s <= tb.controller.tach_timeout_s
                       and att.seq != self.last_att_seq
                       and math.isfinite(q[0] + q[1] + q[2] + q[3] + w[0] + w[1] + w[2]))
             if not att_ok:
-                emit(t_s, ev.ATT_REJECTED, reason="status/age/seq/finite")
+                self.events.emit(t_s, ev.ATT_REJECTED, reason="status/age/seq/finite")
             self.last_att_seq = att.seq
-        else:
-            rec.update(_NO_ATTITUDE)
+        request_nm = inputs.request_nm
         if request_nm is not None:
             requests = [float(request_nm[i]) for i in range(n)]
         elif att_ok and tb.vehicle is not None:
+            c = tb.controller
             jw = tb.wheel_inertia_kg_m2
             h = (jw * rates[0], jw * rates[1], jw * rates[2]) if n == 3 else \
                 tuple([jw * rates[i] for i in range(n)] + [0.0] * (3 - n))
@@ -208,13 +195,20 @@ class FlightSoftware:
             requests = list(allocate(tau)) if n == 3 else list(allocate(tau))[:n]
         else:
             requests = [0.0] * n
-        rec["att_err_x_rad"], rec["att_err_y_rad"], rec["att_err_z_rad"] = err
-        # --- compensation, limiter, failsafe
+        return requests, err
+
+    def _wheels(self, t_s: float, requests: list, rates: list, valid: list, signs: list,
+                verdicts: list) -> tuple[tuple, tuple]:
+        """Compensation, limiter and failsafe per wheel; -> commands and per-wheel status."""
+        tb = self.tables
+        emit = self.events.emit
         cmds: list[WheelCommand] = []
+        status: list[WheelStatus] = []
         gate_mode = self.mode == Mode.CONTROL
-        comp, wheels_on, bias, limit = tb.compensation, tb.compensation.wheels, self._tach_bias, c.torque_limit_nm
+        comp, wheels_on, bias, limit = tb.compensation, tb.compensation.wheels, self._tach_bias, \
+            tb.controller.torque_limit_nm
         cycle = self.cycle
-        for i in range(n):
+        for i in range(self.n):
             st = self.comp_state[i]
             was_in = st.in_window
             st, co = compensation_step(st, comp, wheels_on[i] if i < 3 else True, rates[i], signs[i],
@@ -226,7 +220,7 @@ class FlightSoftware:
                     emit(t_s, ev.WINDOW_ENTER, wheel=i, sign=sgn)
                 else:
                     emit(t_s, ev.WINDOW_EXIT, wheel=i)
-            gate = gate_mode and valid[i]
+            gate = valid[i] and gate_mode
             req = requests[i]
             tq, amp, clamped = limit_torque(req + (visc + coul + off + dfsw), d_amp, limit, gate)
             if clamped:
@@ -237,23 +231,7 @@ class FlightSoftware:
                 d_on = 1
             else:
                 cmds.append(WheelCommand(t_s, tq, cycle, gate, False, 0.0, 0.0, 0.0))
-                d_on, amp, d_freq, d_t0 = 0, 0.0, 0.0, 0.0
-            # the record's per-wheel output fields (_OUT_FIELDS)
-            (k_req, k_est, k_visc, k_coul, k_off, k_dfsw, k_win, k_sgn, k_den, k_damp, k_dfreq, k_dt0, k_cmd,
-             k_en) = self._out_keys[i]
-            rec[k_req], rec[k_est], rec[k_visc], rec[k_coul], rec[k_off], rec[k_dfsw] = req, est, visc, coul, off, dfsw
-            rec[k_win], rec[k_sgn], rec[k_den] = (1 if in_win else 0), sgn, d_on
-            rec[k_damp], rec[k_dfreq], rec[k_dt0], rec[k_cmd], rec[k_en] = amp, d_freq, d_t0, tq, (1 if gate else 0)
-        if torque is not None:
-            rec["torque_sensor_t_s"] = torque.t_s
-            rec["torque_sensor_seq"] = torque.seq
-            rec["torque_sensor_nm"] = torque.torque_nm
-            rec["torque_sensor_status"] = int(torque.status)
-        else:
-            rec.update(_NO_TORQUE)
-        rec["mode"] = int(self.mode)
-        rec["tach_rejects"] = self.tach_rejects
-        rec["clamps"] = self.clamps
-        rec["events"] = self.events.total
-        self.cycle += 1
-        return cmds, rec
+                d_on, amp, d_freq, d_t0 = _DISABLED
+            status.append(WheelStatus(verdicts[i], rates[i], est, req, visc, coul, off, dfsw, 1 if in_win else 0,
+                                      sgn, d_on, amp, d_freq, d_t0, tq, 1 if gate else 0))
+        return tuple(cmds), tuple(status)

@@ -135,7 +135,7 @@ def build_table(cls: type, data: Any, path: str) -> Any:
 # Tables
 # --------------------------------------------------------------------------------------------
 
-RPM = 2.0 * math.pi / 60.0
+from rwdither.fsw.units import RAD_S_PER_RPM as RPM  # noqa: E402  (rpm -> rad/s)
 
 
 @dataclass(frozen=True)

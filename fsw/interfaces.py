@@ -184,3 +184,57 @@ class WheelActuator(Protocol):
     """A wheel drive that accepts torque commands. Implementations clamp torque again."""
 
     def write_command(self, cmd: WheelCommand) -> None: ...
+
+
+class CycleInputs(NamedTuple):
+    """Everything the flight code is given in one control cycle (the HAL's input message).
+
+    A backend builds one per cycle (``fsw.loop.Backend.sample``); the telemetry record logs it whole
+    and a replay serves it back. ``tachs[i]`` is wheel ``i``'s sample or ``None`` (absent);
+    ``request_nm`` (bench torque profiles) replaces the attitude controller's requests;
+    ``drive_faults[i]`` is a backend's supervision verdict (any fault -> SAFE, latched).
+    """
+
+    t_s: float
+    tachs: tuple | list                        # of TachSample | None, one per wheel
+    att: AttitudeSample | None = None
+    torque: TorqueSample | None = None
+    request_nm: tuple | list | None = None     # of float, one per wheel
+    drive_faults: tuple | list | None = None   # of str | None, one per wheel
+    slips: int = 0
+    lag_s: float = 0.0
+
+
+class WheelStatus(NamedTuple):
+    """One wheel's part of a cycle's outputs: the compensation terms, verdicts and the command as
+    recorded (field order = ``fsw.telemetry.channels.WHEEL_STATUS``)."""
+
+    tach_verdict: int
+    rate_meas_rad_s: float
+    rate_est_rad_s: float
+    request_nm: float
+    viscous_nm: float
+    coulomb_nm: float
+    offset_nm: float
+    dither_fsw_nm: float
+    in_window: int
+    comp_sign: int
+    dither_enabled: int
+    dither_amp_nm: float
+    dither_freq_rad_s: float
+    dither_t0_s: float
+    cmd_torque_nm: float
+    enable: int
+
+
+class CycleOutputs(NamedTuple):
+    """What one control cycle produced: the commands to apply and the flight code's status."""
+
+    cycle: int
+    commands: tuple                            # of WheelCommand, one per wheel
+    wheels: tuple                              # of WheelStatus, one per wheel
+    mode: int
+    att_err_rad: tuple[float, float, float]
+    tach_rejects: int
+    clamps: int
+    events: int                                # events emitted since reset (throttled included)

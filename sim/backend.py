@@ -1,5 +1,8 @@
 """The simulated spacecraft behind the flight code's HAL: plant, wheel drive electronics, sensors.
 
+``SimulationBackend`` puts a ``SimSpacecraft`` behind the one control loop (``fsw.loop``): N vehicles
+in lockstep on a ``SimClock``, the truth kept per control period for metrics and figures.
+
 ``SimSpacecraft`` holds N independent vehicles (a batch) and offers, per vehicle, the devices the
 flight code sees: three ``SimTach`` (12-bit magnitude + sign, sampled at the control instants), an
 ``SimAttitudeSensor`` (attitude relative to LVLH + gyro rates, optional seeded noise and
@@ -11,9 +14,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from rwdither.fsw.clock import SimClock
 from rwdither.fsw.config import Config
-from rwdither.fsw.interfaces import AttitudeSample, SampleStatus, TachSample, WheelCommand
+from rwdither.fsw.interfaces import AttitudeSample, CycleInputs, CycleOutputs, SampleStatus, TachSample, WheelCommand
 from rwdither.sim import kernels as K
+from rwdither.sim.truth import Recorder
 from rwdither.sim.vehicle import VehiclePlant, small_angle_quaternion
 
 
@@ -106,6 +111,22 @@ class SimSpacecraft:
         self.dfreq[i, j] = cmd.dither_freq_rad_s if d else 0.0
         self.dt0[i, j] = cmd.dither_t0_s if d else 0.0
 
+    def make_momentum_proxy(self, i: int, j: int, rate_rad_s: float) -> None:
+        """Wheel ``j`` of vehicle ``i`` becomes a frictionless momentum proxy at ``rate_rad_s`` (hardware
+        in the loop: the bench wheel stands in for it, and only ``drive_momentum_proxy`` moves it)."""
+        wp = self.plant.wp[i, j]
+        wp[K.WP_MODEL] = K.COULOMB
+        wp[K.WP_B2] = 0.0
+        wp[K.WP_D] = 0.0
+        wp[K.WP_TMAX] = 1e9
+        self.plant.x[i, K.RW0 + j] = rate_rad_s
+
+    def drive_momentum_proxy(self, i: int, j: int, torque_nm: float) -> None:
+        """Hold motor torque ``torque_nm`` on proxy wheel ``j`` for the coming period (no dither): the
+        vehicle then receives exactly the reaction ``-torque_nm`` measured on the bench."""
+        self.cmd[i, j] = torque_nm
+        self.damp[i, j] = 0.0
+
     # --- time -------------------------------------------------------------------------------
     def advance(self, duration_s: float) -> np.ndarray:
         """Integrate the plant over one control period with the held commands; -> interval stats."""
@@ -117,29 +138,65 @@ class SimSpacecraft:
         return st
 
 
-class SimTach:
-    """HAL adapter: one wheel's tachometer of one simulated vehicle."""
+class SimulationBackend:
+    """N simulated vehicles behind ``fsw.loop.FlightLoop`` (lockstep; REQ SIM-LOOP-001).
 
-    def __init__(self, sc: SimSpacecraft, i: int, j: int) -> None:
-        self.sc, self.i, self.j = sc, i, j
+    ``sample`` reads a vehicle's three tachs and its attitude sensor at the tick, ``apply`` writes its
+    three commands, ``advance`` integrates the batch over one period. With ``keep_truth`` the plant
+    state at each tick, the interval statistics and the commands are kept for ``recorder()``.
+    """
 
-    def read_tach(self) -> TachSample:
-        return self.sc.read_tach(self.i, self.j)
+    def __init__(self, configs: Config | list[Config], keep_truth: bool = True) -> None:
+        cl = configs if isinstance(configs, list) else [configs]
+        c0 = cl[0]
+        for c in cl:
+            if (c.controller.rate_hz, c.scenario.duration_s, c.scenario.t0_s) != \
+                    (c0.controller.rate_hz, c0.scenario.duration_s, c0.scenario.t0_s):
+                raise ValueError("a batch must share controller.rate_hz and scenario duration/t0")
+        self.configs = cl
+        self.n = len(cl)
+        self.sc = SimSpacecraft(cl)
+        self.clock = SimClock(c0.scenario.t0_s)
+        self.t0_s = c0.scenario.t0_s
+        self.rate_hz = c0.controller.rate_hz
+        self.n_cycles = int(round(c0.scenario.duration_s * c0.controller.rate_hz))
+        self.done = False
+        self.keep_truth = keep_truth
+        self._t: list[float] = []
+        self._x: list[np.ndarray] = []       # (n, 15) plant state at each tick
+        self._st: list[np.ndarray] = []      # (n, 12) interval statistics of each period
+        self._cmd: list[float] = []          # n * 3 flight-code torque commands per period
 
+    def sample(self, i: int, t_s: float, slips: int, lag_s: float) -> CycleInputs:
+        sc = self.sc
+        if i == 0 and self.keep_truth:
+            self._t.append(t_s)
+            self._x.append(sc.plant.x.copy())
+        return CycleInputs(t_s, sc.read_tachs(i), sc.read_attitude(i), None, None, None, slips, lag_s)
 
-class SimAttitudeSensor:
-    def __init__(self, sc: SimSpacecraft, i: int) -> None:
-        self.sc, self.i = sc, i
+    def apply(self, i: int, out: CycleOutputs) -> None:
+        cmds = out.commands
+        self.sc.write_commands(i, cmds)
+        if self.keep_truth:
+            self._cmd += (cmds[0].torque_nm, cmds[1].torque_nm, cmds[2].torque_nm)
 
-    def read_attitude(self) -> AttitudeSample:
-        return self.sc.read_attitude(self.i)
+    def advance(self, t_s: float, period_s: float) -> None:
+        st = self.sc.advance(period_s)
+        if self.keep_truth:
+            self._st.append(st.copy())
+        self.clock.advance(period_s)
 
-
-class SimWheelDrive:
-    """HAL adapter: one wheel drive; the electronics clamp again (plant motor limit)."""
-
-    def __init__(self, sc: SimSpacecraft, i: int, j: int) -> None:
-        self.sc, self.i, self.j = sc, i, j
-
-    def write_command(self, cmd: WheelCommand) -> None:
-        self.sc.write_command(self.i, self.j, cmd)
+    def recorder(self) -> Recorder:
+        """The truth so far as a ``Recorder`` (for metrics and figures; its data are arrays)."""
+        rec = Recorder()
+        if not self._t:
+            return rec
+        x = np.stack(self._x)                        # (K, n, 15)
+        st = np.stack(self._st)                      # (K, n, 12)
+        sgn = np.where(x[:, :, K.QW] >= 0.0, 1.0, -1.0)
+        rec.t = list(self._t)
+        rec.data = {"att": 2.0 * sgn[:, :, None] * x[:, :, K.QX:K.QZ + 1], "attmax": st[:, :, 3:6],
+                    "brate": x[:, :, K.WX:K.WZ + 1], "wrate": x[:, :, K.RW0:K.RW2 + 1], "wmean": st[:, :, 0:3],
+                    "trm": st[:, :, 6:9], "modal": x[:, :, K.ETA],
+                    "cmd": np.asarray(self._cmd).reshape(len(self._t), self.n, 3)}
+        return rec

@@ -18,7 +18,7 @@ from rwdither.fsw.interfaces import Mode, SampleStatus, TachSample, TorqueSample
 from rwdither.sim.nsp_wheel_device import FaultKind
 from rwdither.sim.wheel import WheelModel
 from rwdither.tools import bench
-from rwdither.tools.runner import run
+from rwdither.harness.simulation import run
 
 FLIGHT = config.load()
 

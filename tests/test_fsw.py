@@ -6,8 +6,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from flight import fsw_step  # noqa: I001
 from rwdither.fsw import config
 from rwdither.fsw.app import FlightSoftware, FlightTables
+from rwdither.fsw.telemetry.channels import record_columns
 from rwdither.fsw.clock import SimClock
 from rwdither.fsw.control.compensation import CompState, compensation_step
 from rwdither.fsw.control.limiter import limit_torque
@@ -111,7 +113,7 @@ def test_COMP_005_dither_is_zero_mean_over_whole_periods():
     cmds = []
     for k in range(1000):
         t = k * 0.2
-        c, _ = fs.step(t, [TachSample(t, 0, 0, k)], request_nm=[-0.001])
+        c, _ = fsw_step(fs, t, [TachSample(t, 0, 0, k)], request_nm=[-0.001])
         cmds.append(c[0])
     gen = cmds[-1]
     assert gen.dither_enabled and gen.dither_t0_s == 0.0
@@ -183,12 +185,12 @@ def test_HLT_001_validator_rejects_stale_timeout_range_status():
 def test_HLT_002_failsafe_zeroes_only_the_wheel_with_bad_tach_and_counts_it():
     fs = FlightSoftware(FlightTables.from_config(CFG, attitude=False), 2)
     good = TachSample(0.0, 10, 0, 0)
-    cmds, rec = fs.step(0.0, [good, None], request_nm=[0.05, 0.05])
+    cmds, rec = fsw_step(fs, 0.0, [good, None], request_nm=[0.05, 0.05])
     assert cmds[0].torque_nm != 0.0 and cmds[0].enable
     assert cmds[1].torque_nm == 0.0 and not cmds[1].enable
     assert rec["tach_rejects"] == 1 and rec["tach_verdict_1"] == int(Verdict.MISSING)
     # the same (stale) sample again: now wheel 0 is zeroed too
-    cmds, rec = fs.step(0.2, [good, None], request_nm=[0.05, 0.05])
+    cmds, rec = fsw_step(fs, 0.2, [good, None], request_nm=[0.05, 0.05])
     assert cmds[0].torque_nm == 0.0 and rec["tach_rejects"] == 3
     assert any(e[2] == "TACH_REJECTED" for e in fs.events.drain())
 
@@ -233,9 +235,9 @@ def test_SCH_003_cycle_lag_measured_and_logged_in_the_record():
     assert (k, t) == (4, pytest.approx(0.8)) and rg.slips == 0
     assert lags == pytest.approx([0.003] * 5) and rg.max_lag_s == pytest.approx(0.003)
     fs = FlightSoftware(FlightTables.from_config(CFG, attitude=False), 1)
-    _, rec = fs.step(t, [TachSample(t, 3, 0, 1)], request_nm=[0.0], slips=rg.slips, lag_s=rg.lag_s)
+    _, rec = fsw_step(fs, t, [TachSample(t, 3, 0, 1)], request_nm=[0.0], slips=rg.slips, lag_s=rg.lag_s)
     assert rec["lag_s"] == pytest.approx(0.003)
-    assert "lag_s" in FlightSoftware(FlightTables.from_config(CFG), 3).columns
+    assert "lag_s" in record_columns(3)
 
 
 def test_APP_003_flight_code_is_deterministic():
@@ -244,7 +246,7 @@ def test_APP_003_flight_code_is_deterministic():
         out = []
         for k in range(200):
             counts = max(0, 3 - k // 20)
-            _, rec = fs.step(k * 0.2, [TachSample(k * 0.2, counts, 0, k)], request_nm=[-0.002])
+            _, rec = fsw_step(fs, k * 0.2, [TachSample(k * 0.2, counts, 0, k)], request_nm=[-0.002])
             out.append(rec)
         return out
     assert run() == run()

@@ -28,6 +28,7 @@ import json
 import numpy as np
 import pytest
 
+from flight import fsw_step  # noqa: I001
 from rwdither.fsw import config
 from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta, read_log
 from rwdither.sim.wheel import WheelBatch, equilibrium_friction_nm
@@ -310,7 +311,7 @@ def write_zero_crossing_log(path) -> dict:
             t = k * period
             counts, sign = tf.encode(wm.rate_rad_s + float(rng.normal(0.0, ZC_TACH_NOISE_RAD_S)))
             tq = TorqueSample(t, tr + float(rng.normal(0.0, TORQUE_NOISE_NM)), k)
-            cmds, rec = fs.step(t, [TachSample(t, counts, sign, k)], None, tq,
+            cmds, rec = fsw_step(fs, t, [TachSample(t, counts, sign, k)], None, tq,
                                 request_nm=[ZC_RAMP_NM_S * t])
             w.write(rec)
             c = cmds[0]

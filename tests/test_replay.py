@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 import yaml
 
+from flight import fsw_step  # noqa: I001
 from rwdither.drivers import cia402 as C
 from rwdither.drivers.canopen_wheel import can_params
 from rwdither.drivers.replay import ReplayBackend, ReplayError, read_can_log, replay_can_log, wheel_count
@@ -24,7 +25,8 @@ from rwdither.fsw import config
 from rwdither.fsw.app import FlightSoftware, FlightTables, output_columns, record_columns
 from rwdither.fsw.interfaces import AttitudeSample, SampleStatus, TachSample, WheelCommand
 from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta, read_log
-from rwdither.tools import cli, runner
+from rwdither.tools import cli
+from rwdither.harness import simulation as runner
 from rwdither.tools.replay import diff_records, replay_can, replay_log
 
 CASE = "offset_dither_fsw"
@@ -70,7 +72,7 @@ def synthetic_log(path: Path, n_cycles: int, missing: set[int] = frozenset()) ->
             tachs = [None if (k in missing and j == 0) else TachSample(t, *fmt.encode(rate * (j - 1)), k)
                      for j in range(3)]
             att = None if k in missing else AttitudeSample(t, (1e-6 * k, -2e-6, 0.0, 1.0), (1e-5, 0.0, -1e-5), k)
-            _, rec = fsw.step(t, tachs, att, None)
+            _, rec = fsw_step(fsw, t, tachs, att, None)
             w.write(rec)
     return path
 

@@ -4,7 +4,7 @@ import json
 import pytest
 
 from rwdither.fsw import config
-from rwdither.tools.runner import run
+from rwdither.harness.simulation import run
 
 SHORT = {"scenario": {"duration_s": 300.0, "wheel_speed_rpm": [283.0, 20.0, 0.0]}}
 CASES = ["uncompensated", "offset", "offset_dither", "offset_dither_fsw"]

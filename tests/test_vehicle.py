@@ -78,7 +78,7 @@ def test_INT_001_rk4_step_convergence_on_the_scenario_metrics():
     A short run through the roll wheel's crossing with the electronics dither on (the hardest case
     for the step: a 22 rad/s input). Steps: the default (20 ms), its half and quarter.
     """
-    from rwdither.tools.runner import run
+    from rwdither.harness.simulation import run
     base = CFG.with_case("offset_dither").with_overrides(
         {"scenario": {"duration_s": 120.0, "t0_s": 0.0, "wheel_speed_rpm": [200.0, 1.2, 0.0]}})
     dt0 = CFG.plant.dt_s

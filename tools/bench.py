@@ -411,7 +411,7 @@ def spin_to(loop: BenchLoop, target_rad_s: float, timeout_s: float = 60.0, kp: f
 
 def stuck_time_s(t, rate, window_s: float = 2.0, band: float = 0.01) -> float:
     """Longest run where the 2 s moving average of the rate stays within 0.01 rad/s of zero."""
-    from rwdither.tools.runner import moving_average
+    from rwdither.harness.simulation import moving_average
     if len(t) < 2:
         return 0.0
     dt = t[1] - t[0]
@@ -537,7 +537,7 @@ def experiment_dither_sweep(rig, flight, args, prog) -> dict:
 def experiment_zero_crossing(rig, flight, args, prog, case: str = "offset_dither", source: str = "sensor") -> dict:
     """Hardware in the loop: the simulated spacecraft around the bench wheel (REQ HIL-001..003)."""
     from rwdither.sim import kernels as K
-    from rwdither.tools.runner import Recorder, SimLoop, crossing_metrics
+    from rwdither.harness.simulation import Recorder, SimLoop, crossing_metrics
     cfg = flight.with_case(case)
     sim = SimLoop(cfg)
     period = sim.period_s

@@ -9,8 +9,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-ARCSEC = 180.0 / np.pi * 3600.0
-RPM = 60.0 / (2.0 * np.pi)
+from rwdither.fsw.units import ARCSEC_PER_RAD as ARCSEC, RPM_PER_RAD_S as RPM  # noqa: E402
 
 
 def case_figure(r, name: str, path: Path, paper: dict | None = None, span_s: float = 300.0) -> Path:

@@ -75,12 +75,31 @@ class ReplayInputError(Exception):
 # the replay itself (also used by the benchmark)
 # ----------------------------------------------------------------------------------------------
 
-@dataclass
 class ReplayRun:
-    records: list
-    backend: object
-    wall_s: float
-    events: list = field(default_factory=list)
+    """A replay's recomputed records (as rows of ``record_columns``), its backend and its events."""
+
+    def __init__(self, sink, backend, wall_s: float) -> None:
+        self.sink = sink
+        self.backend = backend
+        self.wall_s = wall_s
+        self.events = sink.events                  # event tuples, as emitted
+        self.cycle_events = sink.cycle_events      # (cycle, event) pairs
+        self._records: list | None = None
+
+    @property
+    def rows(self) -> list[tuple]:
+        return self.sink.rows
+
+    @property
+    def records(self) -> list[dict]:
+        """One dict per cycle (built on first use)."""
+        if self._records is None:
+            self._records = self.sink.records()
+        return self._records
+
+    def columns(self, names) -> dict:
+        """``{column: numpy array}`` of the recomputed values."""
+        return {c: np.asarray(v) for c, v in self.sink.column_lists(list(names)).items()}
 
 
 def log_kind(path: str | os.PathLike) -> str:
@@ -104,38 +123,41 @@ def log_kind(path: str | os.PathLike) -> str:
 
 
 def replay_log(log_data, cfg, *, n_wheels: int | None = None, realtime: bool = False,
-               attitude: bool | None = None) -> ReplayRun:
+               attitude: bool | None = None, initial_state: dict | None = None) -> ReplayRun:
     """Run a fresh ``FlightSoftware`` built from ``cfg`` over a telemetry log's inputs (REQ RPL-002).
 
     ``attitude`` None: from the meta (``"attitude": false`` = a torque-profile log whose logged
-    ``request_nm_i`` are inputs). ``realtime`` paces cycle k at ``t_k - t_0`` seconds after the start
-    (``MonotonicClock.sleep_until``); otherwise cycles run back to back on the backend's SimClock.
-    Returns the recomputed records (one dict per cycle, ``fsw.app.record_columns`` keys).
+    ``request_nm_i`` are inputs). ``initial_state`` (default: the meta's ``"initial_state"``, which a
+    warm-started or hardware-in-the-loop phase logs) is the flight code's state at hand-over: the
+    fresh flight code restores it first, so the replay starts where the logged flight code started.
+    ``realtime`` paces cycle k at ``t_k - t_0`` seconds after the start; otherwise cycles run back to
+    back. The one loop (``fsw.loop.FlightLoop``) flies it; the records are kept as rows.
     """
-    from rwdither.drivers.replay import ReplayBackend, wheel_count
+    from rwdither.drivers.replay import ReplayBackend, ReplayError, wheel_count
     from rwdither.fsw.app import FlightSoftware, FlightTables
-    from rwdither.fsw.clock import MonotonicClock
+    from rwdither.fsw.clock import MonotonicClock, SimClock
+    from rwdither.fsw.loop import FlightLoop
+    from rwdither.fsw.telemetry.recorder import ColumnSink
 
     n = n_wheels if n_wheels is not None else wheel_count(log_data)
     if attitude is None:
         attitude = log_data.meta.get("attitude", True) is not False
     be = ReplayBackend(log_data, n, request_inputs=not attitude, torque_limit_nm=cfg.controller.torque_limit_nm)
+    if realtime:
+        be.wall = MonotonicClock()
     fsw = FlightSoftware(FlightTables.from_config(cfg, attitude=attitude), n)
-    step, advance, write = fsw.step, be.advance, be.write
-    records = []
-    append = records.append
-    wall = MonotonicClock() if realtime else None
+    state = initial_state if initial_state is not None else log_data.meta.get("initial_state")
+    if state is not None:
+        try:
+            fsw.restore(state)
+        except ValueError as e:
+            raise ReplayError(f"{log_data.path}:2: meta initial_state: {e}") from None
+    sink = ColumnSink(n)
     t_first = be.times_s[0]
+    loop = FlightLoop(fsw, be, SimClock(t_first), cfg.controller.rate_hz, t0_s=t_first, sinks=[sink])
     t0 = time.perf_counter()
-    for _ in range(be.n_cycles):
-        inp = advance()
-        if wall is not None:
-            wall.sleep_until(inp.t_s - t_first)
-        cmds, rec = step(inp.t_s, inp.tachs, inp.att, inp.torque, inp.request_nm, inp.drive_faults, inp.slips,
-                         inp.lag_s)
-        write(cmds)
-        append(rec)
-    return ReplayRun(records, be, time.perf_counter() - t0, fsw.events.drain())
+    loop.run(be.n_cycles)
+    return ReplayRun(sink, be, time.perf_counter() - t0)
 
 
 @dataclass
@@ -188,6 +210,23 @@ def diff_records(log_data, records: list, fields: list[str], max_first: int = MA
         if len(first) >= max_first:
             break
     return Diff(n, list(fields), total, per_field, first, int(len(cyc)), cyc)
+
+
+def diff_events(logged: list[tuple], replayed: list[tuple]) -> dict:
+    """Compare an event log with the recomputed events, row by row (cycle, time, id, name, severity,
+    text; times bit for bit). -> counts and the first difference."""
+    first = None
+    diffs = 0
+    for k in range(max(len(logged), len(replayed))):
+        a = logged[k] if k < len(logged) else None
+        b = replayed[k] if k < len(replayed) else None
+        same = a is not None and b is not None and a[0] == b[0] and _as_bits(np.array([a[1]]))[0] == \
+            _as_bits(np.array([b[1]]))[0] and a[2:] == b[2:]
+        if not same:
+            diffs += 1
+            if first is None:
+                first = {"index": k, "logged": list(a) if a else None, "replayed": list(b) if b else None}
+    return {"differences": diffs, "logged": len(logged), "replayed": len(replayed), "first": first}
 
 
 def whatif_table(log_data, records: list, n_wheels: int) -> list[dict]:
@@ -304,6 +343,7 @@ def _other_config(args, meta: dict):
 def _main_telemetry(args) -> int:
     from rwdither.drivers.replay import wheel_count
     from rwdither.fsw.app import output_columns, record_columns
+    from rwdither.fsw.telemetry.events_log import event_rows, events_path_for, read_events
     from rwdither.fsw.telemetry.log import make_meta, read_log
 
     log_data = read_log(args.log)
@@ -350,6 +390,13 @@ def _main_telemetry(args) -> int:
         res.update({"differences": d.differences, "cycles_with_differences": d.cycles_with_differences,
                     "first_difference_cycle": d.first[0]["cycle"] if d.first else None,
                     "per_field": d.per_field, "first": d.first})
+    ev_path = events_path_for(path)
+    ev_diff = None
+    if (args.diff or what_if) and ev_path.exists():
+        ev_diff = diff_events(read_events(ev_path), event_rows(run.cycle_events))
+        res.update({"events_log": str(ev_path), "event_differences": ev_diff["differences"],
+                    "events_logged": ev_diff["logged"], "events_replayed": ev_diff["replayed"],
+                    "first_event_difference": ev_diff["first"]})
     out = Path(args.out) if args.out else None
     if what_if:
         table = whatif_table(log_data, recs, n)
@@ -378,7 +425,8 @@ def _main_telemetry(args) -> int:
         print(json.dumps(res, indent=2, default=str))
     else:
         _print_telemetry(res, d)
-    if d is not None and d.differences and not what_if and not args.update_reference:
+    found = (d is not None and d.differences) or (ev_diff is not None and ev_diff["differences"])
+    if found and not what_if and not args.update_reference:
         return 1
     return 0
 
@@ -402,6 +450,12 @@ def _print_telemetry(res: dict, d) -> None:
             for x in d.first:
                 print(f"{x['cycle']:>8}  {x['field']:<22}{_fmt(x['logged']):>26}{_fmt(x['replayed']):>26}")
             print("per field: " + ", ".join(f"{k} {v}" for k, v in d.per_field.items()))
+    if res.get("events_log") is not None:
+        if res["event_differences"] == 0:
+            print(f"events: 0 differences over {res['events_logged']} events ({res['events_log']})")
+        else:
+            print(f"events: {res['event_differences']} differences ({res['events_logged']} logged, "
+                  f"{res['events_replayed']} replayed); first: {res['first_event_difference']}")
     if res.get("whatif"):
         print()
         print(f"{'wheel':>5}{'rms dcmd [N-m]':>16}{'max dcmd [N-m]':>16}{'cycles':>8}"
@@ -488,9 +542,11 @@ def replay_can(path, cfg, params=None, *, channel: str | None = None, realtime: 
     from rwdither.drivers import cia402 as C
     from rwdither.drivers.base import DriverError
     from rwdither.drivers.canopen_wheel import CanopenWheel, can_params
-    from rwdither.drivers.replay import CanLogPlayer
+    from rwdither.drivers.replay import CanLogBackend, CanLogPlayer
     from rwdither.fsw.app import FlightSoftware, FlightTables
     from rwdither.fsw.clock import SimClock
+    from rwdither.fsw.loop import FlightLoop
+    from rwdither.fsw.telemetry.recorder import ColumnSink
 
     params = params if params is not None else can_params()
     channel = channel or f"rwdither-replay-{uuid.uuid4().hex[:12]}"
@@ -507,40 +563,28 @@ def replay_can(path, cfg, params=None, *, channel: str | None = None, realtime: 
     dec = _DecodedStats(fmt)
     wheel.on_sample, wheel.on_target = dec.sample, dec.target
     fsw = FlightSoftware(FlightTables.from_config(cfg, attitude=False), 1)
-    records: list = []
-    commands: list = []
-    complete = True
+    keep = ColumnSink(1)
     t0 = time.perf_counter()
     try:
         try:
             wheel.start()
         except DriverError as e:
             raise ReplayInputError(f"{path}: {e}") from e
-        if sync_t:
-            n_cycles = int(math.floor((sync_t[-1] - sync_t[0]) / period + 1e-9)) + 1
-            for j in range(n_cycles):
-                t_j = sync_t[0] + j * period
-                n = player.send_until(t_j + half)
-                if not wheel.wait_frames(n, wait_s):
-                    complete = False
-                    break
-                clock.sleep_until(t_j)
-                fault = wheel.fault
-                req = 0.0 if request is None else float(request(t_j))
-                cmds, rec = fsw.step(t_j, [wheel.read_tach()], None, wheel.read_drive_torque(), request_nm=[req],
-                                     drive_faults=[fault])
-                wheel.write_command(cmds[0])
-                commands.append(cmds[0])
-                records.append(rec)
-        if complete:
-            complete = wheel.wait_frames(player.send_all(), wait_s)
+        be = CanLogBackend(player, wheel, clock, sync_t, period, half, wait_s, request)
+        loop = FlightLoop(fsw, be, SimClock(sync_t[0] if sync_t else 0.0), cfg.controller.rate_hz,
+                          t0_s=sync_t[0] if sync_t else 0.0, sinks=[keep])
+        loop.run(be.n_cycles)
+        be.finish()
+        complete = be.complete
+        commands = be.commands
+        records = keep.records()
     finally:
         wheel.stop()
         player.close()
     emcy = sorted({f"0x{e.code:04X}" for e in wheel.node.emcy.log}) if hasattr(wheel, "node") else []
     return CanReplayRun(records, commands, wheel, player.stats, complete, wheel.frames_seen, period, sync_period,
                         time.perf_counter() - t0, dec.n, dec.rate_min, dec.rate_max, dec.target_max, emcy,
-                        fsw.events.drain())
+                        [e for e in keep.events])
 
 
 def _main_can(args) -> int:
@@ -635,7 +679,9 @@ def _main_can(args) -> int:
 def _main_tach_csv(args) -> int:
     from rwdither.drivers.replay import CsvTachReplay
     from rwdither.fsw.app import FlightSoftware, FlightTables, record_columns
-    from rwdither.fsw.clock import MonotonicClock
+    from rwdither.fsw.clock import MonotonicClock, SimClock
+    from rwdither.fsw.loop import FlightLoop
+    from rwdither.fsw.telemetry.recorder import ColumnSink
     from rwdither.fsw.telemetry.log import make_meta, read_tach_csv
 
     if args.diff or args.update_reference:
@@ -651,15 +697,13 @@ def _main_tach_csv(args) -> int:
     out = Path(args.out or "rwdither-out")
     lp = out / (Path(args.log).name.split(".")[0] + REPLAY_SUFFIX)
     meta = make_meta(cfg, kind="tach_csv_replay", source=str(args.log), attitude=False, tach_source=src.source)
-    recs = []
-    wall = MonotonicClock() if args.realtime else None
+    if args.realtime:
+        src.wall = MonotonicClock()
+    keep = ColumnSink(1)
+    loop = FlightLoop(fsw, src, SimClock(src.times_s[0]), cfg.controller.rate_hz, t0_s=src.times_s[0], sinks=[keep])
     t0 = time.perf_counter()
-    for _ in range(src.n_cycles):
-        t_s, s, req = src.advance()
-        if wall is not None:
-            wall.sleep_until(t_s - src.times_s[0])
-        _, rec = fsw.step(t_s, [s], None, None, request_nm=[req])
-        recs.append(rec)
+    loop.run(src.n_cycles)
+    recs = keep.records()
     wall_s = time.perf_counter() - t0
     write_records(lp, meta, record_columns(1), recs)
     cmd = np.array([r["cmd_torque_nm_0"] for r in recs])

@@ -79,9 +79,10 @@ def log_path_for(args, out: Path, case: str, n_cases: int) -> Path | None:
 
 
 def main(args) -> int:
-    from rwdither.fsw.app import record_columns
+    from rwdither.fsw.telemetry.events_log import EventLogWriter, events_path_for
     from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta
-    from rwdither.tools import runner
+    from rwdither.fsw.telemetry.recorder import LogSink, record_columns
+    from rwdither.harness import simulation
 
     base = cfgmod.load(args.config)
     if args.set:
@@ -92,22 +93,27 @@ def main(args) -> int:
     cfgs = [base.with_case(c) for c in cases]       # raises ConfigError naming an unknown case
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    writers = []
+    log_sinks: list = []
     try:
         for c, name in zip(cfgs, cases):
             lp = log_path_for(args, out, name, len(cases))
             # every record reaches the kernel with one write (a killed run keeps all complete rows);
             # fsync, which only guards against power loss, every 1000 rows keeps the run fast
-            writers.append(TelemetryLogWriter(lp, make_meta(c, case=name, kind="sim"), record_columns(3),
-                                              fsync_every=1000, overwrite=True) if lp else None)
-        sinks = [(w.write if w else (lambda rec: None)) for w in writers]
+            if lp:
+                w = TelemetryLogWriter(lp, make_meta(c, case=name, kind="sim"), record_columns(3),
+                                       fsync_every=1000, overwrite=True)
+                log_sinks.append(LogSink(w, 3, EventLogWriter(events_path_for(lp), overwrite=True)))
+            else:
+                log_sinks.append(None)
         t0 = time.monotonic()
-        results = runner.run(cfgs, progress=Progress(f"sim {'+'.join(cases)}"), record_sink=sinks)
+        results = simulation.run(cfgs, progress=Progress(f"sim {'+'.join(cases)}"),
+                                 sinks=[[s] if s else [] for s in log_sinks])
         wall = time.monotonic() - t0
     finally:
-        for w in writers:
-            if w:
-                w.close()
+        for s in log_sinks:
+            if s:
+                s.close()
+    writers = [s.writer for s in log_sinks if s]
     res = dict(zip(cases, results))
     metrics = {k: {kk: r.metrics[kk] for kk in ("peak_roll_error_arcsec", "stuck_s", "crossing_t_s")}
                for k, r in res.items()}
@@ -121,7 +127,8 @@ def main(args) -> int:
         figs.append(str(plots.aliasing_figure(base, out / "dither_aliasing.png")))
     if args.json:
         print(json.dumps({"cases": metrics, "ratios": rat, "config_hash": base.hash, "wall_s": wall,
-                          "figures": figs, "logs": [str(w.path) for w in writers if w]}, indent=2))
+                          "figures": figs, "logs": [str(w.path) for w in writers],
+                          "event_logs": [str(s.event_writer.path) for s in log_sinks if s]}, indent=2))
         return 0
     print(f"rwdither sim: {len(cases)} case(s), {base.scenario.duration_s:.0f} s simulated at "
           f"{base.controller.rate_hz:g} Hz in {wall:.1f} s wall (config {base.hash})")
@@ -141,7 +148,7 @@ def main(args) -> int:
     print()
     if figs:
         print("figures: " + ", ".join(figs))
-    logs = [str(w.path) for w in writers if w]
+    logs = [str(w.path) for w in writers]
     if logs:
         print("telemetry logs: " + ", ".join(logs))
     print("Where and why these differ from the paper: docs/physics.md")

@@ -72,7 +72,7 @@ def points(base, params) -> list[dict]:
 
 
 def main(args) -> int:
-    from rwdither.tools import runner
+    from rwdither.harness import simulation as runner
     base = cfgmod.load(args.config)
     if args.set:
         base = base.with_overrides(cfgmod.parse_set(args.set))

@@ -278,7 +278,39 @@ class TelemetryLogWriter:
                 out.append(self._format(c, v))
         return (",".join(out) + "\n").encode()
 
+    def encode_row(self, values: Sequence[Any]) -> bytes:
+        """The row for ``values`` given in column order (validated), without writing it."""
+        if len(values) != len(self.columns):
+            raise ValueError(f"log record: {len(values)} values for {len(self.columns)} columns")
+        out = []
+        for c, v in zip(self.columns, values):
+            t = type(v)
+            if t is float and v - v == 0.0:
+                out.append(repr(v))
+            elif t is int:
+                out.append(str(v))
+            elif t is bool:
+                out.append("1" if v else "0")
+            else:
+                out.append(self._format(c, v))
+        return (",".join(out) + "\n").encode()
+
     # -- public ----------------------------------------------------------------------------
+    def write_row(self, values: Sequence[Any]) -> None:
+        """Validate and append one record given as values in column order (whole row, one write)."""
+        if self._fd is None:
+            raise ValueError(f"{self.path}: log is closed")
+        try:
+            row = self.encode_row(values)
+        except ValueError:
+            self.counters["rejected"] += 1
+            raise
+        self._write_bytes(row)
+        self.counters["records"] += 1
+        self._since_sync += 1
+        if self._since_sync >= self.fsync_every:
+            self._fsync()
+
     def write(self, record: Mapping[str, Any]) -> None:
         """Validate and append one record (whole row, one write call)."""
         if self._fd is None:

@@ -1,0 +1,99 @@
+"""The one control loop (REQ LOOP-001): the only caller of ``FlightSoftware.step``.
+
+Every backend (batched simulation, bench in lockstep or real time, hardware in the loop, telemetry-log
+replay, raw CAN-log replay, tach-CSV import) is flown by ``FlightLoop``; a new backend is a new class,
+never a new loop. One cycle::
+
+    k, t_k = rate_group.wait_next()                   # absolute deadline; slips counted, never burst
+    for each flight instance i (a simulation batch flies N vehicles, each its own flight code):
+        inputs  = backend.sample(i, t_k, slips, lag)  # CycleInputs: tach, attitude, torque, faults
+        outputs = fsw[i].step(inputs)                  # CycleOutputs: commands + status
+        backend.apply(i, outputs)                      # commands to the drives (clamped again there)
+        sink.on_cycle(fsw[i], inputs, outputs)         # telemetry, events, metrics (none: nothing built)
+    backend.advance(t_k, period)                       # lockstep: step the plant / devices; real time: wait
+
+A backend may serve its own cycle time in ``inputs.t_s`` (a replay serves the logged one, a bench its
+drive-tick time); the rate group only paces the loop. ``backend.done`` ends the run early (end of a
+log, a stop condition, a latched backend fault).
+"""
+from __future__ import annotations
+
+from typing import Any, Callable, Protocol, Sequence
+
+from rwdither.fsw.app import FlightSoftware
+from rwdither.fsw.clock import Clock
+from rwdither.fsw.interfaces import CycleInputs, CycleOutputs
+from rwdither.fsw.scheduler import RateGroup
+
+
+class Backend(Protocol):
+    """What the loop needs of a world: samples in, commands out, time forward."""
+
+    done: bool
+
+    def sample(self, i: int, t_s: float, slips: int, lag_s: float) -> CycleInputs: ...
+
+    def apply(self, i: int, outputs: CycleOutputs) -> None: ...
+
+    def advance(self, t_s: float, period_s: float) -> None: ...
+
+
+class Sink(Protocol):
+    """Observes every cycle (telemetry recorder, event writer, metrics)."""
+
+    def on_cycle(self, fsw: FlightSoftware, inputs: CycleInputs, outputs: CycleOutputs) -> None: ...
+
+
+class FlightLoop:
+    """Flies ``fsws`` (one per vehicle of the backend) at the rate group's rate.
+
+    ``sinks[i]`` are the sinks of flight instance ``i`` (a sequence per instance, or one sequence for
+    a single instance). ``on_cycle(k, t_k)`` is called after each cycle (progress reporting).
+    """
+
+    def __init__(self, fsws: FlightSoftware | Sequence[FlightSoftware], backend: Backend, clock: Clock,
+                 rate_hz: float, t0_s: float | None = None, sinks: Sequence | None = None) -> None:
+        self.fsws = [fsws] if isinstance(fsws, FlightSoftware) else list(fsws)
+        self.backend = backend
+        self.rate_group = RateGroup(clock, rate_hz, t0_s=t0_s)
+        self.period_s = self.rate_group.period_s
+        n = len(self.fsws)
+        if sinks is None:
+            self.sinks: list[list[Any]] = [[] for _ in range(n)]
+        elif n == 1 and sinks and not isinstance(sinks[0], (list, tuple)):
+            self.sinks = [list(sinks)]
+        else:
+            self.sinks = [list(s) for s in sinks]
+        if len(self.sinks) != n:
+            raise ValueError(f"{len(self.sinks)} sink lists for {n} flight instances")
+        self.cycles = 0
+        self.last_outputs: list[CycleOutputs | None] = [None] * n
+
+    def cycle(self) -> float:
+        """One control cycle of every flight instance, then the world over one period; -> t_k."""
+        rg = self.rate_group
+        _, t_k = rg.wait_next()
+        slips, lag_s = rg.slips, rg.lag_s
+        be = self.backend
+        sample, apply = be.sample, be.apply
+        for i, fsw in enumerate(self.fsws):
+            inp = sample(i, t_k, slips, lag_s)
+            out = fsw.step(inp)
+            apply(i, out)
+            self.last_outputs[i] = out
+            for s in self.sinks[i]:
+                s.on_cycle(fsw, inp, out)
+        be.advance(t_k, self.period_s)
+        self.cycles += 1
+        return t_k
+
+    def run(self, n_cycles: int, on_cycle: Callable[[int, float], None] | None = None) -> int:
+        """Up to ``n_cycles`` cycles (fewer if the backend is done); -> cycles run."""
+        be = self.backend
+        k = 0
+        while k < n_cycles and not be.done:
+            t_k = self.cycle()
+            k += 1
+            if on_cycle is not None:
+                on_cycle(k, t_k)
+        return k

@@ -1,0 +1,69 @@
+"""Simulation runs: N vehicles, each flown by its own flight code, through the one loop (REQ SIM-001)."""
+from __future__ import annotations
+
+from typing import Callable, Sequence
+
+from rwdither.fsw.app import FlightSoftware, FlightTables
+from rwdither.fsw.config import Config
+from rwdither.fsw.loop import FlightLoop
+from rwdither.fsw.telemetry.recorder import RecordSink, record_columns, record_row
+from rwdither.sim.backend import SimulationBackend
+from rwdither.sim.truth import RunResult
+
+
+class _DictSink:
+    """Adapts a ``callable(record_dict)`` to the loop's sink interface."""
+
+    def __init__(self, fn: Callable[[dict], None], n_wheels: int = 3) -> None:
+        self.fn = fn
+        self.n = n_wheels
+        self.columns = record_columns(n_wheels)
+
+    def on_cycle(self, fsw, inp, out) -> None:
+        self.fn(dict(zip(self.columns, record_row(inp, out, self.n))))
+
+
+def simulation_loop(configs: Config | list[Config], sinks: Sequence[Sequence] | None = None,
+                    keep_truth: bool = True) -> tuple[FlightLoop, SimulationBackend]:
+    """The loop and backend of a batch (all configs share rate, duration and t0)."""
+    cl = configs if isinstance(configs, list) else [configs]
+    be = SimulationBackend(cl, keep_truth=keep_truth)
+    fsws = [FlightSoftware(FlightTables.from_config(c), 3) for c in cl]
+    loop = FlightLoop(fsws, be, be.clock, be.rate_hz, t0_s=be.t0_s,
+                      sinks=sinks if sinks is not None else [[] for _ in cl])
+    return loop, be
+
+
+def run(configs: Config | list[Config], *, keep_records: bool = False,
+        progress: Callable[[float, float], None] | None = None,
+        record_sink: list[Callable[[dict], None]] | None = None,
+        sinks: Sequence[Sequence] | None = None) -> list[RunResult]:
+    """Run N scenarios in lockstep (all must share rate, duration and plant step) -> one result each.
+
+    ``sinks[i]``: loop sinks of vehicle ``i`` (e.g. a ``LogSink``); ``record_sink[i]``: a callable given
+    each record as a dict; ``keep_records``: keep every record in the result. Events are kept in the
+    result unless a sink drains them (a ``LogSink`` with an event writer).
+    """
+    cl = configs if isinstance(configs, list) else [configs]
+    n = len(cl)
+    per = [list(s) for s in sinks] if sinks is not None else [[] for _ in range(n)]
+    keepers = []
+    for i in range(n):
+        if record_sink:
+            per[i].append(_DictSink(record_sink[i]))
+        if keep_records:
+            k = RecordSink(3, events=False)
+            per[i].append(k)
+            keepers.append(k)
+    loop, be = simulation_loop(cl, per)
+    duration_s = cl[0].scenario.duration_s
+    every = max(1, be.n_cycles // 50)
+    period = loop.period_s
+
+    def tick(k: int, t_k: float) -> None:
+        if progress and (k % every == 1 % every or k == be.n_cycles):
+            progress(t_k + period - be.t0_s, duration_s)
+    loop.run(be.n_cycles, tick if progress else None)
+    rec = be.recorder()
+    return [rec.result(i, cl[i], keepers[i].records if keep_records else [], loop.fsws[i].events.drain())
+            for i in range(n)]

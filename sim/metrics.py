@@ -1,0 +1,97 @@
+"""Trajectory metrics, defined once for simulated and bench runs alike (REQ MET-001..004).
+
+- ``crossing_metrics``: the paper's zero-crossing numbers of a simulated (or hardware-in-the-loop)
+  run: crossing time, stuck time, peak roll error;
+- ``stuck_time_s`` / ``crossing_time_s``: the same definitions on a plain rate series (bench ramps).
+
+Stuck time everywhere: the length of the interval where the 2 s centred moving average of the wheel
+rate stays within 0.01 rad/s of zero (``STUCK_BAND_RAD_S``, ``STUCK_WINDOW_S``).
+"""
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from rwdither.fsw.units import ARCSEC_PER_RAD
+
+if TYPE_CHECKING:
+    from rwdither.sim.truth import RunResult
+
+ROLL = 1   # body y axis / wheel index of the roll wheel
+STUCK_BAND_RAD_S = 0.01
+STUCK_WINDOW_S = 2.0
+
+
+def moving_average(x: np.ndarray, n: int) -> np.ndarray:
+    """Centered moving average over n samples (edges use the available samples)."""
+    if n <= 1:
+        return x.copy()
+    c = np.cumsum(np.concatenate([[0.0], x]))
+    lo = np.clip(np.arange(len(x)) - n // 2, 0, len(x))
+    hi = np.clip(lo + n, 0, len(x))
+    return (c[hi] - c[lo]) / (hi - lo)
+
+
+def crossing_metrics(r: "RunResult", wheel: int = ROLL, stuck_band_rad_s: float = STUCK_BAND_RAD_S,
+                     window_s: float = STUCK_WINDOW_S) -> dict:
+    """The paper's zero-crossing metrics for one run (REQ MET-001..003).
+
+    - ``crossing_t_s``: first time the 2 s moving average of the roll wheel's true rate changes sign
+      (the middle of the stuck interval when it dwells at zero);
+    - ``stuck_s``: length of the contiguous interval around the crossing where that moving average
+      stays within 0.01 rad/s of zero;
+    - ``peak_roll_error_arcsec``: largest |roll error| from 60 s before the crossing to the end.
+    """
+    period = r.t_s[1] - r.t_s[0] if len(r.t_s) > 1 else 1.0
+    w = moving_average(r.wheel_rate_mean_rad_s[:, wheel], max(1, int(round(window_s / period))))
+    inband = np.abs(w) < stuck_band_rad_s
+    s = np.sign(w)
+    idx = np.nonzero((s[:-1] * s[1:] < 0) | ((s[:-1] != 0) & (s[1:] == 0)))[0]
+    if len(idx) == 0:
+        k0 = int(np.argmin(np.abs(w)))
+        crossed = False
+    else:
+        k0 = int(idx[0])
+        crossed = True
+    a = b = k0
+    if inband[k0]:
+        while a > 0 and inband[a - 1]:
+            a -= 1
+        while b < len(w) - 1 and inband[b + 1]:
+            b += 1
+        stuck = (b - a + 1) * period
+        crossing_t = 0.5 * (r.t_s[a] + r.t_s[b] + period)
+    else:
+        stuck = 0.0
+        # interpolate the sign change
+        if crossed and k0 + 1 < len(w):
+            f = w[k0] / (w[k0] - w[k0 + 1])
+            crossing_t = r.t_s[k0] + (0.5 + f) * period
+        else:
+            crossing_t = r.t_s[k0] + 0.5 * period
+    k_from = int(np.searchsorted(r.t_s, crossing_t - 60.0))
+    peak = float(np.max(r.att_err_max_rad[k_from:, wheel])) if k_from < len(r.t_s) else 0.0
+    return {"peak_roll_error_arcsec": peak * ARCSEC_PER_RAD, "stuck_s": float(stuck), "crossing_t_s": float(crossing_t),
+            "crossed": bool(crossed)}
+
+
+def stuck_time_s(t, rate, window_s: float = STUCK_WINDOW_S, band: float = STUCK_BAND_RAD_S) -> float:
+    """Longest run where the 2 s moving average of the rate stays within 0.01 rad/s of zero."""
+    if len(t) < 2:
+        return 0.0
+    dt = t[1] - t[0]
+    w = moving_average(np.asarray(rate), max(1, int(round(window_s / dt))))
+    inb = np.abs(w) < band
+    best = cur = 0
+    for v in inb:
+        cur = cur + 1 if v else 0
+        best = max(best, cur)
+    return best * dt
+
+
+def crossing_time_s(t, rate) -> float | None:
+    """First sample time at which the rate, started positive, is at or below zero (the wheel reached
+    zero; ``stuck_time_s`` says how long it stayed). None if it never did."""
+    idx = np.flatnonzero(np.asarray(rate) <= 0.0)
+    return float(np.asarray(t)[idx[0]]) if idx.size else None
