@@ -2,7 +2,8 @@
 
 Measured side by side in one run, medians of --repeat:
   1. plant kernel alone (3 wheels + flexible vehicle, RK4 at plant.dt_s = 20 ms), commands held;
-  2. one full case: flight code at 5 Hz + plant (tools.runner.run), the main job's unit of work;
+  2. one full case: flight code at 5 Hz + plant through the one loop (harness.simulation.run), no sink:
+     the sweeps' unit of work; and the same case with a telemetry + event log sink (what `sim` writes);
   3. the whole default `rwdither sim` (four cases, figures, logs) wall time;
   4. baseline: the same model (electronics dither, motor and speed limits included) with a
      plain-Python right-hand side integrated by scipy.integrate.solve_ivp (RK45, rtol 1e-8) over each
@@ -23,6 +24,9 @@ import numpy as np
 
 from rwdither.fsw import config
 from rwdither.fsw.app import FlightSoftware, FlightTables
+from rwdither.fsw.clock import SimClock
+from rwdither.fsw.interfaces import CycleInputs
+from rwdither.fsw.loop import FlightLoop
 from rwdither.sim import kernels as K
 from rwdither.sim.backend import SimSpacecraft
 from rwdither.sim.vehicle import VehiclePlant
@@ -66,37 +70,66 @@ def rhs_python(t, x, u, vp, wp):
     return dx
 
 
-def baseline(cfg, sim_s):
-    from scipy.integrate import solve_ivp
-    sc = SimSpacecraft(cfg)
-    fs = FlightSoftware(FlightTables.from_config(cfg), 3)
-    x = sc.plant.x[0].copy()
-    vp, wp = sc.plant.vp[0], sc.plant.wp[0]
-    period = 1 / cfg.controller.rate_hz
-    t = 0.0
-    t0 = time.perf_counter()
-    for k in range(int(sim_s / period)):
-        sc.plant.x[0] = x
-        sc.plant.t_s = t
-        cmds, _ = fs.step(t, [sc.read_tach(0, j) for j in range(3)], sc.read_attitude(0))
-        sc.seq += 1
-        for j, c in enumerate(cmds):
-            sc.write_command(0, j, c)
+class SolveIvpBackend:
+    """The simulated spacecraft's sensors and drives, integrated by solve_ivp between cycles."""
+
+    def __init__(self, cfg):
+        self.sc = SimSpacecraft(cfg)
+        self.x = self.sc.plant.x[0].copy()
+        self.vp, self.wp = self.sc.plant.vp[0], self.sc.plant.wp[0]
+        self.done = False
+
+    def sample(self, i, t_s, slips, lag_s):
+        sc = self.sc
+        sc.plant.x[0] = self.x
+        sc.plant.t_s = t_s
+        return CycleInputs(t_s, [sc.read_tach(0, j) for j in range(3)], sc.read_attitude(0))
+
+    def apply(self, i, out):
+        self.sc.seq += 1
+        for j, c in enumerate(out.commands):
+            self.sc.write_command(0, j, c)
+
+    def advance(self, t_s, period_s):
+        from scipy.integrate import solve_ivp
+        sc = self.sc
         u = (sc.cmd[0].copy(), sc.damp[0].copy(), sc.dfreq[0].copy(), sc.dt0[0].copy())
-        sol = solve_ivp(rhs_python, (t, t + period), x, args=(u, vp, wp), rtol=1e-8, atol=1e-12)
-        x = sol.y[:, -1]
-        x[:4] /= np.linalg.norm(x[:4])
-        t += period
-    return sim_s / (time.perf_counter() - t0), x
+        sol = solve_ivp(rhs_python, (t_s, t_s + period_s), self.x, args=(u, self.vp, self.wp), rtol=1e-8, atol=1e-12)
+        self.x = sol.y[:, -1]
+        self.x[:4] /= np.linalg.norm(self.x[:4])
+
+
+def baseline(cfg, sim_s):
+    """The same flight code through the one loop, the plant integrated by solve_ivp (RK45)."""
+    be = SolveIvpBackend(cfg)
+    loop = FlightLoop(FlightSoftware(FlightTables.from_config(cfg), 3), be, SimClock(0.0), cfg.controller.rate_hz,
+                      t0_s=0.0)
+    t0 = time.perf_counter()
+    loop.run(int(sim_s * cfg.controller.rate_hz))
+    return sim_s / (time.perf_counter() - t0), be.x
 
 
 def agreement(cfg, sim_s, x_baseline) -> float:
     """Largest state difference, compiled loop vs the solve_ivp baseline after ``sim_s`` (same flight code)."""
-    from rwdither.harness.simulation import SimLoop
-    loop = SimLoop(cfg)
-    for _ in range(int(sim_s * cfg.controller.rate_hz)):
-        loop.step()
-    return float(np.max(np.abs(loop.sc.plant.x[0] - x_baseline)))
+    from rwdither.harness.simulation import simulation_loop
+    loop, be = simulation_loop(cfg, keep_truth=False)
+    loop.run(int(sim_s * cfg.controller.rate_hz))
+    return float(np.max(np.abs(be.sc.plant.x[0] - x_baseline)))
+
+
+def case_with_log(cfg) -> float:
+    """One full case with a telemetry log and event log sink (what ``rwdither sim`` writes)."""
+    from rwdither.fsw.telemetry.events_log import EventLogWriter
+    from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta
+    from rwdither.fsw.telemetry.recorder import LogSink, record_columns
+    with tempfile.TemporaryDirectory() as d:
+        w = TelemetryLogWriter(f"{d}/c.log.csv", make_meta(cfg), record_columns(3), fsync_every=1000)
+        sink = LogSink(w, 3, EventLogWriter(f"{d}/c.events.csv"))
+        t0 = time.perf_counter()
+        run(cfg, sinks=[[sink]])
+        dt = time.perf_counter() - t0
+        sink.close()
+    return cfg.scenario.duration_s / dt
 
 
 def main():
@@ -108,7 +141,7 @@ def main():
     c = config.load()
     cfg = c.with_case("offset_dither")
     run(cfg.with_overrides({"scenario": {"duration_s": 2.0}}))   # compile
-    plant, case, whole = [], [], []
+    plant, case, logged, whole = [], [], [], []
     for _ in range(a.repeat):
         p = VehiclePlant(cfg)
         t0 = time.perf_counter()
@@ -118,6 +151,7 @@ def main():
         t0 = time.perf_counter()
         run(cfg)
         case.append(cfg.scenario.duration_s / (time.perf_counter() - t0))
+        logged.append(case_with_log(cfg))
         with tempfile.TemporaryDirectory() as d:
             t0 = time.perf_counter()
             subprocess.run([sys.executable, "-m", "rwdither.tools.cli", "sim", "--out", d], check=True,
@@ -128,6 +162,7 @@ def main():
     res = {"baseline_max_state_diff": agreement(cfg, a.baseline_s, runs[0][1]),
            "plant_sim_s_per_wall_s": statistics.median(plant),
            "case_sim_s_per_wall_s": statistics.median(case),
+           "case_with_log_sim_s_per_wall_s": statistics.median(logged),
            "solve_ivp_sim_s_per_wall_s": statistics.median(base),
            "speedup_case_over_solve_ivp": statistics.median(case) / statistics.median(base),
            "rwdither_sim_wall_s": statistics.median(whole), "repeat": a.repeat}

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+import math
+
 import numpy as np
 
 from rwdither.fsw.units import ARCSEC_PER_RAD
@@ -95,3 +97,23 @@ def crossing_time_s(t, rate) -> float | None:
     zero; ``stuck_time_s`` says how long it stayed). None if it never did."""
     idx = np.flatnonzero(np.asarray(rate) <= 0.0)
     return float(np.asarray(t)[idx[0]]) if idx.size else None
+
+
+def coastdown_metrics(t, w, tr, beta2_nm: float, threshold: float = 0.03) -> dict:
+    """Stop time, damped frequency and decay time of a coast-down record (REQ CD-001)."""
+    ks = np.nonzero(w <= 0.0)[0] if w[0] > 0 else np.nonzero(w >= 0.0)[0]
+    if len(ks) == 0:
+        return {"stop_t_s": None, "damped_freq_rad_s": None, "decay_s": None}
+    k0 = int(ks[0])
+    a = np.abs(tr[k0:])
+    pk = np.nonzero((a[1:-1] >= a[:-2]) & (a[1:-1] > a[2:]))[0] + 1
+    big = pk[a[pk] >= threshold * beta2_nm]
+    decay = float(t[k0 + big[-1]] - t[k0]) if len(big) else 0.0
+    x = tr[k0:]
+    zc = np.nonzero(np.sign(x[1:]) * np.sign(x[:-1]) < 0)[0]
+    # interpolated zero-crossing times while the ringing is above the threshold
+    tz = t[k0 + zc] + (t[1] - t[0]) * x[zc] / (x[zc] - x[zc + 1])
+    if len(big):
+        tz = tz[tz <= t[k0 + big[-1]]]
+    freq = float(math.pi / np.mean(np.diff(tz))) if len(tz) >= 3 else None
+    return {"stop_t_s": float(t[k0]), "damped_freq_rad_s": freq, "decay_s": decay}

@@ -1,8 +1,21 @@
-"""Architecture rules, enforced: flight code imports neither drivers nor sim and reads no OS clock."""
+"""Architecture rules, enforced (docs/architecture.md, "Folders and what they may import").
+
+- fsw imports only fsw, and reads the OS clock only in fsw/clock.py;
+- sim imports fsw's messages, tables and clock (never the flight logic) and drivers' protocol codecs
+  (never a driver);
+- drivers import fsw's messages, tables, clock and telemetry (never the flight logic), never sim;
+- harness is the only package a module of which may import both drivers and sim;
+- tools is the command line and reporting: no tools module imports both drivers and sim;
+- the one loop (fsw/loop.py) is the only caller of ``FlightSoftware.step`` (statically and at run time).
+"""
 import ast
 import pathlib
+import sys
+
+import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
+PACKAGES = ("fsw", "sim", "drivers", "harness", "tools", "configs")
 
 
 def _imports(path):
@@ -12,33 +25,160 @@ def _imports(path):
             for a in node.names:
                 yield a.name, node.lineno
         elif isinstance(node, ast.ImportFrom) and node.module:
-            yield node.module, node.lineno
+            if node.level:
+                yield "<relative>", node.lineno
+            elif node.module == "rwdither" or node.module.count(".") == 1 and node.module.startswith("rwdither."):
+                # "from rwdither.drivers import cia402": the imported names are modules
+                for a in node.names:
+                    yield f"{node.module}.{a.name}", node.lineno
+            else:
+                yield node.module, node.lineno
 
 
-def test_ARCH_001_fsw_never_imports_drivers_or_sim():
+def _own(mod: str) -> list[str] | None:
+    """``rwdither.x.y`` -> ["x", "y"]; None for a module outside the project."""
+    parts = mod.split(".")
+    return parts[1:] if parts[0] == "rwdither" else None
+
+
+def _files(pkg):
+    return sorted((ROOT / pkg).rglob("*.py"))
+
+
+def _violations(pkg, allowed):
     bad = []
-    for f in (ROOT / "fsw").rglob("*.py"):
+    for f in _files(pkg):
         for mod, line in _imports(f):
-            if mod.split(".")[:2] in (["rwdither", "drivers"], ["rwdither", "sim"], ["rwdither", "tools"]):
+            if mod == "<relative>":
+                bad.append(f"{f.relative_to(ROOT)}:{line}: relative import")
+                continue
+            own = _own(mod)
+            if own is not None and not allowed(own):
                 bad.append(f"{f.relative_to(ROOT)}:{line} imports {mod}")
-    assert not bad, bad
+    return bad
+
+
+FSW_FOR_DEVICES = {"interfaces", "config", "clock", "units", "errors"}
+PROTOCOL_CODECS = {"cia402", "nsp", "torque_protocol", "base", "can_frames"}
+
+
+def test_ARCH_001_fsw_imports_only_fsw():
+    assert not _violations("fsw", lambda own: own[0] == "fsw")
 
 
 def test_ARCH_002_fsw_reads_the_os_clock_only_in_clock_module():
     bad = []
-    for f in (ROOT / "fsw").rglob("*.py"):
+    for f in _files("fsw"):
         if f.name == "clock.py":
             continue
         for mod, line in _imports(f):
-            if mod in ("time", "datetime", "random"):
+            if mod.split(".")[0] in ("time", "datetime", "random", "secrets"):
                 bad.append(f"{f.relative_to(ROOT)}:{line} imports {mod}")
     assert not bad, bad
 
 
-def test_ARCH_003_sim_never_imports_fsw_control():
+def test_ARCH_003_sim_imports_messages_and_protocol_codecs_only():
+    def ok(own):
+        if own[0] == "sim":
+            return True
+        if own[0] == "fsw":
+            return len(own) > 1 and own[1] in FSW_FOR_DEVICES
+        if own[0] == "drivers":
+            return len(own) > 1 and own[1] in PROTOCOL_CODECS
+        return False
+    bad = _violations("sim", ok)
+    assert not bad, bad
+
+
+def test_ARCH_004_drivers_never_import_sim_or_flight_logic():
+    def ok(own):
+        if own[0] == "drivers":
+            return True
+        return own[0] == "fsw" and len(own) > 1 and own[1] in FSW_FOR_DEVICES | {"telemetry"}
+    bad = _violations("drivers", ok)
+    assert not bad, bad
+
+
+def test_ARCH_005_only_harness_imports_both_drivers_and_sim():
     bad = []
-    for f in (ROOT / "sim").rglob("*.py"):
-        for mod, line in _imports(f):
-            if mod.startswith("rwdither.fsw.control") or mod.startswith("rwdither.fsw.app"):
-                bad.append(f"{f.relative_to(ROOT)}:{line} imports {mod}")
+    for pkg in PACKAGES:
+        if pkg in ("harness", "sim"):      # sim's protocol-codec imports are checked by ARCH-003
+            continue
+        for f in _files(pkg):
+            tops = {(_own(m) or [""])[0] for m, _ in _imports(f)}
+            if {"drivers", "sim"} <= tops:
+                bad.append(str(f.relative_to(ROOT)))
     assert not bad, bad
+
+
+def test_ARCH_006_nothing_imports_tools_but_tools():
+    bad = []
+    for pkg in PACKAGES:
+        if pkg == "tools":
+            continue
+        bad += _violations(pkg, lambda own: own[0] != "tools")
+    assert not bad, bad
+
+
+def _step_calls(path):
+    tree = ast.parse(path.read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr == "step":
+            recv = node.func.value
+            while isinstance(recv, ast.Subscript):
+                recv = recv.value
+            name = recv.id if isinstance(recv, ast.Name) else getattr(recv, "attr", "")
+            yield name, node.lineno
+
+
+def test_ARCH_007_only_the_loop_calls_step_statically():
+    """Every ``.step(`` call in the package is the loop's, or a matplotlib axes' (``ax...``)."""
+    bad = []
+    for pkg in PACKAGES:
+        for f in _files(pkg):
+            if f.relative_to(ROOT).as_posix() == "fsw/loop.py":
+                continue
+            for name, line in _step_calls(f):
+                if not name.startswith("ax"):
+                    bad.append(f"{f.relative_to(ROOT)}:{line} calls {name}.step(...)")
+    assert not bad, bad
+    assert any(True for _ in _step_calls(ROOT / "fsw" / "loop.py")), "the loop must call step"
+
+
+def test_ARCH_007_only_the_loop_calls_step_at_run_time(monkeypatch, tmp_path):
+    """Fly a simulation, a replay of its log and a lockstep bench phase; every step call comes from
+    rwdither.fsw.loop."""
+    from rwdither.fsw import config
+    from rwdither.fsw.app import FlightSoftware
+    from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta, read_log
+    from rwdither.fsw.telemetry.recorder import LogSink, record_columns
+    from rwdither.harness import bench, simulation
+    from rwdither.tools.replay import replay_log
+
+    callers: set[str] = set()
+    real = FlightSoftware.step
+
+    def spy(self, inputs):
+        callers.add(sys._getframe(1).f_globals.get("__name__", "?"))
+        return real(self, inputs)
+    monkeypatch.setattr(FlightSoftware, "step", spy)
+    cfg = config.load().with_case("offset").with_overrides({"scenario": {"duration_s": 4.0}})
+    lp = tmp_path / "s.log.csv"
+    sink = LogSink(TelemetryLogWriter(lp, make_meta(cfg, case="offset"), record_columns(3)), 3)
+    simulation.run(cfg, sinks=[[sink]])
+    sink.close()
+    replay_log(read_log(lp), cfg)
+    rig = bench.EmulatedRig(config.load(), "serial", sensor=False)
+    try:
+        rig.start()
+        bench.BenchLoop(rig, bench._phase_config(config.load(), comp=bench.OFF)).run(1.0, lambda t, w: 0.0)
+    finally:
+        rig.close()
+    assert callers == {"rwdither.fsw.loop"}
+
+
+@pytest.mark.parametrize("pkg", PACKAGES)
+def test_ARCH_008_every_package_is_under_the_rwdither_namespace(pkg):
+    import importlib
+    mod = importlib.import_module(f"rwdither.{pkg}")
+    assert pathlib.Path(mod.__file__).resolve().parent == (ROOT / pkg).resolve()

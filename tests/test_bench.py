@@ -17,7 +17,7 @@ from rwdither.fsw.clock import SimClock
 from rwdither.fsw.interfaces import Mode, SampleStatus, TachSample, TorqueSample
 from rwdither.sim.nsp_wheel_device import FaultKind
 from rwdither.sim.wheel import WheelModel
-from rwdither.tools import bench
+from rwdither.harness import bench
 from rwdither.harness.simulation import run
 
 FLIGHT = config.load()

@@ -34,7 +34,8 @@ from rwdither.drivers import cia402 as C
 from rwdither.fsw import config
 from rwdither.fsw.interfaces import Mode
 from rwdither.fsw.telemetry.log import read_log
-from rwdither.tools import bench, cli
+from rwdither.harness import bench
+from rwdither.tools import cli
 from rwdither.tools.replay import replay_can
 
 FLIGHT = config.load()

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from rwdither.fsw import config as cfgmod
+from rwdither.sim.metrics import coastdown_metrics as analyze
 
 ALPHAS = [0.0, 0.5, 0.88, 0.95, 0.98, 0.99, 0.995, 0.998, 0.999]
 UNITS = ["rad_s", "rpm"]
@@ -41,26 +42,6 @@ def simulate(wheel, rate_rad_s: float, duration_s: float, dt_s: float = 5e-4, re
     b = WheelBatch(wheel, 1, rate_rad_s, dt_s=dt_s)
     r = b.run(duration_s, record_every_s=record_s)
     return r["t_s"], r["rate_rad_s"][:, 0], r["reaction_torque_nm"][:, 0], r["motor_torque_nm"][:, 0]
-
-
-def analyze(t, w, tr, beta2_nm: float, threshold: float = 0.03) -> dict:
-    """Stop time, damped frequency and decay time of a coast-down record (REQ CD-001)."""
-    ks = np.nonzero(w <= 0.0)[0] if w[0] > 0 else np.nonzero(w >= 0.0)[0]
-    if len(ks) == 0:
-        return {"stop_t_s": None, "damped_freq_rad_s": None, "decay_s": None}
-    k0 = int(ks[0])
-    a = np.abs(tr[k0:])
-    pk = np.nonzero((a[1:-1] >= a[:-2]) & (a[1:-1] > a[2:]))[0] + 1
-    big = pk[a[pk] >= threshold * beta2_nm]
-    decay = float(t[k0 + big[-1]] - t[k0]) if len(big) else 0.0
-    x = tr[k0:]
-    zc = np.nonzero(np.sign(x[1:]) * np.sign(x[:-1]) < 0)[0]
-    # interpolated zero-crossing times while the ringing is above the threshold
-    tz = t[k0 + zc] + (t[1] - t[0]) * x[zc] / (x[zc] - x[zc + 1])
-    if len(big):
-        tz = tz[tz <= t[k0 + big[-1]]]
-    freq = float(math.pi / np.mean(np.diff(tz))) if len(tz) >= 3 else None
-    return {"stop_t_s": float(t[k0]), "damped_freq_rad_s": freq, "decay_s": decay}
 
 
 def sensitivity(wheel, rate_rad_s: float, duration_s: float) -> list[dict]:

@@ -1,0 +1,685 @@
+"""``rwdither bench CONFIG``: the paper's experiments on a wheel bench, with the same flight code.
+
+The bench is a wheel backend (CANopen CiA 402 drive or NSP serial wheel, ``bench.wheel_bus``) plus an
+optional reaction-torque sensor on a serial port. One loop ticks at the drive's cycle (100 Hz CAN,
+50 Hz serial) and runs the flight code every ``drive_hz / controller.rate_hz`` ticks; each tick
+records the high-rate samples (drive rate, tach, measured and drive-reported torque).
+
+Experiments (``--experiment``):
+- ``coastdown``: spin up, then coast with zero torque; damped frequency and decay of the reaction
+  torque at rest (Fig. 3a);
+- ``reversal``: a slow torque ramp through zero rate, once per compensation case
+  (uncompensated, offset, offset_dither); stuck time of the wheel (Figs. 5-7 in miniature);
+- ``dither-sweep``: the wheel at rest under the dither alone at the paper's frequencies (Fig. 4);
+- ``zero-crossing``: hardware in the loop: the paper's spacecraft simulated around the bench wheel as
+  the roll wheel, driven by the *measured* reaction torque (or the drive's torque), the flight code's
+  attitude controller commanding the real wheel. The run starts shortly before the crossing from a
+  warm start of the simulation (``--start``), after spinning the bench wheel to the roll wheel's rate.
+
+``--emulated`` runs everything in this process in lockstep on a simulated clock against the
+emulated drive (virtual CAN bus or an in-process serial loopback) and a simulated torque sensor on
+a pty: no hardware, fast and repeatable (this is what the tests use). Without it the bench runs in
+real time against whatever the config names (``rwdither emulate --write-config`` for a try-out).
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from rwdither.drivers.base import DriverError
+from rwdither.fsw import config as cfgmod
+from rwdither.fsw.app import FlightSoftware, FlightTables
+from rwdither.fsw.clock import MonotonicClock, SimClock
+from rwdither.fsw.config import ConfigError, build_table, choice, text
+from rwdither.fsw.interfaces import CycleInputs, CycleOutputs, Mode, SampleStatus, TorqueSample, WheelCommand
+from rwdither.fsw.loop import FlightLoop
+from rwdither.fsw.telemetry.channels import record_columns
+from rwdither.fsw.telemetry.recorder import LogSink, RecordSink
+from rwdither.sim.metrics import crossing_time_s, stuck_time_s
+
+EXPERIMENTS = ("coastdown", "reversal", "dither-sweep", "zero-crossing")
+REVERSAL_CASES = ("uncompensated", "offset", "offset_dither")
+ROLL = 1
+
+
+@dataclass(frozen=True)
+class BenchParams:
+    """Section ``bench`` of a bench config."""
+
+    wheel_bus: str = choice("can", "serial", doc="which wheel backend")
+    flight_config: str = text(doc="'paper' or a path: the flight code's tables (controller, compensation, tach)")
+    hil_torque_source: str = choice("sensor", "drive", "drive_rate",
+                                    doc="zero-crossing: what drives the vehicle: the measured reaction torque "
+                                        "(sensor), the drive's reported motor torque (drive: friction unseen), "
+                                        "or -J dw/dt of the drive's reported rate (drive_rate)")
+    can_log: str = text(doc="raw CAN log for CAN benches (.asc/.blf), '' = <out>/bench_can.asc")
+
+
+BENCH_DEFAULTS = {"wheel_bus": "can", "flight_config": "paper", "hil_torque_source": "sensor", "can_log": ""}
+
+
+def load_bench(path: str | None) -> dict:
+    """Read a bench YAML: sections bench, can | serial_wheel, torque_sensor (optional)."""
+    if path is None:
+        data: dict = {}
+    else:
+        p = Path(path)
+        if not p.exists():
+            raise ConfigError(f"{p}: no such bench config")
+        data = cfgmod.load_yaml_text(p.read_text(), str(p)) or {}
+    if not isinstance(data, dict):
+        raise ConfigError("bench config: top level must be a mapping")
+    for k in data:
+        if k not in ("bench", "can", "serial_wheel", "torque_sensor"):
+            raise ConfigError(f"{k}: unknown section (known: bench, can, serial_wheel, torque_sensor)")
+    bench = build_table(BenchParams, {**BENCH_DEFAULTS, **(data.get("bench") or {})}, "bench")
+    if bench.can_log:
+        from rwdither.drivers.canopen_wheel import LOG_SUFFIXES
+        if Path(bench.can_log).suffix.lower() not in LOG_SUFFIXES:
+            raise ConfigError(f"bench.can_log: must end in one of {', '.join(LOG_SUFFIXES)}, got {bench.can_log!r}")
+    flight = cfgmod.load(None if bench.flight_config == "paper" else bench.flight_config)
+    return {"bench": bench, "flight": flight, "raw": data}
+
+
+# ------------------------------------------------------------------------------------------------
+# Rigs: real (threaded, real time) and emulated (in-process lockstep)
+# ------------------------------------------------------------------------------------------------
+class Rig:
+    """A wheel backend + optional torque sensor + the clock and tick that drive them."""
+
+    backend: Any
+    sensor: Any
+    clock: Any
+    drive_hz: float
+    lockstep: bool
+    truth: Any = None            # WheelModel of an emulated wheel (tests only read it)
+    last_tick_s: float | None = None
+    # every BenchLoop on this rig streams its logs to log_files_for(n, phase) = (record log, high-rate
+    # log), n = the loop's phase number on this rig (0, 1, ...), phase its name; None = no logs
+    log_files_for: Callable[[int, str], tuple[str, str]] | None = None
+    can_log_path: str | None = None   # raw CAN log the backend writes (CAN benches), None = none
+    loops: list | None = None
+
+    def next_tick_s(self) -> float:
+        now = self.clock.now_s()
+        if self.last_tick_s is None:
+            return now
+        return max(now, self.last_tick_s + 1.0 / self.drive_hz)
+
+    def start(self) -> None:
+        self.backend.start()
+        if self.sensor is not None:
+            self.sensor.start()
+
+    def tick(self, t_s: float) -> None:
+        """Wait for (real) or jump to (lockstep) drive cycle ``t_s``."""
+        self.clock.sleep_until(t_s)
+        self.last_tick_s = t_s
+
+    def drive_rate_rad_s(self) -> float:
+        b = self.backend
+        r = getattr(b, "drive_rate_rad_s", None)
+        if r is not None and not callable(r):
+            return float(r)
+        tel = getattr(b, "telemetry", None)
+        if tel and "speed" in tel:
+            return float(tel["speed"])
+        s = b.read_tach()
+        return b.tach_format.decode(s.counts, s.sign) if hasattr(b, "tach_format") else 0.0
+
+    def torque_sample(self, source: str) -> TorqueSample | None:
+        if source == "sensor" and self.sensor is not None:
+            return self.sensor.read_torque()
+        return self.backend.read_drive_torque()
+
+    def close(self) -> None:
+        try:
+            self.backend.stop()
+        finally:
+            if self.sensor is not None:
+                self.sensor.stop()
+
+
+class RealRig(Rig):
+    def __init__(self, bench: dict, out: Path) -> None:
+        raw = bench["raw"]
+        fmt = bench["flight"].tach_format()
+        self.clock = MonotonicClock()
+        self.lockstep = False
+        self.sensor = None
+        if bench["bench"].wheel_bus == "can":
+            from rwdither.drivers.canopen_wheel import CanopenWheel, can_params
+            can_raw = dict(raw.get("can") or {})
+            if not can_raw.get("can_log_path"):
+                can_raw["can_log_path"] = bench["bench"].can_log or str(out / "bench_can.asc")
+            p = can_params(can_raw)
+            self.can_log_path = p.can_log_path or None
+            self.backend = CanopenWheel(p, fmt, self.clock, threaded=True)
+            self.drive_hz = p.cycle_hz
+        else:
+            from rwdither.drivers.nsp import NspTable
+            from rwdither.drivers.nsp_wheel import NspWheel, SerialWheelParams
+            if "serial_wheel" not in raw:
+                raise ConfigError("serial_wheel: missing section (bench.wheel_bus is serial)")
+            p = SerialWheelParams.from_mapping(raw["serial_wheel"])
+            self.backend = NspWheel(p, NspTable.load(), fmt, self.clock, threaded=True)
+            self.drive_hz = p.poll_hz
+        if raw.get("torque_sensor"):
+            from rwdither.drivers.serial_sensor import SerialTorqueSensor, load_params
+            self.sensor = SerialTorqueSensor(load_params(raw["torque_sensor"]), self.clock, threaded=True)
+
+
+class EmulatedRig(Rig):
+    """Emulated drive + torque sensor in this process, stepped in lockstep on a SimClock."""
+
+    def __init__(self, flight: cfgmod.Config, wheel_bus: str = "can", *, sensor: bool = True,
+                 sensor_noise_nm: float = 0.0, drive_hz: float | None = None, rate_rad_s: float = 0.0,
+                 can_log_path: str = "") -> None:
+        """``can_log_path``: raw CAN log of the emulated bus (``.asc``, ``.blf``, ...; '' = none)."""
+        self.clock = SimClock(0.0)
+        self.lockstep = True
+        fmt = flight.tach_format()
+        wp = flight.wheel
+        self._closers: list[Callable[[], None]] = []
+        if wheel_bus == "can":
+            import can
+            import canopen
+            from rwdither.drivers.canopen_wheel import CanopenWheel, can_params
+            from rwdither.sim.cia402_drive import SimCia402Drive
+            canopen.Network.NOTIFIER_CYCLE = 0.01
+            ch = f"rwdither-bench-{uuid.uuid4().hex[:10]}"
+            self.drive_hz = drive_hz or 100.0
+            self._drive_bus = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
+            self.drive = SimCia402Drive(self._drive_bus, 5, wp, cycle_hz=self.drive_hz, rate_rad_s=rate_rad_s,
+                                        rated_torque_nm=wp.motor_torque_limit_nm)
+            self.drive.start()
+            self._closers += [self.drive.stop, self._drive_bus.shutdown]
+            p = can_params({"channel": ch, "node_id": 5, "cycle_hz": self.drive_hz,
+                            "rated_torque_nm": wp.motor_torque_limit_nm,
+                            "torque_limit_nm": wp.motor_torque_limit_nm,
+                            "tpdo_timeout_s": max(0.05, 3.0 / self.drive_hz),
+                            "can_log_path": can_log_path})
+            self.can_log_path = p.can_log_path or None
+            self.backend = CanopenWheel(p, fmt, self.clock, threaded=False)
+            self.truth = self.drive.wheel
+        else:
+            from rwdither.drivers.nsp import NspTable
+            from rwdither.drivers.nsp_wheel import NspWheel, SerialWheelParams
+            from rwdither.sim.nsp_wheel_device import NspWheelDevice
+            self.drive_hz = drive_hz or 50.0
+            self.device = NspWheelDevice(None, wp, rate_rad_s=rate_rad_s)
+            p = SerialWheelParams.from_mapping({"port": "loopback", "torque_limit_nm": wp.motor_torque_limit_nm,
+                                                "poll_hz": self.drive_hz})
+            self.backend = NspWheel(p, NspTable.load(), fmt, self.clock, threaded=False,
+                                    transport=self.device.loopback(self.clock))
+            self.truth = self.device.wheel
+        self.sensor = None
+        self.sensor_device = None
+        if sensor:
+            from rwdither.drivers.serial_sensor import SerialTorqueSensor, load_params
+            from rwdither.sim.torque_sensor_device import TorqueSensorDevice
+            truth = self.truth
+            self.sensor_device, path = TorqueSensorDevice.open_pty(
+                source=lambda: truth.reaction_torque_nm, rate_hz=self.drive_hz, noise_nm=sensor_noise_nm, seed=7)
+            self._closers.insert(0, self.sensor_device.close)
+            self.sensor = SerialTorqueSensor(load_params({"port": path, "stale_after_s": 5.0 / self.drive_hz}),
+                                             self.clock, threaded=False)
+
+    def tick(self, t_s: float) -> None:
+        super().tick(t_s)
+        self.backend.cycle_once(t_s)
+        if self.sensor_device is not None:
+            self.sensor_device.emit_once(t_s)
+            self.sensor.poll()
+
+    def close(self) -> None:
+        try:
+            super().close()
+        finally:
+            for c in self._closers:
+                try:
+                    c()
+                except Exception:  # noqa: BLE001 - teardown must finish
+                    pass
+
+
+# ------------------------------------------------------------------------------------------------
+# The bench loop
+# ------------------------------------------------------------------------------------------------
+HR_COLUMNS = ["t_s", "rate_rad_s", "tach_counts", "tach_sign", "reaction_torque_nm", "drive_torque_nm",
+              "motor_torque_nm", "fault"]
+
+
+class BenchLoop:
+    """One bench phase: the rig ticked at its drive rate, the flight code every ``decim`` ticks.
+
+    It is the bench backend of the one loop (``fsw.loop.Backend``): ``sample`` ticks the drive at
+    the control tick and reads tach, torque and supervision; ``apply`` sends the command; ``advance``
+    ticks the drive through the rest of the control period (recording each high-rate sample) and
+    then lets a hardware-in-the-loop coupling (``hil``) move the simulated spacecraft. In lockstep
+    the rig's ``SimClock`` jumps from tick to tick; in real time each tick waits for its time.
+    """
+
+    def __init__(self, rig: Rig, cfg: cfgmod.Config, fsw: FlightSoftware | None = None, torque_source: str = "sensor",
+                 progress: Callable[[dict], None] | None = None, t0_s: float | None = None,
+                 phase: str = "", initial_state: dict | None = None) -> None:
+        rate_hz = cfg.controller.rate_hz
+        self.cfg = cfg
+        fsw = fsw if fsw is not None else FlightSoftware(FlightTables.from_config(cfg, attitude=False), 1)
+        ratio = rig.drive_hz / rate_hz
+        if abs(ratio - round(ratio)) > 1e-9:
+            raise ConfigError(f"controller.rate_hz: the drive cycle ({rig.drive_hz:g} Hz) must be a multiple "
+                              f"of the control rate ({rate_hz:g} Hz)")
+        self.rig, self.fsw, self.decim = rig, fsw, int(round(ratio))
+        self.dt = 1.0 / rig.drive_hz
+        self.torque_source = torque_source
+        self.phase = phase
+        self.k = 0
+        # first tick: strictly after the rig's last one (a new phase never repeats a drive cycle)
+        self.t0 = rig.next_tick_s() if t0_s is None else t0_s
+        self.hr: list[dict] = []
+        self.records: list[dict] = []
+        self.faults = 0
+        self.progress = progress
+        self.last_cmd = WheelCommand(0.0, 0.0, 0, enable=False)
+        self.slips = 0               # drive ticks skipped because the loop ran late
+        self.control_slips = 0       # control cycles among them (deadline slips of the 2-5 Hz loop)
+        self.lag_s = 0.0             # the last control cycle's start past its deadline (logged)
+        self.max_lag_s = 0.0
+        self._silent_cycles = 0
+        self._logs = None
+        self._sink: LogSink | None = None
+        self._keep = RecordSink(fsw.n, events=False)
+        self.records = self._keep.records
+        self.log_paths: list[str] = []
+        self.done = False
+        self.hil: Any = None
+        self._request: Callable[[float, float], float] = lambda t, w: 0.0
+        self._stop_when: Callable[[float, float], bool] | None = None
+        self._k_end = 0
+        self._tick: tuple | None = None
+        if rig.loops is None:
+            rig.loops = []
+        rig.loops.append(self)
+        if rig.log_files_for is not None:
+            self._open_logs(*rig.log_files_for(len(rig.loops) - 1, phase), initial_state)
+
+    def _open_logs(self, record_path: str, hr_path: str, initial_state: dict | None = None) -> None:
+        """Stream every record as it is made (a Ctrl-C or a crash loses nothing already written)."""
+        from rwdither.fsw.telemetry.events_log import EventLogWriter, events_path_for
+        from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta
+        attitude = self.fsw.tables.vehicle is not None
+        meta = make_meta(self.cfg, kind="bench", attitude=attitude, phase=self.phase)
+        if initial_state is not None:
+            meta["initial_state"] = initial_state      # a warm start: replay restores it first
+        rec = TelemetryLogWriter(record_path, meta, record_columns(self.fsw.n), overwrite=True)
+        hr = TelemetryLogWriter(hr_path, {**meta, "kind": "bench-high-rate"}, HR_COLUMNS, overwrite=True)
+        self._sink = LogSink(rec, self.fsw.n, EventLogWriter(events_path_for(record_path), overwrite=True))
+        self._logs = (rec, hr)
+        self.log_paths = [str(w.path) for w in self._logs] + [str(self._sink.event_writer.path)]
+
+    SENSOR_SILENT_CYCLES = 3     # control cycles of a silent torque sensor before it is a fault
+
+    def _sensor_fault(self) -> str | None:
+        """A torque sensor silent for SENSOR_SILENT_CYCLES control cycles in a row (after its first
+        frame) is a fault: the bench cannot see the reaction torque it is there to measure."""
+        sen = self.rig.sensor
+        if sen is None or sen.last_sample is None:
+            return None
+        self._silent_cycles = self._silent_cycles + 1 if sen.fault else 0
+        return "torque_sensor_silent" if self._silent_cycles >= self.SENSOR_SILENT_CYCLES else None
+
+    def close_logs(self) -> None:
+        if self._sink is not None:
+            self._sink.close()
+            self._sink = None
+        if self._logs:
+            self._logs[1].close()
+            self._logs = None
+
+    def t(self) -> float:
+        return self.t0 + self.k * self.dt
+
+    # --- the loop's backend interface ----------------------------------------------------------
+    def _tick_at(self) -> tuple[float, float, Any]:
+        """Tick the drive at tick ``k``: -> (t, drive rate, torque sample)."""
+        t = self.t()
+        self.rig.tick(t)
+        lag = self.rig.clock.now_s() - t
+        self.max_lag_s = max(self.max_lag_s, lag)
+        return t, self.rig.drive_rate_rad_s(), self.rig.torque_sample(self.torque_source)
+
+    def sample(self, i: int, t_k: float, slips: int, lag_s: float) -> CycleInputs:
+        # a real-time overrun: the rate group skipped whole control periods; skip their drive ticks
+        k_due = self._k_start + int(round((t_k - self._t_start) / self.dt))
+        if k_due > self.k:
+            self.slips += k_due - self.k
+            self.k = k_due
+        self.control_slips = self._slips0 + slips
+        t, rate, tq = self._tick_at()
+        self._tick = (t, rate, tq)
+        be = self.rig.backend
+        tach = be.read_tach()
+        fault = be.fault or self._sensor_fault()
+        self._fault = fault
+        self.lag_s = self.rig.clock.now_s() - t       # how late this control cycle starts
+        if self.hil is not None:
+            return self.hil.sample(t, tach, tq, fault, self.control_slips, self.lag_s)
+        return CycleInputs(t, [tach], None, tq, [self._request(t, rate)], [fault], self.control_slips, self.lag_s)
+
+    def apply(self, i: int, out: CycleOutputs) -> None:
+        cmds = out.commands
+        cmd = cmds[0] if len(cmds) == 1 else cmds[ROLL]
+        self.rig.backend.write_command(cmd)
+        self.last_cmd = cmd
+        if self.hil is not None:
+            self.hil.apply(out)
+        if self._fault:
+            self.faults += 1
+        t, rate, tq = self._tick
+        if self.progress:
+            self.progress({"t_s": t - self.t0, "rate_rad_s": rate, "torque_nm": cmd.torque_nm,
+                           "mode": self.fsw.mode.name, "fault": self._fault})
+
+    def on_cycle(self, fsw: FlightSoftware, inp: CycleInputs, out: CycleOutputs) -> None:
+        """Sink: the record to the phase's log (and kept in ``records``)."""
+        if self._sink is not None:
+            self._sink.on_cycle(fsw, inp, out)
+        self._keep.on_cycle(fsw, inp, out)
+
+    def _record_tick(self, t: float, rate: float, tq: Any) -> bool:
+        """The high-rate sample of tick ``k``; -> True if the phase's stop condition holds."""
+        be = self.rig.backend
+        tach = be.read_tach()
+        self.hr.append({"t_s": t, "rate_rad_s": rate, "tach_counts": tach.counts, "tach_sign": tach.sign,
+                        "reaction_torque_nm": (tq.torque_nm if tq is not None and tq.status == SampleStatus.OK
+                                               else (self.hr[-1]["reaction_torque_nm"] if self.hr else 0.0)),
+                        "drive_torque_nm": _val(be.read_drive_torque()),
+                        "motor_torque_nm": self.last_cmd.torque_nm if self.last_cmd.enable else 0.0,
+                        "fault": 1 if be.fault else 0})
+        if self._logs:
+            self._logs[1].write(self.hr[-1])
+        self.k += 1
+        return self._stop_when is not None and self._stop_when(t, rate)
+
+    def advance(self, t_k: float, period_s: float) -> None:
+        """The control tick's high-rate sample, then the other ticks of the period."""
+        k0 = len(self.hr)
+        t, rate, tq = self._tick
+        stop = self._record_tick(t, rate, tq)
+        while not stop and self.k < self._k_end and self.k % self.decim != 0:
+            t, rate, tq = self._tick_at()
+            if not self.rig.lockstep and self.rig.clock.now_s() - t > self.dt:
+                # overran: skip the missed drive ticks whole (never burst), up to the next control tick
+                late = int((self.rig.clock.now_s() - t) // self.dt)
+                skip = min(late, self.decim - self.k % self.decim - 1, self._k_end - self.k - 1)
+                if skip > 0:
+                    self.slips += skip
+                    self.k += skip
+                    continue
+            stop = self._record_tick(t, rate, tq)
+        if self.hil is not None:
+            self.hil.advance(self, k0, period_s)
+        self.done = stop or self.k >= self._k_end
+
+    def run(self, duration_s: float, request: Callable[[float, float], float] | None,
+            stop_when: Callable[[float, float], bool] | None = None, hil: Any = None) -> None:
+        """``request(t, rate)`` -> motor torque request (N-m) each control cycle; ``stop_when(t, rate)``
+        ends the phase at the first drive tick where it holds; ``hil`` couples a simulated spacecraft."""
+        self._request = request if request is not None else (lambda t, w: 0.0)
+        self._stop_when = stop_when
+        self.hil = hil
+        self._k_end = self.k + int(round(duration_s / self.dt))
+        self._k_start, self._t_start, self._slips0 = self.k, self.t(), self.control_slips
+        self.done = self.k >= self._k_end
+        clock = self.rig.clock if not self.rig.lockstep else SimClock(self.t())
+        loop = FlightLoop(self.fsw, self, clock, self.cfg.controller.rate_hz, t0_s=self.t(), sinks=[self])
+        loop.run(-(-(self._k_end - self.k) // self.decim))
+
+    def zero(self) -> None:
+        """Zero torque now (SAFE exit path and end of experiment)."""
+        self.rig.backend.write_command(WheelCommand(self.t(), 0.0, self.fsw.cycle, enable=False))
+
+
+def _val(s) -> float:
+    return float(s.torque_nm) if s is not None and s.status == SampleStatus.OK else 0.0
+
+
+def _phase_config(flight: cfgmod.Config, case: str | None = None, comp: dict | None = None) -> cfgmod.Config:
+    """The flight config of one bench phase: a case of the flight config, or explicit compensation."""
+    c = flight.with_case(case) if case else flight
+    if comp:
+        c = c.with_overrides({"compensation": comp})
+    return c
+
+
+OFF = {"viscous_ff": False, "coulomb_ff": False, "offset": False, "dither": False}
+
+
+def spin_to(loop: BenchLoop, target_rad_s: float, timeout_s: float = 60.0, kp: float = 0.05) -> None:
+    """Bring the wheel to ``target_rad_s``: P control plus drag and coulomb feed-forward (the loop's
+    own compensation is off), until within 2 % (or 0.01 rad/s), or the flight code is in SAFE."""
+    lim = loop.fsw.tables.controller.torque_limit_nm
+    comp = loop.cfg.compensation
+    sgn = 1.0 if target_rad_s >= 0 else -1.0
+
+    def request(t, w):
+        u = kp * (target_rad_s - w) + comp.viscous_nm_s_rad * w + comp.coulomb_nm * sgn
+        return max(-lim, min(lim, u))
+    # a faulted wheel (SAFE: zero torque) will not get there: stop at once instead of at the timeout
+    loop.run(timeout_s, request,
+             stop_when=lambda t, w: (abs(w - target_rad_s) < max(0.02 * abs(target_rad_s), 0.01)
+                                     or loop.fsw.mode == Mode.SAFE))
+
+
+START_RATE_RAD_S = {"coastdown": 10.0, "reversal": 0.5}    # --rate defaults per experiment
+
+
+def start_rate_rad_s(args, experiment: str) -> float:
+    """``--rate`` if given, else the experiment's default (START_RATE_RAD_S)."""
+    r = getattr(args, "rate", None)
+    return START_RATE_RAD_S[experiment] if r is None else float(r)
+
+
+def log_paths_at(path: str | Path) -> Callable[[int, str], tuple[str, str]]:
+    """Log names for ``--log PATH``: the experiment's first measurement phase (the first that is not
+    a spin-up) logs at PATH itself; every other phase n beside it: ``run.log.csv`` -> high-rate
+    ``run.hr.csv``, phase n ``run_<n>.log.csv`` / ``run_<n>.hr.csv``; any other name ``run.csv`` (or
+    ``run``) -> ``run.hr.csv``, ``run_<n>.csv`` / ``run_<n>.hr.csv``."""
+    p = Path(path)
+    name = p.name
+    if name.lower().endswith(".log.csv"):
+        base, ext, hr_ext = name[:-len(".log.csv")], name[-len(".log.csv"):], ".hr.csv"
+    else:
+        base, ext = p.stem, p.suffix
+        hr_ext = ".hr" + (ext or ".csv")
+    claimed = [False]
+
+    def paths(n: int, phase: str = "") -> tuple[str, str]:
+        if not claimed[0] and not phase.startswith("spin-up"):
+            claimed[0] = True
+            return str(p), str(p.with_name(base + hr_ext))
+        b = f"{base}_{n}"
+        return str(p.with_name(b + ext)), str(p.with_name(b + hr_ext))
+    return paths
+
+
+def default_log_paths(out: Path, experiment: str) -> Callable[[int, str], tuple[str, str]]:
+    """Without ``--log``: ``<out>/bench_<experiment>_<n>.log.csv`` / ``.hr.csv`` per phase n."""
+    def paths(n: int, phase: str = "") -> tuple[str, str]:
+        stem = out / f"bench_{experiment}_{n}"
+        return f"{stem}.log.csv", f"{stem}.hr.csv"
+    return paths
+
+
+def experiment_coastdown(rig, flight, args, prog) -> dict:
+    from rwdither.sim.metrics import coastdown_metrics as analyze
+    spin = BenchLoop(rig, _phase_config(flight, comp=OFF), progress=prog, phase="spin-up")
+    spin_to(spin, start_rate_rad_s(args, "coastdown"))
+    loop = BenchLoop(rig, _phase_config(flight, comp=OFF), progress=prog, t0_s=spin.t(), phase="coast")
+    loop.run(args.duration or 40.0, lambda t, w: 0.0)
+    hr = loop.hr
+    t = np.array([h["t_s"] for h in hr])
+    w = np.array([h["rate_rad_s"] for h in hr])
+    tr = np.array([h["reaction_torque_nm"] for h in hr])
+    m = analyze(t, w, tr, flight.wheel.beta2_nm)
+    loop.zero()
+    return {"loop": loop, "series": (t, w, tr, m),
+            "metrics": {**m, "cycles": len(loop.records), "faults": loop.faults}}
+
+
+def experiment_reversal(rig, flight, args, prog, cases=REVERSAL_CASES) -> dict:
+    """Per case: from +w0, a torque ramp from -0.3 beta2 to -2 beta2 over the run."""
+    b2 = flight.wheel.beta2_nm
+    dur = args.duration or 40.0
+    out, loops = {}, {}
+    for case in cases:
+        spin = BenchLoop(rig, _phase_config(flight, comp=OFF), progress=prog, phase=f"spin-up {case}")
+        spin_to(spin, start_rate_rad_s(args, "reversal"))
+        t_start = spin.t()
+        loop = BenchLoop(rig, _phase_config(flight, case), progress=prog, t0_s=t_start, phase=f"ramp {case}")
+        loop.run(dur, lambda t, w: -b2 * (0.3 + 1.7 * (t - t_start) / dur))
+        hr = loop.hr
+        t = np.array([h["t_s"] for h in hr])
+        w = np.array([h["rate_rad_s"] for h in hr])
+        out[case] = {"stuck_s": stuck_time_s(t, w), "crossing_s": crossing_time_s(t - t_start, w),
+                     "cycles": len(loop.records), "faults": loop.faults,
+                     "min_rate_rad_s": float(w.min()), "max_rate_rad_s": float(w.max())}
+        loops[case] = loop
+        loop.zero()
+    return {"loop": loops, "metrics": {"cases": out, "stuck_s": out[cases[-1]]["stuck_s"],
+                                       "cycles": sum(v["cycles"] for v in out.values()),
+                                       "faults": sum(v["faults"] for v in out.values())}}
+
+
+def experiment_dither_sweep(rig, flight, args, prog) -> dict:
+    b2 = flight.wheel.beta2_nm
+    dwell = args.duration / 5 if args.duration else 8.0
+    rows, all_loops = [], []
+    for gamma in (0.25, 2.0, 7.45, 15.0, 22.0):
+        comp = {**OFF, "dither": True, "dither_amplitude_nm": b2, "dither_freq_rad_s": gamma,
+                "window_rad_s": 1e6, "dither_placement": "electronics"}
+        loop = BenchLoop(rig, _phase_config(flight, comp=comp), progress=prog, phase=f"dither {gamma:g} rad/s")
+        loop.run(max(dwell, 2 * 2 * math.pi / gamma), lambda t, w: 0.0)
+        hr = loop.hr[len(loop.hr) // 2:]
+        tr = np.array([h["reaction_torque_nm"] for h in hr])
+        w = np.array([h["rate_rad_s"] for h in hr])
+        # bearing torque y + D w = T_m + T_r (motor torque as the drive reports it, dither included)
+        fr = np.array([h["drive_torque_nm"] for h in hr]) + tr
+        rows.append({"gamma_rad_s": gamma, "peak_reaction_torque_nm": float(np.max(np.abs(tr))),
+                     "peak_friction_nm": float(np.max(np.abs(fr))),
+                     "peak_rate_rad_s": float(np.max(np.abs(w)))})
+        all_loops.append(loop)
+        loop.zero()
+    return {"loop": all_loops, "metrics": {"sweep": rows, "cycles": sum(len(lp.records) for lp in all_loops),
+                                           "faults": sum(lp.faults for lp in all_loops)}}
+
+
+class HilCoupling:
+    """Hardware in the loop: the simulated spacecraft around the bench wheel (REQ HIL-001..003).
+
+    The bench wheel is the roll wheel: its tach and the measured reaction torque go to the flight
+    code with the simulated attitude and the other two (simulated) wheels; the roll command goes to
+    the bench drive, the other two to the simulation. After each control period the spacecraft's
+    roll wheel, a frictionless momentum proxy (``SimSpacecraft.make_momentum_proxy``), is driven by
+    the period's mean measured reaction torque (``drive_momentum_proxy``), so the vehicle's momentum
+    balance is exactly the measured one; the truth is kept for the paper's metrics.
+    """
+
+    def __init__(self, sc: Any, source: str, inertia_kg_m2: float, w_hand_over: float, offset_s: float) -> None:
+        from rwdither.sim.truth import Recorder
+        self.sc, self.source, self.j_kg_m2 = sc, source, inertia_kg_m2
+        self.w_prev = w_hand_over
+        self.offset_s = offset_s            # mission time = bench time + offset
+        self.rec = Recorder()
+        self.samples: list[float] = []
+        self._att = None
+        self._t = 0.0
+
+    def sample(self, t: float, tach: Any, tq: Any, fault: str | None, slips: int, lag_s: float) -> CycleInputs:
+        sc = self.sc
+        att = sc.read_attitude(0)._replace(t_s=t)
+        tachs = [sc.read_tach(0, j)._replace(t_s=t) for j in range(3)]
+        tachs[ROLL] = tach
+        self._att = sc.plant.attitude_error_rad()[0].copy()
+        self._t = t
+        return CycleInputs(t, tachs, att, tq, None, [None, fault, None], slips, lag_s)
+
+    def apply(self, out: CycleOutputs) -> None:
+        for j in (0, 2):
+            self.sc.write_command(0, j, out.commands[j])
+
+    def advance(self, phase: "BenchLoop", k0: int, period_s: float) -> None:
+        sc = self.sc
+        hr = phase.hr[k0:]
+        if self.source == "drive_rate":
+            # momentum exchanged over the period, from the drive's own rate: -J (w_end - w_start) / T
+            w_prev = phase.hr[k0 - 1]["rate_rad_s"] if k0 > 0 else self.w_prev
+            tr_mean = -self.j_kg_m2 * (hr[-1]["rate_rad_s"] - w_prev) / period_s if hr else 0.0
+        else:
+            tr = [h["reaction_torque_nm"] if self.source == "sensor" else -h["drive_torque_nm"] for h in hr]
+            tr_mean = float(np.mean(tr)) if tr else 0.0
+        sc.drive_momentum_proxy(0, ROLL, -tr_mean)
+        cmd = sc.cmd.copy()
+        brate = sc.plant.body_rate_rad_s[0].copy()
+        wrate = sc.plant.wheel_rate_rad_s[0].copy()
+        modal = sc.plant.modal.copy()
+        st = sc.advance(period_s)
+        wm = st[0, 0:3].copy()
+        wm[ROLL] = float(np.mean([h["rate_rad_s"] for h in hr]))
+        self.rec.add(self._t + self.offset_s, att=self._att[None, :], attmax=st[:, 3:6].copy(),
+                     brate=brate[None, :], wrate=wrate[None, :], wmean=wm[None, :], trm=st[:, 6:9].copy(),
+                     modal=modal, cmd=cmd)
+        self.samples.append(tr_mean)
+
+
+def warm_start(cfg: cfgmod.Config, t_start_s: float) -> tuple[Any, FlightSoftware]:
+    """The pure simulation (one vehicle, the one loop) up to mission time ``t_start_s``."""
+    from rwdither.harness.simulation import simulation_loop
+    loop, be = simulation_loop(cfg, keep_truth=False)
+    while be.sc.t_s < t_start_s - 1e-9:
+        loop.cycle()
+    return be.sc, loop.fsws[0]
+
+
+def experiment_zero_crossing(rig, flight, args, prog, case: str = "offset_dither", source: str = "sensor") -> dict:
+    """Hardware in the loop: the simulated spacecraft around the bench wheel (REQ HIL-001..003).
+
+    The HIL phase's log carries the flight code's state at hand-over (meta ``initial_state``), so it
+    replays from where the warm-started flight code took over, like every other phase."""
+    from rwdither.sim.metrics import crossing_metrics
+    cfg = flight.with_case(case)
+    t_start = args.start
+    sc, fs = warm_start(cfg, t_start)            # warm start: the pure simulation up to --start
+    fs.events.drain()                            # the warm start's events stay with it
+    hand_over = fs.snapshot()
+    w_roll = float(sc.plant.wheel_rate_rad_s[0, ROLL])
+    # bench wheel to the roll wheel's rate, the spacecraft frozen meanwhile
+    spin_loop = BenchLoop(rig, _phase_config(flight, comp=OFF), progress=prog, phase="spin-up")
+    spin_to(spin_loop, w_roll)
+    loop = BenchLoop(rig, cfg, fs, torque_source="sensor" if source == "sensor" else "drive", progress=prog,
+                     t0_s=spin_loop.t(), phase=f"hil {case}", initial_state=hand_over)
+    # hand over: the proxy starts at the bench wheel's rate (spin-up gets within 2 %: a slightly
+    # different initial condition, not a momentum injection); from then on only the measured
+    # torque moves it, so the vehicle's momentum balance is exactly the measured reaction torque.
+    w_hand_over = rig.drive_rate_rad_s()
+    sc.make_momentum_proxy(0, ROLL, w_hand_over)
+    hil = HilCoupling(sc, source, cfg.wheel.inertia_kg_m2, w_hand_over, sc.t_s - loop.t0)
+    dur = args.duration or 300.0
+    n_cyc = int(round(dur * cfg.controller.rate_hz))
+    loop.run(n_cyc / cfg.controller.rate_hz, None, hil=hil)
+    loop.zero()
+    r = hil.rec.result(0, cfg)
+    m = crossing_metrics(r)
+    return {"loop": loop, "result": r, "metrics": {**{k: m[k] for k in ("peak_roll_error_arcsec", "stuck_s",
+                                                                      "crossing_t_s", "crossed")},
+                                                   "case": case, "cycles": len(loop.records),
+                                                   "faults": loop.faults, "start_s": t_start}}
