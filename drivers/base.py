@@ -9,11 +9,14 @@ from __future__ import annotations
 
 from typing import Protocol, runtime_checkable
 
+from rwdither.fsw.errors import ExitCode, RwditherError
 from rwdither.fsw.interfaces import TachSample, TorqueSample, WheelCommand
 
 
-class DriverError(RuntimeError):
+class DriverError(RwditherError, RuntimeError):
     """A backend could not do what was asked; ``__cause__`` keeps the low-level error."""
+
+    exit_code = ExitCode.DEVICE_ERROR
 
 
 @runtime_checkable

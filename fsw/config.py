@@ -22,9 +22,13 @@ from typing import Any, Mapping
 
 import yaml
 
+from rwdither.fsw.errors import ExitCode, RwditherError
 
-class ConfigError(ValueError):
+
+class ConfigError(RwditherError, ValueError):
     """An invalid configuration; the message names the offending field."""
+
+    exit_code = ExitCode.BAD_INPUT
 
 
 def _spec(**kw: Any) -> dict[str, Any]:

@@ -39,6 +39,7 @@ from rwdither.fsw import config as cfgmod
 from rwdither.fsw.app import FlightSoftware, FlightTables, record_columns
 from rwdither.fsw.clock import MonotonicClock, SimClock
 from rwdither.fsw.config import ConfigError, build_table, choice, text
+from rwdither.fsw.errors import ExitCode
 from rwdither.fsw.interfaces import Mode, SampleStatus, TorqueSample, WheelCommand
 
 EXPERIMENTS = ("coastdown", "reversal", "dither-sweep", "zero-crossing")
@@ -696,9 +697,9 @@ def main(args) -> int:
     if device_error:
         print(f"rwdither bench: device error: {device_error} (torque zeroed, drive disabled; logs: "
               f"{', '.join(logs) or 'none'})", file=sys.stderr)
-        return 3
+        return ExitCode.DEVICE_ERROR
     if res is None:
-        return 130
+        return ExitCode.INTERRUPTED
     loops = rig.loops or []
     phases = [{"phase": lp.phase, "log": lp.log_paths[0], "hr": lp.log_paths[1]} for lp in loops if lp.log_paths]
     metrics = {**res["metrics"], "tick_slips": sum(lp.slips for lp in loops),

@@ -2,12 +2,17 @@
 
 Each subcommand lives in its own module ``tools/<name>.py`` exposing ``register(subparsers)``,
 which adds its parser and sets ``func`` (called with the parsed args, returns an exit code).
+An error derived from ``RwditherError`` that a command raises ends it with one line on stderr,
+``rwdither <command>: <message>``, and the error's ``exit_code`` (``rwdither.fsw.errors.ExitCode``).
 """
 from __future__ import annotations
 
 import argparse
 import importlib
 import sys
+
+from rwdither.fsw.config import ConfigError
+from rwdither.fsw.errors import ExitCode, RwditherError
 
 COMMANDS = ["sim", "sweep", "coastdown", "dither_map", "bench", "emulate", "replay", "identify"]
 
@@ -29,21 +34,29 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _one_line(e: BaseException) -> str:
+    text = " ".join(str(e).split("\n")).strip()
+    return text or type(e).__name__
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run one command; its return value, or the exit code of the error it raised (see ExitCode)."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
-        return 2
-    from rwdither.fsw.config import ConfigError
+        return ExitCode.BAD_INPUT
     try:
-        return int(args.func(args) or 0)
+        return int(args.func(args) or ExitCode.SUCCESS)
     except ConfigError as e:
-        print(f"rwdither {args.command}: config error: {e}", file=sys.stderr)
-        return 2
+        print(f"rwdither {args.command}: config error: {_one_line(e)}", file=sys.stderr)
+        return int(e.exit_code)
+    except RwditherError as e:
+        print(f"rwdither {args.command}: {_one_line(e)}", file=sys.stderr)
+        return int(e.exit_code)
     except KeyboardInterrupt:
         print(f"rwdither {args.command}: interrupted", file=sys.stderr)
-        return 130
+        return ExitCode.INTERRUPTED
 
 
 if __name__ == "__main__":

@@ -30,6 +30,7 @@ import numpy as np
 
 from rwdither.fsw import config as fsw_config
 from rwdither.fsw.config import WheelParams
+from rwdither.fsw.errors import ExitCode
 from rwdither.sim.wheel import WheelBatch
 
 # the isolated-wheel step: the map reaches 5x the rest frequency (37 rad/s), where the vehicle
@@ -411,12 +412,12 @@ def _main(args: argparse.Namespace) -> int:
     dt_s = args.dt if args.dt is not None else DEFAULT_DT_S
     if not (0 < dt_s <= 0.01):
         print(f"rwdither dither-map: --dt must be in (0, 0.01] s, got {dt_s}", file=sys.stderr)
-        return 2
+        return ExitCode.BAD_INPUT
     for name in ("sweep_s", "settle_s", "average_s"):
         v = getattr(args, name)
         if v is not None and not v > 0:
             print(f"rwdither dither-map: --{name.replace('_', '-')} must be > 0", file=sys.stderr)
-            return 2
+            return ExitCode.BAD_INPUT
     res = compute(params, dt_s=dt_s, sweep_s=args.sweep_s, n_amp=args.amp_points,
                   n_freq=args.freq_points, settle_s=args.settle_s, average_s=args.average_s)
     rows = paper_table(res["grid"], params)

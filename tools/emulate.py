@@ -38,6 +38,8 @@ from typing import Any
 import can
 import yaml
 
+from rwdither.fsw.errors import ExitCode
+
 log = logging.getLogger(__name__)
 
 _BITRATES = {0: 10_000, 1: 20_000, 2: 50_000, 3: 100_000, 4: 125_000, 5: 250_000, 6: 500_000,
@@ -461,7 +463,7 @@ def run(args: argparse.Namespace) -> int:
         if extra:
             verb = "apply" if len(extra) > 1 else "applies"
             print(f"rwdither emulate: {' and '.join(extra)} {verb} to --wheel-bus serial only", file=sys.stderr)
-            return 2
+            return ExitCode.BAD_INPUT
     baudrate = getattr(args, "baudrate", None) or SERIAL_BAUDRATE
     faults = list(getattr(args, "fault", None) or [])
     cfg = config.load(args.config)

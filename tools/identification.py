@@ -54,6 +54,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from rwdither.fsw.config import WheelParams
+from rwdither.fsw.errors import ExitCode, RwditherError
 from rwdither.fsw.interfaces import TachFormat
 from rwdither.sim.wheel import WheelBatch
 
@@ -69,8 +70,10 @@ _MAX_REL_SIGMA = 1.0       # a fitted value with a larger relative 1-sigma is "n
 _STAGE1_REST_S = 3.0       # stage 1 covers the slide plus this much of the rest
 
 
-class IdentError(ValueError):
+class IdentError(RwditherError, ValueError):
     """Data that cannot identify the requested parameters (message says why)."""
+
+    exit_code = ExitCode.BAD_INPUT
 
 
 @dataclass

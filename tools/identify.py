@@ -36,6 +36,7 @@ import yaml
 
 from rwdither.fsw import config as fconfig
 from rwdither.fsw.config import ConfigError
+from rwdither.fsw.errors import ExitCode
 from rwdither.fsw.telemetry.log import HEADER_LINES, MAGIC_PREFIX, LogError, check_columns, read_log, read_tach_csv
 from rwdither.tools.identification import ALL_PARAMS, IdentError, IdentResult, identify
 
@@ -311,7 +312,7 @@ def run(args) -> int:
         bad = [f for f in fit if f not in ALL_PARAMS]
         if bad or not fit:
             print(f"{prog}: --fit {args.fit!r}: choose from {', '.join(ALL_PARAMS)}", file=sys.stderr)
-            return 2
+            return ExitCode.BAD_INPUT
         data, kind = _load_any(args.log)
         notes: list[str] = []
         if kind == "log" and _flight_wheels(data):
@@ -338,10 +339,10 @@ def run(args) -> int:
         res.notes.extend(notes)
     except (LogError, IdentError) as e:
         print(f"{prog}: {e}", file=sys.stderr)
-        return 2
+        return ExitCode.BAD_INPUT
     except ConfigError as e:
         print(f"{prog}: config error: {e}", file=sys.stderr)
-        return 2
+        return ExitCode.BAD_INPUT
     for w in data.warnings:
         print(f"{prog}: warning: {w}", file=sys.stderr)
     if args.plot:
@@ -352,7 +353,7 @@ def run(args) -> int:
             _write_config(cfg, res, args.write_config, Path(args.log).name)
         except ConfigError as e:
             print(f"{prog}: identified values do not make a valid config: {e}", file=sys.stderr)
-            return 2
+            return ExitCode.BAD_INPUT
     if args.json:
         out = res.to_json()
         out.update({"log": str(args.log), "log_kind": kind, "wheel": args.wheel,

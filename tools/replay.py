@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from rwdither.fsw import config as cfgmod
+from rwdither.fsw.errors import ExitCode, RwditherError
 
 MAX_PRINTED = 20
 REPLAY_SUFFIX = ".replay.log.csv"
@@ -67,8 +68,10 @@ def register(sub) -> None:
     p.set_defaults(func=main)
 
 
-class ReplayInputError(Exception):
+class ReplayInputError(RwditherError):
     """Bad input: printed as one message, exit 2."""
+
+    exit_code = ExitCode.BAD_INPUT
 
 
 # ----------------------------------------------------------------------------------------------
@@ -269,7 +272,7 @@ def write_records(path: Path, meta: dict, columns: list[str], records: list, *, 
 
 def _fail(msg: str) -> int:
     print(f"rwdither replay: {msg}", file=sys.stderr)
-    return 2
+    return ExitCode.BAD_INPUT
 
 
 def main(args) -> int:
@@ -379,7 +382,7 @@ def _main_telemetry(args) -> int:
     else:
         _print_telemetry(res, d)
     if d is not None and d.differences and not what_if and not args.update_reference:
-        return 1
+        return ExitCode.DIFF_FOUND
     return 0
 
 
@@ -628,7 +631,7 @@ def _main_can(args) -> int:
     if not run.complete:
         print(f"rwdither replay: only {run.received} of {st.messages} frames reached the CAN driver",
               file=sys.stderr)
-        return 2
+        return ExitCode.BAD_INPUT
     return 0
 
 

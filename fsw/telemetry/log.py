@@ -45,6 +45,8 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from rwdither.fsw.errors import ExitCode, RwditherError
+
 log = logging.getLogger(__name__)
 
 MAGIC = "# rwdither-log v1"
@@ -55,8 +57,10 @@ _NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_.]*$")
 _CHUNK_LINES = 20000        # rows parsed per chunk (bounds the memory of Python string objects)
 
 
-class LogError(ValueError):
+class LogError(RwditherError, ValueError):
     """A log file that cannot be read; the message names the file and the line (1-based)."""
+
+    exit_code = ExitCode.BAD_INPUT
 
 
 @dataclass

@@ -1,0 +1,47 @@
+"""The project's one error root and its exit codes.
+
+Every error the project raises on purpose derives from :class:`RwditherError` and carries the
+exit code the ``rwdither`` command returns for it (``exit_code``). The families live beside the
+code that raises them:
+
+=========================================  ==========================================  ============
+class                                      raised for                                  exit code
+=========================================  ==========================================  ============
+``fsw.config.ConfigError``                 an invalid configuration (names the field)  BAD_INPUT
+``fsw.telemetry.log.LogError``             a log file that cannot be read              BAD_INPUT
+``drivers.replay.ReplayError``             a log that cannot be replayed (a LogError)  BAD_INPUT
+``tools.replay.ReplayInputError``          bad input to ``rwdither replay``            BAD_INPUT
+``tools.identification.IdentError``        data that cannot identify the parameters    BAD_INPUT
+``drivers.base.DriverError``               a device that failed or was lost            DEVICE_ERROR
+:class:`BenchFault`                        a bench run that ended in a fault (SAFE)    FAULT
+=========================================  ==========================================  ============
+
+The concrete classes also keep their builtin base (``ValueError``, ``RuntimeError``), so an
+``except ValueError`` written before the root existed still catches them.
+"""
+from __future__ import annotations
+
+from enum import IntEnum
+
+
+class ExitCode(IntEnum):
+    """Exit status of every ``rwdither`` command."""
+
+    SUCCESS = 0         # done, nothing to report
+    DIFF_FOUND = 1      # a regression check found differences
+    BAD_INPUT = 2       # bad input or usage (argparse's own usage errors exit 2 too)
+    DEVICE_ERROR = 3    # a device failed to start or was lost (torque zeroed, drive disabled)
+    FAULT = 4           # a bench run ended in a fault (the flight code in SAFE)
+    INTERRUPTED = 130   # Ctrl-C (128 + SIGINT)
+
+
+class RwditherError(Exception):
+    """Root of the project's errors; ``exit_code`` is what the command line returns for it."""
+
+    exit_code: ExitCode = ExitCode.BAD_INPUT
+
+
+class BenchFault(RwditherError):
+    """A bench run that ended in a fault (the flight code went to SAFE); the message says which."""
+
+    exit_code = ExitCode.FAULT
