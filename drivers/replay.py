@@ -45,7 +45,7 @@ import numpy as np
 from rwdither.fsw.clock import SimClock
 from rwdither.fsw.interfaces import (AttitudeSample, CycleInputs, CycleOutputs, SampleStatus, TachFormat, TachSample,
                                      TorqueSample, WheelCommand)
-from rwdither.fsw.telemetry.channels import ATTITUDE_COLUMNS as ATT_COLUMNS, TACH_FIELDS, TORQUE_COLUMNS, input_columns
+from rwdither.fsw.telemetry.channels import ATTITUDE_COLUMNS as ATT_COLUMNS, input_columns
 from rwdither.fsw.telemetry.log import LogData, LogError
 
 log = logging.getLogger(__name__)

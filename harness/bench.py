@@ -23,10 +23,7 @@ real time against whatever the config names (``rwdither emulate --write-config``
 """
 from __future__ import annotations
 
-import json
 import math
-import sys
-import time
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,7 +31,6 @@ from typing import Any, Callable
 
 import numpy as np
 
-from rwdither.drivers.base import DriverError
 from rwdither.fsw import config as cfgmod
 from rwdither.fsw.app import FlightSoftware, FlightTables
 from rwdither.fsw.clock import MonotonicClock, SimClock

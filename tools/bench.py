@@ -16,13 +16,11 @@ import numpy as np
 from rwdither.drivers.base import DriverError
 from rwdither.fsw import config as cfgmod
 from rwdither.fsw.config import ConfigError, build_table
+from rwdither.fsw.errors import ExitCode
 from rwdither.fsw.interfaces import Mode
 from rwdither.harness import bench as hb
 from rwdither.harness.bench import (BENCH_DEFAULTS, EXPERIMENTS, START_RATE_RAD_S, BenchParams, EmulatedRig,
                                     RealRig, Rig, default_log_paths, load_bench, log_paths_at)
-
-EXIT_FAULT = 4     # a bench run that ended in a fault (the flight code in SAFE)
-
 
 def register(sub) -> None:
     p = sub.add_parser("bench", help="run the paper's experiments on a wheel bench (CAN or serial)",
@@ -105,9 +103,9 @@ def main(args) -> int:
     if device_error:
         print(f"rwdither bench: device error: {device_error} (torque zeroed, drive disabled; logs: "
               f"{', '.join(logs) or 'none'})", file=sys.stderr)
-        return 3
+        return ExitCode.DEVICE_ERROR
     if res is None:
-        return 130
+        return ExitCode.INTERRUPTED
     loops = rig.loops or []
     phases = [{"phase": lp.phase, "log": lp.log_paths[0], "hr": lp.log_paths[1]} for lp in loops if lp.log_paths]
     metrics = {**res["metrics"], "tick_slips": sum(lp.slips for lp in loops),
@@ -126,7 +124,7 @@ def main(args) -> int:
     if safe or metrics.get("faults"):
         print(f"rwdither bench: the run ended in a fault ({metrics.get('faults', 0)} faulted cycles; SAFE in: "
               f"{', '.join(safe) or '-'})", file=sys.stderr)
-        return EXIT_FAULT
+        return ExitCode.FAULT
     return 0
 
 
