@@ -160,6 +160,7 @@ class FlightSoftware:
                 emit(t_s, ev.TACH_REJECTED, wheel=i, reason=verdict.name)
                 verdicts[i] = int(verdict)
             else:
+                assert s is not None        # an OK verdict has a sample
                 signs[i] = s.sign
                 if self.last_verdict[i] is not _V_OK:
                     emit(t_s, ev.TACH_RECOVERED, wheel=i)

@@ -394,7 +394,7 @@ def load(path: str | Path | None = None) -> Config:
                 raise ConfigError(f"{p}: base: {base_name!r} names a base itself (one level only)")
         if not isinstance(base, Mapping):
             raise ConfigError(f"{p}: base: {base_name!r} is not a mapping of sections")
-        data = deep_merge(base, rest)
+        data = deep_merge(dict(base), rest)
     try:
         return from_mapping(data)
     except ConfigError as e:

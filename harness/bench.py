@@ -296,6 +296,7 @@ class BenchLoop:
         self._keep = RecordSink(fsw.n, events=False)
         self.records = self._keep.records
         self.log_paths: list[str] = []
+        self.event_log_path: str | None = None
         self.done = False
         self.hil: Any = None
         self._request: Callable[[float, float], float] = lambda t, w: 0.0
@@ -320,7 +321,8 @@ class BenchLoop:
         hr = TelemetryLogWriter(hr_path, {**meta, "kind": "bench-high-rate"}, HR_COLUMNS, overwrite=True)
         self._sink = LogSink(rec, self.fsw.n, EventLogWriter(events_path_for(record_path), overwrite=True))
         self._logs = (rec, hr)
-        self.log_paths = [str(w.path) for w in self._logs] + [str(self._sink.event_writer.path)]
+        self.log_paths = [str(w.path) for w in self._logs]
+        self.event_log_path = str(self._sink.event_writer.path)
 
     SENSOR_SILENT_CYCLES = 3     # control cycles of a silent torque sensor before it is a fault
 

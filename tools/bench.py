@@ -114,6 +114,7 @@ def main(args) -> int:
                "log": next((ph["log"] for ph in phases if not ph["phase"].startswith("spin-up")),
                            phases[0]["log"] if phases else None),
                "logs": logs, "phases": phases,
+               "event_logs": [lp.event_log_path for lp in loops if lp.event_log_path],
                "can_log": rig.can_log_path, "figures": _figures(res, flight, args, out)}
     safe = [lp.phase for lp in loops if lp.fsw.mode == Mode.SAFE]
     metrics["ended_in_safe"] = safe

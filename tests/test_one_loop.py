@@ -1,0 +1,82 @@
+"""The one loop behind every backend (REQ LOOP-001): every bench phase replays bit for bit, events included."""
+import json
+
+import pytest
+
+from rwdither.fsw import config
+from rwdither.fsw.app import FlightSoftware, FlightTables
+from rwdither.fsw.interfaces import CycleInputs, TachSample
+from rwdither.fsw.telemetry.events_log import EventLogWriter, events_path_for, read_events
+from rwdither.tools.cli import main
+
+
+def test_LOOP_001_every_zero_crossing_phase_replays_with_zero_differences(tmp_path, capsys):
+    """A HIL zero-crossing (warm-started from the simulation) and its spin-up: each phase's log and
+    event log replay with 0 differences."""
+    out = tmp_path / "z"
+    rc = main(["bench", "--emulated", "can", "--experiment", "zero-crossing", "--case", "uncompensated",
+               "--duration", "30", "--start", "720", "--out", str(out), "--json"])
+    res = json.loads(capsys.readouterr().out)
+    assert rc == 0 and res["faults"] == 0
+    phases = res["phases"]
+    assert [p["phase"] for p in phases] == ["spin-up", "hil uncompensated"]
+    for p in phases:
+        ev = events_path_for(p["log"])
+        assert str(ev) in res["event_logs"]
+        assert ev.exists()
+        assert main(["replay", p["log"], "--diff", "--json"]) == 0, p
+        r = json.loads(capsys.readouterr().out)
+        assert r["differences"] == 0 and r["cycles"] > 0
+        assert r["event_differences"] == 0 and r["events_logged"] == len(read_events(ev))
+
+
+def test_LOOP_002_replay_without_the_hand_over_state_differs(tmp_path, capsys):
+    """The hand-over state is what makes the HIL phase replay: without it the replay starts from
+    reset and differs (a regression found, exit 1)."""
+    from rwdither.fsw.telemetry.log import read_log
+    from rwdither.tools.replay import diff_records, replay_log
+    from rwdither.fsw.telemetry.channels import output_columns
+    out = tmp_path / "z"
+    assert main(["bench", "--emulated", "can", "--experiment", "zero-crossing", "--case", "offset_dither",
+                 "--duration", "20", "--start", "720", "--out", str(out), "--json"]) == 0
+    phases = json.loads(capsys.readouterr().out)["phases"]
+    ld = read_log(phases[1]["log"])
+    assert "initial_state" in ld.meta and ld.meta["initial_state"]["cycle"] == 3600
+    cfg = config.from_mapping(ld.meta["config"])
+    warm = replay_log(ld, cfg)
+    cold = replay_log(ld, cfg, initial_state=FlightSoftware(FlightTables.from_config(cfg), 3).snapshot())
+    assert diff_records(ld, warm.records, output_columns(3)).differences == 0
+    assert diff_records(ld, cold.records, output_columns(3)).differences > 0
+
+
+def test_LOOP_003_snapshot_restore_round_trips_the_state_exactly():
+    cfg = config.load()
+    fmt = cfg.tach_format()
+    a = FlightSoftware(FlightTables.from_config(cfg, attitude=False), 2)
+    for k in range(30):
+        t = 0.2 * k
+        tachs = [TachSample(t, *fmt.encode(0.3 - 0.02 * k), k), None if k % 7 == 3 else TachSample(t, 1, 1, k)]
+        a.step(CycleInputs(t, tachs, None, None, [0.001, -0.002]))
+    snap = json.loads(json.dumps(a.snapshot()))        # through JSON, as in a log's meta
+    b = FlightSoftware(FlightTables.from_config(cfg, attitude=False), 2)
+    b.restore(snap)
+    assert b.snapshot() == a.snapshot()
+    for k in range(30, 60):
+        t = 0.2 * k
+        inp = CycleInputs(t, [TachSample(t, *fmt.encode(0.3 - 0.02 * k), k), TachSample(t, 0, 0, k)], None, None,
+                          [0.001, -0.002])
+        assert a.step(inp) == b.step(inp)
+    with pytest.raises(ValueError, match="wheel"):
+        FlightSoftware(FlightTables.from_config(cfg, attitude=False), 3).restore(snap)
+
+
+def test_LOOP_004_event_log_round_trips(tmp_path):
+    p = tmp_path / "x.events.csv"
+    w = EventLogWriter(p)
+    w.write_events(3, [(0.6000000000000001, 5, "WINDOW_ENTER", 0, "wheel 1: entered, sign -1"),
+                       (0.6000000000000001, 4, "MODE_CHANGE", 1, 'mode "A"\nnext')])
+    w.close()
+    rows = read_events(p)
+    assert rows == [(3, 0.6000000000000001, 5, "WINDOW_ENTER", 0, "wheel 1: entered, sign -1"),
+                    (3, 0.6000000000000001, 4, "MODE_CHANGE", 1, 'mode "A" next')]
+    assert events_path_for(tmp_path / "run.log.csv").name == "run.events.csv"
