@@ -80,3 +80,27 @@ def test_LOOP_004_event_log_round_trips(tmp_path):
     assert rows == [(3, 0.6000000000000001, 5, "WINDOW_ENTER", 0, "wheel 1: entered, sign -1"),
                     (3, 0.6000000000000001, 4, "MODE_CHANGE", 1, 'mode "A" next')]
     assert events_path_for(tmp_path / "run.log.csv").name == "run.events.csv"
+
+
+def test_LOOP_005_a_bench_run_that_ends_in_safe_exits_with_the_fault_code(monkeypatch, capsys, tmp_path):
+    """A phase whose flight code ends in SAFE (here a drive-fault verdict in its last cycles) makes
+    the whole bench run exit 4, after printing its metrics."""
+    from rwdither.fsw.errors import ExitCode
+    from rwdither.harness import bench as hb
+
+    def faulting(rig, flight, args, prog):
+        loop = hb.BenchLoop(rig, hb._phase_config(flight, comp=hb.OFF), progress=prog, phase="coast")
+        be = rig.backend
+        real = type(be).fault
+
+        class Faulted(type(be)):
+            fault = property(lambda self: "injected" if loop.k > 100 else real.fget(self))
+        be.__class__ = Faulted
+        loop.run(3.0, lambda t, w: 0.0)
+        return {"loop": [loop], "metrics": {"sweep": [{"gamma_rad_s": 1.0}], "cycles": len(loop.records),
+                                             "faults": loop.faults}}
+    monkeypatch.setattr(hb, "experiment_dither_sweep", faulting)
+    rc = main(["bench", "--emulated", "serial", "--experiment", "dither-sweep", "--json", "--out", str(tmp_path)])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == ExitCode.FAULT == 4
+    assert out["faults"] > 0 and out["ended_in_safe"] == ["coast"]
