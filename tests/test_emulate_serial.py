@@ -47,7 +47,7 @@ def _bench(cfg_path: Path, tmp_path: Path, *extra: str):
     r = subprocess.run([sys.executable, "-m", "rwdither.tools.cli", "bench", str(cfg_path), "--experiment", "reversal",
                         "--json", "--out", str(out_dir), *extra],
                        capture_output=True, text=True, cwd=REPO, timeout=120)
-    metrics = json.loads(r.stdout) if r.returncode == 0 else None
+    metrics = json.loads(r.stdout) if r.returncode in (0, 4) else None     # 4: ended in a fault, metrics printed
     return r.returncode, metrics, r.stderr, sorted(out_dir.rglob("*.log.csv"))
 
 
@@ -79,7 +79,7 @@ def test_bench_reversal_against_emulator_process(tmp_path):
 def test_stuck_telemetry_fault_ends_in_safe_mode(tmp_path):
     """``--fault stuck`` at a non-default baud rate: the link boots (PING/INIT need no telemetry), the
     backend sees stale telemetry, the flight code goes SAFE with zero torque, the bench run ends
-    normally and reports the faulted cycles. The spin-ups stop once the flight code is in SAFE, so a
+    with the fault exit code (4) after reporting the faulted cycles. The spin-ups stop once the flight code is in SAFE, so a
     wheel that cannot be spun up does not hold the run for the spin-up timeout (60 s per case)."""
     cfg_path = tmp_path / "bench.yaml"
     proc, lines = _start_emulator(cfg_path, "--fault", "stuck", "--baudrate", "38400")
@@ -89,7 +89,7 @@ def test_stuck_telemetry_fault_ends_in_safe_mode(tmp_path):
         rc, m, err, logs = _bench(cfg_path, tmp_path, "--duration", "1")
     finally:
         erc, out, counters = _stop_emulator(proc)
-    assert rc == 0, err
+    assert rc == 4 and "ended in a fault" in err, err
     spin_ups = [read_log(p) for p in logs if read_log(p).meta.get("phase", "").startswith("spin-up")]
     assert len(spin_ups) == 3
     # each spin-up ends within a few control cycles of SAFE, not at its 60 s (300-cycle) timeout

@@ -12,8 +12,9 @@ import sys
 import zipfile
 from pathlib import Path
 
+from rwdither.fsw.telemetry.log import SOURCE_PACKAGES  # what the source hash covers
+
 ROOT = Path(__file__).resolve().parents[1]
-SOURCE_PACKAGES = ("fsw", "sim", "drivers", "tools")
 _COPY_IGNORE = shutil.ignore_patterns(".git", ".venv", "build", "dist", "*.egg-info", "__pycache__",
                                       ".pytest_cache", "rwdither-out", "out")
 

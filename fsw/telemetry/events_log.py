@@ -19,12 +19,14 @@ import os
 from pathlib import Path
 from typing import Iterable
 
+from rwdither.fsw.telemetry.log import LogError
+
 EVENTS_MAGIC = "# rwdither-events v1"
 EVENTS_HEADER = ["cycle", "t_s", "id", "name", "severity", "text"]
 MAX_EVENT_LINE = 4096
 
 
-class EventLogError(ValueError):
+class EventLogError(LogError):
     """An event log that cannot be read; the message names the file and line."""
 
 
