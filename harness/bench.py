@@ -39,7 +39,7 @@ from rwdither.fsw.interfaces import CycleInputs, CycleOutputs, Mode, SampleStatu
 from rwdither.fsw.loop import FlightLoop
 from rwdither.fsw.telemetry.channels import record_columns
 from rwdither.fsw.telemetry.recorder import LogSink, RecordSink
-from rwdither.sim.metrics import crossing_time_s, stuck_time_s
+from rwdither.sim.metrics import reach_zero_time_s, stuck_time_s
 
 EXPERIMENTS = ("coastdown", "reversal", "dither-sweep", "zero-crossing")
 REVERSAL_CASES = ("uncompensated", "offset", "offset_dither")
@@ -548,7 +548,7 @@ def experiment_reversal(rig, flight, args, prog, cases=REVERSAL_CASES) -> dict:
         hr = loop.hr
         t = np.array([h["t_s"] for h in hr])
         w = np.array([h["rate_rad_s"] for h in hr])
-        out[case] = {"stuck_s": stuck_time_s(t, w), "crossing_s": crossing_time_s(t - t_start, w),
+        out[case] = {"stuck_s": stuck_time_s(t, w), "crossing_s": reach_zero_time_s(t - t_start, w),
                      "cycles": len(loop.records), "faults": loop.faults,
                      "min_rate_rad_s": float(w.min()), "max_rate_rad_s": float(w.max())}
         loops[case] = loop

@@ -2,7 +2,8 @@
 
 - ``crossing_metrics``: the paper's zero-crossing numbers of a simulated (or hardware-in-the-loop)
   run: crossing time, stuck time, peak roll error;
-- ``stuck_time_s`` / ``crossing_time_s``: the same definitions on a plain rate series (bench ramps).
+- ``stuck_time_s``: the same stuck time on a plain rate series (bench ramps); ``reach_zero_time_s``:
+  when a bench ramp first reaches zero (its ``crossing_s``).
 
 Stuck time everywhere: the length of the interval where the 2 s centred moving average of the wheel
 rate stays within 0.01 rad/s of zero (``STUCK_BAND_RAD_S``, ``STUCK_WINDOW_S``).
@@ -35,66 +36,73 @@ def moving_average(x: np.ndarray, n: int) -> np.ndarray:
     return (c[hi] - c[lo]) / (hi - lo)
 
 
-def crossing_metrics(r: "RunResult", wheel: int = ROLL, stuck_band_rad_s: float = STUCK_BAND_RAD_S,
-                     window_s: float = STUCK_WINDOW_S) -> dict:
-    """The paper's zero-crossing metrics for one run (REQ MET-001..003).
+def zero_crossing(t_s, rate_rad_s, window_s: float = STUCK_WINDOW_S,
+                  band_rad_s: float = STUCK_BAND_RAD_S) -> dict:
+    """The crossing of a rate series through zero: the one definition (REQ MET-001, MET-002).
 
-    - ``crossing_t_s``: first time the 2 s moving average of the roll wheel's true rate changes sign
-      (the middle of the stuck interval when it dwells at zero);
-    - ``stuck_s``: length of the contiguous interval around the crossing where that moving average
-      stays within 0.01 rad/s of zero;
-    - ``peak_roll_error_arcsec``: largest |roll error| from 60 s before the crossing to the end.
+    ``t_s`` are the start times of equal intervals and ``rate_rad_s`` the mean rate over each (a
+    control period of the simulation truth, or a drive tick of a bench record). With ``w`` the
+    ``window_s`` centred moving average of the rate:
+
+    - ``stuck_s``: length of the longest contiguous interval where ``|w| < band_rad_s`` (a wheel
+      through zero once dwells there once; a bench wheel that rings on its bearing spring before it
+      sticks dips into the band briefly first);
+    - ``crossing_t_s``: the middle of that interval when there is one, else the first sign change
+      of ``w``, interpolated between intervals;
+    - ``crossed``: whether ``w`` changed sign at all.
     """
-    period = r.t_s[1] - r.t_s[0] if len(r.t_s) > 1 else 1.0
-    w = moving_average(r.wheel_rate_mean_rad_s[:, wheel], max(1, int(round(window_s / period))))
-    inband = np.abs(w) < stuck_band_rad_s
+    t = np.asarray(t_s, dtype=float)
+    period = t[1] - t[0] if len(t) > 1 else 1.0
+    w = moving_average(np.asarray(rate_rad_s, dtype=float), max(1, int(round(window_s / period))))
+    inband = np.abs(w) < band_rad_s
     s = np.sign(w)
     idx = np.nonzero((s[:-1] * s[1:] < 0) | ((s[:-1] != 0) & (s[1:] == 0)))[0]
-    if len(idx) == 0:
-        k0 = int(np.argmin(np.abs(w)))
-        crossed = False
-    else:
-        k0 = int(idx[0])
-        crossed = True
-    a = b = k0
-    if inband[k0]:
-        while a > 0 and inband[a - 1]:
-            a -= 1
-        while b < len(w) - 1 and inband[b + 1]:
-            b += 1
-        stuck = (b - a + 1) * period
-        crossing_t = 0.5 * (r.t_s[a] + r.t_s[b] + period)
+    crossed = len(idx) > 0
+    # the longest in-band run [a, b]
+    a = b = -1
+    best, cur = 0, 0
+    for k, v in enumerate(inband.tolist()):
+        cur = cur + 1 if v else 0
+        if cur > best:
+            best, a, b = cur, k - cur + 1, k
+    if best:
+        stuck = best * period
+        crossing_t = 0.5 * (t[a] + t[b] + period)
     else:
         stuck = 0.0
-        # interpolate the sign change
+        k0 = int(idx[0]) if crossed else int(np.argmin(np.abs(w)))
         if crossed and k0 + 1 < len(w):
             f = w[k0] / (w[k0] - w[k0 + 1])
-            crossing_t = r.t_s[k0] + (0.5 + f) * period
+            crossing_t = t[k0] + (0.5 + f) * period
         else:
-            crossing_t = r.t_s[k0] + 0.5 * period
-    k_from = int(np.searchsorted(r.t_s, crossing_t - 60.0))
+            crossing_t = t[k0] + 0.5 * period
+    return {"crossing_t_s": float(crossing_t), "stuck_s": float(stuck), "crossed": bool(crossed)}
+
+
+def crossing_metrics(r: "RunResult", wheel: int = ROLL, stuck_band_rad_s: float = STUCK_BAND_RAD_S,
+                     window_s: float = STUCK_WINDOW_S) -> dict:
+    """The paper's zero-crossing metrics for one run (REQ MET-001..003): ``zero_crossing`` of the
+    roll wheel's true rate (mean per control period), and ``peak_roll_error_arcsec``, the largest
+    |roll error| from 60 s before the crossing to the end."""
+    z = zero_crossing(r.t_s, r.wheel_rate_mean_rad_s[:, wheel], window_s, stuck_band_rad_s)
+    k_from = int(np.searchsorted(r.t_s, z["crossing_t_s"] - 60.0))
     peak = float(np.max(r.att_err_max_rad[k_from:, wheel])) if k_from < len(r.t_s) else 0.0
-    return {"peak_roll_error_arcsec": peak * ARCSEC_PER_RAD, "stuck_s": float(stuck), "crossing_t_s": float(crossing_t),
-            "crossed": bool(crossed)}
+    return {"peak_roll_error_arcsec": peak * ARCSEC_PER_RAD, "stuck_s": z["stuck_s"],
+            "crossing_t_s": z["crossing_t_s"], "crossed": z["crossed"]}
 
 
 def stuck_time_s(t, rate, window_s: float = STUCK_WINDOW_S, band: float = STUCK_BAND_RAD_S) -> float:
-    """Longest run where the 2 s moving average of the rate stays within 0.01 rad/s of zero."""
+    """Stuck time of a bench rate record: ``zero_crossing(...)["stuck_s"]`` (0 for under two samples)."""
     if len(t) < 2:
         return 0.0
-    dt = t[1] - t[0]
-    w = moving_average(np.asarray(rate), max(1, int(round(window_s / dt))))
-    inb = np.abs(w) < band
-    best = cur = 0
-    for v in inb:
-        cur = cur + 1 if v else 0
-        best = max(best, cur)
-    return best * dt
+    return zero_crossing(t, rate, window_s, band)["stuck_s"]
 
 
-def crossing_time_s(t, rate) -> float | None:
-    """First sample time at which the rate, started positive, is at or below zero (the wheel reached
-    zero; ``stuck_time_s`` says how long it stayed). None if it never did."""
+def reach_zero_time_s(t, rate) -> float | None:
+    """First sample time at which the rate, started positive, is at or below zero: when the wheel
+    *reached* zero (``zero_crossing`` says how long it stayed and when it got through). A bench
+    ramp reports it as ``crossing_s``; it is the quantity a bench run and the pure simulation of the
+    same ramp are compared on (tests/test_bench.py). None if it never did."""
     idx = np.flatnonzero(np.asarray(rate) <= 0.0)
     return float(np.asarray(t)[idx[0]]) if idx.size else None
 
