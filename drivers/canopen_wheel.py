@@ -12,33 +12,20 @@ drive at SYNC k and held over [t_k, t_k+1); the TPDO1 answering SYNC k carries t
 t_k, i.e. after the torques of cycles 0..k-1, and the torque the motor produced over
 [t_k-1, t_k). A ``TachSample`` is stamped with t_k.
 
-Supervision (each a latched fault; the first one is kept in ``fault``):
-``heartbeat_lost`` (no drive heartbeat for heartbeat_timeout_s), ``tpdo_timeout`` (no TPDO1
-for tpdo_timeout_s), ``emcy:0xXXXX`` (any EMCY but error reset), ``drive_fault`` (statusword
-FAULT / FAULT REACTION ACTIVE), ``drive_disabled`` (drive left OPERATION ENABLED by itself),
-``drive_reset`` / ``drive_not_operational`` (heartbeat state), ``malformed_frames`` and
-``unexpected_frames`` (error density: ``malformed_limit`` / ``unexpected_limit`` within one
-second of mission time; single bad frames are only counted), ``bus_error`` (10 sends failed in
-a row). On a fault the driver sends zero torque for one cycle with the drive enabled, then the
-SHUTDOWN controlword with zero torque for as long as it cycles.
+Supervision (each a latched fault; the first one is kept in ``fault``): the receive side's
+(``drivers.can_decoder.DriveReceiver``: ``heartbeat_lost``, ``tpdo_timeout``, ``emcy:0xXXXX``,
+``drive_fault``, ``drive_disabled``, ``drive_reset`` / ``drive_not_operational``,
+``malformed_frames``, ``unexpected_frames``) and ``bus_error`` (10 sends failed in a row). On a
+fault the driver sends zero torque for one cycle with the drive enabled, then the SHUTDOWN
+controlword with zero torque for as long as it cycles.
 
 Requirements: DRV-001 torque clamped to torque_limit_nm and re-clamped in the per-mille domain
 before encoding; DRV-002 ``enable=False`` or a non-finite setpoint gives zero torque;
 DRV-003 supervision faults end with zero torque on the wire; DRV-004 malformed or unexpected
 frames are counted and never raise; DRV-005 ``stop()`` is orderly and idempotent.
 
-Listen-only mode (``listen_only=True``, for the replay of raw CAN logs): ``start()`` only opens
-the bus and listens; there is no NMT or SDO boot, no SYNC, RPDO or heartbeat is ever sent, and
-``cycle_once`` is refused. Every frame is handled by the same TPDO1 / EMCY / heartbeat code as in
-a live session, with the frame's own timestamp as mission time (the sender keeps the logged
-times: python-can ``virtual`` with ``preserve_timestamps=True``). The master's traffic that a live
-driver sends itself is read, not counted as unexpected: a SYNC starts a drive cycle (the
-supervision of the live cycle runs there, and the TPDO1 that follows is stamped with the SYNC's
-time), an RPDO1 gives the target torque that was on the wire (a controlword other than ENABLE
-OPERATION ends the cycling, as ``stop()`` does), NMT, SDO requests and the master's heartbeat are
-counted in ``listen_counters``. ``frames_seen`` / ``wait_frames(n)`` tell when the notifier thread
-has handled the frames sent so far; ``on_sample(tach, torque)`` and ``on_target(t_s, controlword,
-torque_nm)`` (optional) see every decoded TPDO1 and RPDO1.
+A raw CAN log of a session is decoded, without transmitting, by
+``drivers.can_decoder.ListenOnlyCanWheel``, with the same receive code and frame layouts.
 """
 from __future__ import annotations
 
@@ -59,8 +46,9 @@ from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
 from rwdither.drivers import cia402 as C
 from rwdither.drivers.base import DriverError
+from rwdither.drivers.can_decoder import DriveReceiver
 from rwdither.fsw.config import ConfigError, build_table, choice, integer, num, text
-from rwdither.fsw.interfaces import SampleStatus, TachFormat, TachSample, TorqueSample, WheelCommand
+from rwdither.fsw.interfaces import TachFormat, WheelCommand
 
 log = logging.getLogger(__name__)
 
@@ -249,35 +237,15 @@ class _FrameListener(can.Listener):
         except Exception:      # a receive thread must survive any frame
             self._owner.counters["malformed"] += 1
             log.exception("frame handling failed")
-        finally:
-            if self._owner.listen_only:
-                self._owner._frame_done()
 
     def stop(self) -> None:
         pass
 
 
-class _Density:
-    """Events within the last ``window_s`` of mission time."""
-
-    def __init__(self, limit: int, window_s: float = 1.0) -> None:
-        self.limit, self.window_s = limit, window_s
-        self._t: deque[float] = deque()
-
-    def add(self, t_s: float) -> bool:
-        self._t.append(t_s)
-        while self._t and self._t[0] < t_s - self.window_s:
-            self._t.popleft()
-        return len(self._t) >= self.limit
-
-
-_RPDO = struct.Struct("<Hh")        # controlword, target torque (per mille)
-_TPDO = struct.Struct("<Hih")       # statusword, velocity actual, torque actual (per mille)
-_EMCY = struct.Struct("<HB5s")
 _MISSED_BEFORE_NO_WAIT = 3
 
 
-class CanopenWheel:
+class CanopenWheel(DriveReceiver):
     """A CiA 402 torque drive as a ``drivers.base.WheelBackend``.
 
     ``params``: validated ``CanBusParams``. ``tach_format``: the tachometer word the velocity
@@ -289,40 +257,26 @@ class CanopenWheel:
     ``lockstep_wait_s``: wall-time bound of the wait for the TPDO in ``cycle_once`` (default
     ``max(tpdo_timeout_s, 0.25)``): it only keeps lockstep runs deterministic on a host that
     stalls threads for tens of ms; supervision runs on mission time regardless.
-    ``listen_only``: decode a bus (a replayed raw CAN log) without ever transmitting (module
-    docstring); needs ``params.rated_torque_nm`` (the drive's 0x6076 is not read).
+    Reception, supervision and ``read_tach`` / ``read_drive_torque`` are ``DriveReceiver``'s.
     """
+
+    _fault_action = " (zero torque, then disable)"
 
     def __init__(self, params: CanBusParams, tach_format: TachFormat, clock: Any, threaded: bool = True,
                  bus: can.BusABC | None = None, *, eds_path: str | None = None, malformed_limit: int = 5,
                  unexpected_limit: int = 50, boot_timeout_s: float = 2.0,
-                 lockstep_wait_s: float | None = None, listen_only: bool = False) -> None:
-        self.params = params
-        self.listen_only = bool(listen_only)
-        self.listen_counters: dict[str, int] = {k: 0 for k in (
-            "sync", "rpdo", "nmt", "sdo_rx", "master_heartbeat")}
-        self.last_target: tuple[float, int, float] | None = None      # t_s, controlword, torque_nm
-        self.on_sample: Any = None
-        self.on_target: Any = None
-        self.frames_seen = 0
-        self._frames_cond = threading.Condition()
-        self.tach_format = tach_format
-        self.clock = clock
+                 lockstep_wait_s: float | None = None) -> None:
         self.threaded = threaded
         self._bus_in = bus
         self._eds = eds_path or _default_eds()
         self._boot_timeout_s = boot_timeout_s
         self._lockstep_wait_s = (max(params.tpdo_timeout_s, 0.25) if lockstep_wait_s is None
                                  else float(lockstep_wait_s))
-        self.counters: dict[str, int] = {k: 0 for k in (
-            "tpdo_rx", "tpdo_timeouts", "emcy", "malformed", "unexpected", "heartbeat_lost",
-            "sdo_errors", "cycles", "clamped", "rpdo_tx", "sync_tx", "heartbeat_tx", "heartbeat_rx",
-            "overruns", "send_errors", "error_frames", "rejected", "commands", "cycle_errors")}
-        self.fault_history: list[tuple[float, str]] = []
-        self._malformed = _Density(malformed_limit)
-        self._unexpected = _Density(unexpected_limit)
-        self._lock = threading.RLock()
-        self._tpdo_cond = threading.Condition(self._lock)
+        counters = ("tpdo_rx", "tpdo_timeouts", "emcy", "malformed", "unexpected", "heartbeat_lost",
+                    "sdo_errors", "cycles", "clamped", "rpdo_tx", "sync_tx", "heartbeat_tx", "heartbeat_rx",
+                    "overruns", "send_errors", "error_frames", "rejected", "commands", "cycle_errors")
+        super().__init__(params, tach_format, clock, malformed_limit=malformed_limit,
+                         unexpected_limit=unexpected_limit, counter_names=counters)
         self._network: _MasterNetwork | None = None
         self._bus: can.BusABC | None = None
         self._can_log: _LockedLogger | None = None
@@ -332,47 +286,18 @@ class CanopenWheel:
         self._reset_state()
 
     def _reset_state(self) -> None:
+        self._reset_receiver()
         self._started = False
-        self._cycling = False
-        self._fault: str | None = None
         self._fault_cycles = 0
         self._cmd: WheelCommand | None = None
-        self._t_now_s: float | None = None
-        self._sync_t_s = 0.0
-        self._sample: tuple[float, int, int, int, int] | None = None   # t_s, sw, vel, tq, seq
-        self._tpdo_count = 0
-        self._tpdo_t_s = 0.0
-        self._tpdo_stale = False
         self._missed_in_row = 0
-        self._hb_rx_t_s = 0.0
-        self._hb_stale = False
         self._hb_tx_t_s = -math.inf
         self._send_fail_row = 0
-        self._sync_seen = False
-        self.rated_torque_nm = self.params.rated_torque_nm
         self.max_permille = 0
 
     # ----------------------------------------------------------------------------------------
-    # WheelBackend
+    # WheelBackend (read_tach, read_drive_torque, fault: DriveReceiver)
     # ----------------------------------------------------------------------------------------
-    @property
-    def fault(self) -> str | None:
-        return self._fault
-
-    @property
-    def drive_state(self) -> C.State | None:
-        """CiA 402 state from the latest TPDO1 statusword (None before the first)."""
-        s = self._sample
-        return None if s is None else C.decode_statusword(s[1])
-
-    @property
-    def drive_rate_rad_s(self) -> float | None:
-        """Latest velocity actual in rad/s, before re-quantization to the tach word."""
-        s = self._sample
-        if s is None:
-            return None
-        return C.decode_velocity(s[2], self.params.velocity_unit, self.params.velocity_scale)
-
     def start(self) -> None:
         """Boot the drive to OPERATION ENABLED and start cycling (own thread if ``threaded``).
 
@@ -382,9 +307,6 @@ class CanopenWheel:
         (fault reset if needed). Raises DriverError (cause kept) and releases the bus on failure.
         """
         if self._started:
-            return
-        if self.listen_only:
-            self._start_listening()
             return
         self._reset_state()
         self._stop_evt.clear()
@@ -397,8 +319,8 @@ class CanopenWheel:
 
     def stop(self) -> None:
         """Zero torque, disable (disable operation, shutdown), NMT pre-operational, close the log
-        and the bus. Idempotent; never raises. Listen-only: only closes the bus."""
-        if not self._started or self.listen_only:
+        and the bus. Idempotent; never raises."""
+        if not self._started:
             self._started = False
             self._close_bus()
             return
@@ -413,41 +335,13 @@ class CanopenWheel:
             # Zero torque with the power stage still on for one period, then disable operation:
             # the drive never sees a torque step from the power stage switching off under load.
             for cw in (C.CW_ENABLE_OPERATION, C.CW_DISABLE_OPERATION):
-                self._tx(C.COB_RPDO1 + p.node_id, _RPDO.pack(cw, 0))
+                self._tx(C.COB_RPDO1 + p.node_id, C.encode_rpdo1(cw, 0))
                 self._tx(C.COB_SYNC, b"")
             self._sdo_write(C.CONTROLWORD, struct.pack("<H", C.CW_SHUTDOWN), required=False)
-            self._tx(C.COB_NMT, bytes([0x80, p.node_id]))      # NMT enter pre-operational
+            self._tx(C.COB_NMT, C.encode_nmt(C.NMT_ENTER_PRE_OPERATIONAL, p.node_id))
         except Exception as e:                                 # stop() must not raise
             log.warning("CAN wheel stop: %s", e)
         self._close_bus()
-
-    def read_tach(self) -> TachSample:
-        with self._lock:
-            s = self._sample
-            now = max(self._t_now_s or 0.0, self.clock.now_s())
-        if s is None:
-            return TachSample(now, 0, 0, 0, SampleStatus.TIMEOUT)
-        t_s, sw, vel, _tq, seq = s
-        rate = C.decode_velocity(vel, self.params.velocity_unit, self.params.velocity_scale)
-        counts, sign = self.tach_format.encode(rate)
-        if now - t_s > self.params.tpdo_timeout_s + 1e-9:
-            status = SampleStatus.TIMEOUT
-        elif C.decode_statusword(sw) in (C.State.FAULT, C.State.FAULT_REACTION_ACTIVE):
-            status = SampleStatus.ERROR
-        else:
-            status = SampleStatus.OK
-        return TachSample(t_s, counts, sign, seq, status)
-
-    def read_drive_torque(self) -> TorqueSample | None:
-        """Torque actual 0x6077 (per mille x rated) over the drive period before the sample."""
-        with self._lock:
-            s = self._sample
-            now = max(self._t_now_s or 0.0, self.clock.now_s())
-        if s is None:
-            return None
-        t_s, sw, _vel, tq, seq = s
-        status = SampleStatus.TIMEOUT if now - t_s > self.params.tpdo_timeout_s + 1e-9 else SampleStatus.OK
-        return TorqueSample(t_s, C.permille_to_torque_nm(tq, self.rated_torque_nm), seq, status)
 
     def write_command(self, cmd: WheelCommand) -> None:
         with self._lock:
@@ -460,8 +354,6 @@ class CanopenWheel:
         unanswered cycles in a row, until the drive answers again)."""
         if self.threaded:
             raise DriverError("cycle_once is for lockstep use (threaded=False)")
-        if self.listen_only:
-            raise DriverError("cycle_once: a listen-only CAN wheel never transmits")
         if not self._cycling:
             raise DriverError("CAN wheel not started")
         self._cycle(float(t_s))
@@ -479,7 +371,7 @@ class CanopenWheel:
                 raise
             raise DriverError(f"{what}: {e}") from e
 
-    def _open(self, notifier_cycle_s: float | None = None) -> None:
+    def _open(self) -> None:
         p = self.params
         if self._bus_in is not None:
             self._bus = self._bus_in
@@ -507,8 +399,6 @@ class CanopenWheel:
         net.unsubscribe(C.COB_HEARTBEAT + p.node_id, self.node.nmt.on_heartbeat)
         net.unsubscribe(C.COB_EMCY + p.node_id, self.node.emcy.on_emcy)
         self._network = net
-        if notifier_cycle_s is not None:
-            net.NOTIFIER_CYCLE = notifier_cycle_s
         net.connect()
 
     def _sdo_read(self, index: int, sub: int = 0) -> int:
@@ -532,9 +422,9 @@ class CanopenWheel:
     def _boot(self) -> None:
         p = self.params
         nid = p.node_id
-        self._tx(C.COB_NMT, bytes([0x80, nid]), must=True)              # pre-operational
+        self._tx(C.COB_NMT, C.encode_nmt(C.NMT_ENTER_PRE_OPERATIONAL, nid), must=True)
         dev = self._sdo_read(C.DEVICE_TYPE)
-        if dev & 0xFFFF != 402:
+        if dev & 0xFFFF != C.DEVICE_PROFILE_CIA402:
             raise DriverError(f"node {nid} is not a CiA 402 drive (device type 0x{dev:08X})")
         rated_mnm = self._sdo_read(C.RATED_TORQUE)
         if rated_mnm <= 0:
@@ -557,10 +447,10 @@ class CanopenWheel:
         self._sdo_write(C.CYCLE_PERIOD, struct.pack("<I", int(round(1e6 / p.cycle_hz))), required=False)
         self._configure_pdos()
         self._sdo_write(C.HEARTBEAT_PRODUCER, struct.pack("<H", int(round(p.heartbeat_period_s * 1000))))
-        consumer = (p.master_node_id << 16) | min(0xFFFF, int(round(p.heartbeat_timeout_s * 1000)))
+        consumer = C.heartbeat_consumer_entry(p.master_node_id, p.heartbeat_timeout_s)
         self._sdo_write(C.HEARTBEAT_CONSUMER, struct.pack("<I", consumer), sub=1, required=False)
         self._sdo_write(C.TARGET_TORQUE, struct.pack("<h", 0))
-        self._tx(C.COB_NMT, bytes([0x01, nid]), must=True)              # start
+        self._tx(C.COB_NMT, C.encode_nmt(C.NMT_START, nid), must=True)
         self._enable()
         log.info("CAN wheel: node %d OPERATION ENABLED, mode %s, rated %.3f N-m, limit %d per mille",
                  nid, p.mode, rated, self.max_permille)
@@ -574,7 +464,7 @@ class CanopenWheel:
                 for index, sub, bits in mapping:
                     pdo_map.add_variable(index, sub, bits)
                 pdo_map.cob_id = cob
-                pdo_map.trans_type = 1          # synchronous, every SYNC
+                pdo_map.trans_type = C.PDO_TRANS_EVERY_SYNC
                 pdo_map.enabled = True
                 pdo_map.save()
                 # TPDO1 is parsed by _on_frame (length-checked); canopen's copy is not needed.
@@ -642,7 +532,7 @@ class CanopenWheel:
             wait = not self.threaded and self._missed_in_row < _MISSED_BEFORE_NO_WAIT
         if hb_due and self._tx(C.COB_HEARTBEAT + p.master_node_id, bytes([C.NMT_OPERATIONAL])):
             self.counters["heartbeat_tx"] += 1
-        if self._tx(C.COB_RPDO1 + p.node_id, _RPDO.pack(cw, pm)):
+        if self._tx(C.COB_RPDO1 + p.node_id, C.encode_rpdo1(cw, pm)):
             self.counters["rpdo_tx"] += 1
         if self._tx(C.COB_SYNC, b""):
             self.counters["sync_tx"] += 1
@@ -658,19 +548,6 @@ class CanopenWheel:
             with self._lock:
                 self._missed_in_row = 0 if self._tpdo_count != gen else self._missed_in_row + 1
         self.counters["cycles"] += 1
-
-    def _supervise(self, t_s: float) -> None:
-        p = self.params
-        if t_s - self._hb_rx_t_s > p.heartbeat_timeout_s + 1e-9:
-            if not self._hb_stale:
-                self._hb_stale = True
-                self.counters["heartbeat_lost"] += 1
-                self._set_fault("heartbeat_lost")
-        if t_s - self._tpdo_t_s > p.tpdo_timeout_s + 1e-9:
-            if not self._tpdo_stale:
-                self._tpdo_stale = True
-                self.counters["tpdo_timeouts"] += 1
-                self._set_fault("tpdo_timeout")
 
     def _output(self, t_s: float) -> tuple[int, int]:
         """(controlword, target torque per mille) for this cycle."""
@@ -693,23 +570,14 @@ class CanopenWheel:
         pm = max(-self.max_permille, min(self.max_permille, pm))
         return C.CW_ENABLE_OPERATION, pm
 
-    def _set_fault(self, reason: str) -> None:
-        t = self._t_now_s if self._t_now_s is not None else 0.0
-        if self._fault is not None and any(r == reason for _, r in self.fault_history):
-            return                       # a condition that persists is reported once
-        self.fault_history.append((t, reason))
-        del self.fault_history[:-20]
-        if self._fault is None:
-            self._fault = reason
-            self._fault_cycles = 0
-            log.error("CAN wheel fault at t=%.3f s: %s (zero torque, then disable)", t, reason)
-        else:
-            log.info("CAN wheel: further fault %s (latched: %s)", reason, self._fault)
+    def _set_fault(self, reason: str) -> bool:
+        if not super()._set_fault(reason):
+            return False
+        self._fault_cycles = 0           # zero torque for one cycle from now, then disable
+        return True
 
     def _tx(self, cob_id: int, data: bytes, must: bool = False) -> bool:
         net = self._network
-        if self.listen_only:                    # never reached: listen-only paths do not send
-            return False
         try:
             if net is None:
                 raise RuntimeError("not connected")
@@ -731,177 +599,16 @@ class CanopenWheel:
     # reception (notifier thread)
     # ----------------------------------------------------------------------------------------
     def _on_frame(self, msg: can.Message) -> None:
-        if self.listen_only and self._on_logged_frame(msg):
+        if self._on_drive_frame(msg):
             return
-        if msg.is_error_frame:
-            self.counters["error_frames"] += 1
-            return
-        nid = self.params.node_id
-        cob = msg.arbitration_id
-        if msg.is_extended_id or msg.is_remote_frame:
-            self._count_unexpected(msg)
-        elif cob == C.COB_TPDO1 + nid:
-            self._on_tpdo(bytes(msg.data))
-        elif cob == C.COB_EMCY + nid:
-            self._on_emcy(msg)
-        elif cob == C.COB_HEARTBEAT + nid:
-            self._on_heartbeat(msg)
-        elif cob == C.COB_SDO_TX + nid:
-            pass                                # canopen's SDO client has it
-        else:
+        if msg.arbitration_id != C.COB_SDO_TX + self.params.node_id:     # canopen's SDO client has it
             self._count_unexpected(msg)
 
-    def _count_malformed(self, what: str, msg_data: bytes) -> None:
-        with self._lock:
-            self.counters["malformed"] += 1
-            log.warning("malformed %s frame (%d bytes: %s)", what, len(msg_data), msg_data.hex())
-            if self._malformed.add(self._t_now_s or 0.0):
-                self._set_fault("malformed_frames")
-
-    def _count_unexpected(self, msg: can.Message) -> None:
-        with self._lock:
-            self.counters["unexpected"] += 1
-            n = self.counters["unexpected"]
-            if n <= 10 or n % 1000 == 0:          # throttled: a foreign node may talk a lot
-                log.info("unexpected frame 0x%X (%d so far)", msg.arbitration_id, n)
-            if self._unexpected.add(self._t_now_s or 0.0):
-                self._set_fault("unexpected_frames")
-
-    def _on_tpdo(self, data: bytes) -> None:
-        if len(data) != C.TPDO1_DLC:
-            self._count_malformed("TPDO1", data)
-            return
-        sw, vel, tq = _TPDO.unpack(data)
-        with self._tpdo_cond:
-            self._tpdo_count += 1
-            self.counters["tpdo_rx"] += 1
-            self._sample = (self._sync_t_s, sw, vel, tq, self._tpdo_count)
-            self._tpdo_t_s = self._sync_t_s
-            self._tpdo_stale = False
-            state = C.decode_statusword(sw)
-            if self._cycling:
-                if state in (C.State.FAULT, C.State.FAULT_REACTION_ACTIVE):
-                    self._set_fault("drive_fault")
-                elif state != C.State.OPERATION_ENABLED and self._fault is None:
-                    self._set_fault("drive_disabled")
-            self._tpdo_cond.notify_all()
-
-    def _on_emcy(self, msg: can.Message) -> None:
-        data = bytes(msg.data)
-        if len(data) != 8:
-            self._count_malformed("EMCY", data)
-            return
-        code, register, _extra = _EMCY.unpack(data)
-        with self._lock:
-            self.counters["emcy"] += 1
-            if code & 0xFF00 == 0:
-                log.info("EMCY error reset from node %d", self.params.node_id)
-            else:
-                log.warning("EMCY 0x%04X (%s), error register 0x%02X", code, C.emcy_name(code), register)
-                self._set_fault(C.fault_reason_for_emcy(code))
+    def _emcy_received(self, msg: can.Message, data: bytes) -> None:
         self.node.emcy.on_emcy(msg.arbitration_id, data, msg.timestamp)
 
-    def _on_heartbeat(self, msg: can.Message) -> None:
-        data = bytes(msg.data)
-        if len(data) != 1:
-            self._count_malformed("heartbeat", data)
-            return
-        state = data[0] & 0x7F
-        with self._lock:
-            self.counters["heartbeat_rx"] += 1
-            self._hb_rx_t_s = self._t_now_s if self._t_now_s is not None else 0.0
-            self._hb_stale = False
-            if self._cycling and state != C.NMT_OPERATIONAL:
-                self._set_fault("drive_reset" if state == C.NMT_BOOTUP else "drive_not_operational")
+    def _heartbeat_received(self, msg: can.Message, data: bytes) -> None:
         self.node.nmt.on_heartbeat(msg.arbitration_id, data, msg.timestamp)
-
-    # ----------------------------------------------------------------------------------------
-    # listen-only decoding (replay of raw CAN logs)
-    # ----------------------------------------------------------------------------------------
-    def _start_listening(self) -> None:
-        if not self.params.rated_torque_nm:
-            raise DriverError("listen-only CAN wheel: can.rated_torque_nm must be set (the drive's rated "
-                              "torque 0x6076 is not read without the SDO boot)")
-        self._reset_state()
-        self._stop_evt.clear()
-        with self._frames_cond:
-            self.frames_seen = 0
-        self._guarded(lambda: self._open(notifier_cycle_s=0.01), "CAN wheel (listen-only) failed to open the bus")
-        self._started = True
-
-    def _frame_done(self) -> None:
-        with self._frames_cond:
-            self.frames_seen += 1
-            self._frames_cond.notify_all()
-
-    def wait_frames(self, n: int, timeout_s: float = 5.0) -> bool:
-        """Listen-only: wait (wall time) until ``n`` frames were handled; -> whether they were."""
-        deadline = time.monotonic() + timeout_s
-        with self._frames_cond:
-            while self.frames_seen < n:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return False
-                self._frames_cond.wait(left)
-        return True
-
-    def _on_logged_frame(self, msg: can.Message) -> bool:
-        """Listen-only: the frame's time becomes mission time; the master's own traffic and the
-        TPDO1 are handled here (True), everything else by the live path (False)."""
-        t = float(msg.timestamp)
-        with self._lock:
-            self._t_now_s = t
-        if msg.is_error_frame or msg.is_extended_id or msg.is_remote_frame:
-            return False
-        p = self.params
-        nid = p.node_id
-        cob = msg.arbitration_id
-        data = bytes(msg.data)
-        if cob == C.COB_SYNC:
-            with self._lock:
-                self.listen_counters["sync"] += 1
-                if not self._sync_seen:
-                    # the first SYNC is the first drive cycle: supervision starts (as _cycle)
-                    self._sync_seen = True
-                    self._hb_rx_t_s = self._tpdo_t_s = t
-                    self._cycling = True
-                self._supervise(t)
-                self._sync_t_s = t
-        elif cob == C.COB_TPDO1 + nid:
-            n = self._tpdo_count
-            self._on_tpdo(data)
-            cb = self.on_sample
-            if cb is not None and self._tpdo_count != n:
-                cb(self.read_tach(), self.read_drive_torque())
-        elif cob == C.COB_RPDO1 + nid:
-            if len(data) != _RPDO.size:
-                self._count_malformed("RPDO1", data)
-                return True
-            cw, pm = _RPDO.unpack(data)
-            torque = C.permille_to_torque_nm(pm, self.rated_torque_nm)
-            with self._lock:
-                self.listen_counters["rpdo"] += 1
-                self.last_target = (t, cw, torque)
-                if cw != C.CW_ENABLE_OPERATION:
-                    self._cycling = False       # the master disables the drive: stop() or fault reaction
-            cb = self.on_target
-            if cb is not None:
-                cb(t, cw, torque)
-        elif cob == C.COB_NMT:
-            with self._lock:
-                self.listen_counters["nmt"] += 1
-        elif cob == C.COB_SDO_RX + nid:
-            with self._lock:
-                self.listen_counters["sdo_rx"] += 1
-        elif cob == C.COB_HEARTBEAT + p.master_node_id:
-            if len(data) != 1:
-                self._count_malformed("master heartbeat", data)
-                return True
-            with self._lock:
-                self.listen_counters["master_heartbeat"] += 1
-        else:
-            return False
-        return True
 
     # ----------------------------------------------------------------------------------------
     def _close_bus(self) -> None:

@@ -3,7 +3,9 @@
 Shared by the bench master (``drivers.canopen_wheel``) and the simulated drive
 (``sim.cia402_drive``) so both sides speak from one table. Nothing here touches a bus.
 
-Contents: object indices, the statusword -> state decoding of CiA 402 (Table "state coding"),
+Contents: object indices, NMT states and commands, COB-ID bases, EMCY codes and error register
+bits, SDO abort codes, the frame layouts of RPDO1 / TPDO1 / EMCY / heartbeat / NMT with their
+encoders and decoders, the statusword -> state decoding of CiA 402 (Table "state coding"),
 controlword commands and the step that moves a drive toward OPERATION ENABLED from any state
 (fault reset on a rising edge of bit 7), torque per-mille scaling, velocity unit scaling and
 EMCY error-code names (CiA 301 / CiA 402 error code classes).
@@ -11,6 +13,7 @@ EMCY error-code names (CiA 301 / CiA 402 error code classes).
 from __future__ import annotations
 
 import math
+import struct
 from enum import IntEnum
 
 # --------------------------------------------------------------------------------------------
@@ -45,7 +48,19 @@ TORQUE_ACTUAL = 0x6077
 TORQUE_SLOPE = 0x6087            # per mille per second (0 = step)
 SUPPORTED_DRIVE_MODES = 0x6502
 
-#: Modes of operation (0x6060) used here.
+#: Device type 0x1000, bits 0-15: the device profile number of a CiA 402 drive.
+DEVICE_PROFILE_CIA402 = 402
+
+#: PDO communication and mapping parameters (RPDO 0x1400-0x17FF, TPDO 0x1800-0x1BFF).
+PDO_PARAMETERS_FIRST = 0x1400
+PDO_PARAMETERS_LAST = 0x1BFF
+#: PDO transmission types (sub 2 of the communication parameter): 1..240 synchronous, every
+#: n-th SYNC; above 240 RTR or event driven.
+PDO_TRANS_EVERY_SYNC = 1
+PDO_TRANS_SYNC_MAX = 240
+
+#: Modes of operation (0x6060) used here (0: no mode).
+MODE_NONE = 0
 MODE_PROFILE_TORQUE = 4          # "tq"
 MODE_CYCLIC_SYNC_TORQUE = 10     # "cst"
 MODES = {"tq": MODE_PROFILE_TORQUE, "cst": MODE_CYCLIC_SYNC_TORQUE}
@@ -60,6 +75,21 @@ NMT_OPERATIONAL = 0x05
 NMT_PRE_OPERATIONAL = 0x7F
 NMT_STATE_NAMES = {NMT_BOOTUP: "boot-up", NMT_STOPPED: "stopped", NMT_OPERATIONAL: "operational",
                    NMT_PRE_OPERATIONAL: "pre-operational"}
+
+#: NMT commands (CiA 301): byte 0 of an NMT frame; byte 1 is the node id (0: all nodes).
+NMT_START = 0x01
+NMT_STOP = 0x02
+NMT_ENTER_PRE_OPERATIONAL = 0x80
+NMT_RESET_NODE = 0x81
+NMT_RESET_COMMUNICATION = 0x82
+NMT_RESETS = (NMT_RESET_NODE, NMT_RESET_COMMUNICATION)
+#: The NMT state each state command leads to (the resets go through boot-up).
+NMT_COMMAND_STATE = {NMT_START: NMT_OPERATIONAL, NMT_STOP: NMT_STOPPED,
+                     NMT_ENTER_PRE_OPERATIONAL: NMT_PRE_OPERATIONAL}
+NMT_DLC = 2
+HEARTBEAT_DLC = 1
+#: Heartbeat byte: bits 0-6 the NMT state, bit 7 the toggle bit of node guarding.
+HEARTBEAT_STATE_MASK = 0x7F
 
 #: Predefined connection set COB-ID bases (CiA 301).
 COB_NMT = 0x000
@@ -76,9 +106,93 @@ RPDO1_MAPPING = ((CONTROLWORD, 0, 16), (TARGET_TORQUE, 0, 16))
 TPDO1_MAPPING = ((STATUSWORD, 0, 16), (VELOCITY_ACTUAL, 0, 32), (TORQUE_ACTUAL, 0, 16))
 RPDO1_DLC = 4
 TPDO1_DLC = 8
+EMCY_DLC = 8
+
+#: Frame layouts (little endian, as mapped above).
+RPDO1_FRAME = struct.Struct("<Hh")      # controlword, target torque (per mille)
+TPDO1_FRAME = struct.Struct("<Hih")     # statusword, velocity actual, torque actual (per mille)
+EMCY_FRAME = struct.Struct("<HB5s")     # error code, error register 0x1001, manufacturer data
+assert RPDO1_FRAME.size == RPDO1_DLC and TPDO1_FRAME.size == TPDO1_DLC and EMCY_FRAME.size == EMCY_DLC
+
+#: SDO abort codes used here (CiA 301).
+SDO_ABORT_PARAM_INCOMPATIBLE = 0x06040043
+SDO_ABORT_VALUE_RANGE = 0x06090030
+
+#: EMCY error codes this project sends or acts on (names in ``EMCY_NAMES``).
+EMCY_ERROR_RESET = 0x0000
+EMCY_GENERIC = 0x1000
+EMCY_HEARTBEAT = 0x8130           # life guard or heartbeat error
+EMCY_PDO_LENGTH = 0x8210          # PDO not processed due to length error
+EMCY_RPDO_TIMEOUT = 0x8250
+#: Error register 0x1001 bits.
+ERR_REG_GENERIC = 0x01
+ERR_REG_COMMUNICATION = 0x10
 
 INT16_MIN, INT16_MAX = -32768, 32767
 INT32_MIN, INT32_MAX = -(1 << 31), (1 << 31) - 1
+
+
+# --------------------------------------------------------------------------------------------
+# Frames
+# --------------------------------------------------------------------------------------------
+def _check_len(what: str, data: bytes, n: int) -> bytes:
+    data = bytes(data)
+    if len(data) != n:
+        raise ValueError(f"{what} frame must have {n} data bytes, got {len(data)}")
+    return data
+
+
+def encode_rpdo1(controlword: int, torque_permille: int) -> bytes:
+    return RPDO1_FRAME.pack(controlword, torque_permille)
+
+
+def decode_rpdo1(data: bytes) -> tuple[int, int]:
+    """RPDO1 data -> (controlword, target torque per mille); ValueError unless 4 bytes."""
+    return RPDO1_FRAME.unpack(_check_len("RPDO1", data, RPDO1_DLC))
+
+
+def encode_tpdo1(statusword: int, velocity: int, torque_permille: int) -> bytes:
+    return TPDO1_FRAME.pack(statusword, velocity, torque_permille)
+
+
+def decode_tpdo1(data: bytes) -> tuple[int, int, int]:
+    """TPDO1 data -> (statusword, velocity actual, torque actual per mille); ValueError unless 8 bytes."""
+    return TPDO1_FRAME.unpack(_check_len("TPDO1", data, TPDO1_DLC))
+
+
+def encode_emcy(code: int, register: int, data: bytes = b"") -> bytes:
+    """An EMCY frame's data (manufacturer data cut to 5 bytes, zero padded)."""
+    return EMCY_FRAME.pack(code & 0xFFFF, register & 0xFF, bytes(data)[:5])
+
+
+def decode_emcy(data: bytes) -> tuple[int, int, bytes]:
+    """EMCY data -> (error code, error register, manufacturer data); ValueError unless 8 bytes."""
+    return EMCY_FRAME.unpack(_check_len("EMCY", data, EMCY_DLC))
+
+
+def is_error_reset(code: int) -> bool:
+    """An EMCY error code of class 0x00xx: error reset / no error (CiA 301)."""
+    return code & 0xFF00 == 0
+
+
+def decode_heartbeat(data: bytes) -> int:
+    """Heartbeat data -> NMT state (toggle bit dropped); ValueError unless 1 byte."""
+    return _check_len("heartbeat", data, HEARTBEAT_DLC)[0] & HEARTBEAT_STATE_MASK
+
+
+def encode_nmt(command: int, node_id: int) -> bytes:
+    """An NMT frame's data (node id 0: every node)."""
+    return bytes([command & 0xFF, node_id & 0x7F])
+
+
+def heartbeat_consumer_entry(node_id: int, time_s: float) -> int:
+    """Heartbeat consumer time 0x1016 sub n: the node id in bits 16-23, the time in ms below."""
+    return (node_id << 16) | min(0xFFFF, int(round(time_s * 1000)))
+
+
+def decode_heartbeat_consumer_entry(value: int) -> tuple[int, float]:
+    """0x1016 sub n -> (node id, consumer time in s); node 0 or time 0: not used."""
+    return (value >> 16) & 0x7F, (value & 0xFFFF) / 1000.0
 
 
 # --------------------------------------------------------------------------------------------

@@ -28,7 +28,7 @@ Every value is served as the Python ``int``/``float`` parsed from the log; the l
 ``CsvTachReplay`` turns a plain tach CSV (``fsw.telemetry.log.read_tach_csv``) into one wheel's
 ``TachSample`` stream; ``CanLogPlayer`` sends a raw CAN log (BLF, ASC, candump, ...) read with
 ``can.LogReader`` onto a python-can ``virtual`` bus, frame by frame on the logged timeline, where
-a listen-only ``drivers.canopen_wheel.CanopenWheel`` decodes it (``tools.replay``);
+a ``drivers.can_decoder.ListenOnlyCanWheel`` decodes it (``tools.replay``);
 ``replay_can_log`` plays a whole log onto a bus for any listener.
 """
 from __future__ import annotations
@@ -479,7 +479,7 @@ class CanLogPlayer:
     ``ReplayError`` before anything is sent). Frame ``k`` is at mission time ``times_s[k] = logged_k - logged_0`` (the
     log's first frame is t = 0) and is sent stamped with that time, on ``bus`` or else a new
     ``virtual`` bus on ``channel`` opened with ``preserve_timestamps=True``, so a listener (a
-    listen-only ``CanopenWheel``) reads the logged timeline from ``msg.timestamp``. Frames are
+    ``ListenOnlyCanWheel``) reads the logged timeline from ``msg.timestamp``. Frames are
     sent in logged order by ``send_until(t_s)`` (every frame at or before ``t_s``) and
     ``send_all()``; ``realtime`` paces each frame at its mission time after the first send
     (``MonotonicClock``), otherwise frames go out as fast as the bus takes them. ``stats``
@@ -556,8 +556,8 @@ def replay_can_log(path: str | Path, channel: str, realtime: bool = False, *, bu
     logged id, data, DLC, flags and timestamp (an own virtual bus preserves it);
     ``on_message`` sees each frame after it was sent. Errors of the log raise ``ReplayError``
     before anything is sent; a send error raises ``ReplayError`` naming the message index, with
-    the bus error as cause. (``tools.replay`` uses ``CanLogPlayer`` and a listen-only
-    ``CanopenWheel`` instead, to run the flight code on the logged timeline.)
+    the bus error as cause. (``tools.replay`` uses ``CanLogPlayer`` and a
+    ``ListenOnlyCanWheel`` instead, to run the flight code on the logged timeline.)
     """
     import time
 

@@ -458,7 +458,7 @@ def test_RPL_006_can_log_decoded_by_the_listen_only_can_driver(tmp_path, suffix)
     assert run.stats.by_kind == {"SYNC": 30, "TPDO1 node 5": 31, "RPDO1 node 5": 30}
     assert w.counters["tpdo_rx"] == 30 and w.counters["malformed"] == 1 and w.counters["unexpected"] == 0
     assert w.listen_counters["sync"] == 30 and w.listen_counters["rpdo"] == 30
-    assert all(w.counters[k] == 0 for k in ("rpdo_tx", "sync_tx", "heartbeat_tx", "send_errors", "sdo_errors"))
+    assert not {"rpdo_tx", "sync_tx", "heartbeat_tx", "send_errors", "sdo_errors"} & set(w.counters)
     assert w.fault is None and w.last_target[1:] == (C.CW_ENABLE_OPERATION, pytest.approx(-0.014))
     # control cycles at t = 0.0 and 0.2 s of the 0.29 s of SYNCs: drive cycles 0 and 20
     assert run.control_period_s == 0.2 and [r["t_s"] for r in run.records] == [0.0, 0.2]

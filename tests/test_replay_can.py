@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import uuid
 from pathlib import Path
 
 import can
@@ -113,10 +114,20 @@ def assert_same_as_bench(replayed: list, bench_recs: list, *, commands: bool = T
 
 
 def test_RPL_006_bench_can_log_through_the_driver_gives_the_bench_tach_sequence(session):
-    """Replayed through the listen-only CanopenWheel, the log gives the flight code the tach samples
+    """Replayed through the ListenOnlyCanWheel, the log gives the flight code the tach samples
     the bench's flight code saw, at the same cycles; with the bench's request the commands follow,
-    and the drive fault reaches the flight code at the same cycle (SAFE)."""
-    run = replay_can(session.log, session.cfg, session.params, request=replay_ramp)
+    and the drive fault reaches the flight code at the same cycle (SAFE). Nothing but the log's
+    frames is on the bus: the decoder sent nothing."""
+    ch = f"rpl-can-{uuid.uuid4().hex}"
+    mon = can.Bus(interface="virtual", channel=ch)
+    try:
+        run = replay_can(session.log, session.cfg, session.params, channel=ch, request=replay_ramp)
+        on_bus = 0
+        while mon.recv(0.0) is not None:
+            on_bus += 1
+    finally:
+        mon.shutdown()
+    assert on_bus == run.stats.messages
     assert run.complete and run.received == run.stats.messages
     assert_same_as_bench(run.records, session.records)
     w = run.wheel
@@ -124,7 +135,7 @@ def test_RPL_006_bench_can_log_through_the_driver_gives_the_bench_tach_sequence(
     assert [f for _, f in w.fault_history] == [f for _, f in session.fault_history]
     assert w.counters["tpdo_rx"] == session.tpdo_rx and w.counters["emcy"] >= 1
     assert w.counters["malformed"] == 0 and w.counters["unexpected"] == 0
-    assert all(w.counters[k] == 0 for k in ("rpdo_tx", "sync_tx", "heartbeat_tx", "send_errors"))
+    assert not {"rpdo_tx", "sync_tx", "heartbeat_tx", "send_errors"} & set(w.counters)    # it has no tx path
     assert w.listen_counters["sync"] == run.stats.by_kind["SYNC"] and w.listen_counters["sdo_rx"] > 0
     assert run.emcy_codes == ["0x2310"]
     safe = [r["mode"] == int(Mode.SAFE) for r in run.records]

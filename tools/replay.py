@@ -11,7 +11,7 @@ What LOG is decides what happens (the first line is sniffed, then the suffix):
   recomputed records;
 - a raw CAN log (``.blf``, ``.asc``, candump ``.log``, ``.trc``, ``.mf4``): its frames are sent, in
   order and stamped with their logged times, onto a python-can ``virtual`` bus (``--channel``)
-  where a listen-only ``CanopenWheel`` decodes them; its tach samples go to a one-wheel flight
+  where a ``ListenOnlyCanWheel`` decodes them; its tach samples go to a one-wheel flight
   code at the control rate on the logged timeline; a summary of the frames and of the commands;
 - any other file: a plain tach CSV (``fsw.telemetry.log.TACH_CSV_DOC``): one wheel's compensation
   without attitude control, ``request_nm`` from an optional column, commands written to a log in --out.
@@ -468,8 +468,8 @@ def replay_can(path, cfg, params=None, *, channel: str | None = None, realtime: 
 
     ``drivers.replay.CanLogPlayer`` sends the logged frames, in order, stamped with their logged
     times (mission time 0 at the log's first frame), onto a python-can ``virtual`` bus on
-    ``channel`` (default: a new unique one), where ``CanopenWheel(params, listen_only=True)``
-    decodes them with its live TPDO1 / EMCY / heartbeat handling. A ``SimClock`` follows the
+    ``channel`` (default: a new unique one), where ``drivers.can_decoder.ListenOnlyCanWheel(params)``
+    decodes them with the live driver's TPDO1 / EMCY / heartbeat handling. A ``SimClock`` follows the
     logged timeline. Control cycle ``j`` is at ``t_j = t_sync0 + j / controller.rate_hz`` (the
     first SYNC is the first drive cycle; cycles up to the last SYNC): every frame up to half a
     drive period after ``t_j`` is sent and handled first (so the TPDO1 answering the SYNC at
@@ -487,7 +487,8 @@ def replay_can(path, cfg, params=None, *, channel: str | None = None, realtime: 
 
     from rwdither.drivers import cia402 as C
     from rwdither.drivers.base import DriverError
-    from rwdither.drivers.canopen_wheel import CanopenWheel, can_params
+    from rwdither.drivers.can_decoder import ListenOnlyCanWheel
+    from rwdither.drivers.canopen_wheel import can_params
     from rwdither.drivers.replay import CanLogPlayer
     from rwdither.fsw.app import FlightSoftware, FlightTables
     from rwdither.fsw.clock import SimClock
@@ -503,7 +504,11 @@ def replay_can(path, cfg, params=None, *, channel: str | None = None, realtime: 
     half = 0.5 * (sync_period if sync_period else 1.0 / params.cycle_hz)
     period = 1.0 / cfg.controller.rate_hz
     clock = SimClock(0.0)
-    wheel = CanopenWheel(params, fmt, clock, threaded=False, listen_only=True)
+    try:
+        wheel = ListenOnlyCanWheel(params, fmt, clock)
+    except DriverError as e:
+        player.close()
+        raise ReplayInputError(f"{path}: {e}") from e
     dec = _DecodedStats(fmt)
     wheel.on_sample, wheel.on_target = dec.sample, dec.target
     fsw = FlightSoftware(FlightTables.from_config(cfg, attitude=False), 1)
@@ -537,14 +542,14 @@ def replay_can(path, cfg, params=None, *, channel: str | None = None, realtime: 
     finally:
         wheel.stop()
         player.close()
-    emcy = sorted({f"0x{e.code:04X}" for e in wheel.node.emcy.log}) if hasattr(wheel, "node") else []
+    emcy = sorted(f"0x{code:04X}" for code in wheel.emcy_counts)
     return CanReplayRun(records, commands, wheel, player.stats, complete, wheel.frames_seen, period, sync_period,
                         time.perf_counter() - t0, dec.n, dec.rate_min, dec.rate_max, dec.target_max, emcy,
                         fsw.events.drain())
 
 
 def _main_can(args) -> int:
-    """Send a raw CAN log onto a virtual bus, decode it with a listen-only CanopenWheel, fly it."""
+    """Send a raw CAN log onto a virtual bus, decode it with a ListenOnlyCanWheel, fly it."""
     from rwdither.drivers.canopen_wheel import can_params
     from rwdither.fsw.app import record_columns
     from rwdither.fsw.interfaces import Mode
