@@ -56,6 +56,20 @@ RECEIVE_COUNTERS = ("tpdo_rx", "tpdo_timeouts", "emcy", "malformed", "unexpected
                     "heartbeat_rx", "error_frames")
 
 
+def open_can_bus(params: CanBusParams) -> can.BusABC:
+    """The python-can bus of a ``can`` section (a ``virtual`` bus does not receive its own
+    frames; other interfaces get the bit rate). DriverError naming the bus if it does not open."""
+    kw: dict[str, Any] = {"interface": params.interface, "channel": params.channel}
+    if params.interface == "virtual":
+        kw["receive_own_messages"] = False
+    else:
+        kw["bitrate"] = params.bitrate
+    try:
+        return can.Bus(**kw)
+    except Exception as e:
+        raise DriverError(f"cannot open CAN {params.interface}:{params.channel}: {e}") from e
+
+
 class _Density:
     """Events within the last ``window_s`` of mission time."""
 
@@ -454,19 +468,7 @@ class ListenOnlyCanWheel(CanFrameDecoder):
         does not open."""
         if self.bus is not None:
             return
-        p = self.params
-        if self._given is not None:
-            self.bus = self._given
-        else:
-            kw: dict[str, Any] = {"interface": p.interface, "channel": p.channel}
-            if p.interface == "virtual":
-                kw["receive_own_messages"] = False
-            else:
-                kw["bitrate"] = p.bitrate
-            try:
-                self.bus = ReceiveOnlyBus(can.Bus(**kw), own=True)
-            except Exception as e:
-                raise DriverError(f"listen-only CAN wheel: cannot open CAN {p.interface}:{p.channel}: {e}") from e
+        self.bus = self._given if self._given is not None else ReceiveOnlyBus(open_can_bus(self.params), own=True)
         with self._frames_cond:
             self.frames_seen = 0
         self._notifier = can.Notifier(self.bus, [self._on_message], timeout=0.01)

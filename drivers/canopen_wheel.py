@@ -46,7 +46,7 @@ from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
 from rwdither.drivers import cia402 as C
 from rwdither.drivers.base import DriverError
-from rwdither.drivers.can_decoder import DriveReceiver
+from rwdither.drivers.can_decoder import DriveReceiver, open_can_bus
 from rwdither.fsw.config import ConfigError, build_table, choice, integer, num, text
 from rwdither.fsw.interfaces import TachFormat, WheelCommand
 
@@ -268,7 +268,7 @@ class CanopenWheel(DriveReceiver):
                  lockstep_wait_s: float | None = None) -> None:
         self.threaded = threaded
         self._bus_in = bus
-        self._eds = eds_path or _default_eds()
+        self._eds = eds_path or C.default_eds_path()
         self._boot_timeout_s = boot_timeout_s
         self._lockstep_wait_s = (max(params.tpdo_timeout_s, 0.25) if lockstep_wait_s is None
                                  else float(lockstep_wait_s))
@@ -373,18 +373,7 @@ class CanopenWheel(DriveReceiver):
 
     def _open(self) -> None:
         p = self.params
-        if self._bus_in is not None:
-            self._bus = self._bus_in
-        else:
-            kw: dict[str, Any] = {"interface": p.interface, "channel": p.channel}
-            if p.interface == "virtual":
-                kw["receive_own_messages"] = False
-            else:
-                kw["bitrate"] = p.bitrate
-            try:
-                self._bus = can.Bus(**kw)
-            except Exception as e:
-                raise DriverError(f"cannot open CAN {p.interface}:{p.channel}: {e}") from e
+        self._bus = self._bus_in if self._bus_in is not None else open_can_bus(p)
         net = _MasterNetwork(self._bus)
         net.listeners.append(_FrameListener(self))
         if p.can_log_path:
@@ -633,8 +622,3 @@ class CanopenWheel(DriveReceiver):
             except Exception as e:       # closing a dead adapter
                 log.debug("bus shutdown: %s", e)
         self._bus = None
-
-
-def _default_eds() -> str:
-    from importlib import resources
-    return str(resources.files("rwdither.configs").joinpath("rwdither_drive.eds"))

@@ -1,9 +1,10 @@
 """CiA 402 (CANopen drives and motion control) constants and pure helpers.
 
-Shared by the bench master (``drivers.canopen_wheel``) and the simulated drive
-(``sim.cia402_drive``) so both sides speak from one table. Nothing here touches a bus.
+Shared by the bench master (``drivers.canopen_wheel``), the listen-only decoder
+(``drivers.can_decoder``) and the simulated drive (``sim.cia402_drive``) so every side speaks
+from one table. Nothing here touches a bus.
 
-Contents: object indices, NMT states and commands, COB-ID bases, EMCY codes and error register
+Contents: the packaged EDS, object indices, NMT states and commands, COB-ID bases, EMCY codes and error register
 bits, SDO abort codes, the frame layouts of RPDO1 / TPDO1 / EMCY / heartbeat / NMT with their
 encoders and decoders, the statusword -> state decoding of CiA 402 (Table "state coding"),
 controlword commands and the step that moves a drive toward OPERATION ENABLED from any state
@@ -15,10 +16,18 @@ from __future__ import annotations
 import math
 import struct
 from enum import IntEnum
+from importlib import resources
+
 
 # --------------------------------------------------------------------------------------------
 # Object dictionary indices
 # --------------------------------------------------------------------------------------------
+def default_eds_path() -> str:
+    """Path of the packaged EDS of the drive (``configs/rwdither_drive.eds``): the object
+    dictionary both the master's ``RemoteNode`` and the simulated drive's ``LocalNode`` load."""
+    return str(resources.files("rwdither.configs").joinpath("rwdither_drive.eds"))
+
+
 DEVICE_TYPE = 0x1000
 ERROR_REGISTER = 0x1001
 COB_ID_SYNC = 0x1005

@@ -34,7 +34,6 @@ import logging
 import struct
 import threading
 import time
-from importlib import resources
 from typing import Any, Callable
 
 import can
@@ -42,22 +41,11 @@ import canopen
 from canopen.sdo import SdoAbortedError
 
 from rwdither.drivers import cia402 as C
+from rwdither.drivers.cia402 import default_eds_path
 from rwdither.fsw.config import WheelParams
 from rwdither.sim.wheel import WheelModel
 
 log = logging.getLogger(__name__)
-
-_NMT_CMD_TO_STATE = {0x01: C.NMT_OPERATIONAL, 0x02: C.NMT_STOPPED, 0x80: C.NMT_PRE_OPERATIONAL}
-_NMT_RESET_NODE, _NMT_RESET_COMM = 0x81, 0x82
-
-# SDO abort codes used here (CiA 301).
-_ABORT_VALUE_RANGE = 0x06090030
-_ABORT_PARAM_INCOMPATIBLE = 0x06040043
-
-
-def default_eds_path() -> str:
-    """Path of the packaged EDS of this drive."""
-    return str(resources.files("rwdither.configs").joinpath("rwdither_drive.eds"))
 
 
 class SimCia402Drive:
@@ -150,8 +138,8 @@ class SimCia402Drive:
             return
         self.network.add_node(self.node)
         # The drive's own NMT handler replaces the LocalNode's (see module docstring).
-        self.network.unsubscribe(0, self.node.nmt.on_command)
-        self.network.subscribe(0, self._on_nmt)
+        self.network.unsubscribe(C.COB_NMT, self.node.nmt.on_command)
+        self.network.subscribe(C.COB_NMT, self._on_nmt)
         self.network.subscribe(C.COB_SYNC, self._on_sync)
         if self._own_network:
             self.network.connect()
@@ -173,7 +161,7 @@ class SimCia402Drive:
             self._wall_hb_thread.join(timeout=2.0)
             self._wall_hb_thread = None
         net = self.network
-        for cob, cb in ((0, self._on_nmt), (C.COB_SYNC, self._on_sync)):
+        for cob, cb in ((C.COB_NMT, self._on_nmt), (C.COB_SYNC, self._on_sync)):
             try:
                 net.unsubscribe(cob, cb)
             except (KeyError, ValueError):
@@ -189,7 +177,7 @@ class SimCia402Drive:
             net.notifier.stop(canopen.Network.NOTIFIER_SHUTDOWN_TIMEOUT)
             net.notifier = None
         # LocalNode.remove_network unsubscribes its own NMT handler, which start() replaced.
-        net.subscribe(0, self.node.nmt.on_command)
+        net.subscribe(C.COB_NMT, self.node.nmt.on_command)
         try:
             del net[self.node_id]
         except KeyError:
@@ -259,19 +247,19 @@ class SimCia402Drive:
 
     def emit_emcy(self, code: int, register: int | None = None, data: bytes = b"") -> None:
         """Send an EMCY (error register defaults to generic error, bit 0)."""
-        reg = 0x01 if register is None else register
+        reg = C.ERR_REG_GENERIC if register is None else register
         with self._lock:
             self._store(C.ERROR_REGISTER, reg & 0xFF)
             self._send_emcy(code, reg, data)
 
-    def enter_fault(self, code: int = 0x1000, emcy: bool = True) -> None:
+    def enter_fault(self, code: int = C.EMCY_GENERIC, emcy: bool = True) -> None:
         """Go to FAULT now (torque off), set 0x603F = ``code``, and send the EMCY unless told not to."""
         with self._lock:
             self._store(C.ERROR_CODE, code & 0xFFFF)
-            self._store(C.ERROR_REGISTER, 0x01)
+            self._store(C.ERROR_REGISTER, C.ERR_REG_GENERIC)
             self._set_state(C.State.FAULT)
             if emcy:
-                self._send_emcy(code, 0x01, b"")
+                self._send_emcy(code, C.ERR_REG_GENERIC, b"")
 
     def send_malformed(self, n: int = 1, kind: str = "tpdo_dlc") -> None:
         """Put ``n`` malformed frames on the bus: ``tpdo_dlc`` (TPDO1 COB-ID with 3 bytes),
@@ -309,7 +297,7 @@ class SimCia402Drive:
 
     def _send_emcy(self, code: int, register: int, data: bytes) -> None:
         cob = self._load(C.COB_ID_EMCY) & 0x7FF
-        self._send(cob, struct.pack("<HB5s", code & 0xFFFF, register & 0xFF, data[:5]))
+        self._send(cob, C.encode_emcy(code, register, data))
         self.counters["emcy_tx"] += 1
         log.info("drive %d: EMCY 0x%04X (%s)", self.node_id, code, C.emcy_name(code))
 
@@ -345,30 +333,30 @@ class SimCia402Drive:
                 self._apply_controlword(cw)
             elif index == C.MODES_OF_OPERATION:
                 mode, = struct.unpack("<b", bytes(data))
-                if mode not in (0, C.MODE_PROFILE_TORQUE, C.MODE_CYCLIC_SYNC_TORQUE):
-                    raise SdoAbortedError(_ABORT_VALUE_RANGE)
+                if mode not in (C.MODE_NONE, C.MODE_PROFILE_TORQUE, C.MODE_CYCLIC_SYNC_TORQUE):
+                    raise SdoAbortedError(C.SDO_ABORT_VALUE_RANGE)
                 if self._state == C.State.OPERATION_ENABLED:
-                    raise SdoAbortedError(_ABORT_PARAM_INCOMPATIBLE)
+                    raise SdoAbortedError(C.SDO_ABORT_PARAM_INCOMPATIBLE)
                 self._store(C.MODES_OF_OPERATION_DISPLAY, mode)
             elif index == C.CYCLE_PERIOD:
                 us, = struct.unpack("<I", bytes(data))
                 if us != 0 and us < 1000:
-                    raise SdoAbortedError(_ABORT_VALUE_RANGE)
+                    raise SdoAbortedError(C.SDO_ABORT_VALUE_RANGE)
             elif index == C.HEARTBEAT_CONSUMER and subindex == 1:
                 val, = struct.unpack("<I", bytes(data))
-                self._configure_consumer((val >> 16) & 0x7F, (val & 0xFFFF) / 1000.0)
-            elif 0x1400 <= index <= 0x1BFF:
+                self._configure_consumer(*C.decode_heartbeat_consumer_entry(val))
+            elif C.PDO_PARAMETERS_FIRST <= index <= C.PDO_PARAMETERS_LAST:
                 self._pdo_dirty = True
 
     def _apply_controlword(self, cw: int) -> None:
         prev = self._cw
         self._cw = cw
         self._set_state(C.next_state(self._state, prev, cw))
-        if prev & C.CW_FAULT_RESET == 0 and cw & C.CW_FAULT_RESET and self._state == C.State.SWITCH_ON_DISABLED:
+        if C.fault_reset_edge(prev, cw) and self._state == C.State.SWITCH_ON_DISABLED:
             if self._load(C.ERROR_CODE):
                 self._store(C.ERROR_CODE, 0)
                 self._store(C.ERROR_REGISTER, 0)
-                self._send_emcy(0x0000, 0, b"")   # error reset
+                self._send_emcy(C.EMCY_ERROR_RESET, 0, b"")
 
     # ----------------------------------------------------------------------------------------
     # NMT and heartbeat
@@ -380,7 +368,7 @@ class SimCia402Drive:
             self._nmt = C.NMT_PRE_OPERATIONAL
 
     def _on_nmt(self, can_id: int, data: bytearray, timestamp: float) -> None:
-        if len(data) != 2:
+        if len(data) != C.NMT_DLC:
             self.counters["malformed_rx"] += 1
             return
         cmd, target = data[0], data[1]
@@ -388,13 +376,13 @@ class SimCia402Drive:
             return
         with self._lock:
             self.counters["nmt_rx"] += 1
-            if cmd in (_NMT_RESET_NODE, _NMT_RESET_COMM):
+            if cmd in C.NMT_RESETS:
                 self._leave_operational()
                 self._pending_rpdo = None
                 self._pdo_dirty = True
                 self._boot()
                 return
-            new = _NMT_CMD_TO_STATE.get(cmd)
+            new = C.NMT_COMMAND_STATE.get(cmd)
             if new is None or new == self._nmt:
                 return
             log.info("drive %d: NMT %s -> %s", self.node_id, C.NMT_STATE_NAMES[self._nmt],
@@ -464,9 +452,9 @@ class SimCia402Drive:
             self._consumer_last_s = None
             log.warning("drive %d: master heartbeat lost", self.node_id)
             if self._state == C.State.OPERATION_ENABLED:
-                self.enter_fault(0x8130)
+                self.enter_fault(C.EMCY_HEARTBEAT)
             else:
-                self._send_emcy(0x8130, 0x11, b"")
+                self._send_emcy(C.EMCY_HEARTBEAT, C.ERR_REG_GENERIC | C.ERR_REG_COMMUNICATION, b"")
 
     # ----------------------------------------------------------------------------------------
     # PDOs
@@ -508,10 +496,10 @@ class SimCia402Drive:
                 return
             if len(data) != (pdo_map.length + 7) // 8:
                 self.counters["malformed_rx"] += 1
-                self._send_emcy(0x8210, 0x11, b"")
+                self._send_emcy(C.EMCY_PDO_LENGTH, C.ERR_REG_GENERIC | C.ERR_REG_COMMUNICATION, b"")
                 return
             self.counters["rpdo_rx"] += 1
-            if pdo_map.trans_type is not None and pdo_map.trans_type <= 240:
+            if pdo_map.trans_type is not None and pdo_map.trans_type <= C.PDO_TRANS_SYNC_MAX:
                 self._pending_rpdo = data          # synchronous: acts at the next SYNC
             else:
                 self._apply_rpdo(data)
@@ -530,9 +518,9 @@ class SimCia402Drive:
         if self._tpdo_stopped or not tpdo.enabled or tpdo.trans_type is None:
             return
         tt = tpdo.trans_type
-        if 1 <= tt <= 240 and self._sync_count % tt:
+        if 1 <= tt <= C.PDO_TRANS_SYNC_MAX and self._sync_count % tt:
             return
-        if tt > 240:
+        if tt > C.PDO_TRANS_SYNC_MAX:
             return       # event-driven types are not produced by this drive
         for var in tpdo.map:
             var.set_data(self.node.get_data(var.index, var.subindex))
@@ -565,7 +553,7 @@ class SimCia402Drive:
                 if self._syncs_since_rpdo > self.rpdo_miss_limit:
                     self.counters["rpdo_missed"] += 1
                     log.warning("drive %d: no RPDO for %d SYNCs", self.node_id, self._syncs_since_rpdo)
-                    self.enter_fault(0x8250)
+                    self.enter_fault(C.EMCY_RPDO_TIMEOUT)
             if self.heartbeat_clock == "sync":
                 self._check_consumer(self._drive_t_s)
             if self._state == C.State.QUICK_STOP_ACTIVE:

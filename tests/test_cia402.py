@@ -161,3 +161,44 @@ def test_eds_loads_as_local_and_remote_node():
         got = [((od[i].default >> 16), (od[i].default >> 8) & 0xFF, od[i].default & 0xFF)
                for i in range(1, n + 1)]
         assert got == [tuple(m) for m in mapping]
+
+
+# --------------------------------------------------------------------------------------------
+# Frames (the one layout table of the driver, the decoder and the simulated drive)
+# --------------------------------------------------------------------------------------------
+def test_golden_pdo_frames():
+    assert C.encode_rpdo1(C.CW_ENABLE_OPERATION, -28) == bytes.fromhex("0f00e4ff")
+    assert C.decode_rpdo1(bytes.fromhex("0600 0000")) == (C.CW_SHUTDOWN, 0)
+    assert C.decode_tpdo1(bytes.fromhex("3700 e8030000 1400")) == (0x0037, 1000, 20)
+    assert C.encode_tpdo1(0x0008, -1000, -20) == bytes.fromhex("0800 18fcffff ecff")
+
+
+def test_golden_emcy_heartbeat_nmt_frames():
+    assert C.encode_emcy(0x2310, C.ERR_REG_GENERIC, b"\xaa" * 7) == bytes.fromhex("1023 01 aaaaaaaaaa")
+    assert C.encode_emcy(C.EMCY_ERROR_RESET, 0) == bytes(8)
+    assert C.decode_emcy(bytes.fromhex("5082 11 0000000000")) == (C.EMCY_RPDO_TIMEOUT, 0x11, bytes(5))
+    assert C.decode_heartbeat(b"\x85") == C.NMT_OPERATIONAL and C.decode_heartbeat(b"\x7f") == C.NMT_PRE_OPERATIONAL
+    assert C.encode_nmt(C.NMT_ENTER_PRE_OPERATIONAL, 5) == b"\x80\x05" and C.encode_nmt(C.NMT_START, 0) == b"\x01\x00"
+
+
+@pytest.mark.parametrize("decode,n", [(C.decode_rpdo1, 4), (C.decode_tpdo1, 8), (C.decode_emcy, 8),
+                                      (C.decode_heartbeat, 1)])
+def test_frame_decoders_refuse_other_lengths(decode, n):
+    decode(bytes(n))
+    for k in (0, n - 1, n + 1):
+        with pytest.raises(ValueError, match=f"{n} data bytes, got {k}"):
+            decode(bytes(k))
+
+
+def test_heartbeat_consumer_entry_round_trip():
+    assert C.heartbeat_consumer_entry(1, 0.35) == (1 << 16) | 350
+    assert C.decode_heartbeat_consumer_entry(C.heartbeat_consumer_entry(7, 1.25)) == (7, 1.25)
+    assert C.heartbeat_consumer_entry(1, 100.0) & 0xFFFF == 0xFFFF          # saturated at 65.535 s
+
+
+def test_nmt_and_emcy_tables():
+    assert set(C.NMT_COMMAND_STATE.values()) <= set(C.NMT_STATE_NAMES)
+    assert not set(C.NMT_RESETS) & set(C.NMT_COMMAND_STATE)
+    for code in (C.EMCY_ERROR_RESET, C.EMCY_GENERIC, C.EMCY_HEARTBEAT, C.EMCY_PDO_LENGTH, C.EMCY_RPDO_TIMEOUT):
+        assert code in C.EMCY_NAMES
+    assert C.is_error_reset(0x0000) and C.is_error_reset(0x00FF) and not C.is_error_reset(C.EMCY_GENERIC)
