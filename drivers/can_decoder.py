@@ -468,7 +468,10 @@ class ListenOnlyCanWheel(CanFrameDecoder):
         does not open."""
         if self.bus is not None:
             return
-        self.bus = self._given if self._given is not None else ReceiveOnlyBus(open_can_bus(self.params), own=True)
+        given = self._given
+        if given is not None and given._is_shutdown:       # started again after stop()
+            given = self._given = ReceiveOnlyBus(given._rx)
+        self.bus = given if given is not None else ReceiveOnlyBus(open_can_bus(self.params), own=True)
         with self._frames_cond:
             self.frames_seen = 0
         self._notifier = can.Notifier(self.bus, [self._on_message], timeout=0.01)
@@ -479,7 +482,7 @@ class ListenOnlyCanWheel(CanFrameDecoder):
         if notifier is not None:
             notifier.stop(2.0)
         bus, self.bus = self.bus, None
-        if bus is not None and bus is not self._given:
+        if bus is not None:                 # a bus given to the wheel stays open (ReceiveOnlyBus)
             try:
                 bus.shutdown()
             except Exception as e:       # closing a dead adapter

@@ -302,6 +302,12 @@ def test_listen_only_wheel_on_a_bus_decodes_and_sends_nothing(given_bus):
         assert w.read_tach().t_s == 1.0 and w.read_tach().seq == 1
         assert w.last_target == (pytest.approx(1.0008), C.CW_ENABLE_OPERATION, pytest.approx(-0.014))
         assert w.fault == "emcy:0x2310"
+        w.stop()
+        if own is not None:                               # a given bus stays open, and serves a restart
+            w.start()
+            sender.send(sync(3.0))
+            assert w.wait_frames(1, 5.0) and w.listen_counters["sync"] == 2
+            frames.append(sync(3.0))
     finally:
         w.stop()
         w.stop()                                          # idempotent
