@@ -266,21 +266,7 @@ class TelemetryLogWriter:
             for k in record:
                 if k not in cols:
                     raise ValueError(f"log record: unknown key {k!r}")
-        out = []
-        for c in self.columns:
-            v = record[c]
-            t = type(v)
-            # fast paths for the plain Python types a flight loop logs; the rest go through
-            # _format (numpy scalars, strings, validation errors)
-            if t is float and v - v == 0.0:     # finite (inf - inf and nan - nan are nan)
-                out.append(repr(v))
-            elif t is int:
-                out.append(str(v))
-            elif t is bool:
-                out.append("1" if v else "0")
-            else:
-                out.append(self._format(c, v))
-        return (",".join(out) + "\n").encode()
+        return self.encode_row([record[c] for c in self.columns])
 
     def encode_row(self, values: Sequence[Any]) -> bytes:
         """The row for ``values`` given in column order (validated), without writing it."""
@@ -302,25 +288,17 @@ class TelemetryLogWriter:
     # -- public ----------------------------------------------------------------------------
     def write_row(self, values: Sequence[Any]) -> None:
         """Validate and append one record given as values in column order (whole row, one write)."""
-        if self._fd is None:
-            raise ValueError(f"{self.path}: log is closed")
-        try:
-            row = self.encode_row(values)
-        except ValueError:
-            self.counters["rejected"] += 1
-            raise
-        self._write_bytes(row)
-        self.counters["records"] += 1
-        self._since_sync += 1
-        if self._since_sync >= self.fsync_every:
-            self._fsync()
+        self._append(self.encode_row, values)
 
     def write(self, record: Mapping[str, Any]) -> None:
         """Validate and append one record (whole row, one write call)."""
+        self._append(self.encode, record)
+
+    def _append(self, encode: Any, values: Any) -> None:
         if self._fd is None:
             raise ValueError(f"{self.path}: log is closed")
         try:
-            row = self.encode(record)
+            row = encode(values)
         except ValueError:
             self.counters["rejected"] += 1
             raise

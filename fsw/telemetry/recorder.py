@@ -50,19 +50,21 @@ def record_dict(inp: CycleInputs, out: CycleOutputs, n_wheels: int, columns: Seq
     return dict(zip(columns or record_columns(n_wheels), record_row(inp, out, n_wheels)))
 
 
-class RecordSink:
-    """Keeps every record as a dict (``records``) and every event (``events``)."""
+class _KeepingSink:
+    """Keeps every cycle's record (as ``_keep`` makes it) and, optionally, every event it drained."""
 
     def __init__(self, n_wheels: int, events: bool = True) -> None:
         self.n = n_wheels
         self.columns = record_columns(n_wheels)
-        self.records: list[dict] = []
         self.events: list = []              # event tuples (t_s, id, name, severity, text)
         self.cycle_events: list = []        # (cycle, event tuple) pairs, in emission order
         self._events = events
 
+    def _keep(self, row: tuple) -> None:
+        raise NotImplementedError
+
     def on_cycle(self, fsw: Any, inp: CycleInputs, out: CycleOutputs) -> None:
-        self.records.append(dict(zip(self.columns, record_row(inp, out, self.n))))
+        self._keep(record_row(inp, out, self.n))
         if self._events:
             evs = fsw.events.drain()
             if evs:
@@ -73,24 +75,26 @@ class RecordSink:
         pass
 
 
-class ColumnSink:
-    """Keeps whole rows (tuples) and turns chosen columns into arrays on demand."""
+class RecordSink(_KeepingSink):
+    """Keeps every record as a dict (``records``) and every event (``events``)."""
 
     def __init__(self, n_wheels: int, events: bool = True) -> None:
-        self.n = n_wheels
-        self.columns = record_columns(n_wheels)
-        self.rows: list[tuple] = []
-        self.events: list = []              # event tuples (t_s, id, name, severity, text)
-        self.cycle_events: list = []        # (cycle, event tuple) pairs, in emission order
-        self._events = events
+        super().__init__(n_wheels, events)
+        self.records: list[dict] = []
 
-    def on_cycle(self, fsw: Any, inp: CycleInputs, out: CycleOutputs) -> None:
-        self.rows.append(record_row(inp, out, self.n))
-        if self._events:
-            evs = fsw.events.drain()
-            if evs:
-                self.events += evs
-                self.cycle_events += [(out.cycle, e) for e in evs]
+    def _keep(self, row: tuple) -> None:
+        self.records.append(dict(zip(self.columns, row)))
+
+
+class ColumnSink(_KeepingSink):
+    """Keeps whole rows (tuples) and turns chosen columns into lists on demand."""
+
+    def __init__(self, n_wheels: int, events: bool = True) -> None:
+        super().__init__(n_wheels, events)
+        self.rows: list[tuple] = []
+
+    def _keep(self, row: tuple) -> None:
+        self.rows.append(row)
 
     def column_lists(self, names: Sequence[str]) -> dict[str, list]:
         idx = {c: k for k, c in enumerate(self.columns)}
@@ -99,9 +103,6 @@ class ColumnSink:
 
     def records(self) -> list[dict]:
         return [dict(zip(self.columns, r)) for r in self.rows]
-
-    def close(self) -> None:
-        pass
 
 
 class LogSink:
