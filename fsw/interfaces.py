@@ -27,10 +27,10 @@ class SampleStatus(IntEnum):
 
 
 class Mode(IntEnum):
-    """Flight software modes (a wheel drive only produces torque in CONTROL)."""
+    """Flight software modes (a wheel drive only produces torque in CONTROL). The flight code starts
+    in CONTROL and latches SAFE on a drive fault; the values are what the record's ``mode`` column
+    holds (0 and 1 were OFF and STANDBY, never entered, and stay unused so old logs read the same)."""
 
-    OFF = 0
-    STANDBY = 1
     CONTROL = 2
     SAFE = 3
 
