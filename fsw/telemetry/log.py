@@ -456,6 +456,152 @@ def _decode(path: Any, raw: bytes, lineno0: int) -> str:
         raise _err(path, lineno0 + raw[: e.start].count(b"\n"), f"not UTF-8 text ({e.reason})") from None
 
 
+def _drop_tail(p: Any, lines: list[str], complete: bool, lineno: int, allow_truncated: bool,
+               warnings: list[str]) -> bool:
+    """End of file: drop a NUL-only tail (allocated, never written) and a torn last line from
+    ``lines`` (the file's last lines, the first on file line ``lineno``), in place; -> truncated."""
+    truncated = False
+    while lines and lines[-1] and lines[-1].strip("\x00") == "":
+        at = lineno + len(lines) - 1
+        if not allow_truncated:
+            raise _err(p, at, "NUL-filled tail (interrupted write)")
+        warnings.append(f"{p}:{at}: NUL-filled tail dropped (interrupted write)")
+        truncated = True
+        lines.pop()
+        complete = True
+    if lines and not complete:
+        at = lineno + len(lines) - 1
+        if not allow_truncated:
+            raise _err(p, at, "torn last line (no line end: interrupted write)")
+        warnings.append(f"{p}:{at}: torn last line dropped ({len(lines[-1])} chars, "
+                        f"no line end: interrupted write)")
+        truncated = True
+        lines.pop()
+    return truncated
+
+
+# -- the bulk reader ----------------------------------------------------------------------------
+# A body made only of these bytes holds no quote, no blank, no CR, no letter but the exponent's
+# and no non-ASCII byte: every field is what the writer's ``repr``/``str(int)`` can produce or a
+# malformed number. Such a body is parsed with pyarrow's multi-threaded CSV reader (floats with a
+# correctly rounded parser, so a value is the float64 Python's ``float`` gives, bit for bit);
+# anything else, and every body the bulk reader does not take as it is, goes to the line reader
+# below, whose messages name the line.
+_BULK_BYTES = b"0123456789-.eE,\n"   # and "+" as an exponent's sign
+_BULK_SCAN_BYTES = 1 << 22       # the body is checked in pieces of about this size
+_BULK_BLOCK_BYTES = 1 << 24      # pyarrow's block size (one block per thread at a time)
+_BULK_TAIL_BYTES = 1 << 16       # a NUL/line-end tail longer than this goes to the line reader
+
+
+def _bulk_ok(b: bytes) -> bool:
+    """Only ``_BULK_BYTES`` and a ``+`` only as an exponent's sign (``+3`` is an integer to numpy
+    but not to pyarrow, so such a field is left to the line reader); ``b`` ends at a line end."""
+    rest = b.translate(None, _BULK_BYTES)
+    if not rest:
+        return True
+    return not rest.strip(b"+") and len(rest) == b.count(b"e+") + b.count(b"E+")
+
+
+def _read_body_bulk(p: Path, f: Any, body_start: int, first_lineno: int, columns: list[str],
+                    text_cols: frozenset[str], allow_truncated: bool
+                    ) -> tuple[dict[str, np.ndarray], int, bool, list[str]] | None:
+    """The body of an open log with pyarrow -> (data, n_records, truncated, warnings), or None
+    when the body is not one the bulk reader takes (then the line reader reads it).
+
+    It raises nothing of its own: a body with a problem returns None, and the line reader finds
+    and names the problem. What it returns is what the line reader returns for the same file:
+    the same dtypes (int64 for a column of integer literals only, float64 otherwise, str objects
+    for text columns), the same values bit for bit, the same tail handling and warnings.
+    """
+    try:
+        import mmap
+
+        import pyarrow as pa
+        import pyarrow.csv as pcsv
+    except ImportError:  # pragma: no cover - pyarrow is a dependency
+        return None
+    size = os.fstat(f.fileno()).st_size
+    if size <= body_start:  # no body: the line reader returns the empty columns
+        return None
+    with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+        # the tail: the last line with text, and any NULs / line ends after it
+        a = max(body_start, size - _BULK_TAIL_BYTES)
+        q = a + len(mm[a:size].rstrip(b"\x00\n"))
+        if q == a and a > body_start:
+            return None
+        r = mm.rfind(b"\n", body_start, q)
+        ls = r + 1 if r >= 0 else body_start
+        # the complete lines before it, checked piece by piece (pieces end at a line end)
+        n_before = 0
+        a = body_start
+        while a < ls:
+            b = ls if ls - a <= _BULK_SCAN_BYTES else mm.rfind(b"\n", a, a + _BULK_SCAN_BYTES) + 1
+            if b <= a:
+                b = mm.find(b"\n", a + _BULK_SCAN_BYTES, ls) + 1
+            piece = mm[a:b]
+            if not _bulk_ok(piece):
+                return None
+            n_before += piece.count(b"\n")
+            a = b
+        tail_raw = mm[ls:size]
+    try:
+        tail = tail_raw.decode("utf-8")
+    except UnicodeDecodeError:
+        return None
+    lines = tail.split("\n")
+    complete = lines[-1] == ""
+    if complete:
+        lines.pop()
+    warnings: list[str] = []
+    try:
+        truncated = _drop_tail(p, lines, complete, first_lineno + n_before, allow_truncated, warnings)
+    except LogError:
+        return None
+    kept = "".join(ln + "\n" for ln in lines).encode("utf-8")
+    if not _bulk_ok(kept):
+        return None
+    n_rows = n_before + len(lines)
+    end = ls + len(kept)
+    text = {c: pa.string() for c in columns if c in text_cols}
+    try:
+        with pa.memory_map(str(p), "r") as src:
+            buf = src.read_at(end - body_start, body_start)
+            table = pcsv.read_csv(
+                pa.BufferReader(buf),
+                read_options=pcsv.ReadOptions(column_names=columns, use_threads=True,
+                                              block_size=_BULK_BLOCK_BYTES),
+                parse_options=pcsv.ParseOptions(quote_char=False, double_quote=False, escape_char=False,
+                                                newlines_in_values=False, ignore_empty_lines=False),
+                convert_options=pcsv.ConvertOptions(column_types=text, null_values=[], true_values=[],
+                                                    false_values=[], strings_can_be_null=False,
+                                                    quoted_strings_can_be_null=False))
+    except (pa.ArrowException, OSError, ValueError):
+        return None
+    if table.num_rows != n_rows or table.num_columns != len(columns):
+        return None
+    data: dict[str, np.ndarray] = {}
+    for c in columns:
+        col = table.column(c)
+        if col.null_count:
+            return None
+        t = col.type
+        if c in text_cols:
+            if not pa.types.is_string(t):
+                return None
+            data[c] = np.array(col.to_pylist(), dtype=object)
+        elif pa.types.is_int64(t):
+            data[c] = col.to_numpy()
+        elif pa.types.is_float64(t):
+            arr = col.to_numpy()
+            if not np.isfinite(arr).all():
+                return None
+            data[c] = arr
+        else:  # a date, a string, ...: not numbers; the line reader names the field
+            return None
+    del table
+    return data, n_rows, truncated, warnings
+
+
 def read_log(path: str | os.PathLike, *, allow_truncated: bool = True) -> LogData:
     """Read a log written by :class:`TelemetryLogWriter` (TLM-LOG-001, TLM-LOG-003).
 
@@ -464,7 +610,13 @@ def read_log(path: str | os.PathLike, *, allow_truncated: bool = True) -> LogDat
     value in a numeric column (named), a ``t_s`` column that is not strictly increasing.
     A last line without its ``\n`` (or a tail of NUL bytes left by a power loss) is a torn write:
     with ``allow_truncated`` it is dropped and reported in ``truncated``/``warnings``, otherwise
-    it raises. The file is streamed in chunks of ``_CHUNK_LINES`` rows, so memory stays near the
+    it raises.
+
+    A body that holds only number characters (what the writer writes for numeric columns) is
+    parsed in bulk by pyarrow's CSV reader from a memory map of the file (bit-exact floats; see
+    ``_read_body_bulk``); any other body (text columns with text, quotes, CR line ends), and
+    every body the bulk reader finds a problem in, is read line by line in chunks of
+    ``_CHUNK_LINES`` rows, and that reader names the problem. Either way memory stays near the
     size of the resulting arrays.
     """
     p = Path(path)
@@ -496,50 +648,50 @@ def read_log(path: str | os.PathLike, *, allow_truncated: bool = True) -> LogDat
         columns = _check_header(p, 3, header.rstrip("\n").rstrip("\r"))
         tc = meta.get("text_columns", [])
         text_cols = frozenset(tc if isinstance(tc, list) else [])
-        parts: dict[str, list[np.ndarray]] = {c: [] for c in columns}
-        warnings: list[str] = []
-        truncated = False
         first_lineno = HEADER_LINES + 1
-        lineno = first_lineno
-        hint = 1 << 22
-        chunk = f.readlines(hint)
-        while chunk:
-            nxt = f.readlines(hint)
-            text_ = _decode(p, b"".join(chunk), lineno)
-            lines = text_.split("\n")
-            complete = lines[-1] == ""
-            if complete:
-                lines.pop()
-            if not nxt:
-                # end of file: a NUL-only tail (allocated, never written) and a torn last line
-                while lines and lines[-1] and lines[-1].strip("\x00") == "":
-                    at = lineno + len(lines) - 1
-                    if not allow_truncated:
-                        raise _err(p, at, "NUL-filled tail (interrupted write)")
-                    warnings.append(f"{p}:{at}: NUL-filled tail dropped (interrupted write)")
-                    truncated = True
-                    lines.pop()
-                    complete = True
-                if lines and not complete:
-                    at = lineno + len(lines) - 1
-                    if not allow_truncated:
-                        raise _err(p, at, "torn last line (no line end: interrupted write)")
-                    warnings.append(f"{p}:{at}: torn last line dropped ({len(lines[-1])} chars, "
-                                    f"no line end: interrupted write)")
-                    truncated = True
-                    lines.pop()
-            lines = [ln[:-1] if ln.endswith("\r") else ln for ln in lines]
-            for start in range(0, len(lines), _CHUNK_LINES):
-                _parse_chunk(p, lines[start:start + _CHUNK_LINES], lineno + start, columns,
-                             text_cols, parts)
-            lineno += len(lines)
-            chunk = nxt
-    data = _merge(columns, text_cols, parts)
+        bulk = _read_body_bulk(p, f, f.tell(), first_lineno, columns, text_cols, allow_truncated) \
+            if _BULK else None
+        if bulk is not None:
+            data, n, truncated, warnings = bulk
+        else:
+            data, n, truncated, warnings = _read_body_lines(p, f, first_lineno, columns, text_cols,
+                                                            allow_truncated)
     _check_time(p, data, first_lineno)
     for w in warnings:
         log.warning("%s", w)
-    n = lineno - first_lineno
     return LogData(str(p), meta, columns, data, n, truncated, warnings)
+
+
+#: the bulk reader is used where it applies (tests switch it off to compare the two readers)
+_BULK = True
+
+
+def _read_body_lines(p: Path, f: Any, first_lineno: int, columns: list[str], text_cols: frozenset[str],
+                     allow_truncated: bool) -> tuple[dict[str, np.ndarray], int, bool, list[str]]:
+    """The body of an open log (``f`` just past the header), streamed line by line in chunks
+    -> (data, n_records, truncated, warnings); every problem raises ``LogError`` naming its line."""
+    parts: dict[str, list[np.ndarray]] = {c: [] for c in columns}
+    warnings: list[str] = []
+    truncated = False
+    lineno = first_lineno
+    hint = 1 << 22
+    chunk = f.readlines(hint)
+    while chunk:
+        nxt = f.readlines(hint)
+        text_ = _decode(p, b"".join(chunk), lineno)
+        lines = text_.split("\n")
+        complete = lines[-1] == ""
+        if complete:
+            lines.pop()
+        if not nxt:
+            truncated = _drop_tail(p, lines, complete, lineno, allow_truncated, warnings)
+        lines = [ln[:-1] if ln.endswith("\r") else ln for ln in lines]
+        for start in range(0, len(lines), _CHUNK_LINES):
+            _parse_chunk(p, lines[start:start + _CHUNK_LINES], lineno + start, columns,
+                         text_cols, parts)
+        lineno += len(lines)
+        chunk = nxt
+    return _merge(columns, text_cols, parts), lineno - first_lineno, truncated, warnings
 
 
 def check_columns(log_data: LogData, required: Iterable[str]) -> None:
