@@ -85,18 +85,19 @@ def input_columns(n_wheels: int, request_inputs: bool = False) -> list[str]:
     return cols
 
 
-def _int_list(log_data: LogData, name: str) -> list[int]:
-    """An integer column as Python ints; a non-integer value raises naming its record."""
+def _int_list(log_data: LogData, name: str, *, as_list: bool = True) -> list[int] | None:
+    """An integer column as Python ints; a non-integer value raises naming its record.
+    ``as_list=False`` only checks (and returns None)."""
     a = log_data.data[name]
     if a.dtype.kind == "i":
-        return a.tolist()
+        return a.tolist() if as_list else None
     if a.dtype.kind != "f":
         raise ReplayError(f"{where(log_data.path, 0)}: column {name!r} must be numeric")
     bad = a != np.round(a)
     if bad.any():
         k = int(np.argmax(bad))
         raise ReplayError(f"{where(log_data.path, k)}: column {name!r} must hold integers, got {a[k]!r}")
-    return a.astype(np.int64).tolist()
+    return a.astype(np.int64).tolist() if as_list else None
 
 
 def _float_list(log_data: LogData, name: str) -> list[float]:
@@ -111,11 +112,24 @@ def _float_list(log_data: LogData, name: str) -> list[float]:
     return out.tolist()
 
 
-def _check_status(path: Any, name: str, vals: list[int]) -> None:
-    for k, v in enumerate(vals):
-        if v not in _STATUS_VALUES:
-            raise ReplayError(f"{where(path, k)}: column {name!r}: {v} is not a sample status "
-                              f"({', '.join(f'{int(s)}={s.name}' for s in SampleStatus)})")
+def _check_status(path: Any, name: str, vals) -> None:
+    """Every value a ``SampleStatus`` (``vals``: a list or an array of integers)."""
+    a = np.asarray(vals)
+    bad = ~np.isin(a, np.fromiter(_STATUS_VALUES, dtype=np.int64))
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise ReplayError(f"{where(path, k)}: column {name!r}: {int(a[k])} is not a sample status "
+                          f"({', '.join(f'{int(s)}={s.name}' for s in SampleStatus)})")
+
+
+def _fault_list(col: np.ndarray) -> list[str | None]:
+    """A ``drive_fault_i`` column as served: ``None`` for healthy (empty or ``0``), else the text."""
+    if col.dtype.kind in "iu":       # str(v) is "0" exactly for v == 0
+        out = np.full(col.shape[0], None, dtype=object)
+        idx = np.flatnonzero(col != 0)
+        out[idx] = [str(v) for v in col[idx].tolist()]
+        return out.tolist()
+    return [None if (v is None or str(v) in ("", "0")) else str(v) for v in col.tolist()]
 
 
 class ReplayTach:
@@ -203,31 +217,33 @@ class ReplayBackend:
         self.request_inputs = request_inputs
         L = log_data
         self._t = _float_list(L, "t_s")
-        d = np.diff(np.asarray(self._t))
+        t = L.data["t_s"].astype(np.float64)
+        d = np.diff(t)
         if (d <= 0).any():
             k = int(np.argmax(d <= 0)) + 1
             raise ReplayError(f"{where(self.path, k)}: t_s not increasing ({self._t[k]!r} after "
                               f"{self._t[k - 1]!r})")
         if "cycle" in L.data:
-            cyc = _int_list(L, "cycle")
+            _int_list(L, "cycle", as_list=False)       # integral (raises naming the record)
+            cyc = L.data["cycle"].astype(np.int64)
             exp = np.arange(cyc[0], cyc[0] + len(cyc))
-            bad = np.asarray(cyc) != exp
+            bad = cyc != exp
             if bad.any():
                 k = int(np.argmax(bad))
-                raise ReplayError(f"{where(self.path, k)}: cycle {cyc[k]} where {int(exp[k])} was expected "
-                                  f"(records missing, duplicated or reordered)")
+                raise ReplayError(f"{where(self.path, k)}: cycle {int(cyc[k])} where {int(exp[k])} was "
+                                  f"expected (records missing, duplicated or reordered)")
         self._slips = _int_list(L, "slips")
         self._lag = _float_list(L, "lag_s")
         self._att_ints = {c: _int_list(L, c) for c in ("att_seq", "att_status")}
-        _check_status(self.path, "att_status", self._att_ints["att_status"])
+        _check_status(self.path, "att_status", L.data["att_status"])     # vectorized, on the array
         self._att_f = {c: _float_list(L, c) for c in ATT_COLUMNS if c not in ("att_seq", "att_status")}
         self._tq_ints = {c: _int_list(L, c) for c in ("torque_sensor_seq", "torque_sensor_status")}
-        _check_status(self.path, "torque_sensor_status", self._tq_ints["torque_sensor_status"])
+        _check_status(self.path, "torque_sensor_status", L.data["torque_sensor_status"])
         self._tq_f = {c: _float_list(L, c) for c in ("torque_sensor_t_s", "torque_sensor_nm")}
         self._tach: list[tuple[list, list, list, list, list]] = []
         for i in range(self.n):
             st = _int_list(L, f"tach_status_{i}")
-            _check_status(self.path, f"tach_status_{i}", st)
+            _check_status(self.path, f"tach_status_{i}", L.data[f"tach_status_{i}"])
             self._tach.append((_float_list(L, f"tach_t_s_{i}"), _int_list(L, f"tach_counts_{i}"),
                                _int_list(L, f"tach_sign_{i}"), _int_list(L, f"tach_seq_{i}"), st))
         self._req = [_float_list(L, f"request_nm_{i}") for i in range(self.n)] if request_inputs else None
@@ -236,11 +252,7 @@ class ReplayBackend:
             self._faults = []
             for i in range(self.n):
                 col = L.data.get(f"drive_fault_{i}")
-                if col is None:
-                    self._faults.append([None] * self.n_cycles)
-                else:
-                    self._faults.append([None if (v is None or str(v) in ("", "0")) else str(v)
-                                         for v in col.tolist()])
+                self._faults.append([None] * self.n_cycles if col is None else _fault_list(col))
         self.clock = clock if clock is not None else SimClock(self._t[0])
         self.k = -1
         self.counters = {"cycles": 0, "commands": 0, "tach_missing": 0, "att_missing": 0,

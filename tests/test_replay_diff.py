@@ -124,3 +124,31 @@ def test_whatif_table_takes_columns_or_records():
     assert a[0]["cycles_differing"] == int(np.count_nonzero(cols["cmd_torque_nm_0"] != data["cmd_torque_nm_0"]))
     assert a[1]["dither_on_s_replayed"] == pytest.approx(
         0.2 * np.count_nonzero((cols["dither_enabled_1"] != 0) | (cols["dither_fsw_nm_1"] != 0)))
+
+
+# --- ReplayBackend input preparation (drivers.replay), vectorized ---------------------------------
+
+def test_status_check_names_the_first_bad_record_for_arrays_and_lists():
+    from rwdither.drivers.replay import ReplayError, _check_status
+    from rwdither.fsw.interfaces import SampleStatus
+    good = [int(s) for s in SampleStatus]
+    vals = np.array(good * 50 + [99] + good + [-3], dtype=np.int64)
+    for v in (vals, vals.tolist(), vals.astype(np.float64)):
+        with pytest.raises(ReplayError, match=rf"record {len(good) * 50} \(line {len(good) * 50 + 4}\): "
+                                              r"column 'st': 99 is not a sample status"):
+            _check_status("x.log.csv", "st", v)
+    _check_status("x.log.csv", "st", np.array(good * 3))
+
+
+@settings(max_examples=100, deadline=None)
+@given(vals=st.lists(st.integers(-3, 3), max_size=30), kind=st.sampled_from(["i", "f", "O"]))
+def test_fault_column_served_as_before(vals, kind):
+    from rwdither.drivers.replay import _fault_list
+    if kind == "i":
+        col = np.array(vals, dtype=np.int64)
+    elif kind == "f":
+        col = np.array(vals, dtype=np.float64)
+    else:
+        col = np.array([["", "0", "overcurrent"][v % 3] for v in vals], dtype=object)
+    expect = [None if (v is None or str(v) in ("", "0")) else str(v) for v in col.tolist()]
+    assert _fault_list(col) == expect
