@@ -97,6 +97,7 @@ def test_bulk_reader_round_trips_floats_and_ints_bit_exactly(tmp_path_factory, r
     with bulk_only(), small_blocks():
         d = read_log(p, allow_truncated=False)
     assert d.n_records == len(rows) and not d.truncated
+    assert all(a.flags.writeable for a in d.data.values())     # writable arrays, like the line reader's
     fs = np.array([r[0] for r in rows], dtype=np.float64)
     assert d["f"].dtype == np.float64 and np.array_equal(d["f"].view(np.uint64), fs.view(np.uint64))
     assert d["i"].dtype == np.int64 and d["i"].tolist() == [r[1] for r in rows]
@@ -127,6 +128,7 @@ def test_bulk_reader_across_blocks_matches_the_line_reader(tmp_path, mixed_at):
         d = read_log(p)
     assert d["cycle"].dtype == np.int64 and d["t_s"].dtype == np.float64
     assert d["m"].dtype == (np.int64 if mixed_at is None else np.float64)
+    assert all(a.flags.writeable for a in d.data.values())
     with small_blocks():
         assert_same(d, read_both(p)[1])
 

@@ -561,6 +561,8 @@ def _read_body_bulk(p: Path, f: Any, body_start: int, first_lineno: int, columns
     if not _bulk_ok(kept):
         return None
     n_rows = n_before + len(lines)
+    if n_rows == 0:
+        return None
     end = ls + len(kept)
     text = {c: pa.string() for c in columns if c in text_cols}
     try:
@@ -589,11 +591,11 @@ def _read_body_bulk(p: Path, f: Any, body_start: int, first_lineno: int, columns
             if not pa.types.is_string(t):
                 return None
             data[c] = np.array(col.to_pylist(), dtype=object)
-        elif pa.types.is_int64(t):
-            data[c] = col.to_numpy()
-        elif pa.types.is_float64(t):
+        elif pa.types.is_int64(t) or pa.types.is_float64(t):
             arr = col.to_numpy()
-            if not np.isfinite(arr).all():
+            if not arr.flags.writeable:     # a view of pyarrow's buffer: own, writable, like the line reader's
+                arr = arr.copy()
+            if arr.dtype.kind == "f" and not np.isfinite(arr).all():
                 return None
             data[c] = arr
         else:  # a date, a string, ...: not numbers; the line reader names the field
