@@ -1,21 +1,38 @@
-"""Replay speed: cycles per second for a 24-hour 5 Hz telemetry log (432,000 cycles).
+"""Replay speed, stage by stage, on a 24-hour 5 Hz telemetry log (432,000 cycles x 3 wheels).
 
-    python benchmarks/bench_replay.py [--hours 24] [--repeat 3] [--json] [--keep PATH]
+    python benchmarks/bench_replay.py [--hours 24] [--repeat 3] [--json] [--keep PATH | --log PATH]
+                                      [--baseline REV]
 
-The log is made once: a 60 s simulated run of the offset+dither case (roll wheel through zero)
-gives 300 records of inputs; they are tiled to the requested length with shifted times, sequence
-numbers and cycle numbers; the outputs of the tiled log are then computed by one replay and
-written with the inputs (a self-consistent reference, so ``--diff`` must find 0 differences).
-Timed: ``read_log`` of the file, the replay (``tools.replay.replay_log``, median of ``--repeat``)
-and the diff (``diff_records`` over ``output_columns``), and the whole ``rwdither replay --diff``
-command in-process.
+The log is made once (unless ``--log`` names one made before): a 60 s simulated run of the
+offset+dither case (roll wheel through zero) gives 300 records of inputs; they are tiled to the
+requested length with shifted times, sequence numbers and cycle numbers; the outputs of the tiled
+log are then computed by one replay and written with the inputs (a self-consistent reference, so
+``--diff`` must find 0 differences).
+
+Stages, each timed ``--repeat`` times (the median is reported), every repetition in a fresh
+process so each one starts cold alike:
+
+- ``read_log``: the file into column arrays;
+- ``backend_init``: ``drivers.replay.ReplayBackend`` validating and converting the inputs;
+- ``replay``: the flight code over every cycle (``tools.replay.replay_log``'s loop);
+- ``diff_columns``: the bit-exact comparison over ``output_columns`` of replayed columns (the
+  records turned into columns beforehand, not timed); absent in code that has no ``diff_columns``;
+- ``diff_records``: the same comparison from the list of record dicts (what the command does
+  with a list of records);
+- ``cli_total``: the whole ``rwdither replay LOG --diff --json`` in-process, end to end.
+
+``--baseline REV`` runs the same stages with the code of git revision ``REV`` too (its
+packages exported with ``git archive`` into a temporary directory and put first on the import
+path), alternating the two per repetition on the same log, and prints both side by side.
 """
 from __future__ import annotations
 
 import argparse
 import io
 import json
+import os
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -25,24 +42,21 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from rwdither.fsw import config  # noqa: E402
-from rwdither.fsw.app import output_columns, record_columns  # noqa: E402
-from rwdither.fsw.telemetry.log import LogData, make_meta, read_log  # noqa: E402
-from rwdither.tools import runner  # noqa: E402
-from rwdither.tools.replay import diff_records, replay_log, write_records  # noqa: E402
-
 CASE = "offset_dither_fsw"
+STAGES = ["read_log", "backend_init", "replay", "diff_columns", "diff_records", "cli_total"]
+PACKAGES = ["fsw", "drivers", "sim", "tools", "configs"]
 
 
 def case_config():
+    from rwdither.fsw import config
     return config.load().with_case(CASE).with_overrides(
         {"scenario": {"duration_s": 60.0, "t0_s": 700.0, "wheel_speed_rpm": [200.0, 1.5, 0.0]}})
 
 
-def tiled_inputs(records: list[dict], n_cycles: int, period_s: float) -> LogData:
+def tiled_inputs(records: list[dict], n_cycles: int, period_s: float):
     """Tile one run's records to ``n_cycles`` with shifted times / seq / cycle numbers."""
+    from rwdither.fsw.app import record_columns
+    from rwdither.fsw.telemetry.log import LogData
     cols = record_columns(3)
     base = {c: np.array([r[c] for r in records]) for c in cols}
     m = len(records)
@@ -60,6 +74,10 @@ def tiled_inputs(records: list[dict], n_cycles: int, period_s: float) -> LogData
 
 
 def make_log(path: Path, hours: float) -> tuple[int, float]:
+    from rwdither.fsw.app import record_columns
+    from rwdither.fsw.telemetry.log import make_meta
+    from rwdither.tools import runner
+    from rwdither.tools.replay import replay_log, write_records
     cfg = case_config()
     t0 = time.perf_counter()
     rec = runner.run(cfg, keep_records=True)[0].records
@@ -71,53 +89,130 @@ def make_log(path: Path, hours: float) -> tuple[int, float]:
     return n, time.perf_counter() - t0
 
 
+def stages_once(path: Path) -> dict:
+    """One repetition of every stage on the log at ``path`` (in this process's code)."""
+    from rwdither.drivers.replay import ReplayBackend, wheel_count
+    from rwdither.fsw import config
+    from rwdither.fsw.app import output_columns
+    from rwdither.fsw.telemetry.log import read_log
+    from rwdither.tools import cli
+    from rwdither.tools import replay as rp
+
+    out: dict = {}
+    t = time.perf_counter()
+    ld = read_log(path)
+    out["read_log"] = time.perf_counter() - t
+    n = wheel_count(ld)
+    cfg = config.from_mapping(ld.meta["config"])
+    t = time.perf_counter()
+    ReplayBackend(ld, n, torque_limit_nm=cfg.controller.torque_limit_nm)
+    out["backend_init"] = time.perf_counter() - t
+    run = rp.replay_log(ld, cfg, n_wheels=n)
+    out["replay"] = run.wall_s
+    fields = output_columns(n)
+    if hasattr(rp, "diff_columns"):
+        cols = {f: np.array([r[f] for r in run.records], dtype=np.float64) for f in fields}
+        t = time.perf_counter()
+        d = rp.diff_columns(ld, cols, fields)
+        out["diff_columns"] = time.perf_counter() - t
+        out["differences_columns"] = d.differences
+        del cols
+    t = time.perf_counter()
+    d = rp.diff_records(ld, run.records, fields)
+    out["diff_records"] = time.perf_counter() - t
+    out["differences"] = d.differences
+    del run, ld
+    buf = io.StringIO()
+    t = time.perf_counter()
+    with redirect_stdout(buf):
+        rc = cli.main(["replay", str(path), "--diff", "--json"])
+    out["cli_total"] = time.perf_counter() - t
+    out["cli_rc"] = rc
+    out["cli_differences"] = json.loads(buf.getvalue())["differences"]
+    out["cycles"] = int(n and json.loads(buf.getvalue())["cycles"])
+    return out
+
+
+def export_rev(rev: str, dest: Path) -> Path:
+    """The packages of git revision ``rev`` as an import root for ``rwdither.*`` (-> PYTHONPATH)."""
+    src = dest / "src"
+    src.mkdir(parents=True)
+    arch = subprocess.run(["git", "-C", str(ROOT), "archive", rev, *PACKAGES], check=True, capture_output=True)
+    subprocess.run(["tar", "-x", "-C", str(src)], input=arch.stdout, check=True)
+    pkg = dest / "pp" / "rwdither"
+    pkg.mkdir(parents=True)
+    for d in PACKAGES:
+        (pkg / d).symlink_to(src / d, target_is_directory=True)
+    return dest / "pp"
+
+
+def run_child(path: Path, pythonpath: str | None) -> dict:
+    env = dict(os.environ)
+    if pythonpath:
+        env["PYTHONPATH"] = pythonpath + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    r = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--stages-once", str(path)],
+                       env=env, capture_output=True, text=True)
+    if r.returncode != 0:
+        raise SystemExit(f"bench child failed ({pythonpath or 'this tree'}):\n{r.stderr[-3000:]}")
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def medians(runs: list[dict]) -> dict:
+    return {s: statistics.median(r[s] for r in runs) for s in STAGES if all(s in r for r in runs)}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--hours", type=float, default=24.0)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--json", action="store_true")
-    ap.add_argument("--keep", help="write the generated log here (default: a temporary directory)")
+    g = ap.add_mutually_exclusive_group()
+    g.add_argument("--keep", help="write the generated log here (default: a temporary directory)")
+    g.add_argument("--log", help="time this log (one this benchmark made before) instead of making one")
+    ap.add_argument("--baseline", metavar="REV", help="also time the code of this git revision, side by side")
+    ap.add_argument("--stages-once", metavar="LOG", help=argparse.SUPPRESS)    # a child's one repetition
     a = ap.parse_args(argv)
+    if a.stages_once:
+        print(json.dumps(stages_once(Path(a.stages_once))))
+        return 0
     with tempfile.TemporaryDirectory() as td:
-        path = Path(a.keep) if a.keep else Path(td) / "day.log.csv"
-        n, t_make = make_log(path, a.hours)
+        if a.log:
+            path, t_make = Path(a.log), None
+        else:
+            path = Path(a.keep) if a.keep else Path(td) / "day.log.csv"
+            _, t_make = make_log(path, a.hours)
         size = path.stat().st_size
-        t = time.perf_counter()
-        ld = read_log(path)
-        t_read = time.perf_counter() - t
-        cfg = config.from_mapping(ld.meta["config"])
-        walls = []
+        base_pp = str(export_rev(a.baseline, Path(td) / "baseline")) if a.baseline else None
+        runs: dict[str, list[dict]] = {**({"baseline": []} if a.baseline else {}), "this": []}
         for _ in range(a.repeat):
-            run = replay_log(ld, cfg)
-            walls.append(run.wall_s)
-        t = time.perf_counter()
-        d = diff_records(ld, run.records, output_columns(3))
-        t_diff = time.perf_counter() - t
-        from rwdither.tools import cli
-        buf = io.StringIO()
-        t = time.perf_counter()
-        with redirect_stdout(buf):
-            rc = cli.main(["replay", str(path), "--diff", "--json"])
-        t_cli = time.perf_counter() - t
-        cli_res = json.loads(buf.getvalue())
-    med = statistics.median(walls)
-    res = {"cycles": n, "log_bytes": size, "make_s": t_make, "read_log_s": t_read,
-           "replay_s": walls, "replay_median_s": med, "replay_cycles_per_s": n / med,
-           "diff_s": t_diff, "diff_cycles_per_s": n / t_diff, "differences": d.differences,
-           "cli_diff_total_s": t_cli, "cli_rc": rc, "cli_differences": cli_res["differences"],
-           "python": sys.version.split()[0]}
+            if a.baseline:
+                runs["baseline"].append(run_child(path, base_pp))
+            runs["this"].append(run_child(path, None))
+    med = {k: medians(v) for k, v in runs.items()}
+    n = runs["this"][0]["cycles"]
+    res = {"cycles": n, "log_bytes": size, "make_s": t_make, "repeat": a.repeat, "baseline_rev": a.baseline,
+           "median_s": med, "runs": runs, "python": sys.version.split()[0]}
     if a.json:
         print(json.dumps(res, indent=2))
         return 0
-    print(f"replay benchmark: {n} cycles ({a.hours:g} h at 5 Hz), log {size / 1e6:.1f} MB "
-          f"(made in {t_make:.1f} s)")
-    print(f"{'step':<34}{'wall [s]':>12}{'cycles/s':>14}")
-    print(f"{'read_log':<34}{t_read:>12.2f}{n / t_read:>14.0f}")
-    print(f"{'replay (median of ' + str(a.repeat) + ')':<34}{med:>12.2f}{n / med:>14.0f}")
-    print(f"{'diff (output_columns, bit exact)':<34}{t_diff:>12.2f}{n / t_diff:>14.0f}")
-    print(f"{'rwdither replay --diff (total)':<34}{t_cli:>12.2f}{n / t_cli:>14.0f}")
-    print(f"differences: {d.differences} (cli: {cli_res['differences']}, exit {rc}); "
-          f"replay runs: {', '.join(f'{w:.2f}' for w in walls)} s")
+    print(f"replay benchmark: {n} cycles, log {size / 1e6:.1f} MB"
+          + (f" (made in {t_make:.1f} s)" if t_make is not None else f" ({path})")
+          + f"; median of {a.repeat}, each in a fresh process")
+    names = list(runs)
+    hdr = f"{'stage':<16}" + "".join(f"{('baseline ' + a.baseline if k == 'baseline' else 'this tree'):>22}"
+                                     for k in names)
+    print(hdr + (f"{'speed-up':>10}" if a.baseline else ""))
+    for s in STAGES:
+        cells = [med[k].get(s) for k in names]
+        line = f"{s:<16}" + "".join(f"{c:>20.2f} s" if c is not None else f"{'-':>22}" for c in cells)
+        if a.baseline and None not in cells and cells[1] > 0:
+            line += f"{cells[0] / cells[1]:>9.1f}x"
+        print(line)
+    for k in names:
+        r = runs[k][-1]
+        totals = ", ".join(f"{x['cli_total']:.2f}" for x in runs[k])
+        print(f"{k}: differences {r['differences']} (cli {r['cli_differences']}, exit {r['cli_rc']}); "
+              f"cli_total runs {totals} s")
     return 0
 
 
