@@ -33,7 +33,8 @@ run(cfg.with_overrides({"scenario": {"duration_s": 2.0}}))     # compile / warm 
 t0 = time.perf_counter(); run(cfg); case = cfg.scenario.duration_s / (time.perf_counter() - t0)
 with tempfile.TemporaryDirectory() as d:
     w = TelemetryLogWriter(d + "/c.log.csv", make_meta(cfg), record_columns(3), fsync_every=1000)
-    t0 = time.perf_counter(); run(cfg, record_sink=[w.write]); logged = cfg.scenario.duration_s / (time.perf_counter() - t0)
+    t0 = time.perf_counter(); run(cfg, record_sink=[w.write])
+    logged = cfg.scenario.duration_s / (time.perf_counter() - t0)
     w.close()
 batch = [cfg.with_overrides({"compensation": {"dither_amplitude_nm": 0.01 + 0.001 * i}}) for i in range(8)]
 t0 = time.perf_counter(); run(batch); sweep = 8 * cfg.scenario.duration_s / (time.perf_counter() - t0)
