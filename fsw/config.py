@@ -15,6 +15,8 @@ import copy
 import hashlib
 import json
 import math
+import re
+import reprlib
 from dataclasses import dataclass, field, fields, asdict
 from importlib import resources
 from pathlib import Path
@@ -25,6 +27,43 @@ import yaml
 
 class ConfigError(ValueError):
     """An invalid configuration; the message names the offending field."""
+
+
+#: Longest text a config file (or a ``--set`` value) may have: the tables are a few kB, so a
+#: larger file is a wrong file, and the limit keeps a hostile one from costing time or memory.
+MAX_YAML_BYTES = 1 << 20
+#: Deepest nesting of YAML collections accepted (a config needs 5: cases.name.section.key[i]).
+MAX_YAML_DEPTH = 32
+
+_REPR = reprlib.Repr()
+_REPR.maxlevel, _REPR.maxlist, _REPR.maxtuple, _REPR.maxdict = 2, 6, 6, 4
+_REPR.maxset = _REPR.maxfrozenset = _REPR.maxdeque = _REPR.maxarray = 6
+_REPR.maxstring, _REPR.maxlong, _REPR.maxother = 60, 40, 60
+
+
+def short_repr(v: Any, limit: int = 80) -> str:
+    """``repr(v)`` cut to at most ``limit`` characters, in time bounded whatever ``v`` holds.
+
+    Every config error message echoes values through this, so a long string, a huge integer or a
+    deeply shared structure gives a one-line message, never megabytes.
+    """
+    try:
+        r = _REPR.repr(v)
+    except Exception:  # a repr that raises (e.g. an int over the str-conversion limit)
+        r = f"<{type(v).__name__}>"
+    if len(r) > limit:
+        r = r[:max(limit - 3, 1)] + "..."
+    return r
+
+
+_PLAIN_KEY = re.compile(r"[A-Za-z0-9_.\-]{1,60}")
+
+
+def key_text(k: Any) -> str:
+    """A mapping key as it appears in a ``section.key`` path: plain names as is, others quoted."""
+    if isinstance(k, str) and _PLAIN_KEY.fullmatch(k):
+        return k
+    return short_repr(k, 40)
 
 
 def _spec(**kw: Any) -> dict[str, Any]:
@@ -48,8 +87,9 @@ def choice(*options: str, doc: str = "") -> Any:
     return field(metadata=_spec(kind="choice", options=options, doc=doc))
 
 
-def vec(n: int, *, gt: float | None = None, ge: float | None = None, doc: str = "") -> Any:
-    return field(metadata=_spec(kind="vec", n=n, gt=gt, ge=ge, doc=doc))
+def vec(n: int, *, gt: float | None = None, ge: float | None = None, le: float | None = None,
+        doc: str = "") -> Any:
+    return field(metadata=_spec(kind="vec", n=n, gt=gt, ge=ge, le=le, doc=doc))
 
 
 def flags(n: int, doc: str = "") -> Any:
@@ -62,8 +102,11 @@ def text(doc: str = "") -> Any:
 
 def _check_num(path: str, v: Any, s: Mapping[str, Any]) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise ConfigError(f"{path}: must be a number, got {v!r}")
-    v = float(v)
+        raise ConfigError(f"{path}: must be a number, got {short_repr(v)}")
+    try:
+        v = float(v)
+    except OverflowError:   # an integer beyond float range
+        raise ConfigError(f"{path}: must be finite (|x| < 1.8e308), got {short_repr(v)}") from None
     if not math.isfinite(v):
         raise ConfigError(f"{path}: must be finite, got {v!r}")
     if s.get("gt") is not None and not v > s["gt"]:
@@ -83,28 +126,28 @@ def _check(path: str, v: Any, s: Mapping[str, Any]) -> Any:
         return _check_num(path, v, s)
     if kind == "int":
         if isinstance(v, bool) or not isinstance(v, int):
-            raise ConfigError(f"{path}: must be an integer, got {v!r}")
+            raise ConfigError(f"{path}: must be an integer, got {short_repr(v)}")
         if s.get("ge") is not None and v < s["ge"]:
-            raise ConfigError(f"{path}: must be >= {s['ge']}, got {v}")
+            raise ConfigError(f"{path}: must be >= {s['ge']}, got {short_repr(v)}")
         if s.get("le") is not None and v > s["le"]:
-            raise ConfigError(f"{path}: must be <= {s['le']}, got {v}")
+            raise ConfigError(f"{path}: must be <= {s['le']}, got {short_repr(v)}")
         return v
     if kind == "bool":
         if not isinstance(v, bool):
-            raise ConfigError(f"{path}: must be true or false, got {v!r}")
+            raise ConfigError(f"{path}: must be true or false, got {short_repr(v)}")
         return v
     if kind == "choice":
         if v not in s["options"]:
-            raise ConfigError(f"{path}: must be one of {', '.join(s['options'])}; got {v!r}")
+            raise ConfigError(f"{path}: must be one of {', '.join(s['options'])}; got {short_repr(v)}")
         return v
     if kind == "str":
         if not isinstance(v, str):
-            raise ConfigError(f"{path}: must be a string, got {v!r}")
+            raise ConfigError(f"{path}: must be a string, got {short_repr(v)}")
         return v
     if kind in ("vec", "flags"):
         n = s["n"]
         if not isinstance(v, (list, tuple)) or len(v) != n:
-            raise ConfigError(f"{path}: must be a list of {n} values, got {v!r}")
+            raise ConfigError(f"{path}: must be a list of {n} values, got {short_repr(v)}")
         if kind == "flags":
             return tuple(_check(f"{path}[{i}]", x, {"kind": "bool"}) for i, x in enumerate(v))
         return tuple(_check_num(f"{path}[{i}]", x, s) for i, x in enumerate(v))
@@ -118,7 +161,7 @@ def build_table(cls: type, data: Any, path: str) -> Any:
     known = {f.name: f for f in fields(cls)}
     for k in data:
         if k not in known:
-            raise ConfigError(f"{path}.{k}: unknown key (known: {', '.join(sorted(known))})")
+            raise ConfigError(f"{path}.{key_text(k)}: unknown key (known: {', '.join(sorted(known))})")
     kwargs = {}
     for name, f in known.items():
         if name not in data:
@@ -142,7 +185,9 @@ RPM = 2.0 * math.pi / 60.0
 class WheelParams:
     """Reaction wheel plant (paper Table 1) and its drive electronics limits."""
 
-    inertia_kg_m2: float = num(gt=0, doc="rotor inertia J")
+    inertia_kg_m2: float = num(gt=0, ge=1e-6, doc="rotor inertia J; >= 1e-6 kg m^2, below the smallest "
+                                                 "CubeSat wheels (~1e-5), so a typo or a subnormal "
+                                                 "value is refused instead of dividing by ~0")
     viscous_nm_s_rad: float = num(ge=0, doc="bearing viscous friction D")
     beta1_per_nm_rad: float = num(gt=0, doc="Dahl rest-slope parameter beta1")
     beta2_nm: float = num(gt=0, doc="coulomb friction beta2")
@@ -187,7 +232,9 @@ class TachParams:
 class VehicleParams:
     """Spacecraft (paper Table 2)."""
 
-    inertia_kg_m2: tuple = vec(3, gt=0, doc="principal inertias x (yaw), y (roll), z (pitch)")
+    inertia_kg_m2: tuple = vec(3, gt=0, ge=1e-4, le=1e9,
+                               doc="principal inertias x (yaw), y (roll), z (pitch); 1e-4 kg m^2 (under a "
+                                   "1U CubeSat's ~2e-3) to 1e9 (ten times the ISS's ~1e8)")
     orbit_rate_rad_s: float = num(ge=0)
     mode_frequency_rad_s: float = num(gt=0, doc="flexible mode frequency")
     mode_frequency_basis: str = choice("free", "fixed_base",
@@ -211,15 +258,29 @@ class ControllerParams:
     """Three-axis attitude controller and flight-software limits."""
 
     rate_hz: float = num(ge=2, le=5, doc="control rate group frequency")
-    bandwidth_rad_s: float = num(gt=0, doc="closed-loop natural frequency of each axis")
+    bandwidth_rad_s: float = num(gt=0, doc="closed-loop natural frequency of each axis; must be below the "
+                                           "control rate's Nyquist frequency pi*rate_hz (a sampled loop "
+                                           "cannot have a higher one)")
     damping_ratio: float = num(gt=0)
-    integral_time_s: float = num(gt=0, doc="ki = kp / integral_time_s")
+    integral_time_s: float = num(gt=0, doc="ki = kp / integral_time_s; at least one control period "
+                                           "(1/rate_hz): a shorter one makes the discrete integrator "
+                                           "overshoot every cycle")
     gyroscopic_ff: bool = flag(doc="feed forward w x (I w + h)")
     torque_limit_nm: float = num(gt=0, doc="flight-software command limit per wheel")
     tach_timeout_s: float = num(gt=0, doc="a tach sample older than this is stale -> zero torque")
     command_delay: str = choice("none", "one_cycle",
                                 doc="none: command computed from the t_k sample acts from t_k; "
                                     "one_cycle: it acts from t_(k+1)")
+
+    def validate(self, path: str) -> None:
+        nyquist = math.pi * self.rate_hz
+        if not self.bandwidth_rad_s < nyquist:
+            raise ConfigError(f"{path}.bandwidth_rad_s: must be < pi*rate_hz = {nyquist:.4g} rad/s "
+                              f"(the control rate's Nyquist frequency), got {self.bandwidth_rad_s:g}")
+        period = 1.0 / self.rate_hz
+        if not self.integral_time_s >= period:
+            raise ConfigError(f"{path}.integral_time_s: must be >= one control period 1/rate_hz = "
+                              f"{period:g} s, got {self.integral_time_s:g}")
 
 
 @dataclass(frozen=True)
@@ -245,7 +306,10 @@ class CompensationParams:
 
 @dataclass(frozen=True)
 class PlantParams:
-    dt_s: float = num(gt=0, le=0.05, doc="fixed RK4 step of the plant")
+    dt_s: float = num(gt=0, ge=1e-6, le=0.05,
+                      doc="fixed RK4 step of the plant; >= 1 us (no modelled dynamics is that fast, and "
+                          "a shorter step only makes a run take days); also bounded by the wheel's "
+                          "stiffness (check_plant_step)")
 
 
 @dataclass(frozen=True)
@@ -259,9 +323,11 @@ class SensorParams:
 
 @dataclass(frozen=True)
 class ScenarioParams:
-    duration_s: float = num(gt=0)
-    t0_s: float = num(ge=0, doc="mission time of the first cycle")
-    wheel_speed_rpm: tuple = vec(3, doc="initial wheel speeds (yaw, roll, pitch)")
+    duration_s: float = num(gt=0, le=1e7, doc="run length; at least one control cycle (1/controller.rate_hz), "
+                                              "at most 1e7 s (116 days of simulated flight)")
+    t0_s: float = num(ge=0, le=1e9, doc="mission time of the first cycle (<= 1e9 s, 32 years, so a "
+                                        "cycle's time keeps sub-microsecond resolution)")
+    wheel_speed_rpm: tuple = vec(3, doc="initial wheel speeds (yaw, roll, pitch); within +/- wheel.max_speed_rpm")
     initial_attitude_error_rad: tuple = vec(3)
     initial_rate_error_rad_s: tuple = vec(3)
 
@@ -327,40 +393,171 @@ def config_hash(raw: Mapping[str, Any]) -> str:
     return hashlib.sha256(blob).hexdigest()[:16]
 
 
+#: RK4 is stable for a linear mode while |lambda| dt stays inside its stability region, which
+#: reaches 2*sqrt(2) = 2.83 on the imaginary axis and 2.79 on the real one.
+RK4_STABLE_LAMBDA_DT = 2.78
+
+
+def wheel_mode_rad_s(w: WheelParams) -> float:
+    """Fastest linear rate of the wheel's friction dynamics, |lambda| max (rad/s).
+
+    Dahl models: the roots of J l^2 + D l + k = 0 with the pre-sliding slope at its largest,
+    k = beta1 (2 beta2)^2 = 4 sigma (a rest after a full reversal, y = -beta2 sgn w); the coulomb
+    model has no spring, only the viscous pole D/J.
+    """
+    a = w.viscous_nm_s_rad / w.inertia_kg_m2
+    if w.friction_model == "coulomb":
+        return a
+    b = 4.0 * w.rest_stiffness_nm_rad / w.inertia_kg_m2
+    disc = a * a - 4.0 * b
+    return math.sqrt(b) if disc < 0 else 0.5 * (a + math.sqrt(disc))
+
+
+def _check_tables(t: Mapping[str, Any]) -> None:
+    """Checks between sections (each message names the field that has to change)."""
+    period = 1.0 / t["controller"].rate_hz
+    if not t["scenario"].duration_s >= period:
+        raise ConfigError(f"scenario.duration_s: must be at least one control cycle (1/controller.rate_hz "
+                          f"= {period:g} s), got {t['scenario'].duration_s:g}")
+    vmax = t["wheel"].max_speed_rpm
+    for i, v in enumerate(t["scenario"].wheel_speed_rpm):
+        if not abs(v) <= vmax:
+            raise ConfigError(f"scenario.wheel_speed_rpm[{i}]: must be within +/- wheel.max_speed_rpm "
+                              f"= {vmax:g}, got {v:g}")
+    lam = wheel_mode_rad_s(t["wheel"])
+    dt = t["plant"].dt_s
+    if not lam * dt < RK4_STABLE_LAMBDA_DT:
+        raise ConfigError(f"plant.dt_s: too long for the wheel's friction dynamics: dt * |lambda| = "
+                          f"{dt:g} s * {lam:.4g} rad/s = {lam * dt:.3g} must be < {RK4_STABLE_LAMBDA_DT} "
+                          f"(RK4 stability); use dt_s < {RK4_STABLE_LAMBDA_DT / lam:.3g}")
+
+
+_CASE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}")
+
+
 def from_mapping(data: Any) -> Config:
     if not isinstance(data, Mapping):
         raise ConfigError("config: top level must be a mapping of sections")
     for k in data:
         if k not in SECTIONS and k != "cases":
-            raise ConfigError(f"{k}: unknown section (known: {', '.join(list(SECTIONS) + ['cases'])})")
+            raise ConfigError(f"{key_text(k)}: unknown section (known: {', '.join(list(SECTIONS) + ['cases'])})")
     tables = {}
     for name, cls in SECTIONS.items():
         if name not in data:
             raise ConfigError(f"{name}: missing section")
         tables[name] = build_table(cls, data[name], name)
+    _check_tables(tables)
     cases = data.get("cases", {}) or {}
     if not isinstance(cases, Mapping):
         raise ConfigError("cases: must be a mapping of case name -> overrides")
     base = {k: v for k, v in data.items() if k != "cases"}
     for cname, over in cases.items():
+        if not isinstance(cname, str) or not _CASE_NAME.fullmatch(cname):
+            raise ConfigError(f"cases.{key_text(cname)}: a case name must be a string of letters, digits, "
+                              f"'_', '.', '-' (1-64, starting with a letter or digit), got {short_repr(cname)}")
         if not isinstance(over, Mapping):
             raise ConfigError(f"cases.{cname}: must be a mapping of section overrides")
-        merged = deep_merge(copy.deepcopy(base), over)
         for sec in over:
             if sec not in SECTIONS:
-                raise ConfigError(f"cases.{cname}.{sec}: unknown section")
-            try:
-                build_table(SECTIONS[sec], merged[sec], sec)
-            except ConfigError as e:
-                raise ConfigError(f"cases.{cname}.{e}") from None
+                raise ConfigError(f"cases.{cname}.{key_text(sec)}: unknown section")
+        merged = deep_merge(copy.deepcopy(base), over)
+        try:
+            case_tables = {sec: (build_table(SECTIONS[sec], merged[sec], sec) if sec in over else tables[sec])
+                           for sec in SECTIONS}
+            _check_tables(case_tables)
+        except ConfigError as e:
+            raise ConfigError(f"cases.{cname}.{e}") from None
     return Config(**tables, cases=dict(cases), raw=copy.deepcopy(dict(data)))
 
 
+# --------------------------------------------------------------------------------------------
+# YAML text
+# --------------------------------------------------------------------------------------------
+
+class _ConfigLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that refuses anchors and aliases and deep nesting, and reads floats
+    in the usual spellings (``1e-9``, ``1E5``, ``1.0e300``: YAML 1.1 wants ``1.0e-9``).
+
+    An alias makes one node stand for a whole subtree, so nine levels of them are a few hundred
+    bytes that expand to 10^9 values (an "alias bomb"); configs have no use for them. The depth
+    limit keeps the recursive composer far from Python's recursion limit.
+    """
+
+    def __init__(self, stream: str) -> None:
+        super().__init__(stream)
+        self._depth = 0
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        ev = self.peek_event()
+        if isinstance(ev, yaml.AliasEvent) or getattr(ev, "anchor", None) is not None:
+            raise yaml.MarkedYAMLError(problem="anchors and aliases (&name, *name) are not allowed in a config",
+                                       problem_mark=ev.start_mark)
+        self._depth += 1
+        try:
+            if self._depth > MAX_YAML_DEPTH:
+                raise yaml.MarkedYAMLError(problem=f"nested deeper than {MAX_YAML_DEPTH} levels",
+                                           problem_mark=ev.start_mark)
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+
+_FLOAT_RE = re.compile(r"""^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9][0-9_]*)[eE][-+]?[0-9]+$""")
+_ConfigLoader.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT_RE, list("-+0123456789."))
+
+
+def _yaml_error_text(e: Exception) -> str:
+    if isinstance(e, yaml.MarkedYAMLError):
+        what = " ".join(x for x in (e.context, e.problem) if x) or "syntax error"
+        mark = e.problem_mark or e.context_mark
+        where_ = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
+        return f"{_cut(what, 160)}{where_}"
+    return _cut(f"{type(e).__name__}: {e}", 160)
+
+
+def _cut(text_: str, limit: int) -> str:
+    text_ = " ".join(str(text_).split())
+    return text_ if len(text_) <= limit else text_[:limit - 3] + "..."
+
+
 def load_yaml_text(text_: str, source: str = "<string>") -> Any:
+    """Parse YAML text safely (``yaml.SafeLoader``, no anchors/aliases, at most
+    ``MAX_YAML_BYTES`` and ``MAX_YAML_DEPTH``); any problem is one ``ConfigError`` line."""
+    if len(text_) > MAX_YAML_BYTES or len(text_.encode("utf-8", "surrogatepass")) > MAX_YAML_BYTES:
+        raise ConfigError(f"{source}: larger than {MAX_YAML_BYTES} bytes; not a config")
+    loader = _ConfigLoader(text_)
     try:
-        return yaml.safe_load(text_)
+        return loader.get_single_data()
     except yaml.YAMLError as e:
-        raise ConfigError(f"{source}: not valid YAML: {e}") from None
+        raise ConfigError(f"{source}: not valid YAML: {_yaml_error_text(e)}") from None
+    except (ValueError, OverflowError, TypeError, RecursionError) as e:
+        # the safe constructor's own failures: a date like 2001-02-30, an int over Python's
+        # str-conversion limit, ...
+        raise ConfigError(f"{source}: not valid YAML: {_yaml_error_text(e)}") from None
+    finally:
+        loader.dispose()
+
+
+def read_text_file(path: str | Path, what: str = "config") -> str:
+    """The UTF-8 text of a config-like file, or one ``ConfigError`` naming the file: missing, a
+    directory, unreadable, over ``MAX_YAML_BYTES``, or not UTF-8 (naming the line)."""
+    p = Path(path)
+    try:
+        if not p.exists():
+            raise ConfigError(f"{p}: no such {what} file")
+        if p.is_dir():
+            raise ConfigError(f"{p}: is a directory, not a {what} file")
+        with p.open("rb") as f:
+            raw = f.read(MAX_YAML_BYTES + 1)
+    except OSError as e:
+        raise ConfigError(f"{p}: cannot read {what} file: {e.strerror or type(e).__name__}") from None
+    if len(raw) > MAX_YAML_BYTES:
+        raise ConfigError(f"{p}: larger than {MAX_YAML_BYTES} bytes; not a {what} file")
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = raw[:e.start].count(b"\n") + 1
+        raise ConfigError(f"{p}: line {line}: not UTF-8 text (byte {e.start}: {e.reason})") from None
 
 
 def default_text() -> str:
@@ -372,9 +569,7 @@ def load(path: str | Path | None = None) -> Config:
     if path is None:
         return from_mapping(load_yaml_text(default_text(), "configs/paper.yaml"))
     p = Path(path)
-    if not p.exists():
-        raise ConfigError(f"{p}: no such config file")
-    data = load_yaml_text(p.read_text(), str(p))
+    data = load_yaml_text(read_text_file(p), str(p))
     if isinstance(data, Mapping) and "base" in data:
         # A config may name a base ("base: paper" or a path) and override parts of it.
         base_name = data["base"]
@@ -382,14 +577,16 @@ def load(path: str | Path | None = None) -> Config:
         if base_name == "paper":
             base = load_yaml_text(default_text(), "configs/paper.yaml")
         else:
-            bp = (p.parent / str(base_name))
+            if not isinstance(base_name, str) or not base_name:
+                raise ConfigError(f"{p}: base: must be 'paper' or a file name, got {short_repr(base_name)}")
+            bp = (p.parent / base_name)
             if not bp.is_file():
-                raise ConfigError(f"{p}: base: {base_name!r}: no such config file ({bp})")
-            base = load_yaml_text(bp.read_text(), str(bp))
+                raise ConfigError(f"{p}: base: {short_repr(base_name)}: no such config file ({short_repr(str(bp), 200)})")
+            base = load_yaml_text(read_text_file(bp), str(bp))
             if isinstance(base, Mapping) and "base" in base:
-                raise ConfigError(f"{p}: base: {base_name!r} names a base itself (one level only)")
+                raise ConfigError(f"{p}: base: {short_repr(base_name)} names a base itself (one level only)")
         if not isinstance(base, Mapping):
-            raise ConfigError(f"{p}: base: {base_name!r} is not a mapping of sections")
+            raise ConfigError(f"{p}: base: {short_repr(base_name)} is not a mapping of sections")
         data = deep_merge(base, rest)
     try:
         return from_mapping(data)
@@ -397,18 +594,38 @@ def load(path: str | Path | None = None) -> Config:
         raise ConfigError(f"{p}: {e}") from None
 
 
+#: Float spellings a shell user types that YAML 1.1 reads as text ("1e-9", "inf"): on the
+#: command line they are numbers (a field that wants finite values then says so).
+_CLI_FLOAT = re.compile(r"[-+]?(?:(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][-+]?[0-9]+)?|inf|infinity|nan)",
+                        re.IGNORECASE)
+
+
+def _cli_scalar(val: str, source: str) -> Any:
+    v = load_yaml_text(val, source)
+    if isinstance(v, str) and _CLI_FLOAT.fullmatch(val.strip()):
+        return float(val.strip())
+    return v
+
+
 def parse_set(items: list[str]) -> dict:
-    """``["wheel.alpha=0.9", ...]`` -> nested override mapping (values parsed as YAML scalars)."""
+    """``["wheel.alpha=0.9", ...]`` -> nested override mapping (values parsed as YAML scalars;
+    numbers also in the spellings ``1e-9``, ``1E5``, ``.5``, ``inf``)."""
     out: dict = {}
     for item in items:
         if "=" not in item:
-            raise ConfigError(f"--set {item!r}: expected section.key=value")
+            raise ConfigError(f"--set {short_repr(item)}: expected section.key=value")
         key, val = item.split("=", 1)
         parts = key.strip().split(".")
+        if len(parts) < 2 or any(not p.strip() for p in parts):
+            raise ConfigError(f"--set {short_repr(item)}: expected section.key=value")
+        parts = [p.strip() for p in parts]
         d = out
-        for part in parts[:-1]:
-            d = d.setdefault(part, {})
-        d[parts[-1]] = load_yaml_text(val, f"--set {key}")
+        for i, part in enumerate(parts[:-1]):
+            nxt = d.setdefault(part, {})
+            if not isinstance(nxt, dict):
+                raise ConfigError(f"--set {short_repr(key)}: {'.'.join(parts[:i + 1])} was already set to a value")
+            d = nxt
+        d[parts[-1]] = _cli_scalar(val, f"--set {short_repr(key.strip(), 60)}")
     return out
 
 
