@@ -31,7 +31,8 @@ from typing import Any, Mapping
 import crcmod.predefined
 import sliplib
 
-from rwdither.fsw.config import ConfigError, build_table, integer, load_yaml_text, num, choice, text
+from rwdither.fsw.config import (ConfigError, build_table, integer, key_text, load_yaml_text, num, choice, read_text_file,
+                                  short_repr, text)
 
 log = logging.getLogger(__name__)
 
@@ -224,9 +225,9 @@ def _codes(data: Any, path: str, hi: int, required: tuple[str, ...]) -> dict[str
     out: dict[str, int] = {}
     for k, v in data.items():
         if not isinstance(k, str):
-            raise ConfigError(f"{path}.{k}: name must be a string")
+            raise ConfigError(f"{path}.{key_text(k)}: name must be a string")
         if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= hi:
-            raise ConfigError(f"{path}.{k}: must be an integer 0..{hi}, got {v!r}")
+            raise ConfigError(f"{path}.{key_text(k)}: must be an integer 0..{hi}, got {short_repr(v)}")
         out[k] = v
     for r in required:
         if r not in out:
@@ -234,7 +235,7 @@ def _codes(data: Any, path: str, hi: int, required: tuple[str, ...]) -> dict[str
     seen: dict[int, str] = {}
     for k, v in out.items():
         if v in seen:
-            raise ConfigError(f"{path}.{k}: code {v:#04x} already used by {seen[v]}")
+            raise ConfigError(f"{path}.{key_text(k)}: code {v:#04x} already used by {key_text(seen[v])}")
         seen[v] = k
     return out
 
@@ -270,7 +271,7 @@ class NspTable:
         known = ("addresses", "commands", "modes", "setpoint", "telemetry", "errors")
         for k in data:
             if k not in known:
-                raise ConfigError(f"{source}.{k}: unknown section (known: {', '.join(known)})")
+                raise ConfigError(f"{source}.{key_text(k)}: unknown section (known: {', '.join(known)})")
         for k in known:
             if k not in data:
                 raise ConfigError(f"{source}.{k}: missing section")
@@ -285,14 +286,14 @@ class NspTable:
             raise ConfigError(f"{tpath}: must be a mapping")
         for k in tel:
             if k not in ("fields", "torque_per_amp_nm_a"):
-                raise ConfigError(f"{tpath}.{k}: unknown key (known: fields, torque_per_amp_nm_a)")
+                raise ConfigError(f"{tpath}.{key_text(k)}: unknown key (known: fields, torque_per_amp_nm_a)")
         if "fields" not in tel or not isinstance(tel["fields"], list) or not tel["fields"]:
             raise ConfigError(f"{tpath}.fields: must be a non-empty list of fields")
         flds = tuple(build_table(NspField, f, f"{tpath}.fields[{i}]") for i, f in enumerate(tel["fields"]))
         names = [f.name for f in flds]
         for i, n in enumerate(names):
             if n in names[:i]:
-                raise ConfigError(f"{tpath}.fields[{i}].name: duplicate field {n!r}")
+                raise ConfigError(f"{tpath}.fields[{i}].name: duplicate field {short_repr(n)}")
         for r in REQUIRED_FIELDS:
             if r not in names:
                 raise ConfigError(f"{tpath}.fields: missing required field {r!r}")
@@ -310,7 +311,7 @@ class NspTable:
             p = Path(path)
             if not p.exists():
                 raise ConfigError(f"{p}: no such NSP table")
-            txt, src = p.read_text(), str(p)
+            txt, src = read_text_file(p, "NSP table"), str(p)
         return cls.from_mapping(load_yaml_text(txt, src), "nsp")
 
     # -- codes ------------------------------------------------------------------------------

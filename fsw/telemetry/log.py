@@ -45,6 +45,8 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from rwdither.fsw.config import short_repr
+
 log = logging.getLogger(__name__)
 
 MAGIC = "# rwdither-log v1"
@@ -324,8 +326,12 @@ class TelemetryLogWriter:
 # reading
 # ------------------------------------------------------------------------------------------
 
+#: Longest message a reader error carries after the ``path:line:`` (a value it echoes is cut).
+_MSG_LIMIT = 240
+
+
 def _err(path: Any, lineno: int, msg: str) -> LogError:
-    return LogError(f"{path}:{lineno}: {msg}")
+    return LogError(f"{path}:{lineno}: {msg if len(msg) <= _MSG_LIMIT else msg[:_MSG_LIMIT - 3] + '...'}")
 
 
 def _split_lines(raw: bytes, path: Any) -> tuple[list[str], bool]:
@@ -361,12 +367,12 @@ def _parse_numeric(path: Any, name: str, vals: Sequence[str], first_lineno: int)
         for i, s in enumerate(vals):
             if not _strict_number(s):
                 raise _err(path, first_lineno + i,
-                           f"column {name!r}: not a number: {s!r}") from None
+                           f"column {short_repr(name, 60)}: not a number: {short_repr(s)}") from None
         raise AssertionError("unreachable")  # pragma: no cover
     bad = ~np.isfinite(arr)
     if bad.any():
         i = int(np.argmax(bad))
-        raise _err(path, first_lineno + i, f"column {name!r}: non-finite value {vals[i]!r}")
+        raise _err(path, first_lineno + i, f"column {short_repr(name, 60)}: non-finite value {short_repr(vals[i])}")
     return arr
 
 
@@ -444,7 +450,7 @@ def _check_header(path: Any, lineno: int, line: str) -> list[str]:
     seen: set[str] = set()
     for c in cols:
         if c in seen:
-            raise _err(path, lineno, f"duplicate column {c!r}")
+            raise _err(path, lineno, f"duplicate column {short_repr(c, 60)}")
         seen.add(c)
     return cols
 
