@@ -27,7 +27,7 @@ Every value is served as the Python ``int``/``float`` parsed from the log; the l
 
 ``CsvTachReplay`` turns a plain tach CSV (``fsw.telemetry.log.read_tach_csv``) into one wheel's
 ``TachSample`` stream; ``CanLogPlayer`` sends a raw CAN log (BLF, ASC, candump, ...) read with
-``can.LogReader`` onto a python-can ``virtual`` bus, frame by frame on the logged timeline, where
+python-can's readers, bounded (``drivers.can_logs.open_can_log``), onto a python-can ``virtual`` bus, frame by frame on the logged timeline, where
 a listen-only ``drivers.canopen_wheel.CanopenWheel`` decodes it (``tools.replay``);
 ``replay_can_log`` plays a whole log onto a bus for any listener.
 """
@@ -42,6 +42,7 @@ from typing import Any, Callable, Iterable
 import can
 import numpy as np
 
+from rwdither.drivers.can_logs import CanLogError, open_can_log
 from rwdither.fsw.clock import SimClock
 from rwdither.fsw.interfaces import AttitudeSample, SampleStatus, TachFormat, TachSample, TorqueSample, WheelCommand
 from rwdither.fsw.telemetry.log import LogData, LogError
@@ -431,20 +432,10 @@ def read_can_log_counted(path: str | Path, reorder_tolerance_s: float = REORDER_
     p = Path(path)
     if not p.exists():
         raise ReplayError(f"{p}: no such CAN log")
-    msgs = []
     try:
-        reader = can.LogReader(str(p))
-        try:
-            for m in reader:
-                msgs.append(m)
-        finally:
-            stop = getattr(reader, "stop", None)
-            if stop:
-                stop()
-    except ReplayError:
-        raise
-    except Exception as e:  # python-can readers raise many types on corrupt input
-        raise ReplayError(f"{p}: message {len(msgs)}: cannot read CAN log: {type(e).__name__}: {e}") from e
+        msgs = list(open_can_log(p))    # bounded: a corrupt file is one CanLogError, never a hang
+    except CanLogError as e:
+        raise ReplayError(str(e)) from (e.__cause__ or e)
     if not msgs:
         raise ReplayError(f"{p}: the CAN log holds no messages")
     back = 0

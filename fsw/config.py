@@ -110,13 +110,13 @@ def _check_num(path: str, v: Any, s: Mapping[str, Any]) -> float:
     if not math.isfinite(v):
         raise ConfigError(f"{path}: must be finite, got {v!r}")
     if s.get("gt") is not None and not v > s["gt"]:
-        raise ConfigError(f"{path}: must be > {s['gt']}, got {v:g}")
+        raise ConfigError(f"{path}: must be > {s['gt']:g}, got {v:g}")
     if s.get("ge") is not None and not v >= s["ge"]:
-        raise ConfigError(f"{path}: must be >= {s['ge']}, got {v:g}")
+        raise ConfigError(f"{path}: must be >= {s['ge']:g}, got {v:g}")
     if s.get("lt") is not None and not v < s["lt"]:
-        raise ConfigError(f"{path}: must be < {s['lt']}, got {v:g}")
+        raise ConfigError(f"{path}: must be < {s['lt']:g}, got {v:g}")
     if s.get("le") is not None and not v <= s["le"]:
-        raise ConfigError(f"{path}: must be <= {s['le']}, got {v:g}")
+        raise ConfigError(f"{path}: must be <= {s['le']:g}, got {v:g}")
     return v
 
 
