@@ -12,6 +12,7 @@ validation, so the result is always a complete, validated table.
 from __future__ import annotations
 
 import copy
+import functools
 import hashlib
 import json
 import math
@@ -525,8 +526,9 @@ def load_yaml_text(text_: str, source: str = "<string>") -> Any:
     ``MAX_YAML_BYTES`` and ``MAX_YAML_DEPTH``); any problem is one ``ConfigError`` line."""
     if len(text_) > MAX_YAML_BYTES or len(text_.encode("utf-8", "surrogatepass")) > MAX_YAML_BYTES:
         raise ConfigError(f"{source}: larger than {MAX_YAML_BYTES} bytes; not a config")
-    loader = _ConfigLoader(text_)
+    loader = None
     try:
+        loader = _ConfigLoader(text_)
         return loader.get_single_data()
     except yaml.YAMLError as e:
         raise ConfigError(f"{source}: not valid YAML: {_yaml_error_text(e)}") from None
@@ -535,7 +537,8 @@ def load_yaml_text(text_: str, source: str = "<string>") -> Any:
         # str-conversion limit, ...
         raise ConfigError(f"{source}: not valid YAML: {_yaml_error_text(e)}") from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
 
 
 def read_text_file(path: str | Path, what: str = "config") -> str:
@@ -564,10 +567,20 @@ def default_text() -> str:
     return resources.files("rwdither.configs").joinpath("paper.yaml").read_text()
 
 
+@functools.lru_cache(maxsize=1)
+def _paper_mapping_cached() -> Any:
+    return load_yaml_text(default_text(), "configs/paper.yaml")
+
+
+def paper_mapping() -> Any:
+    """The embedded paper config as parsed YAML (a fresh copy: callers may change it)."""
+    return copy.deepcopy(_paper_mapping_cached())
+
+
 def load(path: str | Path | None = None) -> Config:
     """Load and validate a config file; ``None`` loads the embedded paper scenario."""
     if path is None:
-        return from_mapping(load_yaml_text(default_text(), "configs/paper.yaml"))
+        return from_mapping(paper_mapping())
     p = Path(path)
     data = load_yaml_text(read_text_file(p), str(p))
     if isinstance(data, Mapping) and "base" in data:
@@ -575,7 +588,7 @@ def load(path: str | Path | None = None) -> Config:
         base_name = data["base"]
         rest = {k: v for k, v in data.items() if k != "base"}
         if base_name == "paper":
-            base = load_yaml_text(default_text(), "configs/paper.yaml")
+            base = paper_mapping()
         else:
             if not isinstance(base_name, str) or not base_name:
                 raise ConfigError(f"{p}: base: must be 'paper' or a file name, got {short_repr(base_name)}")

@@ -195,7 +195,8 @@ def test_LDR_002_deep_and_huge_documents_refused(tmp_path):
 
 
 @pytest.mark.parametrize("value", ["x" * 100_000, list(range(100_000)), {f"k{i}": i for i in range(10_000)},
-                                   [[[[[[["deep"]]]]]]] * 1000, 10 ** 4000])
+                                   [[[[[[["deep"]]]]]]] * 1000, 10 ** 4000],
+                         ids=["long-str", "long-list", "big-dict", "nested", "huge-int"])
 def test_LDR_002_config_messages_echo_a_short_repr(value):
     d = yaml.safe_load(config.default_text())
     d["controller"]["bandwidth_rad_s"] = value
