@@ -560,13 +560,14 @@ def experiment_reversal(rig, flight, args, prog, cases=REVERSAL_CASES) -> dict:
 
 def experiment_dither_sweep(rig, flight, args, prog) -> dict:
     b2 = flight.wheel.beta2_nm
-    dwell = args.duration / 5 if args.duration else 8.0
+    # --duration bounds the five dwells together; by default each lasts 8 s and two dither periods
+    dwell = args.duration / 5 if args.duration else None
     rows, all_loops = [], []
     for gamma in (0.25, 2.0, 7.45, 15.0, 22.0):
         comp = {**OFF, "dither": True, "dither_amplitude_nm": b2, "dither_freq_rad_s": gamma,
                 "window_rad_s": 1e6, "dither_placement": "electronics"}
         loop = BenchLoop(rig, _phase_config(flight, comp=comp), progress=prog, phase=f"dither {gamma:g} rad/s")
-        loop.run(max(dwell, 2 * 2 * math.pi / gamma), lambda t, w: 0.0)
+        loop.run(dwell if dwell is not None else max(8.0, 2 * 2 * math.pi / gamma), lambda t, w: 0.0)
         hr = loop.hr[len(loop.hr) // 2:]
         tr = np.array([h["reaction_torque_nm"] for h in hr])
         w = np.array([h["rate_rad_s"] for h in hr])

@@ -5,10 +5,8 @@ are in ``rwdither.harness.bench`` (its docstring describes each experiment).
 """
 from __future__ import annotations
 
-import json
 import math
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -21,17 +19,26 @@ from rwdither.fsw.interfaces import Mode
 from rwdither.harness import bench as hb
 from rwdither.harness.bench import (BENCH_DEFAULTS, EXPERIMENTS, START_RATE_RAD_S, BenchParams, EmulatedRig,
                                     RealRig, Rig, default_log_paths, load_bench, log_paths_at)
+from rwdither.tools.cliutil import dumps, fmt_value, input_file, number, out_dir, output_file
+from rwdither.tools.progress import Progress
+
 
 def register(sub) -> None:
     p = sub.add_parser("bench", help="run the paper's experiments on a wheel bench (CAN or serial)",
                        description=__doc__.split("\n\n")[0])
     p.add_argument("config", nargs="?", help="bench config YAML (from `rwdither emulate --write-config`)")
     p.add_argument("--experiment", choices=EXPERIMENTS, default="reversal")
-    p.add_argument("--duration", type=float, help="bound the experiment (s)")
+    p.add_argument("--duration", type=float,
+                   help="length of the measurement (s): coastdown the coast (default 40), reversal each of "
+                        "its three ramps (default 40), dither-sweep the five dwells together (default 8 s "
+                        "each, at least two dither periods), zero-crossing the HIL run (default 300); "
+                        "spin-ups come on top")
     p.add_argument("--rate", type=float, default=None,
                    help="start rate (rad/s, > 0); default per experiment: coastdown "
                         f"{START_RATE_RAD_S['coastdown']:g}, reversal {START_RATE_RAD_S['reversal']:g}")
-    p.add_argument("--start", type=float, default=700.0, help="zero-crossing: mission time to hand over (s)")
+    p.add_argument("--start", type=float, default=700.0,
+                   help="zero-crossing: mission time to hand over (s), within the scenario and before the "
+                        "crossing (default 700)")
     p.add_argument("--case", default="offset_dither", help="zero-crossing: compensation case")
     p.add_argument("--emulated", choices=("can", "serial"), help="lockstep against an in-process emulator")
     p.add_argument("--out", default="rwdither-out")
@@ -39,45 +46,74 @@ def register(sub) -> None:
                    help="the experiment's telemetry log at PATH; further phases and the high-rate stream "
                         "beside it (run.log.csv -> run.hr.csv, run_1.log.csv, ...; docs/bench.md). "
                         "Default <out>/bench_<experiment>_<n>.log.csv / .hr.csv")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing file named by --log")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=main)
 
 
+MAX_DURATION_S = 86400.0
+
+
+def _check_args(args, flight) -> None:
+    """Numbers the experiments can use (one line and exit 2 otherwise, never a traceback)."""
+    period = 1.0 / flight.controller.rate_hz
+    number(args.duration, "--duration", lo=2 * period, hi=MAX_DURATION_S)
+    if args.experiment == "zero-crossing":
+        sc = flight.scenario
+        dur = args.duration or 300.0
+        number(args.start, "--start", lo=sc.t0_s, hi=sc.t0_s + sc.duration_s - dur)
+
+
+def _checked_log_paths(paths, overwrite: bool, protect):
+    """The log namer, refusing an existing file at a path the user named (``--log``)."""
+    from rwdither.fsw.telemetry.events_log import events_path_for
+
+    def named(n: int, phase: str = "") -> tuple[str, str]:
+        rec, hr = paths(n, phase)
+        for q in (rec, hr, events_path_for(rec)):
+            output_file(q, "--log", overwrite=overwrite, protect=protect)
+        return rec, hr
+    return named
+
+
 def main(args) -> int:
-    out = Path(args.out)
     if args.rate is not None and not (math.isfinite(args.rate) and args.rate > 0.0):
         raise ConfigError(f"--rate: must be a finite rate > 0 rad/s, got {args.rate:g}")
+    input_file(args.config, "config")
     if args.log:
-        lp = Path(args.log)
-        if lp.is_dir() or not lp.name:
-            raise ConfigError(f"--log: {args.log} is a directory; give the log file's path (e.g. run.log.csv)")
-        lp.parent.mkdir(parents=True, exist_ok=True)
-    out.mkdir(parents=True, exist_ok=True)
+        output_file(args.log, "--log", overwrite=args.overwrite, protect=[args.config])
+        from rwdither.fsw.telemetry.events_log import events_path_for
+        first = log_paths_at(args.log)(1, "")
+        for q in (*first, events_path_for(first[0])):
+            output_file(q, "--log", overwrite=args.overwrite, protect=[args.config])
+    out = out_dir(args.out)
     if args.emulated:
         bench = load_bench(args.config) if args.config else {"bench": build_table(BenchParams, BENCH_DEFAULTS, "bench"),
                                                              "flight": cfgmod.load(), "raw": {}}
+        _check_args(args, bench["flight"])
         rig: Rig = EmulatedRig(bench["flight"], args.emulated,
                                can_log_path=bench["bench"].can_log or str(out / "bench_can.asc"))
     else:
         if not args.config:
             raise ConfigError("bench: a bench config is required (or --emulated can|serial)")
         bench = load_bench(args.config)
+        _check_args(args, bench["flight"])
         rig = RealRig(bench, out)
-    rig.log_files_for = log_paths_at(args.log) if args.log else default_log_paths(out, args.experiment)
     flight = bench["flight"]
-    tty = sys.stderr.isatty() and not args.json
-    last = [0.0]
+    rig.log_files_for = (_checked_log_paths(log_paths_at(args.log), args.overwrite, [args.config]) if args.log
+                         else default_log_paths(out, args.experiment))
+    bar = Progress(f"bench {args.experiment}", None, unit="s")
+    state = {"phase": None, "base": 0.0, "last": 0.0}
 
     def prog(s: dict) -> None:
-        now = time.monotonic()
-        if now - last[0] < 0.25:
-            return
-        last[0] = now
-        line = (f"t {s['t_s']:7.1f} s  rate {s['rate_rad_s']:+8.3f} rad/s  torque {s['torque_nm'] * 1e3:+7.2f} mN-m"
-                f"  mode {s['mode']:<8} fault {s['fault'] or '-'}")
-        if tty:
-            sys.stderr.write("\r" + line)
-            sys.stderr.flush()
+        # one counter of bench seconds over all phases; the phase's state beside it
+        loops = rig.loops or []
+        phase = loops[-1].phase if loops else ""
+        if phase != state["phase"]:
+            state["phase"], state["base"] = phase, state["last"]
+        state["last"] = state["base"] + s["t_s"]
+        bar.update_to(state["last"], phase=phase, rate=f"{s['rate_rad_s']:+.3f} rad/s",
+                      torque=f"{s['torque_nm'] * 1e3:+.2f} mN-m", mode=s["mode"], fault=s["fault"] or "-")
     res = None
     device_error = None
     try:
@@ -98,8 +134,7 @@ def main(args) -> int:
         for lp in rig.loops or []:
             lp.close_logs()
             logs += getattr(lp, "log_paths", [])
-        if tty:
-            sys.stderr.write("\n")
+        bar.close()
     if device_error:
         print(f"rwdither bench: device error: {device_error} (torque zeroed, drive disabled; logs: "
               f"{', '.join(logs) or 'none'})", file=sys.stderr)
@@ -118,15 +153,49 @@ def main(args) -> int:
                "can_log": rig.can_log_path, "figures": _figures(res, flight, args, out)}
     safe = [lp.phase for lp in loops if lp.fsw.mode == Mode.SAFE]
     metrics["ended_in_safe"] = safe
+    if args.experiment == "zero-crossing" and not metrics.get("crossed", True):
+        print(f"rwdither bench: the roll wheel did not cross zero in the HIL run (hand-over at {args.start:g} s, "
+              f"{args.duration or 300.0:g} s): the crossing metrics do not apply", file=sys.stderr)
     if args.json:
-        print(json.dumps({"experiment": args.experiment, **metrics}, indent=2, default=float))
+        print(dumps({"experiment": args.experiment, **metrics}, indent=2))
     else:
-        print(f"rwdither bench {args.experiment}: " + json.dumps(metrics, default=float))
+        _print_table(args.experiment, metrics)
     if safe or metrics.get("faults"):
         print(f"rwdither bench: the run ended in a fault ({metrics.get('faults', 0)} faulted cycles; SAFE in: "
               f"{', '.join(safe) or '-'})", file=sys.stderr)
         return ExitCode.FAULT
     return 0
+
+
+def _print_table(experiment: str, m: dict) -> None:
+    """The metrics as tables, like the other commands (``--json`` for every digit)."""
+    print(f"rwdither bench {experiment}")
+    print()
+    nested = {"cases", "sweep", "phases", "logs", "event_logs", "figures"}
+    scal = [(k, v) for k, v in m.items() if k not in nested and not isinstance(v, (dict, list))]
+    width = max(len(k) for k, _ in scal) + 2
+    for k, v in scal:
+        print(f"{k:<{width}}{fmt_value(v)}")
+    if m.get("ended_in_safe"):
+        print(f"{'ended_in_safe':<{width}}{', '.join(m['ended_in_safe'])}")
+    for title, rows, key in (("cases", [{"case": c, **v} for c, v in (m.get("cases") or {}).items()], "case"),
+                             ("dither sweep", m.get("sweep") or [], None)):
+        if not rows:
+            continue
+        cols = list(rows[0])
+        print()
+        print(title)
+        w = [max(len(c), *(len(fmt_value(r[c])) for r in rows)) + 2 for c in cols]
+        print("".join(f"{c:>{wi}}" for c, wi in zip(cols, w)))
+        for r in rows:
+            print("".join(f"{fmt_value(r[c]):>{wi}}" for c, wi in zip(cols, w)))
+    print()
+    for ph in m.get("phases") or []:
+        print(f"log ({ph['phase']}): {ph['log']}")
+    if m.get("can_log"):
+        print(f"CAN log: {m['can_log']}")
+    if m.get("figures"):
+        print("figures: " + ", ".join(m["figures"]))
 
 
 def _figures(res, flight, args, out: Path) -> list[str]:
@@ -145,7 +214,15 @@ def _figures(res, flight, args, out: Path) -> list[str]:
         return [str(path)]
     if args.experiment == "zero-crossing":
         from rwdither.tools import plots
-        return [str(plots.case_figure(res["result"], f"bench HIL {res['metrics']['case']}", path))]
+        # the result's roll command is the momentum proxy's (-T_r by construction); the flight
+        # code's command to the bench drive is in the phase's records
+        lp = res["loop"]
+        r = res["result"]
+        cmd = np.array([rec["cmd_torque_nm_1"] for rec in lp.records][:len(r.t_s)])
+        if len(cmd) != len(r.t_s):
+            cmd = None
+        return [str(f) for f in plots.case_figure(r, f"bench HIL {res['metrics']['case']}", path,
+                                                   command_nm=cmd, command_label="flight command to the drive")]
     fig, ax = plt.subplots(2, 1, figsize=(9, 6.5), sharex=args.experiment == "reversal")
     loops = res["loop"]
     items = loops.items() if isinstance(loops, dict) else [

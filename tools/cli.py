@@ -10,9 +10,12 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+import time
 
 from rwdither.fsw.config import ConfigError
 from rwdither.fsw.errors import ExitCode, RwditherError
+
+STARTED_S = time.monotonic()      # the command's wall time is reported from here (imports included)
 
 COMMANDS = ["sim", "sweep", "coastdown", "dither_map", "bench", "emulate", "replay", "identify"]
 
@@ -54,6 +57,10 @@ def main(argv: list[str] | None = None) -> int:
     except RwditherError as e:
         print(f"rwdither {args.command}: {_one_line(e)}", file=sys.stderr)
         return int(e.exit_code)
+    except OSError as e:          # the file system said no (a full disk, a vanished directory, ...)
+        where = f"{e.filename}: " if getattr(e, "filename", None) else ""
+        print(f"rwdither {args.command}: {where}{e.strerror or _one_line(e)}", file=sys.stderr)
+        return ExitCode.BAD_INPUT
     except KeyboardInterrupt:
         print(f"rwdither {args.command}: interrupted", file=sys.stderr)
         return ExitCode.INTERRUPTED

@@ -12,90 +12,157 @@ import numpy as np  # noqa: E402
 from rwdither.fsw.units import ARCSEC_PER_RAD as ARCSEC, RPM_PER_RAD_S as RPM  # noqa: E402
 
 
-def case_figure(r, name: str, path: Path, paper: dict | None = None, span_s: float = 300.0) -> Path:
+# The first ~150 s of every run is the controller trimming the wheels' friction at 200 rpm from a
+# zero integrator (docs/physics.md, "Start-up transient"); the figures start after it.
+SETTLE_S = 200.0
+ROLL = 1
+
+
+def crossing_marks(r) -> dict:
+    """When the roll wheel reached zero (first period mean <= 0) and the stuck interval (the
+    longest in-band interval of sim.metrics.zero_crossing, centred on ``crossing_t_s``)."""
+    from rwdither.sim.metrics import reach_zero_time_s
+    m = r.metrics
+    w = r.wheel_rate_mean_rad_s[:, ROLL]
+    sgn = 1.0 if w[0] >= 0 else -1.0
+    reach = reach_zero_time_s(r.t_s, sgn * w)
+    half = 0.5 * m["stuck_s"]
+    return {"reach_t_s": reach, "stuck": (m["crossing_t_s"] - half, m["crossing_t_s"] + half)}
+
+
+def _mark(ax, marks, label: bool = False) -> None:
+    a, b = marks["stuck"]
+    if b > a:
+        ax.axvspan(a, b, color="r", alpha=0.12, lw=0, label="roll wheel stuck" if label else None)
+    if marks["reach_t_s"] is not None:
+        ax.axvline(marks["reach_t_s"], color="r", lw=0.8, ls=":",
+                   label="roll wheel reaches zero" if label else None)
+
+
+def _moving_mean(x: np.ndarray, n: int) -> np.ndarray:
+    from rwdither.sim.metrics import moving_average
+    return moving_average(x, n)
+
+
+def case_figure(r, name: str, path: Path, paper: dict | None = None, span_s: float = 300.0,
+                settle_s: float = SETTLE_S, command_nm: np.ndarray | None = None,
+                command_label: str = "flight command") -> list[Path]:
     """Four panels as in the paper's Figs. 5-7: (a) attitude, (b) body rates, (c) wheel speeds,
-    (d) modal displacement, over the whole run, with an inset-free zoom band around the crossing."""
+    (d) modal displacement, from ``settle_s`` on (the start-up transient before it is explained in
+    docs/physics.md), and a zoom on the crossing (``<name>_zoom.png``) -> both paths.
+
+    ``command_nm``: the roll wheel's command to draw in the zoom (default: the result's command)."""
     m = r.metrics
     t = r.t_s
-    fig, ax = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
+    sel = t >= min(settle_s, t[0] + 0.5 * (t[-1] - t[0]))     # a short (bench) run is shown whole
+    marks = crossing_marks(r)
+    fig, ax = plt.subplots(4, 1, figsize=(9, 10.5), sharex=True)
     lab = ["yaw x", "roll y", "pitch z"]
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for j in range(3):
-        ax[0].plot(t, r.att_err_rad[:, j] * ARCSEC, lw=1, label=lab[j])
+        ax[0].plot(t[sel], r.att_err_rad[sel, j] * ARCSEC, lw=1, label=lab[j], color=colors[j])
     ax[0].set_ylabel("attitude error [arcsec]")
     wl = r.config.vehicle.orbit_rate_rad_s
-    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for j in (2, 0, 1):      # pitch first and faint: its wheel sits at zero, dithered the whole run
-        ref = wl if j == 2 else 0.0
-        ax[1].plot(t, (r.body_rate_rad_s[:, j] - ref) * 1e6, lw=1, label=lab[j], color=colors[j],
-                   alpha=0.35 if j == 2 else 1.0, zorder=1 if j == 2 else 2)
-    ax[1].set_ylabel("body rate - LVLH rate [urad/s]")
-    ax[1].legend(loc="upper right", fontsize=8)
+    period = t[1] - t[0] if len(t) > 1 else 1.0
+    n_avg = max(1, int(round(5.0 / period)))
     for j in range(3):
-        ax[2].plot(t, r.wheel_rate_mean_rad_s[:, j] * RPM, lw=1, label=f"wheel {lab[j]}")
+        ref = wl if j == 2 else 0.0
+        x = (r.body_rate_rad_s[:, j] - ref) * 1e6
+        if j == 2:
+            # the pitch wheel sits at zero, dithered the whole run: its ripple would hide the
+            # other axes; drawn as its 5 s mean, the ripple's size in the legend
+            xm = _moving_mean(x, n_avg)
+            ripple = float(np.max(np.abs(x[sel] - xm[sel]))) if sel.any() else 0.0
+            ax[1].plot(t[sel], xm[sel], lw=1, color=colors[j],
+                       label=f"pitch z (5 s mean; ripple +/-{ripple:.2f} removed)")
+        else:
+            ax[1].plot(t[sel], x[sel], lw=1, color=colors[j], label=lab[j])
+    ax[1].set_ylabel("body rate - LVLH rate [urad/s]")
+    for j in range(3):
+        ax[2].plot(t[sel], r.wheel_rate_mean_rad_s[sel, j] * RPM, lw=1, label=f"wheel {lab[j]}", color=colors[j])
     ax[2].set_ylabel("wheel speed [rpm]")
-    ax[3].plot(t, r.modal, lw=1, color="k")
+    ax[3].plot(t[sel], r.modal[sel], lw=1, color="k")
     ax[3].set_ylabel("modal coord. [sqrt(kg m^2)]")
     ax[3].set_xlabel("time [s]")
-    for a in ax:
+    if t[-1] - t[0] > 1000.0:
+        ax[3].text(0.01, 0.97, "away from the crossing: the yaw wheel's tach ripple sweeping through the "
+                   "0.25 rad/s mode (docs/physics.md)", transform=ax[3].transAxes, fontsize=7, va="top")
+    for k, a in enumerate(ax):
         a.grid(alpha=0.3)
-        a.axvline(m["crossing_t_s"], color="r", lw=0.8, ls=":")
-    ax[0].legend(loc="upper right", fontsize=8)
-    ax[2].legend(loc="upper right", fontsize=8)
+        _mark(a, marks, label=k == 2)
+    for a in ax[:3]:
+        a.legend(loc="upper right", fontsize=7)
+    if not sel[0]:
+        ax[0].set_title(f"from t = {t[sel][0]:.0f} s (the start-up transient before it: docs/physics.md)",
+                        fontsize=8, loc="left")
+    reach = marks["reach_t_s"]
     title = (f"{name}: peak roll error {m['peak_roll_error_arcsec']:.2f} arcsec, roll wheel stuck "
-             f"{m['stuck_s']:.1f} s, crossing at {m['crossing_t_s']:.0f} s")
+             f"{m['stuck_s']:.1f} s" + (f", reaches zero at {reach:.0f} s" if reach is not None else ""))
     if paper:
         title += f"\npaper: {paper['peak_roll_error_arcsec']} arcsec, stuck ~{paper['stuck_s']} s"
     fig.suptitle(title, fontsize=10)
-    # zoomed roll panel to the right
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
     zoom = path.with_name(path.stem + "_zoom.png")
-    _zoom_figure(r, name, zoom, span_s)
-    return path
+    _zoom_figure(r, name, zoom, span_s, marks, command_nm, command_label)
+    return [path, zoom]
 
 
-def _zoom_figure(r, name: str, path: Path, span_s: float) -> None:
+def _zoom_figure(r, name: str, path: Path, span_s: float, marks: dict, command_nm=None,
+                 command_label: str = "flight command") -> None:
     m = r.metrics
     t = r.t_s
-    sel = (t > m["crossing_t_s"] - span_s / 3) & (t < m["crossing_t_s"] + 2 * span_s / 3)
+    tc = marks["reach_t_s"] if marks["reach_t_s"] is not None else m["crossing_t_s"]
+    sel = (t > tc - span_s / 3) & (t < tc + 2 * span_s / 3)
     fig, ax = plt.subplots(3, 1, figsize=(9, 7.5), sharex=True)
-    ax[0].plot(t[sel], r.att_err_rad[sel, 1] * ARCSEC, color="C1")
+    ax[0].plot(t[sel], r.att_err_rad[sel, ROLL] * ARCSEC, color="C1")
     ax[0].set_ylabel("roll error [arcsec]")
-    ax[1].plot(t[sel], r.wheel_rate_mean_rad_s[sel, 1], color="C1", label="true (period mean)")
+    ax[1].plot(t[sel], r.wheel_rate_mean_rad_s[sel, ROLL], color="C1", label="true (period mean)")
     lsb = r.config.tach_format().lsb_rad_s
     ax[1].axhspan(-lsb, lsb, color="0.85", label="tach reads 0")
     ax[1].set_ylabel("roll wheel rate [rad/s]")
-    ax[1].legend(fontsize=8)
-    ax[2].plot(t[sel], r.cmd_torque_nm[sel, 1] * 1e3, color="C2", lw=0.8, label="command")
-    ax[2].plot(t[sel], -r.reaction_torque_mean_nm[sel, 1] * 1e3, color="k", lw=0.8, label="-T_r (period mean)")
+    cmd = r.cmd_torque_nm[:, ROLL] if command_nm is None else np.asarray(command_nm)
+    ax[2].plot(t[sel], cmd[sel] * 1e3, color="C2", lw=0.8, label=command_label, zorder=3)
+    ax[2].plot(t[sel], -r.reaction_torque_mean_nm[sel, ROLL] * 1e3, color="k", lw=0.8,
+               label="-T_r (period mean)", zorder=2)
     ax[2].set_ylabel("roll wheel torque [mN-m]")
     ax[2].set_xlabel("time [s]")
-    ax[2].legend(fontsize=8)
-    for a in ax:
+    for k, a in enumerate(ax):
         a.grid(alpha=0.3)
-    fig.suptitle(f"{name}: around the roll wheel crossing", fontsize=10)
+        _mark(a, marks, label=k == 1)
+    ax[1].legend(fontsize=8, loc="upper right")
+    ax[2].legend(fontsize=8, loc="upper right")
+    fig.suptitle(f"{name}: around the roll wheel crossing (stuck {m['stuck_s']:.1f} s)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
 
 
 def comparison_figure(results: dict, path: Path, span_s: float = 300.0) -> Path:
-    fig, ax = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
-    tc = np.mean([r.metrics["crossing_t_s"] for r in results.values()])
+    """Roll error and roll wheel rate of every case around the crossing, on linear axes (the
+    uncompensated case on its own panel: its scale would flatten the others)."""
+    fig, ax = plt.subplots(3, 1, figsize=(9, 9), sharex=True)
+    reach = [crossing_marks(r)["reach_t_s"] for r in results.values()]
+    tc = float(np.mean([x for x in reach if x is not None] or
+                       [r.metrics["crossing_t_s"] for r in results.values()]))
     for name, r in results.items():
         sel = (r.t_s > tc - span_s / 3) & (r.t_s < tc + 2 * span_s / 3)
-        ax[0].plot(r.t_s[sel], r.att_err_rad[sel, 1] * ARCSEC, lw=1,
-                   label=f"{name} ({r.metrics['peak_roll_error_arcsec']:.1f}\")")
-        ax[1].plot(r.t_s[sel], r.wheel_rate_mean_rad_s[sel, 1], lw=1, label=name)
+        lbl = f"{name} (peak {r.metrics['peak_roll_error_arcsec']:.1f}\", stuck {r.metrics['stuck_s']:.1f} s)"
+        a = ax[0] if name == "uncompensated" else ax[1]
+        a.plot(r.t_s[sel], r.att_err_rad[sel, ROLL] * ARCSEC, lw=1, label=lbl)
+        ax[2].plot(r.t_s[sel], r.wheel_rate_mean_rad_s[sel, ROLL], lw=1, label=name)
     ax[0].set_ylabel("roll error [arcsec]")
-    ax[0].set_yscale("symlog", linthresh=1.0)
-    ax[0].legend(fontsize=8)
-    ax[1].set_ylabel("roll wheel rate [rad/s]")
-    ax[1].set_xlabel("time [s]")
-    ax[1].axhline(0, color="k", lw=0.5)
+    ax[1].set_ylabel("roll error [arcsec]")
+    ax[0].set_title("uncompensated", fontsize=9, loc="left")
+    ax[1].set_title("compensated (note the scale)", fontsize=9, loc="left")
+    ax[2].set_ylabel("roll wheel rate [rad/s]")
+    ax[2].set_xlabel("time [s]")
+    ax[2].axhline(0, color="k", lw=0.5)
     for a in ax:
         a.grid(alpha=0.3)
+        if a.get_legend_handles_labels()[0]:
+            a.legend(fontsize=8, loc="lower right")
     fig.suptitle("Roll wheel zero crossing: all cases", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=90)

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import json
-import sys
 import time
 from pathlib import Path
 
@@ -28,9 +27,13 @@ def register(sub) -> None:
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override a config value (repeatable)")
     p.add_argument("--out", default="rwdither-out", help="output directory for figures and logs")
-    p.add_argument("--log", help="telemetry log path (one case) or prefix (several cases)")
+    p.add_argument("--log", help="telemetry log path (one case) or prefix (several cases); an existing file "
+                                 "is refused unless --overwrite")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace existing files named by --log (the default logs in --out are always replaced)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
-    p.add_argument("--no-logs", action="store_true", help="skip the per-case telemetry logs in --out")
+    p.add_argument("--no-logs", action="store_true",
+                   help="skip the per-case telemetry logs in --out (~6 MB per case)")
     p.add_argument("--json", action="store_true", help="print machine-readable results on stdout")
     p.set_defaults(func=main)
 
@@ -43,28 +46,6 @@ def ratios(metrics: dict) -> dict:
     return {"uncompensated_over_offset": r("uncompensated", "offset"),
             "uncompensated_over_offset_dither": r("uncompensated", "offset_dither"),
             "offset_over_offset_dither": r("offset", "offset_dither")}
-
-
-class Progress:
-    """One status line on stderr (only when stderr is a terminal, else a few plain lines)."""
-
-    def __init__(self, label: str) -> None:
-        self.label = label
-        self.tty = sys.stderr.isatty()
-        self.t0 = time.monotonic()
-        self.last = -1
-
-    def __call__(self, done_s: float, total_s: float) -> None:
-        pct = int(100 * done_s / total_s)
-        if self.tty:
-            sys.stderr.write(f"\r{self.label}: {done_s:7.0f}/{total_s:.0f} s simulated ({pct:3d} %) "
-                             f"{time.monotonic() - self.t0:5.1f} s wall")
-            if done_s >= total_s:
-                sys.stderr.write("\n")
-            sys.stderr.flush()
-        elif pct // 25 != self.last // 25 or done_s >= total_s:
-            self.last = pct
-            print(f"{self.label}: {pct} % ({done_s:.0f}/{total_s:.0f} s simulated)", file=sys.stderr)
 
 
 def log_path_for(args, out: Path, case: str, n_cases: int) -> Path | None:
@@ -84,6 +65,11 @@ def main(args) -> int:
     from rwdither.fsw.telemetry.recorder import LogSink, record_columns
     from rwdither.harness import simulation
 
+    from rwdither.tools import cli
+    from rwdither.tools.cliutil import input_file, out_dir, output_file
+    from rwdither.tools.progress import Progress
+
+    input_file(args.config, "config")
     base = cfgmod.load(args.config)
     if args.set:
         base = base.with_overrides(cfgmod.parse_set(args.set))
@@ -91,12 +77,22 @@ def main(args) -> int:
     if not cases:
         raise cfgmod.ConfigError("cases: the config defines no cases and none was named with --case")
     cfgs = [base.with_case(c) for c in cases]       # raises ConfigError naming an unknown case
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = out_dir(args.out)
+    # an explicit --log is refused if it exists (unless --overwrite); the default logs in --out are
+    # this command's own and are replaced; neither may be the config file itself
+    targets = []
+    for name in cases:
+        lp = log_path_for(args, out, name, len(cases))
+        if lp:
+            explicit = bool(args.log)
+            for q in (lp, events_path_for(lp)):
+                output_file(q, "--log" if explicit else "--out", overwrite=args.overwrite or not explicit,
+                            protect=[args.config])
+        targets.append(lp)
     log_sinks: list = []
+    bar = None
     try:
-        for c, name in zip(cfgs, cases):
-            lp = log_path_for(args, out, name, len(cases))
+        for c, name, lp in zip(cfgs, cases, targets):
             # every record reaches the kernel with one write (a killed run keeps all complete rows);
             # fsync, which only guards against power loss, every 1000 rows keeps the run fast
             if lp:
@@ -106,10 +102,12 @@ def main(args) -> int:
             else:
                 log_sinks.append(None)
         t0 = time.monotonic()
-        results = simulation.run(cfgs, progress=Progress(f"sim {'+'.join(cases)}"),
-                                 sinks=[[s] if s else [] for s in log_sinks])
-        wall = time.monotonic() - t0
+        bar = Progress(f"sim {len(cases)} case(s)", base.scenario.duration_s, unit="s simulated")
+        results = simulation.run(cfgs, progress=bar, sinks=[[s] if s else [] for s in log_sinks])
+        sim_wall = time.monotonic() - t0
     finally:
+        if bar is not None:
+            bar.close()
         for s in log_sinks:
             if s:
                 s.close()
@@ -122,16 +120,19 @@ def main(args) -> int:
     if not args.no_plots:
         from rwdither.tools import plots
         for name, r in res.items():
-            figs.append(str(plots.case_figure(r, name, out / f"{name}.png", PAPER.get(name))))
+            figs += [str(f) for f in plots.case_figure(r, name, out / f"{name}.png", PAPER.get(name))]
         figs.append(str(plots.comparison_figure(res, out / "comparison.png")))
         figs.append(str(plots.aliasing_figure(base, out / "dither_aliasing.png")))
+    wall = time.monotonic() - cli.STARTED_S       # the whole command: start-up, run, logs, figures
     if args.json:
         print(json.dumps({"cases": metrics, "ratios": rat, "config_hash": base.hash, "wall_s": wall,
+                          "simulation_wall_s": sim_wall,
                           "figures": figs, "logs": [str(w.path) for w in writers],
                           "event_logs": [str(s.event_writer.path) for s in log_sinks if s]}, indent=2))
         return 0
     print(f"rwdither sim: {len(cases)} case(s), {base.scenario.duration_s:.0f} s simulated at "
-          f"{base.controller.rate_hz:g} Hz in {wall:.1f} s wall (config {base.hash})")
+          f"{base.controller.rate_hz:g} Hz in {wall:.1f} s wall, {sim_wall:.1f} s of it simulating "
+          f"(config {base.hash})")
     print()
     print(f"{'case':<20}{'peak roll err [arcsec]':>24}{'stuck [s]':>16}{'crossing [s]':>18}")
     print(f"{'':<20}{'ours':>12}{'paper':>12}{'ours':>8}{'paper':>8}{'ours':>9}{'paper':>9}")
