@@ -332,6 +332,7 @@ def test_RPL_006_truncated_log_replays_complete_records_with_force(log_copy, cap
     _edit(log_copy, BAD["truncated"][0])
     rc, out, err = run_cli(capsys, log_copy, "--diff", "--force", "--json")
     assert rc == 0 and "torn last line" in err
+    assert err.count("torn last line") == 1, err          # once, not also from the log reader
     res = json.loads(out)
     assert res["cycles"] == 299 and res["differences"] == 0
 

@@ -7,7 +7,7 @@ SHORT = ["--set", "scenario.duration_s=300", "--set", "scenario.wheel_speed_rpm=
 
 
 def test_SWP_001_sweep_json_points_and_best(tmp_path, capsys):
-    rc = main(["sweep", "--param", "rate_hz", "--param", "rate_estimator/sign_rule", *SHORT,
+    rc = main(["sweep", "--param", "rate_hz", "--param", "rate_estimator", *SHORT,
                "--out", str(tmp_path), "--json"])
     assert rc == 0
     d = json.loads(capsys.readouterr().out)
@@ -19,7 +19,7 @@ def test_SWP_001_sweep_json_points_and_best(tmp_path, capsys):
     assert {p["value"] for p in pts if p["param"] == "rate_hz"} == {2.0, 5.0}
     # the estimator with its sign rule beats the paper's controller on the offset case
     off = {p["value"]: p["peak_roll_error_arcsec"] for p in pts
-           if p["param"] == "rate_estimator/sign_rule" and p["case"] == "offset"}
+           if p["param"] == "rate_estimator" and p["case"] == "offset"}
     assert off["on/estimate"] < off["off/command"]
     assert d["best"]["case"] != "uncompensated"
     assert (tmp_path / "sweep.png").stat().st_size > 1000

@@ -19,7 +19,8 @@ from rwdither.fsw.interfaces import Mode
 from rwdither.harness import bench as hb
 from rwdither.harness.bench import (BENCH_DEFAULTS, EXPERIMENTS, START_RATE_RAD_S, BenchParams, EmulatedRig,
                                     RealRig, Rig, default_log_paths, load_bench, log_paths_at)
-from rwdither.tools.cliutil import dumps, fmt_value, input_file, number, out_dir, output_file
+from rwdither.tools.cliutil import (dumps, fmt_value, held_log_records, input_file, number, out_dir, output_file,
+                                   release)
 from rwdither.tools.progress import Progress
 
 
@@ -117,7 +118,10 @@ def main(args) -> int:
     res = None
     device_error = None
     try:
-        rig.start()
+        # a device that fails to start is the one `device error` line below, not its log lines too
+        with held_log_records() as held:
+            rig.start()
+        release(held)
         fn = {"coastdown": hb.experiment_coastdown, "reversal": hb.experiment_reversal,
               "dither-sweep": hb.experiment_dither_sweep}.get(args.experiment)
         if fn is not None:

@@ -4,10 +4,12 @@ Each raises ``UsageError`` (exit code 2, one line on stderr) instead of letting 
 """
 from __future__ import annotations
 
+import logging
 import math
 import os
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterable
+from typing import Iterable, Iterator
 
 from rwdither.fsw.errors import RwditherError
 
@@ -133,3 +135,31 @@ def fmt_value(v) -> str:
     if isinstance(v, (list, tuple)):
         return ", ".join(fmt_value(x) for x in v) or "-"
     return str(v)
+
+
+class _Held(logging.Handler):
+    def __init__(self, level: int) -> None:
+        super().__init__(level)
+        self.records: list[logging.LogRecord] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.records.append(record)
+
+
+@contextmanager
+def held_log_records(level: int = logging.WARNING) -> Iterator[list[logging.LogRecord]]:
+    """Hold back the log records of a block (the caller reports the same thing in its own line, or
+    re-emits them with ``release``); records below ``level`` go on as before."""
+    h = _Held(level)
+    root = logging.getLogger()
+    root.addHandler(h)
+    try:
+        yield h.records
+    finally:
+        root.removeHandler(h)
+
+
+def release(records: list[logging.LogRecord]) -> None:
+    """Emit held records as if they had not been held."""
+    for r in records:
+        logging.getLogger(r.name).handle(r)

@@ -11,13 +11,13 @@ rings at the rest frequency. Reported:
 """
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
 import numpy as np
 
 from rwdither.fsw import config as cfgmod
+from rwdither.tools.cliutil import dumps
 from rwdither.sim.metrics import coastdown_metrics as analyze
 
 ALPHAS = [0.0, 0.5, 0.88, 0.95, 0.98, 0.99, 0.995, 0.998, 0.999]
@@ -31,7 +31,9 @@ def register(sub) -> None:
     p.add_argument("--rate", type=float, default=10.0, help="initial wheel rate, rad/s (default 10)")
     p.add_argument("--duration", type=float, default=60.0, help="simulated seconds (default 60)")
     p.add_argument("--out", default="rwdither-out")
-    p.add_argument("--log", help="write the high-rate coast-down record (tach + reaction torque) to this log")
+    p.add_argument("--log", help="write the high-rate coast-down record (tach + reaction torque) to this log "
+                                 "(an existing file is refused unless --overwrite)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing file named by --log")
     p.add_argument("--no-sensitivity", action="store_true", help="skip the alpha sensitivity table")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=main)
@@ -61,6 +63,12 @@ def sensitivity(wheel, rate_rad_s: float, duration_s: float) -> list[dict]:
 
 def main(args) -> int:
     from rwdither.sim.wheel import eigenvalues
+    from rwdither.tools.cliutil import UsageError, input_file, number, out_dir, output_file
+    number(args.rate, "--rate", lo=0.0, lo_open=True, hi=1000.0)
+    number(args.duration, "--duration", lo=1.0, hi=3600.0)
+    input_file(args.config, "--config")
+    if args.log:
+        output_file(args.log, "--log", overwrite=args.overwrite, protect=[args.config])
     cfg = cfgmod.load(args.config)
     if args.set:
         cfg = cfg.with_overrides(cfgmod.parse_set(args.set))
@@ -68,11 +76,13 @@ def main(args) -> int:
     ev = eigenvalues(wp)
     t, w, tr, tm = simulate(wp, args.rate, args.duration)
     m = analyze(t, w, tr, wp.beta2_nm)
+    if m["stop_t_s"] is None:
+        raise UsageError(f"--duration: the wheel did not stop within {args.duration:g} s from {args.rate:g} rad/s; "
+                         "give a longer --duration or a lower --rate")
     zeta_w = wp.viscous_nm_s_rad / (2 * wp.inertia_kg_m2)
     linear_decay = math.log(1 / 0.03) / zeta_w
     sens = [] if args.no_sensitivity else sensitivity(wp, args.rate, args.duration)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = out_dir(args.out)
     fig = out / "coastdown.png"
     _figure(t, w, tr, m, wp, linear_decay, fig)
     if args.log:
@@ -94,7 +104,7 @@ def main(args) -> int:
                         "decay_s_measured": 8.0, "decay_s_linear": 33.0},
               "sensitivity": sens, "figure": str(fig), "log": args.log}
     if args.json:
-        print(json.dumps(result, indent=2))
+        print(dumps(result, indent=2))
         return 0
     print(f"rwdither coastdown: Table 1 wheel from {args.rate:g} rad/s, alpha {wp.alpha:g} "
           f"(w in {wp.signum_rate_unit} inside tanh), friction model {wp.friction_model}")
@@ -112,7 +122,9 @@ def main(args) -> int:
         print(f"{'alpha':>8}{'unit':>8}{'tanh width [rad/s]':>20}{'decay [s]':>12}{'freq [rad/s]':>14}")
         for row in sens:
             f = row["damped_freq_rad_s"]
-            print(f"{row['alpha']:>8g}{row['unit']:>8}{row['tanh_width_rad_s']:>20.4g}{row['decay_s']:>12.1f}"
+            d = row["decay_s"]
+            print(f"{row['alpha']:>8g}{row['unit']:>8}{row['tanh_width_rad_s']:>20.4g}"
+                  f"{(f'{d:.1f}' if d is not None else '-'):>12}"
                   f"{(f'{f:.2f}' if f else '-'):>14}")
     print()
     print(f"figure: {fig}" + (f"; log: {args.log}" if args.log else ""))

@@ -28,6 +28,22 @@ def register(subparsers) -> None:
                         "NAME: start_s, end_s (s since start), count, delay_s, commands (comma separated), "
                         "e.g. --fault delay:0.03 --fault nack:start_s=5:count=3 --fault stuck:start_s=10")
     p.add_argument("--write-config", default=None, metavar="FILE", help="write a bench config that connects here")
-    p.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0 = until Ctrl-C)")
+    p.add_argument("--duration", type=float, default=0.0,
+                   help="stop after this many seconds (0 = until Ctrl-C or SIGTERM; the ptys close with it)")
     p.add_argument("-v", "--verbose", action="store_true")
-    p.set_defaults(func=run)
+    p.set_defaults(func=main)
+
+
+def main(args) -> int:
+    """Check the arguments before anything starts (one line and exit 2), then emulate."""
+    from rwdither.tools.cliutil import UsageError, input_file, number, output_file
+    number(args.cycle_hz, "--cycle-hz", lo=0.0, lo_open=True, hi=10000.0)
+    number(args.rate_rpm, "--rate-rpm", lo=-20000.0, hi=20000.0)
+    number(args.duration, "--duration", lo=0.0, hi=1e7)
+    if not 1 <= args.node_id <= 127:
+        raise UsageError(f"--node-id: a CANopen node id is 1..127, got {args.node_id}")
+    input_file(args.config, "--config")
+    if args.write_config:
+        # the bench config of the previous emulator run is replaced: its pty paths are stale
+        output_file(args.write_config, "--write-config", overwrite=True, protect=[args.config])
+    return run(args)

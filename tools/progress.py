@@ -32,19 +32,23 @@ class Progress:
     ``total`` None: a counter without a bar (a run whose end is not known in advance)."""
 
     def __init__(self, label: str, total: float | None, unit: str = "s", file: TextIO | None = None,
-                 disable: bool = False) -> None:
+                 disable: bool = False, delay_s: float = 1.0) -> None:
         f = file if file is not None else sys.stderr
         tty = bool(getattr(f, "isatty", lambda: False)())
         self.bar = tqdm(total=total, desc=label, unit=unit, file=f if tty else _Lines(f),
-                        mininterval=0.25 if tty else 5.0, maxinterval=5.0 if tty else 10.0,
+                        mininterval=0.25 if tty else 5.0, maxinterval=5.0 if tty else 10.0, delay=delay_s,
                         dynamic_ncols=tty, ncols=None if tty else 160, ascii=not tty, leave=True,
-                        disable=disable, bar_format=None if total is not None else
-                        "{desc}: {n:.1f} {unit} [{elapsed}{postfix}]")
+                        disable=disable, bar_format=(
+                            "{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} {unit} "
+                            "[{elapsed}<{remaining}{postfix}]" if total is not None else
+                            "{desc}: {n:.1f} {unit} [{elapsed}{postfix}]"))
         self._n = 0.0
 
     def update_to(self, done: float, **status: Any) -> None:
         if status:
             self.bar.set_postfix(status, refresh=False)
+        if self.bar.total is not None:
+            done = min(done, self.bar.total)
         step = done - self._n
         if step > 0:
             self._n = done

@@ -348,7 +348,9 @@ def _main_telemetry(args) -> int:
     from rwdither.fsw.telemetry.events_log import event_rows, events_path_for, read_events
     from rwdither.fsw.telemetry.log import make_meta, read_log
 
-    log_data = read_log(args.log)
+    from rwdither.tools.cliutil import held_log_records
+    with held_log_records():            # a torn last line is reported once, below, not also by the reader
+        log_data = read_log(args.log)
     path = log_data.path
     if log_data.truncated:
         msg = "; ".join(log_data.warnings)

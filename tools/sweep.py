@@ -6,9 +6,6 @@ table per parameter, writes ``sweep.png`` and, with ``--json``, every point.
 """
 from __future__ import annotations
 
-import json
-import sys
-import time
 from pathlib import Path
 
 from rwdither.fsw import config as cfgmod
@@ -16,9 +13,9 @@ from rwdither.fsw import config as cfgmod
 COMP_CASES = ["offset", "offset_dither", "offset_dither_fsw"]
 ALL_CASES = ["uncompensated"] + COMP_CASES
 
-# parameter -> (config path, values, cases)
+# parameter -> (config path, values, cases); names are plain identifiers (``--param NAME``)
 GRID = {
-    "alpha (w in rpm)": ("wheel.alpha", [0.88, 0.95, 0.98, 0.99], ALL_CASES),
+    "alpha": ("wheel.alpha", [0.88, 0.95, 0.98, 0.99], ALL_CASES),
     "bandwidth_rad_s": ("controller.bandwidth_rad_s", [0.05, 0.1, 0.15, 0.2, 0.3], ALL_CASES),
     "damping_ratio": ("controller.damping_ratio", [0.5, 0.7, 1.0], ALL_CASES),
     # the integrator winds up while the wheel sticks: it sets the uncompensated peak (1e5 s: PD)
@@ -30,15 +27,37 @@ GRID = {
     "window_lsb": ("compensation.window_rad_s", [1.0, 2.0, 3.0], COMP_CASES),
     "offset_x_beta2": ("compensation.offset_nm", [0.8, 1.0, 1.2, 1.5], ["offset", "offset_dither"]),
     "tach_bits": ("tach.magnitude_bits", [12, 14, 16], ALL_CASES),
-    # beyond the paper: unbiased viscous feed-forward (bin centre + in-window ramp), with a sign rule
-    "rate_estimator/sign_rule": ("estimator", ["off/command", "on/command", "on/estimate", "on/sign_bit"], ALL_CASES),
+    # beyond the paper: unbiased viscous feed-forward (bin centre + in-window ramp), with a sign rule:
+    # values are <estimator off|on>/<compensation.sign_rule>
+    "rate_estimator": ("estimator", ["off/command", "on/command", "on/estimate", "on/sign_bit"], ALL_CASES),
 }
 
 
+# what each parameter's values are, for --help and the figure's x axes
+XLABEL = {
+    "alpha": "wheel.alpha, w in rpm inside tanh",
+    "bandwidth_rad_s": "controller bandwidth [rad/s]",
+    "damping_ratio": "controller damping ratio",
+    "integral_time_s": "integral time [s], 1e5 = PD",
+    "rate_hz": "control rate [Hz]",
+    "sign_rule": "offset sign rule",
+    "dither_amplitude_x_beta2": "dither amplitude [x beta2]",
+    "dither_freq_rad_s": "dither frequency [rad/s]",
+    "window_lsb": "offset window [tach LSB]",
+    "offset_x_beta2": "offset C1 [x beta2]",
+    "tach_bits": "tach magnitude bits",
+    "rate_estimator": "rate estimator / sign rule",
+}
+CASE_COLORS = {"uncompensated": "C0", "offset": "C1", "offset_dither": "C2", "offset_dither_fsw": "C3"}
+
+
 def register(sub) -> None:
-    p = sub.add_parser("sweep", help="sensitivity of the crossing to the paper's open choices")
+    p = sub.add_parser("sweep", help="sensitivity of the crossing to the paper's open choices",
+                       description=__doc__.split("\n\n")[0])
     p.add_argument("config", nargs="?")
-    p.add_argument("--param", action="append", choices=list(GRID), help="sweep only these (repeatable)")
+    p.add_argument("--param", action="append", choices=list(GRID), metavar="NAME",
+                   help="sweep only this parameter (repeatable; default all): "
+                        + "; ".join(f"{k} ({XLABEL[k]})" for k in GRID))
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     p.add_argument("--out", default="rwdither-out")
     p.add_argument("--json", action="store_true")
@@ -73,6 +92,10 @@ def points(base, params) -> list[dict]:
 
 def main(args) -> int:
     from rwdither.harness import simulation as runner
+    from rwdither.tools.cliutil import dumps, input_file, out_dir
+    from rwdither.tools.progress import Progress
+    input_file(args.config, "config")
+    out = out_dir(args.out)
     base = cfgmod.load(args.config)
     if args.set:
         base = base.with_overrides(cfgmod.parse_set(args.set))
@@ -81,24 +104,21 @@ def main(args) -> int:
     groups: dict = {}
     for p in pts:
         groups.setdefault(p["cfg"].controller.rate_hz, []).append(p)
-    t0 = time.monotonic()
-    done = 0
-    for rate, grp in groups.items():
-        print(f"sweep: {len(grp)} runs at {rate:g} Hz in one batch ...", file=sys.stderr)
-        res = runner.run([p["cfg"] for p in grp])
-        for p, r in zip(grp, res):
-            p["metrics"] = r.metrics
-        done += len(grp)
-        print(f"sweep: {done}/{len(pts)} runs done, {time.monotonic() - t0:.1f} s", file=sys.stderr)
+    dur = base.scenario.duration_s
+    with Progress(f"sweep {len(pts)} runs in {len(groups)} batch(es)", dur * len(groups),
+                  unit="s simulated") as bar:
+        for g, (rate, grp) in enumerate(groups.items()):
+            res = runner.run([p["cfg"] for p in grp],
+                             progress=lambda done, total, g=g: bar.update_to(g * dur + done))
+            for p, r in zip(grp, res):
+                p["metrics"] = r.metrics
     rows = [{"param": p["param"], "value": p["value"], "case": p["case"],
              **{k: p["metrics"][k] for k in ("peak_roll_error_arcsec", "stuck_s", "crossing_t_s")}} for p in pts]
     best = min((r for r in rows if r["case"] != "uncompensated"), key=lambda r: r["peak_roll_error_arcsec"])
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     fig = out / "sweep.png"
     _figure(rows, params, fig)
     if args.json:
-        print(json.dumps({"points": rows, "best": best, "figure": str(fig)}, indent=2))
+        print(dumps({"points": rows, "best": best, "figure": str(fig)}, indent=2))
         return 0
     for pname in params:
         sub = [r for r in rows if r["param"] == pname]
@@ -118,28 +138,58 @@ def main(args) -> int:
 
 
 def _figure(rows, params, path: Path) -> None:
+    """One panel per parameter: peak roll error of each case (one colour per case in every panel)
+    at each swept value, the values evenly spaced and labelled (the paper's choice marked)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter
     n = len(params)
-    ncol = 2
-    nrow = (n + 1) // 2
-    fig, axs = plt.subplots(nrow, ncol, figsize=(10, 3.0 * nrow), squeeze=False)
+    ncol = 2 if n > 1 else 1
+    nrow = (n + ncol - 1) // ncol
+    fig, axs = plt.subplots(nrow, ncol, figsize=(10 if ncol == 2 else 6, 2.9 * nrow + 0.6), squeeze=False)
+    seen: set = set()
     for ax, pname in zip(axs.ravel(), params):
         sub = [r for r in rows if r["param"] == pname]
+        values = list(dict.fromkeys(r["value"] for r in sub))
         for case in dict.fromkeys(r["case"] for r in sub):
             pts = [r for r in sub if r["case"] == case]
-            xs = list(range(len(pts))) if isinstance(pts[0]["value"], str) else [r["value"] for r in pts]
-            ax.plot(xs, [r["peak_roll_error_arcsec"] for r in pts], "o-", label=case)
-            if isinstance(pts[0]["value"], str):
-                ax.set_xticks(xs, [r["value"] for r in pts])
+            xs = [values.index(r["value"]) for r in pts]
+            ax.plot(xs, [r["peak_roll_error_arcsec"] for r in pts], "o-", color=CASE_COLORS.get(case, "k"),
+                    label=case if case not in seen else None)
+            seen.add(case)
+        ax.set_xticks(range(len(values)), [_tick(v) for v in values], fontsize=8)
+        ax.set_xlim(-0.4, len(values) - 0.6)
         ax.set_yscale("log")
-        ax.set_title(pname, fontsize=9)
+        plain = FuncFormatter(lambda v, _: f"{v:g}")
+        ax.yaxis.set_major_formatter(plain)
+        lo, hi = ax.get_ylim()
+        every = hi / lo < 12          # under about a decade: label every minor tick
+        ax.yaxis.set_minor_formatter(FuncFormatter(
+            lambda v, _, every=every: f"{v:g}" if every or f"{v:.1e}"[0] in "25" else ""))
+        ax.tick_params(axis="y", which="both", labelsize=7)
+        ax.set_xlabel(XLABEL.get(pname, pname), fontsize=8)
         ax.set_ylabel("peak roll err [arcsec]", fontsize=8)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
     for ax in axs.ravel()[n:]:
         ax.axis("off")
-    fig.tight_layout()
+    h_in = 2.9 * nrow + 0.6
+    fig.suptitle("Sensitivity of the peak roll error (log scale), one parameter at a time", fontsize=10,
+                 y=1 - 0.08 / h_in)
+    hs, ls = [], []
+    for case in CASE_COLORS:
+        for a in axs.ravel():
+            for h, lab in zip(*a.get_legend_handles_labels()):
+                if lab == case and case not in ls:
+                    hs.append(h)
+                    ls.append(case)
+    fig.legend(hs, ls, loc="upper center", bbox_to_anchor=(0.5, 1 - 0.3 / h_in), ncol=4, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.6 / h_in))
     fig.savefig(path, dpi=80)
     plt.close(fig)
+
+
+def _tick(v) -> str:
+    if isinstance(v, float) and v >= 1e4:
+        return f"{v:.0e} (PD)"
+    return f"{v:g}" if isinstance(v, (int, float)) else str(v)
