@@ -21,7 +21,6 @@ from rwdither.harness.bench import (BENCH_DEFAULTS, EXPERIMENTS, START_RATE_RAD_
                                     RealRig, Rig, default_log_paths, load_bench, log_paths_at)
 from rwdither.tools.cliutil import (dumps, fmt_value, held_log_records, input_file, number, out_dir, output_file,
                                    release)
-from rwdither.tools.progress import Progress
 
 
 def register(sub) -> None:
@@ -103,6 +102,7 @@ def main(args) -> int:
     flight = bench["flight"]
     rig.log_files_for = (_checked_log_paths(log_paths_at(args.log), args.overwrite, [args.config]) if args.log
                          else default_log_paths(out, args.experiment))
+    from rwdither.tools.progress import Progress
     bar = Progress(f"bench {args.experiment}", None, unit="s")
     state = {"phase": None, "base": 0.0, "last": 0.0}
 
