@@ -9,7 +9,7 @@ wheel:                         # Table 1, GE small reaction wheel
   alpha: 0.98                  # with w in rpm: reproduces the 8 s coast-down decay (docs/physics.md)
   signum_rate_unit: rpm
   friction_model: dahl         # sign-preserving Dahl form (Eq. 3 as printed: dahl_literal)
-  coulomb_smoothing_rad_s: 0.001
+  coulomb_smoothing_rad_s: 0.0001  # coulomb option only: tanh width (docs/physics.md, Coulomb option)
   # Table 1's D makes 0.19-0.27 N-m of drag at the scenario's 200-283 rpm, above a 0.14 N-m motor.
   # The paper's vehicle run cannot have had both; the scenario keeps D (it sets the eigenvalues)
   # and sizes the motor for the drag (docs/physics.md, "Drag at speed").

@@ -155,7 +155,11 @@ class WheelParams:
     friction_model: str = choice("dahl", "dahl_literal", "coulomb",
                                  doc="dahl: sign-preserving Dahl; dahl_literal: Eq. 3 as printed; "
                                      "coulomb: beta2*tanh(w/coulomb_smoothing_rad_s) + viscous")
-    coulomb_smoothing_rad_s: float = num(gt=0, doc="rate scale of the coulomb model's tanh")
+    coulomb_smoothing_rad_s: float = num(gt=0, doc=(
+        "rate scale w_s of the coulomb model's beta2*tanh(w/w_s) (unused by the Dahl models). "
+        "1e-4 rad/s (configs/paper.yaml) puts the zero-crossing times within 0.5 % of Basilisk's "
+        "Coulomb wheel and within 1.5 % of the sharp-sign limit; 1e-3 leaves zero 6-15 % early "
+        "(docs/physics.md, 'Coulomb option'). The plant sub-steps the stiff tanh itself."))
     motor_torque_limit_nm: float = num(gt=0, doc="motor torque capacity")
     max_speed_rpm: float = num(gt=0, doc="speed limit; the drive removes torque that would exceed it")
 

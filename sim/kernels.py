@@ -7,6 +7,12 @@ every RK stage. See docs/physics.md for the equations and the step-size converge
 
 Wheel parameter rows (``wp[i, :]``): J, D, beta1, beta2, k (tanh scale: tanh(k*w)), motor torque
 limit, speed limit, friction model code, coulomb smoothing rate.
+
+Step size: the ``coulomb`` model's ``beta2 tanh(w / w_s)`` is a stiff spring in rate near zero,
+``d(dw/dt)/dw = -(beta2 / w_s + D) / J`` (-3.3e3 1/s for Table 1 and w_s = 1e-4 rad/s; RK4 is
+stable only for ``h |lambda| < 2.785``). The kernels therefore split each requested step of a
+coulomb wheel into the fewest equal sub-steps with ``h |lambda| <= COULOMB_H_LAMBDA``
+(:func:`substeps`); the Dahl models keep the requested step (one sub-step).
 """
 from __future__ import annotations
 
@@ -22,6 +28,10 @@ COULOMB = 2
 
 WP_J, WP_D, WP_B1, WP_B2, WP_K, WP_TMAX, WP_WMAX, WP_MODEL, WP_CSMOOTH = range(9)
 N_WP = 9
+
+#: RK4 sub-step bound for the coulomb model, h |lambda| at the stiff rate near zero (docs/physics.md:
+#: the zero-crossing times converge to 0.1 % at this value; RK4 is unstable above 2.785)
+COULOMB_H_LAMBDA = 0.5
 
 # vehicle state layout
 QX, QY, QZ, QW, WX, WY, WZ, ETA, ETAD, RW0, RW1, RW2, FY0, FY1, FY2 = range(15)
@@ -65,6 +75,16 @@ def friction_torque(w, y, wp):
     return y
 
 
+@njit(cache=True)
+def substeps(dt_s, wp):
+    """Sub-steps of one ``dt_s`` step for a wheel row: 1 for the Dahl models; for coulomb the
+    fewest with ``h (beta2 / w_s + D) / J <= COULOMB_H_LAMBDA`` (the stiff rate near zero)."""
+    if int(wp[WP_MODEL]) != COULOMB:
+        return 1
+    lam = (wp[WP_B2] / wp[WP_CSMOOTH] + wp[WP_D]) / wp[WP_J]
+    return max(1, int(math.ceil(dt_s * lam / COULOMB_H_LAMBDA - 1e-9)))
+
+
 @njit(cache=True, inline="always")
 def wheel_accel(w, y, tm, wp):
     """J dw/dt = T_m - y - D w (our sign convention; the paper's T_a is -T_m)."""
@@ -74,7 +94,8 @@ def wheel_accel(w, y, tm, wp):
 @njit(cache=True)
 def run_wheels(w, y, t0_s, dt_s, nsteps, cmd, amp, gamma0, gamma_rate, t_ref, wp, rec_every,
                out_t, out_w, out_y, out_tr, out_tm):
-    """Step N isolated wheels (on a fixed base) for ``nsteps`` RK4 steps, in place.
+    """Step N isolated wheels (on a fixed base) for ``nsteps`` RK4 steps, in place (a coulomb
+    wheel's steps split into :func:`substeps`).
 
     Applied torque: cmd[i] + amp[i]*sin(phase_i(t)), phase = g0*s + 0.5*grate*s^2, s = t - t_ref[i]
     (a fixed-frequency dither when grate = 0; a linear sweep otherwise).
@@ -84,41 +105,47 @@ def run_wheels(w, y, t0_s, dt_s, nsteps, cmd, amp, gamma0, gamma_rate, t_ref, wp
     n = w.shape[0]
     nrec = 0
     maxrec = out_t.shape[0]
+    msub = np.empty(n, np.int64)
+    for i in range(n):
+        msub[i] = substeps(dt_s, wp[i])
     for k in range(nsteps):
         t = t0_s + k * dt_s
         for i in range(n):
             p = wp[i]
-            wi = w[i]
-            yi = y[i]
-            # RK4 with the dither evaluated at each stage time
-            s1 = t - t_ref[i]
-            s2 = s1 + 0.5 * dt_s
-            s3 = s1 + dt_s
-            d1 = amp[i] * math.sin(gamma0[i] * s1 + 0.5 * gamma_rate[i] * s1 * s1)
-            d2 = amp[i] * math.sin(gamma0[i] * s2 + 0.5 * gamma_rate[i] * s2 * s2)
-            d3 = amp[i] * math.sin(gamma0[i] * s3 + 0.5 * gamma_rate[i] * s3 * s3)
-            tm1 = motor_torque(cmd[i], d1, wi, p)
-            a1 = wheel_accel(wi, yi, tm1, p)
-            b1 = friction_rate(wi, yi, p)
-            w2 = wi + 0.5 * dt_s * a1
-            y2 = yi + 0.5 * dt_s * b1
-            tm2 = motor_torque(cmd[i], d2, w2, p)
-            a2 = wheel_accel(w2, y2, tm2, p)
-            b2 = friction_rate(w2, y2, p)
-            w3 = wi + 0.5 * dt_s * a2
-            y3 = yi + 0.5 * dt_s * b2
-            tm3 = motor_torque(cmd[i], d2, w3, p)
-            a3 = wheel_accel(w3, y3, tm3, p)
-            b3 = friction_rate(w3, y3, p)
-            w4 = wi + dt_s * a3
-            y4 = yi + dt_s * b3
-            tm4 = motor_torque(cmd[i], d3, w4, p)
-            a4 = wheel_accel(w4, y4, tm4, p)
-            b4 = friction_rate(w4, y4, p)
-            w[i] = wi + dt_s / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-            y[i] = yi + dt_s / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-            if int(p[WP_MODEL]) == COULOMB:
-                y[i] = friction_torque(w[i], 0.0, p)
+            m = msub[i]
+            h = dt_s / m
+            for j in range(m):
+                wi = w[i]
+                yi = y[i]
+                # RK4 with the dither evaluated at each stage time
+                s1 = t + j * h - t_ref[i]
+                s2 = s1 + 0.5 * h
+                s3 = s1 + h
+                d1 = amp[i] * math.sin(gamma0[i] * s1 + 0.5 * gamma_rate[i] * s1 * s1)
+                d2 = amp[i] * math.sin(gamma0[i] * s2 + 0.5 * gamma_rate[i] * s2 * s2)
+                d3 = amp[i] * math.sin(gamma0[i] * s3 + 0.5 * gamma_rate[i] * s3 * s3)
+                tm1 = motor_torque(cmd[i], d1, wi, p)
+                a1 = wheel_accel(wi, yi, tm1, p)
+                b1 = friction_rate(wi, yi, p)
+                w2 = wi + 0.5 * h * a1
+                y2 = yi + 0.5 * h * b1
+                tm2 = motor_torque(cmd[i], d2, w2, p)
+                a2 = wheel_accel(w2, y2, tm2, p)
+                b2 = friction_rate(w2, y2, p)
+                w3 = wi + 0.5 * h * a2
+                y3 = yi + 0.5 * h * b2
+                tm3 = motor_torque(cmd[i], d2, w3, p)
+                a3 = wheel_accel(w3, y3, tm3, p)
+                b3 = friction_rate(w3, y3, p)
+                w4 = wi + h * a3
+                y4 = yi + h * b3
+                tm4 = motor_torque(cmd[i], d3, w4, p)
+                a4 = wheel_accel(w4, y4, tm4, p)
+                b4 = friction_rate(w4, y4, p)
+                w[i] = wi + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+                y[i] = yi + h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+                if int(p[WP_MODEL]) == COULOMB:
+                    y[i] = friction_torque(w[i], 0.0, p)
         if rec_every > 0 and (k + 1) % rec_every == 0 and nrec < maxrec:
             tn = t + dt_s
             out_t[nrec] = tn
@@ -212,7 +239,8 @@ def _vehicle_deriv(x, t, u, vp, wp, dx):
 
 @njit(cache=True)
 def run_vehicles(x, t0_s, dt_s, nsteps, u_in, vp, wp, stats):
-    """Advance N vehicles ``nsteps`` RK4 steps with held commands; in place.
+    """Advance N vehicles ``nsteps`` RK4 steps with held commands; in place (each step split into
+    the :func:`substeps` of the vehicle's stiffest wheel: 1 unless a wheel uses the coulomb model).
 
     x: (N, 15) state; u_in: (N, 4, 3) held inputs: motor setpoints, electronics dither amplitude,
     frequency and phase reference time; vp: (N, 26); wp: (N, 3, 9).
@@ -242,8 +270,12 @@ def run_vehicles(x, t0_s, dt_s, nsteps, u_in, vp, wp, stats):
             stats[i, j] = 0.0
         for j in range(3):
             w_start[j] = xi[RW0 + j]
-        for k in range(nsteps):
-            t = t0_s + k * dt_s
+        m = 1
+        for j in range(3):
+            m = max(m, substeps(dt_s, wpi[j]))
+        h = dt_s / m
+        for k in range(nsteps * m):
+            t = t0_s + k * h
             _vehicle_deriv(xi, t, u, vpi, wpi, k1)
             if k == 0:
                 for j in range(3):
@@ -251,16 +283,16 @@ def run_vehicles(x, t0_s, dt_s, nsteps, u_in, vp, wp, stats):
             for j in range(3):
                 stats[i, j] += 0.5 * xi[RW0 + j]
             for j in range(N_VS):
-                xs[j] = xi[j] + 0.5 * dt_s * k1[j]
-            _vehicle_deriv(xs, t + 0.5 * dt_s, u, vpi, wpi, k2)
+                xs[j] = xi[j] + 0.5 * h * k1[j]
+            _vehicle_deriv(xs, t + 0.5 * h, u, vpi, wpi, k2)
             for j in range(N_VS):
-                xs[j] = xi[j] + 0.5 * dt_s * k2[j]
-            _vehicle_deriv(xs, t + 0.5 * dt_s, u, vpi, wpi, k3)
+                xs[j] = xi[j] + 0.5 * h * k2[j]
+            _vehicle_deriv(xs, t + 0.5 * h, u, vpi, wpi, k3)
             for j in range(N_VS):
-                xs[j] = xi[j] + dt_s * k3[j]
-            _vehicle_deriv(xs, t + dt_s, u, vpi, wpi, k4)
+                xs[j] = xi[j] + h * k3[j]
+            _vehicle_deriv(xs, t + h, u, vpi, wpi, k4)
             for j in range(N_VS):
-                xi[j] = xi[j] + dt_s / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+                xi[j] = xi[j] + h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
             for j in range(3):
                 if int(wp[i, j, WP_MODEL]) == COULOMB:
                     xi[FY0 + j] = friction_torque(xi[RW0 + j], 0.0, wp[i, j])
@@ -276,6 +308,6 @@ def run_vehicles(x, t0_s, dt_s, nsteps, u_in, vp, wp, stats):
         _vehicle_deriv(xi, t0_s + nsteps * dt_s, u, vpi, wpi, k1)
         span = nsteps * dt_s
         for j in range(3):
-            stats[i, j] = (stats[i, j] * dt_s + dt_s * dt_s / 12.0 * (a_start[j] - k1[RW0 + j])) / span
+            stats[i, j] = (stats[i, j] * h + h * h / 12.0 * (a_start[j] - k1[RW0 + j])) / span
             stats[i, 6 + j] = -wp[i, j, WP_J] * (xi[RW0 + j] - w_start[j]) / span
             stats[i, 9 + j] = -wpi[j, WP_J] * k1[RW0 + j]

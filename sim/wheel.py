@@ -8,7 +8,9 @@ Equations (our sign convention, stated once in ``fsw.interfaces``)::
 
 ``dahl_literal`` integrates the printed ``beta1 * w * u**2`` instead, which loses the sign of the
 restoring term and runs away once ``y * tanh(k w) > beta2`` (see tests/test_wheel.py and
-docs/physics.md). ``coulomb`` is the textbook wheel: ``y = beta2 * tanh(w / w_s)`` plus ``D w``.
+docs/physics.md). ``coulomb`` is the textbook wheel: ``y = beta2 * tanh(w / w_s)`` plus ``D w``,
+``w_s = coulomb_smoothing_rad_s``; its tanh is stiff near zero rate, so the kernels sub-step it
+(:func:`rk4_substeps`; docs/physics.md, "Coulomb option").
 The vehicle feels ``T_r = -J dw/dt`` (what a bench reaction-torque sensor measures).
 """
 from __future__ import annotations
@@ -65,6 +67,12 @@ def initial_friction_nm(rate_rad_s: float, p: WheelParams) -> float:
     if abs(th) >= 0.5:
         return p.beta2_nm / th
     return p.beta2_nm * th
+
+
+def rk4_substeps(p: WheelParams, dt_s: float) -> int:
+    """RK4 sub-steps the plant takes per ``dt_s`` step for this wheel (``kernels.substeps``): 1 for
+    the Dahl models; for coulomb the fewest with ``h (beta2 / w_s + D) / J <= 0.5``."""
+    return int(K.substeps(float(dt_s), param_row(p)))
 
 
 def eigenvalues(p: WheelParams) -> np.ndarray:

@@ -16,7 +16,8 @@ import pytest
 
 from rwdither.fsw import config
 from rwdither.sim import kernels as K
-from rwdither.sim.wheel import WheelBatch, WheelModel, eigenvalues, equilibrium_friction_nm, param_row
+from rwdither.sim.wheel import (WheelBatch, WheelModel, eigenvalues, equilibrium_friction_nm, param_row,
+                               rk4_substeps)
 
 P = config.load().wheel                     # Table 1 wheel with the shipped alpha / rate unit
 J, D, B1, B2, KS = (P.inertia_kg_m2, P.viscous_nm_s_rad, P.beta1_per_nm_rad, P.beta2_nm,
@@ -219,6 +220,67 @@ def test_WHL_005_coulomb_coast_down_matches_closed_form():
     t_stop = J / B2 * 1.0
     assert t_stop == pytest.approx(3.071, abs=1e-3)
     assert np.all(np.abs(w[t > t_stop + 0.2]) < 1e-9)
+
+
+# Basilisk 2.12 reaction-wheel effector, same open-loop profile (docs/physics.md, "Coulomb option"):
+# J 0.043, Coulomb 0.014 N-m, viscous 0.009 N-m-s/rad, from +0.05 rad/s under a constant command;
+# time from the zero crossing to -0.01 rad/s, per command
+BASILISK_CROSSING_S = {-0.0141: 10.91, -0.015: 0.443, -0.020: 0.0713}
+BASILISK_TOL = 0.01
+
+
+def coulomb_crossing_s(p, cmd_nm, dt_s, w0=0.05):
+    """Time from rate 0 to rate -0.01 rad/s (linear interpolation between 1-step records)."""
+    b = WheelBatch(p, 1, w0, dt_s=dt_s)
+    rec = b.run(40.0 if cmd_nm > -0.0145 else 3.0, cmd_nm=cmd_nm, record_every_s=dt_s)
+    t = np.r_[0.0, rec["t_s"]]
+    w = np.r_[w0, rec["rate_rad_s"][:, 0]]
+
+    def when(level):
+        i = int(np.argmax(w <= level))
+        assert i > 0 and w[i] <= level
+        return t[i - 1] + (level - w[i - 1]) / (w[i] - w[i - 1]) * (t[i] - t[i - 1])
+
+    return when(-0.01) - when(0.0)
+
+
+def basilisk_wheel(**kw):
+    return dataclasses.replace(P, friction_model="coulomb", inertia_kg_m2=0.043, beta2_nm=0.014,
+                               viscous_nm_s_rad=0.009, **kw)
+
+
+def test_WHL_006_coulomb_zero_crossing_matches_basilisk():
+    """At the shipped width (1e-4 rad/s) the three crossing times agree with Basilisk within 1 %
+    (measured -0.3 / +0.1 / +0.5 %), with the plant's own sub-steps at a 1 ms step. The old
+    1e-3 rad/s width leaves zero early by more than 5 % on every profile (measured 13 / 14 / 7 %)."""
+    p = basilisk_wheel()
+    assert p.coulomb_smoothing_rad_s == 1e-4
+    for cmd, ref in BASILISK_CROSSING_S.items():
+        got = coulomb_crossing_s(p, cmd, 1e-3)
+        assert got == pytest.approx(ref, rel=BASILISK_TOL), (cmd, got, ref)
+    wide = basilisk_wheel(coulomb_smoothing_rad_s=1e-3)
+    for cmd, ref in BASILISK_CROSSING_S.items():
+        assert coulomb_crossing_s(wide, cmd, 1e-4) < (1.0 - 0.05) * ref
+
+
+def test_WHL_006_coulomb_plant_picks_a_stable_step():
+    """The tanh's stiff rate near zero, (beta2/w_s + D)/J = 3.3e3 1/s, makes RK4 unstable above
+    0.86 ms; the kernel sub-steps a coulomb wheel to h |lambda| <= 0.5 (131 sub-steps of the
+    vehicle's 20 ms), the Dahl models not at all. At 20 ms the trajectory through zero matches a
+    1e-5 s reference within 1e-5 rad/s and the crossing time within 0.2 %."""
+    p = basilisk_wheel()
+    lam = (p.beta2_nm / p.coulomb_smoothing_rad_s + p.viscous_nm_s_rad) / p.inertia_kg_m2
+    m = rk4_substeps(p, 0.02)
+    assert m == math.ceil(0.02 * lam / 0.5) and 0.02 / m * lam <= 0.5
+    assert rk4_substeps(P, 0.02) == 1 and rk4_substeps(dataclasses.replace(P, friction_model="dahl_literal"), 0.02) == 1
+    runs = []
+    for dt in (0.02, 1e-5):
+        b = WheelBatch(p, 1, 0.05, dt_s=dt)
+        runs.append(b.run(2.0, cmd_nm=-0.015, record_every_s=0.02)["rate_rad_s"][:, 0])
+    assert np.all(np.isfinite(runs[0]))
+    np.testing.assert_allclose(runs[0], runs[1], rtol=0, atol=1e-5)
+    fine = coulomb_crossing_s(p, -0.015, 1e-5)
+    assert coulomb_crossing_s(p, -0.015, 2e-3) == pytest.approx(fine, rel=2e-3)
 
 
 # --------------------------------------------------------------------------------------------
