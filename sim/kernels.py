@@ -118,12 +118,16 @@ def run_wheels(w, y, t0_s, dt_s, nsteps, cmd, amp, gamma0, gamma_rate, t_ref, wp
                 wi = w[i]
                 yi = y[i]
                 # RK4 with the dither evaluated at each stage time
-                s1 = t + j * h - t_ref[i]
-                s2 = s1 + 0.5 * h
-                s3 = s1 + h
-                d1 = amp[i] * math.sin(gamma0[i] * s1 + 0.5 * gamma_rate[i] * s1 * s1)
-                d2 = amp[i] * math.sin(gamma0[i] * s2 + 0.5 * gamma_rate[i] * s2 * s2)
-                d3 = amp[i] * math.sin(gamma0[i] * s3 + 0.5 * gamma_rate[i] * s3 * s3)
+                d1 = 0.0
+                d2 = 0.0
+                d3 = 0.0
+                if amp[i] != 0.0:
+                    s1 = t + j * h - t_ref[i]
+                    s2 = s1 + 0.5 * h
+                    s3 = s1 + h
+                    d1 = amp[i] * math.sin(gamma0[i] * s1 + 0.5 * gamma_rate[i] * s1 * s1)
+                    d2 = amp[i] * math.sin(gamma0[i] * s2 + 0.5 * gamma_rate[i] * s2 * s2)
+                    d3 = amp[i] * math.sin(gamma0[i] * s3 + 0.5 * gamma_rate[i] * s3 * s3)
                 tm1 = motor_torque(cmd[i], d1, wi, p)
                 a1 = wheel_accel(wi, yi, tm1, p)
                 b1 = friction_rate(wi, yi, p)

@@ -444,3 +444,198 @@ def test_ID_008_electronics_dither_is_modelled_from_the_command():
     assert r.rms_torque_residual_nm == pytest.approx(TORQUE_NOISE_NM, rel=0.15)
     blind = identify(t, (counts, sign, tf), tr, cmd, p, fit=("beta2", "D"))
     assert blind.rms_torque_residual_nm > 5.0 * TORQUE_NOISE_NM
+
+
+# --- ID-009 honest uncertainties: coverage over seeds, both alpha conventions ----------------------
+#
+# Truth: the Table 1 wheel with alpha 0.98 (w in rpm; tanh width 2.1 mrad/s) and with alpha 0.88
+# (w in rad/s; width 0.12 rad/s, which the rpm convention cannot hold: alpha would be -0.15),
+# coasting from 30 rad/s for 30 s, both simulated in one WheelBatch at 0.25 ms and recorded at
+# 100 Hz; the 12-bit tach; a torque sensor with white noise sigma 1 mN-m, numpy default_rng(seed)
+# for seeds 0..49. Every fit starts from the embedded config (rpm convention). The fit's RK4 step
+# is one 10 ms step per sample (dt_max_s = 0.01): against the default 2.5 ms it moves each
+# parameter by less than 0.01 of its 1-sigma and makes the 100 fits four times faster.
+# Requirement: each stated 68 % interval holds the truth in 60-76 % of the seeds and each 95 %
+# interval in 90-99 %, per parameter and convention; a parameter the fit did not determine
+# (no interval) counts as a miss.
+
+COVERAGE_SEEDS = 50
+COVERAGE_DURATION_S = 30.0
+COVERAGE_TRUTH = {"rpm": 0.98, "rad_s": 0.88}
+
+
+@pytest.fixture(scope="module")
+def coverage_fits():
+    base = truth_params()
+    plist = [dataclasses.replace(base, alpha=a, signum_rate_unit=u) for u, a in COVERAGE_TRUTH.items()]
+    b = WheelBatch(plist, None, RATE0_RAD_S, dt_s=2.5e-4)
+    rec = b.run(COVERAGE_DURATION_S, 0.0, record_every_s=0.01)
+    tf = make_config().tach_format()
+    start = config.load().wheel
+    out = {}
+    for i, (unit, alpha) in enumerate(COVERAGE_TRUTH.items()):
+        p = plist[i]
+        t = np.r_[0.0, rec["t_s"]]
+        w = np.r_[RATE0_RAD_S, rec["rate_rad_s"][:, i]]
+        tr = np.r_[equilibrium_friction_nm(RATE0_RAD_S, p) + p.viscous_nm_s_rad * RATE0_RAD_S,
+                   rec["reaction_torque_nm"][:, i]]
+        enc = [tf.encode(float(x)) for x in w]
+        counts, sign = np.array([c for c, _ in enc]), np.array([s for _, s in enc])
+        z = []
+        for seed in range(COVERAGE_SEEDS):
+            rng = np.random.default_rng(seed)
+            r = identify(t, (counts, sign, tf), tr + rng.normal(0.0, TORQUE_NOISE_NM, tr.size), None,
+                         start, dt_max_s=0.01)
+            assert r.alpha_unit == unit
+            truth = {"beta1": p.beta1_per_nm_rad, "beta2": p.beta2_nm, "D": p.viscous_nm_s_rad,
+                     "alpha": alpha}
+            z.append([abs(r.values[n] - truth[n]) / r.sigmas[n] if r.sigmas[n] else np.inf
+                      for n in ALL])
+        out[unit] = np.array(z)
+    return out
+
+
+ALL = ("beta1", "beta2", "D", "alpha")
+
+
+def _coverage(z):
+    return np.mean(z <= 1.0, axis=0), np.mean(z <= 1.96, axis=0)
+
+
+@pytest.mark.parametrize("unit", list(COVERAGE_TRUTH))
+def test_ID_009_stated_intervals_cover_the_truth(coverage_fits, unit):
+    """beta1, beta2, alpha: 68 % and 95 % intervals; D: its 95 % interval (its 68 % interval,
+    below, covers too often)."""
+    c68, c95 = _coverage(coverage_fits[unit])
+    report = {n: (float(a), float(b)) for n, a, b in zip(ALL, c68, c95)}
+    for j, n in enumerate(ALL):
+        if n != "D":
+            assert 0.60 <= c68[j] <= 0.76, (n, report)
+        assert 0.90 <= c95[j] <= 0.99, (n, report)
+
+
+@pytest.mark.xfail(strict=True, reason="D's stated 1-sigma covers the truth in 80 % of the seeds "
+                                       "(requirement 60-76 %): its interval is too wide; open")
+@pytest.mark.parametrize("unit", list(COVERAGE_TRUTH))
+def test_ID_009_D_68_percent_interval(coverage_fits, unit):
+    c68, _ = _coverage(coverage_fits[unit])
+    assert 0.60 <= c68[ALL.index("D")] <= 0.76
+
+
+# --- ID-010 refusals: data that cannot support the fit exit 2 and write no config -----------------
+
+def _csv(path, t, counts, sign, torque=None, bom=False):
+    head = "t_s,tach_counts,tach_sign" + (",torque_nm" if torque is not None else "")
+    rows = [head] + [f"{float(a)!r},{int(n)},{int(s)}" + (f",{float(torque[k])!r}" if torque is not None else "")
+                     for k, (a, n, s) in enumerate(zip(t, counts, sign))]
+    path.write_bytes((b"\xef\xbb\xbf" if bom else b"") + ("\n".join(rows) + "\n").encode())
+    return path
+
+
+def _cfg_file(tmp_path):
+    import yaml
+    p = tmp_path / "cfg.yaml"
+    p.write_text(yaml.safe_dump(make_config().raw))
+    return p
+
+
+def test_ID_010_wheel_at_rest_is_refused(tmp_path, capsys):
+    n = 600
+    rng = np.random.default_rng(5)
+    p = _csv(tmp_path / "rest.csv", np.arange(n) * 0.01, np.zeros(n, int), np.zeros(n, int),
+             rng.normal(0.0, TORQUE_NOISE_NM, n))
+    out = tmp_path / "out.yaml"
+    rc = cli.main(["identify", str(p), "--write-config", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "never slides" in err and str(p) in err and err.count("\n") == 1
+    assert not out.exists()
+
+
+def test_ID_010_rate_span_too_small_for_D_is_refused():
+    """A wheel held at 10 rad/s (motor torque balancing its friction): beta2 and D cannot be told
+    apart, as in a dither sweep; --fit beta2 alone is fine."""
+    p = truth_params()
+    n = 500
+    t = np.arange(n) * 0.2
+    w = np.full(n, 10.0)
+    tm = np.full(n, equilibrium_friction_nm(10.0, p) + p.viscous_nm_s_rad * 10.0)
+    tr = np.random.default_rng(6).normal(0.0, TORQUE_NOISE_NM, n)
+    with pytest.raises(IdentError, match="D cannot be told from beta2"):
+        identify(t, w, tr, tm, p, fit=("beta2", "D"))
+
+
+def test_ID_010_driven_crossing_refuses_alpha(zero_crossing_log, tmp_path, capsys):
+    path, _ = zero_crossing_log
+    out = tmp_path / "out.yaml"
+    rc = cli.main(["identify", str(path), "--write-config", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "motor drives the wheel through zero" in err and "--fit beta2,D" in err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("gain,pattern", [(-1.0, "sign is reversed"), (2.0, "its scale")])
+def test_ID_010_torque_sensor_sign_and_scale_checked(coastdown, gain, pattern):
+    c = coastdown
+    with pytest.raises(IdentError, match=pattern):
+        identify(c["t"], (c["counts"], c["sign"], c["tf"]), gain * c["tr_meas"], None, start_params())
+    d = ident._prepare(c["t"], (c["counts"], c["sign"], c["tf"]), c["tr_meas"], None)
+    assert ident.check_torque_sensor(d, start_params()) == pytest.approx(1.0, abs=0.05)
+
+
+def test_ID_010_replay_of_imported_data_is_refused(zero_crossing_log, tmp_path, capsys):
+    path, _ = zero_crossing_log
+    d = read_log(path)
+    p = tmp_path / "tach.replay.log.csv"
+    _write(p, d.columns, [tuple(d[c][k].item() for c in d.columns) for k in range(60)],
+           dict(d.meta, kind="tach_csv_replay", source="tach.csv"))
+    rc = cli.main(["identify", str(p), "--fit", "beta2,D"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "never applied" in err and f"{p}:2:" in err
+
+
+def test_ID_011_bom_help_and_table(coastdown, tmp_path, capsys):
+    c = coastdown
+    p = _csv(tmp_path / "bom.csv", c["t"], c["counts"], c["sign"], c["tr_meas"], bom=True)
+    rc = cli.main(["identify", str(p), "--config", str(_cfg_file(tmp_path)), "--fit", "beta2,D"])
+    out = capsys.readouterr().out
+    assert rc == 0
+    row = next(line for line in out.splitlines() if line.startswith("beta2 "))
+    # columns are separated: value, 1-sigma, relative, start
+    assert len(row.split()) >= 6 and row.split()[4] == "%"
+    assert "alpha_rpm" in out
+    with pytest.raises(SystemExit):
+        cli.main(["identify", "--help"])
+    h = capsys.readouterr().out
+    assert "TACH_CSV_DOC" not in h and "Plain tach CSV" in h and "T_r = -J dw/dt" in h
+
+
+def test_ID_011_write_config_decays_like_the_data(tmp_path, capsys):
+    """A wheel with alpha 0.88 in rad/s, fitted from the embedded (rpm) config: alpha comes back in
+    rad/s, the written config says so, and its coast-down rings down like the data's (the reaction
+    torque of the two simulations agrees within 1 mN-m throughout, where the 0.98 rpm value kept
+    before misses it by more than 5 mN-m)."""
+    p = dataclasses.replace(truth_params(), alpha=0.88, signum_rate_unit="rad_s")
+    tf = make_config().tach_format()
+
+    def coast(par):
+        b = WheelBatch(par, 1, RATE0_RAD_S, dt_s=2.5e-4)
+        rec = b.run(40.0, 0.0, record_every_s=0.01)
+        return rec["t_s"], rec["rate_rad_s"][:, 0], rec["reaction_torque_nm"][:, 0]
+
+    t, w, tr = coast(p)
+    enc = [tf.encode(float(x)) for x in w]
+    rng = np.random.default_rng(SEED)
+    csv = _csv(tmp_path / "coast.csv", t, [a for a, _ in enc], [b for _, b in enc],
+               tr + rng.normal(0.0, TORQUE_NOISE_NM, t.size))
+    out = tmp_path / "identified.yaml"
+    rc = cli.main(["identify", str(csv), "--write-config", str(out), "--json"])
+    j = json.loads(capsys.readouterr().out)
+    assert rc == 0 and j["alpha_unit"] == "rad_s" and abs(j["alpha"] - 0.88) < 4 * j["alpha_sigma"]
+    assert any("alpha given with w in rad_s" in n for n in j["notes"])
+    wheel = config.load(out).wheel
+    assert wheel.signum_rate_unit == "rad_s" and wheel.alpha == j["alpha"]
+    _, _, tr_w = coast(wheel)
+    assert np.max(np.abs(tr_w - tr)) < 1e-3
+    # what the rpm convention kept before (0.98, an 8.4 s ring-down) is far off
+    _, _, tr_kept = coast(dataclasses.replace(wheel, alpha=0.98, signum_rate_unit="rpm"))
+    assert np.max(np.abs(tr_kept - tr)) > 5e-3

@@ -56,6 +56,7 @@ import numpy as np
 from rwdither.fsw.config import WheelParams
 from rwdither.fsw.errors import ExitCode, RwditherError
 from rwdither.fsw.interfaces import TachFormat
+from rwdither.fsw.units import RAD_S_PER_RPM as RPM
 from rwdither.sim.wheel import WheelBatch
 
 log = logging.getLogger(__name__)
@@ -65,9 +66,15 @@ PARAM_FIELDS = {"beta1": "beta1_per_nm_rad", "beta2": "beta2_nm", "D": "viscous_
                 "alpha": "alpha"}
 ALL_PARAMS = ("beta1", "beta2", "D", "alpha")
 _LOWER = {"beta1": 1e-6, "beta2": 1e-9, "D": 0.0, "alpha": 0.0, "w0": -np.inf}
-_UPPER = {"beta1": np.inf, "beta2": np.inf, "D": np.inf, "alpha": 0.9999, "w0": np.inf}
+_UPPER = {"beta1": np.inf, "beta2": np.inf, "D": np.inf, "alpha": 1.0 - 1e-6, "w0": np.inf}
+# the fit works with alpha in the rad/s convention (k = 1/(1 - alpha), alpha >= 0: a tanh width
+# of at most 1 rad/s); results are given in the configured convention when it can represent them
 _MAX_REL_SIGMA = 1.0       # a fitted value with a larger relative 1-sigma is "not constrained"
+                           # (alpha: relative to 1 - alpha, the tanh width it sets)
+#: the factor c in k = c / (1 - alpha) (k: tanh(k w), w in rad/s) of each alpha convention
+ALPHA_UNIT_SCALE = {"rad_s": 1.0, "rpm": 1.0 / RPM}
 _STAGE1_REST_S = 3.0       # stage 1 covers the slide plus this much of the rest
+_N_STARTS = 3              # multi-start: stage 1 from this many grid points of distinct beta1
 
 
 class IdentError(RwditherError, ValueError):
@@ -99,14 +106,17 @@ class IdentResult:
     channel_sigma: dict[str, float]
     rate_weighting: str
     notes: list[str] = field(default_factory=list)
+    alpha_unit: str = "rpm"
+    at_bound: list[str] = field(default_factory=list)
     rms_torque_residual_nm: float | None = None
     rms_rate_residual_rad_s: float | None = None
     nfev: int = 0
     success: bool = False
 
     def relative_sigma(self, name: str) -> float | None:
+        """1-sigma over the value (alpha: over 1 - alpha, the tanh width it sets)."""
         s = self.sigmas.get(name)
-        v = self.values[name]
+        v = 1.0 - self.values[name] if name == "alpha" else self.values[name]
         return None if s is None or v == 0 else abs(s / v)
 
     def to_json(self) -> dict[str, Any]:
@@ -115,6 +125,8 @@ class IdentResult:
             out[n] = self.values[n]
         for n in ALL_PARAMS:
             out[f"{n}_sigma"] = self.sigmas.get(n)
+        out["alpha_unit"] = self.alpha_unit
+        out["at_bound"] = list(self.at_bound)
         out["w0_rad_s"] = self.values["w0"]
         out["w0_sigma"] = self.sigmas.get("w0")
         out["fitted"] = list(self.fitted)
@@ -147,6 +159,11 @@ class _Data:
     zero: np.ndarray              # reading of zero magnitude (tach) / |w| tiny (rate)
     lsb: float | None
     quantized: bool
+
+
+def alpha_convert(alpha: float, from_unit: str, to_unit: str) -> float:
+    """The same tanh scale k = c/(1 - alpha) in another convention (may leave [0, 1))."""
+    return 1.0 - (1.0 - alpha) * ALPHA_UNIT_SCALE[to_unit] / ALPHA_UNIT_SCALE[from_unit]
 
 
 def _noise_sigma(x: np.ndarray) -> float:
@@ -298,12 +315,78 @@ def _rest_frequency(d: _Data, i_stop: int) -> tuple[float, float] | None:
     return wd0, 0.0
 
 
+def start_values(p0: WheelParams) -> dict[str, float]:
+    """The config's parameters, alpha in the rad/s convention the fit works in."""
+    out = {n: float(getattr(p0, PARAM_FIELDS[n])) for n in ALL_PARAMS}
+    out["alpha"] = alpha_convert(out["alpha"], p0.signum_rate_unit, "rad_s")
+    return out
+
+
+def _slide_rate(d: _Data, p0: WheelParams) -> float:
+    """|w| above which the wheel slides (three tanh widths, and five tach LSB)."""
+    return max(3.0 / p0.signum_scale, 5.0 * d.lsb if d.lsb else 0.0)
+
+
+def _tach_torque(d: _Data, J: float) -> np.ndarray:
+    """-J dw/dt from the rate record alone (Savitzky-Golay derivative; NaN at the ends)."""
+    dt = float(np.median(np.diff(d.t)))
+    win = max(5, int(round(0.5 / dt)) | 1)
+    win = min(win, (d.t.size // 2) * 2 - 1)
+    from scipy.signal import savgol_filter
+    out = -J * savgol_filter(d.w_meas, win, 2, deriv=1, delta=dt)
+    out[: win // 2] = np.nan
+    out[-(win // 2):] = np.nan
+    return out
+
+
+#: the torque sensor's gain against -J dw/dt from the tach must lie in this range
+SENSOR_GAIN_RANGE = (0.8, 1.25)
+
+
+def check_torque_sensor(d: _Data, p0: WheelParams) -> float | None:
+    """The reaction-torque sensor's gain against the tach's own torque balance T_r = -J dw/dt.
+
+    Over the samples where the wheel slides (the tach resolves the deceleration there), the
+    least-squares gain of the sensor on ``-J dw/dt`` (differentiated tach) must be near +1: a
+    reversed sensor gives -1, a wrong scale factor its ratio. Raises ``IdentError`` outside
+    ``SENSOR_GAIN_RANGE``; returns the gain, or None when the tach torque is too small against
+    its own scatter to tell (no check possible).
+    """
+    if d.tr is None:
+        return None
+    tt = _tach_torque(d, p0.inertia_kg_m2)
+    m = (np.abs(d.w_meas) > _slide_rate(d, p0)) & np.isfinite(tt) & np.isfinite(d.tr)
+    if d.quantized:
+        m &= d.hi < np.inf
+    if m.sum() < 10:
+        return None
+    x, y = tt[m], d.tr[m]
+    sxx = float(np.sum(x * x))
+    if not sxx > 0:
+        return None
+    gain = float(np.sum(x * y) / sxx)
+    resid = y - gain * x
+    se = float(np.sqrt(np.sum(resid ** 2) / max(x.size - 1, 1) / sxx))
+    if not abs(gain) > 5.0 * se and not se < 0.05:
+        return None
+    lo, hi = SENSOR_GAIN_RANGE
+    if gain < 0:
+        raise IdentError(f"the reaction-torque sensor reads {gain:+.3g} x -J dw/dt from the tach "
+                         f"(over {x.size} samples at speed): its sign is reversed (the sensor must "
+                         f"read T_r = -J dw/dt, positive while a wheel at positive rate slows down)")
+    if not lo <= gain <= hi:
+        raise IdentError(f"the reaction-torque sensor reads {gain:.3g} x -J dw/dt from the tach "
+                         f"(over {x.size} samples at speed, expected {lo:g}..{hi:g}): its scale or "
+                         f"the configured inertia J = {p0.inertia_kg_m2:g} kg-m^2 is wrong")
+    return gain
+
+
 def initial_guess(d: _Data, p0: WheelParams, notes: list[str]) -> tuple[dict[str, float], int | None]:
     """Physics-based start values (beta2, D from the slide; beta1 from the rest frequency)."""
     J = p0.inertia_kg_m2
-    guess = {n: float(getattr(p0, PARAM_FIELDS[n])) for n in ALL_PARAMS}
+    guess = start_values(p0)
     k = p0.signum_scale
-    w_slide = max(3.0 / k, 5.0 * d.lsb if d.lsb else 0.0)
+    w_slide = _slide_rate(d, p0)
     f = _decel_torque(d, J)
     w = d.w_meas
     m = (np.abs(w) > w_slide) & np.isfinite(f)
@@ -372,7 +455,9 @@ class _Model:
         return float(a), float(g), float(t0)
 
     def params(self, vals: dict[str, float]) -> WheelParams:
-        return dataclasses.replace(self.p0, **{PARAM_FIELDS[n]: float(vals[n]) for n in ALL_PARAMS})
+        """Wheel table of fit values (alpha in the rad/s convention)."""
+        return dataclasses.replace(self.p0, signum_rate_unit="rad_s",
+                                   **{PARAM_FIELDS[n]: float(vals[n]) for n in ALL_PARAMS})
 
     def simulate(self, plist: list[WheelParams], w0: np.ndarray, n_samples: int) -> tuple[np.ndarray, np.ndarray]:
         """(rate, friction) arrays of shape (n_samples, n_sets)."""
@@ -420,7 +505,8 @@ class _Model:
 
 def scale_of(names: Sequence[str], x: np.ndarray, lsb: float | None = None) -> np.ndarray:
     """Typical magnitude of each fitted quantity (finite-difference steps, x_scale)."""
-    out = np.array([max(abs(v), 1e-3) if n != "alpha" else 0.05 for n, v in zip(names, x)])
+    out = np.array([max(abs(v), 1e-3) if n != "alpha" else max(0.5 * (1.0 - v), 1e-6)
+                    for n, v in zip(names, x)])
     if "w0" in names:
         out[list(names).index("w0")] = max(lsb or 0.0, 1e-3)
     return out
@@ -466,32 +552,64 @@ def _batch_residuals(model: _Model, names: Sequence[str], fixed: dict[str, float
 
 
 def _grid_start(model: _Model, names: list[str], x0: np.ndarray, fixed: dict[str, float],
-                n_samples: int, sig_t: float, sig_w: float, beta1_config: float) -> np.ndarray:
+                n_samples: int, sig_t: float, sig_w: float, beta1_config: float,
+                beta1_from_rest: bool = False, n_best: int = 1) -> list[np.ndarray]:
     """Best of a coarse grid over beta1 and alpha (one batch simulation) as the LS start.
 
     The rest oscillation's phase makes the cost multi-modal in beta1 (and, through the stop
     time, in alpha); a grid around the physics-based start puts the local search in the right
     basin. beta2, D and w0 are well determined by the slide and stay at their start values.
-    beta1 spans 0.3..3 times both its rest-frequency estimate and its configured value.
+    beta1 spans 0.75..1.33 times its rest-frequency estimate when there is one (that estimate
+    is within ~10 %), else 0.3..3 times its configured value. Returns the ``n_best`` lowest-cost
+    points of distinct beta1 (more than 10 % apart): the starts of a multi-start search.
     """
     axes = []
     for j, n in enumerate(names):
         if n == "beta1":
-            # around the rest-frequency estimate and around the configured value
-            f = np.geomspace(0.3, 3.0, 25)
-            axes.append(np.unique(np.r_[x0[j] * f, beta1_config * f]))
+            if beta1_from_rest:
+                axes.append(x0[j] * np.geomspace(0.75, 1.0 / 0.75, 9))
+            else:
+                axes.append(beta1_config * np.geomspace(0.3, 3.0, 25))
         elif n == "alpha":
-            one_minus = np.r_[1.0 - x0[j], [0.5, 0.3, 0.2, 0.12, 0.08, 0.05, 0.03, 0.02, 0.01]]
+            # tanh widths 1 - alpha (rad/s convention) from 0.5 rad/s down to 0.3 mrad/s
+            one_minus = np.r_[1.0 - x0[j], np.geomspace(0.5, 3e-4, 12)]
             axes.append(np.clip(1.0 - one_minus, 0.0, _UPPER["alpha"]))
         else:
             axes.append(np.array([x0[j]]))
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(names))
     if grid.shape[0] == 1:
-        return x0
+        return [x0]
     grid = np.vstack([x0, grid])
     batch = _batch_residuals(model, names, fixed, n_samples, sig_t, sig_w)
     cost = np.sum(batch(grid) ** 2, axis=1)
-    return grid[int(np.argmin(cost))]
+    order = np.argsort(cost)
+    if "beta1" not in names:
+        return [grid[int(order[0])]]
+    jb = names.index("beta1")
+    out: list[np.ndarray] = []
+    for i in order:
+        b = grid[i, jb]
+        if all(abs(b / o[jb] - 1.0) > 0.1 for o in out):
+            out.append(grid[i])
+        if len(out) >= n_best:
+            break
+    return out
+
+
+def _bound_hits(names: Sequence[str], res) -> dict[str, str]:
+    """Fitted parameters the optimum pins at a bound ('lower'/'upper'): the data want them beyond
+    the physical range, so the covariance says nothing about them."""
+    out = {}
+    x = np.asarray(res.x)
+    sc = scale_of(names, x)
+    am = getattr(res, "active_mask", np.zeros(x.size, int))
+    for j, n in enumerate(names):
+        lo, hi = _LOWER[n], _UPPER[n]
+        if am[j] < 0 or (np.isfinite(lo) and x[j] - lo <= 1e-6 * sc[j]):
+            out[n] = "lower"
+        elif am[j] > 0 or (np.isfinite(hi) and hi - x[j] <= 1e-6 * sc[j]):
+            out[n] = "upper"
+    return out
 
 
 def _fit(model: _Model, names: list[str], x0: np.ndarray, fixed: dict[str, float], n_samples: int,
@@ -532,6 +650,41 @@ def _fit(model: _Model, names: list[str], x0: np.ndarray, fixed: dict[str, float
     return res, channels
 
 
+#: a stop is a coast into rest (alpha identifiable) while |motor torque| + dither amplitude stays
+#: below this fraction of beta2 around it
+_COAST_TORQUE_FRACTION = 0.05
+_STOP_WINDOW_S = 2.0
+
+
+def _refuse_unsupported(d: _Data, p0: WheelParams, fit: Sequence[str], i_stop: int | None) -> None:
+    """Raise ``IdentError`` where the record cannot support a requested parameter."""
+    w_slide = _slide_rate(d, p0)
+    at_speed = np.abs(d.w_meas) > w_slide
+    if d.quantized:
+        at_speed &= d.hi < np.inf
+    if ("beta2" in fit or "D" in fit) and at_speed.sum() < 10:
+        raise IdentError(f"the wheel never slides: {int(at_speed.sum())} of {d.t.size} samples have "
+                         f"|w| > {w_slide:.3g} rad/s (3 tanh widths, 5 tach LSB); beta2 and D need a "
+                         f"record at speed (a coast-down)")
+    if "D" in fit:
+        span = float(np.ptp(np.abs(d.w_meas[at_speed])))
+        if span < 2.0 * w_slide or span < 1.0:
+            raise IdentError(f"the rate at speed spans only {span:.3g} rad/s: D cannot be told from "
+                             f"beta2 (D w changes by D x span); fit --fit beta2 with D from the config, "
+                             f"or use a record over a wider speed range (a coast-down)")
+    if "alpha" in fit and i_stop is not None:
+        near = np.abs(d.t - d.t[i_stop]) <= _STOP_WINDOW_S
+        drive = np.abs(d.tm[near])
+        if d.dither is not None:
+            drive = drive + np.abs(d.dither[near, 0])
+        peak = float(np.max(drive)) if drive.size else 0.0
+        if peak > _COAST_TORQUE_FRACTION * p0.beta2_nm:
+            raise IdentError(f"the motor drives the wheel through zero (|motor torque| + dither up "
+                             f"to {peak:.3g} N-m within {_STOP_WINDOW_S:g} s of the crossing at "
+                             f"t = {d.t[i_stop]:.3g} s): alpha shapes a free coast into rest, which "
+                             f"this record does not hold; fit without it (--fit beta2,D)")
+
+
 def identify(t_s: Sequence[float], rate: Any, reaction_torque_nm: Sequence[float] | None,
              motor_torque_nm: Sequence[float] | None, wheel_params_initial: WheelParams,
              fit: Sequence[str] = ALL_PARAMS, *, dither: Any = None,
@@ -561,7 +714,9 @@ def identify(t_s: Sequence[float], rate: Any, reaction_torque_nm: Sequence[float
             raise IdentError(f"unknown parameter {n!r} (choose from {', '.join(ALL_PARAMS)})")
     d = _prepare(t_s, rate, reaction_torque_nm, motor_torque_nm, dither, motor_torque_at_sample_nm)
     notes: list[str] = []
+    check_torque_sensor(d, p0)
     guess, i_stop = initial_guess(d, p0, notes)
+    _refuse_unsupported(d, p0, fit, i_stop)
     # ID-005: what the data can constrain
     k = p0.signum_scale
     approaches_rest = i_stop is not None
@@ -572,9 +727,10 @@ def identify(t_s: Sequence[float], rate: Any, reaction_torque_nm: Sequence[float
         fit.remove("beta1")
         why = "no torque sensor" if d.tr is None else "the data hold no stop"
         notes.append(f"beta1: {why}, so no rest oscillation to see; beta1 kept fixed")
+    cfg_vals = start_values(p0)
     for n in ALL_PARAMS:
         if n not in fit:
-            guess[n] = float(getattr(p0, PARAM_FIELDS[n]))
+            guess[n] = cfg_vals[n]
     w0_guess = float(d.w_meas[0])
     if d.tr is not None and guess["D"] > 0 and abs(w0_guess) > 3.0 / k:
         # the torque sensor pins the first rate better than one quantized reading
@@ -615,9 +771,21 @@ def identify(t_s: Sequence[float], rate: Any, reaction_torque_nm: Sequence[float
             if n1 < n_all - 10:
                 stages.append(n1)
         stages.append(n_all)
+        starts = [x]
         if attempt == 0:
-            x = _grid_start(model, names, x, fixed, stages[0], sig_t, sig_w, p0.beta1_per_nm_rad)
-        for n_s in stages:
+            starts = _grid_start(model, names, x, fixed, stages[0], sig_t, sig_w, p0.beta1_per_nm_rad,
+                                 beta1_from_rest=guess["beta1"] != cfg_vals["beta1"],
+                                 n_best=_N_STARTS)
+        # multi-start: the first stage from each start (distinct beta1 basins), the best goes on
+        best = None
+        for x_s in starts:
+            r1, ch1 = _fit(model, names, x_s, fixed, stages[0], sig_t, sig_w)
+            nfev += int(r1.nfev)
+            if best is None or r1.cost < best[0].cost:
+                best = (r1, ch1)
+        res, channels = best
+        x = res.x
+        for n_s in stages[1:]:
             res, channels = _fit(model, names, x, fixed, n_s, sig_t, sig_w)
             nfev += int(res.nfev)
             x = res.x
@@ -645,18 +813,28 @@ def identify(t_s: Sequence[float], rate: Any, reaction_torque_nm: Sequence[float
         # ID-005: a parameter the data do not constrain (a Jacobian column that vanishes, or a
         # relative 1-sigma above the limit) is fixed at its start value and the fit repeated
         colnorm = np.linalg.norm(res.jac * scale_of(names, res.x, d.lsb), axis=0)
-        weak = [n for j, (n, v, s_) in enumerate(zip(names, res.x, sig))
-                if n in ("alpha", "beta1")
-                and (colnorm[j] <= 1e-6 * colnorm.max()
-                     or not (abs(s_) <= _MAX_REL_SIGMA * max(abs(v), 1e-12)))]
+        at_bound = _bound_hits(names, res)
+        weak = []
+        for j, (n, v, s_) in enumerate(zip(names, res.x, sig)):
+            if n not in ("alpha", "beta1"):
+                continue
+            ref = 1.0 - v if n == "alpha" else v      # alpha sets the tanh width 1 - alpha
+            if n in at_bound:
+                weak.append((n, f"at its {at_bound[n]} bound"))
+            elif colnorm[j] <= 1e-6 * colnorm.max():
+                weak.append((n, "no sensitivity"))
+            elif not abs(s_) <= _MAX_REL_SIGMA * max(abs(ref), 1e-12):
+                what = "1 - alpha" if n == "alpha" else n
+                weak.append((n, f"1-sigma {s_:.3g} > {_MAX_REL_SIGMA:g} x {what}"))
         if not weak:
             break
-        for n in weak:
+        for n, why in weak:
             fit.remove(n)
             vals[n] = initial[n]
-            notes.append(f"{n}: not constrained by the data (no sensitivity or relative 1-sigma > "
-                         f"{_MAX_REL_SIGMA:g}); "
-                         f"kept fixed at {initial[n]:.6g}")
+            shown = (alpha_convert(initial[n], "rad_s", p0.signum_rate_unit) if n == "alpha"
+                     else initial[n])
+            notes.append(f"{n}: not constrained by the data ({why}); kept fixed at {shown:.6g}"
+                         + (f" ({p0.signum_rate_unit} convention)" if n == "alpha" else ""))
     assert res is not None
     sigmas: dict[str, float | None] = {n: None for n in ALL_PARAMS}
     sigmas.update({n: float(s_) for n, s_ in zip(names, sig)})
@@ -674,11 +852,44 @@ def identify(t_s: Sequence[float], rate: Any, reaction_torque_nm: Sequence[float
     rms_w = float(np.sqrt(np.nanmean(rw ** 2))) if np.isfinite(rw).any() else None
     if not res.success:
         notes.append(f"least squares did not converge: {res.message}")
+    for n, side in at_bound.items():
+        if n in names and n not in ("alpha", "beta1"):
+            notes.append(f"{n}: at its {side} bound {_LOWER[n] if side == 'lower' else _UPPER[n]:g} "
+                         f"(the data want it beyond): its 1-sigma does not bound the truth")
+    # alpha in the configured convention when that can represent it, else in the other one
+    unit = p0.signum_rate_unit
+    a_rad = float(vals["alpha"])
+    a_out = alpha_convert(a_rad, "rad_s", unit) if "alpha" in names else float(p0.alpha)
+    if not 0.0 <= a_out < 1.0:
+        other = "rad_s" if unit == "rpm" else "rpm"
+        a_other = alpha_convert(a_rad, "rad_s", other)
+        if 0.0 <= a_other < 1.0:
+            notes.append(f"alpha: the data need tanh(k w) with k = {1.0 / (1.0 - a_rad):.4g} s/rad, "
+                         f"which the configured {unit} convention cannot hold (alpha would be "
+                         f"{a_out:.4g}): alpha given with w in {other}")
+            unit, a_out = other, a_other
+        else:
+            unit, a_out = "rad_s", a_rad
+    ratio = ALPHA_UNIT_SCALE[unit] / ALPHA_UNIT_SCALE["rad_s"]     # d alpha_unit / d alpha_rad_s
+    if sigmas["alpha"] is not None:
+        sigmas["alpha"] = sigmas["alpha"] * ratio
+    if "alpha" in names:
+        j = names.index("alpha")
+        cov = cov.copy()
+        cov[j, :] *= ratio
+        cov[:, j] *= ratio
+    vals["alpha"] = a_out
+    initial = dict(initial, alpha=(alpha_convert(initial["alpha"], "rad_s", unit)
+                                   if unit != p0.signum_rate_unit or initial["alpha"] != cfg_vals["alpha"]
+                                   else float(p0.alpha)))
+    params = dataclasses.replace(params, alpha=a_out, signum_rate_unit=unit)
+    if at_bound:
+        at_bound = {n: v for n, v in at_bound.items() if n in names}
     return IdentResult(values={**{n: float(vals[n]) for n in ALL_PARAMS}, "w0": float(vals["w0"])},
                        sigmas=sigmas, fitted=tuple(names), covariance=cov, residuals=residuals,
                        model={"t_s": d.t, "rate_rad_s": w_model, "reaction_torque_nm": T,
                               "rate_meas_rad_s": d.w_meas},
-                       params=params, initial=initial,
+                       params=params, initial=initial, alpha_unit=unit, at_bound=sorted(at_bound),
                        channel_sigma={"torque_nm": sig_t if d.tr is not None else None,
                                       "rate_rad_s": sig_w},
                        rate_weighting=rate_weighting, notes=notes, rms_torque_residual_nm=rms_t,

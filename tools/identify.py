@@ -13,10 +13,23 @@ LOG is one of
   wheel (the only wheel of a one-wheel log, the roll wheel 1 of a three-wheel log). ``--wheel N``
   picks the wheel (needed when the log has more than one);
 - another project log (``rwdither coastdown --log``, a bench ``.hr.csv``) or a plain tach CSV
-  (``TACH_CSV_DOC``): ``t_s``; ``tach_counts`` + ``tach_sign`` (or ``rate_rad_s``);
+  (format below): ``t_s``; ``tach_counts`` + ``tach_sign`` (or ``rate_rad_s``);
   ``reaction_torque_nm`` (the torque sensor; ``torque_nm`` in a plain CSV); ``motor_torque_nm``
   (required in a project log; a plain CSV without it is a coast-down, 0, and a note says so).
   With ``--wheel N`` every column but ``t_s`` carries the suffix ``_N``.
+  Signs: the reaction torque is what the vehicle feels, T_r = -J dw/dt (positive while a wheel
+  spinning at positive rate slows down); a positive motor torque accelerates the wheel toward
+  positive rate. identify checks the torque sensor's sign and scale against -J dw/dt from the tach.
+  A replay log of an imported tach CSV or CAN log is refused: its commands were never applied.
+
+alpha and its unit: the Dahl smoothing is tanh(k w) with k = c/(1 - alpha), c = 1 for w in rad/s
+and 60/(2 pi) for w in rpm (``wheel.signum_rate_unit``). The fit works in whichever convention
+can hold the data's k and prints the unit with the value (``alpha_rpm`` / ``alpha_rad_s``; JSON
+``alpha_unit``); ``--write-config`` writes alpha with its ``signum_rate_unit``.
+
+Refused (message, exit status 2, no config written): a wheel that never slides (beta2, D), a rate
+span too small to separate D from beta2, a stop the motor drives rather than a coast into rest
+(alpha), a torque sensor whose sign or scale disagrees with the tach.
 
 The wheel table (J, model form, start values) and the tach format come from ``--config``, else
 from the config mapping recorded in the log's metadata, else from the embedded paper config.
@@ -37,13 +50,15 @@ import yaml
 from rwdither.fsw import config as fconfig
 from rwdither.fsw.config import ConfigError
 from rwdither.fsw.errors import ExitCode
-from rwdither.fsw.telemetry.log import HEADER_LINES, MAGIC_PREFIX, LogError, check_columns, read_log, read_tach_csv
+from rwdither.fsw.telemetry.log import (HEADER_LINES, MAGIC_PREFIX, TACH_CSV_DOC, LogError, check_columns,
+                                        read_log, read_tach_csv)
 from rwdither.tools.identification import ALL_PARAMS, IdentError, IdentResult, identify
 
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("identify", help="identify wheel friction (Dahl) parameters from a log",
-                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+                              description=__doc__ + "\n" + TACH_CSV_DOC,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("log", metavar="LOG", help="telemetry log (rwdither-log v1) or plain tach CSV")
     p.add_argument("--wheel", type=int, default=None, metavar="N",
                    help="use the columns of wheel N (suffix _N; a flight log's wheels count from 0)")
@@ -84,6 +99,8 @@ def _pick_config(args, meta: dict):
 
 
 _FLIGHT_CMD_RE = re.compile(r"^cmd_torque_nm_(\d+)$")
+#: log kinds whose flight-software commands never reached a wheel (replays of imported data)
+NOT_APPLIED_KINDS = ("tach_csv_replay", "can_replay")
 BENCH_WHEEL_OF_3 = 1        # the roll wheel: the bench wheel of a three-wheel (zero-crossing) bench log
 
 
@@ -149,6 +166,12 @@ def _command_delay(meta: dict, cfg) -> int:
 def _flight_inputs(data, wheel: int | None, cfg, window: str | None) -> tuple[dict, dict, list[str]]:
     """Inputs of ``identify`` from a flight-software record, columns used, notes."""
     wheels = _flight_wheels(data)
+    kind = data.meta.get("kind")
+    if kind in NOT_APPLIED_KINDS:
+        raise IdentError(f"{data.path}:2: a {kind} log (meta kind {kind!r}, source "
+                         f"{data.meta.get('source', '?')}): its cmd_torque_nm_N were computed by the "
+                         f"replay and never applied to the wheel, so they are not its motor torque; "
+                         f"identify from the recorded source instead")
     if wheel is None:
         if len(wheels) != 1:
             raise LogError(f"{data.path}: a flight-software log of wheels "
@@ -232,17 +255,23 @@ def _window(spec: str | None, t: np.ndarray) -> np.ndarray:
 
 
 def _table(res: IdentResult) -> str:
-    units = {"beta1": "1/(N-m rad)", "beta2": "N-m", "D": "N-m-s/rad", "alpha": "-", "w0": "rad/s"}
-    lines = [f"{'param':<7}{'value':>14}{'1-sigma':>13}{'relative':>10}{'start':>14}  unit",
-             "-" * 70]
+    unit_txt = {"rpm": "- (tanh(k w), w in rpm)", "rad_s": "- (tanh(k w), w in rad/s)"}
+    units = {"beta1": "1/(N-m rad)", "beta2": "N-m", "D": "N-m-s/rad",
+             "alpha": unit_txt[res.alpha_unit], "w0": "rad/s"}
+    head = f"{'param':<12} {'value':>13} {'1-sigma':>11} {'relative':>10} {'start':>13}  unit"
+    lines = [head, "-" * (len(head) + 20)]
     for n in list(ALL_PARAMS) + ["w0"]:
         v = res.values[n]
         s = res.sigmas.get(n)
-        rel = None if s is None or v == 0 else abs(s / v)
+        rel = res.relative_sigma(n) if n != "w0" else (None if s is None or v == 0 else abs(s / v))
         s_txt = "fixed" if s is None else f"{s:.4g}"
         r_txt = "" if rel is None else f"{100 * rel:.3g} %"
-        lines.append(f"{n:<7}{v:>14.6g}{s_txt:>13}{r_txt:>10}{res.initial[n]:>14.6g}  {units[n]}")
-    lines.append("-" * 70)
+        if n in res.at_bound:
+            r_txt = "at bound"
+        label = f"alpha_{res.alpha_unit}" if n == "alpha" else n
+        lines.append(f"{label:<12} {v:>13.6g} {s_txt:>11} {r_txt:>10} {res.initial[n]:>13.6g}  {units[n]}")
+    lines.append("-" * (len(head) + 20))
+    lines.append("relative: 1-sigma over the value (alpha: over 1 - alpha, the tanh width it sets)")
     if res.rms_torque_residual_nm is not None:
         lines.append(f"rms torque residual {res.rms_torque_residual_nm:.4g} N-m")
     if res.rms_rate_residual_rad_s is not None:
@@ -294,6 +323,7 @@ def _write_config(cfg, res: IdentResult, out: str, source: str) -> None:
     wheel["beta2_nm"] = float(res.values["beta2"])
     wheel["viscous_nm_s_rad"] = float(res.values["D"])
     wheel["alpha"] = float(res.values["alpha"])
+    wheel["signum_rate_unit"] = res.alpha_unit
     comp = raw["compensation"]
     comp["offset_nm"] = float(res.values["beta2"])
     comp["coulomb_nm"] = float(res.values["beta2"])
@@ -335,7 +365,11 @@ def run(args) -> int:
             if motor is None:
                 notes.append("no motor_torque_nm column: motor torque taken as zero (a coast-down)")
             extra = {}
-        res = identify(t, rate, torque, motor, cfg.wheel, fit, **extra)
+        try:
+            res = identify(t, rate, torque, motor, cfg.wheel, fit, **extra)
+        except IdentError as e:
+            raise IdentError(f"{args.log}: {e}"
+                             + ("" if args.wheel is None else f" (wheel {args.wheel})")) from None
         res.notes.extend(notes)
     except (LogError, IdentError) as e:
         print(f"{prog}: {e}", file=sys.stderr)

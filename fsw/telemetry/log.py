@@ -594,8 +594,10 @@ TACH_CSV_DOC = """\
 Plain tach CSV (data recorded by other tools): optional leading '#' comment lines, then a header
 row, then one row per sample. Required: 't_s' (strictly increasing, seconds) and either
 'tach_counts' (integer magnitude >= 0) + 'tach_sign' (0 or 1, 1 = negative rate) or 'rate_rad_s'.
-Optional: 'torque_nm' (reaction torque, N-m), 'motor_torque_nm'. Other columns are read as
-numbers too. A last line without a line end is accepted when it parses."""
+Optional: 'torque_nm' (reaction torque, N-m: what the vehicle feels, T_r = -J dw/dt, positive
+while a wheel at positive rate slows down), 'motor_torque_nm' (N-m, positive accelerates toward
+positive rate). Other columns are read as numbers too. A UTF-8 byte-order mark is skipped; a last
+line without a line end is accepted when it parses."""
 
 
 def read_tach_csv(path: str | os.PathLike) -> LogData:
@@ -611,6 +613,8 @@ def read_tach_csv(path: str | os.PathLike) -> LogData:
         raw = p.read_bytes()
     except OSError as e:
         raise LogError(f"{p}: cannot read tach CSV: {e}") from e
+    if raw.startswith(b"\xef\xbb\xbf"):     # a UTF-8 byte-order mark (spreadsheet export)
+        raw = raw[3:]
     lines, _ = _split_lines(raw, p)
     i = 0
     while i < len(lines) and (lines[i].startswith("#") or lines[i].strip() == ""):
