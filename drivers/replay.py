@@ -55,6 +55,7 @@ log = logging.getLogger(__name__)
 HEADER_LINES = 3     # magic, meta, column header: record k is on line k + 4
 
 _STATUS_VALUES = frozenset(int(s) for s in SampleStatus)
+_STATUS_BY_VALUE = {int(s): s for s in SampleStatus}
 
 
 class ReplayError(LogError):
@@ -223,6 +224,15 @@ class ReplayBackend:
         self.counters = {"cycles": 0, "commands": 0, "tach_missing": 0, "att_missing": 0,
                          "torque_missing": 0, "over_limit": 0}
         self.wheels = [ReplayWheel(self, i) for i in range(self.n)]
+        # logged absences (served as None), found once on the arrays
+        timeout = int(SampleStatus.TIMEOUT)
+        self._tach_absent = [np.flatnonzero((L.data[f"tach_status_{i}"] == timeout)
+                                            & (L.data[f"tach_counts_{i}"] == -1)) for i in range(self.n)]
+        self._att_absent = np.flatnonzero((L.data["att_status"] == timeout) & (L.data["att_seq"] == -1)
+                                          & (L.data["att_t_s"] == -1.0))
+        self._tq_absent = np.flatnonzero(L.data["torque_sensor_status"] == timeout)
+        self._chunk: list = []
+        self._chunk0 = 0
 
     # -- per-cycle access ----------------------------------------------------------------------
     @property
@@ -265,12 +275,50 @@ class ReplayBackend:
             raise IndexError(f"{self.path}: replay past the last record ({self.n_cycles} cycles)")
         self.k += 1
         k = self.k
+        j = k - self._chunk0
+        if not 0 <= j < len(self._chunk):
+            self._build_chunk(k)
+            j = 0
         self.clock.sleep_until(self._t[k])
         self.counters["cycles"] += 1
-        return CycleInputs(
-            self._t[k], [self.tach(i) for i in range(self.n)], self.read_attitude(), self.read_torque(),
-            [r[k] for r in self._req] if self._req is not None else None,
-            [f[k] for f in self._faults] if self._faults is not None else None, self._slips[k], self._lag[k])
+        return self._chunk[j]
+
+    _CHUNK = 4096
+
+    def _build_chunk(self, k0: int) -> None:
+        """The inputs of cycles ``k0 .. k0 + _CHUNK - 1``, built column-wise (the same values and types
+        as ``tach()`` / ``read_attitude()`` / ``read_torque()`` give one cycle at a time)."""
+        k1 = min(k0 + self._CHUNK, self.n_cycles)
+        sl = slice(k0, k1)
+        st_of = _STATUS_BY_VALUE.__getitem__
+        wheels = []
+        for i in range(self.n):
+            t, c, s, q, st = self._tach[i]
+            col: list = list(map(TachSample, t[sl], c[sl], s[sl], q[sl], map(st_of, st[sl])))
+            for k in self._tach_absent[i][(self._tach_absent[i] >= k0) & (self._tach_absent[i] < k1)].tolist():
+                col[k - k0] = None
+                self.counters["tach_missing"] += 1
+            wheels.append(col)
+        f, a = self._att_f, self._att_ints
+        atts: list = list(map(AttitudeSample, f["att_t_s"][sl],
+                              zip(f["q_x"][sl], f["q_y"][sl], f["q_z"][sl], f["q_w"][sl]),
+                              zip(f["rate_x_rad_s"][sl], f["rate_y_rad_s"][sl], f["rate_z_rad_s"][sl]),
+                              a["att_seq"][sl], map(st_of, a["att_status"][sl])))
+        for k in self._att_absent[(self._att_absent >= k0) & (self._att_absent < k1)].tolist():
+            atts[k - k0] = None
+            self.counters["att_missing"] += 1
+        tf, ti = self._tq_f, self._tq_ints
+        tqs: list = list(map(TorqueSample, tf["torque_sensor_t_s"][sl], tf["torque_sensor_nm"][sl],
+                             ti["torque_sensor_seq"][sl], map(st_of, ti["torque_sensor_status"][sl])))
+        for k in self._tq_absent[(self._tq_absent >= k0) & (self._tq_absent < k1)].tolist():
+            tqs[k - k0] = None
+            self.counters["torque_missing"] += 1
+        n = k1 - k0
+        reqs = map(list, zip(*[r[sl] for r in self._req])) if self._req is not None else [None] * n
+        faults = map(list, zip(*[x[sl] for x in self._faults])) if self._faults is not None else [None] * n
+        self._chunk = list(map(CycleInputs, self._t[sl], map(list, zip(*wheels)), atts, tqs, reqs, faults,
+                               self._slips[sl], self._lag[sl]))
+        self._chunk0 = k0
 
     # -- the loop's backend interface (fsw.loop.Backend) -----------------------------------------
     def sample(self, i: int, t_s: float, slips: int, lag_s: float) -> CycleInputs:
@@ -292,9 +340,17 @@ class ReplayBackend:
         return None
 
     def write(self, cmds: Iterable[WheelCommand]) -> None:
-        """Capture one cycle's commands (one per wheel, in wheel order)."""
+        """Capture one cycle's commands (one per wheel, in wheel order; see ``ReplayWheel``)."""
+        lim = self.torque_limit_nm
+        bound = lim * (1.0 + 1e-12) if lim is not None else None
+        n = 0
         for w, c in zip(self.wheels, cmds):
-            w.write_command(c)
+            if bound is not None and not (abs(c.torque_nm) + c.dither_amplitude_nm <= bound):
+                w.write_command(c)          # counted and logged there
+                continue
+            w.commands.append(c)
+            n += 1
+        self.counters["commands"] += n
 
 
 # ----------------------------------------------------------------------------------------------

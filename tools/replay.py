@@ -140,7 +140,7 @@ def replay_log(log_data, cfg, *, n_wheels: int | None = None, realtime: bool = F
     from rwdither.fsw.app import FlightSoftware, FlightTables
     from rwdither.fsw.clock import MonotonicClock, SimClock
     from rwdither.fsw.loop import FlightLoop
-    from rwdither.fsw.telemetry.recorder import ColumnSink
+    from rwdither.fsw.telemetry.recorder import CycleSink
 
     n = n_wheels if n_wheels is not None else wheel_count(log_data)
     if attitude is None:
@@ -155,7 +155,7 @@ def replay_log(log_data, cfg, *, n_wheels: int | None = None, realtime: bool = F
             fsw.restore(state)
         except ValueError as e:
             raise ReplayError(f"{log_data.path}:2: meta initial_state: {e}") from None
-    sink = ColumnSink(n)
+    sink = CycleSink(n)
     t_first = be.times_s[0]
     loop = FlightLoop(fsw, be, SimClock(t_first), cfg.controller.rate_hz, t0_s=t_first, sinks=[sink])
     t0 = time.perf_counter()

@@ -15,7 +15,7 @@ from __future__ import annotations
 from typing import Any, Sequence
 
 from rwdither.fsw.interfaces import CycleInputs, CycleOutputs, SampleStatus
-from rwdither.fsw.telemetry.channels import ABSENT_ATTITUDE, ABSENT_TACH, ABSENT_TORQUE, record_columns
+from rwdither.fsw.telemetry.channels import ABSENT_ATTITUDE, ABSENT_TACH, ABSENT_TORQUE, WHEEL_STATUS, record_columns
 
 _OK = SampleStatus.OK
 
@@ -132,3 +132,59 @@ class LogSink:
         finally:
             if self.event_writer is not None:
                 self.event_writer.close()
+
+
+class CycleSink(_KeepingSink):
+    """Keeps each cycle's ``(inputs, outputs)`` as they are (no row is built while the loop runs);
+    ``column_lists`` reads output channels straight from the outputs, ``rows`` builds whole records
+    on first use. What a replay keeps: its comparison reads only outputs."""
+
+    def __init__(self, n_wheels: int, events: bool = True) -> None:
+        super().__init__(n_wheels, events)
+        self.cycles: list[tuple] = []
+        self._rows: list[tuple] | None = None
+
+    def on_cycle(self, fsw: Any, inp: CycleInputs, out: CycleOutputs) -> None:
+        self.cycles.append((inp, out))
+        if self._events:
+            evs = fsw.events.drain()
+            if evs:
+                self.events += evs
+                self.cycle_events += [(out.cycle, e) for e in evs]
+
+    @property
+    def rows(self) -> list[tuple]:
+        if self._rows is None or len(self._rows) != len(self.cycles):
+            n = self.n
+            self._rows = [record_row(i, o, n) for i, o in self.cycles]
+        return self._rows
+
+    def column_lists(self, names: Sequence[str]) -> dict[str, list]:
+        outs = [o for _, o in self.cycles]
+        vehicle = {"mode": lambda o: o.mode, "att_err_x_rad": lambda o: o.att_err_rad[0],
+                   "att_err_y_rad": lambda o: o.att_err_rad[1], "att_err_z_rad": lambda o: o.att_err_rad[2],
+                   "tach_rejects": lambda o: o.tach_rejects, "clamps": lambda o: o.clamps,
+                   "events": lambda o: o.events, "cycle": lambda o: o.cycle}
+        status_index = {c: k for k, c in enumerate(WHEEL_STATUS)}
+        res: dict[str, list] = {}
+        need_rows = []
+        for c in names:
+            if c in vehicle:
+                res[c] = list(map(vehicle[c], outs))
+                continue
+            base, _, idx = c.rpartition("_")
+            if base in status_index and idx.isdigit() and int(idx) < self.n:
+                k, i = status_index[base], int(idx)
+                res[c] = [o.wheels[i][k] for o in outs]
+            else:
+                need_rows.append(c)
+        if need_rows:
+            cidx = {c: k for k, c in enumerate(self.columns)}
+            rows = self.rows
+            for c in need_rows:
+                k = cidx[c]
+                res[c] = [r[k] for r in rows]
+        return {c: res[c] for c in names}
+
+    def records(self) -> list[dict]:
+        return [dict(zip(self.columns, r)) for r in self.rows]
