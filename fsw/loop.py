@@ -18,7 +18,9 @@ log, a stop condition, a latched backend fault).
 """
 from __future__ import annotations
 
-from typing import Any, Callable, Protocol, Sequence
+import contextlib
+import gc
+from typing import Any, Callable, Iterator, Protocol, Sequence
 
 from rwdither.fsw.app import FlightSoftware
 from rwdither.fsw.clock import Clock
@@ -97,3 +99,20 @@ class FlightLoop:
             if on_cycle is not None:
                 on_cycle(k, t_k)
         return k
+
+
+@contextlib.contextmanager
+def paused_gc() -> Iterator[None]:
+    """Pause Python's cyclic garbage collector for a lockstep run (simulation, replay).
+
+    The loop's messages are tuples that hold no reference cycles, so reference counting frees them;
+    but a run that keeps its records grows the heap by a few objects a cycle, and every collection
+    pass walks all of them: on a 24 h replay that costs more than the flight code. Not for real-time
+    runs against devices, whose driver threads may make cyclic garbage."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()

@@ -5,7 +5,7 @@ from typing import Callable, Sequence
 
 from rwdither.fsw.app import FlightSoftware, FlightTables
 from rwdither.fsw.config import Config
-from rwdither.fsw.loop import FlightLoop
+from rwdither.fsw.loop import FlightLoop, paused_gc
 from rwdither.fsw.telemetry.recorder import RecordSink, record_columns, record_row
 from rwdither.sim.backend import SimulationBackend
 from rwdither.sim.truth import RunResult
@@ -63,7 +63,8 @@ def run(configs: Config | list[Config], *, keep_records: bool = False,
     def tick(k: int, t_k: float) -> None:
         if progress and (k % every == 1 % every or k == be.n_cycles):
             progress(t_k + period - be.t0_s, duration_s)
-    loop.run(be.n_cycles, tick if progress else None)
+    with paused_gc():
+        loop.run(be.n_cycles, tick if progress else None)
     rec = be.recorder()
     return [rec.result(i, cl[i], keepers[i].records if keep_records else [], loop.fsws[i].events.drain())
             for i in range(n)]

@@ -139,7 +139,7 @@ def replay_log(log_data, cfg, *, n_wheels: int | None = None, realtime: bool = F
     from rwdither.drivers.replay import ReplayBackend, ReplayError, wheel_count
     from rwdither.fsw.app import FlightSoftware, FlightTables
     from rwdither.fsw.clock import MonotonicClock, SimClock
-    from rwdither.fsw.loop import FlightLoop
+    from rwdither.fsw.loop import FlightLoop, paused_gc
     from rwdither.fsw.telemetry.recorder import CycleSink
 
     n = n_wheels if n_wheels is not None else wheel_count(log_data)
@@ -159,7 +159,8 @@ def replay_log(log_data, cfg, *, n_wheels: int | None = None, realtime: bool = F
     t_first = be.times_s[0]
     loop = FlightLoop(fsw, be, SimClock(t_first), cfg.controller.rate_hz, t0_s=t_first, sinks=[sink])
     t0 = time.perf_counter()
-    loop.run(be.n_cycles)
+    with paused_gc():
+        loop.run(be.n_cycles)
     return ReplayRun(sink, be, time.perf_counter() - t0)
 
 
@@ -348,7 +349,9 @@ def main(args) -> int:
     try:
         kind = log_kind(args.log)
         if kind == "telemetry":
-            return _main_telemetry(args)
+            from rwdither.fsw.loop import paused_gc
+            with paused_gc():          # a day's log is millions of small objects: no collection passes
+                return _main_telemetry(args)
         if kind == "can":
             return _main_can(args)
         return _main_tach_csv(args)

@@ -161,30 +161,29 @@ class CycleSink(_KeepingSink):
 
     def column_lists(self, names: Sequence[str]) -> dict[str, list]:
         outs = [o for _, o in self.cycles]
-        vehicle = {"mode": lambda o: o.mode, "att_err_x_rad": lambda o: o.att_err_rad[0],
-                   "att_err_y_rad": lambda o: o.att_err_rad[1], "att_err_z_rad": lambda o: o.att_err_rad[2],
-                   "tach_rejects": lambda o: o.tach_rejects, "clamps": lambda o: o.clamps,
-                   "events": lambda o: o.events, "cycle": lambda o: o.cycle}
-        status_index = {c: k for k, c in enumerate(WHEEL_STATUS)}
-        res: dict[str, list] = {}
-        need_rows = []
-        for c in names:
-            if c in vehicle:
-                res[c] = list(map(vehicle[c], outs))
-                continue
-            base, _, idx = c.rpartition("_")
-            if base in status_index and idx.isdigit() and int(idx) < self.n:
-                k, i = status_index[base], int(idx)
-                res[c] = [o.wheels[i][k] for o in outs]
-            else:
-                need_rows.append(c)
-        if need_rows:
+        have: dict[str, Any] = {}
+        if not outs:
+            return {c: [] for c in names}
+        status_names = set(WHEEL_STATUS)
+        wanted = set(names)
+        if wanted & {"mode", "att_err_x_rad", "att_err_y_rad", "att_err_z_rad", "tach_rejects", "clamps",
+                     "events", "cycle"}:
+            cols = list(zip(*[(o.mode, *o.att_err_rad, o.tach_rejects, o.clamps, o.events, o.cycle) for o in outs]))
+            for c, v in zip(("mode", "att_err_x_rad", "att_err_y_rad", "att_err_z_rad", "tach_rejects", "clamps",
+                             "events", "cycle"), cols):
+                have[c] = v
+        for i in range(self.n):
+            if any(c.rpartition("_")[0] in status_names and c.endswith(f"_{i}") for c in wanted):
+                for c, v in zip(WHEEL_STATUS, zip(*[o.wheels[i] for o in outs])):
+                    have[f"{c}_{i}"] = v
+        missing = [c for c in names if c not in have]
+        if missing:
             cidx = {c: k for k, c in enumerate(self.columns)}
             rows = self.rows
-            for c in need_rows:
+            for c in missing:
                 k = cidx[c]
-                res[c] = [r[k] for r in rows]
-        return {c: res[c] for c in names}
+                have[c] = [r[k] for r in rows]
+        return {c: list(have[c]) for c in names}
 
     def records(self) -> list[dict]:
         return [dict(zip(self.columns, r)) for r in self.rows]
