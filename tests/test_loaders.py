@@ -15,16 +15,15 @@ from __future__ import annotations
 
 import logging
 import re
-import signal
 import struct
 import zlib
-from contextlib import contextmanager
 from pathlib import Path
 
 import can
 import pytest
 import yaml
 
+from guards import Hang, no_hang  # noqa: F401,I001
 from rwdither.drivers.can_logs import CanLogError, check_blf, open_can_log
 from rwdither.drivers.replay import ReplayError, read_can_log
 from rwdither.fsw import config
@@ -33,23 +32,6 @@ from rwdither.fsw.telemetry.log import LogError, read_tach_csv
 from rwdither.tools import cli
 
 
-class Hang(Exception):
-    """Still running when the hang guard fired."""
-
-
-@contextmanager
-def no_hang(seconds: float = 20.0):
-    """Fail (instead of hanging the suite) when the body runs past ``seconds``: a guard against
-    endless loops, far above what the body needs, not a speed check."""
-    def fire(signum, frame):
-        raise Hang(f"still running after {seconds} s")
-    old = signal.signal(signal.SIGALRM, fire)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
-    try:
-        yield
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, old)
 
 
 def run_cli(capsys, *argv) -> tuple[int, str, str]:

@@ -18,10 +18,8 @@ from __future__ import annotations
 
 import copy
 import math
-import signal
 import struct
 import tempfile
-from contextlib import contextmanager
 from pathlib import Path
 
 import can
@@ -30,6 +28,7 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from guards import Hang, no_hang  # noqa: F401,I001
 from rwdither.drivers.can_logs import CanLogError, open_can_log
 from rwdither.drivers.nsp import NspTable
 from rwdither.fsw import config
@@ -40,21 +39,6 @@ SETTINGS = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow, Heal
 MAX_MESSAGE = 600       # longest error message accepted (path + field + a short echo)
 
 
-class Hang(Exception):
-    pass
-
-
-@contextmanager
-def no_hang(seconds: float = 10.0):
-    def fire(signum, frame):
-        raise Hang(f"still running after {seconds} s")
-    old = signal.signal(signal.SIGALRM, fire)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
-    try:
-        yield
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, old)
 
 
 def one_line(e: Exception) -> None:
@@ -74,7 +58,7 @@ def load_text(text_: str) -> None:
         p = Path(td) / "c.yaml"
         p.write_text(text_, encoding="utf-8", errors="surrogatepass")
         try:
-            with no_hang():
+            with no_hang(10.0):
                 cfg = config.load(p)
         except ConfigError as e:
             one_line(e)
@@ -136,7 +120,7 @@ values = st.recursive(scalars, lambda kids: st.one_of(st.lists(kids, max_size=5)
 
 def check_mapping(d) -> None:
     try:
-        with no_hang():
+        with no_hang(10.0):
             cfg = config.from_mapping(d)
     except ConfigError as e:
         one_line(e)
@@ -194,7 +178,7 @@ def test_PRP_002_in_range_numbers_accepted_or_refused_by_name(field_, x):
 @given(st.lists(st.text(max_size=30), max_size=4))
 def test_PRP_003_parse_set_any_items(items):
     try:
-        with no_hang():
+        with no_hang(10.0):
             out = config.parse_set(items)
     except ConfigError as e:
         one_line(e)
@@ -295,7 +279,7 @@ def test_PRP_004_mutated_can_logs_give_frames_or_one_error(fmt):
             p = Path(td) / f"m{suffix}"
             p.write_bytes(data)
             try:
-                with no_hang():
+                with no_hang(10.0):
                     msgs = list(open_can_log(p))
             except CanLogError as e:
                 one_line(e)
@@ -331,7 +315,7 @@ def test_PRP_005_tach_csv(header, rows, preamble, end):
         p = Path(td) / "t.csv"
         p.write_bytes(body.encode("utf-8", "surrogatepass"))
         try:
-            with no_hang():
+            with no_hang(10.0):
                 out = read_tach_csv(p)
         except LogError as e:
             one_line(e)
@@ -350,7 +334,7 @@ def test_PRP_005_mutated_tach_csv(data):
         p = Path(td) / "t.csv"
         p.write_bytes(b)
         try:
-            with no_hang():
+            with no_hang(10.0):
                 read_tach_csv(p)
         except LogError as e:
             one_line(e)
@@ -376,7 +360,7 @@ def test_PRP_006_nsp_table_mutated(data):
         p = Path(td) / "nsp.yaml"
         p.write_text("".join(lines), encoding="utf-8", errors="surrogatepass")
         try:
-            with no_hang():
+            with no_hang(10.0):
                 t = NspTable.load(p)
         except ConfigError as e:
             one_line(e)
