@@ -18,6 +18,16 @@ from differencing, and the integrator starts at zero.
 
 Determinism (REQ APP-003): the outputs are a function of the inputs and of the state carried in
 this object, which is itself a function of past inputs; nothing reads a clock or a random source.
+
+Totality (REQ APP-004): ``step`` takes any inputs (NaN, infinities, huge or non-integer values,
+missing samples, lists of the wrong length, unknown statuses) without raising, and every field of
+every ``WheelCommand`` it returns is finite and within the torque limit. Each stage is total on its
+own, nothing is wrapped in a catch-all: the validator rejects a sample it cannot use (a verdict), a
+non-finite cycle time is replaced by the last good one and rejects every sample of the cycle, a
+missing or non-finite torque request is taken as zero, an attitude outside the physical range
+(``ATT_Q_MAX``, ``ATT_RATE_MAX_RAD_S``) is rejected before it reaches the controller, and a
+torque the controller cannot compute finitely is zeroed; each of these emits ``INPUT_REJECTED``
+(or ``TACH_REJECTED`` / ``ATT_REJECTED``).
 """
 from __future__ import annotations
 
@@ -29,13 +39,43 @@ from rwdither.fsw.config import CompensationParams, ControllerParams, VehiclePar
 from rwdither.fsw.control.attitude import AttitudeGains, AttitudeState, allocate, attitude_step
 from rwdither.fsw.control.compensation import CompState, compensation_step
 from rwdither.fsw.control.limiter import limit_torque
-from rwdither.fsw.health.validator import ValidatorState, Verdict, validate_tach
+from rwdither.fsw.health.validator import ValidatorState, Verdict, seq_advanced, validate_tach
 from rwdither.fsw.interfaces import (CycleInputs, CycleOutputs, Mode, SampleStatus, TachFormat, WheelCommand,
                                      WheelStatus)
 from rwdither.fsw.telemetry.channels import output_columns, record_columns  # noqa: F401 (re-exported)
 
 _V_OK = Verdict.OK
 _DISABLED = (0, 0.0, 0.0, 0.0)     # dither_enabled, amplitude, frequency, t0 of a command without dither
+_TIMEOUT = Verdict.TIMEOUT
+ATT_Q_MAX = 1.0 + 1e-6             # |quaternion component| of a usable attitude sample
+ATT_RATE_MAX_RAD_S = 100.0         # |body rate| of a usable attitude sample (far beyond any slew)
+_SAT_OK = SampleStatus.OK
+
+
+def _finite(v) -> float | None:
+    """``v`` as a finite float, or None (NaN, infinities, ints beyond a float, non-numbers)."""
+    if type(v) is float:
+        return v if v - v == 0.0 else None
+    if isinstance(v, (str, bytes)) or v is None:
+        return None
+    try:
+        f = float(v)
+    except (TypeError, ValueError, OverflowError):
+        return None
+    return f if f - f == 0.0 else None
+
+
+def _usable_attitude(att) -> bool:
+    """Quaternion of 4 and rate of 3 components, each finite and in the physical range."""
+    q, w = att.q_bl, att.rate_rad_s
+    try:
+        if len(q) != 4 or len(w) != 3:
+            return False
+        qm, wm = ATT_Q_MAX, ATT_RATE_MAX_RAD_S
+        return (abs(q[0]) <= qm and abs(q[1]) <= qm and abs(q[2]) <= qm and abs(q[3]) <= qm
+                and abs(w[0]) <= wm and abs(w[1]) <= wm and abs(w[2]) <= wm)
+    except TypeError:
+        return False
 
 
 @dataclass(frozen=True)
@@ -74,6 +114,7 @@ class FlightSoftware:
         self.val_state = [ValidatorState() for _ in range(n_wheels)]
         self.last_verdict = [Verdict.OK] * n_wheels
         self.last_att_seq: int | None = None
+        self.last_t_s = 0.0                 # the last finite cycle time (stands in for a non-finite one)
         self.cycle = 0
         self.tach_rejects = 0
         self.clamps = 0
@@ -95,7 +136,7 @@ class FlightSoftware:
                 "val_last_seq": [st.last_seq for st in self.val_state],
                 "last_verdict": [int(v) for v in self.last_verdict],
                 "event_counts": {str(k): v for k, v in self.events.counts.items()},
-                "events_total": self.events.total}
+                "events_total": self.events.total, "last_t_s": self.last_t_s}
 
     def restore(self, state: dict) -> None:
         """Take over a ``snapshot()`` (of a flight code with the same number of wheels)."""
@@ -116,6 +157,8 @@ class FlightSoftware:
             self.last_verdict = [Verdict(int(v)) for v in state["last_verdict"]]
             self.events.counts = {int(k): int(v) for k, v in state["event_counts"].items()}
             self.events.total = int(state["events_total"])
+            lt = _finite(state.get("last_t_s", 0.0))
+            self.last_t_s = 0.0 if lt is None else lt
         except (KeyError, TypeError, ValueError) as e:
             raise ValueError(f"flight-software state does not restore: {e}") from None
 
@@ -123,10 +166,20 @@ class FlightSoftware:
     def step(self, inputs: CycleInputs) -> CycleOutputs:
         """One cycle (REQ APP-001). Called only by ``fsw.loop.FlightLoop``."""
         t_s = inputs.t_s
+        time_ok = type(t_s) is float and t_s - t_s == 0.0
+        if not time_ok:
+            t = _finite(t_s)
+            time_ok = t is not None
+            if t is None:
+                t = self.last_t_s
+                self.events.emit(t, ev.INPUT_REJECTED, what="cycle time", reason=f"{t_s!r}",
+                                 action="every sample of the cycle rejected")
+            t_s = t
+        self.last_t_s = t_s
         if inputs.drive_faults:
             self._supervise(t_s, inputs.drive_faults)
-        rates, valid, signs, verdicts = self._read_tachs(t_s, inputs.tachs)
-        requests, err = self._attitude(t_s, inputs, rates)
+        rates, valid, signs, verdicts = self._read_tachs(t_s, inputs.tachs, time_ok)
+        requests, err = self._attitude(t_s, inputs, rates, time_ok)
         cmds, wheels = self._wheels(t_s, requests, rates, valid, signs, verdicts)
         out = CycleOutputs(self.cycle, cmds, wheels, int(self.mode), err, self.tach_rejects, self.clamps,
                            self.events.total)
@@ -140,18 +193,24 @@ class FlightSoftware:
                 self.events.emit(t_s, ev.DRIVE_FAULT, wheel=i, fault=f)
                 self.set_mode(t_s, Mode.SAFE, f"wheel {i}: {f}")
 
-    def _read_tachs(self, t_s: float, tachs) -> tuple[list, list, list, list]:
-        """Validate and decode each wheel's tach sample; -> rates, validity, sign bits, verdicts."""
+    def _read_tachs(self, t_s: float, tachs, time_ok: bool = True) -> tuple[list, list, list, list]:
+        """Validate and decode each wheel's tach sample; -> rates, validity, sign bits, verdicts.
+        Without a usable cycle time (``time_ok`` False) no sample can be shown fresh: TIMEOUT."""
         n = self.n
         rates = [0.0] * n
         valid = [False] * n
         signs = [0] * n
         verdicts = [0] * n
         fmt, timeout_s, emit = self.tables.tach, self.tables.controller.tach_timeout_s, self.events.emit
+        if tachs is None:
+            tachs = ()
         ntach = len(tachs)
         for i in range(n):
             s = tachs[i] if i < ntach else None
-            self.val_state[i], verdict, rate = validate_tach(self.val_state[i], s, t_s, timeout_s, fmt)
+            if time_ok:
+                self.val_state[i], verdict, rate = validate_tach(self.val_state[i], s, t_s, timeout_s, fmt)
+            else:
+                verdict, rate = (_TIMEOUT if s is not None else Verdict.MISSING), 0.0
             ok = verdict is _V_OK
             valid[i] = ok
             rates[i] = rate
@@ -167,7 +226,7 @@ class FlightSoftware:
             self.last_verdict[i] = verdict
         return rates, valid, signs, verdicts
 
-    def _attitude(self, t_s: float, inputs: CycleInputs, rates: list) -> tuple[list, tuple]:
+    def _attitude(self, t_s: float, inputs: CycleInputs, rates: list, time_ok: bool = True) -> tuple[list, tuple]:
         """The wheels' torque requests: the attitude controller's, or an external request."""
         n = self.n
         tb = self.tables
@@ -175,16 +234,19 @@ class FlightSoftware:
         att_ok = False
         err = (0.0, 0.0, 0.0)
         if att is not None:
-            q, w = att.q_bl, att.rate_rad_s
-            att_ok = (att.status == SampleStatus.OK and t_s - att.t_s <= tb.controller.tach_timeout_s
-                      and att.seq != self.last_att_seq
-                      and math.isfinite(q[0] + q[1] + q[2] + q[3] + w[0] + w[1] + w[2]))
+            seq = seq_advanced(att.seq, self.last_att_seq)
+            try:
+                fresh = time_ok and t_s - att.t_s <= tb.controller.tach_timeout_s    # False for NaN
+            except (TypeError, OverflowError):
+                fresh = False
+            att_ok = att.status == _SAT_OK and fresh and seq is not None and _usable_attitude(att)
             if not att_ok:
                 self.events.emit(t_s, ev.ATT_REJECTED, reason="status/age/seq/finite")
-            self.last_att_seq = att.seq
+            if seq is not None:
+                self.last_att_seq = seq
         request_nm = inputs.request_nm
         if request_nm is not None:
-            requests = [float(request_nm[i]) for i in range(n)]
+            requests = self._requests(t_s, request_nm)
         elif att_ok and tb.vehicle is not None:
             c = tb.controller
             jw = tb.wheel_inertia_kg_m2
@@ -194,9 +256,33 @@ class FlightSoftware:
                 self.att_state, att.q_bl, att.rate_rad_s, h, self.period_s, self.gains,
                 tb.vehicle.inertia_kg_m2, tb.vehicle.orbit_rate_rad_s, c.gyroscopic_ff, c.torque_limit_nm)
             requests = list(allocate(tau)) if n == 3 else list(allocate(tau))[:n]
+            if not math.isfinite(sum(requests) + err[0] + err[1] + err[2]):
+                # cannot happen for inputs in range; a controller that overflows commands nothing
+                self.events.emit(t_s, ev.INPUT_REJECTED, what="attitude torque", reason="not finite",
+                                 action="torque requests zeroed")
+                requests = [r if math.isfinite(r) else 0.0 for r in requests]
+                err = (err[0] if math.isfinite(err[0]) else 0.0, err[1] if math.isfinite(err[1]) else 0.0,
+                       err[2] if math.isfinite(err[2]) else 0.0)
         else:
             requests = [0.0] * n
         return requests, err
+
+    def _requests(self, t_s: float, request_nm) -> list:
+        """An external request per wheel; a missing or non-finite one is taken as zero (and reported)."""
+        n = self.n
+        try:
+            nr = len(request_nm)
+        except TypeError:
+            request_nm, nr = (), 0
+        out = [0.0] * n
+        for i in range(n):
+            r = _finite(request_nm[i]) if i < nr else None
+            if r is None:
+                self.events.emit(t_s, ev.INPUT_REJECTED, what=f"wheel {i}: torque request",
+                                 reason="missing" if i >= nr else f"{request_nm[i]!r}", action="taken as zero")
+                r = 0.0
+            out[i] = r
+        return out
 
     def _wheels(self, t_s: float, requests: list, rates: list, valid: list, signs: list,
                 verdicts: list) -> tuple[tuple, tuple]:

@@ -34,8 +34,10 @@ WINDOW_ENTER = EventDef(5, "WINDOW_ENTER", Severity.DIAGNOSTIC, "wheel {wheel}: 
 WINDOW_EXIT = EventDef(6, "WINDOW_EXIT", Severity.DIAGNOSTIC, "wheel {wheel}: left the zero-rate window", throttle=200)
 ATT_REJECTED = EventDef(7, "ATT_REJECTED", Severity.WARNING_HI, "attitude sample rejected ({reason}); holding torque zero")
 DRIVE_FAULT = EventDef(8, "DRIVE_FAULT", Severity.WARNING_HI, "wheel {wheel}: drive fault {fault}; SAFE")
+INPUT_REJECTED = EventDef(9, "INPUT_REJECTED", Severity.WARNING_HI, "{what} rejected ({reason}); {action}")
 
-ALL = [TACH_REJECTED, TACH_RECOVERED, CMD_CLAMPED, MODE_CHANGE, WINDOW_ENTER, WINDOW_EXIT, ATT_REJECTED, DRIVE_FAULT]
+ALL = [TACH_REJECTED, TACH_RECOVERED, CMD_CLAMPED, MODE_CHANGE, WINDOW_ENTER, WINDOW_EXIT, ATT_REJECTED, DRIVE_FAULT,
+       INPUT_REJECTED]
 
 
 @dataclass

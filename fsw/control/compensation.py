@@ -120,7 +120,9 @@ def compensation_step(state: CompState, p, enabled: bool, rate_meas_rad_s: float
             if not state.in_window:
                 t0 = t_s
             if p.dither_placement == "fsw":
-                dither_fsw = p.dither_amplitude_nm * math.sin(p.dither_freq_rad_s * (t_s - t0))
+                ph = p.dither_freq_rad_s * (t_s - t0)
+                # a phase beyond any float (t and t0 of opposite huge signs) has no sine: no dither
+                dither_fsw = p.dither_amplitude_nm * math.sin(ph) if ph - ph == 0.0 else 0.0
             else:
                 d_on = True
     out = CompOut(viscous, coulomb, offset, dither_fsw, in_window, sign, d_on,

@@ -14,33 +14,109 @@ from __future__ import annotations
 
 from typing import Any, Sequence
 
+from rwdither.fsw.health.validator import as_int
 from rwdither.fsw.interfaces import CycleInputs, CycleOutputs, SampleStatus
 from rwdither.fsw.telemetry.channels import ABSENT_ATTITUDE, ABSENT_TACH, ABSENT_TORQUE, record_columns
 
 _OK = SampleStatus.OK
+_ERROR = int(SampleStatus.ERROR)
+_I64_MIN, _I64_MAX = -(1 << 63), (1 << 63) - 1
+
+
+# --- finite placeholders for inputs a log cannot hold (channels: "never NaN, so a log always parses")
+def _f(v, placeholder: float):
+    """A float column's value: ``v`` when it is a finite number, else ``placeholder``."""
+    if type(v) is float:
+        return v if v - v == 0.0 else placeholder
+    if type(v) is int:
+        return v if -1e300 < v < 1e300 else placeholder
+    if isinstance(v, (str, bytes)) or v is None:
+        return placeholder
+    try:
+        f = float(v)
+    except (TypeError, ValueError, OverflowError):
+        return placeholder
+    return f if f - f == 0.0 else placeholder
+
+
+def _i(v, placeholder: int) -> int:
+    """An integer column's value: ``v`` when it is an integer within 64 bits, else ``placeholder``."""
+    x = v if type(v) is int else as_int(v)
+    return x if x is not None and _I64_MIN <= x <= _I64_MAX else placeholder
+
+
+def _attitude_row(att) -> tuple:
+    """An attitude sample with a value the log cannot hold: placeholders, and status ERROR (rejected)."""
+    q, w = att.q_bl, att.rate_rad_s
+    try:
+        qs = tuple(q[k] for k in range(4))
+        ws = tuple(w[k] for k in range(3))
+    except (TypeError, IndexError, KeyError):
+        return ABSENT_ATTITUDE[:2] + (_ERROR,) + ABSENT_ATTITUDE[3:]
+    vals = (_f(att.t_s, -1.0),) + tuple(_f(x, 0.0) for x in qs + ws)
+    seq = _i(att.seq, -1)
+    status = _i(att.status, _ERROR)
+    if vals != (att.t_s,) + qs + ws or seq != att.seq or type(att.seq) is bool:
+        status = _ERROR
+    return (vals[0], seq, status) + vals[1:]
+
+
+def _torque_row(tq) -> tuple:
+    t, seq, v, st = tq.t_s, tq.seq, tq.torque_nm, tq.status
+    if type(t) is float and type(v) is float and t - t == 0.0 and v - v == 0.0 and type(seq) is int \
+            and _I64_MIN <= seq <= _I64_MAX:
+        return (t, seq, v, st if type(st) is int else _i(st, _ERROR))
+    r = (_f(t, -1.0), _i(seq, -1), _f(v, 0.0), _i(st, _ERROR))
+    if r[0] != t or r[1] != seq or r[2] != v or type(seq) is bool:
+        r = r[:3] + (_ERROR,)                 # a value replaced: the sample is logged as rejected
+    return r
+
+
+def _tach_row(s) -> tuple:
+    t, c, sg, q, st = s
+    if type(t) is float and t - t == 0.0 and type(c) is int and type(sg) is int and type(q) is int \
+            and _I64_MIN <= c <= _I64_MAX and _I64_MIN <= q <= _I64_MAX and _I64_MIN <= sg <= _I64_MAX:
+        return (t, c, sg, q, 0 if st is _OK else _i(st, _ERROR))
+    # the validator rejected it (verdict column); the values the log cannot hold become placeholders
+    return (_f(t, -1.0), _i(c, -1), _i(sg, -1), _i(q, -1), _i(st, _ERROR))
 
 
 def record_row(inp: CycleInputs, out: CycleOutputs, n_wheels: int) -> tuple:
-    """The record of one cycle, in ``record_columns(n_wheels)`` order."""
+    """The record of one cycle, in ``record_columns(n_wheels)`` order.
+
+    Inputs the log cannot hold (NaN, infinities, numbers beyond 64 bits, non-numbers) are logged as
+    finite placeholders: time -1, value 0, counts/sign/seq -1; an attitude or torque sample with such
+    a value is logged with status ERROR (rejected), a tach sample's rejection is in ``tach_verdict``.
+    Valid inputs are logged as given."""
     att = inp.att
     if att is not None:
         q, w = att.q_bl, att.rate_rad_s
-        a = (att.t_s, att.seq, int(att.status), q[0], q[1], q[2], q[3], w[0], w[1], w[2])
+        st = att.status
+        try:
+            x = att.t_s + q[0] + q[1] + q[2] + q[3] + w[0] + w[1] + w[2]
+            plain = type(x) is float and x - x == 0.0 and type(att.seq) is int and \
+                _I64_MIN <= att.seq <= _I64_MAX and type(st) in (int, SampleStatus) and len(q) == 4 and len(w) == 3
+        except (TypeError, OverflowError, IndexError, KeyError):
+            plain = False
+        a = (att.t_s, att.seq, int(st), q[0], q[1], q[2], q[3], w[0], w[1], w[2]) if plain else _attitude_row(att)
     else:
         a = ABSENT_ATTITUDE
     tq = inp.torque
-    tqr = (tq.t_s, tq.seq, tq.torque_nm, int(tq.status)) if tq is not None else ABSENT_TORQUE
-    row = (out.cycle, inp.t_s, out.mode, inp.slips, float(inp.lag_s)) + a + out.att_err_rad + tqr + \
+    tqr = _torque_row(tq) if tq is not None else ABSENT_TORQUE
+    t, lag, slips = inp.t_s, inp.lag_s, inp.slips
+    if not (type(t) is float and t - t == 0.0):
+        t = _f(t, -1.0)
+    lag = float(lag) if type(lag) is float and lag - lag == 0.0 else _f(lag, 0.0)
+    if type(slips) is not int or not (_I64_MIN <= slips <= _I64_MAX):
+        slips = _i(slips, 0)
+    row = (out.cycle, t, out.mode, slips, lag) + a + out.att_err_rad + tqr + \
         (out.tach_rejects, out.clamps, out.events)
-    tachs, faults, wheels = inp.tachs, inp.drive_faults, out.wheels
+    tachs, faults, wheels = inp.tachs or (), inp.drive_faults, out.wheels
     nt = len(tachs)
     nf = len(faults) if faults else 0
     for i in range(n_wheels):
         s = tachs[i] if i < nt else None
-        if s is not None:
-            ts = (s.t_s, s.counts, s.sign, s.seq, 0 if s.status is _OK else int(s.status))
-        else:
-            ts = ABSENT_TACH
+        ts = _tach_row(s) if s is not None else ABSENT_TACH
         row += ts + ((1 if (i < nf and faults[i]) else 0),) + wheels[i]
     return row
 
