@@ -103,6 +103,10 @@ class NspDecoder:
     trailing ESC), ``short_frames`` (fewer than 5 bytes after unescaping), ``crc_errors`` or
     ``oversize_frames`` (no END within ``max_frame_bytes``; the decoder then resynchronizes on the
     next END). Rejected bytes add to ``garbage_bytes``. ``frames`` counts good packets.
+
+    The limit is on the escaped frame (the bytes between two ENDs) and does not depend on how the
+    stream is read: a frame longer than ``max_frame_bytes`` is dropped whether it arrives in one
+    read or in many, with the same counters.
     """
 
     COUNTERS = ("frames", "crc_errors", "short_frames", "slip_errors", "oversize_frames",
@@ -147,12 +151,18 @@ class NspDecoder:
                 c["garbage_bytes"] += len(chunk)
                 self._synced = True
                 continue
-            if chunk:
+            if len(chunk) > self.max_frame_bytes:
+                c["oversize_frames"] += 1
+                c["garbage_bytes"] += len(chunk)
+            elif chunk:
                 pkt = self._frame(chunk)
                 if pkt is not None:
                     out.append(pkt)
         if len(self._buf) > self.max_frame_bytes:
-            c["oversize_frames"] += 1
+            # a frame still arriving is already over the limit: drop it now (counted once; the rest
+            # of it, up to the next END, is garbage, as before the first END)
+            if self._synced:
+                c["oversize_frames"] += 1
             c["garbage_bytes"] += len(self._buf)
             self._buf = b""
             self._synced = False

@@ -324,3 +324,21 @@ def test_NSP_004_invalid_table_is_refused_naming_the_field(mutate, needle):
     with pytest.raises(ConfigError, match=None) as e:
         NspTable.from_mapping(d)
     assert needle in str(e.value)
+
+
+def test_NSP_005_frame_limit_does_not_depend_on_read_chunking():
+    """A frame over ``max_frame_bytes`` (escaped) is dropped whether it arrives in one read or in 64-byte
+    reads, with the same counters; a 100 kB frame in one read is not decoded past a 512-byte limit."""
+    big = encode_packet(0x11, 0x22, 3, data=b"\xc0" * 298)       # 298 ENDs escape to 596 bytes + header
+    assert len(big) > 512
+    good = encode_packet(0x11, 0x22, 3, data=b"ok")
+    stream = good + big + good
+    one, parts = NspDecoder(512), NspDecoder(512)
+    a = one.feed(stream)
+    b = [p for k in range(0, len(stream), 64) for p in parts.feed(stream[k:k + 64])]
+    assert a == b and [p.data for p in a] == [b"ok", b"ok"]
+    assert one.counters == parts.counters and one.counters["oversize_frames"] == 1
+    huge = NspDecoder(512)
+    got = huge.feed(good + encode_packet(1, 2, 3, data=bytes(100_000)) + good)
+    assert [p.data for p in got] == [b"ok", b"ok"]
+    assert huge.counters["oversize_frames"] == 1
