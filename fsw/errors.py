@@ -32,7 +32,9 @@ class ExitCode(IntEnum):
     BAD_INPUT = 2       # bad input or usage (argparse's own usage errors exit 2 too)
     DEVICE_ERROR = 3    # a device failed to start or was lost (torque zeroed, drive disabled)
     FAULT = 4           # a bench run ended in a fault (the flight code in SAFE)
+    HANGUP = 129        # SIGHUP (128 + 1): the terminal went away; torque zeroed, logs closed
     INTERRUPTED = 130   # Ctrl-C (128 + SIGINT)
+    TERMINATED = 143    # SIGTERM (128 + 15): asked to stop; torque zeroed, logs closed
 
 
 class RwditherError(Exception):

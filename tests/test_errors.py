@@ -21,7 +21,8 @@ FAMILIES = {ConfigError: (ExitCode.BAD_INPUT, ValueError), LogError: (ExitCode.B
 
 def test_ERR_001_exit_code_values():
     assert {c.name: int(c) for c in ExitCode} == {"SUCCESS": 0, "DIFF_FOUND": 1, "BAD_INPUT": 2,
-                                                  "DEVICE_ERROR": 3, "FAULT": 4, "INTERRUPTED": 130}
+                                                  "DEVICE_ERROR": 3, "FAULT": 4, "HANGUP": 129,
+                                                  "INTERRUPTED": 130, "TERMINATED": 143}
 
 
 @pytest.mark.parametrize("cls", list(FAMILIES), ids=lambda c: c.__name__)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 import sys
 import time
 from pathlib import Path
@@ -21,6 +22,7 @@ from rwdither.fsw.interfaces import Mode
 from rwdither.harness import bench as hb
 from rwdither.harness.bench import (BENCH_DEFAULTS, EXPERIMENTS, START_RATE_RAD_S, BenchParams, EmulatedRig,
                                     RealRig, Rig, default_log_paths, load_bench, log_paths_at)
+from rwdither.tools.signals import EXIT_CODES, Terminated, deferred, signal_name, stop_signals
 
 def register(sub) -> None:
     p = sub.add_parser("bench", help="run the paper's experiments on a wheel bench (CAN or serial)",
@@ -80,31 +82,42 @@ def main(args) -> int:
             sys.stderr.flush()
     res = None
     device_error = None
-    try:
-        rig.start()
-        fn = {"coastdown": hb.experiment_coastdown, "reversal": hb.experiment_reversal,
-              "dither-sweep": hb.experiment_dither_sweep}.get(args.experiment)
-        if fn is not None:
-            res = fn(rig, flight, args, prog)
-        else:
-            res = hb.experiment_zero_crossing(rig, flight, args, prog, args.case, bench["bench"].hil_torque_source)
-    except KeyboardInterrupt:
-        print("\nbench: interrupted: zero torque, disabling", file=sys.stderr)
-    except DriverError as e:          # the device failed to start or was lost beyond its own fault handling
-        device_error = str(e)
-    finally:
-        rig.close()
-        logs = []
-        for lp in rig.loops or []:
-            lp.close_logs()
-            logs += getattr(lp, "log_paths", [])
-        if tty:
-            sys.stderr.write("\n")
+    stopped: int | None = None            # the signal that stopped the run (SIGINT, SIGTERM, SIGHUP)
+    logs: list[str] = []
+    with stop_signals():
+        try:
+            rig.start()
+            fn = {"coastdown": hb.experiment_coastdown, "reversal": hb.experiment_reversal,
+                  "dither-sweep": hb.experiment_dither_sweep}.get(args.experiment)
+            if fn is not None:
+                res = fn(rig, flight, args, prog)
+            else:
+                res = hb.experiment_zero_crossing(rig, flight, args, prog, args.case,
+                                                  bench["bench"].hil_torque_source)
+        except KeyboardInterrupt:
+            stopped = signal.SIGINT
+        except Terminated as e:           # SIGTERM, SIGHUP: as Ctrl-C
+            stopped = e.signum
+        except DriverError as e:          # the device failed to start or was lost beyond its own fault handling
+            device_error = str(e)
+        finally:
+            with deferred():              # a second signal does not break into the clean-up
+                rig.close()               # zero torque, then disable; the drive's own shutdown
+                for lp in rig.loops or []:
+                    lp.close_logs()
+                    logs += getattr(lp, "log_paths", [])
+                if tty:
+                    sys.stderr.write("\n")
+    if stopped is not None:
+        word = "interrupted" if stopped == signal.SIGINT else "stopped"
+        print(f"rwdither bench: {word} ({signal_name(stopped)}): torque zeroed, drive disabled; logs: "
+              f"{', '.join(logs) or 'none'}", file=sys.stderr)
+        return EXIT_CODES[signal.Signals(stopped)]
     if device_error:
         print(f"rwdither bench: device error: {device_error} (torque zeroed, drive disabled; logs: "
               f"{', '.join(logs) or 'none'})", file=sys.stderr)
         return ExitCode.DEVICE_ERROR
-    if res is None:
+    if res is None:               # pragma: no cover - every way out above returns
         return ExitCode.INTERRUPTED
     loops = rig.loops or []
     phases = [{"phase": lp.phase, "log": lp.log_paths[0], "hr": lp.log_paths[1]} for lp in loops if lp.log_paths]
