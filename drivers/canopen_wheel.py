@@ -238,6 +238,11 @@ class _FrameListener(can.Listener):
             self._owner.counters["malformed"] += 1
             log.exception("frame handling failed")
 
+    def on_error(self, exc: Exception) -> None:
+        """The bus failed under python-can's notifier (the adapter unplugged, the port gone): a
+        latched ``bus_error``, one warning, and the notifier ends quietly (no thread traceback)."""
+        self._owner._on_bus_error(exc)
+
     def stop(self) -> None:
         pass
 
@@ -564,6 +569,17 @@ class CanopenWheel(DriveReceiver):
             return False
         self._fault_cycles = 0           # zero torque for one cycle from now, then disable
         return True
+
+    def _on_bus_error(self, exc: Exception) -> None:
+        """From the notifier thread, which goes on calling ``recv`` until ``stop()``: one warning,
+        then counted; the pause keeps a dead bus from spinning the thread."""
+        n = self.counters.get("bus_errors", 0) + 1
+        self.counters["bus_errors"] = n
+        if n == 1:
+            log.warning("CAN bus receive failed: %s", exc)
+        with self._lock:
+            self._set_fault("bus_error")
+        time.sleep(0.1)
 
     def _tx(self, cob_id: int, data: bytes, must: bool = False) -> bool:
         net = self._network

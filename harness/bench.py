@@ -16,6 +16,12 @@ Experiments (``--experiment``):
   attitude controller commanding the real wheel. The run starts shortly before the crossing from a
   warm start of the simulation (``--start``), after spinning the bench wheel to the roll wheel's rate.
 
+A latched backend fault (the drive or wheel lost, or faulted beyond its own recovery) ends the
+experiment: the phase under way stops at that control cycle (the backend has already zeroed the
+torque and the flight code is in SAFE), no further phase starts against the dead device, and every
+metric of the phase and of the phases not run is marked ``measured: false`` (``None`` values).
+``Rig.backend_fault`` names the fault; ``LOST_FAULTS`` are the ones that mean the device is gone.
+
 ``--emulated`` runs everything in this process in lockstep on a simulated clock against the
 emulated drive (virtual CAN bus or an in-process serial loopback) and a simulated torque sensor on
 a pty: no hardware, fast and repeatable (this is what the tests use). Without it the bench runs in
@@ -23,11 +29,14 @@ real time against whatever the config names (``rwdither emulate --write-config``
 """
 from __future__ import annotations
 
+import logging
 import math
+import sys
 import uuid
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import numpy as np
 
@@ -35,6 +44,7 @@ from rwdither.fsw import config as cfgmod
 from rwdither.fsw.app import FlightSoftware, FlightTables
 from rwdither.fsw.clock import MonotonicClock, SimClock
 from rwdither.fsw.config import ConfigError, build_table, choice, text
+from rwdither.fsw.health.validator import ValidatorState
 from rwdither.fsw.interfaces import CycleInputs, CycleOutputs, Mode, SampleStatus, TorqueSample, WheelCommand
 from rwdither.fsw.loop import FlightLoop
 from rwdither.fsw.telemetry.channels import record_columns
@@ -42,6 +52,8 @@ from rwdither.fsw.telemetry.recorder import LogSink, RecordSink
 from rwdither.sim.metrics import reach_zero_time_s, stuck_time_s
 
 EXPERIMENTS = ("coastdown", "reversal", "dither-sweep", "zero-crossing")
+#: backend faults that mean the device is gone (no answer, no heartbeat, no PDO, the bus itself)
+LOST_FAULTS = frozenset({"silent", "heartbeat_lost", "tpdo_timeout", "bus_error"})
 REVERSAL_CASES = ("uncompensated", "offset", "offset_dither")
 ROLL = 1
 
@@ -85,6 +97,61 @@ def load_bench(path: str | None) -> dict:
     return {"bench": bench, "flight": flight, "raw": data}
 
 
+class ThrottledStderr(logging.Handler):
+    """The drivers' warnings on stderr, each kind (logger + message template) at most ``first`` times,
+    then once at every power of ten with its count: a dead device's per-cycle I/O errors are a few
+    lines, not thousands. Install with ``throttled_warnings()``."""
+
+    def __init__(self, first: int = 3, stream: Any = None) -> None:
+        super().__init__(logging.WARNING)
+        self.first = first
+        self.stream = stream
+        self.counts: dict[tuple[str, str], int] = {}
+        self.suppressed = 0
+
+    def emit(self, record: logging.LogRecord) -> None:
+        key = (record.name, str(record.msg))
+        n = self.counts.get(key, 0) + 1
+        self.counts[key] = n
+        if n > self.first and not _power_of_ten(n):
+            self.suppressed += 1
+            return
+        try:
+            text = record.getMessage()
+            if n > self.first:
+                text += f" (x{n}; like messages throttled)"
+            stream = self.stream or sys.stderr
+            stream.write(text + "\n")
+            stream.flush()
+        except Exception:  # noqa: BLE001 - logging must not raise
+            self.handleError(record)
+
+
+def _power_of_ten(n: int) -> bool:
+    while n >= 10 and n % 10 == 0:
+        n //= 10
+    return n == 1
+
+
+@contextmanager
+def throttled_warnings(first: int = 3) -> Iterator[ThrottledStderr]:
+    """Route the project's warnings (loggers ``rwdither.*``, ``can``, ``canopen``) through one
+    ``ThrottledStderr`` for the block."""
+    h = ThrottledStderr(first)
+    names = ("rwdither", "can", "canopen")
+    loggers = [logging.getLogger(n) for n in names]
+    saved = [lg.propagate for lg in loggers]
+    for lg in loggers:
+        lg.addHandler(h)
+        lg.propagate = False
+    try:
+        yield h
+    finally:
+        for lg, prop in zip(loggers, saved):
+            lg.removeHandler(h)
+            lg.propagate = prop
+
+
 # ------------------------------------------------------------------------------------------------
 # Rigs: real (threaded, real time) and emulated (in-process lockstep)
 # ------------------------------------------------------------------------------------------------
@@ -103,6 +170,12 @@ class Rig:
     log_files_for: Callable[[int, str], tuple[str, str]] | None = None
     can_log_path: str | None = None   # raw CAN log the backend writes (CAN benches), None = none
     loops: list | None = None
+
+    @property
+    def backend_fault(self) -> str | None:
+        """The backend's latched fault (None: healthy). Once set, the experiment ends."""
+        f = self.backend.fault
+        return str(f) if f else None
 
     def next_tick_s(self) -> float:
         now = self.clock.now_s()
@@ -266,8 +339,9 @@ class BenchLoop:
 
     def __init__(self, rig: Rig, cfg: cfgmod.Config, fsw: FlightSoftware | None = None, torque_source: str = "sensor",
                  progress: Callable[[dict], None] | None = None, t0_s: float | None = None,
-                 phase: str = "", initial_state: dict | None = None) -> None:
+                 phase: str = "", initial_state: dict | None = None, end_on_fault: bool = False) -> None:
         rate_hz = cfg.controller.rate_hz
+        self.end_on_fault = end_on_fault     # a latched backend fault ends the phase (the experiments)
         self.cfg = cfg
         fsw = fsw if fsw is not None else FlightSoftware(FlightTables.from_config(cfg, attitude=False), 1)
         ratio = rig.drive_hz / rate_hz
@@ -298,6 +372,8 @@ class BenchLoop:
         self.log_paths: list[str] = []
         self.event_log_path: str | None = None
         self.done = False
+        self.backend_fault: str | None = None     # the latched backend fault that ended this phase
+        self._backend_fault_seen = False
         self.hil: Any = None
         self._request: Callable[[float, float], float] = lambda t, w: 0.0
         self._stop_when: Callable[[float, float], bool] | None = None
@@ -366,6 +442,7 @@ class BenchLoop:
         self._tick = (t, rate, tq)
         be = self.rig.backend
         tach = be.read_tach()
+        self._backend_fault_seen = bool(be.fault)
         fault = be.fault or self._sensor_fault()
         self._fault = fault
         self.lag_s = self.rig.clock.now_s() - t       # how late this control cycle starts
@@ -426,12 +503,24 @@ class BenchLoop:
             stop = self._record_tick(t, rate, tq)
         if self.hil is not None:
             self.hil.advance(self, k0, period_s)
-        self.done = stop or self.k >= self._k_end
+        # a latched backend fault the flight code has seen (it is in SAFE now, the zero command
+        # recorded): the rest of the phase would run against a dead or faulted device
+        bf = self.rig.backend_fault if self._backend_fault_seen and self.end_on_fault else None
+        if bf is not None:
+            self.backend_fault = bf
+        self.done = stop or self.k >= self._k_end or bf is not None
 
     def run(self, duration_s: float, request: Callable[[float, float], float] | None,
             stop_when: Callable[[float, float], bool] | None = None, hil: Any = None) -> None:
         """``request(t, rate)`` -> motor torque request (N-m) each control cycle; ``stop_when(t, rate)``
-        ends the phase at the first drive tick where it holds; ``hil`` couples a simulated spacecraft."""
+        ends the phase at the first drive tick where it holds; ``hil`` couples a simulated spacecraft.
+        With ``end_on_fault`` a latched backend fault ends it too (``backend_fault``), once the flight
+        code has seen it, and a phase started on a faulted backend runs no cycle; without, the phase
+        runs on in SAFE with zero torque."""
+        bf = self.rig.backend_fault if self.end_on_fault else None
+        if bf is not None:
+            self.backend_fault = bf
+            return
         self._request = request if request is not None else (lambda t, w: 0.0)
         self._stop_when = stop_when
         self.hil = hil
@@ -518,18 +607,43 @@ def default_log_paths(out: Path, experiment: str) -> Callable[[int, str], tuple[
     return paths
 
 
+def not_measured(metrics: dict, names, fault: str) -> dict:
+    """``metrics`` with each of ``names`` set to None and ``measured: false`` (why: the fault)."""
+    return {**metrics, **{k: None for k in names}, "measured": False, "backend_fault": fault}
+
+
+def ended_by(rig: Rig, *loops: BenchLoop) -> str | None:
+    """The latched backend fault that ended (or kept from starting) these phases, if any."""
+    for lp in loops:
+        if lp.backend_fault is not None:
+            return lp.backend_fault
+    return rig.backend_fault
+
+
 def experiment_coastdown(rig, flight, args, prog) -> dict:
     from rwdither.sim.metrics import coastdown_metrics as analyze
-    spin = BenchLoop(rig, _phase_config(flight, comp=OFF), progress=prog, phase="spin-up")
+    spin = BenchLoop(rig, _phase_config(flight, comp=OFF), progress=prog, end_on_fault=True, phase="spin-up")
     spin_to(spin, start_rate_rad_s(args, "coastdown"))
-    loop = BenchLoop(rig, _phase_config(flight, comp=OFF), progress=prog, t0_s=spin.t(), phase="coast")
+    fault = ended_by(rig, spin)
+    if fault is not None:
+        spin.zero()
+        m = not_measured({}, ("stop_t_s", "damped_freq_rad_s", "decay_s"), fault)
+        return {"loop": spin, "series": None, "backend_fault": fault,
+                "metrics": {**m, "cycles": len(spin.records), "faults": spin.faults}}
+    loop = BenchLoop(rig, _phase_config(flight, comp=OFF), progress=prog, t0_s=spin.t(),
+        end_on_fault=True, phase="coast")
     loop.run(args.duration or 40.0, lambda t, w: 0.0)
     hr = loop.hr
     t = np.array([h["t_s"] for h in hr])
     w = np.array([h["rate_rad_s"] for h in hr])
     tr = np.array([h["reaction_torque_nm"] for h in hr])
-    m = analyze(t, w, tr, flight.wheel.beta2_nm)
     loop.zero()
+    fault = ended_by(rig, spin, loop)
+    if fault is not None or len(hr) < 2:
+        m = not_measured({}, ("stop_t_s", "damped_freq_rad_s", "decay_s"), fault or "no samples")
+        return {"loop": loop, "series": None, "backend_fault": fault,
+                "metrics": {**m, "cycles": len(loop.records), "faults": loop.faults}}
+    m = analyze(t, w, tr, flight.wheel.beta2_nm)
     return {"loop": loop, "series": (t, w, tr, m),
             "metrics": {**m, "cycles": len(loop.records), "faults": loop.faults}}
 
@@ -539,34 +653,62 @@ def experiment_reversal(rig, flight, args, prog, cases=REVERSAL_CASES) -> dict:
     b2 = flight.wheel.beta2_nm
     dur = args.duration or 40.0
     out, loops = {}, {}
+    names = ("stuck_s", "crossing_s", "min_rate_rad_s", "max_rate_rad_s")
+    fault = None
     for case in cases:
-        spin = BenchLoop(rig, _phase_config(flight, comp=OFF), progress=prog, phase=f"spin-up {case}")
+        if fault is not None:               # the device is gone: the remaining cases are not run
+            out[case] = not_measured({"cycles": 0, "faults": 0}, names, fault)
+            continue
+        spin = BenchLoop(rig, _phase_config(flight, comp=OFF), progress=prog,
+            end_on_fault=True, phase=f"spin-up {case}")
         spin_to(spin, start_rate_rad_s(args, "reversal"))
+        fault = ended_by(rig, spin)
+        if fault is not None:
+            spin.zero()
+            out[case] = not_measured({"cycles": len(spin.records), "faults": spin.faults}, names, fault)
+            continue
         t_start = spin.t()
-        loop = BenchLoop(rig, _phase_config(flight, case), progress=prog, t0_s=t_start, phase=f"ramp {case}")
+        loop = BenchLoop(rig, _phase_config(flight, case), progress=prog, t0_s=t_start,
+            end_on_fault=True, phase=f"ramp {case}")
         loop.run(dur, lambda t, w: -b2 * (0.3 + 1.7 * (t - t_start) / dur))
+        loops[case] = loop
+        loop.zero()
+        fault = ended_by(rig, loop)
+        if fault is not None or not loop.hr:
+            out[case] = not_measured({"cycles": len(loop.records), "faults": loop.faults}, names,
+                                     fault or "no samples")
+            continue
         hr = loop.hr
         t = np.array([h["t_s"] for h in hr])
         w = np.array([h["rate_rad_s"] for h in hr])
         out[case] = {"stuck_s": stuck_time_s(t, w), "crossing_s": reach_zero_time_s(t - t_start, w),
                      "cycles": len(loop.records), "faults": loop.faults,
                      "min_rate_rad_s": float(w.min()), "max_rate_rad_s": float(w.max())}
-        loops[case] = loop
-        loop.zero()
-    return {"loop": loops, "metrics": {"cases": out, "stuck_s": out[cases[-1]]["stuck_s"],
-                                       "cycles": sum(v["cycles"] for v in out.values()),
-                                       "faults": sum(v["faults"] for v in out.values())}}
+    m = {"cases": out, "stuck_s": out[cases[-1]]["stuck_s"],
+         "cycles": sum(v["cycles"] for v in out.values()),
+         "faults": sum(v["faults"] for v in out.values())}
+    if fault is not None:
+        m.update(measured=False, backend_fault=fault)
+    return {"loop": loops, "metrics": m, "backend_fault": fault}
 
 
 def experiment_dither_sweep(rig, flight, args, prog) -> dict:
     b2 = flight.wheel.beta2_nm
     dwell = args.duration / 5 if args.duration else 8.0
     rows, all_loops = [], []
+    fault = None
     for gamma in (0.25, 2.0, 7.45, 15.0, 22.0):
+        if fault is not None:
+            break
         comp = {**OFF, "dither": True, "dither_amplitude_nm": b2, "dither_freq_rad_s": gamma,
                 "window_rad_s": 1e6, "dither_placement": "electronics"}
-        loop = BenchLoop(rig, _phase_config(flight, comp=comp), progress=prog, phase=f"dither {gamma:g} rad/s")
+        loop = BenchLoop(rig, _phase_config(flight, comp=comp), progress=prog,
+            end_on_fault=True, phase=f"dither {gamma:g} rad/s")
         loop.run(max(dwell, 2 * 2 * math.pi / gamma), lambda t, w: 0.0)
+        fault = ended_by(rig, loop)
+        if fault is not None or not loop.hr:
+            loop.zero()
+            break
         hr = loop.hr[len(loop.hr) // 2:]
         tr = np.array([h["reaction_torque_nm"] for h in hr])
         w = np.array([h["rate_rad_s"] for h in hr])
@@ -577,8 +719,11 @@ def experiment_dither_sweep(rig, flight, args, prog) -> dict:
                      "peak_rate_rad_s": float(np.max(np.abs(w)))})
         all_loops.append(loop)
         loop.zero()
-    return {"loop": all_loops, "metrics": {"sweep": rows, "cycles": sum(len(lp.records) for lp in all_loops),
-                                           "faults": sum(lp.faults for lp in all_loops)}}
+    m = {"sweep": rows, "cycles": sum(len(lp.records) for lp in rig.loops or []),
+         "faults": sum(lp.faults for lp in rig.loops or [])}
+    if fault is not None:
+        m.update(measured=False, backend_fault=fault)      # the rows kept are the dwells measured whole
+    return {"loop": all_loops, "metrics": m, "backend_fault": fault}
 
 
 class HilCoupling:
@@ -658,13 +803,22 @@ def experiment_zero_crossing(rig, flight, args, prog, case: str = "offset_dither
     t_start = args.start
     sc, fs = warm_start(cfg, t_start)            # warm start: the pure simulation up to --start
     fs.events.drain()                            # the warm start's events stay with it
+    # the roll wheel's tach comes from the bench drive from now on: a new source, whose sequence
+    # numbers start afresh (the validator takes any first seq of a source)
+    fs.val_state[ROLL] = ValidatorState()
     hand_over = fs.snapshot()
     w_roll = float(sc.plant.wheel_rate_rad_s[0, ROLL])
     # bench wheel to the roll wheel's rate, the spacecraft frozen meanwhile
-    spin_loop = BenchLoop(rig, _phase_config(flight, comp=OFF), progress=prog, phase="spin-up")
+    spin_loop = BenchLoop(rig, _phase_config(flight, comp=OFF), progress=prog, end_on_fault=True, phase="spin-up")
     spin_to(spin_loop, w_roll)
+    fault = ended_by(rig, spin_loop)
+    if fault is not None:
+        spin_loop.zero()
+        m = not_measured({"case": case, "cycles": len(spin_loop.records), "faults": spin_loop.faults,
+                          "start_s": t_start}, ("peak_roll_error_arcsec", "stuck_s", "crossing_t_s", "crossed"), fault)
+        return {"loop": spin_loop, "result": None, "metrics": m, "backend_fault": fault}
     loop = BenchLoop(rig, cfg, fs, torque_source="sensor" if source == "sensor" else "drive", progress=prog,
-                     t0_s=spin_loop.t(), phase=f"hil {case}", initial_state=hand_over)
+                     t0_s=spin_loop.t(), phase=f"hil {case}", initial_state=hand_over, end_on_fault=True)
     # hand over: the proxy starts at the bench wheel's rate (spin-up gets within 2 %: a slightly
     # different initial condition, not a momentum injection); from then on only the measured
     # torque moves it, so the vehicle's momentum balance is exactly the measured reaction torque.
@@ -675,6 +829,11 @@ def experiment_zero_crossing(rig, flight, args, prog, case: str = "offset_dither
     n_cyc = int(round(dur * cfg.controller.rate_hz))
     loop.run(n_cyc / cfg.controller.rate_hz, None, hil=hil)
     loop.zero()
+    fault = ended_by(rig, spin_loop, loop)
+    if fault is not None or not hil.samples:
+        m = not_measured({"case": case, "cycles": len(loop.records), "faults": loop.faults, "start_s": t_start},
+                         ("peak_roll_error_arcsec", "stuck_s", "crossing_t_s", "crossed"), fault or "no samples")
+        return {"loop": loop, "result": None, "metrics": m, "backend_fault": fault}
     r = hil.rec.result(0, cfg)
     m = crossing_metrics(r)
     return {"loop": loop, "result": r, "metrics": {**{k: m[k] for k in ("peak_roll_error_arcsec", "stuck_s",

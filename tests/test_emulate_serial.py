@@ -79,8 +79,9 @@ def test_bench_reversal_against_emulator_process(tmp_path):
 def test_stuck_telemetry_fault_ends_in_safe_mode(tmp_path):
     """``--fault stuck`` at a non-default baud rate: the link boots (PING/INIT need no telemetry), the
     backend sees stale telemetry, the flight code goes SAFE with zero torque, the bench run ends
-    with the fault exit code (4) after reporting the faulted cycles. The spin-ups stop once the flight code is in SAFE, so a
-    wheel that cannot be spun up does not hold the run for the spin-up timeout (60 s per case)."""
+    with the fault exit code (4) after reporting the faulted cycles. The backend's fault latches, so the
+    experiment ends with the spin-up it happened in (no further phase runs against the faulted wheel),
+    and that spin-up stops within a few cycles of SAFE, not at its timeout (60 s per case)."""
     cfg_path = tmp_path / "bench.yaml"
     proc, lines = _start_emulator(cfg_path, "--fault", "stuck", "--baudrate", "38400")
     try:
@@ -91,7 +92,8 @@ def test_stuck_telemetry_fault_ends_in_safe_mode(tmp_path):
         erc, out, counters = _stop_emulator(proc)
     assert rc == 4 and "ended in a fault" in err, err
     spin_ups = [read_log(p) for p in logs if read_log(p).meta.get("phase", "").startswith("spin-up")]
-    assert len(spin_ups) == 3
+    assert len(spin_ups) == 1 and len(logs) == 1          # the experiment ended with the fault
+    assert all(c["measured"] is False and c["stuck_s"] is None for c in m["cases"].values()), m
     # each spin-up ends within a few control cycles of SAFE, not at its 60 s (300-cycle) timeout
     assert all(d.n_records < 25 for d in spin_ups), [d.n_records for d in spin_ups]
     assert m["cycles"] > 0 and "stuck_s" in m
@@ -107,8 +109,7 @@ def test_stuck_telemetry_fault_ends_in_safe_mode(tmp_path):
             if seen:                       # SAFE latches in the flight code: zero torque, disabled
                 assert mode == int(Mode.SAFE) and torque == 0.0 and enable == 0, path
         safe_phases += all(int(x) == int(Mode.SAFE) for x in d["mode"])
-    assert faulted >= m["faults"]           # the metrics count the ramps; the spin-ups log faults too
-    assert safe_phases >= 1                 # the backend's fault latches: later phases start in SAFE
+    assert faulted >= m["faults"]
     assert erc == 0, out
     assert counters["stuck"] > 0 and counters["dropped"] == 0, counters
 

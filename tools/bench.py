@@ -84,7 +84,7 @@ def main(args) -> int:
     device_error = None
     stopped: int | None = None            # the signal that stopped the run (SIGINT, SIGTERM, SIGHUP)
     logs: list[str] = []
-    with stop_signals():
+    with stop_signals(), hb.throttled_warnings():
         try:
             rig.start()
             fn = {"coastdown": hb.experiment_coastdown, "reversal": hb.experiment_reversal,
@@ -120,6 +120,7 @@ def main(args) -> int:
     if res is None:               # pragma: no cover - every way out above returns
         return ExitCode.INTERRUPTED
     loops = rig.loops or []
+    lost = res.get("backend_fault")
     phases = [{"phase": lp.phase, "log": lp.log_paths[0], "hr": lp.log_paths[1]} for lp in loops if lp.log_paths]
     metrics = {**res["metrics"], "tick_slips": sum(lp.slips for lp in loops),
                "deadline_slips": sum(lp.control_slips for lp in loops),
@@ -135,6 +136,12 @@ def main(args) -> int:
         print(json.dumps({"experiment": args.experiment, **metrics}, indent=2, default=float))
     else:
         print(f"rwdither bench {args.experiment}: " + json.dumps(metrics, default=float))
+    if lost is not None:
+        where = next((lp.phase for lp in loops if lp.backend_fault is not None), "-")
+        kind = "device lost" if lost in hb.LOST_FAULTS else "the run ended in a fault: backend fault"
+        print(f"rwdither bench: {kind}: {lost} in phase {where!r}; the experiment ended there (torque zeroed, "
+              f"drive disabled; metrics not measured); logs: {', '.join(logs) or 'none'}", file=sys.stderr)
+        return ExitCode.DEVICE_ERROR if lost in hb.LOST_FAULTS else ExitCode.FAULT
     if safe or metrics.get("faults"):
         print(f"rwdither bench: the run ended in a fault ({metrics.get('faults', 0)} faulted cycles; SAFE in: "
               f"{', '.join(safe) or '-'})", file=sys.stderr)
@@ -148,6 +155,8 @@ def _figures(res, flight, args, out: Path) -> list[str]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     path = out / f"bench_{args.experiment}.png"
+    if res.get("backend_fault") is not None and args.experiment != "reversal":
+        return []                     # not measured: no figure
     if args.experiment == "coastdown":
         from rwdither.tools.coastdown import _figure
         t, w, tr, m = res["series"]
@@ -168,7 +177,8 @@ def _figures(res, flight, args, out: Path) -> list[str]:
         w = np.array([h["rate_rad_s"] for h in lp.hr])
         tr = np.array([h["reaction_torque_nm"] for h in lp.hr])
         if args.experiment == "reversal":
-            ax[0].plot(t, w, lw=1, label=f"{name} (stuck {res['metrics']['cases'][name]['stuck_s']:.1f} s)")
+            st = res["metrics"]["cases"][name]["stuck_s"]
+            ax[0].plot(t, w, lw=1, label=f"{name} (stuck {st:.1f} s)" if st is not None else f"{name} (not measured)")
             ax[1].plot(t, tr * 1e3, lw=0.7, label=name)
         else:
             fr = np.array([h["drive_torque_nm"] for h in lp.hr]) + tr
