@@ -22,7 +22,7 @@ from rwdither.fsw.interfaces import Mode
 from rwdither.harness import bench as hb
 from rwdither.harness.bench import (BENCH_DEFAULTS, EXPERIMENTS, START_RATE_RAD_S, BenchParams, EmulatedRig,
                                     RealRig, Rig, default_log_paths, load_bench, log_paths_at)
-from rwdither.tools.signals import EXIT_CODES, Terminated, deferred, signal_name, stop_signals
+from rwdither.tools.signals import EXIT_CODES, deferred, signal_name, stop_signals
 
 def register(sub) -> None:
     p = sub.add_parser("bench", help="run the paper's experiments on a wheel bench (CAN or serial)",
@@ -84,7 +84,7 @@ def main(args) -> int:
     device_error = None
     stopped: int | None = None            # the signal that stopped the run (SIGINT, SIGTERM, SIGHUP)
     logs: list[str] = []
-    with stop_signals(), hb.throttled_warnings():
+    with stop_signals() as stop, hb.throttled_warnings():
         try:
             rig.start()
             fn = {"coastdown": hb.experiment_coastdown, "reversal": hb.experiment_reversal,
@@ -94,10 +94,8 @@ def main(args) -> int:
             else:
                 res = hb.experiment_zero_crossing(rig, flight, args, prog, args.case,
                                                   bench["bench"].hil_torque_source)
-        except KeyboardInterrupt:
-            stopped = signal.SIGINT
-        except Terminated as e:           # SIGTERM, SIGHUP: as Ctrl-C
-            stopped = e.signum
+        except KeyboardInterrupt:         # Ctrl-C, SIGTERM, SIGHUP
+            stopped = stop.which()
         except DriverError as e:          # the device failed to start or was lost beyond its own fault handling
             device_error = str(e)
         finally:

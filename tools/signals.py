@@ -1,10 +1,12 @@
 """Stop signals for the long-running commands (``rwdither bench``, ``rwdither sim``).
 
 SIGINT raises ``KeyboardInterrupt`` (Python's default); inside ``stop_signals()`` SIGTERM and SIGHUP
-raise :class:`Terminated` the same way, in the main thread, so one ``except`` path zeroes the torque,
-disables the drive and closes the logs for all three. ``deferred()`` keeps a second signal from
-breaking into that clean-up: it is noted and the clean-up finishes. Exit codes are 128 + the
-signal's number (``fsw.errors.ExitCode``: HANGUP 129, INTERRUPTED 130, TERMINATED 143).
+raise it too, in the main thread, and the ``StopSignal`` the block yields names the signal, so one
+``except KeyboardInterrupt`` path zeroes the torque, disables the drive and closes the logs for all
+three (a ``KeyboardInterrupt`` is a ``BaseException``: no ``except Exception`` on the way out
+swallows it). ``deferred()`` keeps a further signal from breaking into that clean-up: it is noted
+and the clean-up finishes. Exit codes are 128 + the signal's number (``fsw.errors.ExitCode``:
+HANGUP 129, INTERRUPTED 130, TERMINATED 143).
 """
 from __future__ import annotations
 
@@ -19,37 +21,38 @@ EXIT_CODES = {signal.SIGINT: ExitCode.INTERRUPTED, signal.SIGTERM: ExitCode.TERM
               signal.SIGHUP: ExitCode.HANGUP}
 
 
-class Terminated(BaseException):
-    """SIGTERM or SIGHUP (a ``BaseException``, like ``KeyboardInterrupt``: no ``except Exception``
-    on the way out swallows it)."""
+class StopSignal:
+    """Which signal stopped the block (``signum``; None: none, or Ctrl-C's own SIGINT)."""
 
-    def __init__(self, signum: int) -> None:
-        super().__init__(signum)
-        self.signum = signum
+    def __init__(self) -> None:
+        self.signum: int | None = None
 
-    @property
-    def name(self) -> str:
-        return signal.Signals(self.signum).name
+    def which(self) -> signal.Signals:
+        """The stopping signal of a ``KeyboardInterrupt`` caught in the block."""
+        return signal.Signals(self.signum) if self.signum is not None else signal.SIGINT
 
-    @property
     def exit_code(self) -> ExitCode:
-        return EXIT_CODES[signal.Signals(self.signum)]
+        return EXIT_CODES[self.which()]
 
 
 def signal_name(signum: int) -> str:
     return signal.Signals(signum).name
 
 
-def _raise(signum: int, _frame) -> None:
-    raise Terminated(signum)
-
-
 @contextmanager
-def stop_signals() -> Iterator[None]:
-    """SIGTERM and SIGHUP raise ``Terminated`` while the block runs (main thread only)."""
-    old = {s: signal.signal(s, _raise) for s in STOP_SIGNALS}
+def stop_signals() -> Iterator[StopSignal]:
+    """SIGTERM and SIGHUP raise ``KeyboardInterrupt`` while the block runs (main thread only); the
+    yielded ``StopSignal`` says which one came."""
+    stop = StopSignal()
+
+    def handler(signum: int, _frame) -> None:
+        if stop.signum is None:
+            stop.signum = signum
+            raise KeyboardInterrupt(signal_name(signum))
+
+    old = {s: signal.signal(s, handler) for s in STOP_SIGNALS}
     try:
-        yield
+        yield stop
     finally:
         for s, h in old.items():
             signal.signal(s, h)

@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 
 from rwdither.fsw import config as cfgmod
-from rwdither.tools.signals import Terminated, deferred, stop_signals
+from rwdither.tools.signals import deferred, signal_name, stop_signals
 
 PAPER = {
     "uncompensated": {"peak_roll_error_arcsec": 61.0, "stuck_s": 30.0, "crossing_t_s": 620.0},
@@ -95,7 +95,7 @@ def main(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     log_sinks: list = []
-    stopped: Terminated | None = None
+    stopped = None
     try:
         for c, name in zip(cfgs, cases):
             lp = log_path_for(args, out, name, len(cases))
@@ -108,12 +108,14 @@ def main(args) -> int:
             else:
                 log_sinks.append(None)
         t0 = time.monotonic()
-        with stop_signals():              # SIGTERM / SIGHUP: stop, close (fsync) the logs, one line
+        with stop_signals() as stop:      # SIGTERM / SIGHUP: stop, close (fsync) the logs, one line
             try:
                 results = simulation.run(cfgs, progress=Progress(f"sim {'+'.join(cases)}"),
                                          sinks=[[s] if s else [] for s in log_sinks])
-            except Terminated as e:
-                stopped = e
+            except KeyboardInterrupt:
+                if stop.signum is None:
+                    raise                 # Ctrl-C: the command line's "interrupted" (130)
+                stopped = stop
         wall = time.monotonic() - t0
     finally:
         with deferred():
@@ -122,8 +124,9 @@ def main(args) -> int:
                     s.close()             # the final fsync
     if stopped is not None:
         logs = [str(s.writer.path) for s in log_sinks if s]
-        print(f"rwdither sim: stopped ({stopped.name}); logs closed: {', '.join(logs) or 'none'}", file=sys.stderr)
-        return stopped.exit_code
+        print(f"rwdither sim: stopped ({signal_name(stopped.which())}); logs closed: {', '.join(logs) or 'none'}",
+              file=sys.stderr)
+        return stopped.exit_code()
     writers = [s.writer for s in log_sinks if s]
     res = dict(zip(cases, results))
     metrics = {k: {kk: r.metrics[kk] for kk in ("peak_roll_error_arcsec", "stuck_s", "crossing_t_s")}
