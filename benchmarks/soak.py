@@ -1,0 +1,142 @@
+"""Real-time soak of the bench against both emulators (a benchmark, not a test).
+
+For each emulator (``--bus can``: the CiA 402 drive behind the SLCAN adapter on a pty; ``--bus serial``:
+the NSP wheel on a pty), ``rwdither emulate`` runs as its own process, exactly as for a bench
+without hardware, and this process flies the bench's real-time loop (``harness.bench.RealRig`` +
+``BenchLoop``, threaded drivers, ``MonotonicClock``) against it for ``--duration`` seconds under a
+slow sinusoidal torque request that reverses the wheel through zero rate again and again, with the
+telemetry, high-rate and event logs streaming to a scratch directory (removed afterwards). The run is
+split into phases of ``--phase`` seconds, each its own ``BenchLoop`` (as an experiment's phases are),
+so what a phase keeps in memory for its metrics is released when it ends; what grows is what leaks.
+
+Reported per emulator: control cycles, drive ticks, tick slips and control deadline slips, the
+worst lag, the faulted cycles and the backend's fault (none expected), the driver's counters of note,
+and the resident set size (VmRSS) at the start, the end and its maximum, sampled once per phase.
+
+    python benchmarks/soak.py --duration 7200            # the 2 h soak, both emulators in turn
+    python benchmarks/soak.py --duration 300 --bus serial --json
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, REPO)
+
+
+def rss_kib() -> int:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    return -1
+
+
+def start_emulator(bus: str, cfg_path: Path, duration_s: float) -> subprocess.Popen:
+    proc = subprocess.Popen([sys.executable, "-m", "rwdither.tools.cli", "emulate", "--wheel-bus", bus,
+                             "--duration", str(duration_s), "--write-config", str(cfg_path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=REPO)
+    end = time.monotonic() + 60
+    while time.monotonic() < end:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        if line.startswith("emulating"):
+            return proc
+    proc.kill()
+    raise SystemExit(f"emulator ({bus}) did not start")
+
+
+def soak(bus: str, duration_s: float, phase_s: float) -> dict:
+    from rwdither.harness import bench
+    scratch = Path(tempfile.mkdtemp(prefix=f"rwdither-soak-{bus}-"))
+    cfg_path = scratch / "bench.yaml"
+    emu = start_emulator(bus, cfg_path, duration_s + 120.0)
+    try:
+        b = bench.load_bench(str(cfg_path))
+        flight = b["flight"]
+        rig = bench.RealRig(b, scratch)
+        rig.log_files_for = bench.default_log_paths(scratch, "soak")
+        rss0 = rss_kib()
+        rss_max = rss0
+        t_wall0 = time.monotonic()
+        b2 = flight.wheel.beta2_nm
+        totals = {"cycles": 0, "ticks": 0, "tick_slips": 0, "deadline_slips": 0, "faulted_cycles": 0,
+                  "max_lag_s": 0.0, "phases": 0}
+        fault = None
+        with bench.throttled_warnings():
+            rig.start()
+            try:
+                cfg = bench._phase_config(flight, "offset_dither")
+                while time.monotonic() - t_wall0 < duration_s:
+                    left = duration_s - (time.monotonic() - t_wall0)
+                    loop = bench.BenchLoop(rig, cfg, end_on_fault=True, phase=f"soak {totals['phases']}")
+                    t0 = loop.t0
+                    # +-1.5 beta2 over a 40 s period: the wheel reverses through zero rate every 20 s
+                    loop.run(min(phase_s, left), lambda t, w: 1.5 * b2 * math.sin(2 * math.pi * (t - t0) / 40.0))
+                    loop.zero()
+                    loop.close_logs()
+                    totals["cycles"] += len(loop.records)
+                    totals["ticks"] += len(loop.hr)
+                    totals["tick_slips"] += loop.slips
+                    totals["deadline_slips"] += loop.control_slips
+                    totals["faulted_cycles"] += loop.faults
+                    totals["max_lag_s"] = max(totals["max_lag_s"], loop.max_lag_s)
+                    totals["phases"] += 1
+                    for p in loop.log_paths + ([loop.event_log_path] if loop.event_log_path else []):
+                        Path(p).unlink(missing_ok=True)        # the disk is not what is soaked
+                    rig.loops.clear()
+                    rss_max = max(rss_max, rss_kib())
+                    fault = rig.backend_fault
+                    if fault is not None:
+                        break
+            finally:
+                rig.close()
+        counters = {k: v for k, v in getattr(rig.backend, "counters", {}).items()
+                    if v and k in ("overruns", "io_errors", "timeouts", "crc_errors", "send_errors", "malformed",
+                                   "tpdo_missed", "faults", "internal_errors", "unexpected")}
+        return {"bus": bus, "duration_s": round(time.monotonic() - t_wall0, 1), **totals,
+                "backend_fault": fault, "driver_counters": counters,
+                "rss_start_kib": rss0, "rss_end_kib": rss_kib(), "rss_max_kib": rss_max}
+    finally:
+        emu.send_signal(signal.SIGTERM)
+        try:
+            emu.communicate(timeout=15)
+        except subprocess.TimeoutExpired:
+            emu.kill()
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--duration", type=float, default=7200.0, help="seconds per emulator (default 2 h)")
+    ap.add_argument("--phase", type=float, default=60.0, help="seconds per phase (one BenchLoop each)")
+    ap.add_argument("--bus", choices=("can", "serial", "both"), default="both")
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args()
+    buses = ("can", "serial") if a.bus == "both" else (a.bus,)
+    results = [soak(bus, a.duration, a.phase) for bus in buses]
+    if a.json:
+        print(json.dumps(results, indent=2))
+    else:
+        for r in results:
+            print(f"{r['bus']:>6}: {r['duration_s']:.0f} s, {r['cycles']} control cycles, {r['ticks']} ticks, "
+                  f"{r['tick_slips']} tick slips, {r['deadline_slips']} deadline slips, max lag "
+                  f"{r['max_lag_s'] * 1e3:.1f} ms, {r['faulted_cycles']} faulted cycles, fault "
+                  f"{r['backend_fault'] or '-'}, RSS {r['rss_start_kib']} -> {r['rss_end_kib']} KiB "
+                  f"(max {r['rss_max_kib']}), counters {r['driver_counters'] or '-'}")
+    return 0 if all(r["backend_fault"] is None and r["faulted_cycles"] == 0 for r in results) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
