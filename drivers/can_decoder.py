@@ -53,7 +53,10 @@ log = logging.getLogger(__name__)
 
 #: The counters ``DriveReceiver`` keeps (a driver adds its own).
 RECEIVE_COUNTERS = ("tpdo_rx", "tpdo_timeouts", "emcy", "malformed", "unexpected", "heartbeat_lost",
-                    "heartbeat_rx", "error_frames")
+                    "heartbeat_rx", "error_frames", "reenabled_unseen")
+
+#: a demand of at least this many per mille that the drive reports as exactly 0 torque actual
+REENABLE_MIN_PERMILLE = 3
 
 
 def open_can_bus(params: CanBusParams) -> can.BusABC:
@@ -122,6 +125,10 @@ class DriveReceiver:
         self._t_now_s: float | None = None
         self._sync_t_s = 0.0
         self._sample: tuple[float, int, int, int, int] | None = None   # t_s, sw, vel, tq, seq
+        # RPDO1 demands (controlword, per mille) of the last two cycles: the TPDO at SYNC k reports
+        # the torque over the period the demand of cycle k-1 acted in
+        self._demands: tuple[tuple[int, int] | None, tuple[int, int] | None] = (None, None)
+        self._last_tpdo_state: C.State | None = None
         self._tpdo_count = 0
         self._tpdo_t_s = 0.0
         self._tpdo_stale = False
@@ -273,7 +280,31 @@ class DriveReceiver:
                     self._set_fault("drive_fault")
                 elif state != C.State.OPERATION_ENABLED and self._fault is None:
                     self._set_fault("drive_disabled")
+                else:
+                    self._check_reenabled(state, tq)
+            self._last_tpdo_state = state
             self._tpdo_cond.notify_all()
+
+    def _note_demand(self, cw: int, pm: int) -> None:
+        """The RPDO1 (controlword, torque per mille) of this cycle (the master's, or one seen on the bus)."""
+        self._demands = (self._demands[1], (cw, pm))
+
+    def _check_reenabled(self, state: C.State, tq_actual_pm: int) -> None:
+        """A drive that left OPERATION ENABLED between two SYNCs is put back by the next cyclic
+        controlword (ENABLE OPERATION from SWITCHED ON) before its TPDO: the statusword never shows it.
+        What does show is the torque: the power stage was off, so the torque actual over a period
+        whose demand was at least REENABLE_MIN_PERMILLE is exactly 0. Counted (``reenabled_unseen``)
+        and logged; the drive runs on (the flight code is not faulted for it)."""
+        prev = self._demands[0]
+        if (state == C.State.OPERATION_ENABLED and self._last_tpdo_state == C.State.OPERATION_ENABLED
+                and prev is not None and prev[0] == C.CW_ENABLE_OPERATION
+                and abs(prev[1]) >= REENABLE_MIN_PERMILLE and tq_actual_pm == 0):
+            n = self.counters.get("reenabled_unseen", 0) + 1
+            self.counters["reenabled_unseen"] = n
+            if n & (n - 1) == 0:                # 1, 2, 4, 8, ...: throttled
+                log.warning("drive %d left OPERATION ENABLED between SYNCs (0 torque actual for a %d per "
+                            "mille demand) and was re-enabled by the cyclic controlword (reenabled_unseen #%d)",
+                            self.params.node_id, prev[1], n)
 
     def _on_emcy(self, msg: can.Message) -> None:
         data = bytes(msg.data)
@@ -387,6 +418,7 @@ class CanFrameDecoder(DriveReceiver):
             with self._lock:
                 lc["rpdo"] += 1
                 self.last_target = (t, cw, torque)
+                self._note_demand(cw, pm)
                 if cw != C.CW_ENABLE_OPERATION:
                     self._cycling = False       # the master disables the drive: stop() or fault reaction
             cb = self.on_target

@@ -279,7 +279,8 @@ class CanopenWheel(DriveReceiver):
                                  else float(lockstep_wait_s))
         counters = ("tpdo_rx", "tpdo_timeouts", "emcy", "malformed", "unexpected", "heartbeat_lost",
                     "sdo_errors", "cycles", "clamped", "rpdo_tx", "sync_tx", "heartbeat_tx", "heartbeat_rx",
-                    "overruns", "send_errors", "error_frames", "rejected", "commands", "cycle_errors")
+                    "overruns", "send_errors", "error_frames", "rejected", "commands", "cycle_errors",
+                    "reenabled_unseen")
         super().__init__(params, tach_format, clock, malformed_limit=malformed_limit,
                          unexpected_limit=unexpected_limit, counter_names=counters)
         self._network: _MasterNetwork | None = None
@@ -518,6 +519,7 @@ class CanopenWheel(DriveReceiver):
             self._t_now_s = t_s
             self._supervise(t_s)
             cw, pm = self._output(t_s)
+            self._note_demand(cw, pm)
             hb_due = t_s - self._hb_tx_t_s >= p.heartbeat_period_s - 1e-9
             if hb_due:
                 self._hb_tx_t_s = t_s

@@ -390,3 +390,31 @@ def test_config_errors_name_the_field():
         with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
             can_params(over)
     assert isinstance(can_params(), CanBusParams)
+
+
+def test_drive_leaving_operation_enabled_between_syncs_is_counted():
+    """A drive that drops to SWITCHED ON between two SYNCs is re-enabled by the next cyclic controlword
+    before its TPDO (the statusword never shows it); the zero torque actual under a nonzero demand
+    does: counted as ``reenabled_unseen`` and logged, once per event, never in a clean run."""
+    from rwdither.harness import bench
+    flight = config.load()
+    r = bench.EmulatedRig(flight, "can", sensor=False)
+    r.start()
+    try:
+        loop = bench.BenchLoop(r, bench._phase_config(flight, "offset"))
+        loop.run(1.0, lambda t, w: 0.05)
+        assert r.backend.counters["reenabled_unseen"] == 0
+        dropped = []
+
+        def request(t, w):
+            if not dropped:                       # between this tick's SYNC and the next
+                with r.drive._lock:
+                    r.drive._set_state(C.State.SWITCHED_ON)
+                dropped.append(t)
+            return 0.05
+        loop.run(1.0, request)
+        assert dropped and r.drive.state == C.State.OPERATION_ENABLED      # put back, unseen
+        assert r.backend.fault is None
+        assert r.backend.counters["reenabled_unseen"] == 1
+    finally:
+        r.close()
