@@ -238,6 +238,11 @@ class _FrameListener(can.Listener):
             self._owner.counters["malformed"] += 1
             log.exception("frame handling failed")
 
+    def on_error(self, exc: Exception) -> None:
+        """The bus failed under python-can's notifier (the adapter unplugged, the port gone): a
+        latched ``bus_error``, one warning, and the notifier ends quietly (no thread traceback)."""
+        self._owner._on_bus_error(exc)
+
     def stop(self) -> None:
         pass
 
@@ -274,7 +279,8 @@ class CanopenWheel(DriveReceiver):
                                  else float(lockstep_wait_s))
         counters = ("tpdo_rx", "tpdo_timeouts", "emcy", "malformed", "unexpected", "heartbeat_lost",
                     "sdo_errors", "cycles", "clamped", "rpdo_tx", "sync_tx", "heartbeat_tx", "heartbeat_rx",
-                    "overruns", "send_errors", "error_frames", "rejected", "commands", "cycle_errors")
+                    "overruns", "send_errors", "error_frames", "rejected", "commands", "cycle_errors",
+                    "reenabled_unseen")
         super().__init__(params, tach_format, clock, malformed_limit=malformed_limit,
                          unexpected_limit=unexpected_limit, counter_names=counters)
         self._network: _MasterNetwork | None = None
@@ -513,6 +519,7 @@ class CanopenWheel(DriveReceiver):
             self._t_now_s = t_s
             self._supervise(t_s)
             cw, pm = self._output(t_s)
+            self._note_demand(cw, pm)
             hb_due = t_s - self._hb_tx_t_s >= p.heartbeat_period_s - 1e-9
             if hb_due:
                 self._hb_tx_t_s = t_s
@@ -564,6 +571,17 @@ class CanopenWheel(DriveReceiver):
             return False
         self._fault_cycles = 0           # zero torque for one cycle from now, then disable
         return True
+
+    def _on_bus_error(self, exc: Exception) -> None:
+        """From the notifier thread, which goes on calling ``recv`` until ``stop()``: one warning,
+        then counted; the pause keeps a dead bus from spinning the thread."""
+        n = self.counters.get("bus_errors", 0) + 1
+        self.counters["bus_errors"] = n
+        if n == 1:
+            log.warning("CAN bus receive failed: %s", exc)
+        with self._lock:
+            self._set_fault("bus_error")
+        time.sleep(0.1)
 
     def _tx(self, cob_id: int, data: bytes, must: bool = False) -> bool:
         net = self._network

@@ -6,6 +6,7 @@ are in ``rwdither.harness.bench`` (its docstring describes each experiment).
 from __future__ import annotations
 
 import math
+import signal
 import sys
 from pathlib import Path
 
@@ -21,6 +22,7 @@ from rwdither.harness.bench import (BENCH_DEFAULTS, EXPERIMENTS, START_RATE_RAD_
                                     RealRig, Rig, default_log_paths, load_bench, log_paths_at)
 from rwdither.tools.cliutil import (dumps, fmt_value, held_log_records, input_file, number, out_dir, output_file,
                                    release)
+from rwdither.tools.signals import EXIT_CODES, deferred, signal_name, stop_signals
 
 
 def register(sub) -> None:
@@ -117,35 +119,45 @@ def main(args) -> int:
                       torque=f"{s['torque_nm'] * 1e3:+.2f} mN-m", mode=s["mode"], fault=s["fault"] or "-")
     res = None
     device_error = None
-    try:
-        # a device that fails to start is the one `device error` line below, not its log lines too
-        with held_log_records() as held:
-            rig.start()
-        release(held)
-        fn = {"coastdown": hb.experiment_coastdown, "reversal": hb.experiment_reversal,
-              "dither-sweep": hb.experiment_dither_sweep}.get(args.experiment)
-        if fn is not None:
-            res = fn(rig, flight, args, prog)
-        else:
-            res = hb.experiment_zero_crossing(rig, flight, args, prog, args.case, bench["bench"].hil_torque_source)
-    except KeyboardInterrupt:
-        print("\nbench: interrupted: zero torque, disabling", file=sys.stderr)
-    except DriverError as e:          # the device failed to start or was lost beyond its own fault handling
-        device_error = str(e)
-    finally:
-        rig.close()
-        logs = []
-        for lp in rig.loops or []:
-            lp.close_logs()
-            logs += getattr(lp, "log_paths", [])
-        bar.close()
+    stopped: int | None = None            # the signal that stopped the run (SIGINT, SIGTERM, SIGHUP)
+    logs: list[str] = []
+    with stop_signals() as stop, hb.throttled_warnings():
+        try:
+            # a device that fails to start is the one `device error` line below, not its log lines too
+            with held_log_records() as held:
+                rig.start()
+            release(held)
+            fn = {"coastdown": hb.experiment_coastdown, "reversal": hb.experiment_reversal,
+                  "dither-sweep": hb.experiment_dither_sweep}.get(args.experiment)
+            if fn is not None:
+                res = fn(rig, flight, args, prog)
+            else:
+                res = hb.experiment_zero_crossing(rig, flight, args, prog, args.case,
+                                                  bench["bench"].hil_torque_source)
+        except KeyboardInterrupt:         # Ctrl-C, SIGTERM, SIGHUP
+            stopped = stop.which()
+        except DriverError as e:          # the device failed to start or was lost beyond its own fault handling
+            device_error = str(e)
+        finally:
+            with deferred():              # a second signal does not break into the clean-up
+                rig.close()               # zero torque, then disable; the drive's own shutdown
+                for lp in rig.loops or []:
+                    lp.close_logs()
+                    logs += getattr(lp, "log_paths", [])
+                bar.close()
+    if stopped is not None:
+        word = "interrupted" if stopped == signal.SIGINT else "stopped"
+        print(f"rwdither bench: {word} ({signal_name(stopped)}): torque zeroed, drive disabled; logs: "
+              f"{', '.join(logs) or 'none'}", file=sys.stderr)
+        return EXIT_CODES[signal.Signals(stopped)]
     if device_error:
         print(f"rwdither bench: device error: {device_error} (torque zeroed, drive disabled; logs: "
               f"{', '.join(logs) or 'none'})", file=sys.stderr)
         return ExitCode.DEVICE_ERROR
-    if res is None:
+    if res is None:               # pragma: no cover - every way out above returns
         return ExitCode.INTERRUPTED
     loops = rig.loops or []
+    lost = res.get("backend_fault")
     phases = [{"phase": lp.phase, "log": lp.log_paths[0], "hr": lp.log_paths[1]} for lp in loops if lp.log_paths]
     metrics = {**res["metrics"], "tick_slips": sum(lp.slips for lp in loops),
                "deadline_slips": sum(lp.control_slips for lp in loops),
@@ -164,6 +176,12 @@ def main(args) -> int:
         print(dumps({"experiment": args.experiment, **metrics}, indent=2))
     else:
         _print_table(args.experiment, metrics)
+    if lost is not None:
+        where = next((lp.phase for lp in loops if lp.backend_fault is not None), "-")
+        kind = "device lost" if lost in hb.LOST_FAULTS else "the run ended in a fault: backend fault"
+        print(f"rwdither bench: {kind}: {lost} in phase {where!r}; the experiment ended there (torque zeroed, "
+              f"drive disabled; metrics not measured); logs: {', '.join(logs) or 'none'}", file=sys.stderr)
+        return ExitCode.DEVICE_ERROR if lost in hb.LOST_FAULTS else ExitCode.FAULT
     if safe or metrics.get("faults"):
         print(f"rwdither bench: the run ended in a fault ({metrics.get('faults', 0)} faulted cycles; SAFE in: "
               f"{', '.join(safe) or '-'})", file=sys.stderr)
@@ -208,6 +226,8 @@ def _figures(res, flight, args, out: Path) -> list[str]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     path = out / f"bench_{args.experiment}.png"
+    if res.get("backend_fault") is not None and args.experiment != "reversal":
+        return []                     # not measured: no figure
     if args.experiment == "coastdown":
         from rwdither.tools.coastdown import _figure
         t, w, tr, m = res["series"]
@@ -236,7 +256,8 @@ def _figures(res, flight, args, out: Path) -> list[str]:
         w = np.array([h["rate_rad_s"] for h in lp.hr])
         tr = np.array([h["reaction_torque_nm"] for h in lp.hr])
         if args.experiment == "reversal":
-            ax[0].plot(t, w, lw=1, label=f"{name} (stuck {res['metrics']['cases'][name]['stuck_s']:.1f} s)")
+            st = res["metrics"]["cases"][name]["stuck_s"]
+            ax[0].plot(t, w, lw=1, label=f"{name} (stuck {st:.1f} s)" if st is not None else f"{name} (not measured)")
             ax[1].plot(t, tr * 1e3, lw=0.7, label=name)
         else:
             fr = np.array([h["drive_torque_nm"] for h in lp.hr]) + tr

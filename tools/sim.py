@@ -2,10 +2,12 @@
 from __future__ import annotations
 
 import json
+import sys
 import time
 from pathlib import Path
 
 from rwdither.fsw import config as cfgmod
+from rwdither.tools.signals import deferred, signal_name, stop_signals
 
 PAPER = {
     "uncompensated": {"peak_roll_error_arcsec": 61.0, "stuck_s": 30.0, "crossing_t_s": 620.0},
@@ -91,6 +93,7 @@ def main(args) -> int:
         targets.append(lp)
     log_sinks: list = []
     bar = None
+    stopped = None
     try:
         for c, name, lp in zip(cfgs, cases, targets):
             # every record reaches the kernel with one write (a killed run keeps all complete rows);
@@ -103,14 +106,26 @@ def main(args) -> int:
                 log_sinks.append(None)
         t0 = time.monotonic()
         bar = Progress(f"sim {len(cases)} case(s)", base.scenario.duration_s, unit="s simulated")
-        results = simulation.run(cfgs, progress=bar, sinks=[[s] if s else [] for s in log_sinks])
+        with stop_signals() as stop:      # SIGTERM / SIGHUP: stop, close (fsync) the logs, one line
+            try:
+                results = simulation.run(cfgs, progress=bar, sinks=[[s] if s else [] for s in log_sinks])
+            except KeyboardInterrupt:
+                if stop.signum is None:
+                    raise                 # Ctrl-C: the command line's "interrupted" (130)
+                stopped = stop
         sim_wall = time.monotonic() - t0
     finally:
         if bar is not None:
             bar.close()
-        for s in log_sinks:
-            if s:
-                s.close()
+        with deferred():
+            for s in log_sinks:
+                if s:
+                    s.close()             # the final fsync
+    if stopped is not None:
+        logs = [str(s.writer.path) for s in log_sinks if s]
+        print(f"rwdither sim: stopped ({signal_name(stopped.which())}); logs closed: {', '.join(logs) or 'none'}",
+              file=sys.stderr)
+        return stopped.exit_code()
     writers = [s.writer for s in log_sinks if s]
     res = dict(zip(cases, results))
     metrics = {k: {kk: r.metrics[kk] for kk in ("peak_roll_error_arcsec", "stuck_s", "crossing_t_s")}
