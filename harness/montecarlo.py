@@ -331,7 +331,11 @@ class LocalDask:
         self.client = None
 
     def __enter__(self):
+        import warnings
         from distributed import Client, LocalCluster
+        # with the dashboard off the scheduler still serves health checks on 127.0.0.1, at 8787 or,
+        # when another cluster holds that port, at a free one: not worth a warning
+        warnings.filterwarnings("ignore", message="Port 8787 is already in use")
         if self.scheduler:
             self.client = Client(self.scheduler)
         else:

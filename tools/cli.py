@@ -14,7 +14,8 @@ import sys
 from rwdither.fsw.config import ConfigError
 from rwdither.fsw.errors import ExitCode, RwditherError
 
-COMMANDS = ["sim", "sweep", "coastdown", "dither_map", "bench", "emulate", "replay", "identify"]
+COMMANDS = ["sim", "sweep", "coastdown", "dither_map", "bench", "emulate", "replay", "identify", "montecarlo",
+            "design"]
 
 
 def build_parser() -> argparse.ArgumentParser:

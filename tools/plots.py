@@ -85,9 +85,10 @@ def comparison_figure(results: dict, path: Path, span_s: float = 300.0) -> Path:
     tc = np.mean([r.metrics["crossing_t_s"] for r in results.values()])
     for name, r in results.items():
         sel = (r.t_s > tc - span_s / 3) & (r.t_s < tc + 2 * span_s / 3)
-        ax[0].plot(r.t_s[sel], r.att_err_rad[sel, 1] * ARCSEC, lw=1,
-                   label=f"{name} ({r.metrics['peak_roll_error_arcsec']:.1f}\")")
-        ax[1].plot(r.t_s[sel], r.wheel_rate_mean_rad_s[sel, 1], lw=1, label=name)
+        lw = 2.0 if name == "robust" else 1.0      # the designed compensation (rwdither design)
+        ax[0].plot(r.t_s[sel], r.att_err_rad[sel, 1] * ARCSEC, lw=lw,
+                   label=f"{name} ({r.metrics['peak_roll_error_arcsec']:.2f}\")")
+        ax[1].plot(r.t_s[sel], r.wheel_rate_mean_rad_s[sel, 1], lw=lw, label=name)
     ax[0].set_ylabel("roll error [arcsec]")
     ax[0].set_yscale("symlog", linthresh=1.0)
     ax[0].legend(fontsize=8)

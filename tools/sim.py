@@ -13,6 +13,7 @@ PAPER = {
     "offset": {"peak_roll_error_arcsec": 3.6, "stuck_s": 10.0, "crossing_t_s": 620.0},
     "offset_dither": {"peak_roll_error_arcsec": 1.8, "stuck_s": 2.0, "crossing_t_s": 620.0},
     "offset_dither_fsw": None,
+    "robust": None,                # beyond the paper: configs/robust.yaml, from `rwdither design`
 }
 PAPER_RATIOS = {"uncompensated_over_offset": 61.0 / 3.6, "uncompensated_over_offset_dither": 34.0,
                 "offset_over_offset_dither": 2.0}
@@ -85,6 +86,9 @@ def main(args) -> int:
     from rwdither.harness import simulation
 
     base = cfgmod.load(args.config)
+    if args.config is None:
+        from rwdither.tools.design import with_robust_case
+        base = with_robust_case(base)      # the designed compensation beside the paper's cases
     if args.set:
         base = base.with_overrides(cfgmod.parse_set(args.set))
     cases = args.case or list(base.cases)

@@ -1,0 +1,189 @@
+"""``rwdither design``: the offset + dither design that minimises the p95 (or max) of the peak roll error
+over a Monte Carlo population of wheels (docs/montecarlo.md).
+
+    rwdither design [CONFIG | --from-log LOG] [--objective p95|max] [--n N] [--trials T]
+                    [--dispersions SET] [--vary SPEC]... [--workers W] [--scheduler ADDRESS]
+                    [--write-config OUT.yaml] [--json]
+
+``--from-log LOG`` identifies the wheel first (``rwdither identify``, e.g. on a logged coast-down) and
+centres the dispersions on the identified wheel. The written config flies the design: its
+compensation section is the design, case ``robust`` names it, and case ``offset_dither`` is the same
+design, so ``rwdither bench --emulated can OUT.yaml --experiment zero-crossing`` (whose default case is
+offset_dither) flies it, and ``rwdither sim OUT.yaml`` compares it with ``uncompensated``.
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import copy
+import io
+import json
+import sys
+import tempfile
+import time
+from importlib import resources
+from pathlib import Path
+
+import yaml
+
+from rwdither.fsw import config as cfgmod
+from rwdither.fsw.config import ConfigError
+from rwdither.fsw.errors import RwditherError
+from rwdither.tools.montecarlo import Progress, add_population_args, client_for
+
+ROBUST_CONFIG = "robust.yaml"
+
+
+def register(sub) -> None:
+    p = sub.add_parser("design", help="design the compensation for a wheel population (Monte Carlo optimiser)",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_population_args(p, n_default=64)
+    p.add_argument("--from-log", default=None, metavar="LOG",
+                   help="identify the wheel from this log first (rwdither identify) and design for it")
+    p.add_argument("--wheel", type=int, default=None, metavar="N", help="with --from-log: the log's wheel N")
+    p.add_argument("--objective", choices=("p95", "max"), default="p95",
+                   help="statistic of the peak roll error to minimise (default p95)")
+    p.add_argument("--trials", type=int, default=48, help="designs to evaluate (default 48)")
+    p.add_argument("--generation", type=int, default=4, help="designs evaluated together (default 4)")
+    p.add_argument("--no-start", action="store_true",
+                   help="do not evaluate the config's own design first (a search from scratch)")
+    p.add_argument("--write-config", default=None, metavar="OUT.yaml", help="write the config that flies the design")
+    p.add_argument("--top", type=int, default=5, help="runner-up designs to report (default 5)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=main)
+
+
+class IdentifyFailed(RwditherError):
+    pass
+
+
+def identified_config(log: str, wheel: int | None = None, config: str | None = None) -> tuple[cfgmod.Config, dict]:
+    """``rwdither identify LOG --write-config`` -> (the config with the identified wheel, identify's JSON)."""
+    from rwdither.tools import cli
+    with tempfile.TemporaryDirectory() as d:
+        out = Path(d) / "identified.yaml"
+        argv = ["identify", str(log), "--write-config", str(out), "--json"]
+        if wheel is not None:
+            argv += ["--wheel", str(wheel)]
+        if config is not None:
+            argv += ["--config", config]
+        buf, err = io.StringIO(), io.StringIO()
+        with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(err):
+            rc = cli.main(argv)
+        if rc != 0 or not out.exists():
+            raise IdentifyFailed(f"--from-log {log}: identify failed: {err.getvalue().strip() or rc}")
+        cfg = cfgmod.load(out)
+    info = json.loads(buf.getvalue())
+    return cfg, info
+
+
+def robust_compensation() -> dict:
+    """The compensation section of the embedded designed config (configs/robust.yaml)."""
+    text = resources.files("rwdither.configs").joinpath(ROBUST_CONFIG).read_text()
+    return cfgmod.load_yaml_text(text, f"configs/{ROBUST_CONFIG}")["compensation"]
+
+
+def robust_design() -> dict:
+    """The embedded designed compensation in the design space's terms (relative to the paper's wheel)."""
+    from rwdither.harness import design as dz
+    text = resources.files("rwdither.configs").joinpath(ROBUST_CONFIG).read_text()
+    return dz.design_of(cfgmod.from_mapping(cfgmod.load_yaml_text(text, f"configs/{ROBUST_CONFIG}")))
+
+
+def with_robust_case(cfg: cfgmod.Config) -> cfgmod.Config:
+    """``cfg`` with case ``robust`` (the embedded designed compensation) added, if it has none."""
+    if "robust" in cfg.cases:
+        return cfg
+    raw = copy.deepcopy(cfg.raw)
+    raw.setdefault("cases", {})
+    raw["cases"] = {**raw["cases"], "robust": {"compensation": robust_compensation()}}
+    return cfgmod.from_mapping(raw)
+
+
+def write_config(cfg: cfgmod.Config, design: dict, path: str | Path, header: str) -> Path:
+    from rwdither.harness import design as dz
+    raw = copy.deepcopy(cfg.raw)
+    raw["compensation"] = dz.compensation_for(cfg, design)
+    unc = (cfg.cases or {}).get("uncompensated", {"compensation": {"coulomb_ff": False, "offset": False,
+                                                                   "dither": False}})
+    raw["cases"] = {"uncompensated": unc, "robust": {}, "offset_dither": {}}
+    cfgmod.from_mapping(raw)          # never write a table that would not load
+    text = (header + "# cases: robust = the design; offset_dither = the same design (the bench's default\n"
+            "# zero-crossing case); uncompensated for comparison.\n"
+            + yaml.safe_dump(raw, sort_keys=False, default_flow_style=False))
+    p = Path(path)
+    p.write_text(text)
+    return p
+
+
+def main(args) -> int:
+    from rwdither.harness import design as dz
+    from rwdither.harness import montecarlo as mc
+    if args.n < 1 or args.trials < 1:
+        raise ConfigError("--n and --trials must be >= 1")
+    ident = None
+    if args.from_log:
+        cfg, ident = identified_config(args.from_log, args.wheel, args.config)
+        file_disp = None
+        source = f"wheel identified from {args.from_log}"
+    else:
+        cfg, file_disp = mc.load_config(args.config)
+        source = args.config or "the embedded paper wheel"
+    if args.set:
+        cfg = cfg.with_overrides(cfgmod.parse_set(args.set))
+    disp = mc.resolve_dispersions(file_disp, args.dispersions, args.vary)
+    ctx, _ = client_for(args)
+    t0 = time.monotonic()
+    with ctx as client:
+        mc.warm_up(client)
+        res = dz.design(cfg, disp, n=args.n, trials=args.trials, generation=args.generation,
+                        objective=args.objective, seed=args.seed, client=client, start=not args.no_start,
+                        seeds=[] if args.no_start else [robust_design()],
+                        progress=lambda s: print(s, file=sys.stderr))
+        workers = mc.n_workers_of(client)
+    wall = time.monotonic() - t0
+    best = res.best
+    path = None
+    if args.write_config:
+        hdr = (f"# compensation designed by rwdither design for {source}: objective {args.objective} of the peak\n"
+               f"# roll error over {args.n} dispersed runs (seed {args.seed}; "
+               + ", ".join(f"{p} {d.spec()}" for p, d in sorted(disp.items())) + ")\n"
+               f"# {args.objective} {best.value:.3f} arcsec, median {best.peak['median']:.3f}, "
+               f"max {best.peak['max']:.3f}\n")
+        path = str(write_config(cfg, best.design, args.write_config, hdr))
+    top = res.ranked[:max(1, args.top)]
+    if args.json:
+        out = {"best": dz.flat(best.design, cfg), "objective": args.objective,
+               "peak_roll_error_arcsec": best.peak, "stuck_s": best.stuck, "config_path": path,
+               "n": args.n, "trials": len(res.ranked), "workers": workers, "wall_s": wall, "seed": args.seed,
+               "runners_up": [{"design": dz.flat(e.design, cfg), "peak_roll_error_arcsec": e.peak,
+                               "stuck_s": e.stuck} for e in top[1:]],
+               "start": ({"design": dz.flat(res.start.design, cfg), "peak_roll_error_arcsec": res.start.peak,
+                          "stuck_s": res.start.stuck} if res.start else None),
+               "dispersions": {p: d.spec() for p, d in sorted(disp.items())}}
+        if ident is not None:
+            out["identified"] = {k: ident[k] for k in ("beta1", "beta2", "D", "alpha")}
+        print(json.dumps(out, indent=2))
+        return 0
+    if ident is not None:
+        print("identified wheel: " + ", ".join(f"{k} {ident[k]:.5g}" for k in ("beta1", "beta2", "D", "alpha")))
+    print(f"rwdither design: {len(res.ranked)} designs x {args.n} runs, objective {args.objective}, "
+          f"{workers or 'no'} worker(s), {wall:.0f} s wall")
+    print()
+    print(f"{'#':<4}{'offset/b2':>10}{'window/LSB':>11}{'estim.':>7}{'sign rule':>14}{'dither':>26}"
+          f"{'median':>9}{'p95':>8}{'max':>8}{'stuck p95':>10}")
+    rows = top + ([res.start] if res.start and res.start not in top else [])
+    for k, e in enumerate(rows):
+        d = e.design
+        dith = (f"{d['dither_amplitude_x_beta2']:.2f} b2 {d['dither_freq_rad_s']:.1f} r/s {d['dither_placement'][:4]}"
+                if d["dither"] else "off")
+        tag = ("best" if k == 0 else str(k + 1)) + ("*" if e is res.start else "")
+        print(f"{tag:<6}{d['offset_x_beta2']:>8.3f}{d['window_lsb']:>11.2f}{('on' if d['rate_estimator'] else 'off'):>7}"
+              f"{d['sign_rule']:>14}{dith:>26}{e.peak['median']:>9.2f}{e.peak['p95']:>8.2f}{e.peak['max']:>8.2f}"
+              f"{e.stuck['p95']:>10.1f}")
+    if res.start:
+        print("* the config's own design")
+    print()
+    if path:
+        print(f"config: {path}  (fly it: rwdither bench --emulated can {path} --experiment zero-crossing)")
+    return 0

@@ -1,0 +1,62 @@
+"""Monte Carlo figures: the CDF of the peak roll error per case, and the peak error against each
+dispersed parameter (matplotlib, Agg backend)."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+PEAK = "peak_roll_error_arcsec"
+
+
+def cdf_figure(rows: Sequence[dict], cases: Sequence[str], path: Path, title: str | None = None) -> Path:
+    fig, ax = plt.subplots(figsize=(8, 5))
+    for c in cases:
+        v = np.sort([r[PEAK] for r in rows if r["case"] == c])
+        if v.size == 0:
+            continue
+        p = np.arange(1, v.size + 1) / v.size
+        ax.step(v, p, where="post", lw=1.5,
+                label=f"{c} (median {np.median(v):.2f}, p95 {np.percentile(v, 95):.2f}, max {v.max():.2f})")
+    ax.set_xscale("log")
+    ax.axhline(0.95, color="0.5", lw=0.8, ls="--")
+    ax.set_xlabel("peak roll error [arcsec] (log)")
+    ax.set_ylabel("fraction of runs")
+    n = max((sum(1 for r in rows if r["case"] == c) for c in cases), default=0)
+    ax.set_title(title or f"Peak roll error over the crossing, {n} dispersed runs per case")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def param_figure(rows: Sequence[dict], cases: Sequence[str], params: Sequence[str], path: Path) -> Path:
+    k = len(params)
+    ncol = min(3, k)
+    nrow = math.ceil(k / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.3 * nrow), squeeze=False)
+    for a, p in zip(axes.flat, params):
+        for c in cases:
+            x = [r[p] for r in rows if r["case"] == c]
+            y = [r[PEAK] for r in rows if r["case"] == c]
+            a.scatter(x, y, s=8, alpha=0.6, label=c)
+        a.set_yscale("log")
+        a.set_xlabel(p)
+        a.set_ylabel("peak roll error [arcsec]")
+        a.grid(alpha=0.3, which="both")
+    for a in list(axes.flat)[k:]:
+        a.set_visible(False)
+    axes.flat[0].legend(fontsize=7)
+    fig.suptitle("Peak roll error against each dispersed parameter")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return Path(path)

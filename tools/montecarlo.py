@@ -1,0 +1,142 @@
+"""``rwdither montecarlo``: N dispersed runs of the zero-crossing scenario per case (docs/montecarlo.md).
+
+    rwdither montecarlo [CONFIG] --n N --seed S [--case NAME]... [--dispersions SET] [--vary SPEC]...
+                        [--workers W] [--scheduler ADDRESS] [--out DIR] [--json]
+
+Per case: median, p95 and max of the peak roll error and the stuck time; ``DIR/montecarlo.csv`` (one
+row per run: case, index, seed, every dispersed value, the metrics; ``pandas.read_csv`` loads it),
+``DIR/montecarlo_cdf.png`` (the CDF of the peak error per case) and ``DIR/montecarlo_params.png``
+(the peak error against each dispersed parameter). Progress on stderr.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+from rwdither.fsw import config as cfgmod
+from rwdither.fsw.config import ConfigError
+
+
+def register(sub) -> None:
+    p = sub.add_parser("montecarlo", help="Monte Carlo of the zero-crossing over wheel and sensor uncertainty",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_population_args(p)
+    p.add_argument("--case", action="append", help="case to run (repeatable; default: every case of the config)")
+    p.add_argument("--out", default="rwdither-out", help="output directory (table and figures)")
+    p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    p.add_argument("--json", action="store_true", help="print machine-readable results on stdout")
+    p.set_defaults(func=main)
+
+
+def add_population_args(p, n_default: int = 100) -> None:
+    p.add_argument("config", nargs="?", help="config YAML (default: the embedded paper scenario); may carry a "
+                                             "montecarlo: {dispersions: ...} section")
+    p.add_argument("--n", type=int, default=n_default, help=f"runs per case (default {n_default})")
+    p.add_argument("--seed", type=int, default=1, help="population seed (default 1)")
+    p.add_argument("--dispersions", default=None, metavar="SET",
+                   help="embedded dispersion set (wheel, full; default: the config's section, else wheel)")
+    p.add_argument("--vary", action="append", default=[], metavar="PATH=KIND:VALUES",
+                   help="add or replace one dispersion, e.g. wheel.beta2_nm=scale:1.0,1.5 or "
+                        "controller.rate_hz=choice:2,5; PATH=none removes one (repeatable)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a config value before the dispersions (repeatable)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="local Dask worker processes (default: this machine's cores; 0 = in this process)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run on an existing Dask cluster (e.g. tcp://host:8786) instead of a local one")
+    p.add_argument("--batch", type=int, default=None, help="vehicles per task (default: 8-32, from N and workers)")
+
+
+class Progress:
+    """Runs done, rate and ETA on stderr (one updating line on a terminal, a few lines otherwise)."""
+
+    def __init__(self, label: str) -> None:
+        self.label = label
+        self.t0 = time.monotonic()
+        self.tty = sys.stderr.isatty()
+        self.last_q = -1
+
+    def __call__(self, done: int, total: int) -> None:
+        el = time.monotonic() - self.t0
+        rate = done / el if el > 0 else 0.0
+        eta = (total - done) / rate if rate > 0 else float("nan")
+        msg = f"{self.label}: {done}/{total} runs, {rate:.2f} runs/s, ETA {eta:.0f} s"
+        if self.tty:
+            sys.stderr.write("\r" + msg + ("\n" if done >= total else ""))
+            sys.stderr.flush()
+        else:
+            q = 10 * done // max(1, total)
+            if q != self.last_q or done >= total:
+                self.last_q = q
+                print(msg, file=sys.stderr)
+
+
+def client_for(args):
+    """(context manager yielding a Dask client or None, worker count asked)."""
+    from contextlib import nullcontext
+    from rwdither.harness import montecarlo as mc
+    if args.scheduler:
+        return mc.LocalDask(scheduler=args.scheduler), None
+    w = args.workers if args.workers is not None else (os.cpu_count() or 1)
+    if w < 0:
+        raise ConfigError(f"--workers {w}: must be >= 0")
+    if w == 0:
+        return nullcontext(None), 0
+    return mc.LocalDask(workers=w), w
+
+
+def main(args) -> int:
+    from rwdither.harness import montecarlo as mc
+    if args.n < 1:
+        raise ConfigError(f"--n {args.n}: must be >= 1")
+    cfg, file_disp = mc.load_config(args.config)
+    if args.set:
+        cfg = cfg.with_overrides(cfgmod.parse_set(args.set))
+    disp = mc.resolve_dispersions(file_disp, args.dispersions, args.vary)
+    cases = args.case or list(cfg.cases) or [None]
+    raws = {(c or "nominal"): mc.case_raw(cfg, c) for c in cases}
+    specs = mc.population(raws, disp, args.n, args.seed)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    ctx, _ = client_for(args)
+    with ctx as client:
+        workers = mc.n_workers_of(client)
+        mc.warm_up(client)
+        t0 = time.monotonic()
+        rows = mc.execute(specs, client=client, batch=args.batch,
+                          progress=Progress(f"montecarlo {len(raws)} case(s) x {args.n}"))
+        wall = time.monotonic() - t0
+    sim_s = sum(float(s.values.get("scenario.duration_s", s.raw["scenario"]["duration_s"])) for s in specs)
+    summary = mc.summarize(rows, list(raws))
+    table = mc.write_table(rows, out / "montecarlo.csv")
+    figs = []
+    if not args.no_plots:
+        from rwdither.tools import mc_plots
+        figs.append(str(mc_plots.cdf_figure(rows, list(raws), out / "montecarlo_cdf.png")))
+        if disp:
+            figs.append(str(mc_plots.param_figure(rows, list(raws), sorted(disp), out / "montecarlo_params.png")))
+    res = {"n": args.n, "workers": workers, "sim_s_per_wall_s": sim_s / wall if wall > 0 else None,
+           "wall_s": wall, "seed": args.seed, "dispersions": {p: d.spec() for p, d in sorted(disp.items())},
+           "cases": summary, "table": str(table), "figures": figs}
+    if args.json:
+        print(json.dumps(res, indent=2))
+        return 0
+    print(f"rwdither montecarlo: {len(raws)} case(s) x {args.n} runs, seed {args.seed}, "
+          f"{workers or 'no'} worker(s), {wall:.1f} s wall, {res['sim_s_per_wall_s']:.0f} sim s / wall s")
+    print("dispersions: " + (", ".join(f"{p} {d.spec()}" for p, d in sorted(disp.items())) or "none"))
+    print()
+    print(f"{'case':<20}{'peak roll error [arcsec]':>30}{'stuck [s]':>27}")
+    print(f"{'':<20}{'median':>10}{'p95':>10}{'max':>10}{'median':>9}{'p95':>9}{'max':>9}")
+    for c, s in summary.items():
+        pk, st = s["peak_roll_error_arcsec"], s["stuck_s"]
+        print(f"{c:<20}{pk['median']:>10.2f}{pk['p95']:>10.2f}{pk['max']:>10.2f}"
+              f"{st['median']:>9.1f}{st['p95']:>9.1f}{st['max']:>9.1f}")
+    print()
+    print(f"table: {table}")
+    if figs:
+        print("figures: " + ", ".join(figs))
+    return 0
