@@ -45,8 +45,8 @@ def design_of(cfg: Config) -> dict:
     d = {"offset_x_beta2": round(c.offset_nm / b2, 9), "dither": bool(c.dither), "sign_rule": c.sign_rule,
          "rate_estimator": bool(c.rate_estimator), "window_lsb": round(c.window_rad_s / lsb, 6)}
     if c.dither:
-        d.update({"dither_amplitude_x_beta2": round(c.dither_amplitude_nm / b2, 9), "dither_freq_rad_s": c.dither_freq_rad_s,
-                  "dither_placement": c.dither_placement})
+        d.update({"dither_amplitude_x_beta2": round(c.dither_amplitude_nm / b2, 9),
+                  "dither_freq_rad_s": c.dither_freq_rad_s, "dither_placement": c.dither_placement})
     return d
 
 

@@ -31,7 +31,8 @@ def _short(cfg=None):
 def _specs(n=3, seed=11):
     cfg = _short()
     # every kind of dispersion, two control rates (two batch groups) and sensor noise (seeded per run)
-    disp = mc.resolve_dispersions(None, "full", ["controller.rate_hz=choice:2,5", "sensors.tach_noise_rad_s=uniform:0,0.01"])
+    disp = mc.resolve_dispersions(None, "full", ["controller.rate_hz=choice:2,5",
+                                                 "sensors.tach_noise_rad_s=uniform:0,0.01"])
     raws = {c: mc.case_raw(cfg, c) for c in ("offset", "offset_dither")}
     return mc.population(raws, disp, n, seed)
 

@@ -29,7 +29,7 @@ import yaml
 from rwdither.fsw import config as cfgmod
 from rwdither.fsw.config import ConfigError
 from rwdither.fsw.errors import RwditherError
-from rwdither.tools.montecarlo import Progress, add_population_args, client_for
+from rwdither.tools.montecarlo import add_population_args, client_for
 
 ROBUST_CONFIG = "robust.yaml"
 
@@ -178,7 +178,8 @@ def main(args) -> int:
         dith = (f"{d['dither_amplitude_x_beta2']:.2f} b2 {d['dither_freq_rad_s']:.1f} r/s {d['dither_placement'][:4]}"
                 if d["dither"] else "off")
         tag = ("best" if k == 0 else str(k + 1)) + ("*" if e is res.start else "")
-        print(f"{tag:<6}{d['offset_x_beta2']:>8.3f}{d['window_lsb']:>11.2f}{('on' if d['rate_estimator'] else 'off'):>7}"
+        est = "on" if d["rate_estimator"] else "off"
+        print(f"{tag:<6}{d['offset_x_beta2']:>8.3f}{d['window_lsb']:>11.2f}{est:>7}"
               f"{d['sign_rule']:>14}{dith:>26}{e.peak['median']:>9.2f}{e.peak['p95']:>8.2f}{e.peak['max']:>8.2f}"
               f"{e.stuck['p95']:>10.1f}")
     if res.start:
