@@ -21,6 +21,13 @@ montecarlo:
       wheel.viscous_nm_s_rad: {relative: 0.20}
       wheel.beta1_per_nm_rad: {relative: 0.30}
       wheel.alpha: {uniform: [0.95, 0.999]}
+    # after identification (rwdither identify: beta2 and D to ~1 %; docs/montecarlo.md): beta2 and D
+    # within +-3 % (identification error and some drift), beta1 and alpha as uncertain as ever
+    identified:
+      wheel.beta2_nm: {relative: 0.03}
+      wheel.viscous_nm_s_rad: {relative: 0.03}
+      wheel.beta1_per_nm_rad: {relative: 0.30}
+      wheel.alpha: {uniform: [0.95, 0.999]}
     # everything the population can vary
     full:
       wheel.beta2_nm: {relative: 0.20}

@@ -147,3 +147,6 @@ def test_DES_002_from_log_identifies_and_designs(tmp_path, capsys):
     assert cfg.compensation.coulomb_nm == pytest.approx(cfg.wheel.beta2_nm)
     assert cfg.compensation.viscous_nm_s_rad == pytest.approx(cfg.wheel.viscous_nm_s_rad)
     assert cfg.with_case("offset_dither").compensation == cfg.compensation == cfg.with_case("robust").compensation
+    # the bench config beside it names it (rwdither bench --emulated can OUT.bench.yaml flies it)
+    from rwdither.harness.bench import load_bench
+    assert load_bench(d["bench_config_path"])["flight"].compensation == cfg.compensation

@@ -6,10 +6,11 @@ over a Monte Carlo population of wheels (docs/montecarlo.md).
                     [--write-config OUT.yaml] [--json]
 
 ``--from-log LOG`` identifies the wheel first (``rwdither identify``, e.g. on a logged coast-down) and
-centres the dispersions on the identified wheel. The written config flies the design: its
-compensation section is the design, case ``robust`` names it, and case ``offset_dither`` is the same
-design, so ``rwdither bench --emulated can OUT.yaml --experiment zero-crossing`` (whose default case is
-offset_dither) flies it, and ``rwdither sim OUT.yaml`` compares it with ``uncompensated``.
+centres the dispersions on the identified wheel. ``--write-config OUT.yaml`` writes the flight config
+that flies the design (its compensation section is the design, case ``robust`` names it, case
+``offset_dither`` is the same design) and ``OUT.bench.yaml``, the bench config naming it: ``rwdither
+sim OUT.yaml`` compares the design with ``uncompensated``; ``rwdither bench --emulated can
+OUT.bench.yaml --experiment zero-crossing`` (whose default case is offset_dither) flies it.
 """
 from __future__ import annotations
 
@@ -116,6 +117,20 @@ def write_config(cfg: cfgmod.Config, design: dict, path: str | Path, header: str
     return p
 
 
+def bench_path_for(path: str | Path) -> Path:
+    """``mywheel.yaml`` -> ``mywheel.bench.yaml``: the bench config that flies it."""
+    p = Path(path)
+    return p.with_name(p.stem + ".bench.yaml")
+
+
+def write_bench_config(flight_path: str | Path) -> Path:
+    """A bench config (harness.bench.load_bench: sections bench, can, ...) naming the flight config."""
+    b = bench_path_for(flight_path)
+    b.write_text("# bench config that flies the designed flight config (rwdither design)\n"
+                 + yaml.safe_dump({"bench": {"flight_config": str(Path(flight_path).resolve())}}, sort_keys=False))
+    return b
+
+
 def main(args) -> int:
     from rwdither.harness import design as dz
     from rwdither.harness import montecarlo as mc
@@ -143,7 +158,7 @@ def main(args) -> int:
         workers = mc.n_workers_of(client)
     wall = time.monotonic() - t0
     best = res.best
-    path = None
+    path = bench_path = None
     if args.write_config:
         hdr = (f"# compensation designed by rwdither design for {source}: objective {args.objective} of the peak\n"
                f"# roll error over {args.n} dispersed runs (seed {args.seed}; "
@@ -151,10 +166,12 @@ def main(args) -> int:
                f"# {args.objective} {best.value:.3f} arcsec, median {best.peak['median']:.3f}, "
                f"max {best.peak['max']:.3f}\n")
         path = str(write_config(cfg, best.design, args.write_config, hdr))
+        bench_path = str(write_bench_config(path))
     top = res.ranked[:max(1, args.top)]
     if args.json:
         out = {"best": dz.flat(best.design, cfg), "objective": args.objective,
                "peak_roll_error_arcsec": best.peak, "stuck_s": best.stuck, "config_path": path,
+               "bench_config_path": bench_path,
                "n": args.n, "trials": len(res.ranked), "workers": workers, "wall_s": wall, "seed": args.seed,
                "runners_up": [{"design": dz.flat(e.design, cfg), "peak_roll_error_arcsec": e.peak,
                                "stuck_s": e.stuck} for e in top[1:]],
@@ -186,5 +203,6 @@ def main(args) -> int:
         print("* the config's own design")
     print()
     if path:
-        print(f"config: {path}  (fly it: rwdither bench --emulated can {path} --experiment zero-crossing)")
+        print(f"config: {path}; bench config: {bench_path}")
+        print(f"fly it: rwdither sim {path}; rwdither bench --emulated can {bench_path} --experiment zero-crossing")
     return 0
