@@ -111,13 +111,13 @@ def test_MC_003_cli_json_table_and_figures(tmp_path, capsys):
 
 
 def test_DES_001_designer_follows_a_wheel_with_more_friction():
-    from rwdither.tools.design import robust_compensation, robust_design
+    from rwdither.tools.design import robust_compensation
     paper = cfgmod.load()
     shipped = paper.with_overrides({"compensation": robust_compensation()})
     worn = _short(shipped).with_overrides({"wheel": {"beta2_nm": 1.5 * paper.wheel.beta2_nm}})
     disp = mc.resolve_dispersions(None, "wheel")
     (own_peak, _), = dz.evaluate(worn, [dz.design_of(worn)], disp, n=6, seed=2)
-    res = dz.design(worn, disp, n=6, trials=6, generation=3, seed=2, start=False, seeds=[robust_design()])
+    res = dz.design(worn, disp, n=6, trials=6, generation=3, seed=2, start=False, seeds=dz.KNOWN)
     assert res.start is None
     assert res.best.value <= own_peak["p95"]
     # the optimum moved with the wheel: the offset grew beyond the shipped one

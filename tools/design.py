@@ -47,7 +47,7 @@ def register(sub) -> None:
     p.add_argument("--trials", type=int, default=48, help="designs to evaluate (default 48)")
     p.add_argument("--generation", type=int, default=4, help="designs evaluated together (default 4)")
     p.add_argument("--no-start", action="store_true",
-                   help="do not evaluate the config's own design first (a search from scratch)")
+                   help="do not evaluate the config's own and the known designs first (a search from scratch)")
     p.add_argument("--write-config", default=None, metavar="OUT.yaml", help="write the config that flies the design")
     p.add_argument("--top", type=int, default=5, help="runner-up designs to report (default 5)")
     p.add_argument("--json", action="store_true")
@@ -82,13 +82,6 @@ def robust_compensation() -> dict:
     """The compensation section of the embedded designed config (configs/robust.yaml)."""
     text = resources.files("rwdither.configs").joinpath(ROBUST_CONFIG).read_text()
     return cfgmod.load_yaml_text(text, f"configs/{ROBUST_CONFIG}")["compensation"]
-
-
-def robust_design() -> dict:
-    """The embedded designed compensation in the design space's terms (relative to the paper's wheel)."""
-    from rwdither.harness import design as dz
-    text = resources.files("rwdither.configs").joinpath(ROBUST_CONFIG).read_text()
-    return dz.design_of(cfgmod.from_mapping(cfgmod.load_yaml_text(text, f"configs/{ROBUST_CONFIG}")))
 
 
 def with_robust_case(cfg: cfgmod.Config) -> cfgmod.Config:
@@ -153,7 +146,7 @@ def main(args) -> int:
         mc.warm_up(client)
         res = dz.design(cfg, disp, n=args.n, trials=args.trials, generation=args.generation,
                         objective=args.objective, seed=args.seed, client=client, start=not args.no_start,
-                        seeds=[] if args.no_start else [robust_design()],
+                        seeds=[] if args.no_start else dz.KNOWN,
                         progress=lambda s: print(s, file=sys.stderr))
         workers = mc.n_workers_of(client)
     wall = time.monotonic() - t0
@@ -163,6 +156,7 @@ def main(args) -> int:
         hdr = (f"# compensation designed by rwdither design for {source}: objective {args.objective} of the peak\n"
                f"# roll error over {args.n} dispersed runs (seed {args.seed}; "
                + ", ".join(f"{p} {d.spec()}" for p, d in sorted(disp.items())) + ")\n"
+               f"# reproduce: rwdither {' '.join(sys.argv[1:]) if sys.argv[1:2] == ['design'] else 'design'}\n"
                f"# {args.objective} {best.value:.3f} arcsec, median {best.peak['median']:.3f}, "
                f"max {best.peak['max']:.3f}\n")
         path = str(write_config(cfg, best.design, args.write_config, hdr))
