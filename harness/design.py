@@ -37,8 +37,8 @@ SPACE: dict[str, tuple[str, Any]] = {
     "window_lsb": ("float", (0.9, 3.0)),     # below 1 LSB only a zero reading is inside
 }
 # designs every search evaluates first (with the config's own): docs/physics.md's best point, the paper's
-# offset C1 = beta2 and window (0.1534 rad/s, 0.999768 LSB) with the unbiased rate estimate and its sign
-KNOWN = ({"offset_x_beta2": 1.0, "window_lsb": 0.999768, "rate_estimator": True, "sign_rule": "estimate",
+# offset C1 = beta2 and a one-LSB window (only a zero reading inside) with the unbiased rate estimate and its sign
+KNOWN = ({"offset_x_beta2": 1.0, "window_lsb": 1.0, "rate_estimator": True, "sign_rule": "estimate",
           "dither": False},)
 DITHER_ONLY = ("dither_amplitude_x_beta2", "dither_freq_rad_s", "dither_placement")
 
