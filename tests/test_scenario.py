@@ -48,7 +48,9 @@ def test_E2E_005_sim_cli_json_contract(tmp_path, capsys):
                "--out", str(tmp_path), "--json"])
     assert rc == 0
     d = json.loads(capsys.readouterr().out)
-    assert set(d["cases"]) == set(CASES)
+    # the paper's cases and the designed one (configs/robust.yaml), with the same keys
+    assert set(d["cases"]) == set(CASES) | {"robust"}
+    assert d["cases"]["robust"]["peak_roll_error_arcsec"] < d["cases"]["offset_dither"]["peak_roll_error_arcsec"]
     for v in d["cases"].values():
         assert set(v) >= {"peak_roll_error_arcsec", "stuck_s", "crossing_t_s"}
     assert set(d["ratios"]) == {"uncompensated_over_offset", "uncompensated_over_offset_dither",

@@ -94,6 +94,9 @@ def main(args) -> int:
     if args.n < 1:
         raise ConfigError(f"--n {args.n}: must be >= 1")
     cfg, file_disp = mc.load_config(args.config)
+    if args.config is None:
+        from rwdither.tools.design import with_robust_case
+        cfg = with_robust_case(cfg)         # as rwdither sim: the designed case beside the paper's
     if args.set:
         cfg = cfg.with_overrides(cfgmod.parse_set(args.set))
     disp = mc.resolve_dispersions(file_disp, args.dispersions, args.vary)
