@@ -30,10 +30,10 @@ def _short(cfg=None):
 
 def _specs(n=3, seed=11):
     cfg = _short()
-    # every kind of dispersion, two control rates (two batch groups) and sensor noise (seeded per run)
-    disp = mc.resolve_dispersions(None, "full", ["controller.rate_hz=choice:2,5",
-                                                 "sensors.tach_noise_rad_s=uniform:0,0.01"])
+    # every kind of dispersion and sensor noise (seeded per run); one case at 2 Hz: two batch groups
+    disp = mc.resolve_dispersions(None, "full", ["controller.rate_hz=none", "sensors.tach_noise_rad_s=uniform:0,0.01"])
     raws = {c: mc.case_raw(cfg, c) for c in ("offset", "offset_dither")}
+    raws["offset"]["controller"]["rate_hz"] = 2.0
     return mc.population(raws, disp, n, seed)
 
 
@@ -43,7 +43,7 @@ def test_MC_001_bit_identical_with_no_cluster_one_and_two_workers():
     specs = _specs()
     ref = mc.execute(specs, batch=64)                 # no cluster, large tasks
     assert len(ref) == len(specs)
-    assert len({r["controller.rate_hz"] for r in ref}) == 2
+    assert len(mc.tasks(specs, 64)) == 2                # the two rates are two batches
     assert mc.execute(specs, batch=1) == ref          # no cluster, one run per task
     for workers in (1, 2):
         with LocalCluster(n_workers=workers, processes=True, threads_per_worker=1, host="127.0.0.1",
