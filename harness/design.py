@@ -101,7 +101,7 @@ class DesignResult:
 
 
 def evaluate(cfg: Config, designs: Sequence[Mapping[str, Any]], dispersions: Mapping[str, mc.Dispersion],
-             n: int, seed: int, client=None, objective: str = "p95",
+             n: int, seed: int, client=None,
              progress: Callable[[int, int], None] | None = None) -> list[tuple[dict, dict]]:
     """Fly each design on the same ``n``-run population -> (peak stats, stuck stats) per design."""
     raws = {}

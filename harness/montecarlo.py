@@ -17,7 +17,6 @@ import copy
 import dataclasses
 import math
 import re
-import time
 import zlib
 from dataclasses import dataclass
 from importlib import resources
@@ -51,8 +50,7 @@ class Dispersion:
     def draw(self, rng: np.random.Generator, nominal: Any) -> Any:
         k, a = self.kind, self.args
         if k == "choice":
-            v = a[int(rng.integers(len(a)))]
-            return v
+            return a[int(rng.integers(len(a)))]
         if k == "uniform":
             return float(rng.uniform(a[0], a[1]))
         if k == "relative":
@@ -64,8 +62,8 @@ class Dispersion:
         raise AssertionError(k)
 
     def spec(self) -> dict:
-        return {self.kind: list(self.args) if len(self.args) != 1 or self.kind in ("choice", "uniform", "scale")
-                else self.args[0]}
+        """The YAML form: ``{"relative": 0.2}``, ``{"uniform": [lo, hi]}``, ..."""
+        return {self.kind: self.args[0] if self.kind in ("relative", "normal") else list(self.args)}
 
 
 def _split_path(path: str) -> tuple[str, str, int | None]:
@@ -446,12 +444,3 @@ def read_table(path: str | Path) -> list[dict]:
                         row[k] = float(v)
             out.append(row)
     return out
-
-
-class Timer:
-    def __init__(self) -> None:
-        self.t0 = time.monotonic()
-
-    @property
-    def s(self) -> float:
-        return time.monotonic() - self.t0
