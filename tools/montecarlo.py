@@ -38,7 +38,7 @@ def add_population_args(p, n_default: int = 100) -> None:
     p.add_argument("--n", type=int, default=n_default, help=f"runs per case (default {n_default})")
     p.add_argument("--seed", type=int, default=1, help="population seed (default 1)")
     p.add_argument("--dispersions", default=None, metavar="SET",
-                   help="embedded dispersion set (wheel, full; default: the config's section, else wheel)")
+                   help="embedded dispersion set (wheel, identified, full; default: the config's section, else wheel)")
     p.add_argument("--vary", action="append", default=[], metavar="PATH=KIND:VALUES",
                    help="add or replace one dispersion, e.g. wheel.beta2_nm=scale:1.0,1.5 or "
                         "controller.rate_hz=choice:2,5; PATH=none removes one (repeatable)")
