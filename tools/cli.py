@@ -17,7 +17,8 @@ from rwdither.fsw.errors import ExitCode, RwditherError
 
 STARTED_S = time.monotonic()      # the command's wall time is reported from here (imports included)
 
-COMMANDS = ["sim", "sweep", "coastdown", "dither_map", "bench", "emulate", "replay", "identify"]
+COMMANDS = ["sim", "sweep", "coastdown", "dither_map", "bench", "emulate", "replay", "identify", "montecarlo",
+            "design"]
 
 
 def build_parser() -> argparse.ArgumentParser:

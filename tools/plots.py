@@ -146,12 +146,14 @@ def comparison_figure(results: dict, path: Path, span_s: float = 300.0) -> Path:
     reach = [crossing_marks(r)["reach_t_s"] for r in results.values()]
     tc = float(np.mean([x for x in reach if x is not None] or
                        [r.metrics["crossing_t_s"] for r in results.values()]))
-    for name, r in results.items():
+    for k, (name, r) in enumerate(results.items()):
+        col = f"C{k}"                               # one colour per case in every panel
         sel = (r.t_s > tc - span_s / 3) & (r.t_s < tc + 2 * span_s / 3)
-        lbl = f"{name} (peak {r.metrics['peak_roll_error_arcsec']:.1f}\", stuck {r.metrics['stuck_s']:.1f} s)"
+        lw = 2.0 if name == "robust" else 1.0      # the designed compensation (rwdither design)
+        lbl = f"{name} (peak {r.metrics['peak_roll_error_arcsec']:.2f}\", stuck {r.metrics['stuck_s']:.1f} s)"
         a = ax[0] if name == "uncompensated" else ax[1]
-        a.plot(r.t_s[sel], r.att_err_rad[sel, ROLL] * ARCSEC, lw=1, label=lbl)
-        ax[2].plot(r.t_s[sel], r.wheel_rate_mean_rad_s[sel, ROLL], lw=1, label=name)
+        a.plot(r.t_s[sel], r.att_err_rad[sel, ROLL] * ARCSEC, lw=lw, color=col, label=lbl)
+        ax[2].plot(r.t_s[sel], r.wheel_rate_mean_rad_s[sel, ROLL], lw=lw, color=col, label=name)
     ax[0].set_ylabel("roll error [arcsec]")
     ax[1].set_ylabel("roll error [arcsec]")
     ax[0].set_title("uncompensated", fontsize=9, loc="left")
