@@ -75,7 +75,8 @@ BENCH_DEFAULTS = {"wheel_bus": "can", "flight_config": "paper", "hil_torque_sour
 
 
 def load_bench(path: str | None) -> dict:
-    """Read a bench YAML: sections bench, can | serial_wheel, torque_sensor (optional)."""
+    """Read a bench YAML: sections bench, can | serial_wheel, torque_sensor (optional); a flight config
+    (sections of ``fsw.config``) is taken as the flight tables with the bench's defaults."""
     if path is None:
         data: dict = {}
     else:
@@ -85,8 +86,15 @@ def load_bench(path: str | None) -> dict:
         data = cfgmod.load_yaml_text(p.read_text(), str(p)) or {}
     if not isinstance(data, dict):
         raise ConfigError("bench config: top level must be a mapping")
+    bench_sections = ("bench", "can", "serial_wheel", "torque_sensor")
+    if path is not None and data and not any(k in bench_sections for k in data) and \
+            any(k in cfgmod.SECTIONS or k in ("base", "cases") for k in data):
+        # a flight config (e.g. what `rwdither design --write-config` wrote): the bench's defaults
+        # around it, so `rwdither bench --emulated can OUT.yaml` flies the designed compensation
+        bench = build_table(BenchParams, {**BENCH_DEFAULTS, "flight_config": str(path)}, "bench")
+        return {"bench": bench, "flight": cfgmod.load(str(path)), "raw": {}}
     for k in data:
-        if k not in ("bench", "can", "serial_wheel", "torque_sensor"):
+        if k not in bench_sections:
             raise ConfigError(f"{k}: unknown section (known: bench, can, serial_wheel, torque_sensor)")
     bench = build_table(BenchParams, {**BENCH_DEFAULTS, **(data.get("bench") or {})}, "bench")
     if bench.can_log:

@@ -104,3 +104,15 @@ def test_LOOP_005_a_bench_run_that_ends_in_safe_exits_with_the_fault_code(monkey
     out = json.loads(capsys.readouterr().out)
     assert rc == ExitCode.FAULT == 4
     assert out["faults"] > 0 and out["ended_in_safe"] == ["coast"]
+
+
+def test_LOOP_006_bench_takes_a_flight_config_as_its_flight_tables():
+    """identify -> design -> bench: the config `rwdither design --write-config` writes (a flight
+    config) is accepted by `rwdither bench` as its flight tables, with the bench's defaults."""
+    from pathlib import Path
+
+    from rwdither.harness.bench import load_bench
+    robust = Path(__file__).resolve().parents[1] / "configs" / "robust.yaml"
+    b = load_bench(str(robust))
+    assert b["flight"].hash == config.load(str(robust)).hash != config.load().hash
+    assert b["bench"].wheel_bus == "can" and b["raw"] == {}
