@@ -116,3 +116,30 @@ def test_LOOP_006_bench_takes_a_flight_config_as_its_flight_tables():
     b = load_bench(str(robust))
     assert b["flight"].hash == config.load(str(robust)).hash != config.load().hash
     assert b["bench"].wheel_bus == "can" and b["raw"] == {}
+
+
+def test_LOOP_007_a_faulted_bench_phase_replays_events_included(tmp_path, capsys, monkeypatch):
+    """A phase whose drive faulted (SAFE mid-phase): the log and its events replay with 0
+    differences (the record keeps that a fault was reported; its name is not compared)."""
+    from rwdither.harness import bench as hb
+
+    def faulting(rig, flight, args, prog):
+        loop = hb.BenchLoop(rig, hb._phase_config(flight, comp=hb.OFF), progress=prog, phase="coast")
+        be = rig.backend
+        real = type(be).fault
+
+        class Faulted(type(be)):
+            fault = property(lambda self: "emcy:0x2310" if loop.k > 100 else real.fget(self))
+        be.__class__ = Faulted
+        loop.run(3.0, lambda t, w: 0.0)
+        return {"loop": [loop], "metrics": {"sweep": [{"gamma_rad_s": 1.0}], "cycles": len(loop.records),
+                                             "faults": loop.faults}}
+    monkeypatch.setattr(hb, "experiment_dither_sweep", faulting)
+    assert main(["bench", "--emulated", "serial", "--experiment", "dither-sweep", "--json",
+                 "--out", str(tmp_path)]) == 4
+    log = json.loads(capsys.readouterr().out)["phases"][0]["log"]
+    ev = read_events(events_path_for(log))
+    assert any(e[3] == "DRIVE_FAULT" and "emcy:0x2310" in e[5] for e in ev)
+    assert main(["replay", log, "--diff", "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["differences"] == 0 and r["event_differences"] == 0

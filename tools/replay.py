@@ -26,6 +26,7 @@ from __future__ import annotations
 import copy
 import json
 import os
+import re
 import sys
 import time
 from collections.abc import Mapping
@@ -210,16 +211,30 @@ def _diff(log_data, replayed: Mapping, fields: list[str], max_first: int, value)
     return Diff(n, fields, int(counts.sum()), per_field, first, int(cyc.size), cyc)
 
 
+_FAULT_NAME = (re.compile(r"drive fault .*; SAFE$"), re.compile(r"\(wheel (\d+): .*\)$"))
+
+
+def _event_key(e: tuple) -> tuple:
+    """An event row as compared. The record keeps whether a drive fault was reported, not the
+    backend's name for it (a replay serves it as ``1``), so the fault's name is left out of the text
+    of DRIVE_FAULT and of the MODE_CHANGE it causes; everything else is compared as logged."""
+    cycle, t_s, eid, name, sev, text = e
+    if name == "DRIVE_FAULT":
+        text = _FAULT_NAME[0].sub("drive fault *; SAFE", text)
+    elif name == "MODE_CHANGE":
+        text = _FAULT_NAME[1].sub(r"(wheel \1: *)", text)
+    return (cycle, _as_bits(np.array([t_s]))[0], eid, name, sev, text)
+
+
 def diff_events(logged: list[tuple], replayed: list[tuple]) -> dict:
-    """Compare an event log with the recomputed events, row by row (cycle, time, id, name, severity,
-    text; times bit for bit). -> counts and the first difference."""
+    """Compare an event log with the recomputed events, row by row (cycle, time bit for bit, id,
+    name, severity, text: ``_event_key``). -> counts and the first difference."""
     first = None
     diffs = 0
     for k in range(max(len(logged), len(replayed))):
         a = logged[k] if k < len(logged) else None
         b = replayed[k] if k < len(replayed) else None
-        same = a is not None and b is not None and a[0] == b[0] and _as_bits(np.array([a[1]]))[0] == \
-            _as_bits(np.array([b[1]]))[0] and a[2:] == b[2:]
+        same = a is not None and b is not None and _event_key(a) == _event_key(b)
         if not same:
             diffs += 1
             if first is None:
