@@ -87,19 +87,7 @@ def test_LOOP_005_a_bench_run_that_ends_in_safe_exits_with_the_fault_code(monkey
     the whole bench run exit 4, after printing its metrics."""
     from rwdither.fsw.errors import ExitCode
     from rwdither.harness import bench as hb
-
-    def faulting(rig, flight, args, prog):
-        loop = hb.BenchLoop(rig, hb._phase_config(flight, comp=hb.OFF), progress=prog, phase="coast")
-        be = rig.backend
-        real = type(be).fault
-
-        class Faulted(type(be)):
-            fault = property(lambda self: "injected" if loop.k > 100 else real.fget(self))
-        be.__class__ = Faulted
-        loop.run(3.0, lambda t, w: 0.0)
-        return {"loop": [loop], "metrics": {"sweep": [{"gamma_rad_s": 1.0}], "cycles": len(loop.records),
-                                             "faults": loop.faults}}
-    monkeypatch.setattr(hb, "experiment_dither_sweep", faulting)
+    monkeypatch.setattr(hb, "experiment_dither_sweep", _faulting_sweep("injected"))
     rc = main(["bench", "--emulated", "serial", "--experiment", "dither-sweep", "--json", "--out", str(tmp_path)])
     out = json.loads(capsys.readouterr().out)
     assert rc == ExitCode.FAULT == 4
@@ -122,19 +110,7 @@ def test_LOOP_007_a_faulted_bench_phase_replays_events_included(tmp_path, capsys
     """A phase whose drive faulted (SAFE mid-phase): the log and its events replay with 0
     differences (the record keeps that a fault was reported; its name is not compared)."""
     from rwdither.harness import bench as hb
-
-    def faulting(rig, flight, args, prog):
-        loop = hb.BenchLoop(rig, hb._phase_config(flight, comp=hb.OFF), progress=prog, phase="coast")
-        be = rig.backend
-        real = type(be).fault
-
-        class Faulted(type(be)):
-            fault = property(lambda self: "emcy:0x2310" if loop.k > 100 else real.fget(self))
-        be.__class__ = Faulted
-        loop.run(3.0, lambda t, w: 0.0)
-        return {"loop": [loop], "metrics": {"sweep": [{"gamma_rad_s": 1.0}], "cycles": len(loop.records),
-                                             "faults": loop.faults}}
-    monkeypatch.setattr(hb, "experiment_dither_sweep", faulting)
+    monkeypatch.setattr(hb, "experiment_dither_sweep", _faulting_sweep("emcy:0x2310"))
     assert main(["bench", "--emulated", "serial", "--experiment", "dither-sweep", "--json",
                  "--out", str(tmp_path)]) == 4
     log = json.loads(capsys.readouterr().out)["phases"][0]["log"]
@@ -143,3 +119,23 @@ def test_LOOP_007_a_faulted_bench_phase_replays_events_included(tmp_path, capsys
     assert main(["replay", log, "--diff", "--json"]) == 0
     r = json.loads(capsys.readouterr().out)
     assert r["differences"] == 0 and r["event_differences"] == 0
+
+
+def _faulting_sweep(fault: str):
+    """An experiment standing in for the dither sweep: one phase whose drive reports ``fault`` from
+    drive tick 100 on (the flight code goes SAFE), then its metrics."""
+    from rwdither.harness import bench as hb
+
+    def experiment(rig, flight, args, prog):
+        loop = hb.BenchLoop(rig, hb._phase_config(flight, comp=hb.OFF), progress=prog, phase="coast")
+        be = rig.backend
+        real = type(be).fault
+
+        class Faulted(type(be)):
+            fault = property(lambda self: fault_name if loop.k > 100 else real.fget(self))
+        be.__class__ = Faulted
+        loop.run(3.0, lambda t, w: 0.0)
+        return {"loop": [loop], "metrics": {"sweep": [{"gamma_rad_s": 1.0}], "cycles": len(loop.records),
+                                             "faults": loop.faults}}
+    fault_name = fault
+    return experiment
