@@ -40,6 +40,7 @@ from rwdither.fsw.control.attitude import AttitudeGains, AttitudeState, allocate
 from rwdither.fsw.control.compensation import CompState, compensation_step
 from rwdither.fsw.control.limiter import limit_torque
 from rwdither.fsw.health.validator import ValidatorState, Verdict, seq_advanced, validate_tach
+from rwdither.fsw.health.validator import as_finite_float as _finite
 from rwdither.fsw.interfaces import (CycleInputs, CycleOutputs, Mode, SampleStatus, TachFormat, WheelCommand,
                                      WheelStatus)
 from rwdither.fsw.telemetry.channels import output_columns, record_columns  # noqa: F401 (re-exported)
@@ -50,19 +51,6 @@ _TIMEOUT = Verdict.TIMEOUT
 ATT_Q_MAX = 1.0 + 1e-6             # |quaternion component| of a usable attitude sample
 ATT_RATE_MAX_RAD_S = 100.0         # |body rate| of a usable attitude sample (far beyond any slew)
 _SAT_OK = SampleStatus.OK
-
-
-def _finite(v) -> float | None:
-    """``v`` as a finite float, or None (NaN, infinities, ints beyond a float, non-numbers)."""
-    if type(v) is float:
-        return v if v - v == 0.0 else None
-    if isinstance(v, (str, bytes)) or v is None:
-        return None
-    try:
-        f = float(v)
-    except (TypeError, ValueError, OverflowError):
-        return None
-    return f if f - f == 0.0 else None
 
 
 def _usable_attitude(att) -> bool:

@@ -52,6 +52,19 @@ def as_int(v) -> int | None:
         return None
 
 
+def as_finite_float(v) -> float | None:
+    """``v`` as a finite float, or None (NaN, infinities, ints beyond a float, non-numbers)."""
+    if type(v) is float:
+        return v if v - v == 0.0 else None
+    if isinstance(v, (str, bytes)) or v is None:
+        return None
+    try:
+        f = float(v)
+    except (TypeError, ValueError, OverflowError):
+        return None
+    return f if f - f == 0.0 else None
+
+
 def seq_advanced(seq, last_seq: int | None, wrap: int = SEQ_WRAP) -> int | None:
     """``seq`` as an int when it is a sequence number (0..SEQ_MAX) that advanced past ``last_seq``
     modulo ``wrap`` (by less than half the wrap), else None. Any seq advances from ``None``."""

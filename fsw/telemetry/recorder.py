@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from typing import Any, Sequence
 
-from rwdither.fsw.health.validator import as_int
+from rwdither.fsw.health.validator import as_finite_float, as_int
 from rwdither.fsw.interfaces import CycleInputs, CycleOutputs, SampleStatus
 from rwdither.fsw.telemetry.channels import ABSENT_ATTITUDE, ABSENT_TACH, ABSENT_TORQUE, WHEEL_STATUS, record_columns
 
@@ -26,17 +26,10 @@ _I64_MIN, _I64_MAX = -(1 << 63), (1 << 63) - 1
 # --- finite placeholders for inputs a log cannot hold (channels: "never NaN, so a log always parses")
 def _f(v, placeholder: float):
     """A float column's value: ``v`` when it is a finite number, else ``placeholder``."""
-    if type(v) is float:
-        return v if v - v == 0.0 else placeholder
     if type(v) is int:
         return v if -1e300 < v < 1e300 else placeholder
-    if isinstance(v, (str, bytes)) or v is None:
-        return placeholder
-    try:
-        f = float(v)
-    except (TypeError, ValueError, OverflowError):
-        return placeholder
-    return f if f - f == 0.0 else placeholder
+    x = as_finite_float(v)
+    return placeholder if x is None else x
 
 
 def _i(v, placeholder: int) -> int:
