@@ -240,35 +240,6 @@ class ReplayBackend:
         """Logged cycle times (s), as served."""
         return self._t
 
-    def tach(self, i: int) -> TachSample | None:
-        """Wheel ``i``'s logged tach sample of the current cycle (``None`` for a logged absence)."""
-        k = self.k
-        t, c, s, q, st = self._tach[i]
-        if st[k] == SampleStatus.TIMEOUT and c[k] == -1:
-            self.counters["tach_missing"] += 1
-            return None
-        return TachSample(t[k], c[k], s[k], q[k], SampleStatus(st[k]))
-
-    def read_attitude(self) -> AttitudeSample | None:
-        k = self.k
-        seq, st = self._att_ints["att_seq"][k], self._att_ints["att_status"][k]
-        f = self._att_f
-        if st == SampleStatus.TIMEOUT and seq == -1 and f["att_t_s"][k] == -1.0:
-            self.counters["att_missing"] += 1
-            return None
-        return AttitudeSample(f["att_t_s"][k], (f["q_x"][k], f["q_y"][k], f["q_z"][k], f["q_w"][k]),
-                              (f["rate_x_rad_s"][k], f["rate_y_rad_s"][k], f["rate_z_rad_s"][k]),
-                              seq, SampleStatus(st))
-
-    def read_torque(self) -> TorqueSample | None:
-        k = self.k
-        st = self._tq_ints["torque_sensor_status"][k]
-        if st == SampleStatus.TIMEOUT:
-            self.counters["torque_missing"] += 1
-            return None
-        return TorqueSample(self._tq_f["torque_sensor_t_s"][k], self._tq_f["torque_sensor_nm"][k],
-                            self._tq_ints["torque_sensor_seq"][k], SampleStatus(st))
-
     def next_inputs(self) -> CycleInputs:
         """Step to the next logged cycle (the clock jumps to its time) and return its inputs."""
         if self.k + 1 >= self.n_cycles:
@@ -286,8 +257,9 @@ class ReplayBackend:
     _CHUNK = 4096
 
     def _build_chunk(self, k0: int) -> None:
-        """The inputs of cycles ``k0 .. k0 + _CHUNK - 1``, built column-wise (the same values and types
-        as ``tach()`` / ``read_attitude()`` / ``read_torque()`` give one cycle at a time)."""
+        """The inputs of cycles ``k0 .. k0 + _CHUNK - 1``, built column-wise: each logged value as the
+        Python int/float parsed from the log, statuses as ``SampleStatus``, a logged absence (tach:
+        TIMEOUT with counts -1; attitude: TIMEOUT, seq -1, t -1; torque: TIMEOUT) as ``None``."""
         k1 = min(k0 + self._CHUNK, self.n_cycles)
         sl = slice(k0, k1)
         st_of = _STATUS_BY_VALUE.__getitem__

@@ -52,19 +52,24 @@ BASE = config.load()
 FIELDS = [(sec, key) for sec, table in PAPER.items() if sec != "cases" for key in table]
 
 
+def loads_or_one_line(load) -> None:
+    """``load()`` gives a Config (whose mapping hashes) or raises one ConfigError line, in bounded time."""
+    try:
+        with no_hang(10.0):
+            cfg = load()
+    except ConfigError as e:
+        one_line(e)
+    else:
+        assert isinstance(cfg, config.Config)
+        cfg.hash                                      # the accepted mapping hashes
+
+
 def load_text(text_: str) -> None:
     """A config file holding ``text_``: loads, or raises one ConfigError line."""
     with tempfile.TemporaryDirectory() as td:
         p = Path(td) / "c.yaml"
         p.write_text(text_, encoding="utf-8", errors="surrogatepass")
-        try:
-            with no_hang(10.0):
-                cfg = config.load(p)
-        except ConfigError as e:
-            one_line(e)
-        else:
-            assert isinstance(cfg, config.Config)
-            cfg.hash                                      # the accepted mapping hashes
+        loads_or_one_line(lambda: config.load(p))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -119,14 +124,7 @@ values = st.recursive(scalars, lambda kids: st.one_of(st.lists(kids, max_size=5)
 
 
 def check_mapping(d) -> None:
-    try:
-        with no_hang(10.0):
-            cfg = config.from_mapping(d)
-    except ConfigError as e:
-        one_line(e)
-    else:
-        assert isinstance(cfg, config.Config)
-        cfg.hash
+    loads_or_one_line(lambda: config.from_mapping(d))
 
 
 @settings(max_examples=300, **SETTINGS)

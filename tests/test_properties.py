@@ -16,6 +16,7 @@ import logging
 import math
 
 import can
+import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from rwdither.drivers.can_decoder import CanFrameDecoder
@@ -126,28 +127,12 @@ def _run(name, inputs, tmp_path):
     assert math.isfinite(fs.last_t_s)
 
 
+@pytest.mark.parametrize("name,n_wheels", [("bench", 1), ("bench_fsw_dither", 1), ("vehicle", 3),
+                                            ("vehicle_fsw_dither", 3)])
 @SETTINGS
-@given(inputs=cycles(1))
-def test_step_bench_any_inputs(tmp_path, inputs):
-    _run("bench", inputs, tmp_path)
-
-
-@SETTINGS
-@given(inputs=cycles(1))
-def test_step_bench_fsw_dither_any_inputs(tmp_path, inputs):
-    _run("bench_fsw_dither", inputs, tmp_path)
-
-
-@SETTINGS
-@given(inputs=cycles(3))
-def test_step_vehicle_any_inputs(tmp_path, inputs):
-    _run("vehicle", inputs, tmp_path)
-
-
-@SETTINGS
-@given(inputs=cycles(3))
-def test_step_vehicle_fsw_dither_any_inputs(tmp_path, inputs):
-    _run("vehicle_fsw_dither", inputs, tmp_path)
+@given(data=st.data())
+def test_step_any_inputs(tmp_path, name, n_wheels, data):
+    _run(name, data.draw(cycles(n_wheels)), tmp_path)
 
 
 # --- decoders --------------------------------------------------------------------------------------

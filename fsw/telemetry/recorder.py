@@ -129,11 +129,11 @@ class _KeepingSink:
         self.cycle_events: list = []        # (cycle, event tuple) pairs, in emission order
         self._events = events
 
-    def _keep(self, row: tuple) -> None:
+    def _keep(self, inp: CycleInputs, out: CycleOutputs) -> None:
         raise NotImplementedError
 
     def on_cycle(self, fsw: Any, inp: CycleInputs, out: CycleOutputs) -> None:
-        self._keep(record_row(inp, out, self.n))
+        self._keep(inp, out)
         if self._events:
             evs = fsw.events.drain()
             if evs:
@@ -151,8 +151,8 @@ class RecordSink(_KeepingSink):
         super().__init__(n_wheels, events)
         self.records: list[dict] = []
 
-    def _keep(self, row: tuple) -> None:
-        self.records.append(dict(zip(self.columns, row)))
+    def _keep(self, inp: CycleInputs, out: CycleOutputs) -> None:
+        self.records.append(dict(zip(self.columns, record_row(inp, out, self.n))))
 
 
 class ColumnSink(_KeepingSink):
@@ -162,8 +162,8 @@ class ColumnSink(_KeepingSink):
         super().__init__(n_wheels, events)
         self.rows: list[tuple] = []
 
-    def _keep(self, row: tuple) -> None:
-        self.rows.append(row)
+    def _keep(self, inp: CycleInputs, out: CycleOutputs) -> None:
+        self.rows.append(record_row(inp, out, self.n))
 
     def column_lists(self, names: Sequence[str]) -> dict[str, list]:
         idx = {c: k for k, c in enumerate(self.columns)}
@@ -213,13 +213,8 @@ class CycleSink(_KeepingSink):
         self.cycles: list[tuple] = []
         self._rows: list[tuple] | None = None
 
-    def on_cycle(self, fsw: Any, inp: CycleInputs, out: CycleOutputs) -> None:
+    def _keep(self, inp: CycleInputs, out: CycleOutputs) -> None:
         self.cycles.append((inp, out))
-        if self._events:
-            evs = fsw.events.drain()
-            if evs:
-                self.events += evs
-                self.cycle_events += [(out.cycle, e) for e in evs]
 
     @property
     def rows(self) -> list[tuple]:
