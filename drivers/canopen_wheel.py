@@ -248,6 +248,7 @@ class _FrameListener(can.Listener):
 
 
 _MISSED_BEFORE_NO_WAIT = 3
+_MISSED_WAIT_S = 0.25            # lockstep wait bound after an unanswered cycle
 
 
 class CanopenWheel(DriveReceiver):
@@ -259,9 +260,12 @@ class CanopenWheel(DriveReceiver):
     python-can bus to use instead of opening one from ``params`` (it is not shut down by
     ``stop()``). ``malformed_limit`` / ``unexpected_limit``: frames per second of mission time
     that make a fault. ``boot_timeout_s``: wall-time bound of the CiA 402 enable sequence.
-    ``lockstep_wait_s``: wall-time bound of the wait for the TPDO in ``cycle_once`` (default
-    ``max(tpdo_timeout_s, 0.25)``): it only keeps lockstep runs deterministic on a host that
-    stalls threads for tens of ms; supervision runs on mission time regardless.
+    ``lockstep_wait_s``: wall-time bound of the wait for the TPDO in ``cycle_once`` while the
+    drive has been answering (default ``max(tpdo_timeout_s, 2.0)``): it only keeps lockstep runs
+    deterministic on a host that stalls threads (a loaded 2-core machine stalls them for hundreds
+    of ms); supervision runs on mission time regardless. After an unanswered cycle the bound is
+    ``_MISSED_WAIT_S``, and after three in a row there is no wait, so a silent drive costs about
+    2.5 s of wall time, not seconds per cycle.
     Reception, supervision and ``read_tach`` / ``read_drive_torque`` are ``DriveReceiver``'s.
     """
 
@@ -275,7 +279,7 @@ class CanopenWheel(DriveReceiver):
         self._bus_in = bus
         self._eds = eds_path or C.default_eds_path()
         self._boot_timeout_s = boot_timeout_s
-        self._lockstep_wait_s = (max(params.tpdo_timeout_s, 0.25) if lockstep_wait_s is None
+        self._lockstep_wait_s = (max(params.tpdo_timeout_s, 2.0) if lockstep_wait_s is None
                                  else float(lockstep_wait_s))
         counters = ("tpdo_rx", "tpdo_timeouts", "emcy", "malformed", "unexpected", "heartbeat_lost",
                     "sdo_errors", "cycles", "clamped", "rpdo_tx", "sync_tx", "heartbeat_tx", "heartbeat_rx",
@@ -533,7 +537,9 @@ class CanopenWheel(DriveReceiver):
         if self._tx(C.COB_SYNC, b""):
             self.counters["sync_tx"] += 1
         if wait:
-            deadline = time.monotonic() + self._lockstep_wait_s
+            bound = self._lockstep_wait_s if self._missed_in_row == 0 else min(_MISSED_WAIT_S,
+                                                                                  self._lockstep_wait_s)
+            deadline = time.monotonic() + bound
             with self._tpdo_cond:
                 while self._tpdo_count == gen:
                     left = deadline - time.monotonic()
