@@ -38,6 +38,7 @@ import logging
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from itertools import repeat
 from typing import Any, Callable, Iterable
 
 import can
@@ -56,6 +57,7 @@ HEADER_LINES = 3     # magic, meta, column header: record k is on line k + 4
 
 _STATUS_VALUES = frozenset(int(s) for s in SampleStatus)
 _STATUS_BY_VALUE = {int(s): s for s in SampleStatus}
+_tn = tuple.__new__          # a NamedTuple from a tuple of all its fields, made in C (no generated __new__)
 
 
 class ReplayError(LogError):
@@ -266,30 +268,31 @@ class ReplayBackend:
         wheels = []
         for i in range(self.n):
             t, c, s, q, st = self._tach[i]
-            col: list = list(map(TachSample, t[sl], c[sl], s[sl], q[sl], map(st_of, st[sl])))
+            col: list = list(map(_tn, repeat(TachSample), zip(t[sl], c[sl], s[sl], q[sl], map(st_of, st[sl]))))
             for k in self._tach_absent[i][(self._tach_absent[i] >= k0) & (self._tach_absent[i] < k1)].tolist():
                 col[k - k0] = None
                 self.counters["tach_missing"] += 1
             wheels.append(col)
         f, a = self._att_f, self._att_ints
-        atts: list = list(map(AttitudeSample, f["att_t_s"][sl],
-                              zip(f["q_x"][sl], f["q_y"][sl], f["q_z"][sl], f["q_w"][sl]),
-                              zip(f["rate_x_rad_s"][sl], f["rate_y_rad_s"][sl], f["rate_z_rad_s"][sl]),
-                              a["att_seq"][sl], map(st_of, a["att_status"][sl])))
+        atts: list = list(map(_tn, repeat(AttitudeSample), zip(
+            f["att_t_s"][sl], zip(f["q_x"][sl], f["q_y"][sl], f["q_z"][sl], f["q_w"][sl]),
+            zip(f["rate_x_rad_s"][sl], f["rate_y_rad_s"][sl], f["rate_z_rad_s"][sl]),
+            a["att_seq"][sl], map(st_of, a["att_status"][sl]))))
         for k in self._att_absent[(self._att_absent >= k0) & (self._att_absent < k1)].tolist():
             atts[k - k0] = None
             self.counters["att_missing"] += 1
         tf, ti = self._tq_f, self._tq_ints
-        tqs: list = list(map(TorqueSample, tf["torque_sensor_t_s"][sl], tf["torque_sensor_nm"][sl],
-                             ti["torque_sensor_seq"][sl], map(st_of, ti["torque_sensor_status"][sl])))
+        tqs: list = list(map(_tn, repeat(TorqueSample), zip(tf["torque_sensor_t_s"][sl], tf["torque_sensor_nm"][sl],
+                                                             ti["torque_sensor_seq"][sl],
+                                                             map(st_of, ti["torque_sensor_status"][sl]))))
         for k in self._tq_absent[(self._tq_absent >= k0) & (self._tq_absent < k1)].tolist():
             tqs[k - k0] = None
             self.counters["torque_missing"] += 1
         n = k1 - k0
         reqs = map(list, zip(*[r[sl] for r in self._req])) if self._req is not None else [None] * n
         faults = map(list, zip(*[x[sl] for x in self._faults])) if self._faults is not None else [None] * n
-        self._chunk = list(map(CycleInputs, self._t[sl], map(list, zip(*wheels)), atts, tqs, reqs, faults,
-                               self._slips[sl], self._lag[sl]))
+        self._chunk = list(map(_tn, repeat(CycleInputs), zip(self._t[sl], map(list, zip(*wheels)), atts, tqs, reqs,
+                                                             faults, self._slips[sl], self._lag[sl])))
         self._chunk0 = k0
 
     # -- the loop's backend interface (fsw.loop.Backend) -----------------------------------------

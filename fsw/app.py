@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 from rwdither.fsw import events as ev
 from rwdither.fsw.config import CompensationParams, ControllerParams, VehicleParams
@@ -51,6 +52,10 @@ _TIMEOUT = Verdict.TIMEOUT
 ATT_Q_MAX = 1.0 + 1e-6             # |quaternion component| of a usable attitude sample
 ATT_RATE_MAX_RAD_S = 100.0         # |body rate| of a usable attitude sample (far beyond any slew)
 _SAT_OK = SampleStatus.OK
+# A message type's instance built without the generated ``__new__`` (a Python-level call costing
+# ~0.3 us): ``_tn(Cls, (every field, in order))`` is the same NamedTuple, made in C. Only where every
+# field is given, on the per-cycle path.
+_tn: Any = tuple.__new__
 
 
 def _usable_attitude(att) -> bool:
@@ -169,8 +174,8 @@ class FlightSoftware:
         rates, valid, signs, verdicts = self._read_tachs(t_s, inputs.tachs, time_ok)
         requests, err = self._attitude(t_s, inputs, rates, time_ok)
         cmds, wheels = self._wheels(t_s, requests, rates, valid, signs, verdicts)
-        out = CycleOutputs(self.cycle, cmds, wheels, int(self.mode), err, self.tach_rejects, self.clamps,
-                           self.events.total)
+        out = _tn(CycleOutputs, (self.cycle, cmds, wheels, int(self.mode), err, self.tach_rejects, self.clamps,
+                                 self.events.total))
         self.cycle += 1
         return out
 
@@ -302,11 +307,11 @@ class FlightSoftware:
                 self.clamps += 1
                 emit(t_s, ev.CMD_CLAMPED, wheel=i, limit=limit)
             if gate and d_req and amp > 0.0:
-                cmds.append(WheelCommand(t_s, tq, cycle, gate, True, amp, d_freq, d_t0))
+                cmds.append(_tn(WheelCommand, (t_s, tq, cycle, gate, True, amp, d_freq, d_t0)))
                 d_on = 1
             else:
-                cmds.append(WheelCommand(t_s, tq, cycle, gate, False, 0.0, 0.0, 0.0))
+                cmds.append(_tn(WheelCommand, (t_s, tq, cycle, gate, False, 0.0, 0.0, 0.0)))
                 d_on, amp, d_freq, d_t0 = _DISABLED
-            status.append(WheelStatus(verdicts[i], rates[i], est, req, visc, coul, off, dfsw, 1 if in_win else 0,
-                                      sgn, d_on, amp, d_freq, d_t0, tq, 1 if gate else 0))
+            status.append(_tn(WheelStatus, (verdicts[i], rates[i], est, req, visc, coul, off, dfsw, 1 if in_win else 0,
+                                             sgn, d_on, amp, d_freq, d_t0, tq, 1 if gate else 0)))
         return tuple(cmds), tuple(status)

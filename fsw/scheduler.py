@@ -29,14 +29,20 @@ class RateGroup:
     def wait_next(self) -> tuple[int, float]:
         """Block until the next due cycle; -> (k, its absolute deadline t_k)."""
         k = self.k + 1
-        now = self.clock.now_s()
-        if now > self.deadline_s(k) + 1e-9 and self.k >= 0:
+        clock = self.clock
+        now = clock.now_s()
+        t_k = self.t0_s + k * self.period_s          # deadline_s(k), computed once
+        if now > t_k + 1e-9 and self.k >= 0:
             # overran: the first deadline at or after now
             k_due = int(math.ceil((now - self.t0_s) / self.period_s - 1e-9))
             self.slips += max(0, k_due - k)
-            k = max(k, k_due)
-        self.clock.sleep_until(self.deadline_s(k))
-        self.lag_s = self.clock.now_s() - self.deadline_s(k)
-        self.max_lag_s = max(self.max_lag_s, self.lag_s)
+            if k_due > k:
+                k = k_due
+                t_k = self.t0_s + k * self.period_s
+        clock.sleep_until(t_k)
+        lag = clock.now_s() - t_k
+        self.lag_s = lag
+        if lag > self.max_lag_s:
+            self.max_lag_s = lag
         self.k = k
-        return k, self.deadline_s(k)
+        return k, t_k

@@ -21,13 +21,24 @@ COMMANDS = ["sim", "sweep", "coastdown", "dither_map", "bench", "emulate", "repl
             "design"]
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _chosen_module(argv: list[str] | None) -> str | None:
+    """The module of the command ``argv`` names (its first argument), None when it names none."""
+    if not argv:
+        return None
+    return {m.replace("_", "-"): m for m in COMMANDS}.get(argv[0])
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The ``rwdither`` parser. With ``argv`` naming a command, only that command's module is
+    imported and registered (a replay does not pay for the simulation's JIT compiler, the bench
+    drivers or the plotting); otherwise (``--help``, no command, an unknown one) all of them."""
     parser = argparse.ArgumentParser(
         prog="rwdither",
         description="Reaction wheel low-speed friction compensation with offset and dither "
                     "(Stetson 1993): simulation, bench, replay.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMANDS:
+    chosen = _chosen_module(argv)
+    for name in ([chosen] if chosen else COMMANDS):
         try:
             mod = importlib.import_module(f"rwdither.tools.{name}")
         except ModuleNotFoundError as e:
@@ -45,7 +56,7 @@ def _one_line(e: BaseException) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Run one command; its return value, or the exit code of the error it raised (see ExitCode)."""
-    parser = build_parser()
+    parser = build_parser(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()

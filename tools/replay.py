@@ -91,6 +91,11 @@ class ReplayRun:
         self._records: list | None = None
 
     @property
+    def n_cycles(self) -> int:
+        """Cycles replayed (no record is built to count them)."""
+        return len(self.sink.cycles)
+
+    @property
     def rows(self) -> list[tuple]:
         return self.sink.rows
 
@@ -429,9 +434,9 @@ def _main_telemetry(args) -> int:
     # have let through as corrupt): without --config / --set a replay is always a regression check.
     what_if = bool(args.config or args.set) and cfg.hash != log_cfg.hash
     run = replay_log(log_data, cfg, n_wheels=n, realtime=args.realtime)
-    res: dict = {"log": path, "kind": "telemetry", "case": meta.get("case"), "cycles": len(run.rows), "wheels": n,
+    res: dict = {"log": path, "kind": "telemetry", "case": meta.get("case"), "cycles": run.n_cycles, "wheels": n,
                  "config_hash_log": logged_hash, "config_hash_replay": cfg.hash, "what_if": what_if,
-                 "wall_s": run.wall_s, "cycles_per_s": len(run.rows) / run.wall_s if run.wall_s > 0 else None,
+                 "wall_s": run.wall_s, "cycles_per_s": run.n_cycles / run.wall_s if run.wall_s > 0 else None,
                  "differences": None, "counters": dict(run.backend.counters), "warnings": log_data.warnings}
     d = None
     if args.diff or what_if:

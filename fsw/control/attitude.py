@@ -13,7 +13,7 @@ The integrator is clamped so Ki*int(e) never exceeds the torque limit (anti-wind
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 Vec3 = tuple[float, float, float]
 
@@ -31,6 +31,10 @@ class AttitudeGains:
         ki = tuple(k / ti_s for k in kp)
         return AttitudeGains(kp, kd, ki)  # type: ignore[arg-type]
 
+
+# The per-cycle NamedTuples built in C (``tuple.__new__`` with every field), not by the generated
+# ``__new__``, a Python-level call that costs more than the arithmetic around it.
+_tn: Any = tuple.__new__
 
 class AttitudeState(NamedTuple):
     integral_rad_s: Vec3 = (0.0, 0.0, 0.0)
@@ -85,7 +89,7 @@ def attitude_step(state: AttitudeState, q_bl, rate_rad_s: Vec3, h_wheels_nms: Ve
         t0 += wy * hz - wz * hy
         t1 += wz * hx - wx * hz
         t2 += wx * hy - wy * hx
-    return AttitudeState((i0, i1, i2)), (t0, t1, t2), (e0, e1, e2)
+    return _tn(AttitudeState, ((i0, i1, i2),)), (t0, t1, t2), (e0, e1, e2)
 
 
 def allocate(torque_body_nm: Vec3) -> Vec3:

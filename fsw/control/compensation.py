@@ -28,7 +28,11 @@ Pure step function, one wheel (REQ COMP-001..008):
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple
+
+# The per-cycle NamedTuples built in C (``tuple.__new__`` with every field), not by the generated
+# ``__new__``, a Python-level call that costs more than the arithmetic around it.
+_tn: Any = tuple.__new__
 
 
 class CompState(NamedTuple):
@@ -78,9 +82,9 @@ def compensation_step(state: CompState, p, enabled: bool, rate_meas_rad_s: float
         edge_dt = t_s - state.edge_t_s if state.edge_t_s > 0.0 or state.last_rate_rad_s != 0.0 else 0.0
         edge_t = t_s
     if not enabled:
-        return (CompState(last_tach, state.last_sign, in_window, state.dither_t0_s, rate_meas_rad_s, edge_t,
-                          edge_dt),
-                CompOut(0.0, 0.0, 0.0, 0.0, in_window, 0, False, 0.0, 0.0, 0.0, rate_meas_rad_s))
+        return (_tn(CompState, (last_tach, state.last_sign, in_window, state.dither_t0_s, rate_meas_rad_s, edge_t,
+                                edge_dt)),
+                _tn(CompOut, (0.0, 0.0, 0.0, 0.0, in_window, 0, False, 0.0, 0.0, 0.0, rate_meas_rad_s)))
     rate = rate_meas_rad_s
     est = rate_meas_rad_s
     if p.rate_estimator and not in_window and tach_bias_rad_s > 0.0:
@@ -125,8 +129,8 @@ def compensation_step(state: CompState, p, enabled: bool, rate_meas_rad_s: float
                 dither_fsw = p.dither_amplitude_nm * math.sin(ph) if ph - ph == 0.0 else 0.0
             else:
                 d_on = True
-    out = CompOut(viscous, coulomb, offset, dither_fsw, in_window, sign, d_on,
-                  p.dither_amplitude_nm if d_on else 0.0, p.dither_freq_rad_s if d_on else 0.0,
-                  t0 if d_on else 0.0, est)
-    return CompState(last_tach, sign if sign != 0 else state.last_sign, in_window, t0, rate_meas_rad_s, edge_t,
-                     edge_dt), out
+    out = _tn(CompOut, (viscous, coulomb, offset, dither_fsw, in_window, sign, d_on,
+                        p.dither_amplitude_nm if d_on else 0.0, p.dither_freq_rad_s if d_on else 0.0,
+                        t0 if d_on else 0.0, est))
+    return _tn(CompState, (last_tach, sign if sign != 0 else state.last_sign, in_window, t0, rate_meas_rad_s,
+                           edge_t, edge_dt)), out

@@ -11,7 +11,7 @@ Every check is total: any value of any field gives a verdict, never an exception
 """
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 from enum import IntEnum
 
 from rwdither.fsw.interfaces import SampleStatus, TachFormat, TachSample
@@ -34,6 +34,10 @@ SEQ_WRAP = 1 << 32
 #: largest sequence number taken at all (it must fit the log's 64-bit integer columns)
 SEQ_MAX = (1 << 63) - 1
 
+
+# The per-cycle NamedTuples built in C (``tuple.__new__`` with every field), not by the generated
+# ``__new__``, a Python-level call that costs more than the arithmetic around it.
+_tn: Any = tuple.__new__
 
 class ValidatorState(NamedTuple):
     last_seq: int | None = None
@@ -107,6 +111,6 @@ def validate_tach(state: ValidatorState, sample: TachSample | None, t_now_s: flo
     c = counts if type(counts) is int else as_int(counts)
     if c is None or not (0 <= c <= fmt.max_counts) or type(sign) is not int and as_int(sign) is None \
             or (sign != 0 and sign != 1):
-        return ValidatorState(s), Verdict.RANGE, 0.0
+        return _tn(ValidatorState, (s,)), Verdict.RANGE, 0.0
     rate = c * fmt.lsb_rad_s                            # fmt.decode, range already checked
-    return ValidatorState(s), _V_OK, (-rate if sign else rate)
+    return _tn(ValidatorState, (s,)), _V_OK, (-rate if sign else rate)

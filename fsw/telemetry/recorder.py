@@ -134,7 +134,7 @@ class _KeepingSink:
 
     def on_cycle(self, fsw: Any, inp: CycleInputs, out: CycleOutputs) -> None:
         self._keep(inp, out)
-        if self._events:
+        if self._events and fsw.events.records:
             evs = fsw.events.drain()
             if evs:
                 self.events += evs
