@@ -49,6 +49,7 @@ from rwdither.fsw.clock import SimClock
 from rwdither.fsw.interfaces import (AttitudeSample, CycleInputs, CycleOutputs, SampleStatus, TachFormat, TachSample,
                                      TorqueSample, WheelCommand)
 from rwdither.fsw.telemetry.channels import ATTITUDE_COLUMNS as ATT_COLUMNS, input_columns
+from rwdither.fsw.telemetry.channels import wheel_column as W
 from rwdither.fsw.telemetry.log import LogData, LogError
 
 log = logging.getLogger(__name__)
@@ -72,7 +73,7 @@ def where(path: Any, k: int) -> str:
 def wheel_count(log_data: LogData) -> int:
     """Number of wheels in a telemetry log: the consecutive ``tach_t_s_<i>`` columns from 0."""
     n = 0
-    while f"tach_t_s_{n}" in log_data.data:
+    while W("tach_t_s", n) in log_data.data:
         n += 1
     return n
 
@@ -208,16 +209,16 @@ class ReplayBackend:
         self._tq_f = {c: _float_list(L, c) for c in ("torque_sensor_t_s", "torque_sensor_nm")}
         self._tach: list[tuple[list, list, list, list, list]] = []
         for i in range(self.n):
-            st = _int_list(L, f"tach_status_{i}")
-            _check_status(self.path, f"tach_status_{i}", L.data[f"tach_status_{i}"])
-            self._tach.append((_float_list(L, f"tach_t_s_{i}"), _int_list(L, f"tach_counts_{i}"),
-                               _int_list(L, f"tach_sign_{i}"), _int_list(L, f"tach_seq_{i}"), st))
-        self._req = [_float_list(L, f"request_nm_{i}") for i in range(self.n)] if request_inputs else None
+            st = _int_list(L, W("tach_status", i))
+            _check_status(self.path, W("tach_status", i), L.data[W("tach_status", i)])
+            self._tach.append((_float_list(L, W("tach_t_s", i)), _int_list(L, W("tach_counts", i)),
+                               _int_list(L, W("tach_sign", i)), _int_list(L, W("tach_seq", i)), st))
+        self._req = [_float_list(L, W("request_nm", i)) for i in range(self.n)] if request_inputs else None
         self._faults: list[list[str | None]] | None = None
-        if any(f"drive_fault_{i}" in L.data for i in range(self.n)):
+        if any(W("drive_fault", i) in L.data for i in range(self.n)):
             self._faults = []
             for i in range(self.n):
-                col = L.data.get(f"drive_fault_{i}")
+                col = L.data.get(W("drive_fault", i))
                 self._faults.append([None] * self.n_cycles if col is None else _fault_list(col))
         self.clock = clock if clock is not None else SimClock(self._t[0])
         self.wall: Any = None        # a MonotonicClock paces cycles at the logged times (--realtime)
@@ -228,8 +229,8 @@ class ReplayBackend:
         self.wheels = [ReplayWheel(self, i) for i in range(self.n)]
         # logged absences (served as None), found once on the arrays
         timeout = int(SampleStatus.TIMEOUT)
-        self._tach_absent = [np.flatnonzero((L.data[f"tach_status_{i}"] == timeout)
-                                            & (L.data[f"tach_counts_{i}"] == -1)) for i in range(self.n)]
+        self._tach_absent = [np.flatnonzero((L.data[W("tach_status", i)] == timeout)
+                                            & (L.data[W("tach_counts", i)] == -1)) for i in range(self.n)]
         self._att_absent = np.flatnonzero((L.data["att_status"] == timeout) & (L.data["att_seq"] == -1)
                                           & (L.data["att_t_s"] == -1.0))
         self._tq_absent = np.flatnonzero(L.data["torque_sensor_status"] == timeout)

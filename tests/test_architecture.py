@@ -182,3 +182,24 @@ def test_ARCH_008_every_package_is_under_the_rwdither_namespace(pkg):
     import importlib
     mod = importlib.import_module(f"rwdither.{pkg}")
     assert pathlib.Path(mod.__file__).resolve().parent == (ROOT / pkg).resolve()
+
+
+def test_ARCH_009_only_the_channel_dictionary_spells_per_wheel_columns():
+    """A per-wheel column is named through ``channels.wheel_column(name, i)`` (which checks the name),
+    never by formatting a channel name with an index: ``f"cmd_torque_nm_{i}"`` in a package module
+    is a column the channel dictionary does not know about when the channel is renamed."""
+    import re
+
+    from rwdither.fsw.telemetry.channels import WHEEL_NAMES
+    spelled = re.compile(r"""f["'](%s)_\{""" % "|".join(sorted(WHEEL_NAMES, key=len, reverse=True)))
+    bad = []
+    for pkg in PACKAGES:
+        for f in _files(pkg):
+            if f.relative_to(ROOT).as_posix() == "fsw/telemetry/channels.py":
+                continue
+            for k, line in enumerate(f.read_text().splitlines(), 1):
+                if spelled.search(line):
+                    bad.append(f"{f.relative_to(ROOT)}:{k}: {line.strip()}")
+    assert not bad, bad
+    # the rule has teeth: the pattern finds what it forbids
+    assert spelled.search('x = data[f"cmd_torque_nm_{i}"]') and not spelled.search('W("cmd_torque_nm", i)')

@@ -50,6 +50,7 @@ import yaml
 from rwdither.fsw import config as fconfig
 from rwdither.fsw.config import ConfigError
 from rwdither.fsw.errors import ExitCode
+from rwdither.fsw.telemetry.channels import wheel_column as W
 from rwdither.fsw.telemetry.log import (HEADER_LINES, MAGIC_PREFIX, TACH_CSV_DOC, LogError, check_columns,
                                         read_log, read_tach_csv)
 from rwdither.tools.identification import ALL_PARAMS, IdentError, IdentResult, identify
@@ -184,12 +185,12 @@ def _flight_inputs(data, wheel: int | None, cfg, window: str | None) -> tuple[di
     check_columns(data, need)
     notes: list[str] = []
     t_all = np.asarray(data["t_s"], dtype=float)
-    on = np.asarray(data[f"enable_{n}"]) != 0
-    cmd = np.where(on, data[f"cmd_torque_nm_{n}"], 0.0).astype(float)
-    d_on = on & (np.asarray(data[f"dither_enabled_{n}"]) != 0)
-    amp = np.where(d_on, data[f"dither_amp_nm_{n}"], 0.0).astype(float)
-    freq = np.where(d_on, data[f"dither_freq_rad_s_{n}"], 0.0).astype(float)
-    t0 = np.where(d_on, data[f"dither_t0_s_{n}"], 0.0).astype(float)
+    on = np.asarray(data[W("enable", n)]) != 0
+    cmd = np.where(on, data[W("cmd_torque_nm", n)], 0.0).astype(float)
+    d_on = on & (np.asarray(data[W("dither_enabled", n)]) != 0)
+    amp = np.where(d_on, data[W("dither_amp_nm", n)], 0.0).astype(float)
+    freq = np.where(d_on, data[W("dither_freq_rad_s", n)], 0.0).astype(float)
+    t0 = np.where(d_on, data[W("dither_t0_s", n)], 0.0).astype(float)
     delay = _command_delay(data.meta, cfg)
     if delay:
         # the command logged at cycle k acts from cycle k+1 on; before the first, nothing acted
@@ -201,8 +202,8 @@ def _flight_inputs(data, wheel: int | None, cfg, window: str | None) -> tuple[di
         tm_at[1:] = cmd[:-1] + amp[:-1] * np.sin(freq[:-1] * (t_all[1:] - t0[:-1]))
     sel = _window(window, t_all)
     idx = np.flatnonzero(sel)
-    counts = np.asarray(data[f"tach_counts_{n}"])
-    status = np.asarray(data[f"tach_status_{n}"])
+    counts = np.asarray(data[W("tach_counts", n)])
+    status = np.asarray(data[W("tach_status", n)])
     bad = (status[idx] != 0) | (counts[idx] < 0)
     if bad.any():
         k = int(idx[np.argmax(bad)])
@@ -230,12 +231,12 @@ def _flight_inputs(data, wheel: int | None, cfg, window: str | None) -> tuple[di
         dither = (amp[idx], freq[idx], t0[idx])
         notes.append("electronics dither (dither_amp_nm_N sin(dither_freq_rad_s_N (t - dither_t0_s_N))) "
                      "evaluated inside the model's integration from the logged command")
-    inputs = {"t": t_all[idx], "rate": (counts[idx], np.asarray(data[f"tach_sign_{n}"])[idx],
+    inputs = {"t": t_all[idx], "rate": (counts[idx], np.asarray(data[W("tach_sign", n)])[idx],
                                         cfg.tach_format()),
               "torque": torque, "motor": cmd[idx], "dither": dither, "motor_at": tm_at[idx]}
-    cols = {"t": "t_s", "counts": f"tach_counts_{n}", "sign": f"tach_sign_{n}", "rate": None,
-            "torque": used, "motor": f"cmd_torque_nm_{n}",
-            "dither": ([f"dither_amp_nm_{n}", f"dither_freq_rad_s_{n}", f"dither_t0_s_{n}"]
+    cols = {"t": "t_s", "counts": W("tach_counts", n), "sign": W("tach_sign", n), "rate": None,
+            "torque": used, "motor": W("cmd_torque_nm", n),
+            "dither": ([W("dither_amp_nm", n), W("dither_freq_rad_s", n), W("dither_t0_s", n)]
                        if dither is not None else None),
             "format": "flight-software record", "wheel": wheel}
     return inputs, cols, notes

@@ -37,6 +37,7 @@ import numpy as np
 
 from rwdither.fsw import config as cfgmod
 from rwdither.fsw.errors import ExitCode, RwditherError
+from rwdither.fsw.telemetry.channels import wheel_column as W
 
 MAX_PRINTED = 20
 REPLAY_SUFFIX = ".replay.log.csv"
@@ -291,8 +292,8 @@ def whatif_table(log_data, replayed, n_wheels: int) -> list[dict]:
     period = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
     rows = []
     for i in range(n_wheels):
-        col = lambda name: _replayed_column(replayed, f"{name}_{i}")  # noqa: E731
-        lg = lambda name: log_data.data[f"{name}_{i}"].astype(np.float64)  # noqa: E731
+        col = lambda name: _replayed_column(replayed, W(name, i))  # noqa: E731
+        lg = lambda name: log_data.data[W(name, i)].astype(np.float64)  # noqa: E731
         cmd_r, cmd_l = col("cmd_torque_nm"), lg("cmd_torque_nm")
         d = cmd_r - cmd_l
         dith_l = (lg("dither_enabled") != 0) | (lg("dither_fsw_nm") != 0)
@@ -316,9 +317,9 @@ def whatif_plot(log_data, records: list, wheels: list[int], path: Path, title: s
     t = log_data.data["t_s"].astype(np.float64)
     fig, axes = plt.subplots(len(wheels), 1, figsize=(10, 3.2 * len(wheels)), sharex=True, squeeze=False)
     for ax, i in zip(axes[:, 0], wheels):
-        ax.step(t, log_data.data[f"cmd_torque_nm_{i}"].astype(np.float64), where="post", label="logged", lw=1.2)
-        ax.step(t, [r[f"cmd_torque_nm_{i}"] for r in records], where="post", label="replayed", lw=1.0, ls="--")
-        inw = log_data.data[f"in_window_{i}"].astype(bool)
+        ax.step(t, log_data.data[W("cmd_torque_nm", i)].astype(np.float64), where="post", label="logged", lw=1.2)
+        ax.step(t, [r[W("cmd_torque_nm", i)] for r in records], where="post", label="replayed", lw=1.0, ls="--")
+        inw = log_data.data[W("in_window", i)].astype(bool)
         if inw.any():
             ax.fill_between(t, 0, 1, where=inw, step="post", color="0.85", transform=ax.get_xaxis_transform(),
                             label="tach in window (logged)")
