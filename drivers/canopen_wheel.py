@@ -30,6 +30,7 @@ A raw CAN log of a session is decoded, without transmitting, by
 from __future__ import annotations
 
 import copy
+import dataclasses
 import logging
 import math
 import struct
@@ -66,7 +67,15 @@ class CanBusParams:
     master_node_id: int = integer(ge=1, le=127, doc="our node id (heartbeat producer)")
     cycle_hz: float = num(ge=20, le=200, doc="SYNC / PDO cycle frequency")
     mode: str = choice("cst", "tq", doc="cst: cyclic synchronous torque (10); tq: profile torque (4)")
-    rated_torque_nm: float = num(ge=0, doc="expected motor rated torque 0x6076; 0 = take the drive's")
+    eds: str = text(doc="the drive's EDS (a bench config: relative to the config file); '' = the project's")
+    rated_torque_nm: float = num(ge=0, doc="motor rated torque (per-mille base): checked against 0x6076 "
+                                           "where the drive has it, used where it has not; 0 = the drive's")
+    torque_constant_nm_per_a: float = num(ge=0, doc="motor torque constant: rated torque = 0x6075 rated "
+                                                    "current x this, for a drive without 0x6076; 0 = none")
+    torque_slope_permille_s: int = integer(ge=0, le=0x7FFFFFFF, doc="tq: torque slope 0x6087 written at "
+                                                                     "boot; 0 = the largest the object holds")
+    emcy_informational: str = text(doc="EMCY codes counted and logged, not fatal: comma separated, four hex "
+                                       "digits, x any digit (0x81xx)")
     torque_limit_nm: float = num(gt=0, doc="driver torque clamp (also written to 0x6072)")
     velocity_unit: str = choice("rpm", "rad_s", "counts", doc="unit of velocity actual 0x606C")
     velocity_scale: float = num(gt=0, doc="0x606C increments per velocity_unit (counts: per revolution)")
@@ -88,6 +97,10 @@ class CanBusParams:
                               f"got {self.tpdo_timeout_s:g}")
         if self.rated_torque_nm and self.torque_limit_nm > self.rated_torque_nm * C.INT16_MAX / 1000.0:
             raise ConfigError(f"{path}.torque_limit_nm: beyond the per-mille range of the rated torque")
+        try:
+            C.parse_emcy_patterns(self.emcy_informational)
+        except ValueError as e:
+            raise ConfigError(f"{path}.emcy_informational: {e}") from None
         if self.can_log_path and Path(self.can_log_path).suffix.lower() not in LOG_SUFFIXES:
             raise ConfigError(f"{path}.can_log_path: must end in one of {', '.join(LOG_SUFFIXES)}, "
                               f"got {self.can_log_path!r}")
@@ -102,7 +115,11 @@ DEFAULT_CAN: dict[str, Any] = {
     "master_node_id": 1,
     "cycle_hz": 100.0,
     "mode": "cst",
+    "eds": "",
     "rated_torque_nm": 0.5,
+    "torque_constant_nm_per_a": 0.0,
+    "torque_slope_permille_s": 0,
+    "emcy_informational": C.DEFAULT_EMCY_INFORMATIONAL,
     "torque_limit_nm": 0.5,
     "velocity_unit": "rpm",
     "velocity_scale": 100.0,
@@ -277,14 +294,19 @@ class CanopenWheel(DriveReceiver):
                  lockstep_wait_s: float | None = None) -> None:
         self.threaded = threaded
         self._bus_in = bus
-        self._eds = eds_path or C.default_eds_path()
+        self._eds = eds_path or params.eds or C.default_eds_path()
+        self._emcy_info = C.parse_emcy_patterns(params.emcy_informational)
+        #: EMCYs received while booting: (code, name), in order.
+        self.boot_emcy: list[tuple[int, str]] = []
+        #: PDO communication parameters the boot disabled (vendor defaults the driver does not use).
+        self.disabled_pdos: list[int] = []
         self._boot_timeout_s = boot_timeout_s
         self._lockstep_wait_s = (max(params.tpdo_timeout_s, 2.0) if lockstep_wait_s is None
                                  else float(lockstep_wait_s))
         counters = ("tpdo_rx", "tpdo_timeouts", "emcy", "malformed", "unexpected", "heartbeat_lost",
                     "sdo_errors", "cycles", "clamped", "rpdo_tx", "sync_tx", "heartbeat_tx", "heartbeat_rx",
                     "overruns", "send_errors", "error_frames", "rejected", "commands", "cycle_errors",
-                    "reenabled_unseen")
+                    "reenabled_unseen", "emcy_info", "not_following")
         super().__init__(params, tach_format, clock, malformed_limit=malformed_limit,
                          unexpected_limit=unexpected_limit, counter_names=counters)
         self._network: _MasterNetwork | None = None
@@ -304,6 +326,8 @@ class CanopenWheel(DriveReceiver):
         self._hb_tx_t_s = -math.inf
         self._send_fail_row = 0
         self.max_permille = 0
+        self._boot_emcy_pending: int | None = None
+        self._follow_missed = 0
 
     # ----------------------------------------------------------------------------------------
     # WheelBackend (read_tach, read_drive_torque, fault: DriveReceiver)
@@ -311,16 +335,21 @@ class CanopenWheel(DriveReceiver):
     def start(self) -> None:
         """Boot the drive to OPERATION ENABLED and start cycling (own thread if ``threaded``).
 
-        NMT pre-operational -> SDO: device type check, rated torque 0x6076, max torque 0x6072,
-        mode 0x6060 (read back 0x6061), cycle period 0x1006, RPDO1/TPDO1 mapping, heartbeat
-        producer 0x1017 and consumer 0x1016 -> NMT start -> CiA 402 enable sequence over SDO
-        (fault reset if needed). Raises DriverError (cause kept) and releases the bus on failure.
+        NMT pre-operational -> SDO: device type, supported drive modes 0x6502, the mapped objects,
+        torque scale (0x6076 / can.rated_torque_nm / 0x6075 x can.torque_constant_nm_per_a),
+        velocity unit (0x60A9 or the config), max torque 0x6072, mode 0x6060 (read back 0x6061),
+        tq: torque slope 0x6087 / cst: interpolation period 0x60C2, cycle period 0x1006, every
+        other PDO disabled, RPDO1/TPDO1 mapped and read back, heartbeat producer 0x1017 and
+        consumer 0x1016 -> NMT start -> CiA 402 enable sequence over SDO (fault reset if
+        needed). docs/bench_can.md "Bring up your drive" lists the order and every refusal. An
+        EMCY of a fatal class that arrived during boot and was not reset is reported by raising.
+        Raises DriverError (cause kept) and releases the bus on failure.
         """
         if self._started:
             return
         self._reset_state()
         self._stop_evt.clear()
-        self._guarded(lambda: (self._open(), self._boot()), "CAN wheel boot failed")
+        self._guarded(lambda: (self._open(), self._boot(), self._check_boot_emcy()), "CAN wheel boot failed")
         self._started = True
         self._cycling = True
         if self.threaded:
@@ -347,6 +376,9 @@ class CanopenWheel(DriveReceiver):
             for cw in (C.CW_ENABLE_OPERATION, C.CW_DISABLE_OPERATION):
                 self._tx(C.COB_RPDO1 + p.node_id, C.encode_rpdo1(cw, 0))
                 self._tx(C.COB_SYNC, b"")
+            # Our heartbeat ends with the cycle: the drive's consumer is disarmed first, or the
+            # drive raises EMCY 0x8130 (heartbeat lost) a consumer time after every run.
+            self._sdo_write(C.HEARTBEAT_CONSUMER, struct.pack("<I", 0), sub=1, required=False)
             self._sdo_write(C.CONTROLWORD, struct.pack("<H", C.CW_SHUTDOWN), required=False)
             self._tx(C.COB_NMT, C.encode_nmt(C.NMT_ENTER_PRE_OPERATIONAL, p.node_id))
         except Exception as e:                                 # stop() must not raise
@@ -402,7 +434,10 @@ class CanopenWheel(DriveReceiver):
 
     def _sdo_read(self, index: int, sub: int = 0) -> int:
         try:
-            return self.node.sdo[index][sub].raw if sub else self.node.sdo[index].raw
+            var = self.node.object_dictionary[index]
+            if isinstance(var, canopen.objectdictionary.ODVariable):
+                return self.node.sdo[index].raw
+            return self.node.sdo[index][sub].raw
         except (SdoAbortedError, SdoCommunicationError, can.CanError) as e:
             self.counters["sdo_errors"] += 1
             raise DriverError(f"SDO read 0x{index:04X}:{sub:02X} failed: {e}") from e
@@ -418,32 +453,43 @@ class CanopenWheel(DriveReceiver):
             log.warning("SDO write 0x%04X:%02X failed: %s", index, sub, e)
             return False
 
+    def _has(self, index: int, sub: int | None = None) -> bool:
+        """The drive's dictionary (its EDS) has ``index`` (and ``sub``)."""
+        od = self.node.object_dictionary
+        if index not in od:
+            return False
+        obj = od[index]
+        return sub is None or isinstance(obj, canopen.objectdictionary.ODVariable) or sub in obj
+
     def _boot(self) -> None:
         p = self.params
         nid = p.node_id
         self._tx(C.COB_NMT, C.encode_nmt(C.NMT_ENTER_PRE_OPERATIONAL, nid), must=True)
         dev = self._sdo_read(C.DEVICE_TYPE)
         if dev & 0xFFFF != C.DEVICE_PROFILE_CIA402:
-            raise DriverError(f"node {nid} is not a CiA 402 drive (device type 0x{dev:08X})")
-        rated_mnm = self._sdo_read(C.RATED_TORQUE)
-        if rated_mnm <= 0:
-            raise DriverError(f"drive rated torque 0x6076 is {rated_mnm} mN-m")
-        rated = rated_mnm / 1000.0
-        if p.rated_torque_nm and abs(rated - p.rated_torque_nm) > 0.005 * p.rated_torque_nm:
-            raise DriverError(f"drive rated torque {rated:g} N-m differs from can.rated_torque_nm "
-                              f"{p.rated_torque_nm:g}: every torque would be mis-scaled")
+            # Some vendors put their own code here; 0x6502 below decides whether it is a torque drive.
+            log.warning("node %d device type 0x%08X does not name CiA 402 (profile %d); going by 0x6502",
+                        nid, dev, dev & 0xFFFF)
+        mode = C.MODES[p.mode]
+        self._check_modes(mode)
+        self._check_mapped_objects()
+        rated = self._torque_scale()
         self.rated_torque_nm = rated
+        self._velocity_units()
         self.max_permille = C.max_permille_within(p.torque_limit_nm, rated)
         if self.max_permille < 1:
             raise DriverError(f"torque limit {p.torque_limit_nm:g} N-m is below one per mille of {rated:g}")
         # The drive's own limit is a second line behind the driver clamp; not every drive has it.
-        self._sdo_write(C.MAX_TORQUE, struct.pack("<H", min(0xFFFF, self.max_permille)), required=False)
-        mode = C.MODES[p.mode]
+        if self._has(C.MAX_TORQUE):
+            self._sdo_write(C.MAX_TORQUE, self._encode(C.MAX_TORQUE, min(0x7FFF, self.max_permille)),
+                            required=False)
         self._sdo_write(C.MODES_OF_OPERATION, struct.pack("<b", mode))
         shown = self._sdo_read(C.MODES_OF_OPERATION_DISPLAY)
         if shown != mode:
             raise DriverError(f"drive shows mode {shown}, asked for {mode} ({p.mode})")
-        self._sdo_write(C.CYCLE_PERIOD, struct.pack("<I", int(round(1e6 / p.cycle_hz))), required=False)
+        self._mode_setup(mode)
+        if self._has(C.CYCLE_PERIOD):
+            self._sdo_write(C.CYCLE_PERIOD, struct.pack("<I", int(round(1e6 / p.cycle_hz))), required=False)
         self._configure_pdos()
         self._sdo_write(C.HEARTBEAT_PRODUCER, struct.pack("<H", int(round(p.heartbeat_period_s * 1000))))
         consumer = C.heartbeat_consumer_entry(p.master_node_id, p.heartbeat_timeout_s)
@@ -454,9 +500,141 @@ class CanopenWheel(DriveReceiver):
         log.info("CAN wheel: node %d OPERATION ENABLED, mode %s, rated %.3f N-m, limit %d per mille",
                  nid, p.mode, rated, self.max_permille)
 
-    def _configure_pdos(self) -> None:
-        nid = self.params.node_id
+    def _encode(self, index: int, value: int, sub: int = 0) -> bytes:
+        """``value`` in the data type the drive's dictionary gives ``index`` (saturated to it)."""
+        obj = self.node.object_dictionary[index]
+        if not isinstance(obj, canopen.objectdictionary.ODVariable):
+            obj = obj[sub]
+        lo, hi = {0x02: (-128, 127), 0x03: (-32768, 32767), 0x04: (C.INT32_MIN, C.INT32_MAX),
+                  0x05: (0, 0xFF), 0x06: (0, 0xFFFF), 0x07: (0, 0xFFFFFFFF)}.get(obj.data_type, (C.INT32_MIN,
+                                                                                              C.INT32_MAX))
+        return obj.encode_raw(max(lo, min(hi, int(value))))
+
+    def _check_modes(self, mode: int) -> None:
+        """0x6502: the drive offers a torque mode, and the configured one."""
+        if not self._has(C.SUPPORTED_DRIVE_MODES):
+            raise DriverError("drive has no torque mode: its dictionary lacks 0x6502 (supported drive modes)")
+        modes = self._sdo_read(C.SUPPORTED_DRIVE_MODES)
+        if not modes & C.SUPPORTED_MODES_BITS:
+            raise DriverError(f"drive has no torque mode: 0x6502 supported drive modes = 0x{modes:08X} has "
+                              f"neither profile torque (bit 3) nor cyclic synchronous torque (bit 9)")
+        if not modes >> C.MODE_SUPPORT_BIT[mode] & 1:
+            other = next(k for k, v in C.MODES.items() if v != mode)
+            raise DriverError(f"drive does not offer can.mode {self.params.mode} ({C.MODE_NAMES[mode]}): 0x6502 = "
+                              f"0x{modes:08X}; it offers {other}: set can.mode: {other}")
+
+    def _check_mapped_objects(self) -> None:
+        needed = [C.MODES_OF_OPERATION, C.MODES_OF_OPERATION_DISPLAY, C.STATUSWORD, C.CONTROLWORD,
+                  *(i for i, _s, _b in C.RPDO1_MAPPING + C.TPDO1_MAPPING)]
+        for index in dict.fromkeys(needed):
+            if not self._has(index):
+                what = C.MAPPED_OBJECT_NAMES.get(index, "mode of operation")
+                raise DriverError(f"the drive's dictionary lacks 0x{index:04X} ({what}), which the driver "
+                                  f"needs{' in a PDO' if index in C.MAPPED_OBJECT_NAMES else ''}: not a "
+                                  f"torque drive, or the wrong EDS (can.eds)")
+        for pdo in (C.RPDO1_COMM, C.RPDO1_MAP, C.TPDO1_COMM, C.TPDO1_MAP):
+            if not self._has(pdo):
+                raise DriverError(f"the drive's dictionary lacks 0x{pdo:04X}: RPDO1/TPDO1 cannot be configured")
+
+    def _torque_scale(self) -> float:
+        """Rated torque (the per-mille base) in N-m: 0x6076, else can.rated_torque_nm, else
+        0x6075 x can.torque_constant_nm_per_a, else one refusal naming them all."""
+        p = self.params
+        if self._has(C.RATED_TORQUE):
+            rated_mnm = self._sdo_read(C.RATED_TORQUE)
+            if rated_mnm <= 0:
+                raise DriverError(f"drive rated torque 0x6076 is {rated_mnm} mN-m: set it with the vendor tool")
+            rated = rated_mnm / 1000.0
+            if p.rated_torque_nm and abs(rated - p.rated_torque_nm) > 0.005 * p.rated_torque_nm:
+                raise DriverError(f"drive rated torque {rated:g} N-m differs from can.rated_torque_nm "
+                                  f"{p.rated_torque_nm:g}: every torque would be mis-scaled")
+            return rated
+        if p.rated_torque_nm > 0:
+            return p.rated_torque_nm
+        if self._has(C.RATED_CURRENT) and p.torque_constant_nm_per_a > 0:
+            ma = self._sdo_read(C.RATED_CURRENT)
+            if ma <= 0:
+                raise DriverError(f"drive rated current 0x6075 is {ma} mA: set it with the vendor tool")
+            return ma / 1000.0 * p.torque_constant_nm_per_a
+        raise DriverError(
+            "no torque scale: the drive has no 0x6076 (motor rated torque), can.rated_torque_nm is 0 and "
+            + ("can.torque_constant_nm_per_a is 0 (for 0x6075, motor rated current)" if self._has(C.RATED_CURRENT)
+               else "it has no 0x6075 (motor rated current) either")
+            + ": set can.rated_torque_nm to the torque 1000 per mille of 0x6071 means")
+
+    def _velocity_units(self) -> None:
+        """0x606C units from the drive's 0x60A9 (SI unit velocity) where it has one this driver
+        decodes; else can.velocity_unit / can.velocity_scale."""
+        p = self.params
+        if not self._has(C.SI_UNIT_VELOCITY):
+            return
         try:
+            code = self._sdo_read(C.SI_UNIT_VELOCITY)
+        except DriverError as e:
+            log.warning("0x60A9 not readable (%s): velocity in can.velocity_unit", e)
+            return
+        unit = C.velocity_unit_from_si(code)
+        if unit is None:
+            log.warning("0x60A9 SI unit velocity 0x%08X not decoded here: velocity in can.velocity_unit %s x %g",
+                        code, p.velocity_unit, p.velocity_scale)
+            return
+        if unit != (p.velocity_unit, p.velocity_scale):
+            log.info("velocity actual 0x606C in %s x %g (from 0x60A9 = 0x%08X)", unit[0], unit[1], code)
+            self.params = dataclasses.replace(p, velocity_unit=unit[0], velocity_scale=unit[1])
+
+    def _mode_setup(self, mode: int) -> None:
+        p = self.params
+        if mode == C.MODE_PROFILE_TORQUE:
+            if not self._has(C.TORQUE_SLOPE):
+                log.warning("drive has no 0x6087 (torque slope): its own ramp applies in tq")
+                return
+            slope = p.torque_slope_permille_s or 0x7FFFFFFF
+            self._sdo_write(C.TORQUE_SLOPE, self._encode(C.TORQUE_SLOPE, slope))
+            got = self._sdo_read(C.TORQUE_SLOPE)
+            if p.torque_slope_permille_s and got != p.torque_slope_permille_s:
+                raise DriverError(f"torque slope 0x6087 reads {got}, wrote {p.torque_slope_permille_s}")
+        else:
+            if not self._has(C.INTERPOLATION_PERIOD, 1):
+                log.warning("drive has no 0x60C2 (interpolation time period): cst on its own period")
+                return
+            period_s = 1.0 / p.cycle_hz
+            exp = -3
+            if self._has(C.INTERPOLATION_PERIOD, 2):
+                self._sdo_write(C.INTERPOLATION_PERIOD, struct.pack("<b", exp), sub=2, required=False)
+                exp = self._sdo_read(C.INTERPOLATION_PERIOD, 2)
+                exp = exp - 256 if exp > 127 else exp
+            value = int(round(period_s / 10.0 ** exp))
+            self._sdo_write(C.INTERPOLATION_PERIOD, self._encode(C.INTERPOLATION_PERIOD, value, 1), sub=1)
+            got = self._sdo_read(C.INTERPOLATION_PERIOD, 1)
+            if abs(got * 10.0 ** exp - period_s) > 0.01 * period_s:
+                raise DriverError(f"interpolation time period 0x60C2 reads {got} x 10^{exp} s, the SYNC period "
+                                  f"is {period_s:g} s")
+
+    def _check_boot_emcy(self) -> None:
+        with self._lock:
+            code, self._boot_emcy_pending = self._boot_emcy_pending, None
+        if code is not None:
+            raise DriverError(f"drive sent EMCY 0x{code:04X} ({C.emcy_name(code)}) during boot and did not "
+                              f"reset it (boot EMCYs: {', '.join(f'0x{c:04X}' for c, _ in self.boot_emcy)})")
+        if self.boot_emcy:
+            log.warning("CAN wheel: EMCYs during boot, reset by the drive: %s",
+                        ", ".join(f"0x{c:04X} ({n})" for c, n in self.boot_emcy))
+
+    def _configure_pdos(self) -> None:
+        """Disable every PDO but RPDO1/TPDO1, map those two, read the mapping back over SDO."""
+        nid = self.params.node_id
+        used = {C.RPDO1_COMM, C.TPDO1_COMM}
+        self.disabled_pdos = []
+        try:
+            for maps in (self.node.rpdo.map, self.node.tpdo.map):
+                for pdo_map in maps.values():
+                    comm = pdo_map.com_record.od.index
+                    if comm in used or not self._has(comm, 1):
+                        continue
+                    cob = self._sdo_read(comm, 1)
+                    if not cob & 0x80000000:
+                        self._sdo_write(comm, struct.pack("<I", cob | 0x80000000), sub=1)
+                        self.disabled_pdos.append(comm)
             for pdo_map, cob, mapping in ((self.node.rpdo[1], C.COB_RPDO1 + nid, C.RPDO1_MAPPING),
                                           (self.node.tpdo[1], C.COB_TPDO1 + nid, C.TPDO1_MAPPING)):
                 pdo_map.clear()
@@ -471,6 +649,34 @@ class CanopenWheel(DriveReceiver):
         except (SdoAbortedError, SdoCommunicationError, can.CanError) as e:
             self.counters["sdo_errors"] += 1
             raise DriverError(f"PDO mapping failed: {e}") from e
+        if self.disabled_pdos:
+            log.info("CAN wheel: disabled the drive's PDOs %s", ", ".join(f"0x{c:04X}" for c in self.disabled_pdos))
+        for comm, cob, mapping in ((C.RPDO1_COMM, C.COB_RPDO1 + nid, C.RPDO1_MAPPING),
+                                   (C.TPDO1_COMM, C.COB_TPDO1 + nid, C.TPDO1_MAPPING)):
+            self._check_pdo(comm, cob, mapping)
+
+    def _check_pdo(self, comm: int, cob: int, mapping: tuple[tuple[int, int, int], ...]) -> None:
+        """Read one PDO back over SDO; refuse, naming the object, where the drive did not take it."""
+        mp = comm + 0x200
+        name = f"{'RPDO' if comm < C.TPDO1_COMM else 'TPDO'}{(comm & 0x1FF) + 1}"
+        n = self._sdo_read(mp, 0)
+        for k, (index, sub, bits) in enumerate(mapping, start=1):
+            want = (index << 16) | (sub << 8) | bits
+            got = self._sdo_read(mp, k) if k <= n else 0
+            if got != want:
+                raise DriverError(
+                    f"{name} mapping did not take: 0x{mp:04X}:{k:02X} reads 0x{got:08X}, expected 0x{want:08X} "
+                    f"(0x{index:04X} {C.MAPPED_OBJECT_NAMES.get(index, '')}, {bits} bits): the drive does not map "
+                    f"0x{index:04X} into a PDO; set its mapping with the vendor tool or use a drive that can")
+        if n != len(mapping):
+            raise DriverError(f"{name} mapping did not take: 0x{mp:04X}:00 reads {n}, expected {len(mapping)}")
+        got_cob = self._sdo_read(comm, 1)
+        if got_cob & 0x80000000 or got_cob & 0x7FF != cob:
+            raise DriverError(f"{name} COB-ID 0x{comm:04X}:01 reads 0x{got_cob:08X}, expected 0x{cob:03X} enabled")
+        tt = self._sdo_read(comm, 2)
+        if tt != C.PDO_TRANS_EVERY_SYNC:
+            raise DriverError(f"{name} transmission type 0x{comm:04X}:02 reads {tt}, expected "
+                              f"{C.PDO_TRANS_EVERY_SYNC} (every SYNC)")
 
     def _enable(self) -> None:
         deadline = time.monotonic() + self._boot_timeout_s
@@ -616,6 +822,52 @@ class CanopenWheel(DriveReceiver):
             return
         if msg.arbitration_id != C.COB_SDO_TX + self.params.node_id:     # canopen's SDO client has it
             self._count_unexpected(msg)
+
+    def _on_emcy(self, msg: can.Message) -> None:
+        """EMCY by class: error reset and the configured informational codes are counted and
+        logged; any other is a latched fault while cycling. During boot, the fatal ones are kept
+        until the drive resets them (an error reset EMCY) and ``start()`` reports what is left."""
+        data = bytes(msg.data)
+        try:
+            code, register, _extra = C.decode_emcy(data)
+        except ValueError:
+            self._count_malformed("EMCY", data)
+            return
+        with self._lock:
+            self.counters["emcy"] += 1
+            self.emcy_counts[code] = self.emcy_counts.get(code, 0) + 1
+            if not self._cycling and self._t_now_s is None:
+                self.boot_emcy.append((code, C.emcy_name(code)))
+            if C.is_error_reset(code):
+                log.info("EMCY error reset from node %d", self.params.node_id)
+                self._boot_emcy_pending = None
+            elif C.emcy_matches(code, self._emcy_info):
+                self.counters["emcy_info"] += 1
+                log.warning("EMCY 0x%04X (%s), error register 0x%02X: informational (can.emcy_informational)",
+                            code, C.emcy_name(code), register)
+            elif not self._cycling and self._t_now_s is None:
+                log.warning("EMCY 0x%04X (%s) during boot, error register 0x%02X", code, C.emcy_name(code), register)
+                self._boot_emcy_pending = code
+            else:
+                log.warning("EMCY 0x%04X (%s), error register 0x%02X", code, C.emcy_name(code), register)
+                self._set_fault(C.fault_reason_for_emcy(code))
+        self._emcy_received(msg, data)
+
+    def _on_tpdo(self, data: bytes) -> None:
+        super()._on_tpdo(data)
+        # cst: statusword bit 12 set = the drive follows the cyclic command; three SYNCs in a row
+        # without it while enabled is a fault (the torque on the wire is not the one applied).
+        if self.params.mode != "cst" or not self._cycling or len(data) != C.TPDO1_DLC:
+            return
+        sw = C.decode_tpdo1(data)[0]
+        with self._lock:
+            if C.decode_statusword(sw) != C.State.OPERATION_ENABLED or sw & C.SW_FOLLOWS_COMMAND:
+                self._follow_missed = 0
+                return
+            self._follow_missed += 1
+            self.counters["not_following"] += 1
+            if self._follow_missed >= 3:
+                self._set_fault("drive_not_following")
 
     def _emcy_received(self, msg: can.Message, data: bytes) -> None:
         self.node.emcy.on_emcy(msg.arbitration_id, data, msg.timestamp)

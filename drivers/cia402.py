@@ -52,9 +52,12 @@ VELOCITY_ACTUAL = 0x606C
 TARGET_TORQUE = 0x6071
 MAX_TORQUE = 0x6072              # per mille of rated torque
 TORQUE_DEMAND = 0x6074
+RATED_CURRENT = 0x6075           # UNSIGNED32 in mA
 RATED_TORQUE = 0x6076            # UNSIGNED32 in mN-m
 TORQUE_ACTUAL = 0x6077
 TORQUE_SLOPE = 0x6087            # per mille per second (0 = step)
+SI_UNIT_VELOCITY = 0x60A9        # CiA 402 SI unit code of velocity objects (0x606C)
+INTERPOLATION_PERIOD = 0x60C2    # sub 1: period value, sub 2: period index (10^index s)
 SUPPORTED_DRIVE_MODES = 0x6502
 
 #: Device type 0x1000, bits 0-15: the device profile number of a CiA 402 drive.
@@ -76,6 +79,16 @@ MODES = {"tq": MODE_PROFILE_TORQUE, "cst": MODE_CYCLIC_SYNC_TORQUE}
 
 #: Supported drive modes bits (0x6502): bit 3 tq, bit 9 cst.
 SUPPORTED_MODES_BITS = (1 << 3) | (1 << 9)
+MODE_SUPPORT_BIT = {MODE_PROFILE_TORQUE: 3, MODE_CYCLIC_SYNC_TORQUE: 9}
+MODE_NAMES = {MODE_PROFILE_TORQUE: "profile torque (tq, 4)",
+              MODE_CYCLIC_SYNC_TORQUE: "cyclic synchronous torque (cst, 10)"}
+
+#: Statusword bit 12 in cst: the drive follows the command value (CiA 402-2, 0x6041).
+SW_FOLLOWS_COMMAND = 1 << 12
+
+#: Objects RPDO1 and TPDO1 map, with their names for refusals.
+MAPPED_OBJECT_NAMES = {0x6040: "controlword", 0x6071: "target torque", 0x6041: "statusword",
+                       0x606C: "velocity actual value", 0x6077: "torque actual value"}
 
 #: NMT states as heartbeat state bytes (CiA 301).
 NMT_BOOTUP = 0x00
@@ -132,6 +145,7 @@ EMCY_ERROR_RESET = 0x0000
 EMCY_GENERIC = 0x1000
 EMCY_HEARTBEAT = 0x8130           # life guard or heartbeat error
 EMCY_PDO_LENGTH = 0x8210          # PDO not processed due to length error
+EMCY_PDO_LENGTH_EXCEEDED = 0x8220  # PDO length exceeded (the mapped bytes were applied)
 EMCY_RPDO_TIMEOUT = 0x8250
 #: Error register 0x1001 bits.
 ERR_REG_GENERIC = 0x01
@@ -509,6 +523,60 @@ def emcy_name(code: int) -> str:
         if code & mask == value:
             return name
     return "unknown"
+
+
+#: EMCY codes that are counted and logged but not fatal by default (CAN controller warnings).
+DEFAULT_EMCY_INFORMATIONAL = "0x8110,0x8120,0x8140"
+
+
+def parse_emcy_patterns(text: str) -> tuple[tuple[int, int], ...]:
+    """``'0x8110, 0x42xx'`` -> ((mask, value), ...): four hex digits each, ``x`` any digit.
+
+    Raises ValueError naming the bad item."""
+    out = []
+    for item in (t.strip() for t in text.split(",")):
+        if not item:
+            continue
+        body = item[2:] if item[:2].lower() == "0x" else item
+        if len(body) != 4 or any(c not in "0123456789abcdefABCDEFxX" for c in body):
+            raise ValueError(f"EMCY code pattern must be four hex digits, x for any (0x81xx), got {item!r}")
+        mask = value = 0
+        for c in body:
+            mask <<= 4
+            value <<= 4
+            if c not in "xX":
+                mask |= 0xF
+                value |= int(c, 16)
+        out.append((mask, value))
+    return tuple(out)
+
+
+def emcy_matches(code: int, patterns: tuple[tuple[int, int], ...]) -> bool:
+    return any(code & m == v for m, v in patterns)
+
+
+#: SI unit codes (CiA 402 / CiA 303-2) used for velocity: numerator, denominator.
+_SI_REVOLUTION = 0xB4
+_SI_RADIAN = 0x10
+_SI_SECOND = 0x03
+_SI_MINUTE = 0x47
+
+
+def velocity_unit_from_si(code: int) -> tuple[str, float] | None:
+    """0x60A9 SI unit velocity -> (velocity_unit, velocity_scale) of ``velocity_raw_per_rad_s``,
+    or None for a unit this project does not decode. Bits 31-24 the prefix (signed power of ten
+    of one increment), 23-16 the numerator unit, 15-8 the denominator unit."""
+    prefix = (code >> 24) & 0xFF
+    prefix = prefix - 256 if prefix > 127 else prefix
+    num_u, den_u = (code >> 16) & 0xFF, (code >> 8) & 0xFF
+    per_unit = 10.0 ** (-prefix)
+    if num_u == _SI_REVOLUTION and den_u == _SI_MINUTE:
+        return "rpm", per_unit
+    if num_u == _SI_REVOLUTION and den_u == _SI_SECOND:
+        return "rpm", per_unit / 60.0
+    if num_u == _SI_RADIAN and den_u == _SI_SECOND:
+        return "rad_s", per_unit
+    return None
 
 
 def fault_reason_for_emcy(code: int) -> str:

@@ -47,6 +47,10 @@ from rwdither.sim.wheel import WheelModel
 
 log = logging.getLogger(__name__)
 
+#: Value range of the integer data types (CiA 301 data type codes).
+_RANGES = {0x02: (-128, 127), 0x03: (-32768, 32767), 0x04: (C.INT32_MIN, C.INT32_MAX),
+           0x05: (0, 0xFF), 0x06: (0, 0xFFFF), 0x07: (0, 0xFFFFFFFF)}
+
 
 class SimCia402Drive:
     """A CiA 402 torque drive with a Dahl-friction wheel behind it.
@@ -56,15 +60,21 @@ class SimCia402Drive:
     ``cycle_hz``: the drive period until the master writes 0x1006. ``wheel_dt_s``: integration
     step of the wheel model (a divisor of the drive period). Velocity actual 0x606C is reported
     in ``velocity_unit`` x ``velocity_scale`` (see ``drivers.cia402.velocity_raw_per_rad_s``).
-    ``rated_torque_nm`` (0x6076) defaults to the wheel's motor torque limit. More than
-    ``rpdo_miss_limit`` SYNCs without an RPDO in OPERATION ENABLED fault the drive (EMCY 0x8250).
+    ``rated_torque_nm`` (0x6076) defaults to the wheel's motor torque limit; a dictionary
+    without 0x6076 but with 0x6075 shows the rated current ``rated / torque_constant_nm_per_a``.
+    ``eds_path``: any CiA 402 EDS; the drive presents it with its default values (PDO defaults
+    included) and uses 0x60A9 (SI unit velocity) for 0x606C where the EDS has it.
+    RPDO deadline monitoring (CiA 301): armed by the first RPDO received in OPERATION ENABLED;
+    the timeout is the RPDO's event timer (0x1400 sub 5, ms) where set, else
+    ``rpdo_miss_limit`` SYNCs (0: off); a miss faults the drive (EMCY 0x8250).
     """
 
     def __init__(self, network_or_bus: canopen.Network | can.BusABC, node_id: int,
                  wheel_params: WheelParams, eds_path: str | None = None, cycle_hz: float = 100.0, *,
                  rate_rad_s: float = 0.0, wheel_dt_s: float = 1e-3, velocity_unit: str = "rpm",
                  velocity_scale: float = 100.0, rated_torque_nm: float | None = None,
-                 heartbeat_clock: str = "sync", rpdo_miss_limit: int = 5) -> None:
+                 heartbeat_clock: str = "sync", rpdo_miss_limit: int = 5,
+                 torque_constant_nm_per_a: float = 0.1) -> None:
         if heartbeat_clock not in ("sync", "wall"):
             raise ValueError(f"heartbeat_clock must be 'sync' or 'wall', got {heartbeat_clock!r}")
         C.velocity_raw_per_rad_s(velocity_unit, velocity_scale)  # validates
@@ -83,6 +93,7 @@ class SimCia402Drive:
         self.rpdo_miss_limit = int(rpdo_miss_limit)
         self.heartbeat_clock = heartbeat_clock
         self._default_period_s = 1.0 / float(cycle_hz)
+        self.torque_constant_nm_per_a = float(torque_constant_nm_per_a)
         self._wheel_dt_s = float(wheel_dt_s)
         # Compile (or load) the wheel kernel now, not on the first SYNC: a first SYNC answered
         # seconds late would look like a dead drive to the master.
@@ -90,6 +101,11 @@ class SimCia402Drive:
         self.wheel = WheelModel(wheel_params, rate_rad_s, wheel_dt_s)
 
         self.node = canopen.LocalNode(self.node_id, eds_path or default_eds_path())
+        self._od_dict = self.node.object_dictionary
+        si = self._load(C.SI_UNIT_VELOCITY, default=None) if self._has(C.SI_UNIT_VELOCITY) else None
+        unit = C.velocity_unit_from_si(si) if si is not None else None
+        if unit is not None:
+            self.velocity_unit, self.velocity_scale = unit
         # The drive runs NMT and the heartbeat itself (on its own time base), so canopen's
         # wall-clock heartbeat task, started by a write of 0x1017, is taken off.
         if self.node.nmt.on_write in self.node._write_callbacks:
@@ -99,7 +115,7 @@ class SimCia402Drive:
         self._lock = threading.RLock()
         self.counters: dict[str, int] = {k: 0 for k in (
             "sync_rx", "rpdo_rx", "tpdo_tx", "heartbeat_tx", "emcy_tx", "malformed_rx",
-            "rpdo_missed", "nmt_rx", "state_changes", "send_errors")}
+            "rpdo_missed", "nmt_rx", "state_changes", "send_errors", "rpdo_long", "sdo_dropped")}
         self._nmt = C.NMT_BOOTUP
         self._state = C.State.SWITCH_ON_DISABLED
         self._cw = 0
@@ -108,10 +124,12 @@ class SimCia402Drive:
         self._applied_nm = 0.0
         self._demand_pm = 0
         self._limited = False
-        self._pending_rpdo: bytes | None = None
+        self._pending_rpdo: list[tuple[Any, bytes]] = []
         self._syncs_since_rpdo = 0
-        self._rpdo_cob: int | None = None
-        self._rpdo_cb_added = False
+        self._rpdo_t_s: float | None = None     # drive time of the last RPDO (None: monitoring not armed)
+        self._rpdo_subs: list[tuple[int, Any]] = []
+        self._rpdo_cb_added: set[int] = set()
+        self._tpdo_last: dict[int, tuple[bytes, float]] = {}
         self._pdo_dirty = True
         self._hb_last_t_s = -1e300
         self._hb_stopped = False
@@ -124,10 +142,27 @@ class SimCia402Drive:
         self._wall_stop = threading.Event()
         self._started = False
 
-        rated = wheel_params.motor_torque_limit_nm if rated_torque_nm is None else rated_torque_nm
-        self._store(C.RATED_TORQUE, int(round(rated * 1000.0)))
-        self._store(C.CYCLE_PERIOD, int(round(self._default_period_s * 1e6)))
-        self._store(C.STATUSWORD, self._statusword())
+        self._rated_nm = float(wheel_params.motor_torque_limit_nm if rated_torque_nm is None else rated_torque_nm)
+        self._init_objects()
+        # The SDO server answers only outside NMT STOPPED (CiA 301): its handler is wrapped.
+        self._sdo_request = self.node.sdo.on_request
+
+    def _init_objects(self) -> None:
+        """What the drive holds beyond its EDS defaults (power-on, and after an NMT reset node)."""
+        if self._has(C.RATED_TORQUE):
+            self._store(C.RATED_TORQUE, int(round(self._rated_nm * 1000.0)))
+        elif self._has(C.RATED_CURRENT) and self.torque_constant_nm_per_a > 0:
+            self._store(C.RATED_CURRENT, int(round(self._rated_nm / self.torque_constant_nm_per_a * 1000.0)))
+        if self._has(C.CYCLE_PERIOD):
+            self._store(C.CYCLE_PERIOD, int(round(self._default_period_s * 1e6)))
+        if self._has(C.MODES_OF_OPERATION_DISPLAY):
+            self._store(C.MODES_OF_OPERATION_DISPLAY, self._load(C.MODES_OF_OPERATION, default=0))
+        for index in (C.ERROR_CODE, C.ERROR_REGISTER, C.VELOCITY_ACTUAL, C.TORQUE_ACTUAL, C.TORQUE_DEMAND,
+                      C.TARGET_TORQUE, C.CONTROLWORD):
+            if self._has(index) and self._od(index).default is None:
+                self._store(index, 0)
+        if self._has(C.STATUSWORD):
+            self._store(C.STATUSWORD, self._statusword())
 
     # ----------------------------------------------------------------------------------------
     # lifecycle
@@ -141,6 +176,8 @@ class SimCia402Drive:
         self.network.unsubscribe(C.COB_NMT, self.node.nmt.on_command)
         self.network.subscribe(C.COB_NMT, self._on_nmt)
         self.network.subscribe(C.COB_SYNC, self._on_sync)
+        self.network.unsubscribe(C.COB_SDO_RX + self.node_id, self._sdo_request)
+        self.network.subscribe(C.COB_SDO_RX + self.node_id, self._on_sdo_request)
         if self._own_network:
             self.network.connect()
         self._started = True
@@ -161,18 +198,15 @@ class SimCia402Drive:
             self._wall_hb_thread.join(timeout=2.0)
             self._wall_hb_thread = None
         net = self.network
-        for cob, cb in ((C.COB_NMT, self._on_nmt), (C.COB_SYNC, self._on_sync)):
+        for cob, cb in ((C.COB_NMT, self._on_nmt), (C.COB_SYNC, self._on_sync),
+                        (C.COB_SDO_RX + self.node_id, self._on_sdo_request)):
             try:
                 net.unsubscribe(cob, cb)
             except (KeyError, ValueError):
                 pass
         self._unsubscribe_consumer()
-        if self._rpdo_cob is not None:
-            try:
-                net.unsubscribe(self._rpdo_cob, self.node.rpdo[1].on_message)
-            except (KeyError, ValueError):
-                pass
-            self._rpdo_cob = None
+        self._unsubscribe_rpdos()
+        net.subscribe(C.COB_SDO_RX + self.node_id, self._sdo_request)
         if self._own_network and net.notifier is not None:
             net.notifier.stop(canopen.Network.NOTIFIER_SHUTDOWN_TIMEOUT)
             net.notifier = None
@@ -218,7 +252,7 @@ class SimCia402Drive:
 
     @property
     def rated_torque_nm(self) -> float:
-        return self._load(C.RATED_TORQUE) / 1000.0
+        return self._rated_nm
 
     # ----------------------------------------------------------------------------------------
     # fault injection
@@ -276,6 +310,13 @@ class SimCia402Drive:
     # ----------------------------------------------------------------------------------------
     # object dictionary helpers
     # ----------------------------------------------------------------------------------------
+    def _has(self, index: int, sub: int | None = None) -> bool:
+        od = self.node.object_dictionary
+        if index not in od:
+            return False
+        obj = od[index]
+        return sub is None or isinstance(obj, canopen.objectdictionary.ODVariable) or sub in obj
+
     def _od(self, index: int, sub: int = 0):
         obj = self.node.object_dictionary[index]
         if not isinstance(obj, canopen.objectdictionary.ODVariable):
@@ -283,10 +324,26 @@ class SimCia402Drive:
         return obj
 
     def _store(self, index: int, value: int, sub: int = 0) -> None:
-        self.node.data_store.setdefault(index, {})[sub] = self._od(index, sub).encode_raw(value)
+        """Store ``value`` (saturated to the object's data type); an object the EDS lacks is skipped."""
+        if not self._has(index, sub):
+            return
+        od = self._od(index, sub)
+        lo, hi = _RANGES.get(od.data_type, (None, None))
+        if lo is not None:
+            value = max(lo, min(hi, int(value)))
+        key = sub if not isinstance(self.node.object_dictionary[index], canopen.objectdictionary.ODVariable) \
+            else od.subindex
+        self.node.data_store.setdefault(index, {})[key] = od.encode_raw(value)
 
-    def _load(self, index: int, sub: int = 0) -> int:
-        return self._od(index, sub).decode_raw(self.node.get_data(index, sub))
+    def _load(self, index: int, sub: int = 0, default: Any = 0) -> Any:
+        if not self._has(index, sub):
+            return default
+        od = self._od(index, sub)
+        try:
+            return od.decode_raw(self.node.get_data(index, od.subindex if isinstance(
+                self.node.object_dictionary[index], canopen.objectdictionary.ODVariable) else sub))
+        except SdoAbortedError:         # no value and no default in the EDS
+            return default
 
     def _send(self, cob_id: int, data: bytes) -> None:
         try:
@@ -296,7 +353,7 @@ class SimCia402Drive:
             log.debug("drive %d: send 0x%03X failed: %s", self.node_id, cob_id, e)
 
     def _send_emcy(self, code: int, register: int, data: bytes) -> None:
-        cob = self._load(C.COB_ID_EMCY) & 0x7FF
+        cob = self._load(C.COB_ID_EMCY, default=C.COB_EMCY + self.node_id) & 0x7FF
         self._send(cob, C.encode_emcy(code, register, data))
         self.counters["emcy_tx"] += 1
         log.info("drive %d: EMCY 0x%04X (%s)", self.node_id, code, C.emcy_name(code))
@@ -305,9 +362,25 @@ class SimCia402Drive:
         sw = C.STATE_STATUSWORD[self._state] | C.SW_REMOTE
         if self._limited:
             sw |= C.SW_INTERNAL_LIMIT
-        if self._state == C.State.OPERATION_ENABLED and self._demand_pm == self._load(C.TARGET_TORQUE):
+        enabled = self._state == C.State.OPERATION_ENABLED
+        mode = self._load(C.MODES_OF_OPERATION_DISPLAY)
+        if enabled and mode == C.MODE_PROFILE_TORQUE and self._demand_pm == self._load(C.TARGET_TORQUE):
             sw |= C.SW_TARGET_REACHED
+        if enabled and mode == C.MODE_CYCLIC_SYNC_TORQUE and self._follows_sync():
+            sw |= C.SW_FOLLOWS_COMMAND
         return sw
+
+    def _follows_sync(self) -> bool:
+        """cst: the drive follows the command when its interpolation period 0x60C2 is the SYNC
+        period (a drive without 0x60C2 runs on the SYNC)."""
+        if not self._has(C.INTERPOLATION_PERIOD, 1):
+            return True
+        exp = self._load(C.INTERPOLATION_PERIOD, 2, default=-3)
+        ip = self._load(C.INTERPOLATION_PERIOD, 1) * 10.0 ** exp
+        return abs(ip - self.period_s) <= 0.01 * self.period_s
+
+    def _quick_stop_option(self) -> int:
+        return self._load(C.QUICK_STOP_OPTION, default=2)
 
     def _set_state(self, new: C.State) -> None:
         if new == self._state:
@@ -321,6 +394,7 @@ class SimCia402Drive:
             self._demand_pm = 0
         if new == C.State.OPERATION_ENABLED:
             self._syncs_since_rpdo = 0
+            self._rpdo_t_s = None
         self._store(C.STATUSWORD, self._statusword())
 
     # ----------------------------------------------------------------------------------------
@@ -333,10 +407,11 @@ class SimCia402Drive:
                 self._apply_controlword(cw)
             elif index == C.MODES_OF_OPERATION:
                 mode, = struct.unpack("<b", bytes(data))
-                if mode not in (C.MODE_NONE, C.MODE_PROFILE_TORQUE, C.MODE_CYCLIC_SYNC_TORQUE):
+                supported = self._load(C.SUPPORTED_DRIVE_MODES, default=C.SUPPORTED_MODES_BITS)
+                torque = mode in C.MODE_SUPPORT_BIT and supported >> C.MODE_SUPPORT_BIT[mode] & 1
+                if not (mode == C.MODE_NONE or torque):
                     raise SdoAbortedError(C.SDO_ABORT_VALUE_RANGE)
-                if self._state == C.State.OPERATION_ENABLED:
-                    raise SdoAbortedError(C.SDO_ABORT_PARAM_INCOMPATIBLE)
+                # CiA 402 allows a mode change in any state, OPERATION ENABLED included.
                 self._store(C.MODES_OF_OPERATION_DISPLAY, mode)
             elif index == C.CYCLE_PERIOD:
                 us, = struct.unpack("<I", bytes(data))
@@ -351,7 +426,13 @@ class SimCia402Drive:
     def _apply_controlword(self, cw: int) -> None:
         prev = self._cw
         self._cw = cw
-        self._set_state(C.next_state(self._state, prev, cw))
+        new = C.next_state(self._state, prev, cw)
+        qs = self._quick_stop_option()
+        if self._state == C.State.QUICK_STOP_ACTIVE and new == C.State.OPERATION_ENABLED and not 5 <= qs <= 8:
+            new = self._state              # transition 16 only with quick stop options 5..8
+        if new == C.State.QUICK_STOP_ACTIVE and qs == 0:
+            new = C.State.SWITCH_ON_DISABLED    # option 0: disable drive function at once
+        self._set_state(new)
         if C.fault_reset_edge(prev, cw) and self._state == C.State.SWITCH_ON_DISABLED:
             if self._load(C.ERROR_CODE):
                 self._store(C.ERROR_CODE, 0)
@@ -378,8 +459,9 @@ class SimCia402Drive:
             self.counters["nmt_rx"] += 1
             if cmd in C.NMT_RESETS:
                 self._leave_operational()
-                self._pending_rpdo = None
+                self._pending_rpdo = []
                 self._pdo_dirty = True
+                self._reset_objects(communication_only=cmd == C.NMT_RESET_COMMUNICATION)
                 self._boot()
                 return
             new = C.NMT_COMMAND_STATE.get(cmd)
@@ -394,13 +476,33 @@ class SimCia402Drive:
                 self._reload_pdo()
                 self._syncs_since_rpdo = 0
 
+    def _reset_objects(self, communication_only: bool) -> None:
+        """NMT reset: the objects back to their EDS defaults (reset communication: 0x1000-0x1FFF)."""
+        store = self.node.data_store
+        for index in list(store):
+            if not communication_only or 0x1000 <= index <= 0x1FFF:
+                del store[index]
+        self._unsubscribe_consumer()
+        self._unsubscribe_rpdos()
+        self._tpdo_last.clear()
+        if not communication_only:
+            self._cw = 0
+            self._state = C.State.SWITCH_ON_DISABLED
+        self._init_objects()
+
     def _leave_operational(self) -> None:
         # Communication lost to the drive's PDOs: a torque drive removes torque (CiA 402 0x6007
         # "disable voltage" reaction) rather than hold the last setpoint.
         if self._state in (C.State.OPERATION_ENABLED, C.State.QUICK_STOP_ACTIVE,
                            C.State.SWITCHED_ON, C.State.READY_TO_SWITCH_ON):
             self._set_state(C.State.SWITCH_ON_DISABLED)
-        self._pending_rpdo = None
+        self._pending_rpdo = []
+
+    def _on_sdo_request(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        if self._nmt == C.NMT_STOPPED:
+            self.counters["sdo_dropped"] += 1      # CiA 301: no SDO in STOPPED
+            return
+        self._sdo_request(can_id, data, timestamp)
 
     def _heartbeat_period_s(self) -> float:
         return self._load(C.HEARTBEAT_PRODUCER) / 1000.0
@@ -412,15 +514,19 @@ class SimCia402Drive:
         self.counters["heartbeat_tx"] += 1
 
     def _wall_heartbeat(self) -> None:
+        """Heartbeat, consumer check and event-driven TPDOs on wall time (10 ms steps)."""
+        last = -1e300
         while not self._wall_stop.is_set():
             period = self._heartbeat_period_s()
-            if period <= 0:
-                self._wall_stop.wait(0.05)
-                continue
+            now = time.monotonic()
             with self._lock:
-                self._send_heartbeat()
-                self._check_consumer(time.monotonic())
-            self._wall_stop.wait(period)
+                if period > 0 and now - last >= period - 1e-3:
+                    last = now
+                    self._send_heartbeat()
+                self._check_consumer(now)
+                if self._nmt == C.NMT_OPERATIONAL:
+                    self._send_event_tpdos(now, changed_only=False)
+            self._wall_stop.wait(0.01)
 
     def _configure_consumer(self, node: int, time_s: float) -> None:
         self._unsubscribe_consumer()
@@ -459,73 +565,130 @@ class SimCia402Drive:
     # ----------------------------------------------------------------------------------------
     # PDOs
     # ----------------------------------------------------------------------------------------
+    def _unsubscribe_rpdos(self) -> None:
+        for cob, cb in self._rpdo_subs:
+            try:
+                self.network.unsubscribe(cob, cb)
+            except (KeyError, ValueError):
+                pass
+        self._rpdo_subs = []
+
+    def _rpdo_maps(self) -> list[Any]:
+        return [m for m in self.node.rpdo.map.values() if m.enabled and m.map]
+
     def _reload_pdo(self) -> None:
-        """Re-read RPDO1/TPDO1 parameters from the object dictionary (after SDO configuration)."""
+        """Re-read every RPDO/TPDO's parameters from the object dictionary (after SDO configuration)."""
         if not self._pdo_dirty:
             return
-        rpdo = self.node.rpdo[1]
-        if self._rpdo_cob is not None:
-            try:
-                self.network.unsubscribe(self._rpdo_cob, rpdo.on_message)
+        self._unsubscribe_rpdos()
+        for key, rpdo in self.node.rpdo.map.items():
+            rpdo.read(from_od=False)
+            try:                                # read() subscribes a valid PDO; the drive does it itself
+                self.network.unsubscribe(rpdo.cob_id, rpdo.on_message)
             except (KeyError, ValueError):
                 pass
-            self._rpdo_cob = None
-        rpdo.read(from_od=False)       # subscribes on_message when the PDO is valid
-        if rpdo.enabled:
-            self._rpdo_cob = rpdo.cob_id
-        if not self._rpdo_cb_added:
-            rpdo.add_callback(self._on_rpdo)
-            self._rpdo_cb_added = True
-        tpdo = self.node.tpdo[1]
-        tpdo.read(from_od=False)
-        if tpdo.enabled:
-            # A LocalNode "receives" its own TPDO COB-ID otherwise; the drive only sends it.
-            try:
-                self.network.unsubscribe(tpdo.cob_id, tpdo.on_message)
-            except (KeyError, ValueError):
-                pass
+            if key not in self._rpdo_cb_added:
+                rpdo.add_callback(self._on_rpdo)
+                self._rpdo_cb_added.add(key)
+            if rpdo.enabled:
+                self.network.subscribe(rpdo.cob_id, rpdo.on_message)
+                self._rpdo_subs.append((rpdo.cob_id, rpdo.on_message))
+        for tpdo in self.node.tpdo.map.values():
+            tpdo.read(from_od=False)
+            if tpdo.enabled:
+                # A LocalNode "receives" its own TPDO COB-ID otherwise; the drive only sends it.
+                try:
+                    self.network.unsubscribe(tpdo.cob_id, tpdo.on_message)
+                except (KeyError, ValueError):
+                    pass
+        self._tpdo_last.clear()
         self._pdo_dirty = False
-        log.info("drive %d: RPDO1 0x%03X type %s (%d bits), TPDO1 0x%03X type %s (%d bits)",
-                 self.node_id, rpdo.cob_id or 0, rpdo.trans_type, rpdo.length, tpdo.cob_id or 0,
-                 tpdo.trans_type, tpdo.length)
+        log.info("drive %d: RPDOs %s, TPDOs %s", self.node_id,
+                 [(hex(m.cob_id or 0), m.trans_type, m.length) for m in self.node.rpdo.map.values() if m.enabled],
+                 [(hex(m.cob_id or 0), m.trans_type, m.length) for m in self.node.tpdo.map.values() if m.enabled])
 
     def _on_rpdo(self, pdo_map: Any) -> None:
         data = bytes(pdo_map.data)
         with self._lock:
             if self._nmt != C.NMT_OPERATIONAL:
                 return
-            if len(data) != (pdo_map.length + 7) // 8:
+            n = (pdo_map.length + 7) // 8
+            if len(data) < n:
+                # CiA 301: a PDO shorter than its mapping is not processed.
                 self.counters["malformed_rx"] += 1
                 self._send_emcy(C.EMCY_PDO_LENGTH, C.ERR_REG_GENERIC | C.ERR_REG_COMMUNICATION, b"")
                 return
+            if len(data) > n:
+                # Longer than mapped: the mapped bytes are applied, and EMCY 0x8220 says so.
+                self.counters["rpdo_long"] += 1
+                self._send_emcy(C.EMCY_PDO_LENGTH_EXCEEDED, C.ERR_REG_GENERIC | C.ERR_REG_COMMUNICATION, b"")
+                data = data[:n]
             self.counters["rpdo_rx"] += 1
+            self._rpdo_t_s = self._drive_t_s
+            self._syncs_since_rpdo = 0
             if pdo_map.trans_type is not None and pdo_map.trans_type <= C.PDO_TRANS_SYNC_MAX:
-                self._pending_rpdo = data          # synchronous: acts at the next SYNC
+                self._pending_rpdo.append((pdo_map, data))   # synchronous: acts at the next SYNC
             else:
-                self._apply_rpdo(data)
+                self._apply_rpdo(pdo_map, data)
 
-    def _apply_rpdo(self, data: bytes) -> None:
-        pdo_map = self.node.rpdo[1]
+    def _apply_rpdo(self, pdo_map: Any, data: bytes) -> None:
         pdo_map.data = bytearray(data)
-        self._syncs_since_rpdo = 0
         for var in pdo_map.map:
             # Copy into the object dictionary through set_data so the write hooks run
             # (controlword -> state machine), as an SDO write would.
             self.node.set_data(var.index, var.subindex, var.get_data())
 
-    def _send_tpdo(self) -> None:
-        tpdo = self.node.tpdo[1]
-        if self._tpdo_stopped or not tpdo.enabled or tpdo.trans_type is None:
-            return
-        tt = tpdo.trans_type
-        if 1 <= tt <= C.PDO_TRANS_SYNC_MAX and self._sync_count % tt:
-            return
-        if tt > C.PDO_TRANS_SYNC_MAX:
-            return       # event-driven types are not produced by this drive
+    def _tpdo_frame(self, tpdo: Any) -> bytes:
         for var in tpdo.map:
             var.set_data(self.node.get_data(var.index, var.subindex))
-        self._send(tpdo.cob_id, bytes(tpdo.data))
-        self.counters["tpdo_tx"] += 1
+        return bytes(tpdo.data)
+
+    def _send_tpdo(self) -> None:
+        """At SYNC: synchronous TPDOs (1..240 every n-th SYNC; 0 when the data changed)."""
+        if self._tpdo_stopped:
+            return
+        for key, tpdo in self.node.tpdo.map.items():
+            tt = tpdo.trans_type
+            if not tpdo.enabled or tt is None or tt > C.PDO_TRANS_SYNC_MAX or not tpdo.map:
+                continue
+            if tt >= 1 and self._sync_count % tt:
+                continue
+            data = self._tpdo_frame(tpdo)
+            if tt == 0 and self._tpdo_last.get(key, (None, 0.0))[0] == data:
+                continue
+            self._tpdo_last[key] = (data, self._now_s())
+            self._send(tpdo.cob_id, data)
+            self.counters["tpdo_tx"] += 1
+
+    def _send_event_tpdos(self, now_s: float, changed_only: bool) -> None:
+        """Event-driven TPDOs (types 254/255): on a change of their data (not within the inhibit
+        time, sub 3, 100 us) and at every event timer expiry (sub 5, ms)."""
+        if self._tpdo_stopped:
+            return
+        for key, tpdo in self.node.tpdo.map.items():
+            tt = tpdo.trans_type
+            if not tpdo.enabled or tt is None or tt < 254 or not tpdo.map:
+                continue
+            data = self._tpdo_frame(tpdo)
+            last = self._tpdo_last.get(key)
+            inhibit_s = (tpdo.inhibit_time or 0) * 1e-4
+            timer_s = (tpdo.event_timer or 0) * 1e-3
+            due = last is None or (last[0] != data and now_s - last[1] >= inhibit_s - 1e-9)
+            if not due and not changed_only and timer_s > 0 and now_s - last[1] >= timer_s - 1e-9:
+                due = True
+            if due:
+                self._tpdo_last[key] = (data, now_s)
+                self._send(tpdo.cob_id, data)
+                self.counters["tpdo_tx"] += 1
+
+    def _rpdo_deadline_missed(self) -> bool:
+        """CiA 301 RPDO deadline monitoring, armed by the first RPDO (see the class docstring)."""
+        if self._rpdo_t_s is None or not self._rpdo_maps():
+            return False
+        timers = [m.event_timer for m in self._rpdo_maps() if m.event_timer]
+        if timers:
+            return self._drive_t_s - self._rpdo_t_s > min(timers) * 1e-3 + 1e-9
+        return self.rpdo_miss_limit > 0 and self._syncs_since_rpdo > self.rpdo_miss_limit
 
     # ----------------------------------------------------------------------------------------
     # SYNC: the drive period
@@ -545,19 +708,22 @@ class SimCia402Drive:
             operational = self._nmt == C.NMT_OPERATIONAL
             if operational and self._pdo_dirty:
                 self._reload_pdo()
-            if operational and self._pending_rpdo is not None:
-                data_, self._pending_rpdo = self._pending_rpdo, None
-                self._apply_rpdo(data_)
+            if operational and self._pending_rpdo:
+                pending, self._pending_rpdo = self._pending_rpdo, []
+                for pdo_map, data_ in pending:
+                    self._apply_rpdo(pdo_map, data_)
             elif self._state == C.State.OPERATION_ENABLED and operational:
                 self._syncs_since_rpdo += 1
-                if self._syncs_since_rpdo > self.rpdo_miss_limit:
+                if self._rpdo_deadline_missed():
                     self.counters["rpdo_missed"] += 1
-                    log.warning("drive %d: no RPDO for %d SYNCs", self.node_id, self._syncs_since_rpdo)
+                    log.warning("drive %d: RPDO deadline missed (%d SYNCs)", self.node_id, self._syncs_since_rpdo)
+                    self._rpdo_t_s = None
                     self.enter_fault(C.EMCY_RPDO_TIMEOUT)
             if self.heartbeat_clock == "sync":
                 self._check_consumer(self._drive_t_s)
-            if self._state == C.State.QUICK_STOP_ACTIVE:
-                # Quick stop option 2 for a torque drive: torque off, then SWITCH ON DISABLED.
+            if self._state == C.State.QUICK_STOP_ACTIVE and not 5 <= self._quick_stop_option() <= 8:
+                # Options 1-4 for a torque drive: torque off (the ramp is this period), then
+                # SWITCH ON DISABLED; options 5-8 stay in QUICK STOP ACTIVE, torque off.
                 self._set_state(C.State.SWITCH_ON_DISABLED)
             self._latch_torque(period)
             self._publish()
@@ -569,11 +735,13 @@ class SimCia402Drive:
                     self._send_heartbeat()
             if operational:
                 self._send_tpdo()
+                if self.heartbeat_clock == "sync":
+                    self._send_event_tpdos(self._drive_t_s, changed_only=False)
 
     def _latch_torque(self, period_s: float) -> None:
         mode = self._load(C.MODES_OF_OPERATION_DISPLAY)
         target = self._load(C.TARGET_TORQUE)
-        max_pm = self._load(C.MAX_TORQUE)
+        max_pm = self._load(C.MAX_TORQUE, default=C.INT16_MAX)
         if self._state != C.State.OPERATION_ENABLED or mode not in (C.MODE_PROFILE_TORQUE,
                                                                     C.MODE_CYCLIC_SYNC_TORQUE):
             self._demand_pm, self._applied_nm, self._limited = 0, 0.0, False
