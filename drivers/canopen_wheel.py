@@ -600,7 +600,8 @@ class CanopenWheel(DriveReceiver):
             period_s = 1.0 / p.cycle_hz
             exp = -3
             if self._has(C.INTERPOLATION_PERIOD, 2):
-                self._sdo_write(C.INTERPOLATION_PERIOD, struct.pack("<b", exp), sub=2, required=False)
+                if self.node.object_dictionary[C.INTERPOLATION_PERIOD][2].writable:
+                    self._sdo_write(C.INTERPOLATION_PERIOD, struct.pack("<b", exp), sub=2, required=False)
                 exp = self._sdo_read(C.INTERPOLATION_PERIOD, 2)
                 exp = exp - 256 if exp > 127 else exp
             value = int(round(period_s / 10.0 ** exp))
@@ -626,26 +627,30 @@ class CanopenWheel(DriveReceiver):
         used = {C.RPDO1_COMM, C.TPDO1_COMM}
         self.disabled_pdos = []
         try:
-            for maps in (self.node.rpdo.map, self.node.tpdo.map):
-                for pdo_map in maps.values():
-                    comm = pdo_map.com_record.od.index
-                    if comm in used or not self._has(comm, 1):
-                        continue
-                    cob = self._sdo_read(comm, 1)
-                    if not cob & 0x80000000:
-                        self._sdo_write(comm, struct.pack("<I", cob | 0x80000000), sub=1)
-                        self.disabled_pdos.append(comm)
-            for pdo_map, cob, mapping in ((self.node.rpdo[1], C.COB_RPDO1 + nid, C.RPDO1_MAPPING),
-                                          (self.node.tpdo[1], C.COB_TPDO1 + nid, C.TPDO1_MAPPING)):
-                pdo_map.clear()
-                for index, sub, bits in mapping:
-                    pdo_map.add_variable(index, sub, bits)
-                pdo_map.cob_id = cob
-                pdo_map.trans_type = C.PDO_TRANS_EVERY_SYNC
-                pdo_map.enabled = True
-                pdo_map.save()
-                # TPDO1 is parsed by _on_frame (length-checked); canopen's copy is not needed.
-                self._network.unsubscribe(cob, pdo_map.on_message)
+            for comm in (*range(0x1400, 0x1600), *range(0x1800, 0x1A00)):
+                if comm in used or not self._has(comm, 1):
+                    continue
+                cob = self._sdo_read(comm, 1)
+                if not cob & 0x80000000:
+                    self._sdo_write(comm, struct.pack("<I", cob | 0x80000000), sub=1)
+                    self.disabled_pdos.append(comm)
+            # CiA 301 mapping procedure, each step over SDO: PDO invalid (COB-ID bit 31), transmission
+            # type, mapping count 0, the entries, the count, PDO valid.
+            for comm, cob, mapping in ((C.RPDO1_COMM, C.COB_RPDO1 + nid, C.RPDO1_MAPPING),
+                                       (C.TPDO1_COMM, C.COB_TPDO1 + nid, C.TPDO1_MAPPING)):
+                mp = comm + 0x200
+                self._sdo_write(comm, struct.pack("<I", cob | 0x80000000), sub=1)
+                self._sdo_write(comm, struct.pack("<B", C.PDO_TRANS_EVERY_SYNC), sub=2)
+                self._sdo_write(mp, struct.pack("<B", 0), sub=0)
+                for k, (index, sub, bits) in enumerate(mapping, start=1):
+                    try:
+                        self._sdo_write(mp, struct.pack("<I", (index << 16) | (sub << 8) | bits), sub=k)
+                    except DriverError as e:
+                        raise DriverError(f"{'RPDO' if comm == C.RPDO1_COMM else 'TPDO'}1 mapping did not take: "
+                                          f"the drive refused 0x{index:04X} ({C.MAPPED_OBJECT_NAMES[index]}) in "
+                                          f"0x{mp:04X}:{k:02X} ({e})") from e
+                self._sdo_write(mp, struct.pack("<B", len(mapping)), sub=0)
+                self._sdo_write(comm, struct.pack("<I", cob), sub=1)
         except (SdoAbortedError, SdoCommunicationError, can.CanError) as e:
             self.counters["sdo_errors"] += 1
             raise DriverError(f"PDO mapping failed: {e}") from e

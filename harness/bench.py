@@ -102,6 +102,13 @@ def load_bench(path: str | None) -> dict:
         if Path(bench.can_log).suffix.lower() not in LOG_SUFFIXES:
             raise ConfigError(f"bench.can_log: must end in one of {', '.join(LOG_SUFFIXES)}, got {bench.can_log!r}")
     flight = cfgmod.load(None if bench.flight_config == "paper" else bench.flight_config)
+    can_sec = data.get("can")
+    if path is not None and isinstance(can_sec, dict) and isinstance(can_sec.get("eds"), str) and can_sec["eds"]:
+        # can.eds is relative to the bench config file
+        eds = Path(path).parent / can_sec["eds"]
+        if not eds.is_file():
+            raise ConfigError(f"can.eds: no such EDS file {str(eds)!r}")
+        data = {**data, "can": {**can_sec, "eds": str(eds)}}
     return {"bench": bench, "flight": flight, "raw": data}
 
 
@@ -259,8 +266,10 @@ class EmulatedRig(Rig):
 
     def __init__(self, flight: cfgmod.Config, wheel_bus: str = "can", *, sensor: bool = True,
                  sensor_noise_nm: float = 0.0, drive_hz: float | None = None, rate_rad_s: float = 0.0,
-                 can_log_path: str = "") -> None:
-        """``can_log_path``: raw CAN log of the emulated bus (``.asc``, ``.blf``, ...; '' = none)."""
+                 can_log_path: str = "", eds_path: str = "") -> None:
+        """``can_log_path``: raw CAN log of the emulated bus (``.asc``, ``.blf``, ...; '' = none).
+        ``eds_path``: CAN: the EDS the emulated drive presents (with its defaults) and the driver
+        reads ('' = the project's)."""
         self.clock = SimClock(0.0)
         self.lockstep = True
         fmt = flight.tach_format()
@@ -276,14 +285,15 @@ class EmulatedRig(Rig):
             self.drive_hz = drive_hz or 100.0
             self._drive_bus = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
             self.drive = SimCia402Drive(self._drive_bus, 5, wp, cycle_hz=self.drive_hz, rate_rad_s=rate_rad_s,
-                                        rated_torque_nm=wp.motor_torque_limit_nm)
+                                        rated_torque_nm=wp.motor_torque_limit_nm, eds_path=eds_path or None)
             self.drive.start()
             self._closers += [self.drive.stop, self._drive_bus.shutdown]
             p = can_params({"channel": ch, "node_id": 5, "cycle_hz": self.drive_hz,
                             "rated_torque_nm": wp.motor_torque_limit_nm,
                             "torque_limit_nm": wp.motor_torque_limit_nm,
                             "tpdo_timeout_s": max(0.05, 3.0 / self.drive_hz),
-                            "can_log_path": can_log_path})
+                            "can_log_path": can_log_path, "eds": eds_path,
+                            "torque_constant_nm_per_a": self.drive.torque_constant_nm_per_a})
             self.can_log_path = p.can_log_path or None
             self.backend = CanopenWheel(p, fmt, self.clock, threaded=False)
             self.truth = self.drive.wheel

@@ -479,9 +479,10 @@ def run(args: argparse.Namespace) -> int:
             drive_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
             bridge_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
             cleanups += [drive_bus.shutdown, bridge_bus.shutdown]
+            eds = getattr(args, "eds", None) or ""
             drive = SimCia402Drive(drive_bus, args.node_id, wheel_params, cycle_hz=args.cycle_hz,
                                    rate_rad_s=rate0, velocity_unit="rpm", velocity_scale=100.0,
-                                   heartbeat_clock="wall")
+                                   heartbeat_clock="wall", eds_path=eds or None)
             drive.start()
             cleanups.append(drive.stop)
             bridge, port = SlcanBridge.open_pty(bridge_bus)
@@ -493,6 +494,8 @@ def run(args: argparse.Namespace) -> int:
                 "cycle_hz": args.cycle_hz, "rated_torque_nm": drive.rated_torque_nm,
                 "torque_limit_nm": min(wheel_params.motor_torque_limit_nm, drive.rated_torque_nm),
                 "velocity_unit": "rpm", "velocity_scale": 100.0,
+                "eds": str(Path(eds).resolve()) if eds else "",
+                "torque_constant_nm_per_a": drive.torque_constant_nm_per_a,
                 # A pty and two processes sit between master and drive, often on a shared host
                 # that stalls threads for tens of ms: 25 cycles and 1 s, not a flight margin.
                 "tpdo_timeout_s": 25.0 / args.cycle_hz, "heartbeat_timeout_s": 1.0}).__dict__

@@ -43,6 +43,8 @@ def register(sub) -> None:
                         "crossing (default 700)")
     p.add_argument("--case", default="offset_dither", help="zero-crossing: compensation case")
     p.add_argument("--emulated", choices=("can", "serial"), help="lockstep against an in-process emulator")
+    p.add_argument("--eds", metavar="FILE", default=None,
+                   help="--emulated can: the drive's EDS; the emulated drive presents it with its defaults")
     p.add_argument("--out", default="rwdither-out")
     p.add_argument("--log", metavar="PATH",
                    help="the experiment's telemetry log at PATH; further phases and the high-rate stream "
@@ -82,6 +84,10 @@ def main(args) -> int:
     if args.rate is not None and not (math.isfinite(args.rate) and args.rate > 0.0):
         raise ConfigError(f"--rate: must be a finite rate > 0 rad/s, got {args.rate:g}")
     input_file(args.config, "config")
+    if getattr(args, "eds", None):
+        input_file(args.eds, "--eds")
+        if args.emulated != "can":
+            raise ConfigError("--eds: applies to --emulated can (a real drive's EDS goes in the config's can.eds)")
     if args.log:
         output_file(args.log, "--log", overwrite=args.overwrite, protect=[args.config])
         from rwdither.fsw.telemetry.events_log import events_path_for
@@ -93,8 +99,9 @@ def main(args) -> int:
         bench = load_bench(args.config) if args.config else {"bench": build_table(BenchParams, BENCH_DEFAULTS, "bench"),
                                                              "flight": cfgmod.load(), "raw": {}}
         _check_args(args, bench["flight"])
+        eds = getattr(args, "eds", None) or ((bench["raw"].get("can") or {}).get("eds") or "")
         rig: Rig = EmulatedRig(bench["flight"], args.emulated,
-                               can_log_path=bench["bench"].can_log or str(out / "bench_can.asc"))
+                               can_log_path=bench["bench"].can_log or str(out / "bench_can.asc"), eds_path=eds)
     else:
         if not args.config:
             raise ConfigError("bench: a bench config is required (or --emulated can|serial)")

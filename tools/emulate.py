@@ -27,6 +27,8 @@ def register(subparsers) -> None:
                    help="serial wheel: inject a fault (repeatable). KIND: drop, corrupt_crc, delay, nack, stuck; "
                         "NAME: start_s, end_s (s since start), count, delay_s, commands (comma separated), "
                         "e.g. --fault delay:0.03 --fault nack:start_s=5:count=3 --fault stuck:start_s=10")
+    p.add_argument("--eds", default=None, metavar="FILE",
+                   help="CAN wheel: the drive's EDS; the emulated drive presents it with its defaults")
     p.add_argument("--write-config", default=None, metavar="FILE", help="write a bench config that connects here")
     p.add_argument("--duration", type=float, default=0.0,
                    help="stop after this many seconds (0 = until Ctrl-C or SIGTERM; the ptys close with it)")
@@ -43,6 +45,7 @@ def main(args) -> int:
     if not 1 <= args.node_id <= 127:
         raise UsageError(f"--node-id: a CANopen node id is 1..127, got {args.node_id}")
     input_file(args.config, "--config")
+    input_file(getattr(args, "eds", None), "--eds")
     if args.write_config:
         # the bench config of the previous emulator run is replaced: its pty paths are stale
         output_file(args.write_config, "--write-config", overwrite=True, protect=[args.config])
