@@ -525,6 +525,8 @@ class SimCia402Drive:
                     self._send_heartbeat()
                 self._check_consumer(now)
                 if self._nmt == C.NMT_OPERATIONAL:
+                    if self._pdo_dirty:
+                        self._reload_pdo()
                     self._send_event_tpdos(now, changed_only=False)
             self._wall_stop.wait(0.01)
 
@@ -685,7 +687,8 @@ class SimCia402Drive:
         """CiA 301 RPDO deadline monitoring, armed by the first RPDO (see the class docstring)."""
         if self._rpdo_t_s is None or not self._rpdo_maps():
             return False
-        timers = [m.event_timer for m in self._rpdo_maps() if m.event_timer]
+        timers = [t for t in (self._load(m.com_record.od.index, 5) for m in self._rpdo_maps()
+                              if self._has(m.com_record.od.index, 5)) if t]
         if timers:
             return self._drive_t_s - self._rpdo_t_s > min(timers) * 1e-3 + 1e-9
         return self.rpdo_miss_limit > 0 and self._syncs_since_rpdo > self.rpdo_miss_limit
