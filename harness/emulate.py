@@ -53,15 +53,19 @@ class SlcanBridge:
     ``bus`` is the bus side (typically a ``virtual`` bus shared with simulated nodes). Use
     ``open_pty(bus)`` to get ``(bridge, slave_path)``; point ``can.Bus(interface="slcan",
     channel=slave_path)`` at the path. ``counters``: commands, frames_to_bus, frames_to_serial,
-    errors (answered with BEL), dropped (bus frames while closed or pty full), bus_errors.
+    errors (answered with BEL), dropped (bus frames while closed or pty full), bus_errors,
+    reopened (the channel closed while in use: a second client on the pty). ``listen_only``: a
+    tap that only mirrors the bus (``O`` opens it listen-only, frames from the serial side are
+    refused), for python-can's own tools (``python -m can.viewer -i slcan -c PATH``).
     """
 
     HW_VERSION = "10"
     SW_VERSION = "13"
     SERIAL = "RWD1"
 
-    def __init__(self, bus: can.BusABC, master_fd: int, slave_fd: int) -> None:
+    def __init__(self, bus: can.BusABC, master_fd: int, slave_fd: int, listen_only: bool = False) -> None:
         self.bus = bus
+        self.tap = bool(listen_only)
         self._master = master_fd
         self._slave = slave_fd
         self.slave_path = os.ttyname(slave_fd)
@@ -74,10 +78,10 @@ class SlcanBridge:
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self.counters: dict[str, int] = {k: 0 for k in (
-            "commands", "frames_to_bus", "frames_to_serial", "errors", "dropped", "bus_errors")}
+            "commands", "frames_to_bus", "frames_to_serial", "errors", "dropped", "bus_errors", "reopened")}
 
     @classmethod
-    def open_pty(cls, bus: can.BusABC) -> tuple["SlcanBridge", str]:
+    def open_pty(cls, bus: can.BusABC, listen_only: bool = False) -> tuple["SlcanBridge", str]:
         master, slave = os.openpty()
         try:
             tty.setraw(slave, termios.TCSANOW)
@@ -89,7 +93,7 @@ class SlcanBridge:
             raise
         # The bridge keeps the slave open itself so the pty survives a client closing and
         # reopening the path (and reading the master never sees EIO).
-        br = cls(bus, master, slave)
+        br = cls(bus, master, slave, listen_only=listen_only)
         return br, br.slave_path
 
     @property
@@ -152,9 +156,14 @@ class SlcanBridge:
             return ok
         c, arg = line[0], line[1:]
         if c == "O" or c == "L":
-            self._open, self._listen_only = True, c == "L"
+            self._open, self._listen_only = True, c == "L" or self.tap
             return ok
         if c == "C":
+            if self._open and not self.tap and self.counters["frames_to_bus"]:
+                self.counters["reopened"] += 1
+                log.warning("SLCAN adapter %s: channel closed while in use (%d frames sent): a second client "
+                            "on the pty? Watch the bus on the listen-only tap instead", self.slave_path,
+                            self.counters["frames_to_bus"])
             self._open = False
             try:
                 # A new client starts clean: drop what the last one left unread.
@@ -488,6 +497,13 @@ def run(args: argparse.Namespace) -> int:
             bridge, port = SlcanBridge.open_pty(bridge_bus)
             bridge.start()
             cleanups.append(bridge.stop)
+            # A second adapter on its own pty that only mirrors the bus: a bus monitor joins here,
+            # never on the bench's pty (two readers on one pty steal each other's bytes).
+            tap_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+            cleanups.append(tap_bus.shutdown)
+            tap, tap_port = SlcanBridge.open_pty(tap_bus, listen_only=True)
+            tap.start()
+            cleanups.append(tap.stop)
             wheel = drive.wheel
             can_section = can_params({
                 "interface": "slcan", "channel": port, "node_id": args.node_id,
@@ -500,6 +516,8 @@ def run(args: argparse.Namespace) -> int:
                 # that stalls threads for tens of ms: 25 cycles and 1 s, not a flight margin.
                 "tpdo_timeout_s": 25.0 / args.cycle_hz, "heartbeat_timeout_s": 1.0}).__dict__
             print(f"CAN wheel (SLCAN adapter, node {args.node_id}): {port}", flush=True)
+            print(f"bus tap (listen only): {tap_port}  e.g. python -m can.viewer -i slcan -c {tap_port} -b 500000",
+                  flush=True)
         else:
             from rwdither.sim.nsp_wheel_device import NspWheelDevice
             dev, port = NspWheelDevice.open_pty(wheel_params, baudrate=baudrate, faults=faults)
