@@ -537,7 +537,7 @@ def parse_emcy_patterns(text: str) -> tuple[tuple[int, int], ...]:
     for item in (t.strip() for t in text.split(",")):
         if not item:
             continue
-        body = item[2:] if item[:2].lower() == "0x" else item
+        body = item[2:] if len(item) == 6 and item[:2].lower() == "0x" else item   # "0x00" is 0, x, 0, 0
         if len(body) != 4 or any(c not in "0123456789abcdefABCDEFxX" for c in body):
             raise ValueError(f"EMCY code pattern must be four hex digits, x for any (0x81xx), got {item!r}")
         mask = value = 0
