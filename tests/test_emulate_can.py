@@ -53,7 +53,7 @@ def _monitor(path: str, seconds: float) -> set[int]:
         while time.monotonic() < end:
             try:
                 m = bus.recv(0.1)
-            except can.CanError:
+            except (can.CanError, ValueError):      # a second reader on the bench's pty gets torn lines
                 break
             if m is not None:
                 ids.add(m.arbitration_id)
@@ -70,7 +70,7 @@ def test_tap_shows_the_session_and_the_bench_runs_on(tmp_path):
     assert doc["can"]["eds"] == str(NANOTEC)            # the bench boots from the same dictionary
     out = tmp_path / "out"
     try:
-        b = _bench(cfg, out, "6")
+        b = _bench(cfg, out, "3")
         _wait_running(b, out)
         ids = _monitor(tap, 1.0)
         stdout, stderr = b.communicate(timeout=180)
