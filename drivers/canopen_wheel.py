@@ -353,6 +353,12 @@ class CanopenWheel(DriveReceiver):
             log.warning("CAN wheel stop: %s", e)
         self._close_bus()
 
+    @property
+    def network(self) -> canopen.Network | None:
+        """The canopen ``Network`` on the wheel's bus while started (None before and after): other
+        nodes' drivers on the same bus subscribe to their own COB-IDs there."""
+        return self._network
+
     def write_command(self, cmd: WheelCommand) -> None:
         with self._lock:
             self._cmd = cmd

@@ -239,6 +239,10 @@ class RealRig(Rig):
                 can_raw["can_log_path"] = bench["bench"].can_log or str(out / "bench_can.asc")
             p = can_params(can_raw)
             self.can_log_path = p.can_log_path or None
+            ts = raw.get("torque_sensor")
+            if isinstance(ts, dict) and ts.get("kind") == "cia404":
+                from rwdither.harness.cia404 import wheel_class
+                CanopenWheel = wheel_class()           # noqa: N806 - the wheel that shares its bus
             self.backend = CanopenWheel(p, fmt, self.clock, threaded=True)
             self.drive_hz = p.cycle_hz
         else:
@@ -249,7 +253,11 @@ class RealRig(Rig):
             p = SerialWheelParams.from_mapping(raw["serial_wheel"])
             self.backend = NspWheel(p, NspTable.load(), fmt, self.clock, threaded=True)
             self.drive_hz = p.poll_hz
-        if raw.get("torque_sensor"):
+        ts = raw.get("torque_sensor")
+        if isinstance(ts, dict) and ts.get("kind") == "cia404":
+            from rwdither.harness.cia404 import build_cia404
+            self.sensor = build_cia404(ts, self.backend, self.clock, threaded=True)
+        elif ts:
             from rwdither.drivers.serial_sensor import SerialTorqueSensor, load_params
             self.sensor = SerialTorqueSensor(load_params(raw["torque_sensor"]), self.clock, threaded=True)
 
@@ -259,8 +267,16 @@ class EmulatedRig(Rig):
 
     def __init__(self, flight: cfgmod.Config, wheel_bus: str = "can", *, sensor: bool = True,
                  sensor_noise_nm: float = 0.0, drive_hz: float | None = None, rate_rad_s: float = 0.0,
-                 can_log_path: str = "") -> None:
-        """``can_log_path``: raw CAN log of the emulated bus (``.asc``, ``.blf``, ...; '' = none)."""
+                 can_log_path: str = "", sensor_kind: str = "native") -> None:
+        """``can_log_path``: raw CAN log of the emulated bus (``.asc``, ``.blf``, ...; '' = none).
+        ``sensor_kind``: ``native`` (the serial sensor on a pty) or ``cia404`` (a CANopen node beside
+        the drive on the CAN bus, ``harness.cia404``)."""
+        if sensor_kind not in ("native", "cia404"):
+            raise ConfigError(f"sensor kind: must be native or cia404, got {sensor_kind!r}")
+        if sensor_kind == "cia404" and wheel_bus != "can":
+            raise ConfigError("sensor kind cia404: needs the CAN wheel bus")
+        self.sensor_kind = sensor_kind
+        self.node_device = None
         self.clock = SimClock(0.0)
         self.lockstep = True
         fmt = flight.tach_format()
@@ -279,6 +295,13 @@ class EmulatedRig(Rig):
                                         rated_torque_nm=wp.motor_torque_limit_nm)
             self.drive.start()
             self._closers += [self.drive.stop, self._drive_bus.shutdown]
+            if sensor and sensor_kind == "cia404":
+                from rwdither.harness.cia404 import start_emulated_node, wheel_class
+                truth_ = self.drive.wheel
+                self.node_device = start_emulated_node(self.drive.network, lambda: truth_.reaction_torque_nm,
+                                                       cycle_hz=self.drive_hz, noise_nm=sensor_noise_nm)
+                self._closers.insert(0, self.node_device.stop)
+                CanopenWheel = wheel_class()           # noqa: N806 - the wheel that shares its bus
             p = can_params({"channel": ch, "node_id": 5, "cycle_hz": self.drive_hz,
                             "rated_torque_nm": wp.motor_torque_limit_nm,
                             "torque_limit_nm": wp.motor_torque_limit_nm,
@@ -300,7 +323,10 @@ class EmulatedRig(Rig):
             self.truth = self.device.wheel
         self.sensor = None
         self.sensor_device = None
-        if sensor:
+        if sensor and sensor_kind == "cia404":
+            from rwdither.harness.cia404 import build_cia404, emulated_section
+            self.sensor = build_cia404(emulated_section(), self.backend, self.clock, threaded=False)
+        elif sensor:
             from rwdither.drivers.serial_sensor import SerialTorqueSensor, load_params
             from rwdither.sim.torque_sensor_device import TorqueSensorDevice
             truth = self.truth
@@ -316,6 +342,8 @@ class EmulatedRig(Rig):
         if self.sensor_device is not None:
             self.sensor_device.emit_once(t_s)
             self.sensor.poll()
+        elif self.node_device is not None and self.sensor is not None:
+            self.sensor.poll()               # the CiA 404 node's TPDO answering this cycle's SYNC
 
     def close(self) -> None:
         try:
