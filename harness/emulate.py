@@ -471,6 +471,11 @@ def run(args: argparse.Namespace) -> int:
         cfg = cfg.with_overrides(config.parse_set(args.set))
     wheel_params = cfg.wheel
     rate0 = args.rate_rpm * 2.0 * 3.141592653589793 / 60.0
+    sensor_kind = getattr(args, "sensor", None) or "native"
+    if sensor_kind == "cia404" and args.wheel_bus != "can":
+        print("rwdither emulate: the cia404 sensor is a node on the CAN bus: needs --wheel-bus can", file=sys.stderr)
+        return ExitCode.BAD_INPUT
+    node = None
     stop = threading.Event()
     cleanups: list = []
     try:
@@ -484,6 +489,14 @@ def run(args: argparse.Namespace) -> int:
                                    heartbeat_clock="wall")
             drive.start()
             cleanups.append(drive.stop)
+            if sensor_kind == "cia404":
+                # the CiA 404 torque sensor: a second node beside the drive, on the drive's network
+                from rwdither.harness.cia404 import EMULATED_NODE_ID, start_emulated_node
+                wheel_ = drive.wheel
+                node = start_emulated_node(drive.network, lambda: wheel_.reaction_torque_nm,
+                                           cycle_hz=args.cycle_hz, heartbeat_clock="wall")
+                cleanups.append(node.stop)
+                print(f"torque sensor: CiA 404 node {EMULATED_NODE_ID} on the CAN bus", flush=True)
             bridge, port = SlcanBridge.open_pty(bridge_bus)
             bridge.start()
             cleanups.append(bridge.stop)
@@ -506,13 +519,17 @@ def run(args: argparse.Namespace) -> int:
             can_section = {}
             print(f"serial wheel (NSP, {baudrate} baud): {port}", flush=True)
             print("faults: " + (", ".join(describe_fault(f) for f in faults) or "none"), flush=True)
-        tdev, tport = _start_torque_sensor(lambda: wheel.reaction_torque_nm)
+        tdev, tport = (None, None) if node is not None else _start_torque_sensor(lambda: wheel.reaction_torque_nm)
         if tdev is not None:
             cleanups.append(getattr(tdev, "close", tdev.stop))
             print(f"torque sensor: {tport}", flush=True)
         if args.write_config:
             doc = bench_config(args.wheel_bus, port, tport, dict(can_section),
                                torque_limit_nm=wheel_params.motor_torque_limit_nm, baudrate=baudrate)
+            if node is not None:
+                from rwdither.harness.cia404 import emulated_section
+                # a pty and two processes in between (as for the drive): a relaxed silence bound
+                doc["torque_sensor"] = emulated_section(stale_cycles=25, heartbeat_timeout_s=1.0)
             Path(args.write_config).write_text(
                 "# Bench config for the running `rwdither emulate` (pty paths change every run).\n"
                 + yaml.safe_dump(doc, sort_keys=False))
@@ -532,6 +549,8 @@ def run(args: argparse.Namespace) -> int:
             pass
         if args.wheel_bus == "can":
             print(f"drive: {drive.counters}; bridge: {bridge.counters}", flush=True)
+            if node is not None:
+                print(f"torque sensor node: {node.counters}", flush=True)
         else:
             print(f"wheel: {dev.counters}", flush=True)
         return 0
