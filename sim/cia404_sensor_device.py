@@ -36,9 +36,35 @@ from canopen.objectdictionary import ODArray, ODRecord, ODVariable, ObjectDictio
 from canopen.objectdictionary import datatypes as dt
 
 from rwdither.drivers import cia402 as C
-from rwdither.drivers import cia404_sensor as S
 
 log = logging.getLogger(__name__)
+
+
+class S:
+    """The CiA 404 objects this device has (written here from the profile, apart from the driver's
+    ``drivers.cia404_sensor``: the tests then check the driver against an independent device)."""
+
+    DEVICE_PROFILE_CIA404 = 404
+    AI_INPUT_PV_REAL32 = 0x6130
+    AI_PHYSICAL_UNIT_PV = 0x6131
+    AI_DECIMAL_DIGITS_PV = 0x6132
+    AI_STATUS = 0x6150
+    AI_INPUT_PV_INT16 = 0x7130
+    AI_INPUT_PV_INT32 = 0x9130
+    AI_STATUS_NOT_VALID = 0x01
+    AI_STATUS_POSITIVE_OVERLOAD = 0x02
+    AI_STATUS_NEGATIVE_OVERLOAD = 0x04
+    TPDO1_COMMUNICATION = 0x1800
+    TPDO1_MAPPING = 0x1A00
+    PDO_COB_INVALID = 0x80000000
+    #: default TPDO1 mapping: 0x9130:01 (32 bit), 0x6150:01 (8 bit)
+    DEFAULT_MAPPING = ((0x9130 << 16) | (1 << 8) | 32, (0x6150 << 16) | (1 << 8) | 8)
+
+    @staticmethod
+    def unit_prefix(unit: int) -> tuple[int, int]:
+        """0x6131 -> (signed power of ten in byte 3, SI unit code in byte 2)."""
+        p = (unit >> 24) & 0xFF
+        return (p - 256 if p >= 128 else p), (unit >> 16) & 0xFF
 
 VENDOR_ID = 0x00525744          # "RWD"
 PRODUCT_CODE = 0x0404
@@ -85,7 +111,7 @@ def object_dictionary(node_id: int, channels: int = 1, prefix_exp: int = -3, dec
         comm.add_member(_var(name, S.TPDO1_COMMUNICATION, sub, typ, val, "ro" if sub == 0 else "rw"))
     od.add_object(comm)
     mapping = ODRecord("TPDO1 mapping parameter", S.TPDO1_MAPPING)
-    default_map = S.PdoLayout().mapping(1)
+    default_map = S.DEFAULT_MAPPING
     mapping.add_member(_var("Number of mapped objects", S.TPDO1_MAPPING, 0, dt.UNSIGNED8, len(default_map)))
     for i in range(1, 9):
         mapping.add_member(_var(f"Mapped object {i}", S.TPDO1_MAPPING, i, dt.UNSIGNED32,
