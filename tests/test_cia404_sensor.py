@@ -6,7 +6,7 @@
   C404-003 the boot reads the scaling (0x6131 prefix, 0x6132 decimal digits) over SDO; a config
            scale overrides it; a node that is not CiA 404, or absent, stops the boot
   C404-004 a silent sensor (TPDOs stopped) is ``silent`` at the ``stale_cycles``-th SYNC without a
-           TPDO, and the bench ends in SAFE with zero torque within SENSOR_SILENT_CYCLES + 1 control cycles
+           TPDO, and the bench ends in SAFE with zero torque within 4 control cycles (lost heartbeat: 6)
   C404-005 a lost heartbeat is ``heartbeat_lost`` within heartbeat_timeout_s + one heartbeat period
            and ends the same way; malformed frames are counted, a burst is a fault
   C404-006 the sensor's frames never reach the wheel's unexpected-frame supervision
@@ -333,8 +333,15 @@ def test_C404_004_bench_ends_in_safe_with_zero_torque(inject):
         getattr(r.node_device, inject)()
         loop.run(3.0, lambda t, w: 0.02)
         safe_at = next(i for i, rec in enumerate(loop.records[n0:]) if rec["mode"] == int(Mode.SAFE))
-        # the driver's detection (3 SYNCs; heartbeat: 0.35 s + 0.1 s) fits in one control period (0.5 s)
-        assert safe_at <= bench.BenchLoop.SENSOR_SILENT_CYCLES + 1
+        # stated: the driver's detection time in control periods (rounded up), then the bench's
+        # SENSOR_SILENT_CYCLES: stop_tpdo 3 SYNCs (30 ms) -> 1 + 3; stop_heartbeat at most one
+        # heartbeat period + the timeout (0.45 s) -> 3 + 3
+        p = r.sensor.params
+        detect_s = (p.stale_cycles / r.drive_hz if inject == "stop_tpdo"
+                    else p.heartbeat_period_s + p.heartbeat_timeout_s)
+        stated = math.ceil(detect_s * FLIGHT.controller.rate_hz - 1e-9) + bench.BenchLoop.SENSOR_SILENT_CYCLES
+        assert stated == (4 if inject == "stop_tpdo" else 6)
+        assert safe_at + 1 <= stated, safe_at
         assert loop.last_cmd.torque_nm == 0.0 and not loop.last_cmd.enable
         assert r.drive.applied_torque_nm == 0.0
         assert r.sensor.fault in ("silent", "heartbeat_lost")
