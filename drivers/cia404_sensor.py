@@ -29,8 +29,9 @@ The torque is ``torque_nm = scale * PV_raw - offset_nm`` with ``scale`` from the
 0x6131 prefix) unless ``torque_sensor.scale`` overrides it (non-zero).
 
 Supervision: no TPDO for ``stale_cycles`` SYNC cycles in a row -> ``silent`` (not latched: it
-ends when TPDOs come back); no heartbeat for ``heartbeat_timeout_s`` -> ``heartbeat_lost``; a
-heartbeat in a state other than OPERATIONAL -> ``not_operational``; an EMCY other than error
+ends when TPDOs come back); no heartbeat for ``heartbeat_timeout_s`` -> ``heartbeat_lost``; once
+the node was OPERATIONAL, a heartbeat in another state -> ``not_operational`` (boot-up:
+``sensor_reset``); an EMCY other than error
 reset -> ``emcy:0xXXXX``; more than ``malformed_limit`` malformed frames within one second ->
 ``malformed_frames`` (these latched: the first one is kept). Malformed frames (wrong length, bad
 heartbeat byte) and unexpected ones (the node's other PDO COB-IDs) are counted, never raised.

@@ -7,7 +7,9 @@ One process presents
   adapter), or with ``--wheel-bus serial`` an NSP serial wheel on a pty, its replies timed at
   ``--baudrate`` (8N1) and its faults chosen with ``--fault KIND[:NAME=VALUE...]`` (repeatable;
   the fields of ``sim.nsp_wheel_device.FaultSpec``);
-* the reaction-torque sensor on a second pty, reading the emulated wheel's reaction torque.
+* the reaction-torque sensor on a second pty, reading the emulated wheel's reaction torque, or,
+  with sensor kind ``cia404`` (``args.sensor``), a CiA 404 node beside the drive on the CAN bus
+  (``harness.cia404``).
 
 It prints both pty paths (and the active serial-wheel faults) and, with ``--write-config FILE``,
 writes a bench config that connects to them. Ctrl-C stops cleanly.
