@@ -160,7 +160,7 @@ class PdoLayout:
         return out
 
 
-class PdoError(ValueError):
+class PdoError(DriverError):
     """A TPDO that cannot be a sample; ``reason`` is the counter it goes to."""
 
     def __init__(self, reason: str, text: str) -> None:
@@ -452,8 +452,10 @@ class Cia404TorqueSensor:
         want = self.layout.mapping(self.params.channel)
         cob = self.cob_tpdo
         comm, mapping = TPDO1_COMMUNICATION, TPDO1_MAPPING
-        writable = (self._down(comm, 1, "<I", cob | PDO_COB_INVALID, required=False)
-                    and self._down(mapping, 0, "<B", 0, required=False))
+        disabled = self._down(comm, 1, "<I", cob | PDO_COB_INVALID, required=False)
+        writable = disabled and self._down(mapping, 0, "<B", 0, required=False)
+        if disabled and not writable:
+            self._down(comm, 1, "<I", cob, required=False)     # a fixed mapping: the PDO back on
         if writable:
             for i, entry in enumerate(want, start=1):
                 self._down(mapping, i, "<I", entry)

@@ -90,8 +90,9 @@ def _array(od: ObjectDictionary, name: str, index: int, data_type: int, n: int, 
 
 
 def object_dictionary(node_id: int, channels: int = 1, prefix_exp: int = -3, decimal_digits: int = 3,
-                      unit_code: int = 0x21) -> ObjectDictionary:
-    """The sensor's object dictionary (see the module docstring)."""
+                      unit_code: int = 0x21, fixed_mapping: bool = False) -> ObjectDictionary:
+    """The sensor's object dictionary (see the module docstring); ``fixed_mapping``: 0x1A00 read-only,
+    as on devices whose TPDO layout is fixed."""
     od = ObjectDictionary()
     od.add_object(_var("Device type", C.DEVICE_TYPE, 0, dt.UNSIGNED32, (1 << 16) | S.DEVICE_PROFILE_CIA404, "ro"))
     od.add_object(_var("Error register", 0x1001, 0, dt.UNSIGNED8, 0, "ro"))
@@ -112,10 +113,11 @@ def object_dictionary(node_id: int, channels: int = 1, prefix_exp: int = -3, dec
     od.add_object(comm)
     mapping = ODRecord("TPDO1 mapping parameter", S.TPDO1_MAPPING)
     default_map = S.DEFAULT_MAPPING
-    mapping.add_member(_var("Number of mapped objects", S.TPDO1_MAPPING, 0, dt.UNSIGNED8, len(default_map)))
+    acc = "ro" if fixed_mapping else "rw"
+    mapping.add_member(_var("Number of mapped objects", S.TPDO1_MAPPING, 0, dt.UNSIGNED8, len(default_map), acc))
     for i in range(1, 9):
         mapping.add_member(_var(f"Mapped object {i}", S.TPDO1_MAPPING, i, dt.UNSIGNED32,
-                                default_map[i - 1] if i <= len(default_map) else 0))
+                                default_map[i - 1] if i <= len(default_map) else 0, acc))
     od.add_object(mapping)
     unit = ((prefix_exp & 0xFF) << 24) | ((unit_code & 0xFF) << 16)
     _array(od, "AI input PV", S.AI_INPUT_PV_REAL32, dt.REAL32, channels, 0.0, "ro", True)
@@ -131,14 +133,15 @@ class SimCia404Sensor:
     """A CiA 404 torque sensor node serving ``source()`` (N-m) by TPDO1 on SYNC.
 
     ``network_or_bus``: a connected ``canopen.Network`` (shared) or a python-can bus (own
-    ``Network``). ``noise_nm``: Gaussian noise on the reading (seeded by ``seed``).
+    ``Network``). ``fixed_mapping``: TPDO1's mapping read-only. ``noise_nm``: Gaussian noise on the
+    reading (seeded by ``seed``).
     ``counters``: sync_rx, tpdo_tx, heartbeat_tx, emcy_tx, nmt_rx, malformed_rx, send_errors.
     """
 
     def __init__(self, network_or_bus: canopen.Network | can.BusABC, node_id: int,
                  source: Callable[[], float], *, cycle_hz: float = 100.0, channels: int = 1,
                  prefix_exp: int = -3, decimal_digits: int = 3, heartbeat_clock: str = "sync",
-                 noise_nm: float = 0.0, seed: int = 0) -> None:
+                 noise_nm: float = 0.0, seed: int = 0, fixed_mapping: bool = False) -> None:
         if heartbeat_clock not in ("sync", "wall"):
             raise ValueError(f"heartbeat_clock must be 'sync' or 'wall', got {heartbeat_clock!r}")
         if isinstance(network_or_bus, canopen.Network):
@@ -155,7 +158,7 @@ class SimCia404Sensor:
         import random
         self._rng = random.Random(seed)
         self.node = canopen.LocalNode(self.node_id, object_dictionary(self.node_id, channels, prefix_exp,
-                                                                      decimal_digits))
+                                                                      decimal_digits, fixed_mapping=fixed_mapping))
         # NMT and the heartbeat are run here (on SYNC time or a thread), not by canopen's wall timer
         if self.node.nmt.on_write in self.node._write_callbacks:
             self.node._write_callbacks.remove(self.node.nmt.on_write)

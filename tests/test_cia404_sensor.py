@@ -165,7 +165,8 @@ def test_C404_002_fuzzed_frames_through_the_receive_handlers_are_counted():
 # a bus with the drive, the sensor node, the wheel master and the sensor driver
 # ------------------------------------------------------------------------------------------------
 class Bus:
-    def __init__(self, section=None, *, prefix_exp=-3, decimal_digits=3, device_type=None, node=6):
+    def __init__(self, section=None, *, prefix_exp=-3, decimal_digits=3, device_type=None, node=6,
+                 fixed_mapping=False):
         canopen.Network.NOTIFIER_CYCLE = 0.01        # as EmulatedRig: notifiers stop in 10 ms, not 1 s
         self.clock = SimClock(0.0)
         ch = f"c404-{uuid.uuid4().hex[:10]}"
@@ -174,7 +175,7 @@ class Bus:
         self.drive = SimCia402Drive(self.bus, 5, wp, cycle_hz=100.0, rated_torque_nm=wp.motor_torque_limit_nm)
         self.drive.start()
         self.dev = SimCia404Sensor(self.drive.network, node, lambda: self.drive.wheel.reaction_torque_nm,
-                                   prefix_exp=prefix_exp, decimal_digits=decimal_digits)
+                                   prefix_exp=prefix_exp, decimal_digits=decimal_digits, fixed_mapping=fixed_mapping)
         if device_type is not None:
             self.dev.store(C.DEVICE_TYPE, device_type)
         self.dev.start()
@@ -248,6 +249,20 @@ def test_C404_003_config_scale_and_offset_override_the_device(make_bus):
     assert b.sensor.scale_nm_per_count == 2e-6
     truth = b.drive.wheel.reaction_torque_nm
     assert b.sensor.last_sample.torque_nm == pytest.approx(2.0 * truth - 0.001, abs=3e-6)
+
+
+def test_C404_003_a_fixed_mapping_is_used_when_it_is_the_configured_one(make_bus):
+    b = make_bus(fixed_mapping=True)                 # fixed to 0x9130:01 + 0x6150:01, the default
+    b.sensor.start()
+    b.tick(5)
+    assert b.sensor.counters["frames"] == 5 and b.sensor.fault is None
+    assert b.dev.load(S.TPDO1_COMMUNICATION, 1) == C.COB_TPDO1 + 6          # enabled again
+
+
+def test_C404_003_a_fixed_mapping_unlike_the_config_stops_the_boot(make_bus):
+    b = make_bus(emulated_section(pv_object=0x6130), fixed_mapping=True)
+    with pytest.raises(DriverError, match="torque_sensor.pv_object"):
+        b.sensor.start()
 
 
 def test_C404_003_a_node_that_is_not_cia404_stops_the_boot(make_bus):
