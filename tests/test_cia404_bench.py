@@ -6,8 +6,9 @@ Tolerance of the zero-crossing (C404-010): peak roll error within 5 % of ``rwdit
 time within 3 s. The bench's own parts (100 Hz drive cycle, velocity re-quantized to the tach word)
 give the native sensor +1.9 % (4.76 vs 4.67 arcsec); the CiA 404 default PV (0x9130 INTEGER32, 3
 decimal digits of mN-m: 1 uN-m per count) moves the 300 s result by a further +0.6 % (4.79 arcsec;
-a REAL32 PV gives the native sensor's 4.76 exactly). 5 % is that 2.6 % with a margin for the shorter
-run here, and half the 10 % that HIL-003 allows the native sensor.
+a REAL32 PV gives the native sensor's 4.76 exactly); the 90 s run here has the same peak (the
+crossing is 39 s after the hand-over). 5 % is that 2.6 % with a margin of about 2, and half the 10 %
+that HIL-003 allows the native sensor.
 """
 from __future__ import annotations
 
