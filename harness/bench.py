@@ -178,6 +178,7 @@ class Rig:
     log_files_for: Callable[[int, str], tuple[str, str]] | None = None
     can_log_path: str | None = None   # raw CAN log the backend writes (CAN benches), None = none
     loops: list | None = None
+    calibration: dict | None = None   # the torque sensor's tare and check (harness.calibration), once made
 
     @property
     def backend_fault(self) -> str | None:
@@ -259,8 +260,10 @@ class EmulatedRig(Rig):
 
     def __init__(self, flight: cfgmod.Config, wheel_bus: str = "can", *, sensor: bool = True,
                  sensor_noise_nm: float = 0.0, drive_hz: float | None = None, rate_rad_s: float = 0.0,
-                 can_log_path: str = "") -> None:
-        """``can_log_path``: raw CAN log of the emulated bus (``.asc``, ``.blf``, ...; '' = none)."""
+                 can_log_path: str = "", sensor_gain: float = 1.0, sensor_offset_nm: float = 0.0) -> None:
+        """``can_log_path``: raw CAN log of the emulated bus (``.asc``, ``.blf``, ...; '' = none);
+        ``sensor_gain``, ``sensor_offset_nm``: the simulated sensor reports ``gain * T_r + offset``
+        (a reversed, mis-scaled or offset sensor for the calibration's tests)."""
         self.clock = SimClock(0.0)
         self.lockstep = True
         fmt = flight.tach_format()
@@ -305,7 +308,8 @@ class EmulatedRig(Rig):
             from rwdither.sim.torque_sensor_device import TorqueSensorDevice
             truth = self.truth
             self.sensor_device, path = TorqueSensorDevice.open_pty(
-                source=lambda: truth.reaction_torque_nm, rate_hz=self.drive_hz, noise_nm=sensor_noise_nm, seed=7)
+                source=lambda: truth.reaction_torque_nm, rate_hz=self.drive_hz, noise_nm=sensor_noise_nm, seed=7,
+                gain=sensor_gain, offset_nm=sensor_offset_nm)
             self._closers.insert(0, self.sensor_device.close)
             self.sensor = SerialTorqueSensor(load_params({"port": path, "stale_after_s": 5.0 / self.drive_hz}),
                                              self.clock, threaded=False)
@@ -401,6 +405,8 @@ class BenchLoop:
         meta = make_meta(self.cfg, kind="bench", attitude=attitude, phase=self.phase)
         if initial_state is not None:
             meta["initial_state"] = initial_state      # a warm start: replay restores it first
+        if self.rig.calibration is not None:
+            meta["calibration"] = self.rig.calibration  # the tare applied to the sensor readings
         rec = TelemetryLogWriter(record_path, meta, record_columns(self.fsw.n), overwrite=True)
         hr = TelemetryLogWriter(hr_path, {**meta, "kind": "bench-high-rate"}, HR_COLUMNS, overwrite=True)
         self._sink = LogSink(rec, self.fsw.n, EventLogWriter(events_path_for(record_path), overwrite=True))
@@ -584,9 +590,13 @@ def start_rate_rad_s(args, experiment: str) -> float:
     return START_RATE_RAD_S[experiment] if r is None else float(r)
 
 
+#: phase names that are not measurements (they never claim ``--log PATH`` itself)
+NOT_MEASUREMENT = ("spin-up", "calibration")
+
+
 def log_paths_at(path: str | Path) -> Callable[[int, str], tuple[str, str]]:
     """Log names for ``--log PATH``: the experiment's first measurement phase (the first that is not
-    a spin-up) logs at PATH itself; every other phase n beside it: ``run.log.csv`` -> high-rate
+    a spin-up or a calibration phase) logs at PATH itself; every other phase n beside it: ``run.log.csv`` -> high-rate
     ``run.hr.csv``, phase n ``run_<n>.log.csv`` / ``run_<n>.hr.csv``; any other name ``run.csv`` (or
     ``run``) -> ``run.hr.csv``, ``run_<n>.csv`` / ``run_<n>.hr.csv``."""
     p = Path(path)
@@ -599,7 +609,7 @@ def log_paths_at(path: str | Path) -> Callable[[int, str], tuple[str, str]]:
     claimed = [False]
 
     def paths(n: int, phase: str = "") -> tuple[str, str]:
-        if not claimed[0] and not phase.startswith("spin-up"):
+        if not claimed[0] and not phase.startswith(NOT_MEASUREMENT):
             claimed[0] = True
             return str(p), str(p.with_name(base + hr_ext))
         b = f"{base}_{n}"

@@ -40,14 +40,15 @@ class TorqueSensorDevice:
 
     ``write(data: bytes)`` puts bytes on the line (may raise; counted in ``counters["write_errors"]``).
     ``source() -> float`` is the true torque in N-m at the moment of sampling (an exception sets
-    status SENSOR_FAULT). ``noise_nm`` is the 1-sigma Gaussian noise, drawn from
+    status SENSOR_FAULT). ``gain`` and ``offset_nm`` map it to the reported value ``gain * torque +
+    offset_nm`` (1 and 0: a true sensor). ``noise_nm`` is the 1-sigma Gaussian noise, drawn from
     ``numpy.random.default_rng`` seeded with ``seed`` (garbage bytes come from an independent
     stream of the same seed, so injecting garbage does not change the noise sequence).
     """
 
     def __init__(self, write: Callable[[bytes], object], source: Callable[[], float],
                  rate_hz: float = 100.0, noise_nm: float = 0.0, seed: int = 1, *,
-                 full_scale_nm: float = 2.0) -> None:
+                 full_scale_nm: float = 2.0, gain: float = 1.0, offset_nm: float = 0.0) -> None:
         if not (rate_hz > 0 and math.isfinite(rate_hz)):
             raise ValueError(f"rate_hz must be > 0, got {rate_hz!r}")
         if not noise_nm >= 0:
@@ -59,6 +60,8 @@ class TorqueSensorDevice:
         self.rate_hz = float(rate_hz)
         self.noise_nm = float(noise_nm)
         self.full_scale_nm = float(full_scale_nm)
+        self.gain = float(gain)              # reports gain * source + offset_nm: a mis-wired, mis-scaled
+        self.offset_nm = float(offset_nm)    # or offset sensor (the bench calibration's tests)
         noise_seq, garbage_seq = np.random.SeedSequence(seed).spawn(2)
         self._rng = np.random.default_rng(noise_seq)
         self._garbage_rng = np.random.default_rng(garbage_seq)
@@ -78,7 +81,7 @@ class TorqueSensorDevice:
     # ---------------------------------------------------------------- pty
     @classmethod
     def open_pty(cls, source: Callable[[], float], rate_hz: float = 100.0, noise_nm: float = 0.0,
-                 seed: int = 1) -> tuple["TorqueSensorDevice", str]:
+                 seed: int = 1, gain: float = 1.0, offset_nm: float = 0.0) -> tuple["TorqueSensorDevice", str]:
         """A device writing to the master side of a new pty; returns ``(device, slave_path)``.
 
         The slave is set raw (no echo, no line discipline, 8-bit clean). The master is
@@ -101,7 +104,7 @@ class TorqueSensorDevice:
                 n = os.write(master, view)
                 view = view[n:]
 
-        dev = cls(write, source, rate_hz=rate_hz, noise_nm=noise_nm, seed=seed)
+        dev = cls(write, source, rate_hz=rate_hz, noise_nm=noise_nm, seed=seed, gain=gain, offset_nm=offset_nm)
         # The device keeps its own slave fd open so the pty (and its raw settings) persists while
         # a driver closes and reopens the path.
         dev._fds = (master, slave)
@@ -180,6 +183,7 @@ class TorqueSensorDevice:
             torque = float(self.source())
             if not math.isfinite(torque):
                 raise ValueError(f"non-finite source torque {torque!r}")
+            torque = self.gain * torque + self.offset_nm
         except Exception as e:                          # a broken source is a sensor fault, not a crash
             self.counters["source_errors"] += 1
             if self.counters["source_errors"] == 1:

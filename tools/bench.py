@@ -20,6 +20,7 @@ from rwdither.fsw.interfaces import Mode
 from rwdither.harness import bench as hb
 from rwdither.harness.bench import (BENCH_DEFAULTS, EXPERIMENTS, START_RATE_RAD_S, BenchParams, EmulatedRig,
                                     RealRig, Rig, default_log_paths, load_bench, log_paths_at)
+from rwdither.harness.calibration import calibrate
 from rwdither.tools.cliutil import (dumps, fmt_value, held_log_records, input_file, number, out_dir, output_file,
                                    release)
 from rwdither.tools.signals import EXIT_CODES, deferred, signal_name, stop_signals
@@ -118,6 +119,7 @@ def main(args) -> int:
         bar.update_to(state["last"], phase=phase, rate=f"{s['rate_rad_s']:+.3f} rad/s",
                       torque=f"{s['torque_nm'] * 1e3:+.2f} mN-m", mode=s["mode"], fault=s["fault"] or "-")
     res = None
+    calibration = None
     device_error = None
     stopped: int | None = None            # the signal that stopped the run (SIGINT, SIGTERM, SIGHUP)
     logs: list[str] = []
@@ -127,6 +129,9 @@ def main(args) -> int:
             with held_log_records() as held:
                 rig.start()
             release(held)
+            # the torque sensor's tare and sign/scale check, before any experiment (a failed check
+            # raises CalibrationError: one line, exit 2, the wheel at rest and the logs closed)
+            calibration = calibrate(rig, flight, prog)
             fn = {"coastdown": hb.experiment_coastdown, "reversal": hb.experiment_reversal,
                   "dither-sweep": hb.experiment_dither_sweep}.get(args.experiment)
             if fn is not None:
@@ -162,11 +167,12 @@ def main(args) -> int:
     metrics = {**res["metrics"], "tick_slips": sum(lp.slips for lp in loops),
                "deadline_slips": sum(lp.control_slips for lp in loops),
                "max_lag_s": max((lp.max_lag_s for lp in loops), default=0.0),
-               "log": next((ph["log"] for ph in phases if not ph["phase"].startswith("spin-up")),
+               "log": next((ph["log"] for ph in phases if not ph["phase"].startswith(hb.NOT_MEASUREMENT)),
                            phases[0]["log"] if phases else None),
                "logs": logs, "phases": phases,
                "event_logs": [lp.event_log_path for lp in loops if lp.event_log_path],
-               "can_log": rig.can_log_path, "figures": _figures(res, flight, args, out)}
+               "can_log": rig.can_log_path, "figures": _figures(res, flight, args, out),
+               "calibration": calibration}
     safe = [lp.phase for lp in loops if lp.fsw.mode == Mode.SAFE]
     metrics["ended_in_safe"] = safe
     if args.experiment == "zero-crossing" and not metrics.get("crossed", True):
@@ -193,13 +199,23 @@ def _print_table(experiment: str, m: dict) -> None:
     """The metrics as tables, like the other commands (``--json`` for every digit)."""
     print(f"rwdither bench {experiment}")
     print()
-    nested = {"cases", "sweep", "phases", "logs", "event_logs", "figures"}
+    nested = {"cases", "sweep", "phases", "logs", "event_logs", "figures", "calibration"}
     scal = [(k, v) for k, v in m.items() if k not in nested and not isinstance(v, (dict, list))]
-    width = max(len(k) for k, _ in scal) + 2
+    width = max(len(k) for k, _ in [*scal, ("sensor_tare_spread_nm", 0)]) + 2
     for k, v in scal:
         print(f"{k:<{width}}{fmt_value(v)}")
     if m.get("ended_in_safe"):
         print(f"{'ended_in_safe':<{width}}{', '.join(m['ended_in_safe'])}")
+    cal = m.get("calibration") or {}
+    if cal.get("tare"):
+        ta = cal["tare"]
+        print(f"{'sensor_tare_nm':<{width}}{fmt_value(ta['offset_nm'])}")
+        print(f"{'sensor_tare_spread_nm':<{width}}{fmt_value(ta['spread_nm'])}  "
+              f"({ta['samples']} samples over {fmt_value(ta['duration_s'])} s at rest)")
+    if cal.get("sensor_gain"):
+        g = cal["sensor_gain"]
+        print(f"{'sensor_gain':<{width}}{fmt_value(g['gain'])} +- {fmt_value(g['standard_error'])}  "
+              f"({g['windows']} windows, against -J dw/dt)")
     for title, rows, key in (("cases", [{"case": c, **v} for c, v in (m.get("cases") or {}).items()], "case"),
                              ("dither sweep", m.get("sweep") or [], None)):
         if not rows:

@@ -1,0 +1,266 @@
+"""Torque-sensor calibration at the bench: a tare, and a sign and scale check against the wheel's
+own torque balance (issue 11). ``rwdither identify`` runs the same check on a log.
+
+- **Tare**: with the wheel at rest and no motor torque, the sensor's mean reading is its zero
+  offset. ``measure_tare`` takes it over ``TARE_S`` seconds (every distinct OK sample, at the
+  drive's rate: 100 samples on a 100 Hz CAN bench, 50 on a 50 Hz serial one) with its spread
+  (sample standard deviation); ``TaredSensor`` subtracts it from every later reading of any
+  sensor object with ``read_torque()``, so the flight code, the high-rate log and the HIL
+  coupling all see the tared torque.
+- **Sign and scale**: the reaction torque is the momentum the wheel gives up,
+  ``T_r = -J dw/dt``. Over consecutive windows of ``GAIN_WINDOW_S`` the mean sensor reading is
+  compared with ``-J (w_end - w_start) / (t_end - t_start)`` of the measured rate (exact for any
+  torque history, no differentiation: the windowed momentum balance). The least-squares gain of
+  the sensor on the rate's torque must lie in ``SENSOR_GAIN_RANGE``: a reversed sensor reads -1,
+  a sensor scaled wrong its factor. ``check_gain`` turns a gain outside the range into one
+  message naming the config key to fix (``torque_sensor.scale`` unless the sensor says otherwise
+  through a ``scale_key`` attribute).
+
+A failed check is a ``CalibrationError``: exit status 2 (``ExitCode.BAD_INPUT``), the class of a
+bad configuration. The sensor itself works (its frames are valid, it answers on time); the number
+that maps its reading to N-m about the wheel axis is wrong, and the fix is that config value (its
+sign for a sensor mounted or wired reversed). A device that fails is ``DriverError`` (3); this is
+not that.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any, Sequence
+
+import numpy as np
+
+from rwdither.fsw.errors import ExitCode, RwditherError
+from rwdither.fsw.interfaces import SampleStatus, TorqueSample
+
+#: the sensor's gain against -J dw/dt of the measured rate must lie in this range
+SENSOR_GAIN_RANGE = (0.8, 1.25)
+#: windows of the momentum balance (s)
+GAIN_WINDOW_S = 0.5
+#: the tare's length (s) and the fewest samples it accepts
+TARE_S = 1.0
+TARE_MIN_SAMPLES = 10
+#: the wheel counts as at rest during the tare while |w| stays below this (rad/s)
+REST_RATE_RAD_S = 0.05
+#: the calibration spin-up's target rate (rad/s)
+CHECK_RATE_RAD_S = 5.0
+DEFAULT_SCALE_KEY = "torque_sensor.scale"
+
+
+class CalibrationError(RwditherError, ValueError):
+    """A torque sensor whose tare or sign/scale check failed; the message names the key to fix."""
+
+    exit_code = ExitCode.BAD_INPUT
+
+
+@dataclass(frozen=True)
+class Tare:
+    """The sensor's zero offset at rest (N-m), its spread (sample standard deviation, N-m), the
+    number of samples and the time they span (s)."""
+
+    offset_nm: float
+    spread_nm: float
+    samples: int
+    duration_s: float
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def text(self) -> str:
+        return (f"tare {self.offset_nm * 1e3:+.4f} mN-m, spread {self.spread_nm * 1e3:.4f} mN-m "
+                f"({self.samples} samples over {self.duration_s:.3g} s at rest)")
+
+
+@dataclass(frozen=True)
+class GainCheck:
+    """The sensor's gain on ``-J dw/dt``, its standard error and the windows it rests on."""
+
+    gain: float
+    standard_error: float
+    windows: int
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+class TaredSensor:
+    """Any torque sensor (``read_torque()``) with a tare subtracted from its OK readings.
+
+    While ``recording`` it keeps every distinct sample it serves (by sequence number) as
+    ``(t_s, raw torque_nm)``, NaN for a sample whose status is not OK (overrange, sensor fault):
+    the calibration's series, on the sensor's own time stamps. Every other attribute (``start``,
+    ``stop``, ``poll``, ``fault``, ``last_sample``, counters ...) is the sensor's own.
+    """
+
+    def __init__(self, sensor: Any) -> None:
+        self.sensor = sensor
+        self.offset_nm = 0.0
+        self.recording = False
+        self.samples: list[tuple[float, float]] = []
+        self._last_seq: int | None = None
+
+    def read_torque(self) -> TorqueSample | None:
+        s = self.sensor.read_torque()
+        if s is None:
+            return s
+        ok = s.status == SampleStatus.OK
+        if self.recording and s.seq != self._last_seq:
+            self.samples.append((float(s.t_s), float(s.torque_nm) if ok else math.nan))
+        self._last_seq = s.seq
+        if not ok or not self.offset_nm:
+            return s
+        return s._replace(torque_nm=s.torque_nm - self.offset_nm)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.sensor, name)
+
+
+def measure_tare(samples: Sequence[tuple[float, float]], rate_rad_s: Sequence[float] = ()) -> Tare:
+    """The tare of ``(t_s, torque_nm)`` samples taken at rest; ``rate_rad_s`` the wheel's rate
+    over the same time (checked to be at rest). Raises ``CalibrationError``."""
+    w = np.asarray(rate_rad_s, dtype=float)
+    if w.size and not np.max(np.abs(w)) < REST_RATE_RAD_S:
+        raise CalibrationError(f"torque sensor tare: the wheel is not at rest (|w| up to "
+                               f"{float(np.max(np.abs(w))):.3g} rad/s, limit {REST_RATE_RAD_S:g}); "
+                               f"stop the wheel before the session")
+    if len(samples) < TARE_MIN_SAMPLES:
+        raise CalibrationError(f"torque sensor tare: {len(samples)} samples in the tare (at least "
+                               f"{TARE_MIN_SAMPLES} needed): the sensor is not streaming")
+    t = np.array([s[0] for s in samples], dtype=float)
+    x = np.array([s[1] for s in samples], dtype=float)
+    if not np.isfinite(x).all():
+        raise CalibrationError(f"torque sensor tare: {int(np.sum(~np.isfinite(x)))} of {x.size} samples "
+                               f"at rest not OK (overrange or sensor fault): the sensor cannot be tared")
+    return Tare(float(np.mean(x)), float(np.std(x, ddof=1)), int(x.size), float(t[-1] - t[0]))
+
+
+def torque_balance_gain(t_s: Sequence[float], rate_rad_s: Sequence[float], torque_nm: Sequence[float],
+                        inertia_kg_m2: float, valid: Sequence[bool] | None = None,
+                        window_s: float = GAIN_WINDOW_S) -> GainCheck | None:
+    """The sensor's least-squares gain on the wheel's torque balance ``-J dw/dt``.
+
+    Consecutive windows of ``window_s`` (whole samples, at least 3) in which every sample is
+    ``valid`` (default: finite rate and torque): per window, the rate's torque
+    ``x = -J (w_end - w_start) / (t_end - t_start)`` and the sensor's mean over the window's
+    intervals (trapezoid) ``y``; the gain is ``sum(x y) / sum(x x)``. Returns None when fewer
+    than 3 windows are usable or the rate's torque is too small against the scatter to tell
+    the gain (``|gain| < 5`` standard errors and a standard error above 0.05).
+    """
+    t = np.asarray(t_s, dtype=float)
+    w = np.asarray(rate_rad_s, dtype=float)
+    y_all = np.asarray(torque_nm, dtype=float)
+    ok = np.isfinite(t) & np.isfinite(w) & np.isfinite(y_all)
+    if valid is not None:
+        ok &= np.asarray(valid, dtype=bool)
+    if t.size < 3:
+        return None
+    dt = float(np.median(np.diff(t)))
+    if not dt > 0:
+        return None
+    m = max(3, int(round(window_s / dt)) + 1)          # samples per window (its two ends included)
+    xs, ys = [], []
+    i = 0
+    while i + m <= t.size:
+        j = i + m
+        if ok[i:j].all():
+            span = t[j - 1] - t[i]
+            if span > 0:
+                xs.append(-inertia_kg_m2 * (w[j - 1] - w[i]) / span)
+                ys.append(float(np.sum(0.5 * (y_all[i + 1:j] + y_all[i:j - 1]) * np.diff(t[i:j]))) / span)
+            i = j - 1                                  # windows share their end sample
+        else:
+            i += 1
+    if len(xs) < 3:
+        return None
+    x, y = np.array(xs), np.array(ys)
+    sxx = float(np.sum(x * x))
+    if not sxx > 0:
+        return None
+    gain = float(np.sum(x * y) / sxx)
+    se = float(math.sqrt(np.sum((y - gain * x) ** 2) / max(x.size - 1, 1) / sxx))
+    if not abs(gain) > 5.0 * se and not se < 0.05:
+        return None
+    return GainCheck(gain, se, int(x.size))
+
+
+def check_gain(g: GainCheck, where: str, inertia_kg_m2: float, scale_key: str = DEFAULT_SCALE_KEY,
+               error: type[Exception] = CalibrationError) -> GainCheck:
+    """``g`` if its gain lies in ``SENSOR_GAIN_RANGE``; else raise ``error`` with one message
+    naming ``scale_key`` (``where``: what the windows covered, e.g. "the calibration spin-up")."""
+    lo, hi = SENSOR_GAIN_RANGE
+    seen = (f"the reaction-torque sensor reads {g.gain:+.3g} x -J dw/dt of the measured rate "
+            f"(J = {inertia_kg_m2:g} kg-m^2, {g.windows} windows over {where})")
+    if g.gain < 0:
+        raise error(f"{seen}: its sign is reversed (the sensor must read T_r = -J dw/dt, positive "
+                    f"while a wheel at positive rate slows down); fix {scale_key} (negate it)")
+    if not lo <= g.gain <= hi:
+        raise error(f"{seen}, expected {lo:g}..{hi:g}: its scale is wrong; fix {scale_key} "
+                    f"(divide it by {g.gain:.3g}), or the inertia J if that is what is wrong")
+    return g
+
+
+__all__ = ["CalibrationError", "Tare", "GainCheck", "TaredSensor", "measure_tare", "torque_balance_gain",
+           "check_gain", "SENSOR_GAIN_RANGE", "GAIN_WINDOW_S", "TARE_S", "CHECK_RATE_RAD_S"]
+
+
+def calibrate(rig: Any, flight: Any, progress: Any = None) -> dict[str, Any] | None:
+    """The bench's calibration before an experiment: the tare at rest, then a spin-up to
+    ``CHECK_RATE_RAD_S`` and back to rest whose torque balance checks the sensor's sign and scale.
+
+    Each part is a bench phase with its own logs (``calibration tare``, ``calibration spin-up``,
+    ``calibration stop``). The tare is applied from then on (``rig.sensor`` becomes a
+    ``TaredSensor``) and kept as ``rig.calibration`` (the meta of every later log records it).
+    Returns ``{"tare": ..., "sensor_gain": ..., "phases": [...]}``, ``{"backend_fault": ...}``
+    when the backend faulted meanwhile (the experiment then reports it), or None without a
+    sensor. Raises ``CalibrationError`` for a sensor that fails the tare or the check.
+    """
+    from rwdither.harness import bench as hb
+    if rig.sensor is None:
+        return None
+    sensor = rig.sensor if isinstance(rig.sensor, TaredSensor) else TaredSensor(rig.sensor)
+    rig.sensor = sensor
+    cfg = hb._phase_config(flight, comp=hb.OFF)
+    tare_loop = hb.BenchLoop(rig, cfg, progress=progress, end_on_fault=True, phase="calibration tare")
+    sensor.offset_nm, sensor.samples, sensor.recording = 0.0, [], True
+    try:
+        tare_loop.run(TARE_S, lambda t, w: 0.0)
+    finally:
+        sensor.recording = False
+    tare_loop.zero()
+    fault = hb.ended_by(rig, tare_loop)
+    if fault is not None:
+        return {"backend_fault": fault}
+    tare = measure_tare(sensor.samples, [h["rate_rad_s"] for h in tare_loop.hr])
+    sensor.offset_nm = tare.offset_nm
+    spin = hb.BenchLoop(rig, cfg, progress=progress, end_on_fault=True, phase="calibration spin-up")
+    stop = None
+    sensor.samples, sensor.recording = [], True
+    try:
+        hb.spin_to(spin, CHECK_RATE_RAD_S)
+        stop = hb.BenchLoop(rig, cfg, progress=progress, end_on_fault=True, phase="calibration stop")
+        if hb.ended_by(rig, spin) is None:
+            hb.spin_to(stop, 0.0)
+    finally:
+        sensor.recording = False
+        (stop or spin).zero()
+    fault = hb.ended_by(rig, spin, stop)
+    if fault is not None:
+        return {"backend_fault": fault, "tare": tare.to_json()}
+    # the sensor's own samples (tared; NaN = not OK), the rate interpolated to their time stamps
+    hr = spin.hr + stop.hr
+    ts = np.array([s[0] for s in sensor.samples], dtype=float)
+    tq = np.array([s[1] for s in sensor.samples], dtype=float) - tare.offset_nm
+    th = np.array([h["t_s"] for h in hr], dtype=float)
+    inside = (ts >= th[0]) & (ts <= th[-1]) if th.size else np.zeros(ts.size, bool)
+    w = np.interp(ts, th, [h["rate_rad_s"] for h in hr]) if th.size else np.full(ts.size, np.nan)
+    J = flight.wheel.inertia_kg_m2
+    g = torque_balance_gain(ts, w, tq, J, inside)
+    where = f"the calibration spin-up to {CHECK_RATE_RAD_S:g} rad/s and back"
+    if g is None:
+        raise CalibrationError(f"torque sensor check: {where} gave no usable torque balance (the "
+                               f"wheel's rate or the sensor's torque too small to tell a gain)")
+    check_gain(g, where, J, getattr(sensor.sensor, "scale_key", DEFAULT_SCALE_KEY))
+    out = {"tare": tare.to_json(), "sensor_gain": g.to_json(),
+           "phases": [lp.phase for lp in (tare_loop, spin, stop)]}
+    rig.calibration = out
+    return out
