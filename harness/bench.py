@@ -178,7 +178,8 @@ class Rig:
     log_files_for: Callable[[int, str], tuple[str, str]] | None = None
     can_log_path: str | None = None   # raw CAN log the backend writes (CAN benches), None = none
     loops: list | None = None
-    calibration: dict | None = None   # the torque sensor's tare and check (harness.calibration), once made
+    calibration: dict | None = None   # the torque sensor's tare and check (harness.calibration), once made:
+                                      # the meta of every later phase's logs records it
 
     @property
     def backend_fault(self) -> str | None:
@@ -590,13 +591,9 @@ def start_rate_rad_s(args, experiment: str) -> float:
     return START_RATE_RAD_S[experiment] if r is None else float(r)
 
 
-#: phase names that are not measurements (they never claim ``--log PATH`` itself)
-NOT_MEASUREMENT = ("spin-up", "calibration")
-
-
 def log_paths_at(path: str | Path) -> Callable[[int, str], tuple[str, str]]:
     """Log names for ``--log PATH``: the experiment's first measurement phase (the first that is not
-    a spin-up or a calibration phase) logs at PATH itself; every other phase n beside it: ``run.log.csv`` -> high-rate
+    a spin-up) logs at PATH itself; every other phase n beside it: ``run.log.csv`` -> high-rate
     ``run.hr.csv``, phase n ``run_<n>.log.csv`` / ``run_<n>.hr.csv``; any other name ``run.csv`` (or
     ``run``) -> ``run.hr.csv``, ``run_<n>.csv`` / ``run_<n>.hr.csv``."""
     p = Path(path)
@@ -609,7 +606,7 @@ def log_paths_at(path: str | Path) -> Callable[[int, str], tuple[str, str]]:
     claimed = [False]
 
     def paths(n: int, phase: str = "") -> tuple[str, str]:
-        if not claimed[0] and not phase.startswith(NOT_MEASUREMENT):
+        if not claimed[0] and not phase.startswith("spin-up"):
             claimed[0] = True
             return str(p), str(p.with_name(base + hr_ext))
         b = f"{base}_{n}"

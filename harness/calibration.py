@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -36,14 +36,17 @@ from rwdither.fsw.interfaces import SampleStatus, TorqueSample
 #: the sensor's gain against -J dw/dt of the measured rate must lie in this range
 SENSOR_GAIN_RANGE = (0.8, 1.25)
 #: windows of the momentum balance (s)
-GAIN_WINDOW_S = 0.5
+GAIN_WINDOW_S = 0.25
 #: the tare's length (s) and the fewest samples it accepts
 TARE_S = 1.0
 TARE_MIN_SAMPLES = 10
 #: the wheel counts as at rest during the tare while |w| stays below this (rad/s)
 REST_RATE_RAD_S = 0.05
-#: the calibration spin-up's target rate (rad/s)
+#: the calibration spin-up: this fraction of the controller's torque limit up to this rate (rad/s),
+#: for at most this long (s), then the opposite torque back to zero rate
+CHECK_TORQUE_FRACTION = 0.2
 CHECK_RATE_RAD_S = 5.0
+CHECK_TIMEOUT_S = 10.0
 DEFAULT_SCALE_KEY = "torque_sensor.scale"
 
 
@@ -203,16 +206,21 @@ __all__ = ["CalibrationError", "Tare", "GainCheck", "TaredSensor", "measure_tare
            "check_gain", "SENSOR_GAIN_RANGE", "GAIN_WINDOW_S", "TARE_S", "CHECK_RATE_RAD_S"]
 
 
-def calibrate(rig: Any, flight: Any, progress: Any = None) -> dict[str, Any] | None:
-    """The bench's calibration before an experiment: the tare at rest, then a spin-up to
-    ``CHECK_RATE_RAD_S`` and back to rest whose torque balance checks the sensor's sign and scale.
+def calibrate(rig: Any, flight: Any, progress: Any = None,
+              log_files_for: Callable[[int, str], tuple[str, str]] | None = None) -> dict[str, Any] | None:
+    """The bench's calibration before an experiment: the tare at rest, then the sign and scale
+    check over a torque step: ``CHECK_TORQUE_FRACTION`` of the controller's torque limit until the
+    wheel reaches ``CHECK_RATE_RAD_S`` (at most ``CHECK_TIMEOUT_S``), the opposite torque until it
+    is back at zero rate, then zero torque.
 
-    Each part is a bench phase with its own logs (``calibration tare``, ``calibration spin-up``,
-    ``calibration stop``). The tare is applied from then on (``rig.sensor`` becomes a
-    ``TaredSensor``) and kept as ``rig.calibration`` (the meta of every later log records it).
-    Returns ``{"tare": ..., "sensor_gain": ..., "phases": [...]}``, ``{"backend_fault": ...}``
-    when the backend faulted meanwhile (the experiment then reports it), or None without a
-    sensor. Raises ``CalibrationError`` for a sensor that fails the tare or the check.
+    Its three phases (``calibration tare``, ``calibration spin-up``, ``calibration stop``) are
+    bench phases of their own, outside the experiment's (``rig.loops`` is the experiment's
+    alone), logged at ``log_files_for(n, phase)`` (None: no logs). The tare is applied from then
+    on (``rig.sensor`` becomes a ``TaredSensor``) and kept as ``rig.calibration`` (the meta of
+    every later log records it). Returns ``{"tare", "sensor_gain", "phases"}`` (each phase with
+    its logs), ``{"backend_fault", ...}`` when the backend faulted meanwhile (the experiment
+    then finds the fault and reports it), or None without a sensor. Raises
+    ``CalibrationError`` for a sensor that fails the tare or the check.
     """
     from rwdither.harness import bench as hb
     if rig.sensor is None:
@@ -220,47 +228,61 @@ def calibrate(rig: Any, flight: Any, progress: Any = None) -> dict[str, Any] | N
     sensor = rig.sensor if isinstance(rig.sensor, TaredSensor) else TaredSensor(rig.sensor)
     rig.sensor = sensor
     cfg = hb._phase_config(flight, comp=hb.OFF)
-    tare_loop = hb.BenchLoop(rig, cfg, progress=progress, end_on_fault=True, phase="calibration tare")
-    sensor.offset_nm, sensor.samples, sensor.recording = 0.0, [], True
+    torque = CHECK_TORQUE_FRACTION * flight.controller.torque_limit_nm
+    saved = rig.loops, rig.log_files_for
+    rig.loops, rig.log_files_for = [], log_files_for
     try:
-        tare_loop.run(TARE_S, lambda t, w: 0.0)
+        def phase(name: str) -> Any:
+            return hb.BenchLoop(rig, cfg, progress=progress, end_on_fault=True, phase=f"calibration {name}")
+        tare_loop = phase("tare")
+        sensor.offset_nm, sensor.samples, sensor.recording = 0.0, [], True
+        try:
+            tare_loop.run(TARE_S, lambda t, w: 0.0)
+        finally:
+            sensor.recording = False
+        tare_loop.zero()
+        fault = hb.ended_by(rig, tare_loop)
+        if fault is not None:
+            return {"backend_fault": fault, "phases": _phases(rig.loops)}
+        tare = measure_tare(sensor.samples, [h["rate_rad_s"] for h in tare_loop.hr])
+        sensor.offset_nm = tare.offset_nm
+        sensor.samples, sensor.recording = [], True
+        try:
+            spin = phase("spin-up")
+            spin.run(CHECK_TIMEOUT_S, lambda t, w: torque, stop_when=lambda t, w: w >= CHECK_RATE_RAD_S)
+            stop = phase("stop")
+            stop.run(CHECK_TIMEOUT_S, lambda t, w: -torque, stop_when=lambda t, w: w <= 0.0)
+        finally:
+            sensor.recording = False
+            rig.loops[-1].zero()
+        fault = hb.ended_by(rig, spin, stop)
+        if fault is not None:
+            return {"backend_fault": fault, "tare": tare.to_json(), "phases": _phases(rig.loops)}
+        # the sensor's own samples (tared; NaN = not OK), the rate interpolated to their time stamps
+        hr = spin.hr + stop.hr
+        ts = np.array([s[0] for s in sensor.samples], dtype=float)
+        tq = np.array([s[1] for s in sensor.samples], dtype=float) - tare.offset_nm
+        th = np.array([h["t_s"] for h in hr], dtype=float)
+        if th.size < 2:
+            raise CalibrationError("torque sensor check: the calibration spin-up recorded no samples")
+        inside = (ts >= th[0]) & (ts <= th[-1])
+        w = np.interp(ts, th, [h["rate_rad_s"] for h in hr])
+        J = flight.wheel.inertia_kg_m2
+        g = torque_balance_gain(ts, w, tq, J, inside)
+        where = f"a spin-up to {CHECK_RATE_RAD_S:g} rad/s and back at {torque:g} N-m"
+        if g is None:
+            raise CalibrationError(f"torque sensor check: {where} gave no usable torque balance (the "
+                                   f"wheel's rate or the sensor's torque too small to tell a gain)")
+        check_gain(g, where, J, getattr(sensor.sensor, "scale_key", DEFAULT_SCALE_KEY))
+        out = {"tare": tare.to_json(), "sensor_gain": g.to_json(), "phases": _phases(rig.loops)}
+        rig.calibration = out
+        return out
     finally:
-        sensor.recording = False
-    tare_loop.zero()
-    fault = hb.ended_by(rig, tare_loop)
-    if fault is not None:
-        return {"backend_fault": fault}
-    tare = measure_tare(sensor.samples, [h["rate_rad_s"] for h in tare_loop.hr])
-    sensor.offset_nm = tare.offset_nm
-    spin = hb.BenchLoop(rig, cfg, progress=progress, end_on_fault=True, phase="calibration spin-up")
-    stop = None
-    sensor.samples, sensor.recording = [], True
-    try:
-        hb.spin_to(spin, CHECK_RATE_RAD_S)
-        stop = hb.BenchLoop(rig, cfg, progress=progress, end_on_fault=True, phase="calibration stop")
-        if hb.ended_by(rig, spin) is None:
-            hb.spin_to(stop, 0.0)
-    finally:
-        sensor.recording = False
-        (stop or spin).zero()
-    fault = hb.ended_by(rig, spin, stop)
-    if fault is not None:
-        return {"backend_fault": fault, "tare": tare.to_json()}
-    # the sensor's own samples (tared; NaN = not OK), the rate interpolated to their time stamps
-    hr = spin.hr + stop.hr
-    ts = np.array([s[0] for s in sensor.samples], dtype=float)
-    tq = np.array([s[1] for s in sensor.samples], dtype=float) - tare.offset_nm
-    th = np.array([h["t_s"] for h in hr], dtype=float)
-    inside = (ts >= th[0]) & (ts <= th[-1]) if th.size else np.zeros(ts.size, bool)
-    w = np.interp(ts, th, [h["rate_rad_s"] for h in hr]) if th.size else np.full(ts.size, np.nan)
-    J = flight.wheel.inertia_kg_m2
-    g = torque_balance_gain(ts, w, tq, J, inside)
-    where = f"the calibration spin-up to {CHECK_RATE_RAD_S:g} rad/s and back"
-    if g is None:
-        raise CalibrationError(f"torque sensor check: {where} gave no usable torque balance (the "
-                               f"wheel's rate or the sensor's torque too small to tell a gain)")
-    check_gain(g, where, J, getattr(sensor.sensor, "scale_key", DEFAULT_SCALE_KEY))
-    out = {"tare": tare.to_json(), "sensor_gain": g.to_json(),
-           "phases": [lp.phase for lp in (tare_loop, spin, stop)]}
-    rig.calibration = out
-    return out
+        for lp in rig.loops:
+            lp.close_logs()
+        rig.loops, rig.log_files_for = saved
+
+
+def _phases(loops: list) -> list[dict[str, Any]]:
+    return [{"phase": lp.phase, "log": lp.log_paths[0] if lp.log_paths else None,
+             "hr": lp.log_paths[1] if lp.log_paths else None} for lp in loops]

@@ -573,13 +573,30 @@ def test_ID_010_driven_crossing_refuses_alpha(zero_crossing_log, tmp_path, capsy
     assert not out.exists()
 
 
-@pytest.mark.parametrize("gain,pattern", [(-1.0, "sign is reversed"), (2.0, "its scale")])
+@pytest.mark.parametrize("gain,pattern", [(-1.0, "sign is reversed"), (2.0, "its scale"), (10.0, "its scale"),
+                                          (0.1, "its scale")])
 def test_ID_010_torque_sensor_sign_and_scale_checked(coastdown, gain, pattern):
+    """The bench's check (harness.calibration), on the log: the gain measured is the one built in,
+    and the message names the key to fix."""
     c = coastdown
-    with pytest.raises(IdentError, match=pattern):
+    with pytest.raises(IdentError, match=pattern) as e:
         identify(c["t"], (c["counts"], c["sign"], c["tf"]), gain * c["tr_meas"], None, start_params())
+    assert "torque_sensor.scale" in str(e.value)
+    assert float(str(e.value).split(" reads ")[1].split(" x ")[0]) == pytest.approx(gain, rel=0.02)
     d = ident._prepare(c["t"], (c["counts"], c["sign"], c["tf"]), c["tr_meas"], None)
-    assert ident.check_torque_sensor(d, start_params()) == pytest.approx(1.0, abs=0.05)
+    assert ident.check_torque_sensor(d, start_params()) == pytest.approx(1.0, abs=0.02)
+
+
+@pytest.mark.parametrize("gain", [-1.0, 10.0])
+def test_ID_010_cli_refuses_reversed_or_10x_sensor(coastdown, tmp_path, capsys, gain):
+    c = coastdown
+    p = _csv(tmp_path / "coast.csv", c["t"], c["counts"], c["sign"], gain * c["tr_meas"])
+    out = tmp_path / "out.yaml"
+    rc = cli.main(["identify", str(p), "--config", str(_cfg_file(tmp_path)), "--fit", "beta2,D",
+                   "--write-config", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and "torque_sensor.scale" in err and str(p) in err
+    assert not out.exists()
 
 
 def test_ID_010_replay_of_imported_data_is_refused(zero_crossing_log, tmp_path, capsys):

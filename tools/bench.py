@@ -79,6 +79,25 @@ def _checked_log_paths(paths, overwrite: bool, protect):
     return named
 
 
+def _calibration_log_paths(args, out: Path):
+    """The calibration's logs: ``<out>/bench_<experiment>_calibration_<n>.log.csv`` / ``.hr.csv``, or
+    beside ``--log run.log.csv``: ``run_calibration_<n>.log.csv`` / ``.hr.csv`` (``run.csv``:
+    ``run_calibration_<n>.csv`` / ``.hr.csv``)."""
+    if not args.log:
+        return default_log_paths(out, f"{args.experiment}_calibration")
+    p = Path(args.log)
+    if p.name.lower().endswith(".log.csv"):
+        base, ext, hr_ext = p.name[:-len(".log.csv")], p.name[-len(".log.csv"):], ".hr.csv"
+    else:
+        base, ext = p.stem, p.suffix
+        hr_ext = ".hr" + (ext or ".csv")
+
+    def paths(n: int, phase: str = "") -> tuple[str, str]:
+        b = f"{base}_calibration_{n}"
+        return str(p.with_name(b + ext)), str(p.with_name(b + hr_ext))
+    return _checked_log_paths(paths, args.overwrite, [args.config])
+
+
 def main(args) -> int:
     if args.rate is not None and not (math.isfinite(args.rate) and args.rate > 0.0):
         raise ConfigError(f"--rate: must be a finite rate > 0 rad/s, got {args.rate:g}")
@@ -131,7 +150,7 @@ def main(args) -> int:
             release(held)
             # the torque sensor's tare and sign/scale check, before any experiment (a failed check
             # raises CalibrationError: one line, exit 2, the wheel at rest and the logs closed)
-            calibration = calibrate(rig, flight, prog)
+            calibration = calibrate(rig, flight, prog, _calibration_log_paths(args, out))
             fn = {"coastdown": hb.experiment_coastdown, "reversal": hb.experiment_reversal,
                   "dither-sweep": hb.experiment_dither_sweep}.get(args.experiment)
             if fn is not None:
@@ -167,7 +186,7 @@ def main(args) -> int:
     metrics = {**res["metrics"], "tick_slips": sum(lp.slips for lp in loops),
                "deadline_slips": sum(lp.control_slips for lp in loops),
                "max_lag_s": max((lp.max_lag_s for lp in loops), default=0.0),
-               "log": next((ph["log"] for ph in phases if not ph["phase"].startswith(hb.NOT_MEASUREMENT)),
+               "log": next((ph["log"] for ph in phases if not ph["phase"].startswith("spin-up")),
                            phases[0]["log"] if phases else None),
                "logs": logs, "phases": phases,
                "event_logs": [lp.event_log_path for lp in loops if lp.event_log_path],
@@ -228,8 +247,9 @@ def _print_table(experiment: str, m: dict) -> None:
         for r in rows:
             print("".join(f"{fmt_value(r[c]):>{wi}}" for c, wi in zip(cols, w)))
     print()
-    for ph in m.get("phases") or []:
-        print(f"log ({ph['phase']}): {ph['log']}")
+    for ph in [*cal.get("phases", []), *(m.get("phases") or [])]:
+        if ph.get("log"):
+            print(f"log ({ph['phase']}): {ph['log']}")
     if m.get("can_log"):
         print(f"CAN log: {m['can_log']}")
     if m.get("figures"):

@@ -57,6 +57,7 @@ from rwdither.fsw.config import WheelParams
 from rwdither.fsw.errors import ExitCode, RwditherError
 from rwdither.fsw.interfaces import TachFormat
 from rwdither.fsw.units import RAD_S_PER_RPM as RPM
+from rwdither.harness.calibration import check_gain, torque_balance_gain
 from rwdither.sim.wheel import WheelBatch
 
 log = logging.getLogger(__name__)
@@ -327,58 +328,26 @@ def _slide_rate(d: _Data, p0: WheelParams) -> float:
     return max(3.0 / p0.signum_scale, 5.0 * d.lsb if d.lsb else 0.0)
 
 
-def _tach_torque(d: _Data, J: float) -> np.ndarray:
-    """-J dw/dt from the rate record alone (Savitzky-Golay derivative; NaN at the ends)."""
-    dt = float(np.median(np.diff(d.t)))
-    win = max(5, int(round(0.5 / dt)) | 1)
-    win = min(win, (d.t.size // 2) * 2 - 1)
-    from scipy.signal import savgol_filter
-    out = -J * savgol_filter(d.w_meas, win, 2, deriv=1, delta=dt)
-    out[: win // 2] = np.nan
-    out[-(win // 2):] = np.nan
-    return out
-
-
-#: the torque sensor's gain against -J dw/dt from the tach must lie in this range
-SENSOR_GAIN_RANGE = (0.8, 1.25)
-
-
 def check_torque_sensor(d: _Data, p0: WheelParams) -> float | None:
     """The reaction-torque sensor's gain against the tach's own torque balance T_r = -J dw/dt.
 
-    Over the samples where the wheel slides (the tach resolves the deceleration there), the
-    least-squares gain of the sensor on ``-J dw/dt`` (differentiated tach) must be near +1: a
-    reversed sensor gives -1, a wrong scale factor its ratio. Raises ``IdentError`` outside
-    ``SENSOR_GAIN_RANGE``; returns the gain, or None when the tach torque is too small against
-    its own scatter to tell (no check possible).
+    The bench's check (``harness.calibration``, the same code): over windows where the wheel
+    slides (the tach resolves the deceleration there), the least-squares gain of the sensor's
+    mean torque on ``-J dw/dt`` of the rate must lie in ``SENSOR_GAIN_RANGE`` of
+    ``harness.calibration``: a reversed sensor gives -1, a wrong scale factor its ratio. Raises ``IdentError`` (naming
+    ``torque_sensor.scale``) outside the range; returns the gain, or None when the tach torque
+    is too small against its own scatter to tell (no check possible).
     """
     if d.tr is None:
         return None
-    tt = _tach_torque(d, p0.inertia_kg_m2)
-    m = (np.abs(d.w_meas) > _slide_rate(d, p0)) & np.isfinite(tt) & np.isfinite(d.tr)
+    m = np.abs(d.w_meas) > _slide_rate(d, p0)
     if d.quantized:
         m &= d.hi < np.inf
-    if m.sum() < 10:
+    g = torque_balance_gain(d.t, d.w_meas, d.tr, p0.inertia_kg_m2, m)
+    if g is None:
         return None
-    x, y = tt[m], d.tr[m]
-    sxx = float(np.sum(x * x))
-    if not sxx > 0:
-        return None
-    gain = float(np.sum(x * y) / sxx)
-    resid = y - gain * x
-    se = float(np.sqrt(np.sum(resid ** 2) / max(x.size - 1, 1) / sxx))
-    if not abs(gain) > 5.0 * se and not se < 0.05:
-        return None
-    lo, hi = SENSOR_GAIN_RANGE
-    if gain < 0:
-        raise IdentError(f"the reaction-torque sensor reads {gain:+.3g} x -J dw/dt from the tach "
-                         f"(over {x.size} samples at speed): its sign is reversed (the sensor must "
-                         f"read T_r = -J dw/dt, positive while a wheel at positive rate slows down)")
-    if not lo <= gain <= hi:
-        raise IdentError(f"the reaction-torque sensor reads {gain:.3g} x -J dw/dt from the tach "
-                         f"(over {x.size} samples at speed, expected {lo:g}..{hi:g}): its scale or "
-                         f"the configured inertia J = {p0.inertia_kg_m2:g} kg-m^2 is wrong")
-    return gain
+    check_gain(g, "the record's slide", p0.inertia_kg_m2, error=IdentError)
+    return g.gain
 
 
 def initial_guess(d: _Data, p0: WheelParams, notes: list[str]) -> tuple[dict[str, float], int | None]:
