@@ -180,6 +180,7 @@ class Rig:
     loops: list | None = None
     calibration: dict | None = None   # the torque sensor's tare and check (harness.calibration), once made:
                                       # the meta of every later phase's logs records it
+    calibration_loops: list | None = None   # its phases (BenchLoop), apart from the experiment's loops
 
     @property
     def backend_fault(self) -> str | None:

@@ -31,7 +31,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from rwdither.fsw.errors import ExitCode, RwditherError
-from rwdither.fsw.interfaces import SampleStatus, TorqueSample
+from rwdither.fsw.interfaces import SampleStatus, TorqueSample, WheelCommand
 
 #: the sensor's gain against -J dw/dt of the measured rate must lie in this range
 SENSOR_GAIN_RANGE = (0.8, 1.25)
@@ -215,7 +215,8 @@ def calibrate(rig: Any, flight: Any, progress: Any = None,
 
     Its three phases (``calibration tare``, ``calibration spin-up``, ``calibration stop``) are
     bench phases of their own, outside the experiment's (``rig.loops`` is the experiment's
-    alone), logged at ``log_files_for(n, phase)`` (None: no logs). The tare is applied from then
+    alone; they are ``rig.calibration_loops``), logged at ``log_files_for(n, phase)`` (None: no
+    logs). The tare is applied from then
     on (``rig.sensor`` becomes a ``TaredSensor``) and kept as ``rig.calibration`` (the meta of
     every later log records it). Returns ``{"tare", "sensor_gain", "phases"}`` (each phase with
     its logs), ``{"backend_fault", ...}`` when the backend faulted meanwhile (the experiment
@@ -240,21 +241,25 @@ def calibrate(rig: Any, flight: Any, progress: Any = None,
             tare_loop.run(TARE_S, lambda t, w: 0.0)
         finally:
             sensor.recording = False
-        tare_loop.zero()
         fault = hb.ended_by(rig, tare_loop)
         if fault is not None:
             return {"backend_fault": fault, "phases": _phases(rig.loops)}
         tare = measure_tare(sensor.samples, [h["rate_rad_s"] for h in tare_loop.hr])
         sensor.offset_nm = tare.offset_nm
         sensor.samples, sensor.recording = [], True
+        done = False
         try:
             spin = phase("spin-up")
             spin.run(CHECK_TIMEOUT_S, lambda t, w: torque, stop_when=lambda t, w: w >= CHECK_RATE_RAD_S)
             stop = phase("stop")
             stop.run(CHECK_TIMEOUT_S, lambda t, w: -torque, stop_when=lambda t, w: w <= 0.0)
+            # zero torque, the drive left enabled for the experiment (as between its own phases)
+            rig.backend.write_command(WheelCommand(stop.t(), 0.0, stop.fsw.cycle, enable=True))
+            done = True
         finally:
             sensor.recording = False
-            rig.loops[-1].zero()
+            if not done:
+                rig.loops[-1].zero()
         fault = hb.ended_by(rig, spin, stop)
         if fault is not None:
             return {"backend_fault": fault, "tare": tare.to_json(), "phases": _phases(rig.loops)}
@@ -280,6 +285,7 @@ def calibrate(rig: Any, flight: Any, progress: Any = None,
     finally:
         for lp in rig.loops:
             lp.close_logs()
+        rig.calibration_loops = rig.loops
         rig.loops, rig.log_files_for = saved
 
 

@@ -47,7 +47,7 @@ def test_CAL_001_reversed_or_10x_sensor_stops_the_bench(monkeypatch, tmp_path, c
     assert got == pytest.approx(gain, rel=0.05)
     assert cap.out == ""                     # no experiment ran, no result printed
     assert not list(tmp_path.glob("bench_dither-sweep_0.log.csv"))
-    assert (tmp_path / "bench_dither-sweep_calibration_2.hr.csv").exists()      # the check's phases logged
+    assert (tmp_path / "bench_calibration_2.hr.csv").exists()      # the check's phases logged
 
 
 @pytest.mark.parametrize("bus", ["can", "serial"])
@@ -64,7 +64,7 @@ def test_CAL_002_good_sensor_passes_with_its_tare_logged_and_applied(monkeypatch
     assert c["tare"]["spread_nm"] == pytest.approx(noise, rel=0.3)
     assert c["sensor_gain"]["gain"] == pytest.approx(1.0, abs=0.05)
     assert [p["phase"] for p in c["phases"]] == ["calibration tare", "calibration spin-up", "calibration stop"]
-    assert [p["log"] for p in c["phases"]] == [str(tmp_path / f"bench_dither-sweep_calibration_{n}.log.csv")
+    assert [p["log"] for p in c["phases"]] == [str(tmp_path / f"bench_calibration_{n}.log.csv")
                                                for n in range(3)]
     assert read_log(c["phases"][0]["log"]).n_records == 5                    # 1 s at 5 Hz
     assert not any(p["phase"].startswith("calibration") for p in d["phases"])  # the experiment's own

@@ -80,8 +80,8 @@ def test_stuck_telemetry_fault_ends_in_safe_mode(tmp_path):
     """``--fault stuck`` at a non-default baud rate: the link boots (PING/INIT need no telemetry), the
     backend sees stale telemetry, the flight code goes SAFE with zero torque, the bench run ends
     with the fault exit code (4) after reporting the faulted cycles. The backend's fault latches, so the
-    experiment ends with the spin-up it happened in (no further phase runs against the faulted wheel),
-    and that spin-up stops within a few cycles of SAFE, not at its timeout (60 s per case)."""
+    session ends with the phase it happened in, the calibration's tare (no further phase runs against
+    the faulted wheel), and that phase stops within a few cycles of SAFE."""
     cfg_path = tmp_path / "bench.yaml"
     proc, lines = _start_emulator(cfg_path, "--fault", "stuck", "--baudrate", "38400")
     try:
@@ -90,13 +90,15 @@ def test_stuck_telemetry_fault_ends_in_safe_mode(tmp_path):
         rc, m, err, logs = _bench(cfg_path, tmp_path, "--duration", "1")
     finally:
         erc, out, counters = _stop_emulator(proc)
-    assert rc == 4 and "ended in a fault" in err, err
-    spin_ups = [read_log(p) for p in logs if read_log(p).meta.get("phase", "").startswith("spin-up")]
-    assert len(spin_ups) == 1 and len(logs) == 1          # the experiment ended with the fault
-    assert all(c["measured"] is False and c["stuck_s"] is None for c in m["cases"].values()), m
-    # each spin-up ends within a few control cycles of SAFE, not at its 60 s (300-cycle) timeout
-    assert all(d.n_records < 25 for d in spin_ups), [d.n_records for d in spin_ups]
-    assert m["cycles"] > 0 and "stuck_s" in m
+    assert rc == 4 and "ended in a fault" in err and "'calibration tare'" in err, err
+    # the telemetry is stuck from the start: the session ends with the first phase, the torque
+    # sensor's tare, and no experiment phase starts against the faulted wheel
+    first = [read_log(p) for p in logs if read_log(p).meta.get("phase", "") == "calibration tare"]
+    assert len(first) == 1 and len(logs) == 1
+    assert m["measured"] is False and m["calibration"]["backend_fault"] == m["backend_fault"], m
+    # the phase ends within a few control cycles of SAFE
+    assert all(d.n_records < 25 for d in first), [d.n_records for d in first]
+    assert m["cycles"] > 0
     assert 0 < m["faults"] <= m["cycles"], m
     assert logs, "no telemetry logs written"
     faulted, safe_phases = 0, 0

@@ -61,7 +61,8 @@ def test_bench_stop_signal_zero_torque_then_disable(tmp_path, sig):
         emu.send_signal(signal.SIGTERM)
         emu.communicate(timeout=15)
     assert bench.returncode == CODES[sig], stderr
-    lines = [ln for ln in stderr.splitlines() if ln.strip()]
+    # the progress lines (every 5 s off a terminal: the calibration comes first) aside, one line
+    lines = [ln for ln in stderr.splitlines() if ln.strip() and not ln.startswith("bench coastdown: ")]
     assert len(lines) == 1 and f"({sig.name})" in lines[0] and "torque zeroed, drive disabled" in lines[0], stderr
     assert "Traceback" not in stderr
     # the logs are whole: every row complete, the event log beside it

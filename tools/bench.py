@@ -80,11 +80,11 @@ def _checked_log_paths(paths, overwrite: bool, protect):
 
 
 def _calibration_log_paths(args, out: Path):
-    """The calibration's logs: ``<out>/bench_<experiment>_calibration_<n>.log.csv`` / ``.hr.csv``, or
+    """The calibration's logs: ``<out>/bench_calibration_<n>.log.csv`` / ``.hr.csv``, or
     beside ``--log run.log.csv``: ``run_calibration_<n>.log.csv`` / ``.hr.csv`` (``run.csv``:
     ``run_calibration_<n>.csv`` / ``.hr.csv``)."""
     if not args.log:
-        return default_log_paths(out, f"{args.experiment}_calibration")
+        return default_log_paths(out, "calibration")
     p = Path(args.log)
     if p.name.lower().endswith(".log.csv"):
         base, ext, hr_ext = p.name[:-len(".log.csv")], p.name[-len(".log.csv"):], ".hr.csv"
@@ -153,7 +153,9 @@ def main(args) -> int:
             calibration = calibrate(rig, flight, prog, _calibration_log_paths(args, out))
             fn = {"coastdown": hb.experiment_coastdown, "reversal": hb.experiment_reversal,
                   "dither-sweep": hb.experiment_dither_sweep}.get(args.experiment)
-            if fn is not None:
+            if calibration is not None and calibration.get("backend_fault") is not None:
+                res = _calibration_fault(rig)     # no experiment phase starts against the faulted device
+            elif fn is not None:
                 res = fn(rig, flight, args, prog)
             else:
                 res = hb.experiment_zero_crossing(rig, flight, args, prog, args.case,
@@ -169,14 +171,16 @@ def main(args) -> int:
                     lp.close_logs()
                     logs += getattr(lp, "log_paths", [])
                 bar.close()
+    cal_loops = getattr(rig, "calibration_loops", None) or []
+    all_logs = [p for lp in cal_loops for p in lp.log_paths] + logs
     if stopped is not None:
         word = "interrupted" if stopped == signal.SIGINT else "stopped"
         print(f"rwdither bench: {word} ({signal_name(stopped)}): torque zeroed, drive disabled; logs: "
-              f"{', '.join(logs) or 'none'}", file=sys.stderr)
+              f"{', '.join(all_logs) or 'none'}", file=sys.stderr)
         return EXIT_CODES[signal.Signals(stopped)]
     if device_error:
         print(f"rwdither bench: device error: {device_error} (torque zeroed, drive disabled; logs: "
-              f"{', '.join(logs) or 'none'})", file=sys.stderr)
+              f"{', '.join(all_logs) or 'none'})", file=sys.stderr)
         return ExitCode.DEVICE_ERROR
     if res is None:               # pragma: no cover - every way out above returns
         return ExitCode.INTERRUPTED
@@ -192,7 +196,7 @@ def main(args) -> int:
                "event_logs": [lp.event_log_path for lp in loops if lp.event_log_path],
                "can_log": rig.can_log_path, "figures": _figures(res, flight, args, out),
                "calibration": calibration}
-    safe = [lp.phase for lp in loops if lp.fsw.mode == Mode.SAFE]
+    safe = [lp.phase for lp in [*cal_loops, *loops] if lp.fsw.mode == Mode.SAFE]
     metrics["ended_in_safe"] = safe
     if args.experiment == "zero-crossing" and not metrics.get("crossed", True):
         print(f"rwdither bench: the roll wheel did not cross zero in the HIL run (hand-over at {args.start:g} s, "
@@ -202,16 +206,25 @@ def main(args) -> int:
     else:
         _print_table(args.experiment, metrics)
     if lost is not None:
-        where = next((lp.phase for lp in loops if lp.backend_fault is not None), "-")
+        where = next((lp.phase for lp in [*cal_loops, *loops] if lp.backend_fault is not None), "-")
         kind = "device lost" if lost in hb.LOST_FAULTS else "the run ended in a fault: backend fault"
         print(f"rwdither bench: {kind}: {lost} in phase {where!r}; the experiment ended there (torque zeroed, "
-              f"drive disabled; metrics not measured); logs: {', '.join(logs) or 'none'}", file=sys.stderr)
+              f"drive disabled; metrics not measured); logs: {', '.join(all_logs) or 'none'}", file=sys.stderr)
         return ExitCode.DEVICE_ERROR if lost in hb.LOST_FAULTS else ExitCode.FAULT
     if safe or metrics.get("faults"):
         print(f"rwdither bench: the run ended in a fault ({metrics.get('faults', 0)} faulted cycles; SAFE in: "
               f"{', '.join(safe) or '-'})", file=sys.stderr)
         return ExitCode.FAULT
     return 0
+
+
+def _calibration_fault(rig: Rig) -> dict:
+    """The result of a session whose backend faulted during the calibration: no experiment ran."""
+    loops = getattr(rig, "calibration_loops", None) or []
+    fault = rig.backend_fault or next((lp.backend_fault for lp in loops if lp.backend_fault), None)
+    return {"loop": None, "series": None, "result": None, "backend_fault": fault,
+            "metrics": {"measured": False, "backend_fault": fault, "cycles": sum(len(lp.records) for lp in loops),
+                        "faults": sum(lp.faults for lp in loops)}}
 
 
 def _print_table(experiment: str, m: dict) -> None:
@@ -262,7 +275,7 @@ def _figures(res, flight, args, out: Path) -> list[str]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     path = out / f"bench_{args.experiment}.png"
-    if res.get("backend_fault") is not None and args.experiment != "reversal":
+    if res.get("loop") is None or res.get("backend_fault") is not None and args.experiment != "reversal":
         return []                     # not measured: no figure
     if args.experiment == "coastdown":
         from rwdither.tools.coastdown import _figure
