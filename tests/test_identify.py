@@ -514,8 +514,12 @@ def test_ID_009_stated_intervals_cover_the_truth(coverage_fits, unit):
         assert 0.90 <= c95[j] <= 0.99, (n, report)
 
 
-@pytest.mark.xfail(strict=True, reason="D's stated 1-sigma covers the truth in 80 % of the seeds "
-                                       "(requirement 60-76 %): its interval is too wide; open")
+@pytest.mark.xfail(strict=True, reason="D's stated 1-sigma covers the truth in 80 % of seeds 0-49 "
+                                       "(requirement 60-76 %); over 450 seeds 74-75 %: the 1-sigma is "
+                                       "~11 % conservative (the tach bins restrict D more than the "
+                                       "Gauss-Newton covariance at the optimum counts) and 50 seeds "
+                                       "exceed 76 % with probability 0.35 (docs/telemetry_log.md, "
+                                       "Coverage of the stated intervals)")
 @pytest.mark.parametrize("unit", list(COVERAGE_TRUTH))
 def test_ID_009_D_68_percent_interval(coverage_fits, unit):
     c68, _ = _coverage(coverage_fits[unit])
