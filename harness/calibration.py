@@ -1,5 +1,5 @@
 """Torque-sensor calibration at the bench: a tare, and a sign and scale check against the wheel's
-own torque balance (issue 11). ``rwdither identify`` runs the same check on a log.
+own torque balance. ``rwdither identify`` runs the same check on a log.
 
 - **Tare**: with the wheel at rest and no motor torque, the sensor's mean reading is its zero
   offset. ``measure_tare`` takes it over ``TARE_S`` seconds (every distinct OK sample, at the
@@ -11,10 +11,10 @@ own torque balance (issue 11). ``rwdither identify`` runs the same check on a lo
   ``T_r = -J dw/dt``. Over consecutive windows of ``GAIN_WINDOW_S`` the mean sensor reading is
   compared with ``-J (w_end - w_start) / (t_end - t_start)`` of the measured rate (exact for any
   torque history, no differentiation: the windowed momentum balance). The least-squares gain of
-  the sensor on the rate's torque must lie in ``SENSOR_GAIN_RANGE``: a reversed sensor reads -1,
-  a sensor scaled wrong its factor. ``check_gain`` turns a gain outside the range into one
-  message naming the config key to fix (``torque_sensor.scale`` unless the sensor says otherwise
-  through a ``scale_key`` attribute).
+  the sensor on the rate's torque must lie in ``SENSOR_GAIN_RANGE`` (within three of its
+  standard errors): a reversed sensor reads -1, a sensor scaled wrong its factor.
+  ``check_gain`` turns a gain outside the range into one message naming the config key to fix
+  (``torque_sensor.scale`` unless the sensor says otherwise through a ``scale_key`` attribute).
 
 A failed check is a ``CalibrationError``: exit status 2 (``ExitCode.BAD_INPUT``), the class of a
 bad configuration. The sensor itself works (its frames are valid, it answers on time); the number
@@ -139,15 +139,18 @@ def measure_tare(samples: Sequence[tuple[float, float]], rate_rad_s: Sequence[fl
 
 def torque_balance_gain(t_s: Sequence[float], rate_rad_s: Sequence[float], torque_nm: Sequence[float],
                         inertia_kg_m2: float, valid: Sequence[bool] | None = None,
-                        window_s: float = GAIN_WINDOW_S) -> GainCheck | None:
+                        window_s: float = GAIN_WINDOW_S, min_rate_change_rad_s: float = 0.0) -> GainCheck | None:
     """The sensor's least-squares gain on the wheel's torque balance ``-J dw/dt``.
 
-    Consecutive windows of ``window_s`` (whole samples, at least 3) in which every sample is
-    ``valid`` (default: finite rate and torque): per window, the rate's torque
+    Consecutive windows (at least 3 samples, sharing their end samples) in which every sample is
+    ``valid`` (default: finite rate and torque), each lasting at least ``window_s`` and holding a
+    rate change of at least ``min_rate_change_rad_s``: per window, the rate's torque
     ``x = -J (w_end - w_start) / (t_end - t_start)`` and the sensor's mean over the window's
-    intervals (trapezoid) ``y``; the gain is ``sum(x y) / sum(x x)``. Returns None when fewer
-    than 3 windows are usable or the rate's torque is too small against the scatter to tell
-    the gain (``|gain| < 5`` standard errors and a standard error above 0.05).
+    intervals (trapezoid) ``y``; the gain is ``sum(x y) / sum(x x)``. The rate change bound keeps
+    the rate's own error (a tach's quantization) small against ``x``: an error in ``x`` would pull
+    the gain toward zero. Returns None when fewer than 3 windows are usable or the rate's torque
+    is too small against the scatter to tell the gain (``|gain| < 5`` standard errors and a
+    standard error above 0.05).
     """
     t = np.asarray(t_s, dtype=float)
     w = np.asarray(rate_rad_s, dtype=float)
@@ -155,24 +158,25 @@ def torque_balance_gain(t_s: Sequence[float], rate_rad_s: Sequence[float], torqu
     ok = np.isfinite(t) & np.isfinite(w) & np.isfinite(y_all)
     if valid is not None:
         ok &= np.asarray(valid, dtype=bool)
-    if t.size < 3:
-        return None
-    dt = float(np.median(np.diff(t)))
-    if not dt > 0:
-        return None
-    m = max(3, int(round(window_s / dt)) + 1)          # samples per window (its two ends included)
     xs, ys = [], []
-    i = 0
-    while i + m <= t.size:
-        j = i + m
-        if ok[i:j].all():
-            span = t[j - 1] - t[i]
-            if span > 0:
-                xs.append(-inertia_kg_m2 * (w[j - 1] - w[i]) / span)
-                ys.append(float(np.sum(0.5 * (y_all[i + 1:j] + y_all[i:j - 1]) * np.diff(t[i:j]))) / span)
-            i = j - 1                                  # windows share their end sample
-        else:
+    i, n = 0, t.size
+    while i < n - 2:
+        if not ok[i]:
             i += 1
+            continue
+        j = i + 2                                     # the window's last sample (inclusive)
+        while j < n and ok[j] and not (t[j] - t[i] >= window_s and abs(w[j] - w[i]) >= min_rate_change_rad_s):
+            j += 1
+        if j >= n:
+            break
+        if not ok[i:j + 1].all():                     # a bad sample inside: start after it
+            i = j + 1
+            continue
+        span = t[j] - t[i]
+        if span > 0:
+            xs.append(-inertia_kg_m2 * (w[j] - w[i]) / span)
+            ys.append(float(np.sum(0.5 * (y_all[i + 1:j + 1] + y_all[i:j]) * np.diff(t[i:j + 1]))) / span)
+        i = j
     if len(xs) < 3:
         return None
     x, y = np.array(xs), np.array(ys)
@@ -187,23 +191,21 @@ def torque_balance_gain(t_s: Sequence[float], rate_rad_s: Sequence[float], torqu
 
 
 def check_gain(g: GainCheck, where: str, inertia_kg_m2: float, scale_key: str = DEFAULT_SCALE_KEY,
-               error: type[Exception] = CalibrationError) -> GainCheck:
-    """``g`` if its gain lies in ``SENSOR_GAIN_RANGE``; else raise ``error`` with one message
-    naming ``scale_key`` (``where``: what the windows covered, e.g. "the calibration spin-up")."""
+               error: type[Exception] = CalibrationError, n_se: float = 3.0) -> GainCheck:
+    """``g`` unless its gain lies outside ``SENSOR_GAIN_RANGE`` by more than ``n_se`` standard
+    errors; else raise ``error`` with one message naming ``scale_key`` (``where``: what the
+    windows covered, e.g. "the record's slide"). A gain below zero that way is a reversed sensor."""
     lo, hi = SENSOR_GAIN_RANGE
-    seen = (f"the reaction-torque sensor reads {g.gain:+.3g} x -J dw/dt of the measured rate "
-            f"(J = {inertia_kg_m2:g} kg-m^2, {g.windows} windows over {where})")
-    if g.gain < 0:
+    m = n_se * g.standard_error
+    seen = (f"the reaction-torque sensor reads {g.gain:+.3g} (+- {g.standard_error:.2g}) x -J dw/dt of "
+            f"the measured rate (J = {inertia_kg_m2:g} kg-m^2, {g.windows} windows over {where})")
+    if g.gain + m < 0:
         raise error(f"{seen}: its sign is reversed (the sensor must read T_r = -J dw/dt, positive "
                     f"while a wheel at positive rate slows down); fix {scale_key} (negate it)")
-    if not lo <= g.gain <= hi:
+    if g.gain + m < lo or g.gain - m > hi:
         raise error(f"{seen}, expected {lo:g}..{hi:g}: its scale is wrong; fix {scale_key} "
                     f"(divide it by {g.gain:.3g}), or the inertia J if that is what is wrong")
     return g
-
-
-__all__ = ["CalibrationError", "Tare", "GainCheck", "TaredSensor", "measure_tare", "torque_balance_gain",
-           "check_gain", "SENSOR_GAIN_RANGE", "GAIN_WINDOW_S", "TARE_S", "CHECK_RATE_RAD_S"]
 
 
 def calibrate(rig: Any, flight: Any, progress: Any = None,

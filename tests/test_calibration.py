@@ -43,7 +43,7 @@ def test_CAL_001_reversed_or_10x_sensor_stops_the_bench(monkeypatch, tmp_path, c
     assert rc == 2, cap.err
     assert len(lines) == 1 and words in lines[0] and "torque_sensor.scale" in lines[0]
     # the gain it measured is the one built in (the sensor's overrange samples left out)
-    got = float(lines[0].split(" reads ")[1].split(" x ")[0])
+    got = float(lines[0].split(" reads ")[1].split(" ")[0])
     assert got == pytest.approx(gain, rel=0.05)
     assert cap.out == ""                     # no experiment ran, no result printed
     assert not list(tmp_path.glob("bench_dither-sweep_0.log.csv"))

@@ -586,7 +586,7 @@ def test_ID_010_torque_sensor_sign_and_scale_checked(coastdown, gain, pattern):
     with pytest.raises(IdentError, match=pattern) as e:
         identify(c["t"], (c["counts"], c["sign"], c["tf"]), gain * c["tr_meas"], None, start_params())
     assert "torque_sensor.scale" in str(e.value)
-    assert float(str(e.value).split(" reads ")[1].split(" x ")[0]) == pytest.approx(gain, rel=0.02)
+    assert float(str(e.value).split(" reads ")[1].split(" ")[0]) == pytest.approx(gain, rel=0.02)
     d = ident._prepare(c["t"], (c["counts"], c["sign"], c["tf"]), c["tr_meas"], None)
     assert ident.check_torque_sensor(d, start_params()) == pytest.approx(1.0, abs=0.02)
 

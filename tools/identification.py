@@ -334,7 +334,8 @@ def check_torque_sensor(d: _Data, p0: WheelParams) -> float | None:
     The bench's check (``harness.calibration``, the same code): over windows where the wheel
     slides (the tach resolves the deceleration there), the least-squares gain of the sensor's
     mean torque on ``-J dw/dt`` of the rate must lie in ``SENSOR_GAIN_RANGE`` of
-    ``harness.calibration``: a reversed sensor gives -1, a wrong scale factor its ratio. Raises ``IdentError`` (naming
+    ``harness.calibration`` (within three standard errors): a reversed sensor gives -1, a wrong
+    scale factor its ratio. Raises ``IdentError`` (naming
     ``torque_sensor.scale``) outside the range; returns the gain, or None when the tach torque
     is too small against its own scatter to tell (no check possible).
     """
@@ -343,7 +344,11 @@ def check_torque_sensor(d: _Data, p0: WheelParams) -> float | None:
     m = np.abs(d.w_meas) > _slide_rate(d, p0)
     if d.quantized:
         m &= d.hi < np.inf
-    g = torque_balance_gain(d.t, d.w_meas, d.tr, p0.inertia_kg_m2, m)
+    # windows of at least 3 tach LSB of rate change: the quantization error of the two end
+    # readings (LSB/sqrt(6)) stays under 14 % of each window's rate change, which would pull
+    # the gain toward zero by its square (2 %)
+    dw = 3.0 * d.lsb if d.quantized else 10.0 * max(_noise_sigma(d.w_meas), 0.0)
+    g = torque_balance_gain(d.t, d.w_meas, d.tr, p0.inertia_kg_m2, m, min_rate_change_rad_s=dw)
     if g is None:
         return None
     check_gain(g, "the record's slide", p0.inertia_kg_m2, error=IdentError)
