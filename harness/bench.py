@@ -185,6 +185,9 @@ class Rig:
     log_files_for: Callable[[int, str], tuple[str, str]] | None = None
     can_log_path: str | None = None   # raw CAN log the backend writes (CAN benches), None = none
     loops: list | None = None
+    calibration: dict | None = None   # the torque sensor's tare and check (harness.calibration), once made:
+                                      # the meta of every later phase's logs records it
+    calibration_loops: list | None = None   # its phases (BenchLoop), apart from the experiment's loops
 
     @property
     def backend_fault(self) -> str | None:
@@ -270,12 +273,15 @@ class EmulatedRig(Rig):
 
     def __init__(self, flight: cfgmod.Config, wheel_bus: str = "can", *, sensor: bool = True,
                  sensor_noise_nm: float = 0.0, drive_hz: float | None = None, rate_rad_s: float = 0.0,
-                 can_log_path: str = "", eds_path: str = "", sensor_kind: str = "native") -> None:
+                 can_log_path: str = "", eds_path: str = "", sensor_kind: str = "native",
+                 sensor_gain: float = 1.0, sensor_offset_nm: float = 0.0) -> None:
         """``can_log_path``: raw CAN log of the emulated bus (``.asc``, ``.blf``, ...; '' = none).
         ``eds_path``: CAN: the EDS the emulated drive presents (with its defaults) and the driver
         reads ('' = the project's).
         ``sensor_kind``: ``native`` (the serial sensor on a pty) or ``cia404`` (a CANopen node beside
-        the drive on the CAN bus, ``harness.cia404``)."""
+        the drive on the CAN bus, ``harness.cia404``).
+        ``sensor_gain``, ``sensor_offset_nm``: the simulated sensor reports ``gain * T_r + offset``
+        (a reversed, mis-scaled or offset sensor for the calibration's tests)."""
         if sensor_kind not in ("native", "cia404"):
             raise ConfigError(f"sensor kind: must be native or cia404, got {sensor_kind!r}")
         if sensor_kind == "cia404" and wheel_bus != "can":
@@ -303,7 +309,7 @@ class EmulatedRig(Rig):
             if sensor and sensor_kind == "cia404":
                 from rwdither.harness.cia404 import start_emulated_node
                 truth_ = self.drive.wheel
-                self.node_device = start_emulated_node(self.drive.network, lambda: truth_.reaction_torque_nm,
+                self.node_device = start_emulated_node(self.drive.network, lambda: sensor_gain * truth_.reaction_torque_nm + sensor_offset_nm,
                                                        cycle_hz=self.drive_hz, noise_nm=sensor_noise_nm)
                 self._closers.insert(0, self.node_device.stop)
             p = can_params({"channel": ch, "node_id": 5, "cycle_hz": self.drive_hz,
@@ -336,7 +342,8 @@ class EmulatedRig(Rig):
             from rwdither.sim.torque_sensor_device import TorqueSensorDevice
             truth = self.truth
             self.sensor_device, path = TorqueSensorDevice.open_pty(
-                source=lambda: truth.reaction_torque_nm, rate_hz=self.drive_hz, noise_nm=sensor_noise_nm, seed=7)
+                source=lambda: truth.reaction_torque_nm, rate_hz=self.drive_hz, noise_nm=sensor_noise_nm, seed=7,
+                gain=sensor_gain, offset_nm=sensor_offset_nm)
             self._closers.insert(0, self.sensor_device.close)
             self.sensor = SerialTorqueSensor(load_params({"port": path, "stale_after_s": 5.0 / self.drive_hz}),
                                              self.clock, threaded=False)
@@ -434,6 +441,8 @@ class BenchLoop:
         meta = make_meta(self.cfg, kind="bench", attitude=attitude, phase=self.phase)
         if initial_state is not None:
             meta["initial_state"] = initial_state      # a warm start: replay restores it first
+        if self.rig.calibration is not None:
+            meta["calibration"] = self.rig.calibration  # the tare applied to the sensor readings
         rec = TelemetryLogWriter(record_path, meta, record_columns(self.fsw.n), overwrite=True)
         hr = TelemetryLogWriter(hr_path, {**meta, "kind": "bench-high-rate"}, HR_COLUMNS, overwrite=True)
         self._sink = LogSink(rec, self.fsw.n, EventLogWriter(events_path_for(record_path), overwrite=True))

@@ -514,8 +514,12 @@ def test_ID_009_stated_intervals_cover_the_truth(coverage_fits, unit):
         assert 0.90 <= c95[j] <= 0.99, (n, report)
 
 
-@pytest.mark.xfail(strict=True, reason="D's stated 1-sigma covers the truth in 80 % of the seeds "
-                                       "(requirement 60-76 %): its interval is too wide; open")
+@pytest.mark.xfail(strict=True, reason="D's stated 1-sigma covers the truth in 80 % of seeds 0-49 "
+                                       "(requirement 60-76 %); over 450 seeds 74-75 %: the 1-sigma is "
+                                       "~11 % conservative (the tach bins restrict D more than the "
+                                       "Gauss-Newton covariance at the optimum counts) and 50 seeds "
+                                       "exceed 76 % with probability 0.35 (docs/telemetry_log.md, "
+                                       "Coverage of the stated intervals)")
 @pytest.mark.parametrize("unit", list(COVERAGE_TRUTH))
 def test_ID_009_D_68_percent_interval(coverage_fits, unit):
     c68, _ = _coverage(coverage_fits[unit])
@@ -573,13 +577,30 @@ def test_ID_010_driven_crossing_refuses_alpha(zero_crossing_log, tmp_path, capsy
     assert not out.exists()
 
 
-@pytest.mark.parametrize("gain,pattern", [(-1.0, "sign is reversed"), (2.0, "its scale")])
+@pytest.mark.parametrize("gain,pattern", [(-1.0, "sign is reversed"), (2.0, "its scale"), (10.0, "its scale"),
+                                          (0.1, "its scale")])
 def test_ID_010_torque_sensor_sign_and_scale_checked(coastdown, gain, pattern):
+    """The bench's check (harness.calibration), on the log: the gain measured is the one built in,
+    and the message names the key to fix."""
     c = coastdown
-    with pytest.raises(IdentError, match=pattern):
+    with pytest.raises(IdentError, match=pattern) as e:
         identify(c["t"], (c["counts"], c["sign"], c["tf"]), gain * c["tr_meas"], None, start_params())
+    assert "torque_sensor.scale" in str(e.value)
+    assert float(str(e.value).split(" reads ")[1].split(" ")[0]) == pytest.approx(gain, rel=0.02)
     d = ident._prepare(c["t"], (c["counts"], c["sign"], c["tf"]), c["tr_meas"], None)
-    assert ident.check_torque_sensor(d, start_params()) == pytest.approx(1.0, abs=0.05)
+    assert ident.check_torque_sensor(d, start_params()) == pytest.approx(1.0, abs=0.02)
+
+
+@pytest.mark.parametrize("gain", [-1.0, 10.0])
+def test_ID_010_cli_refuses_reversed_or_10x_sensor(coastdown, tmp_path, capsys, gain):
+    c = coastdown
+    p = _csv(tmp_path / "coast.csv", c["t"], c["counts"], c["sign"], gain * c["tr_meas"])
+    out = tmp_path / "out.yaml"
+    rc = cli.main(["identify", str(p), "--config", str(_cfg_file(tmp_path)), "--fit", "beta2,D",
+                   "--write-config", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and "torque_sensor.scale" in err and str(p) in err
+    assert not out.exists()
 
 
 def test_ID_010_replay_of_imported_data_is_refused(zero_crossing_log, tmp_path, capsys):

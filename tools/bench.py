@@ -20,6 +20,7 @@ from rwdither.fsw.interfaces import Mode
 from rwdither.harness import bench as hb
 from rwdither.harness.bench import (BENCH_DEFAULTS, EXPERIMENTS, START_RATE_RAD_S, BenchParams, EmulatedRig,
                                     RealRig, Rig, default_log_paths, load_bench, log_paths_at)
+from rwdither.harness.calibration import calibrate
 from rwdither.tools.cliutil import (dumps, fmt_value, held_log_records, input_file, number, out_dir, output_file,
                                    release)
 from rwdither.tools.signals import EXIT_CODES, deferred, signal_name, stop_signals
@@ -80,6 +81,25 @@ def _checked_log_paths(paths, overwrite: bool, protect):
     return named
 
 
+def _calibration_log_paths(args, out: Path):
+    """The calibration's logs: ``<out>/bench_calibration_<n>.log.csv`` / ``.hr.csv``, or
+    beside ``--log run.log.csv``: ``run_calibration_<n>.log.csv`` / ``.hr.csv`` (``run.csv``:
+    ``run_calibration_<n>.csv`` / ``.hr.csv``)."""
+    if not args.log:
+        return default_log_paths(out, "calibration")
+    p = Path(args.log)
+    if p.name.lower().endswith(".log.csv"):
+        base, ext, hr_ext = p.name[:-len(".log.csv")], p.name[-len(".log.csv"):], ".hr.csv"
+    else:
+        base, ext = p.stem, p.suffix
+        hr_ext = ".hr" + (ext or ".csv")
+
+    def paths(n: int, phase: str = "") -> tuple[str, str]:
+        b = f"{base}_calibration_{n}"
+        return str(p.with_name(b + ext)), str(p.with_name(b + hr_ext))
+    return _checked_log_paths(paths, args.overwrite, [args.config])
+
+
 def main(args) -> int:
     if args.rate is not None and not (math.isfinite(args.rate) and args.rate > 0.0):
         raise ConfigError(f"--rate: must be a finite rate > 0 rad/s, got {args.rate:g}")
@@ -125,6 +145,7 @@ def main(args) -> int:
         bar.update_to(state["last"], phase=phase, rate=f"{s['rate_rad_s']:+.3f} rad/s",
                       torque=f"{s['torque_nm'] * 1e3:+.2f} mN-m", mode=s["mode"], fault=s["fault"] or "-")
     res = None
+    calibration = None
     device_error = None
     stopped: int | None = None            # the signal that stopped the run (SIGINT, SIGTERM, SIGHUP)
     logs: list[str] = []
@@ -134,9 +155,14 @@ def main(args) -> int:
             with held_log_records() as held:
                 rig.start()
             release(held)
+            # the torque sensor's tare and sign/scale check, before any experiment (a failed check
+            # raises CalibrationError: one line, exit 2, the wheel at rest and the logs closed)
+            calibration = calibrate(rig, flight, prog, _calibration_log_paths(args, out))
             fn = {"coastdown": hb.experiment_coastdown, "reversal": hb.experiment_reversal,
                   "dither-sweep": hb.experiment_dither_sweep}.get(args.experiment)
-            if fn is not None:
+            if calibration is not None and calibration.get("backend_fault") is not None:
+                res = _calibration_fault(rig)     # no experiment phase starts against the faulted device
+            elif fn is not None:
                 res = fn(rig, flight, args, prog)
             else:
                 res = hb.experiment_zero_crossing(rig, flight, args, prog, args.case,
@@ -152,14 +178,16 @@ def main(args) -> int:
                     lp.close_logs()
                     logs += getattr(lp, "log_paths", [])
                 bar.close()
+    cal_loops = getattr(rig, "calibration_loops", None) or []
+    all_logs = [p for lp in cal_loops for p in lp.log_paths] + logs
     if stopped is not None:
         word = "interrupted" if stopped == signal.SIGINT else "stopped"
         print(f"rwdither bench: {word} ({signal_name(stopped)}): torque zeroed, drive disabled; logs: "
-              f"{', '.join(logs) or 'none'}", file=sys.stderr)
+              f"{', '.join(all_logs) or 'none'}", file=sys.stderr)
         return EXIT_CODES[signal.Signals(stopped)]
     if device_error:
         print(f"rwdither bench: device error: {device_error} (torque zeroed, drive disabled; logs: "
-              f"{', '.join(logs) or 'none'})", file=sys.stderr)
+              f"{', '.join(all_logs) or 'none'})", file=sys.stderr)
         return ExitCode.DEVICE_ERROR
     if res is None:               # pragma: no cover - every way out above returns
         return ExitCode.INTERRUPTED
@@ -173,8 +201,9 @@ def main(args) -> int:
                            phases[0]["log"] if phases else None),
                "logs": logs, "phases": phases,
                "event_logs": [lp.event_log_path for lp in loops if lp.event_log_path],
-               "can_log": rig.can_log_path, "figures": _figures(res, flight, args, out)}
-    safe = [lp.phase for lp in loops if lp.fsw.mode == Mode.SAFE]
+               "can_log": rig.can_log_path, "figures": _figures(res, flight, args, out),
+               "calibration": calibration}
+    safe = [lp.phase for lp in [*cal_loops, *loops] if lp.fsw.mode == Mode.SAFE]
     metrics["ended_in_safe"] = safe
     if args.experiment == "zero-crossing" and not metrics.get("crossed", True):
         print(f"rwdither bench: the roll wheel did not cross zero in the HIL run (hand-over at {args.start:g} s, "
@@ -184,10 +213,10 @@ def main(args) -> int:
     else:
         _print_table(args.experiment, metrics)
     if lost is not None:
-        where = next((lp.phase for lp in loops if lp.backend_fault is not None), "-")
+        where = next((lp.phase for lp in [*cal_loops, *loops] if lp.backend_fault is not None), "-")
         kind = "device lost" if lost in hb.LOST_FAULTS else "the run ended in a fault: backend fault"
         print(f"rwdither bench: {kind}: {lost} in phase {where!r}; the experiment ended there (torque zeroed, "
-              f"drive disabled; metrics not measured); logs: {', '.join(logs) or 'none'}", file=sys.stderr)
+              f"drive disabled; metrics not measured); logs: {', '.join(all_logs) or 'none'}", file=sys.stderr)
         return ExitCode.DEVICE_ERROR if lost in hb.LOST_FAULTS else ExitCode.FAULT
     if safe or metrics.get("faults"):
         print(f"rwdither bench: the run ended in a fault ({metrics.get('faults', 0)} faulted cycles; SAFE in: "
@@ -196,17 +225,36 @@ def main(args) -> int:
     return 0
 
 
+def _calibration_fault(rig: Rig) -> dict:
+    """The result of a session whose backend faulted during the calibration: no experiment ran."""
+    loops = getattr(rig, "calibration_loops", None) or []
+    fault = rig.backend_fault or next((lp.backend_fault for lp in loops if lp.backend_fault), None)
+    return {"loop": None, "series": None, "result": None, "backend_fault": fault,
+            "metrics": {"measured": False, "backend_fault": fault, "cycles": sum(len(lp.records) for lp in loops),
+                        "faults": sum(lp.faults for lp in loops)}}
+
+
 def _print_table(experiment: str, m: dict) -> None:
     """The metrics as tables, like the other commands (``--json`` for every digit)."""
     print(f"rwdither bench {experiment}")
     print()
-    nested = {"cases", "sweep", "phases", "logs", "event_logs", "figures"}
+    nested = {"cases", "sweep", "phases", "logs", "event_logs", "figures", "calibration"}
     scal = [(k, v) for k, v in m.items() if k not in nested and not isinstance(v, (dict, list))]
-    width = max(len(k) for k, _ in scal) + 2
+    width = max(len(k) for k, _ in [*scal, ("sensor_tare_spread_nm", 0)]) + 2
     for k, v in scal:
         print(f"{k:<{width}}{fmt_value(v)}")
     if m.get("ended_in_safe"):
         print(f"{'ended_in_safe':<{width}}{', '.join(m['ended_in_safe'])}")
+    cal = m.get("calibration") or {}
+    if cal.get("tare"):
+        ta = cal["tare"]
+        print(f"{'sensor_tare_nm':<{width}}{fmt_value(ta['offset_nm'])}")
+        print(f"{'sensor_tare_spread_nm':<{width}}{fmt_value(ta['spread_nm'])}  "
+              f"({ta['samples']} samples over {fmt_value(ta['duration_s'])} s at rest)")
+    if cal.get("sensor_gain"):
+        g = cal["sensor_gain"]
+        print(f"{'sensor_gain':<{width}}{fmt_value(g['gain'])} +- {fmt_value(g['standard_error'])}  "
+              f"({g['windows']} windows, against -J dw/dt)")
     for title, rows, key in (("cases", [{"case": c, **v} for c, v in (m.get("cases") or {}).items()], "case"),
                              ("dither sweep", m.get("sweep") or [], None)):
         if not rows:
@@ -219,8 +267,9 @@ def _print_table(experiment: str, m: dict) -> None:
         for r in rows:
             print("".join(f"{fmt_value(r[c]):>{wi}}" for c, wi in zip(cols, w)))
     print()
-    for ph in m.get("phases") or []:
-        print(f"log ({ph['phase']}): {ph['log']}")
+    for ph in [*cal.get("phases", []), *(m.get("phases") or [])]:
+        if ph.get("log"):
+            print(f"log ({ph['phase']}): {ph['log']}")
     if m.get("can_log"):
         print(f"CAN log: {m['can_log']}")
     if m.get("figures"):
@@ -233,7 +282,7 @@ def _figures(res, flight, args, out: Path) -> list[str]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     path = out / f"bench_{args.experiment}.png"
-    if res.get("backend_fault") is not None and args.experiment != "reversal":
+    if res.get("loop") is None or res.get("backend_fault") is not None and args.experiment != "reversal":
         return []                     # not measured: no figure
     if args.experiment == "coastdown":
         from rwdither.tools.coastdown import _figure
