@@ -309,8 +309,9 @@ class EmulatedRig(Rig):
             if sensor and sensor_kind == "cia404":
                 from rwdither.harness.cia404 import start_emulated_node
                 truth_ = self.drive.wheel
-                self.node_device = start_emulated_node(self.drive.network, lambda: sensor_gain * truth_.reaction_torque_nm + sensor_offset_nm,
-                                                       cycle_hz=self.drive_hz, noise_nm=sensor_noise_nm)
+                self.node_device = start_emulated_node(
+                    self.drive.network, lambda: sensor_gain * truth_.reaction_torque_nm + sensor_offset_nm,
+                    cycle_hz=self.drive_hz, noise_nm=sensor_noise_nm)
                 self._closers.insert(0, self.node_device.stop)
             p = can_params({"channel": ch, "node_id": 5, "cycle_hz": self.drive_hz,
                             "rated_torque_nm": wp.motor_torque_limit_nm,
