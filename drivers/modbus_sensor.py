@@ -1,0 +1,605 @@
+"""Reaction-torque sensor read over Modbus RTU (RS-485), with pymodbus as the client.
+
+The usual interface of torque amplifiers and of the analog-input modules that digitize a
+strain-gauge amplifier's output: the measurement sits in one or two 16-bit registers (holding
+registers, function 0x03, or input registers, function 0x04), optionally beside a status register
+with an overrange / fault bit. ``ModbusTorqueSensor`` polls it at ``poll_hz`` and serves the newest
+value with the same surface as ``drivers.serial_sensor.SerialTorqueSensor`` (``read_torque``,
+``poll``, ``fault``, ``silent``, ``counters``, ``last_sample``, ``start``/``stop``; threaded or
+lockstep).
+
+The frame layer is pure and separately testable: ``build_request``, ``decode_response`` (never
+raises; returns the registers or the name of the failed check), ``registers_to_raw`` /
+``raw_to_registers`` (data type, word and byte order) and ``bus_budget`` (how long one poll holds
+the line, so a config whose poll rate the line cannot carry is refused). The driver uses pymodbus
+for the transaction and ``decode_response`` to say why a transaction that pymodbus gave up on
+failed (CRC, short frame, wrong unit ...), so every failure is counted under its cause.
+Spec: ``docs/torque_sensor.md`` section 4.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import struct
+import threading
+from dataclasses import dataclass, field, fields
+from typing import Any, Mapping
+
+import crcmod.predefined
+
+from rwdither.drivers.base import DriverError
+from rwdither.fsw.config import ConfigError, build_table, choice, flag, integer, num, text
+from rwdither.fsw.interfaces import SampleStatus, TorqueSample
+
+log = logging.getLogger(__name__)
+
+FUNCTION_CODES = {"holding": 0x03, "input": 0x04}
+DATA_TYPES = {"int16": (1, ">h"), "uint16": (1, ">H"), "int32": (2, ">i"), "float32": (2, ">f")}
+REQUEST_SIZE = 8            # unit, function, address (2), count (2), CRC (2)
+RESPONSE_OVERHEAD = 5       # unit, function, byte count, CRC (2)
+EXCEPTION_SIZE = 5          # unit, function | 0x80, exception code, CRC (2)
+MAX_SPAN = 16               # value and status registers within one read of at most 16 registers
+BUS_LOAD_LIMIT = 0.8        # a poll may hold the line for at most 80 % of its period
+
+_crc_modbus = crcmod.predefined.mkCrcFun("modbus")
+
+
+def crc16_modbus(data: bytes) -> int:
+    """CRC-16/MODBUS of ``data`` (poly 0x8005 reflected = 0xA001, init 0xFFFF, no final XOR; check
+    value 0x4B37 for ``b"123456789"``). On the wire it is sent low byte first."""
+    return _crc_modbus(bytes(data))
+
+
+def with_crc(body: bytes) -> bytes:
+    """``body`` + its CRC-16/MODBUS, low byte first (a complete RTU frame)."""
+    return bytes(body) + crc16_modbus(body).to_bytes(2, "little")
+
+
+def build_request(unit_id: int, function_code: int, address: int, count: int) -> bytes:
+    """The 8-byte RTU read request (function 0x03 or 0x04)."""
+    return with_crc(struct.pack(">BBHH", unit_id, function_code, address, count))
+
+
+def response_size(count: int) -> int:
+    """Bytes of the normal response to a read of ``count`` registers."""
+    return RESPONSE_OVERHEAD + 2 * count
+
+
+RESPONSE_ERRORS = ("short_frames", "bad_length", "crc_errors", "unit_errors", "bad_function", "exceptions")
+"""The names ``decode_response`` returns for a rejected reply (each one counter of the driver)."""
+
+
+def decode_response(frame: bytes, unit_id: int, function_code: int, count: int) -> list[int] | str:
+    """Check one reply to a read of ``count`` registers; the registers or the failed check's name.
+
+    In order: an exception reply (5 bytes, function | 0x80, valid CRC) -> ``exceptions``; fewer
+    bytes than the reply needs -> ``short_frames``; more -> ``bad_length``; a wrong CRC ->
+    ``crc_errors``; another unit -> ``unit_errors``; another function -> ``bad_function``; a byte
+    count that is not ``2 * count`` -> ``bad_length``. Never raises.
+    """
+    try:
+        frame = bytes(frame)
+    except (TypeError, ValueError):
+        return "bad_length"
+    n = len(frame)
+    if (n == EXCEPTION_SIZE and frame[1] == (function_code | 0x80)
+            and crc16_modbus(frame[:-2]) == int.from_bytes(frame[-2:], "little")):
+        return "exceptions"
+    want = response_size(count)
+    if n < want:
+        return "short_frames"
+    if n > want:
+        return "bad_length"
+    if crc16_modbus(frame[:-2]) != int.from_bytes(frame[-2:], "little"):
+        return "crc_errors"
+    if frame[0] != unit_id:
+        return "unit_errors"
+    if frame[1] != function_code:
+        return "bad_function"
+    if frame[2] != 2 * count:
+        return "bad_length"
+    return [int.from_bytes(frame[3 + 2 * i:5 + 2 * i], "big") for i in range(count)]
+
+
+def _register_bytes(regs: list[int], word_order: str, byte_order: str) -> bytes:
+    words = list(regs) if word_order == "big" else list(reversed(regs))
+    out = bytearray()
+    for w in words:
+        b = (int(w) & 0xFFFF).to_bytes(2, "big")
+        out += b if byte_order == "big" else b[::-1]
+    return bytes(out)
+
+
+def registers_to_raw(regs: list[int], data_type: str, word_order: str = "big", byte_order: str = "big") -> float:
+    """The value held in ``regs`` (1 or 2 registers) as ``data_type``.
+
+    ``word_order``: which register holds the most significant word (``big``: the first, the Modbus
+    convention "ABCD"; ``little``: the second, "CDAB"). ``byte_order``: byte order within a register
+    (``big`` is the Modbus standard; ``little`` swaps each register's two bytes, "BADC"/"DCBA").
+    """
+    n, fmt = DATA_TYPES[data_type]
+    if len(regs) != n:
+        raise ValueError(f"{data_type} needs {n} register(s), got {len(regs)}")
+    return float(struct.unpack(fmt, _register_bytes(regs, word_order, byte_order))[0])
+
+
+def raw_to_registers(value: float, data_type: str, word_order: str = "big", byte_order: str = "big") -> list[int]:
+    """The registers that hold ``value`` (the inverse of ``registers_to_raw``; integers are rounded
+    and saturated at the type's limits, what a device does)."""
+    n, fmt = DATA_TYPES[data_type]
+    if data_type == "float32":
+        try:
+            b = struct.pack(fmt, float(value))
+        except OverflowError:
+            b = struct.pack(fmt, math.copysign(math.inf, value))
+    else:
+        lo, hi = int_limits(data_type)
+        v = int(round(value)) if math.isfinite(value) else (hi if value > 0 else lo)
+        b = struct.pack(fmt, min(hi, max(lo, v)))
+    words = [int.from_bytes(b[2 * i:2 * i + 2], "big") for i in range(n)]
+    if byte_order != "big":
+        words = [((w & 0xFF) << 8) | (w >> 8) for w in words]
+    return words if word_order == "big" else list(reversed(words))
+
+
+def int_limits(data_type: str) -> tuple[int, int]:
+    return {"int16": (-32768, 32767), "uint16": (0, 65535), "int32": (-(1 << 31), (1 << 31) - 1)}[data_type]
+
+
+def _default(f: Any, value: Any) -> Any:
+    return field(default=value, metadata=f.metadata)
+
+
+@dataclass(frozen=True)
+class ModbusSensorParams:
+    """A Modbus RTU torque sensor (config section ``torque_sensor`` with ``kind: modbus``).
+
+    ``torque_nm = scale * raw - offset_nm`` where ``raw`` is the register value as ``data_type``.
+    """
+
+    port: str = text(doc="pyserial URL of the RS-485 adapter: /dev/ttyUSB0, a pty path")
+    baudrate: int = _default(integer(ge=1200, le=4_000_000, doc="line rate, bit/s"), 115200)
+    parity: str = _default(choice("N", "E", "O", doc="parity (Modbus default E; many sensors N)"), "N")
+    stopbits: int = _default(integer(ge=1, le=2, doc="stop bits"), 1)
+    unit_id: int = _default(integer(ge=1, le=247, doc="Modbus slave address of the sensor"), 1)
+    function: str = _default(choice("holding", "input", doc="holding registers (0x03) or input registers (0x04)"),
+                             "holding")
+    register: int = _default(integer(ge=0, le=65535, doc="address of the value's first register (0-based, "
+                                                         "as on the wire: register 40001 is 0)"), 0)
+    data_type: str = _default(choice(*DATA_TYPES, doc="type of the value"), "float32")
+    word_order: str = _default(choice("big", "little", doc="32-bit types: big = first register most significant"),
+                               "big")
+    byte_order: str = _default(choice("big", "little", doc="bytes within a register: big is the standard"), "big")
+    scale: float = _default(num(doc="N-m per raw unit"), 1.0)
+    offset_nm: float = _default(num(doc="zero-torque reading (after scaling), subtracted"), 0.0)
+    status_register: int = _default(integer(ge=-1, le=65535, doc="register holding status bits; -1 = none"), -1)
+    status_mask: int = _default(integer(ge=1, le=0xFFFF, doc="status bits meaning overrange / not valid"), 0xFFFF)
+    saturation_is_overrange: bool = _default(flag(doc="integer types: a raw value at the type's limit is an "
+                                                      "overrange (ADC modules saturate there)"), True)
+    poll_hz: float = _default(num(gt=0, le=1000, doc="polls per second"), 100.0)
+    timeout_s: float = _default(num(gt=0, le=5, doc="wait for a reply this long"), 0.05)
+    stale_after_s: float = _default(num(gt=0, le=60, doc="no valid reading for this long -> silent"), 0.1)
+    turnaround_s: float = _default(num(ge=0, le=1, doc="the sensor's reply delay, for the bus budget"), 0.002)
+
+    @property
+    def function_code(self) -> int:
+        return FUNCTION_CODES[self.function]
+
+    @property
+    def value_count(self) -> int:
+        return DATA_TYPES[self.data_type][0]
+
+    @property
+    def read_span(self) -> tuple[int, int]:
+        """(first register, count) of the one read that covers the value and the status register."""
+        lo, hi = self.register, self.register + self.value_count - 1
+        if self.status_register >= 0:
+            lo, hi = min(lo, self.status_register), max(hi, self.status_register)
+        return lo, hi - lo + 1
+
+    def validate(self, path: str) -> None:
+        if not self.port.strip():
+            raise ConfigError(f"{path}.port: must not be empty")
+        if self.scale == 0.0:
+            raise ConfigError(f"{path}.scale: must be non-zero")
+        if self.register + self.value_count > 65536:
+            raise ConfigError(f"{path}.register: a {self.data_type} at {self.register} runs past register 65535")
+        s = self.status_register
+        if s >= 0:
+            if self.register <= s < self.register + self.value_count:
+                raise ConfigError(f"{path}.status_register: {s} overlaps the value's register(s)")
+            if self.read_span[1] > MAX_SPAN:
+                raise ConfigError(f"{path}.status_register: {s} is more than {MAX_SPAN} registers from the "
+                                  f"value at {self.register} (one read covers both)")
+        b = bus_budget(self)
+        if b.transaction_s > BUS_LOAD_LIMIT / self.poll_hz:
+            raise ConfigError(
+                f"{path}.poll_hz: {self.poll_hz:g} Hz is more than the line carries: one poll holds "
+                f"{b.transaction_s * 1e3:.2f} ms at {self.baudrate} baud ({b.char_bits} bits a character), "
+                f"at most {b.max_poll_hz:.0f} Hz at {BUS_LOAD_LIMIT:.0%} line load")
+        if self.timeout_s < b.transaction_s:
+            raise ConfigError(f"{path}.timeout_s: {self.timeout_s:g} s is shorter than one poll "
+                              f"({b.transaction_s * 1e3:.2f} ms): every reply would time out")
+
+
+@dataclass(frozen=True)
+class BusBudget:
+    """How long one poll holds the RS-485 line (request, silent intervals, sensor turnaround, reply)."""
+
+    char_bits: int          # start + 8 data + parity + stop
+    request_bytes: int
+    response_bytes: int
+    gap_s: float            # the 3.5-character silent interval that ends an RTU frame (1.75 ms above 19200 baud)
+    transaction_s: float    # request + gap + turnaround + response + gap
+    max_poll_hz: float      # at BUS_LOAD_LIMIT line load
+    load: float             # fraction of the line a poll at poll_hz uses
+
+
+def bus_budget(p: ModbusSensorParams) -> BusBudget:
+    """The line time of one poll at ``p.baudrate`` (Modbus over serial line, V1.02, 2.5.1.1)."""
+    char_bits = 1 + 8 + (0 if p.parity == "N" else 1) + p.stopbits
+    char_s = char_bits / p.baudrate
+    gap_s = 3.5 * char_s if p.baudrate <= 19200 else 1.75e-3
+    req, resp = REQUEST_SIZE, response_size(p.read_span[1])
+    t = (req + resp) * char_s + 2 * gap_s + p.turnaround_s
+    return BusBudget(char_bits, req, resp, gap_s, t, BUS_LOAD_LIMIT / t, t * p.poll_hz)
+
+
+DEFAULTS: dict[str, Any] = {f.name: f.default for f in fields(ModbusSensorParams) if f.name != "port"}
+
+
+def load_params(data: Mapping[str, Any], path: str = "torque_sensor") -> ModbusSensorParams:
+    """Validate a ``torque_sensor`` mapping (without its ``kind``); absent keys take ``DEFAULTS``."""
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{path}: must be a mapping, got {type(data).__name__}")
+    return build_table(ModbusSensorParams, {**DEFAULTS, **dict(data)}, path)
+
+
+COUNTER_NAMES = (
+    "requests",        # polls sent
+    "frames",          # valid replies with a value
+    "no_response",     # polls that got no byte back before timeout_s
+    *RESPONSE_ERRORS,  # rejected replies, by cause (decode_response)
+    "garbage_bytes",   # bytes on the line outside any reply (drained before a request)
+    "status_errors",   # readings whose status register had a status_mask bit set
+    "range_errors",    # readings at an integer type's limit (saturation) or non-finite
+    "overwritten",     # readings replaced by a newer one before read_torque collected them
+    "timeouts",        # transitions into the silent state (one per outage)
+    "serial_errors",   # pyserial / OS / pymodbus connection errors
+    "reopens",         # successful reopens after an error
+    "overruns",        # poll slots skipped because the host (or a long timeout) fell behind
+)
+
+
+class ModbusTorqueSensor:
+    """Modbus RTU reaction-torque sensor; implements ``TorqueSensor.read_torque()``.
+
+    ``clock`` (``now_s()``) stamps each reading when its reply is complete and measures silence. A
+    sensor that does not answer, answers with an exception, or answers with frames that fail their
+    checks gives no reading; after ``stale_after_s`` without one it is ``silent`` (``fault``), the
+    same fault as the native driver's.
+    """
+
+    def __init__(self, params: ModbusSensorParams, clock: Any, threaded: bool = True,
+                 *, reopen_interval_s: float = 0.5) -> None:
+        self.params = params
+        self.clock = clock
+        self.threaded = bool(threaded)
+        self.reopen_interval_s = float(reopen_interval_s)
+        self.counters: dict[str, int] = {k: 0 for k in COUNTER_NAMES}
+        self.budget = bus_budget(params)
+        self._first, self._count = params.read_span
+        self._lock = threading.Lock()
+        self._client: Any = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._latest: TorqueSample | None = None
+        self._last: TorqueSample | None = None
+        self._last_raw: float | None = None
+        self._seq = 0
+        self._last_frame_s: float | None = None
+        self._started_s: float | None = None
+        self._silent_latched = False
+        self._next_reopen_s = 0.0
+        self._next_poll_s = 0.0
+        self._poll_k = 0
+        self._fault: str | None = None
+        self._running = False
+        self._rx: list[bytes] = []
+        self.last_request: bytes | None = None
+
+    # ---------------------------------------------------------------- lifecycle
+    def start(self) -> None:
+        """Open the port and, if threaded, start the poller. Raises DriverError on open."""
+        if self._running:
+            return
+        err = self._open()
+        if err is not None:
+            raise DriverError(f"torque sensor: cannot open {self.params.port!r}: {err}")
+        self._started_s = self.clock.now_s()
+        self._next_poll_s = self._started_s
+        self._poll_k = 0
+        self._running = True
+        if self.threaded:
+            self._stop.clear()
+            self._thread = threading.Thread(target=self._run, name="modbus-sensor-poll", daemon=True)
+            self._thread.start()
+
+    def stop(self) -> None:
+        """Stop the poller and close the port. Idempotent."""
+        self._running = False
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=self.params.timeout_s + 2.0)
+            self._thread = None
+        self._close()
+
+    def __enter__(self) -> "ModbusTorqueSensor":
+        self.start()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.stop()
+
+    # ---------------------------------------------------------------- HAL
+    def read_torque(self) -> TorqueSample | None:
+        """The newest reading since the previous call, else ``None`` (lockstep: ``poll()`` first)."""
+        if not self.threaded and self._running:
+            self.poll()
+        with self._lock:
+            s, self._latest = self._latest, None
+        self._update_silent(self.clock.now_s())
+        return s
+
+    def poll(self) -> int:
+        """Lockstep: one transaction if a poll is due on the clock; returns new readings (0 or 1).
+
+        A threaded driver's poller owns the line: there ``poll()`` does nothing. Never raises.
+        """
+        if not self._running or self.threaded:
+            return 0
+        now = self.clock.now_s()
+        period = 1.0 / self.params.poll_hz
+        if now + 1e-9 * period < self._next_poll_s:
+            self._update_silent(now)
+            return 0
+        n = self._transact()
+        self._advance_schedule(self.clock.now_s(), period)
+        self._update_silent(self.clock.now_s())
+        return n
+
+    # ---------------------------------------------------------------- status
+    @property
+    def silent(self) -> bool:
+        now = self.clock.now_s()
+        self._update_silent(now)
+        return self._is_silent(now)
+
+    @property
+    def fault(self) -> str | None:
+        """None while readings flow; else the port error text or ``"silent"``."""
+        if self._fault is not None:
+            return self._fault
+        return "silent" if self.silent else None
+
+    @property
+    def last_sample(self) -> TorqueSample | None:
+        return self._last
+
+    @property
+    def last_raw(self) -> float | None:
+        """The newest register value as ``data_type``, before scale and offset."""
+        return self._last_raw
+
+    # ---------------------------------------------------------------- internals
+    def _advance_schedule(self, now: float, period: float) -> None:
+        t0 = self._started_s or 0.0
+        self._poll_k += 1
+        due = t0 + self._poll_k * period
+        if now > due + period:
+            missed = int((now - due) / period)
+            self.counters["overruns"] += 1
+            self._poll_k += missed
+            due = t0 + self._poll_k * period
+        self._next_poll_s = due
+
+    def _trace(self, sending: bool, data: bytes) -> bytes:
+        if sending:
+            self.last_request = bytes(data)
+        else:
+            self._rx.append(bytes(data))
+        return data
+
+    def _open(self) -> str | None:
+        from pymodbus.client import ModbusSerialClient
+        from pymodbus.framer import FramerType
+        _quiet_pymodbus()
+        p = self.params
+        client = ModbusSerialClient(p.port, framer=FramerType.RTU, baudrate=p.baudrate, parity=p.parity,
+                                    stopbits=p.stopbits, bytesize=8, timeout=p.timeout_s, retries=0,
+                                    reconnect_delay=0, trace_packet=self._trace)
+        try:
+            ok = client.connect()
+        except Exception as e:   # noqa: BLE001 - pyserial raises assorted types on open
+            ok, err = False, str(e)
+        else:
+            err = "open failed"
+        if not ok:
+            self._count_error("serial_errors", f"open {p.port!r} failed: {err}")
+            try:
+                client.close()
+            except Exception:    # noqa: BLE001
+                pass
+            self._fault = f"serial: {err}"
+            return err
+        sock = getattr(client, "socket", None)
+        try:
+            if sock is not None:
+                sock.reset_input_buffer()     # a backlog queued while nobody listened is stale
+        except Exception:        # noqa: BLE001
+            pass
+        self._client = client
+        self._fault = None
+        log.info("torque sensor: Modbus RTU on %s at %d baud, unit %d, %s registers %d..%d, %.1f %% line load",
+                 p.port, p.baudrate, p.unit_id, p.function, self._first, self._first + self._count - 1,
+                 100 * self.budget.load)
+        return None
+
+    def _close(self) -> None:
+        client, self._client = self._client, None
+        if client is not None:
+            try:
+                client.close()
+            except Exception as e:   # noqa: BLE001
+                self._count_error("serial_errors", f"close failed: {e}")
+
+    def _try_reopen(self, now_s: float) -> None:
+        if now_s < self._next_reopen_s:
+            return
+        if self._open() is not None:
+            self._next_reopen_s = now_s + self.reopen_interval_s
+            return
+        self.counters["reopens"] += 1
+
+    def _on_port_error(self, e: BaseException) -> None:
+        self._fault = f"serial: {e}"
+        self._count_error("serial_errors", f"port {self.params.port!r}: {e!r}; closing, reopen in "
+                                           f"{self.reopen_interval_s:g} s")
+        self._close()
+        self._next_reopen_s = self.clock.now_s() + self.reopen_interval_s
+
+    def _drain(self) -> None:
+        sock = getattr(self._client, "socket", None)
+        if sock is None:
+            return
+        waiting = sock.in_waiting
+        if waiting:
+            junk = sock.read(waiting)
+            self._count_error("garbage_bytes", f"{len(junk)} stray byte(s) on the line before a poll", n=len(junk))
+
+    def _transact(self) -> int:
+        """One poll: request, reply, checks. Returns 1 if a reading was stored. Never raises."""
+        from pymodbus.exceptions import ConnectionException, ModbusException
+        if self._client is None:
+            self._try_reopen(self.clock.now_s())
+            if self._client is None:
+                return 0
+        p = self.params
+        self._rx = []
+        self.counters["requests"] += 1
+        read = (self._client.read_holding_registers if p.function == "holding"
+                else self._client.read_input_registers)
+        try:
+            self._drain()
+            rr = read(self._first, count=self._count, device_id=p.unit_id)
+        except ConnectionException as e:
+            self._on_port_error(e)
+            return 0
+        except ModbusException:
+            self._classify_failure()
+            return 0
+        except (OSError, ValueError, TypeError, AttributeError) as e:
+            self._on_port_error(e)
+            return 0
+        if rr.isError():
+            self._count_error("exceptions", f"exception reply {getattr(rr, 'exception_code', '?')}")
+            return 0
+        regs = list(getattr(rr, "registers", []) or [])
+        if len(regs) != self._count:
+            self._count_error("bad_length", f"{len(regs)} registers, {self._count} asked")
+            return 0
+        return self._accept(regs, self.clock.now_s())
+
+    def _classify_failure(self) -> None:
+        """pymodbus gave up on a reply: name the cause from the bytes that came back."""
+        rx = max(self._rx, key=len) if self._rx else b""
+        if not rx:
+            self._count_error("no_response", f"no reply within {self.params.timeout_s:g} s")
+            return
+        p = self.params
+        verdict = decode_response(rx, p.unit_id, p.function_code, self._count)
+        if isinstance(verdict, list):
+            verdict = "bad_length"       # pymodbus refused a frame that passes our checks: count it anyway
+        self._count_error(verdict, f"reply rejected ({verdict}): {rx[:32].hex(' ')}")
+
+    def _accept(self, regs: list[int], t_s: float) -> int:
+        p = self.params
+        c = self.counters
+        off = p.register - self._first
+        raw = registers_to_raw(regs[off:off + p.value_count], p.data_type, p.word_order, p.byte_order)
+        status = SampleStatus.OK
+        if p.data_type != "float32" and p.saturation_is_overrange and raw in int_limits(p.data_type):
+            status = SampleStatus.ERROR
+            self._count_error("range_errors", f"raw value {raw:g} at the {p.data_type} limit (overrange)")
+        torque = p.scale * raw - p.offset_nm
+        if not math.isfinite(torque):
+            status = SampleStatus.ERROR
+            self._count_error("range_errors", f"non-finite torque {raw!r}")
+        if p.status_register >= 0:
+            word = regs[p.status_register - self._first]
+            if word & p.status_mask:
+                status = SampleStatus.ERROR
+                self._count_error("status_errors", f"status register 0x{word:04x}")
+        c["frames"] += 1
+        self._seq = (self._seq + 1) % 65536
+        sample = TorqueSample(t_s=t_s, torque_nm=torque, seq=self._seq, status=status)
+        with self._lock:
+            if self._latest is not None:
+                c["overwritten"] += 1
+            self._latest = sample
+            self._last = sample
+            self._last_raw = raw
+            self._last_frame_s = t_s
+            self._silent_latched = False
+        return 1
+
+    def _run(self) -> None:
+        period = 1.0 / self.params.poll_hz
+        while not self._stop.is_set():
+            if self._client is None:
+                self._try_reopen(self.clock.now_s())
+                if self._client is None:
+                    self._stop.wait(min(self.reopen_interval_s, 0.05))
+                    self._update_silent(self.clock.now_s())
+                    continue
+            self._transact()
+            now = self.clock.now_s()
+            self._update_silent(now)
+            self._advance_schedule(now, period)
+            self._stop.wait(max(0.0, self._next_poll_s - self.clock.now_s()))
+
+    def _is_silent(self, now_s: float) -> bool:
+        if not self._running:
+            return True
+        ref = self._last_frame_s if self._last_frame_s is not None else self._started_s
+        return ref is None or (now_s - ref) > self.params.stale_after_s
+
+    def _update_silent(self, now_s: float) -> None:
+        with self._lock:
+            if self._running and self._is_silent(now_s):
+                if not self._silent_latched:
+                    self._silent_latched = True
+                    self.counters["timeouts"] += 1
+                    self._log_throttled("timeouts", self.counters["timeouts"],
+                                        f"torque sensor: silent (no valid reading for > "
+                                        f"{self.params.stale_after_s:g} s)")
+            else:
+                self._silent_latched = False
+
+    def _count_error(self, name: str, msg: str, n: int = 1) -> None:
+        before = self.counters[name]
+        self.counters[name] = before + n
+        if self.counters[name].bit_length() > before.bit_length():
+            log.warning("torque sensor: %s (%s #%d)", msg, name, self.counters[name])
+
+    @staticmethod
+    def _log_throttled(name: str, count: int, msg: str) -> None:
+        if count & (count - 1) == 0:
+            log.warning("%s (%s #%d)", msg, name, count)
+
+
+def _quiet_pymodbus() -> None:
+    """pymodbus logs every failed transaction; the driver counts them and logs throttled itself."""
+    lg = logging.getLogger("pymodbus")
+    if lg.level == logging.NOTSET:
+        lg.setLevel(logging.CRITICAL)

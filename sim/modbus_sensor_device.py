@@ -1,0 +1,359 @@
+"""Simulated Modbus RTU torque sensor: pymodbus's serial server on a pty pair, serving the torque.
+
+Two pseudo-terminals joined by a relay thread make a null-modem RS-485 line: pymodbus's
+``ModbusSerialServer`` (RTU framer, its own asyncio loop on a thread) opens one end, the driver
+opens the other (``slave_path``, exactly as it would open ``/dev/ttyUSB0``). The server answers
+read-holding-registers (0x03) and read-input-registers (0x04) from a register image that
+``emit_once(t_s)`` (lockstep) or the sampling thread (``start()``, at ``rate_hz``) refreshes: the
+source torque (N-m) + seeded Gaussian noise, divided by the layout's ``scale`` into the configured
+data type, word and byte order, and the status register's bits (``STATUS_OVERRANGE`` when the
+torque saturates at ``full_scale_nm``, ``STATUS_FAULT`` when the source fails).
+
+Line faults are injected in the relay (the server itself stays a correct Modbus device):
+  ``go_silent()`` / ``resume()``  nothing reaches the driver (requests and replies are dropped)
+  ``corrupt_next_crc()``          the next reply's CRC is inverted
+  ``truncate_next()``             the next reply loses its last byte
+  ``inject_garbage(n_bytes)``     n random bytes written toward the driver now
+  ``answer_exception(code)``      replies become Modbus exception replies (``code``; 0 = off)
+"""
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import os
+import select
+import termios
+import threading
+import time
+import tty
+from typing import Any, Callable
+
+import numpy as np
+
+from rwdither.drivers.modbus_sensor import (DATA_TYPES, FUNCTION_CODES, ModbusSensorParams, int_limits,
+                                            raw_to_registers, with_crc)
+
+log = logging.getLogger(__name__)
+
+STATUS_OVERRANGE = 0x0001
+STATUS_FAULT = 0x0002
+
+
+def _raw_pty() -> tuple[int, int, str]:
+    master, slave = os.openpty()
+    try:
+        tty.setraw(slave, termios.TCSANOW)
+        tty.setraw(master, termios.TCSANOW)
+        os.set_blocking(master, False)
+        return master, slave, os.ttyname(slave)
+    except OSError:
+        os.close(master)
+        os.close(slave)
+        raise
+
+
+class ModbusSensorDevice:
+    """A Modbus RTU torque sensor (pymodbus server) behind a faultable pty line.
+
+    ``layout`` is a ``ModbusSensorParams`` (unit id, function, register, data type, orders, scale,
+    status register); the device serves exactly what a driver with that config reads.
+    """
+
+    def __init__(self, source: Callable[[], float], layout: ModbusSensorParams, rate_hz: float = 100.0,
+                 noise_nm: float = 0.0, seed: int = 1, *, full_scale_nm: float = 2.0) -> None:
+        if not (rate_hz > 0 and math.isfinite(rate_hz)):
+            raise ValueError(f"rate_hz must be > 0, got {rate_hz!r}")
+        if not noise_nm >= 0:
+            raise ValueError(f"noise_nm must be >= 0, got {noise_nm!r}")
+        self.source = source
+        self.layout = layout
+        self.rate_hz = float(rate_hz)
+        self.noise_nm = float(noise_nm)
+        self.full_scale_nm = float(full_scale_nm)
+        noise_seq, garbage_seq = np.random.SeedSequence(seed).spawn(2)
+        self._rng = np.random.default_rng(noise_seq)
+        self._garbage_rng = np.random.default_rng(garbage_seq)
+        self.counters: dict[str, int] = {k: 0 for k in (
+            "samples", "requests", "replies", "dropped", "crc_corrupted", "truncated", "garbage_bytes",
+            "exceptions", "source_errors", "overruns")}
+        lo = min(layout.register, layout.status_register if layout.status_register >= 0 else layout.register)
+        n = max(layout.register + DATA_TYPES[layout.data_type][0],
+                layout.status_register + 1 if layout.status_register >= 0 else 0) - lo
+        self._block_start = lo
+        self._block = [0] * n
+        self._silent = False
+        self._corrupt = False
+        self._truncate = False
+        self._exception = 0
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._sampler: threading.Thread | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._server: Any = None
+        self._fds: list[int] = []
+        self.slave_path: str | None = None
+        self.server_path: str | None = None
+
+    # ---------------------------------------------------------------- line
+    @classmethod
+    def open_pty(cls, source: Callable[[], float], layout: ModbusSensorParams, rate_hz: float = 100.0,
+                 noise_nm: float = 0.0, seed: int = 1) -> tuple["ModbusSensorDevice", str]:
+        """Start the server on a pty pair; returns ``(device, path the driver opens)``. The register
+        image holds the torque at ``t = 0`` until the first ``emit_once``/``start``."""
+        dev = cls(source, layout, rate_hz=rate_hz, noise_nm=noise_nm, seed=seed)
+        try:
+            dev._open()
+        except BaseException:
+            dev.close()
+            raise
+        return dev, dev.slave_path  # type: ignore[return-value]
+
+    def _open(self) -> None:
+        m_srv, s_srv, p_srv = _raw_pty()
+        self._fds += [m_srv, s_srv]
+        m_drv, s_drv, p_drv = _raw_pty()
+        self._fds += [m_drv, s_drv]
+        self._m_srv, self._m_drv = m_srv, m_drv
+        self.server_path, self.slave_path = p_srv, p_drv
+        self.emit_once(0.0)
+        ready = threading.Event()
+        errors: list[BaseException] = []
+        t = threading.Thread(target=self._serve, args=(ready, errors), name="modbus-sensor-server", daemon=True)
+        t.start()
+        self._threads.append(t)
+        if not ready.wait(5.0) or errors:
+            raise RuntimeError(f"Modbus sensor server did not start: {errors[0] if errors else 'timeout'}")
+        r = threading.Thread(target=self._relay, name="modbus-sensor-line", daemon=True)
+        r.start()
+        self._threads.append(r)
+
+    def _serve(self, ready: threading.Event, errors: list[BaseException]) -> None:
+        from pymodbus.framer import FramerType
+        from pymodbus.server import ModbusSerialServer
+        from pymodbus.simulator import DataType, SimData, SimDevice
+        if logging.getLogger("pymodbus").level == logging.NOTSET:
+            logging.getLogger("pymodbus").setLevel(logging.CRITICAL)   # the driver counts and logs
+        loop = asyncio.new_event_loop()
+        self._loop = loop
+        asyncio.set_event_loop(loop)
+        lay = self.layout
+        block = SimData(self._block_start, count=len(self._block), values=0, datatype=DataType.REGISTERS)
+        empty = [SimData(0, count=1, values=0, datatype=DataType.REGISTERS)]
+        regs = [block]
+        # non-shared blocks: coils, discrete inputs, holding, input
+        simdata = ([SimData(0, count=1, values=False, datatype=DataType.BITS)],
+                   [SimData(0, count=1, values=False, datatype=DataType.BITS)],
+                   regs if lay.function == "holding" else empty, regs if lay.function == "input" else empty)
+
+        async def action(function_code, start_address, address, count, current_registers, set_values):
+            self.counters["requests"] += 1
+            if self._exception:
+                self.counters["exceptions"] += 1
+                from pymodbus.constants import ExcCodes
+                return ExcCodes(self._exception)
+            with self._lock:
+                image = list(self._block)
+            off = self._block_start - start_address
+            current_registers[off:off + len(image)] = image
+            return None
+
+        async def main() -> None:
+            try:
+                device = SimDevice(id=lay.unit_id, simdata=simdata, action=action)
+                self._server = ModbusSerialServer(device, framer=FramerType.RTU, port=self.server_path,
+                                                  baudrate=lay.baudrate, parity=lay.parity, stopbits=lay.stopbits)
+                await self._server.serve_forever(background=True)
+            except BaseException as e:      # noqa: BLE001 - reported to open_pty
+                errors.append(e)
+                ready.set()
+                return
+            ready.set()
+            while not self._stop.is_set():
+                await asyncio.sleep(0.05)
+            await self._server.shutdown()
+
+        try:
+            loop.run_until_complete(main())
+        finally:
+            loop.close()
+
+    def _relay(self) -> None:
+        """Copy bytes both ways between the server's pty and the driver's pty, applying line faults."""
+        m_srv, m_drv = self._m_srv, self._m_drv
+        rx = bytearray()          # reply bytes from the server not yet forwarded (to apply faults per reply)
+        want = 0
+        while not self._stop.is_set():
+            try:
+                r, _, _ = select.select([m_srv, m_drv], [], [], 0.05)
+            except (OSError, ValueError):
+                return
+            for fd in r:
+                try:
+                    data = os.read(fd, 4096)
+                except BlockingIOError:
+                    continue
+                except OSError:
+                    return
+                if fd == m_drv:                        # request toward the server
+                    if self._silent:
+                        self.counters["dropped"] += 1
+                        continue
+                    if len(data) >= 6:
+                        want = 5 + 2 * int.from_bytes(data[4:6], "big")
+                    self._write(m_srv, data)
+                else:                                  # reply toward the driver
+                    rx += data
+                    if self._exception and len(rx) >= 5 and rx[1] & 0x80:
+                        want = 5
+                    if want and len(rx) >= want:
+                        self._forward(m_drv, bytes(rx))
+                        rx.clear()
+                        want = 0
+                    elif not want:
+                        self._forward(m_drv, bytes(rx))
+                        rx.clear()
+
+    def _forward(self, fd: int, reply: bytes) -> None:
+        if self._silent:
+            self.counters["dropped"] += 1
+            return
+        b = bytearray(reply)
+        if self._corrupt and len(b) >= 2:
+            self._corrupt = False
+            b[-1] ^= 0xFF
+            b[-2] ^= 0xFF
+            self.counters["crc_corrupted"] += 1
+        if self._truncate and b:
+            self._truncate = False
+            del b[-1]
+            self.counters["truncated"] += 1
+        self.counters["replies"] += 1
+        self._write(fd, bytes(b))
+
+    @staticmethod
+    def _write(fd: int, data: bytes) -> None:
+        view = memoryview(data)
+        deadline = time.monotonic() + 0.5
+        while view and time.monotonic() < deadline:
+            try:
+                n = os.write(fd, view)
+                view = view[n:]
+            except BlockingIOError:
+                time.sleep(0.001)
+            except OSError:
+                return
+
+    # ---------------------------------------------------------------- faults
+    def go_silent(self) -> None:
+        self._silent = True
+
+    def resume(self) -> None:
+        self._silent = False
+
+    @property
+    def is_silent(self) -> bool:
+        return self._silent
+
+    def corrupt_next_crc(self) -> None:
+        self._corrupt = True
+
+    def truncate_next(self) -> None:
+        self._truncate = True
+
+    def answer_exception(self, code: int) -> None:
+        """Answer every read with Modbus exception ``code`` (e.g. 4, device failure); 0 stops."""
+        self._exception = int(code)
+
+    def inject_garbage(self, n_bytes: int) -> bytes:
+        junk = self._garbage_rng.integers(0, 256, size=int(n_bytes), dtype=np.uint8).tobytes()
+        if junk and self._fds:
+            self._write(self._m_drv, junk)
+            self.counters["garbage_bytes"] += len(junk)
+        return junk
+
+    # ---------------------------------------------------------------- sampling
+    def emit_once(self, t_s: float) -> list[int]:
+        """Sample the source at device time ``t_s`` into the register image; returns the image."""
+        lay = self.layout
+        status = 0
+        try:
+            torque = float(self.source())
+            if not math.isfinite(torque):
+                raise ValueError(f"non-finite source torque {torque!r}")
+        except Exception as e:                         # a broken source is a sensor fault, not a crash
+            self.counters["source_errors"] += 1
+            if self.counters["source_errors"] == 1:
+                log.warning("Modbus sensor device: source failed: %r", e)
+            torque, status = 0.0, STATUS_FAULT
+        if self.noise_nm > 0.0:
+            torque += self.noise_nm * float(self._rng.standard_normal())
+        if abs(torque) > self.full_scale_nm:
+            torque = math.copysign(self.full_scale_nm, torque)
+            status |= STATUS_OVERRANGE
+        raw = (torque + lay.offset_nm) / lay.scale
+        if lay.data_type != "float32":
+            lo, hi = int_limits(lay.data_type)
+            if not lo < round(raw) < hi:
+                status |= STATUS_OVERRANGE
+        regs = raw_to_registers(raw, lay.data_type, lay.word_order, lay.byte_order)
+        image = list(self._block)
+        off = lay.register - self._block_start
+        image[off:off + len(regs)] = regs
+        if lay.status_register >= 0:
+            image[lay.status_register - self._block_start] = status
+        with self._lock:
+            self._block = image
+        self.counters["samples"] += 1
+        return image
+
+    def start(self) -> None:
+        """Sample at ``rate_hz`` on a thread (real time); the server answers from the newest image."""
+        if self._sampler is not None:
+            return
+        self._sampler = threading.Thread(target=self._sample_loop, name="modbus-sensor-sampler", daemon=True)
+        self._sampler.start()
+
+    def _sample_loop(self) -> None:
+        period_s = 1.0 / self.rate_hz
+        t0 = time.monotonic()
+        k = 0
+        while not self._stop.is_set():
+            self.emit_once(k * period_s)
+            k += 1
+            deadline = t0 + k * period_s
+            now = time.monotonic()
+            if now > deadline + period_s:
+                self.counters["overruns"] += 1
+                k += int((now - deadline) / period_s)
+                deadline = t0 + k * period_s
+            self._stop.wait(max(0.0, deadline - time.monotonic()))
+
+    def stop(self) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Stop the server, the relay and the sampler; release both ptys. Idempotent."""
+        self._stop.set()
+        for t in ([self._sampler] if self._sampler else []) + self._threads:
+            t.join(timeout=3.0)
+        self._threads = []
+        self._sampler = None
+        fds, self._fds = self._fds, []
+        for fd in fds:
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+    def __enter__(self) -> "ModbusSensorDevice":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def exception_reply(unit_id: int, function: str, code: int) -> bytes:
+    """The RTU exception reply a device sends (for tests and the docs' worked example)."""
+    return with_crc(bytes([unit_id, FUNCTION_CODES[function] | 0x80, code]))
