@@ -108,8 +108,8 @@ class SerialTorqueSensor:
         self.clock = clock
         self.threaded = bool(threaded)
         self.reopen_interval_s = float(reopen_interval_s)
-        self.counters: dict[str, int] = {k: 0 for k in COUNTER_NAMES}
-        self._decoder = FrameDecoder(synced=False)
+        self.counters: dict[str, int] = {k: 0 for k in self.COUNTER_NAMES}
+        self._decoder = self._make_decoder()
         self._lock = threading.Lock()
         self._ser: Any = None
         self._thread: threading.Thread | None = None
@@ -124,6 +124,16 @@ class SerialTorqueSensor:
         self._next_reopen_s = 0.0
         self._fault: str | None = None
         self._running = False
+
+    COUNTER_NAMES: tuple[str, ...] = COUNTER_NAMES
+    DECODER_ERRORS: tuple[str, ...] = ("crc_errors", "bad_length", "cobs_errors", "bad_version")
+    """Decoder counters logged (throttled) when they rise."""
+    TRACKS_SEQ = True
+    """The stream carries device sequence numbers (gaps, duplicates, restarts are counted)."""
+
+    def _make_decoder(self) -> Any:
+        """The stream decoder: ``feed(bytes) -> [DecodedSample]``, ``counters``, ``reset(synced)``."""
+        return FrameDecoder(synced=False)
 
     # ---------------------------------------------------------------- lifecycle
     def start(self) -> None:
@@ -300,8 +310,7 @@ class SerialTorqueSensor:
             if k in self.counters:
                 before = self.counters[k]
                 # Log when an error count crosses a power of two (1, 2, 4, ...): throttled.
-                if (k in ("crc_errors", "bad_length", "cobs_errors", "bad_version")
-                        and v.bit_length() > before.bit_length()):
+                if k in self.DECODER_ERRORS and v.bit_length() > before.bit_length():
                     log.warning("torque sensor: %s now %d", k, v)
                 self.counters[k] = v
         n = 0
@@ -317,7 +326,7 @@ class SerialTorqueSensor:
 
     def _accept(self, f: DecodedSample, t_s: float) -> TorqueSample | None:
         c = self.counters
-        if self._last_seq is not None:
+        if self.TRACKS_SEQ and self._last_seq is not None:
             delta = (f.seq - self._last_seq) % SEQ_MODULUS
             if delta == 0:
                 c["duplicates"] += 1

@@ -250,8 +250,9 @@ class RealRig(Rig):
             self.backend = NspWheel(p, NspTable.load(), fmt, self.clock, threaded=True)
             self.drive_hz = p.poll_hz
         if raw.get("torque_sensor"):
-            from rwdither.drivers.serial_sensor import SerialTorqueSensor, load_params
-            self.sensor = SerialTorqueSensor(load_params(raw["torque_sensor"]), self.clock, threaded=True)
+            from rwdither.harness import sensors
+            self.sensor = sensors.build(raw["torque_sensor"], self.clock, threaded=True,
+                                        ctx=sensors.SensorContext(backend=self.backend))
 
 
 class EmulatedRig(Rig):
@@ -259,8 +260,9 @@ class EmulatedRig(Rig):
 
     def __init__(self, flight: cfgmod.Config, wheel_bus: str = "can", *, sensor: bool = True,
                  sensor_noise_nm: float = 0.0, drive_hz: float | None = None, rate_rad_s: float = 0.0,
-                 can_log_path: str = "") -> None:
-        """``can_log_path``: raw CAN log of the emulated bus (``.asc``, ``.blf``, ...; '' = none)."""
+                 can_log_path: str = "", sensor_kind: str = "native") -> None:
+        """``can_log_path``: raw CAN log of the emulated bus (``.asc``, ``.blf``, ...; '' = none);
+        ``sensor_kind``: the torque sensor's kind (``harness.sensors``)."""
         self.clock = SimClock(0.0)
         self.lockstep = True
         fmt = flight.tach_format()
@@ -301,14 +303,15 @@ class EmulatedRig(Rig):
         self.sensor = None
         self.sensor_device = None
         if sensor:
-            from rwdither.drivers.serial_sensor import SerialTorqueSensor, load_params
-            from rwdither.sim.torque_sensor_device import TorqueSensorDevice
+            from rwdither.harness import sensors
             truth = self.truth
-            self.sensor_device, path = TorqueSensorDevice.open_pty(
-                source=lambda: truth.reaction_torque_nm, rate_hz=self.drive_hz, noise_nm=sensor_noise_nm, seed=7)
+            emu = sensors.emulate(sensor_kind, sensors.EmulatorContext(
+                source=lambda: truth.reaction_torque_nm, rate_hz=self.drive_hz, noise_nm=sensor_noise_nm, seed=7,
+                lockstep=True, can_channel=ch if wheel_bus == "can" else None))
+            self.sensor_device = emu.device
             self._closers.insert(0, self.sensor_device.close)
-            self.sensor = SerialTorqueSensor(load_params({"port": path, "stale_after_s": 5.0 / self.drive_hz}),
-                                             self.clock, threaded=False)
+            self.sensor = sensors.build(emu.section, self.clock, threaded=False,
+                                        ctx=sensors.SensorContext(backend=self.backend))
 
     def tick(self, t_s: float) -> None:
         super().tick(t_s)

@@ -421,9 +421,12 @@ def describe_fault(spec) -> str:
 
 
 def bench_config(wheel_bus: str, port: str, torque_port: str | None, can_section: dict[str, Any],
-                 torque_limit_nm: float | None = None, baudrate: int = SERIAL_BAUDRATE) -> dict[str, Any]:
+                 torque_limit_nm: float | None = None, baudrate: int = SERIAL_BAUDRATE,
+                 torque_section: dict[str, Any] | None = None) -> dict[str, Any]:
     """The bench config mapping that connects to this emulator (``baudrate``: the serial wheel's
-    link; below ~80 kbaud it also sets the poll rate and reply timeout that fit it)."""
+    link; below ~80 kbaud it also sets the poll rate and reply timeout that fit it;
+    ``torque_section``: the emulated sensor's ``torque_sensor`` section, else a native sensor on
+    ``torque_port``)."""
     out: dict[str, Any] = {"bench": {"wheel_bus": wheel_bus}}
     if wheel_bus == "can":
         out["can"] = can_section
@@ -433,20 +436,25 @@ def bench_config(wheel_bus: str, port: str, torque_port: str | None, can_section
             # the wheel's motor limit; a pty and two processes in between: a relaxed silence timeout
             out["serial_wheel"].update({"torque_limit_nm": float(torque_limit_nm), "silent_timeout_s": 0.5,
                                         "max_consecutive_errors": 10})
-    if torque_port is not None:
+    if torque_section is not None:
+        out["torque_sensor"] = dict(torque_section)
+    elif torque_port is not None:
         out["torque_sensor"] = {"port": torque_port, "baudrate": 115200}
     return out
 
 
-def _start_torque_sensor(source):
+def _start_torque_sensor(source, kind: str = "native", can_channel: str | None = None):
+    """The emulated sensor of ``kind`` (``harness.sensors``), sampling in real time at 100 Hz:
+    (device, its config section), or (None, None) if it cannot be emulated here."""
+    from rwdither.harness import sensors
     try:
-        from rwdither.sim.torque_sensor_device import TorqueSensorDevice
+        emu = sensors.emulate(kind, sensors.EmulatorContext(source=source, rate_hz=100.0, noise_nm=0.0, seed=1,
+                                                            lockstep=False, can_channel=can_channel))
     except ImportError as e:
         print(f"note: no torque sensor emulated ({e})", flush=True)
         return None, None
-    dev, path = TorqueSensorDevice.open_pty(source=source, rate_hz=100.0, noise_nm=0.0, seed=1)
-    dev.start()
-    return dev, path
+    emu.device.start()
+    return emu.device, emu.section
 
 
 def run(args: argparse.Namespace) -> int:
@@ -506,13 +514,17 @@ def run(args: argparse.Namespace) -> int:
             can_section = {}
             print(f"serial wheel (NSP, {baudrate} baud): {port}", flush=True)
             print("faults: " + (", ".join(describe_fault(f) for f in faults) or "none"), flush=True)
-        tdev, tport = _start_torque_sensor(lambda: wheel.reaction_torque_nm)
+        kind = getattr(args, "sensor", None) or "native"
+        tdev, tsec = _start_torque_sensor(lambda: wheel.reaction_torque_nm, kind,
+                                          channel if args.wheel_bus == "can" else None)
+        tport = tsec.get("port") if tsec else None
         if tdev is not None:
             cleanups.append(getattr(tdev, "close", tdev.stop))
-            print(f"torque sensor: {tport}", flush=True)
+            print(f"torque sensor ({kind}): {tport or tsec}", flush=True)
         if args.write_config:
             doc = bench_config(args.wheel_bus, port, tport, dict(can_section),
-                               torque_limit_nm=wheel_params.motor_torque_limit_nm, baudrate=baudrate)
+                               torque_limit_nm=wheel_params.motor_torque_limit_nm, baudrate=baudrate,
+                               torque_section=tsec)
             Path(args.write_config).write_text(
                 "# Bench config for the running `rwdither emulate` (pty paths change every run).\n"
                 + yaml.safe_dump(doc, sort_keys=False))

@@ -25,7 +25,7 @@ import termios
 import threading
 import time
 import tty
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 from cobs import cobs
@@ -78,12 +78,13 @@ class TorqueSensorDevice:
     # ---------------------------------------------------------------- pty
     @classmethod
     def open_pty(cls, source: Callable[[], float], rate_hz: float = 100.0, noise_nm: float = 0.0,
-                 seed: int = 1) -> tuple["TorqueSensorDevice", str]:
+                 seed: int = 1, **kw: Any) -> tuple["TorqueSensorDevice", str]:
         """A device writing to the master side of a new pty; returns ``(device, slave_path)``.
 
         The slave is set raw (no echo, no line discipline, 8-bit clean). The master is
         non-blocking: when nobody reads and the pty buffer fills, frames are dropped and counted
         in ``write_errors`` rather than stalling the device. ``close()`` releases both ends.
+        ``kw`` go to the constructor (a subclass's own options).
         """
         master, slave = os.openpty()
         try:
@@ -101,7 +102,7 @@ class TorqueSensorDevice:
                 n = os.write(master, view)
                 view = view[n:]
 
-        dev = cls(write, source, rate_hz=rate_hz, noise_nm=noise_nm, seed=seed)
+        dev = cls(write, source, rate_hz=rate_hz, noise_nm=noise_nm, seed=seed, **kw)
         # The device keeps its own slave fd open so the pty (and its raw settings) persists while
         # a driver closes and reopens the path.
         dev._fds = (master, slave)
@@ -194,22 +195,28 @@ class TorqueSensorDevice:
         self.seq = (self.seq + 1) % 65536
         self.counters["samples"] += 1
         t_us = int(math.floor(t_s * 1e6))
-        packet = bytearray(encode_packet(seq, t_us, torque, int(status)))
         if self._silent or self._skip > 0:
             if not self._silent:
                 self._skip -= 1
             self.counters["frames_suppressed"] += 1
             return None
-        if self._corrupt_next:
-            self._corrupt_next = False
-            packet[-2] ^= 0xFF
-            packet[-1] ^= 0xFF
+        corrupt, self._corrupt_next = self._corrupt_next, False
+        if corrupt:
             self.counters["crc_corrupted"] += 1
-        frame = cobs.encode(bytes(packet)) + b"\x00"
+        frame = self._encode(seq, t_us, torque, int(status), corrupt)
         if self._send(frame):
             self.counters["frames_sent"] += 1
             return frame
         return None
+
+    def _encode(self, seq: int, t_us: int, torque_nm: float, status: int, corrupt: bool) -> bytes:
+        """One sample on the wire (this protocol: a COBS frame; ``corrupt``: its CRC inverted).
+        A device speaking another stream format overrides this."""
+        packet = bytearray(encode_packet(seq, t_us, torque_nm, status))
+        if corrupt:
+            packet[-2] ^= 0xFF
+            packet[-1] ^= 0xFF
+        return cobs.encode(bytes(packet)) + b"\x00"
 
     def _send(self, data: bytes) -> bool:
         with self._lock:

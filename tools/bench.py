@@ -18,6 +18,7 @@ from rwdither.fsw.config import ConfigError, build_table
 from rwdither.fsw.errors import ExitCode
 from rwdither.fsw.interfaces import Mode
 from rwdither.harness import bench as hb
+from rwdither.harness import sensors
 from rwdither.harness.bench import (BENCH_DEFAULTS, EXPERIMENTS, START_RATE_RAD_S, BenchParams, EmulatedRig,
                                     RealRig, Rig, default_log_paths, load_bench, log_paths_at)
 from rwdither.tools.cliutil import (dumps, fmt_value, held_log_records, input_file, number, out_dir, output_file,
@@ -43,6 +44,9 @@ def register(sub) -> None:
                         "crossing (default 700)")
     p.add_argument("--case", default="offset_dither", help="zero-crossing: compensation case")
     p.add_argument("--emulated", choices=("can", "serial"), help="lockstep against an in-process emulator")
+    p.add_argument("--sensor", type=sensors.kind_arg, default=None, metavar="KIND",
+                   help=f"with --emulated: the emulated torque sensor's kind ({', '.join(sensors.names())}; "
+                        f"default {sensors.DEFAULT_KIND}); a real bench reads torque_sensor.kind from its config")
     p.add_argument("--out", default="rwdither-out")
     p.add_argument("--log", metavar="PATH",
                    help="the experiment's telemetry log at PATH; further phases and the high-rate stream "
@@ -94,8 +98,11 @@ def main(args) -> int:
                                                              "flight": cfgmod.load(), "raw": {}}
         _check_args(args, bench["flight"])
         rig: Rig = EmulatedRig(bench["flight"], args.emulated,
-                               can_log_path=bench["bench"].can_log or str(out / "bench_can.asc"))
+                               can_log_path=bench["bench"].can_log or str(out / "bench_can.asc"),
+                               sensor_kind=getattr(args, "sensor", None) or sensors.DEFAULT_KIND)
     else:
+        if getattr(args, "sensor", None):
+            raise ConfigError("--sensor: applies to --emulated; a real bench takes torque_sensor.kind from its config")
         if not args.config:
             raise ConfigError("bench: a bench config is required (or --emulated can|serial)")
         bench = load_bench(args.config)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from rwdither.harness.emulate import (SERIAL_BAUDRATE, SlcanBridge, bench_config, describe_fault,  # noqa: F401
                                       parse_baudrate, parse_fault, run, serial_link_settings)
+from rwdither.harness import sensors
 
 
 def register(subparsers) -> None:
@@ -27,6 +28,8 @@ def register(subparsers) -> None:
                    help="serial wheel: inject a fault (repeatable). KIND: drop, corrupt_crc, delay, nack, stuck; "
                         "NAME: start_s, end_s (s since start), count, delay_s, commands (comma separated), "
                         "e.g. --fault delay:0.03 --fault nack:start_s=5:count=3 --fault stuck:start_s=10")
+    p.add_argument("--sensor", type=sensors.kind_arg, default=sensors.DEFAULT_KIND, metavar="KIND",
+                   help=f"the torque sensor's kind: {', '.join(sensors.names())} (default {sensors.DEFAULT_KIND})")
     p.add_argument("--write-config", default=None, metavar="FILE", help="write a bench config that connects here")
     p.add_argument("--duration", type=float, default=0.0,
                    help="stop after this many seconds (0 = until Ctrl-C or SIGTERM; the ptys close with it)")

@@ -1,0 +1,290 @@
+"""Reaction-torque sensor that streams one ASCII reading per line (sensors, DAQ front ends).
+
+A line is matched (``re.fullmatch``, surrounding white space stripped) against a configurable
+regular expression with a named ``value`` group and optional ``unit`` and ``status`` groups; lines
+end with a configurable terminator. ``LineDecoder`` is the pure, streaming part (never raises,
+every rejected line counted once under its cause); ``AsciiTorqueSensor`` is the driver, the native
+``SerialTorqueSensor`` with this decoder in place of the frame decoder (same surface, threaded or
+lockstep, same silence fault) plus a line-rate check.
+
+Spec: ``docs/torque_sensor.md`` section 5.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import re
+from dataclasses import dataclass, field, fields
+from typing import Any, Mapping
+
+from rwdither.drivers.serial_sensor import COUNTER_NAMES as NATIVE_COUNTERS
+from rwdither.drivers.serial_sensor import SerialTorqueSensor
+from rwdither.drivers.torque_protocol import DecodedSample
+from rwdither.fsw.config import ConfigError, build_table, choice, integer, num, text
+
+log = logging.getLogger(__name__)
+
+DEFAULT_PATTERN = (r"(?P<value>[-+]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]+)?)"
+                   r"\s*(?P<unit>[mkuµ]?N\.?m)?(?:\s+(?P<status>[A-Z]{2,5}))?")
+"""``+0.012345 N.m OK``: a decimal number, an optional unit (N.m, Nm, mN.m ...), an optional status word."""
+
+TERMINATORS = {"crlf": b"\r\n", "lf": b"\n", "cr": b"\r"}
+
+STATUS_DEVICE = 0x01    # the line's status word is not one of ok_status
+STATUS_UNIT = 0x02      # the line's unit is not the configured unit
+
+DECODER_COUNTERS = (
+    "frames",          # accepted lines (a value; possibly flagged by status or unit)
+    "garbage_lines",   # lines that do not match the pattern, or are not ASCII text
+    "partial_lines",   # lines longer than max_line_bytes (a lost terminator, a run of noise): dropped
+    "bad_values",      # lines whose value group is not a finite number
+    "unit_errors",     # lines with another unit than the configured one (flagged ERROR)
+    "status_flags",    # lines whose status word is not an ok_status (flagged ERROR)
+    "empty_lines",     # blank lines (idle fill), ignored
+    "garbage_bytes",   # bytes not part of an accepted line (terminators excluded)
+)
+
+
+class LineDecoder:
+    """Streaming line decoder; ``feed`` never raises on any byte string.
+
+    Samples come out as ``DecodedSample(version=0, seq, t_device_us=0, torque_nm=value, status)``,
+    ``seq`` counting accepted lines (modulo 2**16: a line format carries no sequence number, so
+    the driver sees no gaps; lost lines show in the rate check). ``status`` holds ``STATUS_DEVICE``
+    / ``STATUS_UNIT``. ``synced=False`` (a driver opening mid-stream) drops the first line
+    unexamined: it is almost always the tail of a line, and its tail can still match the pattern
+    with a wrong value (``0.012345`` -> ``2345``).
+    """
+
+    def __init__(self, pattern: str | re.Pattern = DEFAULT_PATTERN, terminator: bytes = b"\r\n", *,
+                 unit: str = "", ok_status: tuple[str, ...] = ("OK",), max_line_bytes: int = 128,
+                 synced: bool = True) -> None:
+        self.pattern = re.compile(pattern) if isinstance(pattern, str) else pattern
+        if not terminator:
+            raise ValueError("terminator must not be empty")
+        self.terminator = bytes(terminator)
+        self.unit = unit
+        self.ok_status = tuple(ok_status)
+        self.max_line_bytes = int(max_line_bytes)
+        self.counters: dict[str, int] = {k: 0 for k in DECODER_COUNTERS}
+        self._buf = bytearray()
+        self._overlong = False
+        self._probation = not synced
+        self._seq = 0
+        groups = self.pattern.groupindex
+        self._has_unit = "unit" in groups
+        self._has_status = "status" in groups
+
+    @property
+    def pending(self) -> int:
+        return len(self._buf)
+
+    def reset(self, synced: bool = False) -> None:
+        """Drop a partial line (garbage); unless ``synced`` the next line is dropped unexamined."""
+        self.counters["garbage_bytes"] += len(self._buf)
+        self._buf.clear()
+        self._overlong = False
+        self._probation = not synced
+
+    def feed(self, data: bytes) -> list[DecodedSample]:
+        out: list[DecodedSample] = []
+        self._buf += bytes(data)
+        term, tl = self.terminator, len(self.terminator)
+        start = 0
+        buf = self._buf
+        while True:
+            i = buf.find(term, start)
+            if i < 0:
+                break
+            line = bytes(buf[start:i])
+            start = i + tl
+            if self._overlong:                  # the tail of a line already counted as partial
+                self._overlong = False
+                self.counters["garbage_bytes"] += len(line)
+                continue
+            if self._probation:
+                self._probation = False
+                self.counters["garbage_bytes"] += len(line)
+                continue
+            if len(line) > self.max_line_bytes:
+                self.counters["partial_lines"] += 1
+                self.counters["garbage_bytes"] += len(line)
+                continue
+            self._line(line, out)
+        del buf[:start]
+        # keep a possibly split terminator: up to tl - 1 bytes beyond the limit
+        if len(buf) > self.max_line_bytes + tl - 1:
+            if not self._overlong and not self._probation:
+                self.counters["partial_lines"] += 1
+            self._probation = False
+            self._overlong = True
+            keep = tl - 1
+            drop = len(buf) - keep
+            self.counters["garbage_bytes"] += drop
+            del buf[:drop]
+        return out
+
+    def _line(self, line: bytes, out: list[DecodedSample]) -> None:
+        c = self.counters
+        try:
+            txt = line.decode("ascii").strip()
+        except UnicodeDecodeError:
+            c["garbage_lines"] += 1
+            c["garbage_bytes"] += len(line)
+            return
+        if not txt:
+            c["empty_lines"] += 1
+            c["garbage_bytes"] += len(line)
+            return
+        m = self.pattern.fullmatch(txt)
+        if m is None:
+            c["garbage_lines"] += 1
+            c["garbage_bytes"] += len(line)
+            return
+        try:
+            value = float(m.group("value"))
+        except (TypeError, ValueError, IndexError):
+            value = math.nan
+        if not math.isfinite(value):
+            c["bad_values"] += 1
+            c["garbage_bytes"] += len(line)
+            return
+        status = 0
+        if self.unit and self._has_unit and (m.group("unit") or "") != self.unit:
+            c["unit_errors"] += 1
+            status |= STATUS_UNIT
+        if self._has_status and self.ok_status:
+            word = m.group("status")
+            if word is not None and word not in self.ok_status:
+                c["status_flags"] += 1
+                status |= STATUS_DEVICE
+        c["frames"] += 1
+        self._seq = (self._seq + 1) % 65536
+        out.append(DecodedSample(0, self._seq, 0, value, status))
+
+
+def _default(f: Any, value: Any) -> Any:
+    return field(default=value, metadata=f.metadata)
+
+
+@dataclass(frozen=True)
+class AsciiSensorParams:
+    """An ASCII streaming torque sensor (config section ``torque_sensor`` with ``kind: ascii``).
+
+    ``torque_nm = scale * value - offset_nm``.
+    """
+
+    port: str = text(doc="pyserial URL: /dev/ttyUSB0, a pty path, socket://host:port")
+    baudrate: int = _default(integer(ge=1200, le=4_000_000, doc="line rate, bit/s"), 115200)
+    pattern: str = _default(text(doc="regular expression of one line: a named group value; optional unit, status"),
+                            DEFAULT_PATTERN)
+    terminator: str = _default(choice(*TERMINATORS, doc="line end: crlf, lf or cr"), "crlf")
+    unit: str = _default(text(doc="the unit the unit group must show ('' = not checked)"), "")
+    ok_status: str = _default(text(doc="comma-separated status words meaning valid ('' = not checked)"), "OK")
+    max_line_bytes: int = _default(integer(ge=4, le=4096, doc="a longer line is partial (dropped)"), 64)
+    scale: float = _default(num(doc="N-m per value unit"), 1.0)
+    offset_nm: float = _default(num(doc="zero-torque reading (after scaling), subtracted"), 0.0)
+    timeout_s: float = _default(num(gt=0, le=5, doc="blocking read timeout of the reader thread"), 0.05)
+    stale_after_s: float = _default(num(gt=0, le=60, doc="no line for this long -> silent"), 0.1)
+    rate_hz: float = _default(num(ge=0, le=100_000, doc="expected line rate (0 = not checked)"), 100.0)
+    rate_tolerance: float = _default(num(gt=0, lt=1, doc="a window's rate off by more than this fraction is a "
+                                                         "rate change"), 0.2)
+    rate_window_s: float = _default(num(gt=0, le=60, doc="the rate is measured over windows this long"), 1.0)
+
+    @property
+    def ok_words(self) -> tuple[str, ...]:
+        return tuple(w.strip() for w in self.ok_status.split(",") if w.strip())
+
+    def validate(self, path: str) -> None:
+        if not self.port.strip():
+            raise ConfigError(f"{path}.port: must not be empty")
+        if self.scale == 0.0:
+            raise ConfigError(f"{path}.scale: must be non-zero")
+        try:
+            rx = re.compile(self.pattern)
+        except (re.error, RecursionError, OverflowError) as e:
+            raise ConfigError(f"{path}.pattern: not a regular expression: {e}") from None
+        if "value" not in rx.groupindex:
+            raise ConfigError(f"{path}.pattern: needs a named group value: (?P<value>...)")
+        if self.unit and "unit" not in rx.groupindex:
+            raise ConfigError(f"{path}.unit: the pattern has no unit group to check it against")
+        if self.rate_hz and self.rate_window_s * self.rate_hz < 5:
+            raise ConfigError(f"{path}.rate_window_s: {self.rate_window_s:g} s holds fewer than 5 lines at "
+                              f"{self.rate_hz:g} Hz; the rate check needs more")
+        if self.rate_hz and self.stale_after_s * self.rate_hz < 1:
+            raise ConfigError(f"{path}.stale_after_s: {self.stale_after_s:g} s is shorter than one line period "
+                              f"at {self.rate_hz:g} Hz")
+        line_bits = 10 * (self.max_line_bytes + len(TERMINATORS[self.terminator]))
+        if self.rate_hz * line_bits > self.baudrate:
+            raise ConfigError(f"{path}.rate_hz: {self.rate_hz:g} lines/s of up to {self.max_line_bytes} bytes "
+                              f"need {self.rate_hz * line_bits:.0f} bit/s, more than baudrate {self.baudrate}")
+
+
+DEFAULTS: dict[str, Any] = {f.name: f.default for f in fields(AsciiSensorParams) if f.name != "port"}
+
+
+def load_params(data: Mapping[str, Any], path: str = "torque_sensor") -> AsciiSensorParams:
+    """Validate a ``torque_sensor`` mapping (without its ``kind``); absent keys take ``DEFAULTS``."""
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{path}: must be a mapping, got {type(data).__name__}")
+    return build_table(AsciiSensorParams, {**DEFAULTS, **dict(data)}, path)
+
+
+def decoder_for(p: AsciiSensorParams, synced: bool = True) -> LineDecoder:
+    return LineDecoder(p.pattern, TERMINATORS[p.terminator], unit=p.unit, ok_status=p.ok_words,
+                       max_line_bytes=p.max_line_bytes, synced=synced)
+
+
+class AsciiTorqueSensor(SerialTorqueSensor):
+    """ASCII line-stream torque sensor: the serial sensor driver with a ``LineDecoder``.
+
+    Beyond the native driver's checks it measures the line rate over ``rate_window_s`` windows of
+    its clock; a window whose rate differs from ``rate_hz`` by more than ``rate_tolerance`` counts
+    one ``rate_changes`` (latched until a window is on rate again) and logs the measured rate. The
+    ``status`` and ``unit`` flags make a sample ERROR (``status_errors``).
+    """
+
+    COUNTER_NAMES = tuple(k for k in NATIVE_COUNTERS if k not in (
+        "crc_errors", "bad_length", "cobs_errors", "bad_version", "tail_recoveries", "gaps", "duplicates",
+        "seq_resets")) + tuple(k for k in DECODER_COUNTERS if k not in NATIVE_COUNTERS) + ("rate_changes",)
+    DECODER_ERRORS = ("garbage_lines", "partial_lines", "bad_values", "unit_errors")
+    TRACKS_SEQ = False
+
+    params: AsciiSensorParams      # type: ignore[assignment]
+
+    def __init__(self, params: AsciiSensorParams, clock: Any, threaded: bool = True,
+                 *, reopen_interval_s: float = 0.5) -> None:
+        super().__init__(params, clock, threaded, reopen_interval_s=reopen_interval_s)  # type: ignore[arg-type]
+        self._window_start_s: float | None = None
+        self._window_lines = 0
+        self._off_rate = False
+        self.measured_rate_hz: float | None = None
+
+    def _make_decoder(self) -> LineDecoder:
+        return decoder_for(self.params, synced=False)
+
+    def _ingest(self, data: bytes, t_s: float) -> int:
+        n = super()._ingest(data, t_s)
+        self._rate_check(n, t_s)
+        return n
+
+    def _rate_check(self, n: int, t_s: float) -> None:
+        p = self.params
+        if not p.rate_hz:
+            return
+        if self._window_start_s is None:
+            self._window_start_s, self._window_lines = t_s, 0
+            return
+        self._window_lines += n
+        span = t_s - self._window_start_s
+        if span < p.rate_window_s:
+            return
+        rate = self._window_lines / span
+        self.measured_rate_hz = rate
+        self._window_start_s, self._window_lines = t_s, 0
+        if abs(rate / p.rate_hz - 1.0) > p.rate_tolerance:
+            if not self._off_rate:
+                self._off_rate = True
+                self._count_error("rate_changes", f"line rate {rate:.1f} Hz, expected {p.rate_hz:g} Hz")
+        else:
+            self._off_rate = False
