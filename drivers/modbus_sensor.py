@@ -302,6 +302,7 @@ class ModbusTorqueSensor:
         self._silent_latched = False
         self._next_reopen_s = 0.0
         self._next_poll_s = 0.0
+        self._poll_t0: float | None = None
         self._poll_k = 0
         self._fault: str | None = None
         self._running = False
@@ -318,6 +319,7 @@ class ModbusTorqueSensor:
             raise DriverError(f"torque sensor: cannot open {self.params.port!r}: {err}")
         self._started_s = self.clock.now_s()
         self._next_poll_s = self._started_s
+        self._poll_t0 = None
         self._poll_k = 0
         self._running = True
         if self.threaded:
@@ -393,14 +395,17 @@ class ModbusTorqueSensor:
 
     # ---------------------------------------------------------------- internals
     def _advance_schedule(self, now: float, period: float) -> None:
-        t0 = self._started_s or 0.0
+        """The next poll: one period after the previous slot (slots count from the first poll);
+        slots the host (or a long timeout) overran are skipped and counted in ``overruns``."""
+        if self._poll_t0 is None:
+            self._poll_t0, self._poll_k = now, 0
         self._poll_k += 1
-        due = t0 + self._poll_k * period
-        if now > due + period:
-            missed = int((now - due) / period)
+        due = self._poll_t0 + self._poll_k * period
+        if now > due + 1e-9 * period:
+            missed = int((now - due) / period) + 1
             self.counters["overruns"] += 1
             self._poll_k += missed
-            due = t0 + self._poll_k * period
+            due = self._poll_t0 + self._poll_k * period
         self._next_poll_s = due
 
     def _trace(self, sending: bool, data: bytes) -> bytes:
