@@ -113,7 +113,7 @@ class LineDecoder:
             self._line(line, out)
         del buf[:start]
         # keep a possibly split terminator: up to tl - 1 bytes beyond the limit
-        if len(buf) > self.max_line_bytes + tl - 1:
+        if len(buf) > self.max_line_bytes + tl - 1 or (self._overlong and len(buf) > tl - 1):
             if not self._overlong and not self._probation:
                 self.counters["partial_lines"] += 1
             self._probation = False
