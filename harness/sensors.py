@@ -169,8 +169,9 @@ def _modbus_emulate(ctx: EmulatorContext) -> EmulatedSensor:
     sec: dict[str, Any] = {"kind": "modbus", "port": path, "baudrate": 115200, **MODBUS_EMULATED,
                            "poll_hz": float(ctx.rate_hz)}
     if ctx.lockstep:
-        # the rig's clock stands still during a poll: the timeout is wall time spent, not bench time
-        sec.update({"timeout_s": 0.5, "stale_after_s": _stale_s(ctx, 0.1)})
+        # the rig's clock stands still during a poll: the timeout is wall time spent per unanswered
+        # poll, not bench time; a reply later than that (a stalled host) is one missed reading
+        sec.update({"timeout_s": 0.05, "stale_after_s": _stale_s(ctx, 0.1)})
     else:
         sec.update({"timeout_s": 0.05, "stale_after_s": 0.25})
     return EmulatedSensor(dev, sec)

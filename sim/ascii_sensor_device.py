@@ -15,11 +15,11 @@ from __future__ import annotations
 
 from typing import Any, Callable
 
-from rwdither.drivers.ascii_sensor import TERMINATORS
 from rwdither.drivers.torque_protocol import DeviceStatus
 from rwdither.sim.torque_sensor_device import TorqueSensorDevice
 
 DEFAULT_FORMAT = "{value:+.6f} N.m {status}"
+TERMINATORS = {"crlf": b"\r\n", "lf": b"\n", "cr": b"\r"}
 
 
 class AsciiSensorDevice(TorqueSensorDevice):

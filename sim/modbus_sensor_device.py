@@ -29,12 +29,36 @@ import time
 import tty
 from typing import Any, Callable
 
+import struct
+
 import numpy as np
 
-from rwdither.drivers.modbus_sensor import (DATA_TYPES, FUNCTION_CODES, ModbusSensorParams, int_limits,
-                                            raw_to_registers, with_crc)
-
 log = logging.getLogger(__name__)
+
+# The device's own register encoding (written independently of the driver's decoder, so a test of one
+# against the other checks both): type -> (registers, struct format, integer limits or None).
+_TYPES = {"int16": (1, ">h", (-32768, 32767)), "uint16": (1, ">H", (0, 65535)),
+          "int32": (2, ">i", (-(1 << 31), (1 << 31) - 1)), "float32": (2, ">f", None)}
+
+
+def encode_registers(value: float, data_type: str, word_order: str = "big", byte_order: str = "big") -> list[int]:
+    """``value`` in the registers of ``data_type``: integers rounded and saturated at the type's
+    limits, float32 saturating to +-inf; ``word_order`` big = most significant register first,
+    ``byte_order`` little = the two bytes of each register swapped."""
+    n, fmt, limits = _TYPES[data_type]
+    if limits is None:
+        try:
+            b = struct.pack(fmt, float(value))
+        except OverflowError:
+            b = struct.pack(fmt, math.copysign(math.inf, value))
+    else:
+        lo, hi = limits
+        v = int(round(value)) if math.isfinite(value) else (hi if value > 0 else lo)
+        b = struct.pack(fmt, min(hi, max(lo, v)))
+    if byte_order != "big":
+        b = b"".join(b[i:i + 2][::-1] for i in range(0, len(b), 2))
+    words = [int.from_bytes(b[2 * i:2 * i + 2], "big") for i in range(n)]
+    return words if word_order == "big" else words[::-1]
 
 STATUS_OVERRANGE = 0x0001
 STATUS_FAULT = 0x0002
@@ -56,11 +80,14 @@ def _raw_pty() -> tuple[int, int, str]:
 class ModbusSensorDevice:
     """A Modbus RTU torque sensor (pymodbus server) behind a faultable pty line.
 
-    ``layout`` is a ``ModbusSensorParams`` (unit id, function, register, data type, orders, scale,
-    status register); the device serves exactly what a driver with that config reads.
+    ``layout`` is any object with the register map's attributes (a driver's
+    ``ModbusSensorParams`` serves): ``unit_id``, ``function`` (``holding``/``input``),
+    ``register``, ``data_type``, ``word_order``, ``byte_order``, ``scale``, ``offset_nm``,
+    ``status_register`` (-1 = none), and the line's ``baudrate``, ``parity``, ``stopbits``; the
+    device serves what a driver with that map reads.
     """
 
-    def __init__(self, source: Callable[[], float], layout: ModbusSensorParams, rate_hz: float = 100.0,
+    def __init__(self, source: Callable[[], float], layout: Any, rate_hz: float = 100.0,
                  noise_nm: float = 0.0, seed: int = 1, *, full_scale_nm: float = 2.0) -> None:
         if not (rate_hz > 0 and math.isfinite(rate_hz)):
             raise ValueError(f"rate_hz must be > 0, got {rate_hz!r}")
@@ -78,7 +105,9 @@ class ModbusSensorDevice:
             "samples", "requests", "replies", "dropped", "crc_corrupted", "truncated", "garbage_bytes",
             "exceptions", "source_errors", "overruns")}
         lo = min(layout.register, layout.status_register if layout.status_register >= 0 else layout.register)
-        n = max(layout.register + DATA_TYPES[layout.data_type][0],
+        if layout.data_type not in _TYPES or layout.function not in ("holding", "input"):
+            raise ValueError(f"unsupported register map: {layout.data_type} in {layout.function} registers")
+        n = max(layout.register + _TYPES[layout.data_type][0],
                 layout.status_register + 1 if layout.status_register >= 0 else 0) - lo
         self._block_start = lo
         self._block = [0] * n
@@ -98,7 +127,7 @@ class ModbusSensorDevice:
 
     # ---------------------------------------------------------------- line
     @classmethod
-    def open_pty(cls, source: Callable[[], float], layout: ModbusSensorParams, rate_hz: float = 100.0,
+    def open_pty(cls, source: Callable[[], float], layout: Any, rate_hz: float = 100.0,
                  noise_nm: float = 0.0, seed: int = 1) -> tuple["ModbusSensorDevice", str]:
         """Start the server on a pty pair; returns ``(device, path the driver opens)``. The register
         image holds the torque at ``t = 0`` until the first ``emit_once``/``start``."""
@@ -293,11 +322,10 @@ class ModbusSensorDevice:
             torque = math.copysign(self.full_scale_nm, torque)
             status |= STATUS_OVERRANGE
         raw = (torque + lay.offset_nm) / lay.scale
-        if lay.data_type != "float32":
-            lo, hi = int_limits(lay.data_type)
-            if not lo < round(raw) < hi:
-                status |= STATUS_OVERRANGE
-        regs = raw_to_registers(raw, lay.data_type, lay.word_order, lay.byte_order)
+        limits = _TYPES[lay.data_type][2]
+        if limits is not None and not limits[0] < round(raw) < limits[1]:
+            status |= STATUS_OVERRANGE
+        regs = encode_registers(raw, lay.data_type, lay.word_order, lay.byte_order)
         image = list(self._block)
         off = lay.register - self._block_start
         image[off:off + len(regs)] = regs
@@ -353,7 +381,3 @@ class ModbusSensorDevice:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-
-def exception_reply(unit_id: int, function: str, code: int) -> bytes:
-    """The RTU exception reply a device sends (for tests and the docs' worked example)."""
-    return with_crc(bytes([unit_id, FUNCTION_CODES[function] | 0x80, code]))

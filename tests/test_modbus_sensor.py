@@ -29,7 +29,11 @@ from rwdither.fsw.clock import MonotonicClock, SimClock
 from rwdither.fsw.config import ConfigError
 from rwdither.fsw.interfaces import SampleStatus, TorqueSensor
 from rwdither.harness.sensors import MODBUS_EMULATED
-from rwdither.sim.modbus_sensor_device import STATUS_OVERRANGE, ModbusSensorDevice, exception_reply
+from rwdither.sim.modbus_sensor_device import STATUS_OVERRANGE, ModbusSensorDevice, encode_registers
+
+
+def exception_reply(unit_id: int, function: str, code: int) -> bytes:
+    return with_crc(bytes([unit_id, {"holding": 3, "input": 4}[function] | 0x80, code]))
 
 
 def crc_bitwise(data: bytes) -> int:
@@ -129,6 +133,7 @@ def test_MBS_001_the_driver_sends_the_golden_request_on_the_pty(pty_rig):
 ])
 def test_MBS_002_known_register_layouts(value, dtype, word, byte, regs):
     assert raw_to_registers(value, dtype, word, byte) == regs
+    assert encode_registers(value, dtype, word, byte) == regs          # the device's own encoder
     assert registers_to_raw(regs, dtype, word, byte) == value
 
 
@@ -142,6 +147,7 @@ def test_MBS_002_any_register_image_round_trips(dtype, word, byte, regs):
     if math.isnan(raw):
         return                                     # NaN payloads are not unique
     assert raw_to_registers(raw, dtype, word, byte) == regs
+    assert encode_registers(raw, dtype, word, byte) == regs
 
 
 # ------------------------------------------------------------------------------- MBS-003 rejection, fuzzing
