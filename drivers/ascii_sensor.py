@@ -7,7 +7,7 @@ every rejected line counted once under its cause); ``AsciiTorqueSensor`` is the 
 ``SerialTorqueSensor`` with this decoder in place of the frame decoder (same surface, threaded or
 lockstep, same silence fault) plus a line-rate check.
 
-Spec: ``docs/torque_sensor.md`` section 5.
+Spec: ``docs/torque_sensor.md`` section 6.
 """
 from __future__ import annotations
 

@@ -14,7 +14,7 @@ raises; returns the registers or the name of the failed check), ``registers_to_r
 the line, so a config whose poll rate the line cannot carry is refused). The driver uses pymodbus
 for the transaction and ``decode_response`` to say why a transaction that pymodbus gave up on
 failed (CRC, short frame, wrong unit ...), so every failure is counted under its cause.
-Spec: ``docs/torque_sensor.md`` section 4.
+Spec: ``docs/torque_sensor.md`` section 5.
 """
 from __future__ import annotations
 

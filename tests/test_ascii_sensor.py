@@ -1,5 +1,5 @@
 """ASCII line-stream torque sensor: the line decoder, its config, and the driver against the emulated
-sensor on a pty (spec: docs/torque_sensor.md section 5).
+sensor on a pty (spec: docs/torque_sensor.md section 6).
 
 Requirements exercised:
   ASC-001 golden lines decode to their value, unit and status; custom patterns and terminators

@@ -1,5 +1,5 @@
 """Modbus RTU torque sensor: frame layer, config and bus budget, and the driver against pymodbus's
-server on a pty pair (spec: docs/torque_sensor.md section 4).
+server on a pty pair (spec: docs/torque_sensor.md section 5).
 
 Requirements exercised:
   MBS-001 golden request and reply frames, CRC worked by hand, agree with pymodbus's own framer
