@@ -94,9 +94,11 @@ def test_MBS_001_request_and_reply_agree_with_pymodbus():
 
     req = build_request(7, 0x04, 100, 3)
     assert req == bytes.fromhex("070400640003F1B2")
+    from pymodbus.pdu.register_message import ReadHoldingRegistersRequest
     framer = FramerRTU(DecodePDU(False))
     pdu = ReadInputRegistersRequest(address=100, count=3, dev_id=7)
     assert framer.buildFrame(pdu) == req
+    assert framer.buildFrame(ReadHoldingRegistersRequest(address=0, count=1, dev_id=1)) == build_request(1, 3, 0, 1)
     reply = bytes.fromhex("07040600003039000094 3E".replace(" ", ""))
     assert crc_bitwise(reply[:-2]) == 0x3E94 and reply == with_crc(reply[:-2])
     regs = decode_response(reply, 7, 0x04, 3)
