@@ -417,3 +417,23 @@ def test_MBS_002_float_register_layout_on_the_pty():
     finally:
         drv.stop()
         dev.close()
+
+
+@settings(max_examples=500, deadline=None)
+@given(frame=st.binary(max_size=40), unit=st.integers(1, 247), fc=st.sampled_from([3, 4]), count=st.integers(1, 16))
+def test_MBS_003_decoder_property_any_bytes(frame, unit, fc, count):
+    """Any bytes: a list of ``count`` registers or one of the named causes; never an exception."""
+    out = decode_response(frame, unit, fc, count)
+    if isinstance(out, list):
+        assert len(out) == count and all(0 <= r <= 0xFFFF for r in out)
+    else:
+        assert out in RESPONSE_ERRORS
+
+
+@settings(max_examples=300, deadline=None)
+@given(unit=st.integers(1, 247), fc=st.sampled_from([3, 4]), regs=st.lists(st.integers(0, 0xFFFF), min_size=1,
+                                                                           max_size=16))
+def test_MBS_003_decoder_property_valid_replies_decode_to_their_registers(unit, fc, regs):
+    body = bytes([unit, fc, 2 * len(regs)]) + b"".join(r.to_bytes(2, "big") for r in regs)
+    assert decode_response(with_crc(body), unit, fc, len(regs)) == regs
+    assert decode_response(with_crc(body), unit % 247 + 1, fc, len(regs)) == "unit_errors"
