@@ -168,3 +168,41 @@ def test_SNK_005_emulate_writes_a_section_the_bench_loads(kind, tmp_path):
             drv.stop()
     finally:
         dev.close()
+
+
+def test_SNK_005_bench_in_real_time_against_the_emulator_process(tmp_path):
+    """``rwdither emulate --wheel-bus serial --sensor modbus --write-config CFG`` and ``rwdither bench
+    CFG`` as two processes in real time, as with hardware: the config names the kind, the bench's
+    sensor reads the emulated one throughout a coastdown (0 faults, the reaction torque it logs is
+    the friction torque of the coasting wheel, not zero). Modbus: the kind whose emulator has the
+    most parts (pymodbus's server, the relay, the sampler); the others' real-time path is the
+    in-process test above."""
+    kind = "modbus"
+    import subprocess
+    import sys
+
+    import numpy as np
+    import yaml
+
+    from emulator_proc import REPO, start_emulator
+    from rwdither.fsw.telemetry.log import read_log
+
+    cfg = tmp_path / "bench.yaml"
+    proc, lines = start_emulator(cfg, "--wheel-bus", "serial", "--sensor", kind, duration_s=60.0)
+    try:
+        assert any(ln.startswith(f"torque sensor ({kind}): /dev/") for ln in lines), lines
+        doc = yaml.safe_load(cfg.read_text())
+        assert doc["torque_sensor"]["kind"] == kind
+        out = tmp_path / "out"
+        r = subprocess.run([sys.executable, "-m", "rwdither.tools.cli", "bench", str(cfg), "--experiment",
+                            "coastdown", "--duration", "3", "--rate", "3", "--json", "--out", str(out)],
+                           capture_output=True, text=True, cwd=REPO, timeout=120)
+    finally:
+        proc.terminate()
+        proc.communicate(timeout=15)
+    assert r.returncode == 0, r.stderr
+    m = json.loads(r.stdout)
+    assert m["faults"] == 0 and m["cycles"] > 0
+    hr = read_log(next(p["hr"] for p in m["phases"] if p["phase"] == "coast"))
+    tr = np.asarray(hr["reaction_torque_nm"], dtype=float)
+    assert len(tr) > 50 and np.all(np.isfinite(tr)) and np.median(np.abs(tr)) > 1e-4
