@@ -206,3 +206,41 @@ def test_SNK_005_bench_in_real_time_against_the_emulator_process(tmp_path):
     hr = read_log(next(p["hr"] for p in m["phases"] if p["phase"] == "coast"))
     tr = np.asarray(hr["reaction_torque_nm"], dtype=float)
     assert len(tr) > 50 and np.all(np.isfinite(tr)) and np.median(np.abs(tr)) > 1e-4
+
+
+def test_SNK_006_native_frames_fuzzed_10_5_every_bad_one_counted():
+    """The native kind at the same fuzzing depth as the others: 10^5 mutated frames (bit flips, byte
+    replacement, insertion, deletion, truncation; zeros inside a frame split it), each followed by a
+    delimiter, through ``FrameDecoder``: no exception; every non-empty chunk is a frame or counted
+    once under its cause; what is accepted is the original sample, but for CRC-16 coincidences."""
+    import random
+
+    from cobs import cobs
+
+    from rwdither.drivers.torque_protocol import FrameDecoder, decode_packet, encode_sample
+    rng = random.Random(404)
+    good = encode_sample(7, 123456, 0.0125, 0)[:-1]          # the 15 encoded bytes, no delimiter
+    golden = decode_packet(cobs.decode(good))
+    dec = FrameDecoder(synced=True)
+    chunks = 0
+    accepted_changed = 0
+    for i in range(100_000):
+        f = bytearray(good)
+        op = i % 5
+        if op == 0:
+            f[rng.randrange(len(f))] ^= 1 << rng.randrange(8)
+        elif op == 1:
+            f[rng.randrange(len(f))] = rng.randrange(256)
+        elif op == 2:
+            f.insert(rng.randrange(len(f) + 1), rng.randrange(256))
+        elif op == 3:
+            del f[rng.randrange(len(f))]
+        else:
+            f = f[:rng.randrange(len(f))]
+        chunks += sum(1 for part in bytes(f).split(b"\x00") if part)
+        for s in dec.feed(bytes(f) + b"\x00"):
+            accepted_changed += s != golden        # the original recovered intact (e.g. from a chunk's tail) is fine
+    c = dec.counters
+    assert c["frames"] + c["crc_errors"] + c["bad_length"] + c["cobs_errors"] + c["bad_version"] == chunks
+    assert c["crc_errors"] > 10_000 and c["bad_length"] > 10_000
+    assert accepted_changed <= 10
