@@ -78,10 +78,9 @@ def get(name: str, path: str = "torque_sensor.kind") -> SensorKind:
 
 def kind_arg(text: str) -> str:
     """argparse ``type=`` for ``--sensor KIND``."""
-    try:
-        return get(text, "--sensor").name
-    except ConfigError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
+    if text not in KINDS:
+        raise argparse.ArgumentTypeError(f"sensor kind {text!r} is not available (kinds: {', '.join(KINDS)})")
+    return text
 
 
 def split(section: Mapping[str, Any], path: str = "torque_sensor") -> tuple[SensorKind, dict]:
