@@ -123,10 +123,11 @@ def sim_offset_dither():
     return run(FLIGHT.with_case("offset_dither"))[0].metrics
 
 
-@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("kind", [k for k in KINDS if k != "native"])
 def test_SNK_004_zero_crossing_on_each_kind_matches_the_simulation(kind, sim_offset_dither, tmp_path, capsys):
     """``rwdither bench --emulated can --sensor KIND --experiment zero-crossing --case offset_dither
-    --json``, shortened to the 90 s around the crossing (hand-over at 700 s, as HIL-001): 0 faults,
+    --json``, shortened to the 90 s around the crossing (hand-over at 700 s, as HIL-001, which is
+    this run for the native kind, the rig's default: tests/test_bench.py): 0 faults,
     peak roll error within 10 % of the simulation's and stuck time within 3 s (HIL-001's tolerance:
     the bench's own parts, the 100 Hz drive cycle, the tach re-quantization and the sensor's
     sampling, move it; measured: native +2.0 %, modbus and ascii +2.6 %, both of which carry the
