@@ -259,13 +259,10 @@ class RealRig(Rig):
             p = SerialWheelParams.from_mapping(raw["serial_wheel"])
             self.backend = NspWheel(p, NspTable.load(), fmt, self.clock, threaded=True)
             self.drive_hz = p.poll_hz
-        ts = raw.get("torque_sensor")
-        if isinstance(ts, dict) and ts.get("kind") == "cia404":
-            from rwdither.harness.cia404 import build_cia404
-            self.sensor = build_cia404(ts, self.backend, self.clock, threaded=True)
-        elif ts:
-            from rwdither.drivers.serial_sensor import SerialTorqueSensor, load_params
-            self.sensor = SerialTorqueSensor(load_params(raw["torque_sensor"]), self.clock, threaded=True)
+        if raw.get("torque_sensor"):
+            from rwdither.harness import sensors
+            self.sensor = sensors.build(raw["torque_sensor"], self.clock, threaded=True,
+                                        ctx=sensors.SensorContext(backend=self.backend))
 
 
 class EmulatedRig(Rig):
@@ -278,12 +275,12 @@ class EmulatedRig(Rig):
         """``can_log_path``: raw CAN log of the emulated bus (``.asc``, ``.blf``, ...; '' = none).
         ``eds_path``: CAN: the EDS the emulated drive presents (with its defaults) and the driver
         reads ('' = the project's).
-        ``sensor_kind``: ``native`` (the serial sensor on a pty) or ``cia404`` (a CANopen node beside
-        the drive on the CAN bus, ``harness.cia404``).
+        ``sensor_kind``: the torque sensor's kind (``harness.sensors``); ``cia404`` is a CANopen node
+        beside the drive on the CAN bus (``harness.cia404``).
         ``sensor_gain``, ``sensor_offset_nm``: the simulated sensor reports ``gain * T_r + offset``
         (a reversed, mis-scaled or offset sensor for the calibration's tests)."""
-        if sensor_kind not in ("native", "cia404"):
-            raise ConfigError(f"sensor kind: must be native or cia404, got {sensor_kind!r}")
+        from rwdither.harness import sensors
+        sensors.get(sensor_kind, "sensor kind")
         if sensor_kind == "cia404" and wheel_bus != "can":
             raise ConfigError("sensor kind cia404: needs the CAN wheel bus")
         self.sensor_kind = sensor_kind
@@ -336,18 +333,18 @@ class EmulatedRig(Rig):
         self.sensor = None
         self.sensor_device = None
         if sensor and sensor_kind == "cia404":
-            from rwdither.harness.cia404 import build_cia404, emulated_section
-            self.sensor = build_cia404(emulated_section(), self.backend, self.clock, threaded=False)
+            from rwdither.harness.cia404 import emulated_section
+            self.sensor = sensors.build(emulated_section(), self.clock, threaded=False,
+                                        ctx=sensors.SensorContext(backend=self.backend))
         elif sensor:
-            from rwdither.drivers.serial_sensor import SerialTorqueSensor, load_params
-            from rwdither.sim.torque_sensor_device import TorqueSensorDevice
             truth = self.truth
-            self.sensor_device, path = TorqueSensorDevice.open_pty(
-                source=lambda: truth.reaction_torque_nm, rate_hz=self.drive_hz, noise_nm=sensor_noise_nm, seed=7,
-                gain=sensor_gain, offset_nm=sensor_offset_nm)
+            emu = sensors.emulate(sensor_kind, sensors.EmulatorContext(
+                source=lambda: sensor_gain * truth.reaction_torque_nm + sensor_offset_nm, rate_hz=self.drive_hz,
+                noise_nm=sensor_noise_nm, seed=7, lockstep=True, can_channel=ch if wheel_bus == "can" else None))
+            self.sensor_device = emu.device
             self._closers.insert(0, self.sensor_device.close)
-            self.sensor = SerialTorqueSensor(load_params({"port": path, "stale_after_s": 5.0 / self.drive_hz}),
-                                             self.clock, threaded=False)
+            self.sensor = sensors.build(emu.section, self.clock, threaded=False,
+                                        ctx=sensors.SensorContext(backend=self.backend))
 
     def tick(self, t_s: float) -> None:
         super().tick(t_s)

@@ -18,6 +18,7 @@ from rwdither.fsw.config import ConfigError, build_table
 from rwdither.fsw.errors import ExitCode
 from rwdither.fsw.interfaces import Mode
 from rwdither.harness import bench as hb
+from rwdither.harness import sensors
 from rwdither.harness.bench import (BENCH_DEFAULTS, EXPERIMENTS, START_RATE_RAD_S, BenchParams, EmulatedRig,
                                     RealRig, Rig, default_log_paths, load_bench, log_paths_at)
 from rwdither.harness.calibration import calibrate
@@ -46,6 +47,9 @@ def register(sub) -> None:
     p.add_argument("--emulated", choices=("can", "serial"), help="lockstep against an in-process emulator")
     p.add_argument("--eds", metavar="FILE", default=None,
                    help="--emulated can: the drive's EDS; the emulated drive presents it with its defaults")
+    p.add_argument("--sensor", type=sensors.kind_arg, default=None, metavar="KIND",
+                   help=f"with --emulated: the emulated torque sensor's kind ({', '.join(sensors.names())}; "
+                        f"default {sensors.DEFAULT_KIND}); a real bench reads torque_sensor.kind from its config")
     p.add_argument("--out", default="rwdither-out")
     p.add_argument("--log", metavar="PATH",
                    help="the experiment's telemetry log at PATH; further phases and the high-rate stream "
@@ -121,8 +125,11 @@ def main(args) -> int:
         _check_args(args, bench["flight"])
         eds = getattr(args, "eds", None) or ((bench["raw"].get("can") or {}).get("eds") or "")
         rig: Rig = EmulatedRig(bench["flight"], args.emulated,
-                               can_log_path=bench["bench"].can_log or str(out / "bench_can.asc"), eds_path=eds)
+                               can_log_path=bench["bench"].can_log or str(out / "bench_can.asc"), eds_path=eds,
+                               sensor_kind=getattr(args, "sensor", None) or sensors.DEFAULT_KIND)
     else:
+        if getattr(args, "sensor", None):
+            raise ConfigError("--sensor: applies to --emulated; a real bench takes torque_sensor.kind from its config")
         if not args.config:
             raise ConfigError("bench: a bench config is required (or --emulated can|serial)")
         bench = load_bench(args.config)
