@@ -117,7 +117,14 @@ class DriveReceiver:
         self._unexpected = _Density(unexpected_limit)
         self._lock = threading.RLock()
         self._tpdo_cond = threading.Condition(self._lock)
+        self._shared_cobs: frozenset[int] = frozenset()   # other nodes' COB-IDs on this bus
         self._reset_receiver()
+
+    def share_cob_ids(self, cob_ids: Any) -> None:
+        """Another node shares this bus (a CiA 404 torque sensor, ``drivers.cia404_sensor``): frames
+        on its ``cob_ids`` belong to that node's driver, so the drive's receiver neither reads nor
+        counts them as unexpected (a sensor's 100 TPDOs a second would otherwise fault it)."""
+        self._shared_cobs = self._shared_cobs | frozenset(int(c) for c in cob_ids)
 
     def _reset_receiver(self) -> None:
         self._cycling = False                # the master cycles the drive: state changes are faults
@@ -364,7 +371,7 @@ class CanFrameDecoder(DriveReceiver):
         super().__init__(params, tach_format, clock, malformed_limit=malformed_limit,
                          unexpected_limit=unexpected_limit, counter_names=counter_names)
         self.listen_counters: dict[str, int] = {k: 0 for k in (
-            "sync", "rpdo", "nmt", "sdo_rx", "sdo_tx", "master_heartbeat")}
+            "sync", "rpdo", "nmt", "sdo_rx", "sdo_tx", "master_heartbeat", "other_nodes")}
         self.last_target: tuple[float, int, float] | None = None      # t_s, controlword, torque_nm
         self.on_sample: Callable[[TachSample, TorqueSample | None], None] | None = None
         self.on_target: Callable[[float, int, float], None] | None = None
@@ -387,6 +394,9 @@ class CanFrameDecoder(DriveReceiver):
         t = float(msg.timestamp)
         with self._lock:
             self._t_now_s = t
+        if msg.arbitration_id in self._shared_cobs and not (msg.is_extended_id or msg.is_error_frame):
+            self.listen_counters["other_nodes"] += 1
+            return
         if msg.is_error_frame or msg.is_extended_id or msg.is_remote_frame or not self._on_master_frame(msg, t):
             if not self._on_drive_frame(msg):
                 self._count_unexpected(msg)

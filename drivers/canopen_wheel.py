@@ -294,7 +294,6 @@ class CanopenWheel(DriveReceiver):
                  lockstep_wait_s: float | None = None) -> None:
         self.threaded = threaded
         self._bus_in = bus
-        self._shared_cobs: frozenset[int] = frozenset()   # other nodes' COB-IDs on this bus
         self._eds = eds_path or params.eds or C.default_eds_path()
         self._emcy_info = C.parse_emcy_patterns(params.emcy_informational)
         #: EMCYs received while booting: (code, name), in order.
@@ -829,12 +828,6 @@ class CanopenWheel(DriveReceiver):
     # ----------------------------------------------------------------------------------------
     # reception (notifier thread)
     # ----------------------------------------------------------------------------------------
-    def share_cob_ids(self, cob_ids: Any) -> None:
-        """Another node on this bus (a CiA 404 torque sensor, ``drivers.cia404_sensor``) uses the
-        wheel's ``network``: frames on its ``cob_ids`` belong to that node's driver, so the wheel
-        neither reads nor counts them as unexpected (50 a second would fault it)."""
-        self._shared_cobs = self._shared_cobs | frozenset(int(c) for c in cob_ids)
-
     def _on_frame(self, msg: can.Message) -> None:
         if msg.arbitration_id in self._shared_cobs and not msg.is_extended_id and not msg.is_error_frame:
             return

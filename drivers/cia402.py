@@ -123,6 +123,14 @@ COB_SDO_TX = 0x580               # server -> client
 COB_SDO_RX = 0x600               # client -> server
 COB_HEARTBEAT = 0x700
 
+
+def node_cob_ids(node_id: int) -> tuple[int, ...]:
+    """Every predefined-connection-set COB-ID of CANopen node ``node_id`` (CiA 301): EMCY, the
+    four TPDOs and RPDOs, SDO both ways, heartbeat."""
+    n = int(node_id)
+    return (0x080 + n, 0x180 + n, 0x200 + n, 0x280 + n, 0x300 + n, 0x380 + n, 0x400 + n, 0x480 + n,
+            0x500 + n, COB_SDO_TX + n, COB_SDO_RX + n, COB_HEARTBEAT + n)
+
 #: Layout of the PDOs this project configures (see docs/bench_can.md, "PDO map").
 RPDO1_MAPPING = ((CONTROLWORD, 0, 16), (TARGET_TORQUE, 0, 16))
 TPDO1_MAPPING = ((STATUSWORD, 0, 16), (VELOCITY_ACTUAL, 0, 32), (TORQUE_ACTUAL, 0, 16))

@@ -90,3 +90,33 @@ def test_C404_011_emulate_puts_the_node_on_the_can_bus_and_realrig_reads_it(tmp_
     assert seen["scale"] == pytest.approx(1e-6)
     assert seen["samples"] >= 20 and seen["counters"]["malformed"] == 0, seen
     assert seen["fault"] is None and seen["wheel_fault"] is None and seen["unexpected"] == 0, seen
+
+
+def test_C404_012_a_raw_can_log_with_the_sensor_on_the_bus_replays_with_other_node(tmp_path):
+    """The bench's raw CAN log holds the sensor node's frames (TPDO each SYNC, heartbeat) beside the
+    drive's. Replayed as the drive's alone they are unexpected frames (over 50 a second: a fault);
+    ``--other-node 6`` names the sensor node, whose frames are then counted apart and the drive's
+    replay has no unexpected frame and no fault."""
+    import json
+    import subprocess
+    import sys
+    out = tmp_path / "b"
+    r = subprocess.run([sys.executable, "-m", "rwdither.tools.cli", "bench", "--emulated", "can", "--sensor",
+                        "cia404", "--experiment", "reversal", "--duration", "1", "--rate", "0.1", "--json",
+                        "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    log = out / "bench_can.asc"
+    assert log.exists()
+
+    def replay(*extra):
+        p = subprocess.run([sys.executable, "-m", "rwdither.tools.cli", "replay", str(log), "--json", *extra],
+                           capture_output=True, text=True, timeout=300)
+        assert p.returncode == 0, p.stderr[-2000:]
+        return json.loads(p.stdout)
+
+    alone = replay()
+    assert alone["decoded"]["unexpected"] > 50 and alone["decoded"]["other_nodes"] == 0
+    assert alone["drive_fault"] == "unexpected_frames"
+    shared = replay("--other-node", "6")
+    assert shared["decoded"]["unexpected"] == 0 and shared["decoded"]["other_nodes"] > 50
+    assert shared["drive_fault"] is None and shared["decoded"]["tpdo1"] > 0

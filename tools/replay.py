@@ -67,6 +67,9 @@ def register(sub) -> None:
                    help="rewrite LOG with the recomputed records (after an intended change of the flight code)")
     p.add_argument("--channel", default=None,
                    help="virtual CAN channel for a raw CAN log (default: a new unique one)")
+    p.add_argument("--other-node", type=int, action="append", default=[], metavar="N",
+                   help="raw CAN log: CANopen node N (1-127) is another device on the bus, e.g. a CiA 404 "
+                        "torque sensor; its frames are counted, not taken as the drive's unexpected frames")
     p.set_defaults(func=main)
 
 
@@ -572,7 +575,7 @@ class _DecodedStats:
 
 
 def replay_can(path, cfg, params=None, *, channel: str | None = None, realtime: bool = False,
-               request=None, wait_s: float = 5.0) -> CanReplayRun:
+               request=None, wait_s: float = 5.0, other_nodes=()) -> CanReplayRun:
     """A raw CAN log through the CAN driver and the flight code (REQ RPL-006).
 
     ``drivers.replay.CanLogPlayer`` sends the logged frames, in order, stamped with their logged
@@ -617,6 +620,8 @@ def replay_can(path, cfg, params=None, *, channel: str | None = None, realtime: 
     clock = SimClock(0.0)
     try:
         wheel = ListenOnlyCanWheel(params, fmt, clock)
+        for n in other_nodes:           # other devices on the bus (a CiA 404 sensor): not the drive's
+            wheel.share_cob_ids(C.node_cob_ids(n))
     except DriverError as e:
         player.close()
         raise ReplayInputError(f"{path}: {e}") from e
@@ -663,7 +668,12 @@ def _main_can(args) -> int:
     cfg = cfgmod.load(args.config) if args.config else cfgmod.load()
     if sets:
         cfg = cfg.with_overrides(sets)
-    run = replay_can(args.log, cfg, params, channel=args.channel, realtime=args.realtime)
+    bad = [n for n in args.other_node if not 1 <= n <= 127 or n == params.node_id]
+    if bad:
+        raise ReplayInputError(f"--other-node {bad[0]}: must be a CANopen node id 1-127 other than the drive's "
+                               f"({params.node_id})")
+    run = replay_can(args.log, cfg, params, channel=args.channel, realtime=args.realtime,
+                     other_nodes=args.other_node)
     st, w, recs = run.stats, run.wheel, run.records
     c, lc = w.counters, w.listen_counters
     period = run.control_period_s
@@ -678,7 +688,7 @@ def _main_can(args) -> int:
                        "emcy": c["emcy"], "heartbeat": c["heartbeat_rx"], "malformed": c["malformed"],
                        "other": c["unexpected"] + c["error_frames"], "unexpected": c["unexpected"],
                        "error_frames": c["error_frames"], "nmt": lc["nmt"], "sdo_rx": lc["sdo_rx"],
-                       "master_heartbeat": lc["master_heartbeat"]},
+                       "master_heartbeat": lc["master_heartbeat"], "other_nodes": lc["other_nodes"]},
            "tach_samples": run.tach_samples, "tach_rate_min_rad_s": run.tach_rate_min_rad_s,
            "tach_rate_max_rad_s": run.tach_rate_max_rad_s, "target_torque_max_abs_nm": run.target_torque_max_abs_nm,
            "emcy_codes": run.emcy_codes,
