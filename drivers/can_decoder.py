@@ -52,7 +52,7 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 #: The counters ``DriveReceiver`` keeps (a driver adds its own).
-RECEIVE_COUNTERS = ("tpdo_rx", "tpdo_timeouts", "emcy", "malformed", "unexpected", "heartbeat_lost",
+RECEIVE_COUNTERS = ("tpdo_rx", "tpdo_timeouts", "emcy", "emcy_info", "malformed", "unexpected", "heartbeat_lost",
                     "heartbeat_rx", "error_frames", "reenabled_unseen")
 
 #: a demand of at least this many per mille that the drive reports as exactly 0 torque actual
@@ -325,10 +325,22 @@ class DriveReceiver:
             self.emcy_counts[code] = self.emcy_counts.get(code, 0) + 1
             if C.is_error_reset(code):
                 log.info("EMCY error reset from node %d", self.params.node_id)
+            elif C.emcy_matches(code, self._emcy_informational()):
+                # the live driver's classes (can.emcy_informational): counted and logged, not a fault
+                self.counters["emcy_info"] += 1
+                log.warning("EMCY 0x%04X (%s), error register 0x%02X: informational (can.emcy_informational)",
+                            code, C.emcy_name(code), register)
             else:
                 log.warning("EMCY 0x%04X (%s), error register 0x%02X", code, C.emcy_name(code), register)
                 self._set_fault(C.fault_reason_for_emcy(code))
         self._emcy_received(msg, data)
+
+    def _emcy_informational(self) -> Any:
+        """The EMCY codes that are informational (``can.emcy_informational``), parsed once."""
+        pats = getattr(self, "_emcy_info_parsed", None)
+        if pats is None:
+            pats = self._emcy_info_parsed = C.parse_emcy_patterns(getattr(self.params, "emcy_informational", ""))
+        return pats
 
     def _on_heartbeat(self, msg: can.Message) -> None:
         data = bytes(msg.data)

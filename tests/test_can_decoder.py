@@ -104,6 +104,17 @@ def test_golden_rpdo1_target_torque():
     assert d.counters["unexpected"] == 0 and d.counters["malformed"] == 0
 
 
+def test_informational_emcy_is_counted_not_a_fault_as_live():
+    """``can.emcy_informational`` classes an EMCY in the listen-only decoder as in the live driver:
+    a replayed log with a configured informational EMCY (here 0x42xx, temperature) is no fault;
+    an EMCY outside the list still is."""
+    d = CanFrameDecoder(dataclasses.replace(P, emcy_informational="0x42xx"), FMT)
+    d.feed(frame(0.1, 0x080 + NODE, "1042080000000000"))      # 0x4210, error register 0x08
+    assert d.fault is None and d.counters["emcy"] == 1 and d.counters["emcy_info"] == 1
+    d.feed(frame(0.2, 0x080 + NODE, "1023010000000000"))      # 0x2310: not in the list
+    assert d.fault == "emcy:0x2310" and d.counters["emcy_info"] == 1
+
+
 def test_golden_emcy_faults_and_error_reset_does_not():
     d = decoder()
     d.feed(frame(0.1, 0x085, "0000 00 0000000000"))       # error reset
@@ -139,7 +150,8 @@ def test_master_traffic_is_counted_not_unexpected():
               frame(0.003, 0x701, "05"),                   # the master's heartbeat
               sync(0.004)):
         d.feed(m)
-    assert d.listen_counters == {"sync": 1, "rpdo": 0, "nmt": 1, "sdo_rx": 1, "sdo_tx": 1, "master_heartbeat": 1}
+    assert d.listen_counters == {"sync": 1, "rpdo": 0, "nmt": 1, "sdo_rx": 1, "sdo_tx": 1, "master_heartbeat": 1,
+                                 "other_nodes": 0}
     assert d.counters["unexpected"] == 0 and d.counters["malformed"] == 0 and d.fault is None
 
 
