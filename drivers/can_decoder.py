@@ -4,7 +4,8 @@
 bus: TPDO1 (length checked; the sample behind ``read_tach()`` / ``read_drive_torque()``, the
 velocity re-quantized to the tach word), EMCY, the drive's heartbeat, malformed and unexpected
 frames, and the supervision built on them (latched faults, the first kept in ``fault``):
-``heartbeat_lost``, ``tpdo_timeout``, ``emcy:0xXXXX`` (any EMCY but error reset),
+``heartbeat_lost``, ``tpdo_timeout``, ``emcy:0xXXXX`` (any EMCY but error reset and the
+``can.emcy_informational`` codes, which are counted as ``emcy_info``),
 ``drive_fault`` (statusword FAULT / FAULT REACTION ACTIVE), ``drive_disabled`` (the drive left
 OPERATION ENABLED by itself), ``drive_reset`` / ``drive_not_operational`` (heartbeat state),
 ``malformed_frames`` / ``unexpected_frames`` (``malformed_limit`` / ``unexpected_limit`` within
