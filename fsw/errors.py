@@ -12,6 +12,7 @@ class                                      raised for                           
 ``drivers.replay.ReplayError``             a log that cannot be replayed (a LogError)  BAD_INPUT
 ``tools.replay.ReplayInputError``          bad input to ``rwdither replay``            BAD_INPUT
 ``tools.identification.IdentError``        data that cannot identify the parameters    BAD_INPUT
+``harness.calibration.CalibrationError``   a torque sensor reversed or mis-scaled      BAD_INPUT
 ``drivers.base.DriverError``               a device that failed or was lost            DEVICE_ERROR
 :class:`BenchFault`                        a bench run that ended in a fault (SAFE)    FAULT
 =========================================  ==========================================  ============
