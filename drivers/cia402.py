@@ -83,6 +83,18 @@ MODE_SUPPORT_BIT = {MODE_PROFILE_TORQUE: 3, MODE_CYCLIC_SYNC_TORQUE: 9}
 MODE_NAMES = {MODE_PROFILE_TORQUE: "profile torque (tq, 4)",
               MODE_CYCLIC_SYNC_TORQUE: "cyclic synchronous torque (cst, 10)"}
 
+
+def offered_torque_mode(supported_modes: int, preferred: str = "cst") -> str:
+    """The ``can.mode`` name to configure for a drive whose 0x6502 reads ``supported_modes``:
+    ``preferred`` where the drive offers it, else the other torque mode where it offers that, else
+    ``preferred`` (a drive with no torque mode is refused at boot, naming 0x6502)."""
+    if preferred not in MODES:
+        raise ValueError(f"not a torque mode: {preferred!r} (one of {', '.join(MODES)})")
+    for name in (preferred, *(n for n in MODES if n != preferred)):
+        if supported_modes >> MODE_SUPPORT_BIT[MODES[name]] & 1:
+            return name
+    return preferred
+
 #: Statusword bit 12 in cst: the drive follows the command value (CiA 402-2, 0x6041).
 SW_FOLLOWS_COMMAND = 1 << 12
 

@@ -288,7 +288,7 @@ class EmulatedRig(Rig):
                                         rated_torque_nm=wp.motor_torque_limit_nm, eds_path=eds_path or None)
             self.drive.start()
             self._closers += [self.drive.stop, self._drive_bus.shutdown]
-            p = can_params({"channel": ch, "node_id": 5, "cycle_hz": self.drive_hz,
+            p = can_params({"channel": ch, "node_id": 5, "cycle_hz": self.drive_hz, "mode": self.drive.torque_mode,
                             "rated_torque_nm": wp.motor_torque_limit_nm,
                             "torque_limit_nm": wp.motor_torque_limit_nm,
                             "tpdo_timeout_s": max(0.05, 3.0 / self.drive_hz),

@@ -507,7 +507,7 @@ def run(args: argparse.Namespace) -> int:
             wheel = drive.wheel
             can_section = can_params({
                 "interface": "slcan", "channel": port, "node_id": args.node_id,
-                "cycle_hz": args.cycle_hz, "rated_torque_nm": drive.rated_torque_nm,
+                "cycle_hz": args.cycle_hz, "mode": drive.torque_mode, "rated_torque_nm": drive.rated_torque_nm,
                 "torque_limit_nm": min(wheel_params.motor_torque_limit_nm, drive.rated_torque_nm),
                 "velocity_unit": "rpm", "velocity_scale": 100.0,
                 "eds": str(Path(eds).resolve()) if eds else "",

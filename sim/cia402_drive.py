@@ -254,6 +254,11 @@ class SimCia402Drive:
     def rated_torque_nm(self) -> float:
         return self._rated_nm
 
+    @property
+    def torque_mode(self) -> str:
+        """The ``can.mode`` a bench configures for this drive: cst where its 0x6502 offers it, else tq."""
+        return C.offered_torque_mode(self._load(C.SUPPORTED_DRIVE_MODES, default=C.SUPPORTED_MODES_BITS))
+
     # ----------------------------------------------------------------------------------------
     # fault injection
     # ----------------------------------------------------------------------------------------

@@ -70,3 +70,22 @@ def test_si_velocity_prefix_is_the_power_of_ten_of_one_increment(prefix, units, 
 
 def test_nanotec_default_is_one_rpm():
     assert C.velocity_unit_from_si(0x00B44700) == ("rpm", 1.0)
+
+
+@given(st.integers(0, 0xFFFFFFFF), st.sampled_from(sorted(C.MODES)))
+def test_offered_torque_mode_is_one_the_drive_offers_preferring_the_asked(modes, preferred):
+    name = C.offered_torque_mode(modes, preferred)
+    offers = {n for n, m in C.MODES.items() if modes >> C.MODE_SUPPORT_BIT[m] & 1}
+    assert name in C.MODES
+    if preferred in offers or not offers:
+        assert name == preferred
+    else:
+        assert name in offers and name != preferred
+
+
+def test_offered_torque_mode_examples_and_refusal():
+    assert C.offered_torque_mode(0x3EF) == "cst" and C.offered_torque_mode(0x3EF, "tq") == "tq"
+    assert C.offered_torque_mode(0x225) == "cst" and C.offered_torque_mode(0x225, "tq") == "cst"
+    assert C.offered_torque_mode(0x0C) == "tq" and C.offered_torque_mode(0x25) == "cst"
+    with pytest.raises(ValueError, match="not a torque mode"):
+        C.offered_torque_mode(0x3EF, "csv")

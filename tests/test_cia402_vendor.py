@@ -73,6 +73,18 @@ def test_vendor_drive_runs_a_reversal_without_faults(eds, tmp_path):
         assert v["cycles"] > 0 and v["min_rate_rad_s"] < 0.0 < v["max_rate_rad_s"], case   # it reversed
 
 
+@pytest.mark.parametrize("eds", TORQUE_EDS, ids=lambda p: p.stem)
+def test_the_emulated_bench_configures_a_torque_mode_the_drive_offers(eds):
+    modes = canopen.import_od(str(eds), NODE)[C.SUPPORTED_DRIVE_MODES].default
+    bus = can.Bus(interface="virtual", channel=f"modes-{uuid.uuid4().hex[:10]}", receive_own_messages=False)
+    try:
+        mode = SimCia402Drive(bus, NODE, CFG.wheel, eds_path=str(eds)).torque_mode
+    finally:
+        bus.shutdown()
+    assert modes >> C.MODE_SUPPORT_BIT[C.MODES[mode]] & 1
+    assert mode == "cst" or not modes >> C.MODE_SUPPORT_BIT[C.MODE_CYCLIC_SYNC_TORQUE] & 1
+
+
 def test_position_only_drive_is_refused_at_boot_naming_the_torque_mode(tmp_path):
     r = _bench(POSITION_ONLY_EDS, tmp_path)
     assert r.returncode == ExitCode.DEVICE_ERROR
