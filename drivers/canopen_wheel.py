@@ -490,6 +490,7 @@ class CanopenWheel(DriveReceiver):
         self._mode_setup(mode)
         if self._has(C.CYCLE_PERIOD):
             self._sdo_write(C.CYCLE_PERIOD, struct.pack("<I", int(round(1e6 / p.cycle_hz))), required=False)
+        self._stop_drive_sync()
         self._configure_pdos()
         self._sdo_write(C.HEARTBEAT_PRODUCER, struct.pack("<H", int(round(p.heartbeat_period_s * 1000))))
         consumer = C.heartbeat_consumer_entry(p.master_node_id, p.heartbeat_timeout_s)
@@ -501,14 +502,33 @@ class CanopenWheel(DriveReceiver):
                  nid, p.mode, rated, self.max_permille)
 
     def _encode(self, index: int, value: int, sub: int = 0) -> bytes:
-        """``value`` in the data type the drive's dictionary gives ``index`` (saturated to it)."""
+        """``value`` in the data type the drive's dictionary gives ``index``, saturated to that type
+        and to the LowLimit/HighLimit the dictionary gives the object."""
         obj = self.node.object_dictionary[index]
         if not isinstance(obj, canopen.objectdictionary.ODVariable):
             obj = obj[sub]
         lo, hi = {0x02: (-128, 127), 0x03: (-32768, 32767), 0x04: (C.INT32_MIN, C.INT32_MAX),
                   0x05: (0, 0xFF), 0x06: (0, 0xFFFF), 0x07: (0, 0xFFFFFFFF)}.get(obj.data_type, (C.INT32_MIN,
                                                                                               C.INT32_MAX))
+        if obj.min is not None:
+            lo = max(lo, int(obj.min))
+        if obj.max is not None:
+            hi = min(hi, int(obj.max))
         return obj.encode_raw(max(lo, min(hi, int(value))))
+
+    def _stop_drive_sync(self) -> None:
+        """We produce the SYNC: a drive that generates it too (0x1005 bit 30, a vendor default on some
+        traction controllers) is told to stop, and refused if it keeps on."""
+        if not self._has(C.COB_ID_SYNC):
+            return
+        cob = self._sdo_read(C.COB_ID_SYNC)
+        if not cob & C.SYNC_PRODUCER_BIT:
+            return
+        log.info("node %d generates SYNC (0x1005 = 0x%08X): clearing bit 30", self.params.node_id, cob)
+        self._sdo_write(C.COB_ID_SYNC, struct.pack("<I", cob & ~C.SYNC_PRODUCER_BIT))
+        cob = self._sdo_read(C.COB_ID_SYNC)
+        if cob & C.SYNC_PRODUCER_BIT:
+            raise DriverError(f"drive still generates SYNC (0x1005 = 0x{cob:08X}): two SYNC producers on the bus")
 
     def _check_modes(self, mode: int) -> None:
         """0x6502: the drive offers a torque mode, and the configured one."""

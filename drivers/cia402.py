@@ -31,6 +31,7 @@ def default_eds_path() -> str:
 DEVICE_TYPE = 0x1000
 ERROR_REGISTER = 0x1001
 COB_ID_SYNC = 0x1005
+SYNC_PRODUCER_BIT = 1 << 30      # 0x1005 bit 30: the device generates SYNC (CiA 301)
 CYCLE_PERIOD = 0x1006            # communication cycle period, UNSIGNED32 in microseconds
 DEVICE_NAME = 0x1008
 COB_ID_EMCY = 0x1014
@@ -151,6 +152,8 @@ assert RPDO1_FRAME.size == RPDO1_DLC and TPDO1_FRAME.size == TPDO1_DLC and EMCY_
 #: SDO abort codes used here (CiA 301).
 SDO_ABORT_PARAM_INCOMPATIBLE = 0x06040043
 SDO_ABORT_VALUE_RANGE = 0x06090030
+SDO_ABORT_VALUE_TOO_HIGH = 0x06090031
+SDO_ABORT_VALUE_TOO_LOW = 0x06090032
 
 #: EMCY error codes this project sends or acts on (names in ``EMCY_NAMES``).
 EMCY_ERROR_RESET = 0x0000

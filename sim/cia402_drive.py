@@ -406,6 +406,13 @@ class SimCia402Drive:
     # SDO write hooks (called before canopen stores the value)
     # ----------------------------------------------------------------------------------------
     def _on_write(self, index: int, subindex: int, od: Any, data: bytes) -> None:
+        # A value outside the LowLimit/HighLimit its dictionary gives is refused, as drives do.
+        if od.data_type in canopen.objectdictionary.INTEGER_TYPES and (od.min is not None or od.max is not None):
+            value = od.decode_raw(bytes(data))
+            if od.max is not None and value > od.max:
+                raise SdoAbortedError(C.SDO_ABORT_VALUE_TOO_HIGH)
+            if od.min is not None and value < od.min:
+                raise SdoAbortedError(C.SDO_ABORT_VALUE_TOO_LOW)
         with self._lock:
             if index == C.CONTROLWORD:
                 cw, = struct.unpack("<H", bytes(data))

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import struct
 import subprocess
 import sys
 import time
@@ -35,6 +36,7 @@ EDS_DIR = REPO / "tests" / "data" / "eds"
 TORQUE_EDS = sorted(p for p in EDS_DIR.glob("*.eds") if not p.name.startswith("faulhaber"))
 POSITION_ONLY_EDS = EDS_DIR / "faulhaber_MCDC3006_605.3150.68-B.eds"
 NANOTEC = EDS_DIR / "nanotec_C5-E-2-09.eds"
+SEVCON = EDS_DIR / "sevcon_Gen4_pc0x07013041_rev0x0001000d.eds"
 CFG = config.load()
 NODE = 5
 DT = 0.01
@@ -164,6 +166,36 @@ def test_vendor_tpdo2_enabled_by_default_is_disabled_at_boot(rig):
     ids = {m.arbitration_id for m in r.frames()}
     assert C.COB_TPDO1 + NODE in ids and not ids & {0x280 + NODE, 0x380 + NODE, 0x480 + NODE}
     assert r.wheel.fault is None and r.wheel.counters["unexpected"] == 0
+
+
+def test_vendor_sync_producer_default_is_stopped_at_boot(rig):
+    r = rig(SEVCON, mode="tq", rated_torque_nm=CFG.wheel.motor_torque_limit_nm,
+            torque_limit_nm=CFG.wheel.motor_torque_limit_nm)
+    d = r.drive
+    assert d._load(C.COB_ID_SYNC) == 0x40000080          # the vendor default: the drive generates SYNC
+    r.wheel.start()
+    assert d._load(C.COB_ID_SYNC) == 0x80
+    r.run(20)
+    assert r.wheel.fault is None
+
+
+def test_writes_are_saturated_to_the_vendor_limits_the_emulated_drive_enforces(rig):
+    r = rig(SEVCON, mode="tq", rated_torque_nm=CFG.wheel.motor_torque_limit_nm,
+            torque_limit_nm=CFG.wheel.motor_torque_limit_nm)
+    d = r.drive
+    high = d._od(C.TORQUE_SLOPE).max
+    assert high == 65535 and d._load(C.TORQUE_SLOPE) == 40000
+    r.wheel.start()
+    assert d._load(C.TORQUE_SLOPE) == high              # "the largest the object holds" is its HighLimit
+    with pytest.raises(canopen.SdoAbortedError) as e:
+        r.wheel.node.sdo.download(C.TORQUE_SLOPE, 0, struct.pack("<I", high + 1))
+    assert e.value.code == C.SDO_ABORT_VALUE_TOO_HIGH and d._load(C.TORQUE_SLOPE) == high
+    low = d._od(C.CYCLE_PERIOD).min
+    with pytest.raises(canopen.SdoAbortedError) as e:
+        r.wheel.node.sdo.download(C.CYCLE_PERIOD, 0, struct.pack("<I", low - 1))
+    assert e.value.code == C.SDO_ABORT_VALUE_TOO_LOW
+    r.run(20)
+    assert r.wheel.fault is None
 
 
 def test_informational_emcy_is_counted_not_fatal(rig):
