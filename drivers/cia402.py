@@ -31,6 +31,7 @@ def default_eds_path() -> str:
 DEVICE_TYPE = 0x1000
 ERROR_REGISTER = 0x1001
 COB_ID_SYNC = 0x1005
+SYNC_PRODUCER_BIT = 1 << 30      # 0x1005 bit 30: the device generates SYNC (CiA 301)
 CYCLE_PERIOD = 0x1006            # communication cycle period, UNSIGNED32 in microseconds
 DEVICE_NAME = 0x1008
 COB_ID_EMCY = 0x1014
@@ -82,6 +83,18 @@ SUPPORTED_MODES_BITS = (1 << 3) | (1 << 9)
 MODE_SUPPORT_BIT = {MODE_PROFILE_TORQUE: 3, MODE_CYCLIC_SYNC_TORQUE: 9}
 MODE_NAMES = {MODE_PROFILE_TORQUE: "profile torque (tq, 4)",
               MODE_CYCLIC_SYNC_TORQUE: "cyclic synchronous torque (cst, 10)"}
+
+
+def offered_torque_mode(supported_modes: int, preferred: str = "cst") -> str:
+    """The ``can.mode`` name to configure for a drive whose 0x6502 reads ``supported_modes``:
+    ``preferred`` where the drive offers it, else the other torque mode where it offers that, else
+    ``preferred`` (a drive with no torque mode is refused at boot, naming 0x6502)."""
+    if preferred not in MODES:
+        raise ValueError(f"not a torque mode: {preferred!r} (one of {', '.join(MODES)})")
+    for name in (preferred, *(n for n in MODES if n != preferred)):
+        if supported_modes >> MODE_SUPPORT_BIT[MODES[name]] & 1:
+            return name
+    return preferred
 
 #: Statusword bit 12 in cst: the drive follows the command value (CiA 402-2, 0x6041).
 SW_FOLLOWS_COMMAND = 1 << 12
@@ -147,6 +160,8 @@ assert RPDO1_FRAME.size == RPDO1_DLC and TPDO1_FRAME.size == TPDO1_DLC and EMCY_
 #: SDO abort codes used here (CiA 301).
 SDO_ABORT_PARAM_INCOMPATIBLE = 0x06040043
 SDO_ABORT_VALUE_RANGE = 0x06090030
+SDO_ABORT_VALUE_TOO_HIGH = 0x06090031
+SDO_ABORT_VALUE_TOO_LOW = 0x06090032
 
 #: EMCY error codes this project sends or acts on (names in ``EMCY_NAMES``).
 EMCY_ERROR_RESET = 0x0000

@@ -310,7 +310,7 @@ class EmulatedRig(Rig):
                     self.drive.network, lambda: sensor_gain * truth_.reaction_torque_nm + sensor_offset_nm,
                     cycle_hz=self.drive_hz, noise_nm=sensor_noise_nm)
                 self._closers.insert(0, self.node_device.stop)
-            p = can_params({"channel": ch, "node_id": 5, "cycle_hz": self.drive_hz,
+            p = can_params({"channel": ch, "node_id": 5, "cycle_hz": self.drive_hz, "mode": self.drive.torque_mode,
                             "rated_torque_nm": wp.motor_torque_limit_nm,
                             "torque_limit_nm": wp.motor_torque_limit_nm,
                             "tpdo_timeout_s": max(0.05, 3.0 / self.drive_hz),

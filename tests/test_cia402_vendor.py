@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import struct
 import subprocess
 import sys
 import time
@@ -35,6 +36,7 @@ EDS_DIR = REPO / "tests" / "data" / "eds"
 TORQUE_EDS = sorted(p for p in EDS_DIR.glob("*.eds") if not p.name.startswith("faulhaber"))
 POSITION_ONLY_EDS = EDS_DIR / "faulhaber_MCDC3006_605.3150.68-B.eds"
 NANOTEC = EDS_DIR / "nanotec_C5-E-2-09.eds"
+SEVCON = EDS_DIR / "sevcon_Gen4_pc0x07013041_rev0x0001000d.eds"
 CFG = config.load()
 NODE = 5
 DT = 0.01
@@ -71,6 +73,18 @@ def test_vendor_drive_runs_a_reversal_without_faults(eds, tmp_path):
     assert m["faults"] == 0 and m["ended_in_safe"] == []
     for case, v in m["cases"].items():
         assert v["cycles"] > 0 and v["min_rate_rad_s"] < 0.0 < v["max_rate_rad_s"], case   # it reversed
+
+
+@pytest.mark.parametrize("eds", TORQUE_EDS, ids=lambda p: p.stem)
+def test_the_emulated_bench_configures_a_torque_mode_the_drive_offers(eds):
+    modes = canopen.import_od(str(eds), NODE)[C.SUPPORTED_DRIVE_MODES].default
+    bus = can.Bus(interface="virtual", channel=f"modes-{uuid.uuid4().hex[:10]}", receive_own_messages=False)
+    try:
+        mode = SimCia402Drive(bus, NODE, CFG.wheel, eds_path=str(eds)).torque_mode
+    finally:
+        bus.shutdown()
+    assert modes >> C.MODE_SUPPORT_BIT[C.MODES[mode]] & 1
+    assert mode == "cst" or not modes >> C.MODE_SUPPORT_BIT[C.MODE_CYCLIC_SYNC_TORQUE] & 1
 
 
 def test_position_only_drive_is_refused_at_boot_naming_the_torque_mode(tmp_path):
@@ -152,6 +166,36 @@ def test_vendor_tpdo2_enabled_by_default_is_disabled_at_boot(rig):
     ids = {m.arbitration_id for m in r.frames()}
     assert C.COB_TPDO1 + NODE in ids and not ids & {0x280 + NODE, 0x380 + NODE, 0x480 + NODE}
     assert r.wheel.fault is None and r.wheel.counters["unexpected"] == 0
+
+
+def test_vendor_sync_producer_default_is_stopped_at_boot(rig):
+    r = rig(SEVCON, mode="tq", rated_torque_nm=CFG.wheel.motor_torque_limit_nm,
+            torque_limit_nm=CFG.wheel.motor_torque_limit_nm)
+    d = r.drive
+    assert d._load(C.COB_ID_SYNC) == 0x40000080          # the vendor default: the drive generates SYNC
+    r.wheel.start()
+    assert d._load(C.COB_ID_SYNC) == 0x80
+    r.run(20)
+    assert r.wheel.fault is None
+
+
+def test_writes_are_saturated_to_the_vendor_limits_the_emulated_drive_enforces(rig):
+    r = rig(SEVCON, mode="tq", rated_torque_nm=CFG.wheel.motor_torque_limit_nm,
+            torque_limit_nm=CFG.wheel.motor_torque_limit_nm)
+    d = r.drive
+    high = d._od(C.TORQUE_SLOPE).max
+    assert high == 65535 and d._load(C.TORQUE_SLOPE) == 40000
+    r.wheel.start()
+    assert d._load(C.TORQUE_SLOPE) == high              # "the largest the object holds" is its HighLimit
+    with pytest.raises(canopen.SdoAbortedError) as e:
+        r.wheel.node.sdo.download(C.TORQUE_SLOPE, 0, struct.pack("<I", high + 1))
+    assert e.value.code == C.SDO_ABORT_VALUE_TOO_HIGH and d._load(C.TORQUE_SLOPE) == high
+    low = d._od(C.CYCLE_PERIOD).min
+    with pytest.raises(canopen.SdoAbortedError) as e:
+        r.wheel.node.sdo.download(C.CYCLE_PERIOD, 0, struct.pack("<I", low - 1))
+    assert e.value.code == C.SDO_ABORT_VALUE_TOO_LOW
+    r.run(20)
+    assert r.wheel.fault is None
 
 
 def test_informational_emcy_is_counted_not_fatal(rig):
