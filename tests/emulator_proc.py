@@ -30,3 +30,14 @@ def start_emulator(cfg_path: Path, *extra: str, duration_s: float = 60.0, timeou
     proc.kill()
     out, _ = proc.communicate(timeout=10)
     pytest.fail("emulator did not start:\n" + "".join(lines) + out)
+
+
+def without_torque_sensor(cfg_path: Path) -> Path:
+    """Drop the ``torque_sensor`` section from an emulator's written bench config: the bench then runs
+    without a sensor, hence without the sensor's calibration phases (~5 s of real time), for tests
+    in which the sensor plays no part (stop signals, a lost wheel, the CAN tap)."""
+    import yaml
+    doc = yaml.safe_load(cfg_path.read_text())
+    doc.pop("torque_sensor", None)
+    cfg_path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return cfg_path

@@ -24,7 +24,7 @@ from rwdither.fsw.telemetry.log import read_log
 from rwdither.harness import bench
 from rwdither.sim.nsp_wheel_device import FaultKind, FaultSpec
 
-from emulator_proc import REPO, start_emulator
+from emulator_proc import REPO, start_emulator, without_torque_sensor
 
 
 def _rows(path: Path) -> int:
@@ -38,6 +38,7 @@ def _rows(path: Path) -> int:
 def test_emulator_killed_mid_reversal_ends_the_experiment(tmp_path, bus):
     cfg = tmp_path / "bench.yaml"
     emu, _ = start_emulator(cfg, "--wheel-bus", bus, duration_s=120.0)
+    without_torque_sensor(cfg)           # the lost wheel is the subject
     out = tmp_path / "out"
     try:
         b = subprocess.Popen([sys.executable, "-m", "rwdither.tools.cli", "bench", str(cfg), "--experiment",

@@ -19,7 +19,7 @@ import yaml
 from rwdither.drivers import cia402 as C
 from rwdither.fsw.errors import ExitCode
 
-from emulator_proc import REPO, start_emulator
+from emulator_proc import REPO, start_emulator, without_torque_sensor
 
 NANOTEC = Path(REPO) / "tests" / "data" / "eds" / "nanotec_C5-E-2-09.eds"
 
@@ -65,6 +65,7 @@ def _monitor(path: str, seconds: float) -> set[int]:
 def test_tap_shows_the_session_and_the_bench_runs_on(tmp_path):
     cfg = tmp_path / "bench.yaml"
     emu, lines = start_emulator(cfg, "--eds", str(NANOTEC), duration_s=120.0)
+    without_torque_sensor(cfg)           # the bus is the subject
     tap = next(ln for ln in lines if ln.startswith("bus tap")).split(": ", 1)[1].split()[0]
     doc = yaml.safe_load(cfg.read_text())
     assert doc["can"]["eds"] == str(NANOTEC)            # the bench boots from the same dictionary
@@ -85,6 +86,7 @@ def test_tap_shows_the_session_and_the_bench_runs_on(tmp_path):
 def test_a_monitor_on_the_bench_pty_is_reported_and_exits_nonzero(tmp_path):
     cfg = tmp_path / "bench.yaml"
     emu, _ = start_emulator(cfg, duration_s=120.0)
+    without_torque_sensor(cfg)
     port = yaml.safe_load(cfg.read_text())["can"]["channel"]
     out = tmp_path / "out"
     try:

@@ -20,7 +20,7 @@ from rwdither.drivers import cia402 as C
 from rwdither.fsw.errors import ExitCode
 from rwdither.fsw.telemetry.log import read_log
 
-from emulator_proc import REPO, start_emulator
+from emulator_proc import REPO, start_emulator, without_torque_sensor
 
 CODES = {signal.SIGINT: ExitCode.INTERRUPTED, signal.SIGTERM: ExitCode.TERMINATED, signal.SIGHUP: ExitCode.HANGUP}
 
@@ -49,6 +49,7 @@ def _wait_rows(proc, path: Path, n: int, timeout_s: float = 60.0) -> None:
 def test_bench_stop_signal_zero_torque_then_disable(tmp_path, sig):
     cfg = tmp_path / "bench.yaml"
     emu, _ = start_emulator(cfg, duration_s=90.0)
+    without_torque_sensor(cfg)           # the signal's handling is the subject, not the sensor
     out = tmp_path / "out"
     try:
         bench = subprocess.Popen([sys.executable, "-m", "rwdither.tools.cli", "bench", str(cfg), "--experiment",

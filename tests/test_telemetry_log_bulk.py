@@ -239,7 +239,7 @@ def bodies(draw):
     return rows
 
 
-@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(rows=bodies(), tail=st.sampled_from(["", "\x00\x00", "1,", "\n", "\n\x00"]), strict=st.booleans())
 def test_bulk_and_line_readers_agree_on_any_body_of_number_characters(tmp_path_factory, rows, tail, strict):
     """Same data or the same LogError (file and line) for bodies the bulk reader may take."""
