@@ -324,17 +324,21 @@ class DriveReceiver:
         with self._lock:
             self.counters["emcy"] += 1
             self.emcy_counts[code] = self.emcy_counts.get(code, 0) + 1
-            if C.is_error_reset(code):
-                log.info("EMCY error reset from node %d", self.params.node_id)
-            elif C.emcy_matches(code, self._emcy_informational()):
-                # the live driver's classes (can.emcy_informational): counted and logged, not a fault
-                self.counters["emcy_info"] += 1
-                log.warning("EMCY 0x%04X (%s), error register 0x%02X: informational (can.emcy_informational)",
-                            code, C.emcy_name(code), register)
-            else:
-                log.warning("EMCY 0x%04X (%s), error register 0x%02X", code, C.emcy_name(code), register)
-                self._set_fault(C.fault_reason_for_emcy(code))
+            self._classify_emcy(code, register)
         self._emcy_received(msg, data)
+
+    def _classify_emcy(self, code: int, register: int) -> None:
+        """EMCY by class (under the lock): error reset logged; the ``can.emcy_informational`` codes
+        counted as ``emcy_info`` and logged; any other a latched fault."""
+        if C.is_error_reset(code):
+            log.info("EMCY error reset from node %d", self.params.node_id)
+        elif C.emcy_matches(code, self._emcy_informational()):
+            self.counters["emcy_info"] += 1
+            log.warning("EMCY 0x%04X (%s), error register 0x%02X: informational (can.emcy_informational)",
+                        code, C.emcy_name(code), register)
+        else:
+            log.warning("EMCY 0x%04X (%s), error register 0x%02X", code, C.emcy_name(code), register)
+            self._set_fault(C.fault_reason_for_emcy(code))
 
     def _emcy_informational(self) -> Any:
         """The EMCY codes that are informational (``can.emcy_informational``), parsed once."""

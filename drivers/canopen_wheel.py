@@ -295,7 +295,6 @@ class CanopenWheel(DriveReceiver):
         self.threaded = threaded
         self._bus_in = bus
         self._eds = eds_path or params.eds or C.default_eds_path()
-        self._emcy_info = C.parse_emcy_patterns(params.emcy_informational)
         #: EMCYs received while booting: (code, name), in order.
         self.boot_emcy: list[tuple[int, str]] = []
         #: PDO communication parameters the boot disabled (vendor defaults the driver does not use).
@@ -856,35 +855,20 @@ class CanopenWheel(DriveReceiver):
         if msg.arbitration_id != C.COB_SDO_TX + self.params.node_id:     # canopen's SDO client has it
             self._count_unexpected(msg)
 
-    def _on_emcy(self, msg: can.Message) -> None:
-        """EMCY by class: error reset and the configured informational codes are counted and
-        logged; any other is a latched fault while cycling. During boot, the fatal ones are kept
-        until the drive resets them (an error reset EMCY) and ``start()`` reports what is left."""
-        data = bytes(msg.data)
-        try:
-            code, register, _extra = C.decode_emcy(data)
-        except ValueError:
-            self._count_malformed("EMCY", data)
+    def _classify_emcy(self, code: int, register: int) -> None:
+        """As the receiver's (error reset, informational, fatal), but during boot: every EMCY is kept
+        in ``boot_emcy``, and a fatal one is held until the drive resets it (an error reset EMCY);
+        ``start()`` reports what is left."""
+        booting = not self._cycling and self._t_now_s is None
+        if booting:
+            self.boot_emcy.append((code, C.emcy_name(code)))
+        if C.is_error_reset(code):
+            self._boot_emcy_pending = None
+        elif booting and not C.emcy_matches(code, self._emcy_informational()):
+            log.warning("EMCY 0x%04X (%s) during boot, error register 0x%02X", code, C.emcy_name(code), register)
+            self._boot_emcy_pending = code
             return
-        with self._lock:
-            self.counters["emcy"] += 1
-            self.emcy_counts[code] = self.emcy_counts.get(code, 0) + 1
-            if not self._cycling and self._t_now_s is None:
-                self.boot_emcy.append((code, C.emcy_name(code)))
-            if C.is_error_reset(code):
-                log.info("EMCY error reset from node %d", self.params.node_id)
-                self._boot_emcy_pending = None
-            elif C.emcy_matches(code, self._emcy_info):
-                self.counters["emcy_info"] += 1
-                log.warning("EMCY 0x%04X (%s), error register 0x%02X: informational (can.emcy_informational)",
-                            code, C.emcy_name(code), register)
-            elif not self._cycling and self._t_now_s is None:
-                log.warning("EMCY 0x%04X (%s) during boot, error register 0x%02X", code, C.emcy_name(code), register)
-                self._boot_emcy_pending = code
-            else:
-                log.warning("EMCY 0x%04X (%s), error register 0x%02X", code, C.emcy_name(code), register)
-                self._set_fault(C.fault_reason_for_emcy(code))
-        self._emcy_received(msg, data)
+        super()._classify_emcy(code, register)
 
     def _on_tpdo(self, data: bytes) -> None:
         super()._on_tpdo(data)
