@@ -29,6 +29,7 @@ import crcmod.predefined
 
 from rwdither.drivers.base import DriverError
 from rwdither.fsw.config import ConfigError, build_table, choice, flag, integer, num, text
+from rwdither.drivers.serial_sensor import SensorSupervision
 from rwdither.fsw.interfaces import SampleStatus, TorqueSample
 
 log = logging.getLogger(__name__)
@@ -271,7 +272,7 @@ COUNTER_NAMES = (
 )
 
 
-class ModbusTorqueSensor:
+class ModbusTorqueSensor(SensorSupervision):
     """Modbus RTU reaction-torque sensor; implements ``TorqueSensor.read_torque()``.
 
     ``clock`` (``now_s()``) stamps each reading when its reply is complete and measures silence. A
@@ -279,6 +280,8 @@ class ModbusTorqueSensor:
     checks gives no reading; after ``stale_after_s`` without one it is ``silent`` (``fault``), the
     same fault as the native driver's.
     """
+
+    _SILENCE = "no valid reading"
 
     def __init__(self, params: ModbusSensorParams, clock: Any, threaded: bool = True,
                  *, reopen_interval_s: float = 0.5) -> None:
@@ -371,23 +374,6 @@ class ModbusTorqueSensor:
         return n
 
     # ---------------------------------------------------------------- status
-    @property
-    def silent(self) -> bool:
-        now = self.clock.now_s()
-        self._update_silent(now)
-        return self._is_silent(now)
-
-    @property
-    def fault(self) -> str | None:
-        """None while readings flow; else the port error text or ``"silent"``."""
-        if self._fault is not None:
-            return self._fault
-        return "silent" if self.silent else None
-
-    @property
-    def last_sample(self) -> TorqueSample | None:
-        return self._last
-
     @property
     def last_raw(self) -> float | None:
         """The newest register value as ``data_type``, before scale and offset."""
@@ -573,34 +559,11 @@ class ModbusTorqueSensor:
             self._advance_schedule(now, period)
             self._stop.wait(max(0.0, self._next_poll_s - self.clock.now_s()))
 
-    def _is_silent(self, now_s: float) -> bool:
-        if not self._running:
-            return True
-        ref = self._last_frame_s if self._last_frame_s is not None else self._started_s
-        return ref is None or (now_s - ref) > self.params.stale_after_s
-
-    def _update_silent(self, now_s: float) -> None:
-        with self._lock:
-            if self._running and self._is_silent(now_s):
-                if not self._silent_latched:
-                    self._silent_latched = True
-                    self.counters["timeouts"] += 1
-                    self._log_throttled("timeouts", self.counters["timeouts"],
-                                        f"torque sensor: silent (no valid reading for > "
-                                        f"{self.params.stale_after_s:g} s)")
-            else:
-                self._silent_latched = False
-
     def _count_error(self, name: str, msg: str, n: int = 1) -> None:
         before = self.counters[name]
         self.counters[name] = before + n
         if self.counters[name].bit_length() > before.bit_length():
             log.warning("torque sensor: %s (%s #%d)", msg, name, self.counters[name])
-
-    @staticmethod
-    def _log_throttled(name: str, count: int, msg: str) -> None:
-        if count & (count - 1) == 0:
-            log.warning("%s (%s #%d)", msg, name, count)
 
 
 def _quiet_pymodbus() -> None:

@@ -91,7 +91,73 @@ COUNTER_NAMES = (
 )
 
 
-class SerialTorqueSensor:
+class SensorSupervision:
+    """The silence and fault supervision every torque-sensor driver shares (native, ASCII, Modbus).
+
+    The driver keeps ``params.stale_after_s``, ``clock``, ``counters`` (with ``timeouts``), a
+    ``_lock``, ``_running``, ``_started_s``, ``_last_frame_s`` (time of the newest valid reading),
+    ``_last`` (the newest sample), ``_fault`` (a latched port error) and ``_silent_latched``.
+    ``_SILENCE`` says what was missing, in the log line of an outage."""
+
+    _SILENCE = "no frame"
+    params: Any
+    clock: Any
+    counters: dict[str, int]
+    _lock: Any
+    _running: bool
+    _started_s: float | None
+    _last_frame_s: float | None
+    _last: TorqueSample | None
+    _fault: str | None
+    _silent_latched: bool
+
+    @property
+    def silent(self) -> bool:
+        """True when no valid reading arrived for more than ``stale_after_s`` (or not running)."""
+        now = self.clock.now_s()
+        self._update_silent(now)        # so the outage is counted the moment anyone sees it
+        return self._is_silent(now)
+
+    @property
+    def fault(self) -> str | None:
+        """None while readings flow; else ``"silent"`` or the last port error text."""
+        if self._fault is not None:
+            return self._fault
+        return "silent" if self.silent else None
+
+    @property
+    def last_sample(self) -> TorqueSample | None:
+        """The newest sample ever received (not consumed by ``read_torque``)."""
+        return self._last
+
+    def _is_silent(self, now_s: float) -> bool:
+        if not self._running:
+            return True
+        ref = self._last_frame_s if self._last_frame_s is not None else self._started_s
+        return ref is None or (now_s - ref) > self.params.stale_after_s
+
+    def _update_silent(self, now_s: float) -> None:
+        # Called from the reader thread and from read_torque(): the latch is checked under the lock
+        # so one outage counts one timeout.
+        with self._lock:
+            if self._running and self._is_silent(now_s):
+                if not self._silent_latched:
+                    self._silent_latched = True
+                    self.counters["timeouts"] += 1
+                    self._log_throttled("timeouts", self.counters["timeouts"],
+                                        f"torque sensor: silent ({self._SILENCE} for > "
+                                        f"{self.params.stale_after_s:g} s)")
+            else:
+                self._silent_latched = False
+
+    @staticmethod
+    def _log_throttled(name: str, count: int, msg: str) -> None:
+        # Log the 1st, 2nd, 4th, 8th ... occurrence: a storm stays visible but cannot flood the log.
+        if count & (count - 1) == 0:
+            log.warning("%s (%s #%d)", msg, name, count)
+
+
+class SerialTorqueSensor(SensorSupervision):
     """Serial reaction-torque sensor driver; implements ``TorqueSensor.read_torque()``.
 
     ``clock`` is any object with ``now_s()`` (mission time, s); it time-stamps samples on arrival
@@ -214,25 +280,6 @@ class SerialTorqueSensor:
         return n
 
     # ---------------------------------------------------------------- status
-    @property
-    def silent(self) -> bool:
-        """True when no frame arrived for more than ``stale_after_s`` (or the port is not running)."""
-        now = self.clock.now_s()
-        self._update_silent(now)        # so the outage is counted the moment anyone sees it
-        return self._is_silent(now)
-
-    @property
-    def fault(self) -> str | None:
-        """None while frames flow; else ``"silent"`` or the last port error text."""
-        if self._fault is not None:
-            return self._fault
-        return "silent" if self.silent else None
-
-    @property
-    def last_sample(self) -> TorqueSample | None:
-        """The newest sample ever received (not consumed by ``read_torque``)."""
-        return self._last
-
     @property
     def last_device_sample(self) -> DecodedSample | None:
         """The newest accepted frame as sent (device seq, device clock, raw value, status)."""
@@ -359,32 +406,7 @@ class SerialTorqueSensor:
             self._last = sample
         return sample
 
-    def _is_silent(self, now_s: float) -> bool:
-        if not self._running:
-            return True
-        ref = self._last_frame_s if self._last_frame_s is not None else self._started_s
-        return ref is None or (now_s - ref) > self.params.stale_after_s
-
-    def _update_silent(self, now_s: float) -> None:
-        # Called from the reader thread and from read_torque(): the latch is checked under the lock
-        # so one outage counts one timeout.
-        with self._lock:
-            if self._running and self._is_silent(now_s):
-                if not self._silent_latched:
-                    self._silent_latched = True
-                    self.counters["timeouts"] += 1
-                    self._log_throttled("timeouts", self.counters["timeouts"],
-                                        f"torque sensor: silent (no frame for > "
-                                        f"{self.params.stale_after_s:g} s)")
-            else:
-                self._silent_latched = False
-
     def _count_error(self, name: str, msg: str) -> None:
         self.counters[name] += 1
         self._log_throttled(name, self.counters[name], "torque sensor: " + msg)
 
-    @staticmethod
-    def _log_throttled(name: str, count: int, msg: str) -> None:
-        # Log the 1st, 2nd, 4th, 8th ... occurrence: a storm stays visible but cannot flood the log.
-        if count & (count - 1) == 0:
-            log.warning("%s (%s #%d)", msg, name, count)
