@@ -339,23 +339,7 @@ class ModbusTorqueSensor(SensorSupervision):
             self._thread = None
         self._close()
 
-    def __enter__(self) -> "ModbusTorqueSensor":
-        self.start()
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        self.stop()
-
     # ---------------------------------------------------------------- HAL
-    def read_torque(self) -> TorqueSample | None:
-        """The newest reading since the previous call, else ``None`` (lockstep: ``poll()`` first)."""
-        if not self.threaded and self._running:
-            self.poll()
-        with self._lock:
-            s, self._latest = self._latest, None
-        self._update_silent(self.clock.now_s())
-        return s
-
     def poll(self) -> int:
         """Lockstep: one transaction if a poll is due on the clock; returns new readings (0 or 1).
 

@@ -92,12 +92,15 @@ COUNTER_NAMES = (
 
 
 class SensorSupervision:
-    """The silence and fault supervision every torque-sensor driver shares (native, ASCII, Modbus).
+    """What every torque-sensor driver shares (native, ASCII, Modbus): the HAL's ``read_torque``, the
+    context manager, and the silence and fault supervision.
 
-    The driver keeps ``params.stale_after_s``, ``clock``, ``counters`` (with ``timeouts``), a
+    The driver has ``start()``, ``stop()`` and ``poll()`` (lockstep: read or transact what is due),
+    and keeps ``params.stale_after_s``, ``clock``, ``threaded``, ``counters`` (with ``timeouts``), a
     ``_lock``, ``_running``, ``_started_s``, ``_last_frame_s`` (time of the newest valid reading),
-    ``_last`` (the newest sample), ``_fault`` (a latched port error) and ``_silent_latched``.
-    ``_SILENCE`` says what was missing, in the log line of an outage."""
+    ``_latest`` (the newest sample not yet collected), ``_last`` (the newest sample), ``_fault`` (a
+    latched port error) and ``_silent_latched``. ``_SILENCE`` says what was missing, in the log
+    line of an outage."""
 
     _SILENCE = "no frame"
     params: Any
@@ -110,6 +113,27 @@ class SensorSupervision:
     _last: TorqueSample | None
     _fault: str | None
     _silent_latched: bool
+    threaded: bool
+    _latest: TorqueSample | None
+
+    def __enter__(self) -> "SensorSupervision":
+        self.start()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.stop()
+
+    def read_torque(self) -> TorqueSample | None:
+        """The newest sample that arrived since the previous call, else ``None``.
+
+        In lockstep mode this first ``poll()``s. Never raises.
+        """
+        if not self.threaded and self._running:
+            self.poll()
+        with self._lock:
+            s, self._latest = self._latest, None
+        self._update_silent(self.clock.now_s())
+        return s
 
     @property
     def silent(self) -> bool:
@@ -235,26 +259,7 @@ class SerialTorqueSensor(SensorSupervision):
             self._thread = None
         self._close()
 
-    def __enter__(self) -> "SerialTorqueSensor":
-        self.start()
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        self.stop()
-
     # ---------------------------------------------------------------- HAL
-    def read_torque(self) -> TorqueSample | None:
-        """The newest sample that arrived since the previous call, else ``None``.
-
-        In lockstep mode this first ``poll()``s. Never raises.
-        """
-        if not self.threaded and self._running:
-            self.poll()
-        with self._lock:
-            s, self._latest = self._latest, None
-        self._update_silent(self.clock.now_s())
-        return s
-
     def poll(self) -> int:
         """Lockstep: read whatever bytes are waiting (non-blocking), decode; returns new samples.
 
