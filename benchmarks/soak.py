@@ -73,6 +73,7 @@ def soak(bus: str, duration_s: float, phase_s: float) -> dict:
     """One emulator for ``duration_s``. A backend fault is recorded (when, which, the phase's worst lag
     and the host's load average then) and the bench is brought up again, as an operator would, so one
     fault does not end the soak: the report is the rate of faults over the whole run."""
+    from rwdither.drivers.base import DriverError
     from rwdither.harness import bench
     scratch = Path(tempfile.mkdtemp(prefix=f"rwdither-soak-{bus}-"))
     cfg_path = scratch / "bench.yaml"
@@ -94,7 +95,16 @@ def soak(bus: str, duration_s: float, phase_s: float) -> dict:
                 rig = bench.RealRig(b, scratch)
                 rig.log_files_for = bench.default_log_paths(scratch, "soak")
                 try:
-                    rig.start()
+                    try:
+                        rig.start()
+                    except DriverError as e:
+                        # the device did not come back (a host stall in its boot): a fault of its own,
+                        # and another try after a pause, as an operator would
+                        faults.append({"t_s": round(time.monotonic() - t_wall0, 1), "fault": f"boot: {e}",
+                                       "phase_max_lag_s": 0.0, "load_1min": os.getloadavg()[0]})
+                        print(f"soak {bus}: the bench did not come up ({e}); trying again", file=sys.stderr)
+                        time.sleep(5.0)
+                        continue
                     while time.monotonic() - t_wall0 < duration_s:
                         left = duration_s - (time.monotonic() - t_wall0)
                         loop = bench.BenchLoop(rig, cfg, end_on_fault=True, phase=f"soak {totals['phases']}")
@@ -160,19 +170,31 @@ def main() -> int:
     else:
         # one process per emulator, side by side: each soaks its own bench for the whole duration
         from concurrent.futures import ProcessPoolExecutor
+        from concurrent.futures import as_completed
+        results = []
         with ProcessPoolExecutor(max_workers=len(buses)) as ex:
-            results = list(ex.map(soak, buses, [a.duration] * len(buses), [a.phase] * len(buses)))
+            futs = {ex.submit(soak, bus, a.duration, a.phase): bus for bus in buses}
+            for f in as_completed(futs):
+                try:
+                    r = f.result()
+                except Exception as e:  # noqa: BLE001 - one emulator's crash must not lose the other's report
+                    r = {"bus": futs[f], "error": f"{type(e).__name__}: {e}"}
+                print(json.dumps(r), file=sys.stderr, flush=True)      # each as soon as it is known
+                results.append(r)
     if a.json:
         print(json.dumps(results, indent=2))
     else:
         for r in results:
+            if "error" in r:
+                print(f"{r['bus']:>6}: the soak itself failed: {r['error']}")
+                continue
             print(f"{r['bus']:>6}: {r['duration_s']:.0f} s, {r['cycles']} control cycles, {r['ticks']} ticks, "
                   f"{r['tick_slips']} tick slips, {r['deadline_slips']} deadline slips, max lag "
                   f"{r['max_lag_s'] * 1e3:.1f} ms, {r['faulted_cycles']} faulted cycles, "
                   f"{len(r['faults'])} faults {[f['fault'] for f in r['faults']] or ''}, {r['restarts']} restarts, "
                   f"max load {r['max_load_1min']:.1f}, RSS {r['rss_start_kib']} -> {r['rss_end_kib']} KiB "
                   f"(max {r['rss_max_kib']}), counters {r['driver_counters'] or '-'}")
-    return 0 if all(not r["faults"] and r["faulted_cycles"] == 0 for r in results) else 1
+    return 0 if all("error" not in r and not r["faults"] and r["faulted_cycles"] == 0 for r in results) else 1
 
 
 if __name__ == "__main__":
