@@ -18,8 +18,9 @@ Requirements implemented here (ids used in tests/test_nsp_wheel.py):
 * NSW-005 timeouts, NACKs, CRC errors, late/unexpected replies and garbage are counted and
   survived; the cycle never raises.
 * NSW-006 supervision: no byte from the wheel for ``silent_timeout_s`` -> fault ``"silent"``;
-  ``max_consecutive_errors`` failed cycles in a row -> fault ``"errors"``, or ``"silent"`` when not
-  one byte arrived during that run (``fault_detail`` names
+  ``max_consecutive_errors`` failed cycles in a row -> fault ``"errors"``, ``"port_lost"`` when the
+  last failure was an I/O error on the port, or ``"silent"`` when not one byte arrived during that
+  run (``fault_detail`` names
   the last failure: timeout, nack, crc, stale, io, payload). A fault latches; from the cycle it is
   detected the backend commands 0 N-m in idle mode every cycle until ``clear_fault()``.
 * NSW-007 ``stop()``: torque 0, idle mode, close. Idempotent.
@@ -412,7 +413,9 @@ class NspWheel:
         elif self._consecutive >= self.params.max_consecutive_errors:
             # A run of failed cycles in which the wheel said nothing at all is silence, whichever
             # limit is reached first (in real time the two race when they are equal).
-            self._trip("errors" if self._heard_in_run else "silent", failure, t_s)
+            # a run ending in I/O errors is the port gone (a lost device), not a faulty wheel
+            self._trip("port_lost" if failure == "io" else ("errors" if self._heard_in_run else "silent"),
+                       failure, t_s)
 
     def _trip(self, reason: str, detail: str, t_s: float) -> None:
         self._fault = reason

@@ -53,7 +53,7 @@ from rwdither.sim.metrics import reach_zero_time_s, stuck_time_s
 
 EXPERIMENTS = ("coastdown", "reversal", "dither-sweep", "zero-crossing")
 #: backend faults that mean the device is gone (no answer, no heartbeat, no PDO, the bus itself)
-LOST_FAULTS = frozenset({"silent", "heartbeat_lost", "tpdo_timeout", "bus_error"})
+LOST_FAULTS = frozenset({"silent", "heartbeat_lost", "tpdo_timeout", "bus_error", "port_lost"})
 REVERSAL_CASES = ("uncompensated", "offset", "offset_dither")
 ROLL = 1
 
