@@ -39,6 +39,68 @@ def _mark(ax, marks, label: bool = False) -> None:
                    label="roll wheel reaches zero" if label else None)
 
 
+def render(tasks: list, workers: int | None = None) -> list:
+    """Draw figures, each task ``(cost, function, args)``, on up to ``workers`` processes (default:
+    two where the machine has two cores and ``fork`` exists; figures are CPU-bound and the GIL keeps
+    threads from helping) -> each task's return value, in order.
+
+    The tasks are split by cost (largest first, each to the lighter side); one forked child draws
+    its share while this process draws the rest. A child that fails (or is killed) leaves its share
+    to this process, so an error surfaces here, with its traceback, as in a serial run."""
+    import multiprocessing as mp
+    import os
+
+    if workers is None:
+        workers = min(2, os.cpu_count() or 1)
+    if workers < 2 or len(tasks) < 2 or "fork" not in mp.get_all_start_methods():
+        return [fn(*args) for _, fn, args in tasks]
+    order = sorted(range(len(tasks)), key=lambda k: -tasks[k][0])
+    mine: list[int] = []
+    theirs: list[int] = []
+    load = [0.0, 0.0]
+    for k in order:
+        side = 0 if load[0] <= load[1] else 1
+        (mine if side == 0 else theirs).append(k)
+        load[side] += tasks[k][0]
+    out: list = [None] * len(tasks)
+    ctx = mp.get_context("fork")
+    recv, send = ctx.Pipe(duplex=False)
+    child = ctx.Process(target=_render_share, args=(tasks, theirs, send), daemon=True)
+    child.start()
+    send.close()
+    try:
+        for k in mine:
+            out[k] = tasks[k][1](*tasks[k][2])
+        try:
+            done = recv.recv()                 # {task: return value}, once the child is through
+        except EOFError:                       # the child failed or was killed
+            done = {}
+    finally:
+        recv.close()
+        child.join()
+    for k in theirs:
+        out[k] = done[k] if k in done else tasks[k][1](*tasks[k][2])
+    return out
+
+
+def _render_share(tasks: list, share: list[int], send) -> None:
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_DFL)     # Ctrl-C: the parent reports it, not the child
+    try:
+        done = {k: tasks[k][1](*tasks[k][2]) for k in share}
+    except Exception:
+        return            # nothing sent: the parent draws this share again and reports the error
+    send.send(done)
+    send.close()
+
+
+def _layout(fig, top: float, hspace: float = 0.12) -> None:
+    """A fixed layout for the sim's figures (9 in wide, stacked panels, a suptitle): tight_layout
+    draws each figure once more to measure it, a third of the figure phase of ``rwdither sim``."""
+    fig.subplots_adjust(left=0.115, right=0.98, bottom=0.055 * 10.5 / fig.get_figheight(), top=top,
+                        hspace=hspace)
+
+
 def _moving_mean(x: np.ndarray, n: int) -> np.ndarray:
     from rwdither.sim.metrics import moving_average
     return moving_average(x, n)
@@ -101,7 +163,7 @@ def case_figure(r, name: str, path: Path, paper: dict | None = None, span_s: flo
     if paper:
         title += f"\npaper: {paper['peak_roll_error_arcsec']} arcsec, stuck ~{paper['stuck_s']} s"
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+    _layout(fig, top=0.925 if paper else 0.945)
     fig.savefig(path, dpi=90)
     plt.close(fig)
     zoom = path.with_name(path.stem + "_zoom.png")
@@ -134,7 +196,7 @@ def _zoom_figure(r, name: str, path: Path, span_s: float, marks: dict, command_n
     ax[1].legend(fontsize=8, loc="upper right")
     ax[2].legend(fontsize=8, loc="upper right")
     fig.suptitle(f"{name}: around the roll wheel crossing (stuck {m['stuck_s']:.1f} s)", fontsize=10)
-    fig.tight_layout()
+    _layout(fig, top=0.94)
     fig.savefig(path, dpi=90)
     plt.close(fig)
 
@@ -166,7 +228,7 @@ def comparison_figure(results: dict, path: Path, span_s: float = 300.0) -> Path:
         if a.get_legend_handles_labels()[0]:
             a.legend(fontsize=8, loc="lower right")
     fig.suptitle("Roll wheel zero crossing: all cases", fontsize=10)
-    fig.tight_layout()
+    _layout(fig, top=0.94)
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path
@@ -208,7 +270,7 @@ def aliasing_figure(cfg, path: Path) -> Path:
     for a in ax:
         a.grid(alpha=0.3)
     fig.suptitle("Dither synthesized by the flight computer aliases below the rest frequency at 2 Hz", fontsize=10)
-    fig.tight_layout()
+    _layout(fig, top=0.93, hspace=0.3)
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path

@@ -138,10 +138,13 @@ def main(args) -> int:
     figs = []
     if not args.no_plots:
         from rwdither.tools import plots
-        for name, r in res.items():
-            figs += [str(f) for f in plots.case_figure(r, name, out / f"{name}.png", PAPER.get(name))]
-        figs.append(str(plots.comparison_figure(res, out / "comparison.png")))
-        figs.append(str(plots.aliasing_figure(base, out / "dither_aliasing.png")))
+        # on both cores: the figures are a third of the command's wall time (docs/architecture.md)
+        tasks = [(2.0, plots.case_figure, (r, name, out / f"{name}.png", PAPER.get(name)))
+                 for name, r in res.items()]
+        tasks += [(1.0, plots.comparison_figure, (res, out / "comparison.png")),
+                  (1.0, plots.aliasing_figure, (base, out / "dither_aliasing.png"))]
+        for made in plots.render(tasks):
+            figs += [str(f) for f in (made if isinstance(made, list) else [made])]
     wall = time.monotonic() - cli.STARTED_S       # the whole command: start-up, run, logs, figures
     if args.json:
         print(json.dumps({"cases": metrics, "ratios": rat, "config_hash": base.hash, "wall_s": wall,
