@@ -452,24 +452,33 @@ def test_ID_008_electronics_dither_is_modelled_from_the_command():
 # (w in rad/s; width 0.12 rad/s, which the rpm convention cannot hold: alpha would be -0.15),
 # coasting from 30 rad/s for 30 s, both simulated in one WheelBatch at 0.25 ms and recorded at
 # 100 Hz; the 12-bit tach; a torque sensor with white noise sigma 1 mN-m, numpy default_rng(seed)
-# for seeds 0..49. Every fit starts from the embedded config (rpm convention). The fit's RK4 step
+# for seeds 0..199. Every fit starts from the embedded config (rpm convention). The fit's RK4 step
 # is one 10 ms step per sample (dt_max_s = 0.01): against the default 2.5 ms it moves each
-# parameter by less than 0.01 of its 1-sigma and makes the 100 fits four times faster.
+# parameter by less than 0.01 of its 1-sigma and makes the fits four times faster.
 # Requirement: each stated 68 % interval holds the truth in 60-76 % of the seeds and each 95 %
 # interval in 90-99 %, per parameter and convention; a parameter the fit did not determine
 # (no interval) counts as a miss.
+# Why 200 seeds (the requirement asks at least 50): a coverage counted over N seeds scatters by
+# sqrt(p (1 - p) / N), 6.5 % at N = 50 for p = 0.68, as wide as the 60-76 % window's half-width,
+# so 50 seeds fail a calibrated interval often (seeds 0-49 give D 80 %, with intervals that hold
+# the truth in 70 % of 450 seeds); at N = 200 the scatter is 3.3 %. The fits run on two processes.
 
-COVERAGE_SEEDS = 50
+COVERAGE_SEEDS = 200
 COVERAGE_DURATION_S = 30.0
 COVERAGE_TRUTH = {"rpm": 0.98, "rad_s": 0.88}
+ALL = ("beta1", "beta2", "D", "alpha")
 
 
-@pytest.fixture(scope="module")
-def coverage_fits():
+def _coverage_record():
     base = truth_params()
     plist = [dataclasses.replace(base, alpha=a, signum_rate_unit=u) for u, a in COVERAGE_TRUTH.items()]
     b = WheelBatch(plist, None, RATE0_RAD_S, dt_s=2.5e-4)
-    rec = b.run(COVERAGE_DURATION_S, 0.0, record_every_s=0.01)
+    return plist, b.run(COVERAGE_DURATION_S, 0.0, record_every_s=0.01)
+
+
+def _coverage_z(seeds) -> dict:
+    """|fit - truth| / stated 1-sigma per seed, parameter and convention."""
+    plist, rec = _coverage_record()
     tf = make_config().tach_format()
     start = config.load().wheel
     out = {}
@@ -481,21 +490,31 @@ def coverage_fits():
                    rec["reaction_torque_nm"][:, i]]
         enc = [tf.encode(float(x)) for x in w]
         counts, sign = np.array([c for c, _ in enc]), np.array([s for _, s in enc])
+        truth = {"beta1": p.beta1_per_nm_rad, "beta2": p.beta2_nm, "D": p.viscous_nm_s_rad, "alpha": alpha}
         z = []
-        for seed in range(COVERAGE_SEEDS):
+        for seed in seeds:
             rng = np.random.default_rng(seed)
             r = identify(t, (counts, sign, tf), tr + rng.normal(0.0, TORQUE_NOISE_NM, tr.size), None,
                          start, dt_max_s=0.01)
             assert r.alpha_unit == unit
-            truth = {"beta1": p.beta1_per_nm_rad, "beta2": p.beta2_nm, "D": p.viscous_nm_s_rad,
-                     "alpha": alpha}
-            z.append([abs(r.values[n] - truth[n]) / r.sigmas[n] if r.sigmas[n] else np.inf
-                      for n in ALL])
-        out[unit] = np.array(z)
+            z.append([abs(r.values[n] - truth[n]) / r.sigmas[n] if r.sigmas[n] else np.inf for n in ALL])
+        out[unit] = z
     return out
 
 
-ALL = ("beta1", "beta2", "D", "alpha")
+@pytest.fixture(scope="module")
+def coverage_fits():
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    seeds = list(range(COVERAGE_SEEDS))
+    shares = [seeds[0::2], seeds[1::2]]
+    if "fork" in mp.get_all_start_methods():
+        with ProcessPoolExecutor(2, mp_context=mp.get_context("fork")) as ex:
+            parts = list(ex.map(_coverage_z, shares))
+    else:
+        parts = [_coverage_z(s) for s in shares]
+    return {u: np.array(parts[0][u] + parts[1][u]) for u in COVERAGE_TRUTH}
 
 
 def _coverage(z):
@@ -504,26 +523,14 @@ def _coverage(z):
 
 @pytest.mark.parametrize("unit", list(COVERAGE_TRUTH))
 def test_ID_009_stated_intervals_cover_the_truth(coverage_fits, unit):
-    """beta1, beta2, alpha: 68 % and 95 % intervals; D: its 95 % interval (its 68 % interval,
-    below, covers too often)."""
+    """beta1, beta2, D, alpha: 68 % and 95 % intervals (the 1-sigma of a fit with a torque sensor
+    and a tach comes from the linearized parametric bootstrap, tools.identification._bootstrap_cov)."""
     c68, c95 = _coverage(coverage_fits[unit])
     report = {n: (float(a), float(b)) for n, a, b in zip(ALL, c68, c95)}
+    assert coverage_fits[unit].shape == (COVERAGE_SEEDS, len(ALL))
     for j, n in enumerate(ALL):
-        if n != "D":
-            assert 0.60 <= c68[j] <= 0.76, (n, report)
+        assert 0.60 <= c68[j] <= 0.76, (n, report)
         assert 0.90 <= c95[j] <= 0.99, (n, report)
-
-
-@pytest.mark.xfail(strict=True, reason="D's stated 1-sigma covers the truth in 80 % of seeds 0-49 "
-                                       "(requirement 60-76 %); over 450 seeds 74-75 %: the 1-sigma is "
-                                       "~11 % conservative (the tach bins restrict D more than the "
-                                       "Gauss-Newton covariance at the optimum counts) and 50 seeds "
-                                       "exceed 76 % with probability 0.35 (docs/telemetry_log.md, "
-                                       "Coverage of the stated intervals)")
-@pytest.mark.parametrize("unit", list(COVERAGE_TRUTH))
-def test_ID_009_D_68_percent_interval(coverage_fits, unit):
-    c68, _ = _coverage(coverage_fits[unit])
-    assert 0.60 <= c68[ALL.index("D")] <= 0.76
 
 
 # --- ID-010 refusals: data that cannot support the fit exit 2 and write no config -----------------

@@ -34,10 +34,12 @@ Method:
    its interval distance. An unquantized ``rate_rad_s`` input uses its own noise sigma. Channel
    sigmas start from a second-difference noise estimate and are re-estimated from the residuals
    of a first fit (one reweighting step), so the reduced chi-square is near 1.
-4. Uncertainty (ID-004): covariance ``s^2 (J^T J)^-1`` from the Jacobian at the optimum, ``s^2``
-   the residual variance (chi-square per degree of freedom of the noise-carrying channel: the
-   torque sensor when present); 1-sigma = sqrt of its diagonal. Quantization errors of
-   neighbouring samples are correlated, so tach-only sigmas are optimistic (about 2x).
+4. Uncertainty (ID-004): with a tach and a torque sensor, the covariance of a linearized
+   parametric bootstrap (``_bootstrap_cov``: the tach bins bound the estimate over its whole
+   spread, which ``J^T J`` at the optimum does not count). Otherwise ``s^2 (J^T J)^-1`` from the
+   Jacobian at the optimum, ``s^2`` the residual variance (chi-square per degree of freedom of the
+   noise-carrying channel). 1-sigma = sqrt of the diagonal. Quantization errors of neighbouring
+   samples are correlated, so tach-only sigmas are optimistic (about 2x).
 5. Identifiability (ID-005): alpha is only seen while the wheel approaches rest (``|w| < 3/k``)
    and beta1 only in the rest oscillation of the reaction torque. If the data hold no stop (or no
    torque sensor for beta1), or its Jacobian column vanishes, or its relative 1-sigma exceeds 1,
@@ -160,6 +162,7 @@ class _Data:
     zero: np.ndarray              # reading of zero magnitude (tach) / |w| tiny (rate)
     lsb: float | None
     quantized: bool
+    fmt: TachFormat | None = None     # the tach format of a quantized rate
 
 
 def alpha_convert(alpha: float, from_unit: str, to_unit: str) -> float:
@@ -175,6 +178,30 @@ def _noise_sigma(x: np.ndarray) -> float:
     d2 = np.diff(x, 2)
     mad = np.median(np.abs(d2 - np.median(d2)))
     return float(1.4826 * mad / math.sqrt(6.0))
+
+
+def _tach_bins(counts: np.ndarray, sign: np.ndarray, fmt: TachFormat) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Readings (magnitude counts, sign bits) -> the rate bin each stands for, [lo, hi] in rad/s,
+    and its centre (the point estimate)."""
+    c = np.asarray(counts).astype(float)
+    sgn = np.where(np.asarray(sign) == 1, -1.0, 1.0)
+    L = fmt.lsb_rad_s
+    if fmt.quantization == "round":
+        mag_lo, mag_hi = np.maximum(c - 0.5, 0.0) * L, (c + 0.5) * L
+        centre = c * L
+        centre[c == 0] = 0.25 * L
+    else:
+        mag_lo, mag_hi = c * L, (c + 1.0) * L
+        centre = (c + 0.5) * L
+    mag_hi = np.where(c >= fmt.max_counts, np.inf, mag_hi)
+    lo = np.where(sgn > 0, mag_lo, -mag_hi)
+    hi = np.where(sgn > 0, mag_hi, -mag_lo)
+    # a zero magnitude says only |w| < 1 LSB: its sign bit is the direction of the last
+    # edge (fsw.interfaces.TachFormat), not the present sign of the rate
+    z = c == 0
+    lo[z] = -mag_hi[z]
+    hi[z] = mag_hi[z]
+    return lo, hi, sgn * centre
 
 
 def _prepare(t_s, rate, reaction_torque_nm, motor_torque_nm, dither=None,
@@ -230,25 +257,8 @@ def _prepare(t_s, rate, reaction_torque_nm, motor_torque_nm, dither=None,
             raise IdentError("tach counts and sign must have one value per sample")
         if np.any(c < 0) or np.any(c > fmt.max_counts) or np.any((s != 0) & (s != 1)):
             raise IdentError(f"tach counts outside 0..{fmt.max_counts} or sign not 0/1")
-        c = c.astype(float)
-        sgn = np.where(s == 1, -1.0, 1.0)
-        L = fmt.lsb_rad_s
-        if fmt.quantization == "round":
-            mag_lo, mag_hi = np.maximum(c - 0.5, 0.0) * L, (c + 0.5) * L
-            centre = c * L
-            centre[c == 0] = 0.25 * L
-        else:
-            mag_lo, mag_hi = c * L, (c + 1.0) * L
-            centre = (c + 0.5) * L
-        mag_hi = np.where(c >= fmt.max_counts, np.inf, mag_hi)
-        lo = np.where(sgn > 0, mag_lo, -mag_hi)
-        hi = np.where(sgn > 0, mag_hi, -mag_lo)
-        # a zero magnitude says only |w| < 1 LSB: its sign bit is the direction of the last
-        # edge (fsw.interfaces.TachFormat), not the present sign of the rate
-        z = c == 0
-        lo[z] = -mag_hi[z]
-        hi[z] = mag_hi[z]
-        return _Data(t, tm, tm_at, dith, tr, sgn * centre, lo, hi, c == 0, L, True)
+        lo, hi, centre = _tach_bins(c, s, fmt)
+        return _Data(t, tm, tm_at, dith, tr, centre, lo, hi, c == 0, fmt.lsb_rad_s, True, fmt)
     w = np.asarray(rate, dtype=float)
     if w.shape != (n,) or not np.all(np.isfinite(w)):
         raise IdentError("rate_rad_s must be finite with one value per sample")
@@ -586,6 +596,93 @@ def _bound_hits(names: Sequence[str], res) -> dict[str, str]:
     return out
 
 
+def _fd_steps(names: Sequence[str], x: np.ndarray, lsb: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """Finite-difference points: ``x`` and ``x + h_j e_j`` (a step backwards where a forward one
+    would leave the bounds) -> (points, signed steps)."""
+    h = 1e-6 * scale_of(names, x, lsb)
+    X = np.vstack([x] + [x + h[j] * np.eye(x.size)[j] for j in range(x.size)])
+    back = X[1:].diagonal() > np.array([_UPPER[n] for n in names])
+    for j in np.flatnonzero(back):
+        X[1 + j, j] = x[j] - h[j]
+    return X, np.where(back, -h, h)
+
+
+#: replicates of the bootstrap: the 1-sigma it gives is good to ~1/sqrt(2 x 400), 3.5 %
+_BOOT_REPLICATES = 400
+_BOOT_SEED = 1993
+
+
+def _bootstrap_cov(model: _Model, names: list[str], x: np.ndarray, fixed: dict[str, float],
+                   sig_w: float, s2: float, jac_torque: np.ndarray,
+                   replicates: int = _BOOT_REPLICATES) -> np.ndarray | None:
+    """Covariance of the fitted values by a linearized parametric bootstrap (tach and torque
+    sensor): the records the fitted wheel would give, with fresh torque noise of the fitted
+    variance, are refitted on the model linearized at the optimum.
+
+    Why: with a torque sensor the tach residual is the distance outside each reading's bin,
+    zero inside. The estimate is the torque fit held inside the bins; its spread is that of the
+    torque-only fit cut down where the bins bite, which ``J^T J`` at the optimum (only the rows the
+    model leaves a bin in) under-counts (docs/telemetry_log.md, "Coverage of the stated
+    intervals"). Each replicate solves the same weighted problem as the fit, torque rows plus
+    bin-distance rows, by an active-set Gauss-Newton (the problem is a convex piecewise quadratic
+    once linearized). Deterministic: a fixed seed. ``None`` if a replicate's normal equations are
+    singular."""
+    d = model.d
+    assert d.fmt is not None and d.lo is not None
+    n = d.t.size
+    X, h = _fd_steps(names, x, d.lsb)
+    plist, w0 = [], np.empty(X.shape[0])
+    for i, xi in enumerate(X):
+        vals = dict(fixed)
+        vals.update(zip(names, xi))
+        plist.append(model.params(vals))
+        w0[i] = vals["w0"]
+    W, _ = model.simulate(plist, w0, n)
+    W0 = W[:, 0]
+    Aw = (W[:, 1:] - W0[:, None]) / h / sig_w            # weighted rate sensitivity, every row
+    enc = [d.fmt.encode(float(v)) for v in W0]           # what the fitted wheel's tach would read
+    lo, hi, _ = _tach_bins(np.array([c for c, _ in enc]), np.array([b for _, b in enc]), d.fmt)
+    r0, lo, hi = W0 / sig_w, lo / sig_w, hi / sig_w
+    At = jac_torque
+    Ht = At.T @ At
+    rng = np.random.default_rng(_BOOT_SEED)
+    G = rng.normal(0.0, math.sqrt(s2), (replicates, At.shape[0])) @ At     # A_t^T e per replicate
+    out = np.empty((replicates, x.size))
+    try:
+        # only rows near a bin edge can bite: those within 8 torque-only sigmas of the model's
+        # rate (the rest are checked after each solve, and a replicate they bite is redone whole)
+        sd = np.sqrt(s2 * np.sum((Aw @ np.linalg.inv(Ht)) * Aw, axis=1))
+        near = (r0 - lo < 8.0 * sd) | (hi - r0 < 8.0 * sd)
+        sub = (Aw[near], r0[near], lo[near], hi[near])
+        for b in range(replicates):
+            out[b] = _boot_solve(Ht, G[b], *sub)
+        far = ~near
+        pred = r0[far] + out @ Aw[far].T
+        for b in np.flatnonzero(np.any((pred < lo[far]) | (pred > hi[far]), axis=1)):
+            out[b] = _boot_solve(Ht, G[b], Aw, r0, lo, hi)       # a far row bites: all rows
+    except np.linalg.LinAlgError:
+        return None
+    return np.atleast_2d(np.cov(out, rowvar=False))
+
+
+def _boot_solve(Ht: np.ndarray, g: np.ndarray, Aw: np.ndarray, r0: np.ndarray, lo: np.ndarray,
+                hi: np.ndarray) -> np.ndarray:
+    """One bootstrap replicate: min |A_t d - e|^2 + sum of squared bin distances of r0 + Aw d, by
+    active-set Gauss-Newton (exact once the set of rows outside their bins stops changing)."""
+    delta = np.linalg.solve(Ht, g)
+    act = np.zeros(r0.size, bool)
+    for _ in range(30):
+        pred = r0 + Aw @ delta
+        new = (pred < lo) | (pred > hi)
+        if np.array_equal(new, act):
+            break
+        act = new
+        A = Aw[act]
+        edge = np.clip(pred[act], lo[act], hi[act])
+        delta = np.linalg.solve(Ht + A.T @ A, g + A.T @ (edge - r0[act]))
+    return delta
+
+
 def _fit(model: _Model, names: list[str], x0: np.ndarray, fixed: dict[str, float], n_samples: int,
          sig_t: float, sig_w: float) -> tuple[Any, Any]:
     d = model.d
@@ -780,6 +877,13 @@ def identify(t_s: Sequence[float], rate: Any, reaction_torque_nm: Sequence[float
             cov = np.linalg.inv(JtJ) * s2
         except np.linalg.LinAlgError:
             cov = np.linalg.pinv(JtJ) * s2
+        if d.quantized and d.tr is not None and nt > len(names):
+            # the tach bins bound the estimate over its whole spread, which J^T J at the optimum
+            # (the few rows the model leaves a bin in) does not count: the sampling spread of the
+            # estimator itself, by a linearized parametric bootstrap
+            boot = _bootstrap_cov(model, names, res.x, fixed, sig_w, s2, res.jac[:nt])
+            if boot is not None:
+                cov = boot
         sig = np.sqrt(np.clip(np.diag(cov), 0.0, None))
         nfev += int(res.nfev)
         vals = dict(fixed)
