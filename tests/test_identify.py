@@ -533,6 +533,12 @@ def test_ID_009_stated_intervals_cover_the_truth(coverage_fits, unit):
         assert 0.90 <= c95[j] <= 0.99, (n, report)
 
 
+def test_ID_009_bootstrap_intervals_are_deterministic():
+    """The bootstrap draws from a fixed seed: the same record gives the same 1-sigmas, bit for bit
+    (replay and identify must not depend on when they run)."""
+    assert _coverage_z([7]) == _coverage_z([7])
+
+
 # --- ID-010 refusals: data that cannot support the fit exit 2 and write no config -----------------
 
 def _csv(path, t, counts, sign, torque=None, bom=False):
