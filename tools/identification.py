@@ -473,6 +473,20 @@ class _Model:
                 Y[k + 1] = rec["friction_nm"][-1]
         return W, Y
 
+    def simulate_points(self, names: Sequence[str], X: np.ndarray, fixed: dict[str, float],
+                        n_samples: int) -> tuple[list[WheelParams], np.ndarray, np.ndarray]:
+        """``simulate`` at fit points ``X`` (n_sets, len(names), the others ``fixed``, ``w0``
+        among the names) -> (wheel tables, rate, friction)."""
+        plist = []
+        w0 = np.empty(X.shape[0])
+        for i, x in enumerate(X):
+            vals = dict(fixed)
+            vals.update(zip(names, x))
+            plist.append(self.params(vals))
+            w0[i] = vals["w0"]
+        W, Y = self.simulate(plist, w0, n_samples)
+        return plist, W, Y
+
     def torque(self, plist: list[WheelParams], W: np.ndarray, Y: np.ndarray) -> np.ndarray:
         """Model reaction torque T_r = y + D w - T_m at the samples, T_m the motor torque at the
         sample instant (``tm_at``, clamped as the drive does)."""
@@ -508,14 +522,7 @@ def _batch_residuals(model: _Model, names: Sequence[str], fixed: dict[str, float
     wm = d.w_meas[:n_samples]
 
     def batch(X: np.ndarray) -> np.ndarray:
-        plist = []
-        w0 = np.empty(X.shape[0])
-        for i, x in enumerate(X):
-            vals = dict(fixed)
-            vals.update(zip(names, x))
-            plist.append(model.params(vals))
-            w0[i] = vals["w0"]
-        W, Y = model.simulate(plist, w0, n_samples)
+        plist, W, Y = model.simulate_points(names, X, fixed, n_samples)
         parts = []
         if tr is not None:
             T = model.torque(plist, W, Y)
@@ -596,10 +603,10 @@ def _bound_hits(names: Sequence[str], res) -> dict[str, str]:
     return out
 
 
-def _fd_steps(names: Sequence[str], x: np.ndarray, lsb: float | None) -> tuple[np.ndarray, np.ndarray]:
-    """Finite-difference points: ``x`` and ``x + h_j e_j`` (a step backwards where a forward one
-    would leave the bounds) -> (points, signed steps)."""
-    h = 1e-6 * scale_of(names, x, lsb)
+def _fd_steps(names: Sequence[str], x: np.ndarray, scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Finite-difference points: ``x`` and ``x + h_j e_j``, ``h = 1e-6 scale`` (a step backwards
+    where a forward one would leave the bounds) -> (points, signed steps)."""
+    h = 1e-6 * scale
     X = np.vstack([x] + [x + h[j] * np.eye(x.size)[j] for j in range(x.size)])
     back = X[1:].diagonal() > np.array([_UPPER[n] for n in names])
     for j in np.flatnonzero(back):
@@ -630,14 +637,8 @@ def _bootstrap_cov(model: _Model, names: list[str], x: np.ndarray, fixed: dict[s
     d = model.d
     assert d.fmt is not None and d.lo is not None
     n = d.t.size
-    X, h = _fd_steps(names, x, d.lsb)
-    plist, w0 = [], np.empty(X.shape[0])
-    for i, xi in enumerate(X):
-        vals = dict(fixed)
-        vals.update(zip(names, xi))
-        plist.append(model.params(vals))
-        w0[i] = vals["w0"]
-    W, _ = model.simulate(plist, w0, n)
+    X, h = _fd_steps(names, x, scale_of(names, x, d.lsb))
+    _, W, _ = model.simulate_points(names, X, fixed, n)
     W0 = W[:, 0]
     Aw = (W[:, 1:] - W0[:, None]) / h / sig_w            # weighted rate sensitivity, every row
     enc = [d.fmt.encode(float(v)) for v in W0]           # what the fitted wheel's tach would read
@@ -693,16 +694,9 @@ def _fit(model: _Model, names: list[str], x0: np.ndarray, fixed: dict[str, float
         return batch(x[None, :])[0]
 
     def jac(x):
-        h = 1e-6 * scale
-        X = np.vstack([x] + [x + h[j] * np.eye(x.size)[j] for j in range(x.size)])
-        hi_b = np.array([_UPPER[n] for n in names])
-        # step backwards where a forward step would leave the bounds
-        back = X[1:].diagonal() > hi_b
-        if back.any():
-            for j in np.flatnonzero(back):
-                X[1 + j, j] = x[j] - h[j]
+        X, h = _fd_steps(names, x, scale)
         R = batch(X)
-        return ((R[1:] - R[0]) / np.where(back, -h, h)[:, None]).T
+        return ((R[1:] - R[0]) / h[:, None]).T
 
     lb = [_LOWER[n] for n in names]
     ub = [_UPPER[n] for n in names]
