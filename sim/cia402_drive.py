@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import logging
 import struct
-import threading
 import time
 from typing import Any, Callable
 
@@ -43,6 +42,7 @@ from canopen.sdo import SdoAbortedError
 from rwdither.drivers import cia402 as C
 from rwdither.drivers.cia402 import default_eds_path
 from rwdither.fsw.config import WheelParams
+from rwdither.sim.canopen_node import EmulatedNode
 from rwdither.sim.wheel import WheelModel
 
 log = logging.getLogger(__name__)
@@ -52,7 +52,7 @@ _RANGES = {0x02: (-128, 127), 0x03: (-32768, 32767), 0x04: (C.INT32_MIN, C.INT32
            0x05: (0, 0xFF), 0x06: (0, 0xFFFF), 0x07: (0, 0xFFFFFFFF)}
 
 
-class SimCia402Drive:
+class SimCia402Drive(EmulatedNode):
     """A CiA 402 torque drive with a Dahl-friction wheel behind it.
 
     ``network_or_bus``: a connected ``canopen.Network`` (shared; the drive only adds its node)
@@ -69,29 +69,22 @@ class SimCia402Drive:
     ``rpdo_miss_limit`` SYNCs (0: off); a miss faults the drive (EMCY 0x8250).
     """
 
+    kind = "drive"
+
     def __init__(self, network_or_bus: canopen.Network | can.BusABC, node_id: int,
                  wheel_params: WheelParams, eds_path: str | None = None, cycle_hz: float = 100.0, *,
                  rate_rad_s: float = 0.0, wheel_dt_s: float = 1e-3, velocity_unit: str = "rpm",
                  velocity_scale: float = 100.0, rated_torque_nm: float | None = None,
                  heartbeat_clock: str = "sync", rpdo_miss_limit: int = 5,
                  torque_constant_nm_per_a: float = 0.1) -> None:
-        if heartbeat_clock not in ("sync", "wall"):
-            raise ValueError(f"heartbeat_clock must be 'sync' or 'wall', got {heartbeat_clock!r}")
         C.velocity_raw_per_rad_s(velocity_unit, velocity_scale)  # validates
-        if isinstance(network_or_bus, canopen.Network):
-            self.network = network_or_bus
-            self._own_network = False
-        elif isinstance(network_or_bus, can.BusABC):
-            self.network = canopen.Network(network_or_bus)
-            self._own_network = True
-        else:
-            raise TypeError("network_or_bus must be a canopen.Network or a python-can bus")
-        self.node_id = int(node_id)
+        super().__init__(network_or_bus, node_id, canopen.LocalNode(int(node_id), eds_path or default_eds_path()),
+                         heartbeat_clock=heartbeat_clock,
+                         counters=("rpdo_rx", "rpdo_missed", "state_changes", "rpdo_long", "sdo_dropped"))
         self.params = wheel_params
         self.velocity_unit = velocity_unit
         self.velocity_scale = float(velocity_scale)
         self.rpdo_miss_limit = int(rpdo_miss_limit)
-        self.heartbeat_clock = heartbeat_clock
         self._default_period_s = 1.0 / float(cycle_hz)
         self.torque_constant_nm_per_a = float(torque_constant_nm_per_a)
         self._wheel_dt_s = float(wheel_dt_s)
@@ -100,23 +93,13 @@ class SimCia402Drive:
         WheelModel(wheel_params, 0.0, wheel_dt_s).advance(wheel_dt_s, 0.0)
         self.wheel = WheelModel(wheel_params, rate_rad_s, wheel_dt_s)
 
-        self.node = canopen.LocalNode(self.node_id, eds_path or default_eds_path())
         self._od_dict = self.node.object_dictionary
         si = self._load(C.SI_UNIT_VELOCITY, default=None) if self._has(C.SI_UNIT_VELOCITY) else None
         unit = C.velocity_unit_from_si(si) if si is not None else None
         if unit is not None:
             self.velocity_unit, self.velocity_scale = unit
-        # The drive runs NMT and the heartbeat itself (on its own time base), so canopen's
-        # wall-clock heartbeat task, started by a write of 0x1017, is taken off.
-        if self.node.nmt.on_write in self.node._write_callbacks:
-            self.node._write_callbacks.remove(self.node.nmt.on_write)
         self.node.add_write_callback(self._on_write)
 
-        self._lock = threading.RLock()
-        self.counters: dict[str, int] = {k: 0 for k in (
-            "sync_rx", "rpdo_rx", "tpdo_tx", "heartbeat_tx", "emcy_tx", "malformed_rx",
-            "rpdo_missed", "nmt_rx", "state_changes", "send_errors", "rpdo_long", "sdo_dropped")}
-        self._nmt = C.NMT_BOOTUP
         self._state = C.State.SWITCH_ON_DISABLED
         self._cw = 0
         self._sync_count = 0
@@ -132,15 +115,10 @@ class SimCia402Drive:
         self._tpdo_last: dict[int, tuple[bytes, float]] = {}
         self._pdo_dirty = True
         self._hb_last_t_s = -1e300
-        self._hb_stopped = False
-        self._tpdo_stopped = False
         self._consumer_node: int | None = None
         self._consumer_time_s = 0.0
         self._consumer_last_s: float | None = None
         self._schedule: list[tuple[float, Callable[..., Any], tuple]] = []
-        self._wall_hb_thread: threading.Thread | None = None
-        self._wall_stop = threading.Event()
-        self._started = False
 
         self._rated_nm = float(wheel_params.motor_torque_limit_nm if rated_torque_nm is None else rated_torque_nm)
         self._init_objects()
@@ -167,62 +145,17 @@ class SimCia402Drive:
     # ----------------------------------------------------------------------------------------
     # lifecycle
     # ----------------------------------------------------------------------------------------
-    def start(self) -> None:
-        """Join the bus: boot-up message, then PRE-OPERATIONAL (CiA 301 automatic transition)."""
-        if self._started:
-            return
-        self.network.add_node(self.node)
-        # The drive's own NMT handler replaces the LocalNode's (see module docstring).
-        self.network.unsubscribe(C.COB_NMT, self.node.nmt.on_command)
-        self.network.subscribe(C.COB_NMT, self._on_nmt)
-        self.network.subscribe(C.COB_SYNC, self._on_sync)
-        self.network.unsubscribe(C.COB_SDO_RX + self.node_id, self._sdo_request)
-        self.network.subscribe(C.COB_SDO_RX + self.node_id, self._on_sdo_request)
-        if self._own_network:
-            self.network.connect()
-        self._started = True
-        self._boot()
-        if self.heartbeat_clock == "wall":
-            self._wall_stop.clear()
-            self._wall_hb_thread = threading.Thread(target=self._wall_heartbeat, daemon=True,
-                                                    name=f"sim-drive-{self.node_id}-hb")
-            self._wall_hb_thread.start()
+    def _subscriptions(self) -> list:
+        # the SDO server answers only outside NMT STOPPED: its handler is wrapped (_on_sdo_request)
+        return super()._subscriptions() + [(C.COB_SDO_RX + self.node_id, self._on_sdo_request)]
 
-    def stop(self) -> None:
-        """Leave the bus (idempotent). A bus passed in is not shut down."""
-        if not self._started:
-            return
-        self._started = False
-        self._wall_stop.set()
-        if self._wall_hb_thread is not None:
-            self._wall_hb_thread.join(timeout=2.0)
-            self._wall_hb_thread = None
-        net = self.network
-        for cob, cb in ((C.COB_NMT, self._on_nmt), (C.COB_SYNC, self._on_sync),
-                        (C.COB_SDO_RX + self.node_id, self._on_sdo_request)):
-            try:
-                net.unsubscribe(cob, cb)
-            except (KeyError, ValueError):
-                pass
+    def _on_join(self) -> None:
+        self.network.unsubscribe(C.COB_SDO_RX + self.node_id, self._sdo_request)
+
+    def _on_stop(self) -> None:
         self._unsubscribe_consumer()
         self._unsubscribe_rpdos()
-        net.subscribe(C.COB_SDO_RX + self.node_id, self._sdo_request)
-        if self._own_network and net.notifier is not None:
-            net.notifier.stop(canopen.Network.NOTIFIER_SHUTDOWN_TIMEOUT)
-            net.notifier = None
-        # LocalNode.remove_network unsubscribes its own NMT handler, which start() replaced.
-        net.subscribe(C.COB_NMT, self.node.nmt.on_command)
-        try:
-            del net[self.node_id]
-        except KeyError:
-            pass
-
-    def __enter__(self) -> "SimCia402Drive":
-        self.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
+        self.network.subscribe(C.COB_SDO_RX + self.node_id, self._sdo_request)
 
     # ----------------------------------------------------------------------------------------
     # state read-out
@@ -230,10 +163,6 @@ class SimCia402Drive:
     @property
     def state(self) -> C.State:
         return self._state
-
-    @property
-    def nmt_state(self) -> int:
-        return self._nmt
 
     @property
     def drive_t_s(self) -> float:
@@ -272,18 +201,6 @@ class SimCia402Drive:
             self._schedule.append((float(at_t_s), fn, args))
             self._schedule.sort(key=lambda e: e[0])
 
-    def stop_heartbeat(self) -> None:
-        self._hb_stopped = True
-
-    def resume_heartbeat(self) -> None:
-        self._hb_stopped = False
-
-    def stop_tpdo(self) -> None:
-        self._tpdo_stopped = True
-
-    def resume_tpdo(self) -> None:
-        self._tpdo_stopped = False
-
     def emit_emcy(self, code: int, register: int | None = None, data: bytes = b"") -> None:
         """Send an EMCY (error register defaults to generic error, bit 0)."""
         reg = C.ERR_REG_GENERIC if register is None else register
@@ -300,17 +217,10 @@ class SimCia402Drive:
             if emcy:
                 self._send_emcy(code, C.ERR_REG_GENERIC, b"")
 
-    def send_malformed(self, n: int = 1, kind: str = "tpdo_dlc") -> None:
-        """Put ``n`` malformed frames on the bus: ``tpdo_dlc`` (TPDO1 COB-ID with 3 bytes),
-        ``emcy_dlc`` (EMCY with 2 bytes) or ``heartbeat_dlc`` (heartbeat with no data)."""
-        frames = {"tpdo_dlc": (C.COB_TPDO1 + self.node_id, b"\x37\x00\x00"),
-                  "emcy_dlc": (C.COB_EMCY + self.node_id, b"\x10\x23"),
-                  "heartbeat_dlc": (C.COB_HEARTBEAT + self.node_id, b"")}
-        if kind not in frames:
-            raise ValueError(f"kind must be one of {', '.join(frames)}")
-        cob, data = frames[kind]
-        for _ in range(n):
-            self._send(cob, data)
+    def _malformed_frames(self) -> dict[str, tuple[int, bytes]]:
+        """``send_malformed`` kinds: ``tpdo_dlc`` (TPDO1 COB-ID with 3 bytes), ``emcy_dlc`` (EMCY with
+        2 bytes), ``heartbeat_dlc`` (heartbeat with no data)."""
+        return {"tpdo_dlc": (C.COB_TPDO1 + self.node_id, b"\x37\x00\x00"), **super()._malformed_frames()}
 
     # ----------------------------------------------------------------------------------------
     # object dictionary helpers
@@ -349,13 +259,6 @@ class SimCia402Drive:
                 self.node.object_dictionary[index], canopen.objectdictionary.ODVariable) else sub))
         except SdoAbortedError:         # no value and no default in the EDS
             return default
-
-    def _send(self, cob_id: int, data: bytes) -> None:
-        try:
-            self.network.send_message(cob_id, data)
-        except (can.CanError, RuntimeError) as e:   # bus gone at shutdown, buffer full
-            self.counters["send_errors"] += 1
-            log.debug("drive %d: send 0x%03X failed: %s", self.node_id, cob_id, e)
 
     def _send_emcy(self, code: int, register: int, data: bytes) -> None:
         cob = self._load(C.COB_ID_EMCY, default=C.COB_EMCY + self.node_id) & 0x7FF
@@ -454,39 +357,22 @@ class SimCia402Drive:
     # ----------------------------------------------------------------------------------------
     # NMT and heartbeat
     # ----------------------------------------------------------------------------------------
-    def _boot(self) -> None:
-        with self._lock:
-            self._nmt = C.NMT_BOOTUP
-            self._send(C.COB_HEARTBEAT + self.node_id, bytes([C.NMT_BOOTUP]))
-            self._nmt = C.NMT_PRE_OPERATIONAL
+    def _on_nmt_reset(self, cmd: int) -> None:
+        self._leave_operational()
+        self._pending_rpdo = []
+        self._pdo_dirty = True
+        self._reset_objects(communication_only=cmd == C.NMT_RESET_COMMUNICATION)
+        self._boot()
 
-    def _on_nmt(self, can_id: int, data: bytearray, timestamp: float) -> None:
-        if len(data) != C.NMT_DLC:
-            self.counters["malformed_rx"] += 1
-            return
-        cmd, target = data[0], data[1]
-        if target not in (0, self.node_id):
-            return
-        with self._lock:
-            self.counters["nmt_rx"] += 1
-            if cmd in C.NMT_RESETS:
-                self._leave_operational()
-                self._pending_rpdo = []
-                self._pdo_dirty = True
-                self._reset_objects(communication_only=cmd == C.NMT_RESET_COMMUNICATION)
-                self._boot()
-                return
-            new = C.NMT_COMMAND_STATE.get(cmd)
-            if new is None or new == self._nmt:
-                return
-            log.info("drive %d: NMT %s -> %s", self.node_id, C.NMT_STATE_NAMES[self._nmt],
-                     C.NMT_STATE_NAMES[new])
-            if self._nmt == C.NMT_OPERATIONAL:
-                self._leave_operational()
-            self._nmt = new
-            if new == C.NMT_OPERATIONAL:
-                self._reload_pdo()
-                self._syncs_since_rpdo = 0
+    def _on_nmt_state(self, new: int) -> None:
+        log.info("drive %d: NMT %s -> %s", self.node_id, C.NMT_STATE_NAMES[self._nmt],
+                 C.NMT_STATE_NAMES[new])
+        if self._nmt == C.NMT_OPERATIONAL:
+            self._leave_operational()
+        self._nmt = new
+        if new == C.NMT_OPERATIONAL:
+            self._reload_pdo()
+            self._syncs_since_rpdo = 0
 
     def _reset_objects(self, communication_only: bool) -> None:
         """NMT reset: the objects back to their EDS defaults (reset communication: 0x1000-0x1FFF)."""
@@ -515,15 +401,6 @@ class SimCia402Drive:
             self.counters["sdo_dropped"] += 1      # CiA 301: no SDO in STOPPED
             return
         self._sdo_request(can_id, data, timestamp)
-
-    def _heartbeat_period_s(self) -> float:
-        return self._load(C.HEARTBEAT_PRODUCER) / 1000.0
-
-    def _send_heartbeat(self) -> None:
-        if self._hb_stopped:
-            return
-        self._send(C.COB_HEARTBEAT + self.node_id, bytes([self._nmt]))
-        self.counters["heartbeat_tx"] += 1
 
     def _wall_heartbeat(self) -> None:
         """Heartbeat, consumer check and event-driven TPDOs on wall time (10 ms steps)."""

@@ -27,7 +27,6 @@ from __future__ import annotations
 import logging
 import math
 import struct
-import threading
 from typing import Any, Callable
 
 import can
@@ -36,6 +35,7 @@ from canopen.objectdictionary import ODArray, ODRecord, ODVariable, ObjectDictio
 from canopen.objectdictionary import datatypes as dt
 
 from rwdither.drivers import cia402 as C
+from rwdither.sim.canopen_node import EmulatedNode
 
 log = logging.getLogger(__name__)
 
@@ -129,7 +129,7 @@ def object_dictionary(node_id: int, channels: int = 1, prefix_exp: int = -3, dec
     return od
 
 
-class SimCia404Sensor:
+class SimCia404Sensor(EmulatedNode):
     """A CiA 404 torque sensor node serving ``source()`` (N-m) by TPDO1 on SYNC.
 
     ``network_or_bus``: a connected ``canopen.Network`` (shared) or a python-can bus (own
@@ -138,99 +138,25 @@ class SimCia404Sensor:
     ``counters``: sync_rx, tpdo_tx, heartbeat_tx, emcy_tx, nmt_rx, malformed_rx, send_errors.
     """
 
+    kind = "cia404"
+
     def __init__(self, network_or_bus: canopen.Network | can.BusABC, node_id: int,
                  source: Callable[[], float], *, cycle_hz: float = 100.0, channels: int = 1,
                  prefix_exp: int = -3, decimal_digits: int = 3, heartbeat_clock: str = "sync",
                  noise_nm: float = 0.0, seed: int = 0, fixed_mapping: bool = False) -> None:
-        if heartbeat_clock not in ("sync", "wall"):
-            raise ValueError(f"heartbeat_clock must be 'sync' or 'wall', got {heartbeat_clock!r}")
-        if isinstance(network_or_bus, canopen.Network):
-            self.network, self._own_network = network_or_bus, False
-        elif isinstance(network_or_bus, can.BusABC):
-            self.network, self._own_network = canopen.Network(network_or_bus), True
-        else:
-            raise TypeError("network_or_bus must be a canopen.Network or a python-can bus")
-        self.node_id = int(node_id)
+        node = canopen.LocalNode(int(node_id), object_dictionary(int(node_id), channels, prefix_exp,
+                                                                 decimal_digits, fixed_mapping=fixed_mapping))
+        super().__init__(network_or_bus, node_id, node, heartbeat_clock=heartbeat_clock)
         self.source = source
         self.period_s = 1.0 / float(cycle_hz)
-        self.heartbeat_clock = heartbeat_clock
         self.noise_nm = float(noise_nm)
         import random
         self._rng = random.Random(seed)
-        self.node = canopen.LocalNode(self.node_id, object_dictionary(self.node_id, channels, prefix_exp,
-                                                                      decimal_digits, fixed_mapping=fixed_mapping))
-        # NMT and the heartbeat are run here (on SYNC time or a thread), not by canopen's wall timer
-        if self.node.nmt.on_write in self.node._write_callbacks:
-            self.node._write_callbacks.remove(self.node.nmt.on_write)
-        self._lock = threading.RLock()
-        self.counters: dict[str, int] = {k: 0 for k in (
-            "sync_rx", "tpdo_tx", "heartbeat_tx", "emcy_tx", "nmt_rx", "malformed_rx", "send_errors")}
-        self._nmt = C.NMT_BOOTUP
         self._sync_count = 0
         self._hb_last_t_s = -math.inf
-        self._tpdo_stopped = False
-        self._hb_stopped = False
-        self._started = False
-        self._wall_stop = threading.Event()
-        self._wall_thread: threading.Thread | None = None
         self.last_torque_nm = 0.0
 
-    # ---------------------------------------------------------------- lifecycle
-    def start(self) -> None:
-        if self._started:
-            return
-        net = self.network
-        net.add_node(self.node)
-        net.unsubscribe(C.COB_NMT, self.node.nmt.on_command)
-        net.subscribe(C.COB_NMT, self._on_nmt)
-        net.subscribe(C.COB_SYNC, self._on_sync)
-        if self._own_network:
-            net.connect()
-        self._started = True
-        with self._lock:
-            self._send(C.COB_HEARTBEAT + self.node_id, bytes([C.NMT_BOOTUP]))
-            self._nmt = C.NMT_PRE_OPERATIONAL
-        if self.heartbeat_clock == "wall":
-            self._wall_stop.clear()
-            self._wall_thread = threading.Thread(target=self._wall_heartbeat, daemon=True,
-                                                 name=f"sim-cia404-{self.node_id}-hb")
-            self._wall_thread.start()
-
-    def stop(self) -> None:
-        if not self._started:
-            return
-        self._started = False
-        self._wall_stop.set()
-        if self._wall_thread is not None:
-            self._wall_thread.join(timeout=2.0)
-            self._wall_thread = None
-        net = self.network
-        for cob, cb in ((C.COB_NMT, self._on_nmt), (C.COB_SYNC, self._on_sync)):
-            try:
-                net.unsubscribe(cob, cb)
-            except (KeyError, ValueError):
-                pass
-        if self._own_network and net.notifier is not None:
-            net.notifier.stop(canopen.Network.NOTIFIER_SHUTDOWN_TIMEOUT)
-            net.notifier = None
-        net.subscribe(C.COB_NMT, self.node.nmt.on_command)      # LocalNode.remove_network takes it off
-        try:
-            del net[self.node_id]
-        except KeyError:
-            pass
-
-    def __enter__(self) -> "SimCia404Sensor":
-        self.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
-
     # ---------------------------------------------------------------- state
-    @property
-    def nmt_state(self) -> int:
-        return self._nmt
-
     def _od(self, index: int, sub: int) -> Any:
         obj = self.node.object_dictionary[index]
         return obj if isinstance(obj, ODVariable) else obj[sub]
@@ -238,74 +164,26 @@ class SimCia404Sensor:
     def load(self, index: int, sub: int = 0) -> Any:
         return self._od(index, sub).decode_raw(self.node.get_data(index, sub))
 
+    _load = load
+
     def store(self, index: int, value: Any, sub: int = 0) -> None:
         self.node.data_store.setdefault(index, {})[sub] = self._od(index, sub).encode_raw(value)
 
     # ---------------------------------------------------------------- fault injection
-    def stop_tpdo(self) -> None:
-        self._tpdo_stopped = True
-
-    def resume_tpdo(self) -> None:
-        self._tpdo_stopped = False
-
-    def stop_heartbeat(self) -> None:
-        self._hb_stopped = True
-
-    def resume_heartbeat(self) -> None:
-        self._hb_stopped = False
-
     def emit_emcy(self, code: int, register: int = C.ERR_REG_GENERIC) -> None:
         self._send(C.COB_EMCY + self.node_id, C.encode_emcy(code, register, b""))
         self.counters["emcy_tx"] += 1
 
-    def send_malformed(self, n: int = 1, kind: str = "tpdo_dlc") -> None:
-        """``n`` bad frames: ``tpdo_dlc`` (TPDO1 3 bytes long), ``tpdo_nan`` (a REAL32 NaN PV where a
-        float is mapped, else the wrong length), ``heartbeat_dlc`` (no data), ``emcy_dlc`` (2 bytes)."""
+    def _malformed_frames(self) -> dict[str, tuple[int, bytes]]:
+        """``send_malformed`` kinds: ``tpdo_dlc`` (TPDO1 3 bytes long), ``tpdo_nan`` (a REAL32 NaN PV
+        where a float is mapped, else the wrong length), ``heartbeat_dlc`` (no data), ``emcy_dlc``
+        (2 bytes)."""
         cob_tpdo = self.load(S.TPDO1_COMMUNICATION, 1) & 0x7FF
-        frames = {"tpdo_dlc": (cob_tpdo, b"\x01\x02\x03"),
-                  "tpdo_nan": (cob_tpdo, struct.pack("<f", math.nan) + b"\x00"),
-                  "heartbeat_dlc": (C.COB_HEARTBEAT + self.node_id, b""),
-                  "emcy_dlc": (C.COB_EMCY + self.node_id, b"\x10\x23")}
-        if kind not in frames:
-            raise ValueError(f"kind must be one of {', '.join(frames)}")
-        cob, data = frames[kind]
-        for _ in range(n):
-            self._send(cob, data)
+        return {"tpdo_dlc": (cob_tpdo, b"\x01\x02\x03"),
+                "tpdo_nan": (cob_tpdo, struct.pack("<f", math.nan) + b"\x00"),
+                **super()._malformed_frames()}
 
-    # ---------------------------------------------------------------- bus
-    def _send(self, cob_id: int, data: bytes) -> None:
-        try:
-            self.network.send_message(cob_id, data)
-        except (can.CanError, RuntimeError) as e:
-            self.counters["send_errors"] += 1
-            log.debug("sensor %d: send 0x%03X failed: %s", self.node_id, cob_id, e)
-
-    def _on_nmt(self, can_id: int, data: bytearray, timestamp: float) -> None:
-        if len(data) != C.NMT_DLC:
-            self.counters["malformed_rx"] += 1
-            return
-        cmd, target = data[0], data[1]
-        if target not in (0, self.node_id):
-            return
-        with self._lock:
-            self.counters["nmt_rx"] += 1
-            if cmd in C.NMT_RESETS:
-                self._send(C.COB_HEARTBEAT + self.node_id, bytes([C.NMT_BOOTUP]))
-                self._nmt = C.NMT_PRE_OPERATIONAL
-                return
-            new = C.NMT_COMMAND_STATE.get(cmd)
-            if new is not None:
-                self._nmt = new
-
-    def _heartbeat_period_s(self) -> float:
-        return self.load(C.HEARTBEAT_PRODUCER) / 1000.0
-
-    def _send_heartbeat(self) -> None:
-        if self._hb_stopped:
-            return
-        self._send(C.COB_HEARTBEAT + self.node_id, bytes([self._nmt]))
-        self.counters["heartbeat_tx"] += 1
-
+    # ---------------------------------------------------------------- bus (sim.canopen_node: NMT, send)
     def _wall_heartbeat(self) -> None:
         while not self._wall_stop.is_set():
             period = self._heartbeat_period_s()
