@@ -23,15 +23,15 @@ import logging
 import math
 import os
 import select
-import termios
 import threading
 import time
-import tty
 from typing import Any, Callable
 
 import struct
 
 import numpy as np
+
+from rwdither.sim.serial_pty import close_fds, open_raw_pty
 
 log = logging.getLogger(__name__)
 
@@ -62,19 +62,6 @@ def encode_registers(value: float, data_type: str, word_order: str = "big", byte
 
 STATUS_OVERRANGE = 0x0001
 STATUS_FAULT = 0x0002
-
-
-def _raw_pty() -> tuple[int, int, str]:
-    master, slave = os.openpty()
-    try:
-        tty.setraw(slave, termios.TCSANOW)
-        tty.setraw(master, termios.TCSANOW)
-        os.set_blocking(master, False)
-        return master, slave, os.ttyname(slave)
-    except OSError:
-        os.close(master)
-        os.close(slave)
-        raise
 
 
 class ModbusSensorDevice:
@@ -140,9 +127,9 @@ class ModbusSensorDevice:
         return dev, dev.slave_path  # type: ignore[return-value]
 
     def _open(self) -> None:
-        m_srv, s_srv, p_srv = _raw_pty()
+        m_srv, s_srv, p_srv = open_raw_pty(blocking=False)
         self._fds += [m_srv, s_srv]
-        m_drv, s_drv, p_drv = _raw_pty()
+        m_drv, s_drv, p_drv = open_raw_pty(blocking=False)
         self._fds += [m_drv, s_drv]
         self._m_srv, self._m_drv = m_srv, m_drv
         self.server_path, self.slave_path = p_srv, p_drv
@@ -369,11 +356,7 @@ class ModbusSensorDevice:
         self._threads = []
         self._sampler = None
         fds, self._fds = self._fds, []
-        for fd in fds:
-            try:
-                os.close(fd)
-            except OSError:
-                pass
+        close_fds(fds)
 
     def __enter__(self) -> "ModbusSensorDevice":
         return self

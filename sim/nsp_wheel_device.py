@@ -31,7 +31,6 @@ import os
 import select
 import threading
 import time
-import tty
 from collections import deque
 from dataclasses import dataclass
 from enum import Enum
@@ -41,6 +40,7 @@ import sliplib
 
 from rwdither.drivers.nsp import NspDecoder, NspTable, Packet, encode_packet, packet_body
 from rwdither.fsw.config import WheelParams
+from rwdither.sim.serial_pty import close_fds, master_writer, open_raw_pty
 from rwdither.sim.wheel import WheelModel
 
 log = logging.getLogger(__name__)
@@ -342,18 +342,8 @@ class NspWheelDevice:
         Point a serial backend at the slave path (``serial.Serial(path)`` or
         ``SerialWheelParams.port``). Call ``start()`` to serve and ``stop()`` to close.
         """
-        master, slave = os.openpty()
-        tty.setraw(master)
-        tty.setraw(slave)
-        path = os.ttyname(slave)
-
-        def write(data: bytes) -> None:
-            view = memoryview(data)
-            while view:
-                n = os.write(master, view)
-                view = view[n:]
-
-        dev = cls(write, wheel_params, table, baudrate, **kw)
+        master, slave, path = open_raw_pty()
+        dev = cls(master_writer(master), wheel_params, table, baudrate, **kw)
         dev._master_fd, dev._slave_fd = master, slave
         return dev, path
 
@@ -379,12 +369,7 @@ class NspWheelDevice:
         if self._thread is not None:
             self._thread.join(timeout=2.0)
             self._thread = None
-        for fd in (self._master_fd, self._slave_fd):
-            if fd is not None:
-                try:
-                    os.close(fd)
-                except OSError:
-                    pass
+        close_fds((self._master_fd, self._slave_fd))
         self._master_fd = self._slave_fd = None
 
     def _serve(self) -> None:

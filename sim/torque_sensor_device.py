@@ -20,17 +20,15 @@ from __future__ import annotations
 import errno
 import logging
 import math
-import os
-import termios
 import threading
 import time
-import tty
 from typing import Any, Callable
 
 import numpy as np
 from cobs import cobs
 
 from rwdither.drivers.torque_protocol import DeviceStatus, encode_packet
+from rwdither.sim.serial_pty import close_fds, master_writer, open_raw_pty
 
 log = logging.getLogger(__name__)
 
@@ -89,23 +87,8 @@ class TorqueSensorDevice:
         in ``write_errors`` rather than stalling the device. ``close()`` releases both ends.
         ``kw`` go to the constructor (a subclass's own options).
         """
-        master, slave = os.openpty()
-        try:
-            tty.setraw(slave, termios.TCSANOW)
-            os.set_blocking(master, False)
-            path = os.ttyname(slave)
-        except OSError:
-            os.close(master)
-            os.close(slave)
-            raise
-
-        def write(data: bytes) -> None:
-            view = memoryview(data)
-            while view:
-                n = os.write(master, view)
-                view = view[n:]
-
-        dev = cls(write, source, rate_hz=rate_hz, noise_nm=noise_nm, seed=seed, **kw)
+        master, slave, path = open_raw_pty(blocking=False)
+        dev = cls(master_writer(master), source, rate_hz=rate_hz, noise_nm=noise_nm, seed=seed, **kw)
         # The device keeps its own slave fd open so the pty (and its raw settings) persists while
         # a driver closes and reopens the path.
         dev._fds = (master, slave)
@@ -132,12 +115,7 @@ class TorqueSensorDevice:
         """Stop and release the pty (the driver then sees the port vanish). Idempotent."""
         self.stop()
         fds, self._fds = self._fds, None
-        if fds is not None:
-            for fd in fds:
-                try:
-                    os.close(fd)
-                except OSError:
-                    pass
+        close_fds(fds or ())
 
     def __enter__(self) -> "TorqueSensorDevice":
         return self
