@@ -505,11 +505,12 @@ def _coverage_z(seeds) -> dict:
 @pytest.fixture(scope="module")
 def coverage_fits():
     import multiprocessing as mp
+    import sys
     from concurrent.futures import ProcessPoolExecutor
 
     seeds = list(range(COVERAGE_SEEDS))
     shares = [seeds[0::2], seeds[1::2]]
-    if "fork" in mp.get_all_start_methods():
+    if sys.platform.startswith("linux"):
         with ProcessPoolExecutor(2, mp_context=mp.get_context("fork")) as ex:
             parts = list(ex.map(_coverage_z, shares))
     else:

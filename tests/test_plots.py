@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 import pytest
@@ -25,7 +26,7 @@ def test_PLT_001_render_returns_every_task_result_in_order_from_both_processes(t
     pids = {p.read_text().rsplit(" ", 1)[1] for p in out}
     for k, p in enumerate(out):
         assert p.read_text().startswith(f"task {k} from")
-    if "fork" in __import__("multiprocessing").get_all_start_methods():
+    if sys.platform.startswith("linux"):
         assert len(pids) == 2 and str(os.getpid()) in pids     # the work was shared
 
 

@@ -41,18 +41,21 @@ def _mark(ax, marks, label: bool = False) -> None:
 
 def render(tasks: list, workers: int | None = None) -> list:
     """Draw figures, each task ``(cost, function, args)``, on up to ``workers`` processes (default:
-    two where the machine has two cores and ``fork`` exists; figures are CPU-bound and the GIL keeps
-    threads from helping) -> each task's return value, in order.
+    two where the machine has two cores, on Linux; figures are CPU-bound and the GIL keeps threads
+    from helping) -> each task's return value, in order.
 
     The tasks are split by cost (largest first, each to the lighter side); one forked child draws
     its share while this process draws the rest. A child that fails (or is killed) leaves its share
     to this process, so an error surfaces here, with its traceback, as in a serial run."""
     import multiprocessing as mp
     import os
+    import sys
 
     if workers is None:
         workers = min(2, os.cpu_count() or 1)
-    if workers < 2 or len(tasks) < 2 or "fork" not in mp.get_all_start_methods():
+    # fork only where it is safe with the libraries loaded (not macOS: its system frameworks abort
+    # in a forked child); elsewhere the figures are drawn here, one after another
+    if workers < 2 or len(tasks) < 2 or not sys.platform.startswith("linux"):
         return [fn(*args) for _, fn, args in tasks]
     order = sorted(range(len(tasks)), key=lambda k: -tasks[k][0])
     mine: list[int] = []
