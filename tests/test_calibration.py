@@ -34,6 +34,20 @@ def _bench(monkeypatch, tmp_path, bus, *extra, **rig_kw):
 
 # --- the bench: a wrong sensor stops the session, a good one is tared -----------------------------
 
+def test_CAL_000_no_calibration_skips_it_and_says_so(monkeypatch, tmp_path, capsys):
+    """--no-calibration: a reversed sensor is not caught (the user took that on), one line says the
+    sensor is uncalibrated, no calibration phase runs or logs, and the logs' meta records the skip."""
+    rc = _bench(monkeypatch, tmp_path, "can", "--no-calibration", "--json", sensor_gain=-1.0)
+    cap = capsys.readouterr()
+    assert rc == 0, cap.err
+    assert "torque sensor not calibrated (--no-calibration)" in cap.err
+    d = json.loads(cap.out)
+    assert d["calibration"] is None
+    assert not list(tmp_path.glob("bench_calibration_*"))
+    logs = [p for p in d["logs"] if p.endswith(".log.csv")]
+    assert logs and all(read_log(p).meta["calibration"] == {"skipped": True} for p in logs)
+
+
 @pytest.mark.parametrize("bus", ["can", "serial"])
 @pytest.mark.parametrize("gain,words", [(-1.0, "sign is reversed"), (10.0, "its scale is wrong")])
 def test_CAL_001_reversed_or_10x_sensor_stops_the_bench(monkeypatch, tmp_path, capsys, bus, gain, words):

@@ -56,6 +56,9 @@ def register(sub) -> None:
                         "beside it (run.log.csv -> run.hr.csv, run_1.log.csv, ...; docs/bench.md). "
                         "Default <out>/bench_<experiment>_<n>.log.csv / .hr.csv")
     p.add_argument("--overwrite", action="store_true", help="replace an existing file named by --log")
+    p.add_argument("--no-calibration", action="store_true",
+                   help="skip the torque sensor's tare and sign/scale check before the experiment (its "
+                        "offset and scale are then taken as configured; the logs' meta says so)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=main)
 
@@ -164,7 +167,13 @@ def main(args) -> int:
             release(held)
             # the torque sensor's tare and sign/scale check, before any experiment (a failed check
             # raises CalibrationError: one line, exit 2, the wheel at rest and the logs closed)
-            calibration = calibrate(rig, flight, prog, _calibration_log_paths(args, out))
+            if args.no_calibration:
+                if rig.sensor is not None:
+                    rig.calibration = {"skipped": True}      # in the meta of every log
+                    print("rwdither bench: torque sensor not calibrated (--no-calibration): its offset, "
+                          "sign and scale are taken as configured", file=sys.stderr)
+            else:
+                calibration = calibrate(rig, flight, prog, _calibration_log_paths(args, out))
             fn = {"coastdown": hb.experiment_coastdown, "reversal": hb.experiment_reversal,
                   "dither-sweep": hb.experiment_dither_sweep}.get(args.experiment)
             if calibration is not None and calibration.get("backend_fault") is not None:
