@@ -31,7 +31,7 @@ import struct
 
 import numpy as np
 
-from rwdither.sim.serial_pty import close_fds, open_raw_pty
+from rwdither.sim.serial_pty import close_fds, open_raw_pty, run_at_rate
 
 log = logging.getLogger(__name__)
 
@@ -331,19 +331,7 @@ class ModbusSensorDevice:
         self._sampler.start()
 
     def _sample_loop(self) -> None:
-        period_s = 1.0 / self.rate_hz
-        t0 = time.monotonic()
-        k = 0
-        while not self._stop.is_set():
-            self.emit_once(k * period_s)
-            k += 1
-            deadline = t0 + k * period_s
-            now = time.monotonic()
-            if now > deadline + period_s:
-                self.counters["overruns"] += 1
-                k += int((now - deadline) / period_s)
-                deadline = t0 + k * period_s
-            self._stop.wait(max(0.0, deadline - time.monotonic()))
+        run_at_rate(self.rate_hz, self._stop, self.emit_once, self.counters)
 
     def stop(self) -> None:
         self.close()

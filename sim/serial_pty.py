@@ -1,4 +1,5 @@
-"""The pseudo-terminals the simulated serial devices serve on (NSP wheel, torque sensors).
+"""What the simulated serial devices share (NSP wheel, torque sensors): the pseudo-terminals they
+serve on, and the real-time clock their sampling runs on (``run_at_rate``).
 
 ``open_raw_pty``: a pty pair in raw mode (no echo, no line discipline, 8-bit clean) -> (master fd,
 slave fd, slave path); a driver opens the slave path as it would a serial port, the device reads and
@@ -10,6 +11,8 @@ from __future__ import annotations
 
 import os
 import termios
+import threading
+import time
 import tty
 from typing import Callable, Iterable
 
@@ -46,3 +49,26 @@ def close_fds(fds: Iterable[int | None]) -> None:
                 os.close(fd)
             except OSError:
                 pass
+
+
+def run_at_rate(rate_hz: float, stop: threading.Event, emit: Callable[[float], None],
+                counters: dict[str, int]) -> None:
+    """Call ``emit(k / rate_hz)`` for k = 0, 1, ... at that wall-clock rate until ``stop`` is set.
+
+    When the host (not the device) falls behind by whole periods they are skipped, not burst out
+    as catch-up samples, and each such skip counts one ``counters["overruns"]``: sequence numbers
+    are not used up, so a receiver's gap counter measures line faults only, and the device time
+    passed to ``emit`` still shows the late sample."""
+    period_s = 1.0 / rate_hz
+    t0 = time.monotonic()
+    k = 0
+    while not stop.is_set():
+        emit(k * period_s)
+        k += 1
+        deadline = t0 + k * period_s
+        now = time.monotonic()
+        if now > deadline + period_s:
+            counters["overruns"] += 1
+            k += int((now - deadline) / period_s)
+            deadline = t0 + k * period_s
+        stop.wait(max(0.0, deadline - time.monotonic()))

@@ -21,14 +21,13 @@ import errno
 import logging
 import math
 import threading
-import time
 from typing import Any, Callable
 
 import numpy as np
 from cobs import cobs
 
 from rwdither.drivers.torque_protocol import DeviceStatus, encode_packet
-from rwdither.sim.serial_pty import close_fds, master_writer, open_raw_pty
+from rwdither.sim.serial_pty import close_fds, master_writer, open_raw_pty, run_at_rate
 
 log = logging.getLogger(__name__)
 
@@ -213,20 +212,4 @@ class TorqueSensorDevice:
                 return False
 
     def _run(self) -> None:
-        period_s = 1.0 / self.rate_hz
-        t0 = time.monotonic()
-        k = 0
-        while not self._stop.is_set():
-            self.emit_once(k * period_s)
-            k += 1
-            deadline = t0 + k * period_s
-            now = time.monotonic()
-            if now > deadline + period_s:
-                # The host (not the sensor) fell behind by whole periods: skip them instead of
-                # bursting catch-up frames. Sequence numbers are not used up, so a receiver's gap
-                # counter measures line faults only; t_device_us still shows the late sample.
-                missed = int((now - deadline) / period_s)
-                self.counters["overruns"] += 1
-                k += missed
-                deadline = t0 + k * period_s
-            self._stop.wait(max(0.0, deadline - time.monotonic()))
+        run_at_rate(self.rate_hz, self._stop, self.emit_once, self.counters)
