@@ -35,34 +35,14 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import can  # noqa: E402
 import canopen  # noqa: E402
 
-from rwdither.drivers import cia402 as C  # noqa: E402
 from rwdither.drivers.canopen_wheel import can_params  # noqa: E402
+from bench_can_cycle import _Sniffer, _stats  # noqa: E402  (this folder: SYNC/TPDO sniffer, latency stats)
 from rwdither.fsw import config  # noqa: E402
 from rwdither.fsw.clock import MonotonicClock  # noqa: E402
 from rwdither.harness.bench import BenchLoop, Rig, _phase_config  # noqa: E402
 from rwdither.harness.cia404 import EMULATED_NODE_ID, build_cia404, emulated_section, start_emulated_node  # noqa: E402
 from rwdither.drivers.canopen_wheel import CanopenWheel  # noqa: E402
 from rwdither.sim.cia402_drive import SimCia402Drive  # noqa: E402
-
-
-class _Sniffer(can.Listener):
-    def __init__(self, sensor_node: int) -> None:
-        self.sync: list[float] = []
-        self.tpdo: list[float] = []
-        self._tpdo_id = C.COB_TPDO1 + sensor_node
-
-    def on_message_received(self, msg: can.Message) -> None:
-        if msg.arbitration_id == C.COB_SYNC:
-            self.sync.append(msg.timestamp)
-        elif msg.arbitration_id == self._tpdo_id:
-            self.tpdo.append(msg.timestamp)
-
-
-def _stats(x: np.ndarray) -> dict[str, float]:
-    if x.size == 0:
-        return {"median": float("nan"), "p99": float("nan"), "max": float("nan"), "n": 0}
-    return {"median": float(np.median(x)), "p99": float(np.percentile(x, 99)), "max": float(np.max(x)),
-            "n": int(x.size)}
 
 
 class _Rig(Rig):
