@@ -43,7 +43,7 @@ from rwdither.drivers.canopen_wheel import CanopenWheel, can_params  # noqa: E40
 from rwdither.fsw import config  # noqa: E402
 from rwdither.fsw.clock import MonotonicClock  # noqa: E402
 from rwdither.sim.cia402_drive import SimCia402Drive  # noqa: E402
-from rwdither.tools.bench import BenchLoop, Rig, _phase_config  # noqa: E402
+from rwdither.harness.bench import BenchLoop, Rig, _phase_config  # noqa: E402
 
 
 class _Sniffer(can.Listener):
