@@ -647,20 +647,24 @@ def _bootstrap_cov(model: _Model, names: list[str], x: np.ndarray, fixed: dict[s
     At = jac_torque
     Ht = At.T @ At
     rng = np.random.default_rng(_BOOT_SEED)
-    G = rng.normal(0.0, math.sqrt(s2), (replicates, At.shape[0])) @ At     # A_t^T e per replicate
     out = np.empty((replicates, x.size))
     try:
         # only rows near a bin edge can bite: those within 8 torque-only sigmas of the model's
         # rate (the rest are checked after each solve, and a replicate they bite is redone whole)
         sd = np.sqrt(s2 * np.sum((Aw @ np.linalg.inv(Ht)) * Aw, axis=1))
         near = (r0 - lo < 8.0 * sd) | (hi - r0 < 8.0 * sd)
-        sub = (Aw[near], r0[near], lo[near], hi[near])
-        for b in range(replicates):
-            out[b] = _boot_solve(Ht, G[b], *sub)
         far = ~near
-        pred = r0[far] + out @ Aw[far].T
-        for b in np.flatnonzero(np.any((pred < lo[far]) | (pred > hi[far]), axis=1)):
-            out[b] = _boot_solve(Ht, G[b], Aw, r0, lo, hi)       # a far row bites: all rows
+        sub = (Aw[near], r0[near], lo[near], hi[near])
+        Aw_far, r0_far, lo_far, hi_far = Aw[far], r0[far], lo[far], hi[far]
+        # in blocks of replicates: a long record's noise draws never all sit in memory at once
+        block = max(1, min(replicates, 4_000_000 // max(At.shape[0], 1)))
+        for b0 in range(0, replicates, block):
+            G = rng.normal(0.0, math.sqrt(s2), (min(block, replicates - b0), At.shape[0])) @ At  # A_t^T e
+            for k, g in enumerate(G):
+                out[b0 + k] = _boot_solve(Ht, g, *sub)
+            pred = r0_far + out[b0:b0 + len(G)] @ Aw_far.T
+            for k in np.flatnonzero(np.any((pred < lo_far) | (pred > hi_far), axis=1)):
+                out[b0 + k] = _boot_solve(Ht, G[k], Aw, r0, lo, hi)     # a far row bites: all rows
     except np.linalg.LinAlgError:
         return None
     return np.atleast_2d(np.cov(out, rowvar=False))
