@@ -42,3 +42,20 @@ def test_PLT_003_one_worker_is_a_serial_run_in_this_process(tmp_path):
     tasks = [(1.0, _write, (tmp_path / f"s{k}.txt", "s")) for k in range(3)]
     out = plots.render(tasks, workers=1)
     assert {p.read_text().rsplit(" ", 1)[1] for p in out} == {str(os.getpid())}
+
+
+def _hang(path: Path) -> Path:
+    import time
+    if os.getpid() != _PARENT:
+        time.sleep(60)                   # a child that never answers
+    return _write(path, "drawn")
+
+
+_PARENT = os.getpid()
+
+
+def test_PLT_004_a_child_that_hangs_is_given_up_on_and_its_share_drawn_here(tmp_path, monkeypatch):
+    monkeypatch.setattr(plots, "_CHILD_TIMEOUT_S", 1.0)
+    tasks = [(1.0, _hang, (tmp_path / f"h{k}.txt",)) for k in range(2)]
+    out = plots.render(tasks, workers=2)
+    assert [p.read_text().rsplit(" ", 1)[1] for p in out] == [str(os.getpid())] * 2

@@ -39,6 +39,10 @@ def _mark(ax, marks, label: bool = False) -> None:
                    label="roll wheel reaches zero" if label else None)
 
 
+#: how long ``render`` waits for the child's share after drawing its own (the sim's take seconds)
+_CHILD_TIMEOUT_S = 300.0
+
+
 def render(tasks: list, workers: int | None = None) -> list:
     """Draw figures, each task ``(cost, function, args)``, on up to ``workers`` processes (default:
     two where the machine has two cores, on Linux; figures are CPU-bound and the GIL keeps threads
@@ -74,12 +78,18 @@ def render(tasks: list, workers: int | None = None) -> list:
     try:
         for k in mine:
             out[k] = tasks[k][1](*tasks[k][2])
+        done = {}
         try:
-            done = recv.recv()                 # {task: return value}, once the child is through
-        except EOFError:                       # the child failed or was killed
-            done = {}
+            # {task: return value}, once the child is through; a child that failed or was killed
+            # closes the pipe (EOFError), one that hangs is given up on
+            if recv.poll(_CHILD_TIMEOUT_S):
+                done = recv.recv()
+        except EOFError:
+            pass
     finally:
         recv.close()
+        if child.is_alive() and not done:
+            child.terminate()
         child.join()
     for k in theirs:
         out[k] = done[k] if k in done else tasks[k][1](*tasks[k][2])
