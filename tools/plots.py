@@ -49,8 +49,9 @@ def render(tasks: list, workers: int | None = None) -> list:
     from helping) -> each task's return value, in order.
 
     The tasks are split by cost (largest first, each to the lighter side); one forked child draws
-    its share while this process draws the rest. A child that fails (or is killed) leaves its share
-    to this process, so an error surfaces here, with its traceback, as in a serial run."""
+    its share while this process draws the rest. A child that fails, is killed or hangs (no answer
+    within ``_CHILD_TIMEOUT_S`` of this process finishing its own share) leaves its share to this
+    process, so an error surfaces here, with its traceback, as in a serial run."""
     import multiprocessing as mp
     import os
     import sys

@@ -138,7 +138,7 @@ def main(args) -> int:
     figs = []
     if not args.no_plots:
         from rwdither.tools import plots
-        # on both cores: the figures are a third of the command's wall time (docs/architecture.md)
+        # on both cores: the figures were a third of the command's wall time (docs/montecarlo.md, "Speed")
         tasks = [(2.0, plots.case_figure, (r, name, out / f"{name}.png", PAPER.get(name)))
                  for name, r in res.items()]
         tasks += [(1.0, plots.comparison_figure, (res, out / "comparison.png")),
