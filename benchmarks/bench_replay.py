@@ -7,14 +7,18 @@ The log is made once (unless ``--log`` names one made before): a 60 s simulated 
 offset+dither case (roll wheel through zero) gives 300 records of inputs; they are tiled to the
 requested length with shifted times, sequence numbers and cycle numbers; the outputs of the tiled
 log are then computed by one replay and written with the inputs (a self-consistent reference, so
-``--diff`` must find 0 differences).
+``--diff`` must find 0 differences), with the flight state every 3000 records beside it
+(``<stem>.checkpoints.jsonl``, as ``rwdither sim`` and ``bench`` write).
 
 Stages, each timed ``--repeat`` times (the median is reported), every repetition in a fresh
 process so each one starts cold alike:
 
 - ``read_log``: the file into column arrays;
 - ``backend_init``: ``drivers.replay.ReplayBackend`` validating and converting the inputs;
-- ``replay``: the flight code over every cycle (``tools.replay.replay_log``'s loop);
+- ``replay``: the flight code over every cycle (``tools.replay.replay_log``'s loop), in one piece;
+- ``replay_pieces``: the same, outputs only, in pieces from the log's checkpoints on the usable
+  cores (``tools.replay.replay_outputs``, what ``rwdither replay --diff`` runs); absent in code
+  without it;
 - ``diff_columns``: the bit-exact comparison over ``output_columns`` of replayed columns (the
   records turned into columns beforehand, not timed); absent in code that has no ``diff_columns``;
 - ``diff_records``: the same comparison from the list of record dicts (what the command does
@@ -43,7 +47,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 CASE = "offset_dither_fsw"
-STAGES = ["read_log", "backend_init", "replay", "diff_columns", "diff_records", "cli_total"]
+STAGES = ["read_log", "backend_init", "replay", "replay_pieces", "diff_columns", "diff_records", "cli_total"]
 PACKAGES = ["fsw", "drivers", "sim", "tools", "configs"]
 
 
@@ -77,14 +81,19 @@ def make_log(path: Path, hours: float) -> tuple[int, float]:
     from rwdither.fsw.app import record_columns
     from rwdither.fsw.telemetry.log import make_meta
     from rwdither.harness import simulation as runner
-    from rwdither.tools.replay import replay_log, write_records
+    from rwdither.fsw.telemetry.checkpoints import CheckpointWriter, checkpoints_path_for
+    from rwdither.tools.replay import CheckpointSink, replay_log, write_records
     cfg = case_config()
     t0 = time.perf_counter()
     rec = runner.run(cfg, keep_records=True)[0].records
     period = 1.0 / cfg.controller.rate_hz
     n = int(round(hours * 3600.0 / period))
     inputs = tiled_inputs(rec, n, period)
-    run = replay_log(inputs, cfg, n_wheels=3, attitude=True)   # outputs consistent with the inputs
+    ck = CheckpointSink(CheckpointWriter(checkpoints_path_for(path), overwrite=True))
+    try:   # outputs consistent with the inputs; the flight state every 3000 records, as a sim log has
+        run = replay_log(inputs, cfg, n_wheels=3, attitude=True, sinks=(ck,))
+    finally:
+        ck.writer.close()
     write_records(path, make_meta(cfg, case=CASE, kind="bench_replay_tiled"), record_columns(3), run.records)
     return n, time.perf_counter() - t0
 
@@ -109,6 +118,15 @@ def stages_once(path: Path) -> dict:
     out["backend_init"] = time.perf_counter() - t
     run = rp.replay_log(ld, cfg, n_wheels=n)
     out["replay"] = run.wall_s
+    if hasattr(rp, "replay_outputs"):
+        from rwdither.fsw.telemetry.checkpoints import checkpoints_path_for, read_checkpoints
+        cp = checkpoints_path_for(path)
+        cps = read_checkpoints(cp).states if cp.exists() else {}
+        t = time.perf_counter()
+        pr = rp.replay_outputs(ld, cfg, n_wheels=n, checkpoints=cps, jobs=rp.usable_cores())
+        out["replay_pieces"] = time.perf_counter() - t
+        out["pieces"] = [pc.as_dict() for pc in pr.pieces]
+        del pr
     fields = output_columns(n)
     if hasattr(rp, "diff_columns"):
         cols = run.columns(fields) if hasattr(run, "columns") else \

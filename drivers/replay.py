@@ -223,6 +223,7 @@ class ReplayBackend:
         self.clock = clock if clock is not None else SimClock(self._t[0])
         self.wall: Any = None        # a MonotonicClock paces cycles at the logged times (--realtime)
         self.k = -1
+        self.end = self.n_cycles     # served records: up to end - 1 (``seek``)
         self.done = False
         self.counters = {"cycles": 0, "commands": 0, "tach_missing": 0, "att_missing": 0,
                          "torque_missing": 0, "over_limit": 0}
@@ -243,10 +244,25 @@ class ReplayBackend:
         """Logged cycle times (s), as served."""
         return self._t
 
+    def seek(self, first: int, end: int | None = None) -> None:
+        """Serve records ``first .. end - 1`` next (default ``end``: the last record), with the
+        counters at zero: one piece of a replay that starts from a checkpoint (``tools.replay``)."""
+        end = self.n_cycles if end is None else int(end)
+        if not 0 <= first < end <= self.n_cycles:
+            raise ValueError(f"{self.path}: records {first}..{end - 1} are not within 0..{self.n_cycles - 1}")
+        self.k = first - 1
+        self.end = end
+        self.done = False
+        self._chunk, self._chunk0 = [], 0
+        self.clock = SimClock(self._t[first])
+        self.counters = dict.fromkeys(self.counters, 0)
+        for w in self.wheels:
+            w.commands = []
+
     def next_inputs(self) -> CycleInputs:
         """Step to the next logged cycle (the clock jumps to its time) and return its inputs."""
-        if self.k + 1 >= self.n_cycles:
-            raise IndexError(f"{self.path}: replay past the last record ({self.n_cycles} cycles)")
+        if self.k + 1 >= self.end:
+            raise IndexError(f"{self.path}: replay past the last record ({self.end} cycles)")
         self.k += 1
         k = self.k
         j = k - self._chunk0
@@ -263,7 +279,7 @@ class ReplayBackend:
         """The inputs of cycles ``k0 .. k0 + _CHUNK - 1``, built column-wise: each logged value as the
         Python int/float parsed from the log, statuses as ``SampleStatus``, a logged absence (tach:
         TIMEOUT with counts -1; attitude: TIMEOUT, seq -1, t -1; torque: TIMEOUT) as ``None``."""
-        k1 = min(k0 + self._CHUNK, self.n_cycles)
+        k1 = min(k0 + self._CHUNK, self.end)
         sl = slice(k0, k1)
         st_of = _STATUS_BY_VALUE.__getitem__
         wheels = []
@@ -311,7 +327,7 @@ class ReplayBackend:
         Called with no arguments (stand-alone use): the same as ``next_inputs()``."""
         if t_s is None:
             return self.next_inputs()
-        if self.k + 1 >= self.n_cycles:
+        if self.k + 1 >= self.end:
             self.done = True
         return None
 

@@ -433,6 +433,7 @@ class BenchLoop:
 
     def _open_logs(self, record_path: str, hr_path: str, initial_state: dict | None = None) -> None:
         """Stream every record as it is made (a Ctrl-C or a crash loses nothing already written)."""
+        from rwdither.fsw.telemetry.checkpoints import CheckpointWriter, checkpoints_path_for
         from rwdither.fsw.telemetry.events_log import EventLogWriter, events_path_for
         from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta
         attitude = self.fsw.tables.vehicle is not None
@@ -443,7 +444,8 @@ class BenchLoop:
             meta["calibration"] = self.rig.calibration  # the tare applied to the sensor readings
         rec = TelemetryLogWriter(record_path, meta, record_columns(self.fsw.n), overwrite=True)
         hr = TelemetryLogWriter(hr_path, {**meta, "kind": "bench-high-rate"}, HR_COLUMNS, overwrite=True)
-        self._sink = LogSink(rec, self.fsw.n, EventLogWriter(events_path_for(record_path), overwrite=True))
+        self._sink = LogSink(rec, self.fsw.n, EventLogWriter(events_path_for(record_path), overwrite=True),
+                             checkpoint_writer=CheckpointWriter(checkpoints_path_for(record_path), overwrite=True))
         self._logs = (rec, hr)
         self.log_paths = [str(w.path) for w in self._logs]
         self.event_log_path = str(self._sink.event_writer.path)

@@ -78,11 +78,12 @@ def _check_args(args, flight) -> None:
 
 def _checked_log_paths(paths, overwrite: bool, protect):
     """The log namer, refusing an existing file at a path the user named (``--log``)."""
+    from rwdither.fsw.telemetry.checkpoints import checkpoints_path_for
     from rwdither.fsw.telemetry.events_log import events_path_for
 
     def named(n: int, phase: str = "") -> tuple[str, str]:
         rec, hr = paths(n, phase)
-        for q in (rec, hr, events_path_for(rec)):
+        for q in (rec, hr, events_path_for(rec), checkpoints_path_for(rec)):
             output_file(q, "--log", overwrite=overwrite, protect=protect)
         return rec, hr
     return named
@@ -117,9 +118,10 @@ def main(args) -> int:
             raise ConfigError("--eds: applies to --emulated can (a real drive's EDS goes in the config's can.eds)")
     if args.log:
         output_file(args.log, "--log", overwrite=args.overwrite, protect=[args.config])
+        from rwdither.fsw.telemetry.checkpoints import checkpoints_path_for
         from rwdither.fsw.telemetry.events_log import events_path_for
         first = log_paths_at(args.log)(1, "")
-        for q in (*first, events_path_for(first[0])):
+        for q in (*first, events_path_for(first[0]), checkpoints_path_for(first[0])):
             output_file(q, "--log", overwrite=args.overwrite, protect=[args.config])
     out = out_dir(args.out)
     if args.emulated:

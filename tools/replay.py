@@ -60,6 +60,9 @@ def register(sub) -> None:
                    help="replay although the log is truncated or its meta config does not hash to its "
                         "config_hash (edited or corrupt meta)")
     p.add_argument("--realtime", action="store_true", help="pace the cycles at the logged times")
+    p.add_argument("--jobs", type=int, default=None, metavar="N",
+                   help="telemetry log with checkpoints: replay it in up to N pieces at once, one process "
+                        "each (default: the usable cores; 1: one piece)")
     p.add_argument("--json", action="store_true", help="print machine-readable results on stdout")
     p.add_argument("--out", help="output directory (replayed log, what-if plot; default rwdither-out for "
                                  "what-if and tach CSV runs, nothing written otherwise)")
@@ -92,6 +95,8 @@ class ReplayRun:
         self.wall_s = wall_s
         self.events = sink.events                  # event tuples, as emitted
         self.cycle_events = sink.cycle_events      # (cycle, event) pairs
+        self.counters = backend.counters
+        self.pieces: list = []
         self._records: list | None = None
 
     @property
@@ -135,8 +140,40 @@ def log_kind(path: str | os.PathLike) -> str:
     return "tach_csv"
 
 
+def _replay_setup(log_data, cfg, n_wheels, attitude, initial_state):
+    """The backend, the flight code (restored to the log's hand-over state) and the wheel count."""
+    from rwdither.drivers.replay import ReplayBackend, ReplayError, wheel_count
+    from rwdither.fsw.app import FlightSoftware, FlightTables
+
+    n = n_wheels if n_wheels is not None else wheel_count(log_data)
+    if attitude is None:
+        attitude = log_data.meta.get("attitude", True) is not False
+    be = ReplayBackend(log_data, n, request_inputs=not attitude, torque_limit_nm=cfg.controller.torque_limit_nm)
+    tables = FlightTables.from_config(cfg, attitude=attitude)
+    fsw = FlightSoftware(tables, n)
+    state = initial_state if initial_state is not None else log_data.meta.get("initial_state")
+    if state is not None:
+        try:
+            fsw.restore(state)
+        except ValueError as e:
+            raise ReplayError(f"{log_data.path}:2: meta initial_state: {e}") from None
+    return be, fsw, tables, n
+
+
+def _fly(fsw, be, cfg, sinks: list) -> None:
+    """The one loop over the backend's records (from its cursor to its ``end``)."""
+    from rwdither.fsw.clock import SimClock
+    from rwdither.fsw.loop import FlightLoop, paused_gc
+
+    t_first = be.times_s[be.k + 1]
+    loop = FlightLoop(fsw, be, SimClock(t_first), cfg.controller.rate_hz, t0_s=t_first, sinks=sinks)
+    with paused_gc():
+        loop.run(be.end - be.k - 1)
+
+
 def replay_log(log_data, cfg, *, n_wheels: int | None = None, realtime: bool = False,
-               attitude: bool | None = None, initial_state: dict | None = None) -> ReplayRun:
+               attitude: bool | None = None, initial_state: dict | None = None,
+               sinks: tuple = ()) -> ReplayRun:
     """Run a fresh ``FlightSoftware`` built from ``cfg`` over a telemetry log's inputs (REQ RPL-002).
 
     ``attitude`` None: from the meta (``"attitude": false`` = a torque-profile log whose logged
@@ -144,34 +181,256 @@ def replay_log(log_data, cfg, *, n_wheels: int | None = None, realtime: bool = F
     warm-started or hardware-in-the-loop phase logs) is the flight code's state at hand-over: the
     fresh flight code restores it first, so the replay starts where the logged flight code started.
     ``realtime`` paces cycle k at ``t_k - t_0`` seconds after the start; otherwise cycles run back to
-    back. The one loop (``fsw.loop.FlightLoop``) flies it; the records are kept as rows.
+    back. The one loop (``fsw.loop.FlightLoop``) flies it; the records are kept as rows. ``sinks``
+    see every cycle too (e.g. a ``CheckpointSink``).
     """
-    from rwdither.drivers.replay import ReplayBackend, ReplayError, wheel_count
-    from rwdither.fsw.app import FlightSoftware, FlightTables
-    from rwdither.fsw.clock import MonotonicClock, SimClock
-    from rwdither.fsw.loop import FlightLoop, paused_gc
+    from rwdither.fsw.clock import MonotonicClock
     from rwdither.fsw.telemetry.recorder import CycleSink
 
-    n = n_wheels if n_wheels is not None else wheel_count(log_data)
-    if attitude is None:
-        attitude = log_data.meta.get("attitude", True) is not False
-    be = ReplayBackend(log_data, n, request_inputs=not attitude, torque_limit_nm=cfg.controller.torque_limit_nm)
+    be, fsw, _, n = _replay_setup(log_data, cfg, n_wheels, attitude, initial_state)
     if realtime:
         be.wall = MonotonicClock()
-    fsw = FlightSoftware(FlightTables.from_config(cfg, attitude=attitude), n)
-    state = initial_state if initial_state is not None else log_data.meta.get("initial_state")
-    if state is not None:
-        try:
-            fsw.restore(state)
-        except ValueError as e:
-            raise ReplayError(f"{log_data.path}:2: meta initial_state: {e}") from None
     sink = CycleSink(n)
-    t_first = be.times_s[0]
-    loop = FlightLoop(fsw, be, SimClock(t_first), cfg.controller.rate_hz, t0_s=t_first, sinks=[sink])
     t0 = time.perf_counter()
-    with paused_gc():
-        loop.run(be.n_cycles)
+    _fly(fsw, be, cfg, [sink, *sinks])
     return ReplayRun(sink, be, time.perf_counter() - t0)
+
+
+class CheckpointSink:
+    """Writes a checkpoint every ``writer.every`` cycles it sees (a log rewritten from a replay)."""
+
+    def __init__(self, writer) -> None:
+        self.writer = writer
+
+    def on_cycle(self, fsw, inp, out) -> None:
+        self.writer.on_record(fsw, inp.t_s)
+
+
+# ----------------------------------------------------------------------------------------------
+# a replay in pieces, from the log's checkpoints, on several cores
+# ----------------------------------------------------------------------------------------------
+
+@dataclass
+class Piece:
+    """Records ``first .. end - 1``, started from the checkpoint at ``first`` (piece 0: the log's start).
+
+    ``where``: ``"here"`` (this process) or ``"child"`` (a forked process); ``verified``: the piece
+    before it ended in exactly the checkpointed state (piece 0: True); ``rerun``: replayed again
+    here from the verified state because it was not (or its process failed: ``why``); ``done_s``:
+    seconds from the replay's start until its result was in."""
+
+    first: int
+    end: int
+    where: str = "here"
+    verified: bool = True
+    rerun: bool = False
+    why: str = ""
+    done_s: float = 0.0
+
+    def as_dict(self) -> dict:
+        return {"first": self.first, "end": self.end, "where": self.where, "verified": self.verified,
+                "rerun": self.rerun, "why": self.why, "done_s": round(self.done_s, 3)}
+
+
+class OutputRun:
+    """A replay's recomputed outputs (``output_columns`` order), its events and counters."""
+
+    def __init__(self, outputs: np.ndarray, n_wheels: int, cycle_events: list, counters: dict,
+                 wall_s: float, pieces: list[Piece]) -> None:
+        from rwdither.fsw.telemetry.channels import output_columns
+        self.outputs = outputs
+        self.n = n_wheels
+        self.cycle_events = cycle_events
+        self.events = [e for _, e in cycle_events]
+        self.counters = counters
+        self.wall_s = wall_s
+        self.pieces = pieces
+        self._index = {c: j for j, c in enumerate(output_columns(n_wheels))}
+
+    @property
+    def n_cycles(self) -> int:
+        return int(self.outputs.shape[0])
+
+    def columns(self, names) -> dict:
+        """``{column: array}`` (int64 for the integer channels, float64 otherwise)."""
+        from rwdither.fsw.telemetry.channels import is_integer_column
+        out = {}
+        for c in names:
+            a = self.outputs[:, self._index[c]]
+            out[c] = a.astype(np.int64) if is_integer_column(c) else np.ascontiguousarray(a)
+        return out
+
+
+def _same_state(a: dict, b: dict) -> bool:
+    """Two snapshots equal as logged (JSON: exact floats, -0.0 and NaN included)."""
+    try:
+        return json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
+    except (TypeError, ValueError):
+        return False
+
+
+def piece_bounds(n_records: int, checkpoint_records, jobs: int) -> list[int]:
+    """The first records of up to ``jobs`` pieces of about equal length: 0, then the checkpoint
+    nearest each ideal split (each used once, strictly inside the log)."""
+    cps = sorted(r for r in set(checkpoint_records) if 0 < r < n_records)
+    firsts = [0]
+    if jobs < 2 or not cps:
+        return firsts
+    arr = np.asarray(cps)
+    for j in range(1, jobs):
+        ideal = n_records * j / jobs
+        r = int(arr[int(np.argmin(np.abs(arr - ideal)))])
+        if r > firsts[-1]:
+            firsts.append(r)
+    return firsts
+
+
+def _run_piece(fsw, be, cfg, n: int, first: int, end: int, outputs: np.ndarray) -> tuple[dict, list, dict]:
+    """Fly records ``first .. end - 1`` into ``outputs[first:end]``; -> final state, events, counters."""
+    from rwdither.fsw.telemetry.recorder import OutputSink
+
+    be.seek(first, end)
+    sink = OutputSink(n)
+    _fly(fsw, be, cfg, [sink])
+    if len(sink.rows) != end - first:
+        raise RuntimeError(f"piece {first}..{end - 1}: {len(sink.rows)} cycles flown")
+    outputs[first:end] = sink.array()
+    return fsw.snapshot(), sink.cycle_events, dict(be.counters)
+
+
+def _fork_piece(fsw_factory, be, cfg, n, first, end, state, outputs):
+    """A forked process that flies one piece from ``state``; -> (pid, read end of its result pipe)."""
+    import pickle
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:                                    # the child: fly, report, leave without cleanup
+        try:
+            os.close(r)
+            try:
+                fsw = fsw_factory()
+                fsw.restore(state)
+                res: dict = {"result": _run_piece(fsw, be, cfg, n, first, end, outputs)}
+            except BaseException as e:              # noqa: BLE001 (reported to the parent, which reruns)
+                res = {"error": f"{type(e).__name__}: {e}"}
+            data = pickle.dumps(res, protocol=pickle.HIGHEST_PROTOCOL)
+            view = memoryview(data)
+            while view:
+                view = view[os.write(w, view):]
+            os.close(w)
+        finally:
+            os._exit(0)
+    os.close(w)
+    return pid, r
+
+
+def _collect(pid: int, fd: int, deadline: float):
+    """The result a piece's process sent, or ``(None, why)`` (failed, or past ``deadline``)."""
+    import pickle
+    import select
+    chunks = []
+    why = ""
+    try:
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([fd], [], [], left)[0]:
+                why = "timed out"
+                break
+            b = os.read(fd, 1 << 20)
+            if not b:
+                break
+            chunks.append(b)
+    finally:
+        os.close(fd)
+        if why:
+            try:
+                os.kill(pid, 9)
+            except ProcessLookupError:
+                pass
+        os.waitpid(pid, 0)
+    if why:
+        return None, why
+    try:
+        res = pickle.loads(b"".join(chunks))
+    except Exception as e:                          # noqa: BLE001 (a killed child's torn result)
+        return None, f"unreadable result ({type(e).__name__})"
+    if "error" in res:
+        return None, res["error"]
+    return res["result"], ""
+
+
+def usable_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def replay_outputs(log_data, cfg, *, n_wheels: int | None = None, attitude: bool | None = None,
+                   initial_state: dict | None = None, checkpoints: Mapping[int, dict] | None = None,
+                   jobs: int = 1, piece_timeout_s: float | None = None) -> OutputRun:
+    """``replay_log`` keeping only the outputs and events, in up to ``jobs`` pieces run at once.
+
+    ``checkpoints`` (``{record: state}``, from ``fsw.telemetry.checkpoints.read_checkpoints``) say
+    where a piece may start. Piece 0 runs here from the log's start; each other piece in a forked
+    process (Linux), from its checkpoint. A piece counts only when the piece before it ended in
+    exactly its checkpointed state: then the pieces together are, bit for bit, the replay from the
+    start. Where that fails (a stale, edited or corrupt checkpoint; a changed flight code whose
+    state drifts; a failed or hung process, past ``piece_timeout_s``, default 3x this process's own
+    piece + 60 s), everything from that piece on is replayed here from the verified state. Without
+    checkpoints, with ``jobs`` 1 or without ``os.fork``, it is one piece.
+    """
+    be, fsw, tables, n = _replay_setup(log_data, cfg, n_wheels, attitude, initial_state)
+    from rwdither.fsw.app import FlightSoftware
+    from rwdither.fsw.telemetry.channels import output_columns
+
+    n_rec = be.n_cycles
+    cps = dict(checkpoints or {})
+    firsts = piece_bounds(n_rec, cps, jobs if hasattr(os, "fork") else 1)
+    bounds = list(zip(firsts, firsts[1:] + [n_rec]))
+    n_out = len(output_columns(n))
+    t0 = time.perf_counter()
+    if len(bounds) > 1:
+        import mmap
+        buf = mmap.mmap(-1, max(1, n_rec * n_out * 8))          # anonymous, shared with the children
+        outputs = np.frombuffer(buf, dtype=np.float64, count=n_rec * n_out).reshape(n_rec, n_out)
+    else:
+        outputs = np.empty((n_rec, n_out))
+    factory = lambda: FlightSoftware(tables, n)                 # noqa: E731
+    procs = {j: _fork_piece(factory, be, cfg, n, a, b, cps[a], outputs) for j, (a, b) in enumerate(bounds) if j}
+    try:
+        pieces = [Piece(a, b, "child" if j else "here") for j, (a, b) in enumerate(bounds)]
+        state, events, counters = _run_piece(fsw, be, cfg, n, *bounds[0], outputs)
+        pieces[0].done_s = time.perf_counter() - t0
+        total = dict(counters)
+        deadline = time.monotonic() + (piece_timeout_s if piece_timeout_s is not None
+                                       else 3 * pieces[0].done_s + 60.0)
+        for j in range(1, len(bounds)):
+            pc = pieces[j]
+            res, why = _collect(*procs.pop(j), deadline)
+            pc.done_s = time.perf_counter() - t0
+            pc.verified = _same_state(state, cps[pc.first])
+            if not pc.verified:
+                res, why = None, "the piece before it did not end in the checkpointed state"
+            if res is None:                          # from here on, one piece replayed here
+                for pid, fd in procs.values():
+                    _collect(pid, fd, 0.0)           # stopped
+                procs.clear()
+                fsw = factory()
+                fsw.restore(state)
+                res = _run_piece(fsw, be, cfg, n, pc.first, n_rec, outputs)
+                pc.rerun, pc.why, pc.end, pc.where = True, why, n_rec, "here"
+                pc.done_s = time.perf_counter() - t0
+                del pieces[j + 1:]
+            state, evs, cnt = res
+            events += evs
+            for k, v in cnt.items():
+                total[k] = total.get(k, 0) + v
+            if pc.rerun:
+                break
+    finally:
+        for pid, fd in procs.values():              # only after an exception here (Ctrl-C)
+            _collect(pid, fd, 0.0)
+    return OutputRun(outputs, n, events, total, time.perf_counter() - t0, pieces)
 
 
 @dataclass
@@ -400,6 +659,8 @@ def _other_config(args, meta: dict):
 def _main_telemetry(args) -> int:
     from rwdither.drivers.replay import wheel_count
     from rwdither.fsw.app import output_columns, record_columns
+    from rwdither.fsw.telemetry.checkpoints import (CHECKPOINT_EVERY_CYCLES, CheckpointError, CheckpointWriter,
+                                                    checkpoints_path_for, read_checkpoints)
     from rwdither.fsw.telemetry.events_log import event_rows, events_path_for, read_events
     from rwdither.fsw.telemetry.log import make_meta, read_log
 
@@ -437,11 +698,45 @@ def _main_telemetry(args) -> int:
     # compared with the config rebuilt from the meta (not with the meta's hash, which --force may
     # have let through as corrupt): without --config / --set a replay is always a regression check.
     what_if = bool(args.config or args.set) and cfg.hash != log_cfg.hash
-    run = replay_log(log_data, cfg, n_wheels=n, realtime=args.realtime)
+    warnings = list(log_data.warnings)
+    needs_records = what_if or args.out or args.update_reference or args.realtime
+    cp_path = checkpoints_path_for(path)
+    run: ReplayRun | OutputRun
+    cp_sink = None
+    if args.jobs is not None and args.jobs < 1:
+        raise ReplayInputError(f"--jobs: must be >= 1, got {args.jobs}")
+    if needs_records:
+        if args.update_reference and cp_path.exists():
+            # the reference's checkpoints are rewritten with it, at the interval it had (beside it,
+            # then renamed over)
+            try:
+                every = min(read_checkpoints(cp_path).records, default=CHECKPOINT_EVERY_CYCLES)
+            except CheckpointError:
+                every = CHECKPOINT_EVERY_CYCLES
+            cp_sink = CheckpointSink(CheckpointWriter(cp_path.with_name(cp_path.name + ".tmp"), every,
+                                                      overwrite=True))
+        try:
+            run = replay_log(log_data, cfg, n_wheels=n, realtime=args.realtime,
+                             sinks=(cp_sink,) if cp_sink else ())
+        finally:
+            if cp_sink is not None:
+                cp_sink.writer.close()
+    else:
+        cps: dict = {}
+        jobs = args.jobs if args.jobs is not None else usable_cores()
+        if jobs > 1 and cp_path.exists():
+            try:
+                ck = read_checkpoints(cp_path)
+                cps = ck.states
+                warnings += ck.warnings
+            except CheckpointError as e:
+                warnings.append(f"{e} (replayed in one piece)")
+        run = replay_outputs(log_data, cfg, n_wheels=n, checkpoints=cps, jobs=jobs)
     res: dict = {"log": path, "kind": "telemetry", "case": meta.get("case"), "cycles": run.n_cycles, "wheels": n,
                  "config_hash_log": logged_hash, "config_hash_replay": cfg.hash, "what_if": what_if,
                  "wall_s": run.wall_s, "cycles_per_s": run.n_cycles / run.wall_s if run.wall_s > 0 else None,
-                 "differences": None, "counters": dict(run.backend.counters), "warnings": log_data.warnings}
+                 "differences": None, "counters": dict(run.counters), "warnings": warnings,
+                 "pieces": [pc.as_dict() for pc in run.pieces]}
     d = None
     if args.diff or what_if:
         d = diff_columns(log_data, run.columns(output_columns(n)), output_columns(n))
@@ -478,6 +773,8 @@ def _main_telemetry(args) -> int:
         m.update(make_meta(cfg))
         m["reference_updated_from"] = logged_hash
         write_records(Path(path), m, cols, run.records, text_columns=meta.get("text_columns", []), extra=extra)
+        if cp_sink is not None:
+            os.replace(cp_sink.writer.path, cp_path)
         res["reference_updated"] = path
     if args.json:
         print(json.dumps(res, indent=2, default=str))
@@ -498,6 +795,13 @@ def _print_telemetry(res: dict, d) -> None:
     print(f"rwdither replay: {res['cycles']} cycles, {res['wheels']} wheel(s) of {res['log']} "
           f"in {res['wall_s']:.2f} s ({rate}); config {res['config_hash_replay']}"
           + (f" (what-if; log: {res['config_hash_log']})" if res["what_if"] else ""))
+    pieces = res.get("pieces") or []
+    if len(pieces) > 1:
+        kids = sum(1 for pc in pieces if pc["where"] == "child")
+        print(f"in {len(pieces)} pieces from the log's checkpoints, {kids} of them in another process")
+    for pc in pieces:
+        if pc["rerun"]:
+            print(f"records {pc['first']}..{pc['end'] - 1} replayed again from the verified state: {pc['why']}")
     if d is not None:
         if d.differences == 0:
             print(f"diff: 0 differences over {len(d.fields)} fields x {d.cycles} cycles (bit for bit)")

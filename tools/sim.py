@@ -63,6 +63,7 @@ def log_path_for(args, out: Path, case: str, n_cases: int) -> Path | None:
 
 
 def main(args) -> int:
+    from rwdither.fsw.telemetry.checkpoints import CheckpointWriter, checkpoints_path_for
     from rwdither.fsw.telemetry.events_log import EventLogWriter, events_path_for
     from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta
     from rwdither.fsw.telemetry.recorder import LogSink, record_columns
@@ -91,7 +92,7 @@ def main(args) -> int:
         lp = log_path_for(args, out, name, len(cases))
         if lp:
             explicit = bool(args.log)
-            for q in (lp, events_path_for(lp)):
+            for q in (lp, events_path_for(lp), checkpoints_path_for(lp)):
                 output_file(q, "--log" if explicit else "--out", overwrite=args.overwrite or not explicit,
                             protect=[args.config])
         targets.append(lp)
@@ -105,7 +106,8 @@ def main(args) -> int:
             if lp:
                 w = TelemetryLogWriter(lp, make_meta(c, case=name, kind="sim"), record_columns(3),
                                        fsync_every=1000, overwrite=True)
-                log_sinks.append(LogSink(w, 3, EventLogWriter(events_path_for(lp), overwrite=True)))
+                log_sinks.append(LogSink(w, 3, EventLogWriter(events_path_for(lp), overwrite=True),
+                                         checkpoint_writer=CheckpointWriter(checkpoints_path_for(lp), overwrite=True)))
             else:
                 log_sinks.append(None)
         t0 = time.monotonic()

@@ -5,10 +5,13 @@ tuple: cheaper than a dict, and the log writer takes it as is); ``record_dict`` 
 for tools that index by column name. Sinks (``fsw.loop.Sink``) see every cycle of the loop; with no
 sink nothing is recorded and nothing is built.
 
-- ``LogSink``: streams rows to a ``TelemetryLogWriter`` and the drained events to an
-  ``EventLogWriter`` beside it (``<log>.events.csv``);
+- ``LogSink``: streams rows to a ``TelemetryLogWriter``, the drained events to an
+  ``EventLogWriter`` beside it (``<log>.events.csv``) and, every few thousand records, the flight
+  state to a ``CheckpointWriter`` (``<log>.checkpoints.jsonl``);
 - ``ColumnSink``: keeps chosen columns as lists (a replay's comparison, metrics);
-- ``RecordSink``: keeps whole records as dicts (tests, small runs).
+- ``RecordSink``: keeps whole records as dicts (tests, small runs);
+- ``OutputSink``: keeps only the output channels, one flat tuple a cycle (``output_row``), and
+  the events (what a replay compares).
 """
 from __future__ import annotations
 
@@ -114,6 +117,15 @@ def record_row(inp: CycleInputs, out: CycleOutputs, n_wheels: int) -> tuple:
     return row
 
 
+def output_row(out: CycleOutputs) -> tuple:
+    """The values of ``channels.output_columns(n)`` for one cycle, in order (vehicle outputs, then
+    each wheel's ``WheelStatus``); the same values ``record_row`` puts in those columns."""
+    row = (out.mode,) + out.att_err_rad + (out.tach_rejects, out.clamps)
+    for w in out.wheels:
+        row += w
+    return row
+
+
 def record_dict(inp: CycleInputs, out: CycleOutputs, n_wheels: int, columns: Sequence[str] | None = None) -> dict:
     """The record of one cycle as ``{column: value}``."""
     return dict(zip(columns or record_columns(n_wheels), record_row(inp, out, n_wheels)))
@@ -174,12 +186,31 @@ class ColumnSink(_KeepingSink):
         return [dict(zip(self.columns, r)) for r in self.rows]
 
 
-class LogSink:
-    """Streams every record to a telemetry log and every event to the event log beside it."""
+class OutputSink(_KeepingSink):
+    """Keeps each cycle's outputs as one flat tuple (``output_row``) and the events; ``array()``
+    gives them as a float64 array, one row per cycle in ``output_columns`` order."""
 
-    def __init__(self, writer: Any, n_wheels: int, event_writer: Any = None, keep: bool = False) -> None:
+    def __init__(self, n_wheels: int, events: bool = True) -> None:
+        super().__init__(n_wheels, events)
+        self.rows: list[tuple] = []
+
+    def _keep(self, inp: CycleInputs, out: CycleOutputs) -> None:
+        self.rows.append(output_row(out))
+
+    def array(self):
+        import numpy as np
+        return np.array(self.rows, dtype=np.float64).reshape(len(self.rows), -1)
+
+
+class LogSink:
+    """Streams every record to a telemetry log, every event to the event log beside it and a
+    checkpoint of the flight state every ``checkpoint_writer.every`` records."""
+
+    def __init__(self, writer: Any, n_wheels: int, event_writer: Any = None, keep: bool = False,
+                 checkpoint_writer: Any = None) -> None:
         self.writer = writer
         self.event_writer = event_writer
+        self.checkpoint_writer = checkpoint_writer
         self.n = n_wheels
         self.keep = keep
         self.records: list[dict] = []
@@ -194,13 +225,19 @@ class LogSink:
             evs = fsw.events.drain()
             if evs:
                 self.event_writer.write_events(out.cycle, evs)
+        if self.checkpoint_writer is not None:
+            self.checkpoint_writer.on_record(fsw, row[1])
 
     def close(self) -> None:
         try:
             self.writer.close()
         finally:
-            if self.event_writer is not None:
-                self.event_writer.close()
+            try:
+                if self.event_writer is not None:
+                    self.event_writer.close()
+            finally:
+                if self.checkpoint_writer is not None:
+                    self.checkpoint_writer.close()
 
 
 class CycleSink(_KeepingSink):
