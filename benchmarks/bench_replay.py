@@ -48,7 +48,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 CASE = "offset_dither_fsw"
 STAGES = ["read_log", "backend_init", "replay", "replay_pieces", "diff_columns", "diff_records", "cli_total"]
-PACKAGES = ["fsw", "drivers", "sim", "tools", "configs"]
+PACKAGES = ["fsw", "drivers", "sim", "tools", "harness", "configs"]
 
 
 def case_config():
@@ -81,7 +81,7 @@ def make_log(path: Path, hours: float) -> tuple[int, float]:
     from rwdither.fsw.app import record_columns
     from rwdither.fsw.telemetry.log import make_meta
     from rwdither.harness import simulation as runner
-    from rwdither.fsw.telemetry.checkpoints import CheckpointWriter, checkpoints_path_for
+    from rwdither.fsw.telemetry.checkpoints import CHECKPOINT_EVERY_CYCLES, checkpoints_path_for
     from rwdither.tools.replay import CheckpointSink, replay_log, write_records
     cfg = case_config()
     t0 = time.perf_counter()
@@ -89,12 +89,10 @@ def make_log(path: Path, hours: float) -> tuple[int, float]:
     period = 1.0 / cfg.controller.rate_hz
     n = int(round(hours * 3600.0 / period))
     inputs = tiled_inputs(rec, n, period)
-    ck = CheckpointSink(CheckpointWriter(checkpoints_path_for(path), overwrite=True))
-    try:   # outputs consistent with the inputs; the flight state every 3000 records, as a sim log has
-        run = replay_log(inputs, cfg, n_wheels=3, attitude=True, sinks=(ck,))
-    finally:
-        ck.writer.close()
+    ck = CheckpointSink(CHECKPOINT_EVERY_CYCLES)      # the flight state every 3000 records, as a sim log has
+    run = replay_log(inputs, cfg, n_wheels=3, attitude=True, sinks=(ck,))   # outputs consistent with the inputs
     write_records(path, make_meta(cfg, case=CASE, kind="bench_replay_tiled"), record_columns(3), run.records)
+    ck.write(checkpoints_path_for(path))
     return n, time.perf_counter() - t0
 
 
@@ -156,11 +154,14 @@ def export_rev(rev: str, dest: Path) -> Path:
     """The packages of git revision ``rev`` as an import root for ``rwdither.*`` (-> PYTHONPATH)."""
     src = dest / "src"
     src.mkdir(parents=True)
-    arch = subprocess.run(["git", "-C", str(ROOT), "archive", rev, *PACKAGES], check=True, capture_output=True)
+    tree = subprocess.run(["git", "-C", str(ROOT), "ls-tree", "--name-only", rev], check=True,
+                          capture_output=True, text=True).stdout.split()
+    have = [d for d in PACKAGES if d in tree]            # an older revision may lack harness/
+    arch = subprocess.run(["git", "-C", str(ROOT), "archive", rev, *have], check=True, capture_output=True)
     subprocess.run(["tar", "-x", "-C", str(src)], input=arch.stdout, check=True)
     pkg = dest / "pp" / "rwdither"
     pkg.mkdir(parents=True)
-    for d in PACKAGES:
+    for d in have:
         (pkg / d).symlink_to(src / d, target_is_directory=True)
     return dest / "pp"
 

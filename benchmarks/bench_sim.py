@@ -3,7 +3,8 @@
 Measured side by side in one run, medians of --repeat:
   1. plant kernel alone (3 wheels + flexible vehicle, RK4 at plant.dt_s = 20 ms), commands held;
   2. one full case: flight code at 5 Hz + plant through the one loop (harness.simulation.run), no sink:
-     the sweeps' unit of work; and the same case with a telemetry + event log sink (what `sim` writes);
+     the sweeps' unit of work; and the same case with a telemetry + event log + checkpoint sink (what
+     `sim` writes);
   3. the whole default `rwdither sim` (four cases, figures, logs) wall time;
   4. baseline: the same model (electronics dither, motor and speed limits included) with a
      plain-Python right-hand side integrated by scipy.integrate.solve_ivp (RK45, rtol 1e-8) over each
@@ -118,13 +119,15 @@ def agreement(cfg, sim_s, x_baseline) -> float:
 
 
 def case_with_log(cfg) -> float:
-    """One full case with a telemetry log and event log sink (what ``rwdither sim`` writes)."""
+    """One full case with a telemetry log, event log and checkpoint sink (what ``rwdither sim`` writes)."""
+    from rwdither.fsw.telemetry.checkpoints import CheckpointWriter
     from rwdither.fsw.telemetry.events_log import EventLogWriter
     from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta
     from rwdither.fsw.telemetry.recorder import LogSink, record_columns
     with tempfile.TemporaryDirectory() as d:
         w = TelemetryLogWriter(f"{d}/c.log.csv", make_meta(cfg), record_columns(3), fsync_every=1000)
-        sink = LogSink(w, 3, EventLogWriter(f"{d}/c.events.csv"))
+        sink = LogSink(w, 3, EventLogWriter(f"{d}/c.events.csv"),
+                       checkpoint_writer=CheckpointWriter(f"{d}/c.checkpoints.jsonl"))
         t0 = time.perf_counter()
         run(cfg, sinks=[[sink]])
         dt = time.perf_counter() - t0

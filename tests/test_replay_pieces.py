@@ -98,12 +98,9 @@ def test_CKP_001_the_log_sink_writes_the_state_before_every_EVERYth_record(ck_lo
 def test_CKP_002_each_checkpoint_is_the_state_a_replay_from_the_start_holds_there(ck_log, tmp_path):
     """A replay with a CheckpointSink writes the same file, byte for byte, as the sim did."""
     from rwdither.tools.replay import CheckpointSink
-    p = tmp_path / "again.checkpoints.jsonl"
-    sink = CheckpointSink(CheckpointWriter(p, EVERY))
-    try:
-        replay_log(read_log(ck_log), case_config(), sinks=(sink,))
-    finally:
-        sink.writer.close()
+    sink = CheckpointSink(EVERY)
+    replay_log(read_log(ck_log), case_config(), sinks=(sink,))
+    p = sink.write(tmp_path / "again.checkpoints.jsonl")
     assert p.read_bytes() == checkpoints_path_for(ck_log).read_bytes()
 
 
@@ -151,11 +148,9 @@ def test_RPL_008_any_cut_of_the_log_replays_the_same(sequential, tmp_path_factor
     from rwdither.tools.replay import CheckpointSink
     ld = sequential[0]
     d = tmp_path_factory.mktemp("cuts")
-    w = CheckpointWriter(d / "all.checkpoints.jsonl", 1)
-    sink = CheckpointSink(w)
+    sink = CheckpointSink(1)
     replay_log(ld, case_config(), sinks=(sink,))
-    w.close()
-    every = read_checkpoints(w.path).states
+    every = read_checkpoints(sink.write(d / "all.checkpoints.jsonl")).states
     cps = {r: every[r] for r in cuts}
     run = replay_outputs(ld, case_config(), checkpoints=cps, jobs=len(cuts) + 1)
     assert [pc.first for pc in run.pieces] == piece_bounds(300, cuts, len(cuts) + 1)
@@ -323,3 +318,61 @@ def test_CKP_004_a_checkpointed_record_given_twice_is_used_neither_time(tmp_path
     ck = read_checkpoints(p)
     assert ck.states == {6: {"a": 2}}
     assert any("twice" in w for w in ck.warnings) and any("torn" in w for w in ck.warnings)
+
+
+# --- logs written from a replay replay too ----------------------------------------------------------
+
+def cut_log(src: Path, dst: Path, first: int) -> Path:
+    """Records ``first ..`` of ``src`` with the checkpointed state there as the meta's
+    ``initial_state`` (what a warm-started phase logs), and the later checkpoints beside it."""
+    states = read_checkpoints(checkpoints_path_for(src)).states
+    state = states[first]
+    w = CheckpointWriter(checkpoints_path_for(dst), EVERY, overwrite=True)
+    for r in sorted(states):
+        if r > first:
+            w.write(r - first, 0.0, states[r])
+    w.close()
+    lines = src.read_text().split("\n")
+    meta = json.loads(lines[1][len("# meta: "):])
+    meta["initial_state"] = state
+    lines[1] = "# meta: " + json.dumps(meta, separators=(",", ":"))
+    dst.write_text("\n".join(lines[:3] + lines[3 + first:]))
+    return dst
+
+
+def test_RPL_008_out_writes_a_log_that_replays_with_its_events_and_checkpoints(ck_log, tmp_path, capsys):
+    """``--out`` of a warm-started log: the replayed log keeps the hand-over state and has its
+    event log and checkpoints beside it, so it replays (in pieces) with 0 differences."""
+    src = cut_log(ck_log, tmp_path / "warm.log.csv", 2 * EVERY)
+    rc, out, err = run_cli(capsys, src, "--diff", "--json", "--jobs", "2")
+    res = json.loads(out)
+    assert rc == 0 and res["differences"] == 0, err
+    assert all(pc["verified"] and not pc["rerun"] for pc in res["pieces"])
+    rc, out, err = run_cli(capsys, src, "--out", tmp_path / "o", "--json")
+    assert rc == 0, err
+    rp = Path(json.loads(out)["replayed_log"])
+    assert read_log(rp).meta["initial_state"] == read_log(src).meta["initial_state"]
+    ck = read_checkpoints(checkpoints_path_for(rp))
+    assert ck.records == list(range(EVERY, 300 - 2 * EVERY, EVERY)) and not ck.warnings
+    assert events_path_for(rp).exists()
+    rc, out, err = run_cli(capsys, rp, "--diff", "--json", "--jobs", "3")
+    res = json.loads(out)
+    assert rc == 0, err
+    assert (res["differences"], res["event_differences"], res["cycles"]) == (0, 0, 300 - 2 * EVERY)
+    if sys.platform == "linux":
+        assert len(res["pieces"]) == 3 and all(pc["verified"] and not pc["rerun"] for pc in res["pieces"])
+
+
+def test_RPL_008_update_reference_rewrites_stale_events_and_keeps_current_ones(ck_log, tmp_path, capsys):
+    p = tmp_path / ck_log.name
+    shutil.copy(ck_log, p)
+    ev = events_path_for(p)
+    shutil.copy(events_path_for(ck_log), ev)
+    before = ev.read_bytes()
+    assert run_cli(capsys, p, "--update-reference")[0] == 0
+    assert ev.read_bytes() == before                          # nothing changed: left as logged
+    ev.write_text(before.decode() + '299,759.8,5,WINDOW_ENTER,0,"not from this flight code"\n')
+    assert run_cli(capsys, p, "--diff")[0] == 1
+    assert run_cli(capsys, p, "--update-reference")[0] == 0
+    assert ev.read_bytes() == before
+    assert run_cli(capsys, p, "--diff")[0] == 0

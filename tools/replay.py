@@ -197,13 +197,56 @@ def replay_log(log_data, cfg, *, n_wheels: int | None = None, realtime: bool = F
 
 
 class CheckpointSink:
-    """Writes a checkpoint every ``writer.every`` cycles it sees (a log rewritten from a replay)."""
+    """Collects a checkpoint every ``every`` cycles it sees (``fsw.telemetry.checkpoints``), to be
+    written beside a log made from a replay (``write``)."""
 
-    def __init__(self, writer) -> None:
-        self.writer = writer
+    def __init__(self, every: int) -> None:
+        from rwdither.fsw.telemetry.checkpoints import CHECKPOINT_EVERY_CYCLES
+        self.every = int(every) if every else CHECKPOINT_EVERY_CYCLES
+        if self.every < 1:
+            raise ValueError(f"checkpoint interval must be >= 1 record, got {every}")
+        self.records = 0
+        self.points: list[tuple[int, float, dict]] = []
 
     def on_cycle(self, fsw, inp, out) -> None:
-        self.writer.on_record(fsw, inp.t_s)
+        self.records += 1
+        if self.records % self.every == 0:
+            self.points.append((self.records, inp.t_s, fsw.snapshot()))
+
+    def write(self, path: str | os.PathLike) -> Path:
+        """The checkpoints file at ``path``, atomically (a temporary file beside it, then renamed)."""
+        from rwdither.fsw.telemetry.checkpoints import CheckpointWriter
+        p = Path(path)
+        tmp = p.with_name(p.name + ".tmp")
+        w = CheckpointWriter(tmp, self.every, overwrite=True)
+        try:
+            for r, t_s, state in self.points:
+                w.write(r, t_s, state)
+        finally:
+            w.close()
+        os.replace(tmp, p)
+        return p
+
+
+def write_events(path: str | os.PathLike, cycle_events: list) -> Path:
+    """An event log (``fsw.telemetry.events_log``) of ``(cycle, event)`` pairs, atomically."""
+    from rwdither.fsw.telemetry.events_log import EventLogWriter
+    p = Path(path)
+    tmp = p.with_name(p.name + ".tmp")
+    w = EventLogWriter(tmp, overwrite=True)
+    try:
+        k = 0
+        while k < len(cycle_events):
+            c = cycle_events[k][0]
+            j = k
+            while j < len(cycle_events) and cycle_events[j][0] == c:
+                j += 1
+            w.write_events(c, [e for _, e in cycle_events[k:j]])
+            k = j
+    finally:
+        w.close()
+    os.replace(tmp, p)
+    return p
 
 
 # ----------------------------------------------------------------------------------------------
@@ -659,8 +702,8 @@ def _other_config(args, meta: dict):
 def _main_telemetry(args) -> int:
     from rwdither.drivers.replay import wheel_count
     from rwdither.fsw.app import output_columns, record_columns
-    from rwdither.fsw.telemetry.checkpoints import (CHECKPOINT_EVERY_CYCLES, CheckpointError, CheckpointWriter,
-                                                    checkpoints_path_for, read_checkpoints)
+    from rwdither.fsw.telemetry.checkpoints import (CHECKPOINT_EVERY_CYCLES, CheckpointError, checkpoints_path_for,
+                                                    read_checkpoints)
     from rwdither.fsw.telemetry.events_log import event_rows, events_path_for, read_events
     from rwdither.fsw.telemetry.log import make_meta, read_log
 
@@ -702,25 +745,20 @@ def _main_telemetry(args) -> int:
     needs_records = what_if or args.out or args.update_reference or args.realtime
     cp_path = checkpoints_path_for(path)
     run: ReplayRun | OutputRun
-    cp_sink = None
+    cp_sink: CheckpointSink | None = None
     if args.jobs is not None and args.jobs < 1:
         raise ReplayInputError(f"--jobs: must be >= 1, got {args.jobs}")
     if needs_records:
-        if args.update_reference and cp_path.exists():
-            # the reference's checkpoints are rewritten with it, at the interval it had (beside it,
-            # then renamed over)
+        # a log written from this replay (--out, --update-reference) gets its checkpoints, at the
+        # interval the log's own had
+        every = CHECKPOINT_EVERY_CYCLES
+        if cp_path.exists():
             try:
                 every = min(read_checkpoints(cp_path).records, default=CHECKPOINT_EVERY_CYCLES)
             except CheckpointError:
-                every = CHECKPOINT_EVERY_CYCLES
-            cp_sink = CheckpointSink(CheckpointWriter(cp_path.with_name(cp_path.name + ".tmp"), every,
-                                                      overwrite=True))
-        try:
-            run = replay_log(log_data, cfg, n_wheels=n, realtime=args.realtime,
-                             sinks=(cp_sink,) if cp_sink else ())
-        finally:
-            if cp_sink is not None:
-                cp_sink.writer.close()
+                pass
+        cp_sink = CheckpointSink(every)
+        run = replay_log(log_data, cfg, n_wheels=n, realtime=args.realtime, sinks=(cp_sink,))
     else:
         cps: dict = {}
         jobs = args.jobs if args.jobs is not None else usable_cores()
@@ -764,7 +802,12 @@ def _main_telemetry(args) -> int:
         rp = out / (Path(path).name.split(".")[0] + REPLAY_SUFFIX)
         m = make_meta(cfg, kind="replay", source=path, case=meta.get("case"),
                       attitude=meta.get("attitude", True))
+        if "initial_state" in meta:
+            m["initial_state"] = meta["initial_state"]     # replayed from there: so is this log
         res["replayed_log"] = str(write_records(rp, m, record_columns(n), run.records))
+        write_events(events_path_for(rp), run.cycle_events)
+        assert cp_sink is not None
+        cp_sink.write(checkpoints_path_for(rp))
     if args.update_reference:
         cols = log_data.columns
         extra = {c: log_data.data[c].tolist() for c in cols if c not in run.records[0]}
@@ -773,8 +816,13 @@ def _main_telemetry(args) -> int:
         m.update(make_meta(cfg))
         m["reference_updated_from"] = logged_hash
         write_records(Path(path), m, cols, run.records, text_columns=meta.get("text_columns", []), extra=extra)
-        if cp_sink is not None:
-            os.replace(cp_sink.writer.path, cp_path)
+        assert cp_sink is not None
+        cp_sink.write(cp_path)
+        # the events beside it too, when the changed flight code changed them (else left as logged:
+        # the logged ones name a drive fault, which a replay cannot)
+        logged_events = read_events(ev_path) if ev_path.exists() else None
+        if logged_events is None or diff_events(logged_events, event_rows(run.cycle_events))["differences"]:
+            write_events(ev_path, run.cycle_events)
         res["reference_updated"] = path
     if args.json:
         print(json.dumps(res, indent=2, default=str))

@@ -26,6 +26,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from rwdither.fsw.telemetry.log import LogError
+
 CHECKPOINTS_MAGIC = "# rwdither-checkpoints v1"
 CHECKPOINT_EVERY_CYCLES = 3000          # 10 min at 5 Hz: ~0.5 kB per checkpoint, 70 kB a day
 MAX_CHECKPOINT_LINE = 1 << 16
@@ -93,7 +95,7 @@ class Checkpoints:
         return sorted(self.states)
 
 
-class CheckpointError(ValueError):
+class CheckpointError(LogError):
     """A checkpoint file that cannot be read at all (missing magic line, not text, unreadable)."""
 
 
