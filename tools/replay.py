@@ -420,7 +420,7 @@ def replay_outputs(log_data, cfg, *, n_wheels: int | None = None, attitude: bool
     start. Where that fails (a stale, edited or corrupt checkpoint; a changed flight code whose
     state drifts; a failed or hung process, past ``piece_timeout_s``, default 3x this process's own
     piece + 60 s), everything from that piece on is replayed here from the verified state. Without
-    checkpoints, with ``jobs`` 1 or without ``os.fork``, it is one piece.
+    checkpoints, with ``jobs`` 1 or off Linux, it is one piece.
     """
     be, fsw, tables, n = _replay_setup(log_data, cfg, n_wheels, attitude, initial_state)
     from rwdither.fsw.app import FlightSoftware
@@ -428,7 +428,7 @@ def replay_outputs(log_data, cfg, *, n_wheels: int | None = None, attitude: bool
 
     n_rec = be.n_cycles
     cps = dict(checkpoints or {})
-    firsts = piece_bounds(n_rec, cps, jobs if hasattr(os, "fork") else 1)
+    firsts = piece_bounds(n_rec, cps, jobs if sys.platform.startswith("linux") else 1)
     bounds = list(zip(firsts, firsts[1:] + [n_rec]))
     n_out = len(output_columns(n))
     t0 = time.perf_counter()
