@@ -576,7 +576,8 @@ def run(args: argparse.Namespace) -> int:
 
         def _term(*_a):
             stop.set()
-        signal.signal(signal.SIGTERM, _term)
+        old_term = signal.signal(signal.SIGTERM, _term)
+        cleanups.append(lambda: signal.signal(signal.SIGTERM, old_term))   # not left behind in a caller
         end = time.monotonic() + args.duration if args.duration > 0 else None
         try:
             while not stop.is_set():

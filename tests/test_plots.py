@@ -59,3 +59,29 @@ def test_PLT_004_a_child_that_hangs_is_given_up_on_and_its_share_drawn_here(tmp_
     tasks = [(1.0, _hang, (tmp_path / f"h{k}.txt",)) for k in range(2)]
     out = plots.render(tasks, workers=2)
     assert [p.read_text().rsplit(" ", 1)[1] for p in out] == [str(os.getpid())] * 2
+
+
+def _hang_forever(path: Path) -> Path:
+    import time
+    while os.getpid() != _PARENT:
+        time.sleep(1)                    # a child that never answers and never ends by itself
+    return _write(path, "drawn")
+
+
+def test_PLT_005_a_hung_child_is_given_up_on_whatever_stop_handler_it_inherited(tmp_path, monkeypatch):
+    """A command that renders inside its stop-signal handlers (a SIGTERM that only sets a flag) forks
+    a child with those handlers: the child is still ended, and its share drawn here."""
+    import signal
+
+    from guards import no_hang
+    monkeypatch.setattr(plots, "_CHILD_TIMEOUT_S", 1.0)
+    old = signal.signal(signal.SIGTERM, lambda *_a: None)
+    try:
+        with no_hang(30.0):
+            out = plots.render([(1.0, _hang_forever, (tmp_path / f"f{k}.txt",)) for k in range(2)], workers=2)
+    finally:
+        signal.signal(signal.SIGTERM, old)
+        import multiprocessing
+        for c in multiprocessing.active_children():     # a child left alive would hang the exit
+            c.kill()
+    assert [p.read_text().rsplit(" ", 1)[1] for p in out] == [str(os.getpid())] * 2

@@ -376,3 +376,25 @@ def test_RPL_008_update_reference_rewrites_stale_events_and_keeps_current_ones(c
     assert run_cli(capsys, p, "--update-reference")[0] == 0
     assert ev.read_bytes() == before
     assert run_cli(capsys, p, "--diff")[0] == 0
+
+
+def test_CKP_005_a_checkpoint_the_disk_refuses_is_counted_not_raised(tmp_path, caplog):
+    """A lost checkpoint costs a replay time, never the loop: the write error is counted and logged."""
+    import os
+
+    class _Fsw:
+        def snapshot(self):
+            return {"cycle": 1}
+
+    w = CheckpointWriter(tmp_path / "x.checkpoints.jsonl", every=2)
+    w.on_record(_Fsw(), 0.2)
+    w.on_record(_Fsw(), 0.4)
+    assert (w.count, w.errors) == (1, 0)
+    os.close(w._fd)                          # the file system goes away under the writer
+    w.on_record(_Fsw(), 0.6)
+    w.on_record(_Fsw(), 0.8)                 # record 4: not written
+    assert (w.count, w.errors) == (1, 1)
+    w.close()                                # fsync and close fail too: counted
+    assert w.errors == 3
+    assert "record 4 not written" in caplog.text
+    assert read_checkpoints(w.path).records == [2]

@@ -90,7 +90,7 @@ def render(tasks: list, workers: int | None = None) -> list:
     finally:
         recv.close()
         if child.is_alive() and not done:
-            child.terminate()
+            child.kill()            # SIGKILL: a handler the child inherited cannot keep it alive
         child.join()
     for k in theirs:
         out[k] = done[k] if k in done else tasks[k][1](*tasks[k][2])
@@ -100,6 +100,8 @@ def render(tasks: list, workers: int | None = None) -> list:
 def _render_share(tasks: list, share: list[int], send) -> None:
     import signal
     signal.signal(signal.SIGINT, signal.SIG_DFL)     # Ctrl-C: the parent reports it, not the child
+    for s in (signal.SIGTERM, signal.SIGHUP):          # nor the parent's stop handlers: the child just ends
+        signal.signal(s, signal.SIG_DFL)
     try:
         done = {k: tasks[k][1](*tasks[k][2]) for k in share}
     except Exception:

@@ -21,6 +21,7 @@ cannot use and says why in ``warnings``; it raises only when the file cannot be 
 from __future__ import annotations
 
 import json
+import logging
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +32,8 @@ from rwdither.fsw.telemetry.log import LogError
 CHECKPOINTS_MAGIC = "# rwdither-checkpoints v1"
 CHECKPOINT_EVERY_CYCLES = 3000          # 10 min at 5 Hz: ~0.5 kB per checkpoint, 70 kB a day
 MAX_CHECKPOINT_LINE = 1 << 16
+
+log = logging.getLogger(__name__)
 
 
 def checkpoints_path_for(log_path: str | os.PathLike) -> Path:
@@ -60,6 +63,7 @@ class CheckpointWriter:
         os.write(self._fd, (CHECKPOINTS_MAGIC + "\n").encode())
         self.records = 0
         self.count = 0
+        self.errors = 0
 
     def on_record(self, fsw: Any, t_s: float) -> None:
         self.records += 1
@@ -67,19 +71,30 @@ class CheckpointWriter:
             self.write(self.records, t_s, fsw.snapshot())
 
     def write(self, record: int, t_s: float, state: dict) -> None:
+        """One checkpoint line. A file-system error is counted in ``errors`` and logged, not raised:
+        a lost checkpoint costs a replay time, never a record, so the loop goes on."""
         if self._fd is None:
             raise ValueError(f"{self.path}: checkpoint file is closed")
-        line = json.dumps({"record": int(record), "t_s": t_s, "state": state}, separators=(",", ":"))
-        os.write(self._fd, (line + "\n").encode())
+        b = (json.dumps({"record": int(record), "t_s": t_s, "state": state}, separators=(",", ":")) + "\n").encode()
+        try:
+            n = os.write(self._fd, b)
+            while n < len(b):            # a short write (disk nearly full): finish it
+                n += os.write(self._fd, b[n:])
+        except OSError as e:
+            self.errors += 1
+            log.error("checkpoints %s: record %d not written: %s", self.path, record, e)
+            return
         self.count += 1
 
     def close(self) -> None:
         if self._fd is not None:
-            try:
-                os.fsync(self._fd)
-            finally:
-                os.close(self._fd)
-                self._fd = None
+            fd, self._fd = self._fd, None
+            for op in (os.fsync, os.close):
+                try:
+                    op(fd)
+                except OSError as e:
+                    self.errors += 1
+                    log.error("checkpoints %s: %s failed: %s", self.path, op.__name__, e)
 
 
 @dataclass
