@@ -199,7 +199,8 @@ class OutputSink(_KeepingSink):
 
     def array(self):
         import numpy as np
-        return np.array(self.rows, dtype=np.float64).reshape(len(self.rows), -1)
+        from rwdither.fsw.telemetry.channels import output_columns
+        return np.array(self.rows, dtype=np.float64).reshape(len(self.rows), len(output_columns(self.n)))
 
 
 class LogSink:
