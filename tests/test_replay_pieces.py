@@ -261,6 +261,9 @@ def test_RPL_008_an_unreadable_checkpoint_file_is_a_warning_and_one_piece(ck_log
     res = json.loads(out)
     assert rc == 0 and res["differences"] == 0 and len(res["pieces"]) == 1
     assert any("not UTF-8" in w for w in res["warnings"])
+    rc, out, err = run_cli(capsys, p, "--diff", "--jobs", "2")       # without --json: said on stderr
+    assert rc == 0 and "0 differences" in out
+    assert "warning:" in err and "not UTF-8" in err and "replayed in one piece" in err
 
 
 def test_RPL_008_update_reference_rewrites_the_checkpoints_with_the_log(ck_log, tmp_path, capsys):

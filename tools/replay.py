@@ -761,14 +761,22 @@ def _main_telemetry(args) -> int:
         run = replay_log(log_data, cfg, n_wheels=n, realtime=args.realtime, sinks=(cp_sink,))
     else:
         cps: dict = {}
+        cp_warnings: list[str] = []
         jobs = args.jobs if args.jobs is not None else usable_cores()
         if jobs > 1 and cp_path.exists():
             try:
                 ck = read_checkpoints(cp_path)
                 cps = ck.states
-                warnings += ck.warnings
+                cp_warnings = ck.warnings
             except CheckpointError as e:
-                warnings.append(f"{e} (replayed in one piece)")
+                cp_warnings = [f"{e} (replayed in one piece)"]
+            warnings += cp_warnings
+            if not args.json:            # --json carries them in "warnings"
+                for w in cp_warnings[:3]:
+                    print(f"rwdither replay: warning: {w}", file=sys.stderr)
+                if len(cp_warnings) > 3:
+                    print(f"rwdither replay: warning: {len(cp_warnings) - 3} more checkpoint lines skipped",
+                          file=sys.stderr)
         run = replay_outputs(log_data, cfg, n_wheels=n, checkpoints=cps, jobs=jobs)
     res: dict = {"log": path, "kind": "telemetry", "case": meta.get("case"), "cycles": run.n_cycles, "wheels": n,
                  "config_hash_log": logged_hash, "config_hash_replay": cfg.hash, "what_if": what_if,
