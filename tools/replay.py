@@ -24,6 +24,7 @@ it applies), with one message on stderr naming the file and the line or record.
 from __future__ import annotations
 
 import copy
+import itertools
 import json
 import os
 import re
@@ -235,14 +236,8 @@ def write_events(path: str | os.PathLike, cycle_events: list) -> Path:
     tmp = p.with_name(p.name + ".tmp")
     w = EventLogWriter(tmp, overwrite=True)
     try:
-        k = 0
-        while k < len(cycle_events):
-            c = cycle_events[k][0]
-            j = k
-            while j < len(cycle_events) and cycle_events[j][0] == c:
-                j += 1
-            w.write_events(c, [e for _, e in cycle_events[k:j]])
-            k = j
+        for c, group in itertools.groupby(cycle_events, key=lambda ce: ce[0]):
+            w.write_events(c, [e for _, e in group])
     finally:
         w.close()
     os.replace(tmp, p)
@@ -284,7 +279,6 @@ class OutputRun:
         self.outputs = outputs
         self.n = n_wheels
         self.cycle_events = cycle_events
-        self.events = [e for _, e in cycle_events]
         self.counters = counters
         self.wall_s = wall_s
         self.pieces = pieces
@@ -761,7 +755,6 @@ def _main_telemetry(args) -> int:
         run = replay_log(log_data, cfg, n_wheels=n, realtime=args.realtime, sinks=(cp_sink,))
     else:
         cps: dict = {}
-        cp_warnings: list[str] = []
         jobs = args.jobs if args.jobs is not None else usable_cores()
         if jobs > 1 and cp_path.exists():
             try:

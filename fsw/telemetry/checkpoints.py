@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from rwdither.fsw.telemetry.log import LogError
+from rwdither.fsw.telemetry.log import LogError, read_sidecar_text, sidecar_path
 
 CHECKPOINTS_MAGIC = "# rwdither-checkpoints v1"
 CHECKPOINT_EVERY_CYCLES = 3000          # 10 min at 5 Hz: ~0.5 kB per checkpoint, 70 kB a day
@@ -38,10 +38,7 @@ log = logging.getLogger(__name__)
 
 def checkpoints_path_for(log_path: str | os.PathLike) -> Path:
     """``run.log.csv`` -> ``run.checkpoints.jsonl``; ``run.csv`` -> ``run.checkpoints.jsonl``."""
-    p = Path(log_path)
-    name = p.name
-    stem = name[:-len(".log.csv")] if name.lower().endswith(".log.csv") else p.stem
-    return p.with_name(stem + ".checkpoints.jsonl")
+    return sidecar_path(log_path, ".checkpoints.jsonl")
 
 
 class CheckpointWriter:
@@ -119,15 +116,7 @@ def read_checkpoints(path: str | os.PathLike) -> Checkpoints:
     ``state`` object. A line that is not (malformed JSON, too long, a duplicated record, a torn last
     line) is skipped with a warning naming its line; ``CheckpointError`` if the file is unreadable."""
     p = Path(path)
-    try:
-        raw = p.read_bytes()
-    except OSError as e:
-        raise CheckpointError(f"{p}: cannot read checkpoints: {e}") from e
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as e:
-        raise CheckpointError(f"{p}: not UTF-8 text (byte {e.start})") from None
-    lines = text.split("\n")
+    lines = read_sidecar_text(p, "checkpoints", CheckpointError).split("\n")
     if lines[0] != CHECKPOINTS_MAGIC:
         raise CheckpointError(f"{p}:1: missing checkpoint magic line {CHECKPOINTS_MAGIC!r}")
     out = Checkpoints(p)

@@ -19,7 +19,7 @@ import os
 from pathlib import Path
 from typing import Iterable
 
-from rwdither.fsw.telemetry.log import LogError
+from rwdither.fsw.telemetry.log import LogError, read_sidecar_text, sidecar_path
 
 EVENTS_MAGIC = "# rwdither-events v1"
 EVENTS_HEADER = ["cycle", "t_s", "id", "name", "severity", "text"]
@@ -32,10 +32,7 @@ class EventLogError(LogError):
 
 def events_path_for(log_path: str | os.PathLike) -> Path:
     """``run.log.csv`` -> ``run.events.csv``; ``run.csv`` -> ``run.events.csv``."""
-    p = Path(log_path)
-    name = p.name
-    stem = name[:-len(".log.csv")] if name.lower().endswith(".log.csv") else p.stem
-    return p.with_name(stem + ".events.csv")
+    return sidecar_path(log_path, ".events.csv")
 
 
 class EventLogWriter:
@@ -80,15 +77,7 @@ def event_rows(cycle_events: Iterable[tuple[int, tuple]]) -> list[tuple]:
 def read_events(path: str | os.PathLike) -> list[tuple]:
     """Rows ``(cycle, t_s, id, name, severity, text)``; ``EventLogError`` naming the line otherwise."""
     p = Path(path)
-    try:
-        raw = p.read_bytes()
-    except OSError as e:
-        raise EventLogError(f"{p}: cannot read event log: {e}") from e
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as e:
-        raise EventLogError(f"{p}: not UTF-8 text (byte {e.start})") from None
-    lines = text.split("\n")
+    lines = read_sidecar_text(p, "event log", EventLogError).split("\n")
     if not lines or lines[0] != EVENTS_MAGIC:
         raise EventLogError(f"{p}:1: missing event-log magic line {EVENTS_MAGIC!r}")
     if len(lines) < 2 or lines[1] != ",".join(EVENTS_HEADER):

@@ -337,6 +337,28 @@ class TelemetryLogWriter:
 
 # ------------------------------------------------------------------------------------------
 # reading
+def sidecar_path(log_path: str | os.PathLike, suffix: str) -> Path:
+    """A file beside a telemetry log (its event log, its checkpoints): ``run.log.csv`` or
+    ``run.csv`` -> ``run<suffix>``."""
+    p = Path(log_path)
+    name = p.name
+    stem = name[:-len(".log.csv")] if name.lower().endswith(".log.csv") else p.stem
+    return p.with_name(stem + suffix)
+
+
+def read_sidecar_text(path: str | os.PathLike, what: str, error: type[LogError] = LogError) -> str:
+    """A sidecar file's text (UTF-8); ``error`` naming the file when it cannot be read or decoded."""
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except OSError as e:
+        raise error(f"{p}: cannot read {what}: {e}") from e
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise error(f"{p}: not UTF-8 text (byte {e.start})") from None
+
+
 # ------------------------------------------------------------------------------------------
 
 #: Longest message a reader error carries after the ``path:line:`` (a value it echoes is cut).
