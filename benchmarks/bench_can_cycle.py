@@ -37,13 +37,12 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import can  # noqa: E402
 import canopen  # noqa: E402
-
 from rwdither.drivers import cia402 as C  # noqa: E402
 from rwdither.drivers.canopen_wheel import CanopenWheel, can_params  # noqa: E402
 from rwdither.fsw import config  # noqa: E402
 from rwdither.fsw.clock import MonotonicClock  # noqa: E402
-from rwdither.sim.cia402_drive import SimCia402Drive  # noqa: E402
 from rwdither.harness.bench import BenchLoop, Rig, _phase_config  # noqa: E402
+from rwdither.sim.cia402_drive import SimCia402Drive  # noqa: E402
 
 
 class _Sniffer(can.Listener):

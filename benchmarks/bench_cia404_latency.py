@@ -34,14 +34,15 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import can  # noqa: E402
 import canopen  # noqa: E402
-
-from rwdither.drivers.canopen_wheel import can_params  # noqa: E402
 from bench_can_cycle import _Sniffer, _stats  # noqa: E402  (this folder: SYNC/TPDO sniffer, latency stats)
+from rwdither.drivers.canopen_wheel import (
+    CanopenWheel,  # noqa: E402
+    can_params,  # noqa: E402
+)
 from rwdither.fsw import config  # noqa: E402
 from rwdither.fsw.clock import MonotonicClock  # noqa: E402
 from rwdither.harness.bench import BenchLoop, Rig, _phase_config  # noqa: E402
 from rwdither.harness.cia404 import EMULATED_NODE_ID, build_cia404, emulated_section, start_emulated_node  # noqa: E402
-from rwdither.drivers.canopen_wheel import CanopenWheel  # noqa: E402
 from rwdither.sim.cia402_drive import SimCia402Drive  # noqa: E402
 
 

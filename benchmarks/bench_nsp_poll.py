@@ -21,7 +21,6 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
-
 from rwdither.drivers.nsp import NspTable  # noqa: E402
 from rwdither.drivers.nsp_wheel import NspWheel, SerialWheelParams, bus_budget  # noqa: E402
 from rwdither.fsw import config  # noqa: E402

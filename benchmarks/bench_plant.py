@@ -38,7 +38,7 @@ def _sweep_batch(p, n: int, sim_s: float, dt_s: float, record_every_s: float | N
 def _model_5hz(p, sim_s: float, dt_s: float) -> None:
     m = WheelModel(p, 0.0, dt_s=dt_s)
     period = 0.2
-    for k in range(int(round(sim_s / period))):
+    for _k in range(int(round(sim_s / period))):
         # a fixed 22 rad/s electronics dither, as an emulated drive would run it
         m.advance(period, 0.0, p.beta2_nm, G1, 0.0)
 

@@ -79,9 +79,9 @@ def tiled_inputs(records: list[dict], n_cycles: int, period_s: float):
 
 def make_log(path: Path, hours: float) -> tuple[int, float]:
     from rwdither.fsw.app import record_columns
+    from rwdither.fsw.telemetry.checkpoints import CHECKPOINT_EVERY_CYCLES, checkpoints_path_for
     from rwdither.fsw.telemetry.log import make_meta
     from rwdither.harness import simulation as runner
-    from rwdither.fsw.telemetry.checkpoints import CHECKPOINT_EVERY_CYCLES, checkpoints_path_for
     from rwdither.tools.replay import CheckpointSink, replay_log, write_records
     cfg = case_config()
     t0 = time.perf_counter()

@@ -22,16 +22,15 @@ import tempfile
 import time
 
 import numpy as np
-
 from rwdither.fsw import config
 from rwdither.fsw.app import FlightSoftware, FlightTables
 from rwdither.fsw.clock import SimClock
 from rwdither.fsw.interfaces import CycleInputs
 from rwdither.fsw.loop import FlightLoop
+from rwdither.harness.simulation import run
 from rwdither.sim import kernels as K
 from rwdither.sim.backend import SimSpacecraft
 from rwdither.sim.vehicle import VehiclePlant
-from rwdither.harness.simulation import run
 
 
 def rhs_python(t, x, u, vp, wp):

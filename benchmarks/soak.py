@@ -110,7 +110,7 @@ def soak(bus: str, duration_s: float, phase_s: float) -> dict:
                         loop = bench.BenchLoop(rig, cfg, end_on_fault=True, phase=f"soak {totals['phases']}")
                         t0 = loop.t0
                         # +-1.5 beta2 over a 40 s period: the wheel reverses through zero rate every 20 s
-                        loop.run(min(phase_s, left), lambda t, w: 1.5 * b2 * math.sin(2 * math.pi * (t - t0) / 40.0))
+                        loop.run(min(phase_s, left), lambda t, w: 1.5 * b2 * math.sin(2 * math.pi * (t - t0) / 40.0))  # noqa: B023 (called within the iteration)
                         loop.zero()
                         loop.close_logs()
                         totals["cycles"] += len(loop.records)
@@ -169,8 +169,7 @@ def main() -> int:
         results = [soak(buses[0], a.duration, a.phase)]
     else:
         # one process per emulator, side by side: each soaks its own bench for the whole duration
-        from concurrent.futures import ProcessPoolExecutor
-        from concurrent.futures import as_completed
+        from concurrent.futures import ProcessPoolExecutor, as_completed
         results = []
         with ProcessPoolExecutor(max_workers=len(buses)) as ex:
             futs = {ex.submit(soak, bus, a.duration, a.phase): bus for bus in buses}

@@ -14,8 +14,9 @@ from __future__ import annotations
 import logging
 import math
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
-from typing import Any, Mapping
+from typing import Any
 
 from rwdither.drivers.serial_sensor import COUNTER_NAMES as NATIVE_COUNTERS
 from rwdither.drivers.serial_sensor import SerialTorqueSensor

@@ -26,12 +26,12 @@ import logging
 import struct
 import time
 import zlib
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import can
-
 from rwdither.fsw.telemetry.log import LogError
 
 log = logging.getLogger(__name__)

@@ -37,14 +37,14 @@ import struct
 import threading
 import time
 from collections import deque
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any
 
 import can
 import canopen
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
-
 from rwdither.drivers import cia402 as C
 from rwdither.drivers.base import DriverError
 from rwdither.drivers.can_decoder import DriveReceiver, open_can_bus
@@ -245,7 +245,7 @@ class _MasterNetwork(canopen.Network):
 
 
 class _FrameListener(can.Listener):
-    def __init__(self, owner: "CanopenWheel") -> None:
+    def __init__(self, owner: CanopenWheel) -> None:
         self._owner = owner
 
     def on_message_received(self, msg: can.Message) -> None:

@@ -56,13 +56,13 @@ import struct
 import threading
 import time
 from collections import deque
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, fields
-from typing import Any, Callable, Mapping
+from typing import Any
 
 import can
 import canopen
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
-
 from rwdither.drivers import cia402 as C
 from rwdither.drivers.base import DriverError
 from rwdither.fsw.config import ConfigError, build_table, choice, flag, integer, num
@@ -377,7 +377,7 @@ class Cia404TorqueSensor:
                 pass
             self._node = None
 
-    def __enter__(self) -> "Cia404TorqueSensor":
+    def __enter__(self) -> Cia404TorqueSensor:
         self.start()
         return self
 

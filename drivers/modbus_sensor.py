@@ -22,14 +22,14 @@ import logging
 import math
 import struct
 import threading
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
-from typing import Any, Mapping
+from typing import Any
 
 import crcmod.predefined
-
 from rwdither.drivers.base import DriverError
-from rwdither.fsw.config import ConfigError, build_table, choice, flag, integer, num, text
 from rwdither.drivers.serial_sensor import SensorSupervision
+from rwdither.fsw.config import ConfigError, build_table, choice, flag, integer, num, text
 from rwdither.fsw.interfaces import SampleStatus, TorqueSample
 
 log = logging.getLogger(__name__)

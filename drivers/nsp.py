@@ -23,16 +23,26 @@ from __future__ import annotations
 import logging
 import math
 import struct
+from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import crcmod.predefined
 import sliplib
-
-from rwdither.fsw.config import (ConfigError, build_table, choice, integer, key_text, load_yaml_text, num,
-                                  read_text_file, short_repr, text)
+from rwdither.fsw.config import (
+    ConfigError,
+    build_table,
+    choice,
+    integer,
+    key_text,
+    load_yaml_text,
+    num,
+    read_text_file,
+    short_repr,
+    text,
+)
 
 log = logging.getLogger(__name__)
 
@@ -275,7 +285,7 @@ class NspTable:
 
     # -- loading ----------------------------------------------------------------------------
     @classmethod
-    def from_mapping(cls, data: Any, source: str = "nsp") -> "NspTable":
+    def from_mapping(cls, data: Any, source: str = "nsp") -> NspTable:
         if not isinstance(data, Mapping):
             raise ConfigError(f"{source}: top level must be a mapping")
         known = ("addresses", "commands", "modes", "setpoint", "telemetry", "errors")
@@ -313,7 +323,7 @@ class NspTable:
         return cls(addresses, commands, modes, setpoint, flds, kt, errors)
 
     @classmethod
-    def load(cls, path: str | Path | None = None) -> "NspTable":
+    def load(cls, path: str | Path | None = None) -> NspTable:
         """Load ``configs/nsp.yaml`` (embedded) or the file at ``path``; raises ConfigError."""
         if path is None:
             txt, src = resources.files("rwdither.configs").joinpath("nsp.yaml").read_text(), "configs/nsp.yaml"
@@ -403,7 +413,7 @@ class NspTable:
             raise ValueError(f"telemetry block is {len(data)} bytes, expected {self.telemetry_bytes}")
         raw = struct.unpack(self.telemetry_fmt, data)
         out: dict[str, float] = {}
-        for f, r in zip(self.telemetry_fields, raw):
+        for f, r in zip(self.telemetry_fields, raw, strict=False):
             out[f.name] = r if f.si_per_lsb == 1.0 and f.type != "f32" else r * f.si_per_lsb
         return out
 

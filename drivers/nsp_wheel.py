@@ -33,8 +33,9 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping, Protocol
+from typing import Any, Protocol
 
 from rwdither.drivers.base import DriverError
 from rwdither.drivers.nsp import NspDecoder, NspTable, Packet, encode_packet
@@ -72,7 +73,7 @@ class SerialWheelParams:
             raise ConfigError(f"{path}.silent_timeout_s: must be >= one poll period ({period:g} s)")
 
     @classmethod
-    def from_mapping(cls, data: Mapping[str, Any], path: str = "serial_wheel") -> "SerialWheelParams":
+    def from_mapping(cls, data: Mapping[str, Any], path: str = "serial_wheel") -> SerialWheelParams:
         """Validate ``data`` over DEFAULTS (``port`` and ``torque_limit_nm`` have no default)."""
         if not isinstance(data, Mapping):
             raise ConfigError(f"{path}: must be a mapping")

@@ -36,19 +36,28 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from pathlib import Path
 from itertools import repeat
-from typing import Any, Callable, Iterable
+from pathlib import Path
+from typing import Any
 
 import can
 import numpy as np
-
 from rwdither.drivers.can_logs import CanLogError, open_can_log
 from rwdither.fsw.clock import SimClock
-from rwdither.fsw.interfaces import (AttitudeSample, CycleInputs, CycleOutputs, SampleStatus, TachFormat, TachSample,
-                                     TorqueSample, WheelCommand)
-from rwdither.fsw.telemetry.channels import ATTITUDE_COLUMNS as ATT_COLUMNS, input_columns
+from rwdither.fsw.interfaces import (
+    AttitudeSample,
+    CycleInputs,
+    CycleOutputs,
+    SampleStatus,
+    TachFormat,
+    TachSample,
+    TorqueSample,
+    WheelCommand,
+)
+from rwdither.fsw.telemetry.channels import ATTITUDE_COLUMNS as ATT_COLUMNS
+from rwdither.fsw.telemetry.channels import input_columns
 from rwdither.fsw.telemetry.channels import wheel_column as W
 from rwdither.fsw.telemetry.log import LogData, LogError
 
@@ -133,7 +142,7 @@ class ReplayWheel:
     backend's ``counters["over_limit"]`` and logged, since it means the limiter was bypassed.
     """
 
-    def __init__(self, backend: "ReplayBackend", i: int) -> None:
+    def __init__(self, backend: ReplayBackend, i: int) -> None:
         self.backend = backend
         self.i = i
         self.commands: list[WheelCommand] = []
@@ -285,31 +294,31 @@ class ReplayBackend:
         wheels = []
         for i in range(self.n):
             t, c, s, q, st = self._tach[i]
-            col: list = list(map(_tn, repeat(TachSample), zip(t[sl], c[sl], s[sl], q[sl], map(st_of, st[sl]))))
+            col: list = list(map(_tn, repeat(TachSample), zip(t[sl], c[sl], s[sl], q[sl], map(st_of, st[sl]), strict=False)))
             for k in self._tach_absent[i][(self._tach_absent[i] >= k0) & (self._tach_absent[i] < k1)].tolist():
                 col[k - k0] = None
                 self.counters["tach_missing"] += 1
             wheels.append(col)
         f, a = self._att_f, self._att_ints
         atts: list = list(map(_tn, repeat(AttitudeSample), zip(
-            f["att_t_s"][sl], zip(f["q_x"][sl], f["q_y"][sl], f["q_z"][sl], f["q_w"][sl]),
-            zip(f["rate_x_rad_s"][sl], f["rate_y_rad_s"][sl], f["rate_z_rad_s"][sl]),
-            a["att_seq"][sl], map(st_of, a["att_status"][sl]))))
+            f["att_t_s"][sl], zip(f["q_x"][sl], f["q_y"][sl], f["q_z"][sl], f["q_w"][sl], strict=False),
+            zip(f["rate_x_rad_s"][sl], f["rate_y_rad_s"][sl], f["rate_z_rad_s"][sl], strict=False),
+            a["att_seq"][sl], map(st_of, a["att_status"][sl]), strict=False)))
         for k in self._att_absent[(self._att_absent >= k0) & (self._att_absent < k1)].tolist():
             atts[k - k0] = None
             self.counters["att_missing"] += 1
         tf, ti = self._tq_f, self._tq_ints
         tqs: list = list(map(_tn, repeat(TorqueSample), zip(tf["torque_sensor_t_s"][sl], tf["torque_sensor_nm"][sl],
                                                              ti["torque_sensor_seq"][sl],
-                                                             map(st_of, ti["torque_sensor_status"][sl]))))
+                                                             map(st_of, ti["torque_sensor_status"][sl]), strict=False)))
         for k in self._tq_absent[(self._tq_absent >= k0) & (self._tq_absent < k1)].tolist():
             tqs[k - k0] = None
             self.counters["torque_missing"] += 1
         n = k1 - k0
-        reqs = map(list, zip(*[r[sl] for r in self._req])) if self._req is not None else [None] * n
-        faults = map(list, zip(*[x[sl] for x in self._faults])) if self._faults is not None else [None] * n
-        self._chunk = list(map(_tn, repeat(CycleInputs), zip(self._t[sl], map(list, zip(*wheels)), atts, tqs, reqs,
-                                                             faults, self._slips[sl], self._lag[sl])))
+        reqs = map(list, zip(*[r[sl] for r in self._req], strict=False)) if self._req is not None else [None] * n
+        faults = map(list, zip(*[x[sl] for x in self._faults], strict=False)) if self._faults is not None else [None] * n
+        self._chunk = list(map(_tn, repeat(CycleInputs), zip(self._t[sl], map(list, zip(*wheels, strict=False)), atts, tqs, reqs,
+                                                             faults, self._slips[sl], self._lag[sl], strict=False)))
         self._chunk0 = k0
 
     # -- the loop's backend interface (fsw.loop.Backend) -----------------------------------------
@@ -336,7 +345,7 @@ class ReplayBackend:
         lim = self.torque_limit_nm
         bound = lim * (1.0 + 1e-12) if lim is not None else None
         n = 0
-        for w, c in zip(self.wheels, cmds):
+        for w, c in zip(self.wheels, cmds, strict=False):
             if bound is not None and not (abs(c.torque_nm) + c.dither_amplitude_nm <= bound):
                 w.write_command(c)          # counted and logged there
                 continue
@@ -608,7 +617,7 @@ class CanLogBackend:
     ``done`` after the last SYNC's cycle, or when frames did not reach the wheel (``complete`` False).
     """
 
-    def __init__(self, player: "CanLogPlayer", wheel: Any, clock: SimClock, sync_t_s: list[float],
+    def __init__(self, player: CanLogPlayer, wheel: Any, clock: SimClock, sync_t_s: list[float],
                  period_s: float, half_period_s: float, wait_s: float,
                  request: Callable[[float], float] | None = None) -> None:
         self.player, self.wheel, self.clock = player, wheel, clock

@@ -15,11 +15,11 @@ from __future__ import annotations
 import logging
 import math
 import threading
+from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
-from typing import Any, Mapping
+from typing import Any
 
 import serial
-
 from rwdither.drivers.base import DriverError
 from rwdither.drivers.torque_protocol import SEQ_MODULUS, DecodedSample, FrameDecoder
 from rwdither.fsw.config import ConfigError, build_table, integer, num, text
@@ -116,7 +116,7 @@ class SensorSupervision:
     threaded: bool
     _latest: TorqueSample | None
 
-    def __enter__(self) -> "SensorSupervision":
+    def __enter__(self) -> SensorSupervision:
         self.start()
         return self
 

@@ -42,8 +42,7 @@ from rwdither.fsw.control.compensation import CompState, compensation_step
 from rwdither.fsw.control.limiter import limit_torque
 from rwdither.fsw.health.validator import ValidatorState, Verdict, seq_advanced, validate_tach
 from rwdither.fsw.health.validator import as_finite_float as _finite
-from rwdither.fsw.interfaces import (CycleInputs, CycleOutputs, Mode, SampleStatus, TachFormat, WheelCommand,
-                                     WheelStatus)
+from rwdither.fsw.interfaces import CycleInputs, CycleOutputs, Mode, SampleStatus, TachFormat, WheelCommand, WheelStatus
 from rwdither.fsw.telemetry.channels import output_columns, record_columns  # noqa: F401 (re-exported)
 
 _V_OK = Verdict.OK
@@ -80,7 +79,7 @@ class FlightTables:
     wheel_inertia_kg_m2: float
 
     @staticmethod
-    def from_config(cfg, attitude: bool = True) -> "FlightTables":
+    def from_config(cfg, attitude: bool = True) -> FlightTables:
         return FlightTables(cfg.controller, cfg.compensation, cfg.tach_format(),
                             cfg.vehicle if attitude else None, cfg.wheel.inertia_kg_m2)
 

@@ -18,13 +18,13 @@ import json
 import math
 import re
 import reprlib
-from dataclasses import dataclass, field, fields, asdict
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field, fields
 from importlib import resources
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import yaml
-
 from rwdither.fsw.errors import ExitCode, RwditherError
 
 
@@ -256,7 +256,7 @@ class VehicleParams:
     def validate(self, path: str) -> None:
         inertia = self.inertia_kg_m2
         d = self.mode_coupling_sqrt_kg_m2
-        s = sum(di * di / ii for di, ii in zip(d, inertia))
+        s = sum(di * di / ii for di, ii in zip(d, inertia, strict=False))
         if s >= 1.0:
             raise ConfigError(f"{path}.mode_coupling_sqrt_kg_m2: coupling too large for the inertias "
                               f"(sum delta^2/I = {s:.3f} must be < 1)")
@@ -374,7 +374,7 @@ class Config:
         from rwdither.fsw.interfaces import TachFormat
         return TachFormat(self.tach.magnitude_bits, self.tach.full_scale_rpm * RPM, self.tach.quantization)
 
-    def with_case(self, name: str) -> "Config":
+    def with_case(self, name: str) -> Config:
         """The config with case ``name``'s overrides applied (any section may be overridden)."""
         if name not in self.cases:
             raise ConfigError(f"case {name!r}: unknown (known: {', '.join(self.cases)})")
@@ -384,7 +384,7 @@ class Config:
         merged["cases"] = self.raw.get("cases", {})
         return from_mapping(merged)
 
-    def with_overrides(self, overrides: Mapping[str, Any]) -> "Config":
+    def with_overrides(self, overrides: Mapping[str, Any]) -> Config:
         return from_mapping(deep_merge(copy.deepcopy(self.raw), overrides))
 
 

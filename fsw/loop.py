@@ -20,7 +20,8 @@ from __future__ import annotations
 
 import contextlib
 import gc
-from typing import Any, Callable, Iterator, Protocol, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any, Protocol
 
 from rwdither.fsw.app import FlightSoftware
 from rwdither.fsw.clock import Clock

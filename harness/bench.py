@@ -33,13 +33,13 @@ import logging
 import math
 import sys
 import uuid
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any
 
 import numpy as np
-
 from rwdither.fsw import config as cfgmod
 from rwdither.fsw.app import FlightSoftware, FlightTables
 from rwdither.fsw.clock import MonotonicClock, SimClock
@@ -162,7 +162,7 @@ def throttled_warnings(first: int = 3) -> Iterator[ThrottledStderr]:
     try:
         yield h
     finally:
-        for lg, prop in zip(loggers, saved):
+        for lg, prop in zip(loggers, saved, strict=False):
             lg.removeHandler(h)
             lg.propagate = prop
 
@@ -720,7 +720,7 @@ def experiment_reversal(rig, flight, args, prog, cases=REVERSAL_CASES) -> dict:
         t_start = spin.t()
         loop = BenchLoop(rig, _phase_config(flight, case), progress=prog, t0_s=t_start,
             end_on_fault=True, phase=f"ramp {case}")
-        loop.run(dur, lambda t, w: -b2 * (0.3 + 1.7 * (t - t_start) / dur))
+        loop.run(dur, lambda t, w: -b2 * (0.3 + 1.7 * (t - t_start) / dur))  # noqa: B023 (run here)
         loops[case] = loop
         loop.zero()
         fault = ended_by(rig, loop)
@@ -811,7 +811,7 @@ class HilCoupling:
         for j in (0, 2):
             self.sc.write_command(0, j, out.commands[j])
 
-    def advance(self, phase: "BenchLoop", k0: int, period_s: float) -> None:
+    def advance(self, phase: BenchLoop, k0: int, period_s: float) -> None:
         sc = self.sc
         hr = phase.hr[k0:]
         if self.source == "drive_rate":

@@ -25,11 +25,11 @@ not that.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
-
 from rwdither.fsw.errors import ExitCode, RwditherError
 from rwdither.fsw.interfaces import SampleStatus, TorqueSample, WheelCommand
 

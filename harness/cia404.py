@@ -11,7 +11,8 @@ that connects to it.
 """
 from __future__ import annotations
 
-from typing import Any, Callable, Mapping
+from collections.abc import Callable, Mapping
+from typing import Any
 
 from rwdither.fsw.config import ConfigError
 

@@ -16,8 +16,9 @@ from __future__ import annotations
 
 import copy
 import math
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any
 
 from rwdither.fsw import config as cfgmod
 from rwdither.fsw.config import Config
@@ -160,7 +161,7 @@ def design(cfg: Config, dispersions: Mapping[str, mc.Dispersion], *, n: int = 64
         batch = [study.ask() for _ in range(min(generation, trials - k))]
         designs = [_suggest(t) for t in batch]
         res = evaluate(cfg, designs, dispersions, n, seed, client=client)
-        for t, d, (pk, st) in zip(batch, designs, res):
+        for t, d, (pk, st) in zip(batch, designs, res, strict=False):
             v = pk[objective]
             study.tell(t, v if v is not None and math.isfinite(v) else float("inf"))
             e = Evaluated(d, pk, st, v, t.number)

@@ -39,7 +39,6 @@ from typing import Any
 
 import can
 import yaml
-
 from rwdither.fsw.errors import ExitCode
 
 log = logging.getLogger(__name__)
@@ -83,7 +82,7 @@ class SlcanBridge:
             "commands", "frames_to_bus", "frames_to_serial", "errors", "dropped", "bus_errors", "reopened")}
 
     @classmethod
-    def open_pty(cls, bus: can.BusABC, listen_only: bool = False) -> tuple["SlcanBridge", str]:
+    def open_pty(cls, bus: can.BusABC, listen_only: bool = False) -> tuple[SlcanBridge, str]:
         master, slave = os.openpty()
         try:
             tty.setraw(slave, termios.TCSANOW)

@@ -18,13 +18,13 @@ import dataclasses
 import math
 import re
 import zlib
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
-
 from rwdither.fsw import config as cfgmod
 from rwdither.fsw.config import Config, ConfigError
 
@@ -248,7 +248,7 @@ class RunSpec:
 def _seeded(cfgs: list[Config], seeds: list[int]) -> list[Config]:
     # the plant seeds vehicle i of a batch with sensors.seed + i: subtract the position, so each run's
     # noise comes from its own seed wherever it sits in a batch
-    return [c.with_overrides({"sensors": {"seed": s - i}}) for i, (c, s) in enumerate(zip(cfgs, seeds))]
+    return [c.with_overrides({"sensors": {"seed": s - i}}) for i, (c, s) in enumerate(zip(cfgs, seeds, strict=False))]
 
 
 def run_batch(specs: Sequence[RunSpec]) -> list[dict]:
@@ -260,7 +260,7 @@ def run_batch(specs: Sequence[RunSpec]) -> list[dict]:
         cfgs.append(c)
     results = simulation.run(_seeded(cfgs, [s.seed for s in specs]))
     rows = []
-    for s, r in zip(specs, results):
+    for s, r in zip(specs, results, strict=False):
         row = {"case": s.case, "index": s.index, "seed": s.seed}
         row.update(s.values)
         row.update({k: r.metrics[k] for k in METRICS})
@@ -330,6 +330,7 @@ class LocalDask:
 
     def __enter__(self):
         import warnings
+
         from distributed import Client, LocalCluster
         # with the dashboard off the scheduler still serves health checks on 127.0.0.1, at 8787 or,
         # when another cluster holds that port, at a free one: not worth a warning

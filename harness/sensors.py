@@ -13,8 +13,9 @@ Every driver has the surface of ``drivers.serial_sensor.SerialTorqueSensor``: ``
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping
+from typing import Any
 
 from rwdither.fsw.config import ConfigError
 

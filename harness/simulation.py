@@ -1,7 +1,7 @@
 """Simulation runs: N vehicles, each flown by its own flight code, through the one loop (REQ SIM-001)."""
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 from rwdither.fsw.app import FlightSoftware, FlightTables
 from rwdither.fsw.config import Config
@@ -20,7 +20,7 @@ class _DictSink:
         self.columns = record_columns(n_wheels)
 
     def on_cycle(self, fsw, inp, out) -> None:
-        self.fn(dict(zip(self.columns, record_row(inp, out, self.n))))
+        self.fn(dict(zip(self.columns, record_row(inp, out, self.n), strict=False)))
 
 
 def simulation_loop(configs: Config | list[Config], sinks: Sequence[Sequence] | None = None,

@@ -13,7 +13,8 @@ writes random bytes.
 """
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from rwdither.drivers.torque_protocol import DeviceStatus
 from rwdither.sim.torque_sensor_device import TorqueSensorDevice
@@ -52,6 +53,6 @@ class AsciiSensorDevice(TorqueSensorDevice):
 
     @classmethod
     def open_pty(cls, source: Callable[[], float], rate_hz: float = 100.0, noise_nm: float = 0.0,
-                 seed: int = 1, **kw: Any) -> tuple["AsciiSensorDevice", str]:
+                 seed: int = 1, **kw: Any) -> tuple[AsciiSensorDevice, str]:
         dev, path = super().open_pty(source, rate_hz, noise_nm, seed, **kw)
         return dev, path  # type: ignore[return-value]

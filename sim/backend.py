@@ -13,7 +13,6 @@ kernel evaluates at every integration stage).
 from __future__ import annotations
 
 import numpy as np
-
 from rwdither.fsw.clock import SimClock
 from rwdither.fsw.config import Config
 from rwdither.fsw.interfaces import AttitudeSample, CycleInputs, CycleOutputs, SampleStatus, TachSample, WheelCommand

@@ -20,11 +20,11 @@ from __future__ import annotations
 
 import logging
 import threading
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import can
 import canopen
-
 from rwdither.drivers import cia402 as C
 
 log = logging.getLogger(__name__)

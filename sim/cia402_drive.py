@@ -33,12 +33,12 @@ from __future__ import annotations
 import logging
 import struct
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import can
 import canopen
 from canopen.sdo import SdoAbortedError
-
 from rwdither.drivers import cia402 as C
 from rwdither.drivers.cia402 import default_eds_path
 from rwdither.fsw.config import WheelParams

@@ -27,13 +27,13 @@ from __future__ import annotations
 import logging
 import math
 import struct
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import can
 import canopen
-from canopen.objectdictionary import ODArray, ODRecord, ODVariable, ObjectDictionary
+from canopen.objectdictionary import ObjectDictionary, ODArray, ODRecord, ODVariable
 from canopen.objectdictionary import datatypes as dt
-
 from rwdither.drivers import cia402 as C
 from rwdither.sim.canopen_node import EmulatedNode
 

@@ -10,12 +10,10 @@ rate stays within 0.01 rad/s of zero (``STUCK_BAND_RAD_S``, ``STUCK_WINDOW_S``).
 """
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING
 
-import math
-
 import numpy as np
-
 from rwdither.fsw.units import ARCSEC_PER_RAD
 
 if TYPE_CHECKING:
@@ -79,7 +77,7 @@ def zero_crossing(t_s, rate_rad_s, window_s: float = STUCK_WINDOW_S,
     return {"crossing_t_s": float(crossing_t), "stuck_s": float(stuck), "crossed": bool(crossed)}
 
 
-def crossing_metrics(r: "RunResult", wheel: int = ROLL, stuck_band_rad_s: float = STUCK_BAND_RAD_S,
+def crossing_metrics(r: RunResult, wheel: int = ROLL, stuck_band_rad_s: float = STUCK_BAND_RAD_S,
                      window_s: float = STUCK_WINDOW_S) -> dict:
     """The paper's zero-crossing metrics for one run (REQ MET-001..003): ``zero_crossing`` of the
     roll wheel's true rate (mean per control period), and ``peak_roll_error_arcsec``, the largest

@@ -23,14 +23,13 @@ import logging
 import math
 import os
 import select
+import struct
 import threading
 import time
-from typing import Any, Callable
-
-import struct
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
-
 from rwdither.sim.serial_pty import close_fds, open_raw_pty, run_at_rate
 
 log = logging.getLogger(__name__)
@@ -115,7 +114,7 @@ class ModbusSensorDevice:
     # ---------------------------------------------------------------- line
     @classmethod
     def open_pty(cls, source: Callable[[], float], layout: Any, rate_hz: float = 100.0,
-                 noise_nm: float = 0.0, seed: int = 1) -> tuple["ModbusSensorDevice", str]:
+                 noise_nm: float = 0.0, seed: int = 1) -> tuple[ModbusSensorDevice, str]:
         """Start the server on a pty pair; returns ``(device, path the driver opens)``. The register
         image holds the torque at ``t = 0`` until the first ``emit_once``/``start``."""
         dev = cls(source, layout, rate_hz=rate_hz, noise_nm=noise_nm, seed=seed)
@@ -346,7 +345,7 @@ class ModbusSensorDevice:
         fds, self._fds = self._fds, []
         close_fds(fds)
 
-    def __enter__(self) -> "ModbusSensorDevice":
+    def __enter__(self) -> ModbusSensorDevice:
         return self
 
     def __exit__(self, *exc: object) -> None:

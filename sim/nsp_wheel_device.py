@@ -32,12 +32,11 @@ import select
 import threading
 import time
 from collections import deque
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from enum import Enum
-from typing import Callable, Iterable
 
 import sliplib
-
 from rwdither.drivers.nsp import NspDecoder, NspTable, Packet, encode_packet, packet_body
 from rwdither.fsw.config import WheelParams
 from rwdither.sim.serial_pty import close_fds, master_writer, open_raw_pty
@@ -48,7 +47,7 @@ log = logging.getLogger(__name__)
 BITS_PER_BYTE = 10  # 8N1: start + 8 data + stop
 
 
-class FaultKind(str, Enum):
+class FaultKind(str, Enum):  # noqa: UP042 (StrEnum would change str(kind) in messages)
     DROP = "drop"
     CORRUPT_CRC = "corrupt_crc"
     DELAY = "delay"
@@ -222,7 +221,7 @@ class NspWheelDevice:
         with self._lock:
             return self._release(t_s)
 
-    def loopback(self, clock) -> "LoopbackTransport":
+    def loopback(self, clock) -> LoopbackTransport:
         """An in-process lockstep transport for ``drivers.nsp_wheel.NspWheel`` (``clock``: mission time)."""
         return LoopbackTransport(self, clock)
 
@@ -336,7 +335,7 @@ class NspWheelDevice:
     # ---------------------------------------------------------------------------------------
     @classmethod
     def open_pty(cls, wheel_params: WheelParams, baudrate: int = 115200, table: NspTable | None = None,
-                 **kw) -> tuple["NspWheelDevice", str]:
+                 **kw) -> tuple[NspWheelDevice, str]:
         """Open a pseudo-terminal in raw mode and serve on its master; returns (device, slave path).
 
         Point a serial backend at the slave path (``serial.Serial(path)`` or

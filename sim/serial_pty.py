@@ -14,7 +14,7 @@ import termios
 import threading
 import time
 import tty
-from typing import Callable, Iterable
+from collections.abc import Callable, Iterable
 
 
 def open_raw_pty(blocking: bool = True) -> tuple[int, int, str]:

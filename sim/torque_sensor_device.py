@@ -21,11 +21,11 @@ import errno
 import logging
 import math
 import threading
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from cobs import cobs
-
 from rwdither.drivers.torque_protocol import DeviceStatus, encode_packet
 from rwdither.sim.serial_pty import close_fds, master_writer, open_raw_pty, run_at_rate
 
@@ -78,7 +78,7 @@ class TorqueSensorDevice:
     # ---------------------------------------------------------------- pty
     @classmethod
     def open_pty(cls, source: Callable[[], float], rate_hz: float = 100.0, noise_nm: float = 0.0,
-                 seed: int = 1, **kw: Any) -> tuple["TorqueSensorDevice", str]:
+                 seed: int = 1, **kw: Any) -> tuple[TorqueSensorDevice, str]:
         """A device writing to the master side of a new pty; returns ``(device, slave_path)``.
 
         The slave is set raw (no echo, no line discipline, 8-bit clean). The master is
@@ -116,7 +116,7 @@ class TorqueSensorDevice:
         fds, self._fds = self._fds, None
         close_fds(fds or ())
 
-    def __enter__(self) -> "TorqueSensorDevice":
+    def __enter__(self) -> TorqueSensorDevice:
         return self
 
     def __exit__(self, *exc: object) -> None:

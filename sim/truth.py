@@ -5,7 +5,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-
 from rwdither.sim.metrics import crossing_metrics
 
 

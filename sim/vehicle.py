@@ -18,15 +18,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from rwdither.fsw.config import Config, VehicleParams, RPM
+from rwdither.fsw.config import RPM, Config, VehicleParams
 from rwdither.sim import kernels as K
 from rwdither.sim.wheel import initial_friction_nm, param_row
 
 
 def coupling_fraction(v: VehicleParams) -> float:
     """delta^T I^-1 delta: the share of the mode's modal mass carried by rigid rotation."""
-    return float(sum(d * d / i for d, i in zip(v.mode_coupling_sqrt_kg_m2, v.inertia_kg_m2)))
+    return float(sum(d * d / i for d, i in zip(v.mode_coupling_sqrt_kg_m2, v.inertia_kg_m2, strict=False)))
 
 
 def cantilever_frequency_rad_s(v: VehicleParams) -> float:

@@ -18,7 +18,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
 from rwdither.fsw.config import WheelParams
 from rwdither.sim import kernels as K
 
@@ -94,7 +93,7 @@ class WheelBatch:
         self.n = len(plist)
         self.wp = np.stack([param_row(p) for p in plist])
         self.w = np.broadcast_to(np.asarray(rate_rad_s, float), (self.n,)).copy()
-        self.y = np.array([initial_friction_nm(wi, p) for wi, p in zip(self.w, plist)])
+        self.y = np.array([initial_friction_nm(wi, p) for wi, p in zip(self.w, plist, strict=False)])
         self.t_s = 0.0
         self.dt_s = dt_s
 

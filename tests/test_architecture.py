@@ -191,7 +191,7 @@ def test_ARCH_009_only_the_channel_dictionary_spells_per_wheel_columns():
     import re
 
     from rwdither.fsw.telemetry.channels import WHEEL_NAMES
-    spelled = re.compile(r"""f["'](%s)_\{""" % "|".join(sorted(WHEEL_NAMES, key=len, reverse=True)))
+    spelled = re.compile(r"""f["']({})_\{{""".format("|".join(sorted(WHEEL_NAMES, key=len, reverse=True))))
     bad = []
     for pkg in PACKAGES:
         for f in _files(pkg):

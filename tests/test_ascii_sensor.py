@@ -18,9 +18,15 @@ import time
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from rwdither.drivers.ascii_sensor import (DECODER_COUNTERS, STATUS_DEVICE, STATUS_UNIT, AsciiTorqueSensor,
-                                           LineDecoder, decoder_for, load_params)
+from rwdither.drivers.ascii_sensor import (
+    DECODER_COUNTERS,
+    STATUS_DEVICE,
+    STATUS_UNIT,
+    AsciiTorqueSensor,
+    LineDecoder,
+    decoder_for,
+    load_params,
+)
 from rwdither.fsw.clock import SimClock
 from rwdither.fsw.config import ConfigError
 from rwdither.fsw.interfaces import SampleStatus, TorqueSensor

@@ -10,15 +10,14 @@ import math
 
 import can
 import pytest
-
 from rwdither.drivers import cia402 as C
 from rwdither.fsw import config
 from rwdither.fsw.clock import SimClock
 from rwdither.fsw.interfaces import Mode, SampleStatus, TachSample, TorqueSample
-from rwdither.sim.nsp_wheel_device import FaultKind
-from rwdither.sim.wheel import WheelModel
 from rwdither.harness import bench
 from rwdither.harness.simulation import run
+from rwdither.sim.nsp_wheel_device import FaultKind
+from rwdither.sim.wheel import WheelModel
 
 FLIGHT = config.load()
 
@@ -193,7 +192,7 @@ def test_BEN_011_session_boots_runs_100hz_pdos_and_5hz_loop(can_session):
     for t, rx, sync, tx, _ in trace:
         last[int(math.floor(t - t0 + 1e-9))] = (rx, sync, tx)
     for n in range(1, n_sec):
-        d = [a - b for a, b in zip(last[n], last[n - 1])]
+        d = [a - b for a, b in zip(last[n], last[n - 1], strict=False)]
         assert d[1] == 100 and d[2] == 100, (n, d)
         assert 99 <= d[0] <= 101, (n, d)
     rx_total = trace[-1][1] - trace[0][1]
@@ -202,7 +201,7 @@ def test_BEN_011_session_boots_runs_100hz_pdos_and_5hz_loop(can_session):
     # flight step every 20 drive cycles, exactly 0.2 s apart
     for lp in can_session["loops"]:
         assert lp.decim == 20 and len(lp.records) == math.ceil(len(lp.hr) / 20) > 0
-        dts = {round(b["t_s"] - a["t_s"], 9) for a, b in zip(lp.records, lp.records[1:])}
+        dts = {round(b["t_s"] - a["t_s"], 9) for a, b in zip(lp.records, lp.records[1:], strict=False)}
         assert dts <= {0.2}
     ramps = [lp for lp in can_session["loops"] if lp.phase.startswith("ramp")]
     assert [len(lp.records) for lp in ramps] == [125] * 3          # 25 s at 5 Hz, per case
@@ -475,7 +474,7 @@ def test_BEN_015_emulated_can_writes_raw_can_log(tmp_path, capsys):
     # lockstep: frames carry the session's own (simulated) time, so SYNCs are 10 ms apart in the
     # log although the session ran faster than real time, and the log replays at its drive cycle
     syncs = [m.timestamp for m in can.ASCReader(str(asc)) if m.arbitration_id == C.COB_SYNC]
-    gaps = [b - a for a, b in zip(syncs, syncs[1:])]
+    gaps = [b - a for a, b in zip(syncs, syncs[1:], strict=False)]
     # all but the boot's first and the orderly disable's last few (sent at the final instant);
     # 0.1 ms: frames at one instant are stamped 1 us apart to keep their bus order
     assert sum(1 for g in gaps if abs(g - 0.01) < 1e-4) >= len(gaps) - 4 and len(gaps) > 100

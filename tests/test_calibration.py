@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
 from rwdither.fsw.interfaces import SampleStatus, TorqueSample
 from rwdither.fsw.telemetry.log import read_log
 from rwdither.harness import calibration as cal

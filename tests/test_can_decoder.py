@@ -13,7 +13,6 @@ import uuid
 
 import can
 import pytest
-
 from rwdither.drivers import cia402 as C
 from rwdither.drivers.base import DriverError
 from rwdither.drivers.can_decoder import CanFrameDecoder, DriveReceiver, ListenOnlyCanWheel, ReceiveOnlyBus

@@ -13,7 +13,6 @@ import uuid
 import can
 import canopen
 import pytest
-
 from rwdither.drivers import cia402 as C
 from rwdither.drivers.base import DriverError, WheelBackend
 from rwdither.drivers.canopen_wheel import CanBusParams, CanopenWheel, can_params

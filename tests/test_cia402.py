@@ -6,7 +6,6 @@ import math
 
 import canopen
 import pytest
-
 from rwdither.drivers import cia402 as C
 from rwdither.sim.cia402_drive import default_eds_path
 

@@ -14,7 +14,6 @@ import can
 import canopen
 import pytest
 from canopen.sdo import SdoCommunicationError
-
 from rwdither.drivers import cia402 as C
 from rwdither.fsw import config
 from rwdither.sim.cia402_drive import SimCia402Drive

@@ -7,7 +7,6 @@ import math
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
-
 from rwdither.drivers import cia402 as C
 from rwdither.drivers.canopen_wheel import can_params
 from rwdither.fsw.config import ConfigError

@@ -20,7 +20,6 @@ import can
 import canopen
 import numpy as np
 import pytest
-
 from rwdither.drivers import cia402 as C
 from rwdither.drivers.base import DriverError
 from rwdither.drivers.canopen_wheel import CanopenWheel, can_params

@@ -18,7 +18,6 @@ import time
 
 import pytest
 import yaml
-
 from rwdither.fsw import config
 from rwdither.harness import bench
 from rwdither.harness.simulation import run

@@ -24,16 +24,15 @@ import canopen
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
 from rwdither.drivers import cia402 as C
 from rwdither.drivers import cia404_sensor as S
 from rwdither.drivers.base import DriverError
+from rwdither.drivers.canopen_wheel import CanopenWheel
 from rwdither.fsw import config
 from rwdither.fsw.clock import SimClock
 from rwdither.fsw.config import ConfigError
 from rwdither.fsw.interfaces import Mode, SampleStatus, WheelCommand
 from rwdither.harness import bench
-from rwdither.drivers.canopen_wheel import CanopenWheel
 from rwdither.harness.cia404 import build_cia404, emulated_section
 from rwdither.sim.cia402_drive import SimCia402Drive
 from rwdither.sim.cia404_sensor_device import SimCia404Sensor

@@ -10,7 +10,6 @@ import sys
 from pathlib import Path
 
 import pytest
-
 from rwdither.tools import cli
 from rwdither.tools.cliutil import dumps, json_safe
 
@@ -221,6 +220,7 @@ def test_CLI_016_progress_library_on_stderr_only(tmp_path):
 
 def test_CLI_017_progress_redirected_is_whole_lines():
     import io
+
     from rwdither.tools.progress import Progress
     f = io.StringIO()
     with Progress("sim 1 case(s)", 1500.0, unit="s simulated", file=f, delay_s=0.0) as bar:

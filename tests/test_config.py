@@ -1,7 +1,6 @@
 """Config tables: a bad field stops start-up with one message naming it; YAML is read safely."""
 import pytest
 import yaml
-
 from rwdither.fsw import config
 from rwdither.fsw.config import ConfigError
 

@@ -11,7 +11,6 @@ import math
 
 import numpy as np
 import pytest
-
 from rwdither.fsw import config
 from rwdither.sim.wheel import WheelBatch
 from rwdither.tools import cli
@@ -160,7 +159,7 @@ def test_DMAP_010_map_is_steady(paper_grid):
     sel = [e for e in grid if _close(e["c2_nm"], B2)]
     again, _ = dm.run_grid(P, [B2], [e["gamma_rad_s"] for e in sel],
                            settle_s=2 * plan["settle_s"], average_s=2 * plan["average_s"])
-    for a, b in zip(sel, again):
+    for a, b in zip(sel, again, strict=False):
         assert b["peak_friction_nm"] == pytest.approx(a["peak_friction_nm"], rel=5e-3)
         assert b["mean_abs_friction_nm"] == pytest.approx(a["mean_abs_friction_nm"], rel=5e-3)
         assert abs(b["mean_rate_rad_s"]) < 1e-3           # zero mean speed held

@@ -15,11 +15,9 @@ from pathlib import Path
 
 import can
 import yaml
-
+from emulator_proc import REPO, start_emulator, without_torque_sensor
 from rwdither.drivers import cia402 as C
 from rwdither.fsw.errors import ExitCode
-
-from emulator_proc import REPO, start_emulator, without_torque_sensor
 
 NANOTEC = Path(REPO) / "tests" / "data" / "eds" / "nanotec_C5-E-2-09.eds"
 

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-
+from emulator_proc import REPO, start_emulator
 from rwdither.drivers.nsp import NspTable, encode_packet
 from rwdither.drivers.nsp_wheel import SerialWheelParams
 from rwdither.fsw.interfaces import Mode
@@ -22,7 +22,6 @@ from rwdither.sim.nsp_wheel_device import FaultKind, FaultSpec
 from rwdither.tools.cli import main
 from rwdither.tools.emulate import bench_config, describe_fault, parse_fault, serial_link_settings
 
-from emulator_proc import REPO, start_emulator
 
 def _start_emulator(cfg_path: Path, *extra: str, duration_s: float = 60.0):
     """Start the serial emulator; return (process, its start-up lines) once it says it is emulating."""
@@ -105,7 +104,7 @@ def test_stuck_telemetry_fault_ends_in_safe_mode(tmp_path):
     for path in logs:
         d = read_log(path)
         seen = False
-        for mode, fault, torque, enable in zip(d["mode"], d["drive_fault_0"], d["cmd_torque_nm_0"], d["enable_0"]):
+        for mode, fault, torque, enable in zip(d["mode"], d["drive_fault_0"], d["cmd_torque_nm_0"], d["enable_0"], strict=False):
             seen = seen or bool(fault)
             faulted += int(bool(fault))
             if seen:                       # SAFE latches in the flight code: zero torque, disabled

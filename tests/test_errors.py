@@ -3,7 +3,6 @@ import subprocess
 import sys
 
 import pytest
-
 from rwdither.drivers.base import DriverError
 from rwdither.drivers.replay import ReplayError
 from rwdither.fsw.config import ConfigError

@@ -15,7 +15,6 @@ from pathlib import Path
 
 import can
 import pytest
-
 from rwdither.drivers import cia402 as C
 from rwdither.fsw import config
 from rwdither.fsw.interfaces import Mode

@@ -5,17 +5,16 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-
 from flight import fsw_step  # noqa: I001
 from rwdither.fsw import config
 from rwdither.fsw.app import FlightSoftware, FlightTables
-from rwdither.fsw.telemetry.channels import record_columns
 from rwdither.fsw.clock import SimClock
 from rwdither.fsw.control.compensation import CompState, compensation_step
 from rwdither.fsw.control.limiter import limit_torque
 from rwdither.fsw.health.validator import ValidatorState, Verdict, validate_tach
 from rwdither.fsw.interfaces import SampleStatus, TachSample
 from rwdither.fsw.scheduler import RateGroup
+from rwdither.fsw.telemetry.channels import record_columns
 
 CFG = config.load()
 P = CFG.compensation

@@ -27,7 +27,6 @@ import json
 
 import numpy as np
 import pytest
-
 from flight import fsw_step  # noqa: I001
 from rwdither.fsw import config
 from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta, read_log
@@ -239,7 +238,7 @@ def test_ID_006_cli_plain_tach_csv(coastdown, tmp_path, capsys):
     p = tmp_path / "tach.csv"
     rows = ["t_s,tach_counts,tach_sign,torque_nm"]
     rows += [f"{float(t)!r},{n},{s},{float(q)!r}"
-             for t, n, s, q in zip(c["t"], c["counts"], c["sign"], c["tr_meas"])]
+             for t, n, s, q in zip(c["t"], c["counts"], c["sign"], c["tr_meas"], strict=False)]
     p.write_text("\n".join(rows) + "\n")
     cfg_path = tmp_path / "cfg.yaml"
     import yaml
@@ -364,7 +363,7 @@ def test_ID_007_zero_crossing_needs_the_logged_torque(zero_crossing_log):
 def _write(path, cols, rows, meta=None):
     with TelemetryLogWriter(path, meta if meta is not None else {}, cols) as w:
         for r in rows:
-            w.write(dict(zip(cols, r)))
+            w.write(dict(zip(cols, r, strict=False)))
 
 
 def test_ID_007_log_without_motor_torque_is_refused(tmp_path, capsys):
@@ -527,7 +526,7 @@ def test_ID_009_stated_intervals_cover_the_truth(coverage_fits, unit):
     """beta1, beta2, D, alpha: 68 % and 95 % intervals (the 1-sigma of a fit with a torque sensor
     and a tach comes from the linearized parametric bootstrap, tools.identification._bootstrap_cov)."""
     c68, c95 = _coverage(coverage_fits[unit])
-    report = {n: (float(a), float(b)) for n, a, b in zip(ALL, c68, c95)}
+    report = {n: (float(a), float(b)) for n, a, b in zip(ALL, c68, c95, strict=False)}
     assert coverage_fits[unit].shape == (COVERAGE_SEEDS, len(ALL))
     for j, n in enumerate(ALL):
         assert 0.60 <= c68[j] <= 0.76, (n, report)
@@ -545,7 +544,7 @@ def test_ID_009_bootstrap_intervals_are_deterministic():
 def _csv(path, t, counts, sign, torque=None, bom=False):
     head = "t_s,tach_counts,tach_sign" + (",torque_nm" if torque is not None else "")
     rows = [head] + [f"{float(a)!r},{int(n)},{int(s)}" + (f",{float(torque[k])!r}" if torque is not None else "")
-                     for k, (a, n, s) in enumerate(zip(t, counts, sign))]
+                     for k, (a, n, s) in enumerate(zip(t, counts, sign, strict=False))]
     path.write_bytes((b"\xef\xbb\xbf" if bom else b"") + ("\n".join(rows) + "\n").encode())
     return path
 

@@ -22,7 +22,6 @@ from pathlib import Path
 import can
 import pytest
 import yaml
-
 from guards import Hang, no_hang  # noqa: F401,I001
 from rwdither.drivers.can_logs import CanLogError, check_blf, open_can_log
 from rwdither.drivers.replay import ReplayError, read_can_log
@@ -30,8 +29,6 @@ from rwdither.fsw import config
 from rwdither.fsw.config import ConfigError
 from rwdither.fsw.telemetry.log import LogError, read_tach_csv
 from rwdither.tools import cli
-
-
 
 
 def run_cli(capsys, *argv) -> tuple[int, str, str]:

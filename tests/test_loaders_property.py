@@ -25,10 +25,9 @@ from pathlib import Path
 import can
 import pytest
 import yaml
+from guards import Hang, no_hang  # noqa: F401,I001
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
-from guards import Hang, no_hang  # noqa: F401,I001
 from rwdither.drivers.can_logs import CanLogError, open_can_log
 from rwdither.drivers.nsp import NspTable
 from rwdither.fsw import config
@@ -61,7 +60,7 @@ def loads_or_one_line(load) -> None:
         one_line(e)
     else:
         assert isinstance(cfg, config.Config)
-        cfg.hash                                      # the accepted mapping hashes
+        assert cfg.hash                               # the accepted mapping hashes
 
 
 def load_text(text_: str) -> None:

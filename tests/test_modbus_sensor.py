@@ -20,11 +20,20 @@ import time
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
 from rwdither.drivers.base import DriverError
-from rwdither.drivers.modbus_sensor import (DATA_TYPES, RESPONSE_ERRORS, ModbusTorqueSensor, build_request,
-                                            bus_budget, crc16_modbus, decode_response, load_params,
-                                            raw_to_registers, registers_to_raw, with_crc)
+from rwdither.drivers.modbus_sensor import (
+    DATA_TYPES,
+    RESPONSE_ERRORS,
+    ModbusTorqueSensor,
+    build_request,
+    bus_budget,
+    crc16_modbus,
+    decode_response,
+    load_params,
+    raw_to_registers,
+    registers_to_raw,
+    with_crc,
+)
 from rwdither.fsw.clock import MonotonicClock, SimClock
 from rwdither.fsw.config import ConfigError
 from rwdither.fsw.interfaces import SampleStatus, TorqueSensor

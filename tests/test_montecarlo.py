@@ -14,7 +14,6 @@ import csv
 import json
 
 import pytest
-
 from rwdither.fsw import config as cfgmod
 from rwdither.harness import design as dz
 from rwdither.harness import montecarlo as mc

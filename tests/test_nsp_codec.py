@@ -5,9 +5,20 @@ import random
 import time
 
 import pytest
-
-from rwdither.drivers.nsp import (ACK_BIT, END, ESC, ESC_END, ESC_ESC, POLL_BIT, NspDecoder, NspTable, Packet,
-                         crc16, encode_packet, packet_body)
+from rwdither.drivers.nsp import (
+    ACK_BIT,
+    END,
+    ESC,
+    ESC_END,
+    ESC_ESC,
+    POLL_BIT,
+    NspDecoder,
+    NspTable,
+    Packet,
+    crc16,
+    encode_packet,
+    packet_body,
+)
 from rwdither.fsw.config import ConfigError, load_yaml_text
 
 TABLE = NspTable.load()

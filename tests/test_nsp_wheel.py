@@ -10,7 +10,6 @@ import time
 
 import pytest
 import serial
-
 from rwdither.drivers.base import DriverError, WheelBackend
 from rwdither.drivers.nsp import NspDecoder, NspTable, Packet, encode_packet
 from rwdither.drivers.nsp_wheel import NspWheel, SerialWheelParams, bus_budget

@@ -2,7 +2,6 @@
 import json
 
 import pytest
-
 from rwdither.fsw import config
 from rwdither.fsw.app import FlightSoftware, FlightTables
 from rwdither.fsw.interfaces import CycleInputs, TachSample
@@ -33,9 +32,9 @@ def test_LOOP_001_every_zero_crossing_phase_replays_with_zero_differences(tmp_pa
 def test_LOOP_002_replay_without_the_hand_over_state_differs(tmp_path, capsys):
     """The hand-over state is what makes the HIL phase replay: without it the replay starts from
     reset and differs (a regression found, exit 1)."""
+    from rwdither.fsw.telemetry.channels import output_columns
     from rwdither.fsw.telemetry.log import read_log
     from rwdither.tools.replay import diff_records, replay_log
-    from rwdither.fsw.telemetry.channels import output_columns
     out = tmp_path / "z"
     assert main(["bench", "--emulated", "can", "--experiment", "zero-crossing", "--case", "offset_dither",
                  "--duration", "20", "--start", "720", "--out", str(out), "--json"]) == 0

@@ -17,11 +17,12 @@ import math
 
 import can
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
-
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from rwdither.drivers.can_decoder import CanFrameDecoder
 from rwdither.drivers.canopen_wheel import can_params
-from rwdither.drivers.nsp import NspDecoder, encode_packet as nsp_packet
+from rwdither.drivers.nsp import NspDecoder
+from rwdither.drivers.nsp import encode_packet as nsp_packet
 from rwdither.drivers.torque_protocol import FrameDecoder, encode_sample
 from rwdither.fsw import config
 from rwdither.fsw.app import FlightSoftware, FlightTables
@@ -61,7 +62,7 @@ def cycles(draw, n_wheels: int):
     for _ in range(draw(st.integers(1, 6))):
         t += draw(st.floats(0.0, 1.0))
         ts = draw(st.one_of(st.just(t), number))
-        tachs = draw(st.lists(st.one_of(st.none(), tach, tach.map(lambda s: s._replace(t_s=ts))),
+        tachs = draw(st.lists(st.one_of(st.none(), tach, tach.map(lambda s, ts=ts: s._replace(t_s=ts))),
                               max_size=n_wheels + 2))
         out.append(CycleInputs(ts, tachs, draw(st.one_of(st.none(), att)), draw(st.one_of(st.none(), torque)),
                                draw(maybe_list(number, n_wheels + 2)),

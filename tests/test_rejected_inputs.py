@@ -4,7 +4,6 @@ import math
 
 import cobs.cobs as cobs
 import pytest
-
 from flight import fsw_step  # noqa: I001
 from rwdither.drivers.torque_protocol import encode_packet
 from rwdither.fsw import config

@@ -16,7 +16,6 @@ import can
 import numpy as np
 import pytest
 import yaml
-
 from flight import fsw_step  # noqa: I001
 from rwdither.drivers import cia402 as C
 from rwdither.drivers.canopen_wheel import can_params
@@ -25,8 +24,8 @@ from rwdither.fsw import config
 from rwdither.fsw.app import FlightSoftware, FlightTables, output_columns, record_columns
 from rwdither.fsw.interfaces import AttitudeSample, SampleStatus, TachSample, WheelCommand
 from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta, read_log
-from rwdither.tools import cli
 from rwdither.harness import simulation as runner
+from rwdither.tools import cli
 from rwdither.tools.replay import diff_records, replay_can, replay_log
 
 CASE = "offset_dither_fsw"
@@ -465,7 +464,7 @@ def test_RPL_006_can_log_decoded_by_the_listen_only_can_driver(tmp_path, suffix)
     assert w.fault is None and w.last_target[1:] == (C.CW_ENABLE_OPERATION, pytest.approx(-0.014))
     # control cycles at t = 0.0 and 0.2 s of the 0.29 s of SYNCs: drive cycles 0 and 20
     assert run.control_period_s == 0.2 and [r["t_s"] for r in run.records] == [0.0, 0.2]
-    for rec, k in zip(run.records, (0, 20)):
+    for rec, k in zip(run.records, (0, 20), strict=False):
         assert (rec["tach_counts_0"], rec["tach_sign_0"]) == expected_tach(k)
         assert rec["tach_seq_0"] == k + 1 and rec["tach_status_0"] == 0 and rec["tach_verdict_0"] == 0
         assert rec["tach_t_s_0"] == pytest.approx(0.01 * k, abs=1e-6)      # the SYNC's time (us in ASC)

@@ -30,7 +30,6 @@ from pathlib import Path
 
 import can
 import pytest
-
 from rwdither.drivers import cia402 as C
 from rwdither.fsw import config
 from rwdither.fsw.interfaces import Mode
@@ -104,7 +103,7 @@ TIMES = ["t_s", "tach_t_s_0", "torque_sensor_t_s", "dither_t0_s_0"]
 
 def assert_same_as_bench(replayed: list, bench_recs: list, *, commands: bool = True) -> None:
     assert len(replayed) == len(bench_recs)
-    for k, (r, b) in enumerate(zip(replayed, bench_recs)):
+    for k, (r, b) in enumerate(zip(replayed, bench_recs, strict=False)):
         for f in EXACT:
             assert r[f] == b[f], (k, f, r[f], b[f])
         for f in TIMES:

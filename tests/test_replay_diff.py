@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
 from rwdither.fsw.telemetry.log import LogData
 from rwdither.tools.replay import diff_columns, diff_records, whatif_table
 
@@ -34,7 +33,7 @@ def assert_same_diff(a, b) -> None:
            (b.cycles, b.fields, b.differences, b.per_field, b.cycles_with_differences)
     assert np.array_equal(a.diff_cycles, b.diff_cycles)
     assert len(a.first) == len(b.first)
-    for x, y in zip(a.first, b.first):
+    for x, y in zip(a.first, b.first, strict=False):
         assert {k: x[k] for k in ("cycle", "record", "field")} == {k: y[k] for k in ("cycle", "record", "field")}
         assert same_value(x["logged"], y["logged"]) and same_value(x["replayed"], y["replayed"]), (x, y)
 

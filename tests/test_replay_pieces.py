@@ -21,11 +21,15 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
 from rwdither.fsw import config
 from rwdither.fsw.app import output_columns, record_columns
-from rwdither.fsw.telemetry.checkpoints import (CHECKPOINTS_MAGIC, CheckpointError, CheckpointWriter,
-                                                checkpoints_path_for, read_checkpoints)
+from rwdither.fsw.telemetry.checkpoints import (
+    CHECKPOINTS_MAGIC,
+    CheckpointError,
+    CheckpointWriter,
+    checkpoints_path_for,
+    read_checkpoints,
+)
 from rwdither.fsw.telemetry.events_log import EventLogWriter, event_rows, events_path_for, read_events
 from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta, read_log
 from rwdither.fsw.telemetry.recorder import LogSink, output_row, record_row

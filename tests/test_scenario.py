@@ -2,7 +2,6 @@
 import json
 
 import pytest
-
 from rwdither.fsw import config
 from rwdither.harness.simulation import run
 
@@ -13,7 +12,7 @@ CASES = ["uncompensated", "offset", "offset_dither", "offset_dither_fsw"]
 @pytest.fixture(scope="module")
 def results():
     c = config.load()
-    return dict(zip(CASES, run([c.with_case(k).with_overrides(SHORT) for k in CASES])))
+    return dict(zip(CASES, run([c.with_case(k).with_overrides(SHORT) for k in CASES]), strict=False))
 
 
 def test_E2E_001_uncompensated_wheel_sticks_about_30_s(results):
@@ -76,7 +75,7 @@ def test_E2E_006_full_paper_scenario_against_fig5_and_the_orbit():
     names = CASES + ["pd_uncompensated"]
     cfgs = [c.with_case(k) for k in CASES] + [
         c.with_case("uncompensated").with_overrides({"controller": {"integral_time_s": 1e5}})]
-    m = {k: r.metrics for k, r in zip(names, run(cfgs))}
+    m = {k: r.metrics for k, r in zip(names, run(cfgs), strict=False)}
     assert m["uncompensated"]["stuck_s"] == pytest.approx(30.0, rel=0.10)
     assert 0.9 * 61.0 <= m["uncompensated"]["peak_roll_error_arcsec"] <= 1.5 * 61.0
     assert m["pd_uncompensated"]["peak_roll_error_arcsec"] == pytest.approx(61.0, rel=0.15)

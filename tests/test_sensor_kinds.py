@@ -17,7 +17,6 @@ import threading
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
 from rwdither.fsw import config
 from rwdither.fsw.clock import SimClock
 from rwdither.fsw.config import ConfigError
@@ -184,7 +183,6 @@ def test_SNK_005_bench_in_real_time_against_the_emulator_process(tmp_path):
 
     import numpy as np
     import yaml
-
     from emulator_proc import REPO, start_emulator
     from rwdither.fsw.telemetry.log import read_log
 
@@ -217,7 +215,6 @@ def test_SNK_006_native_frames_fuzzed_10_5_every_bad_one_counted():
     import random
 
     from cobs import cobs
-
     from rwdither.drivers.torque_protocol import FrameDecoder, decode_packet, encode_sample
     rng = random.Random(404)
     good = encode_sample(7, 123456, 0.0125, 0)[:-1]          # the 15 encoded bytes, no delimiter

@@ -17,7 +17,6 @@ import threading
 import time
 
 import pytest
-
 from rwdither.drivers.base import DriverError
 from rwdither.drivers.serial_sensor import SerialTorqueSensor, TorqueSensorParams, load_params
 from rwdither.fsw.clock import MonotonicClock, SimClock
@@ -70,7 +69,7 @@ def emit(dev, drv, clock, n=1, dt_s=0.01):
         dev.emit_once(clock.now_s())
         if dev.counters["frames_sent"] > before:
             target = drv.counters["frames"] + drv.counters["crc_errors"] + 1
-            assert wait_for(lambda: drv.counters["frames"] + drv.counters["crc_errors"] >= target,
+            assert wait_for(lambda target=target: drv.counters["frames"] + drv.counters["crc_errors"] >= target,
                             step=drv.poll)
 
 
@@ -118,7 +117,7 @@ def test_TSD_002_samples_arrive_in_order_stamped_on_arrival(rig):
         seen.append(s)
         assert drv.read_torque() is None               # nothing new since the last call
     assert [s.seq for s in seen] == list(range(20))
-    assert all(b.t_s > a.t_s for a, b in zip(seen, seen[1:]))
+    assert all(b.t_s > a.t_s for a, b in zip(seen, seen[1:], strict=False))
     assert seen[-1].t_s == pytest.approx(clock.now_s())
     assert [s.torque_nm for s in seen] == pytest.approx([0.001 * i for i in range(20)], abs=1e-9)
     assert drv.last_device_sample.t_device_us == int(clock.now_s() * 1e6)
@@ -197,7 +196,7 @@ def test_TSD_004_garbage_on_the_line_survived(rig):
     dev, drv, clock, _ = rig
     emit(dev, drv, clock, 2)
     junk = b""
-    for k in range(10):
+    for _k in range(10):
         junk += dev.inject_garbage(200)
         emit(dev, drv, clock, 2)
     c = drv.counters
@@ -312,8 +311,8 @@ def test_TSD_002_TSD_005_threaded_stream_silence_and_gaps():
             time.sleep(0.002)
         assert len(got) == 20
         seqs = [s.seq for s in got]
-        assert all(b > a for a, b in zip(seqs, seqs[1:]))
-        assert all(b.t_s >= a.t_s for a, b in zip(got, got[1:]))
+        assert all(b > a for a, b in zip(seqs, seqs[1:], strict=False))
+        assert all(b.t_s >= a.t_s for a, b in zip(got, got[1:], strict=False))
         assert sum(s.torque_nm for s in got) / len(got) == pytest.approx(0.02, abs=0.001)
         assert not drv.silent
 

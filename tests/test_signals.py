@@ -15,12 +15,10 @@ from pathlib import Path
 
 import can
 import pytest
-
+from emulator_proc import REPO, start_emulator, without_torque_sensor
 from rwdither.drivers import cia402 as C
 from rwdither.fsw.errors import ExitCode
 from rwdither.fsw.telemetry.log import read_log
-
-from emulator_proc import REPO, start_emulator, without_torque_sensor
 
 CODES = {signal.SIGINT: ExitCode.INTERRUPTED, signal.SIGTERM: ExitCode.TERMINATED, signal.SIGHUP: ExitCode.HANGUP}
 

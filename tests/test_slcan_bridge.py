@@ -12,17 +12,15 @@ import can
 import canopen
 import pytest
 import yaml
-
+from emulator_proc import start_emulator
 from rwdither.drivers import cia402 as C
 from rwdither.drivers.canopen_wheel import CanBusParams, CanopenWheel, can_params
-from rwdither.fsw.config import build_table
 from rwdither.fsw import config
 from rwdither.fsw.clock import MonotonicClock
+from rwdither.fsw.config import build_table
 from rwdither.fsw.interfaces import WheelCommand
 from rwdither.sim.cia402_drive import SimCia402Drive
 from rwdither.tools.emulate import SlcanBridge, bench_config
-
-from emulator_proc import start_emulator
 
 canopen.Network.NOTIFIER_CYCLE = 0.01
 CFG = config.load()

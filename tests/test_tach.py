@@ -10,7 +10,6 @@ import math
 
 import numpy as np
 import pytest
-
 from rwdither.fsw import config
 from rwdither.fsw.interfaces import TachFormat
 

@@ -22,10 +22,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from rwdither.fsw.telemetry import log as tlog
-from rwdither.fsw.telemetry.log import (LogError, TelemetryLogWriter, check_columns, make_meta, read_log,
-                               read_tach_csv)
+from rwdither.fsw.telemetry.log import LogError, TelemetryLogWriter, check_columns, make_meta, read_log, read_tach_csv
 
 COLS = ["t_s", "count", "flag", "x", "y"]
 
@@ -61,7 +59,7 @@ def test_TLM_LOG_002_round_trip_bit_exact(tmp_path):
     meta = {"config": {"wheel": {"alpha": 0.98}}, "note": "quote \" and , comma", "n": [1, 2.5]}
     texts = ["plain", "with,comma", 'with "quote"', "", " padded ", "#hash", "naïve µ"]
     with TelemetryLogWriter(p, meta, cols, text_columns=["s"]) as w:
-        for k, (f, i) in enumerate(zip(floats, ints)):
+        for k, (f, i) in enumerate(zip(floats, ints, strict=False)):
             w.write({"t_s": float(k), "v": np.float64(f), "i": int(i), "b": k % 3 == 0,
                      "s": texts[k % len(texts)]})
     d = read_log(p, allow_truncated=False)

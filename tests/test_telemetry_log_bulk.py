@@ -20,7 +20,6 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
 from rwdither.fsw.telemetry import log as tlog
 from rwdither.fsw.telemetry.log import LogError, TelemetryLogWriter, read_log
 

@@ -16,7 +16,6 @@ import struct
 import numpy as np
 import pytest
 from cobs import cobs
-
 from rwdither.drivers import torque_protocol as tp
 from rwdither.drivers.torque_protocol import FrameDecoder, encode_packet, encode_sample
 
@@ -106,11 +105,11 @@ def test_TSP_001_round_trip_random_samples_float32_exact():
     torques = rng.normal(0.0, 0.05, n)
     stats = rng.integers(0, 256, n)
     stream = b"".join(encode_sample(int(a), int(b), float(c), int(e))
-                      for a, b, c, e in zip(seqs, times, torques, stats))
+                      for a, b, c, e in zip(seqs, times, torques, stats, strict=False))
     d = FrameDecoder()
     out = d.feed(stream)
     assert len(out) == n and errors(d) == 0 and d.counters["garbage_bytes"] == 0
-    for s, a, b, c, e in zip(out, seqs, times, torques, stats):
+    for s, a, b, c, e in zip(out, seqs, times, torques, stats, strict=False):
         assert (s.seq, s.t_device_us, s.status) == (a, b, e)
         assert s.torque_nm == float(np.float32(c))
     account(d, stream)
@@ -145,7 +144,7 @@ def test_TSP_001_byte_by_byte_and_random_splits_give_same_samples():
     rng = np.random.default_rng(3)
     cuts = np.sort(rng.integers(0, len(stream), 60))
     d = FrameDecoder()
-    parts = [s for a, b in zip([0, *cuts], [*cuts, len(stream)]) for s in d.feed(stream[a:b])]
+    parts = [s for a, b in zip([0, *cuts], [*cuts, len(stream)], strict=False) for s in d.feed(stream[a:b])]
     assert parts == whole and d.counters["frames"] == 200
 
 
@@ -343,7 +342,7 @@ def test_TSP_005_fuzz_random_and_mutated_streams_never_raise_and_count_everythin
         d = FrameDecoder()
         cuts = sorted(int(c) for c in rng.integers(0, len(stream) + 1, 3))
         out = []
-        for a, b in zip([0, *cuts], [*cuts, len(stream)]):
+        for a, b in zip([0, *cuts], [*cuts, len(stream)], strict=False):
             out += d.feed(stream[a:b])
         n_cases += 1
         # every complete, non-empty chunk is either a frame or exactly one counted error

@@ -3,10 +3,9 @@ import math
 
 import numpy as np
 import pytest
-
 from rwdither.fsw import config
 from rwdither.sim import kernels as K
-from rwdither.sim.vehicle import VehiclePlant, coupling_fraction, free_frequency_rad_s, dcm_bl, small_angle_quaternion
+from rwdither.sim.vehicle import VehiclePlant, coupling_fraction, dcm_bl, free_frequency_rad_s, small_angle_quaternion
 
 CFG = config.load()
 

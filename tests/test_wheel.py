@@ -13,11 +13,9 @@ import math
 
 import numpy as np
 import pytest
-
 from rwdither.fsw import config
 from rwdither.sim import kernels as K
-from rwdither.sim.wheel import (WheelBatch, WheelModel, eigenvalues, equilibrium_friction_nm, param_row,
-                               rk4_substeps)
+from rwdither.sim.wheel import WheelBatch, WheelModel, eigenvalues, equilibrium_friction_nm, param_row, rk4_substeps
 
 P = config.load().wheel                     # Table 1 wheel with the shipped alpha / rate unit
 J, D, B1, B2, KS = (P.inertia_kg_m2, P.viscous_nm_s_rad, P.beta1_per_nm_rad, P.beta2_nm,
@@ -135,7 +133,7 @@ def test_WHL_003_small_oscillation_decays_at_D_over_2J():
     assert math.pi / np.mean(np.diff(zc)) == pytest.approx(OMEGA_D, rel=0.01)
     # envelope: the largest |w| between successive zero crossings
     peaks_t, peaks = [], []
-    for a, c in zip(zc[:-1], zc[1:]):
+    for a, c in zip(zc[:-1], zc[1:], strict=False):
         m = (t > a) & (t < c)
         i = np.argmax(np.abs(w[m]))
         peaks_t.append(t[m][i])

@@ -11,7 +11,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-
 from rwdither.drivers.base import DriverError
 from rwdither.fsw import config as cfgmod
 from rwdither.fsw.config import ConfigError, build_table
@@ -19,11 +18,20 @@ from rwdither.fsw.errors import ExitCode
 from rwdither.fsw.interfaces import Mode
 from rwdither.harness import bench as hb
 from rwdither.harness import sensors
-from rwdither.harness.bench import (BENCH_DEFAULTS, EXPERIMENTS, START_RATE_RAD_S, BenchParams, EmulatedRig,
-                                    RealRig, Rig, default_log_paths, load_bench, log_paths_at)
+from rwdither.harness.bench import (
+    BENCH_DEFAULTS,
+    EXPERIMENTS,
+    START_RATE_RAD_S,
+    BenchParams,
+    EmulatedRig,
+    RealRig,
+    Rig,
+    default_log_paths,
+    load_bench,
+    log_paths_at,
+)
 from rwdither.harness.calibration import calibrate
-from rwdither.tools.cliutil import (dumps, fmt_value, held_log_records, input_file, number, out_dir, output_file,
-                                   release)
+from rwdither.tools.cliutil import dumps, fmt_value, held_log_records, input_file, number, out_dir, output_file, release
 from rwdither.tools.signals import EXIT_CODES, deferred, signal_name, stop_signals
 
 
@@ -273,7 +281,7 @@ def _print_table(experiment: str, m: dict) -> None:
         g = cal["sensor_gain"]
         print(f"{'sensor_gain':<{width}}{fmt_value(g['gain'])} +- {fmt_value(g['standard_error'])}  "
               f"({g['windows']} windows, against -J dw/dt)")
-    for title, rows, key in (("cases", [{"case": c, **v} for c, v in (m.get("cases") or {}).items()], "case"),
+    for title, rows, _key in (("cases", [{"case": c, **v} for c, v in (m.get("cases") or {}).items()], "case"),
                              ("dither sweep", m.get("sweep") or [], None)):
         if not rows:
             continue
@@ -281,9 +289,9 @@ def _print_table(experiment: str, m: dict) -> None:
         print()
         print(title)
         w = [max(len(c), *(len(fmt_value(r[c])) for r in rows)) + 2 for c in cols]
-        print("".join(f"{c:>{wi}}" for c, wi in zip(cols, w)))
+        print("".join(f"{c:>{wi}}" for c, wi in zip(cols, w, strict=False)))
         for r in rows:
-            print("".join(f"{fmt_value(r[c]):>{wi}}" for c, wi in zip(cols, w)))
+            print("".join(f"{fmt_value(r[c]):>{wi}}" for c, wi in zip(cols, w, strict=False)))
     print()
     for ph in [*cal.get("phases", []), *(m.get("phases") or [])]:
         if ph.get("log"):
@@ -324,7 +332,7 @@ def _figures(res, flight, args, out: Path) -> list[str]:
     fig, ax = plt.subplots(2, 1, figsize=(9, 6.5), sharex=args.experiment == "reversal")
     loops = res["loop"]
     items = loops.items() if isinstance(loops, dict) else [
-        (f"gamma {row['gamma_rad_s']:g} rad/s", lp) for row, lp in zip(res["metrics"]["sweep"], loops)]
+        (f"gamma {row['gamma_rad_s']:g} rad/s", lp) for row, lp in zip(res["metrics"]["sweep"], loops, strict=False)]
     for name, lp in items:
         t = np.array([h["t_s"] for h in lp.hr]) - lp.t0
         w = np.array([h["rate_rad_s"] for h in lp.hr])

@@ -15,10 +15,9 @@ import math
 from pathlib import Path
 
 import numpy as np
-
 from rwdither.fsw import config as cfgmod
-from rwdither.tools.cliutil import dumps
 from rwdither.sim.metrics import coastdown_metrics as analyze
+from rwdither.tools.cliutil import dumps
 
 ALPHAS = [0.0, 0.5, 0.88, 0.95, 0.98, 0.99, 0.995, 0.998, 0.999]
 UNITS = ["rad_s", "rpm"]

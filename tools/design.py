@@ -26,7 +26,6 @@ from importlib import resources
 from pathlib import Path
 
 import yaml
-
 from rwdither.fsw import config as cfgmod
 from rwdither.fsw.config import ConfigError
 from rwdither.fsw.errors import RwditherError

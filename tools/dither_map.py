@@ -23,11 +23,11 @@ import json
 import logging
 import math
 import sys
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
-
 from rwdither.fsw import config as fsw_config
 from rwdither.fsw.config import WheelParams
 from rwdither.fsw.errors import ExitCode

@@ -4,9 +4,17 @@ The command line; the emulators and their composition are in ``rwdither.harness.
 """
 from __future__ import annotations
 
-from rwdither.harness.emulate import (SERIAL_BAUDRATE, SlcanBridge, bench_config, describe_fault,  # noqa: F401
-                                      parse_baudrate, parse_fault, run, serial_link_settings)
 from rwdither.harness import sensors
+from rwdither.harness.emulate import (  # noqa: F401
+    SERIAL_BAUDRATE,
+    SlcanBridge,
+    bench_config,
+    describe_fault,
+    parse_baudrate,
+    parse_fault,
+    run,
+    serial_link_settings,
+)
 
 
 def register(subparsers) -> None:

@@ -50,11 +50,11 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
-
 from rwdither.fsw.config import WheelParams
 from rwdither.fsw.errors import ExitCode, RwditherError
 from rwdither.fsw.interfaces import TachFormat
@@ -276,7 +276,7 @@ def _decel_torque(d: _Data, J: float) -> np.ndarray:
     dt = float(np.median(np.diff(d.t)))
     win = max(5, int(round(0.5 / dt)) | 1)
     win = min(win, (d.t.size // 2) * 2 - 1)
-    from scipy.signal import savgol_filter   # imported on use: keeps `rwdither` start-up fast
+    from scipy.signal import savgol_filter  # imported on use: keeps `rwdither` start-up fast
     dw = savgol_filter(d.w_meas, win, 2, deriv=1, delta=dt)
     return d.tm - J * dw
 
@@ -430,7 +430,7 @@ class _Model:
         # runs of constant motor torque (and electronics dither command) over the intervals [k, k+1)
         u = d.tm[:-1, None] if d.dither is None else np.column_stack([d.tm, d.dither])[:-1]
         brk = np.flatnonzero(np.any(np.diff(u, axis=0) != 0, axis=1)) + 1
-        self.segments = list(zip(np.r_[0, brk], np.r_[brk, u.shape[0]]))
+        self.segments = list(zip(np.r_[0, brk], np.r_[brk, u.shape[0]], strict=False))
 
     def _dither(self, k: int) -> tuple[float, float, float]:
         if self.d.dither is None:
@@ -481,7 +481,7 @@ class _Model:
         w0 = np.empty(X.shape[0])
         for i, x in enumerate(X):
             vals = dict(fixed)
-            vals.update(zip(names, x))
+            vals.update(zip(names, x, strict=False))
             plist.append(self.params(vals))
             w0[i] = vals["w0"]
         W, Y = self.simulate(plist, w0, n_samples)
@@ -504,7 +504,7 @@ class _Model:
 def scale_of(names: Sequence[str], x: np.ndarray, lsb: float | None = None) -> np.ndarray:
     """Typical magnitude of each fitted quantity (finite-difference steps, x_scale)."""
     out = np.array([max(abs(v), 1e-3) if n != "alpha" else max(0.5 * (1.0 - v), 1e-6)
-                    for n, v in zip(names, x)])
+                    for n, v in zip(names, x, strict=False)])
     if "w0" in names:
         out[list(names).index("w0")] = max(lsb or 0.0, 1e-3)
     return out
@@ -885,13 +885,13 @@ def identify(t_s: Sequence[float], rate: Any, reaction_torque_nm: Sequence[float
         sig = np.sqrt(np.clip(np.diag(cov), 0.0, None))
         nfev += int(res.nfev)
         vals = dict(fixed)
-        vals.update(zip(names, res.x))
+        vals.update(zip(names, res.x, strict=False))
         # ID-005: a parameter the data do not constrain (a Jacobian column that vanishes, or a
         # relative 1-sigma above the limit) is fixed at its start value and the fit repeated
         colnorm = np.linalg.norm(res.jac * scale_of(names, res.x, d.lsb), axis=0)
         at_bound = _bound_hits(names, res)
         weak = []
-        for j, (n, v, s_) in enumerate(zip(names, res.x, sig)):
+        for j, (n, v, s_) in enumerate(zip(names, res.x, sig, strict=False)):
             if n not in ("alpha", "beta1"):
                 continue
             ref = 1.0 - v if n == "alpha" else v      # alpha sets the tanh width 1 - alpha
@@ -913,7 +913,7 @@ def identify(t_s: Sequence[float], rate: Any, reaction_torque_nm: Sequence[float
                          + (f" ({p0.signum_rate_unit} convention)" if n == "alpha" else ""))
     assert res is not None
     sigmas: dict[str, float | None] = {n: None for n in ALL_PARAMS}
-    sigmas.update({n: float(s_) for n, s_ in zip(names, sig)})
+    sigmas.update({n: float(s_) for n, s_ in zip(names, sig, strict=False)})
     params = model.params(vals)
     W, Y = model.simulate([params], np.array([vals["w0"]]), n_all)
     T = model.torque([params], W, Y)[:, 0]

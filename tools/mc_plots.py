@@ -3,8 +3,8 @@ dispersed parameter (matplotlib, Agg backend)."""
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import matplotlib
 
@@ -43,7 +43,7 @@ def param_figure(rows: Sequence[dict], cases: Sequence[str], params: Sequence[st
     ncol = min(3, k)
     nrow = math.ceil(k / ncol)
     fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.3 * nrow), squeeze=False)
-    for a, p in zip(axes.flat, params):
+    for a, p in zip(axes.flat, params, strict=False):
         for c in cases:
             x = [r[p] for r in rows if r["case"] == c]
             y = [r[PEAK] for r in rows if r["case"] == c]

@@ -78,6 +78,7 @@ class Progress:
 def client_for(args):
     """(context manager yielding a Dask client or None, worker count asked)."""
     from contextlib import nullcontext
+
     from rwdither.harness import montecarlo as mc
     if args.scheduler:
         return mc.LocalDask(scheduler=args.scheduler), None

@@ -8,9 +8,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-
-from rwdither.fsw.units import ARCSEC_PER_RAD as ARCSEC, RPM_PER_RAD_S as RPM  # noqa: E402
-
+from rwdither.fsw.units import ARCSEC_PER_RAD as ARCSEC  # noqa: E402
+from rwdither.fsw.units import RPM_PER_RAD_S as RPM
 
 # The first ~150 s of every run is the controller trimming the wheels' friction at 200 rpm from a
 # zero integrator (docs/physics.md, "Start-up transient"); the figures start after it.

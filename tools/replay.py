@@ -35,7 +35,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-
 from rwdither.fsw import config as cfgmod
 from rwdither.fsw.errors import ExitCode, RwditherError
 from rwdither.fsw.telemetry.channels import wheel_column as W
@@ -423,7 +422,7 @@ def replay_outputs(log_data, cfg, *, n_wheels: int | None = None, attitude: bool
     n_rec = be.n_cycles
     cps = dict(checkpoints or {})
     firsts = piece_bounds(n_rec, cps, jobs if sys.platform.startswith("linux") else 1)
-    bounds = list(zip(firsts, firsts[1:] + [n_rec]))
+    bounds = list(zip(firsts, firsts[1:] + [n_rec], strict=False))
     n_out = len(output_columns(n))
     t0 = time.perf_counter()
     if len(bounds) > 1:
@@ -502,14 +501,14 @@ def _diff(log_data, replayed: Mapping, fields: list[str], max_first: int, value)
     for j, f in enumerate(fields):
         np.not_equal(_as_bits(data[f]), _as_bits(replayed[f]), out=mask[j])
     counts = np.count_nonzero(mask, axis=1)
-    per_field = {f: int(c) for f, c in zip(fields, counts) if c}
+    per_field = {f: int(c) for f, c in zip(fields, counts, strict=False) if c}
     cyc = np.flatnonzero(mask.any(axis=0))
     first: list[dict] = []
     if max_first > 0 and cyc.size:
         head = cyc[:max_first]                  # each holds at least one difference
         kk, jj = np.nonzero(mask[:, head].T)    # (cycle, field) order
         cycle_col = data["cycle"] if "cycle" in data else None
-        for a, j in zip(kk[:max_first].tolist(), jj[:max_first].tolist()):
+        for a, j in zip(kk[:max_first].tolist(), jj[:max_first].tolist(), strict=False):
             k, f = int(head[a]), fields[j]
             first.append({"cycle": int(cycle_col[k]) if cycle_col is not None else k, "record": k,
                           "field": f, "logged": data[f][k].item(), "replayed": value(f, k)})
@@ -591,8 +590,8 @@ def whatif_table(log_data, replayed, n_wheels: int) -> list[dict]:
     period = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
     rows = []
     for i in range(n_wheels):
-        col = lambda name: _replayed_column(replayed, W(name, i))  # noqa: E731
-        lg = lambda name: log_data.data[W(name, i)].astype(np.float64)  # noqa: E731
+        col = lambda name, i=i: _replayed_column(replayed, W(name, i))  # noqa: E731
+        lg = lambda name, i=i: log_data.data[W(name, i)].astype(np.float64)  # noqa: E731
         cmd_r, cmd_l = col("cmd_torque_nm"), lg("cmd_torque_nm")
         d = cmd_r - cmd_l
         dith_l = (lg("dither_enabled") != 0) | (lg("dither_fsw_nm") != 0)
@@ -615,7 +614,7 @@ def whatif_plot(log_data, records: list, wheels: list[int], path: Path, title: s
 
     t = log_data.data["t_s"].astype(np.float64)
     fig, axes = plt.subplots(len(wheels), 1, figsize=(10, 3.2 * len(wheels)), sharex=True, squeeze=False)
-    for ax, i in zip(axes[:, 0], wheels):
+    for ax, i in zip(axes[:, 0], wheels, strict=False):
         ax.step(t, log_data.data[W("cmd_torque_nm", i)].astype(np.float64), where="post", label="logged", lw=1.2)
         ax.step(t, [r[W("cmd_torque_nm", i)] for r in records], where="post", label="replayed", lw=1.0, ls="--")
         inw = log_data.data[W("in_window", i)].astype(bool)
@@ -696,11 +695,14 @@ def _other_config(args, meta: dict):
 def _main_telemetry(args) -> int:
     from rwdither.drivers.replay import wheel_count
     from rwdither.fsw.app import output_columns, record_columns
-    from rwdither.fsw.telemetry.checkpoints import (CHECKPOINT_EVERY_CYCLES, CheckpointError, checkpoints_path_for,
-                                                    read_checkpoints)
+    from rwdither.fsw.telemetry.checkpoints import (
+        CHECKPOINT_EVERY_CYCLES,
+        CheckpointError,
+        checkpoints_path_for,
+        read_checkpoints,
+    )
     from rwdither.fsw.telemetry.events_log import event_rows, events_path_for, read_events
     from rwdither.fsw.telemetry.log import make_meta, read_log
-
     from rwdither.tools.cliutil import held_log_records
     with held_log_records():            # a torn last line is reported once, below, not also by the reader
         log_data = read_log(args.log)
@@ -965,7 +967,7 @@ def replay_can(path, cfg, params=None, *, channel: str | None = None, realtime: 
     params = dataclasses.replace(params, interface="virtual", channel=channel, can_log_path="")
     fmt = cfg.tach_format()
     player = CanLogPlayer(path, channel, realtime=realtime)      # a bad log raises before any bus work
-    sync_t = [t for m, t in zip(player.msgs, player.times_s)
+    sync_t = [t for m, t in zip(player.msgs, player.times_s, strict=False)
               if m.arbitration_id == C.COB_SYNC and not (m.is_extended_id or m.is_error_frame or m.is_remote_frame)]
     sync_period = float(np.median(np.diff(sync_t))) if len(sync_t) > 1 else None
     half = 0.5 * (sync_period if sync_period else 1.0 / params.cycle_hz)
@@ -1104,8 +1106,8 @@ def _main_tach_csv(args) -> int:
     from rwdither.fsw.app import FlightSoftware, FlightTables, record_columns
     from rwdither.fsw.clock import MonotonicClock, SimClock
     from rwdither.fsw.loop import FlightLoop
-    from rwdither.fsw.telemetry.recorder import ColumnSink
     from rwdither.fsw.telemetry.log import make_meta, read_tach_csv
+    from rwdither.fsw.telemetry.recorder import ColumnSink
 
     if args.diff or args.update_reference:
         raise ReplayInputError(f"{args.log}: a plain tach CSV has no logged outputs to --diff or update "

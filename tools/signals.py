@@ -11,8 +11,8 @@ HANGUP 129, INTERRUPTED 130, TERMINATED 143).
 from __future__ import annotations
 
 import signal
+from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Iterator
 
 from rwdither.fsw.errors import ExitCode
 

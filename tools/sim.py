@@ -68,7 +68,6 @@ def main(args) -> int:
     from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta
     from rwdither.fsw.telemetry.recorder import LogSink, record_columns
     from rwdither.harness import simulation
-
     from rwdither.tools import cli
     from rwdither.tools.cliutil import input_file, out_dir, output_file
     from rwdither.tools.progress import Progress
@@ -100,7 +99,7 @@ def main(args) -> int:
     bar = None
     stopped = None
     try:
-        for c, name, lp in zip(cfgs, cases, targets):
+        for c, name, lp in zip(cfgs, cases, targets, strict=False):
             # every record reaches the kernel with one write (a killed run keeps all complete rows);
             # fsync, which only guards against power loss, every 1000 rows keeps the run fast
             if lp:
@@ -133,7 +132,7 @@ def main(args) -> int:
               file=sys.stderr)
         return stopped.exit_code()
     writers = [s.writer for s in log_sinks if s]
-    res = dict(zip(cases, results))
+    res = dict(zip(cases, results, strict=False))
     metrics = {k: {kk: r.metrics[kk] for kk in ("peak_roll_error_arcsec", "stuck_s", "crossing_t_s")}
                for k, r in res.items()}
     rat = ratios(metrics)

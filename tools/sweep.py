@@ -107,10 +107,10 @@ def main(args) -> int:
     dur = base.scenario.duration_s
     with Progress(f"sweep {len(pts)} runs in {len(groups)} batch(es)", dur * len(groups),
                   unit="s simulated") as bar:
-        for g, (rate, grp) in enumerate(groups.items()):
+        for g, (_rate, grp) in enumerate(groups.items()):
             res = runner.run([p["cfg"] for p in grp],
                              progress=lambda done, total, g=g: bar.update_to(g * dur + done))
-            for p, r in zip(grp, res):
+            for p, r in zip(grp, res, strict=False):
                 p["metrics"] = r.metrics
     rows = [{"param": p["param"], "value": p["value"], "case": p["case"],
              **{k: p["metrics"][k] for k in ("peak_roll_error_arcsec", "stuck_s", "crossing_t_s")}} for p in pts]
@@ -149,7 +149,7 @@ def _figure(rows, params, path: Path) -> None:
     nrow = (n + ncol - 1) // ncol
     fig, axs = plt.subplots(nrow, ncol, figsize=(10 if ncol == 2 else 6, 2.9 * nrow + 0.6), squeeze=False)
     seen: set = set()
-    for ax, pname in zip(axs.ravel(), params):
+    for ax, pname in zip(axs.ravel(), params, strict=False):
         sub = [r for r in rows if r["param"] == pname]
         values = list(dict.fromkeys(r["value"] for r in sub))
         for case in dict.fromkeys(r["case"] for r in sub):
@@ -179,7 +179,7 @@ def _figure(rows, params, path: Path) -> None:
     hs, ls = [], []
     for case in CASE_COLORS:
         for a in axs.ravel():
-            for h, lab in zip(*a.get_legend_handles_labels()):
+            for h, lab in zip(*a.get_legend_handles_labels(), strict=False):
                 if lab == case and case not in ls:
                     hs.append(h)
                     ls.append(case)

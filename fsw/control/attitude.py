@@ -25,7 +25,7 @@ class AttitudeGains:
     ki: Vec3
 
     @staticmethod
-    def from_bandwidth(inertia_kg_m2: Vec3, wn_rad_s: float, zeta: float, ti_s: float) -> "AttitudeGains":
+    def from_bandwidth(inertia_kg_m2: Vec3, wn_rad_s: float, zeta: float, ti_s: float) -> AttitudeGains:
         kp = tuple(i * wn_rad_s ** 2 for i in inertia_kg_m2)
         kd = tuple(2.0 * zeta * wn_rad_s * i for i in inertia_kg_m2)
         ki = tuple(k / ti_s for k in kp)

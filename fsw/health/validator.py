@@ -11,8 +11,8 @@ Every check is total: any value of any field gives a verdict, never an exception
 """
 from __future__ import annotations
 
-from typing import Any, NamedTuple
 from enum import IntEnum
+from typing import Any, NamedTuple
 
 from rwdither.fsw.interfaces import SampleStatus, TachFormat, TachSample
 

@@ -16,8 +16,8 @@ from __future__ import annotations
 import csv
 import io
 import os
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable
 
 from rwdither.fsw.telemetry.log import LogError, read_sidecar_text, sidecar_path
 

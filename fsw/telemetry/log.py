@@ -39,14 +39,14 @@ import logging
 import math
 import os
 import re
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
-
-from rwdither.fsw.errors import ExitCode, RwditherError
 from rwdither.fsw.config import short_repr
+from rwdither.fsw.errors import ExitCode, RwditherError
 
 log = logging.getLogger(__name__)
 
@@ -274,7 +274,7 @@ class TelemetryLogWriter:
         if len(values) != len(self.columns):
             raise ValueError(f"log record: {len(values)} values for {len(self.columns)} columns")
         out = []
-        for c, v in zip(self.columns, values):
+        for c, v in zip(self.columns, values, strict=False):
             t = type(v)
             if t is float and v - v == 0.0:
                 out.append(repr(v))
@@ -328,7 +328,7 @@ class TelemetryLogWriter:
     def closed(self) -> bool:
         return self._fd is None
 
-    def __enter__(self) -> "TelemetryLogWriter":
+    def __enter__(self) -> TelemetryLogWriter:
         return self
 
     def __exit__(self, *exc: Any) -> None:
@@ -403,7 +403,7 @@ def _parse_numeric(path: Any, name: str, vals: Sequence[str], first_lineno: int)
             if not _strict_number(s):
                 raise _err(path, first_lineno + i,
                            f"column {short_repr(name, 60)}: not a number: {short_repr(s)}") from None
-        raise AssertionError("unreachable")  # pragma: no cover
+        raise AssertionError("unreachable") from None  # pragma: no cover
     bad = ~np.isfinite(arr)
     if bad.any():
         i = int(np.argmax(bad))
@@ -426,8 +426,8 @@ def _parse_chunk(path: Any, lines: list[str], lineno0: int, columns: list[str],
             if not lines[i]:
                 raise _err(path, lineno0 + i, "empty line")
             raise _err(path, lineno0 + i, f"expected {ncol} fields, got {len(r)}")
-    cols = list(zip(*rows)) if rows else [()] * ncol
-    for c, vals in zip(columns, cols):
+    cols = list(zip(*rows, strict=False)) if rows else [()] * ncol
+    for c, vals in zip(columns, cols, strict=False):
         if c in text_cols:
             parts[c].append(np.array(vals, dtype=object))
         else:

@@ -15,7 +15,8 @@ sink nothing is recorded and nothing is built.
 """
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 from rwdither.fsw.health.validator import as_finite_float, as_int
 from rwdither.fsw.interfaces import CycleInputs, CycleOutputs, SampleStatus
@@ -128,7 +129,7 @@ def output_row(out: CycleOutputs) -> tuple:
 
 def record_dict(inp: CycleInputs, out: CycleOutputs, n_wheels: int, columns: Sequence[str] | None = None) -> dict:
     """The record of one cycle as ``{column: value}``."""
-    return dict(zip(columns or record_columns(n_wheels), record_row(inp, out, n_wheels)))
+    return dict(zip(columns or record_columns(n_wheels), record_row(inp, out, n_wheels), strict=False))
 
 
 class _KeepingSink:
@@ -164,7 +165,7 @@ class RecordSink(_KeepingSink):
         self.records: list[dict] = []
 
     def _keep(self, inp: CycleInputs, out: CycleOutputs) -> None:
-        self.records.append(dict(zip(self.columns, record_row(inp, out, self.n))))
+        self.records.append(dict(zip(self.columns, record_row(inp, out, self.n), strict=False)))
 
 
 class ColumnSink(_KeepingSink):
@@ -179,11 +180,11 @@ class ColumnSink(_KeepingSink):
 
     def column_lists(self, names: Sequence[str]) -> dict[str, list]:
         idx = {c: k for k, c in enumerate(self.columns)}
-        cols = list(zip(*self.rows)) if self.rows else [()] * len(self.columns)
+        cols = list(zip(*self.rows, strict=False)) if self.rows else [()] * len(self.columns)
         return {c: list(cols[idx[c]]) for c in names}
 
     def records(self) -> list[dict]:
-        return [dict(zip(self.columns, r)) for r in self.rows]
+        return [dict(zip(self.columns, r, strict=False)) for r in self.rows]
 
 
 class OutputSink(_KeepingSink):
@@ -221,7 +222,7 @@ class LogSink:
         row = record_row(inp, out, self.n)
         self.writer.write_row(row)
         if self.keep:
-            self.records.append(dict(zip(self.columns, row)))
+            self.records.append(dict(zip(self.columns, row, strict=False)))
         if self.event_writer is not None:
             evs = fsw.events.drain()
             if evs:
@@ -270,13 +271,14 @@ class CycleSink(_KeepingSink):
         wanted = set(names)
         if wanted & {"mode", "att_err_x_rad", "att_err_y_rad", "att_err_z_rad", "tach_rejects", "clamps",
                      "events", "cycle"}:
-            cols = list(zip(*[(o.mode, *o.att_err_rad, o.tach_rejects, o.clamps, o.events, o.cycle) for o in outs]))
+            cols = list(zip(*[(o.mode, *o.att_err_rad, o.tach_rejects, o.clamps, o.events, o.cycle) for o in outs],
+                             strict=False))
             for c, v in zip(("mode", "att_err_x_rad", "att_err_y_rad", "att_err_z_rad", "tach_rejects", "clamps",
-                             "events", "cycle"), cols):
+                             "events", "cycle"), cols, strict=False):
                 have[c] = v
         for i in range(self.n):
             if any(c.rpartition("_")[0] in status_names and c.endswith(f"_{i}") for c in wanted):
-                for c, v in zip(WHEEL_STATUS, zip(*[o.wheels[i] for o in outs])):
+                for c, v in zip(WHEEL_STATUS, zip(*[o.wheels[i] for o in outs], strict=False), strict=False):
                     have[f"{c}_{i}"] = v
         missing = [c for c in names if c not in have]
         if missing:
@@ -288,4 +290,4 @@ class CycleSink(_KeepingSink):
         return {c: list(have[c]) for c in names}
 
     def records(self) -> list[dict]:
-        return [dict(zip(self.columns, r)) for r in self.rows]
+        return [dict(zip(self.columns, r, strict=False)) for r in self.rows]
