@@ -7,8 +7,10 @@ import hashlib
 import json
 import os
 import shutil
+import site
 import subprocess
 import sys
+import sysconfig
 import zipfile
 from pathlib import Path
 
@@ -92,6 +94,20 @@ print(json.dumps(out))
 """
 
 
+def _parent_site_dirs() -> list[str]:
+    """The running interpreter's site-packages directories (a venv's own first, then its base's when
+    it was made with --system-site-packages; the user site if enabled), as they exist."""
+    dirs = list(site.getsitepackages())
+    if site.ENABLE_USER_SITE:
+        dirs.append(site.getusersitepackages())
+    dirs += [sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]]
+    out: list[str] = []
+    for d in dirs:
+        if Path(d).is_dir() and d not in out:
+            out.append(d)
+    return out
+
+
 def test_PKG_001_wheel_in_a_fresh_venv(tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV", "PYTHONHOME")}
     env["PIP_DISABLE_PIP_VERSION_CHECK"] = "1"
@@ -105,11 +121,17 @@ def test_PKG_001_wheel_in_a_fresh_venv(tmp_path):
     (whl,) = wheels.glob("rwdither-*.whl")
 
     venv = tmp_path / "venv"
-    _run([sys.executable, "-m", "venv", "--system-site-packages", "--without-pip", venv], work, env)
+    _run([sys.executable, "-m", "venv", "--without-pip", venv], work, env)
     py = venv / "bin" / "python"
     site_dir = Path(_run([py, "-c", "import sysconfig; print(sysconfig.get_path('purelib'))"], work, env).strip())
     assert site_dir.is_relative_to(venv)
-    # pip from the system site-packages, run by the venv's interpreter, installs into the venv
+    # the dependencies (and pip) come from the running interpreter's site-packages, wherever they are
+    # (a virtual environment's own, not only its base interpreter's, which is all --system-site-packages
+    # would give): plain path lines, so their .pth files (an editable rwdither's finder) stay out
+    parent = _parent_site_dirs()
+    assert parent, "no site-packages directory of the running interpreter"
+    (site_dir / "_rwdither_test_parent_site.pth").write_text("".join(f"{d}\n" for d in parent))
+    # pip from the parent's site-packages, run by the venv's interpreter, installs into the venv
     _run([py, "-m", "pip", "install", "-q", "--no-deps", "--no-index", whl], work, env)
     assert (site_dir / "rwdither" / "fsw" / "errors.py").is_file()
 
@@ -130,8 +152,8 @@ def test_PKG_001_wheel_in_a_fresh_venv(tmp_path):
     assert want <= set(files), want - set(files)
     # every .py of the checkout's packages is in the wheel, and nothing else from outside them
     py_files = {f for f in files if f.endswith(".py")}
-    assert py_files == {f"rwdither/{p.relative_to(ROOT).as_posix()}" for pkg in (*SOURCE_PACKAGES, "configs")
-                        for p in (ROOT / pkg).rglob("*.py")}
+    assert py_files == {f"rwdither/{p.relative_to(src).as_posix()}" for pkg in (*SOURCE_PACKAGES, "configs")
+                        for p in (src / pkg).rglob("*.py")}
 
     # an unrelated distribution with top-level `tools` and `sim` in the same venv
     _run([py, "-m", "pip", "install", "-q", "--no-deps", "--no-index", _throwaway_wheel(tmp_path)], work, env)
@@ -143,8 +165,10 @@ def test_PKG_001_wheel_in_a_fresh_venv(tmp_path):
     after = json.loads(_run([py, "-c", _PROBE_AFTER], work, env))
     assert "throwaway top-level tools" in after["tools"] and "throwaway top-level sim" in after["sim"]
     assert Path(after["log_file"]).is_relative_to(site_dir / "rwdither")
-    # the installed package hashes its own files: the same value as the checkout's sources
+    # the installed package hashes its own files: the same value as the sources it was built from,
+    # and the same algorithm as the checkout's own hash
     from rwdither.fsw.telemetry.log import source_hash
-    assert after["hash"] == _expected_source_hash(ROOT) == source_hash()
+    assert after["hash"] == _expected_source_hash(src)
+    assert source_hash() == _expected_source_hash(ROOT)
     with open(next(site_dir.glob("rwdither-*.dist-info")) / "RECORD", newline="") as f:
         assert {row[0] for row in csv.reader(f)} >= py_files
