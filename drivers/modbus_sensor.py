@@ -41,6 +41,7 @@ RESPONSE_OVERHEAD = 5       # unit, function, byte count, CRC (2)
 EXCEPTION_SIZE = 5          # unit, function | 0x80, exception code, CRC (2)
 MAX_SPAN = 16               # value and status registers within one read of at most 16 registers
 BUS_LOAD_LIMIT = 0.8        # a poll may hold the line for at most 80 % of its period
+SETTLE_MAX_BYTES = 1024     # after a failed poll, discard at most this many late bytes before the next request
 
 _crc_modbus = crcmod.predefined.mkCrcFun("modbus")
 
@@ -262,6 +263,7 @@ COUNTER_NAMES = (
     "no_response",     # polls that got no byte back before timeout_s
     *RESPONSE_ERRORS,  # rejected replies, by cause (decode_response)
     "garbage_bytes",   # bytes on the line outside any reply (drained before a request)
+    "late_replies",    # bursts of bytes after a failed poll's timeout (a late reply): discarded
     "status_errors",   # readings whose status register had a status_mask bit set
     "range_errors",    # readings at an integer type's limit (saturation) or non-finite
     "overwritten",     # readings replaced by a newer one before read_torque collected them
@@ -472,18 +474,74 @@ class ModbusTorqueSensor(SensorSupervision):
             return 0
         except ModbusException:
             self._classify_failure()
-            return 0
+            return self._settle()
         except (OSError, ValueError, TypeError, AttributeError) as e:
             self._on_port_error(e)
             return 0
-        if rr.isError():
-            self._count_error("exceptions", f"exception reply {getattr(rr, 'exception_code', '?')}")
-            return 0
-        regs = list(getattr(rr, "registers", []) or [])
-        if len(regs) != self._count:
-            self._count_error("bad_length", f"{len(regs)} registers, {self._count} asked")
-            return 0
+        except Exception:        # noqa: BLE001 - pymodbus decoding a malformed PDU: a rejected reply
+            self._classify_failure()
+            return self._settle()
+        regs = self._verify(rr)
+        if regs is None:
+            return self._settle()
         return self._accept(regs, self.clock.now_s())
+
+    def _verify(self, rr: Any) -> list[int] | None:
+        """The registers of the reply pymodbus accepted, or None (counted) if it is not the reply to
+        this request. pymodbus matches an RTU reply by unit id and length only, so the reply's own
+        bytes (the buffer pymodbus framed it from) are checked again with ``decode_response``: one
+        complete frame, this unit, this function code, ``2 * count`` data bytes, nothing else."""
+        p = self.params
+        rx = self._rx[-1] if self._rx else b""
+        fc = getattr(rr, "function_code", None)
+        if rr.isError():
+            if fc != (p.function_code | 0x80):
+                self._count_error("bad_function", f"exception reply to function {fc!r}: {rx[:32].hex(' ')}")
+            else:
+                self._count_error("exceptions", f"exception reply {getattr(rr, 'exception_code', '?')}")
+            return None
+        if fc != p.function_code:
+            self._count_error("bad_function", f"reply with function {fc!r}, {p.function_code} asked: "
+                                              f"{rx[:32].hex(' ')}")
+            return None
+        if getattr(rr, "dev_id", p.unit_id) != p.unit_id:
+            self._count_error("unit_errors", f"reply from unit {rr.dev_id!r}, {p.unit_id} asked")
+            return None
+        verdict = decode_response(rx, p.unit_id, p.function_code, self._count)
+        regs = list(getattr(rr, "registers", []) or [])
+        if isinstance(verdict, str):
+            self._count_error(verdict, f"reply rejected ({verdict}): {rx[:32].hex(' ')}")
+            return None
+        if verdict != regs[:self._count] or len(regs) < self._count:
+            self._count_error("bad_length", f"{len(regs)} registers, {self._count} asked")
+            return None
+        return verdict
+
+    def _settle(self) -> int:
+        """After a poll without an accepted reply: listen until the line has been quiet for
+        ``timeout_s`` and discard what arrives (``late_replies``), so a reply that comes after its
+        poll's timeout cannot be taken for the next poll's. Bounded: at most ``SETTLE_MAX_BYTES``
+        are read (a babbling line is left to the next poll's drain). Returns 0 (no reading)."""
+        sock = getattr(self._client, "socket", None)
+        if sock is None:
+            return 0
+        got = bytearray()
+        try:
+            while len(got) < SETTLE_MAX_BYTES:
+                b = sock.read(1)                 # the port's timeout is timeout_s
+                if not b:
+                    break
+                got += b
+                waiting = min(int(sock.in_waiting), SETTLE_MAX_BYTES - len(got))
+                if waiting > 0:
+                    got += sock.read(waiting)
+        except (OSError, ValueError, TypeError, AttributeError) as e:
+            self._on_port_error(e)
+            return 0
+        if got:
+            self._count_error("late_replies", f"{len(got)} byte(s) after a poll's timeout, discarded: "
+                                              f"{bytes(got[:32]).hex(' ')}")
+        return 0
 
     def _classify_failure(self) -> None:
         """pymodbus gave up on a reply: name the cause from the bytes that came back."""

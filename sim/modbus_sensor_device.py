@@ -15,10 +15,17 @@ Line faults are injected in the relay (the server itself stays a correct Modbus 
   ``truncate_next()``             the next reply loses its last byte
   ``inject_garbage(n_bytes)``     n random bytes written toward the driver now
   ``answer_exception(code)``      replies become Modbus exception replies (``code``; 0 = off)
+  ``wrong_function_next()``       the next reply carries the other read function code, CRC valid
+  ``delay_next(delay_s)``         the next reply reaches the driver ``delay_s`` late; requests
+                                  that come meanwhile are dropped (a busy half-duplex device)
+
+``ScriptedModbusLine`` (with ``scripted_line``) is a port without a server: a script answers each
+request on a virtual clock, for deterministic tests and fuzzing of the driver's reply checks.
 """
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import math
 import os
@@ -26,7 +33,7 @@ import select
 import struct
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
@@ -59,6 +66,16 @@ def encode_registers(value: float, data_type: str, word_order: str = "big", byte
     words = [int.from_bytes(b[2 * i:2 * i + 2], "big") for i in range(n)]
     return words if word_order == "big" else words[::-1]
 
+def _crc_wire(body: bytes) -> bytes:
+    """CRC-16/MODBUS of ``body`` as its two bytes on the wire (low byte first)."""
+    crc = 0xFFFF
+    for byte in body:
+        crc ^= byte
+        for _ in range(8):
+            crc = (crc >> 1) ^ 0xA001 if crc & 1 else crc >> 1
+    return crc.to_bytes(2, "little")
+
+
 STATUS_OVERRANGE = 0x0001
 STATUS_FAULT = 0x0002
 
@@ -89,7 +106,7 @@ class ModbusSensorDevice:
         self._garbage_rng = np.random.default_rng(garbage_seq)
         self.counters: dict[str, int] = {k: 0 for k in (
             "samples", "requests", "replies", "dropped", "crc_corrupted", "truncated", "garbage_bytes",
-            "exceptions", "source_errors", "overruns")}
+            "exceptions", "source_errors", "overruns", "wrong_function", "delayed")}
         lo = min(layout.register, layout.status_register if layout.status_register >= 0 else layout.register)
         if layout.data_type not in _TYPES or layout.function not in ("holding", "input"):
             raise ValueError(f"unsupported register map: {layout.data_type} in {layout.function} registers")
@@ -101,6 +118,9 @@ class ModbusSensorDevice:
         self._corrupt = False
         self._truncate = False
         self._exception = 0
+        self._wrong_function = False
+        self._delay_s = 0.0
+        self._timers: list[threading.Timer] = []
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -212,7 +232,8 @@ class ModbusSensorDevice:
                 except OSError:
                     return
                 if fd == m_drv:                        # request toward the server
-                    if self._silent:
+                    if self._silent or any(t.is_alive() for t in self._timers):
+                        # silent, or busy: a device still sending a delayed reply does not listen
                         self.counters["dropped"] += 1
                         continue
                     if len(data) >= 6:
@@ -244,7 +265,20 @@ class ModbusSensorDevice:
             self._truncate = False
             del b[-1]
             self.counters["truncated"] += 1
+        if self._wrong_function and len(b) >= 4 and not b[1] & 0x80:
+            self._wrong_function = False
+            b[1] = 0x03 if b[1] == 0x04 else 0x04
+            b[-2:] = _crc_wire(bytes(b[:-2]))       # a valid frame, the other read function
+            self.counters["wrong_function"] += 1
         self.counters["replies"] += 1
+        if self._delay_s > 0.0:
+            delay, self._delay_s = self._delay_s, 0.0
+            self.counters["delayed"] += 1
+            t = threading.Timer(delay, self._write, args=(fd, bytes(b)))
+            t.daemon = True
+            t.start()
+            self._timers.append(t)
+            return
         self._write(fd, bytes(b))
 
     @staticmethod
@@ -276,6 +310,14 @@ class ModbusSensorDevice:
 
     def truncate_next(self) -> None:
         self._truncate = True
+
+    def wrong_function_next(self) -> None:
+        """The next reply comes back with the other read function code (0x03 <-> 0x04), CRC valid."""
+        self._wrong_function = True
+
+    def delay_next(self, delay_s: float) -> None:
+        """The next reply reaches the driver ``delay_s`` late (after its poll's timeout, if longer)."""
+        self._delay_s = float(delay_s)
 
     def answer_exception(self, code: int) -> None:
         """Answer every read with Modbus exception ``code`` (e.g. 4, device failure); 0 stops."""
@@ -338,7 +380,9 @@ class ModbusSensorDevice:
     def close(self) -> None:
         """Stop the server, the relay and the sampler; release both ptys. Idempotent."""
         self._stop.set()
-        for t in ([self._sampler] if self._sampler else []) + self._threads:
+        for timer in self._timers:
+            timer.cancel()
+        for t in ([self._sampler] if self._sampler else []) + self._threads + self._timers:
             t.join(timeout=3.0)
         self._threads = []
         self._sampler = None
@@ -351,3 +395,120 @@ class ModbusSensorDevice:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+
+
+class ScriptedModbusLine:
+    """A pyserial-like port whose far end is a script, on a virtual clock: deterministic line faults.
+
+    ``respond(request, t_s)`` returns the device's answer to each request written as a list of
+    ``(delay_s, bytes)`` chunks, each arriving ``delay_s`` after the request; a late reply is one
+    whose delay exceeds the driver's timeout. ``clock`` (a ``SimClock``) is the only time: a
+    blocking ``read`` jumps it to the next arrival or to the end of the port's ``timeout``. Open it
+    with ``scripted_line(line, clock)``, which routes the URL ``scripted://`` to this port and runs
+    pymodbus's serial client on the same clock.
+    """
+
+    def __init__(self, clock: Any, respond: Callable[[bytes, float], list[tuple[float, bytes]]]) -> None:
+        self.clock = clock
+        self.respond = respond
+        self.timeout: float | None = 0.05
+        self.write_timeout: float | None = None
+        self.inter_byte_timeout: float | None = None
+        self.is_open = True
+        self.requests: list[bytes] = []
+        self._pending: list[tuple[float, int, bytes]] = []
+        self._rx = bytearray()
+        self._n = 0
+
+    def _arrive(self) -> None:
+        now = self.clock.now_s()
+        while self._pending and self._pending[0][0] <= now:
+            self._rx += self._pending.pop(0)[2]
+
+    @property
+    def in_waiting(self) -> int:
+        self._arrive()
+        return len(self._rx)
+
+    def read(self, size: int = 1) -> bytes:
+        """Up to ``size`` bytes; waits (on the virtual clock) at most ``timeout`` for them."""
+        deadline = self.clock.now_s() + (self.timeout or 0.0)
+        while True:
+            self._arrive()
+            if len(self._rx) >= size:
+                break
+            if self._pending and self._pending[0][0] <= deadline:
+                self.clock.sleep_until(self._pending[0][0])
+                continue
+            self.clock.sleep_until(deadline)
+            self._arrive()
+            break
+        out = bytes(self._rx[:size])
+        del self._rx[:size]
+        return out
+
+    def write(self, data: bytes) -> int:
+        data = bytes(data)
+        self.requests.append(data)
+        now = self.clock.now_s()
+        for delay_s, chunk in self.respond(data, now):
+            self._n += 1
+            self._pending.append((now + max(0.0, float(delay_s)), self._n, bytes(chunk)))
+        self._pending.sort()
+        return len(data)
+
+    def inject(self, data: bytes, delay_s: float = 0.0) -> None:
+        """Bytes toward the driver ``delay_s`` from now, answering nothing."""
+        self._n += 1
+        self._pending.append((self.clock.now_s() + delay_s, self._n, bytes(data)))
+        self._pending.sort()
+
+    def flush(self) -> None:
+        pass
+
+    def reset_input_buffer(self) -> None:
+        self._arrive()
+        self._rx.clear()
+
+    def close(self) -> None:
+        self.is_open = False
+
+
+class _VirtualTime:
+    """The part of the ``time`` module pymodbus's serial client uses, on a ``SimClock``."""
+
+    def __init__(self, clock: Any) -> None:
+        self._clock = clock
+
+    def time(self) -> float:
+        return self._clock.now_s()
+
+    monotonic = time
+
+    def sleep(self, dt_s: float) -> None:
+        self._clock.advance(max(0.0, float(dt_s)))
+
+
+@contextlib.contextmanager
+def scripted_line(line: ScriptedModbusLine, clock: Any) -> Iterator[str]:
+    """Within the block, opening the port ``scripted://`` gives ``line``, and pymodbus's serial
+    client waits on ``clock`` (its sleeps advance it); yields the URL."""
+    import serial
+    from pymodbus.client import serial as client_serial
+    from pymodbus.transaction import transaction
+    saved = (serial.serial_for_url, client_serial.time, transaction.monotonic)
+    real_for_url = saved[0]
+
+    def for_url(url: str, *args: Any, **kw: Any) -> Any:
+        if str(url).startswith("scripted://"):
+            line.timeout = kw.get("timeout", line.timeout)
+            line.is_open = True
+            return line
+        return real_for_url(url, *args, **kw)
+
+    vt = _VirtualTime(clock)
+    serial.serial_for_url, client_serial.time, transaction.monotonic = for_url, vt, vt.time
+    try:
+        yield "scripted://modbus"
+    finally:
+        serial.serial_for_url, client_serial.time, transaction.monotonic = saved

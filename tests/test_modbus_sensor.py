@@ -8,6 +8,8 @@ Requirements exercised:
   MBS-004 the config is validated field by field; a poll rate the line cannot carry is refused
   MBS-005 on the pty: readings, CRC errors, short replies, exception replies, garbage, status bits counted
   MBS-006 a silent sensor is silent after stale_after_s (lockstep: exactly), then recovers
+  MBS-007 a reply that is not the reply to its own poll (another function code, unit or byte count,
+          or a reply to an earlier poll arriving late) is counted and never served
 """
 from __future__ import annotations
 
@@ -38,7 +40,13 @@ from rwdither.fsw.clock import MonotonicClock, SimClock
 from rwdither.fsw.config import ConfigError
 from rwdither.fsw.interfaces import SampleStatus, TorqueSensor
 from rwdither.harness.sensors import MODBUS_EMULATED
-from rwdither.sim.modbus_sensor_device import STATUS_OVERRANGE, ModbusSensorDevice, encode_registers
+from rwdither.sim.modbus_sensor_device import (
+    STATUS_OVERRANGE,
+    ModbusSensorDevice,
+    ScriptedModbusLine,
+    encode_registers,
+    scripted_line,
+)
 
 
 def exception_reply(unit_id: int, function: str, code: int) -> bytes:
@@ -306,7 +314,7 @@ def pty_rig():
     layout = load_params({"port": "x", **MODBUS_EMULATED})
     dev, path = ModbusSensorDevice.open_pty(src, layout, rate_hz=100.0)
     clock = SimClock(0.0)
-    p = dataclasses.replace(layout, port=path, timeout_s=0.5, stale_after_s=0.05)
+    p = dataclasses.replace(layout, port=path, timeout_s=0.25, stale_after_s=0.05)
     drv = ModbusTorqueSensor(p, clock, threaded=False)
     drv.start()
     yield dev, drv, clock, src
@@ -446,3 +454,138 @@ def test_MBS_003_decoder_property_valid_replies_decode_to_their_registers(unit, 
     body = bytes([unit, fc, 2 * len(regs)]) + b"".join(r.to_bytes(2, "big") for r in regs)
     assert decode_response(with_crc(body), unit, fc, len(regs)) == regs
     assert decode_response(with_crc(body), unit % 247 + 1, fc, len(regs)) == "unit_errors"
+
+
+# ------------------------------------------------------------------------------- MBS-007 stale, mismatched
+
+SCRIPT_T_S = 0.05          # the scripted rig's timeout_s; poll k's reply carries k as its int32 value
+
+
+class ScriptedSensor:
+    """The driver (lockstep) on a ``ScriptedModbusLine``: unit 7, input registers 0-1, int32 = the
+    poll's index, so a served reading names the poll whose reply it was. ``actions[k]`` says how
+    the device answers poll k; a device still sending a late reply does not hear a request."""
+
+    def __init__(self, actions):
+        self.actions = list(actions)
+        self.clock = SimClock(0.0)
+        self.line = ScriptedModbusLine(self.clock, self.respond)
+        self.busy_until_s = -1.0
+
+    @staticmethod
+    def reply(k, unit=7, fc=4, nbytes=4):
+        data = struct.pack(">i", k) + bytes(max(0, nbytes - 4))
+        return with_crc(bytes([unit, fc, nbytes]) + data[:nbytes])
+
+    def respond(self, request, t_s):
+        k = len(self.line.requests) - 1
+        assert request == build_request(7, 4, 0, 2)
+        if t_s < self.busy_until_s or k >= len(self.actions):
+            return []
+        kind, arg = self.actions[k]
+        if kind == "good":
+            return [(0.002, self.reply(k))]
+        if kind == "fc":
+            return [(0.002, self.reply(k, fc=arg))]
+        if kind == "unit":
+            return [(0.002, self.reply(k, unit=arg))]
+        if kind == "nbytes":
+            return [(0.002, self.reply(k, nbytes=arg))]
+        if kind == "late":
+            self.busy_until_s = t_s + arg * SCRIPT_T_S
+            return [(arg * SCRIPT_T_S, self.reply(k))]
+        if kind == "truncated":
+            return [(0.002, self.reply(k)[:arg])]
+        return []                                          # "none"
+
+    def run(self):
+        """Poll once per action; returns [(action, served sample or None)] and the driver."""
+        out = []
+        with scripted_line(self.line, self.clock) as url:
+            p = load_params({"port": url, "unit_id": 7, "function": "input", "register": 0, "data_type": "int32",
+                             "timeout_s": SCRIPT_T_S, "stale_after_s": 1.0})
+            drv = ModbusTorqueSensor(p, self.clock, threaded=False)
+            drv.start()
+            try:
+                for k, action in enumerate(self.actions):
+                    while drv.counters["requests"] == k:
+                        drv.poll()
+                        if drv.counters["requests"] == k:
+                            self.clock.advance(0.001)
+                    out.append((action, drv.read_torque()))
+            finally:
+                drv.stop()
+        return out, drv
+
+
+def assert_no_stale(out):
+    for k, (action, s) in enumerate(out):
+        if s is not None:
+            assert action[0] == "good" and s.torque_nm == k, (k, action, s)
+
+
+@pytest.mark.parametrize("action, counter", [
+    (("fc", 3), "bad_function"), (("fc", 0x10), "bad_function"), (("unit", 8), "unit_errors"),
+    (("nbytes", 6), "bad_length"), (("nbytes", 2), "short_frames"), (("truncated", 8), "short_frames")])
+def test_MBS_007_a_mismatched_reply_is_counted_never_served(action, counter):
+    """A CRC-valid reply with another function code (0x03 to a 0x04 read), unit or byte count is
+    the reply to some other request: counted under its cause, not a reading; the next poll reads."""
+    out, drv = ScriptedSensor([("good", 0), action, ("good", 0)]).run()
+    assert_no_stale(out)
+    assert [s is not None for _, s in out] == [True, False, True]
+    assert drv.counters[counter] == 1 and drv.counters["frames"] == 2
+
+
+@pytest.mark.parametrize("late", [1.05, 1.3, 1.5, 1.7, 1.95])
+def test_MBS_007_a_late_reply_is_not_the_next_polls_reading(late):
+    """Poll 1's reply comes ``late`` x timeout_s after its request, the busy device missing poll
+    2's request: the late reply is discarded (late_replies), never served as poll 2's reading."""
+    out, drv = ScriptedSensor([("good", 0), ("late", late), ("good", 0), ("good", 0)]).run()
+    assert_no_stale(out)
+    assert out[1][1] is None and out[2][1] is not None and out[2][1].torque_nm == 2
+    assert drv.counters["late_replies"] == 1 and drv.counters["no_response"] == 1
+
+
+_ACTIONS = st.one_of(
+    st.tuples(st.just("good"), st.just(0)), st.tuples(st.just("none"), st.just(0)),
+    st.tuples(st.just("fc"), st.sampled_from([1, 2, 3, 5, 0x10, 0x17, 0x43, 0x84])),
+    st.tuples(st.just("unit"), st.sampled_from([0, 6, 8, 247])),
+    st.tuples(st.just("nbytes"), st.sampled_from([0, 2, 3, 5, 6, 8])),
+    st.tuples(st.just("late"), st.floats(1.01, 1.99)), st.tuples(st.just("truncated"), st.integers(0, 8)))
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(_ACTIONS, min_size=1, max_size=12))
+def test_MBS_007_property_any_sequence_of_replies_serves_only_own_replies(actions):
+    """Any sequence of good, missing, mismatched, late and truncated replies: nothing escapes, a
+    reading is served only from the good reply to its own poll, and every good reply to a poll the
+    device heard is served."""
+    rig = ScriptedSensor(actions)
+    out, drv = rig.run()
+    assert_no_stale(out)
+    assert drv.counters["requests"] == len(actions)
+    for k, (action, s) in enumerate(out):
+        if action[0] == "good":
+            assert s is not None and s.torque_nm == k
+
+
+def test_MBS_007_wrong_function_and_late_reply_on_the_pty(pty_rig):
+    """The pymodbus server behind the faultable line (the emulated layout reads input registers,
+    0x04): a reply turned into 0x03 is refused; a reply delayed 1.5 x timeout_s (the busy device
+    missing the next request) is not the next poll's reading."""
+    dev, drv, clock, src = pty_rig
+    src.value = 0.01
+    assert step(dev, drv, clock).torque_nm == pytest.approx(0.01)
+    dev.wrong_function_next()
+    src.value = 0.02
+    assert step(dev, drv, clock) is None and drv.counters["bad_function"] == 1
+    assert dev.counters["wrong_function"] == 1
+    src.value = 0.03
+    assert step(dev, drv, clock).torque_nm == pytest.approx(0.03)
+    dev.delay_next(1.5 * drv.params.timeout_s)
+    src.value = 0.04                                     # the late reply carries 0.04
+    assert step(dev, drv, clock) is None and drv.counters["no_response"] == 1
+    src.value = 0.05
+    s = step(dev, drv, clock)
+    assert s is not None and s.torque_nm == pytest.approx(0.05)
+    assert drv.counters["late_replies"] == 1 and dev.counters["delayed"] == 1
