@@ -76,7 +76,12 @@ class FlightLoop:
         """One control cycle of every flight instance, then the world over one period; -> t_k."""
         rg = self.rate_group
         _, t_k = rg.wait_next()
-        slips, lag_s = rg.slips, rg.lag_s
+        self.cycle_at(t_k, rg.slips, rg.lag_s)
+        return t_k
+
+    def cycle_at(self, t_k: float, slips: int = 0, lag_s: float = 0.0) -> None:
+        """The cycle due at ``t_k`` when a tick source outside the loop keeps the time (the bench's
+        ``RateGroupDriver`` calls it every N-th drive tick): ``slips`` and ``lag_s`` are its count."""
         be = self.backend
         sample, apply = be.sample, be.apply
         for i, fsw in enumerate(self.fsws):
@@ -88,7 +93,6 @@ class FlightLoop:
                 s.on_cycle(fsw, inp, out)
         be.advance(t_k, self.period_s)
         self.cycles += 1
-        return t_k
 
     def run(self, n_cycles: int, on_cycle: Callable[[int, float], None] | None = None) -> int:
         """Up to ``n_cycles`` cycles (fewer if the backend is done); -> cycles run."""

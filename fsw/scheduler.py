@@ -7,6 +7,7 @@ next future deadline. Works on any ``Clock``: with ``SimClock`` it never sleeps.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 from rwdither.fsw.clock import Clock
 
@@ -45,4 +46,58 @@ class RateGroup:
         if lag > self.max_lag_s:
             self.max_lag_s = lag
         self.k = k
+        return k, t_k
+
+
+class RateGroupDriver:
+    """One tick source divided down to rate groups (REQ SCH-004), after F Prime's ``Svc/RateGroupDriver``.
+
+    Tick ``k`` is due at ``t0 + k / tick_hz`` on a ``RateGroup`` at the tick rate (absolute deadlines;
+    an overrun skips whole ticks, never bursts). Each member is called on the ticks where
+    ``k % divider == 0``, in the order the members were added, with ``(k, t_k)``. A member whose tick
+    fell among the skipped ones missed a cycle: that is its slip (``slips(name)``), the count a 2-5 Hz
+    flight cycle logs. The same code runs in lockstep (a ``SimClock``: nothing ever sleeps or slips)
+    and in real time (a ``MonotonicClock`` on the one real-time thread).
+    """
+
+    def __init__(self, clock: Clock, tick_hz: float, t0_s: float | None = None) -> None:
+        self.rate_group = RateGroup(clock, tick_hz, t0_s=t0_s)
+        self.period_s = self.rate_group.period_s
+        self._members: list[tuple[str, int, Callable[[int, float], None]]] = []
+        self._slips: dict[str, int] = {}
+
+    def add(self, name: str, fn: Callable[[int, float], None], divider: int = 1) -> None:
+        """Call ``fn(k, t_k)`` every ``divider``-th tick (k = 0, divider, 2 divider, ...)."""
+        if divider < 1 or int(divider) != divider:
+            raise ValueError(f"{name}: divider must be a whole number >= 1, got {divider!r}")
+        if name in self._slips:
+            raise ValueError(f"{name}: a member of that name is already driven")
+        self._members.append((name, int(divider), fn))
+        self._slips[name] = 0
+
+    def slips(self, name: str) -> int:
+        """Cycles of member ``name`` skipped because a tick overran."""
+        return self._slips[name]
+
+    @property
+    def lag_s(self) -> float:
+        """How late the last tick started past its deadline."""
+        return self.rate_group.lag_s
+
+    def next_tick(self, divider: int) -> int:
+        """The first tick after the last one started where a member of ``divider`` runs."""
+        k = self.rate_group.k + 1
+        return k + (-k) % divider
+
+    def tick(self) -> tuple[int, float]:
+        """Wait for the next due tick and run its members; -> (k, t_k)."""
+        rg = self.rate_group
+        k_prev = rg.k
+        k, t_k = rg.wait_next()
+        if k > k_prev + 1:                    # ticks k_prev+1 .. k-1 were skipped
+            for name, div, _ in self._members:
+                self._slips[name] += (k - 1) // div - k_prev // div
+        for _, div, fn in self._members:
+            if k % div == 0:
+                fn(k, t_k)
         return k, t_k
