@@ -54,40 +54,54 @@ class RateGroupDriver:
 
     Tick ``k`` is due at ``t0 + k / tick_hz`` on a ``RateGroup`` at the tick rate (absolute deadlines;
     an overrun skips whole ticks, never bursts). Each member is called on the ticks where
-    ``k % divider == 0``, in the order the members were added, with ``(k, t_k)``. A member whose tick
-    fell among the skipped ones missed a cycle: that is its slip (``slips(name)``), the count a 2-5 Hz
-    flight cycle logs. The same code runs in lockstep (a ``SimClock``: nothing ever sleeps or slips)
-    and in real time (a ``MonotonicClock`` on the one real-time thread).
+    ``(k - offset) % divider == 0``, in the order the members were added, with ``(k, t_k)``; ``align``
+    moves a member's offset (a bench phase starts its flight cycle on its first tick) and ``enable``
+    switches it on or off. A member whose tick fell among the skipped ones missed a cycle: that is
+    its slip (``slips(name)``), the count a 2-5 Hz flight cycle logs. The same code runs in lockstep
+    (a ``SimClock``: nothing ever sleeps or slips) and in real time (a ``MonotonicClock`` on the one
+    real-time thread).
     """
 
     def __init__(self, clock: Clock, tick_hz: float, t0_s: float | None = None) -> None:
         self.rate_group = RateGroup(clock, tick_hz, t0_s=t0_s)
         self.period_s = self.rate_group.period_s
-        self._members: list[tuple[str, int, Callable[[int, float], None]]] = []
-        self._slips: dict[str, int] = {}
+        self._members: list[_Member] = []
+        self._by_name: dict[str, _Member] = {}
 
     def add(self, name: str, fn: Callable[[int, float], None], divider: int = 1) -> None:
         """Call ``fn(k, t_k)`` every ``divider``-th tick (k = 0, divider, 2 divider, ...)."""
         if divider < 1 or int(divider) != divider:
             raise ValueError(f"{name}: divider must be a whole number >= 1, got {divider!r}")
-        if name in self._slips:
+        if name in self._by_name:
             raise ValueError(f"{name}: a member of that name is already driven")
-        self._members.append((name, int(divider), fn))
-        self._slips[name] = 0
+        m = _Member(name, int(divider), fn)
+        self._members.append(m)
+        self._by_name[name] = m
+
+    def align(self, name: str, k: int) -> None:
+        """Member ``name`` runs on tick ``k`` and every ``divider``-th tick after it."""
+        m = self._by_name[name]
+        m.offset = k % m.divider
+
+    def enable(self, name: str, on: bool = True) -> None:
+        self._by_name[name].enabled = on
 
     def slips(self, name: str) -> int:
-        """Cycles of member ``name`` skipped because a tick overran."""
-        return self._slips[name]
+        """Cycles of member ``name`` skipped (while enabled) because a tick overran."""
+        return self._by_name[name].slips
+
+    @property
+    def k(self) -> int:
+        """The last tick started (-1 before the first)."""
+        return self.rate_group.k
 
     @property
     def lag_s(self) -> float:
         """How late the last tick started past its deadline."""
         return self.rate_group.lag_s
 
-    def next_tick(self, divider: int) -> int:
-        """The first tick after the last one started where a member of ``divider`` runs."""
-        k = self.rate_group.k + 1
-        return k + (-k) % divider
+    def t_of(self, k: int) -> float:
+        return self.rate_group.deadline_s(k)
 
     def tick(self) -> tuple[int, float]:
         """Wait for the next due tick and run its members; -> (k, t_k)."""
@@ -95,9 +109,20 @@ class RateGroupDriver:
         k_prev = rg.k
         k, t_k = rg.wait_next()
         if k > k_prev + 1:                    # ticks k_prev+1 .. k-1 were skipped
-            for name, div, _ in self._members:
-                self._slips[name] += (k - 1) // div - k_prev // div
-        for _, div, fn in self._members:
-            if k % div == 0:
-                fn(k, t_k)
+            for m in self._members:
+                if m.enabled:
+                    m.slips += (k - 1 - m.offset) // m.divider - (k_prev - m.offset) // m.divider
+        for m in self._members:
+            if m.enabled and (k - m.offset) % m.divider == 0:
+                m.fn(k, t_k)
         return k, t_k
+
+
+class _Member:
+    __slots__ = ("name", "divider", "fn", "offset", "enabled", "slips")
+
+    def __init__(self, name: str, divider: int, fn: Callable[[int, float], None]) -> None:
+        self.name, self.divider, self.fn = name, divider, fn
+        self.offset = 0
+        self.enabled = True
+        self.slips = 0

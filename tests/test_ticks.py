@@ -37,7 +37,24 @@ def test_SCH_004_an_overrun_skips_whole_ticks_and_counts_each_members_missed_cyc
     assert drv.slips("device") == 10     # 15..24
     assert drv.slips("flight") == 1      # tick 20 was the flight cycle's
     assert 20 not in seen["flight"] and seen["device"][-1] == 25
-    assert drv.next_tick(20) == 40
+
+
+def test_SCH_004_a_member_aligned_to_a_phase_start_and_switched_off():
+    clk = SimClock(0.0)
+    drv = RateGroupDriver(clk, 100.0, t0_s=0.0)
+    seen: list[int] = []
+    drv.add("flight", lambda k, t: seen.append(k), divider=4)
+    for _ in range(7):
+        drv.tick()                       # 0, 4
+    drv.align("flight", 7)               # a phase starting on tick 7
+    for _ in range(9):
+        drv.tick()                       # 7 .. 15
+    assert seen == [0, 4, 7, 11, 15]
+    drv.enable("flight", False)
+    clk.advance(0.1)                     # an overrun while off is no slip of it
+    drv.tick()
+    assert seen == [0, 4, 7, 11, 15] and drv.slips("flight") == 0
+    assert drv.t_of(drv.k) == pytest.approx(drv.k * 0.01)
 
 
 def test_SCH_004_dividers_are_whole_and_names_unique():
