@@ -2,7 +2,10 @@
 
 A line is matched (``re.fullmatch``, surrounding white space stripped) against a configurable
 regular expression with a named ``value`` group and optional ``unit`` and ``status`` groups; lines
-end with a configurable terminator. ``LineDecoder`` is the pure, streaming part (never raises,
+end with a configurable terminator. The work per line is bounded: a run of more than
+``MAX_DIGIT_RUN`` digits is refused before any pattern runs, the default pattern never
+backtracks, and a custom pattern gets lines of at most ``CUSTOM_PATTERN_MAX_BYTES`` (``load_params``
+refuses one that nests quantifiers, ``nested_quantifier``). ``LineDecoder`` is the pure, streaming part (never raises,
 every rejected line counted once under its cause); ``AsciiTorqueSensor`` is the driver, the native
 ``SerialTorqueSensor`` with this decoder in place of the frame decoder (same surface, threaded or
 lockstep, same silence fault) plus a line-rate check.
@@ -25,9 +28,22 @@ from rwdither.fsw.config import ConfigError, build_table, choice, integer, num, 
 
 log = logging.getLogger(__name__)
 
-DEFAULT_PATTERN = (r"(?P<value>[-+]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]+)?)"
-                   r"\s*(?P<unit>[mkuµ]?N\.?m)?(?:\s+(?P<status>[A-Z]{2,5}))?")
-"""``+0.012345 N.m OK``: a decimal number, an optional unit (N.m, Nm, mN.m ...), an optional status word."""
+DEFAULT_PATTERN = (r"(?P<value>[-+]?+(?:[0-9]++(?:\.[0-9]*+)?+|\.[0-9]++)(?:[eE][-+]?+[0-9]++)?+)"
+                   r"(?:\s*+(?P<unit>[mkuµ]?N\.?m))?+(?:\s++(?P<status>[A-Z]{2,5}))?+")
+"""``+0.012345 N.m OK``: a decimal number, an optional unit (N.m, Nm, mN.m ...), an optional status word.
+
+Every quantifier is possessive (``*+``, ``++``, ``?+``): the engine never backtracks into one, so a
+line that does not match is refused in time linear in its length (greedy digit runs either side of
+an optional point try every split of the run: seconds for a 4 kB run of digits)."""
+
+MAX_DIGIT_RUN = 32
+"""A line with a run of more digits than this is garbage before any pattern sees it (no torque
+reading has 33 digits in a row; a run of noise or a stuck repeat does)."""
+
+CUSTOM_PATTERN_MAX_BYTES = 256
+"""A custom ``pattern`` is handed lines of at most this many bytes (longer ones are partial lines),
+and ``load_params`` refuses a larger ``max_line_bytes`` with one: the pattern's work per line is
+bounded by its length. The default pattern takes lines up to ``max_line_bytes`` (4096)."""
 
 TERMINATORS = {"crlf": b"\r\n", "lf": b"\n", "cr": b"\r"}
 
@@ -67,6 +83,8 @@ class LineDecoder:
         self.unit = unit
         self.ok_status = tuple(ok_status)
         self.max_line_bytes = int(max_line_bytes)
+        custom = self.pattern.pattern != DEFAULT_PATTERN
+        self._match_limit = min(self.max_line_bytes, CUSTOM_PATTERN_MAX_BYTES) if custom else self.max_line_bytes
         self.counters: dict[str, int] = {k: 0 for k in DECODER_COUNTERS}
         self._buf = bytearray()
         self._overlong = False
@@ -107,7 +125,7 @@ class LineDecoder:
                 self._probation = False
                 self.counters["garbage_bytes"] += len(line)
                 continue
-            if len(line) > self.max_line_bytes:
+            if len(line) > self._match_limit:
                 self.counters["partial_lines"] += 1
                 self.counters["garbage_bytes"] += len(line)
                 continue
@@ -137,6 +155,10 @@ class LineDecoder:
             c["empty_lines"] += 1
             c["garbage_bytes"] += len(line)
             return
+        if longest_digit_run(line) > MAX_DIGIT_RUN:      # before any pattern: bounded work per line
+            c["garbage_lines"] += 1
+            c["garbage_bytes"] += len(line)
+            return
         m = self.pattern.fullmatch(txt)
         if m is None:
             c["garbage_lines"] += 1
@@ -164,6 +186,53 @@ class LineDecoder:
         out.append(DecodedSample(0, self._seq, 0, value, status))
 
 
+_DIGITS_ONLY = bytes(0x30 if 0x30 <= b <= 0x39 else 0x20 for b in range(256))
+
+
+def longest_digit_run(line: bytes) -> int:
+    """The length of the longest run of ASCII digits in ``line`` (no regex: one pass in C)."""
+    return max(map(len, line.translate(_DIGITS_ONLY).split()), default=0)
+
+
+def nested_quantifier(pattern: str) -> bool:
+    """True if ``pattern`` repeats (``*``, ``+``, ``{m,n}``) something that itself holds a repeat,
+    outside possessive quantifiers and atomic groups: the shape (``(a+)+``, ``(\\d{1,3},?)*``) whose
+    backtracking grows exponentially with the line. Unparsable patterns are left to ``re.compile``."""
+    try:
+        from re import _constants as k
+        from re import _parser
+        tree = _parser.parse(pattern)
+    except Exception:        # noqa: BLE001 - a private module of re; re.compile reports real errors
+        return False
+
+    def walk(items: Any, inside: bool) -> bool:
+        for op, av in items:
+            if op in (k.MAX_REPEAT, k.MIN_REPEAT):
+                lo, hi, sub = av
+                if hi > 1 and inside:
+                    return True
+                if walk(sub, inside or hi > 1):
+                    return True
+            elif op in (k.POSSESSIVE_REPEAT, k.ATOMIC_GROUP):
+                if walk(av[2] if op == k.POSSESSIVE_REPEAT else av, False):
+                    return True
+            elif op == k.SUBPATTERN:
+                if walk(av[3], inside):
+                    return True
+            elif op == k.BRANCH:
+                if any(walk(b, inside) for b in av[1]):
+                    return True
+            elif op in (k.ASSERT, k.ASSERT_NOT):
+                if walk(av[1], inside):
+                    return True
+            elif op == k.GROUPREF_EXISTS:
+                if any(walk(b, inside) for b in av[1:] if b is not None):
+                    return True
+        return False
+
+    return walk(tree, False)
+
+
 def _default(f: Any, value: Any) -> Any:
     return field(default=value, metadata=f.metadata)
 
@@ -182,7 +251,8 @@ class AsciiSensorParams:
     terminator: str = _default(choice(*TERMINATORS, doc="line end: crlf, lf or cr"), "crlf")
     unit: str = _default(text(doc="the unit the unit group must show ('' = not checked)"), "")
     ok_status: str = _default(text(doc="comma-separated status words meaning valid ('' = not checked)"), "OK")
-    max_line_bytes: int = _default(integer(ge=4, le=4096, doc="a longer line is partial (dropped)"), 64)
+    max_line_bytes: int = _default(integer(ge=4, le=4096, doc="a longer line is partial (dropped); at most "
+                                                          "256 with a custom pattern"), 64)
     scale: float = _default(num(doc="N-m per value unit"), 1.0)
     offset_nm: float = _default(num(doc="zero-torque reading (after scaling), subtracted"), 0.0)
     timeout_s: float = _default(num(gt=0, le=5, doc="blocking read timeout of the reader thread"), 0.05)
@@ -207,6 +277,14 @@ class AsciiSensorParams:
             raise ConfigError(f"{path}.pattern: not a regular expression: {e}") from None
         if "value" not in rx.groupindex:
             raise ConfigError(f"{path}.pattern: needs a named group value: (?P<value>...)")
+        if self.pattern != DEFAULT_PATTERN:
+            if nested_quantifier(self.pattern):
+                raise ConfigError(f"{path}.pattern: a quantifier over a group that holds another quantifier "
+                                  f"backtracks exponentially on a bad line; make the inner one possessive "
+                                  f"(++, *+) or the group atomic (?>...)")
+            if self.max_line_bytes > CUSTOM_PATTERN_MAX_BYTES:
+                raise ConfigError(f"{path}.max_line_bytes: {self.max_line_bytes} with a custom pattern; at most "
+                                  f"{CUSTOM_PATTERN_MAX_BYTES} (the pattern's work per line is bounded by it)")
         if self.unit and "unit" not in rx.groupindex:
             raise ConfigError(f"{path}.unit: the pattern has no unit group to check it against")
         if self.rate_hz and self.rate_window_s * self.rate_hz < 5:

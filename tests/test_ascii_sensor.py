@@ -8,24 +8,32 @@ Requirements exercised:
   ASC-004 the config is validated field by field (pattern groups, rate window, line budget)
   ASC-005 on the pty: readings, garbage, status and unit flags, rate changes counted
   ASC-006 a silent sensor is silent after stale_after_s (lockstep: exactly), then recovers
+  ASC-007 the work per line is bounded: adversarial lines are refused before any pattern runs, the
+          default pattern never backtracks, custom patterns get short lines and may not nest quantifiers
 """
 from __future__ import annotations
 
 import math
 import random
+import re
 import time
 
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from rwdither.drivers.ascii_sensor import (
+    CUSTOM_PATTERN_MAX_BYTES,
     DECODER_COUNTERS,
+    DEFAULT_PATTERN,
+    MAX_DIGIT_RUN,
     STATUS_DEVICE,
     STATUS_UNIT,
     AsciiTorqueSensor,
     LineDecoder,
     decoder_for,
     load_params,
+    longest_digit_run,
+    nested_quantifier,
 )
 from rwdither.fsw.clock import SimClock
 from rwdither.fsw.config import ConfigError
@@ -268,3 +276,98 @@ def test_ASC_006_silent_sensor_lockstep_exact_then_recovers(pty_rig):
     assert drv.fault == "silent" and drv.counters["timeouts"] == 1
     dev.resume()
     assert tick(dev, drv, clock) is not None and drv.fault is None
+
+
+# ------------------------------------------------------------------------------- ASC-007 bounded work per line
+
+# The pattern as it was: greedy digit runs either side of an optional point, which backtracks over
+# every split of a long digit run (seconds for one 4 kB line). It defines the language the
+# possessive default must keep.
+GREEDY_PATTERN = (r"(?P<value>[-+]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][-+]?[0-9]+)?)"
+                  r"\s*(?P<unit>[mkuµ]?N\.?m)?(?:\s+(?P<status>[A-Z]{2,5}))?")
+
+
+class CountingPattern:
+    """A compiled pattern that counts the lines it is asked to match (``fullmatch`` calls)."""
+
+    def __init__(self, pattern: str = DEFAULT_PATTERN) -> None:
+        self._rx = re.compile(pattern)
+        self.pattern = self._rx.pattern
+        self.groupindex = self._rx.groupindex
+        self.calls = 0
+
+    def fullmatch(self, text):
+        self.calls += 1
+        return self._rx.fullmatch(text)
+
+
+@pytest.mark.parametrize("line", [b"1" * 4095, b"1" * 4094 + b"x", b"+" + b"1" * 4000 + b".5 N.m OK",
+                                  b"0." + b"9" * 33, b"1" * 40 + b" N.m " + b"2" * 40],
+                         ids=["4095-digits", "digits-then-x", "long-value", "33-decimals", "two-runs"])
+def test_ASC_007_an_adversarial_line_is_refused_before_any_pattern_runs(line):
+    """A run of digits longer than MAX_DIGIT_RUN (the 4 kB line that made the greedy pattern
+    backtrack for seconds, holding the GIL and so the control loop) is counted as garbage by a
+    one-pass precheck: the pattern is never asked, so no line can stall the loop whatever
+    max_line_bytes is."""
+    rx = CountingPattern()
+    dec = LineDecoder(rx, max_line_bytes=4096)
+    assert lines(dec, line + b"\r\n" + b"+0.5 N.m OK\r\n") == [(0.5, 0)]
+    assert rx.calls == 1                                   # the good line only
+    assert dec.counters["garbage_lines"] == 1 and dec.counters["frames"] == 1
+
+
+def test_ASC_007_digit_runs_up_to_the_limit_still_read():
+    dec = LineDecoder(max_line_bytes=4096)
+    v = "0." + "1" * (MAX_DIGIT_RUN - 1)
+    assert longest_digit_run(v.encode()) == MAX_DIGIT_RUN - 1 and longest_digit_run(b"") == 0
+    assert lines(dec, v.encode() + b" N.m OK\r\n" + b"1" * MAX_DIGIT_RUN + b"\r\n") == [
+        (float(v), 0), (float("1" * MAX_DIGIT_RUN), 0)]
+    assert lines(dec, b"1" * (MAX_DIGIT_RUN + 1) + b"\r\n") == [] and dec.counters["garbage_lines"] == 1
+
+
+@settings(max_examples=1500, deadline=None)
+@given(st.text(alphabet="0123456789+-.eE NmkuOKVRm\t", max_size=24))
+def test_ASC_007_possessive_default_pattern_matches_what_the_greedy_one_did(text):
+    """The possessive default pattern reads exactly the lines (and groups) the greedy one read."""
+    text = text.strip()                                   # as LineDecoder hands lines to the pattern
+    a, b = re.fullmatch(GREEDY_PATTERN, text), re.fullmatch(DEFAULT_PATTERN, text)
+    assert (a and a.groupdict()) == (b and b.groupdict())
+
+
+def test_ASC_007_custom_patterns_get_bounded_lines_and_may_not_nest_quantifiers():
+    rx = CountingPattern(r"T=(?P<value>\S+)")
+    dec = LineDecoder(rx, terminator=b"\n", max_line_bytes=4096)
+    long_line = b"T=1" + b" " * CUSTOM_PATTERN_MAX_BYTES
+    assert lines(dec, long_line + b"\nT=2\n") == [(2.0, 0)]
+    assert rx.calls == 1 and dec.counters["partial_lines"] == 1
+    assert not nested_quantifier(DEFAULT_PATTERN) and not nested_quantifier(r"(?:\s++\w++)*")
+    for bad in [r"(?P<value>(\d+)+)", r"(?P<value>\d+)(?:\s+\w+)*", r"(?P<value>(?:\d{1,3},?)*)"]:
+        assert nested_quantifier(bad)
+        with pytest.raises(ConfigError, match=r"torque_sensor\.pattern: a quantifier over a group"):
+            load_params({"port": "x", "pattern": bad, "rate_hz": 0})
+    with pytest.raises(ConfigError, match=r"torque_sensor\.max_line_bytes: 300 with a custom pattern"):
+        load_params({"port": "x", "pattern": r"T=(?P<value>\S+)", "max_line_bytes": 300, "rate_hz": 0})
+    assert load_params({"port": "x", "max_line_bytes": 4096, "rate_hz": 0}).max_line_bytes == 4096
+
+
+_PIECES = st.sampled_from(["1" * 40, "9" * 4000, "0." + "5" * 31, "1" * 33, "+", "-", ".", "e", "E", " ", "\t",
+                           " N.m", "mN.m", " OK", " OVR", "x", "\x00", "\xff", "(1(2(3)))", "1e1e1e1", "..", "+-"])
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.lists(_PIECES, max_size=8).map("".join), max_size=8),
+       st.sampled_from([16, 64, 4096]), st.lists(st.integers(1, 600), max_size=20))
+def test_ASC_007_decoder_property_adversarial_lines(texts, max_line_bytes, cuts):
+    """Lines built from long digit runs, nested and repeated numbers, noise and over-long pieces,
+    fed in any chunks: nothing escapes, every line is accepted or counted once, every accepted
+    value is finite and its line passed the digit-run precheck."""
+    data = b"".join(t.encode("latin-1") + b"\r\n" for t in texts)
+    dec = LineDecoder(unit="N.m", max_line_bytes=max_line_bytes)
+    out, pos = [], 0
+    for k in cuts:
+        out += dec.feed(data[pos:pos + k])
+        pos += k
+    out += dec.feed(data[pos:])
+    c = dec.counters
+    assert c["frames"] + c["garbage_lines"] + c["partial_lines"] + c["bad_values"] + c["empty_lines"] == len(texts)
+    assert len(out) == c["frames"] and all(math.isfinite(s.torque_nm) for s in out)
