@@ -12,8 +12,11 @@ The frame layer is pure and separately testable: ``build_request``, ``decode_res
 raises; returns the registers or the name of the failed check), ``registers_to_raw`` /
 ``raw_to_registers`` (data type, word and byte order) and ``bus_budget`` (how long one poll holds
 the line, so a config whose poll rate the line cannot carry is refused). The driver uses pymodbus
-for the transaction and ``decode_response`` to say why a transaction that pymodbus gave up on
-failed (CRC, short frame, wrong unit ...), so every failure is counted under its cause.
+for the transaction and ``decode_response`` both to say why a transaction that pymodbus gave up on
+failed (CRC, short frame, wrong unit ...) and to check again every reply pymodbus accepts (its
+function code, unit and byte count), so every failure is counted under its cause and no reply to
+another request is served; after a failed poll the line settles before the next request, so a late
+reply is not taken for the next poll's.
 Spec: ``docs/torque_sensor.md`` section 5.
 """
 from __future__ import annotations
