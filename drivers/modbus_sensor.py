@@ -25,6 +25,7 @@ import logging
 import math
 import struct
 import threading
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any
@@ -524,13 +525,15 @@ class ModbusTorqueSensor(SensorSupervision):
         """After a poll without an accepted reply: listen until the line has been quiet for
         ``timeout_s`` and discard what arrives (``late_replies``), so a reply that comes after its
         poll's timeout cannot be taken for the next poll's. Bounded: at most ``SETTLE_MAX_BYTES``
-        are read (a babbling line is left to the next poll's drain). Returns 0 (no reading)."""
+        are read, for at most ``4 * timeout_s`` (a babbling line is left to the next poll's drain).
+        Returns 0 (no reading)."""
         sock = getattr(self._client, "socket", None)
         if sock is None:
             return 0
         got = bytearray()
+        give_up = time.monotonic() + 4 * self.params.timeout_s    # a babbling line: left to the drain
         try:
-            while len(got) < SETTLE_MAX_BYTES:
+            while len(got) < SETTLE_MAX_BYTES and time.monotonic() < give_up and not self._stop.is_set():
                 b = sock.read(1)                 # the port's timeout is timeout_s
                 if not b:
                     break
