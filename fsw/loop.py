@@ -56,10 +56,17 @@ class FlightLoop:
 
     def __init__(self, fsws: FlightSoftware | Sequence[FlightSoftware], backend: Backend, clock: Clock,
                  rate_hz: float, t0_s: float | None = None, sinks: Sequence | None = None) -> None:
+        self.rate_group = RateGroup(clock, rate_hz, t0_s=t0_s)
+        self.cycles = 0
+        self.switch(fsws, backend, sinks)
+
+    def switch(self, fsws: FlightSoftware | Sequence[FlightSoftware], backend: Backend,
+               sinks: Sequence | None = None, rate_hz: float | None = None) -> None:
+        """Fly ``fsws`` against ``backend`` from the next cycle on (a bench phase switched in at a
+        cycle boundary: the loop, its tick and its cycle count go on)."""
         self.fsws = [fsws] if isinstance(fsws, FlightSoftware) else list(fsws)
         self.backend = backend
-        self.rate_group = RateGroup(clock, rate_hz, t0_s=t0_s)
-        self.period_s = self.rate_group.period_s
+        self.period_s = self.rate_group.period_s if rate_hz is None else 1.0 / rate_hz
         n = len(self.fsws)
         if sinks is None:
             self.sinks: list[list[Any]] = [[] for _ in range(n)]
@@ -69,7 +76,6 @@ class FlightLoop:
             self.sinks = [list(s) for s in sinks]
         if len(self.sinks) != n:
             raise ValueError(f"{len(self.sinks)} sink lists for {n} flight instances")
-        self.cycles = 0
         self.last_outputs: list[CycleOutputs | None] = [None] * n
 
     def cycle(self) -> float:

@@ -78,9 +78,14 @@ class RateGroupDriver:
         self._members.append(m)
         self._by_name[name] = m
 
-    def align(self, name: str, k: int) -> None:
-        """Member ``name`` runs on tick ``k`` and every ``divider``-th tick after it."""
+    def align(self, name: str, k: int, divider: int | None = None) -> None:
+        """Member ``name`` runs on tick ``k`` and every ``divider``-th tick after it (a new divider
+        if given: a phase flying another control rate)."""
         m = self._by_name[name]
+        if divider is not None:
+            if divider < 1 or int(divider) != divider:
+                raise ValueError(f"{name}: divider must be a whole number >= 1, got {divider!r}")
+            m.divider = int(divider)
         m.offset = k % m.divider
 
     def enable(self, name: str, on: bool = True) -> None:
