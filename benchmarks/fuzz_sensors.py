@@ -109,6 +109,7 @@ class ModbusScript:
             out = with_crc(bytes([UNIT, fc, 4]) + struct.pack(">i", k))
         elif kind == "byte_count":
             n = rng.choice([0, 1, 2, 3, 5, 6, 8, rng.randrange(256)])
+            n = 5 if n == 4 else n               # 4 data bytes are a good reply's (with a wrong value)
             out = with_crc(bytes([UNIT, FC, n]) + rng.randbytes(min(n, 250)))
         elif kind == "unit":
             out = with_crc(bytes([rng.choice([0, UNIT - 1, UNIT + 1, 247, rng.randrange(256)]) or 1, FC, 4])
@@ -223,6 +224,7 @@ def fuzz_ascii(n: int, seed: int, timeout_s: float) -> dict:
     }
     stats = {c: defaultdict(int) for c in ASCII_CLASSES}
     worst = {c: 0.0 for c in ASCII_CLASSES}
+    times: list[float] = []
     for i in range(n):
         kind = ASCII_CLASSES[rng.randrange(len(ASCII_CLASSES))]
         st = stats[kind]
@@ -249,8 +251,12 @@ def fuzz_ascii(n: int, seed: int, timeout_s: float) -> dict:
             dec.reset(synced=True)
             continue
         worst[kind] = max(worst[kind], dt)
+        times.append(dt)
         st["accepted"] += len(out)
-    return {"classes": stats, "worst_line_s": worst,
+    times.sort()
+    p999 = times[int(0.999 * (len(times) - 1))] if times else 0.0
+    median = times[len(times) // 2] if times else 0.0
+    return {"classes": stats, "worst_line_s": worst, "p999_line_s": p999, "median_line_s": median,
             "counters": {k: dict(d.counters) for k, d in decoders.items()}}
 
 
@@ -290,7 +296,8 @@ def main(argv: list[str] | None = None) -> int:
                 bad += st["escapes"] + st["hangs"]
             tot = {k: sum(st[k] for st in r["classes"].values()) for k in ("inputs", "escapes", "hangs")}
             print(f"  total: {tot['inputs']} inputs, {tot['escapes']} escapes, {tot['hangs']} hangs, max per-line "
-                  f"parse {max(r['worst_line_s'].values()) * 1e3:.3f} ms")
+                  f"parse {max(r['worst_line_s'].values()) * 1e3:.3f} ms (median {r['median_line_s'] * 1e6:.1f} us, "
+                  f"99.9 % within {r['p999_line_s'] * 1e3:.3f} ms; wall clock, the machine's load included)")
             for k, c in r["counters"].items():
                 print(f"  {k} decoder: " + ", ".join(f"{n} {v}" for n, v in c.items() if v))
         else:

@@ -95,10 +95,12 @@ def _int_list(log_data: LogData, name: str, *, as_list: bool = True) -> list[int
         return a.tolist() if as_list else None
     if a.dtype.kind != "f":
         raise ReplayError(f"{where(log_data.path, 0)}: column {name!r} must be numeric")
-    bad = a != np.round(a)
+    # -2**63 <= a < 2**63 (float(INT64_MAX) is 2**63): a value beyond int64 would wrap in the cast
+    bad = ~((a == np.round(a)) & (a >= -2.0 ** 63) & (a < 2.0 ** 63))
     if bad.any():
         k = int(np.argmax(bad))
-        raise ReplayError(f"{where(log_data.path, k)}: column {name!r} must hold integers, got {a[k]!r}")
+        raise ReplayError(f"{where(log_data.path, k)}: column {name!r} must hold integers of int64, "
+                          f"got {a[k].item()!r}")
     return a.astype(np.int64).tolist() if as_list else None
 
 
@@ -376,8 +378,8 @@ class CsvTachReplay:
             raise ReplayError(f"{self.path}: the tach CSV holds no samples")
         self.times_s = data["t_s"].astype(np.float64).tolist()
         if "tach_counts" in data.data:
-            self.counts = data["tach_counts"].astype(np.int64).tolist()
-            self.signs = data["tach_sign"].astype(np.int64).tolist()
+            self.counts = _int_list(data, "tach_counts")
+            self.signs = _int_list(data, "tach_sign")
             self.source = "tach_counts"
         else:
             enc = [fmt.encode(w) for w in data["rate_rad_s"].astype(np.float64).tolist()]

@@ -36,11 +36,12 @@ from dataclasses import dataclass
 from typing import Any
 
 from rwdither.fsw import events as ev
-from rwdither.fsw.config import CompensationParams, ControllerParams, VehicleParams
+from rwdither.fsw.config import CompensationParams, ControllerParams, VehicleParams, short_repr
 from rwdither.fsw.control.attitude import AttitudeGains, AttitudeState, allocate, attitude_step
 from rwdither.fsw.control.compensation import CompState, compensation_step
 from rwdither.fsw.control.limiter import limit_torque
-from rwdither.fsw.health.validator import ValidatorState, Verdict, seq_advanced, validate_tach
+from rwdither.fsw.errors import ExitCode, RwditherError
+from rwdither.fsw.health.validator import SEQ_MAX, ValidatorState, Verdict, as_int, seq_advanced, validate_tach
 from rwdither.fsw.health.validator import as_finite_float as _finite
 from rwdither.fsw.interfaces import CycleInputs, CycleOutputs, Mode, SampleStatus, TachFormat, WheelCommand, WheelStatus
 from rwdither.fsw.telemetry.channels import output_columns, record_columns  # noqa: F401 (re-exported)
@@ -82,6 +83,69 @@ class FlightTables:
     def from_config(cfg, attitude: bool = True) -> FlightTables:
         return FlightTables(cfg.controller, cfg.compensation, cfg.tach_format(),
                             cfg.vehicle if attitude else None, cfg.wheel.inertia_kg_m2)
+
+
+class StateError(RwditherError, ValueError):
+    """A flight-software state (a log's meta ``initial_state``, a checkpoint) that does not restore;
+    the message names the key."""
+
+    exit_code = ExitCode.BAD_INPUT
+
+
+_NO_RESTORE = "flight-software state does not restore"
+_INT64_MAX = (1 << 63) - 1
+_MISSING = object()
+
+
+def _st_get(state: dict, key: str) -> Any:
+    v = state.get(key, _MISSING)
+    if v is _MISSING:
+        raise StateError(f"{_NO_RESTORE}: missing key {key!r}")
+    return v
+
+
+def _st_list(state: dict, key: str, n: int, what: str = "wheel") -> list:
+    """``state[key]``: a list of ``n`` entries (one per wheel, or per ``what``)."""
+    v = _st_get(state, key)
+    if not isinstance(v, (list, tuple)):
+        raise StateError(f"{_NO_RESTORE}: {key!r}: not a list, got {short_repr(v, 60)}")
+    if len(v) != n:
+        raise StateError(f"{_NO_RESTORE}: {key!r}: the state has {len(v)} {what}(s), this flight code {n}")
+    return list(v)
+
+
+def _st_int(v: Any, key: str, lo: int, hi: int, *, none: bool = False) -> Any:
+    if v is None and none:
+        return None
+    i = as_int(v)
+    if i is None or not lo <= i <= hi:
+        raise StateError(f"{_NO_RESTORE}: {key!r}: {short_repr(v, 60)} is not an integer in {lo}..{hi}"
+                         + (" or null" if none else ""))
+    return i
+
+
+def _st_float(v: Any, key: str) -> float:
+    f = None if isinstance(v, bool) else _finite(v)
+    if f is None:
+        raise StateError(f"{_NO_RESTORE}: {key!r}: {short_repr(v, 60)} is not a finite number")
+    return f
+
+
+def _st_bool(v: Any, key: str) -> bool:
+    if isinstance(v, bool) or (type(v) is int and v in (0, 1)):
+        return bool(v)
+    raise StateError(f"{_NO_RESTORE}: {key!r}: {short_repr(v, 60)} is not true/false")
+
+
+def _st_enum(v: Any, key: str, enum: Any) -> Any:
+    i = as_int(v)
+    try:
+        if i is None:
+            raise ValueError
+        return enum(i)
+    except ValueError:
+        raise StateError(f"{_NO_RESTORE}: {key!r}: {short_repr(v, 60)} is not a {enum.__name__} "
+                         f"({', '.join(f'{int(m)}={m.name}' for m in enum)})") from None
 
 
 class FlightSoftware:
@@ -131,28 +195,59 @@ class FlightSoftware:
                 "events_total": self.events.total, "last_t_s": self.last_t_s}
 
     def restore(self, state: dict) -> None:
-        """Take over a ``snapshot()`` (of a flight code with the same number of wheels)."""
-        try:
-            comp = [CompState(int(a), int(b), bool(c), float(d), float(e), float(f), float(g))
-                    for a, b, c, d, e, f, g in state["comp"]]
-            if len(comp) != self.n or len(state["val_last_seq"]) != self.n or len(state["last_verdict"]) != self.n:
-                raise ValueError(f"the state is for {len(comp)} wheel(s), this flight code has {self.n}")
-            self.mode = Mode(int(state["mode"]))
-            self.cycle = int(state["cycle"])
-            self.tach_rejects = int(state["tach_rejects"])
-            self.clamps = int(state["clamps"])
-            las = state["last_att_seq"]
-            self.last_att_seq = None if las is None else int(las)
-            self.att_state = AttitudeState(tuple(float(v) for v in state["att_integral_rad_s"]))
-            self.comp_state = comp
-            self.val_state = [ValidatorState(None if v is None else int(v)) for v in state["val_last_seq"]]
-            self.last_verdict = [Verdict(int(v)) for v in state["last_verdict"]]
-            self.events.counts = {int(k): int(v) for k, v in state["event_counts"].items()}
-            self.events.total = int(state["events_total"])
-            lt = _finite(state.get("last_t_s", 0.0))
-            self.last_t_s = 0.0 if lt is None else lt
-        except (KeyError, TypeError, ValueError) as e:
-            raise ValueError(f"flight-software state does not restore: {e}") from None
+        """Take over a ``snapshot()`` (of a flight code with the same number of wheels).
+
+        Every field is checked before any is taken over: its type (integers are ints, never bools
+        or floats; floats are numbers), finiteness, range (counters and the cycle 0..2**63-1, a
+        sequence number 0..SEQ_MAX or null, a mode / verdict one of its enum, a sign -1/0/1) and
+        one entry per wheel. A state that is not one raises ``StateError`` naming the key, and
+        this flight code is left as it was. ``last_t_s`` may be absent (older snapshots): 0.0.
+        """
+        if not isinstance(state, dict):
+            raise StateError(f"{_NO_RESTORE}: not an object ({type(state).__name__})")
+        n = self.n
+        comp_raw = _st_list(state, "comp", n)
+        comp = []
+        for i, c in enumerate(comp_raw):
+            if not isinstance(c, (list, tuple)) or len(c) != len(CompState._fields):
+                raise StateError(f"{_NO_RESTORE}: 'comp[{i}]': not a list of {len(CompState._fields)} values "
+                                 f"({', '.join(CompState._fields)}), got {short_repr(c, 60)}")
+            key = f"comp[{i}]"
+            comp.append(CompState(
+                _st_int(c[0], f"{key}.last_tach_sign", -1, 1), _st_int(c[1], f"{key}.last_sign", -1, 1),
+                _st_bool(c[2], f"{key}.in_window"),
+                *(_st_float(v, f"{key}.{k}") for k, v in zip(CompState._fields[3:], c[3:], strict=True))))
+        val = [ValidatorState(_st_int(v, f"val_last_seq[{i}]", 0, SEQ_MAX, none=True))
+               for i, v in enumerate(_st_list(state, "val_last_seq", n))]
+        verdicts = [_st_enum(v, f"last_verdict[{i}]", Verdict)
+                    for i, v in enumerate(_st_list(state, "last_verdict", n))]
+        mode = _st_enum(_st_get(state, "mode"), "mode", Mode)
+        cycle = _st_int(_st_get(state, "cycle"), "cycle", 0, _INT64_MAX)
+        tach_rejects = _st_int(_st_get(state, "tach_rejects"), "tach_rejects", 0, _INT64_MAX)
+        clamps = _st_int(_st_get(state, "clamps"), "clamps", 0, _INT64_MAX)
+        last_att_seq = _st_int(_st_get(state, "last_att_seq"), "last_att_seq", 0, SEQ_MAX, none=True)
+        integral = _st_list(state, "att_integral_rad_s", 3, "component")
+        att = AttitudeState(tuple(_st_float(v, f"att_integral_rad_s[{i}]") for i, v in enumerate(integral)))
+        counts_raw = _st_get(state, "event_counts")
+        if not isinstance(counts_raw, dict):
+            raise StateError(f"{_NO_RESTORE}: 'event_counts': not an object of event id -> count, "
+                             f"got {short_repr(counts_raw, 60)}")
+        counts = {}
+        for k, v in counts_raw.items():
+            eid = k if type(k) is int else (int(k) if isinstance(k, str) and k.isascii() and k.isdigit()
+                                               and len(k) <= 18 else None)
+            if eid is None or eid < 0:
+                raise StateError(f"{_NO_RESTORE}: 'event_counts': key {short_repr(k, 40)} is not an event id "
+                                 f"(a non-negative integer)")
+            counts[eid] = _st_int(v, f"event_counts[{k}]", 0, _INT64_MAX)
+        total = _st_int(_st_get(state, "events_total"), "events_total", 0, _INT64_MAX)
+        last_t_s = _st_float(state["last_t_s"], "last_t_s") if "last_t_s" in state else 0.0
+        # every field checked: take them over
+        self.mode, self.cycle, self.tach_rejects, self.clamps = mode, cycle, tach_rejects, clamps
+        self.last_att_seq, self.att_state, self.comp_state, self.val_state = last_att_seq, att, comp, val
+        self.last_verdict = verdicts
+        self.events.counts, self.events.total = counts, total
+        self.last_t_s = last_t_s
 
     # --- the cycle ---------------------------------------------------------------------------
     def step(self, inputs: CycleInputs) -> CycleOutputs:

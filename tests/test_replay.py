@@ -296,6 +296,18 @@ def _meta(lines, fn):
     return lines
 
 
+def _state(**bad):
+    """A fresh 3-wheel flight code's snapshot with ``bad`` fields put in (a meta ``initial_state``)."""
+    st = FlightSoftware(FlightTables.from_config(case_config()), 3).snapshot()
+    st.update(bad)
+    return st
+
+
+def _initial(**bad):
+    # json.dumps writes NaN/Infinity, as a hand-edited meta line might hold them
+    return lambda ls: _meta(ls, lambda m: m.update(initial_state=_state(**bad)))
+
+
 BAD = {
     "truncated": (lambda ls: ls[:-2] + [ls[-2][:25]], ["truncated", ":303:"]),
     "corrupt_value": (lambda ls: _set_field(ls, 40, "q_x", "0.0x1"), [":44:", "q_x", "not a number"]),
@@ -303,7 +315,18 @@ BAD = {
     "reordered": (lambda ls: ls[:3] + [ls[4], ls[3]] + ls[5:], [":5:", "t_s not increasing"]),
     "missing_record": (lambda ls: ls[:50] + ls[51:], ["record 47 (line 51)", "cycle 48"]),
     "wrong_columns": (lambda ls: _drop_column(ls, "tach_seq_2"), [":3:", "tach_seq_2"]),
-    "float_counts": (lambda ls: _set_field(ls, 7, "tach_counts_0", "1.5"), ["record 7 (line 11)", "tach_counts_0"]),
+    "float_counts": (lambda ls: _set_field(ls, 7, "tach_counts_0", "1.5"), [":11:", "tach_counts_0", "not an integer"]),
+    "huge_counts": (lambda ls: _set_field(ls, 7, "tach_counts_1", "1e300"),
+                    [":11:", "tach_counts_1", "out of range", "-1..4095", "magnitude_bits"]),
+    "huge_seq": (lambda ls: _set_field(ls, 8, "tach_seq_2", "1e19"), [":12:", "tach_seq_2", "out of range"]),
+    "float_cycle": (lambda ls: _set_field(ls, 8, "cycle", "8.5"), [":12:", "'cycle'", "not an integer"]),
+    "deep_meta": (lambda ls: [ls[0], "# meta: " + "[" * 100000 + "]" * 100000] + ls[2:], [":2:", "nested too deeply"]),
+    "text_columns_of_lists": (lambda ls: _meta(ls, lambda m: m.update(text_columns=[["t_s"]])),
+                              [":2:", "'text_columns'"]),
+    "text_columns_not_a_list": (lambda ls: _meta(ls, lambda m: m.update(text_columns="cycle")),
+                                [":2:", "'text_columns'"]),
+    "text_columns_unknown": (lambda ls: _meta(ls, lambda m: m.update(text_columns=["no_such"])),
+                             [":2:", "'text_columns'", "no_such"]),
     "bad_status": (lambda ls: _set_field(ls, 9, "tach_status_2", "7"), ["record 9 (line 13)", "sample status"]),
     "hash_mismatch": (lambda ls: _meta(ls, lambda m: m.update(config_hash="0123456789abcdef")),
                       [":2:", "config_hash", "0123456789abcdef"]),
@@ -311,6 +334,14 @@ BAD = {
     "bad_config": (lambda ls: _meta(ls, lambda m: m["config"]["controller"].update(rate_hz=50.0)),
                    [":2:", "rate_hz"]),
     "garbled_meta": (lambda ls: [ls[0], "# meta: {not json"] + ls[2:], [":2:", "JSON"]),
+    "initial_cycle_inf": (_initial(cycle=float("inf")), [":2:", "initial_state", "'cycle'", "inf"]),
+    "initial_cycle_huge": (_initial(cycle=1e300), [":2:", "initial_state", "'cycle'"]),
+    "initial_counts_list": (_initial(event_counts=[1, 2]), [":2:", "initial_state", "'event_counts'"]),
+    "initial_comp_nan": (_initial(comp=[[0, 0, False, 0.0, float("nan"), 0.0, 0.0]] * 3),
+                         [":2:", "initial_state", "comp[0].last_rate_rad_s", "finite"]),
+    "initial_last_t_s_text": (_initial(last_t_s="soon"), [":2:", "initial_state", "'last_t_s'"]),
+    "initial_not_an_object": (lambda ls: _meta(ls, lambda m: m.update(initial_state=[1])),
+                              [":2:", "initial_state", "not an object"]),
     "empty": (lambda ls: [""], ["empty file"]),
     "header_only": (lambda ls: ls[:3] + [""], ["no records"]),
 }

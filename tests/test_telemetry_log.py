@@ -314,12 +314,83 @@ def edit(p: Path, lineno: int, new: str | None) -> None:
     (10, "", r":10: empty line"),
     (11, "0.02,8,0,1.0,1.0", r":11: t_s not increasing \(record 7: 0.02 after 0.06"),
     (12, "0.07,9,0,\"1.0,2.0", r"malformed CSV"),
+    (2, "# meta: " + "[" * 100000 + "]" * 100000, r":2: meta line is not usable JSON \(nested too deeply\)"),
+    (2, "# meta: " + '{"a":' * 50000 + "1" + "}" * 50000, r":2: meta line is not usable JSON \(nested too deeply\)"),
+    (2, '# meta: {"text_columns": [["x"]]}', r":2: meta 'text_columns' must be a list of column names"),
+    (2, '# meta: {"text_columns": [1]}', r":2: meta 'text_columns' must be a list of column names"),
+    (2, '# meta: {"text_columns": "x"}', r":2: meta 'text_columns' must be a list of column names"),
+    (2, '# meta: {"text_columns": {"x": 1}}', r":2: meta 'text_columns' must be a list of column names"),
+    (2, '# meta: {"text_columns": ["x", "z"]}', r":2: meta 'text_columns' names 'z', which is not a column"),
 ])
 def test_TLM_LOG_003_bad_input_names_file_and_line(good, lineno, new, pattern):
     edit(good, lineno, new)
     with pytest.raises(LogError, match=pattern) as e:
         read_log(good)
     assert str(good) in str(e.value)
+
+
+def test_TLM_LOG_003_a_header_line_beyond_the_cap_is_refused_not_read_on(tmp_path, monkeypatch):
+    monkeypatch.setattr(tlog, "MAX_HEADER_LINE_BYTES", 1000)
+    p = tmp_path / "long.csv"
+    write_log(p, 3)
+    ls = lines_of(p)
+    ls[1] = '# meta: {"pad": "' + "x" * 2000 + '"}'
+    put(p, ls)
+    with pytest.raises(LogError, match=r":2: header line longer than 1000 bytes"):
+        read_log(p)
+    with pytest.raises(LogError, match=r"/dev/zero:1: header line longer than 1000 bytes"):
+        read_log("/dev/zero")                 # refused after 1001 bytes, not read until memory runs out
+
+
+def int_log(path: Path, counts: list[str], bits: int | None = 12, seq: str = "7") -> Path:
+    """A log of integer telemetry channels (``cycle``, ``tach_counts_0``, ``tach_seq_0``) with
+    ``counts`` as written, and (``bits``) the tach word in its meta config."""
+    meta = {"config": {"tach": {"magnitude_bits": bits}}} if bits is not None else {}
+    with TelemetryLogWriter(path, meta, ["t_s", "cycle", "tach_counts_0", "tach_seq_0", "x"], overwrite=True) as w:
+        for k in range(len(counts)):
+            w.write_row([0.2 * k, k, 0, 7, 1.0])
+    ls = lines_of(path)
+    for k, c in enumerate(counts):
+        row = ls[3 + k].split(",")
+        row[2], row[3] = c, seq
+        ls[3 + k] = ",".join(row)
+    put(path, ls)
+    return path
+
+
+@pytest.mark.parametrize("bulk", [True, False])
+@pytest.mark.parametrize("bits,counts,pattern", [
+    (12, ["3", "1e300"], r":5: column 'tach_counts_0': 1e\+300 is out of range \(must be an integer in -1..4095: "
+                         r"the tach word of meta config tach.magnitude_bits = 12\)"),
+    (12, ["3", "4096"], r":5: column 'tach_counts_0': 4096 is out of range \(must be an integer in -1..4095"),
+    (12, ["-2", "3"], r":4: column 'tach_counts_0': -2 is out of range"),
+    (12, ["3", "2.5"], r":5: column 'tach_counts_0': 2.5 is not an integer"),
+    (None, ["3", "1e300"], r":5: column 'tach_counts_0': 1e\+300 is out of range \(must be an integer in "
+                           r"-9223372036854775808..9223372036854775807: int64\)"),
+    (None, ["9223372036854775808", "3"], r":4: column 'tach_counts_0': 9.223372036854776e\+18 is out of range"),
+    (None, ["-1e19", "3"], r":4: column 'tach_counts_0': -1e\+19 is out of range"),
+])
+def test_TLM_LOG_003_integer_channels_refuse_what_an_int_cannot_hold(tmp_path, monkeypatch, bulk, bits, counts,
+                                                                     pattern):
+    """A value of an integer channel that is not integral or not in range (the tach word the meta
+    config says, else int64) names its line and column; it is never wrapped to -2**63 by a cast."""
+    monkeypatch.setattr(tlog, "_BULK", bulk)
+    p = int_log(tmp_path / "ints.log.csv", counts, bits)
+    with pytest.raises(LogError, match=pattern):
+        read_log(p)
+
+
+def test_TLM_LOG_003_integer_channels_take_integral_floats_and_the_int64_ends(tmp_path):
+    d = read_log(int_log(tmp_path / "a.log.csv", ["3.0", "-1", "4095"]))
+    assert d["tach_counts_0"].dtype == np.int64 and d["tach_counts_0"].tolist() == [3, -1, 4095]
+    d = read_log(int_log(tmp_path / "b.log.csv", ["9223372036854775807", "-9223372036854775808"], None,
+                         seq="9223372036854775807"))
+    assert d["tach_counts_0"].tolist() == [2 ** 63 - 1, -2 ** 63]
+    assert d["tach_seq_0"].tolist() == [2 ** 63 - 1] * 2
+    with pytest.raises(LogError, match=r":4: column 'tach_seq_0': 1e\+19 is out of range"):
+        read_log(int_log(tmp_path / "c.log.csv", ["1", "2"], seq="1e19"))
+    d = read_log(int_log(tmp_path / "d.log.csv", ["1", "2"], seq="1.0e3"))
+    assert d["tach_seq_0"].dtype == np.int64 and d["tach_seq_0"].tolist() == [1000, 1000]
 
 
 def test_TLM_LOG_003_missing_meta_line_entirely(good):
@@ -407,6 +478,9 @@ def test_TLM_LOG_004_tach_csv_import(tmp_path):
     ("t_s,torque_nm\n0,1\n", r":1: missing columns: need tach_counts \+ tach_sign or rate_rad_s"),
     ("t_s,tach_counts,tach_sign\n0,1,0\n0.1,-2,0\n", r":3: column 'tach_counts': must be a non-negative"),
     ("t_s,tach_counts,tach_sign\n0,1.5,0\n", r":2: column 'tach_counts': must be a non-negative integer"),
+    ("t_s,tach_counts,tach_sign\n0,1,0\n0.1,1e300,0\n", r":3: column 'tach_counts': must be a non-negative "
+                                                         r"integer of int64, got 1e\+300"),
+    ("t_s,tach_counts,tach_sign\n0,9223372036854775808,0\n", r":2: column 'tach_counts': must be a non-negative"),
     ("t_s,tach_counts,tach_sign\n0,1,0\n0.1,1,2\n", r":3: column 'tach_sign': must be 0 or 1"),
     ("t_s,rate_rad_s\n0,1\n0.1,x\n", r":3: column 'rate_rad_s': not a number"),
     ("t_s,rate_rad_s\n0,1\n0.1,nan\n", r":3: column 'rate_rad_s': non-finite"),

@@ -668,7 +668,12 @@ def read_log(path: str | os.PathLike, *, allow_truncated: bool = True) -> LogDat
     except OSError as e:
         raise LogError(f"{p}: cannot read log: {e}") from e
     with f:
-        head = [f.readline() for _ in range(HEADER_LINES)]
+        head = [f.readline(MAX_HEADER_LINE_BYTES + 1) for _ in range(HEADER_LINES)]
+        for i, h in enumerate(head):
+            if len(h) > MAX_HEADER_LINE_BYTES:
+                raise _err(p, i + 1, f"header line longer than {MAX_HEADER_LINE_BYTES} bytes")
+            if not h.endswith(b"\n"):
+                break
         first = _decode(p, head[0], 1).rstrip("\n").rstrip("\r")
         if not head[0]:
             raise _err(p, 1, f"empty file (expected {MAGIC!r})")
@@ -683,14 +688,15 @@ def read_log(path: str | os.PathLike, *, allow_truncated: bool = True) -> LogDat
             meta = json.loads(meta_line[len(META_PREFIX):])
         except json.JSONDecodeError as e:
             raise _err(p, 2, f"meta line is not valid JSON ({e.msg} at column {e.colno})") from None
+        except RecursionError:
+            raise _err(p, 2, "meta line is not usable JSON (nested too deeply)") from None
         if not isinstance(meta, dict):
             raise _err(p, 2, "meta line must hold a JSON object")
         header = _decode(p, head[2], 3)
         if not header.endswith("\n"):
             raise _err(p, 3, "missing column header")
         columns = _check_header(p, 3, header.rstrip("\n").rstrip("\r"))
-        tc = meta.get("text_columns", [])
-        text_cols = frozenset(tc if isinstance(tc, list) else [])
+        text_cols = _text_columns(p, meta, columns)
         first_lineno = HEADER_LINES + 1
         bulk = _read_body_bulk(p, f, f.tell(), first_lineno, columns, text_cols, allow_truncated) \
             if _BULK else None
@@ -699,10 +705,72 @@ def read_log(path: str | os.PathLike, *, allow_truncated: bool = True) -> LogDat
         else:
             data, n, truncated, warnings = _read_body_lines(p, f, first_lineno, columns, text_cols,
                                                             allow_truncated)
+    _check_integer_columns(p, data, text_cols, first_lineno, _tach_counts_range(meta))
     _check_time(p, data, first_lineno)
     for w in warnings:
         log.warning("%s", w)
     return LogData(str(p), meta, columns, data, n, truncated, warnings)
+
+
+#: Longest header line (magic, meta, column header) read, in bytes: a meta line is a few kB (the
+#: config and a hand-over state); past this the file is not a log (``/dev/zero``, a binary file).
+MAX_HEADER_LINE_BYTES = 1 << 24
+
+INT64_MIN, INT64_MAX = -(1 << 63), (1 << 63) - 1
+
+
+def _text_columns(p: Path, meta: dict, columns: list[str]) -> frozenset[str]:
+    """The meta's ``text_columns``: a list of names of the log's columns (what the writer records)."""
+    tc = meta.get("text_columns", [])
+    if not isinstance(tc, list) or not all(isinstance(c, str) for c in tc):
+        raise _err(p, 2, f"meta 'text_columns' must be a list of column names, got {short_repr(tc, 60)}")
+    unknown = [c for c in tc if c not in columns]
+    if unknown:
+        raise _err(p, 2, f"meta 'text_columns' names {short_repr(unknown[0], 60)}, which is not a column "
+                         f"of the header (line 3)")
+    return frozenset(tc)
+
+
+def _tach_counts_range(meta: dict) -> tuple[int, int, str] | None:
+    """``(lo, hi, why)`` of a tach-count column when the meta's config says the tach word
+    (``config.tach.magnitude_bits``): -1 (a logged absence) .. the largest code; else None."""
+    cfg = meta.get("config")
+    tach = cfg.get("tach") if isinstance(cfg, dict) else None
+    bits = tach.get("magnitude_bits") if isinstance(tach, dict) else None
+    if type(bits) is not int or not 1 <= bits <= 62:
+        return None
+    return -1, (1 << bits) - 1, f"the tach word of meta config tach.magnitude_bits = {bits}"
+
+
+def _check_integer_columns(p: Path, data: dict[str, np.ndarray], text_cols: frozenset[str], first_lineno: int,
+                           tach_range: tuple[int, int, str] | None) -> None:
+    """The columns of integer telemetry channels (``fsw.telemetry.channels``) hold integers of
+    int64 (a tach count: of the tach word, where the meta says it); a column read as float64
+    (written ``3.0``) becomes int64. Else ``LogError`` naming the line and the column."""
+    from rwdither.fsw.telemetry.channels import channel, is_integer_column
+
+    for c, a in data.items():
+        if c in text_cols or a.dtype.kind not in "if" or not is_integer_column(c):
+            continue
+        lo, hi, why = INT64_MIN, INT64_MAX, "int64"
+        if tach_range is not None and channel(c).name == "tach_counts":
+            lo, hi, why = tach_range
+        if a.dtype.kind == "i":
+            if lo == INT64_MIN and hi == INT64_MAX:
+                continue
+            bad = (a < lo) | (a > hi)
+        else:
+            # float(INT64_MAX) is 2**63, itself out of range; every other bound is exact in a float
+            upper = 2.0 ** 63 if hi == INT64_MAX else float(hi) + 1.0
+            bad = ~((a >= float(lo)) & (a < upper) & (a == np.floor(a)))
+        if bad.any():
+            k = int(np.argmax(bad))
+            v = a[k].item()
+            what = "not an integer" if v != math.floor(v) else "out of range"
+            raise _err(p, first_lineno + k, f"column {short_repr(c, 60)}: {v!r} is {what} "
+                                            f"(must be an integer in {lo}..{hi}: {why})")
+        if a.dtype.kind == "f":
+            data[c] = a.astype(np.int64)
 
 
 #: the bulk reader is used where it applies (tests switch it off to compare the two readers)
@@ -795,7 +863,9 @@ def read_tach_csv(path: str | os.PathLike) -> LogData:
     first = i + 2
     data = _parse_rows(p, body, first, columns, frozenset())
     if has_tach:
-        for name, ok, what in (("tach_counts", lambda a: a >= 0, "a non-negative integer"),
+        # a float beyond int64 (1e300) would wrap in the cast: refused like a negative count
+        for name, ok, what in (("tach_counts", lambda a: (a >= 0) & ((a < 2.0 ** 63) if a.dtype.kind == "f" else True),
+                                "a non-negative integer of int64"),
                                ("tach_sign", lambda a: (a == 0) | (a == 1), "0 or 1")):
             a = data[name]
             good = ok(a) & (a == np.round(a))
