@@ -270,7 +270,14 @@ def test_RPL_008_an_unreadable_checkpoint_file_is_a_warning_and_one_piece(ck_log
     assert "warning:" in err and "not UTF-8" in err and "replayed in one piece" in err
 
 
-def test_RPL_008_update_reference_rewrites_the_checkpoints_with_the_log(ck_log, tmp_path, capsys):
+def every_records(monkeypatch, every: int = EVERY) -> None:
+    """The normal checkpoint interval, as ``rwdither replay`` writes one beside a log it writes."""
+    from rwdither.fsw.telemetry import checkpoints
+    monkeypatch.setattr(checkpoints, "CHECKPOINT_EVERY_CYCLES", every)
+
+
+def test_RPL_008_update_reference_rewrites_the_checkpoints_with_the_log(ck_log, tmp_path, capsys, monkeypatch):
+    every_records(monkeypatch)
     p = tmp_path / ck_log.name
     shutil.copy(ck_log, p)
     cp = checkpoints_path_for(p)
@@ -347,9 +354,11 @@ def cut_log(src: Path, dst: Path, first: int) -> Path:
     return dst
 
 
-def test_RPL_008_out_writes_a_log_that_replays_with_its_events_and_checkpoints(ck_log, tmp_path, capsys):
+def test_RPL_008_out_writes_a_log_that_replays_with_its_events_and_checkpoints(ck_log, tmp_path, capsys,
+                                                                                monkeypatch):
     """``--out`` of a warm-started log: the replayed log keeps the hand-over state and has its
     event log and checkpoints beside it, so it replays (in pieces) with 0 differences."""
+    every_records(monkeypatch)
     src = cut_log(ck_log, tmp_path / "warm.log.csv", 2 * EVERY)
     rc, out, err = run_cli(capsys, src, "--diff", "--json", "--jobs", "2")
     res = json.loads(out)
@@ -368,6 +377,28 @@ def test_RPL_008_out_writes_a_log_that_replays_with_its_events_and_checkpoints(c
     assert (res["differences"], res["event_differences"], res["cycles"]) == (0, 0, 300 - 2 * EVERY)
     if sys.platform == "linux":
         assert len(res["pieces"]) == 3 and all(pc["verified"] and not pc["rerun"] for pc in res["pieces"])
+
+
+@pytest.mark.parametrize("every", [EVERY, 3000])
+def test_RPL_008_out_and_update_reference_keep_the_normal_checkpoint_interval(ck_log, tmp_path, capsys,
+                                                                              monkeypatch, every):
+    """A checkpoint at record 1 beside the input is no interval: what ``--out`` and
+    ``--update-reference`` write beside their log is one checkpoint every CHECKPOINT_EVERY_CYCLES."""
+    from rwdither.tools.replay import CheckpointSink
+    every_records(monkeypatch, every)
+    p = tmp_path / ck_log.name
+    shutil.copy(ck_log, p)
+    sink = CheckpointSink(1)
+    replay_log(read_log(ck_log), case_config(), sinks=(sink,))
+    sink.points = [pt for pt in sink.points if pt[0] in (1, 2, 50)]     # correct states, odd records
+    sink.write(checkpoints_path_for(p))
+    rc, out, err = run_cli(capsys, p, "--out", tmp_path / "o", "--json")
+    assert rc == 0, err
+    want = list(range(every, 300 + 1, every))
+    rp = Path(json.loads(out)["replayed_log"])
+    assert read_checkpoints(checkpoints_path_for(rp)).records == want
+    assert run_cli(capsys, p, "--update-reference")[0] == 0
+    assert read_checkpoints(checkpoints_path_for(p)).records == want
 
 
 def test_RPL_008_update_reference_rewrites_stale_events_and_keeps_current_ones(ck_log, tmp_path, capsys):

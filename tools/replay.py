@@ -301,7 +301,7 @@ def _same_state(a: dict, b: dict) -> bool:
     """Two snapshots equal as logged (JSON: exact floats, -0.0 and NaN included)."""
     try:
         return json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, RecursionError):      # a checkpoint nested too deeply: not the state
         return False
 
 
@@ -745,15 +745,9 @@ def _main_telemetry(args) -> int:
     if args.jobs is not None and args.jobs < 1:
         raise ReplayInputError(f"--jobs: must be >= 1, got {args.jobs}")
     if needs_records:
-        # a log written from this replay (--out, --update-reference) gets its checkpoints, at the
-        # interval the log's own had
-        every = CHECKPOINT_EVERY_CYCLES
-        if cp_path.exists():
-            try:
-                every = min(read_checkpoints(cp_path).records, default=CHECKPOINT_EVERY_CYCLES)
-            except CheckpointError:
-                pass
-        cp_sink = CheckpointSink(every)
+        # a log written from this replay (--out, --update-reference) gets its checkpoints at the
+        # normal interval, whatever the input's checkpoints are (one at record 1 is no interval)
+        cp_sink = CheckpointSink(CHECKPOINT_EVERY_CYCLES)
         run = replay_log(log_data, cfg, n_wheels=n, realtime=args.realtime, sinks=(cp_sink,))
     else:
         cps: dict = {}

@@ -39,6 +39,7 @@ import logging
 import math
 import os
 import re
+import stat
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -346,17 +347,52 @@ def sidecar_path(log_path: str | os.PathLike, suffix: str) -> Path:
     return p.with_name(stem + suffix)
 
 
-def read_sidecar_text(path: str | os.PathLike, what: str, error: type[LogError] = LogError) -> str:
-    """A sidecar file's text (UTF-8); ``error`` naming the file when it cannot be read or decoded."""
+#: Largest sidecar file read (bytes): a day's checkpoints are ~70 kB and its event log less than a
+#: few MB, so a file beyond this is not one the project wrote (a link to /dev/zero, a stray dump).
+MAX_SIDECAR_BYTES = 1 << 28
+
+
+def read_sidecar_text(path: str | os.PathLike, what: str, error: type[LogError] = LogError,
+                      max_bytes: int = MAX_SIDECAR_BYTES) -> str:
+    """A sidecar file's text (UTF-8); ``error`` naming the file when it cannot be read or decoded.
+
+    Only a regular file is read (a link is followed): the file is opened without blocking and
+    checked with ``fstat``, so a FIFO, a device (``/dev/zero``), a socket or a directory is one
+    ``error`` at once, never a read that waits or never ends. More than ``max_bytes`` is ``error``
+    too (at most ``max_bytes + 1`` bytes are ever read, whatever the file grows to meanwhile).
+    """
     p = Path(path)
     try:
-        raw = p.read_bytes()
+        fd = os.open(p, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
     except OSError as e:
         raise error(f"{p}: cannot read {what}: {e}") from e
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise error(f"{p}: cannot read {what}: not a regular file ({_file_kind(st.st_mode)})")
+        if st.st_size > max_bytes:
+            raise error(f"{p}: cannot read {what}: {st.st_size} bytes, more than the {max_bytes} a "
+                        f"{what} may hold")
+        with os.fdopen(fd, "rb", closefd=False) as f:
+            raw = f.read(max_bytes + 1)
+    except OSError as e:
+        raise error(f"{p}: cannot read {what}: {e}") from e
+    finally:
+        os.close(fd)
+    if len(raw) > max_bytes:
+        raise error(f"{p}: cannot read {what}: more than the {max_bytes} bytes a {what} may hold")
     try:
         return raw.decode("utf-8")
     except UnicodeDecodeError as e:
         raise error(f"{p}: not UTF-8 text (byte {e.start})") from None
+
+
+def _file_kind(mode: int) -> str:
+    for test, name in ((stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
+                       (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"), (stat.S_ISDIR, "a directory")):
+        if test(mode):
+            return name
+    return "not a file"
 
 
 # ------------------------------------------------------------------------------------------
