@@ -157,21 +157,31 @@ def design(cfg: Config, dispersions: Mapping[str, mc.Dispersion], *, n: int = 64
         study.enqueue_trial({k: v for k, v in sd.items() if k in SPACE})
     evaluated: list[Evaluated] = []
     k = 0
-    while k < trials:
-        batch = [study.ask() for _ in range(min(generation, trials - k))]
-        designs = [_suggest(t) for t in batch]
-        res = evaluate(cfg, designs, dispersions, n, seed, client=client)
-        for t, d, (pk, st) in zip(batch, designs, res, strict=False):
-            v = pk[objective]
-            study.tell(t, v if v is not None and math.isfinite(v) else float("inf"))
-            e = Evaluated(d, pk, st, v, t.number)
-            evaluated.append(e)
-            if start and t.number == 0:
-                start_eval = e
-        k += len(batch)
-        if progress:
-            best = min(evaluated, key=lambda e: e.value)
-            progress(f"design: {k}/{trials} designs, best {objective} {best.value:.3f} arcsec")
+    try:
+        while k < trials:
+            batch = [study.ask() for _ in range(min(generation, trials - k))]
+            designs = [_suggest(t) for t in batch]
+            res = evaluate(cfg, designs, dispersions, n, seed, client=client)
+            for t, d, (pk, st) in zip(batch, designs, res, strict=False):
+                v = pk[objective]
+                study.tell(t, v if v is not None and math.isfinite(v) else float("inf"))
+                e = Evaluated(d, pk, st, v, t.number)
+                evaluated.append(e)
+                if start and t.number == 0:
+                    start_eval = e
+            k += len(batch)
+            if progress:
+                best = min(evaluated, key=lambda e: e.value)
+                progress(f"design: {k}/{trials} designs, best {objective} {best.value:.3f} arcsec")
+    except KeyboardInterrupt as e:
+        # stopped (Ctrl-C, a stop signal): the generations evaluated whole go up with it, as ``partial``
+        # (None before the first); the one in flight is lost
+        e.partial = _result(evaluated, objective, n, start_eval) if evaluated else None  # type: ignore[attr-defined]
+        raise
+    return _result(evaluated, objective, n, start_eval)
+
+
+def _result(evaluated: list[Evaluated], objective: str, n: int, start_eval: Evaluated | None) -> DesignResult:
     ranked = sorted(evaluated, key=lambda e: (e.value, e.peak["max"]))
     return DesignResult(ranked[0], ranked, objective, n, start_eval)
 

@@ -344,10 +344,14 @@ class LocalDask:
         return self.client
 
     def __exit__(self, *exc) -> None:
-        if self.client is not None:
-            self.client.close()
-        if self.cluster is not None:
-            self.cluster.close()
+        # both closed on every path (the cluster's nannies end their workers); an error closing the
+        # client must not leave the cluster's processes running
+        try:
+            if self.client is not None:
+                self.client.close()
+        finally:
+            if self.cluster is not None:
+                self.cluster.close()
 
 
 def n_workers_of(client) -> int:
@@ -356,28 +360,36 @@ def n_workers_of(client) -> int:
 
 def execute(specs: Sequence[RunSpec], client=None, batch: int | None = None,
             progress: Callable[[int, int], None] | None = None) -> list[dict]:
-    """Run every spec (in this process when ``client`` is None) -> rows in spec order."""
+    """Run every spec (in this process when ``client`` is None) -> rows in spec order.
+
+    A ``KeyboardInterrupt`` (Ctrl-C, or a stop signal under ``tools.signals.stop_signals``) goes on up
+    carrying ``rows``: the runs finished so far, in spec order (closing the cluster ends the rest)."""
     w = n_workers_of(client)
     b = batch or default_batch(len(specs), w)
     tl = tasks(specs, b)
     done = 0
     rows: list[dict] = []
-    if client is None:
-        for t in tl:
-            rows += run_batch(t)
-            done += len(t)
-            if progress:
-                progress(done, len(specs))
-    else:
-        from distributed import as_completed
-        futs = [client.submit(run_batch, t, pure=False) for t in tl]
-        for f in as_completed(futs):
-            r = f.result()
-            rows += r
-            done += len(r)
-            if progress:
-                progress(done, len(specs))
     order = {(s.case, s.index): k for k, s in enumerate(specs)}
+    try:
+        if client is None:
+            for t in tl:
+                rows += run_batch(t)
+                done += len(t)
+                if progress:
+                    progress(done, len(specs))
+        else:
+            from distributed import as_completed
+            futs = [client.submit(run_batch, t, pure=False) for t in tl]
+            for f in as_completed(futs):
+                r = f.result()
+                rows += r
+                done += len(r)
+                if progress:
+                    progress(done, len(specs))
+    except KeyboardInterrupt as e:
+        rows.sort(key=lambda r: order[(r["case"], r["index"])])
+        e.rows = rows                  # type: ignore[attr-defined]
+        raise
     rows.sort(key=lambda r: order[(r["case"], r["index"])])
     return rows
 
@@ -390,7 +402,11 @@ def warm_up(client) -> None:
 
 
 def _warm() -> None:
+    import logging
+
     from rwdither.harness import simulation
+    # the tasks a stopped command leaves are cancelled when its client closes: expected, not a warning
+    logging.getLogger("distributed.worker.state_machine").setLevel(logging.ERROR)
     c = cfgmod.load().with_overrides({"scenario": {"duration_s": 2.0}})
     simulation.run([c])
 

@@ -1,12 +1,13 @@
 """``rwdither design``: the offset + dither design that minimises the p95 (or max) of the peak roll error
 over a Monte Carlo population of wheels (docs/montecarlo.md).
 
-    rwdither design [CONFIG | --from-log LOG] [--objective p95|max] [--n N] [--trials T]
+    rwdither design [CONFIG | --from-log LOG [--fit LIST]] [--objective p95|max] [--n N] [--trials T]
                     [--dispersions SET] [--vary SPEC]... [--workers W] [--scheduler ADDRESS]
                     [--write-config OUT.yaml] [--json]
 
 ``--from-log LOG`` identifies the wheel first (``rwdither identify``, e.g. on a logged coast-down) and
-centres the dispersions on the identified wheel. ``--write-config OUT.yaml`` writes the flight config
+centres the dispersions on the identified wheel; ``--fit LIST`` is identify's (``beta2,D`` for a
+zero-crossing log, whose motor drives the wheel through zero). ``--write-config OUT.yaml`` writes the flight config
 that flies the design (its compensation section is the design, case ``robust`` names it, case
 ``offset_dither`` is the same design) and ``OUT.bench.yaml``, the bench config naming it: ``rwdither
 sim OUT.yaml`` compares the design with ``uncompensated``; ``rwdither bench --emulated can
@@ -29,7 +30,9 @@ import yaml
 from rwdither.fsw import config as cfgmod
 from rwdither.fsw.config import ConfigError
 from rwdither.fsw.errors import RwditherError
+from rwdither.tools.cliutil import UsageError, input_file, output_file
 from rwdither.tools.montecarlo import add_population_args, client_for
+from rwdither.tools.signals import deferred, own_children, stop_line, stop_signals
 
 ROBUST_CONFIG = "robust.yaml"
 
@@ -41,6 +44,9 @@ def register(sub) -> None:
     p.add_argument("--from-log", default=None, metavar="LOG",
                    help="identify the wheel from this log first (rwdither identify) and design for it")
     p.add_argument("--wheel", type=int, default=None, metavar="N", help="with --from-log: the log's wheel N")
+    p.add_argument("--fit", default=None, metavar="LIST",
+                   help="with --from-log: the parameters to identify, comma separated (rwdither identify --fit; "
+                        "default beta1,beta2,D,alpha; beta2,D for a log whose motor drives the wheel through zero)")
     p.add_argument("--objective", choices=("p95", "max"), default="p95",
                    help="statistic of the peak roll error to minimise (default p95)")
     p.add_argument("--trials", type=int, default=48, help="designs to evaluate (default 48)")
@@ -57,8 +63,10 @@ class IdentifyFailed(RwditherError):
     pass
 
 
-def identified_config(log: str, wheel: int | None = None, config: str | None = None) -> tuple[cfgmod.Config, dict]:
-    """``rwdither identify LOG --write-config`` -> (the config with the identified wheel, identify's JSON)."""
+def identified_config(log: str, wheel: int | None = None, config: str | None = None,
+                      fit: str | None = None) -> tuple[cfgmod.Config, dict]:
+    """``rwdither identify LOG --write-config [--fit LIST]`` -> (the config with the identified wheel,
+    identify's JSON)."""
     from rwdither.tools import cli
     with tempfile.TemporaryDirectory() as d:
         out = Path(d) / "identified.yaml"
@@ -67,6 +75,8 @@ def identified_config(log: str, wheel: int | None = None, config: str | None = N
             argv += ["--wheel", str(wheel)]
         if config is not None:
             argv += ["--config", config]
+        if fit is not None:
+            argv += ["--fit", fit]
         buf, err = io.StringIO(), io.StringIO()
         with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(err):
             rc = cli.main(argv)
@@ -128,9 +138,16 @@ def main(args) -> int:
     from rwdither.harness import montecarlo as mc
     if args.n < 1 or args.trials < 1:
         raise ConfigError("--n and --trials must be >= 1")
+    if args.fit is not None and not args.from_log:
+        raise UsageError("--fit: the parameters identify fits from --from-log LOG; give --from-log")
+    input_file(args.from_log, "--from-log")
+    # every output checked before the search (minutes): a bad path costs nothing
+    if args.write_config:
+        for p in (args.write_config, bench_path_for(args.write_config)):
+            output_file(p, "--write-config", overwrite=True, protect=[args.config, args.from_log])
     ident = None
     if args.from_log:
-        cfg, ident = identified_config(args.from_log, args.wheel, args.config)
+        cfg, ident = identified_config(args.from_log, args.wheel, args.config, args.fit)
         file_disp = None
         source = f"wheel identified from {args.from_log}"
     else:
@@ -141,26 +158,35 @@ def main(args) -> int:
     disp = mc.resolve_dispersions(file_disp, args.dispersions, args.vary)
     ctx, _ = client_for(args)
     t0 = time.monotonic()
-    with ctx as client:
-        mc.warm_up(client)
-        res = dz.design(cfg, disp, n=args.n, trials=args.trials, generation=args.generation,
-                        objective=args.objective, seed=args.seed, client=client, start=not args.no_start,
-                        seeds=[] if args.no_start else dz.KNOWN,
-                        progress=lambda s: print(s, file=sys.stderr))
-        workers = mc.n_workers_of(client)
-    wall = time.monotonic() - t0
+    workers = 0
+    with own_children(), stop_signals() as stop:    # the cluster's processes end with the command
+        try:
+            with ctx as client:
+                mc.warm_up(client)
+                workers = mc.n_workers_of(client)
+                res = dz.design(cfg, disp, n=args.n, trials=args.trials, generation=args.generation,
+                                objective=args.objective, seed=args.seed, client=client, start=not args.no_start,
+                                seeds=[] if args.no_start else dz.KNOWN,
+                                progress=lambda s: print(s, file=sys.stderr))
+        except KeyboardInterrupt as e:
+            with deferred():            # the best so far, reported and written whole
+                return _report(args, cfg, disp, source, ident, getattr(e, "partial", None), workers,
+                               time.monotonic() - t0, stop)
+    return _report(args, cfg, disp, source, ident, res, workers, time.monotonic() - t0)
+
+
+def _report(args, cfg, disp, source: str, ident, res, workers: int, wall: float, stop=None) -> int:
+    """The results on stdout first, then the config files (a failing write still leaves the results),
+    then, for a stopped search (``stop``), the one stop line; -> the exit code."""
+    from rwdither.harness import design as dz
+    if res is None:                     # stopped before the first generation was through
+        print(stop_line("design", stop, f"no design evaluated of {args.trials}; nothing written"), file=sys.stderr)
+        return stop.exit_code()
     best = res.best
-    path = bench_path = None
-    if args.write_config:
-        hdr = (f"# compensation designed by rwdither design for {source}: objective {args.objective} of the peak\n"
-               f"# roll error over {args.n} dispersed runs (seed {args.seed}; "
-               + ", ".join(f"{p} {d.spec()}" for p, d in sorted(disp.items())) + ")\n"
-               f"# reproduce: rwdither {' '.join(sys.argv[1:]) if sys.argv[1:2] == ['design'] else 'design'}\n"
-               f"# {args.objective} {best.value:.3f} arcsec, median {best.peak['median']:.3f}, "
-               f"max {best.peak['max']:.3f}\n")
-        path = str(write_config(cfg, best.design, args.write_config, hdr))
-        bench_path = str(write_bench_config(path))
+    path = str(args.write_config) if args.write_config else None
+    bench_path = str(bench_path_for(path)) if path else None
     top = res.ranked[:max(1, args.top)]
+    done = f"stopped after {len(res.ranked)} of {args.trials} designs: the best so far; " if stop else ""
     if args.json:
         out = {"best": dz.flat(best.design, cfg), "objective": args.objective,
                "peak_roll_error_arcsec": best.peak, "stuck_s": best.stuck, "config_path": path,
@@ -173,29 +199,48 @@ def main(args) -> int:
                "dispersions": {p: d.spec() for p, d in sorted(disp.items())}}
         if ident is not None:
             out["identified"] = {k: ident[k] for k in ("beta1", "beta2", "D", "alpha")}
+        if stop is not None:
+            out.update({"stopped": stop.which().name, "trials_asked": args.trials})
         print(json.dumps(out, indent=2))
-        return 0
-    if ident is not None:
-        print("identified wheel: " + ", ".join(f"{k} {ident[k]:.5g}" for k in ("beta1", "beta2", "D", "alpha")))
-    print(f"rwdither design: {len(res.ranked)} designs x {args.n} runs, objective {args.objective}, "
-          f"{workers or 'no'} worker(s), {wall:.0f} s wall")
-    print()
-    print(f"{'#':<4}{'offset/b2':>10}{'window/LSB':>11}{'estim.':>7}{'sign rule':>14}{'dither':>26}"
-          f"{'median':>9}{'p95':>8}{'max':>8}{'stuck p95':>10}")
-    rows = top + ([res.start] if res.start and res.start not in top else [])
-    for k, e in enumerate(rows):
-        d = e.design
-        dith = (f"{d['dither_amplitude_x_beta2']:.2f} b2 {d['dither_freq_rad_s']:.1f} r/s {d['dither_placement'][:4]}"
-                if d["dither"] else "off")
-        tag = ("best" if k == 0 else str(k + 1)) + ("*" if e is res.start else "")
-        est = "on" if d["rate_estimator"] else "off"
-        print(f"{tag:<6}{d['offset_x_beta2']:>8.3f}{d['window_lsb']:>11.2f}{est:>7}"
-              f"{d['sign_rule']:>14}{dith:>26}{e.peak['median']:>9.2f}{e.peak['p95']:>8.2f}{e.peak['max']:>8.2f}"
-              f"{e.stuck['p95']:>10.1f}")
-    if res.start:
-        print("* the config's own design")
-    print()
+    else:
+        if ident is not None:
+            print("identified wheel: " + ", ".join(f"{k} {ident[k]:.5g}" for k in ("beta1", "beta2", "D", "alpha")))
+        print(f"rwdither design: {done}{len(res.ranked)} designs x {args.n} runs, objective {args.objective}, "
+              f"{workers or 'no'} worker(s), {wall:.0f} s wall")
+        print()
+        print(f"{'#':<4}{'offset/b2':>10}{'window/LSB':>11}{'estim.':>7}{'sign rule':>14}{'dither':>26}"
+              f"{'median':>9}{'p95':>8}{'max':>8}{'stuck p95':>10}")
+        rows = top + ([res.start] if res.start and res.start not in top else [])
+        for k, e in enumerate(rows):
+            d = e.design
+            dith = (f"{d['dither_amplitude_x_beta2']:.2f} b2 {d['dither_freq_rad_s']:.1f} r/s "
+                    f"{d['dither_placement'][:4]}" if d["dither"] else "off")
+            tag = ("best" if k == 0 else str(k + 1)) + ("*" if e is res.start else "")
+            est = "on" if d["rate_estimator"] else "off"
+            print(f"{tag:<6}{d['offset_x_beta2']:>8.3f}{d['window_lsb']:>11.2f}{est:>7}"
+                  f"{d['sign_rule']:>14}{dith:>26}{e.peak['median']:>9.2f}{e.peak['p95']:>8.2f}"
+                  f"{e.peak['max']:>8.2f}{e.stuck['p95']:>10.1f}")
+        if res.start:
+            print("* the config's own design")
+        print()
+    sys.stdout.flush()
     if path:
-        print(f"config: {path}; bench config: {bench_path}")
-        print(f"fly it: rwdither sim {path}; rwdither bench --emulated can {bench_path} --experiment zero-crossing")
+        hdr = (f"# compensation designed by rwdither design for {source}: objective {args.objective} of the peak\n"
+               f"# roll error over {args.n} dispersed runs (seed {args.seed}; "
+               + ", ".join(f"{p} {d.spec()}" for p, d in sorted(disp.items())) + ")\n"
+               + (f"# stopped ({stop.which().name}) after {len(res.ranked)} of {args.trials} designs: "
+                  f"the best of those\n" if stop else "")
+               + f"# reproduce: rwdither {' '.join(sys.argv[1:]) if sys.argv[1:2] == ['design'] else 'design'}\n"
+               f"# {args.objective} {best.value:.3f} arcsec, median {best.peak['median']:.3f}, "
+               f"max {best.peak['max']:.3f}\n")
+        write_config(cfg, best.design, path, hdr)
+        write_bench_config(path)
+        if not args.json:
+            print(f"config: {path}; bench config: {bench_path}")
+            print(f"fly it: rwdither sim {path}; rwdither bench --emulated can {bench_path} --experiment zero-crossing")
+    if stop is not None:
+        what = (f"best of {len(res.ranked)} of {args.trials} designs "
+                + (f"written to {path}" if path else "printed"))
+        print(stop_line("design", stop, what), file=sys.stderr)
+        return stop.exit_code()
     return 0

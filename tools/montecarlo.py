@@ -19,6 +19,8 @@ from pathlib import Path
 
 from rwdither.fsw import config as cfgmod
 from rwdither.fsw.config import ConfigError
+from rwdither.tools.cliutil import out_dir
+from rwdither.tools.signals import deferred, own_children, stop_line, stop_signals
 
 
 def register(sub) -> None:
@@ -104,15 +106,22 @@ def main(args) -> int:
     cases = args.case or list(cfg.cases) or [None]
     raws = {(c or "nominal"): mc.case_raw(cfg, c) for c in cases}
     specs = mc.population(raws, disp, args.n, args.seed)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = out_dir(args.out)             # before any run: a bad --out costs nothing
     ctx, _ = client_for(args)
-    with ctx as client:
-        workers = mc.n_workers_of(client)
-        mc.warm_up(client)
-        t0 = time.monotonic()
-        rows = mc.execute(specs, client=client, batch=args.batch,
-                          progress=Progress(f"montecarlo {len(raws)} case(s) x {args.n}"))
+    workers = 0
+    t0 = time.monotonic()
+    with own_children(), stop_signals() as stop:    # the cluster's processes end with the command
+        try:
+            with ctx as client:
+                workers = mc.n_workers_of(client)
+                mc.warm_up(client)
+                t0 = time.monotonic()
+                rows = mc.execute(specs, client=client, batch=args.batch,
+                                  progress=Progress(f"montecarlo {len(raws)} case(s) x {args.n}"))
+        except KeyboardInterrupt as e:
+            rows = getattr(e, "rows", [])
+            with deferred():
+                return _stopped(args, stop, rows, list(raws), disp, out, workers, time.monotonic() - t0)
         wall = time.monotonic() - t0
     sim_s = sum(float(s.values.get("scenario.duration_s", s.raw["scenario"]["duration_s"])) for s in specs)
     summary = mc.summarize(rows, list(raws))
@@ -144,3 +153,39 @@ def main(args) -> int:
     if figs:
         print("figures: " + ", ".join(figs))
     return 0
+
+
+def _summary_table(summary: dict) -> None:
+    print(f"{'case':<20}{'peak roll error [arcsec]':>30}{'stuck [s]':>27}")
+    print(f"{'':<20}{'median':>10}{'p95':>10}{'max':>10}{'median':>9}{'p95':>9}{'max':>9}")
+    f = lambda v, fmt: fmt.format(v) if v is not None else "-"  # noqa: E731
+    for c, s in summary.items():
+        pk, st = s["peak_roll_error_arcsec"], s["stuck_s"]
+        print(f"{c:<20}{f(pk['median'], '{:.2f}'):>10}{f(pk['p95'], '{:.2f}'):>10}{f(pk['max'], '{:.2f}'):>10}"
+              f"{f(st['median'], '{:.1f}'):>9}{f(st['p95'], '{:.1f}'):>9}{f(st['max'], '{:.1f}'):>9}")
+
+
+def _stopped(args, stop, rows: list, cases: list, disp: dict, out: Path, workers: int, wall: float) -> int:
+    """A stop signal (or Ctrl-C) mid-population: the runs finished so far go to the table and their
+    summary to stdout (no figures), then the one stop line on stderr; exit 128 + the signal."""
+    from rwdither.harness import montecarlo as mc
+    total = len(cases) * args.n
+    summary = mc.summarize(rows, cases)
+    table = str(mc.write_table(rows, out / "montecarlo.csv")) if rows else None
+    if args.json:
+        print(json.dumps({"n": args.n, "workers": workers, "wall_s": wall, "seed": args.seed,
+                          "dispersions": {p: d.spec() for p, d in sorted(disp.items())}, "cases": summary,
+                          "table": table, "figures": [], "stopped": stop.which().name,
+                          "runs_done": len(rows), "runs_total": total}, indent=2))
+    elif rows:
+        print(f"rwdither montecarlo: stopped after {len(rows)} of {total} runs ({len(cases)} case(s) x {args.n}), "
+              f"seed {args.seed}: statistics of the finished runs only")
+        print()
+        _summary_table(summary)
+        print()
+        print(f"table: {table}")
+    sys.stdout.flush()
+    what = (f"{len(rows)} of {total} runs finished, written to {table}" if rows
+            else f"no run of {total} finished, nothing written")
+    print(stop_line("montecarlo", stop, what), file=sys.stderr)
+    return stop.exit_code()

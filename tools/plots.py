@@ -75,10 +75,10 @@ def render(tasks: list, workers: int | None = None) -> list:
     child = ctx.Process(target=_render_share, args=(tasks, theirs, send), daemon=True)
     child.start()
     send.close()
+    done: dict = {}                 # bound before anything can interrupt: the finally below reads it
     try:
         for k in mine:
             out[k] = tasks[k][1](*tasks[k][2])
-        done = {}
         try:
             # {task: return value}, once the child is through; a child that failed or was killed
             # closes the pipe (EOFError), one that hangs is given up on
@@ -87,6 +87,8 @@ def render(tasks: list, workers: int | None = None) -> list:
         except EOFError:
             pass
     finally:
+        # every way out (Ctrl-C or a stop signal while this process draws included): the child
+        # is killed unless it answered, and reaped
         recv.close()
         if child.is_alive() and not done:
             child.kill()            # SIGKILL: a handler the child inherited cannot keep it alive

@@ -375,6 +375,9 @@ def _collect(pid: int, fd: int, deadline: float):
             if not b:
                 break
             chunks.append(b)
+    except BaseException:
+        why = "stopped"                 # Ctrl-C or a stop signal while waiting: killed, not waited for
+        raise
     finally:
         os.close(fd)
         if why:
@@ -646,8 +649,11 @@ def write_records(path: Path, meta: dict, columns: list[str], records: list, *, 
             if extra:
                 r = {**r, **{c: v[k] for c, v in extra.items()}}
             w.write({c: r[c] for c in columns})
-    finally:
+    except BaseException:
         w.close()
+        tmp.unlink(missing_ok=True)     # stopped or failed: no half-written temp file left beside it
+        raise
+    w.close()
     os.replace(tmp, path)
     return path
 
@@ -664,20 +670,28 @@ def _fail(msg: str) -> int:
 def main(args) -> int:
     from rwdither.drivers.replay import ReplayError
     from rwdither.fsw.telemetry.log import LogError
+    from rwdither.tools.signals import own_children, stop_line, stop_signals
 
-    try:
-        kind = log_kind(args.log)
-        if kind == "telemetry":
-            from rwdither.fsw.loop import paused_gc
-            with paused_gc():          # a day's log is millions of small objects: no collection passes
-                return _main_telemetry(args)
-        if kind == "can":
-            return _main_can(args)
-        return _main_tach_csv(args)
-    except (ReplayInputError, LogError, ReplayError) as e:   # ReplayError is a LogError
-        return _fail(str(e))
-    except cfgmod.ConfigError as e:
-        return _fail(f"config error: {e}")
+    # Ctrl-C, SIGTERM, SIGHUP: the pieces' processes killed and reaped, one line, exit 128 + the signal
+    with own_children(), stop_signals() as stop:
+        try:
+            kind = log_kind(args.log)
+            if kind == "telemetry":
+                from rwdither.fsw.loop import paused_gc
+                with paused_gc():          # a day's log is millions of small objects: no collection passes
+                    return _main_telemetry(args)
+            if kind == "can":
+                return _main_can(args)
+            return _main_tach_csv(args)
+        except (ReplayInputError, LogError, ReplayError) as e:   # ReplayError is a LogError
+            return _fail(str(e))
+        except cfgmod.ConfigError as e:
+            return _fail(f"config error: {e}")
+        except KeyboardInterrupt:
+            sys.stdout.flush()
+            print(stop_line("replay", stop, f"the replay of {args.log} did not finish: no comparison made, "
+                                            f"no result"), file=sys.stderr)
+            return stop.exit_code()
 
 
 def _other_config(args, meta: dict):

@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 
 from rwdither.fsw import config as cfgmod
-from rwdither.tools.signals import deferred, signal_name, stop_signals
+from rwdither.tools.signals import deferred, own_children, signal_name, stop_signals
 
 PAPER = {
     "uncompensated": {"peak_roll_error_arcsec": 61.0, "stuck_s": 30.0, "crossing_t_s": 620.0},
@@ -111,12 +111,10 @@ def main(args) -> int:
                 log_sinks.append(None)
         t0 = time.monotonic()
         bar = Progress(f"sim {len(cases)} case(s)", base.scenario.duration_s, unit="s simulated")
-        with stop_signals() as stop:      # SIGTERM / SIGHUP: stop, close (fsync) the logs, one line
+        with stop_signals() as stop:      # Ctrl-C, SIGTERM, SIGHUP: stop, close (fsync) the logs, one line
             try:
                 results = simulation.run(cfgs, progress=bar, sinks=[[s] if s else [] for s in log_sinks])
             except KeyboardInterrupt:
-                if stop.signum is None:
-                    raise                 # Ctrl-C: the command line's "interrupted" (130)
                 stopped = stop
         sim_wall = time.monotonic() - t0
     finally:
@@ -144,7 +142,18 @@ def main(args) -> int:
                  for name, r in res.items()]
         tasks += [(1.0, plots.comparison_figure, (res, out / "comparison.png")),
                   (1.0, plots.aliasing_figure, (base, out / "dither_aliasing.png"))]
-        for made in plots.render(tasks):
+        # a stop while drawing: the figure child killed and reaped, the logs (closed above) kept, one line
+        with own_children(), stop_signals() as stop:
+            try:
+                drawn = plots.render(tasks)
+            except KeyboardInterrupt:
+                stopped = stop
+        if stopped is not None:
+            logs = [str(w.path) for w in writers]
+            print(f"rwdither sim: stopped ({signal_name(stopped.which())}) while drawing the figures; "
+                  f"logs closed: {', '.join(logs) or 'none'}", file=sys.stderr)
+            return stopped.exit_code()
+        for made in drawn:
             figs += [str(f) for f in (made if isinstance(made, list) else [made])]
     wall = time.monotonic() - cli.STARTED_S       # the whole command: start-up, run, logs, figures
     if args.json:
