@@ -43,9 +43,11 @@ def signal_name(signum: int) -> str:
 
 
 @contextmanager
-def stop_signals() -> Iterator[StopSignal]:
+def stop_signals(sigint: bool = False) -> Iterator[StopSignal]:
     """SIGTERM and SIGHUP raise ``KeyboardInterrupt`` while the block runs (main thread only); the
-    yielded ``StopSignal`` says which one came."""
+    yielded ``StopSignal`` says which one came. ``sigint``: SIGINT is noted there too, so a block
+    can tell a stop from an error even when the ``KeyboardInterrupt`` surfaced as another exception
+    (one raised inside a module's import comes out as ``ImportError``)."""
     stop = StopSignal()
 
     def handler(signum: int, _frame) -> None:
@@ -53,7 +55,7 @@ def stop_signals() -> Iterator[StopSignal]:
             stop.signum = signum
             raise KeyboardInterrupt(signal_name(signum))
 
-    old = {s: signal.signal(s, handler) for s in STOP_SIGNALS}
+    old = {s: signal.signal(s, handler) for s in STOP_SIGNALS + ((signal.SIGINT,) if sigint else ())}
     try:
         yield stop
     finally:

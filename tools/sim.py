@@ -143,10 +143,12 @@ def main(args) -> int:
         tasks += [(1.0, plots.comparison_figure, (res, out / "comparison.png")),
                   (1.0, plots.aliasing_figure, (base, out / "dither_aliasing.png"))]
         # a stop while drawing: the figure child killed and reaped, the logs (closed above) kept, one line
-        with own_children(), stop_signals() as stop:
+        with own_children(), stop_signals(sigint=True) as stop:
             try:
                 drawn = plots.render(tasks)
-            except KeyboardInterrupt:
+            except BaseException:
+                if stop.signum is None:
+                    raise                 # an error of the figures, not a stop
                 stopped = stop
         if stopped is not None:
             logs = [str(w.path) for w in writers]
