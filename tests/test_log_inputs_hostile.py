@@ -171,6 +171,21 @@ def test_RPL_006_a_hostile_event_log_is_one_message(log_here, capsys, no_hang, k
     assert "offset.events.csv: cannot read event log: not a regular file" in err
 
 
+@pytest.mark.parametrize("argv", [("--update-reference",), ("--out", "o"), ("--diff", "--json")])
+def test_RPL_006_a_meta_nested_deep_in_one_key_is_one_message(log_here, capsys, argv):
+    """500 levels under ``case`` parse as JSON, but copying or rewriting the meta would run out of
+    stack: the reader refuses the meta line (it was a RecursionError in --update-reference)."""
+    ls = log_here.read_text().split("\n")
+    meta = json.loads(ls[1][len("# meta: "):])
+    meta["case"] = "@"
+    ls[1] = "# meta: " + json.dumps(meta).replace('"@"', "[" * 500 + "]" * 500)
+    log_here.write_text("\n".join(ls))
+    argv = tuple(str(log_here.parent / a) if a == "o" else a for a in argv)
+    rc, out, err = run_cli(capsys, log_here, *argv)
+    assert rc == 2 and out == "" and err.count("\n") == 1, err[-300:]
+    assert ":2: meta line nested deeper than 64 levels (under key 'case')" in err
+
+
 @pytest.mark.skipif(sys.platform != "linux", reason="pieces run in forked processes on Linux only")
 def test_RPL_008_checkpoints_that_do_not_restore_cost_a_rerun_never_a_traceback(log_here, short_log, capsys):
     """Malformed checkpoint states (Infinity, a list for event_counts, a nesting too deep to

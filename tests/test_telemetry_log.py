@@ -316,6 +316,8 @@ def edit(p: Path, lineno: int, new: str | None) -> None:
     (12, "0.07,9,0,\"1.0,2.0", r"malformed CSV"),
     (2, "# meta: " + "[" * 100000 + "]" * 100000, r":2: meta line is not usable JSON \(nested too deeply\)"),
     (2, "# meta: " + '{"a":' * 50000 + "1" + "}" * 50000, r":2: meta line is not usable JSON \(nested too deeply\)"),
+    (2, '# meta: {"purpose": "test", "case": ' + "[" * 65 + "]" * 65 + "}",
+     r":2: meta line nested deeper than 64 levels \(under key 'case'\)"),
     (2, '# meta: {"text_columns": [["x"]]}', r":2: meta 'text_columns' must be a list of column names"),
     (2, '# meta: {"text_columns": [1]}', r":2: meta 'text_columns' must be a list of column names"),
     (2, '# meta: {"text_columns": "x"}', r":2: meta 'text_columns' must be a list of column names"),
@@ -327,6 +329,13 @@ def test_TLM_LOG_003_bad_input_names_file_and_line(good, lineno, new, pattern):
     with pytest.raises(LogError, match=pattern) as e:
         read_log(good)
     assert str(good) in str(e.value)
+
+
+def test_TLM_LOG_003_a_meta_nested_to_the_limit_is_read(good):
+    ls = lines_of(good)
+    ls[1] = '# meta: {"case": ' + "[" * 63 + "]" * 63 + "}"
+    put(good, ls)
+    assert read_log(good).n_records == 10
 
 
 def test_TLM_LOG_003_a_header_line_beyond_the_cap_is_refused_not_read_on(tmp_path, monkeypatch):

@@ -728,6 +728,9 @@ def read_log(path: str | os.PathLike, *, allow_truncated: bool = True) -> LogDat
             raise _err(p, 2, "meta line is not usable JSON (nested too deeply)") from None
         if not isinstance(meta, dict):
             raise _err(p, 2, "meta line must hold a JSON object")
+        deep = _too_deep(meta, MAX_META_DEPTH)
+        if deep is not None:
+            raise _err(p, 2, f"meta line nested deeper than {MAX_META_DEPTH} levels (under key {short_repr(deep, 60)})")
         header = _decode(p, head[2], 3)
         if not header.endswith("\n"):
             raise _err(p, 3, "missing column header")
@@ -746,6 +749,24 @@ def read_log(path: str | os.PathLike, *, allow_truncated: bool = True) -> LogDat
     for w in warnings:
         log.warning("%s", w)
     return LogData(str(p), meta, columns, data, n, truncated, warnings)
+
+
+#: Deepest nesting of the meta line's JSON (the config and a hand-over state are 4 levels deep): a
+#: meta nested deeper is refused, so no code that walks it (a copy, a rewrite) runs out of stack.
+MAX_META_DEPTH = 64
+
+
+def _too_deep(obj: Any, limit: int) -> str | None:
+    """The top-level key under which ``obj`` (parsed JSON) nests deeper than ``limit``, or None."""
+    for key, top in obj.items():
+        stack = [(top, 2)]
+        while stack:
+            v, depth = stack.pop()
+            if isinstance(v, (dict, list)):
+                if depth > limit:
+                    return key
+                stack.extend((x, depth + 1) for x in (v.values() if isinstance(v, dict) else v))
+    return None
 
 
 #: Longest header line (magic, meta, column header) read, in bytes: a meta line is a few kB (the
