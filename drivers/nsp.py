@@ -227,15 +227,18 @@ class NspAddresses:
 @dataclass(frozen=True)
 class NspSetpoint:
     type: str = choice(*TYPES, doc="wire type of the write_mode setpoint")
-    torque_nm_per_lsb: float = num(gt=0, doc="N-m per LSB in torque mode")
-    speed_rad_s_per_lsb: float = num(gt=0, doc="rad/s per LSB in speed mode")
+    torque_nm_per_lsb: float = num(gt=0, ge=1e-12, le=1.0, doc="N-m per LSB in torque mode, 1 pN-m to 1 N-m "
+                                                              "(never zero or subnormal: a setpoint / LSB "
+                                                              "must not overflow)")
+    speed_rad_s_per_lsb: float = num(gt=0, ge=1e-9, le=10.0, doc="rad/s per LSB in speed mode, 1e-9 to 10")
 
 
 @dataclass(frozen=True)
 class NspField:
     name: str = text(doc="field name")
     type: str = choice(*TYPES, doc="wire type")
-    si_per_lsb: float = num(gt=0, doc="SI value of one LSB")
+    si_per_lsb: float = num(gt=0, ge=1e-12, le=1e6, doc="SI value of one LSB, 1e-12 to 1e6 (never zero or "
+                                                        "subnormal: a value / LSB must not overflow)")
     unit: str = text(doc="SI unit after scaling")
 
 
@@ -260,11 +263,15 @@ def _codes(data: Any, path: str, hi: int, required: tuple[str, ...]) -> dict[str
     return out
 
 
+F32_MAX = 3.4028234663852886e38
+
+
 def _pack_value(type_: str, raw: float) -> bytes:
-    """Pack one value, rounding to the nearest integer and saturating at the type's range."""
+    """Pack one value, rounding to the nearest integer and saturating at the type's range (f32:
+    finite values beyond its range saturate too; inf and nan pass as themselves)."""
     fmt = "<" + _STRUCT[type_]
     if type_ == "f32":
-        return struct.pack(fmt, raw)
+        return struct.pack(fmt, min(max(raw, -F32_MAX), F32_MAX) if math.isfinite(raw) else raw)
     lo, hi = _INT_RANGE[type_]
     if not math.isfinite(raw):
         raw = 0.0 if math.isnan(raw) else (hi if raw > 0 else lo)
@@ -373,10 +380,18 @@ class NspTable:
         """
         lsb = self.setpoint_lsb(mode_name)
         raw = setpoint_si / lsb if math.isfinite(setpoint_si) else 0.0
-        if limit_si is not None:
-            lim = math.floor(abs(limit_si) / lsb)
-            raw = min(max(round(raw), -lim), lim)
+        if limit_si is not None and not math.isnan(limit_si):
+            lim = abs(limit_si) / lsb
+            if math.isfinite(lim):        # an infinite limit is no limit: the wire type saturates
+                lim = math.floor(lim)
+                raw = round(min(max(raw, -lim), lim))
         return bytes((self.modes[mode_name],)) + _pack_value(self.setpoint.type, raw)
+
+    def setpoint_range_si(self, mode_name: str) -> float:
+        """Largest |setpoint| the wire type carries in ``mode_name`` (SI: N-m in torque mode)."""
+        t = self.setpoint.type
+        top = F32_MAX if t == "f32" else min(-_INT_RANGE[t][0], _INT_RANGE[t][1])
+        return top * self.setpoint_lsb(mode_name)
 
     @property
     def mode_payload_bytes(self) -> int:
@@ -420,7 +435,8 @@ class NspTable:
 
 @dataclass(frozen=True)
 class _Kt:
-    torque_per_amp_nm_a: float = num(ge=0, doc="N-m per A; 0 = current not mapped to torque")
+    torque_per_amp_nm_a: float = num(ge=0, le=100.0, doc="N-m per A (at most 100); 0 = current not mapped to "
+                                                          "torque")
 
 
 def describe(pkt: Packet, table: NspTable | None = None) -> str:

@@ -57,7 +57,9 @@ class SerialWheelParams:
     address: int = integer(ge=0, le=255, doc="NSP address of this wheel")
     poll_hz: float = num(ge=20, le=100, doc="poll cycle rate")
     reply_timeout_s: float = num(gt=0, le=0.5, doc="wait for each reply")
-    torque_limit_nm: float = num(gt=0, doc="driver clamp on |setpoint| before encoding")
+    torque_limit_nm: float = num(gt=0, ge=1e-6, le=100.0, doc="driver clamp on |setpoint| before encoding, 1 uN-m "
+                                                              "to 100 N-m; at least one torque LSB and within "
+                                                              "the setpoint's wire range (NspWheel checks)")
     max_consecutive_errors: int = integer(ge=1, le=10_000, doc="failed cycles in a row -> fault 'errors'")
     silent_timeout_s: float = num(gt=0, doc="no byte from the wheel this long -> fault 'silent'")
 
@@ -78,6 +80,18 @@ class SerialWheelParams:
         if not isinstance(data, Mapping):
             raise ConfigError(f"{path}: must be a mapping")
         return build_table(cls, {**cls.DEFAULTS, **data}, path)
+
+
+def check_torque_scaling(params: SerialWheelParams, table: NspTable, path: str = "serial_wheel") -> None:
+    """The torque limit must be encodable: at least one LSB (else every command rounds to 0 N-m) and
+    within the setpoint type's range (else the wire saturates below the limit and loses the value)."""
+    lim = params.torque_limit_nm
+    lsb = table.setpoint_lsb("torque")
+    top = table.setpoint_range_si("torque")
+    if not lsb <= lim <= top:
+        raise ConfigError(f"{path}.torque_limit_nm: {lim:g} N-m must be within [{lsb:g}, {top:g}] N-m: at least one "
+                          f"torque LSB (nsp.setpoint.torque_nm_per_lsb) and no more than the {table.setpoint.type} "
+                          f"setpoint carries")
 
 
 class NspTransport(Protocol):
@@ -164,6 +178,7 @@ class NspWheel:
 
     def __init__(self, params: SerialWheelParams, table: NspTable, tach_format: TachFormat, clock: Clock,
                  threaded: bool = True, transport: NspTransport | None = None) -> None:
+        check_torque_scaling(params, table)
         self.params = params
         self.table = table
         self.tach_format = tach_format

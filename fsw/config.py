@@ -105,6 +105,22 @@ def text(doc: str = "") -> Any:
     return field(metadata=_spec(kind="str", doc=doc))
 
 
+def range_text(s: Mapping[str, Any]) -> str:
+    """A field's range in interval notation (``[1e-06, 1000]``, ``[0, 1)``), "" unless bounded both ways."""
+    lo = max((b for b in (s.get("gt"), s.get("ge")) if b is not None), default=None)
+    hi = min((b for b in (s.get("lt"), s.get("le")) if b is not None), default=None)
+    if lo is None or hi is None:
+        return ""
+    left = "(" if s.get("ge") is None or (s.get("gt") is not None and s["gt"] >= s["ge"]) else "["
+    right = ")" if s.get("le") is None or (s.get("lt") is not None and s["lt"] <= s["le"]) else "]"
+    return f"{left}{lo:g}, {hi:g}{right}"
+
+
+def _out_of_range(path: str, rule: str, v: Any, s: Mapping[str, Any]) -> ConfigError:
+    rng = range_text(s)
+    return ConfigError(f"{path}: must be {rule}, got {v:g}" + (f" (range {rng})" if rng else ""))
+
+
 def _check_num(path: str, v: Any, s: Mapping[str, Any]) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise ConfigError(f"{path}: must be a number, got {short_repr(v)}")
@@ -113,15 +129,16 @@ def _check_num(path: str, v: Any, s: Mapping[str, Any]) -> float:
     except OverflowError:   # an integer beyond float range
         raise ConfigError(f"{path}: must be finite (|x| < 1.8e308), got {short_repr(v)}") from None
     if not math.isfinite(v):
-        raise ConfigError(f"{path}: must be finite, got {v!r}")
+        rng = range_text(s)
+        raise ConfigError(f"{path}: must be finite, got {v!r}" + (f" (range {rng})" if rng else ""))
     if s.get("gt") is not None and not v > s["gt"]:
-        raise ConfigError(f"{path}: must be > {s['gt']:g}, got {v:g}")
+        raise _out_of_range(path, f"> {s['gt']:g}", v, s)
     if s.get("ge") is not None and not v >= s["ge"]:
-        raise ConfigError(f"{path}: must be >= {s['ge']:g}, got {v:g}")
+        raise _out_of_range(path, f">= {s['ge']:g}", v, s)
     if s.get("lt") is not None and not v < s["lt"]:
-        raise ConfigError(f"{path}: must be < {s['lt']:g}, got {v:g}")
+        raise _out_of_range(path, f"< {s['lt']:g}", v, s)
     if s.get("le") is not None and not v <= s["le"]:
-        raise ConfigError(f"{path}: must be <= {s['le']:g}, got {v:g}")
+        raise _out_of_range(path, f"<= {s['le']:g}", v, s)
     return v
 
 
@@ -132,10 +149,11 @@ def _check(path: str, v: Any, s: Mapping[str, Any]) -> Any:
     if kind == "int":
         if isinstance(v, bool) or not isinstance(v, int):
             raise ConfigError(f"{path}: must be an integer, got {short_repr(v)}")
+        rng = f" (range {s['ge']}..{s['le']})" if s.get("ge") is not None and s.get("le") is not None else ""
         if s.get("ge") is not None and v < s["ge"]:
-            raise ConfigError(f"{path}: must be >= {s['ge']}, got {short_repr(v)}")
+            raise ConfigError(f"{path}: must be >= {s['ge']}, got {short_repr(v)}{rng}")
         if s.get("le") is not None and v > s["le"]:
-            raise ConfigError(f"{path}: must be <= {s['le']}, got {short_repr(v)}")
+            raise ConfigError(f"{path}: must be <= {s['le']}, got {short_repr(v)}{rng}")
         return v
     if kind == "bool":
         if not isinstance(v, bool):
@@ -179,6 +197,19 @@ def build_table(cls: type, data: Any, path: str) -> Any:
     return obj
 
 
+def field_spec(cls: type, name: str) -> Mapping[str, Any] | None:
+    """The spec (kind and bounds) of field ``name`` of table ``cls``, None if it has none."""
+    for f in fields(cls):
+        if f.name == name:
+            return f.metadata.get("spec")
+    return None
+
+
+def check_value(path: str, v: Any, spec: Mapping[str, Any]) -> Any:
+    """``v`` as a field of ``spec`` loads it (a number as float, a list as tuple), or ConfigError naming ``path``."""
+    return _check(path, v, spec)
+
+
 # --------------------------------------------------------------------------------------------
 # Tables
 # --------------------------------------------------------------------------------------------
@@ -190,24 +221,28 @@ from rwdither.fsw.units import RAD_S_PER_RPM as RPM  # noqa: E402  (rpm -> rad/s
 class WheelParams:
     """Reaction wheel plant (paper Table 1) and its drive electronics limits."""
 
-    inertia_kg_m2: float = num(gt=0, ge=1e-6, doc="rotor inertia J; >= 1e-6 kg m^2, below the smallest "
-                                                 "CubeSat wheels (~1e-5), so a typo or a subnormal "
-                                                 "value is refused instead of dividing by ~0")
-    viscous_nm_s_rad: float = num(ge=0, doc="bearing viscous friction D")
-    beta1_per_nm_rad: float = num(gt=0, doc="Dahl rest-slope parameter beta1")
-    beta2_nm: float = num(gt=0, doc="coulomb friction beta2")
+    inertia_kg_m2: float = num(gt=0, ge=1e-6, le=1e3, doc="rotor inertia J; >= 1e-6 kg m^2, below the smallest "
+                                                         "CubeSat wheels (~1e-5), so a typo or a subnormal "
+                                                         "value is refused instead of dividing by ~0; <= 1e3 "
+                                                         "(a hundred times a large CMG rotor)")
+    viscous_nm_s_rad: float = num(ge=0, le=10.0, doc="bearing viscous friction D (<= 10 N-m-s/rad: 1000 times "
+                                                     "Table 1's)")
+    beta1_per_nm_rad: float = num(gt=0, ge=1e-3, doc="Dahl rest-slope parameter beta1 (>= 1e-3); its upper "
+                                                     "bound is the plant step's RK4 stability (plant.dt_s)")
+    beta2_nm: float = num(gt=0, ge=1e-9, le=10.0, doc="coulomb friction beta2, 1 nN-m to 10 N-m")
     alpha: float = num(ge=0, lt=1, doc="tanh smoothing: sgn(w) ~ tanh(w/(1-alpha))")
     signum_rate_unit: str = choice("rad_s", "rpm", doc="unit of w inside tanh(w/(1-alpha))")
     friction_model: str = choice("dahl", "dahl_literal", "coulomb",
                                  doc="dahl: sign-preserving Dahl; dahl_literal: Eq. 3 as printed; "
                                      "coulomb: beta2*tanh(w/coulomb_smoothing_rad_s) + viscous")
-    coulomb_smoothing_rad_s: float = num(gt=0, doc=(
+    coulomb_smoothing_rad_s: float = num(gt=0, ge=1e-9, le=1e3, doc=(
         "rate scale w_s of the coulomb model's beta2*tanh(w/w_s) (unused by the Dahl models). "
         "1e-4 rad/s (configs/paper.yaml) puts the zero-crossing times within 0.5 % of Basilisk's "
         "Coulomb wheel and within 1.5 % of the sharp-sign limit; 1e-3 leaves zero 6-15 % early "
-        "(docs/physics.md, 'Coulomb option'). The plant sub-steps the stiff tanh itself."))
-    motor_torque_limit_nm: float = num(gt=0, doc="motor torque capacity")
-    max_speed_rpm: float = num(gt=0, doc="speed limit; the drive removes torque that would exceed it")
+        "(docs/physics.md, 'Coulomb option'). The plant sub-steps the stiff tanh itself. 1e-9 to 1e3."))
+    motor_torque_limit_nm: float = num(gt=0, ge=1e-6, le=100.0, doc="motor torque capacity, 1 uN-m to 100 N-m")
+    max_speed_rpm: float = num(gt=0, ge=1.0, le=1e5, doc="speed limit, 1 to 1e5 rpm; the drive removes torque "
+                                                        "that would exceed it")
 
     @property
     def signum_scale(self) -> float:
@@ -233,7 +268,7 @@ class WheelParams:
 @dataclass(frozen=True)
 class TachParams:
     magnitude_bits: int = integer(ge=1, le=24)
-    full_scale_rpm: float = num(gt=0)
+    full_scale_rpm: float = num(gt=0, ge=1.0, le=1e5, doc="rate of the largest code, 1 to 1e5 rpm")
     quantization: str = choice("truncate", "round")
 
 
@@ -244,13 +279,16 @@ class VehicleParams:
     inertia_kg_m2: tuple = vec(3, gt=0, ge=1e-4, le=1e9,
                                doc="principal inertias x (yaw), y (roll), z (pitch); 1e-4 kg m^2 (under a "
                                    "1U CubeSat's ~2e-3) to 1e9 (ten times the ISS's ~1e8)")
-    orbit_rate_rad_s: float = num(ge=0)
-    mode_frequency_rad_s: float = num(gt=0, doc="flexible mode frequency")
+    orbit_rate_rad_s: float = num(ge=0, le=0.01, doc="orbit rate; <= 0.01 rad/s (a 10-minute orbit; low Earth "
+                                                    "orbit is 1.1e-3)")
+    mode_frequency_rad_s: float = num(gt=0, ge=1e-3, le=1e3, doc="flexible mode frequency, 1e-3 to 1e3 rad/s")
     mode_frequency_basis: str = choice("free", "fixed_base",
                                        doc="free: the coupled vehicle oscillates at mode_frequency; "
                                            "fixed_base: it is the cantilever frequency in the modal equation")
     mode_damping: float = num(ge=0, lt=1)
-    mode_coupling_sqrt_kg_m2: tuple = vec(3, doc="hybrid-coordinate coupling delta (x, y, z)")
+    mode_coupling_sqrt_kg_m2: tuple = vec(3, ge=-1e5, le=1e5,
+                                          doc="hybrid-coordinate coupling delta (x, y, z), |delta| <= 1e5 "
+                                              "(delta^2 must stay below the inertia, at most 1e9)")
     gravity_gradient: bool = flag()
 
     def validate(self, path: str) -> None:
@@ -267,16 +305,19 @@ class ControllerParams:
     """Three-axis attitude controller and flight-software limits."""
 
     rate_hz: float = num(ge=2, le=5, doc="control rate group frequency")
-    bandwidth_rad_s: float = num(gt=0, doc="closed-loop natural frequency of each axis; must be below the "
+    bandwidth_rad_s: float = num(gt=0, ge=1e-6, doc="closed-loop natural frequency of each axis (>= 1e-6); "
+                                                    "must be below the "
                                            "control rate's Nyquist frequency pi*rate_hz (a sampled loop "
                                            "cannot have a higher one)")
-    damping_ratio: float = num(gt=0)
-    integral_time_s: float = num(gt=0, doc="ki = kp / integral_time_s; at least one control period "
-                                           "(1/rate_hz): a shorter one makes the discrete integrator "
-                                           "overshoot every cycle")
+    damping_ratio: float = num(gt=0, le=10.0, doc="closed-loop damping ratio, (0, 10]")
+    integral_time_s: float = num(gt=0, le=1e9, doc="ki = kp / integral_time_s; at least one control period "
+                                                   "(1/rate_hz): a shorter one makes the discrete integrator "
+                                                   "overshoot every cycle; at most 1e9 s")
     gyroscopic_ff: bool = flag(doc="feed forward w x (I w + h)")
-    torque_limit_nm: float = num(gt=0, doc="flight-software command limit per wheel")
-    tach_timeout_s: float = num(gt=0, doc="a tach sample older than this is stale -> zero torque")
+    torque_limit_nm: float = num(gt=0, ge=1e-6, le=100.0, doc="flight-software command limit per wheel, "
+                                                              "1 uN-m to 100 N-m")
+    tach_timeout_s: float = num(gt=0, ge=1e-3, le=3600.0, doc="a tach sample older than this is stale -> zero "
+                                                              "torque; 1 ms to 1 h")
     command_delay: str = choice("none", "one_cycle",
                                 doc="none: command computed from the t_k sample acts from t_k; "
                                     "one_cycle: it acts from t_(k+1)")
@@ -298,18 +339,19 @@ class CompensationParams:
 
     wheels: tuple = flags(3, doc="per wheel: compensation on")
     viscous_ff: bool = flag(doc="add D_est * w_meas at every rate")
-    viscous_nm_s_rad: float = num(ge=0)
+    viscous_nm_s_rad: float = num(ge=0, le=10.0, doc="D_est, as wheel.viscous_nm_s_rad")
     coulomb_ff: bool = flag(doc="add coulomb_nm*sign(w_meas) outside the window")
-    coulomb_nm: float = num(ge=0)
+    coulomb_nm: float = num(ge=0, le=10.0, doc="beta2_est, at most 10 N-m as wheel.beta2_nm")
     offset: bool = flag(doc="add offset_nm * sign inside the window (C1)")
-    offset_nm: float = num(ge=0)
-    window_rad_s: float = num(gt=0, doc="window half-width: active while |w_meas| < window")
+    offset_nm: float = num(ge=0, le=10.0, doc="C1, at most 10 N-m")
+    window_rad_s: float = num(gt=0, ge=1e-9, le=1e4, doc="window half-width: active while |w_meas| < window; "
+                                                         "1e-9 to 1e4 rad/s")
     rate_estimator: bool = flag(doc="estimate the rate inside the window for the viscous feed-forward")
     sign_rule: str = choice("command", "last_nonzero", "sign_bit", "estimate",
                             doc="sign of the offset while the tach reads within the window")
     dither: bool = flag(doc="add C2 sin(gamma t) inside the window")
-    dither_amplitude_nm: float = num(ge=0)
-    dither_freq_rad_s: float = num(gt=0)
+    dither_amplitude_nm: float = num(ge=0, le=10.0, doc="C2, at most 10 N-m")
+    dither_freq_rad_s: float = num(gt=0, ge=1e-3, le=1e5, doc="gamma, 1e-3 to 1e5 rad/s")
     dither_placement: str = choice("electronics", "fsw")
 
 
@@ -323,11 +365,12 @@ class PlantParams:
 
 @dataclass(frozen=True)
 class SensorParams:
-    attitude_noise_rad: float = num(ge=0)
-    rate_noise_rad_s: float = num(ge=0)
-    attitude_quantum_rad: float = num(ge=0, doc="0 = no quantization")
-    tach_noise_rad_s: float = num(ge=0, doc="Gaussian rate noise before the tach quantizes (0 = off)")
-    seed: int = integer(ge=0)
+    attitude_noise_rad: float = num(ge=0, le=1.0, doc="1-sigma attitude sensor noise, at most 1 rad")
+    rate_noise_rad_s: float = num(ge=0, le=1.0, doc="1-sigma rate sensor noise, at most 1 rad/s")
+    attitude_quantum_rad: float = num(ge=0, le=1.0, doc="0 = no quantization; at most 1 rad")
+    tach_noise_rad_s: float = num(ge=0, le=1e3, doc="Gaussian rate noise before the tach quantizes (0 = off); "
+                                                    "at most 1e3 rad/s")
+    seed: int = integer(ge=0, le=2 ** 63 - 1)
 
 
 @dataclass(frozen=True)
@@ -337,8 +380,8 @@ class ScenarioParams:
     t0_s: float = num(ge=0, le=1e9, doc="mission time of the first cycle (<= 1e9 s, 32 years, so a "
                                         "cycle's time keeps sub-microsecond resolution)")
     wheel_speed_rpm: tuple = vec(3, doc="initial wheel speeds (yaw, roll, pitch); within +/- wheel.max_speed_rpm")
-    initial_attitude_error_rad: tuple = vec(3)
-    initial_rate_error_rad_s: tuple = vec(3)
+    initial_attitude_error_rad: tuple = vec(3, ge=-math.pi, le=math.pi, doc="per axis, within +/- pi rad")
+    initial_rate_error_rad_s: tuple = vec(3, ge=-10.0, le=10.0, doc="per axis, within +/- 10 rad/s")
 
 
 SECTIONS: dict[str, type] = {
@@ -405,6 +448,10 @@ def config_hash(raw: Mapping[str, Any]) -> str:
 #: RK4 is stable for a linear mode while |lambda| dt stays inside its stability region, which
 #: reaches 2*sqrt(2) = 2.83 on the imaginary axis and 2.79 on the real one.
 RK4_STABLE_LAMBDA_DT = 2.78
+#: The plant's sub-step rule for the coulomb model (sim.kernels.COULOMB_H_LAMBDA: h * lambda <= 0.5)
+#: and the most sub-steps per plant step a config may ask of it (a run then takes hours, not years).
+COULOMB_H_LAMBDA = 0.5
+MAX_COULOMB_SUBSTEPS = 10_000
 
 
 def wheel_mode_rad_s(w: WheelParams) -> float:
@@ -439,6 +486,26 @@ def _check_tables(t: Mapping[str, Any]) -> None:
         raise ConfigError(f"plant.dt_s: too long for the wheel's friction dynamics: dt * |lambda| = "
                           f"{dt:g} s * {lam:.4g} rad/s = {lam * dt:.3g} must be < {RK4_STABLE_LAMBDA_DT} "
                           f"(RK4 stability); use dt_s < {RK4_STABLE_LAMBDA_DT / lam:.3g}")
+    v = t["vehicle"]
+    mode = v.mode_frequency_rad_s
+    if v.mode_frequency_basis == "fixed_base":      # the free vehicle's mode is faster: Om / sqrt(1 - sum d^2/I)
+        s = sum(di * di / ii for di, ii in zip(v.mode_coupling_sqrt_kg_m2, v.inertia_kg_m2, strict=True))
+        mode /= math.sqrt(1.0 - s)
+    if not mode * dt < RK4_STABLE_LAMBDA_DT:
+        raise ConfigError(f"plant.dt_s: too long for the vehicle's flexible mode: dt * w_mode = {dt:g} s * "
+                          f"{mode:.4g} rad/s = {mode * dt:.3g} must be < {RK4_STABLE_LAMBDA_DT} (RK4 stability); "
+                          f"use dt_s < {RK4_STABLE_LAMBDA_DT / mode:.3g} or a lower vehicle.mode_frequency_rad_s")
+    w = t["wheel"]
+    if w.friction_model == "coulomb":
+        # the plant sub-steps the coulomb model's stiff tanh (sim.kernels.substeps: h * lambda <= 0.5)
+        stiff = (w.beta2_nm / w.coulomb_smoothing_rad_s + w.viscous_nm_s_rad) / w.inertia_kg_m2
+        n_sub = dt * stiff / COULOMB_H_LAMBDA
+        if not n_sub <= MAX_COULOMB_SUBSTEPS:
+            room = MAX_COULOMB_SUBSTEPS * COULOMB_H_LAMBDA * w.inertia_kg_m2 / dt - w.viscous_nm_s_rad
+            hint = f"use coulomb_smoothing_rad_s >= {w.beta2_nm / room:.3g}" if room > 0 else "use a shorter dt_s"
+            raise ConfigError(f"wheel.coulomb_smoothing_rad_s: the coulomb model's tanh would take {n_sub:.3g} RK4 "
+                              f"sub-steps per plant step (plant.dt_s {dt:g} s; at most {MAX_COULOMB_SUBSTEPS}); "
+                              f"{hint}")
 
 
 _CASE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}")
@@ -585,31 +652,45 @@ def paper_mapping() -> Any:
     return copy.deepcopy(_paper_mapping_cached())
 
 
+def load_yaml_file(path: str | Path, what: str = "config") -> Any:
+    """The parsed YAML of a config-like file, or one ``ConfigError`` naming the file: missing,
+    unreadable, binary (not UTF-8 text), too large or not valid YAML."""
+    p = Path(path)
+    return load_yaml_text(read_text_file(p, what), str(p))
+
+
+def merge_base(data: Any, path: str | Path) -> Any:
+    """A config file's mapping over the base it names (``base: paper`` or a file beside it, one
+    level only); ``data`` as is when it names none."""
+    p = Path(path)
+    if not (isinstance(data, Mapping) and "base" in data):
+        return data
+    base_name = data["base"]
+    rest = {k: v for k, v in data.items() if k != "base"}
+    if base_name == "paper":
+        base = paper_mapping()
+    else:
+        if not isinstance(base_name, str) or not base_name:
+            raise ConfigError(f"{p}: base: must be 'paper' or a file name, got {short_repr(base_name)}")
+        bp = (p.parent / base_name)
+        if not bp.is_file():
+            raise ConfigError(f"{p}: base: {short_repr(base_name)}: no such config file "
+                              f"({short_repr(str(bp), 200)})")
+        base = load_yaml_file(bp)
+        if isinstance(base, Mapping) and "base" in base:
+            raise ConfigError(f"{p}: base: {short_repr(base_name)} names a base itself (one level only)")
+    if not isinstance(base, Mapping):
+        raise ConfigError(f"{p}: base: {short_repr(base_name)} is not a mapping of sections")
+    return deep_merge(dict(base), rest)
+
+
 def load(path: str | Path | None = None) -> Config:
     """Load and validate a config file; ``None`` loads the embedded paper scenario."""
     if path is None:
         return from_mapping(paper_mapping())
     p = Path(path)
-    data = load_yaml_text(read_text_file(p), str(p))
-    if isinstance(data, Mapping) and "base" in data:
-        # A config may name a base ("base: paper" or a path) and override parts of it.
-        base_name = data["base"]
-        rest = {k: v for k, v in data.items() if k != "base"}
-        if base_name == "paper":
-            base = paper_mapping()
-        else:
-            if not isinstance(base_name, str) or not base_name:
-                raise ConfigError(f"{p}: base: must be 'paper' or a file name, got {short_repr(base_name)}")
-            bp = (p.parent / base_name)
-            if not bp.is_file():
-                raise ConfigError(f"{p}: base: {short_repr(base_name)}: no such config file "
-                                  f"({short_repr(str(bp), 200)})")
-            base = load_yaml_text(read_text_file(bp), str(bp))
-            if isinstance(base, Mapping) and "base" in base:
-                raise ConfigError(f"{p}: base: {short_repr(base_name)} names a base itself (one level only)")
-        if not isinstance(base, Mapping):
-            raise ConfigError(f"{p}: base: {short_repr(base_name)} is not a mapping of sections")
-        data = deep_merge(dict(base), rest)
+    # A config may name a base ("base: paper" or a path) and override parts of it.
+    data = merge_base(load_yaml_file(p), p)
     try:
         return from_mapping(data)
     except ConfigError as e:

@@ -10,6 +10,10 @@ its own one-line error, never another exception and never a hang.
           logs written by python-can's own writers -> frames or CanLogError
   PRP-005 ``read_tach_csv`` on generated and mutated CSV -> LogData or LogError
   PRP-006 ``NspTable.load`` on mutated ``configs/nsp.yaml`` -> NspTable or ConfigError
+  PRP-007 any float (huge, subnormal, negative) in any number field, or any combination of them ->
+          Config or one ConfigError line naming a field; never an overflow
+  PRP-008 any LSB in the NSP table -> NspTable or ConfigError; with an accepted table, any setpoint
+          and limit pack and unpack to a finite value within the limit
 
 Each example runs under a hang guard (``no_hang``: SIGALRM far above the example's need, so an
 endless loop fails the test instead of stopping the suite; no speed is asserted).
@@ -363,3 +367,60 @@ def test_PRP_006_nsp_table_mutated(data):
             one_line(e)
         else:
             assert isinstance(t, NspTable)
+
+
+# ----------------------------------------------------------------------------------------------
+# PRP-007 / 008 bounds
+# ----------------------------------------------------------------------------------------------
+
+NUMBER_FIELDS = [(sec, key) for sec, key in FIELDS if isinstance(PAPER[sec][key], (float, list))
+                 and all(isinstance(x, float) for x in (PAPER[sec][key] if isinstance(PAPER[sec][key], list)
+                                                        else [PAPER[sec][key]]))]
+any_float = st.one_of(st.floats(allow_nan=False, allow_infinity=False),
+                      st.floats(allow_subnormal=True, min_value=-1e-300, max_value=1e-300),
+                      st.sampled_from([1e300, -1e300, 1.7976931348623157e308, 5e-324, 1e-320, 0.0, -0.0]))
+
+
+@settings(max_examples=400, **SETTINGS)
+@given(st.lists(st.tuples(st.sampled_from(NUMBER_FIELDS), any_float, st.integers(0, 2)), min_size=1, max_size=4))
+def test_PRP_007_any_float_in_any_number_field(changes):
+    d = copy.deepcopy(PAPER)
+    for (sec, key), x, i in changes:
+        if isinstance(d[sec][key], list):
+            d[sec][key][i] = x
+        else:
+            d[sec][key] = x
+    try:
+        with no_hang(10.0):
+            cfg = config.from_mapping(d)
+    except ConfigError as e:
+        one_line(e)
+        assert str(e).split(":")[0].split("[")[0] in {f"{s}.{k}" for s, k in FIELDS}, str(e)
+    else:
+        # what loads is usable: the derived quantities are finite numbers
+        assert math.isfinite(cfg.wheel.rest_stiffness_nm_rad) and math.isfinite(cfg.wheel.rest_frequency_rad_s)
+        assert math.isfinite(config.wheel_mode_rad_s(cfg.wheel)) and math.isfinite(cfg.tach_format().lsb_rad_s)
+
+
+NSP_TABLE = yaml.safe_load(NSP_TEXT)
+
+
+@settings(max_examples=300, **SETTINGS)
+@given(st.sampled_from(["i32", "i16", "i8", "f32", "u16"]), any_float, any_float,
+       st.floats(), st.one_of(st.none(), st.floats()))
+def test_PRP_008_nsp_scaling(type_, lsb, field_lsb, setpoint, limit):
+    d = copy.deepcopy(NSP_TABLE)
+    d["setpoint"].update(type=type_, torque_nm_per_lsb=lsb)
+    d["telemetry"]["fields"][2]["si_per_lsb"] = field_lsb
+    try:
+        t = NspTable.from_mapping(d)
+    except ConfigError as e:
+        one_line(e)
+        return
+    assert 1e-12 <= t.setpoint_lsb("torque") <= 1.0
+    mode, v = t.unpack_mode(t.pack_mode("torque", setpoint, limit))
+    assert mode == "torque" and math.isfinite(v)
+    if limit is not None and math.isfinite(limit):
+        assert abs(v) <= abs(limit)
+    speed = t.unpack_telemetry(t.pack_telemetry({"speed": setpoint if math.isfinite(setpoint) else 0.0}))["speed"]
+    assert math.isfinite(speed)

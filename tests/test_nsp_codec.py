@@ -1,6 +1,7 @@
 """NSP codec: CRC, SLIP framing, control byte, streaming decoder, protocol table (drivers/nsp.py)."""
 from __future__ import annotations
 
+import math
 import random
 import time
 
@@ -353,3 +354,72 @@ def test_NSP_005_frame_limit_does_not_depend_on_read_chunking():
     got = huge.feed(good + encode_packet(1, 2, 3, data=bytes(100_000)) + good)
     assert [p.data for p in got] == [b"ok", b"ok"]
     assert huge.counters["oversize_frames"] == 1
+
+
+# ---------------------------------------------------------------------------------------------
+# NSP-006 scaling bounds: no LSB that overflows the conversion or loses the value
+# ---------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("where, value, needle", [
+    ("setpoint.torque_nm_per_lsb", 1e-320, "nsp.setpoint.torque_nm_per_lsb: must be >= 1e-12"),
+    ("setpoint.torque_nm_per_lsb", 5e-324, "nsp.setpoint.torque_nm_per_lsb: must be >= 1e-12"),
+    ("setpoint.torque_nm_per_lsb", 1e-30, "nsp.setpoint.torque_nm_per_lsb: must be >= 1e-12"),
+    ("setpoint.torque_nm_per_lsb", 1e300, "nsp.setpoint.torque_nm_per_lsb: must be <= 1"),
+    ("setpoint.torque_nm_per_lsb", float("inf"), "nsp.setpoint.torque_nm_per_lsb: must be finite"),
+    ("setpoint.speed_rad_s_per_lsb", 1e-320, "nsp.setpoint.speed_rad_s_per_lsb: must be >= 1e-09"),
+    ("fields.2.si_per_lsb", 1e-320, "nsp.telemetry.fields[2].si_per_lsb: must be >= 1e-12"),
+    ("fields.2.si_per_lsb", 1e300, "nsp.telemetry.fields[2].si_per_lsb: must be <= 1e+06"),
+    ("kt", 1e300, "nsp.telemetry.torque_per_amp_nm_a: must be <= 100"),
+])
+def test_NSP_006_lsb_that_overflows_or_loses_the_value_is_refused(where, value, needle):
+    d = _table_text()
+    if where.startswith("setpoint."):
+        d["setpoint"][where.split(".")[1]] = value
+    elif where.startswith("fields."):
+        d["telemetry"]["fields"][2]["si_per_lsb"] = value
+    else:
+        d["telemetry"]["torque_per_amp_nm_a"] = value
+    with pytest.raises(ConfigError) as e:
+        NspTable.from_mapping(d)
+    assert str(e.value).startswith(needle) and "(range [" in str(e.value)
+
+
+def test_NSP_006_pack_mode_never_raises_and_never_exceeds_the_limit():
+    t = TABLE
+    top = t.setpoint_range_si("torque")
+    assert top == pytest.approx(0x7FFFFFFF * 1e-6)
+    specials = [0.0, -0.0, 1e-320, 0.05, -0.3, 1e300, -1e300, float("inf"), float("-inf"), float("nan")]
+    for sp in specials:
+        for lim in [None, 0.0, 0.2, 1e300, float("inf"), float("nan"), 5e-324]:
+            mode, v = t.unpack_mode(t.pack_mode("torque", sp, lim))
+            assert mode == "torque" and math.isfinite(v) and -top - 1e-6 <= v <= top     # i32: -2^31 .. 2^31-1
+            if lim is not None and math.isfinite(lim):
+                assert abs(v) <= lim
+
+
+def test_NSP_006_f32_fields_saturate_instead_of_overflowing():
+    d = _table_text()
+    d["telemetry"]["fields"][3].update(type="f32", si_per_lsb=1.0)
+    d["setpoint"]["type"] = "f32"
+    t = NspTable.from_mapping(d)
+    v = t.unpack_telemetry(t.pack_telemetry({"current": 1e300, "speed": 1.0}))
+    assert v["current"] == pytest.approx(3.4028234663852886e38)
+    assert t.unpack_mode(t.pack_mode("torque", -1e300))[1] == pytest.approx(-3.4028234663852886e38 * 1e-6)
+
+
+def test_NSP_006_wheel_refuses_a_torque_limit_the_setpoint_cannot_carry():
+    from rwdither.drivers.nsp_wheel import SerialWheelParams, check_torque_scaling
+    ok = SerialWheelParams.from_mapping({"port": "loop://", "torque_limit_nm": 0.5})
+    check_torque_scaling(ok, TABLE)
+    d = _table_text()
+    d["setpoint"].update(type="i16", torque_nm_per_lsb=1e-6)          # i16 x 1 uN-m: +/- 32.8 mN-m
+    small = NspTable.from_mapping(d)
+    with pytest.raises(ConfigError, match=r"^serial_wheel.torque_limit_nm: 0.5 N-m must be within "
+                                          r"\[1e-06, 0.032767\] N-m"):
+        check_torque_scaling(ok, small)
+    d = _table_text()
+    d["setpoint"]["torque_nm_per_lsb"] = 1.0                           # one LSB above the limit
+    with pytest.raises(ConfigError, match=r"at least one torque LSB"):
+        check_torque_scaling(ok, NspTable.from_mapping(d))
+    with pytest.raises(ConfigError, match=r"serial_wheel.torque_limit_nm: must be <= 100"):
+        SerialWheelParams.from_mapping({"port": "loop://", "torque_limit_nm": 1e300})

@@ -74,10 +74,29 @@ def register(sub) -> None:
 MAX_DURATION_S = 86400.0
 
 
+def max_start_rate_rad_s(flight) -> tuple[float, str]:
+    """The fastest start rate a spin-up can reach (harness.bench.spin_to: the torque limit against
+    the wheel's coulomb friction and drag, D w + beta2 <= limit), and within the tach's full scale
+    and the wheel's speed limit -> (rate, why that is the bound)."""
+    w = flight.wheel
+    lim = min(flight.controller.torque_limit_nm, w.motor_torque_limit_nm)
+    bounds = [(flight.tach_format().full_scale_rad_s, "the tach's full scale"),
+              (w.max_speed_rad_s, "the wheel's speed limit (wheel.max_speed_rpm)")]
+    if w.viscous_nm_s_rad > 0:
+        bounds.append((max(0.0, lim - w.beta2_nm) / w.viscous_nm_s_rad,
+                       f"the fastest the wheel reaches: (torque limit {lim:g} N-m - beta2 {w.beta2_nm:g} N-m) / "
+                       f"D {w.viscous_nm_s_rad:g} N-m-s/rad"))
+    return min(bounds, key=lambda b: b[0])
+
+
 def _check_args(args, flight) -> None:
     """Numbers the experiments can use (one line and exit 2 otherwise, never a traceback)."""
     period = 1.0 / flight.controller.rate_hz
     number(args.duration, "--duration", lo=2 * period, hi=MAX_DURATION_S)
+    if args.rate is not None:
+        top, why = max_start_rate_rad_s(flight)
+        if not args.rate <= top:
+            raise ConfigError(f"--rate {args.rate:g}: must be <= {top:.4g} rad/s, {why}")
     if args.experiment == "zero-crossing":
         sc = flight.scenario
         dur = args.duration or 300.0
