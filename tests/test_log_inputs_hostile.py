@@ -186,6 +186,22 @@ def test_RPL_006_a_meta_nested_deep_in_one_key_is_one_message(log_here, capsys, 
     assert ":2: meta line nested deeper than 64 levels (under key 'case')" in err
 
 
+@pytest.mark.parametrize("argv", [("--update-reference",), ("--out", "o")])
+def test_RPL_006_a_non_finite_number_in_the_meta_is_one_message(log_here, capsys, argv):
+    """NaN as an unknown key of the hand-over state: a log the writer cannot have written (it
+    refuses non-finite numbers), so neither can the replay that copies the meta (it was a
+    ValueError from the writer in --out and --update-reference)."""
+    ls = log_here.read_text().split("\n")
+    meta = json.loads(ls[1][len("# meta: "):])
+    meta["initial_state"] = dict(_fresh().snapshot(), extra=float("nan"))
+    ls[1] = "# meta: " + json.dumps(meta)
+    log_here.write_text("\n".join(ls))
+    argv = tuple(str(log_here.parent / a) if a == "o" else a for a in argv)
+    rc, out, err = run_cli(capsys, log_here, *argv)
+    assert rc == 2 and out == "" and err.count("\n") == 1, err[-300:]
+    assert ":2: meta line holds a non-finite number (nan) at initial_state.extra" in err
+
+
 @pytest.mark.skipif(sys.platform != "linux", reason="pieces run in forked processes on Linux only")
 def test_RPL_008_checkpoints_that_do_not_restore_cost_a_rerun_never_a_traceback(log_here, short_log, capsys):
     """Malformed checkpoint states (Infinity, a list for event_counts, a nesting too deep to

@@ -318,6 +318,8 @@ def edit(p: Path, lineno: int, new: str | None) -> None:
     (2, "# meta: " + '{"a":' * 50000 + "1" + "}" * 50000, r":2: meta line is not usable JSON \(nested too deeply\)"),
     (2, '# meta: {"purpose": "test", "case": ' + "[" * 65 + "]" * 65 + "}",
      r":2: meta line nested deeper than 64 levels \(under key 'case'\)"),
+    (2, '# meta: {"purpose": "test", "x": [1, NaN]}', r":2: meta line holds a non-finite number \(nan\) at x\[1\]"),
+    (2, '# meta: {"a": {"b": -1e999}}', r":2: meta line holds a non-finite number \(-inf\) at a.b"),
     (2, '# meta: {"text_columns": [["x"]]}', r":2: meta 'text_columns' must be a list of column names"),
     (2, '# meta: {"text_columns": [1]}', r":2: meta 'text_columns' must be a list of column names"),
     (2, '# meta: {"text_columns": "x"}', r":2: meta 'text_columns' must be a list of column names"),

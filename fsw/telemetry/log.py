@@ -728,9 +728,9 @@ def read_log(path: str | os.PathLike, *, allow_truncated: bool = True) -> LogDat
             raise _err(p, 2, "meta line is not usable JSON (nested too deeply)") from None
         if not isinstance(meta, dict):
             raise _err(p, 2, "meta line must hold a JSON object")
-        deep = _too_deep(meta, MAX_META_DEPTH)
-        if deep is not None:
-            raise _err(p, 2, f"meta line nested deeper than {MAX_META_DEPTH} levels (under key {short_repr(deep, 60)})")
+        bad = _meta_problem(meta, MAX_META_DEPTH)
+        if bad is not None:
+            raise _err(p, 2, f"meta line {bad}")
         header = _decode(p, head[2], 3)
         if not header.endswith("\n"):
             raise _err(p, 3, "missing column header")
@@ -756,16 +756,26 @@ def read_log(path: str | os.PathLike, *, allow_truncated: bool = True) -> LogDat
 MAX_META_DEPTH = 64
 
 
-def _too_deep(obj: Any, limit: int) -> str | None:
-    """The top-level key under which ``obj`` (parsed JSON) nests deeper than ``limit``, or None."""
+def _key_name(k: str) -> str:
+    return k if k.isprintable() and 0 < len(k) <= 40 and "." not in k else short_repr(k, 40)
+
+
+def _meta_problem(obj: dict, limit: int) -> str | None:
+    """What makes a parsed meta object one the writer cannot have written, or None: nesting
+    deeper than ``limit`` (named by its top-level key) or a non-finite number (``NaN``,
+    ``Infinity``, ``1e999``: named by its path, ``initial_state.comp[0][4]``)."""
     for key, top in obj.items():
-        stack = [(top, 2)]
+        stack: list[tuple[Any, int, str]] = [(top, 2, _key_name(key))]
         while stack:
-            v, depth = stack.pop()
+            v, depth, where = stack.pop()
+            if isinstance(v, float) and not math.isfinite(v):
+                return f"holds a non-finite number ({v!r}) at {where}"
             if isinstance(v, (dict, list)):
                 if depth > limit:
-                    return key
-                stack.extend((x, depth + 1) for x in (v.values() if isinstance(v, dict) else v))
+                    return f"nested deeper than {limit} levels (under key {short_repr(key, 60)})"
+                items = v.items() if isinstance(v, dict) else enumerate(v)
+                stack.extend((x, depth + 1, f"{where}.{_key_name(k)}" if isinstance(v, dict) else f"{where}[{k}]")
+                             for k, x in reversed(list(items)))
     return None
 
 
