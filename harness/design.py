@@ -111,7 +111,9 @@ def evaluate(cfg: Config, designs: Sequence[Mapping[str, Any]], dispersions: Map
         raw.pop("cases", None)
         raw["compensation"] = compensation_for(cfg, d)
         raws[f"d{k}"] = raw
-    rows = mc.execute(mc.population(raws, dispersions, n, seed), client=client, progress=progress)
+    specs = mc.population(raws, dispersions, n, seed)
+    mc.check_population(specs)          # every drawn config valid before a run flies (one ConfigError line)
+    rows = mc.execute(specs, client=client, progress=progress)
     s = mc.summarize(rows, list(raws))
     return [(s[k]["peak_roll_error_arcsec"], s[k]["stuck_s"]) for k in raws]
 

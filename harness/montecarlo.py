@@ -27,12 +27,13 @@ from typing import Any
 import numpy as np
 from rwdither.fsw import config as cfgmod
 from rwdither.fsw.config import Config, ConfigError
+from rwdither.fsw.errors import ExitCode, RwditherError
 
 METRICS = ("peak_roll_error_arcsec", "stuck_s", "crossing_t_s", "crossed")
 STATS = ("peak_roll_error_arcsec", "stuck_s")
 KINDS = ("relative", "scale", "uniform", "normal", "choice")
 SEED_ROOM = 1 << 20          # the plant seeds vehicle i of a batch with sensors.seed + i (see _seeded)
-_PATH = re.compile(r"^([a-z_]+)\.([a-z0-9_]+)(?:\[(\d+)\])?$")
+_PATH = re.compile(r"([a-z_]+)\.([a-z0-9_]+)(?:\[([0-9]+)\])?")
 
 
 # ------------------------------------------------------------------------------------------------
@@ -66,58 +67,108 @@ class Dispersion:
         return {self.kind: self.args[0] if self.kind in ("relative", "normal") else list(self.args)}
 
 
-def _split_path(path: str) -> tuple[str, str, int | None]:
-    m = _PATH.match(path)
-    if not m:
-        raise ConfigError(f"dispersion {path!r}: expected section.key or section.key[i]")
+def _split_path(path: Any) -> tuple[str, str, int | None]:
+    if not isinstance(path, str):
+        raise ConfigError(f"dispersion {cfgmod.short_repr(path)}: a path must be a string, section.key or "
+                          f"section.key[i]")
+    m = _PATH.fullmatch(path)
+    if not m or len(m.group(3) or "") > 6:
+        raise ConfigError(f"dispersion {cfgmod.short_repr(path)}: expected section.key or section.key[i]")
     sec, key, idx = m.group(1), m.group(2), m.group(3)
     if sec not in cfgmod.SECTIONS:
-        raise ConfigError(f"dispersion {path!r}: unknown section {sec!r}")
+        raise ConfigError(f"dispersion {path!r}: unknown section {sec!r} (known: {', '.join(cfgmod.SECTIONS)})")
     names = {f.name for f in dataclasses.fields(cfgmod.SECTIONS[sec])}
     if key not in names:
         raise ConfigError(f"dispersion {path!r}: unknown key {key!r} (known: {', '.join(sorted(names))})")
     return sec, key, (int(idx) if idx is not None else None)
 
 
+def _target_spec(path: str) -> dict[str, Any]:
+    """The field spec a dispersion at ``path`` draws for (a list element's for ``section.key[i]``)."""
+    sec, key, idx = _split_path(path)
+    spec = dict(cfgmod.field_spec(cfgmod.SECTIONS[sec], key) or {})
+    kind = spec.get("kind")
+    if idx is None:
+        return spec
+    if kind not in ("vec", "flags"):
+        raise ConfigError(f"dispersion {path}: {sec}.{key} is a single value, not a list: drop the [{idx}]")
+    if idx >= spec["n"]:
+        raise ConfigError(f"dispersion {path}: {sec}.{key} has {spec['n']} elements, index {idx} is out of "
+                          f"range (0..{spec['n'] - 1})")
+    return {**spec, "kind": "num" if kind == "vec" else "bool"}
+
+
 def make_dispersion(path: str, spec: Any) -> Dispersion:
-    """``("wheel.beta2_nm", {"relative": 0.2})`` -> a checked ``Dispersion``."""
-    _split_path(path)
+    """``("wheel.beta2_nm", {"relative": 0.2})`` -> a checked ``Dispersion``: the path names a field (a
+    list's element with ``[i]``), the kind suits the field (numbers for a number field; ``choice`` of
+    valid values for any), and every value is finite with a finite range, so every draw is a number
+    (whether it is inside the field's range is checked per run: ``check_population``)."""
+    target = _target_spec(path)
+    fkind = target.get("kind")
     if not isinstance(spec, Mapping) or len(spec) != 1:
-        raise ConfigError(f"dispersion {path}: expected one of {{{', '.join(KINDS)}: ...}}, got {spec!r}")
+        raise ConfigError(f"dispersion {path}: expected one of {{{', '.join(KINDS)}: ...}}, "
+                          f"got {cfgmod.short_repr(spec)}")
     (kind, a), = spec.items()
     if kind not in KINDS:
-        raise ConfigError(f"dispersion {path}: unknown kind {kind!r} (known: {', '.join(KINDS)})")
+        raise ConfigError(f"dispersion {path}: unknown kind {cfgmod.short_repr(kind)} (known: {', '.join(KINDS)})")
     args = tuple(a) if isinstance(a, (list, tuple)) else (a,)
     if not args:
         raise ConfigError(f"dispersion {path}: {kind} needs values")
     if kind == "choice":
+        for x in args:      # each choice must be a value the field accepts (its type and range)
+            cfgmod.check_value(f"dispersion {path}: choice {cfgmod.short_repr(x, 40)}: {path}", x, target)
         return Dispersion(path, kind, args)
+    if fkind in ("vec", "flags"):
+        raise ConfigError(f"dispersion {path}: a list of {target['n']}: disperse one element ({path}[i]) "
+                          f"or give whole lists with choice")
+    if fkind != "num":
+        what = {"int": "an integer", "bool": "true or false", "str": "a string",
+                "choice": "one of " + ", ".join(target.get("options", ()))}.get(fkind, "not a number")
+        raise ConfigError(f"dispersion {path}: {kind} draws numbers but the field is {what}: use choice")
     if any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in args):
-        raise ConfigError(f"dispersion {path}: {kind} values must be numbers, got {a!r}")
+        raise ConfigError(f"dispersion {path}: {kind} values must be numbers, got {cfgmod.short_repr(a)}")
     want = {"relative": 1, "normal": 1, "uniform": 2, "scale": 2}[kind]
     if len(args) != want:
-        raise ConfigError(f"dispersion {path}: {kind} takes {want} number(s), got {a!r}")
-    if kind in ("uniform", "scale") and not args[0] <= args[1]:
-        raise ConfigError(f"dispersion {path}: {kind} needs lo <= hi, got {a!r}")
-    if kind in ("relative", "normal") and args[0] < 0:
-        raise ConfigError(f"dispersion {path}: {kind} must be >= 0, got {a!r}")
-    return Dispersion(path, kind, tuple(float(x) for x in args))
+        raise ConfigError(f"dispersion {path}: {kind} takes {want} number(s), got {cfgmod.short_repr(a)}")
+    try:
+        vals = tuple(float(x) for x in args)
+    except OverflowError:       # an integer beyond float range
+        vals = (math.inf,)
+    if not all(math.isfinite(x) for x in vals):
+        raise ConfigError(f"dispersion {path}: {kind} values must be finite, got {cfgmod.short_repr(a)}")
+    if kind in ("uniform", "scale") and not vals[0] <= vals[1]:
+        raise ConfigError(f"dispersion {path}: {kind} needs lo <= hi, got {cfgmod.short_repr(a)}")
+    if kind in ("relative", "normal") and vals[0] < 0:
+        raise ConfigError(f"dispersion {path}: {kind} must be >= 0, got {cfgmod.short_repr(a)}")
+    width = vals[1] - vals[0] if kind in ("uniform", "scale") else 2.0 * vals[0]
+    if not math.isfinite(width) or (kind == "normal" and not math.isfinite(8.0 * vals[0])):
+        raise ConfigError(f"dispersion {path}: {kind} range {cfgmod.short_repr(a)} is too wide to draw from "
+                          f"(its width overflows a float)")
+    return Dispersion(path, kind, vals)
 
 
 def parse_vary(spec: str) -> tuple[str, Dispersion | None]:
     """``--vary`` text: ``PATH=relative:0.2``, ``PATH=scale:1.0,1.5``, ``PATH=uniform:0.95,0.999``,
     ``PATH=normal:0.01``, ``PATH=choice:2,3,5`` or ``PATH=none`` (remove that dispersion)."""
+    shown = cfgmod.short_repr(spec)
     if "=" not in spec:
-        raise ConfigError(f"--vary {spec!r}: expected PATH=KIND:VALUES (e.g. wheel.beta2_nm=relative:0.2)")
+        raise ConfigError(f"--vary {shown}: expected PATH=KIND:VALUES (e.g. wheel.beta2_nm=relative:0.2)")
     path, rhs = (s.strip() for s in spec.split("=", 1))
     if rhs == "none":
         _split_path(path)
         return path, None
     if ":" not in rhs:
-        raise ConfigError(f"--vary {spec!r}: expected KIND:VALUES after '='")
+        raise ConfigError(f"--vary {shown}: expected KIND:VALUES after '='")
     kind, vals = rhs.split(":", 1)
-    values = [cfgmod.load_yaml_text(v.strip(), f"--vary {path}") for v in vals.split(",") if v.strip()]
-    return path, make_dispersion(path, {kind.strip(): values})
+    values = [cfgmod.load_yaml_text(v.strip(), f"--vary {cfgmod.short_repr(path, 60)}")
+              for v in vals.split(",") if v.strip()]
+    try:
+        return path, make_dispersion(path, {kind.strip(): values})
+    except ConfigError as e:
+        msg = str(e)
+        for pre in (f"dispersion {path}: ", f"dispersion {path!r}: "):
+            msg = msg[len(pre):] if msg.startswith(pre) else msg
+        raise ConfigError(f"--vary {shown}: {msg}") from None
 
 
 def dispersion_set(data: Mapping[str, Any]) -> dict[str, Dispersion]:
@@ -134,31 +185,23 @@ def embedded_sets() -> tuple[dict[str, dict[str, Dispersion]], str]:
 
 
 def load_config(path: str | Path | None) -> tuple[Config, dict[str, Dispersion] | None]:
-    """A config and, if the file has a ``montecarlo: {dispersions: ...}`` section, its dispersions."""
+    """A config and, if the file has a ``montecarlo: {dispersions: ...}`` section, its dispersions.
+    Any problem with the file (missing, binary, not YAML, an invalid table) is one ConfigError naming it."""
     if path is None:
         return cfgmod.load(None), None
     p = Path(path)
-    if not p.exists():
-        raise ConfigError(f"{p}: no such config file")
-    data = cfgmod.load_yaml_text(p.read_text(), str(p))
+    data = cfgmod.load_yaml_file(p)
     if not isinstance(data, Mapping) or "montecarlo" not in data:
         return cfgmod.load(p), None
     mc = data["montecarlo"]
-    disp = dispersion_set((mc or {}).get("dispersions", {})) if isinstance(mc, Mapping) else None
-    if disp is None:
-        raise ConfigError(f"{p}: montecarlo: must be a mapping with 'dispersions'")
-    rest = {k: v for k, v in data.items() if k != "montecarlo"}
-    if "base" in rest:
-        # as fsw.config.load: "base: paper" or a path beside the file, one level
-        name = rest.pop("base")
-        if name == "paper":
-            base = cfgmod.load_yaml_text(cfgmod.default_text(), "configs/paper.yaml")
-        else:
-            bp = p.parent / str(name)
-            if not bp.is_file():
-                raise ConfigError(f"{p}: base: {name!r}: no such config file ({bp})")
-            base = cfgmod.load(bp).raw
-        rest = cfgmod.deep_merge(dict(base), rest)
+    if not isinstance(mc, Mapping) or set(mc) - {"dispersions"}:
+        raise ConfigError(f"{p}: montecarlo: must be a mapping with 'dispersions' only")
+    try:
+        disp = dispersion_set(mc.get("dispersions") or {})
+    except ConfigError as e:
+        raise ConfigError(f"{p}: montecarlo: {e}") from None
+    # as fsw.config.load: "base: paper" or a path beside the file, one level
+    rest = cfgmod.merge_base({k: v for k, v in data.items() if k != "montecarlo"}, p)
     try:
         return cfgmod.from_mapping(rest), disp
     except ConfigError as e:
@@ -251,13 +294,28 @@ def _seeded(cfgs: list[Config], seeds: list[int]) -> list[Config]:
     return [c.with_overrides({"sensors": {"seed": s - i}}) for i, (c, s) in enumerate(zip(cfgs, seeds, strict=False))]
 
 
+def run_config(s: RunSpec) -> Config:
+    """Run ``s``'s config: its case's mapping with the dispersed values, validated (ConfigError)."""
+    return cfgmod.from_mapping(cfgmod.deep_merge(copy.deepcopy(s.raw), overrides_for(s.raw, s.values)))
+
+
+def check_population(specs: Sequence[RunSpec]) -> None:
+    """Validate every run's config here (the config validator, as each task does), so that a draw
+    outside a field's range, or one that fails a check between sections, stops the population with
+    one ConfigError naming the run, its case and its draws before any cluster starts or any run flies."""
+    for s in specs:
+        try:
+            run_config(s)
+        except ConfigError as e:
+            drawn = ", ".join(f"{p}={cfgmod.short_repr(v, 24)}" for p, v in s.values.items()) or "nothing"
+            drawn = drawn if len(drawn) <= 200 else drawn[:197] + "..."
+            raise ConfigError(f"montecarlo run {s.index} of case {s.case} (drew {drawn}): {e}") from None
+
+
 def run_batch(specs: Sequence[RunSpec]) -> list[dict]:
     """One task: the runs of ``specs`` as one batch on the batched plant -> one result row each."""
     from rwdither.harness import simulation
-    cfgs = []
-    for s in specs:
-        c = cfgmod.from_mapping(cfgmod.deep_merge(copy.deepcopy(s.raw), overrides_for(s.raw, s.values)))
-        cfgs.append(c)
+    cfgs = [run_config(s) for s in specs]
     results = simulation.run(_seeded(cfgs, [s.seed for s in specs]))
     rows = []
     for s, r in zip(specs, results, strict=False):
@@ -318,6 +376,60 @@ def default_batch(n_runs: int, workers: int) -> int:
 # execution
 # ------------------------------------------------------------------------------------------------
 
+class SchedulerError(RwditherError, ConnectionError):
+    """A Dask scheduler that cannot be reached or does not answer as one (exit 2: the address is wrong)."""
+
+    exit_code = ExitCode.BAD_INPUT
+
+
+#: Address schemes ``--scheduler`` takes: Dask's TCP transport (no scheme means tcp).
+SCHEDULER_SCHEMES = ("tcp",)
+CONNECT_TIMEOUT_S = 10.0
+_HOSTNAME = re.compile(r"(?=.{1,253}$)(?:[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?\.)*"
+                       r"[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?\.?")
+_ADDRESS = re.compile(r"(?:(?P<scheme>[A-Za-z][A-Za-z0-9+.-]{0,15})://)?(?P<host>\[[^\]]{0,64}\]|[^:/\[\]]{0,253})"
+                      r":(?P<port>[0-9]{1,5})")
+
+
+def parse_scheduler(address: Any) -> tuple[str, str, int]:
+    """``--scheduler`` text -> (Dask address ``scheme://host:port``, host, port), or ConfigError.
+
+    Forms: ``tcp://HOST:PORT`` or ``HOST:PORT``; HOST a name, an IPv4
+    address or a bracketed IPv6 one (``[::1]``); PORT 1-65535. Nothing is connected here."""
+    import ipaddress
+    shown = cfgmod.short_repr(address)
+    if not isinstance(address, str):
+        raise ConfigError(f"--scheduler {shown}: must be an address such as tcp://HOST:8786")
+    m = _ADDRESS.fullmatch(address.strip())
+    if m is None:
+        raise ConfigError(f"--scheduler {shown}: expected tcp://HOST:PORT (or HOST:PORT)")
+    scheme = (m.group("scheme") or "tcp").lower()
+    if scheme not in SCHEDULER_SCHEMES:
+        raise ConfigError(f"--scheduler {shown}: unknown scheme {scheme!r}:// (known: "
+                          f"{', '.join(s + '://' for s in SCHEDULER_SCHEMES)})")
+    host = m.group("host")
+    if host.startswith("["):
+        try:
+            ip = ipaddress.IPv6Address(host[1:-1])
+        except ValueError:
+            raise ConfigError(f"--scheduler {shown}: {cfgmod.short_repr(host)} is not an IPv6 address") from None
+        host_text, host = f"[{ip.compressed}]", ip.compressed
+    elif re.fullmatch(r"[0-9.]+", host):
+        try:
+            host = str(ipaddress.IPv4Address(host))
+        except ValueError:
+            raise ConfigError(f"--scheduler {shown}: {cfgmod.short_repr(host)} is not an IPv4 address") from None
+        host_text = host
+    elif _HOSTNAME.fullmatch(host):
+        host_text = host
+    else:
+        raise ConfigError(f"--scheduler {shown}: {cfgmod.short_repr(host)} is not a host name or address")
+    port = int(m.group("port"))
+    if not 1 <= port <= 65535:
+        raise ConfigError(f"--scheduler {shown}: port {port} is outside 1-65535")
+    return f"{scheme}://{host_text}:{port}", host, port
+
+
 class LocalDask:
     """A local Dask cluster (processes, one thread each, 127.0.0.1, no dashboard) or a client of an
     existing scheduler; a context manager that yields a ``distributed.Client``."""
@@ -336,7 +448,7 @@ class LocalDask:
         # when another cluster holds that port, at a free one: not worth a warning
         warnings.filterwarnings("ignore", message="Port 8787 is already in use")
         if self.scheduler:
-            self.client = Client(self.scheduler)
+            self.client = connect(self.scheduler)
         else:
             self.cluster = LocalCluster(n_workers=self.workers, processes=True, threads_per_worker=1,
                                         host="127.0.0.1", dashboard_address=None)
@@ -352,6 +464,48 @@ class LocalDask:
         finally:
             if self.cluster is not None:
                 self.cluster.close()
+
+
+def _dask_handshake(host: str, port: int, timeout_s: float) -> str | None:
+    """None when what listens at host:port greets a new connection as a Dask scheduler does (its
+    handshake frame: 8-byte total length, 8-byte frame count, little-endian), else why not."""
+    import socket
+    import struct
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s) as sock:
+            sock.settimeout(timeout_s)
+            head = b""
+            while len(head) < 16:
+                chunk = sock.recv(16 - len(head))
+                if not chunk:
+                    return "it closed the connection without a Dask handshake"
+                head += chunk
+    except TimeoutError:
+        return f"nothing answered within {timeout_s:g} s"
+    except OSError as e:
+        return e.strerror or type(e).__name__
+    total, frames = struct.unpack("<QQ", head)
+    if not (1 <= frames <= 64 and 8 * (frames + 1) <= total <= 1 << 20):
+        return "what answers is not a Dask scheduler"
+    return None
+
+
+def connect(address: str, timeout_s: float | None = None):
+    """A ``distributed.Client`` of the scheduler at ``address`` (checked by ``parse_scheduler``);
+    one SchedulerError line when nothing listens there, the name does not resolve, nothing answers
+    or what answers is not a Dask scheduler (each found by a plain connection first: the Client
+    itself would wait without limit on a silent peer, or size a buffer from a stranger's bytes)."""
+    from distributed import Client
+    timeout_s = CONNECT_TIMEOUT_S if timeout_s is None else timeout_s
+    addr, host, port = parse_scheduler(address)
+    why = _dask_handshake(host, port, timeout_s)
+    if why is not None:
+        raise SchedulerError(f"--scheduler {addr}: cannot reach a Dask scheduler there: {why}")
+    try:
+        return Client(addr, timeout=timeout_s)
+    except (OSError, ValueError, TypeError, RuntimeError) as e:   # TimeoutError, CommClosedError: OSErrors
+        why = " ".join(str(e).split())[:160] or type(e).__name__
+        raise SchedulerError(f"--scheduler {addr}: no Dask scheduler answered there ({why})") from None
 
 
 def n_workers_of(client) -> int:

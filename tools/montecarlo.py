@@ -77,25 +77,36 @@ class Progress:
                 print(msg, file=sys.stderr)
 
 
-def client_for(args):
-    """(context manager yielding a Dask client or None, worker count asked)."""
-    from contextlib import nullcontext
+MAX_RUNS_PER_CASE = 1_000_000
 
+
+def max_workers() -> int:
+    """Most local worker processes ``--workers`` may ask for: four per core (at least 4)."""
+    return 4 * max(1, os.cpu_count() or 1)
+
+
+def check_population_args(args) -> None:
+    """``--n``, ``--seed``, ``--workers``, ``--batch`` and ``--scheduler`` (parsed, not connected):
+    one ConfigError line each."""
     from rwdither.harness import montecarlo as mc
-    if args.scheduler:
-        return mc.LocalDask(scheduler=args.scheduler), None
-    w = args.workers if args.workers is not None else (os.cpu_count() or 1)
-    if w < 0:
-        raise ConfigError(f"--workers {w}: must be >= 0")
-    if w == 0:
-        return nullcontext(None), 0
-    return mc.LocalDask(workers=w), w
+    if not 1 <= args.n <= MAX_RUNS_PER_CASE:
+        raise ConfigError(f"--n {args.n}: must be 1..{MAX_RUNS_PER_CASE} runs per case")
+    if not 0 <= args.seed < 2 ** 63:
+        raise ConfigError(f"--seed {args.seed}: must be 0..2^63-1")
+    if args.workers is not None and not 0 <= args.workers <= max_workers():
+        raise ConfigError(f"--workers {args.workers}: must be 0..{max_workers()} (four per core)")
+    if args.batch is not None and not 1 <= args.batch <= 100_000:
+        raise ConfigError(f"--batch {args.batch}: must be 1..100000 vehicles per task")
+    if args.scheduler is not None:
+        mc.parse_scheduler(args.scheduler)
 
 
-def main(args) -> int:
+def prepare(args):
+    """Everything ``rwdither montecarlo`` checks before it starts a cluster: the arguments, the config
+    (and its cases and ``--set``), the dispersions (``--vary``) and every run's drawn config, validated
+    here. -> (cases' raw mappings, dispersions, run specs); ConfigError otherwise."""
     from rwdither.harness import montecarlo as mc
-    if args.n < 1:
-        raise ConfigError(f"--n {args.n}: must be >= 1")
+    check_population_args(args)
     cfg, file_disp = mc.load_config(args.config)
     if args.config is None:
         from rwdither.tools.design import with_robust_case
@@ -106,6 +117,28 @@ def main(args) -> int:
     cases = args.case or list(cfg.cases) or [None]
     raws = {(c or "nominal"): mc.case_raw(cfg, c) for c in cases}
     specs = mc.population(raws, disp, args.n, args.seed)
+    mc.check_population(specs)
+    return raws, disp, specs
+
+
+def client_for(args):
+    """(context manager yielding a Dask client or None, worker count asked)."""
+    from contextlib import nullcontext
+
+    from rwdither.harness import montecarlo as mc
+    if args.scheduler is not None:
+        return mc.LocalDask(scheduler=mc.parse_scheduler(args.scheduler)[0]), None
+    w = args.workers if args.workers is not None else (os.cpu_count() or 1)
+    if not 0 <= w <= max_workers():
+        raise ConfigError(f"--workers {w}: must be 0..{max_workers()} (four per core)")
+    if w == 0:
+        return nullcontext(None), 0
+    return mc.LocalDask(workers=w), w
+
+
+def main(args) -> int:
+    from rwdither.harness import montecarlo as mc
+    raws, disp, specs = prepare(args)
     out = out_dir(args.out)             # before any run: a bad --out costs nothing
     ctx, _ = client_for(args)
     workers = 0
