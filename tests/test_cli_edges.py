@@ -229,3 +229,84 @@ def test_CLI_017_progress_redirected_is_whole_lines():
     text = f.getvalue()
     assert "\r" not in text and text.endswith("\n")
     assert text.splitlines()[-1].startswith("sim 1 case(s): 100%") and "1500/1500 s simulated" in text
+
+
+# --- outputs checked before the work, results printed before the files --------------------------
+
+DESIGN_SMALL = ["--n", "2", "--trials", "1", "--generation", "1", "--workers", "0",
+                "--set", "scenario.duration_s=60", "--set", "scenario.wheel_speed_rpm=[283,2,0]"]
+
+
+@pytest.fixture(scope="module")
+def zc_log(tmp_path_factory):
+    """A short zero-crossing flight log (the motor drives the wheel through zero: beta2 and D only)."""
+    from test_identify import write_zero_crossing_log
+    p = tmp_path_factory.mktemp("zc") / "zero_crossing.log.csv"
+    write_zero_crossing_log(p)
+    return p
+
+
+def _no_space(*_a, **_k):
+    raise OSError(28, "No space left on device")
+
+
+def test_CLI_018_design_write_config_checked_before_the_search(tmp_path, capsys):
+    for target, needle in ((tmp_path, "is a directory"), (tmp_path / "afile" / "x.yaml", "cannot create")):
+        (tmp_path / "afile").write_text("x")
+        rc, out, err = run(capsys, "design", *DESIGN_SMALL, "--write-config", target)
+        assert rc == 2 and out == ""
+        one_error_line(err, "design", "--write-config", needle)      # no search ran: no progress line
+
+
+def test_CLI_019_identify_outputs_checked_before_the_fit(tmp_path, capsys):
+    log = tmp_path / "tach.csv"
+    log.write_text("t_s,rate_rad_s\n0.0,1.0\n")          # too short to fit: the outputs are checked first
+    for option in ("--write-config", "--plot"):
+        rc, out, err = run(capsys, "identify", log, option, tmp_path)
+        assert rc == 2 and out == ""
+        one_error_line(err, "identify", option, "is a directory")
+
+
+def test_CLI_020_coastdown_out_checked_before_the_simulation(tmp_path, capsys):
+    f = tmp_path / "afile"
+    f.write_text("x")
+    # --duration 2 would fail after the simulation ("did not stop"): --out is refused before it
+    rc, out, err = run(capsys, "coastdown", "--no-sensitivity", "--duration", "2", "--out", f)
+    assert rc == 2 and out == ""
+    one_error_line(err, "coastdown", "--out", "not a directory")
+
+
+def test_CLI_021_results_printed_before_the_files(tmp_path, capsys, monkeypatch, zc_log):
+    """A write that fails after the checks (a full disk) still leaves the results on stdout."""
+    from rwdither.tools import coastdown, design, identify
+    monkeypatch.setattr(coastdown, "_figure", _no_space)
+    rc, out, err = run(capsys, "coastdown", "--no-sensitivity", "--out", tmp_path / "c")
+    assert rc == 2 and "eigenvalues (Eq. 7)" in out and "damped frequency" in out
+    one_error_line(err, "coastdown", "No space left")
+    monkeypatch.setattr(identify, "_write_config", _no_space)
+    rc, out, err = run(capsys, "identify", zc_log, "--fit", "beta2,D", "--write-config", tmp_path / "w.yaml")
+    assert rc == 2 and "beta2" in out and "rms torque residual" in out
+    one_error_line(err, "identify", "No space left")
+    monkeypatch.setattr(design, "write_config", _no_space)
+    rc, out, err = run(capsys, "design", *DESIGN_SMALL, "--json", "--write-config", tmp_path / "d.yaml")
+    assert rc == 2 and json.loads(out)["best"]["offset_nm"] > 0
+    assert [ln for ln in err.splitlines() if "No space left" in ln]
+
+
+def test_CLI_022_design_from_a_zero_crossing_log_with_fit(tmp_path, capsys, zc_log):
+    """identify refuses alpha on a log whose motor drives the wheel through zero and names --fit
+    beta2,D: design takes that option and passes it to the identification."""
+    rc, out, err = run(capsys, "design", "--from-log", zc_log, *DESIGN_SMALL)
+    assert rc == 2 and out == ""
+    one_error_line(err, "design", "identify failed", "--fit beta2,D")
+    cfg = tmp_path / "mywheel.yaml"
+    rc, out, err = run(capsys, "design", "--from-log", zc_log, "--fit", "beta2,D", *DESIGN_SMALL, "--json",
+                       "--write-config", cfg)
+    assert rc == 0, err
+    j = json.loads(out)
+    assert abs(j["identified"]["beta2"] / 0.014 - 1) < 0.02 and abs(j["identified"]["D"] / 0.009 - 1) < 0.02
+    from rwdither.fsw import config as cfgmod
+    assert cfgmod.load(cfg).wheel.beta2_nm == pytest.approx(j["identified"]["beta2"])
+    rc, out, err = run(capsys, "design", "--fit", "beta2,D", *DESIGN_SMALL)
+    assert rc == 2 and out == ""
+    one_error_line(err, "design", "--fit", "--from-log")

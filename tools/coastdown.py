@@ -12,6 +12,7 @@ rings at the rest frequency. Reported:
 from __future__ import annotations
 
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -66,8 +67,12 @@ def main(args) -> int:
     number(args.rate, "--rate", lo=0.0, lo_open=True, hi=1000.0)
     number(args.duration, "--duration", lo=1.0, hi=3600.0)
     input_file(args.config, "--config")
+    # every output checked before the simulation: a bad --out or --log fails now (exit 2), not after it
     if args.log:
         output_file(args.log, "--log", overwrite=args.overwrite, protect=[args.config])
+    out = out_dir(args.out)
+    fig = out / "coastdown.png"
+    output_file(fig, "--out", overwrite=True, protect=[args.config])
     cfg = cfgmod.load(args.config)
     if args.set:
         cfg = cfg.with_overrides(cfgmod.parse_set(args.set))
@@ -81,19 +86,21 @@ def main(args) -> int:
     zeta_w = wp.viscous_nm_s_rad / (2 * wp.inertia_kg_m2)
     linear_decay = math.log(1 / 0.03) / zeta_w
     sens = [] if args.no_sensitivity else sensitivity(wp, args.rate, args.duration)
-    out = out_dir(args.out)
-    fig = out / "coastdown.png"
-    _figure(t, w, tr, m, wp, linear_decay, fig)
-    if args.log:
-        from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta
-        fmt = cfg.tach_format()
-        cols = ["t_s", "tach_counts", "tach_sign", "rate_rad_s", "reaction_torque_nm", "motor_torque_nm"]
-        with TelemetryLogWriter(args.log, make_meta(cfg, kind="coastdown", initial_rate_rad_s=args.rate),
-                                cols, overwrite=True) as lw:
-            for i in range(len(t)):
-                c, s = fmt.encode(float(w[i]))
-                lw.write({"t_s": float(t[i]), "tach_counts": c, "tach_sign": s, "rate_rad_s": float(w[i]),
-                          "reaction_torque_nm": float(tr[i]), "motor_torque_nm": float(tm[i])})
+
+    def write_files() -> None:
+        """The figure and the log, after the results are printed (a failing write leaves them)."""
+        sys.stdout.flush()
+        _figure(t, w, tr, m, wp, linear_decay, fig)
+        if args.log:
+            from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta
+            fmt = cfg.tach_format()
+            cols = ["t_s", "tach_counts", "tach_sign", "rate_rad_s", "reaction_torque_nm", "motor_torque_nm"]
+            with TelemetryLogWriter(args.log, make_meta(cfg, kind="coastdown", initial_rate_rad_s=args.rate),
+                                    cols, overwrite=True) as lw:
+                for i in range(len(t)):
+                    c, s = fmt.encode(float(w[i]))
+                    lw.write({"t_s": float(t[i]), "tach_counts": c, "tach_sign": s, "rate_rad_s": float(w[i]),
+                              "reaction_torque_nm": float(tr[i]), "motor_torque_nm": float(tm[i])})
     result = {"eigenvalues": [[float(e.real), float(e.imag)] for e in ev],
               "damped_freq_rad_s": m["damped_freq_rad_s"], "decay_s": m["decay_s"],
               "stop_t_s": m["stop_t_s"], "linear_decay_s": linear_decay,
@@ -104,6 +111,7 @@ def main(args) -> int:
               "sensitivity": sens, "figure": str(fig), "log": args.log}
     if args.json:
         print(dumps(result, indent=2))
+        write_files()
         return 0
     print(f"rwdither coastdown: Table 1 wheel from {args.rate:g} rad/s, alpha {wp.alpha:g} "
           f"(w in {wp.signum_rate_unit} inside tanh), friction model {wp.friction_model}")
@@ -126,6 +134,7 @@ def main(args) -> int:
                   f"{(f'{d:.1f}' if d is not None else '-'):>12}"
                   f"{(f'{f:.2f}' if f else '-'):>14}")
     print()
+    write_files()
     print(f"figure: {fig}" + (f"; log: {args.log}" if args.log else ""))
     return 0
 

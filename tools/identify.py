@@ -350,6 +350,11 @@ def run(args) -> int:
         if bad or not fit:
             print(f"{prog}: --fit {args.fit!r}: choose from {', '.join(ALL_PARAMS)}", file=sys.stderr)
             return ExitCode.BAD_INPUT
+        # the outputs checked before the fit: a bad path fails now, not after it (UsageError, exit 2)
+        from rwdither.tools.cliutil import output_file
+        for target, option in ((args.write_config, "--write-config"), (args.plot, "--plot")):
+            if target:
+                output_file(target, option, overwrite=True, protect=[args.log, args.config])
         data, kind = _load_any(args.log)
         notes: list[str] = []
         if kind == "log" and _flight_wheels(data):
@@ -386,15 +391,7 @@ def run(args) -> int:
         return ExitCode.BAD_INPUT
     for w in data.warnings:
         print(f"{prog}: warning: {w}", file=sys.stderr)
-    if args.plot:
-        _plot(res, args.plot, f"{Path(args.log).name}"
-              + ("" if args.wheel is None else f" wheel {args.wheel}"))
-    if args.write_config:
-        try:
-            _write_config(cfg, res, args.write_config, Path(args.log).name)
-        except ConfigError as e:
-            print(f"{prog}: identified values do not make a valid config: {e}", file=sys.stderr)
-            return ExitCode.BAD_INPUT
+    # the results first: a file that then fails to be written leaves them on stdout
     if args.json:
         out = res.to_json()
         out.update({"log": str(args.log), "log_kind": kind, "wheel": args.wheel,
@@ -404,4 +401,14 @@ def run(args) -> int:
     else:
         print(f"{args.log}: {data.n_records} records ({kind}), config: {cfg_source}")
         print(_table(res))
+    sys.stdout.flush()
+    if args.plot:
+        _plot(res, args.plot, f"{Path(args.log).name}"
+              + ("" if args.wheel is None else f" wheel {args.wheel}"))
+    if args.write_config:
+        try:
+            _write_config(cfg, res, args.write_config, Path(args.log).name)
+        except ConfigError as e:
+            print(f"{prog}: identified values do not make a valid config: {e}", file=sys.stderr)
+            return ExitCode.BAD_INPUT
     return 0
