@@ -277,6 +277,9 @@ class CanopenWheel(DriveReceiver):
     python-can bus to use instead of opening one from ``params`` (it is not shut down by
     ``stop()``). ``malformed_limit`` / ``unexpected_limit``: frames per second of mission time
     that make a fault. ``boot_timeout_s``: wall-time bound of the CiA 402 enable sequence.
+    ``eds_path`` (else ``params.eds``, else the project's EDS): the drive's dictionary, read by
+    ``drivers.cia402.load_eds`` here, before any bus opens (``EdsError``, exit 2, for a file that
+    cannot be read or lacks what the driver uses).
     ``lockstep_wait_s``: wall-time bound of the wait for the TPDO in ``cycle_once`` while the
     drive has been answering (default ``max(tpdo_timeout_s, 2.0)``): it only keeps lockstep runs
     deterministic on a host that stalls threads (a loaded 2-core machine stalls them for hundreds
@@ -295,6 +298,8 @@ class CanopenWheel(DriveReceiver):
         self.threaded = threaded
         self._bus_in = bus
         self._eds = eds_path or params.eds or C.default_eds_path()
+        # The drive's dictionary, read and checked before any bus is opened (EdsError: bad input).
+        self._od = C.load_eds(self._eds, params.node_id)
         #: EMCYs received while booting: (code, name), in order.
         self.boot_emcy: list[tuple[int, str]] = []
         #: PDO communication parameters the boot disabled (vendor defaults the driver does not use).
@@ -428,7 +433,7 @@ class CanopenWheel(DriveReceiver):
             self._can_log = _LockedLogger(p.can_log_path, self._stamp)
             net.listeners.append(self._can_log)
             net.tx_listener = self._can_log
-        self.node = canopen.RemoteNode(p.node_id, self._eds)
+        self.node = canopen.RemoteNode(p.node_id, self._od)
         net.add_node(self.node)
         # Heartbeat and EMCY are parsed here with length checks (canopen's handlers would raise
         # on a short frame); the valid ones are passed on to canopen's consumers.

@@ -4,19 +4,27 @@ Shared by the bench master (``drivers.canopen_wheel``), the listen-only decoder
 (``drivers.can_decoder``) and the simulated drive (``sim.cia402_drive``) so every side speaks
 from one table. Nothing here touches a bus.
 
-Contents: the packaged EDS, object indices, NMT states and commands, COB-ID bases, EMCY codes and error register
-bits, SDO abort codes, the frame layouts of RPDO1 / TPDO1 / EMCY / heartbeat / NMT with their
-encoders and decoders, the statusword -> state decoding of CiA 402 (Table "state coding"),
-controlword commands and the step that moves a drive toward OPERATION ENABLED from any state
-(fault reset on a rising edge of bit 7), torque per-mille scaling, velocity unit scaling and
-EMCY error-code names (CiA 301 / CiA 402 error code classes).
+Contents: the packaged EDS and the one loader of every EDS (``load_eds``: parsed and checked for
+what the CiA 402 path needs, ``EdsError`` otherwise), object indices, NMT states and commands,
+COB-ID bases, EMCY codes and error register bits, SDO abort codes, the frame layouts of RPDO1 /
+TPDO1 / EMCY / heartbeat / NMT with their encoders and decoders, the statusword -> state decoding
+of CiA 402 (Table "state coding"), controlword commands and the step that moves a drive toward
+OPERATION ENABLED from any state (fault reset on a rising edge of bit 7), torque per-mille
+scaling, velocity unit scaling and EMCY error-code names (CiA 301 / CiA 402 error code classes).
 """
 from __future__ import annotations
 
+import configparser
+import io
 import math
+import re
 import struct
 from enum import IntEnum
 from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from rwdither.fsw.errors import ExitCode, RwditherError
 
 
 # --------------------------------------------------------------------------------------------
@@ -605,3 +613,331 @@ def velocity_unit_from_si(code: int) -> tuple[str, float] | None:
 def fault_reason_for_emcy(code: int) -> str:
     """The fault string a driver reports for an EMCY (``emcy:0x2310``)."""
     return f"emcy:0x{code & 0xFFFF:04X}"
+
+
+# --------------------------------------------------------------------------------------------
+# EDS: the one loader
+# --------------------------------------------------------------------------------------------
+class EdsError(RwditherError, ValueError):
+    """An EDS that cannot be read, or lacks what the CiA 402 path needs: one line naming the
+    file and what is wrong (the section and key, or the object). Bad input (exit 2)."""
+
+    exit_code = ExitCode.BAD_INPUT
+
+
+_U8, _I8, _U16, _I16, _U32, _I32 = 0x05, 0x02, 0x06, 0x03, 0x07, 0x04
+#: CiA 301 integer data types (BOOLEAN, INTEGER8..64, UNSIGNED8..64).
+_INTEGERS = (0x01, 0x02, 0x03, 0x04, 0x05, 0x06, 0x07, 0x10, 0x12, 0x13, 0x14, 0x15, 0x16, 0x18, 0x19, 0x1A,
+             0x1B)
+_TYPE_NAMES = {0x01: "BOOLEAN", 0x02: "INTEGER8", 0x03: "INTEGER16", 0x04: "INTEGER32", 0x05: "UNSIGNED8",
+               0x06: "UNSIGNED16", 0x07: "UNSIGNED32", 0x08: "REAL32", 0x09: "VISIBLE_STRING",
+               0x0A: "OCTET_STRING", 0x0B: "UNICODE_STRING", 0x0F: "DOMAIN", 0x11: "REAL64", 0x15: "INTEGER64",
+               0x1B: "UNSIGNED64"}
+
+#: What the driver and the emulated drive use of a drive's dictionary: (index, sub, name, data types
+#: allowed (None: any integer), access needed ("r", "w", "rw"), required). A scalar object (sub
+#: None) must be a VAR; one with a sub an ARRAY or RECORD holding that sub. The types the code packs
+#: with a fixed layout (struct) are the CiA 301 / 402 ones.
+EDS_OBJECTS: tuple[tuple[int, int | None, str, tuple[int, ...] | None, str, bool], ...] = (
+    (DEVICE_TYPE, None, "device type", None, "r", True),
+    (SUPPORTED_DRIVE_MODES, None, "supported drive modes", None, "r", True),
+    (CONTROLWORD, None, "controlword", (_U16,), "rw", True),
+    (STATUSWORD, None, "statusword", (_U16,), "r", True),
+    (MODES_OF_OPERATION, None, "modes of operation", (_I8,), "rw", True),
+    (MODES_OF_OPERATION_DISPLAY, None, "modes of operation display", (_I8,), "r", True),
+    (TARGET_TORQUE, None, "target torque", (_I16,), "rw", True),
+    (TORQUE_ACTUAL, None, "torque actual value", (_I16,), "r", True),
+    (VELOCITY_ACTUAL, None, "velocity actual value", (_I32,), "r", True),
+    (HEARTBEAT_PRODUCER, None, "producer heartbeat time", (_U16,), "rw", True),
+    (RPDO1_COMM, 1, "RPDO1 COB-ID", (_U32,), "rw", True),
+    (RPDO1_COMM, 2, "RPDO1 transmission type", (_U8,), "rw", True),
+    (RPDO1_MAP, 0, "RPDO1 number of mapped objects", (_U8,), "rw", True),
+    (RPDO1_MAP, 1, "RPDO1 mapping entry 1", (_U32,), "rw", True),
+    (RPDO1_MAP, 2, "RPDO1 mapping entry 2", (_U32,), "rw", True),
+    (TPDO1_COMM, 1, "TPDO1 COB-ID", (_U32,), "rw", True),
+    (TPDO1_COMM, 2, "TPDO1 transmission type", (_U8,), "rw", True),
+    (TPDO1_MAP, 0, "TPDO1 number of mapped objects", (_U8,), "rw", True),
+    (TPDO1_MAP, 1, "TPDO1 mapping entry 1", (_U32,), "rw", True),
+    (TPDO1_MAP, 2, "TPDO1 mapping entry 2", (_U32,), "rw", True),
+    (TPDO1_MAP, 3, "TPDO1 mapping entry 3", (_U32,), "rw", True),
+    (ERROR_REGISTER, None, "error register", None, "r", False),
+    (COB_ID_SYNC, None, "COB-ID SYNC", (_U32,), "r", False),
+    (CYCLE_PERIOD, None, "communication cycle period", (_U32,), "r", False),
+    (COB_ID_EMCY, None, "COB-ID EMCY", None, "r", False),
+    (HEARTBEAT_CONSUMER, 1, "consumer heartbeat time", (_U32,), "r", False),
+    (ERROR_CODE, None, "error code", None, "r", False),
+    (QUICK_STOP_OPTION, None, "quick stop option code", None, "r", False),
+    (MAX_TORQUE, None, "max torque", None, "r", False),
+    (TORQUE_DEMAND, None, "torque demand", None, "r", False),
+    (RATED_CURRENT, None, "motor rated current", None, "r", False),
+    (RATED_TORQUE, None, "motor rated torque", None, "r", False),
+    (TORQUE_SLOPE, None, "torque slope", None, "r", False),
+    (SI_UNIT_VELOCITY, None, "SI unit velocity", None, "r", False),
+    (INTERPOLATION_PERIOD, 1, "interpolation time period value", None, "r", False),
+    (INTERPOLATION_PERIOD, 2, "interpolation time index", (_I8,), "r", False),
+)
+
+
+def _is_var(obj: Any) -> bool:
+    import canopen
+    return isinstance(obj, canopen.objectdictionary.ODVariable)
+
+
+def _eds_check_object(od: Any, index: int, sub: int | None, name: str, types: tuple[int, ...] | None,
+                      access: str, required: bool) -> str | None:
+    """What is wrong with one object of ``EDS_OBJECTS`` in ``od`` (None: fine)."""
+    where = f"0x{index:04X}" if sub is None else f"0x{index:04X}:{sub:02X}"
+    if index not in od:
+        return f"lacks {where} ({name})" if required else None
+    obj = od[index]
+    if sub is None:
+        if not _is_var(obj):
+            return f"{where} ({name}) must be a VAR, it is an ARRAY or RECORD"
+        var = obj
+    else:
+        if _is_var(obj):
+            return f"0x{index:04X} must be an ARRAY or RECORD (it holds {name} in sub {sub}), it is a VAR"
+        if sub not in obj:
+            return f"lacks {where} ({name})" if required else None
+        var = obj[sub]
+    dt = var.data_type
+    if (types is None and dt not in _INTEGERS) or (types is not None and dt not in types):
+        want = "an integer type" if types is None else " or ".join(_TYPE_NAMES[t] for t in types)
+        return f"{where} ({name}) has DataType 0x{dt:04X} ({_TYPE_NAMES.get(dt, 'unknown')}), expected {want}"
+    if ("r" in access and not var.readable) or ("w" in access and not var.writable):
+        need = {"r": "readable", "w": "writable", "rw": "readable and writable"}[access]
+        return f"{where} ({name}) has AccessType {var.access_type!r}, must be {need}"
+    if sub is not None and not isinstance(var.default, (int, type(None))):
+        return f"{where} ({name}) has DefaultValue {var.default!r}, expected an integer"
+    return None
+
+
+def _eds_check_pdos(od: Any) -> str | None:
+    """Every PDO the dictionary declares: what the emulated drive reads of it at NMT start (the
+    COB-ID and transmission type of its communication parameter, the count and the entries of its
+    mapping, each naming an object of the dictionary) has an integer default."""
+    for first in (0x1400, 0x1800):
+        for comm in range(first, first + 0x200):
+            if comm not in od:
+                continue
+            obj = od[comm]
+            if _is_var(obj):
+                return f"0x{comm:04X} (PDO communication parameter) must be a RECORD, it is a VAR"
+            for sub, what in ((1, "COB-ID"), (2, "transmission type")):
+                if sub not in obj:
+                    return f"lacks 0x{comm:04X}:{sub:02X} (PDO {what})"
+                if not isinstance(obj[sub].default, int) or obj[sub].data_type not in _INTEGERS:
+                    return f"0x{comm:04X}:{sub:02X} (PDO {what}) needs an integer DefaultValue"
+            for sub in (3, 5, 6):
+                if sub in obj and obj[sub].data_type not in _INTEGERS:
+                    return f"0x{comm:04X}:{sub:02X} (PDO parameter) has DataType 0x{obj[sub].data_type:04X}, " \
+                           f"expected an integer type"
+            mp = comm + 0x200
+            if mp not in od:
+                return f"lacks 0x{mp:04X} (the mapping of PDO 0x{comm:04X})"
+            m = od[mp]
+            if _is_var(m):
+                return f"0x{mp:04X} (PDO mapping parameter) must be a RECORD or ARRAY, it is a VAR"
+            if 0 not in m or not isinstance(m[0].default, int) or m[0].data_type not in _INTEGERS:
+                return f"0x{mp:04X}:00 (number of mapped objects) needs an integer DefaultValue"
+            n = m[0].default
+            if not 0 <= n <= 64:
+                return f"0x{mp:04X}:00 (number of mapped objects) is {n}, must be 0..64"
+            bits = 0
+            for k in range(1, n + 1):
+                if k not in m or not isinstance(m[k].default, int) or m[k].data_type not in _INTEGERS:
+                    return f"0x{mp:04X}:{k:02X} (mapping entry {k} of {n}) needs an integer DefaultValue"
+                v = m[k].default
+                index, sub, size = v >> 16 & 0xFFFF, v >> 8 & 0xFF, v & 0x7F
+                if not (index and size):
+                    continue
+                bits += size
+                target = od[index] if index in od else None
+                if target is not None and not _is_var(target):
+                    target = target[sub] if sub in target else None
+                if target is None:
+                    return f"0x{mp:04X}:{k:02X} maps 0x{index:04X}:{sub:02X}, which the EDS lacks"
+            if bits > 64:
+                return f"0x{mp:04X} maps {bits} bits, more than the 64 of a CAN frame"
+    return None
+
+
+def _eds_text_check(parser: configparser.RawConfigParser) -> str | None:
+    """The keys canopen converts without checking, each named (section and key) where it is bad."""
+    def num(section: str, key: str, required: bool = True) -> str | None:
+        if not parser.has_option(section, key):
+            return f"[{section}] lacks {key}" if required else None
+        value = parser.get(section, key)
+        try:
+            int(value, 0)
+        except ValueError:
+            return f"[{section}] {key}={value!r} is not an integer"
+        return None
+
+    indices = {s.upper() for s in parser.sections() if re.match(r"^[0-9A-Fa-f]{4}$", s)}
+    for section in parser.sections():
+        if section == "Comments" and (e := num(section, "Lines")):
+            return e
+        if section == "Comments":
+            if int(parser.get(section, "Lines"), 0) > len(parser.options(section)):
+                return f"[Comments] Lines={parser.get(section, 'Lines')}: more than the section holds"
+            for k in range(1, int(parser.get(section, "Lines"), 0) + 1):
+                if not parser.has_option(section, f"Line{k}"):
+                    return f"[Comments] Lines={parser.get(section, 'Lines')} but it lacks Line{k}"
+        if section == "DeviceInfo":
+            for key in ("VendorNumber", "ProductNumber", "RevisionNumber", "SimpleBootUpMaster",
+                        "SimpleBootUpSlave", "Granularity", "DynamicChannelsSupported", "GroupMessaging",
+                        "NrOfRXPDO", "NrOfTXPDO", "LSS_Supported",
+                        *(f"BaudRate_{r}" for r in (10, 20, 50, 125, 250, 500, 800, 1000))):
+                if e := num(section, key, required=False):
+                    return e
+        if section == "DeviceComissioning":
+            for key in ("Baudrate", "NodeID"):
+                if e := num(section, key, required=False):
+                    return e
+        if re.match(r"^[Dd]ummy[Uu]sage$", section):
+            for k in range(1, 8):
+                if e := num(section, f"Dummy{k:04d}"):
+                    return e
+        is_index = re.match(r"^[0-9A-Fa-f]{4}$", section)
+        sub = re.match(r"^([0-9A-Fa-f]{4})[S|s]ub([0-9A-Fa-f]+)$", section)
+        names = re.match(r"^([0-9A-Fa-f]{4})Name", section)
+        if is_index or sub:
+            if not parser.has_option(section, "ParameterName"):
+                return f"[{section}] lacks ParameterName"
+            if e := num(section, "ObjectType", required=False):
+                return e
+        if sub and sub.group(1).upper() not in indices:
+            return f"[{section}] is a sub-index of [{sub.group(1)}], which the EDS lacks"
+        if sub and int(sub.group(2), 16) > 0xFF:
+            return f"[{section}]: sub-index 0x{sub.group(2)} is beyond 0xFF"
+        var = bool(sub) or (is_index and (not parser.has_option(section, "ObjectType")
+                                          or int(parser.get(section, "ObjectType"), 0) in (2, 7)
+                                          or (int(parser.get(section, "ObjectType"), 0) == 8
+                                              and parser.has_option(section, "CompactSubObj"))))
+        if var:
+            if e := num(section, "DataType"):
+                return e
+            if not parser.has_option(section, "AccessType"):
+                return f"[{section}] lacks AccessType"
+            access = parser.get(section, "AccessType").lower()
+            if access not in ("ro", "wo", "rw", "rwr", "rww", "const"):
+                return f"[{section}] AccessType={access!r} is not one of ro, wo, rw, rwr, rww, const"
+            if e := num(section, "PDOMapping", required=False):
+                return e
+            dt = int(parser.get(section, "DataType"), 0)
+            if dt > 0x1B and parser.has_section(f"{dt:X}sub1"):
+                if e := num(f"{dt:X}sub1", "DefaultValue"):
+                    return e
+        if names:
+            if names.group(1).upper() not in indices:
+                return f"[{section}] names the sub-indices of [{names.group(1)}], which the EDS lacks"
+            if e := num(section, "NrOfEntries"):
+                return e
+            base = names.group(1)
+            if not parser.has_option(base, "CompactSubObj"):
+                return f"[{section}]: [{base}] has no CompactSubObj"
+            if int(parser.get(section, "NrOfEntries"), 0) > len(parser.options(section)):
+                return f"[{section}] NrOfEntries={parser.get(section, 'NrOfEntries')}: more than the section holds"
+            for k in range(1, int(parser.get(section, "NrOfEntries"), 0) + 1):
+                if not parser.has_option(section, str(k)):
+                    return f"[{section}] NrOfEntries={parser.get(section, 'NrOfEntries')} but it lacks {k}"
+    return None
+
+
+def _eds_text(path: str) -> str:
+    try:
+        data = Path(path).read_bytes()
+    except OSError as e:
+        raise EdsError(f"EDS {path}: cannot read it: {e.strerror or e}") from None
+    if not data.strip():
+        raise EdsError(f"EDS {path}: the file is empty")
+    if b"\x00" in data:
+        raise EdsError(f"EDS {path}: not a text file (NUL bytes)")
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        return data.decode("latin-1")      # vendors' tools write their code page; every byte decodes
+
+
+def _one_line(e: Exception) -> str:
+    return f"not readable as an EDS: {type(e).__name__}: {(str(e).splitlines() or [''])[0][:120]}"
+
+
+def _eds_sections(text: str) -> list[str]:
+    return [m.group(1).strip() for m in re.finditer(r"^\s*\[([^\]\n]*)\]", text, re.M)]
+
+
+def _eds_problem(text: str, path: str) -> str | None:
+    """Why canopen could not read ``text``: the line, section and key where that can be said."""
+    parser = configparser.RawConfigParser(inline_comment_prefixes=(";",))
+    parser.optionxform = str          # as canopen reads it
+    try:
+        parser.read_string(text, source=path)
+    except configparser.DuplicateSectionError as e:
+        return f"line {e.lineno}: section [{e.section}] appears twice"
+    except configparser.DuplicateOptionError as e:
+        return f"line {e.lineno}: [{e.section}] {e.option} appears twice"
+    except configparser.MissingSectionHeaderError as e:
+        return f"line {e.lineno}: {e.line.strip()[:60]!r} before any [section]"
+    except configparser.ParsingError as e:
+        lineno, line = e.errors[0]
+        return f"line {lineno}: not a key=value line: {line.strip()[:60]!r}"
+    except configparser.Error as e:
+        return str(e).splitlines()[0]
+    try:
+        return _eds_text_check(parser)
+    except (ValueError, configparser.Error) as e:      # a count that is no number, checked above
+        return str(e).splitlines()[0]
+
+
+def load_eds(path: str | Path, node_id: int) -> Any:
+    """Read the EDS at ``path`` for node ``node_id`` into a canopen ``ObjectDictionary`` and check
+    what the driver (``drivers.canopen_wheel``) and the emulated drive (``sim.cia402_drive``) use of
+    it (``EDS_OBJECTS``, every PDO's parameters). Raises ``EdsError``, one line naming the file and
+    the section/key or the object; nothing goes on a bus. The one loader of every EDS path."""
+    import canopen
+    from canopen.objectdictionary import eds as canopen_eds
+
+    path = str(path)
+    text = _eds_text(path)
+    try:
+        od = canopen_eds.import_eds(io.StringIO(text), int(node_id))
+    except Exception as e:  # noqa: BLE001  (canopen's parser raises what it meets: named below, one line)
+        raise EdsError(f"EDS {path}: {_eds_problem(text, path) or _one_line(e)}") from None
+    if not any(re.match(r"^[0-9A-Fa-f]{4}$", s) for s in _eds_sections(text)):
+        raise EdsError(f"EDS {path}: no object sections ([1000], [6040], ...): not an EDS")
+    if not isinstance(od, canopen.objectdictionary.ObjectDictionary):
+        raise EdsError(f"EDS {path}: not readable as an EDS")
+    for entry in EDS_OBJECTS:
+        problem = _eds_check_object(od, *entry)
+        if problem:
+            index = entry[0]
+            hint = ""
+            if problem.startswith("lacks") and index == TARGET_TORQUE and SUPPORTED_DRIVE_MODES in od:
+                modes = od[SUPPORTED_DRIVE_MODES].default
+                if isinstance(modes, int) and not modes & SUPPORTED_MODES_BITS:
+                    hint = (f": no torque mode (its 0x6502 supported drive modes default 0x{modes:08X} has "
+                            f"neither profile torque, bit 3, nor cyclic synchronous torque, bit 9)")
+            elif problem.startswith("lacks") and index in MAPPED_OBJECT_NAMES:
+                hint = ", which the driver maps into a PDO: not a torque drive, or the wrong EDS"
+            raise EdsError(f"EDS {path}: {problem}{hint}")
+    problem = _eds_check_pdos(od) or _eds_check_defaults(od)
+    if problem:
+        raise EdsError(f"EDS {path}: {problem}")
+    return od
+
+
+def _eds_check_defaults(od: Any) -> str | None:
+    """Every DefaultValue fits its object's DataType (the emulated drive answers with it)."""
+    for obj in od.values():
+        for var in ([obj] if _is_var(obj) else list(obj.values())):
+            if var.default is None:
+                continue
+            try:
+                var.encode_raw(var.default)
+            except (ValueError, TypeError, OverflowError, struct.error, AttributeError, KeyError):
+                where = f"0x{var.index:04X}" if _is_var(obj) else f"0x{var.index:04X}:{var.subindex:02X}"
+                return (f"{where} ({var.name}) DefaultValue {var.default_raw!r} does not fit its DataType "
+                        f"0x{var.data_type:04X} ({_TYPE_NAMES.get(var.data_type, 'unknown')})")
+    return None

@@ -108,6 +108,9 @@ def load_bench(path: str | None) -> dict:
         eds = Path(path).parent / can_sec["eds"]
         if not eds.is_file():
             raise ConfigError(f"can.eds: no such EDS file {str(eds)!r}")
+        from rwdither.drivers.cia402 import load_eds
+        node_id = can_sec.get("node_id")
+        load_eds(eds, node_id if isinstance(node_id, int) and 1 <= node_id <= 127 else 5)   # EdsError: exit 2
         data = {**data, "can": {**can_sec, "eds": str(eds)}}
     return {"bench": bench, "flight": flight, "raw": data}
 
@@ -298,9 +301,11 @@ class EmulatedRig(Rig):
             canopen.Network.NOTIFIER_CYCLE = 0.01
             ch = f"rwdither-bench-{uuid.uuid4().hex[:10]}"
             self.drive_hz = drive_hz or 100.0
+            from rwdither.drivers.cia402 import default_eds_path, load_eds
+            od = load_eds(eds_path or default_eds_path(), 5)          # EdsError before any bus opens
             self._drive_bus = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
             self.drive = SimCia402Drive(self._drive_bus, 5, wp, cycle_hz=self.drive_hz, rate_rad_s=rate_rad_s,
-                                        rated_torque_nm=wp.motor_torque_limit_nm, eds_path=eds_path or None)
+                                        rated_torque_nm=wp.motor_torque_limit_nm, eds_path=od)
             self.drive.start()
             self._closers += [self.drive.stop, self._drive_bus.shutdown]
             if sensor and sensor_kind == "cia404":

@@ -498,14 +498,16 @@ def run(args: argparse.Namespace) -> int:
     cleanups: list = []
     try:
         if args.wheel_bus == "can":
+            from rwdither.drivers.cia402 import default_eds_path, load_eds
+            eds = getattr(args, "eds", None) or ""
+            od = load_eds(eds or default_eds_path(), args.node_id)     # EdsError (exit 2) before any bus
             channel = f"rwdither-emulate-{os.getpid()}-{uuid.uuid4().hex[:6]}"
             drive_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
             bridge_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
             cleanups += [drive_bus.shutdown, bridge_bus.shutdown]
-            eds = getattr(args, "eds", None) or ""
             drive = SimCia402Drive(drive_bus, args.node_id, wheel_params, cycle_hz=args.cycle_hz,
                                    rate_rad_s=rate0, velocity_unit="rpm", velocity_scale=100.0,
-                                   heartbeat_clock="wall", eds_path=eds or None)
+                                   heartbeat_clock="wall", eds_path=od)
             drive.start()
             cleanups.append(drive.stop)
             if sensor_kind == "cia404":

@@ -62,8 +62,10 @@ class SimCia402Drive(EmulatedNode):
     in ``velocity_unit`` x ``velocity_scale`` (see ``drivers.cia402.velocity_raw_per_rad_s``).
     ``rated_torque_nm`` (0x6076) defaults to the wheel's motor torque limit; a dictionary
     without 0x6076 but with 0x6075 shows the rated current ``rated / torque_constant_nm_per_a``.
-    ``eds_path``: any CiA 402 EDS; the drive presents it with its default values (PDO defaults
-    included) and uses 0x60A9 (SI unit velocity) for 0x606C where the EDS has it.
+    ``eds_path``: any CiA 402 EDS, read by ``drivers.cia402.load_eds`` (``EdsError`` for one that
+    cannot be read or lacks what the drive uses; an ``ObjectDictionary`` it returned is taken as
+    is); the drive presents it with its default values (PDO defaults included) and uses 0x60A9
+    (SI unit velocity) for 0x606C where the EDS has it.
     RPDO deadline monitoring (CiA 301): armed by the first RPDO received in OPERATION ENABLED;
     the timeout is the RPDO's event timer (0x1400 sub 5, ms) where set, else
     ``rpdo_miss_limit`` SYNCs (0: off); a miss faults the drive (EMCY 0x8250).
@@ -72,13 +74,16 @@ class SimCia402Drive(EmulatedNode):
     kind = "drive"
 
     def __init__(self, network_or_bus: canopen.Network | can.BusABC, node_id: int,
-                 wheel_params: WheelParams, eds_path: str | None = None, cycle_hz: float = 100.0, *,
+                 wheel_params: WheelParams, eds_path: str | canopen.ObjectDictionary | None = None,
+                 cycle_hz: float = 100.0, *,
                  rate_rad_s: float = 0.0, wheel_dt_s: float = 1e-3, velocity_unit: str = "rpm",
                  velocity_scale: float = 100.0, rated_torque_nm: float | None = None,
                  heartbeat_clock: str = "sync", rpdo_miss_limit: int = 5,
                  torque_constant_nm_per_a: float = 0.1) -> None:
         C.velocity_raw_per_rad_s(velocity_unit, velocity_scale)  # validates
-        super().__init__(network_or_bus, node_id, canopen.LocalNode(int(node_id), eds_path or default_eds_path()),
+        od = eds_path if isinstance(eds_path, canopen.ObjectDictionary) else \
+            C.load_eds(eds_path or default_eds_path(), int(node_id))      # EdsError before the bus is touched
+        super().__init__(network_or_bus, node_id, canopen.LocalNode(int(node_id), od),
                          heartbeat_clock=heartbeat_clock,
                          counters=("rpdo_rx", "rpdo_missed", "state_changes", "rpdo_long", "sdo_dropped"))
         self.params = wheel_params
@@ -531,7 +536,10 @@ class SimCia402Drive(EmulatedNode):
 
     def _tpdo_frame(self, tpdo: Any) -> bytes:
         for var in tpdo.map:
-            var.set_data(self.node.get_data(var.index, var.subindex))
+            try:
+                var.set_data(self.node.get_data(var.index, var.subindex))
+            except SdoAbortedError:       # no value and no default in the EDS: its bits stay 0
+                pass
         return bytes(tpdo.data)
 
     def _send_tpdo(self) -> None:

@@ -3,13 +3,18 @@ patterns of ``can.emcy_informational`` and the SI unit velocity 0x60A9."""
 from __future__ import annotations
 
 import math
+import re
+from pathlib import Path
 
 import pytest
-from hypothesis import given
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from rwdither.drivers import cia402 as C
 from rwdither.drivers.canopen_wheel import can_params
 from rwdither.fsw.config import ConfigError
+from rwdither.fsw.errors import ExitCode
+
+REPO = Path(__file__).resolve().parents[1]
 
 codes = st.integers(0, 0xFFFF)
 
@@ -88,3 +93,91 @@ def test_offered_torque_mode_examples_and_refusal():
     assert C.offered_torque_mode(0x0C) == "tq" and C.offered_torque_mode(0x25) == "cst"
     with pytest.raises(ValueError, match="not a torque mode"):
         C.offered_torque_mode(0x3EF, "csv")
+
+
+# ------------------------------------------------------------------------------------------------
+# EDS: the one loader (drivers.cia402.load_eds) over mutated EDS text
+# ------------------------------------------------------------------------------------------------
+_EDS_TEXT = Path(C.default_eds_path()).read_text()
+_EDS_LINES = _EDS_TEXT.splitlines(keepends=True)
+_edit = st.one_of(
+    st.tuples(st.just("delete"), st.integers(0, len(_EDS_LINES) - 1), st.integers(1, 5)),
+    st.tuples(st.just("duplicate"), st.integers(0, len(_EDS_LINES) - 1), st.integers(1, 12)),
+    st.tuples(st.just("value"), st.integers(0, len(_EDS_LINES) - 1),
+              st.sampled_from(["", "x", "-1", "0x", "0xFFFFFFFFFF", "1e999", "$NODEID+", "0x0009", "0x00A0",
+                               "const", "wo", "999", "0x7F"])),
+    st.tuples(st.just("truncate"), st.integers(0, len(_EDS_TEXT)), st.just(0)),
+    st.tuples(st.just("byte"), st.integers(0, len(_EDS_TEXT) - 1), st.characters()),
+)
+
+
+def _apply(edits) -> str:
+    lines = list(_EDS_LINES)
+    text = None
+    for kind, i, arg in edits:
+        if kind == "truncate":
+            text = "".join(lines)[:i]
+            lines = text.splitlines(keepends=True)
+        elif kind == "byte":
+            t = "".join(lines)
+            i = min(i, max(0, len(t) - 1))
+            lines = (t[:i] + arg + t[i + 1:]).splitlines(keepends=True)
+        elif not lines:
+            continue
+        elif kind == "delete":
+            del lines[i % len(lines):i % len(lines) + arg]
+        elif kind == "duplicate":
+            i %= len(lines)
+            lines[i:i] = lines[i:i + arg]
+        else:
+            i %= len(lines)
+            if "=" in lines[i]:
+                lines[i] = lines[i].split("=", 1)[0] + "=" + arg + "\n"
+    return "".join(lines) if text is None or lines else text
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.lists(_edit, min_size=1, max_size=4))
+def test_mutated_eds_is_refused_in_one_line_or_has_every_object_the_drive_path_uses(tmp_path, edits):
+    p = tmp_path / "m.eds"
+    p.write_text(_apply(edits), encoding="utf-8", errors="replace")
+    try:
+        od = C.load_eds(p, 5)
+    except C.EdsError as e:
+        msg = str(e)
+        assert msg.startswith(f"EDS {p}: ") and "\n" not in msg and len(msg) < 400
+        assert e.exit_code == ExitCode.BAD_INPUT
+        return
+    for index, sub, _name, _types, _access, required in C.EDS_OBJECTS:
+        if required:
+            assert index in od and (sub is None or sub in od[index])
+
+
+def test_the_project_and_vendor_eds_files_load():
+    for f in sorted((REPO / "tests" / "data" / "eds").glob("*.eds")):
+        if not f.name.startswith("faulhaber"):
+            assert C.TARGET_TORQUE in C.load_eds(f, 5)
+    assert C.CONTROLWORD in C.load_eds(C.default_eds_path(), 5)
+
+
+@pytest.mark.parametrize("edit,expect", [
+    (lambda t: "", "the file is empty"),
+    (lambda t: " \n\t\n", "the file is empty"),
+    (lambda t: t + "\n[6040]\nParameterName=x\n", "section [6040] appears twice"),
+    (lambda t: t.replace("[6040]\n", "[6040]\nDataType=0x0006\n", 1), "[6040] DataType appears twice"),
+    (lambda t: re.sub(r"\[6077\][^\[]*", "", t), "lacks 0x6077 (torque actual value)"),
+    (lambda t: re.sub(r"(\[6040\][^\[]*?DataType=)0x0006", r"\g<1>0x0009", t),
+     "0x6040 (controlword) has DataType"),
+    (lambda t: re.sub(r"(\[6041\][^\[]*?)DataType=\S+\n", r"\g<1>", t), "[6041] lacks DataType"),
+    (lambda t: re.sub(r"(\[6071\][^\[]*?AccessType=)\w+", r"\g<1>ro", t),
+     "0x6071 (target torque) has AccessType"),
+    (lambda t: "just some text\n", "before any [section]"),
+    (lambda t: re.sub(r"(\[1A00sub1\][^\[]*?DefaultValue=)\S+", r"\g<1>0x60990010", t),
+     "0x6099:00, which the EDS lacks"),
+])
+def test_bad_eds_is_refused_naming_what_is_wrong(tmp_path, edit, expect):
+    p = tmp_path / "bad.eds"
+    p.write_text(edit(_EDS_TEXT))
+    with pytest.raises(C.EdsError) as e:
+        C.load_eds(p, 5)
+    assert str(e.value).startswith(f"EDS {p}: ") and expect in str(e.value), str(e.value)

@@ -86,11 +86,48 @@ def test_the_emulated_bench_configures_a_torque_mode_the_drive_offers(eds):
     assert mode == "cst" or not modes >> C.MODE_SUPPORT_BIT[C.MODE_CYCLIC_SYNC_TORQUE] & 1
 
 
-def test_position_only_drive_is_refused_at_boot_naming_the_torque_mode(tmp_path):
+def test_position_only_eds_is_refused_before_the_bus_naming_the_torque_mode(tmp_path):
     r = _bench(POSITION_ONLY_EDS, tmp_path)
-    assert r.returncode == ExitCode.DEVICE_ERROR
+    assert r.returncode == ExitCode.BAD_INPUT
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and "no torque mode" in lines[0] and "0x6502" in lines[0], r.stderr
+    assert POSITION_ONLY_EDS.name in lines[0] and "lacks 0x6071 (target torque)" in lines[0]
+
+
+def _cut(text: str, index: str) -> str:
+    return re.sub(rf"\[{index}\][^\[]*", "", text)
+
+
+BAD_EDS = {
+    "empty": (lambda t: "", "the file is empty"),
+    "duplicated_section": (lambda t: t + "\n[6041]\nParameterName=again\n", "section [6041] appears twice"),
+    "no_6077": (lambda t: _cut(t, "6077"), "lacks 0x6077 (torque actual value)"),
+    "bad_datatype": (lambda t: re.sub(r"(\[6071\][^\[]*?DataType=)\S+", r"\g<1>0x0009", t),
+                     "0x6071 (target torque) has DataType 0x0009"),
+    "truncated": (lambda t: t[:len(t) // 3].rsplit("=", 1)[0], "not a key=value line"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_EDS))
+def test_bad_eds_is_one_line_exit_2_before_any_bus(tmp_path, case):
+    """``rwdither bench --emulated can --eds FILE`` and a bench config's ``can.eds`` (the real drive
+    path): one line naming the file and what is wrong, exit 2, nothing started."""
+    edit, expect = BAD_EDS[case]
+    eds = tmp_path / "drive.eds"
+    eds.write_text(edit(Path(C.default_eds_path()).read_text()))
+    r = _bench(eds, tmp_path)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == ExitCode.BAD_INPUT, r.stderr
+    assert len(lines) == 1 and str(eds) in lines[0] and expect in lines[0], r.stderr
+    assert "Traceback" not in r.stderr and not (tmp_path / "out").exists()
+    cfg = tmp_path / "bench.yaml"
+    cfg.write_text("can:\n  interface: socketcan\n  channel: rwdither-no-such-bus\n  eds: drive.eds\n")
+    r = subprocess.run([sys.executable, "-m", "rwdither.tools.cli", "bench", str(cfg), "--experiment", "reversal",
+                        "--duration", "1", "--out", str(tmp_path / "out2")], capture_output=True, text=True,
+                       cwd=REPO, timeout=120)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == ExitCode.BAD_INPUT, r.stderr
+    assert len(lines) == 1 and "drive.eds" in lines[0] and expect in lines[0], r.stderr
 
 
 # ------------------------------------------------------------------------------------------------
@@ -149,9 +186,11 @@ def test_eds_missing_a_mapped_object_is_refused_naming_it(rig, tmp_path):
     cut = re.sub(r"\[6077\][^\[]*", "", text).replace("21=0x6077\n", "")
     eds = tmp_path / "no6077.eds"
     eds.write_text(cut)
-    r = rig(eds)
-    with pytest.raises(DriverError, match=r"0x6077 \(torque actual value\)"):
-        r.wheel.start()
+    with pytest.raises(C.EdsError, match=r"0x6077 \(torque actual value\)"):
+        rig(eds)                               # the emulated drive refuses it, before the bus
+    with pytest.raises(C.EdsError, match=r"no6077.eds: lacks 0x6077 \(torque actual value\)"):
+        CanopenWheel(can_params({"interface": "socketcan", "channel": "rwdither-no-such-bus", "eds": str(eds)}),
+                     CFG.tach_format(), SimClock(), threaded=False)     # so does the driver, before opening it
 
 
 def test_vendor_tpdo2_enabled_by_default_is_disabled_at_boot(rig):

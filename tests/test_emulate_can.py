@@ -99,3 +99,20 @@ def test_a_monitor_on_the_bench_pty_is_reported_and_exits_nonzero(tmp_path):
     assert "Traceback" not in stderr and "Exception in thread" not in stderr, stderr
     assert any("device lost" in ln or "ended in a fault" in ln for ln in stderr.splitlines()), stderr
     assert "second client" in emu_out
+
+
+def test_emulate_with_a_bad_eds_is_one_line_exit_2_before_any_bus(tmp_path):
+    """``rwdither emulate --eds FILE``: a malformed or incomplete EDS is one line naming the file and
+    what is wrong, exit 2; no pty is opened (nothing is printed on stdout)."""
+    text = Path(C.default_eds_path()).read_text()
+    for name, body, expect in (("empty.eds", "", "the file is empty"),
+                               ("dup.eds", text + "\n[1000]\nParameterName=x\n", "section [1000] appears twice"),
+                               ("no6040.eds", text.replace("[6040]", "[5FFF]"), "lacks 0x6040 (controlword)")):
+        eds = tmp_path / name
+        eds.write_text(body)
+        r = subprocess.run([sys.executable, "-m", "rwdither.tools.cli", "emulate", "--eds", str(eds), "--duration",
+                            "0.5"], capture_output=True, text=True, cwd=REPO, timeout=120)
+        lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+        assert r.returncode == ExitCode.BAD_INPUT, r.stderr
+        assert len(lines) == 1 and str(eds) in lines[0] and expect in lines[0], r.stderr
+        assert r.stdout == ""

@@ -143,6 +143,8 @@ def main(args) -> int:
         input_file(args.eds, "--eds")
         if args.emulated != "can":
             raise ConfigError("--eds: applies to --emulated can (a real drive's EDS goes in the config's can.eds)")
+        from rwdither.drivers.cia402 import load_eds
+        load_eds(args.eds, 5)                     # the emulated drive's node; EdsError: one line, exit 2
     if args.log:
         output_file(args.log, "--log", overwrite=args.overwrite, protect=[args.config])
         from rwdither.fsw.telemetry.checkpoints import checkpoints_path_for

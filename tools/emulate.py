@@ -57,6 +57,9 @@ def main(args) -> int:
         raise UsageError(f"--node-id: a CANopen node id is 1..127, got {args.node_id}")
     input_file(args.config, "--config")
     input_file(getattr(args, "eds", None), "--eds")
+    if getattr(args, "eds", None) and args.wheel_bus == "can":
+        from rwdither.drivers.cia402 import load_eds
+        load_eds(args.eds, args.node_id)          # EdsError: one line naming the file, exit 2
     if args.write_config:
         # the bench config of the previous emulator run is replaced: its pty paths are stale
         output_file(args.write_config, "--write-config", overwrite=True, protect=[args.config])
