@@ -15,7 +15,9 @@ t_k, i.e. after the torques of cycles 0..k-1, and the torque the motor produced 
 Supervision (each a latched fault; the first one is kept in ``fault``): the receive side's
 (``drivers.can_decoder.DriveReceiver``: ``heartbeat_lost``, ``tpdo_timeout``, ``emcy:0xXXXX``,
 ``drive_fault``, ``drive_disabled``, ``drive_reset`` / ``drive_not_operational``,
-``malformed_frames``, ``unexpected_frames``) and ``bus_error`` (10 sends failed in a row). On a
+``malformed_frames``, ``unexpected_frames``), ``drive_disabled_unseen`` (the drive left OPERATION
+ENABLED between two SYNCs and the cyclic controlword put it back before its TPDO: zero torque
+actual under a demand) and ``bus_error`` (10 sends failed in a row). On a
 fault the driver sends zero torque for one cycle with the drive enabled, then the SHUTDOWN
 controlword with zero torque for as long as it cycles.
 
@@ -155,7 +157,8 @@ class _ClockStamp:
 
     def __call__(self, wall_s: float) -> float:          # called under the logger's lock
         t = None
-        for wall, tm in reversed(self._marks):
+        # a snapshot (copied in one step under the GIL): the cycle appends marks from its own thread
+        for wall, tm in reversed(tuple(self._marks)):
             if wall <= wall_s:
                 t = tm
                 break
@@ -332,6 +335,7 @@ class CanopenWheel(DriveReceiver):
         self.max_permille = 0
         self._boot_emcy_pending: int | None = None
         self._follow_missed = 0
+        self._rx_statusword = 0
 
     # ----------------------------------------------------------------------------------------
     # WheelBackend (read_tach, read_drive_torque, fault: DriveReceiver)
@@ -876,6 +880,7 @@ class CanopenWheel(DriveReceiver):
         super()._classify_emcy(code, register)
 
     def _on_tpdo(self, data: bytes) -> None:
+        self._rx_statusword = data[0] | data[1] << 8 if len(data) == C.TPDO1_DLC else 0
         super()._on_tpdo(data)
         # cst: statusword bit 12 set = the drive follows the cyclic command; three SYNCs in a row
         # without it while enabled is a fault (the torque on the wire is not the one applied).
@@ -890,6 +895,17 @@ class CanopenWheel(DriveReceiver):
             self.counters["not_following"] += 1
             if self._follow_missed >= 3:
                 self._set_fault("drive_not_following")
+
+    def _check_reenabled(self, state: C.State, tq_actual_pm: int) -> None:
+        """A drive that left OPERATION ENABLED between two SYNCs and was put back by the cyclic
+        controlword before its TPDO (``DriveReceiver._check_reenabled``: the zero torque actual under
+        a demand) is a latched fault here, ``drive_disabled_unseen``: its torque must not come back
+        unseen. Not where the drive's statusword shows an internal limit (bit 11: its own limit, the
+        speed limit, took the torque), which is counted only."""
+        n = self.counters["reenabled_unseen"]
+        super()._check_reenabled(state, tq_actual_pm)
+        if self.counters["reenabled_unseen"] != n and not self._rx_statusword & C.SW_INTERNAL_LIMIT:
+            self._set_fault("drive_disabled_unseen")
 
     def _emcy_received(self, msg: can.Message, data: bytes) -> None:
         self.node.emcy.on_emcy(msg.arbitration_id, data, msg.timestamp)

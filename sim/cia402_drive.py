@@ -26,7 +26,7 @@ the master run on this time, which makes lockstep runs repeat exactly; the emula
 SYNC the wheel does not advance: the plant lives on the drive's time.
 
 Fault injection (immediate, or at a drive time with ``schedule``): ``stop_heartbeat``,
-``emit_emcy``, ``stop_tpdo``, ``enter_fault``, ``send_malformed``.
+``emit_emcy``, ``stop_tpdo``, ``enter_fault``, ``send_malformed``, ``drop_to_switched_on``.
 """
 from __future__ import annotations
 
@@ -124,6 +124,9 @@ class SimCia402Drive(EmulatedNode):
         self._consumer_time_s = 0.0
         self._consumer_last_s: float | None = None
         self._schedule: list[tuple[float, Callable[..., Any], tuple]] = []
+        self._in_sync = False
+        self._after_sync: list[Callable[[], None]] = []
+        self._speed_limited = False       # the speed limit took the torque of the period that ended
 
         self._rated_nm = float(wheel_params.motor_torque_limit_nm if rated_torque_nm is None else rated_torque_nm)
         self._init_objects()
@@ -222,6 +225,18 @@ class SimCia402Drive(EmulatedNode):
             if emcy:
                 self._send_emcy(code, C.ERR_REG_GENERIC, b"")
 
+    def drop_to_switched_on(self) -> None:
+        """Leave OPERATION ENABLED for SWITCHED ON by itself (an internal disable operation: torque off)
+        between two SYNCs: now, or, run by ``schedule``, right after this SYNC's TPDO. The master's next
+        cyclic ENABLE OPERATION puts it back before the TPDO of the next SYNC, so its statusword never
+        shows the drop; the period's torque actual (0) does."""
+        with self._lock:
+            if self._in_sync:
+                self._after_sync.append(self.drop_to_switched_on)
+            elif self._state == C.State.OPERATION_ENABLED:
+                log.info("drive %d: drops to SWITCHED ON (injected)", self.node_id)
+                self._set_state(C.State.SWITCHED_ON)
+
     def _malformed_frames(self) -> dict[str, tuple[int, bytes]]:
         """``send_malformed`` kinds: ``tpdo_dlc`` (TPDO1 COB-ID with 3 bytes), ``emcy_dlc`` (EMCY with
         2 bytes), ``heartbeat_dlc`` (heartbeat with no data)."""
@@ -273,7 +288,7 @@ class SimCia402Drive(EmulatedNode):
 
     def _statusword(self) -> int:
         sw = C.STATE_STATUSWORD[self._state] | C.SW_REMOTE
-        if self._limited:
+        if self._limited or self._speed_limited:
             sw |= C.SW_INTERNAL_LIMIT
         enabled = self._state == C.State.OPERATION_ENABLED
         mode = self._load(C.MODES_OF_OPERATION_DISPLAY)
@@ -595,48 +610,61 @@ class SimCia402Drive(EmulatedNode):
     # ----------------------------------------------------------------------------------------
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
         with self._lock:
-            self.counters["sync_rx"] += 1
-            period = self.period_s
-            if self._sync_count > 0:
-                # The period that just ended, with the torque latched at its start.
-                self.wheel.advance(period, self._applied_nm)
-                self._drive_t_s += period
-            self._sync_count += 1
-            while self._schedule and self._schedule[0][0] <= self._drive_t_s + 1e-9:
-                _, fn, args = self._schedule.pop(0)
-                fn(*args)
-            operational = self._nmt == C.NMT_OPERATIONAL
-            if operational and self._pdo_dirty:
-                self._reload_pdo()
-            if operational and self._pending_rpdo:
-                pending, self._pending_rpdo = self._pending_rpdo, []
-                for pdo_map, data_ in pending:
-                    self._apply_rpdo(pdo_map, data_)
-            elif self._state == C.State.OPERATION_ENABLED and operational:
-                self._syncs_since_rpdo += 1
-                if self._rpdo_deadline_missed():
-                    self.counters["rpdo_missed"] += 1
-                    log.warning("drive %d: RPDO deadline missed (%d SYNCs)", self.node_id, self._syncs_since_rpdo)
-                    self._rpdo_t_s = None
-                    self.enter_fault(C.EMCY_RPDO_TIMEOUT)
+            self._in_sync = True
+            try:
+                self._sync()
+            finally:
+                self._in_sync = False
+            after, self._after_sync = self._after_sync, []
+            for fn in after:
+                fn()
+
+    def _sync(self) -> None:
+        """One SYNC (under the lock): the drive period that ended, then the coming one."""
+        self.counters["sync_rx"] += 1
+        period = self.period_s
+        if self._sync_count > 0:
+            # The period that just ended, with the torque latched at its start.
+            self.wheel.advance(period, self._applied_nm)
+            self._drive_t_s += period
+            # a drive shows its speed limit taking the torque as an internal limit (statusword bit 11)
+            self._speed_limited = self._applied_nm != 0.0 and self.wheel.motor_torque_nm == 0.0
+        self._sync_count += 1
+        while self._schedule and self._schedule[0][0] <= self._drive_t_s + 1e-9:
+            _, fn, args = self._schedule.pop(0)
+            fn(*args)
+        operational = self._nmt == C.NMT_OPERATIONAL
+        if operational and self._pdo_dirty:
+            self._reload_pdo()
+        if operational and self._pending_rpdo:
+            pending, self._pending_rpdo = self._pending_rpdo, []
+            for pdo_map, data_ in pending:
+                self._apply_rpdo(pdo_map, data_)
+        elif self._state == C.State.OPERATION_ENABLED and operational:
+            self._syncs_since_rpdo += 1
+            if self._rpdo_deadline_missed():
+                self.counters["rpdo_missed"] += 1
+                log.warning("drive %d: RPDO deadline missed (%d SYNCs)", self.node_id, self._syncs_since_rpdo)
+                self._rpdo_t_s = None
+                self.enter_fault(C.EMCY_RPDO_TIMEOUT)
+        if self.heartbeat_clock == "sync":
+            self._check_consumer(self._drive_t_s)
+        if self._state == C.State.QUICK_STOP_ACTIVE and not 5 <= self._quick_stop_option() <= 8:
+            # Options 1-4 for a torque drive: torque off (the ramp is this period), then
+            # SWITCH ON DISABLED; options 5-8 stay in QUICK STOP ACTIVE, torque off.
+            self._set_state(C.State.SWITCH_ON_DISABLED)
+        self._latch_torque(period)
+        self._publish()
+        if self.heartbeat_clock == "sync":
+            hb = self._heartbeat_period_s()
+            if hb > 0 and self._drive_t_s - self._hb_last_t_s >= hb - 1e-9:
+                self._hb_last_t_s = self._drive_t_s
+                # Before the TPDO, so a master waiting for the TPDO has seen it.
+                self._send_heartbeat()
+        if operational:
+            self._send_tpdo()
             if self.heartbeat_clock == "sync":
-                self._check_consumer(self._drive_t_s)
-            if self._state == C.State.QUICK_STOP_ACTIVE and not 5 <= self._quick_stop_option() <= 8:
-                # Options 1-4 for a torque drive: torque off (the ramp is this period), then
-                # SWITCH ON DISABLED; options 5-8 stay in QUICK STOP ACTIVE, torque off.
-                self._set_state(C.State.SWITCH_ON_DISABLED)
-            self._latch_torque(period)
-            self._publish()
-            if self.heartbeat_clock == "sync":
-                hb = self._heartbeat_period_s()
-                if hb > 0 and self._drive_t_s - self._hb_last_t_s >= hb - 1e-9:
-                    self._hb_last_t_s = self._drive_t_s
-                    # Before the TPDO, so a master waiting for the TPDO has seen it.
-                    self._send_heartbeat()
-            if operational:
-                self._send_tpdo()
-                if self.heartbeat_clock == "sync":
-                    self._send_event_tpdos(self._drive_t_s, changed_only=False)
+                self._send_event_tpdos(self._drive_t_s, changed_only=False)
 
     def _latch_torque(self, period_s: float) -> None:
         mode = self._load(C.MODES_OF_OPERATION_DISPLAY)

@@ -391,29 +391,71 @@ def test_config_errors_name_the_field():
     assert isinstance(can_params(), CanBusParams)
 
 
-def test_drive_leaving_operation_enabled_between_syncs_is_counted():
+def test_drive_leaving_operation_enabled_between_syncs_is_a_latched_fault():
     """A drive that drops to SWITCHED ON between two SYNCs is re-enabled by the next cyclic controlword
     before its TPDO (the statusword never shows it); the zero torque actual under a nonzero demand
-    does: counted as ``reenabled_unseen`` and logged, once per event, never in a clean run."""
+    does: counted as ``reenabled_unseen`` and latched as the fault ``drive_disabled_unseen`` (zero
+    torque, then disable; the flight code goes SAFE), never in a clean run."""
+    from rwdither.fsw.interfaces import Mode
     from rwdither.harness import bench
     flight = config.load()
     r = bench.EmulatedRig(flight, "can", sensor=False)
     r.start()
     try:
-        loop = bench.BenchLoop(r, bench._phase_config(flight, "offset"))
+        loop = bench.BenchPhase(r, bench._phase_config(flight, "offset"))
         loop.run(1.0, lambda t, w: 0.05)
-        assert r.backend.counters["reenabled_unseen"] == 0
+        assert r.backend.counters["reenabled_unseen"] == 0 and r.backend.fault is None
         dropped = []
 
         def request(t, w):
             if not dropped:                       # between this tick's SYNC and the next
-                with r.drive._lock:
-                    r.drive._set_state(C.State.SWITCHED_ON)
+                r.drive.drop_to_switched_on()
                 dropped.append(t)
             return 0.05
+        n0 = len(loop.records)
         loop.run(1.0, request)
-        assert dropped and r.drive.state == C.State.OPERATION_ENABLED      # put back, unseen
-        assert r.backend.fault is None
+        assert dropped
         assert r.backend.counters["reenabled_unseen"] == 1
+        assert r.backend.fault == "drive_disabled_unseen"
+        assert loop.records[n0 + 1]["mode"] == int(Mode.SAFE)            # the next control cycle
+        assert r.drive.state != C.State.OPERATION_ENABLED                  # disabled, not re-enabled
+        assert r.drive.applied_torque_nm == 0.0
     finally:
         r.close()
+
+
+@pytest.mark.parametrize("kind", ["immediate", "scheduled"])
+def test_drop_to_switched_on_is_seen_by_the_driver_not_re_enabled_silently(make_rig, kind):
+    """The fault injection ``drop_to_switched_on``, at once or scheduled at a drive time (it then
+    acts right after that SYNC's TPDO): the driver latches ``drive_disabled_unseen`` at the next
+    SYNC and sends zero torque, then SHUTDOWN; the torque never comes back."""
+    r = make_rig()
+    r.wheel.write_command(WheelCommand(0.0, 0.1, 1))
+    r.run(20)
+    assert r.wheel.fault is None and r.drive.applied_torque_nm > 0.0
+    if kind == "immediate":
+        r.drive.drop_to_switched_on()
+    else:
+        r.drive.schedule(r.drive.drive_t_s + 0.015, "drop_to_switched_on")
+    r.run(6)
+    assert r.wheel.fault == "drive_disabled_unseen"
+    assert r.wheel.counters["reenabled_unseen"] == 1
+    r.run(5)
+    assert r.drive.applied_torque_nm == 0.0 and r.drive.state != C.State.OPERATION_ENABLED
+    assert r.rpdos()[-1] == (C.CW_SHUTDOWN, 0)
+
+
+def test_speed_limit_taking_the_torque_is_not_a_drop(make_rig):
+    """At the wheel's speed limit the motor gives 0 torque under a demand: the drive shows it as an
+    internal limit (statusword bit 11), and the driver counts it without a fault."""
+    r = make_rig(start=False)
+    r.drive.wheel = WheelModel(CFG.wheel, CFG.wheel.max_speed_rad_s * 1.01, 1e-3)
+    r.wheel.start()
+    r.wheel.write_command(WheelCommand(0.0, 0.1, 1))
+    limited = []
+    for _ in range(30):
+        r.run(1)
+        limited.append(bool(r.wheel._sample[1] & C.SW_INTERNAL_LIMIT))
+    assert r.wheel.counters["reenabled_unseen"] >= 1        # 0 torque actual under a demand was seen
+    assert any(limited)
+    assert r.wheel.fault is None

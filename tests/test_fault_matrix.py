@@ -31,11 +31,11 @@ STATED = {
     ("serial", "drop"): 2, ("serial", "corrupt_crc"): 2, ("serial", "nack"): 2, ("serial", "stuck"): 2,
     ("serial", "delay"): 2,
     ("can", "enter_fault"): 1, ("can", "emit_emcy"): 1, ("can", "send_malformed"): 1, ("can", "stop_tpdo"): 2,
-    ("can", "stop_heartbeat"): 3,
+    ("can", "stop_heartbeat"): 3, ("can", "drop_to_switched_on"): 2,
 }
 CAN_ACTIONS = {"enter_fault": ("enter_fault", 0x2310), "emit_emcy": ("emit_emcy", 0x4210),
                "send_malformed": ("send_malformed", 10), "stop_tpdo": ("stop_tpdo",),
-               "stop_heartbeat": ("stop_heartbeat",)}
+               "stop_heartbeat": ("stop_heartbeat",), "drop_to_switched_on": ("drop_to_switched_on",)}
 
 
 def test_every_fault_kind_is_in_the_matrix():
