@@ -18,15 +18,14 @@ ROLL = 1
 
 
 def crossing_marks(r) -> dict:
-    """When the roll wheel reached zero (first period mean <= 0) and the stuck interval (the
-    longest in-band interval of sim.metrics.zero_crossing, centred on ``crossing_t_s``)."""
-    from rwdither.sim.metrics import reach_zero_time_s
+    """The crossing as the metrics define it (``crossing_t_s``: when the roll wheel reaches zero, the
+    first period mean at or past zero; sim.metrics.zero_crossing) and the stuck interval (its
+    longest in-band interval, ``sim.metrics.stuck_interval``; (t, t) when there is none)."""
+    from rwdither.sim.metrics import stuck_interval
     m = r.metrics
-    w = r.wheel_rate_mean_rad_s[:, ROLL]
-    sgn = 1.0 if w[0] >= 0 else -1.0
-    reach = reach_zero_time_s(r.t_s, sgn * w)
-    half = 0.5 * m["stuck_s"]
-    return {"reach_t_s": reach, "stuck": (m["crossing_t_s"] - half, m["crossing_t_s"] + half)}
+    band = stuck_interval(r.t_s, r.wheel_rate_mean_rad_s[:, ROLL])
+    tc = m["crossing_t_s"]
+    return {"reach_t_s": tc, "stuck": band if band is not None else (tc, tc)}
 
 
 def _mark(ax, marks, label: bool = False) -> None:
@@ -35,7 +34,57 @@ def _mark(ax, marks, label: bool = False) -> None:
         ax.axvspan(a, b, color="r", alpha=0.12, lw=0, label="roll wheel stuck" if label else None)
     if marks["reach_t_s"] is not None:
         ax.axvline(marks["reach_t_s"], color="r", lw=0.8, ls=":",
-                   label="roll wheel reaches zero" if label else None)
+                   label="crossing (roll wheel reaches zero)" if label else None)
+
+
+LINESTYLES = ("-", "--", "-.", ":")
+MARKERS = ("o", "s", "^", "v", "D", "x")
+
+
+def line_styles(series: dict, n_points: int | None = None) -> dict[str, dict]:
+    """Per curve name, plot keywords that keep curves apart where they overlap: a line style of
+    its own, and for a curve that lies on an earlier one (within 1 % of its range everywhere) a
+    marker every ~40 points, staggered so the markers of two equal curves never land on one
+    another; ``same_as``: the first earlier curve whose data is identical (``series`` maps each
+    name to its data, any array shape), None when there is none.
+    ``n_points``: the points each curve draws (default: the data's first dimension). The curve
+    underneath an overlapping one is drawn wide and pale. Pass ``style(st, lw)`` to ``plot``."""
+    out: dict[str, dict] = {}
+    names = list(series)
+    for k, name in enumerate(names):
+        x = np.asarray(series[name])
+        same = next((o for o in names[:k] if np.array_equal(np.asarray(series[o]), x)), None)
+        st: dict = {"ls": LINESTYLES[k % len(LINESTYLES)], "same_as": same, "lw_factor": 1.0}
+        under = [o for o in names[:k] if _overlaps(np.asarray(series[o]), x)]
+        for o in under:               # the curve underneath: wide and pale, seen around the one on top
+            out[o].update(lw_factor=2.5, alpha=0.5)
+        if under:
+            n = max(1, (n_points if n_points is not None else (x.shape[0] if x.ndim else 1)) // 40)
+            st.update(marker=MARKERS[(k - 1) % len(MARKERS)], ms=3.5, mfc="none",
+                      markevery=(min(n - 1, (k - 1) * max(1, n // 3)), n))
+        out[name] = st
+    return out
+
+
+def _overlaps(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether curve(s) ``b`` lie on ``a`` within 1 % of their range (each row of 2-D data apart)."""
+    if a.shape != b.shape or not a.size:
+        return False
+    for ra, rb in zip(np.atleast_2d(a), np.atleast_2d(b), strict=True):
+        span = float(np.ptp(np.concatenate([ra, rb])))
+        if np.any(np.abs(ra - rb) > 0.01 * span):
+            return False
+    return True
+
+
+def style(st: dict, lw: float = 1.0) -> dict:
+    """``line_styles`` keywords for ``plot``, ``lw`` the line width the curve would have alone."""
+    return {**{k: v for k, v in st.items() if k not in ("same_as", "lw_factor")}, "lw": lw * st["lw_factor"]}
+
+
+def same_note(st: dict) -> str:
+    """" (identical to X)" for a curve whose data is another's, else ""."""
+    return f" (identical to {st['same_as']})" if st.get("same_as") else ""
 
 
 #: how long ``render`` waits for the child's share after drawing its own (the sim's take seconds)
@@ -176,7 +225,7 @@ def case_figure(r, name: str, path: Path, paper: dict | None = None, span_s: flo
                         fontsize=8, loc="left")
     reach = marks["reach_t_s"]
     title = (f"{name}: peak roll error {m['peak_roll_error_arcsec']:.2f} arcsec, roll wheel stuck "
-             f"{m['stuck_s']:.1f} s" + (f", reaches zero at {reach:.0f} s" if reach is not None else ""))
+             f"{m['stuck_s']:.1f} s" + (f", crossing (reaches zero) at {reach:.1f} s" if reach is not None else ""))
     if paper:
         title += f"\npaper: {paper['peak_roll_error_arcsec']} arcsec, stuck ~{paper['stuck_s']} s"
     fig.suptitle(title, fontsize=10)
@@ -225,14 +274,22 @@ def comparison_figure(results: dict, path: Path, span_s: float = 300.0) -> Path:
     reach = [crossing_marks(r)["reach_t_s"] for r in results.values()]
     tc = float(np.mean([x for x in reach if x is not None] or
                        [r.metrics["crossing_t_s"] for r in results.values()]))
+    # a case identical to another (a designed config's offset_dither is its robust) stays visible
+    first = next(iter(results.values()))
+    styles = line_styles({name: np.stack([r.att_err_rad[:, ROLL], r.wheel_rate_mean_rad_s[:, ROLL]])
+                          for name, r in results.items()},
+                         n_points=int(((first.t_s > tc - span_s / 3) & (first.t_s < tc + 2 * span_s / 3)).sum()))
     for k, (name, r) in enumerate(results.items()):
         col = f"C{k}"                               # one colour per case in every panel
         sel = (r.t_s > tc - span_s / 3) & (r.t_s < tc + 2 * span_s / 3)
         lw = 2.0 if name == "robust" else 1.0      # the designed compensation (rwdither design)
-        lbl = f"{name} (peak {r.metrics['peak_roll_error_arcsec']:.2f}\", stuck {r.metrics['stuck_s']:.1f} s)"
+        st = styles[name]
+        lbl = (f"{name} (peak {r.metrics['peak_roll_error_arcsec']:.2f}\", stuck {r.metrics['stuck_s']:.1f} s)"
+               + same_note(st))
         a = ax[0] if name == "uncompensated" else ax[1]
-        a.plot(r.t_s[sel], r.att_err_rad[sel, ROLL] * ARCSEC, lw=lw, color=col, label=lbl)
-        ax[2].plot(r.t_s[sel], r.wheel_rate_mean_rad_s[sel, ROLL], lw=lw, color=col, label=name)
+        a.plot(r.t_s[sel], r.att_err_rad[sel, ROLL] * ARCSEC, color=col, label=lbl, **style(st, lw))
+        ax[2].plot(r.t_s[sel], r.wheel_rate_mean_rad_s[sel, ROLL], color=col, label=name + same_note(st),
+                   **style(st, lw))
     ax[0].set_ylabel("roll error [arcsec]")
     ax[1].set_ylabel("roll error [arcsec]")
     ax[0].set_title("uncompensated", fontsize=9, loc="left")
