@@ -245,6 +245,10 @@ class RealRig(Rig):
         self.clock = MonotonicClock()
         self.lockstep = False
         self.sensor = None
+        if bench["bench"].wheel_bus == "can" and not isinstance(raw.get("can"), dict):
+            # without it the driver's defaults would open a virtual bus that no drive is on
+            raise ConfigError("can: missing section (bench.wheel_bus is can): a real bench names its bus there "
+                              "(or serial_wheel: with bench.wheel_bus: serial); --emulated can|serial runs without")
         if bench["bench"].wheel_bus == "can":
             from rwdither.drivers.canopen_wheel import CanopenWheel, can_params
             can_raw = dict(raw.get("can") or {})
@@ -631,6 +635,25 @@ def start_rate_rad_s(args, experiment: str) -> float:
     return START_RATE_RAD_S[experiment] if r is None else float(r)
 
 
+START_RATE_TOLERANCE = 0.05     # a spin-up that ends further than this (relative) from its target is warned about
+
+
+def start_rate_reached(spin: BenchLoop, requested_rad_s: float, what: str = "") -> tuple[float | None, str | None]:
+    """The drive rate a spin-up ended at (None: no sample), and a warning when it falls short of
+    ``requested_rad_s`` by more than START_RATE_TOLERANCE: the wheel's drag met the torque limit
+    below it (``D w + beta2 = controller.torque_limit_nm``), or the spin-up's time ran out, and the
+    experiment then measures from the rate reached, not the one asked for."""
+    if not spin.hr:
+        return None, None
+    w = float(spin.hr[-1]["rate_rad_s"])
+    if abs(w - requested_rad_s) <= START_RATE_TOLERANCE * abs(requested_rad_s):
+        return w, None
+    return w, (f"{what + ': ' if what else ''}start rate {w:.4g} rad/s reached, {requested_rad_s:g} rad/s requested "
+               f"(more than {START_RATE_TOLERANCE:.0%} off: the drag met the torque limit "
+               f"{spin.fsw.tables.controller.torque_limit_nm:g} N-m, or the spin-up timed out); "
+               "measured from the rate reached")
+
+
 def log_paths_at(path: str | Path) -> Callable[[int, str], tuple[str, str]]:
     """Log names for ``--log PATH``: the experiment's first measurement phase (the first that is not
     a spin-up) logs at PATH itself; every other phase n beside it: ``run.log.csv`` -> high-rate
@@ -678,11 +701,14 @@ def ended_by(rig: Rig, *loops: BenchLoop) -> str | None:
 def experiment_coastdown(rig, flight, args, prog) -> dict:
     from rwdither.sim.metrics import coastdown_metrics as analyze
     spin = BenchLoop(rig, _phase_config(flight, comp=OFF), progress=prog, end_on_fault=True, phase="spin-up")
-    spin_to(spin, start_rate_rad_s(args, "coastdown"))
+    target = start_rate_rad_s(args, "coastdown")
+    spin_to(spin, target)
+    w0, warn = start_rate_reached(spin, target)
+    start = {"start_rate_rad_s": w0, "requested_rate_rad_s": target, "warnings": [warn] if warn else []}
     fault = ended_by(rig, spin)
     if fault is not None:
         spin.zero()
-        m = not_measured({}, ("stop_t_s", "damped_freq_rad_s", "decay_s"), fault)
+        m = not_measured(start, ("stop_t_s", "damped_freq_rad_s", "decay_s"), fault)
         return {"loop": spin, "series": None, "backend_fault": fault,
                 "metrics": {**m, "cycles": len(spin.records), "faults": spin.faults}}
     loop = BenchLoop(rig, _phase_config(flight, comp=OFF), progress=prog, t0_s=spin.t(),
@@ -695,12 +721,14 @@ def experiment_coastdown(rig, flight, args, prog) -> dict:
     loop.zero()
     fault = ended_by(rig, spin, loop)
     if fault is not None or len(hr) < 2:
-        m = not_measured({}, ("stop_t_s", "damped_freq_rad_s", "decay_s"), fault or "no samples")
+        m = not_measured(start, ("stop_t_s", "damped_freq_rad_s", "decay_s"), fault or "no samples")
         return {"loop": loop, "series": None, "backend_fault": fault,
                 "metrics": {**m, "cycles": len(loop.records), "faults": loop.faults}}
     m = analyze(t, w, tr, flight.wheel.beta2_nm)
+    if m.get("decay_reason"):
+        start["warnings"].append(f"decay_s not measured: {m['decay_reason']}")
     return {"loop": loop, "series": (t, w, tr, m),
-            "metrics": {**m, "cycles": len(loop.records), "faults": loop.faults}}
+            "metrics": {**m, **start, "cycles": len(loop.records), "faults": loop.faults}}
 
 
 def experiment_reversal(rig, flight, args, prog, cases=REVERSAL_CASES) -> dict:
@@ -710,13 +738,18 @@ def experiment_reversal(rig, flight, args, prog, cases=REVERSAL_CASES) -> dict:
     out, loops = {}, {}
     names = ("stuck_s", "crossing_s", "min_rate_rad_s", "max_rate_rad_s")
     fault = None
+    warnings: list[str] = []
     for case in cases:
         if fault is not None:               # the device is gone: the remaining cases are not run
             out[case] = not_measured({"cycles": 0, "faults": 0}, names, fault)
             continue
         spin = BenchLoop(rig, _phase_config(flight, comp=OFF), progress=prog,
             end_on_fault=True, phase=f"spin-up {case}")
-        spin_to(spin, start_rate_rad_s(args, "reversal"))
+        target = start_rate_rad_s(args, "reversal")
+        spin_to(spin, target)
+        w0, warn = start_rate_reached(spin, target, case)
+        if warn:
+            warnings.append(warn)
         fault = ended_by(rig, spin)
         if fault is not None:
             spin.zero()
@@ -738,8 +771,8 @@ def experiment_reversal(rig, flight, args, prog, cases=REVERSAL_CASES) -> dict:
         w = np.array([h["rate_rad_s"] for h in hr])
         out[case] = {"stuck_s": stuck_time_s(t, w), "crossing_s": reach_zero_time_s(t - t_start, w),
                      "cycles": len(loop.records), "faults": loop.faults,
-                     "min_rate_rad_s": float(w.min()), "max_rate_rad_s": float(w.max())}
-    m = {"cases": out, "stuck_s": out[cases[-1]]["stuck_s"],
+                     "min_rate_rad_s": float(w.min()), "max_rate_rad_s": float(w.max()), "start_rate_rad_s": w0}
+    m = {"cases": out, "stuck_s": out[cases[-1]]["stuck_s"], "warnings": warnings,
          "cycles": sum(v["cycles"] for v in out.values()),
          "faults": sum(v["faults"] for v in out.values())}
     if fault is not None:

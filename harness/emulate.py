@@ -55,7 +55,9 @@ class SlcanBridge:
     ``open_pty(bus)`` to get ``(bridge, slave_path)``; point ``can.Bus(interface="slcan",
     channel=slave_path)`` at the path. ``counters``: commands, frames_to_bus, frames_to_serial,
     errors (answered with BEL), dropped (bus frames while closed or pty full), bus_errors,
-    reopened (the channel closed while in use: a second client on the pty). ``listen_only``: a
+    reopened (the channel closed while in use by a second client on the pty: after the close a
+    bit rate, an open or a frame came without the fresh close a new client starts with; a client
+    that closes and goes away is a normal stop and not counted). ``listen_only``: a
     tap that only mirrors the bus (``O`` opens it listen-only, frames from the serial side are
     refused), for python-can's own tools (``python -m can.viewer -i slcan -c PATH``).
     """
@@ -75,6 +77,7 @@ class SlcanBridge:
         self._timestamps = False
         self.bitrate = 500_000
         self._buf = bytearray()
+        self._closed_in_use: int | None = None    # frames sent before a close of the channel in use
         self._wlock = threading.Lock()
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -156,15 +159,19 @@ class SlcanBridge:
         if not line:
             return ok
         c, arg = line[0], line[1:]
+        if self._closed_in_use is not None and c in "CSsOLtTrR":
+            # after a close of a channel in use, a client that starts clean closes first (python-can:
+            # C, S, O); a bit rate, an open or a frame instead comes from a client that never closed:
+            # two on one pty. A client that closes and goes away (a normal stop) sends nothing more.
+            if c != "C":
+                self._second_client(self._closed_in_use)
+            self._closed_in_use = None
         if c == "O" or c == "L":
             self._open, self._listen_only = True, c == "L" or self.tap
             return ok
         if c == "C":
             if self._open and not self.tap and self.counters["frames_to_bus"]:
-                self.counters["reopened"] += 1
-                log.warning("SLCAN adapter %s: channel closed while in use (%d frames sent): a second client "
-                            "on the pty? Watch the bus on the listen-only tap instead", self.slave_path,
-                            self.counters["frames_to_bus"])
+                self._closed_in_use = self.counters["frames_to_bus"]
             self._open = False
             try:
                 # A new client starts clean: drop what the last one left unread.
@@ -200,6 +207,11 @@ class SlcanBridge:
         if c in "tTrR":
             return self._frame_to_bus(c, arg)
         return self._error()
+
+    def _second_client(self, frames: int) -> None:
+        self.counters["reopened"] += 1
+        log.warning("SLCAN adapter %s: channel closed while in use (%d frames sent): a second client on the "
+                    "pty? Watch the bus on the listen-only tap instead", self.slave_path, frames)
 
     def _error(self) -> bytes:
         self.counters["errors"] += 1

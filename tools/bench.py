@@ -39,7 +39,8 @@ def register(sub) -> None:
     p = sub.add_parser("bench", help="run the paper's experiments on a wheel bench (CAN or serial)",
                        description=__doc__.split("\n\n")[0])
     p.add_argument("config", nargs="?", help="bench config YAML (from `rwdither emulate --write-config`)")
-    p.add_argument("--experiment", choices=EXPERIMENTS, default="reversal")
+    p.add_argument("--experiment", choices=EXPERIMENTS, default="reversal",
+                   help="what to run (default reversal; docs/bench.md, \"Experiments\")")
     p.add_argument("--duration", type=float,
                    help="length of the measurement (s): coastdown the coast (default 40), reversal each of "
                         "its three ramps (default 40), dither-sweep the five dwells together (default 8 s "
@@ -58,7 +59,8 @@ def register(sub) -> None:
     p.add_argument("--sensor", type=sensors.kind_arg, default=None, metavar="KIND",
                    help=f"with --emulated: the emulated torque sensor's kind ({', '.join(sensors.names())}; "
                         f"default {sensors.DEFAULT_KIND}); a real bench reads torque_sensor.kind from its config")
-    p.add_argument("--out", default="rwdither-out")
+    p.add_argument("--out", default="rwdither-out",
+                   help="output directory for the logs, the raw CAN log and the figures (default rwdither-out)")
     p.add_argument("--log", metavar="PATH",
                    help="the experiment's telemetry log at PATH; further phases and the high-rate stream "
                         "beside it (run.log.csv -> run.hr.csv, run_1.log.csv, ...; docs/bench.md). "
@@ -67,7 +69,7 @@ def register(sub) -> None:
     p.add_argument("--no-calibration", action="store_true",
                    help="skip the torque sensor's tare and sign/scale check before the experiment (its "
                         "offset and scale are then taken as configured; the logs' meta says so)")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the metrics as JSON on stdout (every digit)")
     p.set_defaults(func=main)
 
 
@@ -252,7 +254,10 @@ def main(args) -> int:
                "calibration": calibration}
     safe = [lp.phase for lp in [*cal_loops, *loops] if lp.fsw.mode == Mode.SAFE]
     metrics["ended_in_safe"] = safe
-    if args.experiment == "zero-crossing" and not metrics.get("crossed", True):
+    for w in metrics.get("warnings") or []:
+        print(f"rwdither bench: warning: {w}", file=sys.stderr)
+    # crossed None: the run was cut short (not measured), whether it would have crossed is unknown
+    if args.experiment == "zero-crossing" and metrics.get("crossed") is False:
         print(f"rwdither bench: the roll wheel did not cross zero in the HIL run (hand-over at {args.start:g} s, "
               f"{args.duration or 300.0:g} s): the crossing metrics do not apply", file=sys.stderr)
     if args.json:
@@ -309,10 +314,10 @@ def _print_table(experiment: str, m: dict) -> None:
         cols = list(rows[0])
         print()
         print(title)
-        w = [max(len(c), *(len(fmt_value(r[c])) for r in rows)) + 2 for c in cols]
+        w = [max(len(c), *(len(fmt_value(r.get(c))) for r in rows)) + 2 for c in cols]
         print("".join(f"{c:>{wi}}" for c, wi in zip(cols, w, strict=False)))
         for r in rows:
-            print("".join(f"{fmt_value(r[c]):>{wi}}" for c, wi in zip(cols, w, strict=False)))
+            print("".join(f"{fmt_value(r.get(c)):>{wi}}" for c, wi in zip(cols, w, strict=False)))
     print()
     for ph in [*cal.get("phases", []), *(m.get("phases") or [])]:
         if ph.get("log"):
@@ -332,12 +337,10 @@ def _figures(res, flight, args, out: Path) -> list[str]:
     if res.get("loop") is None or res.get("backend_fault") is not None and args.experiment != "reversal":
         return []                     # not measured: no figure
     if args.experiment == "coastdown":
-        from rwdither.tools.coastdown import _figure
         t, w, tr, m = res["series"]
-        wp = flight.wheel
         if m["stop_t_s"] is None:
             return []
-        _figure(t, w, tr, m, wp, math.log(1 / 0.03) / (wp.viscous_nm_s_rad / (2 * wp.inertia_kg_m2)), path)
+        _coastdown_figure(t, w, tr, m, flight.wheel, path)
         return [str(path)]
     if args.experiment == "zero-crossing":
         from rwdither.tools import plots
@@ -354,14 +357,20 @@ def _figures(res, flight, args, out: Path) -> list[str]:
     loops = res["loop"]
     items = loops.items() if isinstance(loops, dict) else [
         (f"gamma {row['gamma_rad_s']:g} rad/s", lp) for row, lp in zip(res["metrics"]["sweep"], loops, strict=False)]
+    from rwdither.tools.plots import line_styles, same_note, style
+    # cases whose traces lie on one another (offset and offset_dither) each keep a style of their own
+    styles = line_styles({name: np.array([h["rate_rad_s"] for h in lp.hr]) for name, lp in items})
     for name, lp in items:
         t = np.array([h["t_s"] for h in lp.hr]) - lp.t0
         w = np.array([h["rate_rad_s"] for h in lp.hr])
         tr = np.array([h["reaction_torque_nm"] for h in lp.hr])
         if args.experiment == "reversal":
             st = res["metrics"]["cases"][name]["stuck_s"]
-            ax[0].plot(t, w, lw=1, label=f"{name} (stuck {st:.1f} s)" if st is not None else f"{name} (not measured)")
-            ax[1].plot(t, tr * 1e3, lw=0.7, label=name)
+            ks = styles[name]
+            ax[0].plot(t, w, **style(ks, 1.0),
+                       label=(f"{name} (stuck {st:.1f} s)" if st is not None else f"{name} (not measured)")
+                       + same_note(ks))
+            ax[1].plot(t, tr * 1e3, label=name + same_note(ks), **style(ks, 0.7))
         else:
             fr = np.array([h["drive_torque_nm"] for h in lp.hr]) + tr
             ax[0].plot(t, fr * 1e3, lw=0.7, label=name)
@@ -385,3 +394,44 @@ def _figures(res, flight, args, out: Path) -> list[str]:
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return [str(path)]
+
+
+def _coastdown_figure(t, w, tr, m, wp, path: Path) -> None:
+    """The bench coast-down: the *measured* reaction torque after the stop (zoom, up to the end of the
+    record) with the linear model's envelope for reference, and the drive's rate."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(2, 1, figsize=(9, 6.5))
+    ts = m["stop_t_s"]
+    ax[0].plot(t, tr * 1e3, lw=0.7, color="k", label="measured reaction torque T_r (torque sensor)")
+    tt = t[t >= ts]
+    env = wp.beta2_nm * np.exp(-wp.viscous_nm_s_rad / (2 * wp.inertia_kg_m2) * (tt - ts)) * 1e3
+    ax[0].plot(tt, env, "C3--", lw=1, label="linear-model envelope (Eq. 7 real part)")
+    ax[0].plot(tt, -env, "C3--", lw=1)
+    ax[0].axvline(ts, color="C0", ls=":", lw=1, label=f"stop at {ts:.1f} s")
+    if m["decay_s"] is not None:
+        ax[0].axvline(ts + m["decay_s"], color="C2", ls=":", lw=1, label=f"decayed (3 %) after {m['decay_s']:.1f} s")
+    else:
+        ax[0].plot([], [], " ", label="decay not measured: the record ends too soon after the stop")
+    ax[0].axhspan(-0.03 * wp.beta2_nm * 1e3, 0.03 * wp.beta2_nm * 1e3, color="0.85")
+    linear_decay = math.log(1 / 0.03) / (wp.viscous_nm_s_rad / (2 * wp.inertia_kg_m2))
+    ax[0].set_xlim(ts - 2.0, min(float(t[-1]), ts + max(15.0, 1.5 * linear_decay)))   # never past the data
+    ax[0].set_ylim(-1.6 * wp.beta2_nm * 1e3, 1.6 * wp.beta2_nm * 1e3)
+    ax[0].set_xlabel("bench time [s] (zoom on the stop)")
+    ax[0].set_ylabel("reaction torque [mN-m]")
+    ax[0].legend(fontsize=8, loc="upper right")
+    ax[1].plot(t, w, lw=0.8)
+    ax[1].set_xlim(float(t[0]), float(t[-1]))
+    ax[1].set_ylabel("drive rate [rad/s]")
+    ax[1].set_xlabel("bench time [s]")
+    for a in ax:
+        a.grid(alpha=0.3)
+    fd = m["damped_freq_rad_s"]
+    fig.suptitle("Bench coast-down to rest (cf. paper Fig. 3a): "
+                 + (f"ringing at {fd:.2f} rad/s" if fd else "ringing frequency not measured") + ", "
+                 + (f"decays in {m['decay_s']:.1f} s" if m["decay_s"] is not None else "decay not measured"),
+                 fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)

@@ -27,15 +27,16 @@ UNITS = ["rad_s", "rpm"]
 def register(sub) -> None:
     p = sub.add_parser("coastdown", help="eigenvalues (Eq. 7) and the coast-to-rest torque history (Fig. 3b)")
     p.add_argument("--config", help="config YAML (default: embedded)")
-    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a config value (repeatable)")
     p.add_argument("--rate", type=float, default=10.0, help="initial wheel rate, rad/s (default 10)")
     p.add_argument("--duration", type=float, default=60.0, help="simulated seconds (default 60)")
-    p.add_argument("--out", default="rwdither-out")
+    p.add_argument("--out", default="rwdither-out", help="output directory for the figure (default rwdither-out)")
     p.add_argument("--log", help="write the high-rate coast-down record (tach + reaction torque) to this log "
                                  "(an existing file is refused unless --overwrite)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing file named by --log")
     p.add_argument("--no-sensitivity", action="store_true", help="skip the alpha sensitivity table")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print machine-readable results on stdout")
     p.set_defaults(func=main)
 
 
@@ -121,7 +122,9 @@ def main(args) -> int:
           f"{'-0.1 +/- j7.45':>16}")
     fd = m["damped_freq_rad_s"]
     print(f"{'damped frequency [rad/s]':<34}{(f'{fd:.2f}' if fd else '-'):>16}{'7.2 (measured)':>16}")
-    print(f"{'decay to 3% beta2 [s]':<34}{m['decay_s']:>16.1f}{'8 (measured)':>16}")
+    dk = m["decay_s"]
+    print(f"{'decay to 3% beta2 [s]':<34}{(f'{dk:.1f}' if dk is not None else '-'):>16}{'8 (measured)':>16}"
+          + (f"\n  decay not measured: {m['decay_reason']}" if dk is None else ""))
     print(f"{'decay, linear model [s]':<34}{linear_decay:>16.1f}{'33':>16}")
     if sens:
         print()
@@ -152,7 +155,9 @@ def _figure(t, w, tr, m, wp, linear_decay, path: Path) -> None:
         ax[0].plot(tt, env, "C3--", lw=1, label="linear-model envelope (Eq. 7 real part)")
         ax[0].plot(tt, -env, "C3--", lw=1)
         ax[0].axvline(ts, color="C0", ls=":", lw=1, label=f"stop at {ts:.1f} s")
-        ax[0].axvline(ts + m["decay_s"], color="C2", ls=":", lw=1, label=f"decayed (3 %) after {m['decay_s']:.1f} s")
+        if m["decay_s"] is not None:
+            ax[0].axvline(ts + m["decay_s"], color="C2", ls=":", lw=1,
+                          label=f"decayed (3 %) after {m['decay_s']:.1f} s")
     ax[0].axhspan(-0.03 * wp.beta2_nm * 1e3, 0.03 * wp.beta2_nm * 1e3, color="0.85")
     if m["stop_t_s"] is not None:
         ax[0].set_xlim(m["stop_t_s"] - 2.0, m["stop_t_s"] + max(15.0, 1.5 * linear_decay))
@@ -167,7 +172,8 @@ def _figure(t, w, tr, m, wp, linear_decay, path: Path) -> None:
         a.grid(alpha=0.3)
     fd = m["damped_freq_rad_s"]
     fig.suptitle(f"Coast-down to rest (cf. paper Fig. 3b): ringing at {fd:.2f} rad/s, decays in {m['decay_s']:.1f} s "
-                 f"(linear model {linear_decay:.0f} s)" if fd else "Coast-down to rest", fontsize=10)
+                 f"(linear model {linear_decay:.0f} s)" if fd and m["decay_s"] is not None else "Coast-down to rest",
+                 fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
