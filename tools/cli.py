@@ -28,6 +28,15 @@ def _chosen_module(argv: list[str] | None) -> str | None:
     return {m.replace("_", "-"): m for m in COMMANDS}.get(argv[0])
 
 
+def package_version() -> str:
+    """The installed package's version (pyproject.toml's ``version``)."""
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version("rwdither")
+    except PackageNotFoundError:          # pragma: no cover - run from a tree that was never installed
+        return "unknown (not installed)"
+
+
 def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     """The ``rwdither`` parser. With ``argv`` naming a command, only that command's module is
     imported and registered (a replay does not pay for the simulation's JIT compiler, the bench
@@ -36,6 +45,8 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
         prog="rwdither",
         description="Reaction wheel low-speed friction compensation with offset and dither "
                     "(Stetson 1993): simulation, bench, replay.")
+    parser.add_argument("--version", action="version", version=f"rwdither {package_version()}",
+                        help="print the package version and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     chosen = _chosen_module(argv)
     for name in ([chosen] if chosen else COMMANDS):

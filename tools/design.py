@@ -55,7 +55,7 @@ def register(sub) -> None:
                    help="do not evaluate the config's own and the known designs first (a search from scratch)")
     p.add_argument("--write-config", default=None, metavar="OUT.yaml", help="write the config that flies the design")
     p.add_argument("--top", type=int, default=5, help="runner-up designs to report (default 5)")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print machine-readable results on stdout")
     p.set_defaults(func=main)
 
 

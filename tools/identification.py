@@ -38,8 +38,12 @@ Method:
    parametric bootstrap (``_bootstrap_cov``: the tach bins bound the estimate over its whole
    spread, which ``J^T J`` at the optimum does not count). Otherwise ``s^2 (J^T J)^-1`` from the
    Jacobian at the optimum, ``s^2`` the residual variance (chi-square per degree of freedom of the
-   noise-carrying channel). 1-sigma = sqrt of the diagonal. Quantization errors of neighbouring
-   samples are correlated, so tach-only sigmas are optimistic (about 2x).
+   noise-carrying channel). 1-sigma = sqrt of the diagonal: the *statistical* part of the error
+   only (``sigma_stat``: the data's noise and quantization carried through the fit). The model's
+   own errors (the drive cycle and torque resolution a bench adds, the integration step, a log's
+   sampling) are not in it; where they dominate, on a noise-free emulated bench log, the errors
+   are 4-100x ``sigma_stat``. Quantization errors of neighbouring samples are correlated, so
+   tach-only sigmas are optimistic (about 2x).
 5. Identifiability (ID-005): alpha is only seen while the wheel approaches rest (``|w| < 3/k``)
    and beta1 only in the rest oscillation of the reaction torque. If the data hold no stop (or no
    torque sensor for beta1), or its Jacobian column vanishes, or its relative 1-sigma exceeds 1,
@@ -72,6 +76,9 @@ _LOWER = {"beta1": 1e-6, "beta2": 1e-9, "D": 0.0, "alpha": 0.0, "w0": -np.inf}
 _UPPER = {"beta1": np.inf, "beta2": np.inf, "D": np.inf, "alpha": 1.0 - 1e-6, "w0": np.inf}
 # the fit works with alpha in the rad/s convention (k = 1/(1 - alpha), alpha >= 0: a tanh width
 # of at most 1 rad/s); results are given in the configured convention when it can represent them
+SIGMA_STAT_NOTE = ("sigma_stat, the fit's 1-sigma, is the statistical part of the error only (the data's noise and "
+                   "quantization through the fit); model errors are not in it (on a noise-free emulated bench log "
+                   "the errors are 4-100x sigma_stat)")
 _MAX_REL_SIGMA = 1.0       # a fitted value with a larger relative 1-sigma is "not constrained"
                            # (alpha: relative to 1 - alpha, the tanh width it sets)
 #: the factor c in k = c / (1 - alpha) (k: tanh(k w), w in rad/s) of each alpha convention
@@ -91,7 +98,8 @@ class IdentResult:
     """Outcome of :func:`identify`.
 
     ``values``: all four parameters (fitted or kept fixed) and the fitted initial rate ``w0``;
-    ``sigmas``: 1-sigma of each fitted value, ``None`` for a fixed one; ``fitted``: the names
+    ``sigmas``: statistical 1-sigma (``sigma_stat``, the noise through the fit; model errors not
+    included) of each fitted value, ``None`` for a fixed one; ``fitted``: the names
     actually fitted (in ``covariance`` order, ``w0`` last); ``residuals``: per channel, in the
     channel's units (``torque_nm``: measured - model; ``rate_rad_s``: measured bin centre - model,
     zero readings excluded); ``model``: the model's ``rate_rad_s`` and ``reaction_torque_nm`` at the
@@ -127,7 +135,10 @@ class IdentResult:
         for n in ALL_PARAMS:
             out[n] = self.values[n]
         for n in ALL_PARAMS:
-            out[f"{n}_sigma"] = self.sigmas.get(n)
+            out[f"{n}_sigma_stat"] = self.sigmas.get(n)
+        for n in ALL_PARAMS:
+            out[f"{n}_sigma"] = self.sigmas.get(n)      # the same number, under its earlier name
+        out["sigma_stat_note"] = SIGMA_STAT_NOTE
         out["alpha_unit"] = self.alpha_unit
         out["at_bound"] = list(self.at_bound)
         out["w0_rad_s"] = self.values["w0"]

@@ -59,7 +59,7 @@ from rwdither.fsw.telemetry.log import (
     read_log,
     read_tach_csv,
 )
-from rwdither.tools.identification import ALL_PARAMS, IdentError, IdentResult, identify
+from rwdither.tools.identification import ALL_PARAMS, SIGMA_STAT_NOTE, IdentError, IdentResult, identify
 
 
 def register(subparsers) -> None:
@@ -265,7 +265,7 @@ def _table(res: IdentResult) -> str:
     unit_txt = {"rpm": "- (tanh(k w), w in rpm)", "rad_s": "- (tanh(k w), w in rad/s)"}
     units = {"beta1": "1/(N-m rad)", "beta2": "N-m", "D": "N-m-s/rad",
              "alpha": unit_txt[res.alpha_unit], "w0": "rad/s"}
-    head = f"{'param':<12} {'value':>13} {'1-sigma':>11} {'relative':>10} {'start':>13}  unit"
+    head = f"{'param':<12} {'value':>13} {'sigma_stat':>11} {'relative':>10} {'start':>13}  unit"
     lines = [head, "-" * (len(head) + 20)]
     for n in list(ALL_PARAMS) + ["w0"]:
         v = res.values[n]
@@ -278,7 +278,8 @@ def _table(res: IdentResult) -> str:
         label = f"alpha_{res.alpha_unit}" if n == "alpha" else n
         lines.append(f"{label:<12} {v:>13.6g} {s_txt:>11} {r_txt:>10} {res.initial[n]:>13.6g}  {units[n]}")
     lines.append("-" * (len(head) + 20))
-    lines.append("relative: 1-sigma over the value (alpha: over 1 - alpha, the tanh width it sets)")
+    lines.append("relative: sigma_stat over the value (alpha: over 1 - alpha, the tanh width it sets)")
+    lines.append(SIGMA_STAT_NOTE)
     if res.rms_torque_residual_nm is not None:
         lines.append(f"rms torque residual {res.rms_torque_residual_nm:.4g} N-m")
     if res.rms_rate_residual_rad_s is not None:

@@ -142,10 +142,10 @@ def main(args) -> int:
     out = out_dir(args.out)             # before any run: a bad --out costs nothing
     ctx, _ = client_for(args)
     workers = 0
-    t0 = time.monotonic()
+    t0 = t_up = time.monotonic()
     with own_children(), stop_signals() as stop:    # the cluster's processes end with the command
         try:
-            with ctx as client:
+            with ctx as client:       # the cluster's start-up and the workers' warm-up, timed apart
                 workers = mc.n_workers_of(client)
                 mc.warm_up(client)
                 t0 = time.monotonic()
@@ -156,6 +156,7 @@ def main(args) -> int:
             with deferred():
                 return _stopped(args, stop, rows, list(raws), disp, out, workers, time.monotonic() - t0)
         wall = time.monotonic() - t0
+    startup = t0 - t_up
     sim_s = sum(float(s.values.get("scenario.duration_s", s.raw["scenario"]["duration_s"])) for s in specs)
     summary = mc.summarize(rows, list(raws))
     table = mc.write_table(rows, out / "montecarlo.csv")
@@ -166,13 +167,15 @@ def main(args) -> int:
         if disp:
             figs.append(str(mc_plots.param_figure(rows, list(raws), sorted(disp), out / "montecarlo_params.png")))
     res = {"n": args.n, "workers": workers, "sim_s_per_wall_s": sim_s / wall if wall > 0 else None,
-           "wall_s": wall, "seed": args.seed, "dispersions": {p: d.spec() for p, d in sorted(disp.items())},
+           "wall_s": wall, "startup_s": startup, "total_wall_s": startup + wall, "seed": args.seed,
+           "dispersions": {p: d.spec() for p, d in sorted(disp.items())},
            "cases": summary, "table": str(table), "figures": figs}
     if args.json:
         print(json.dumps(res, indent=2))
         return 0
     print(f"rwdither montecarlo: {len(raws)} case(s) x {args.n} runs, seed {args.seed}, "
-          f"{workers or 'no'} worker(s), {wall:.1f} s wall, {res['sim_s_per_wall_s']:.0f} sim s / wall s")
+          f"{workers or 'no'} worker(s), {wall:.1f} s wall for the runs ({res['sim_s_per_wall_s']:.0f} sim s / "
+          f"wall s) after {startup:.1f} s of cluster start-up and warm-up, {startup + wall:.1f} s in all")
     print("dispersions: " + (", ".join(f"{p} {d.spec()}" for p, d in sorted(disp.items())) or "none"))
     print()
     print(f"{'case':<20}{'peak roll error [arcsec]':>30}{'stuck [s]':>27}")

@@ -30,7 +30,8 @@ def register(sub) -> None:
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override a config value (repeatable)")
     p.add_argument("--out", default="rwdither-out", help="output directory for figures and logs")
-    p.add_argument("--log", help="telemetry log path (one case) or prefix (several cases); an existing file "
+    p.add_argument("--log", help="telemetry log path (one case); several cases log beside it with the case "
+                                 "before the suffix (run.log.csv -> run_offset.log.csv, ...); an existing file "
                                  "is refused unless --overwrite")
     p.add_argument("--overwrite", action="store_true",
                    help="replace existing files named by --log (the default logs in --out are always replaced)")
@@ -51,11 +52,28 @@ def ratios(metrics: dict) -> dict:
             "offset_over_offset_dither": r("offset", "offset_dither")}
 
 
+def paper_row(name: str, cfg: cfgmod.Config) -> dict | None:
+    """The paper's numbers for case ``name``, only when ``cfg`` (the case applied) is the paper's own
+    scenario for it: a designed or edited config (another wheel, ``--set``) is not the paper's row."""
+    row = PAPER.get(name)
+    if not row or name not in cfgmod.load().cases:
+        return None
+    paper = cfgmod.load().with_case(name)
+
+    def core(c: cfgmod.Config) -> str:
+        return cfgmod.config_hash({k: v for k, v in c.raw.items() if k != "cases"})
+    return row if core(cfg) == core(paper) else None
+
+
 def log_path_for(args, out: Path, case: str, n_cases: int) -> Path | None:
+    """``--log PATH``: one case logs at PATH; several cases log beside it, the case before the
+    suffix: ``run.log.csv`` -> ``run_<case>.log.csv``, ``run.csv`` (or ``run``) -> ``run_<case>.csv``."""
     if args.log:
         p = Path(args.log)
         if n_cases == 1:
             return p
+        if p.name.lower().endswith(".log.csv"):
+            return p.with_name(f"{p.name[:-len('.log.csv')]}_{case}{p.name[-len('.log.csv'):]}")
         return p.with_name(f"{p.stem}_{case}{p.suffix or '.csv'}")
     if args.no_logs:
         return None
@@ -138,8 +156,8 @@ def main(args) -> int:
     if not args.no_plots:
         from rwdither.tools import plots
         # on both cores: the figures were a third of the command's wall time (docs/montecarlo.md, "Speed")
-        tasks = [(2.0, plots.case_figure, (r, name, out / f"{name}.png", PAPER.get(name)))
-                 for name, r in res.items()]
+        tasks = [(2.0, plots.case_figure, (r, name, out / f"{name}.png", paper_row(name, c)))
+                 for (name, r), c in zip(res.items(), cfgs, strict=True)]
         tasks += [(1.0, plots.comparison_figure, (res, out / "comparison.png")),
                   (1.0, plots.aliasing_figure, (base, out / "dither_aliasing.png"))]
         # a stop while drawing: the figure child killed and reaped, the logs (closed above) kept, one line
@@ -170,16 +188,18 @@ def main(args) -> int:
     print()
     print(f"{'case':<20}{'peak roll err [arcsec]':>24}{'stuck [s]':>16}{'crossing [s]':>18}")
     print(f"{'':<20}{'ours':>12}{'paper':>12}{'ours':>8}{'paper':>8}{'ours':>9}{'paper':>9}")
-    for name, m in metrics.items():
-        p = PAPER.get(name) or {}
+    for (name, m), c in zip(metrics.items(), cfgs, strict=True):
+        p = paper_row(name, c) or {}       # "-": not the paper's scenario for this case
         f = lambda v, fmt: (fmt.format(v) if v is not None else "-")  # noqa: E731
         print(f"{name:<20}{m['peak_roll_error_arcsec']:>12.2f}{f(p.get('peak_roll_error_arcsec'), '{:.1f}'):>12}"
               f"{m['stuck_s']:>8.1f}{f(p.get('stuck_s'), '{:.0f}'):>8}"
               f"{m['crossing_t_s']:>9.1f}{f(p.get('crossing_t_s'), '{:.0f}'):>9}")
     print()
     print(f"{'ratio':<36}{'ours':>10}{'paper':>10}")
+    on_paper = {name for name, c in zip(cases, cfgs, strict=True) if paper_row(name, c)}
     for k, v in rat.items():
-        print(f"{k:<36}{(f'{v:.1f}' if v is not None else '-'):>10}{PAPER_RATIOS[k]:>10.1f}")
+        pr = PAPER_RATIOS[k] if set(k.split("_over_")) <= on_paper else None
+        print(f"{k:<36}{(f'{v:.1f}' if v is not None else '-'):>10}{(f'{pr:.1f}' if pr else '-'):>10}")
     print()
     if figs:
         print("figures: " + ", ".join(figs))

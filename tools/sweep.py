@@ -54,13 +54,14 @@ CASE_COLORS = {"uncompensated": "C0", "offset": "C1", "offset_dither": "C2", "of
 def register(sub) -> None:
     p = sub.add_parser("sweep", help="sensitivity of the crossing to the paper's open choices",
                        description=__doc__.split("\n\n")[0])
-    p.add_argument("config", nargs="?")
+    p.add_argument("config", nargs="?", help="config YAML (default: the embedded paper scenario)")
     p.add_argument("--param", action="append", choices=list(GRID), metavar="NAME",
                    help="sweep only this parameter (repeatable; default all): "
                         + "; ".join(f"{k} ({XLABEL[k]})" for k in GRID))
-    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
-    p.add_argument("--out", default="rwdither-out")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a config value before the sweep (repeatable)")
+    p.add_argument("--out", default="rwdither-out", help="output directory for the figures (default rwdither-out)")
+    p.add_argument("--json", action="store_true", help="print machine-readable results on stdout")
     p.set_defaults(func=main)
 
 
