@@ -87,6 +87,18 @@ def test_TLM_CKP_006_a_link_to_a_device_or_a_directory_is_refused(tmp_path, no_h
     assert read_checkpoints(ln).states == {3: {"a": 1}}
 
 
+@pytest.mark.parametrize("row,pattern", [
+    ('3,0.6,5,WINDOW_ENTER,0,wheel\r1', r":4: malformed CSV \(new-line character seen in unquoted field"),
+    ('3,0.6,5,WINDOW_ENTER,0', r":4: expected 6 fields, got 5"),
+    ("3,0.6,5,WINDOW_ENTER,x,text", r":4: invalid literal for int"),
+])
+def test_TLM_EVT_002_a_malformed_event_row_is_one_error_naming_its_line(tmp_path, row, pattern):
+    p = tmp_path / "run.events.csv"
+    p.write_text("# rwdither-events v1\ncycle,t_s,id,name,severity,text\n2,0.4,5,WINDOW_EXIT,0,ok\n" + row + "\n")
+    with pytest.raises(EventLogError, match=pattern):
+        read_events(p)
+
+
 def test_TLM_CKP_006_a_sidecar_beyond_the_cap_is_refused(tmp_path):
     p = tmp_path / "big.events.csv"
     p.write_bytes(b"x" * 1001)

@@ -86,8 +86,15 @@ def read_events(path: str | os.PathLike) -> list[tuple]:
     if body and body[-1] == "":
         body.pop()
     rows = []
-    for k, row in enumerate(csv.reader(body)):
-        ln = k + 3
+    reader = csv.reader(body)
+    while True:
+        try:
+            row = next(reader)
+        except StopIteration:
+            break
+        except csv.Error as e:         # a CR inside an unquoted field, a NUL, ...
+            raise EventLogError(f"{p}:{reader.line_num + 2}: malformed CSV ({str(e)[:80]})") from None
+        ln = reader.line_num + 2       # the row's last file line (a quoted field may span lines)
         if len(row) != 6:
             raise EventLogError(f"{p}:{ln}: expected 6 fields, got {len(row)}")
         try:
