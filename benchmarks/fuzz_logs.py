@@ -6,9 +6,12 @@
 A short sim log (the ``offset`` case, 2.4 s: 12 records) is written with the project's own writer
 (``LogSink``: the log, its event log and a checkpoint every 3 records), then, per input, one class
 of mutation is applied and the result is read with ``fsw.telemetry.log.read_log`` and replayed
-in-process with the function ``rwdither replay`` runs (each input read by the bulk reader or
-the line reader, half each) (``tools.cli.main(["replay", ...])``:
-``--diff --json`` with ``--jobs 2``, sometimes ``--out``, ``--update-reference`` or ``--force``):
+in-process with the function ``rwdither replay`` runs (each input read by the bulk reader, one in
+four, or the line reader; a log the reader refuses is replayed one time in ten, since the replay
+starts with that same read) (``tools.cli.main(["replay", ...])``:
+``--diff --json`` with ``--jobs 2`` (always for the checkpoint and sidecar classes, one in three
+otherwise, else ``--jobs 1``), sometimes ``--out``, ``--update-reference`` or ``--force``; in a
+temporary directory on ``/dev/shm`` where there is one):
 
 - ``meta``: the meta line: deep nesting, wrong types for its keys (``text_columns``, ``config``,
   ``initial_state``, ``attitude``, ``case``, ...), huge numbers, keys removed, truncation;
@@ -277,7 +280,9 @@ def make_input(src: Source, cls: str, rng: random.Random, d: Path) -> tuple[Path
                     f.truncate(tlog.MAX_SIDECAR_BYTES + 1 + rng.randrange(1 << 20))   # sparse: no disk used
         else:
             q.write_bytes(data)
-    argv = ["--diff", "--json", "--jobs", "2"]
+    # pieces in a forked process where the checkpoints or the sidecars are what is mutated, else one in three
+    jobs = "2" if cls in ("checkpoints", "sidecar") or rng.random() < 0.33 else "1"
+    argv = ["--diff", "--json", "--jobs", jobs]
     r = rng.random()
     if r < 0.1:
         argv = ["--json", "--out", str(d / "out")]
@@ -320,8 +325,12 @@ def run_replay(p: Path, argv: list[str]) -> str:
     if rc in (0, 1):
         return "ok"
     if rc == 2:
-        if e.count("\n") != 1 or "Traceback" in e:
-            raise AssertionError(f"exit 2 with {e.count(chr(10))} lines on stderr: {e[:120]!r}")
+        # one error line, after any warnings (a torn log replayed with --force says so first)
+        lines = e.splitlines()
+        errors = [ln for ln in lines if not ln.startswith("rwdither replay: warning: ")]
+        if len(errors) != 1 or not errors[0].startswith("rwdither replay: ") or not e.endswith("\n") \
+                or any(not ln.startswith("rwdither replay: ") for ln in lines):
+            raise AssertionError(f"exit 2 with {len(lines)} lines on stderr: {e[:120]!r}")
         return "refused"
     raise AssertionError(f"exit {rc}: {e[:120]!r}")
 
@@ -366,7 +375,8 @@ def main(argv: list[str] | None = None) -> int:
     slowest = (0.0, "")
     kept = 0
     t_all = time.perf_counter()
-    with tempfile.TemporaryDirectory() as td:
+    shm = Path("/dev/shm")             # a RAM file system where there is one: the replay's fsyncs cost nothing
+    with tempfile.TemporaryDirectory(dir=shm if shm.is_dir() and os.access(shm, os.W_OK) else None) as td:
         td = Path(td)
         (td / "src").mkdir()
         src = Source(write_source(td / "src"))
@@ -375,13 +385,16 @@ def main(argv: list[str] | None = None) -> int:
         for k in range(args.n):
             cls = classes[k % len(classes)]
             p, extra = make_input(src, cls, rng, work)
-            tlog._BULK = rng.random() < 0.5           # the bulk reader and the line reader, half each
+            tlog._BULK = rng.random() < 0.25          # the bulk reader (pyarrow: slow on tiny files) or the line reader
             kind = "ok"
             t0 = time.perf_counter()
             signal.setitimer(signal.ITIMER_REAL, args.timeout)
             try:
-                reads[cls][check_read(p)] += 1
-                kind = run_replay(p, extra)
+                kind = check_read(p)
+                reads[cls][kind] += 1
+                if kind == "ok" or cls in ("initial_state", "checkpoints", "events", "sidecar") \
+                        or rng.random() < 0.1:
+                    kind = run_replay(p, extra)   # a log the reader refuses the replay refuses: sampled
             except _Alarm:
                 kind = "hang"
             except BaseException as e:  # noqa: BLE001  (what the fuzz looks for)
