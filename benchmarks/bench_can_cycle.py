@@ -1,7 +1,7 @@
 """Timing of the threaded 100 Hz CAN wheel cycle and the 5 Hz flight loop against the simulated drive.
 
 Runs ``CanopenWheel`` (threaded, ``MonotonicClock``) against ``SimCia402Drive`` on a python-can
-``virtual`` bus for ``--seconds`` (default 600), with the bench's own ``tools.bench.BenchLoop`` on
+``virtual`` bus for ``--seconds`` (default 600), with the bench's own ``tools.bench.BenchPhase`` on
 top in real time: it ticks at the drive cycle, runs the flight code (case ``offset_dither``) every
 ``cycle_hz / controller.rate_hz`` ticks under a slow torque request through zero rate, and writes
 its commands to the driver, which holds them between control cycles and adds the electronics
@@ -15,7 +15,7 @@ dither. A third bus sniffs the wire. Reports, from the send timestamps of the fr
 and, from the flight loop:
 
 * deadline slips: control cycles the loop skipped because it woke later than one drive period
-  after their deadline (``BenchLoop.control_slips``), and drive ticks skipped (``slips``);
+  after their deadline (``BenchPhase.control_slips``), and drive ticks skipped (``slips``);
 * per-cycle lag of the control cycles: time from each control deadline to the command reaching
   the driver (wake-up lateness + reading the drive + the flight step), median, p99, max.
 
@@ -41,7 +41,7 @@ from rwdither.drivers import cia402 as C  # noqa: E402
 from rwdither.drivers.canopen_wheel import CanopenWheel, can_params  # noqa: E402
 from rwdither.fsw import config  # noqa: E402
 from rwdither.fsw.clock import MonotonicClock  # noqa: E402
-from rwdither.harness.bench import BenchLoop, Rig, _phase_config  # noqa: E402
+from rwdither.harness.bench import BenchPhase, Rig, _phase_config  # noqa: E402
 from rwdither.sim.cia402_drive import SimCia402Drive  # noqa: E402
 
 
@@ -117,7 +117,7 @@ def run(seconds: float, cycle_hz: float = 100.0) -> dict:
     b2 = cfg.wheel.beta2_nm
     try:
         wheel.start()
-        loop = BenchLoop(rig, _phase_config(cfg, "offset_dither"))
+        loop = BenchPhase(rig, _phase_config(cfg, "offset_dither"))
         # a slow torque request around zero: the wheel passes through zero rate every half period
         # (compensation, the window and the electronics dither all exercised)
         loop.run(seconds, lambda t, w: 1.5 * b2 * math.sin(2.0 * math.pi * (t - loop.t0) / 120.0))

@@ -3,7 +3,7 @@
 Threaded, in real time, on a python-can ``virtual`` bus: ``CanopenWheel`` (100 Hz SYNC,
 ``MonotonicClock``) with ``SimCia402Drive`` and the ``SimCia404Sensor`` node beside it (wall-clock
 heartbeat), the ``Cia404TorqueSensor`` driver on the wheel's network, and the bench's own
-``BenchLoop`` on top (case offset_dither, a slow torque request through zero rate), which reads the
+``BenchPhase`` on top (case offset_dither, a slow torque request through zero rate), which reads the
 sensor every drive tick (the high-rate samples the HIL coupling averages) and hands the control
 tick's reading to the flight code. A sniffer bus records the wire. The sample instant is the SYNC
 the node sampled at (the TPDO answers the latest SYNC before it). Reports (median, p99, max):
@@ -41,7 +41,7 @@ from rwdither.drivers.canopen_wheel import (
 )
 from rwdither.fsw import config  # noqa: E402
 from rwdither.fsw.clock import MonotonicClock  # noqa: E402
-from rwdither.harness.bench import BenchLoop, Rig, _phase_config  # noqa: E402
+from rwdither.harness.bench import BenchPhase, Rig, _phase_config  # noqa: E402
 from rwdither.harness.cia404 import EMULATED_NODE_ID, build_cia404, emulated_section, start_emulated_node  # noqa: E402
 from rwdither.sim.cia402_drive import SimCia402Drive  # noqa: E402
 
@@ -87,7 +87,7 @@ def run(seconds: float, cycle_hz: float = 100.0) -> dict:
     b2 = cfg.wheel.beta2_nm
     try:
         rig.start()
-        loop = BenchLoop(rig, _phase_config(cfg, "offset_dither"))
+        loop = BenchPhase(rig, _phase_config(cfg, "offset_dither"))
         sample = loop.sample
 
         def marked_sample(*a):

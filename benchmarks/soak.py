@@ -3,10 +3,10 @@
 For each emulator (``--bus can``: the CiA 402 drive behind the SLCAN adapter on a pty; ``--bus serial``:
 the NSP wheel on a pty), ``rwdither emulate`` runs as its own process, exactly as for a bench
 without hardware, and this process flies the bench's real-time loop (``harness.bench.RealRig`` +
-``BenchLoop``, threaded drivers, ``MonotonicClock``) against it for ``--duration`` seconds under a
+``BenchPhase``, threaded drivers, ``MonotonicClock``) against it for ``--duration`` seconds under a
 slow sinusoidal torque request that reverses the wheel through zero rate again and again, with the
 telemetry, high-rate and event logs streaming to a scratch directory (removed afterwards). The run is
-split into phases of ``--phase`` seconds, each its own ``BenchLoop`` (as an experiment's phases are),
+split into phases of ``--phase`` seconds, each its own ``BenchPhase`` (as an experiment's phases are),
 so what a phase keeps in memory for its metrics is released when it ends; what grows is what leaks.
 
 Reported per emulator: control cycles, drive ticks, tick slips and control deadline slips, the
@@ -107,7 +107,7 @@ def soak(bus: str, duration_s: float, phase_s: float) -> dict:
                         continue
                     while time.monotonic() - t_wall0 < duration_s:
                         left = duration_s - (time.monotonic() - t_wall0)
-                        loop = bench.BenchLoop(rig, cfg, end_on_fault=True, phase=f"soak {totals['phases']}")
+                        loop = bench.BenchPhase(rig, cfg, end_on_fault=True, phase=f"soak {totals['phases']}")
                         t0 = loop.t0
                         # +-1.5 beta2 over a 40 s period: the wheel reverses through zero rate every 20 s
                         loop.run(min(phase_s, left), lambda t, w: 1.5 * b2 * math.sin(2 * math.pi * (t - t0) / 40.0))  # noqa: B023 (called within the iteration)
@@ -156,7 +156,7 @@ def soak(bus: str, duration_s: float, phase_s: float) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=7200.0, help="seconds per emulator (default 2 h)")
-    ap.add_argument("--phase", type=float, default=60.0, help="seconds per phase (one BenchLoop each)")
+    ap.add_argument("--phase", type=float, default=60.0, help="seconds per phase (one BenchPhase each)")
     ap.add_argument("--bus", choices=("can", "serial", "both"), default="both")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--emulator-arg", action="append", default=[], metavar="ARG",

@@ -297,8 +297,13 @@ class CanopenWheel(DriveReceiver):
     def __init__(self, params: CanBusParams, tach_format: TachFormat, clock: Any, threaded: bool = True,
                  bus: can.BusABC | None = None, *, eds_path: str | None = None, malformed_limit: int = 5,
                  unexpected_limit: int = 50, boot_timeout_s: float = 2.0,
-                 lockstep_wait_s: float | None = None) -> None:
+                 lockstep_wait_s: float | None = None, lockstep: bool | None = None) -> None:
         self.threaded = threaded
+        # lockstep (a simulated clock; the default without a thread): each cycle waits for the TPDO
+        # answering its SYNC as long as ``lockstep_wait_s`` and the raw CAN log is stamped in mission
+        # time; unthreaded in real time (the bench's one tick thread): the wait is at most half a
+        # period and the log keeps the bus's own timestamps
+        self.lockstep = (not threaded) if lockstep is None else bool(lockstep)
         self._bus_in = bus
         self._eds = eds_path or params.eds or C.default_eds_path()
         # The drive's dictionary, read and checked before any bus is opened (EdsError: bad input).
@@ -433,7 +438,7 @@ class CanopenWheel(DriveReceiver):
         net = _MasterNetwork(self._bus)
         net.listeners.append(_FrameListener(self))
         if p.can_log_path:
-            self._stamp = None if self.threaded else _ClockStamp(self.clock)
+            self._stamp = _ClockStamp(self.clock) if self.lockstep else None
             self._can_log = _LockedLogger(p.can_log_path, self._stamp)
             net.listeners.append(self._can_log)
             net.tx_listener = self._can_log
@@ -774,7 +779,7 @@ class CanopenWheel(DriveReceiver):
                 self._hb_tx_t_s = t_s
             gen = self._tpdo_count
             self._sync_t_s = t_s
-            wait = not self.threaded and self._missed_in_row < _MISSED_BEFORE_NO_WAIT
+            wait = not self.threaded and (self._missed_in_row < _MISSED_BEFORE_NO_WAIT or not self.lockstep)
         if hb_due and self._tx(C.COB_HEARTBEAT + p.master_node_id, bytes([C.NMT_OPERATIONAL])):
             self.counters["heartbeat_tx"] += 1
         if self._tx(C.COB_RPDO1 + p.node_id, C.encode_rpdo1(cw, pm)):
@@ -784,6 +789,8 @@ class CanopenWheel(DriveReceiver):
         if wait:
             bound = self._lockstep_wait_s if self._missed_in_row == 0 else min(_MISSED_WAIT_S,
                                                                                   self._lockstep_wait_s)
+            if not self.lockstep:
+                bound = 0.5 / p.cycle_hz
             deadline = time.monotonic() + bound
             with self._tpdo_cond:
                 while self._tpdo_count == gen:

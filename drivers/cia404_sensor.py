@@ -36,7 +36,7 @@ reset -> ``emcy:0xXXXX``; more than ``malformed_limit`` malformed frames within 
 ``malformed_frames`` (these latched: the first one is kept). Malformed frames (wrong length, bad
 heartbeat byte) and unexpected ones (the node's other PDO COB-IDs) are counted, never raised.
 While ``fault`` is set ``read_torque`` returns None. The bench turns a sensor fault that lasts
-``BenchLoop.SENSOR_SILENT_CYCLES`` control cycles into ``torque_sensor_silent``: the flight code
+``BenchPhase.SENSOR_SILENT_CYCLES`` control cycles into ``torque_sensor_silent``: the flight code
 goes to SAFE and the wheel gets zero torque. A silent sensor is therefore seen by the driver at
 the ``stale_cycles``-th SYNC without a TPDO and ends in zero torque at most
 ``SENSOR_SILENT_CYCLES`` control cycles later.
@@ -252,13 +252,16 @@ class Cia404TorqueSensor:
 
     def __init__(self, params: Cia404SensorParams, wheel: Any, clock: Any, threaded: bool = True, *,
                  cycle_hz: float | None = None, lockstep_wait_s: float = 2.0, malformed_limit: int = 5,
-                 sdo_timeout_s: float = 0.3) -> None:
+                 sdo_timeout_s: float = 0.3, lockstep: bool | None = None) -> None:
         self.params = params
         self.wheel = wheel
         self.clock = clock
         self.threaded = bool(threaded)
         self.cycle_hz = float(cycle_hz if cycle_hz is not None else wheel.params.cycle_hz)
         self.lockstep_wait_s = float(lockstep_wait_s)
+        # lockstep (the default without a thread): a cycle's poll waits for its TPDO up to
+        # lockstep_wait_s; unthreaded in real time (the bench's tick thread): at most half a period
+        self.lockstep = (not self.threaded) if lockstep is None else bool(lockstep)
         self.malformed_limit = int(malformed_limit)
         self.sdo_timeout_s = float(sdo_timeout_s)
         self.layout = PdoLayout(params.pv_object, params.status)
@@ -493,6 +496,8 @@ class Cia404TorqueSensor:
             if new_cycle and self._missed_in_row < _MISSED_BEFORE_NO_WAIT:
                 bound = self.lockstep_wait_s if self._missed_in_row == 0 else min(_MISSED_WAIT_S,
                                                                                    self.lockstep_wait_s)
+                if not self.lockstep:
+                    bound = 0.5 / self.cycle_hz
                 deadline = time.monotonic() + bound
                 while self._rx == self._rx_polled and self._running:
                     left = deadline - time.monotonic()

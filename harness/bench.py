@@ -40,15 +40,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from rwdither.backends.bench import HR_COLUMNS, BenchPhase, BenchSession, HilBackend  # noqa: F401 (re-exported)
 from rwdither.fsw import config as cfgmod
-from rwdither.fsw.app import FlightSoftware, FlightTables
+from rwdither.fsw.app import FlightSoftware
 from rwdither.fsw.clock import MonotonicClock, SimClock
 from rwdither.fsw.config import ConfigError, build_table, choice, text
 from rwdither.fsw.health.validator import ValidatorState
-from rwdither.fsw.interfaces import CycleInputs, CycleOutputs, Mode, SampleStatus, TorqueSample, WheelCommand
-from rwdither.fsw.loop import FlightLoop
-from rwdither.fsw.telemetry.channels import record_columns
-from rwdither.fsw.telemetry.recorder import LogSink, RecordSink
+from rwdither.fsw.interfaces import Mode, TorqueSample
 from rwdither.sim.metrics import reach_zero_time_s, stuck_time_s
 
 EXPERIMENTS = ("coastdown", "reversal", "dither-sweep", "zero-crossing")
@@ -183,14 +181,15 @@ class Rig:
     lockstep: bool
     truth: Any = None            # WheelModel of an emulated wheel (tests only read it)
     last_tick_s: float | None = None
-    # every BenchLoop on this rig streams its logs to log_files_for(n, phase) = (record log, high-rate
+    # every BenchPhase on this rig streams its logs to log_files_for(n, phase) = (record log, high-rate
     # log), n = the loop's phase number on this rig (0, 1, ...), phase its name; None = no logs
     log_files_for: Callable[[int, str], tuple[str, str]] | None = None
     can_log_path: str | None = None   # raw CAN log the backend writes (CAN benches), None = none
     loops: list | None = None
     calibration: dict | None = None   # the torque sensor's tare and check (harness.calibration), once made:
                                       # the meta of every later phase's logs records it
-    calibration_loops: list | None = None   # its phases (BenchLoop), apart from the experiment's loops
+    calibration_loops: list | None = None   # its phases (BenchPhase), apart from the experiment's loops
+    session: BenchSession | None = None     # the rig's one tick driver and flight loop (first phase on)
 
     @property
     def backend_fault(self) -> str | None:
@@ -208,11 +207,22 @@ class Rig:
         self.backend.start()
         if self.sensor is not None:
             self.sensor.start()
+        if not self.lockstep:
+            # real time: the devices cycle on the session's tick from now on, phase or not
+            if self.session is None:
+                self.session = BenchSession(self)
+            self.session.start_ticks()
 
     def tick(self, t_s: float) -> None:
-        """Wait for (real) or jump to (lockstep) drive cycle ``t_s``."""
+        """Drive cycle ``t_s`` (the session's tick is due): each device's one cycle."""
         self.clock.sleep_until(t_s)
         self.last_tick_s = t_s
+        self.backend.cycle_once(t_s)
+        self._tick_sensor(t_s)
+
+    def _tick_sensor(self, t_s: float) -> None:
+        if self.sensor is not None:
+            self.sensor.poll()
 
     def drive_rate_rad_s(self) -> float:
         b = self.backend
@@ -232,10 +242,14 @@ class Rig:
 
     def close(self) -> None:
         try:
-            self.backend.stop()
+            if self.session is not None:
+                self.session.close()       # the ticks end first: nothing cycles a stopped device
         finally:
-            if self.sensor is not None:
-                self.sensor.stop()
+            try:
+                self.backend.stop()
+            finally:
+                if self.sensor is not None:
+                    self.sensor.stop()
 
 
 class RealRig(Rig):
@@ -256,7 +270,7 @@ class RealRig(Rig):
                 can_raw["can_log_path"] = bench["bench"].can_log or str(out / "bench_can.asc")
             p = can_params(can_raw)
             self.can_log_path = p.can_log_path or None
-            self.backend = CanopenWheel(p, fmt, self.clock, threaded=True)
+            self.backend = CanopenWheel(p, fmt, self.clock, threaded=False, lockstep=False)
             self.drive_hz = p.cycle_hz
         else:
             from rwdither.drivers.nsp import NspTable
@@ -264,11 +278,11 @@ class RealRig(Rig):
             if "serial_wheel" not in raw:
                 raise ConfigError("serial_wheel: missing section (bench.wheel_bus is serial)")
             p = SerialWheelParams.from_mapping(raw["serial_wheel"])
-            self.backend = NspWheel(p, NspTable.load(), fmt, self.clock, threaded=True)
+            self.backend = NspWheel(p, NspTable.load(), fmt, self.clock, threaded=False)
             self.drive_hz = p.poll_hz
         if raw.get("torque_sensor"):
             from rwdither.harness import sensors
-            self.sensor = sensors.build(raw["torque_sensor"], self.clock, threaded=True,
+            self.sensor = sensors.build(raw["torque_sensor"], self.clock, threaded=False,
                                         ctx=sensors.SensorContext(backend=self.backend))
 
 
@@ -355,9 +369,7 @@ class EmulatedRig(Rig):
             self.sensor = sensors.build(emu.section, self.clock, threaded=False,
                                         ctx=sensors.SensorContext(backend=self.backend))
 
-    def tick(self, t_s: float) -> None:
-        super().tick(t_s)
-        self.backend.cycle_once(t_s)
+    def _tick_sensor(self, t_s: float) -> None:
         if self.sensor_device is not None:
             self.sensor_device.emit_once(t_s)
             self.sensor.poll()
@@ -376,229 +388,8 @@ class EmulatedRig(Rig):
 
 
 # ------------------------------------------------------------------------------------------------
-# The bench loop
+# Phases (the bench backend, its session and its tick: rwdither.backends.bench)
 # ------------------------------------------------------------------------------------------------
-HR_COLUMNS = ["t_s", "rate_rad_s", "tach_counts", "tach_sign", "reaction_torque_nm", "drive_torque_nm",
-              "motor_torque_nm", "fault"]
-
-
-class BenchLoop:
-    """One bench phase: the rig ticked at its drive rate, the flight code every ``decim`` ticks.
-
-    It is the bench backend of the one loop (``fsw.loop.Backend``): ``sample`` ticks the drive at
-    the control tick and reads tach, torque and supervision; ``apply`` sends the command; ``advance``
-    ticks the drive through the rest of the control period (recording each high-rate sample) and
-    then lets a hardware-in-the-loop coupling (``hil``) move the simulated spacecraft. In lockstep
-    the rig's ``SimClock`` jumps from tick to tick; in real time each tick waits for its time.
-    """
-
-    def __init__(self, rig: Rig, cfg: cfgmod.Config, fsw: FlightSoftware | None = None, torque_source: str = "sensor",
-                 progress: Callable[[dict], None] | None = None, t0_s: float | None = None,
-                 phase: str = "", initial_state: dict | None = None, end_on_fault: bool = False) -> None:
-        rate_hz = cfg.controller.rate_hz
-        self.end_on_fault = end_on_fault     # a latched backend fault ends the phase (the experiments)
-        self.cfg = cfg
-        fsw = fsw if fsw is not None else FlightSoftware(FlightTables.from_config(cfg, attitude=False), 1)
-        ratio = rig.drive_hz / rate_hz
-        if abs(ratio - round(ratio)) > 1e-9:
-            raise ConfigError(f"controller.rate_hz: the drive cycle ({rig.drive_hz:g} Hz) must be a multiple "
-                              f"of the control rate ({rate_hz:g} Hz)")
-        self.rig, self.fsw, self.decim = rig, fsw, int(round(ratio))
-        self.dt = 1.0 / rig.drive_hz
-        self.torque_source = torque_source
-        self.phase = phase
-        self.k = 0
-        # first tick: strictly after the rig's last one (a new phase never repeats a drive cycle)
-        self.t0 = rig.next_tick_s() if t0_s is None else t0_s
-        self.hr: list[dict] = []
-        self.records: list[dict] = []
-        self.faults = 0
-        self.progress = progress
-        self.last_cmd = WheelCommand(0.0, 0.0, 0, enable=False)
-        self.slips = 0               # drive ticks skipped because the loop ran late
-        self.control_slips = 0       # control cycles among them (deadline slips of the 2-5 Hz loop)
-        self.lag_s = 0.0             # the last control cycle's start past its deadline (logged)
-        self.max_lag_s = 0.0
-        self._silent_cycles = 0
-        self._logs = None
-        self._sink: LogSink | None = None
-        self._keep = RecordSink(fsw.n, events=False)
-        self.records = self._keep.records
-        self.log_paths: list[str] = []
-        self.event_log_path: str | None = None
-        self.done = False
-        self.backend_fault: str | None = None     # the latched backend fault that ended this phase
-        self._backend_fault_seen = False
-        self.hil: Any = None
-        self._request: Callable[[float, float], float] = lambda t, w: 0.0
-        self._stop_when: Callable[[float, float], bool] | None = None
-        self._k_end = 0
-        self._tick: tuple | None = None
-        if rig.loops is None:
-            rig.loops = []
-        rig.loops.append(self)
-        if rig.log_files_for is not None:
-            self._open_logs(*rig.log_files_for(len(rig.loops) - 1, phase), initial_state)
-
-    def _open_logs(self, record_path: str, hr_path: str, initial_state: dict | None = None) -> None:
-        """Stream every record as it is made (a Ctrl-C or a crash loses nothing already written)."""
-        from rwdither.fsw.telemetry.checkpoints import CheckpointWriter, checkpoints_path_for
-        from rwdither.fsw.telemetry.events_log import EventLogWriter, events_path_for
-        from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta
-        attitude = self.fsw.tables.vehicle is not None
-        meta = make_meta(self.cfg, kind="bench", attitude=attitude, phase=self.phase)
-        if initial_state is not None:
-            meta["initial_state"] = initial_state      # a warm start: replay restores it first
-        if self.rig.calibration is not None:
-            meta["calibration"] = self.rig.calibration  # the tare applied to the sensor readings
-        rec = TelemetryLogWriter(record_path, meta, record_columns(self.fsw.n), overwrite=True)
-        hr = TelemetryLogWriter(hr_path, {**meta, "kind": "bench-high-rate"}, HR_COLUMNS, overwrite=True)
-        self._sink = LogSink(rec, self.fsw.n, EventLogWriter(events_path_for(record_path), overwrite=True),
-                             checkpoint_writer=CheckpointWriter(checkpoints_path_for(record_path), overwrite=True))
-        self._logs = (rec, hr)
-        self.log_paths = [str(w.path) for w in self._logs]
-        self.event_log_path = str(self._sink.event_writer.path)
-
-    SENSOR_SILENT_CYCLES = 3     # control cycles of a silent torque sensor before it is a fault
-
-    def _sensor_fault(self) -> str | None:
-        """A torque sensor silent for SENSOR_SILENT_CYCLES control cycles in a row (after its first
-        frame) is a fault: the bench cannot see the reaction torque it is there to measure."""
-        sen = self.rig.sensor
-        if sen is None or sen.last_sample is None:
-            return None
-        self._silent_cycles = self._silent_cycles + 1 if sen.fault else 0
-        return "torque_sensor_silent" if self._silent_cycles >= self.SENSOR_SILENT_CYCLES else None
-
-    def close_logs(self) -> None:
-        if self._sink is not None:
-            self._sink.close()
-            self._sink = None
-        if self._logs:
-            self._logs[1].close()
-            self._logs = None
-
-    def t(self) -> float:
-        return self.t0 + self.k * self.dt
-
-    # --- the loop's backend interface ----------------------------------------------------------
-    def _tick_at(self) -> tuple[float, float, Any]:
-        """Tick the drive at tick ``k``: -> (t, drive rate, torque sample)."""
-        t = self.t()
-        self.rig.tick(t)
-        lag = self.rig.clock.now_s() - t
-        self.max_lag_s = max(self.max_lag_s, lag)
-        return t, self.rig.drive_rate_rad_s(), self.rig.torque_sample(self.torque_source)
-
-    def sample(self, i: int, t_k: float, slips: int, lag_s: float) -> CycleInputs:
-        # a real-time overrun: the rate group skipped whole control periods; skip their drive ticks
-        k_due = self._k_start + int(round((t_k - self._t_start) / self.dt))
-        if k_due > self.k:
-            self.slips += k_due - self.k
-            self.k = k_due
-        self.control_slips = self._slips0 + slips
-        t, rate, tq = self._tick_at()
-        self._tick = (t, rate, tq)
-        be = self.rig.backend
-        tach = be.read_tach()
-        self._backend_fault_seen = bool(be.fault)
-        fault = be.fault or self._sensor_fault()
-        self._fault = fault
-        self.lag_s = self.rig.clock.now_s() - t       # how late this control cycle starts
-        if self.hil is not None:
-            return self.hil.sample(t, tach, tq, fault, self.control_slips, self.lag_s)
-        return CycleInputs(t, [tach], None, tq, [self._request(t, rate)], [fault], self.control_slips, self.lag_s)
-
-    def apply(self, i: int, out: CycleOutputs) -> None:
-        cmds = out.commands
-        cmd = cmds[0] if len(cmds) == 1 else cmds[ROLL]
-        self.rig.backend.write_command(cmd)
-        self.last_cmd = cmd
-        if self.hil is not None:
-            self.hil.apply(out)
-        if self._fault:
-            self.faults += 1
-        t, rate, tq = self._tick
-        if self.progress:
-            self.progress({"t_s": t - self.t0, "rate_rad_s": rate, "torque_nm": cmd.torque_nm,
-                           "mode": self.fsw.mode.name, "fault": self._fault})
-
-    def on_cycle(self, fsw: FlightSoftware, inp: CycleInputs, out: CycleOutputs) -> None:
-        """Sink: the record to the phase's log (and kept in ``records``)."""
-        if self._sink is not None:
-            self._sink.on_cycle(fsw, inp, out)
-        self._keep.on_cycle(fsw, inp, out)
-
-    def _record_tick(self, t: float, rate: float, tq: Any) -> bool:
-        """The high-rate sample of tick ``k``; -> True if the phase's stop condition holds."""
-        be = self.rig.backend
-        tach = be.read_tach()
-        self.hr.append({"t_s": t, "rate_rad_s": rate, "tach_counts": tach.counts, "tach_sign": tach.sign,
-                        "reaction_torque_nm": (tq.torque_nm if tq is not None and tq.status == SampleStatus.OK
-                                               else (self.hr[-1]["reaction_torque_nm"] if self.hr else 0.0)),
-                        "drive_torque_nm": _val(be.read_drive_torque()),
-                        "motor_torque_nm": self.last_cmd.torque_nm if self.last_cmd.enable else 0.0,
-                        "fault": 1 if be.fault else 0})
-        if self._logs:
-            self._logs[1].write(self.hr[-1])
-        self.k += 1
-        return self._stop_when is not None and self._stop_when(t, rate)
-
-    def advance(self, t_k: float, period_s: float) -> None:
-        """The control tick's high-rate sample, then the other ticks of the period."""
-        k0 = len(self.hr)
-        t, rate, tq = self._tick
-        stop = self._record_tick(t, rate, tq)
-        while not stop and self.k < self._k_end and self.k % self.decim != 0:
-            t, rate, tq = self._tick_at()
-            if not self.rig.lockstep and self.rig.clock.now_s() - t > self.dt:
-                # overran: skip the missed drive ticks whole (never burst), up to the next control tick
-                late = int((self.rig.clock.now_s() - t) // self.dt)
-                skip = min(late, self.decim - self.k % self.decim - 1, self._k_end - self.k - 1)
-                if skip > 0:
-                    self.slips += skip
-                    self.k += skip
-                    continue
-            stop = self._record_tick(t, rate, tq)
-        if self.hil is not None:
-            self.hil.advance(self, k0, period_s)
-        # a latched backend fault the flight code has seen (it is in SAFE now, the zero command
-        # recorded): the rest of the phase would run against a dead or faulted device
-        bf = self.rig.backend_fault if self._backend_fault_seen and self.end_on_fault else None
-        if bf is not None:
-            self.backend_fault = bf
-        self.done = stop or self.k >= self._k_end or bf is not None
-
-    def run(self, duration_s: float, request: Callable[[float, float], float] | None,
-            stop_when: Callable[[float, float], bool] | None = None, hil: Any = None) -> None:
-        """``request(t, rate)`` -> motor torque request (N-m) each control cycle; ``stop_when(t, rate)``
-        ends the phase at the first drive tick where it holds; ``hil`` couples a simulated spacecraft.
-        With ``end_on_fault`` a latched backend fault ends it too (``backend_fault``), once the flight
-        code has seen it, and a phase started on a faulted backend runs no cycle; without, the phase
-        runs on in SAFE with zero torque."""
-        bf = self.rig.backend_fault if self.end_on_fault else None
-        if bf is not None:
-            self.backend_fault = bf
-            return
-        self._request = request if request is not None else (lambda t, w: 0.0)
-        self._stop_when = stop_when
-        self.hil = hil
-        self._k_end = self.k + int(round(duration_s / self.dt))
-        self._k_start, self._t_start, self._slips0 = self.k, self.t(), self.control_slips
-        self.done = self.k >= self._k_end
-        clock = self.rig.clock if not self.rig.lockstep else SimClock(self.t())
-        loop = FlightLoop(self.fsw, self, clock, self.cfg.controller.rate_hz, t0_s=self.t(), sinks=[self])
-        loop.run(-(-(self._k_end - self.k) // self.decim))
-
-    def zero(self) -> None:
-        """Zero torque now (SAFE exit path and end of experiment)."""
-        self.rig.backend.write_command(WheelCommand(self.t(), 0.0, self.fsw.cycle, enable=False))
-
-
-def _val(s) -> float:
-    return float(s.torque_nm) if s is not None and s.status == SampleStatus.OK else 0.0
-
-
 def _phase_config(flight: cfgmod.Config, case: str | None = None, comp: dict | None = None) -> cfgmod.Config:
     """The flight config of one bench phase: a case of the flight config, or explicit compensation."""
     c = flight.with_case(case) if case else flight
@@ -610,7 +401,7 @@ def _phase_config(flight: cfgmod.Config, case: str | None = None, comp: dict | N
 OFF = {"viscous_ff": False, "coulomb_ff": False, "offset": False, "dither": False}
 
 
-def spin_to(loop: BenchLoop, target_rad_s: float, timeout_s: float = 60.0, kp: float = 0.05) -> None:
+def spin_to(loop: BenchPhase, target_rad_s: float, timeout_s: float = 60.0, kp: float = 0.05) -> None:
     """Bring the wheel to ``target_rad_s``: P control plus drag and coulomb feed-forward (the loop's
     own compensation is off), until within 2 % (or 0.01 rad/s), or the flight code is in SAFE."""
     lim = loop.fsw.tables.controller.torque_limit_nm
@@ -638,7 +429,7 @@ def start_rate_rad_s(args, experiment: str) -> float:
 START_RATE_TOLERANCE = 0.05     # a spin-up that ends further than this (relative) from its target is warned about
 
 
-def start_rate_reached(spin: BenchLoop, requested_rad_s: float, what: str = "") -> tuple[float | None, str | None]:
+def start_rate_reached(spin: BenchPhase, requested_rad_s: float, what: str = "") -> tuple[float | None, str | None]:
     """The drive rate a spin-up ended at (None: no sample), and a warning when it falls short of
     ``requested_rad_s`` by more than START_RATE_TOLERANCE: the wheel's drag met the torque limit
     below it (``D w + beta2 = controller.torque_limit_nm``), or the spin-up's time ran out, and the
@@ -690,7 +481,7 @@ def not_measured(metrics: dict, names, fault: str) -> dict:
     return {**metrics, **{k: None for k in names}, "measured": False, "backend_fault": fault}
 
 
-def ended_by(rig: Rig, *loops: BenchLoop) -> str | None:
+def ended_by(rig: Rig, *loops: BenchPhase) -> str | None:
     """The latched backend fault that ended (or kept from starting) these phases, if any."""
     for lp in loops:
         if lp.backend_fault is not None:
@@ -700,7 +491,7 @@ def ended_by(rig: Rig, *loops: BenchLoop) -> str | None:
 
 def experiment_coastdown(rig, flight, args, prog) -> dict:
     from rwdither.sim.metrics import coastdown_metrics as analyze
-    spin = BenchLoop(rig, _phase_config(flight, comp=OFF), progress=prog, end_on_fault=True, phase="spin-up")
+    spin = BenchPhase(rig, _phase_config(flight, comp=OFF), progress=prog, end_on_fault=True, phase="spin-up")
     target = start_rate_rad_s(args, "coastdown")
     spin_to(spin, target)
     w0, warn = start_rate_reached(spin, target)
@@ -711,7 +502,7 @@ def experiment_coastdown(rig, flight, args, prog) -> dict:
         m = not_measured(start, ("stop_t_s", "damped_freq_rad_s", "decay_s"), fault)
         return {"loop": spin, "series": None, "backend_fault": fault,
                 "metrics": {**m, "cycles": len(spin.records), "faults": spin.faults}}
-    loop = BenchLoop(rig, _phase_config(flight, comp=OFF), progress=prog, t0_s=spin.t(),
+    loop = BenchPhase(rig, _phase_config(flight, comp=OFF), progress=prog, t0_s=spin.t(),
         end_on_fault=True, phase="coast")
     loop.run(args.duration or 40.0, lambda t, w: 0.0)
     hr = loop.hr
@@ -743,7 +534,7 @@ def experiment_reversal(rig, flight, args, prog, cases=REVERSAL_CASES) -> dict:
         if fault is not None:               # the device is gone: the remaining cases are not run
             out[case] = not_measured({"cycles": 0, "faults": 0}, names, fault)
             continue
-        spin = BenchLoop(rig, _phase_config(flight, comp=OFF), progress=prog,
+        spin = BenchPhase(rig, _phase_config(flight, comp=OFF), progress=prog,
             end_on_fault=True, phase=f"spin-up {case}")
         target = start_rate_rad_s(args, "reversal")
         spin_to(spin, target)
@@ -756,7 +547,7 @@ def experiment_reversal(rig, flight, args, prog, cases=REVERSAL_CASES) -> dict:
             out[case] = not_measured({"cycles": len(spin.records), "faults": spin.faults}, names, fault)
             continue
         t_start = spin.t()
-        loop = BenchLoop(rig, _phase_config(flight, case), progress=prog, t0_s=t_start,
+        loop = BenchPhase(rig, _phase_config(flight, case), progress=prog, t0_s=t_start,
             end_on_fault=True, phase=f"ramp {case}")
         loop.run(dur, lambda t, w: -b2 * (0.3 + 1.7 * (t - t_start) / dur))  # noqa: B023 (run here)
         loops[case] = loop
@@ -790,8 +581,8 @@ def experiment_dither_sweep(rig, flight, args, prog) -> dict:
         if fault is not None:
             break
         comp = {**OFF, "dither": True, "dither_amplitude_nm": b2, "dither_freq_rad_s": gamma,
-                "window_rad_s": 1e6, "dither_placement": "electronics"}
-        loop = BenchLoop(rig, _phase_config(flight, comp=comp), progress=prog,
+                "window_rad_s": 1e4, "dither_placement": "electronics"}
+        loop = BenchPhase(rig, _phase_config(flight, comp=comp), progress=prog,
                          end_on_fault=True, phase=f"dither {gamma:g} rad/s")
         loop.run(dwell if dwell is not None else max(8.0, 2 * 2 * math.pi / gamma), lambda t, w: 0.0)
         fault = ended_by(rig, loop)
@@ -813,64 +604,6 @@ def experiment_dither_sweep(rig, flight, args, prog) -> dict:
     if fault is not None:
         m.update(measured=False, backend_fault=fault)      # the rows kept are the dwells measured whole
     return {"loop": all_loops, "metrics": m, "backend_fault": fault}
-
-
-class HilCoupling:
-    """Hardware in the loop: the simulated spacecraft around the bench wheel (REQ HIL-001..003).
-
-    The bench wheel is the roll wheel: its tach and the measured reaction torque go to the flight
-    code with the simulated attitude and the other two (simulated) wheels; the roll command goes to
-    the bench drive, the other two to the simulation. After each control period the spacecraft's
-    roll wheel, a frictionless momentum proxy (``SimSpacecraft.make_momentum_proxy``), is driven by
-    the period's mean measured reaction torque (``drive_momentum_proxy``), so the vehicle's momentum
-    balance is exactly the measured one; the truth is kept for the paper's metrics.
-    """
-
-    def __init__(self, sc: Any, source: str, inertia_kg_m2: float, w_hand_over: float, offset_s: float) -> None:
-        from rwdither.sim.truth import Recorder
-        self.sc, self.source, self.j_kg_m2 = sc, source, inertia_kg_m2
-        self.w_prev = w_hand_over
-        self.offset_s = offset_s            # mission time = bench time + offset
-        self.rec = Recorder()
-        self.samples: list[float] = []
-        self._att = None
-        self._t = 0.0
-
-    def sample(self, t: float, tach: Any, tq: Any, fault: str | None, slips: int, lag_s: float) -> CycleInputs:
-        sc = self.sc
-        att = sc.read_attitude(0)._replace(t_s=t)
-        tachs = [sc.read_tach(0, j)._replace(t_s=t) for j in range(3)]
-        tachs[ROLL] = tach
-        self._att = sc.plant.attitude_error_rad()[0].copy()
-        self._t = t
-        return CycleInputs(t, tachs, att, tq, None, [None, fault, None], slips, lag_s)
-
-    def apply(self, out: CycleOutputs) -> None:
-        for j in (0, 2):
-            self.sc.write_command(0, j, out.commands[j])
-
-    def advance(self, phase: BenchLoop, k0: int, period_s: float) -> None:
-        sc = self.sc
-        hr = phase.hr[k0:]
-        if self.source == "drive_rate":
-            # momentum exchanged over the period, from the drive's own rate: -J (w_end - w_start) / T
-            w_prev = phase.hr[k0 - 1]["rate_rad_s"] if k0 > 0 else self.w_prev
-            tr_mean = -self.j_kg_m2 * (hr[-1]["rate_rad_s"] - w_prev) / period_s if hr else 0.0
-        else:
-            tr = [h["reaction_torque_nm"] if self.source == "sensor" else -h["drive_torque_nm"] for h in hr]
-            tr_mean = float(np.mean(tr)) if tr else 0.0
-        sc.drive_momentum_proxy(0, ROLL, -tr_mean)
-        cmd = sc.cmd.copy()
-        brate = sc.plant.body_rate_rad_s[0].copy()
-        wrate = sc.plant.wheel_rate_rad_s[0].copy()
-        modal = sc.plant.modal.copy()
-        st = sc.advance(period_s)
-        wm = st[0, 0:3].copy()
-        wm[ROLL] = float(np.mean([h["rate_rad_s"] for h in hr]))
-        self.rec.add(self._t + self.offset_s, att=self._att[None, :], attmax=st[:, 3:6].copy(),
-                     brate=brate[None, :], wrate=wrate[None, :], wmean=wm[None, :], trm=st[:, 6:9].copy(),
-                     modal=modal, cmd=cmd)
-        self.samples.append(tr_mean)
 
 
 def warm_start(cfg: cfgmod.Config, t_start_s: float) -> tuple[Any, FlightSoftware]:
@@ -898,7 +631,7 @@ def experiment_zero_crossing(rig, flight, args, prog, case: str = "offset_dither
     hand_over = fs.snapshot()
     w_roll = float(sc.plant.wheel_rate_rad_s[0, ROLL])
     # bench wheel to the roll wheel's rate, the spacecraft frozen meanwhile
-    spin_loop = BenchLoop(rig, _phase_config(flight, comp=OFF), progress=prog, end_on_fault=True, phase="spin-up")
+    spin_loop = BenchPhase(rig, _phase_config(flight, comp=OFF), progress=prog, end_on_fault=True, phase="spin-up")
     spin_to(spin_loop, w_roll)
     fault = ended_by(rig, spin_loop)
     if fault is not None:
@@ -906,14 +639,14 @@ def experiment_zero_crossing(rig, flight, args, prog, case: str = "offset_dither
         m = not_measured({"case": case, "cycles": len(spin_loop.records), "faults": spin_loop.faults,
                           "start_s": t_start}, ("peak_roll_error_arcsec", "stuck_s", "crossing_t_s", "crossed"), fault)
         return {"loop": spin_loop, "result": None, "metrics": m, "backend_fault": fault}
-    loop = BenchLoop(rig, cfg, fs, torque_source="sensor" if source == "sensor" else "drive", progress=prog,
+    loop = BenchPhase(rig, cfg, fs, torque_source="sensor" if source == "sensor" else "drive", progress=prog,
                      t0_s=spin_loop.t(), phase=f"hil {case}", initial_state=hand_over, end_on_fault=True)
     # hand over: the proxy starts at the bench wheel's rate (spin-up gets within 2 %: a slightly
     # different initial condition, not a momentum injection); from then on only the measured
     # torque moves it, so the vehicle's momentum balance is exactly the measured reaction torque.
     w_hand_over = rig.drive_rate_rad_s()
     sc.make_momentum_proxy(0, ROLL, w_hand_over)
-    hil = HilCoupling(sc, source, cfg.wheel.inertia_kg_m2, w_hand_over, sc.t_s - loop.t0)
+    hil = HilBackend(sc, source, cfg.wheel.inertia_kg_m2, w_hand_over, sc.t_s - loop.t0)
     dur = args.duration or 300.0
     n_cyc = int(round(dur * cfg.controller.rate_hz))
     loop.run(n_cyc / cfg.controller.rate_hz, None, hil=hil)

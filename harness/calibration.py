@@ -236,7 +236,7 @@ def calibrate(rig: Any, flight: Any, progress: Any = None,
     rig.loops, rig.log_files_for = [], log_files_for
     try:
         def phase(name: str) -> Any:
-            return hb.BenchLoop(rig, cfg, progress=progress, end_on_fault=True, phase=f"calibration {name}")
+            return hb.BenchPhase(rig, cfg, progress=progress, end_on_fault=True, phase=f"calibration {name}")
         tare_loop = phase("tare")
         sensor.offset_nm, sensor.samples, sensor.recording = 0.0, [], True
         try:

@@ -224,7 +224,8 @@ def _cia404_driver(params: Any, clock: Any, threaded: bool, ctx: SensorContext) 
         raise ConfigError("torque_sensor.kind: cia404 needs the CAN wheel (bench.wheel_bus: can)")
     if params.node_id == ctx.backend.params.node_id:
         raise ConfigError(f"torque_sensor.node_id: {params.node_id} is the drive's node id (can.node_id)")
-    return Cia404TorqueSensor(params, ctx.backend, clock, threaded=threaded)
+    return Cia404TorqueSensor(params, ctx.backend, clock, threaded=threaded,
+                              lockstep=getattr(ctx.backend, "lockstep", None))
 
 
 def _cia404_emulate(ctx: EmulatorContext) -> EmulatedSensor:

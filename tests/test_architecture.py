@@ -171,7 +171,7 @@ def test_ARCH_007_only_the_loop_calls_step_at_run_time(monkeypatch, tmp_path):
     rig = bench.EmulatedRig(config.load(), "serial", sensor=False)
     try:
         rig.start()
-        bench.BenchLoop(rig, bench._phase_config(config.load(), comp=bench.OFF)).run(1.0, lambda t, w: 0.0)
+        bench.BenchPhase(rig, bench._phase_config(config.load(), comp=bench.OFF)).run(1.0, lambda t, w: 0.0)
     finally:
         rig.close()
     assert callers == {"rwdither.fsw.loop"}

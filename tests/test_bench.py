@@ -265,7 +265,7 @@ def test_BEN_004_dither_sweep_relay_at_low_and_under_half_at_high_frequency():
 def test_BEN_005_drive_fault_puts_flight_code_in_safe_with_zero_torque():
     r = rig("can")
     try:
-        loop = bench.BenchLoop(r, bench._phase_config(FLIGHT, "offset_dither"))
+        loop = bench.BenchPhase(r, bench._phase_config(FLIGHT, "offset_dither"))
         loop.run(1.0, lambda t, w: 0.05)
         assert loop.fsw.mode == Mode.CONTROL and loop.last_cmd.torque_nm > 0.0
         r.drive.enter_fault(0x2310)
@@ -326,7 +326,7 @@ def test_BEN_009_ctrl_c_zero_torque_disable_logs_flushed(tmp_path, monkeypatch, 
     seen = {}
 
     def interrupted(rig, flight, args, prog):
-        loop = bench.BenchLoop(rig, bench._phase_config(flight, "offset"))
+        loop = bench.BenchPhase(rig, bench._phase_config(flight, "offset"))
         loop.run(2.0, lambda t, w: 0.05)
         seen["rig"], seen["n"] = rig, len(loop.records)
         raise KeyboardInterrupt
@@ -344,7 +344,7 @@ def test_BEN_010_silent_torque_sensor_ends_in_zero_torque_garbage_survived():
     SENSOR_SILENT_CYCLES + 1 control cycles, and the flight code ends in SAFE with zero torque."""
     r = rig("can")
     try:
-        loop = bench.BenchLoop(r, bench._phase_config(FLIGHT, "offset"))
+        loop = bench.BenchPhase(r, bench._phase_config(FLIGHT, "offset"))
         loop.run(1.0, lambda t, w: 0.02)
         r.sensor_device.inject_garbage(500)
         loop.run(1.0, lambda t, w: 0.02)
@@ -354,7 +354,7 @@ def test_BEN_010_silent_torque_sensor_ends_in_zero_torque_garbage_survived():
         r.sensor_device.go_silent()
         loop.run(2.0, lambda t, w: 0.02)
         safe_at = next(i for i, rec in enumerate(loop.records[n0:]) if rec["mode"] == int(Mode.SAFE))
-        assert safe_at <= bench.BenchLoop.SENSOR_SILENT_CYCLES + 1
+        assert safe_at <= bench.BenchPhase.SENSOR_SILENT_CYCLES + 1
         assert loop.last_cmd.torque_nm == 0.0 and not loop.last_cmd.enable
         assert r.drive.applied_torque_nm == 0.0
     finally:
@@ -395,7 +395,7 @@ def test_BEN_013_nsp_wheel_fault_puts_flight_code_in_safe_wheel_idle(kind):
     running (every later cycle recorded, still SAFE, still zero torque)."""
     r = rig("serial")
     try:
-        loop = bench.BenchLoop(r, bench._phase_config(FLIGHT, "offset_dither"))
+        loop = bench.BenchPhase(r, bench._phase_config(FLIGHT, "offset_dither"))
         loop.run(1.0, lambda t, w: 0.05)
         assert loop.fsw.mode == Mode.CONTROL and loop.last_cmd.torque_nm > 0.0
         assert r.device.mode == "torque" and r.truth.motor_torque_nm > 0.0

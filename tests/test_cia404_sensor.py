@@ -341,7 +341,7 @@ def test_C404_004_bench_ends_in_safe_with_zero_torque(inject):
     r = bench.EmulatedRig(FLIGHT, "can", sensor_kind="cia404")
     r.start()
     try:
-        loop = bench.BenchLoop(r, bench._phase_config(FLIGHT, "offset"))
+        loop = bench.BenchPhase(r, bench._phase_config(FLIGHT, "offset"))
         loop.run(1.0, lambda t, w: 0.02)
         assert loop.fsw.mode == Mode.CONTROL and loop.last_cmd.torque_nm > 0.0
         n0 = len(loop.records)
@@ -354,7 +354,7 @@ def test_C404_004_bench_ends_in_safe_with_zero_torque(inject):
         p = r.sensor.params
         detect_s = (p.stale_cycles / r.drive_hz if inject == "stop_tpdo"
                     else p.heartbeat_period_s + p.heartbeat_timeout_s)
-        stated = math.ceil(detect_s * FLIGHT.controller.rate_hz - 1e-9) + bench.BenchLoop.SENSOR_SILENT_CYCLES
+        stated = math.ceil(detect_s * FLIGHT.controller.rate_hz - 1e-9) + bench.BenchPhase.SENSOR_SILENT_CYCLES
         assert stated == (4 if inject == "stop_tpdo" else 6)
         assert safe_at + 1 <= stated, safe_at
         assert loop.last_cmd.torque_nm == 0.0 and not loop.last_cmd.enable

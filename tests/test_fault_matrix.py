@@ -70,7 +70,7 @@ def test_fault_ends_in_safe_within_the_stated_cycles_with_zero_torque(tmp_path, 
     rig = bench.EmulatedRig(FLIGHT, bus, can_log_path=str(asc) if bus == "can" else "")
     rig.start()
     try:
-        loop = bench.BenchLoop(rig, bench._phase_config(FLIGHT, "offset_dither"))
+        loop = bench.BenchPhase(rig, bench._phase_config(FLIGHT, "offset_dither"))
         loop.run(1.0, lambda t, w: 0.05)
         assert loop.fsw.mode == Mode.CONTROL and loop.last_cmd.torque_nm > 0.0
         t_on = loop.t() + frac * PERIOD_S

@@ -126,7 +126,7 @@ def _faulting_sweep(fault: str):
     from rwdither.harness import bench as hb
 
     def experiment(rig, flight, args, prog):
-        loop = hb.BenchLoop(rig, hb._phase_config(flight, comp=hb.OFF), progress=prog, phase="coast")
+        loop = hb.BenchPhase(rig, hb._phase_config(flight, comp=hb.OFF), progress=prog, phase="coast")
         be = rig.backend
         real = type(be).fault
 

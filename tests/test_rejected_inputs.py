@@ -141,7 +141,7 @@ def test_bench_survives_a_crc_valid_nan_torque_frame(tmp_path):
     dev.emit_once = emit
     rig.start()
     try:
-        loop = bench.BenchLoop(rig, CFG, phase="nan")
+        loop = bench.BenchPhase(rig, CFG, phase="nan")
         loop.run(2.0, lambda t, w: 0.0)
         loop.close_logs()
     finally:

@@ -2,7 +2,7 @@
 
 The log is made by a real bench session: ``tools.bench.EmulatedRig("can")`` (``CanopenWheel``
 and ``SimCia402Drive`` on a python-can ``virtual`` bus, lockstep on a ``SimClock``), a
-``BenchLoop`` flying the offset + dither flight code at 5 Hz through a torque ramp that takes
+``BenchPhase`` flying the offset + dither flight code at 5 Hz through a torque ramp that takes
 the wheel through zero rate, then a drive fault (EMCY 0x2310, statusword FAULT); the driver's
 ``can_log_path`` has python-can's ``Logger`` write every frame it sends and receives (ASC, BLF).
 
@@ -50,7 +50,7 @@ def ramp(t_s: float, _rate=None) -> float:
 
 
 def replay_ramp(t_s: float) -> float:
-    """The bench's request at the drive cycle ``t_s`` falls in (``BenchLoop.t()`` = k * 0.01)."""
+    """The bench's request at the drive cycle ``t_s`` falls in (``BenchPhase.t()`` = k * 0.01)."""
     return ramp(round(t_s * 100.0) * 0.01)
 
 
@@ -72,7 +72,7 @@ def bench_session(out: Path, suffix: str) -> Session:
     cfg = bench._phase_config(FLIGHT, CASE)
     try:
         rig.start()
-        loop = bench.BenchLoop(rig, cfg)
+        loop = bench.BenchPhase(rig, cfg)
         loop.run(RAMP_S, ramp)
         rig.drive.enter_fault(0x2310)
         loop.run(FAULT_S, ramp)

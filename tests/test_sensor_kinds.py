@@ -100,7 +100,7 @@ def test_SNK_003_silent_sensor_of_each_kind_ends_in_zero_torque(kind):
     r = bench.EmulatedRig(FLIGHT, "can", sensor_kind=kind)
     r.start()
     try:
-        loop = bench.BenchLoop(r, bench._phase_config(FLIGHT, "offset"))
+        loop = bench.BenchPhase(r, bench._phase_config(FLIGHT, "offset"))
         loop.run(1.0, lambda t, w: 0.02)
         assert loop.fsw.mode == Mode.CONTROL and loop.last_cmd.torque_nm > 0.0
         assert r.sensor.last_sample is not None and r.sensor.fault is None
@@ -108,7 +108,7 @@ def test_SNK_003_silent_sensor_of_each_kind_ends_in_zero_torque(kind):
         r.sensor_device.go_silent()
         loop.run(1.0, lambda t, w: 0.02)
         safe_at = next(i for i, rec in enumerate(loop.records[n0:]) if rec["mode"] == int(Mode.SAFE))
-        assert safe_at <= bench.BenchLoop.SENSOR_SILENT_CYCLES + 1
+        assert safe_at <= bench.BenchPhase.SENSOR_SILENT_CYCLES + 1
         assert loop.last_cmd.torque_nm == 0.0 and not loop.last_cmd.enable
         assert r.drive.applied_torque_nm == 0.0
         assert r.sensor.counters["timeouts"] == 1
