@@ -673,7 +673,12 @@ def merge_base(data: Any, path: str | Path) -> Any:
         if not isinstance(base_name, str) or not base_name:
             raise ConfigError(f"{p}: base: must be 'paper' or a file name, got {short_repr(base_name)}")
         bp = (p.parent / base_name)
-        if not bp.is_file():
+        try:
+            found = bp.is_file()
+        except (OSError, ValueError) as e:      # a name too long for the file system, a NUL byte
+            why = getattr(e, "strerror", None) or type(e).__name__
+            raise ConfigError(f"{p}: base: {short_repr(base_name)}: cannot be a config file ({why})") from None
+        if not found:
             raise ConfigError(f"{p}: base: {short_repr(base_name)}: no such config file "
                               f"({short_repr(str(bp), 200)})")
         base = load_yaml_file(bp)

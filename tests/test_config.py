@@ -76,6 +76,7 @@ def test_CFG_005_base_inheritance_and_set(tmp_path):
     ("base: missing.yaml\n", None, "base: 'missing.yaml': no such config file"),
     ("base: list.yaml\n", ("list.yaml", "- 1\n- 2\n"), "base: 'list.yaml' is not a mapping of sections"),
     ("base: chained.yaml\n", ("chained.yaml", "base: paper\n"), "base: 'chained.yaml' names a base itself"),
+    ("base: " + "x" * 300 + "\n", None, "cannot be a config file (File name too long)"),
 ])
 def test_CFG_009_bad_base_gives_one_clear_message(tmp_path, base_text, base_file, message):
     if base_file:
