@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import math
 import re
 import zlib
@@ -33,6 +34,8 @@ METRICS = ("peak_roll_error_arcsec", "stuck_s", "crossing_t_s", "crossed")
 STATS = ("peak_roll_error_arcsec", "stuck_s")
 KINDS = ("relative", "scale", "uniform", "normal", "choice")
 SEED_ROOM = 1 << 20          # the plant seeds vehicle i of a batch with sensors.seed + i (see _seeded)
+MAX_VARY_VALUES = 1000            # a --vary spec's values (a choice's options); a number is at most ~25 characters
+MAX_VARY_VALUE_CHARS = 100
 _PATH = re.compile(r"([a-z_]+)\.([a-z0-9_]+)(?:\[([0-9]+)\])?")
 
 
@@ -75,11 +78,14 @@ def _split_path(path: Any) -> tuple[str, str, int | None]:
     if not m or len(m.group(3) or "") > 6:
         raise ConfigError(f"dispersion {cfgmod.short_repr(path)}: expected section.key or section.key[i]")
     sec, key, idx = m.group(1), m.group(2), m.group(3)
+    shown = cfgmod.short_repr(path)
     if sec not in cfgmod.SECTIONS:
-        raise ConfigError(f"dispersion {path!r}: unknown section {sec!r} (known: {', '.join(cfgmod.SECTIONS)})")
+        raise ConfigError(f"dispersion {shown}: unknown section {cfgmod.short_repr(sec, 40)} "
+                          f"(known: {', '.join(cfgmod.SECTIONS)})")
     names = {f.name for f in dataclasses.fields(cfgmod.SECTIONS[sec])}
     if key not in names:
-        raise ConfigError(f"dispersion {path!r}: unknown key {key!r} (known: {', '.join(sorted(names))})")
+        raise ConfigError(f"dispersion {shown}: unknown key {cfgmod.short_repr(key, 40)} "
+                          f"(known: {', '.join(sorted(names))})")
     return sec, key, (int(idx) if idx is not None else None)
 
 
@@ -160,13 +166,16 @@ def parse_vary(spec: str) -> tuple[str, Dispersion | None]:
     if ":" not in rhs:
         raise ConfigError(f"--vary {shown}: expected KIND:VALUES after '='")
     kind, vals = rhs.split(":", 1)
-    values = [cfgmod.load_yaml_text(v.strip(), f"--vary {cfgmod.short_repr(path, 60)}")
-              for v in vals.split(",") if v.strip()]
+    texts = [v.strip() for v in vals.split(",") if v.strip()]
+    if len(texts) > MAX_VARY_VALUES or any(len(v) > MAX_VARY_VALUE_CHARS for v in texts):
+        raise ConfigError(f"--vary {shown}: at most {MAX_VARY_VALUES} values of at most {MAX_VARY_VALUE_CHARS} "
+                          f"characters each")
+    values = [cfgmod.load_yaml_text(v, f"--vary {cfgmod.short_repr(path, 60)}") for v in texts]
     try:
         return path, make_dispersion(path, {kind.strip(): values})
     except ConfigError as e:
         msg = str(e)
-        for pre in (f"dispersion {path}: ", f"dispersion {path!r}: "):
+        for pre in (f"dispersion {path}: ", f"dispersion {cfgmod.short_repr(path)}: "):
             msg = msg[len(pre):] if msg.startswith(pre) else msg
         raise ConfigError(f"--vary {shown}: {msg}") from None
 
@@ -177,11 +186,18 @@ def dispersion_set(data: Mapping[str, Any]) -> dict[str, Dispersion]:
     return {p: make_dispersion(p, s) for p, s in data.items()}
 
 
-def embedded_sets() -> tuple[dict[str, dict[str, Dispersion]], str]:
-    """The dispersion sets of configs/montecarlo.yaml and the name of the default one."""
+@functools.lru_cache(maxsize=1)
+def _embedded_sets() -> tuple[dict[str, dict[str, Dispersion]], str]:
     text = resources.files("rwdither.configs").joinpath("montecarlo.yaml").read_text()
     data = cfgmod.load_yaml_text(text, "configs/montecarlo.yaml")["montecarlo"]
     return {k: dispersion_set(v) for k, v in data["sets"].items()}, data["default"]
+
+
+def embedded_sets() -> tuple[dict[str, dict[str, Dispersion]], str]:
+    """The dispersion sets of configs/montecarlo.yaml and the name of the default one (read once;
+    fresh mappings each call: callers may change them)."""
+    sets, default = _embedded_sets()
+    return {k: dict(v) for k, v in sets.items()}, default
 
 
 def load_config(path: str | Path | None) -> tuple[Config, dict[str, Dispersion] | None]:
@@ -336,6 +352,8 @@ def case_raw(cfg: Config, case: str | None) -> dict:
 def population(case_raws: Mapping[str, dict], dispersions: Mapping[str, Dispersion], n: int,
                seed: int) -> list[RunSpec]:
     """``n`` runs of every case (index 0..n-1; the same draws in every case where the nominals agree)."""
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2 ** 63:
+        raise ConfigError(f"--seed {cfgmod.short_repr(seed)}: must be an integer 0..2^63-1")
     specs = []
     for case, raw in case_raws.items():
         for i in range(n):

@@ -215,11 +215,31 @@ def refused_one_line(capsys, argv: list[str], *needles: str) -> str:
     ("wheel.beta2_nm=scale:-1.7e308,1.7e308", "too wide to draw from"),
     ("wheel.beta2_nm=normal:.inf", "must be finite"),
     ("wheel.beta2_nm=uniform:.nan,1", "must be finite"),
-    ("wheel.beta2_nm=uniform:0,1" + "0" * 400, "must be finite"),
+    ("wheel.beta2_nm=uniform:0,1" + "0" * 400, "at most 1000 values of at most 100 characters each"),
+    ("wheel.beta2_nm=choice:" + "[" * 3000, "at most 1000 values of at most 100 characters each"),
+    ("wheel.beta2_nm=uniform:0,1e999", "must be finite"),
+    ("w" * 5000 + ".beta2_nm=relative:0.1", "unknown section 'www"),
+    ("wheel." + "b" * 5000 + "=relative:0.1", "unknown key 'bbb"),
 ])
 def test_MC_004_bad_vary_specs_refused_in_one_line_before_a_cluster(capsys, no_cluster, spec, needle):
     line = refused_one_line(capsys, ["--vary", spec], "--vary", needle)
     assert len(line) < 400
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--seed", "-1"], "--seed -1: must be 0..2^63-1"),
+    (["--seed", str(2 ** 63)], "must be 0..2^63-1"),
+    (["--n", "0"], "--n 0: must be 1..1000000 runs per case"),
+    (["--n", str(10 ** 9)], "runs per case"),
+    (["--workers", "100000"], "--workers 100000: must be 0.."),
+    (["--workers", "-2"], "--workers -2: must be 0.."),
+    (["--batch", "0"], "--batch 0: must be 1..100000"),
+])
+def test_MC_004_population_arguments_bounded(capsys, no_cluster, argv, needle):
+    refused_one_line(capsys, argv, needle)
+    if argv[0] == "--seed":         # the engine refuses it too (rwdither design draws through it)
+        with pytest.raises(cfgmod.ConfigError, match=r"^--seed .*: must be an integer 0..2\^63-1$"):
+            mc.population({"nominal": mc.case_raw(_short(), None)}, {}, 1, int(argv[1]))
 
 
 def test_MC_005_drawn_configs_validated_here_before_a_cluster(capsys, no_cluster):
