@@ -4,8 +4,9 @@ Requirements implemented here (ids used in tests/test_nsp_wheel.py):
 
 * NSW-001 boot: ``start()`` = PING, INIT, read errors (logged), clear errors, torque mode with 0 N-m.
   Any failure raises ``DriverError`` with the low-level cause kept.
-* NSW-002 poll cycle at ``poll_hz`` (own thread on absolute deadlines, whole periods skipped and
-  counted on overrun; or ``cycle_once(t_s)`` in lockstep): write_mode(torque, setpoint) then
+* NSW-002 poll cycle at ``poll_hz`` on ``drivers.base.PeriodicDevice`` (own thread on absolute deadlines,
+  whole periods skipped and counted in ``overruns``, mirrored in ``poll_slips``; or the caller's
+  ``cycle_once(t_s)``): write_mode(torque, setpoint) then
   read_telemetry. The setpoint is the held (2-5 Hz) ``WheelCommand.torque_nm`` plus
   ``cmd.electronics_dither_nm(t_s)`` at the cycle's own time, so the high-rate dither is
   synthesized here. ``enable=False`` commands 0 N-m.
@@ -23,7 +24,7 @@ Requirements implemented here (ids used in tests/test_nsp_wheel.py):
   run (``fault_detail`` names
   the last failure: timeout, nack, crc, stale, io, payload). A fault latches; from the cycle it is
   detected the backend commands 0 N-m in idle mode every cycle until ``clear_fault()``.
-* NSW-007 ``stop()``: torque 0, idle mode, close. Idempotent.
+* NSW-007 ``stop()``: torque 0, idle mode, close (the base's ``stop()`` -> ``_close()``). Idempotent.
 
 Bus budget: see ``bus_budget()`` and docs/serial_wheel.md.
 """
@@ -37,7 +38,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from rwdither.drivers.base import DriverError
+from rwdither.drivers.base import DriverError, PeriodicDevice
 from rwdither.drivers.nsp import NspDecoder, NspTable, Packet, encode_packet
 from rwdither.fsw.clock import Clock
 from rwdither.fsw.config import ConfigError, build_table, integer, num, text
@@ -168,12 +169,14 @@ COUNTERS = ("polls", "poll_slips", "requests", "replies", "acks", "nacks", "time
             "frames", "crc_errors", "short_frames", "slip_errors", "oversize_frames", "garbage_bytes")
 
 
-class NspWheel:
+class NspWheel(PeriodicDevice):
     """NSP serial wheel backend (``WheelBackend``). See the module docstring for the contract.
 
-    ``transport``: an ``NspTransport`` to use instead of opening ``params.port`` (lockstep tests use
-    ``sim.nsp_wheel_device.NspWheelDevice.loopback(clock)``). ``threaded`` False: the caller runs
-    ``cycle_once(t_s)`` each period; True: ``start()`` starts the poll thread (needs a real-time clock).
+    A ``PeriodicDevice``: ``_open`` boots the wheel, ``_cycle`` is one poll, ``_close`` commands zero
+    torque, idle, and closes the port. ``transport``: an ``NspTransport`` to use instead of opening
+    ``params.port`` (lockstep tests use ``sim.nsp_wheel_device.NspWheelDevice.loopback(clock)``).
+    ``threaded`` False: the caller runs ``cycle_once(t_s)`` each period (the clock is first brought to
+    ``t_s``); True: ``start()`` starts the poll thread (needs a real-time clock).
     """
 
     def __init__(self, params: SerialWheelParams, table: NspTable, tach_format: TachFormat, clock: Clock,
@@ -182,9 +185,9 @@ class NspWheel:
         self.params = params
         self.table = table
         self.tach_format = tach_format
-        self.clock = clock
-        self.threaded = threaded
+        self.device_name = f"nsp-wheel-{params.address:#04x}"
         self.counters: dict[str, int] = {k: 0 for k in COUNTERS}
+        super().__init__(clock, 1.0 / params.poll_hz, threaded=threaded)
         self.decoder = NspDecoder()
         self.telemetry: dict[str, float] | None = None      # latest fresh telemetry (SI)
         self.last_setpoint_nm = 0.0                          # last torque setpoint encoded
@@ -206,9 +209,6 @@ class NspWheel:
         self._heard_in_run = False
         self._last_rx_s = 0.0
         self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self._started = False
         self._kt = table.torque_per_amp_nm_a if table.has_field("current") else 0.0
 
     # ---------------------------------------------------------------------------------------
@@ -218,10 +218,8 @@ class NspWheel:
     def fault(self) -> str | None:
         return self._fault
 
-    def start(self) -> None:
+    def _open(self) -> None:
         """NSW-001: open the port, PING, INIT, read + clear errors, torque mode at 0 N-m."""
-        if self._started:
-            return
         try:
             if self._transport is None:
                 self._transport = SerialTransport(self.params.port, self.params.baudrate)
@@ -233,17 +231,11 @@ class NspWheel:
         except DriverError:
             self._close_transport()
             raise
-        self._started = True
         self._fault = None
         self.fault_detail = None
         self._consecutive = 0
         self._heard_in_run = False
         self._last_rx_s = self.clock.now_s()
-        if self.threaded:
-            self._stop.clear()
-            self._thread = threading.Thread(target=self._run, name=f"nsp-wheel-{self.params.address:#04x}",
-                                            daemon=True)
-            self._thread.start()
         log.info("NSP wheel %#04x on %s: torque mode", self.params.address, self.params.port)
 
     def _boot(self) -> None:
@@ -269,13 +261,9 @@ class NspWheel:
         step("clear_errors")
         step("write_mode", self.table.pack_mode("torque", 0.0))
 
-    def stop(self) -> None:
-        """NSW-007: torque 0, idle, close the port. Idempotent; never raises."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
-        if self._transport is not None and self._started:
+    def _close(self) -> None:
+        """NSW-007: torque 0, idle, close the port (run once by the base's ``stop()``)."""
+        if self._transport is not None:
             for mode in ("torque", "idle"):
                 try:
                     self._transact("write_mode", self.table.pack_mode(mode, 0.0))
@@ -283,8 +271,8 @@ class NspWheel:
                     self.counters["internal_errors"] += 1
                     log.exception("NSP wheel stop: %s 0 failed", mode)
             self.last_setpoint_nm = 0.0
-        self._started = False
         self._close_transport()
+        self.counters["poll_slips"] = self.counters["overruns"]
 
     def _close_transport(self) -> None:
         if self._transport is not None:
@@ -315,11 +303,6 @@ class NspWheel:
         self._heard_in_run = False
         self._last_rx_s = self.clock.now_s()
 
-    def cycle_once(self, t_s: float) -> None:
-        """Lockstep: one poll cycle at mission time ``t_s`` (the clock is first brought to ``t_s``)."""
-        self.clock.sleep_until(t_s)
-        self._cycle(t_s)
-
     # ---------------------------------------------------------------------------------------
     # cycle
     # ---------------------------------------------------------------------------------------
@@ -342,11 +325,17 @@ class NspWheel:
         return tq
 
     def _cycle(self, t_s: float) -> None:
+        """One poll cycle at mission time ``t_s``; the clock is first brought to ``t_s`` (lockstep; on
+        the own thread it is already there). An exception is counted in ``internal_errors`` here and
+        in ``cycle_errors`` (and logged) by the base: NSW-005, the poll loop never raises."""
+        self.clock.sleep_until(t_s)
+        self.max_lag_s = max(self.max_lag_s, self.clock.now_s() - t_s)
+        self.counters["poll_slips"] = self.counters["overruns"]
         try:
             self._cycle_inner(t_s)
-        except Exception:  # noqa: BLE001 - NSW-005: the poll loop never raises
+        except Exception:
             self.counters["internal_errors"] += 1
-            log.exception("NSP wheel %#04x: cycle failed", self.params.address)
+            raise
 
     def _cycle_inner(self, t_s: float) -> None:
         self.counters["polls"] += 1
@@ -515,24 +504,3 @@ class NspWheel:
         for k, v in self.decoder.counters.items():
             if k in self.counters:
                 self.counters[k] = v
-
-    # ---------------------------------------------------------------------------------------
-    # threaded poll loop
-    # ---------------------------------------------------------------------------------------
-    def _run(self) -> None:
-        period = 1.0 / self.params.poll_hz
-        t0 = self.clock.now_s()
-        k = 0
-        while not self._stop.is_set():
-            t_k = t0 + k * period
-            now = self.clock.now_s()
-            self.max_lag_s = max(self.max_lag_s, now - t_k)
-            self._cycle(now)
-            k += 1
-            now = self.clock.now_s()
-            if now > t0 + k * period:
-                # overran: skip whole periods (never burst to catch up)
-                skip = int((now - (t0 + k * period)) / period) + 1
-                self.counters["poll_slips"] += skip
-                k += skip
-            self._stop.wait(max(0.0, t0 + k * period - self.clock.now_s()))
