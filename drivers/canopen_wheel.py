@@ -335,6 +335,7 @@ class CanopenWheel(DriveReceiver):
         self._fault_cycles = 0
         self._cmd: WheelCommand | None = None
         self._missed_in_row = 0
+        self._early: tuple[float, WheelCommand, int, int] | None = None   # (for SYNC at, cmd, cw, pm)
         self._hb_tx_t_s = -math.inf
         self._send_fail_row = 0
         self.max_permille = 0
@@ -405,9 +406,21 @@ class CanopenWheel(DriveReceiver):
         return self._network
 
     def write_command(self, cmd: WheelCommand) -> None:
+        """Hold ``cmd`` from the next SYNC on. Unthreaded, between a cycle's TPDO and the next SYNC
+        (the bench's flight cycle), its RPDO goes out at once, on the tick whose tach it answers
+        (REQ BEN-019): a synchronous RPDO acts at the next SYNC either way, so the wheel sees the
+        same torque at the same SYNC, sent as soon as it is known, not at the start of the next tick."""
+        rpdo: tuple[int, int] | None = None
         with self._lock:
             self._cmd = cmd
             self.counters["commands"] += 1
+            if not self.threaded and self._cycling and self._t_now_s is not None and self._fault is None:
+                t_next = self._sync_t_s + 1.0 / self.params.cycle_hz
+                if self._early is None or abs(self._early[0] - t_next) > 1e-9:
+                    rpdo = self._output(t_next)
+                    self._early = (t_next, cmd, *rpdo)
+        if rpdo is not None and self._tx(C.COB_RPDO1 + self.params.node_id, C.encode_rpdo1(*rpdo)):
+            self.counters["rpdo_tx"] += 1
 
     def cycle_once(self, t_s: float) -> None:
         """Lockstep: one drive cycle at mission time ``t_s``; returns once the TPDO answering
@@ -772,7 +785,14 @@ class CanopenWheel(DriveReceiver):
                 self._hb_rx_t_s = self._tpdo_t_s = t_s
             self._t_now_s = t_s
             self._supervise(t_s)
-            cw, pm = self._output(t_s)
+            early, self._early = self._early, None
+            if (early is not None and abs(early[0] - t_s) <= 1e-9 and early[1] is self._cmd
+                    and self._fault is None):
+                cw, pm = early[2], early[3]           # this period's RPDO went out with the command
+                send_rpdo = False
+            else:
+                cw, pm = self._output(t_s)
+                send_rpdo = True
             self._note_demand(cw, pm)
             hb_due = t_s - self._hb_tx_t_s >= p.heartbeat_period_s - 1e-9
             if hb_due:
@@ -782,7 +802,7 @@ class CanopenWheel(DriveReceiver):
             wait = not self.threaded and (self._missed_in_row < _MISSED_BEFORE_NO_WAIT or not self.lockstep)
         if hb_due and self._tx(C.COB_HEARTBEAT + p.master_node_id, bytes([C.NMT_OPERATIONAL])):
             self.counters["heartbeat_tx"] += 1
-        if self._tx(C.COB_RPDO1 + p.node_id, C.encode_rpdo1(cw, pm)):
+        if send_rpdo and self._tx(C.COB_RPDO1 + p.node_id, C.encode_rpdo1(cw, pm)):
             self.counters["rpdo_tx"] += 1
         if self._tx(C.COB_SYNC, b""):
             self.counters["sync_tx"] += 1

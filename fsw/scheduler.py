@@ -56,8 +56,9 @@ class RateGroupDriver:
     an overrun skips whole ticks, never bursts). Each member is called on the ticks where
     ``(k - offset) % divider == 0``, in the order the members were added, with ``(k, t_k)``; ``align``
     moves a member's offset (a bench phase starts its flight cycle on its first tick) and ``enable``
-    switches it on or off. A member whose tick fell among the skipped ones missed a cycle: that is
-    its slip (``slips(name)``), the count a 2-5 Hz flight cycle logs. The same code runs in lockstep
+    switches it on or off. A member whose tick fell among the skipped ones runs late, once, on the
+    tick that ends the overrun (its schedule stays where it was); any more of its cycles the overrun
+    covered are its slips (``slips(name)``), the count a 2-5 Hz flight cycle logs. The same code runs in lockstep
     (a ``SimClock``: nothing ever sleeps or slips) and in real time (a ``MonotonicClock`` on the one
     real-time thread).
     """
@@ -113,12 +114,19 @@ class RateGroupDriver:
         rg = self.rate_group
         k_prev = rg.k
         k, t_k = rg.wait_next()
-        if k > k_prev + 1:                    # ticks k_prev+1 .. k-1 were skipped
-            for m in self._members:
-                if m.enabled:
-                    m.slips += (k - 1 - m.offset) // m.divider - (k_prev - m.offset) // m.divider
+        skipped = k > k_prev + 1              # ticks k_prev+1 .. k-1 were skipped
         for m in self._members:
-            if m.enabled and (k - m.offset) % m.divider == 0:
+            if not m.enabled:
+                continue
+            due = (k - m.offset) % m.divider == 0
+            if skipped:
+                missed = (k - 1 - m.offset) // m.divider - (k_prev - m.offset) // m.divider
+                if missed and not due:
+                    # its cycle fell among the skipped ticks: it runs late, on this tick, once
+                    missed -= 1
+                    due = True
+                m.slips += missed
+            if due:
                 m.fn(k, t_k)
         return k, t_k
 

@@ -35,8 +35,14 @@ def test_SCH_004_an_overrun_skips_whole_ticks_and_counts_each_members_missed_cyc
     k, t = drv.tick()
     assert (k, t) == (25, pytest.approx(0.25))
     assert drv.slips("device") == 10     # 15..24
-    assert drv.slips("flight") == 1      # tick 20 was the flight cycle's
-    assert 20 not in seen["flight"] and seen["device"][-1] == 25
+    # tick 20 was the flight cycle's: it runs late, on tick 25, and its schedule stays (40, 60, ...)
+    assert seen["flight"] == [0, 25] and drv.slips("flight") == 0 and seen["device"][-1] == 25
+    for _ in range(15):
+        drv.tick()
+    assert seen["flight"] == [0, 25, 40]
+    clk.advance(0.45)                    # tick 40 overran to 0.85: 41..84 skipped, flight's 60 and 80 in them
+    drv.tick()
+    assert seen["flight"] == [0, 25, 40, 85] and drv.slips("flight") == 1
 
 
 def test_SCH_004_a_member_aligned_to_a_phase_start_and_switched_off():
