@@ -255,7 +255,8 @@ class AsciiSensorParams:
                                                           "256 with a custom pattern"), 64)
     scale: float = _default(num(doc="N-m per value unit"), 1.0)
     offset_nm: float = _default(num(doc="zero-torque reading (after scaling), subtracted"), 0.0)
-    timeout_s: float = _default(num(gt=0, le=5, doc="blocking read timeout of the reader thread"), 0.05)
+    timeout_s: float = _default(num(gt=0, le=5, doc="threaded: the longest the port goes unread (the read "
+                                                    "period is the smaller of this and 5 ms)"), 0.05)
     stale_after_s: float = _default(num(gt=0, le=60, doc="no line for this long -> silent"), 0.1)
     rate_hz: float = _default(num(ge=0, le=100_000, doc="expected line rate (0 = not checked)"), 100.0)
     rate_tolerance: float = _default(num(gt=0, lt=1, doc="a window's rate off by more than this fraction is a "

@@ -5,8 +5,9 @@ such as ``/dev/ttyUSB0``, a pty path, ``socket://127.0.0.1:port``, ``loop://``),
 stream and serves the newest sample. Samples are time-stamped on arrival with the injected clock
 (``clock.now_s()`` when the bytes were read) and carry the device's sequence number.
 
-It runs either on its own reader thread (``threaded=True``: bench, real time) or in lockstep
-(``threaded=False``: ``poll()`` reads what is waiting without blocking; ``read_torque()`` polls
+It is a ``drivers.base.PeriodicDevice`` whose one cycle reads what is waiting without blocking
+and decodes it: on its own thread every ``min(timeout_s, READ_PERIOD_S)`` (``threaded=True``) or in
+lockstep (``threaded=False``: ``poll()`` is ``cycle_once(clock.now_s())``; ``read_torque()`` polls
 first). Serial errors never propagate out of ``read_torque``/``poll``: they are counted, logged
 (throttled), the port is closed and reopened after ``reopen_interval_s``.
 """
@@ -20,7 +21,7 @@ from dataclasses import dataclass, field, fields
 from typing import Any
 
 import serial
-from rwdither.drivers.base import DriverError
+from rwdither.drivers.base import DriverError, PeriodicDevice
 from rwdither.drivers.torque_protocol import SEQ_MODULUS, DecodedSample, FrameDecoder
 from rwdither.fsw.config import ConfigError, build_table, integer, num, text
 from rwdither.fsw.interfaces import SampleStatus, TorqueSample
@@ -45,7 +46,8 @@ class TorqueSensorParams:
     port: str = text(doc="pyserial URL: /dev/ttyUSB0, a pty path, socket://127.0.0.1:5000, loop://")
     baudrate: int = _default(integer(ge=1200, le=4_000_000, doc="line rate, bit/s (ignored by socket://)"),
                              115200)
-    timeout_s: float = _default(num(gt=0, le=5, doc="blocking read timeout of the reader thread"), 0.05)
+    timeout_s: float = _default(num(gt=0, le=5, doc="threaded: the longest the port goes unread (the read "
+                                                    "period is the smaller of this and 5 ms)"), 0.05)
     stale_after_s: float = _default(num(gt=0, le=60, doc="no frame for this long -> silent"), 0.1)
     scale: float = _default(num(doc="N-m per sensor unit"), 1.0)
     offset_nm: float = _default(num(doc="zero-torque reading, subtracted"), 0.0)
@@ -91,13 +93,18 @@ COUNTER_NAMES = (
 )
 
 
-class SensorSupervision:
-    """What every torque-sensor driver shares (native, ASCII, Modbus): the HAL's ``read_torque``, the
-    context manager, and the silence and fault supervision.
+READ_PERIOD_S = 0.005
+"""A threaded serial sensor reads the port (non-blocking) at most this long apart."""
 
-    The driver has ``start()``, ``stop()`` and ``poll()`` (lockstep: read or transact what is due),
-    and keeps ``params.stale_after_s``, ``clock``, ``threaded``, ``counters`` (with ``timeouts``), a
-    ``_lock``, ``_running``, ``_started_s``, ``_last_frame_s`` (time of the newest valid reading),
+
+class SensorSupervision:
+    """What every torque-sensor driver shares (native, ASCII, Modbus): the device base (lifecycle,
+    context manager, own thread), the lockstep ``poll()``, the HAL's ``read_torque``, and the silence
+    and fault supervision.
+
+    The driver writes ``_open()``, ``_cycle(t_s)`` (read or transact what is due, leaving the number
+    of new samples in ``_new_samples``) and ``_close()``, and keeps ``params.stale_after_s``,
+    ``counters`` (with ``timeouts``), a ``_lock``, ``_started_s``, ``_last_frame_s`` (time of the newest valid reading),
     ``_latest`` (the newest sample not yet collected), ``_last`` (the newest sample), ``_fault`` (a
     latched port error) and ``_silent_latched``. ``_SILENCE`` says what was missing, in the log
     line of an outage."""
@@ -108,6 +115,7 @@ class SensorSupervision:
     counters: dict[str, int]
     _lock: Any
     _running: bool
+    _new_samples: int = 0
     _started_s: float | None
     _last_frame_s: float | None
     _last: TorqueSample | None
@@ -122,6 +130,18 @@ class SensorSupervision:
 
     def __exit__(self, *exc: Any) -> None:
         self.stop()
+
+    def poll(self) -> int:
+        """Lockstep: one cycle now (``cycle_once(clock.now_s())``); returns the new samples.
+
+        A threaded driver's own cycle owns the port: there ``poll()`` does nothing and returns 0.
+        Never raises.
+        """
+        if not self._running or self.threaded:
+            return 0
+        self._new_samples = 0
+        self.cycle_once(self.clock.now_s())
+        return self._new_samples
 
     def read_torque(self) -> TorqueSample | None:
         """The newest sample that arrived since the previous call, else ``None``.
@@ -181,7 +201,7 @@ class SensorSupervision:
             log.warning("%s (%s #%d)", msg, name, count)
 
 
-class SerialTorqueSensor(SensorSupervision):
+class SerialTorqueSensor(SensorSupervision, PeriodicDevice):
     """Serial reaction-torque sensor driver; implements ``TorqueSensor.read_torque()``.
 
     ``clock`` is any object with ``now_s()`` (mission time, s); it time-stamps samples on arrival
@@ -192,18 +212,17 @@ class SerialTorqueSensor(SensorSupervision):
     ``finally``. After start, no method raises on device or line faults.
     """
 
+    device_name = "torque-sensor"
+
     def __init__(self, params: TorqueSensorParams, clock: Any, threaded: bool = True,
                  *, reopen_interval_s: float = 0.5) -> None:
         self.params = params
-        self.clock = clock
-        self.threaded = bool(threaded)
         self.reopen_interval_s = float(reopen_interval_s)
         self.counters: dict[str, int] = {k: 0 for k in self.COUNTER_NAMES}
+        super().__init__(clock, min(params.timeout_s, READ_PERIOD_S), threaded=threaded)
         self._decoder = self._make_decoder()
         self._lock = threading.Lock()
         self._ser: Any = None
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
         self._latest: TorqueSample | None = None       # newest sample not yet collected
         self._last: TorqueSample | None = None         # newest sample ever (for telemetry)
         self._last_device: DecodedSample | None = None
@@ -213,7 +232,6 @@ class SerialTorqueSensor(SensorSupervision):
         self._silent_latched = False
         self._next_reopen_s = 0.0
         self._fault: str | None = None
-        self._running = False
 
     COUNTER_NAMES: tuple[str, ...] = COUNTER_NAMES
     DECODER_ERRORS: tuple[str, ...] = ("crc_errors", "bad_length", "cobs_errors", "bad_version")
@@ -225,50 +243,26 @@ class SerialTorqueSensor(SensorSupervision):
         """The stream decoder: ``feed(bytes) -> [DecodedSample]``, ``counters``, ``reset(synced)``."""
         return FrameDecoder(synced=False)
 
-    # ---------------------------------------------------------------- lifecycle
-    def start(self) -> None:
-        """Open the port and, if threaded, start the reader thread. Raises DriverError on open."""
-        if self._running:
-            return
+    # ---------------------------------------------------------------- the device base
+    def _open(self) -> None:
+        """``start()``: open the port (``DriverError`` with the pyserial cause if it cannot)."""
         try:
-            self._open()
+            self._open_port()
         except (serial.SerialException, OSError, ValueError) as e:
             self._count_error("serial_errors", f"open {self.params.port!r} failed: {e}")
             raise DriverError(f"torque sensor: cannot open {self.params.port!r}: {e}") from e
         self._started_s = self.clock.now_s()
-        self._running = True
-        if self.threaded:
-            self._stop.clear()
-            self._thread = threading.Thread(target=self._run, name="torque-sensor-rx", daemon=True)
-            self._thread.start()
 
-    def stop(self) -> None:
-        """Stop the reader and close the port. Idempotent."""
-        self._running = False
-        self._stop.set()
-        ser = self._ser
-        if ser is not None:
-            cancel = getattr(ser, "cancel_read", None)
-            if cancel is not None:
-                try:
-                    cancel()
-                except Exception:               # best effort: the read times out anyway
-                    pass
-        if self._thread is not None:
-            self._thread.join(timeout=self.params.timeout_s + 2.0)
-            self._thread = None
-        self._close()
+    def _close(self) -> None:
+        self._close_port()
 
-    # ---------------------------------------------------------------- HAL
-    def poll(self) -> int:
-        """Lockstep: read whatever bytes are waiting (non-blocking), decode; returns new samples.
+    def _cycle(self, t_s: float) -> None:
+        """One cycle: read whatever bytes are waiting (non-blocking), decode (``_new_samples``).
 
-        Also retries a closed port once ``reopen_interval_s`` has passed on ``clock``. Never raises.
-        A threaded driver's reader owns the port: there ``poll()`` does nothing and returns 0.
+        Also retries a closed port once ``reopen_interval_s`` has passed on ``clock``. Samples are
+        stamped ``clock.now_s()`` when their bytes were read.
         """
         now = self.clock.now_s()
-        if not self._running or self.threaded:
-            return 0
         if self._ser is None:
             self._try_reopen(now)
         n = 0
@@ -281,8 +275,8 @@ class SerialTorqueSensor(SensorSupervision):
                 data = b""
             if data:
                 n = self._ingest(data, self.clock.now_s())
+        self._new_samples = n
         self._update_silent(self.clock.now_s())
-        return n
 
     # ---------------------------------------------------------------- status
     @property
@@ -291,10 +285,9 @@ class SerialTorqueSensor(SensorSupervision):
         return self._last_device
 
     # ---------------------------------------------------------------- internals
-    def _open(self) -> None:
+    def _open_port(self) -> None:
         p = self.params
-        timeout = p.timeout_s if self.threaded else 0
-        ser = serial.serial_for_url(p.port, baudrate=p.baudrate, timeout=timeout)
+        ser = serial.serial_for_url(p.port, baudrate=p.baudrate, timeout=0)     # reads never block
         try:
             # A backlog queued while nobody listened is old news: drop it.
             ser.reset_input_buffer()
@@ -305,7 +298,7 @@ class SerialTorqueSensor(SensorSupervision):
         self._fault = None
         log.info("torque sensor: opened %s at %d bit/s", p.port, p.baudrate)
 
-    def _close(self) -> None:
+    def _close_port(self) -> None:
         ser, self._ser = self._ser, None
         if ser is not None:
             try:
@@ -317,44 +310,20 @@ class SerialTorqueSensor(SensorSupervision):
         self._fault = f"serial: {e}"
         self._count_error("serial_errors", f"port {self.params.port!r}: {e!r}; closing, reopen in "
                                            f"{self.reopen_interval_s:g} s")
-        self._close()
+        self._close_port()
         self._next_reopen_s = now_s + self.reopen_interval_s
 
     def _try_reopen(self, now_s: float) -> None:
         if now_s < self._next_reopen_s:
             return
         try:
-            self._open()
+            self._open_port()
         except (serial.SerialException, OSError, ValueError) as e:
             self._fault = f"serial: {e}"
             self._count_error("serial_errors", f"reopen {self.params.port!r} failed: {e}")
             self._next_reopen_s = now_s + self.reopen_interval_s
             return
         self.counters["reopens"] += 1
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            if self._ser is None:
-                self._try_reopen(self.clock.now_s())
-                if self._ser is None:
-                    self._stop.wait(min(self.reopen_interval_s, 0.05))
-                    self._update_silent(self.clock.now_s())
-                    continue
-            try:
-                data = self._ser.read(1)                       # blocks up to timeout_s
-                if data:
-                    waiting = self._ser.in_waiting
-                    if waiting:
-                        data += self._ser.read(waiting)
-            except (serial.SerialException, OSError, ValueError, TypeError, AttributeError) as e:
-                if self._stop.is_set():
-                    break
-                self._on_port_error(self.clock.now_s(), e)
-                continue
-            now = self.clock.now_s()
-            if data:
-                self._ingest(data, now)
-            self._update_silent(now)
 
     def _ingest(self, data: bytes, t_s: float) -> int:
         frames = self._decoder.feed(data)
