@@ -54,7 +54,8 @@ ATT_RATE_MAX_RAD_S = 100.0         # |body rate| of a usable attitude sample (fa
 _SAT_OK = SampleStatus.OK
 # A message type's instance built without the generated ``__new__`` (a Python-level call costing
 # ~0.3 us): ``_tn(Cls, (every field, in order))`` is the same NamedTuple, made in C. Only where every
-# field is given, on the per-cycle path.
+# field is given, on the per-cycle path. Keyword construction of the same messages would cost about a
+# quarter of a step (benchmarks/bench_named_tuples.py, measured side by side), so it stays positional.
 _tn: Any = tuple.__new__
 
 
