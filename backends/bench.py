@@ -289,7 +289,8 @@ class BenchPhase:
             rig.loops = []
         rig.loops.append(self)
         if rig.log_files_for is not None:
-            self._open_logs(*rig.log_files_for(len(rig.loops) - 1, phase), initial_state)
+            record_path, hr_path = rig.log_files_for(len(rig.loops) - 1, phase)
+            self._open_logs(record_path, hr_path, initial_state)
 
     def _open_logs(self, record_path: str, hr_path: str, initial_state: dict | None = None) -> None:
         """Stream every record as it is made (a Ctrl-C or a crash loses nothing already written)."""

@@ -495,7 +495,8 @@ def experiment_coastdown(rig, flight, args, prog) -> dict:
     target = start_rate_rad_s(args, "coastdown")
     spin_to(spin, target)
     w0, warn = start_rate_reached(spin, target)
-    start = {"start_rate_rad_s": w0, "requested_rate_rad_s": target, "warnings": [warn] if warn else []}
+    start: dict[str, Any] = {"start_rate_rad_s": w0, "requested_rate_rad_s": target,
+                             "warnings": [warn] if warn else []}
     fault = ended_by(rig, spin)
     if fault is not None:
         spin.zero()
