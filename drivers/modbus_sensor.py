@@ -288,20 +288,18 @@ class ModbusTorqueSensor(SensorSupervision):
     """
 
     _SILENCE = "no valid reading"
+    device_name = "modbus-sensor"
 
     def __init__(self, params: ModbusSensorParams, clock: Any, threaded: bool = True,
                  *, reopen_interval_s: float = 0.5) -> None:
         self.params = params
-        self.clock = clock
-        self.threaded = bool(threaded)
         self.reopen_interval_s = float(reopen_interval_s)
         self.counters: dict[str, int] = {k: 0 for k in COUNTER_NAMES}
+        super().__init__(clock, 1.0 / params.poll_hz, threaded=threaded)
         self.budget = bus_budget(params)
         self._first, self._count = params.read_span
         self._lock = threading.Lock()
         self._client: Any = None
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
         self._latest: TorqueSample | None = None
         self._last: TorqueSample | None = None
         self._last_raw: float | None = None
@@ -314,54 +312,38 @@ class ModbusTorqueSensor(SensorSupervision):
         self._poll_t0: float | None = None
         self._poll_k = 0
         self._fault: str | None = None
-        self._running = False
         self._rx: list[bytes] = []
         self.last_request: bytes | None = None
 
-    # ---------------------------------------------------------------- lifecycle
-    def start(self) -> None:
-        """Open the port and, if threaded, start the poller. Raises DriverError on open."""
-        if self._running:
-            return
-        err = self._open()
+    # ---------------------------------------------------------------- the device base
+    def _open(self) -> None:
+        """``start()``: open the port (``DriverError`` if it cannot); the first poll is due at once."""
+        err = self._open_client()
         if err is not None:
             raise DriverError(f"torque sensor: cannot open {self.params.port!r}: {err}")
         self._started_s = self.clock.now_s()
         self._next_poll_s = self._started_s
         self._poll_t0 = None
         self._poll_k = 0
-        self._running = True
-        if self.threaded:
-            self._stop.clear()
-            self._thread = threading.Thread(target=self._run, name="modbus-sensor-poll", daemon=True)
-            self._thread.start()
 
-    def stop(self) -> None:
-        """Stop the poller and close the port. Idempotent."""
-        self._running = False
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=self.params.timeout_s + 2.0)
-            self._thread = None
-        self._close()
+    def _close(self) -> None:
+        self._close_client()
 
-    # ---------------------------------------------------------------- HAL
-    def poll(self) -> int:
-        """Lockstep: one transaction if a poll is due on the clock; returns new readings (0 or 1).
-
-        A threaded driver's poller owns the line: there ``poll()`` does nothing. Never raises.
-        """
-        if not self._running or self.threaded:
-            return 0
-        now = self.clock.now_s()
+    def _cycle(self, t_s: float) -> None:
+        """One poll (a reading in ``_new_samples``, 0 or 1). On the own thread every cycle polls (the
+        base paces it at ``poll_hz`` and counts skipped periods in ``overruns``); in lockstep
+        (``poll()``, every tick of the caller) only when a poll is due on the clock."""
         period = 1.0 / self.params.poll_hz
-        if now + 1e-9 * period < self._next_poll_s:
-            self._update_silent(now)
-            return 0
-        n = self._transact()
-        self._advance_schedule(self.clock.now_s(), period)
-        self._update_silent(self.clock.now_s())
-        return n
+        if not self.threaded:
+            now = self.clock.now_s()
+            if now + 1e-9 * period < self._next_poll_s:
+                self._update_silent(now)
+                return
+        self._new_samples = self._transact()
+        now = self.clock.now_s()
+        if not self.threaded:
+            self._advance_schedule(now, period)
+        self._update_silent(now)
 
     # ---------------------------------------------------------------- status
     @property
@@ -391,7 +373,7 @@ class ModbusTorqueSensor(SensorSupervision):
             self._rx.append(bytes(data))
         return data
 
-    def _open(self) -> str | None:
+    def _open_client(self) -> str | None:
         from pymodbus.client import ModbusSerialClient
         from pymodbus.framer import FramerType
         _quiet_pymodbus()
@@ -426,7 +408,7 @@ class ModbusTorqueSensor(SensorSupervision):
                  100 * self.budget.load)
         return None
 
-    def _close(self) -> None:
+    def _close_client(self) -> None:
         client, self._client = self._client, None
         if client is not None:
             try:
@@ -437,7 +419,7 @@ class ModbusTorqueSensor(SensorSupervision):
     def _try_reopen(self, now_s: float) -> None:
         if now_s < self._next_reopen_s:
             return
-        if self._open() is not None:
+        if self._open_client() is not None:
             self._next_reopen_s = now_s + self.reopen_interval_s
             return
         self.counters["reopens"] += 1
@@ -446,7 +428,7 @@ class ModbusTorqueSensor(SensorSupervision):
         self._fault = f"serial: {e}"
         self._count_error("serial_errors", f"port {self.params.port!r}: {e!r}; closing, reopen in "
                                            f"{self.reopen_interval_s:g} s")
-        self._close()
+        self._close_client()
         self._next_reopen_s = self.clock.now_s() + self.reopen_interval_s
 
     def _drain(self) -> None:
@@ -533,7 +515,7 @@ class ModbusTorqueSensor(SensorSupervision):
         got = bytearray()
         give_up = time.monotonic() + 4 * self.params.timeout_s    # a babbling line: left to the drain
         try:
-            while len(got) < SETTLE_MAX_BYTES and time.monotonic() < give_up and not self._stop.is_set():
+            while len(got) < SETTLE_MAX_BYTES and time.monotonic() < give_up and not self.stopping:
                 b = sock.read(1)                 # the port's timeout is timeout_s
                 if not b:
                     break
@@ -591,21 +573,6 @@ class ModbusTorqueSensor(SensorSupervision):
             self._last_frame_s = t_s
             self._silent_latched = False
         return 1
-
-    def _run(self) -> None:
-        period = 1.0 / self.params.poll_hz
-        while not self._stop.is_set():
-            if self._client is None:
-                self._try_reopen(self.clock.now_s())
-                if self._client is None:
-                    self._stop.wait(min(self.reopen_interval_s, 0.05))
-                    self._update_silent(self.clock.now_s())
-                    continue
-            self._transact()
-            now = self.clock.now_s()
-            self._update_silent(now)
-            self._advance_schedule(now, period)
-            self._stop.wait(max(0.0, self._next_poll_s - self.clock.now_s()))
 
     def _count_error(self, name: str, msg: str, n: int = 1) -> None:
         before = self.counters[name]

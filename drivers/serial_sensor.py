@@ -97,7 +97,7 @@ READ_PERIOD_S = 0.005
 """A threaded serial sensor reads the port (non-blocking) at most this long apart."""
 
 
-class SensorSupervision:
+class SensorSupervision(PeriodicDevice):
     """What every torque-sensor driver shares (native, ASCII, Modbus): the device base (lifecycle,
     context manager, own thread), the lockstep ``poll()``, the HAL's ``read_torque``, and the silence
     and fault supervision.
@@ -111,25 +111,15 @@ class SensorSupervision:
 
     _SILENCE = "no frame"
     params: Any
-    clock: Any
     counters: dict[str, int]
     _lock: Any
-    _running: bool
     _new_samples: int = 0
     _started_s: float | None
     _last_frame_s: float | None
     _last: TorqueSample | None
     _fault: str | None
     _silent_latched: bool
-    threaded: bool
     _latest: TorqueSample | None
-
-    def __enter__(self) -> SensorSupervision:
-        self.start()
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        self.stop()
 
     def poll(self) -> int:
         """Lockstep: one cycle now (``cycle_once(clock.now_s())``); returns the new samples.
@@ -201,7 +191,7 @@ class SensorSupervision:
             log.warning("%s (%s #%d)", msg, name, count)
 
 
-class SerialTorqueSensor(SensorSupervision, PeriodicDevice):
+class SerialTorqueSensor(SensorSupervision):
     """Serial reaction-torque sensor driver; implements ``TorqueSensor.read_torque()``.
 
     ``clock`` is any object with ``now_s()`` (mission time, s); it time-stamps samples on arrival
