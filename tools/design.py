@@ -136,8 +136,10 @@ def write_bench_config(flight_path: str | Path) -> Path:
 def main(args) -> int:
     from rwdither.harness import design as dz
     from rwdither.harness import montecarlo as mc
-    if args.n < 1 or args.trials < 1:
-        raise ConfigError("--n and --trials must be >= 1")
+    from rwdither.tools.montecarlo import check_population_args
+    check_population_args(args)       # --n, --seed, --workers, --batch, --scheduler, as montecarlo checks them
+    if not 1 <= args.trials <= 100_000 or not 1 <= args.generation <= 1000:
+        raise ConfigError("--trials must be 1..100000 and --generation 1..1000")
     if args.fit is not None and not args.from_log:
         raise UsageError("--fit: the parameters identify fits from --from-log LOG; give --from-log")
     input_file(args.from_log, "--from-log")
