@@ -41,10 +41,13 @@ goes to SAFE and the wheel gets zero torque. A silent sensor is therefore seen b
 the ``stale_cycles``-th SYNC without a TPDO and ends in zero torque at most
 ``SENSOR_SILENT_CYCLES`` control cycles later.
 
-Lockstep (``threaded=False``): the caller runs one ``poll()`` per wheel cycle, after
-``CanopenWheel.cycle_once``; ``poll`` waits (at most ``lockstep_wait_s`` of wall time; after an
-unanswered cycle 0.25 s, after three none) for the TPDO answering that cycle's SYNC. Samples are
-stamped on arrival with the injected clock.
+The driver is a ``drivers.base.PeriodicDevice`` at the SYNC rate: ``_open`` boots the node,
+``_cycle`` is one poll, ``_close`` puts the node back to PRE-OPERATIONAL. Lockstep
+(``threaded=False``): the caller runs one ``poll()`` (= ``cycle_once(clock.now_s())``) per wheel
+cycle, after ``CanopenWheel.cycle_once``; ``poll`` waits (at most ``lockstep_wait_s`` of wall time; after an
+unanswered cycle 0.25 s, after three none) for the TPDO answering that cycle's SYNC. Threaded:
+TPDOs arrive on the CAN notifier and the own thread's cycle supervises (silence, heartbeat) at
+the SYNC rate without waiting. Samples are stamped on arrival with the injected clock.
 
 ``decode_pdo`` / ``PdoDecoder`` are the frame decoding alone (pure, fast), shared with the tests.
 """
@@ -64,7 +67,7 @@ import can
 import canopen
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 from rwdither.drivers import cia402 as C
-from rwdither.drivers.base import DriverError
+from rwdither.drivers.base import DriverError, PeriodicDevice
 from rwdither.fsw.config import ConfigError, build_table, choice, flag, integer, num
 from rwdither.fsw.interfaces import SampleStatus, TorqueSample
 
@@ -242,7 +245,7 @@ _MISSED_BEFORE_NO_WAIT = 3
 _MISSED_WAIT_S = 0.25
 
 
-class Cia404TorqueSensor:
+class Cia404TorqueSensor(PeriodicDevice):
     """The CiA 404 sensor node's driver on the ``wheel``'s bus (see the module docstring).
 
     ``wheel``: the ``CanopenWheel`` whose ``network`` and SYNC this sensor shares; started
@@ -250,14 +253,16 @@ class Cia404TorqueSensor:
     ``cycle_hz``: the SYNC rate (default the wheel's ``params.cycle_hz``).
     """
 
+    device_name = "cia404-sensor"
+
     def __init__(self, params: Cia404SensorParams, wheel: Any, clock: Any, threaded: bool = True, *,
                  cycle_hz: float | None = None, lockstep_wait_s: float = 2.0, malformed_limit: int = 5,
                  sdo_timeout_s: float = 0.3, lockstep: bool | None = None) -> None:
         self.params = params
         self.wheel = wheel
-        self.clock = clock
-        self.threaded = bool(threaded)
         self.cycle_hz = float(cycle_hz if cycle_hz is not None else wheel.params.cycle_hz)
+        self.counters: dict[str, int] = {k: 0 for k in COUNTER_NAMES}
+        super().__init__(clock, 1.0 / self.cycle_hz, threaded=threaded)
         self.lockstep_wait_s = float(lockstep_wait_s)
         # lockstep (the default without a thread): a cycle's poll waits for its TPDO up to
         # lockstep_wait_s; unthreaded in real time (the bench's tick thread): at most half a period
@@ -265,7 +270,6 @@ class Cia404TorqueSensor:
         self.malformed_limit = int(malformed_limit)
         self.sdo_timeout_s = float(sdo_timeout_s)
         self.layout = PdoLayout(params.pv_object, params.status)
-        self.counters: dict[str, int] = {k: 0 for k in COUNTER_NAMES}
         self.decoder: PdoDecoder | None = None
         self.scale_nm_per_count: float | None = None
         self.unit_code: int | None = None
@@ -299,13 +303,13 @@ class Cia404TorqueSensor:
         self._silent_latched = False
         self._malformed_t: deque[float] = deque()
         self._seen_operational = False
+        self._new_samples = 0
         self.last_status = 0
 
     # ---------------------------------------------------------------- lifecycle
-    def start(self) -> None:
-        """Boot the node over SDO (checks, scaling, TPDO, heartbeat), start it; raises DriverError."""
-        if self._running:
-            return
+    def _open(self) -> None:
+        """``start()``: boot the node over SDO (checks, scaling, TPDO, heartbeat), start it; raises
+        DriverError."""
         net = getattr(self.wheel, "network", None)
         if net is None:
             raise DriverError("CiA 404 sensor: the wheel's CAN network is not up (start the wheel first)")
@@ -348,8 +352,8 @@ class Cia404TorqueSensor:
         log.info("CiA 404 sensor: node %d operational, PV 0x%04X:%d, %.3g N-m per count", nid,
                  self.params.pv_object, self.params.channel, self.scale_nm_per_count)
 
-    def stop(self) -> None:
-        """Put the node back to PRE-OPERATIONAL (if the bus is still up) and unsubscribe. Idempotent."""
+    def _close(self) -> None:
+        """``stop()``: put the node back to PRE-OPERATIONAL (if the bus is still up) and unsubscribe."""
         if self._net is None:
             return
         with self._cond:
@@ -379,13 +383,6 @@ class Cia404TorqueSensor:
             except (KeyError, ValueError):
                 pass
             self._node = None
-
-    def __enter__(self) -> Cia404TorqueSensor:
-        self.start()
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        self.stop()
 
     # ---------------------------------------------------------------- boot
     def _up(self, index: int, sub: int, fmt: str) -> Any:
@@ -483,10 +480,17 @@ class Cia404TorqueSensor:
             return None if self._fault_now() else s
 
     def poll(self) -> int:
-        """Lockstep: wait for this cycle's TPDO (bounded, see the module docstring), supervise;
-        -> TPDOs accepted since the previous poll. Threaded: supervise only. Never raises."""
+        """One cycle now (``cycle_once(clock.now_s())``) -> TPDOs accepted since the previous poll.
+        Never raises."""
         if not self._running:
             return 0
+        self._new_samples = 0
+        self.cycle_once(self.clock.now_s())
+        return self._new_samples
+
+    def _cycle(self, t_s: float) -> None:
+        """Lockstep: wait for this cycle's TPDO (bounded, see the module docstring), supervise;
+        the TPDOs accepted since the previous cycle in ``_new_samples``. Threaded: supervise only."""
         now = self.clock.now_s()
         with self._cond:
             # lockstep: a cycle's first poll waits for its TPDO; more polls at the same time do not
@@ -513,7 +517,7 @@ class Cia404TorqueSensor:
                 else:
                     self._missed_in_row = 0
             self._supervise(self.clock.now_s())
-            return n
+            self._new_samples = n
 
     # ---------------------------------------------------------------- status
     @property
