@@ -2,7 +2,18 @@
 default ``rwdither-out/`` there, never into the user's checkout or the directory pytest was started in."""
 from __future__ import annotations
 
+import os
+import tempfile
+
 import pytest
+from hypothesis import settings
+from hypothesis.database import DirectoryBasedExampleDatabase
+
+# hypothesis remembers its failing examples outside the checkout (no .hypothesis/ where tests run);
+# pyproject.toml turns pytest's cache off for the same reason
+settings.register_profile("rwdither", database=DirectoryBasedExampleDatabase(
+    os.path.join(tempfile.gettempdir(), "rwdither-hypothesis")))
+settings.load_profile("rwdither")
 
 
 @pytest.fixture(autouse=True)
