@@ -2,8 +2,10 @@
 
 The device samples ``source()`` (the true reaction torque, N-m), adds seeded Gaussian noise,
 saturates at ``full_scale_nm`` (status OVERRANGE) and writes one 16-byte frame per sample through
-``write(bytes)``. It runs on its own thread at ``rate_hz`` (absolute deadlines, whole periods
-skipped on a host overrun, without using up sequence numbers) or one sample at a time in lockstep (``emit_once(t_s)``).
+``write(bytes)``. It is a ``drivers.base.PeriodicDevice`` whose one cycle is ``emit_once(t_s)``: on its
+own thread at ``rate_hz`` (``start()``: absolute deadlines, whole periods skipped on a host overrun
+and counted in ``overruns``, without using up sequence numbers) or one sample at a time in lockstep
+(``emit_once(t_s)`` or ``cycle_once(t_s)``).
 
 ``open_pty`` presents the device on a pseudo-terminal: the driver opens the returned slave path
 exactly as it would open ``/dev/ttyUSB0``.
@@ -26,13 +28,15 @@ from typing import Any
 
 import numpy as np
 from cobs import cobs
+from rwdither.drivers.base import PeriodicDevice
 from rwdither.drivers.torque_protocol import DeviceStatus, encode_packet
-from rwdither.sim.serial_pty import close_fds, master_writer, open_raw_pty, run_at_rate
+from rwdither.fsw.clock import Clock, MonotonicClock
+from rwdither.sim.serial_pty import close_fds, master_writer, open_raw_pty
 
 log = logging.getLogger(__name__)
 
 
-class TorqueSensorDevice:
+class TorqueSensorDevice(PeriodicDevice):
     """A reaction-torque sensor streaming frames.
 
     ``write(data: bytes)`` puts bytes on the line (may raise; counted in ``counters["write_errors"]``).
@@ -40,12 +44,16 @@ class TorqueSensorDevice:
     status SENSOR_FAULT). ``gain`` and ``offset_nm`` map it to the reported value ``gain * torque +
     offset_nm`` (1 and 0: a true sensor). ``noise_nm`` is the 1-sigma Gaussian noise, drawn from
     ``numpy.random.default_rng`` seeded with ``seed`` (garbage bytes come from an independent
-    stream of the same seed, so injecting garbage does not change the noise sequence).
+    stream of the same seed, so injecting garbage does not change the noise sequence). ``clock``:
+    the device time of the own thread (default: a real-time clock at 0 s when ``start()`` is called).
     """
+
+    device_name = "torque-sensor-device"
 
     def __init__(self, write: Callable[[bytes], object], source: Callable[[], float],
                  rate_hz: float = 100.0, noise_nm: float = 0.0, seed: int = 1, *,
-                 full_scale_nm: float = 2.0, gain: float = 1.0, offset_nm: float = 0.0) -> None:
+                 full_scale_nm: float = 2.0, gain: float = 1.0, offset_nm: float = 0.0,
+                 clock: Clock | None = None) -> None:
         if not (rate_hz > 0 and math.isfinite(rate_hz)):
             raise ValueError(f"rate_hz must be > 0, got {rate_hz!r}")
         if not noise_nm >= 0:
@@ -66,12 +74,12 @@ class TorqueSensorDevice:
         self.counters: dict[str, int] = {k: 0 for k in (
             "samples", "frames_sent", "frames_suppressed", "garbage_bytes", "crc_corrupted",
             "write_errors", "source_errors", "overruns")}
+        self._own_clock = clock is None
+        super().__init__(clock if clock is not None else MonotonicClock(), 1.0 / self.rate_hz, threaded=True)
         self._silent = False
         self._skip = 0
         self._corrupt_next = False
         self._lock = threading.Lock()     # one frame or garbage burst on the line at a time
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
         self._fds: tuple[int, int] | None = None
         self.slave_path: str | None = None
 
@@ -95,20 +103,15 @@ class TorqueSensorDevice:
         return dev, path
 
     # ---------------------------------------------------------------- lifecycle
-    def start(self) -> None:
-        """Stream at ``rate_hz`` on a thread; device time (``t_device_us``) counts from here."""
-        if self._thread is not None:
-            return
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="torque-sensor-device", daemon=True)
-        self._thread.start()
+    # ``start()`` streams at ``rate_hz`` on the own thread; ``stop()`` ends it (idempotent), the line
+    # stays open and ``start()`` may be called again.
+    def _open(self) -> None:
+        """Device time (``t_device_us``) counts from ``start()`` (with the default clock)."""
+        if self._own_clock:
+            self.clock = MonotonicClock()
 
-    def stop(self) -> None:
-        """Stop streaming (idempotent); the line stays open, ``start()`` may be called again."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
+    def _cycle(self, t_s: float) -> None:
+        self.emit_once(t_s)
 
     def close(self) -> None:
         """Stop and release the pty (the driver then sees the port vanish). Idempotent."""
@@ -117,6 +120,7 @@ class TorqueSensorDevice:
         close_fds(fds or ())
 
     def __enter__(self) -> TorqueSensorDevice:
+        """Does not start streaming (a lockstep user calls ``emit_once``); leaving it ``close()``s."""
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -210,6 +214,3 @@ class TorqueSensorDevice:
                 if n & (n - 1) == 0 and e.errno not in (errno.EAGAIN, errno.EWOULDBLOCK):
                     log.warning("torque sensor device: write failed: %r (#%d)", e, n)
                 return False
-
-    def _run(self) -> None:
-        run_at_rate(self.rate_hz, self._stop, self.emit_once, self.counters)
