@@ -19,7 +19,7 @@ import math
 import re
 import reprlib
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import MISSING, asdict, dataclass, field, fields
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -75,34 +75,42 @@ def _spec(**kw: Any) -> dict[str, Any]:
     return {"spec": kw}
 
 
+def _field(default: Any, **spec: Any) -> Any:
+    """A table field: required (``default`` MISSING: the flight tables, every field stated) or with a
+    ``default`` that ``build_table`` fills in, validated like a given value (the bench's sections)."""
+    if default is MISSING:
+        return field(metadata=_spec(**spec))
+    return field(default=default, metadata=_spec(**spec))
+
+
 def num(*, gt: float | None = None, ge: float | None = None, lt: float | None = None,
-        le: float | None = None, doc: str = "") -> Any:
-    return field(metadata=_spec(kind="num", gt=gt, ge=ge, lt=lt, le=le, doc=doc))
+        le: float | None = None, doc: str = "", default: Any = MISSING) -> Any:
+    return _field(default, kind="num", gt=gt, ge=ge, lt=lt, le=le, doc=doc)
 
 
-def integer(*, ge: int | None = None, le: int | None = None, doc: str = "") -> Any:
-    return field(metadata=_spec(kind="int", ge=ge, le=le, doc=doc))
+def integer(*, ge: int | None = None, le: int | None = None, doc: str = "", default: Any = MISSING) -> Any:
+    return _field(default, kind="int", ge=ge, le=le, doc=doc)
 
 
-def flag(doc: str = "") -> Any:
-    return field(metadata=_spec(kind="bool", doc=doc))
+def flag(doc: str = "", default: Any = MISSING) -> Any:
+    return _field(default, kind="bool", doc=doc)
 
 
-def choice(*options: str, doc: str = "") -> Any:
-    return field(metadata=_spec(kind="choice", options=options, doc=doc))
+def choice(*options: str, doc: str = "", default: Any = MISSING) -> Any:
+    return _field(default, kind="choice", options=options, doc=doc)
 
 
 def vec(n: int, *, gt: float | None = None, ge: float | None = None, le: float | None = None,
-        doc: str = "") -> Any:
-    return field(metadata=_spec(kind="vec", n=n, gt=gt, ge=ge, le=le, doc=doc))
+        doc: str = "", default: Any = MISSING) -> Any:
+    return _field(default, kind="vec", n=n, gt=gt, ge=ge, le=le, doc=doc)
 
 
-def flags(n: int, doc: str = "") -> Any:
-    return field(metadata=_spec(kind="flags", n=n, doc=doc))
+def flags(n: int, doc: str = "", default: Any = MISSING) -> Any:
+    return _field(default, kind="flags", n=n, doc=doc)
 
 
-def text(doc: str = "") -> Any:
-    return field(metadata=_spec(kind="str", doc=doc))
+def text(doc: str = "", default: Any = MISSING) -> Any:
+    return _field(default, kind="str", doc=doc)
 
 
 def range_text(s: Mapping[str, Any]) -> str:
@@ -187,9 +195,13 @@ def build_table(cls: type, data: Any, path: str) -> Any:
             raise ConfigError(f"{path}.{key_text(k)}: unknown key (known: {', '.join(sorted(known))})")
     kwargs = {}
     for name, f in known.items():
-        if name not in data:
+        if name in data:
+            v = data[name]
+        elif f.default is not MISSING:
+            v = f.default                 # the field's own default (``default=`` of its helper)
+        else:
             raise ConfigError(f"{path}.{name}: missing")
-        kwargs[name] = _check(f"{path}.{name}", data[name], f.metadata["spec"])
+        kwargs[name] = _check(f"{path}.{name}", v, f.metadata["spec"])
     obj = cls(**kwargs)
     post = getattr(obj, "validate", None)
     if post is not None:

@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from rwdither.analysis.metrics import reach_zero_time_s, stuck_time_s
 from rwdither.backends.bench import HR_COLUMNS, BenchPhase, BenchSession, HilBackend  # noqa: F401 (re-exported)
 from rwdither.fsw import config as cfgmod
 from rwdither.fsw.app import FlightSoftware
@@ -47,7 +48,6 @@ from rwdither.fsw.clock import MonotonicClock, SimClock
 from rwdither.fsw.config import ConfigError, build_table, choice, text
 from rwdither.fsw.health.validator import ValidatorState
 from rwdither.fsw.interfaces import Mode, TorqueSample
-from rwdither.sim.metrics import reach_zero_time_s, stuck_time_s
 
 EXPERIMENTS = ("coastdown", "reversal", "dither-sweep", "zero-crossing")
 #: backend faults that mean the device is gone (no answer, no heartbeat, no PDO, the bus itself)
@@ -60,16 +60,14 @@ ROLL = 1
 class BenchParams:
     """Section ``bench`` of a bench config."""
 
-    wheel_bus: str = choice("can", "serial", doc="which wheel backend")
-    flight_config: str = text(doc="'paper' or a path: the flight code's tables (controller, compensation, tach)")
+    wheel_bus: str = choice("can", "serial", doc="which wheel backend", default="can")
+    flight_config: str = text(doc="'paper' or a path: the flight code's tables (controller, compensation, tach)",
+                              default="paper")
     hil_torque_source: str = choice("sensor", "drive", "drive_rate",
                                     doc="zero-crossing: what drives the vehicle: the measured reaction torque "
                                         "(sensor), the drive's reported motor torque (drive: friction unseen), "
-                                        "or -J dw/dt of the drive's reported rate (drive_rate)")
-    can_log: str = text(doc="raw CAN log for CAN benches (.asc/.blf), '' = <out>/bench_can.asc")
-
-
-BENCH_DEFAULTS = {"wheel_bus": "can", "flight_config": "paper", "hil_torque_source": "sensor", "can_log": ""}
+                                        "or -J dw/dt of the drive's reported rate (drive_rate)", default="sensor")
+    can_log: str = text(doc="raw CAN log for CAN benches (.asc/.blf), '' = <out>/bench_can.asc", default="")
 
 
 def load_bench(path: str | None) -> dict:
@@ -81,7 +79,7 @@ def load_bench(path: str | None) -> dict:
         p = Path(path)
         if not p.exists():
             raise ConfigError(f"{p}: no such bench config")
-        data = cfgmod.load_yaml_text(p.read_text(), str(p)) or {}
+        data = cfgmod.load_yaml_file(p, "bench config") or {}     # a binary or huge file: one line
     if not isinstance(data, dict):
         raise ConfigError("bench config: top level must be a mapping")
     bench_sections = ("bench", "can", "serial_wheel", "torque_sensor")
@@ -89,12 +87,12 @@ def load_bench(path: str | None) -> dict:
             any(k in cfgmod.SECTIONS or k in ("base", "cases") for k in data):
         # a flight config (e.g. what `rwdither design --write-config` wrote): the bench's defaults
         # around it, so `rwdither bench --emulated can OUT.yaml` flies the designed compensation
-        bench = build_table(BenchParams, {**BENCH_DEFAULTS, "flight_config": str(path)}, "bench")
+        bench = build_table(BenchParams, {"flight_config": str(path)}, "bench")
         return {"bench": bench, "flight": cfgmod.load(str(path)), "raw": {}}
     for k in data:
         if k not in bench_sections:
             raise ConfigError(f"{k}: unknown section (known: bench, can, serial_wheel, torque_sensor)")
-    bench = build_table(BenchParams, {**BENCH_DEFAULTS, **(data.get("bench") or {})}, "bench")
+    bench = build_table(BenchParams, data.get("bench") or {}, "bench")
     if bench.can_log:
         from rwdither.drivers.canopen_wheel import LOG_SUFFIXES
         if Path(bench.can_log).suffix.lower() not in LOG_SUFFIXES:
@@ -490,7 +488,7 @@ def ended_by(rig: Rig, *loops: BenchPhase) -> str | None:
 
 
 def experiment_coastdown(rig, flight, args, prog) -> dict:
-    from rwdither.sim.metrics import coastdown_metrics as analyze
+    from rwdither.analysis.metrics import coastdown_metrics as analyze
     spin = BenchPhase(rig, _phase_config(flight, comp=OFF), progress=prog, end_on_fault=True, phase="spin-up")
     target = start_rate_rad_s(args, "coastdown")
     spin_to(spin, target)
@@ -621,7 +619,7 @@ def experiment_zero_crossing(rig, flight, args, prog, case: str = "offset_dither
 
     The HIL phase's log carries the flight code's state at hand-over (meta ``initial_state``), so it
     replays from where the warm-started flight code took over, like every other phase."""
-    from rwdither.sim.metrics import crossing_metrics
+    from rwdither.analysis.metrics import crossing_metrics
     cfg = flight.with_case(case)
     t_start = args.start
     sc, fs = warm_start(cfg, t_start)            # warm start: the pure simulation up to --start
@@ -658,7 +656,7 @@ def experiment_zero_crossing(rig, flight, args, prog, case: str = "offset_dither
                          ("peak_roll_error_arcsec", "stuck_s", "crossing_t_s", "crossed"), fault or "no samples")
         return {"loop": loop, "result": None, "metrics": m, "backend_fault": fault}
     r = hil.rec.result(0, cfg)
-    m = crossing_metrics(r)
+    m = r.metrics = crossing_metrics(r)
     return {"loop": loop, "result": r, "metrics": {**{k: m[k] for k in ("peak_roll_error_arcsec", "stuck_s",
                                                                       "crossing_t_s", "crossed")},
                                                    "case": case, "cycles": len(loop.records),

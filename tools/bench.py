@@ -19,7 +19,6 @@ from rwdither.fsw.interfaces import Mode
 from rwdither.harness import bench as hb
 from rwdither.harness import sensors
 from rwdither.harness.bench import (
-    BENCH_DEFAULTS,
     EXPERIMENTS,
     START_RATE_RAD_S,
     BenchParams,
@@ -156,7 +155,7 @@ def main(args) -> int:
             output_file(q, "--log", overwrite=args.overwrite, protect=[args.config])
     out = out_dir(args.out)
     if args.emulated:
-        bench = load_bench(args.config) if args.config else {"bench": build_table(BenchParams, BENCH_DEFAULTS, "bench"),
+        bench = load_bench(args.config) if args.config else {"bench": build_table(BenchParams, {}, "bench"),
                                                              "flight": cfgmod.load(), "raw": {}}
         _check_args(args, bench["flight"])
         eds = getattr(args, "eds", None) or ((bench["raw"].get("can") or {}).get("eds") or "")
