@@ -9,7 +9,10 @@ electronics model and replies. It runs either
   replies that are due), or
 * threaded on a pseudo-terminal (``open_pty``): the wheel advances in real time, and a reply is
   written no earlier than the wire time of request + reply at ``baudrate`` (10 bits per byte,
-  8N1) after the request was read, since a pty delivers bytes instantly but a wire does not.
+  8N1) after the request was read, since a pty delivers bytes instantly but a wire does not. The
+  device is a ``drivers.base.PeriodicDevice``: its one cycle waits (``select``) at most 2 ms or
+  until the next held reply is due, handles what was read and writes the replies due; a server
+  thread (the base's ``_spawn``) runs cycle after cycle.
 
 Drive electronics: ``idle`` = no torque (coast); ``torque`` = the setpoint (the wheel model clamps
 it to the motor limit); ``speed`` = proportional speed loop ``kp * (w_set - w)`` updated every
@@ -30,14 +33,15 @@ import math
 import os
 import select
 import threading
-import time
 from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from enum import Enum
 
 import sliplib
+from rwdither.drivers.base import PeriodicDevice
 from rwdither.drivers.nsp import NspDecoder, NspTable, Packet, encode_packet, packet_body
+from rwdither.fsw.clock import MonotonicClock
 from rwdither.fsw.config import WheelParams
 from rwdither.sim.serial_pty import close_fds, master_writer, open_raw_pty
 from rwdither.sim.wheel import WheelModel
@@ -82,7 +86,11 @@ def wire_time_s(n_bytes: int, baudrate: int) -> float:
     return n_bytes * BITS_PER_BYTE / baudrate
 
 
-class NspWheelDevice:
+SERVE_WAIT_S = 0.002
+"""The server's cycle waits for request bytes at most this long (also the longest a due reply waits)."""
+
+
+class NspWheelDevice(PeriodicDevice):
     """Simulated NSP wheel. ``wheel`` is the truth model (``WheelModel``); ``counters`` counts events.
 
     ``port_write(bytes)`` is where the threaded server writes replies (None in pure lockstep use).
@@ -90,6 +98,7 @@ class NspWheelDevice:
     """
 
     ID_STRING = b"rwdither NSP wheel emulator"
+    device_name = "nsp-wheel-device"
 
     def __init__(self, port_write: Callable[[bytes], None] | None, wheel_params: WheelParams,
                  table: NspTable | None = None, baudrate: int = 115200, address: int | None = None,
@@ -112,6 +121,7 @@ class NspWheelDevice:
         self.counters: dict[str, int] = {k: 0 for k in (
             "requests", "replies", "foreign", "nacks", "dropped", "corrupted", "delayed", "stuck",
             "watchdog_trips", "bad_requests", "write_errors")}
+        super().__init__(MonotonicClock(), SERVE_WAIT_S)
         self.booted = False
         self.mode = "idle"
         self.setpoint_si = 0.0
@@ -127,9 +137,7 @@ class NspWheelDevice:
         # threaded server state
         self._master_fd: int | None = None
         self._slave_fd: int | None = None
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
-        self._t0_mono = 0.0
+        self._pty_lost = False
 
     # ---------------------------------------------------------------------------------------
     # faults
@@ -348,56 +356,60 @@ class NspWheelDevice:
 
     def now_s(self) -> float:
         """Device time of the threaded server (seconds since ``start()``)."""
-        return time.monotonic() - self._t0_mono
+        return self.clock.now_s()
 
-    def start(self) -> None:
+    def _open(self) -> None:
+        """``start()``: serve the pty on a server thread; device time 0 s from here."""
         if self._master_fd is None:
             raise RuntimeError("start() serves a pty: create the device with open_pty()")
-        if self._thread is not None:
-            return
-        self._stop.clear()
-        self._t0_mono = time.monotonic()
+        self.clock = MonotonicClock()
+        self._pty_lost = False
         with self._lock:
             self._wheel_time(0.0)
-        self._thread = threading.Thread(target=self._serve, name="nsp-wheel-device", daemon=True)
-        self._thread.start()
+        self._spawn(self._serve, "serve")
 
-    def stop(self) -> None:
-        """Stop serving and close the pty. Idempotent."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
+    def _close(self) -> None:
         close_fds((self._master_fd, self._slave_fd))
         self._master_fd = self._slave_fd = None
 
+    def stop(self) -> None:
+        """Stop serving and close the pty (also when it was never served). Idempotent."""
+        super().stop()
+        self._close()
+
     def _serve(self) -> None:
+        while not self.stopping and not self._pty_lost:
+            self.cycle_once(self.now_s())
+
+    def _cycle(self, t_s: float) -> None:
         fd = self._master_fd
-        while not self._stop.is_set():
-            now = self.now_s()
-            with self._lock:
-                next_due = min((tr for tr, _ in self._held), default=now + 0.002)
-            wait = min(max(next_due - now, 0.0), 0.002)
+        if fd is None:
+            self._pty_lost = True
+            return
+        with self._lock:
+            next_due = min((tr for tr, _ in self._held), default=t_s + SERVE_WAIT_S)
+        wait = min(max(next_due - t_s, 0.0), SERVE_WAIT_S)
+        try:
+            ready, _, _ = select.select([fd], [], [], wait)
+            data = os.read(fd, 4096) if ready else b""
+        except OSError as e:          # pty closed under us
+            if not self.stopping:
+                log.error("NSP wheel device: pty read failed: %s", e)
+            self._pty_lost = True
+            return
+        now = self.now_s()
+        with self._lock:
+            if data:
+                self._receive(data, now, wire_delay=True)
+            else:
+                self._advance_to(now)
+            out = self._release(now)
+        if out and self.port_write is not None:
             try:
-                ready, _, _ = select.select([fd], [], [], wait)
-                data = os.read(fd, 4096) if ready else b""
-            except OSError as e:          # pty closed under us
-                if not self._stop.is_set():
-                    log.error("NSP wheel device: pty read failed: %s", e)
-                break
-            now = self.now_s()
-            with self._lock:
-                if data:
-                    self._receive(data, now, wire_delay=True)
-                else:
-                    self._advance_to(now)
-                out = self._release(now)
-            if out and self.port_write is not None:
-                try:
-                    self.port_write(out)
-                except OSError as e:
-                    self.counters["write_errors"] += 1
-                    log.warning("NSP wheel device: reply write failed: %s", e)
+                self.port_write(out)
+            except OSError as e:
+                self.counters["write_errors"] += 1
+                log.warning("NSP wheel device: reply write failed: %s", e)
 
 
 class LoopbackTransport:
