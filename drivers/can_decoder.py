@@ -135,7 +135,8 @@ class DriveReceiver:
         self._sample: tuple[float, int, int, int, int] | None = None   # t_s, sw, vel, tq, seq
         # RPDO1 demands (controlword, per mille) of the last two cycles: the TPDO at SYNC k reports
         # the torque over the period the demand of cycle k-1 acted in
-        self._demands: tuple[tuple[int, int] | None, tuple[int, int] | None] = (None, None)
+        # the RPDO1 demands of the last three cycles, oldest first
+        self._demands: tuple[tuple[int, int] | None, ...] = (None, None, None)
         self._last_tpdo_state: C.State | None = None
         self._tpdo_count = 0
         self._tpdo_t_s = 0.0
@@ -295,18 +296,24 @@ class DriveReceiver:
 
     def _note_demand(self, cw: int, pm: int) -> None:
         """The RPDO1 (controlword, torque per mille) of this cycle (the master's, or one seen on the bus)."""
-        self._demands = (self._demands[1], (cw, pm))
+        self._demands = (self._demands[1], self._demands[2], (cw, pm))
 
     def _check_reenabled(self, state: C.State, tq_actual_pm: int) -> None:
         """A drive that left OPERATION ENABLED between two SYNCs is put back by the next cyclic
         controlword (ENABLE OPERATION from SWITCHED ON) before its TPDO: the statusword never shows it.
         What does show is the torque: the power stage was off, so the torque actual over a period
         whose demand was at least REENABLE_MIN_PERMILLE is exactly 0. Counted (``reenabled_unseen``)
-        and logged; the drive runs on (the flight code is not faulted for it)."""
-        prev = self._demands[0]
+        and logged; the drive runs on (the flight code is not faulted for it).
+
+        Only under a demand held over two periods (the one the TPDO reports and the one before it):
+        in real time a TPDO that arrives after the next SYNC went out reports the period before the
+        one it is set against, and at a step from zero demand its zero torque is no anomaly."""
+        before, prev = self._demands[0], self._demands[1]
         if (state == C.State.OPERATION_ENABLED and self._last_tpdo_state == C.State.OPERATION_ENABLED
                 and prev is not None and prev[0] == C.CW_ENABLE_OPERATION
-                and abs(prev[1]) >= REENABLE_MIN_PERMILLE and tq_actual_pm == 0):
+                and abs(prev[1]) >= REENABLE_MIN_PERMILLE and tq_actual_pm == 0
+                and before is not None and before[0] == C.CW_ENABLE_OPERATION
+                and abs(before[1]) >= REENABLE_MIN_PERMILLE and (before[1] > 0) == (prev[1] > 0)):
             n = self.counters.get("reenabled_unseen", 0) + 1
             self.counters["reenabled_unseen"] = n
             if n & (n - 1) == 0:                # 1, 2, 4, 8, ...: throttled

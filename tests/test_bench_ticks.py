@@ -72,3 +72,23 @@ def test_BEN_020_phases_are_switched_over_one_loop_and_one_tick():
             [ramp.hr[0]["t_s"] + j * 0.2 for j in range(3)])
     finally:
         r.close()
+
+
+def test_BEN_021_a_late_tpdo_at_a_demand_step_is_no_unseen_re_enable():
+    """Real time: a TPDO that arrives after the next SYNC went out reports the period before the one it
+    is set against; at a step from zero demand its zero torque actual is no anomaly, while zero torque
+    under a demand held over two periods still is (``reenabled_unseen``)."""
+    from rwdither.drivers.can_decoder import DriveReceiver
+    from rwdither.drivers.canopen_wheel import can_params
+    rx = DriveReceiver(can_params({}), FLIGHT.tach_format())
+    op = C.State.OPERATION_ENABLED
+    rx._last_tpdo_state = op
+    rx._note_demand(C.CW_ENABLE_OPERATION, 0)
+    rx._note_demand(C.CW_ENABLE_OPERATION, 0)
+    rx._note_demand(C.CW_ENABLE_OPERATION, 400)      # the step
+    rx._note_demand(C.CW_ENABLE_OPERATION, 400)      # ... the late TPDO is set against it
+    rx._check_reenabled(op, 0)
+    assert rx.counters.get("reenabled_unseen", 0) == 0
+    rx._note_demand(C.CW_ENABLE_OPERATION, 400)
+    rx._check_reenabled(op, 0)                        # zero torque under a held demand
+    assert rx.counters["reenabled_unseen"] == 1
