@@ -45,6 +45,7 @@ import signal
 import sys
 import tempfile
 import time
+import traceback
 from pathlib import Path
 
 from rwdither.fsw import config
@@ -387,6 +388,7 @@ def main(argv: list[str] | None = None) -> int:
             p, extra = make_input(src, cls, rng, work)
             tlog._BULK = rng.random() < 0.25          # the bulk reader (pyarrow: slow on tiny files) or the line reader
             kind = "ok"
+            why = ""
             t0 = time.perf_counter()
             signal.setitimer(signal.ITIMER_REAL, args.timeout)
             try:
@@ -401,6 +403,7 @@ def main(argv: list[str] | None = None) -> int:
                 if isinstance(e, KeyboardInterrupt):
                     raise
                 kind = "other"
+                why = "".join(traceback.format_exception(e))
                 key = f"{cls}: {type(e).__name__}: {str(e)[:100]}"
                 others[key] = others.get(key, 0) + 1
             finally:
@@ -416,6 +419,8 @@ def main(argv: list[str] | None = None) -> int:
                     if q.is_file() and not q.is_symlink() and q.stat().st_size < 1 << 22:
                         shutil.copy(q, dst / q.name)
                 (dst / "argv.txt").write_text(" ".join(extra) + "\n")
+                (dst / "why.txt").write_text(f"bulk reader: {tlog._BULK}\n"
+                                             + (why or f"{kind} after {args.timeout} s\n"))
                 kept += 1
     wall = time.perf_counter() - t_all
     bad = 0
