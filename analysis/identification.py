@@ -59,11 +59,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from rwdither.analysis.calibration import check_gain, torque_balance_gain
 from rwdither.fsw.config import WheelParams
 from rwdither.fsw.errors import ExitCode, RwditherError
 from rwdither.fsw.interfaces import TachFormat
 from rwdither.fsw.units import RAD_S_PER_RPM as RPM
-from rwdither.harness.calibration import check_gain, torque_balance_gain
 from rwdither.sim.wheel import WheelBatch
 
 log = logging.getLogger(__name__)
@@ -352,10 +352,10 @@ def _slide_rate(d: _Data, p0: WheelParams) -> float:
 def check_torque_sensor(d: _Data, p0: WheelParams) -> float | None:
     """The reaction-torque sensor's gain against the tach's own torque balance T_r = -J dw/dt.
 
-    The bench's check (``harness.calibration``, the same code): over windows where the wheel
+    The bench's check (``analysis.calibration``, the same code): over windows where the wheel
     slides (the tach resolves the deceleration there), the least-squares gain of the sensor's
     mean torque on ``-J dw/dt`` of the rate must lie in ``SENSOR_GAIN_RANGE`` of
-    ``harness.calibration`` (within three standard errors): a reversed sensor gives -1, a wrong
+    ``analysis.calibration`` (within three standard errors): a reversed sensor gives -1, a wrong
     scale factor its ratio. Raises ``IdentError`` (naming
     ``torque_sensor.scale``) outside the range; returns the gain, or None when the tach torque
     is too small against its own scatter to tell (no check possible).

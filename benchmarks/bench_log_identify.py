@@ -26,10 +26,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from rwdither.analysis.identification import identify  # noqa: E402
 from rwdither.fsw import config  # noqa: E402
 from rwdither.fsw.telemetry.log import TelemetryLogWriter, read_log  # noqa: E402
 from rwdither.sim.wheel import WheelBatch, equilibrium_friction_nm  # noqa: E402
-from rwdither.tools.identification import identify  # noqa: E402
 
 
 def coastdown(seed: int = 1993):

@@ -11,8 +11,8 @@ class                                      raised for                           
 ``fsw.telemetry.log.LogError``             a log file that cannot be read              BAD_INPUT
 ``drivers.replay.ReplayError``             a log that cannot be replayed (a LogError)  BAD_INPUT
 ``tools.replay.ReplayInputError``          bad input to ``rwdither replay``            BAD_INPUT
-``tools.identification.IdentError``        data that cannot identify the parameters    BAD_INPUT
-``harness.calibration.CalibrationError``   a torque sensor reversed or mis-scaled      BAD_INPUT
+``analysis.identification.IdentError``     data that cannot identify the parameters    BAD_INPUT
+``analysis.calibration.CalibrationError``  a torque sensor reversed or mis-scaled      BAD_INPUT
 ``drivers.base.DriverError``               a device that failed or was lost            DEVICE_ERROR
 :class:`BenchFault`                        a bench run that ended in a fault (SAFE)    FAULT
 =========================================  ==========================================  ============

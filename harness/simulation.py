@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 
+from rwdither.analysis.metrics import crossing_metrics
 from rwdither.fsw.app import FlightSoftware, FlightTables
 from rwdither.fsw.config import Config
 from rwdither.fsw.loop import FlightLoop, paused_gc
@@ -66,5 +67,8 @@ def run(configs: Config | list[Config], *, keep_records: bool = False,
     with paused_gc():
         loop.run(be.n_cycles, tick if progress else None)
     rec = be.recorder()
-    return [rec.result(i, cl[i], keepers[i].records if keep_records else [], loop.fsws[i].events.drain())
-            for i in range(n)]
+    results = [rec.result(i, cl[i], keepers[i].records if keep_records else [], loop.fsws[i].events.drain())
+               for i in range(n)]
+    for r in results:
+        r.metrics = crossing_metrics(r)
+    return results

@@ -5,7 +5,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from rwdither.sim.metrics import crossing_metrics
 
 
 @dataclass
@@ -26,7 +25,8 @@ class RunResult:
 
 
 class Recorder:
-    """Per-cycle truth of N vehicles, appended each control period (for metrics and figures)."""
+    """Per-cycle truth of N vehicles, appended each control period (for metrics and figures; the
+    composition fills ``RunResult.metrics`` with ``analysis.metrics.crossing_metrics``)."""
 
     FIELDS = ("att", "attmax", "brate", "wrate", "wmean", "trm", "modal", "cmd")
 
@@ -43,5 +43,4 @@ class Recorder:
         a = {f: np.asarray(v)[:, i] for f, v in self.data.items()}
         r = RunResult(config, np.asarray(self.t), a["att"], a["attmax"], a["brate"], a["wrate"], a["wmean"],
                       a["trm"], a["modal"], a["cmd"], records or [], events or [])
-        r.metrics = crossing_metrics(r)
         return r

@@ -6,7 +6,9 @@
 - drivers import fsw's messages, tables, clock and telemetry (never the flight logic), never sim;
 - harness is the only package a module of which may import both drivers and sim;
 - tools is the command line and reporting: no tools module imports both drivers and sim;
-- the one loop (fsw/loop.py) is the only caller of ``FlightSoftware.step`` (statically and at run time).
+- the one loop (fsw/loop.py) is the only caller of ``FlightSoftware.step`` (statically and at run time);
+- analysis is pure numpy/scipy: it imports fsw, the plant of sim, numpy, scipy and the standard library
+  only (no drivers, no sim devices, no harness, no tools, no matplotlib, no argparse).
 """
 import ast
 import pathlib
@@ -15,7 +17,7 @@ import sys
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-PACKAGES = ("fsw", "sim", "drivers", "harness", "tools", "configs")
+PACKAGES = ("fsw", "sim", "drivers", "backends", "analysis", "harness", "tools", "configs")
 
 
 def _imports(path):
@@ -203,3 +205,28 @@ def test_ARCH_009_only_the_channel_dictionary_spells_per_wheel_columns():
     assert not bad, bad
     # the rule has teeth: the pattern finds what it forbids
     assert spelled.search('x = data[f"cmd_torque_nm_{i}"]') and not spelled.search('W("cmd_torque_nm", i)')
+
+
+#: the plant of sim (kernels, wheel and vehicle models) and its truth record: analysis may run them
+SIM_PLANT = {"wheel", "kernels", "vehicle", "truth"}
+#: third-party modules analysis may import
+ANALYSIS_THIRD_PARTY = {"numpy", "scipy"}
+
+
+def _stdlib(mod: str) -> bool:
+    return mod.split(".")[0] in sys.stdlib_module_names or mod == "__future__"
+
+
+def test_ARCH_010_analysis_imports_fsw_the_plant_numpy_scipy_and_stdlib_only():
+    bad = []
+    for f in _files("analysis"):
+        for mod, line in _imports(f):
+            own = _own(mod) if mod != "<relative>" else ["<relative>"]
+            if own is None:
+                ok = (_stdlib(mod) and mod.split(".")[0] != "argparse") or mod.split(".")[0] in ANALYSIS_THIRD_PARTY
+            else:
+                ok = own[0] in ("analysis", "fsw") or own[0] == "sim" and len(own) > 1 and own[1] in SIM_PLANT
+            if not ok:
+                bad.append(f"{f.relative_to(ROOT)}:{line} imports {mod}")
+    assert not bad, bad
+    assert _files("analysis"), "analysis/ holds the pure computations"

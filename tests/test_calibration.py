@@ -1,4 +1,5 @@
-"""Torque-sensor calibration at the bench (harness.calibration): tare, sign and scale check.
+"""Torque-sensor calibration at the bench (analysis.calibration, harness.calibration): tare, sign and
+scale check.
 
 The bench runs go through ``rwdither bench`` against the in-process emulators (lockstep), with the
 simulated sensor made to report ``gain * T_r + offset`` (``EmulatedRig(sensor_gain=...,
@@ -15,6 +16,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from rwdither.analysis import calibration as acal
 from rwdither.fsw.interfaces import SampleStatus, TorqueSample
 from rwdither.fsw.telemetry.log import read_log
 from rwdither.harness import calibration as cal
@@ -124,15 +126,15 @@ def test_CAL_003_tared_sensor_subtracts_ok_readings_and_records_distinct_samples
 
 def test_CAL_004_tare_refuses_a_moving_wheel_a_silent_or_faulted_sensor():
     samples = [(0.01 * k, 0.003 + 1e-4 * (-1) ** k) for k in range(50)]
-    t = cal.measure_tare(samples, np.zeros(50))
+    t = acal.measure_tare(samples, np.zeros(50))
     assert t.offset_nm == pytest.approx(0.003) and t.samples == 50 and t.duration_s == pytest.approx(0.49)
     assert t.spread_nm == pytest.approx(1e-4, rel=0.02)
-    with pytest.raises(cal.CalibrationError, match="not at rest"):
-        cal.measure_tare(samples, np.full(50, 0.2))
-    with pytest.raises(cal.CalibrationError, match="not streaming"):
-        cal.measure_tare(samples[:3])
-    with pytest.raises(cal.CalibrationError, match="not OK"):
-        cal.measure_tare(samples + [(0.5, math.nan)])
+    with pytest.raises(acal.CalibrationError, match="not at rest"):
+        acal.measure_tare(samples, np.full(50, 0.2))
+    with pytest.raises(acal.CalibrationError, match="not streaming"):
+        acal.measure_tare(samples[:3])
+    with pytest.raises(acal.CalibrationError, match="not OK"):
+        acal.measure_tare(samples + [(0.5, math.nan)])
 
 
 def _spin(n=400, dt=0.01, seed=0, noise=0.0):
@@ -148,19 +150,19 @@ def _spin(n=400, dt=0.01, seed=0, noise=0.0):
 
 def test_CAL_005_gain_messages_name_the_key():
     t, w, tr = _spin()
-    g = cal.torque_balance_gain(t, w, tr, J)
+    g = acal.torque_balance_gain(t, w, tr, J)
     assert g is not None and g.gain == pytest.approx(1.0, abs=0.03)
-    assert cal.check_gain(g, "test", J) is g
+    assert acal.check_gain(g, "test", J) is g
     for k, words in ((-1.0, "sign is reversed"), (10.0, "scale is wrong"), (0.1, "scale is wrong")):
-        gk = cal.torque_balance_gain(t, w, k * tr, J)
-        with pytest.raises(cal.CalibrationError, match=words) as e:
-            cal.check_gain(gk, "test", J, "torque_sensor.modbus.scale")
+        gk = acal.torque_balance_gain(t, w, k * tr, J)
+        with pytest.raises(acal.CalibrationError, match=words) as e:
+            acal.check_gain(gk, "test", J, "torque_sensor.modbus.scale")
         msg = str(e.value)
         assert "fix torque_sensor.modbus.scale" in msg and "\n" not in msg
         if k > 0:
             assert float(msg.split("divide it by ")[1].split(")")[0]) == pytest.approx(k, rel=0.03)
     # a wheel that never moves: no check possible
-    assert cal.torque_balance_gain(t, np.zeros_like(w), 1e-3 * np.sin(t), J) is None
+    assert acal.torque_balance_gain(t, np.zeros_like(w), 1e-3 * np.sin(t), J) is None
 
 
 @settings(max_examples=60, deadline=None)
@@ -171,5 +173,5 @@ def test_CAL_006_gain_recovers_any_scale_property(gain, seed, offset_samples):
     back within the half-sample alignment error of the windows (5 %), wherever the record starts."""
     t, w, tr = _spin(seed=seed)
     s = slice(offset_samples, None)
-    g = cal.torque_balance_gain(t[s], w[s], gain * tr[s], J)
+    g = acal.torque_balance_gain(t[s], w[s], gain * tr[s], J)
     assert g is not None and g.gain == pytest.approx(gain, rel=0.05)

@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 import pytest
+from rwdither.analysis import dither_map as adm
 from rwdither.fsw import config
 from rwdither.sim.wheel import WheelBatch
 from rwdither.tools import cli
@@ -27,8 +28,8 @@ def _close(a: float, b: float) -> bool:
 @pytest.fixture(scope="module")
 def paper_grid():
     """The paper's points only (C2 = beta2, 2 beta2 x six frequencies), default settling plan."""
-    amps, gams = dm.grid_axes(P, n_amp=0, n_freq=0)
-    return dm.run_grid(P, amps, gams, dt_s=2.5e-3)
+    amps, gams = adm.grid_axes(P, n_amp=0, n_freq=0)
+    return adm.run_grid(P, amps, gams, dt_s=2.5e-3)
 
 
 def test_DMAP_001_cli_json_keys_and_paper_points(tmp_path, capsys):
@@ -44,7 +45,7 @@ def test_DMAP_001_cli_json_keys_and_paper_points(tmp_path, capsys):
         assert 0.0 <= e["mean_abs_friction_nm"] <= e["peak_friction_nm"]
     pts = {(round(e["c2_nm"] / B2, 9), e["gamma_rad_s"]) for e in doc["grid"]}
     for c in (1.0, 2.0):
-        for g in dm.PAPER_GAMMAS_RAD_S:
+        for g in adm.PAPER_GAMMAS_RAD_S:
             assert (c, g) in pts
     amps = sorted({e["c2_nm"] for e in doc["grid"]})
     gams = sorted({e["gamma_rad_s"] for e in doc["grid"]})
@@ -88,15 +89,15 @@ def test_DMAP_004_grid_is_one_batch_run(monkeypatch):
         return orig(self, *a, **k)
 
     monkeypatch.setattr(WheelBatch, "run", spy)
-    amps, gams = dm.grid_axes(P, n_amp=2, n_freq=2)
-    grid, _ = dm.run_grid(P, amps, gams, settle_s=5.0, average_s=2.0)
+    amps, gams = adm.grid_axes(P, n_amp=2, n_freq=2)
+    grid, _ = adm.run_grid(P, amps, gams, settle_s=5.0, average_s=2.0)
     assert calls == [amps.size * gams.size] == [len(grid)]
 
 
 def test_DMAP_005_steady_state_plan():
     """Settle >= 3 periods of the slowest dither and >= 5 decay times 2J/D; whole periods averaged."""
-    amps, gams = dm.grid_axes(P)
-    plan = dm.steady_state_plan(P, gams, 2.5e-3)
+    amps, gams = adm.grid_axes(P)
+    plan = adm.steady_state_plan(P, gams, 2.5e-3)
     assert plan["settle_s"] >= 3 * 2 * math.pi / 0.25 - 1e-9
     assert plan["settle_s"] >= 5 * 2 * P.inertia_kg_m2 / P.viscous_nm_s_rad
     assert plan["record_every_s"] <= 2 * math.pi / max(gams) / 25
@@ -136,7 +137,7 @@ def test_DMAP_008_high_gamma_friction_below_half_coulomb(paper_grid):
     grid, _ = paper_grid
     e = next(e for e in grid if _close(e["c2_nm"], B2) and e["gamma_rad_s"] == 22.0)
     assert e["peak_friction_nm"] < 0.5 * B2
-    lin = dm.linear_spring_peak_nm(P, B2, 22.0)
+    lin = adm.linear_spring_peak_nm(P, B2, 22.0)
     assert e["peak_friction_nm"] == pytest.approx(lin, rel=0.05)
     # the paper's design rule, C2 <= 2 beta2 at 3..5 x rest frequency, keeps |y| under beta2/2
     for e in grid:
@@ -149,7 +150,7 @@ def test_DMAP_009_resonant_dither_is_bounded_by_breakaway(paper_grid):
     instead and friction stays under beta2."""
     grid, _ = paper_grid
     e = next(e for e in grid if _close(e["c2_nm"], B2) and e["gamma_rad_s"] == 7.45)
-    assert dm.linear_spring_peak_nm(P, B2, 7.45) > 30 * B2
+    assert adm.linear_spring_peak_nm(P, B2, 7.45) > 30 * B2
     assert e["peak_friction_nm"] < B2
 
 
@@ -157,7 +158,7 @@ def test_DMAP_010_map_is_steady(paper_grid):
     """Doubling the settling and averaging times changes peak and mean |y| by < 0.5 %."""
     grid, plan = paper_grid
     sel = [e for e in grid if _close(e["c2_nm"], B2)]
-    again, _ = dm.run_grid(P, [B2], [e["gamma_rad_s"] for e in sel],
+    again, _ = adm.run_grid(P, [B2], [e["gamma_rad_s"] for e in sel],
                            settle_s=2 * plan["settle_s"], average_s=2 * plan["average_s"])
     for a, b in zip(sel, again, strict=False):
         assert b["peak_friction_nm"] == pytest.approx(a["peak_friction_nm"], rel=5e-3)
@@ -167,7 +168,7 @@ def test_DMAP_010_map_is_steady(paper_grid):
 
 def test_DMAP_011_sweep_reproduces_fig4_ends():
     """The 300 s sweep: first cycle peak |y| >= 0.9 beta2; above 19.8 rad/s peak |y| < beta2/2."""
-    sw = dm.run_sweep(P)
+    sw = adm.run_sweep(P)
     s = sw["summary"]
     assert s["duration_s"] == 300.0 and s["gamma_rate_rad_s2"] == pytest.approx(21.75 / 300)
     assert s["low_gamma"]["peak_friction_nm"] >= 0.9 * B2
@@ -179,11 +180,11 @@ def test_DMAP_011_sweep_reproduces_fig4_ends():
 
 
 def test_DMAP_012_paper_table_rows():
-    amps, gams = dm.grid_axes(P, n_amp=0, n_freq=0)
-    assert list(amps / B2) == [1.0, 2.0] and list(gams) == list(dm.PAPER_GAMMAS_RAD_S)
+    amps, gams = adm.grid_axes(P, n_amp=0, n_freq=0)
+    assert list(amps / B2) == [1.0, 2.0] and list(gams) == list(adm.PAPER_GAMMAS_RAD_S)
     grid = [{"c2_nm": a, "gamma_rad_s": g, "peak_friction_nm": 0.0, "mean_abs_friction_nm": 0.0,
              "peak_rate_rad_s": 0.0} for a in amps for g in gams]
-    rows = dm.paper_table(grid, P)
+    rows = adm.paper_table(grid, P)
     assert len(rows) == 12
     assert "relay" in rows[0]["paper"]
     assert "beta2/2" in next(r for r in rows if r["gamma_rad_s"] == 22.0 and r["c2_over_beta2"] == 1)["paper"]
@@ -194,7 +195,7 @@ def test_DMAP_012_paper_table_rows():
 def test_DMAP_013_small_slow_dither_is_held_by_the_spring():
     """C2 = beta2/2 at 0.25 rad/s never breaks the bearing away: y follows the drive torque
     quasi-statically, so peak |y| = C2 and mean |y| = 2 C2 / pi (both within 1 %)."""
-    grid, _ = dm.run_grid(P, [0.5 * B2], [0.25])
+    grid, _ = adm.run_grid(P, [0.5 * B2], [0.25])
     e = grid[0]
     assert e["peak_friction_nm"] == pytest.approx(0.5 * B2, rel=0.01)
     assert e["mean_abs_friction_nm"] == pytest.approx(2 * 0.5 * B2 / math.pi, rel=0.01)

@@ -3,13 +3,13 @@ import subprocess
 import sys
 
 import pytest
+from rwdither.analysis.identification import IdentError
 from rwdither.drivers.base import DriverError
 from rwdither.drivers.replay import ReplayError
 from rwdither.fsw.config import ConfigError
 from rwdither.fsw.errors import BenchFault, ExitCode, RwditherError
 from rwdither.fsw.telemetry.log import LogError
 from rwdither.tools import cli
-from rwdither.tools.identification import IdentError
 from rwdither.tools.replay import ReplayInputError
 
 FAMILIES = {ConfigError: (ExitCode.BAD_INPUT, ValueError), LogError: (ExitCode.BAD_INPUT, ValueError),
@@ -34,13 +34,13 @@ def test_ERR_002_every_family_under_the_root_with_its_exit_code(cls):
 
 
 def test_ERR_003_every_error_class_of_the_project_is_under_the_root():
-    """No exception class in fsw/, drivers/, sim/, tools/ outside the hierarchy."""
+    """No exception class in any package of the project outside the hierarchy."""
     import importlib
     import inspect
     import pathlib
     root = pathlib.Path(cli.__file__).resolve().parents[1]
     found = []
-    for pkg in ("fsw", "drivers", "sim", "harness", "tools"):
+    for pkg in ("fsw", "drivers", "sim", "backends", "analysis", "harness", "tools"):
         for f in sorted((root / pkg).rglob("*.py")):
             rel = f.relative_to(root).with_suffix("")
             name = "rwdither." + ".".join(p for p in rel.parts if p != "__init__")

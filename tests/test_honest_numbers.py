@@ -10,9 +10,9 @@ import json
 
 import numpy as np
 import pytest
+from rwdither.analysis.metrics import coastdown_metrics, reach_zero_time_s, zero_crossing
 from rwdither.fsw import config
 from rwdither.harness import bench
-from rwdither.sim.metrics import coastdown_metrics, reach_zero_time_s, zero_crossing
 
 FLIGHT = config.load()
 SHORT = {"scenario": {"duration_s": 300.0, "wheel_speed_rpm": [283.0, 20.0, 0.0]}}

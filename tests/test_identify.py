@@ -1,4 +1,4 @@
-"""Friction identification (tools.identification) and ``rwdither identify``.
+"""Friction identification (analysis.identification) and ``rwdither identify``.
 
 Synthetic truth: a Table 1 wheel (J 0.043 kg-m^2, D 0.009 N-m-s/rad, beta1 12200 (N-m-rad)^-1,
 beta2 0.014 N-m, alpha 0.98 with w in rpm, sign-preserving Dahl) coasting from 30 rad/s with zero
@@ -28,12 +28,12 @@ import json
 import numpy as np
 import pytest
 from flight import fsw_step  # noqa: I001
+from rwdither.analysis import identification as ident
+from rwdither.analysis.identification import IdentError, identify
 from rwdither.fsw import config
 from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta, read_log
 from rwdither.sim.wheel import WheelBatch, equilibrium_friction_nm
 from rwdither.tools import cli
-from rwdither.tools import identification as ident
-from rwdither.tools.identification import IdentError, identify
 
 SEED = 1993
 TORQUE_NOISE_NM = 1e-3
@@ -524,7 +524,7 @@ def _coverage(z):
 @pytest.mark.parametrize("unit", list(COVERAGE_TRUTH))
 def test_ID_009_stated_intervals_cover_the_truth(coverage_fits, unit):
     """beta1, beta2, D, alpha: 68 % and 95 % intervals (the 1-sigma of a fit with a torque sensor
-    and a tach comes from the linearized parametric bootstrap, tools.identification._bootstrap_cov)."""
+    and a tach comes from the linearized parametric bootstrap, analysis.identification._bootstrap_cov)."""
     c68, c95 = _coverage(coverage_fits[unit])
     report = {n: (float(a), float(b)) for n, a, b in zip(ALL, c68, c95, strict=False)}
     assert coverage_fits[unit].shape == (COVERAGE_SEEDS, len(ALL))
@@ -593,7 +593,7 @@ def test_ID_010_driven_crossing_refuses_alpha(zero_crossing_log, tmp_path, capsy
 @pytest.mark.parametrize("gain,pattern", [(-1.0, "sign is reversed"), (2.0, "its scale"), (10.0, "its scale"),
                                           (0.1, "its scale")])
 def test_ID_010_torque_sensor_sign_and_scale_checked(coastdown, gain, pattern):
-    """The bench's check (harness.calibration), on the log: the gain measured is the one built in,
+    """The bench's check (analysis.calibration), on the log: the gain measured is the one built in,
     and the message names the key to fix."""
     c = coastdown
     with pytest.raises(IdentError, match=pattern) as e:

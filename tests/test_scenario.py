@@ -66,7 +66,7 @@ def test_E2E_006_full_paper_scenario_against_fig5_and_the_orbit():
     - uncompensated peak: the paper's 61 arcsec is reproduced within -10 %..+50 % by the default PID;
       the +39 % is the integrator's wind-up (docs/physics.md, "Fig. 5's peak and the integrator"),
       and the PD variant of the same loop lands within 15 % of 61;
-    - crossings (when the roll wheel reaches zero, sim.metrics.zero_crossing), every case: at 1/8
+    - crossings (when the roll wheel reaches zero, analysis.metrics.zero_crossing), every case: at 1/8
       orbit, pi/4 / w0 = 741.6 s (the analytic time at which the inertially fixed momentum has turned
       the roll wheel's share to zero), within 5 s: the offset pushes a compensated wheel through up to
       ~4 s early, the uncompensated one sticks on reaching it;

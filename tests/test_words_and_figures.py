@@ -89,7 +89,7 @@ def test_WAF_002_a_second_client_on_the_pty_is_warned_about(bridge, caplog):
 # --- bench figures ---------------------------------------------------------------------------------
 
 def _coast_series(t_end_s: float = 20.0):
-    from rwdither.sim.metrics import coastdown_metrics
+    from rwdither.analysis.metrics import coastdown_metrics
     b2 = FLIGHT.wheel.beta2_nm
     t = np.arange(0.0, t_end_s, 0.01)
     w = np.where(t < 5.0, 2.0 * (5.0 - t) / 5.0, -1e-6)

@@ -11,17 +11,14 @@ rings at the rest frequency. Reported:
 """
 from __future__ import annotations
 
-import math
 import sys
 from pathlib import Path
 
 import numpy as np
+from rwdither.analysis.coastdown import linear_decay_s, sensitivity, simulate
+from rwdither.analysis.metrics import coastdown_metrics as analyze
 from rwdither.fsw import config as cfgmod
-from rwdither.sim.metrics import coastdown_metrics as analyze
 from rwdither.tools.cliutil import dumps
-
-ALPHAS = [0.0, 0.5, 0.88, 0.95, 0.98, 0.99, 0.995, 0.998, 0.999]
-UNITS = ["rad_s", "rpm"]
 
 
 def register(sub) -> None:
@@ -38,28 +35,6 @@ def register(sub) -> None:
     p.add_argument("--no-sensitivity", action="store_true", help="skip the alpha sensitivity table")
     p.add_argument("--json", action="store_true", help="print machine-readable results on stdout")
     p.set_defaults(func=main)
-
-
-def simulate(wheel, rate_rad_s: float, duration_s: float, dt_s: float = 5e-4, record_s: float = 0.002):
-    from rwdither.sim.wheel import WheelBatch
-    b = WheelBatch(wheel, 1, rate_rad_s, dt_s=dt_s)
-    r = b.run(duration_s, record_every_s=record_s)
-    return r["t_s"], r["rate_rad_s"][:, 0], r["reaction_torque_nm"][:, 0], r["motor_torque_nm"][:, 0]
-
-
-def sensitivity(wheel, rate_rad_s: float, duration_s: float) -> list[dict]:
-    """Decay time and frequency for each (alpha, unit): one batched run per unit."""
-    from rwdither.sim.wheel import WheelBatch
-    rows = []
-    for unit in UNITS:
-        plist = [cfgmod.WheelParams(**{**cfgmod.to_dict(wheel), "alpha": a, "signum_rate_unit": unit,
-                                       "friction_model": "dahl"}) for a in ALPHAS]
-        b = WheelBatch(plist, rate_rad_s=rate_rad_s, dt_s=5e-4)
-        r = b.run(duration_s, record_every_s=0.002)
-        for i, a in enumerate(ALPHAS):
-            m = analyze(r["t_s"], r["rate_rad_s"][:, i], r["reaction_torque_nm"][:, i], wheel.beta2_nm)
-            rows.append({"alpha": a, "unit": unit, "tanh_width_rad_s": 1.0 / plist[i].signum_scale, **m})
-    return rows
 
 
 def main(args) -> int:
@@ -84,8 +59,7 @@ def main(args) -> int:
     if m["stop_t_s"] is None:
         raise UsageError(f"--duration: the wheel did not stop within {args.duration:g} s from {args.rate:g} rad/s; "
                          "give a longer --duration or a lower --rate")
-    zeta_w = wp.viscous_nm_s_rad / (2 * wp.inertia_kg_m2)
-    linear_decay = math.log(1 / 0.03) / zeta_w
+    linear_decay = linear_decay_s(wp)
     sens = [] if args.no_sensitivity else sensitivity(wp, args.rate, args.duration)
 
     def write_files() -> None:

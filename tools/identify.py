@@ -46,6 +46,7 @@ from pathlib import Path
 
 import numpy as np
 import yaml
+from rwdither.analysis.identification import ALL_PARAMS, SIGMA_STAT_NOTE, IdentError, IdentResult, identify
 from rwdither.fsw import config as fconfig
 from rwdither.fsw.config import ConfigError
 from rwdither.fsw.errors import ExitCode
@@ -59,7 +60,6 @@ from rwdither.fsw.telemetry.log import (
     read_log,
     read_tach_csv,
 )
-from rwdither.tools.identification import ALL_PARAMS, SIGMA_STAT_NOTE, IdentError, IdentResult, identify
 
 
 def register(subparsers) -> None:

@@ -19,9 +19,9 @@ ROLL = 1
 
 def crossing_marks(r) -> dict:
     """The crossing as the metrics define it (``crossing_t_s``: when the roll wheel reaches zero, the
-    first period mean at or past zero; sim.metrics.zero_crossing) and the stuck interval (its
-    longest in-band interval, ``sim.metrics.stuck_interval``; (t, t) when there is none)."""
-    from rwdither.sim.metrics import stuck_interval
+    first period mean at or past zero; analysis.metrics.zero_crossing) and the stuck interval (its
+    longest in-band interval, ``analysis.metrics.stuck_interval``; (t, t) when there is none)."""
+    from rwdither.analysis.metrics import stuck_interval
     m = r.metrics
     band = stuck_interval(r.t_s, r.wheel_rate_mean_rad_s[:, ROLL])
     tc = m["crossing_t_s"]
@@ -168,7 +168,7 @@ def _layout(fig, top: float, hspace: float = 0.12) -> None:
 
 
 def _moving_mean(x: np.ndarray, n: int) -> np.ndarray:
-    from rwdither.sim.metrics import moving_average
+    from rwdither.analysis.metrics import moving_average
     return moving_average(x, n)
 
 

@@ -92,7 +92,7 @@ class LogData:
 # ------------------------------------------------------------------------------------------
 
 #: the packages whose source identifies a build (hashed by :func:`source_hash`)
-SOURCE_PACKAGES = ("fsw", "sim", "drivers", "harness", "tools", "backends")
+SOURCE_PACKAGES = ("fsw", "sim", "drivers", "harness", "tools", "backends", "analysis")
 
 
 def _package_version() -> str:
