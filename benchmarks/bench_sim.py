@@ -23,13 +23,10 @@ import time
 
 import numpy as np
 from rwdither.fsw import config
-from rwdither.fsw.app import FlightSoftware, FlightTables
-from rwdither.fsw.clock import SimClock
 from rwdither.fsw.interfaces import CycleInputs
-from rwdither.fsw.loop import FlightLoop
-from rwdither.harness.simulation import run
+from rwdither.harness.simulation import flight_loop, run
 from rwdither.sim import kernels as K
-from rwdither.sim.backend import SimSpacecraft
+from rwdither.sim.spacecraft import SimSpacecraft
 from rwdither.sim.vehicle import VehiclePlant
 
 
@@ -102,8 +99,7 @@ class SolveIvpBackend:
 def baseline(cfg, sim_s):
     """The same flight code through the one loop, the plant integrated by solve_ivp (RK45)."""
     be = SolveIvpBackend(cfg)
-    loop = FlightLoop(FlightSoftware(FlightTables.from_config(cfg), 3), be, SimClock(0.0), cfg.controller.rate_hz,
-                      t0_s=0.0)
+    loop = flight_loop(cfg, be, t0_s=0.0)
     t0 = time.perf_counter()
     loop.run(int(sim_s * cfg.controller.rate_hz))
     return sim_s / (time.perf_counter() - t0), be.x

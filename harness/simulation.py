@@ -4,11 +4,12 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 
 from rwdither.analysis.metrics import crossing_metrics
+from rwdither.backends.sim import SimulationBackend
 from rwdither.fsw.app import FlightSoftware, FlightTables
+from rwdither.fsw.clock import SimClock
 from rwdither.fsw.config import Config
 from rwdither.fsw.loop import FlightLoop, paused_gc
 from rwdither.fsw.telemetry.recorder import RecordSink, record_columns, record_row
-from rwdither.sim.backend import SimulationBackend
 from rwdither.sim.truth import RunResult
 
 
@@ -33,6 +34,13 @@ def simulation_loop(configs: Config | list[Config], sinks: Sequence[Sequence] | 
     loop = FlightLoop(fsws, be, be.clock, be.rate_hz, t0_s=be.t0_s,
                       sinks=sinks if sinks is not None else [[] for _ in cl])
     return loop, be
+
+
+def flight_loop(cfg: Config, backend, t0_s: float = 0.0, sinks: Sequence | None = None) -> FlightLoop:
+    """One vehicle's flight code (``cfg``'s tables, three wheels) around any ``backend``, on a
+    ``SimClock`` from ``t0_s`` (a benchmark's own plant, a replay)."""
+    return FlightLoop(FlightSoftware(FlightTables.from_config(cfg), 3), backend, SimClock(t0_s),
+                      cfg.controller.rate_hz, t0_s=t0_s, sinks=sinks)
 
 
 def run(configs: Config | list[Config], *, keep_records: bool = False,

@@ -160,7 +160,7 @@ def test_VEH_006_gravity_gradient_torque_matches_analytic():
 
 
 def test_SNS_001_sensor_noise_seeded_and_off_by_default():
-    from rwdither.sim.backend import SimSpacecraft
+    from rwdither.sim.spacecraft import SimSpacecraft
     assert CFG.sensors.attitude_noise_rad == 0 and CFG.sensors.rate_noise_rad_s == 0
     noisy = CFG.with_overrides({"sensors": {"attitude_noise_rad": 1e-6, "rate_noise_rad_s": 1e-7}})
     a = [SimSpacecraft(noisy).read_attitude(0) for _ in range(2)]
