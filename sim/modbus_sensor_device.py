@@ -4,7 +4,9 @@ Two pseudo-terminals joined by a relay thread make a null-modem RS-485 line: pym
 ``ModbusSerialServer`` (RTU framer, its own asyncio loop on a thread) opens one end, the driver
 opens the other (``slave_path``, exactly as it would open ``/dev/ttyUSB0``). The server answers
 read-holding-registers (0x03) and read-input-registers (0x04) from a register image that
-``emit_once(t_s)`` (lockstep) or the sampling thread (``start()``, at ``rate_hz``) refreshes: the
+``emit_once(t_s)`` (lockstep) or the sampling thread (``start()``, at ``rate_hz``) refreshes. The
+device is a ``drivers.base.PeriodicDevice`` whose one cycle is ``emit_once``; the server and the
+relay run from ``open_pty`` on threads of the base's ``_spawn``, all joined at ``stop()``. The image holds the
 source torque (N-m) + seeded Gaussian noise, divided by the layout's ``scale`` into the configured
 data type, word and byte order, and the status register's bits (``STATUS_OVERRANGE`` when the
 torque saturates at ``full_scale_nm``, ``STATUS_FAULT`` when the source fails).
@@ -37,7 +39,9 @@ from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
-from rwdither.sim.serial_pty import close_fds, open_raw_pty, run_at_rate
+from rwdither.drivers.base import PeriodicDevice
+from rwdither.fsw.clock import MonotonicClock
+from rwdither.sim.serial_pty import close_fds, open_raw_pty
 
 log = logging.getLogger(__name__)
 
@@ -80,7 +84,7 @@ STATUS_OVERRANGE = 0x0001
 STATUS_FAULT = 0x0002
 
 
-class ModbusSensorDevice:
+class ModbusSensorDevice(PeriodicDevice):
     """A Modbus RTU torque sensor (pymodbus server) behind a faultable pty line.
 
     ``layout`` is any object with the register map's attributes (a driver's
@@ -89,6 +93,8 @@ class ModbusSensorDevice:
     ``status_register`` (-1 = none), and the line's ``baudrate``, ``parity``, ``stopbits``; the
     device serves what a driver with that map reads.
     """
+
+    device_name = "modbus-sensor-device"
 
     def __init__(self, source: Callable[[], float], layout: Any, rate_hz: float = 100.0,
                  noise_nm: float = 0.0, seed: int = 1, *, full_scale_nm: float = 2.0) -> None:
@@ -107,6 +113,7 @@ class ModbusSensorDevice:
         self.counters: dict[str, int] = {k: 0 for k in (
             "samples", "requests", "replies", "dropped", "crc_corrupted", "truncated", "garbage_bytes",
             "exceptions", "source_errors", "overruns", "wrong_function", "delayed")}
+        super().__init__(MonotonicClock(), 1.0 / self.rate_hz, threaded=True)
         lo = min(layout.register, layout.status_register if layout.status_register >= 0 else layout.register)
         if layout.data_type not in _TYPES or layout.function not in ("holding", "input"):
             raise ValueError(f"unsupported register map: {layout.data_type} in {layout.function} registers")
@@ -122,9 +129,6 @@ class ModbusSensorDevice:
         self._delay_s = 0.0
         self._timers: list[threading.Timer] = []
         self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._threads: list[threading.Thread] = []
-        self._sampler: threading.Thread | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._server: Any = None
         self._fds: list[int] = []
@@ -139,13 +143,13 @@ class ModbusSensorDevice:
         image holds the torque at ``t = 0`` until the first ``emit_once``/``start``."""
         dev = cls(source, layout, rate_hz=rate_hz, noise_nm=noise_nm, seed=seed)
         try:
-            dev._open()
+            dev._open_line()
         except BaseException:
             dev.close()
             raise
         return dev, dev.slave_path  # type: ignore[return-value]
 
-    def _open(self) -> None:
+    def _open_line(self) -> None:
         m_srv, s_srv, p_srv = open_raw_pty(blocking=False)
         self._fds += [m_srv, s_srv]
         m_drv, s_drv, p_drv = open_raw_pty(blocking=False)
@@ -155,14 +159,10 @@ class ModbusSensorDevice:
         self.emit_once(0.0)
         ready = threading.Event()
         errors: list[BaseException] = []
-        t = threading.Thread(target=self._serve, args=(ready, errors), name="modbus-sensor-server", daemon=True)
-        t.start()
-        self._threads.append(t)
+        self._spawn(lambda: self._serve(ready, errors), "server")
         if not ready.wait(5.0) or errors:
             raise RuntimeError(f"Modbus sensor server did not start: {errors[0] if errors else 'timeout'}")
-        r = threading.Thread(target=self._relay, name="modbus-sensor-line", daemon=True)
-        r.start()
-        self._threads.append(r)
+        self._spawn(self._relay, "line")
 
     def _serve(self, ready: threading.Event, errors: list[BaseException]) -> None:
         from pymodbus.framer import FramerType
@@ -205,7 +205,7 @@ class ModbusSensorDevice:
                 ready.set()
                 return
             ready.set()
-            while not self._stop.is_set():
+            while not self.stopping:
                 await asyncio.sleep(0.05)
             await self._server.shutdown()
 
@@ -219,7 +219,7 @@ class ModbusSensorDevice:
         m_srv, m_drv = self._m_srv, self._m_drv
         rx = bytearray()          # reply bytes from the server not yet forwarded (to apply faults per reply)
         want = 0
-        while not self._stop.is_set():
+        while not self.stopping:
             try:
                 r, _, _ = select.select([m_srv, m_drv], [], [], 0.05)
             except (OSError, ValueError):
@@ -364,30 +364,31 @@ class ModbusSensorDevice:
         self.counters["samples"] += 1
         return image
 
-    def start(self) -> None:
-        """Sample at ``rate_hz`` on a thread (real time); the server answers from the newest image."""
-        if self._sampler is not None:
-            return
-        self._sampler = threading.Thread(target=self._sample_loop, name="modbus-sensor-sampler", daemon=True)
-        self._sampler.start()
+    # ``start()`` samples at ``rate_hz`` on the own thread (real time, device time 0 s at start); the
+    # server answers from the newest image.
+    def _open(self) -> None:
+        self.clock = MonotonicClock()
 
-    def _sample_loop(self) -> None:
-        run_at_rate(self.rate_hz, self._stop, self.emit_once, self.counters)
+    def _cycle(self, t_s: float) -> None:
+        self.emit_once(t_s)
+
+    def _close(self) -> None:
+        """Cancel delayed replies and release both ptys (the threads are joined by then)."""
+        for timer in self._timers:
+            timer.cancel()
+        for timer in self._timers:
+            timer.join(timeout=3.0)
+        fds, self._fds = self._fds, []
+        close_fds(fds)
 
     def stop(self) -> None:
         self.close()
 
     def close(self) -> None:
-        """Stop the server, the relay and the sampler; release both ptys. Idempotent."""
-        self._stop.set()
-        for timer in self._timers:
-            timer.cancel()
-        for t in ([self._sampler] if self._sampler else []) + self._threads + self._timers:
-            t.join(timeout=3.0)
-        self._threads = []
-        self._sampler = None
-        fds, self._fds = self._fds, []
-        close_fds(fds)
+        """Stop the server, the relay and the sampler; release both ptys (also when the device was
+        never started). Idempotent."""
+        super().stop()
+        self._close()
 
     def __enter__(self) -> ModbusSensorDevice:
         return self
