@@ -48,7 +48,7 @@ import can
 import canopen
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 from rwdither.drivers import cia402 as C
-from rwdither.drivers.base import DriverError
+from rwdither.drivers.base import DriverError, PeriodicDevice
 from rwdither.drivers.can_decoder import DriveReceiver, open_can_bus
 from rwdither.fsw.config import ConfigError, build_table, choice, integer, num, text
 from rwdither.fsw.interfaces import TachFormat, WheelCommand
@@ -271,8 +271,10 @@ _MISSED_BEFORE_NO_WAIT = 3
 _MISSED_WAIT_S = 0.25            # lockstep wait bound after an unanswered cycle
 
 
-class CanopenWheel(DriveReceiver):
-    """A CiA 402 torque drive as a ``drivers.base.WheelBackend``.
+class CanopenWheel(DriveReceiver, PeriodicDevice):
+    """A CiA 402 torque drive as a ``drivers.base.WheelBackend``, on ``drivers.base.PeriodicDevice``:
+    ``_open`` boots the drive, ``_cycle`` is one SYNC cycle, ``_close`` zeroes torque and disables;
+    the base owns the cycle thread (absolute deadlines, ``overruns``) and start/stop.
 
     ``params``: validated ``CanBusParams``. ``tach_format``: the tachometer word the velocity
     is re-quantized to. ``clock``: mission time (``MonotonicClock`` when ``threaded``; with
@@ -293,12 +295,12 @@ class CanopenWheel(DriveReceiver):
     """
 
     _fault_action = " (zero torque, then disable)"
+    device_name = "canopen-wheel"
 
     def __init__(self, params: CanBusParams, tach_format: TachFormat, clock: Any, threaded: bool = True,
                  bus: can.BusABC | None = None, *, eds_path: str | None = None, malformed_limit: int = 5,
                  unexpected_limit: int = 50, boot_timeout_s: float = 2.0,
                  lockstep_wait_s: float | None = None, lockstep: bool | None = None) -> None:
-        self.threaded = threaded
         # lockstep (a simulated clock; the default without a thread): each cycle waits for the TPDO
         # answering its SYNC as long as ``lockstep_wait_s`` and the raw CAN log is stamped in mission
         # time; unthreaded in real time (the bench's one tick thread): the wait is at most half a
@@ -321,12 +323,11 @@ class CanopenWheel(DriveReceiver):
                     "reenabled_unseen", "emcy_info", "not_following")
         super().__init__(params, tach_format, clock, malformed_limit=malformed_limit,
                          unexpected_limit=unexpected_limit, counter_names=counters)
+        PeriodicDevice.__init__(self, clock, 1.0 / params.cycle_hz, threaded=threaded)
         self._network: _MasterNetwork | None = None
         self._bus: can.BusABC | None = None
         self._can_log: _LockedLogger | None = None
         self._stamp: _ClockStamp | None = None
-        self._thread: threading.Thread | None = None
-        self._stop_evt = threading.Event()
         self._reset_state()
 
     def _reset_state(self) -> None:
@@ -346,8 +347,9 @@ class CanopenWheel(DriveReceiver):
     # ----------------------------------------------------------------------------------------
     # WheelBackend (read_tach, read_drive_torque, fault: DriveReceiver)
     # ----------------------------------------------------------------------------------------
-    def start(self) -> None:
-        """Boot the drive to OPERATION ENABLED and start cycling (own thread if ``threaded``).
+    def _open(self) -> None:
+        """``start()``: boot the drive to OPERATION ENABLED (the base then starts the cycle thread if
+        ``threaded``).
 
         NMT pre-operational -> SDO: device type, supported drive modes 0x6502, the mapped objects,
         torque scale (0x6076 / can.rated_torque_nm / 0x6075 x can.torque_constant_nm_per_a),
@@ -359,29 +361,15 @@ class CanopenWheel(DriveReceiver):
         EMCY of a fatal class that arrived during boot and was not reset is reported by raising.
         Raises DriverError (cause kept) and releases the bus on failure.
         """
-        if self._started:
-            return
         self._reset_state()
-        self._stop_evt.clear()
-        self._guarded(lambda: (self._open(), self._boot(), self._check_boot_emcy()), "CAN wheel boot failed")
+        self._guarded(lambda: (self._open_bus(), self._boot(), self._check_boot_emcy()), "CAN wheel boot failed")
         self._started = True
         self._cycling = True
-        if self.threaded:
-            self._thread = threading.Thread(target=self._run, name="canopen-wheel-cycle", daemon=True)
-            self._thread.start()
 
-    def stop(self) -> None:
-        """Zero torque, disable (disable operation, shutdown), NMT pre-operational, close the log
-        and the bus. Idempotent; never raises."""
-        if not self._started:
-            self._started = False
-            self._close_bus()
-            return
+    def _close(self) -> None:
+        """``stop()`` (after the cycle thread ended): zero torque, disable (disable operation,
+        shutdown), NMT pre-operational, close the log and the bus."""
         self._started = False
-        self._stop_evt.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
         self._cycling = False
         p = self.params
         try:
@@ -425,12 +413,11 @@ class CanopenWheel(DriveReceiver):
     def cycle_once(self, t_s: float) -> None:
         """Lockstep: one drive cycle at mission time ``t_s``; returns once the TPDO answering
         this cycle's SYNC arrived (at most ``lockstep_wait_s`` of wall time; no wait after three
-        unanswered cycles in a row, until the drive answers again)."""
-        if self.threaded:
-            raise DriverError("cycle_once is for lockstep use (threaded=False)")
+        unanswered cycles in a row, until the drive answers again). The base's cycle (also the own
+        thread's), after refusing a wheel that is not started (``DriverError``)."""
         if not self._cycling:
             raise DriverError("CAN wheel not started")
-        self._cycle(float(t_s))
+        super().cycle_once(float(t_s))
 
     # ----------------------------------------------------------------------------------------
     # boot
@@ -445,7 +432,7 @@ class CanopenWheel(DriveReceiver):
                 raise
             raise DriverError(f"{what}: {e}") from e
 
-    def _open(self) -> None:
+    def _open_bus(self) -> None:
         p = self.params
         self._bus = self._bus_in if self._bus_in is not None else open_can_bus(p)
         net = _MasterNetwork(self._bus)
@@ -757,24 +744,6 @@ class CanopenWheel(DriveReceiver):
     # ----------------------------------------------------------------------------------------
     # cycle
     # ----------------------------------------------------------------------------------------
-    def _run(self) -> None:
-        period = 1.0 / self.params.cycle_hz
-        t_next = self.clock.now_s()
-        while not self._stop_evt.is_set():
-            try:
-                self._cycle(t_next)
-            except Exception:
-                self.counters["cycle_errors"] += 1
-                log.exception("CAN wheel cycle failed")
-            t_next += period
-            now = self.clock.now_s()
-            if now >= t_next:
-                # Overrun: skip whole periods (never burst to catch up).
-                missed = int((now - t_next) // period) + 1
-                self.counters["overruns"] += missed
-                t_next += missed * period
-            self.clock.sleep_until(t_next)
-
     def _cycle(self, t_s: float) -> None:
         p = self.params
         if self._stamp is not None:
@@ -821,7 +790,6 @@ class CanopenWheel(DriveReceiver):
         if not self.threaded:
             with self._lock:
                 self._missed_in_row = 0 if self._tpdo_count != gen else self._missed_in_row + 1
-        self.counters["cycles"] += 1
 
     def _output(self, t_s: float) -> tuple[int, int]:
         """(controlword, target torque per mille) for this cycle."""
