@@ -230,3 +230,43 @@ def test_ARCH_010_analysis_imports_fsw_the_plant_numpy_scipy_and_stdlib_only():
                 bad.append(f"{f.relative_to(ROOT)}:{line} imports {mod}")
     assert not bad, bad
     assert _files("analysis"), "analysis/ holds the pure computations"
+
+
+# ------------------------------------------------------------------------------- one device base
+
+def _device_modules():
+    import importlib
+    for pkg in ("drivers", "sim"):
+        for f in _files(pkg):
+            if f.name != "__init__.py":
+                yield f, importlib.import_module(f"rwdither.{pkg}.{f.stem}")
+
+
+def test_ARCH_011_at_most_two_files_of_drivers_and_sim_start_a_thread():
+    """Threads of periodic devices are the device base's (its own cycle thread, ``_spawn``): at most
+    two files of drivers/ and sim/ spell ``threading.Thread(``."""
+    files = sorted(str(f.relative_to(ROOT)) for pkg in ("drivers", "sim") for f in _files(pkg)
+                   if "threading.Thread(" in f.read_text())
+    assert "drivers/base.py" in files
+    assert len(files) <= 2, files
+
+
+def test_ARCH_012_every_one_cycle_verb_in_drivers_and_sim_is_the_device_base():
+    """Every class of drivers/ and sim/ that defines ``cycle_once``, ``poll`` or ``_cycle`` as a method
+    (the one-cycle verbs; typing Protocols aside) derives from ``drivers.base.PeriodicDevice``; the
+    devices migrated to the base are among those checked, so the check is not empty."""
+    import inspect
+
+    from rwdither.drivers.base import PeriodicDevice
+    checked, bad = set(), []
+    for f, mod in _device_modules():
+        for name, cls in vars(mod).items():
+            if not inspect.isclass(cls) or cls.__module__ != mod.__name__ or getattr(cls, "_is_protocol", False):
+                continue
+            if any(inspect.isfunction(vars(cls).get(v)) for v in ("cycle_once", "poll", "_cycle")):
+                checked.add(name)
+                if not issubclass(cls, PeriodicDevice):
+                    bad.append(f"{f.relative_to(ROOT)}: {name}")
+    assert not bad, bad
+    assert {"NspWheel", "CanopenWheel", "SensorSupervision", "SerialTorqueSensor", "ModbusTorqueSensor",
+            "Cia404TorqueSensor", "TorqueSensorDevice", "NspWheelDevice", "ModbusSensorDevice"} <= checked, checked
