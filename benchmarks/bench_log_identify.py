@@ -28,7 +28,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from rwdither.analysis.identification import identify  # noqa: E402
 from rwdither.fsw import config  # noqa: E402
-from rwdither.fsw.telemetry.log import TelemetryLogWriter, read_log  # noqa: E402
+from rwdither.fsw.telemetry.log import TelemetryLogWriter
+from rwdither.ground.logs import read_log  # noqa: E402
 from rwdither.sim.wheel import WheelBatch, equilibrium_friction_nm  # noqa: E402
 
 

@@ -60,7 +60,7 @@ def case_config():
 def tiled_inputs(records: list[dict], n_cycles: int, period_s: float):
     """Tile one run's records to ``n_cycles`` with shifted times / seq / cycle numbers."""
     from rwdither.fsw.app import record_columns
-    from rwdither.fsw.telemetry.log import LogData
+    from rwdither.ground.logs import LogData
     cols = record_columns(3)
     base = {c: np.array([r[c] for r in records]) for c in cols}
     m = len(records)
@@ -98,10 +98,10 @@ def make_log(path: Path, hours: float) -> tuple[int, float]:
 
 def stages_once(path: Path) -> dict:
     """One repetition of every stage on the log at ``path`` (in this process's code)."""
-    from rwdither.drivers.replay import ReplayBackend, wheel_count
+    from rwdither.backends.replay import ReplayBackend, wheel_count
     from rwdither.fsw import config
     from rwdither.fsw.app import output_columns
-    from rwdither.fsw.telemetry.log import read_log
+    from rwdither.ground.logs import read_log
     from rwdither.tools import cli
     from rwdither.tools import replay as rp
 

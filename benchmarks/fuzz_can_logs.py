@@ -25,7 +25,7 @@ import time
 from pathlib import Path
 
 import can
-from rwdither.drivers.can_logs import CanLogError, open_can_log
+from rwdither.ground.can_logs import CanLogError, open_can_log
 
 SUFFIX = {"blf": ".blf", "blf0": ".blf", "asc": ".asc", "log": ".log", "trc": ".trc", "csv": ".csv"}
 

@@ -54,8 +54,10 @@ from rwdither.fsw.telemetry import log as tlog
 from rwdither.fsw.telemetry.channels import channel, is_integer_column
 from rwdither.fsw.telemetry.checkpoints import CheckpointWriter, checkpoints_path_for
 from rwdither.fsw.telemetry.events_log import EventLogWriter, events_path_for
-from rwdither.fsw.telemetry.log import LogError, TelemetryLogWriter, make_meta, read_log
+from rwdither.fsw.telemetry.log import LogError, TelemetryLogWriter, make_meta
 from rwdither.fsw.telemetry.recorder import LogSink
+from rwdither.ground import logs as glogs
+from rwdither.ground.logs import read_log
 from rwdither.harness import simulation as runner
 from rwdither.tools import cli
 
@@ -309,8 +311,8 @@ def check_read(p: Path) -> str:
             continue
         if a.dtype.kind != "i":
             raise AssertionError(f"integer column {c} read as {a.dtype}")
-        lo, hi = tlog.INT64_MIN, tlog.INT64_MAX
-        tach = tlog._tach_counts_range(d.meta)
+        lo, hi = glogs.INT64_MIN, glogs.INT64_MAX
+        tach = glogs._tach_counts_range(d.meta)
         if channel(c).name == "tach_counts" and tach is not None:
             lo, hi = tach[:2]
         if a.size and not (a.min() >= lo and a.max() <= hi):
@@ -386,7 +388,7 @@ def main(argv: list[str] | None = None) -> int:
         for k in range(args.n):
             cls = classes[k % len(classes)]
             p, extra = make_input(src, cls, rng, work)
-            tlog._BULK = rng.random() < 0.25          # the bulk reader (pyarrow: slow on tiny files) or the line reader
+            glogs._BULK = rng.random() < 0.25         # the bulk reader (pyarrow: slow on tiny files) or the line reader
             kind = "ok"
             why = ""
             t0 = time.perf_counter()
@@ -419,7 +421,7 @@ def main(argv: list[str] | None = None) -> int:
                     if q.is_file() and not q.is_symlink() and q.stat().st_size < 1 << 22:
                         shutil.copy(q, dst / q.name)
                 (dst / "argv.txt").write_text(" ".join(extra) + "\n")
-                (dst / "why.txt").write_text(f"bulk reader: {tlog._BULK}\n"
+                (dst / "why.txt").write_text(f"bulk reader: {glogs._BULK}\n"
                                              + (why or f"{kind} after {args.timeout} s\n"))
                 kept += 1
     wall = time.perf_counter() - t_all

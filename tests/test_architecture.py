@@ -152,8 +152,9 @@ def test_ARCH_007_only_the_loop_calls_step_at_run_time(monkeypatch, tmp_path):
     rwdither.fsw.loop."""
     from rwdither.fsw import config
     from rwdither.fsw.app import FlightSoftware
-    from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta, read_log
+    from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta
     from rwdither.fsw.telemetry.recorder import LogSink, record_columns
+    from rwdither.ground.logs import read_log
     from rwdither.harness import bench, simulation
     from rwdither.tools.replay import replay_log
 

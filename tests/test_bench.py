@@ -321,7 +321,7 @@ def test_BEN_008_bench_log_replays_bit_for_bit(tmp_path, capsys):
 def test_BEN_009_ctrl_c_zero_torque_disable_logs_flushed(tmp_path, monkeypatch, capsys):
     """Ctrl-C mid-experiment: exit 130, the drive ends with zero torque and disabled, every record
     written so far is in the log."""
-    from rwdither.fsw.telemetry.log import read_log
+    from rwdither.ground.logs import read_log
     from rwdither.tools.cli import main
     seen = {}
 
@@ -425,7 +425,7 @@ def test_BEN_014_log_path_is_exact_and_phases_derive_from_it(tmp_path, capsys):
     """--log PATH: the experiment's first measurement phase (not the spin-up) logs at exactly PATH,
     its high-rate stream and the other phases beside it with names derived from PATH; --json names
     them all; --out holds no default-named logs then."""
-    from rwdither.fsw.telemetry.log import read_log
+    from rwdither.ground.logs import read_log
     from rwdither.tools.cli import main
     path = tmp_path / "logs" / "run.log.csv"
     out = tmp_path / "out"

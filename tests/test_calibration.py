@@ -18,7 +18,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from rwdither.analysis import calibration as acal
 from rwdither.fsw.interfaces import SampleStatus, TorqueSample
-from rwdither.fsw.telemetry.log import read_log
+from rwdither.ground.logs import read_log
 from rwdither.harness import calibration as cal
 from rwdither.harness.bench import EmulatedRig
 from rwdither.tools import bench as tools_bench

@@ -20,7 +20,7 @@ from emulator_proc import REPO, start_emulator, without_torque_sensor
 from rwdither.fsw import config
 from rwdither.fsw.errors import ExitCode
 from rwdither.fsw.interfaces import Mode
-from rwdither.fsw.telemetry.log import read_log
+from rwdither.ground.logs import read_log
 from rwdither.harness import bench
 from rwdither.sim.nsp_wheel_device import FaultKind, FaultSpec
 

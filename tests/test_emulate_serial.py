@@ -17,7 +17,7 @@ from emulator_proc import REPO, start_emulator
 from rwdither.drivers.nsp import NspTable, encode_packet
 from rwdither.drivers.nsp_wheel import SerialWheelParams
 from rwdither.fsw.interfaces import Mode
-from rwdither.fsw.telemetry.log import read_log
+from rwdither.ground.logs import read_log
 from rwdither.sim.nsp_wheel_device import FaultKind, FaultSpec
 from rwdither.tools.cli import main
 from rwdither.tools.emulate import bench_config, describe_fault, parse_fault, serial_link_settings

@@ -5,10 +5,10 @@ import sys
 import pytest
 from rwdither.analysis.identification import IdentError
 from rwdither.drivers.base import DriverError
-from rwdither.drivers.replay import ReplayError
 from rwdither.fsw.config import ConfigError
 from rwdither.fsw.errors import BenchFault, ExitCode, RwditherError
 from rwdither.fsw.telemetry.log import LogError
+from rwdither.ground.logs import ReplayError
 from rwdither.tools import cli
 from rwdither.tools.replay import ReplayInputError
 
@@ -40,7 +40,7 @@ def test_ERR_003_every_error_class_of_the_project_is_under_the_root():
     import pathlib
     root = pathlib.Path(cli.__file__).resolve().parents[1]
     found = []
-    for pkg in ("fsw", "drivers", "sim", "backends", "analysis", "harness", "tools"):
+    for pkg in ("fsw", "drivers", "sim", "backends", "analysis", "ground", "harness", "tools"):
         for f in sorted((root / pkg).rglob("*.py")):
             rel = f.relative_to(root).with_suffix("")
             name = "rwdither." + ".".join(p for p in rel.parts if p != "__init__")

@@ -31,7 +31,8 @@ from flight import fsw_step  # noqa: I001
 from rwdither.analysis import identification as ident
 from rwdither.analysis.identification import IdentError, identify
 from rwdither.fsw import config
-from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta, read_log
+from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta
+from rwdither.ground.logs import read_log
 from rwdither.sim.wheel import WheelBatch, equilibrium_friction_nm
 from rwdither.tools import cli
 

@@ -23,11 +23,11 @@ import can
 import pytest
 import yaml
 from guards import Hang, no_hang  # noqa: F401,I001
-from rwdither.drivers.can_logs import CanLogError, check_blf, open_can_log
-from rwdither.drivers.replay import ReplayError, read_can_log
 from rwdither.fsw import config
 from rwdither.fsw.config import ConfigError
-from rwdither.fsw.telemetry.log import LogError, read_tach_csv
+from rwdither.fsw.telemetry.log import LogError
+from rwdither.ground.can_logs import CanLogError, check_blf, open_can_log, read_can_log
+from rwdither.ground.logs import ReplayError, read_tach_csv
 from rwdither.tools import cli
 
 
@@ -119,7 +119,7 @@ def test_LDR_001_reader_warnings_shown_three_times_then_counted(tmp_path, caplog
     assert len(msgs) == 1 and msgs[0].data == bytearray(b"\x01")
     reader = [r for r in caplog.records if r.name == "can.io.blf"]
     assert len(reader) == 3 and all("skips.blf" in r.getMessage() for r in reader)
-    summary = [r.getMessage() for r in caplog.records if r.name == "rwdither.drivers.can_logs"]
+    summary = [r.getMessage() for r in caplog.records if r.name == "rwdither.ground.can_logs"]
     assert summary == [f"{p}: 197 more CAN log reader warnings not shown (200 in all)"]
 
 

@@ -32,11 +32,12 @@ import yaml
 from guards import Hang, no_hang  # noqa: F401,I001
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from rwdither.drivers.can_logs import CanLogError, open_can_log
 from rwdither.drivers.nsp import NspTable
 from rwdither.fsw import config
 from rwdither.fsw.config import ConfigError
-from rwdither.fsw.telemetry.log import LogData, LogError, read_tach_csv
+from rwdither.fsw.telemetry.log import LogError
+from rwdither.ground.can_logs import CanLogError, open_can_log
+from rwdither.ground.logs import LogData, read_tach_csv
 
 SETTINGS = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 MAX_MESSAGE = 600       # longest error message accepted (path + field + a short echo)

@@ -31,8 +31,10 @@ from rwdither.fsw.telemetry.checkpoints import (
     read_checkpoints,
 )
 from rwdither.fsw.telemetry.events_log import EventLogError, events_path_for, read_events
-from rwdither.fsw.telemetry.log import LogError, TelemetryLogWriter, make_meta, read_log, read_sidecar_text
+from rwdither.fsw.telemetry.log import LogError, TelemetryLogWriter, make_meta, read_sidecar_text
 from rwdither.fsw.telemetry.recorder import LogSink
+from rwdither.ground import logs as glogs
+from rwdither.ground.logs import read_log
 from rwdither.harness import simulation as runner
 from rwdither.tools import cli
 
@@ -382,7 +384,7 @@ _meta_value = st.one_of(_json, st.just("[" * 3000 + "]" * 3000), st.lists(st.lis
        bulk=st.booleans())
 def test_TLM_LOG_003_the_reader_takes_any_meta_and_any_integer_value(tmp_path, monkeypatch, tc, cfg, extra,
                                                                      counts, bulk):
-    monkeypatch.setattr(tlog, "_BULK", bulk)
+    monkeypatch.setattr(glogs, "_BULK", bulk)
     p = tmp_path / "h.log.csv"
     cols = ["t_s", "cycle", "tach_counts_0", "x"]
     meta = {**extra, "text_columns": tc, "config": cfg}

@@ -28,8 +28,9 @@ from rwdither.fsw import config
 from rwdither.fsw.app import FlightSoftware, FlightTables
 from rwdither.fsw.interfaces import AttitudeSample, CycleInputs, SampleStatus, TachSample, TorqueSample
 from rwdither.fsw.telemetry.channels import record_columns
-from rwdither.fsw.telemetry.log import TelemetryLogWriter, read_log
+from rwdither.fsw.telemetry.log import TelemetryLogWriter
 from rwdither.fsw.telemetry.recorder import record_row
+from rwdither.ground.logs import read_log
 
 CFG = config.load()
 LIMIT = CFG.controller.torque_limit_nm

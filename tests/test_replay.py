@@ -17,13 +17,15 @@ import numpy as np
 import pytest
 import yaml
 from flight import fsw_step  # noqa: I001
+from rwdither.backends.replay import ReplayBackend, wheel_count
 from rwdither.drivers import cia402 as C
 from rwdither.drivers.canopen_wheel import can_params
-from rwdither.drivers.replay import ReplayBackend, ReplayError, read_can_log, replay_can_log, wheel_count
 from rwdither.fsw import config
 from rwdither.fsw.app import FlightSoftware, FlightTables, output_columns, record_columns
 from rwdither.fsw.interfaces import AttitudeSample, SampleStatus, TachSample, WheelCommand
-from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta, read_log
+from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta
+from rwdither.ground.can_logs import read_can_log, replay_can_log
+from rwdither.ground.logs import ReplayError, read_log
 from rwdither.harness import simulation as runner
 from rwdither.tools import cli
 from rwdither.tools.replay import diff_records, replay_can, replay_log

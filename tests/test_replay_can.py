@@ -33,7 +33,7 @@ import pytest
 from rwdither.drivers import cia402 as C
 from rwdither.fsw import config
 from rwdither.fsw.interfaces import Mode
-from rwdither.fsw.telemetry.log import read_log
+from rwdither.ground.logs import read_log
 from rwdither.harness import bench
 from rwdither.tools import cli
 from rwdither.tools.replay import replay_can

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from rwdither.fsw.telemetry.log import LogData
+from rwdither.ground.logs import LogData
 from rwdither.tools.replay import diff_columns, diff_records, whatif_table
 
 NAN_A = np.array([0x7FF8000000000000], dtype=np.uint64).view(np.float64)[0]
@@ -125,11 +125,12 @@ def test_whatif_table_takes_columns_or_records():
         0.2 * np.count_nonzero((cols["dither_enabled_1"] != 0) | (cols["dither_fsw_nm_1"] != 0)))
 
 
-# --- ReplayBackend input preparation (drivers.replay), vectorized ---------------------------------
+# --- ReplayBackend input preparation (backends.replay), vectorized ---------------------------------
 
 def test_status_check_names_the_first_bad_record_for_arrays_and_lists():
-    from rwdither.drivers.replay import ReplayError, _check_status
+    from rwdither.backends.replay import _check_status
     from rwdither.fsw.interfaces import SampleStatus
+    from rwdither.ground.logs import ReplayError
     good = [int(s) for s in SampleStatus]
     vals = np.array(good * 50 + [99] + good + [-3], dtype=np.int64)
     for v in (vals, vals.tolist(), vals.astype(np.float64)):
@@ -142,7 +143,7 @@ def test_status_check_names_the_first_bad_record_for_arrays_and_lists():
 @settings(max_examples=100, deadline=None)
 @given(vals=st.lists(st.integers(-3, 3), max_size=30), kind=st.sampled_from(["i", "f", "O"]))
 def test_fault_column_served_as_before(vals, kind):
-    from rwdither.drivers.replay import _fault_list
+    from rwdither.backends.replay import _fault_list
     if kind == "i":
         col = np.array(vals, dtype=np.int64)
     elif kind == "f":

@@ -31,8 +31,9 @@ from rwdither.fsw.telemetry.checkpoints import (
     read_checkpoints,
 )
 from rwdither.fsw.telemetry.events_log import EventLogWriter, event_rows, events_path_for, read_events
-from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta, read_log
+from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta
 from rwdither.fsw.telemetry.recorder import LogSink, output_row, record_row
+from rwdither.ground.logs import read_log
 from rwdither.harness import simulation as runner
 from rwdither.tools import cli
 from rwdither.tools.replay import piece_bounds, replay_log, replay_outputs

@@ -184,7 +184,7 @@ def test_SNK_005_bench_in_real_time_against_the_emulator_process(tmp_path):
     import numpy as np
     import yaml
     from emulator_proc import REPO, start_emulator
-    from rwdither.fsw.telemetry.log import read_log
+    from rwdither.ground.logs import read_log
 
     cfg = tmp_path / "bench.yaml"
     proc, lines = start_emulator(cfg, "--wheel-bus", "serial", "--sensor", kind, duration_s=60.0)

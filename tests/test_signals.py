@@ -19,7 +19,7 @@ import pytest
 from emulator_proc import REPO, start_emulator, without_torque_sensor
 from rwdither.drivers import cia402 as C
 from rwdither.fsw.errors import ExitCode
-from rwdither.fsw.telemetry.log import read_log
+from rwdither.ground.logs import read_log
 
 CODES = {signal.SIGINT: ExitCode.INTERRUPTED, signal.SIGTERM: ExitCode.TERMINATED, signal.SIGHUP: ExitCode.HANGUP}
 

@@ -23,7 +23,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from rwdither.fsw.telemetry import log as tlog
-from rwdither.fsw.telemetry.log import LogError, TelemetryLogWriter, check_columns, make_meta, read_log, read_tach_csv
+from rwdither.fsw.telemetry.log import LogError, TelemetryLogWriter, make_meta
+from rwdither.ground import logs as glogs
+from rwdither.ground.logs import check_columns, read_log, read_tach_csv
 
 COLS = ["t_s", "count", "flag", "x", "y"]
 
@@ -73,6 +75,24 @@ def test_TLM_LOG_002_round_trip_bit_exact(tmp_path):
     assert d["i"].dtype == np.int64 and np.array_equal(d["i"], ints)
     assert np.array_equal(d["b"], (np.arange(floats.size) % 3 == 0).astype(np.int64))
     assert list(d["s"]) == [texts[k % len(texts)] for k in range(floats.size)]
+
+
+def test_TLM_LOG_002_numpy_scalars_written_like_python_numbers(tmp_path):
+    """The writer (stdlib only) takes numpy's scalars as the numbers they are: np.bool_ as 0/1, every
+    np.integer as its int, every np.floating as the float64 it widens to; other types are refused."""
+    w = TelemetryLogWriter(tmp_path / "n.csv", {}, ["t_s", "b", "i", "f"])
+    try:
+        row = {"t_s": 0.0, "b": np.True_, "i": np.uint8(200), "f": np.float32(0.1)}
+        assert w.encode(row) == b"0.0,1,200," + repr(float(np.float32(0.1))).encode() + b"\n"
+        assert w.encode({**row, "b": np.False_, "i": np.int64(-2 ** 62), "f": np.float16(-0.0)}) == \
+            f"0.0,0,{-2 ** 62},-0.0\n".encode()
+        for bad in (np.complex128(1), np.array([1.0]), np.datetime64(0, "s")):
+            with pytest.raises(ValueError, match="unsupported value type"):
+                w.encode({**row, "f": bad})
+        with pytest.raises(ValueError, match="not finite"):
+            w.encode({**row, "f": np.float32("nan")})
+    finally:
+        w.close()
 
 
 def test_TLM_LOG_002_file_layout(tmp_path):
@@ -341,7 +361,7 @@ def test_TLM_LOG_003_a_meta_nested_to_the_limit_is_read(good):
 
 
 def test_TLM_LOG_003_a_header_line_beyond_the_cap_is_refused_not_read_on(tmp_path, monkeypatch):
-    monkeypatch.setattr(tlog, "MAX_HEADER_LINE_BYTES", 1000)
+    monkeypatch.setattr(glogs, "MAX_HEADER_LINE_BYTES", 1000)
     p = tmp_path / "long.csv"
     write_log(p, 3)
     ls = lines_of(p)
@@ -385,7 +405,7 @@ def test_TLM_LOG_003_integer_channels_refuse_what_an_int_cannot_hold(tmp_path, m
                                                                      pattern):
     """A value of an integer channel that is not integral or not in range (the tach word the meta
     config says, else int64) names its line and column; it is never wrapped to -2**63 by a cast."""
-    monkeypatch.setattr(tlog, "_BULK", bulk)
+    monkeypatch.setattr(glogs, "_BULK", bulk)
     p = int_log(tmp_path / "ints.log.csv", counts, bits)
     with pytest.raises(LogError, match=pattern):
         read_log(p)
@@ -448,7 +468,7 @@ def test_TLM_LOG_003_non_utf8_names_line(good):
 
 
 def test_TLM_LOG_003_error_in_a_later_chunk_names_the_right_line(tmp_path, monkeypatch):
-    monkeypatch.setattr(tlog, "_CHUNK_LINES", 7)
+    monkeypatch.setattr(glogs, "_CHUNK_LINES", 7)
     p = tmp_path / "chunks.csv"
     write_log(p, 40)
     d = read_log(p)

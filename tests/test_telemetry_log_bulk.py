@@ -1,4 +1,4 @@
-"""The telemetry log's bulk reader (pyarrow) against the line reader (fsw.telemetry.log).
+"""The telemetry log's bulk reader (pyarrow) against the line reader (ground.logs).
 
 ``read_log`` parses a body of number characters with pyarrow's CSV reader and everything else
 line by line. Exercised here (TLM-LOG-002, TLM-LOG-003):
@@ -20,8 +20,9 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from rwdither.fsw.telemetry import log as tlog
-from rwdither.fsw.telemetry.log import LogError, TelemetryLogWriter, read_log
+from rwdither.fsw.telemetry.log import LogError, TelemetryLogWriter
+from rwdither.ground import logs as tlog
+from rwdither.ground.logs import read_log
 
 HEAD = '# rwdither-log v1\n# meta: {"purpose":"test"}\n'
 

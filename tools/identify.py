@@ -51,15 +51,8 @@ from rwdither.fsw import config as fconfig
 from rwdither.fsw.config import ConfigError
 from rwdither.fsw.errors import ExitCode
 from rwdither.fsw.telemetry.channels import wheel_column as W
-from rwdither.fsw.telemetry.log import (
-    HEADER_LINES,
-    MAGIC_PREFIX,
-    TACH_CSV_DOC,
-    LogError,
-    check_columns,
-    read_log,
-    read_tach_csv,
-)
+from rwdither.fsw.telemetry.log import HEADER_LINES, MAGIC_PREFIX, LogError
+from rwdither.ground.logs import TACH_CSV_DOC, check_columns, read_log, read_tach_csv
 
 
 def register(subparsers) -> None:

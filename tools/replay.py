@@ -122,8 +122,8 @@ class ReplayRun:
 
 def log_kind(path: str | os.PathLike) -> str:
     """``"telemetry"``, ``"can"`` or ``"tach_csv"`` for a file (sniffs the first line, then the suffix)."""
-    from rwdither.drivers.replay import CAN_SUFFIXES
     from rwdither.fsw.telemetry.log import MAGIC_PREFIX
+    from rwdither.ground.can_logs import CAN_SUFFIXES
 
     p = Path(path)
     try:
@@ -142,8 +142,9 @@ def log_kind(path: str | os.PathLike) -> str:
 
 def _replay_setup(log_data, cfg, n_wheels, attitude, initial_state):
     """The backend, the flight code (restored to the log's hand-over state) and the wheel count."""
-    from rwdither.drivers.replay import ReplayBackend, ReplayError, wheel_count
+    from rwdither.backends.replay import ReplayBackend, wheel_count
     from rwdither.fsw.app import FlightSoftware, FlightTables
+    from rwdither.ground.logs import ReplayError
 
     n = n_wheels if n_wheels is not None else wheel_count(log_data)
     if attitude is None:
@@ -668,8 +669,8 @@ def _fail(msg: str) -> int:
 
 
 def main(args) -> int:
-    from rwdither.drivers.replay import ReplayError
     from rwdither.fsw.telemetry.log import LogError
+    from rwdither.ground.logs import ReplayError
     from rwdither.tools.signals import own_children, stop_line, stop_signals
 
     # Ctrl-C, SIGTERM, SIGHUP: the pieces' processes killed and reaped, one line, exit 128 + the signal
@@ -707,7 +708,7 @@ def _other_config(args, meta: dict):
 
 
 def _main_telemetry(args) -> int:
-    from rwdither.drivers.replay import wheel_count
+    from rwdither.backends.replay import wheel_count
     from rwdither.fsw.app import output_columns, record_columns
     from rwdither.fsw.telemetry.checkpoints import (
         CHECKPOINT_EVERY_CYCLES,
@@ -716,7 +717,8 @@ def _main_telemetry(args) -> int:
         read_checkpoints,
     )
     from rwdither.fsw.telemetry.events_log import event_rows, events_path_for, read_events
-    from rwdither.fsw.telemetry.log import make_meta, read_log
+    from rwdither.fsw.telemetry.log import make_meta
+    from rwdither.ground.logs import read_log
     from rwdither.tools.cliutil import held_log_records
     with held_log_records():            # a torn last line is reported once, below, not also by the reader
         log_data = read_log(args.log)
@@ -960,15 +962,16 @@ def replay_can(path, cfg, params=None, *, channel: str | None = None, realtime: 
     import dataclasses
     import uuid
 
+    from rwdither.backends.replay import CanLogBackend
     from rwdither.drivers import cia402 as C
     from rwdither.drivers.base import DriverError
     from rwdither.drivers.can_decoder import ListenOnlyCanWheel
     from rwdither.drivers.canopen_wheel import can_params
-    from rwdither.drivers.replay import CanLogBackend, CanLogPlayer
     from rwdither.fsw.app import FlightSoftware, FlightTables
     from rwdither.fsw.clock import SimClock
     from rwdither.fsw.loop import FlightLoop
     from rwdither.fsw.telemetry.recorder import ColumnSink
+    from rwdither.ground.can_logs import CanLogPlayer
 
     params = params if params is not None else can_params()
     channel = channel or f"rwdither-replay-{uuid.uuid4().hex[:12]}"
@@ -1110,12 +1113,13 @@ def _main_can(args) -> int:
 
 
 def _main_tach_csv(args) -> int:
-    from rwdither.drivers.replay import CsvTachReplay
+    from rwdither.backends.replay import CsvTachReplay
     from rwdither.fsw.app import FlightSoftware, FlightTables, record_columns
     from rwdither.fsw.clock import MonotonicClock, SimClock
     from rwdither.fsw.loop import FlightLoop
-    from rwdither.fsw.telemetry.log import make_meta, read_tach_csv
+    from rwdither.fsw.telemetry.log import make_meta
     from rwdither.fsw.telemetry.recorder import ColumnSink
+    from rwdither.ground.logs import read_tach_csv
 
     if args.diff or args.update_reference:
         raise ReplayInputError(f"{args.log}: a plain tach CSV has no logged outputs to --diff or update "

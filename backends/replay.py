@@ -1,4 +1,4 @@
-"""Replay backend: logged inputs served back to the flight code as HAL samples (REQ RPL-001..006).
+"""Replay backends: logged inputs served back to the flight code as HAL samples (REQ RPL-001..006).
 
 The telemetry record is the replay format (``fsw.app.record_columns``): each record holds, next to
 what the flight code computed, exactly the inputs it was given in that cycle. ``ReplayBackend``
@@ -25,26 +25,20 @@ Input columns per cycle ``k`` (``i`` = wheel index):
 Every value is served as the Python ``int``/``float`` parsed from the log; the log format's
 ``repr`` floats round-trip exactly, so the served samples are bit-identical to the original ones.
 
-``CsvTachReplay`` turns a plain tach CSV (``fsw.telemetry.log.read_tach_csv``) into one wheel's
-``TachSample`` stream; ``CanLogPlayer`` sends a raw CAN log (BLF, ASC, candump, ...) read with
-python-can's readers, bounded (``drivers.can_logs.open_can_log``), onto a python-can ``virtual``
-bus, frame by frame on the logged timeline, where a ``drivers.can_decoder.ListenOnlyCanWheel``
-decodes it (``tools.replay``);
-``replay_can_log`` plays a whole log onto a bus for any listener.
+``CsvTachReplay`` turns a plain tach CSV (``ground.logs.read_tach_csv``) into one wheel's
+``TachSample`` stream; ``CanLogBackend`` serves a raw CAN log sent onto a python-can ``virtual``
+bus by ``ground.can_logs.CanLogPlayer``, frame by frame on the logged timeline, and decoded there
+by a ``drivers.can_decoder.ListenOnlyCanWheel`` (``harness.replay``).
 """
 from __future__ import annotations
 
 import logging
 import math
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
 from itertools import repeat
-from pathlib import Path
 from typing import Any
 
-import can
 import numpy as np
-from rwdither.drivers.can_logs import CanLogError, open_can_log
 from rwdither.fsw.clock import SimClock
 from rwdither.fsw.interfaces import (
     AttitudeSample,
@@ -59,7 +53,8 @@ from rwdither.fsw.interfaces import (
 from rwdither.fsw.telemetry.channels import ATTITUDE_COLUMNS as ATT_COLUMNS
 from rwdither.fsw.telemetry.channels import input_columns
 from rwdither.fsw.telemetry.channels import wheel_column as W
-from rwdither.fsw.telemetry.log import LogData, LogError
+from rwdither.ground.can_logs import CanLogPlayer
+from rwdither.ground.logs import LogData, ReplayError
 
 log = logging.getLogger(__name__)
 
@@ -68,10 +63,6 @@ HEADER_LINES = 3     # magic, meta, column header: record k is on line k + 4
 _STATUS_VALUES = frozenset(int(s) for s in SampleStatus)
 _STATUS_BY_VALUE = {int(s): s for s in SampleStatus}
 _tn = tuple.__new__          # a NamedTuple from a tuple of all its fields, made in C (no generated __new__)
-
-
-class ReplayError(LogError):
-    """A log that cannot be replayed; the message names the file and the record / line."""
 
 
 def where(path: Any, k: int) -> str:
@@ -427,187 +418,6 @@ class CsvTachReplay:
             self.done = True
 
 
-# ----------------------------------------------------------------------------------------------
-# raw CAN logs
-# ----------------------------------------------------------------------------------------------
-
-CAN_SUFFIXES = (".blf", ".asc", ".log", ".trc", ".mf4")
-
-# CANopen predefined connection set: function code (COB-ID bits 10..7) -> name (CiA 301)
-_FUNCTION_NAMES = {0x0: "NMT", 0x1: "SYNC/EMCY", 0x2: "TIME", 0x3: "TPDO1", 0x4: "RPDO1", 0x5: "TPDO2",
-                   0x6: "RPDO2", 0x7: "TPDO3", 0x8: "RPDO3", 0x9: "TPDO4", 0xA: "RPDO4", 0xB: "SDO tx",
-                   0xC: "SDO rx", 0xE: "NMT error control"}
-
-
-def canopen_kind(arbitration_id: int, is_extended_id: bool = False) -> str:
-    """The CANopen service a standard COB-ID belongs to (``"SYNC"``, ``"TPDO1 node 5"``, ...)."""
-    if is_extended_id:
-        return "extended"
-    fc, node = (arbitration_id >> 7) & 0xF, arbitration_id & 0x7F
-    if arbitration_id == 0x000:
-        return "NMT"
-    if arbitration_id == 0x080:
-        return "SYNC"
-    name = _FUNCTION_NAMES.get(fc, f"fc{fc:x}")
-    if fc == 0x1:
-        name = "EMCY"
-    if fc == 0xE:
-        name = "heartbeat"
-    return f"{name} node {node}"
-
-
-@dataclass
-class CanReplayStats:
-    """What ``replay_can_log`` sent."""
-
-    path: str
-    channel: str
-    messages: int = 0
-    first_timestamp_s: float | None = None
-    last_timestamp_s: float | None = None
-    by_kind: dict = field(default_factory=dict)
-    wall_s: float = 0.0
-    reordered: int = 0          # frames logged out of time order, sorted back (read_can_log)
-
-    def count(self, m: can.Message) -> None:
-        """One frame sent: counts, time span, CANopen kind."""
-        self.messages += 1
-        if self.first_timestamp_s is None:
-            self.first_timestamp_s = m.timestamp
-        self.last_timestamp_s = m.timestamp
-        kind = canopen_kind(m.arbitration_id, m.is_extended_id)
-        self.by_kind[kind] = self.by_kind.get(kind, 0) + 1
-
-
-#: A logger that writes sent and received frames from two threads (the CAN driver's raw log: sent
-#: frames from the cycle, received ones from the notifier thread) may write a frame after a later
-#: one; steps back in time up to this are put back in timestamp order, larger ones are refused.
-REORDER_TOLERANCE_S = 0.1
-
-
-def read_can_log(path: str | Path, reorder_tolerance_s: float = REORDER_TOLERANCE_S) -> list:
-    """All messages of a raw CAN log (any ``can.LogReader`` format), checked, in time order (REQ RPL-006).
-
-    Raises ``ReplayError`` naming the file and message index for an unreadable or corrupt file
-    (the reader's exception is kept as ``__cause__``), an empty log, a non-finite timestamp, or a
-    timestamp more than ``reorder_tolerance_s`` before the latest one so far (a reordered log
-    cannot be played in time). Smaller steps back are sorted back into place (a stable sort by
-    timestamp: frames with equal timestamps keep their logged order); ``read_can_log_counted``
-    also says how many frames were moved.
-    """
-    return read_can_log_counted(path, reorder_tolerance_s)[0]
-
-
-def read_can_log_counted(path: str | Path, reorder_tolerance_s: float = REORDER_TOLERANCE_S) -> tuple[list, int]:
-    """``read_can_log`` -> (messages in time order, number of frames that were logged out of order)."""
-    p = Path(path)
-    if not p.exists():
-        raise ReplayError(f"{p}: no such CAN log")
-    try:
-        msgs = list(open_can_log(p))    # bounded: a corrupt file is one CanLogError, never a hang
-    except CanLogError as e:
-        raise ReplayError(str(e)) from (e.__cause__ or e)
-    if not msgs:
-        raise ReplayError(f"{p}: the CAN log holds no messages")
-    back = 0
-    latest = -math.inf
-    for k, m in enumerate(msgs):
-        t = m.timestamp
-        if not math.isfinite(t):
-            raise ReplayError(f"{p}: message {k}: non-finite timestamp")
-        if t < latest:
-            if latest - t > reorder_tolerance_s:
-                raise ReplayError(f"{p}: message {k}: timestamp {t!r} before the previous {latest!r} "
-                                  f"(reordered log; steps back up to {reorder_tolerance_s:g} s are sorted)")
-            back += 1
-        else:
-            latest = t
-    if back:
-        msgs.sort(key=lambda m: m.timestamp)
-    return msgs, back
-
-
-def _frame(m: Any, channel: str, timestamp: float) -> can.Message:
-    """A copy of logged frame ``m`` to send: logged id, data, DLC and flags, the given timestamp."""
-    return can.Message(timestamp=timestamp, arbitration_id=m.arbitration_id, is_extended_id=m.is_extended_id,
-                       is_remote_frame=m.is_remote_frame, is_error_frame=m.is_error_frame, is_fd=m.is_fd,
-                       bitrate_switch=m.bitrate_switch, dlc=m.dlc, data=bytes(m.data), channel=channel)
-
-
-class CanLogPlayer:
-    """A raw CAN log sent frame by frame onto a python-can bus on a mission timeline (REQ RPL-006).
-
-    The log is read, checked and put in time order by ``read_can_log`` (a bad file raises
-    ``ReplayError`` before anything is sent). Frame ``k`` is at mission time ``times_s[k] = logged_k - logged_0`` (the
-    log's first frame is t = 0) and is sent stamped with that time, on ``bus`` or else a new
-    ``virtual`` bus on ``channel`` opened with ``preserve_timestamps=True``, so a listener (a
-    ``ListenOnlyCanWheel``) reads the logged timeline from ``msg.timestamp``. Frames are
-    sent in logged order by ``send_until(t_s)`` (every frame at or before ``t_s``) and
-    ``send_all()``; ``realtime`` paces each frame at its mission time after the first send
-    (``MonotonicClock``), otherwise frames go out as fast as the bus takes them. ``stats``
-    counts what was sent by CANopen service (``canopen_kind``). ``close()`` shuts an own bus.
-    """
-
-    def __init__(self, path: str | Path, channel: str, *, bus: Any = None, realtime: bool = False) -> None:
-        self.path = str(path)
-        self.channel = channel
-        self.msgs, reordered = read_can_log_counted(path)
-        t0 = self.msgs[0].timestamp
-        self.logged_t0_s = float(t0)
-        self.times_s = [float(m.timestamp - t0) for m in self.msgs]
-        self._own = bus is None
-        self.bus = bus if bus is not None else can.Bus(interface="virtual", channel=channel,
-                                                       receive_own_messages=False, preserve_timestamps=True)
-        self.realtime = realtime
-        self._wall = None
-        self.k = 0
-        self.stats = CanReplayStats(self.path, channel, reordered=reordered)
-
-    @property
-    def n_frames(self) -> int:
-        return len(self.msgs)
-
-    @property
-    def sent(self) -> int:
-        return self.k
-
-    def next_time_s(self) -> float | None:
-        """Mission time of the next frame to send (None when all were sent)."""
-        return self.times_s[self.k] if self.k < len(self.msgs) else None
-
-    def send_until(self, t_s: float) -> int:
-        """Send every frame at or before mission time ``t_s``; -> frames sent so far."""
-        import time
-
-        from rwdither.fsw.clock import MonotonicClock
-
-        msgs, times, st = self.msgs, self.times_s, self.stats
-        t0 = time.perf_counter()
-        while self.k < len(msgs) and times[self.k] <= t_s:
-            k = self.k
-            m = msgs[k]
-            if self.realtime:
-                if self._wall is None:
-                    self._wall = MonotonicClock()
-                self._wall.sleep_until(times[k] - times[0])
-            try:
-                self.bus.send(_frame(m, self.channel, times[k]))
-            except can.CanError as e:
-                raise ReplayError(f"{self.path}: message {k}: send failed: {e}") from e
-            self.k += 1
-            st.count(m)
-        st.wall_s += time.perf_counter() - t0
-        return self.k
-
-    def send_all(self) -> int:
-        return self.send_until(math.inf)
-
-    def close(self) -> None:
-        if self._own and self.bus is not None:
-            self.bus.shutdown()
-        self.bus = None
-
-
 class CanLogBackend:
     """A raw CAN log decoded by a listen-only CAN wheel, behind the one loop (REQ RPL-006).
 
@@ -665,48 +475,3 @@ class CanLogBackend:
         """Send the frames after the last cycle (the log's tail) and wait for the wheel to see them."""
         if self.complete:
             self.complete = self.wheel.wait_frames(self.player.send_all(), self.wait_s)
-
-
-def replay_can_log(path: str | Path, channel: str, realtime: bool = False, *, bus: Any = None,
-                   on_message: Callable[[Any], None] | None = None, gap_s: float = 0.0) -> CanReplayStats:
-    """Play a raw CAN log onto a python-can bus, for whatever listens there (REQ RPL-006).
-
-    ``bus`` (any ``can.BusABC``) or else a new ``virtual`` bus on ``channel`` (closed on return).
-    ``realtime`` keeps the logged spacing with ``can.MessageSync`` (long gaps capped at 60 s);
-    otherwise frames go out as fast as possible (``gap_s`` apart). Frames are sent with their
-    logged id, data, DLC, flags and timestamp (an own virtual bus preserves it);
-    ``on_message`` sees each frame after it was sent. Errors of the log raise ``ReplayError``
-    before anything is sent; a send error raises ``ReplayError`` naming the message index, with
-    the bus error as cause. (``tools.replay`` uses ``CanLogPlayer`` and a
-    ``ListenOnlyCanWheel`` instead, to run the flight code on the logged timeline.)
-    """
-    import time
-
-    msgs = read_can_log(path)
-    own = bus is None
-    if own:
-        bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False, preserve_timestamps=True)
-    st = CanReplayStats(str(path), channel)
-    t0 = time.perf_counter()
-    try:
-        src = can.MessageSync(msgs, timestamps=True, skip=60.0) if realtime else \
-            (can.MessageSync(msgs, timestamps=False, gap=gap_s) if gap_s > 0 else msgs)
-        for k, m in enumerate(src):
-            out = _frame(m, channel, m.timestamp)
-            try:
-                bus.send(out)
-            except can.CanError as e:
-                raise ReplayError(f"{path}: message {k}: send failed: {e}") from e
-            st.count(m)
-            if on_message:
-                on_message(out)
-    finally:
-        if own:
-            bus.shutdown()
-    st.wall_s = time.perf_counter() - t0
-    return st
-
-
-__all__ = ["ReplayBackend", "ReplayWheel", "ReplayError", "CycleInputs", "CsvTachReplay",
-           "replay_can_log", "read_can_log", "read_can_log_counted", "CanLogPlayer", "canopen_kind", "CanReplayStats", "wheel_count",
-           "input_columns", "where", "CAN_SUFFIXES"]
