@@ -248,7 +248,7 @@ class ReplayBackend:
 
     def seek(self, first: int, end: int | None = None) -> None:
         """Serve records ``first .. end - 1`` next (default ``end``: the last record), with the
-        counters at zero: one piece of a replay that starts from a checkpoint (``tools.replay``)."""
+        counters at zero: one piece of a replay that starts from a checkpoint (``harness.replay``)."""
         end = self.n_cycles if end is None else int(end)
         if not 0 <= first < end <= self.n_cycles:
             raise ValueError(f"{self.path}: records {first}..{end - 1} are not within 0..{self.n_cycles - 1}")

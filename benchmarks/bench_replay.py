@@ -14,10 +14,10 @@ Stages, each timed ``--repeat`` times (the median is reported), every repetition
 process so each one starts cold alike:
 
 - ``read_log``: the file into column arrays;
-- ``backend_init``: ``drivers.replay.ReplayBackend`` validating and converting the inputs;
-- ``replay``: the flight code over every cycle (``tools.replay.replay_log``'s loop), in one piece;
+- ``backend_init``: ``backends.replay.ReplayBackend`` validating and converting the inputs;
+- ``replay``: the flight code over every cycle (``harness.replay.replay_log``'s loop), in one piece;
 - ``replay_pieces``: the same, outputs only, in pieces from the log's checkpoints on the usable
-  cores (``tools.replay.replay_outputs``, what ``rwdither replay --diff`` runs); absent in code
+  cores (``harness.replay.replay_outputs``, what ``rwdither replay --diff`` runs); absent in code
   without it;
 - ``diff_columns``: the bit-exact comparison over ``output_columns`` of replayed columns (the
   records turned into columns beforehand, not timed); absent in code that has no ``diff_columns``;
@@ -81,8 +81,9 @@ def make_log(path: Path, hours: float) -> tuple[int, float]:
     from rwdither.fsw.app import record_columns
     from rwdither.fsw.telemetry.checkpoints import CHECKPOINT_EVERY_CYCLES, checkpoints_path_for
     from rwdither.fsw.telemetry.log import make_meta
+    from rwdither.ground.replay import CheckpointSink, write_records
     from rwdither.harness import simulation as runner
-    from rwdither.tools.replay import CheckpointSink, replay_log, write_records
+    from rwdither.harness.replay import replay_log
     cfg = case_config()
     t0 = time.perf_counter()
     rec = runner.run(cfg, keep_records=True)[0].records
@@ -101,9 +102,11 @@ def stages_once(path: Path) -> dict:
     from rwdither.backends.replay import ReplayBackend, wheel_count
     from rwdither.fsw import config
     from rwdither.fsw.app import output_columns
+    from rwdither.ground import diff as gdiff
     from rwdither.ground.logs import read_log
+    from rwdither.ground.replay import usable_cores
+    from rwdither.harness import replay as rp
     from rwdither.tools import cli
-    from rwdither.tools import replay as rp
 
     out: dict = {}
     t = time.perf_counter()
@@ -121,7 +124,7 @@ def stages_once(path: Path) -> dict:
         cp = checkpoints_path_for(path)
         cps = read_checkpoints(cp).states if cp.exists() else {}
         t = time.perf_counter()
-        pr = rp.replay_outputs(ld, cfg, n_wheels=n, checkpoints=cps, jobs=rp.usable_cores())
+        pr = rp.replay_outputs(ld, cfg, n_wheels=n, checkpoints=cps, jobs=usable_cores())
         out["replay_pieces"] = time.perf_counter() - t
         out["pieces"] = [pc.as_dict() for pc in pr.pieces]
         del pr
@@ -130,12 +133,12 @@ def stages_once(path: Path) -> dict:
         cols = run.columns(fields) if hasattr(run, "columns") else \
             {f: np.array([r[f] for r in run.records], dtype=np.float64) for f in fields}
         t = time.perf_counter()
-        d = rp.diff_columns(ld, cols, fields)
+        d = gdiff.diff_columns(ld, cols, fields)
         out["diff_columns"] = time.perf_counter() - t
         out["differences_columns"] = d.differences
         del cols
     t = time.perf_counter()
-    d = rp.diff_records(ld, run.records, fields)
+    d = gdiff.diff_records(ld, run.records, fields)
     out["diff_records"] = time.perf_counter() - t
     out["differences"] = d.differences
     del run, ld

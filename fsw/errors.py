@@ -10,7 +10,7 @@ class                                      raised for                           
 ``fsw.config.ConfigError``                 an invalid configuration (names the field)  BAD_INPUT
 ``fsw.telemetry.log.LogError``             a log file that cannot be read              BAD_INPUT
 ``ground.logs.ReplayError``                a log that cannot be replayed (a LogError)  BAD_INPUT
-``tools.replay.ReplayInputError``          bad input to ``rwdither replay``            BAD_INPUT
+``ground.replay.ReplayInputError``         bad input to ``rwdither replay``            BAD_INPUT
 ``analysis.identification.IdentError``     data that cannot identify the parameters    BAD_INPUT
 ``analysis.calibration.CalibrationError``  a torque sensor reversed or mis-scaled      BAD_INPUT
 ``drivers.base.DriverError``               a device that failed or was lost            DEVICE_ERROR

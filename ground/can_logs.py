@@ -496,7 +496,7 @@ def replay_can_log(path: str | Path, channel: str, realtime: bool = False, *, bu
     logged id, data, DLC, flags and timestamp (an own virtual bus preserves it);
     ``on_message`` sees each frame after it was sent. Errors of the log raise ``ReplayError``
     before anything is sent; a send error raises ``ReplayError`` naming the message index, with
-    the bus error as cause. (``tools.replay`` uses ``CanLogPlayer`` and a
+    the bus error as cause. (``harness.replay`` uses ``CanLogPlayer`` and a
     ``ListenOnlyCanWheel`` instead, to run the flight code on the logged timeline.)
     """
     import time

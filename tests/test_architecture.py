@@ -156,7 +156,7 @@ def test_ARCH_007_only_the_loop_calls_step_at_run_time(monkeypatch, tmp_path):
     from rwdither.fsw.telemetry.recorder import LogSink, record_columns
     from rwdither.ground.logs import read_log
     from rwdither.harness import bench, simulation
-    from rwdither.tools.replay import replay_log
+    from rwdither.harness.replay import replay_log
 
     callers: set[str] = set()
     real = FlightSoftware.step

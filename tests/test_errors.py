@@ -9,8 +9,8 @@ from rwdither.fsw.config import ConfigError
 from rwdither.fsw.errors import BenchFault, ExitCode, RwditherError
 from rwdither.fsw.telemetry.log import LogError
 from rwdither.ground.logs import ReplayError
+from rwdither.ground.replay import ReplayInputError
 from rwdither.tools import cli
-from rwdither.tools.replay import ReplayInputError
 
 FAMILIES = {ConfigError: (ExitCode.BAD_INPUT, ValueError), LogError: (ExitCode.BAD_INPUT, ValueError),
             ReplayError: (ExitCode.BAD_INPUT, LogError), ReplayInputError: (ExitCode.BAD_INPUT, Exception),

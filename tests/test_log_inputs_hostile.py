@@ -248,7 +248,8 @@ def flown_state(tmp_path_factory) -> dict:
     """The state of a flight code 150 cycles into a sim run (events, window, dither all used),
     as a checkpoint holds it (through JSON)."""
     from rwdither.fsw.app import record_columns
-    from rwdither.tools.replay import CheckpointSink, replay_log
+    from rwdither.ground.replay import CheckpointSink
+    from rwdither.harness.replay import replay_log
     cfg = config.load().with_case("offset_dither_fsw").with_overrides(
         {"scenario": {"duration_s": 40.0, "t0_s": 700.0, "wheel_speed_rpm": [200.0, 1.5, 0.0]}})
     p = tmp_path_factory.mktemp("state") / "x.log.csv"

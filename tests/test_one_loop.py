@@ -33,8 +33,9 @@ def test_LOOP_002_replay_without_the_hand_over_state_differs(tmp_path, capsys):
     """The hand-over state is what makes the HIL phase replay: without it the replay starts from
     reset and differs (a regression found, exit 1)."""
     from rwdither.fsw.telemetry.channels import output_columns
+    from rwdither.ground.diff import diff_records
     from rwdither.ground.logs import read_log
-    from rwdither.tools.replay import diff_records, replay_log
+    from rwdither.harness.replay import replay_log
     out = tmp_path / "z"
     assert main(["bench", "--emulated", "can", "--experiment", "zero-crossing", "--case", "offset_dither",
                  "--duration", "20", "--start", "720", "--out", str(out), "--json"]) == 0

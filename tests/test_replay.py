@@ -25,10 +25,11 @@ from rwdither.fsw.app import FlightSoftware, FlightTables, output_columns, recor
 from rwdither.fsw.interfaces import AttitudeSample, SampleStatus, TachSample, WheelCommand
 from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta
 from rwdither.ground.can_logs import read_can_log, replay_can_log
+from rwdither.ground.diff import diff_records
 from rwdither.ground.logs import ReplayError, read_log
 from rwdither.harness import simulation as runner
+from rwdither.harness.replay import replay_can, replay_log
 from rwdither.tools import cli
-from rwdither.tools.replay import diff_records, replay_can, replay_log
 
 CASE = "offset_dither_fsw"
 

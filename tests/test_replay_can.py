@@ -35,8 +35,8 @@ from rwdither.fsw import config
 from rwdither.fsw.interfaces import Mode
 from rwdither.ground.logs import read_log
 from rwdither.harness import bench
+from rwdither.harness.replay import replay_can
 from rwdither.tools import cli
-from rwdither.tools.replay import replay_can
 
 FLIGHT = config.load()
 CASE = "offset_dither"

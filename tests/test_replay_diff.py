@@ -1,4 +1,4 @@
-"""The replay diff over columns (tools.replay.diff_columns) and its record wrapper (REQ RPL-004).
+"""The replay diff over columns (ground.diff.diff_columns) and its record wrapper (REQ RPL-004).
 
 ``diff_columns`` compares logged and replayed column arrays bit for bit; ``diff_records`` builds
 the columns from the recomputed records and must give the same ``Diff`` (counts, per field, the
@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from rwdither.ground.diff import diff_columns, diff_records, whatif_table
 from rwdither.ground.logs import LogData
-from rwdither.tools.replay import diff_columns, diff_records, whatif_table
 
 NAN_A = np.array([0x7FF8000000000000], dtype=np.uint64).view(np.float64)[0]
 NAN_B = np.array([0x7FF8000000000001], dtype=np.uint64).view(np.float64)[0]     # another payload

@@ -34,9 +34,10 @@ from rwdither.fsw.telemetry.events_log import EventLogWriter, event_rows, events
 from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta
 from rwdither.fsw.telemetry.recorder import LogSink, output_row, record_row
 from rwdither.ground.logs import read_log
+from rwdither.ground.replay import piece_bounds
 from rwdither.harness import simulation as runner
+from rwdither.harness.replay import replay_log, replay_outputs
 from rwdither.tools import cli
-from rwdither.tools.replay import piece_bounds, replay_log, replay_outputs
 
 CASE = "offset_dither_fsw"
 EVERY = 40
@@ -102,7 +103,7 @@ def test_CKP_001_the_log_sink_writes_the_state_before_every_EVERYth_record(ck_lo
 
 def test_CKP_002_each_checkpoint_is_the_state_a_replay_from_the_start_holds_there(ck_log, tmp_path):
     """A replay with a CheckpointSink writes the same file, byte for byte, as the sim did."""
-    from rwdither.tools.replay import CheckpointSink
+    from rwdither.ground.replay import CheckpointSink
     sink = CheckpointSink(EVERY)
     replay_log(read_log(ck_log), case_config(), sinks=(sink,))
     p = sink.write(tmp_path / "again.checkpoints.jsonl")
@@ -150,7 +151,7 @@ def test_RPL_008_without_checkpoints_or_with_one_job_it_is_one_piece(ck_log, seq
 def test_RPL_008_any_cut_of_the_log_replays_the_same(sequential, tmp_path_factory, cuts):
     """States taken anywhere (not only every EVERY records) start pieces that join up exactly:
     the snapshot holds all the state the flight code carries."""
-    from rwdither.tools.replay import CheckpointSink
+    from rwdither.ground.replay import CheckpointSink
     ld = sequential[0]
     d = tmp_path_factory.mktemp("cuts")
     sink = CheckpointSink(1)
@@ -385,7 +386,7 @@ def test_RPL_008_out_and_update_reference_keep_the_normal_checkpoint_interval(ck
                                                                               monkeypatch, every):
     """A checkpoint at record 1 beside the input is no interval: what ``--out`` and
     ``--update-reference`` write beside their log is one checkpoint every CHECKPOINT_EVERY_CYCLES."""
-    from rwdither.tools.replay import CheckpointSink
+    from rwdither.ground.replay import CheckpointSink
     every_records(monkeypatch, every)
     p = tmp_path / ck_log.name
     shutil.copy(ck_log, p)

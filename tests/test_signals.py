@@ -203,7 +203,7 @@ def test_replay_sigterm_one_line_and_a_partial_statement(tmp_path):
 def test_replay_piece_process_killed_when_the_wait_is_interrupted(tmp_path):
     """Ctrl-C (or a stop signal) while waiting for a piece's process: it is killed and reaped, not
     waited for to the end of its piece."""
-    from rwdither.tools.replay import _collect
+    from rwdither.ground.replay import _collect
     done = tmp_path / "finished"
     r, w = os.pipe()
     pid = os.fork()

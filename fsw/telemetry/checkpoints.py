@@ -3,7 +3,7 @@
 Every ``CHECKPOINT_EVERY_CYCLES`` records, the sink that writes a telemetry log also writes the
 flight code's state (``FlightSoftware.snapshot()``) as it stands *before* the next record's cycle.
 A replay can then start a fresh flight code at any checkpoint, so a long log is replayed in pieces
-on several cores (``tools.replay``). Format (text, UTF-8, one checkpoint per line)::
+on several cores (``harness.replay``). Format (text, UTF-8, one checkpoint per line)::
 
     # rwdither-checkpoints v1
     {"record": 3000, "t_s": 1300.0, "state": {"mode": 1, "cycle": 3000, ...}}
@@ -14,7 +14,7 @@ people; nothing relies on it); ``state`` the snapshot (JSON; floats as ``repr``,
 
 A checkpoint is never trusted: a piece of replay started from checkpoint ``r`` counts only when
 the piece before it, replayed from its own verified start, ends in exactly that state
-(``tools.replay``). A stale, edited or corrupt checkpoint therefore costs time (that piece is
+(``harness.replay``). A stale, edited or corrupt checkpoint therefore costs time (that piece is
 replayed again from the verified state), never a wrong result. ``read_checkpoints`` skips a line it
 cannot use and says why in ``warnings``; it raises only when the file cannot be read at all.
 """

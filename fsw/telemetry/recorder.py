@@ -188,8 +188,8 @@ class ColumnSink(_KeepingSink):
 
 
 class OutputSink(_KeepingSink):
-    """Keeps each cycle's outputs as one flat tuple (``output_row``) and the events; ``array()``
-    gives them as a float64 array, one row per cycle in ``output_columns`` order."""
+    """Keeps each cycle's outputs as one flat tuple (``output_row``, in ``output_columns`` order)
+    and the events (a replay in pieces puts the rows into one float64 array)."""
 
     def __init__(self, n_wheels: int, events: bool = True) -> None:
         super().__init__(n_wheels, events)
@@ -197,11 +197,6 @@ class OutputSink(_KeepingSink):
 
     def _keep(self, inp: CycleInputs, out: CycleOutputs) -> None:
         self.rows.append(output_row(out))
-
-    def array(self):
-        import numpy as np
-        from rwdither.fsw.telemetry.channels import output_columns
-        return np.array(self.rows, dtype=np.float64).reshape(len(self.rows), len(output_columns(self.n)))
 
 
 class LogSink:
