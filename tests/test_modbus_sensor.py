@@ -551,7 +551,9 @@ _ACTIONS = st.one_of(
     st.tuples(st.just("fc"), st.sampled_from([1, 2, 3, 5, 0x10, 0x17, 0x43, 0x84])),
     st.tuples(st.just("unit"), st.sampled_from([0, 6, 8, 247])),
     st.tuples(st.just("nbytes"), st.sampled_from([0, 2, 3, 5, 6, 8])),
-    st.tuples(st.just("late"), st.floats(1.01, 1.99)), st.tuples(st.just("truncated"), st.integers(0, 8)))
+    # late: from 1.05 timeout_s on; nearer the timeout the reply lands within the poll's own last 1-ms
+    # step of the scripted clock and is served as that poll's own reading (its value k: not stale)
+    st.tuples(st.just("late"), st.floats(1.05, 1.99)), st.tuples(st.just("truncated"), st.integers(0, 8)))
 
 
 @settings(max_examples=150, deadline=None)
