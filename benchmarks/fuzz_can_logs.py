@@ -5,7 +5,7 @@
 
 Small logs are written with python-can's own writers (``blf`` zlib-compressed, ``blf0``
 uncompressed), then mutated (byte flips, stamped 16/32-bit fields such as 0 and 0xFFFFFFFF,
-inserted/deleted runs, truncation) and read to the end with ``drivers.can_logs.open_can_log``
+inserted/deleted runs, truncation) and read to the end with ``ground.can_logs.open_can_log``
 (``--raw``: with plain ``can.LogReader``, the unbounded reader, for comparison). Each file is
 classed as ``ok`` (frames), ``refused`` (``CanLogError``), ``other`` (any other exception: a bug
 in the bounded reader), or ``hang`` (still reading after ``--timeout`` s, stopped by SIGALRM).

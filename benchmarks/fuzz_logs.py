@@ -5,7 +5,7 @@
 
 A short sim log (the ``offset`` case, 2.4 s: 12 records) is written with the project's own writer
 (``LogSink``: the log, its event log and a checkpoint every 3 records), then, per input, one class
-of mutation is applied and the result is read with ``fsw.telemetry.log.read_log`` and replayed
+of mutation is applied and the result is read with ``ground.logs.read_log`` and replayed
 in-process with the function ``rwdither replay`` runs (each input read by the bulk reader, one in
 four, or the line reader; a log the reader refuses is replayed one time in ten, since the replay
 starts with that same read) (``tools.cli.main(["replay", ...])``:

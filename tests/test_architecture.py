@@ -8,7 +8,12 @@
 - tools is the command line and reporting: no tools module imports both drivers and sim;
 - the one loop (fsw/loop.py) is the only caller of ``FlightSoftware.step`` (statically and at run time);
 - analysis is pure numpy/scipy: it imports fsw, the plant of sim, numpy, scipy and the standard library
-  only (no drivers, no sim devices, no harness, no tools, no matplotlib, no argparse).
+  only (no drivers, no sim devices, no harness, no tools, no matplotlib, no argparse);
+- ground (log readers, CAN-log tools, the replay's pieces and diff) imports neither sim nor tools;
+- every class with the loop backend's ``sample`` / ``apply`` / ``advance`` lives in backends/;
+- harness composes: no argparse; ``FlightLoop(`` is built only in harness/;
+- tools is commands: each module under 400 lines; the error -> exit-code mapping only in tools/cli.py;
+- fsw/telemetry (writer, channels, recorder, events, checkpoints) imports the standard library and fsw only.
 """
 import ast
 import pathlib
@@ -271,3 +276,114 @@ def test_ARCH_012_every_one_cycle_verb_in_drivers_and_sim_is_the_device_base():
     assert not bad, bad
     assert {"NspWheel", "CanopenWheel", "SensorSupervision", "SerialTorqueSensor", "ModbusTorqueSensor",
             "Cia404TorqueSensor", "TorqueSensorDevice", "NspWheelDevice", "ModbusSensorDevice"} <= checked, checked
+
+
+def test_ARCH_013_ground_imports_neither_sim_nor_tools():
+    bad = _violations("ground", lambda own: own[0] not in ("sim", "tools"))
+    assert not bad, bad
+    assert {f.name for f in _files("ground")} >= {"logs.py", "can_logs.py", "replay.py", "diff.py"}
+
+
+def _backend_classes(pkg):
+    """Classes of ``pkg`` defining all of the loop backend's ``sample``, ``apply`` and ``advance``
+    (the ``fsw.loop.Backend`` protocol itself is none)."""
+    for f in _files(pkg):
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.ClassDef) and "Protocol" not in {getattr(b, "id", "") for b in node.bases}:
+                methods = {n.name for n in node.body if isinstance(n, ast.FunctionDef)}
+                if {"sample", "apply", "advance"} <= methods:
+                    yield f"{f.relative_to(ROOT)}:{node.name}"
+
+
+def test_ARCH_014_every_loop_backend_lives_in_backends():
+    outside = [c for pkg in PACKAGES if pkg != "backends" for c in _backend_classes(pkg)]
+    assert not outside, outside
+    inside = {c.split(":")[1] for c in _backend_classes("backends")}
+    assert inside >= {"SimulationBackend", "BenchBackend", "HilBackend", "ReplayBackend", "CanLogBackend",
+                      "CsvTachReplay"}, inside
+
+
+#: harness modules that still parse command-line values (argparse ``type=`` helpers and
+#: ``emulate.run(args)``): the emulators' options belong in tools/emulate.py. The list may only shrink.
+HARNESS_ARGPARSE_LEFT = {"harness/emulate.py", "harness/sensors.py"}
+
+
+def test_ARCH_015_harness_has_no_argparse():
+    users = {f.relative_to(ROOT).as_posix() for f in _files("harness")
+             if any(m.split(".")[0] == "argparse" for m, _ in _imports(f))}
+    assert users <= HARNESS_ARGPARSE_LEFT, users - HARNESS_ARGPARSE_LEFT
+    assert users == HARNESS_ARGPARSE_LEFT, f"argparse gone, drop from the list: {HARNESS_ARGPARSE_LEFT - users}"
+
+
+def _constructions(path, name):
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Call):
+            f = node.func
+            if (f.id if isinstance(f, ast.Name) else getattr(f, "attr", None)) == name:
+                yield node.lineno
+
+
+#: the bench session's one long-lived loop, built at its first phase (backends/bench.py's BenchSession):
+#: the last ``FlightLoop(`` outside harness/; it may only go.
+FLIGHT_LOOP_BUILT_OUTSIDE_HARNESS = {"backends/bench.py"}
+
+
+def test_ARCH_016_flight_loops_are_built_in_harness_only():
+    """``FlightLoop(`` in the packages and the benchmarks (tests excluded: they build loops to test it)."""
+    places = {}
+    for f in [g for pkg in PACKAGES for g in _files(pkg)] + sorted((ROOT / "benchmarks").glob("*.py")):
+        rel = f.relative_to(ROOT).as_posix()
+        lines = list(_constructions(f, "FlightLoop"))
+        if lines and not rel.startswith("harness/"):
+            places[rel] = lines
+    assert set(places) <= FLIGHT_LOOP_BUILT_OUTSIDE_HARNESS, places
+    assert set(places) == FLIGHT_LOOP_BUILT_OUTSIDE_HARNESS, "built in harness now: drop it from the list"
+    assert any(True for f in _files("harness") for _ in _constructions(f, "FlightLoop"))
+
+
+def test_ARCH_017_tools_modules_are_under_400_lines():
+    long = {f.name: n for f in _files("tools") if (n := len(f.read_text().splitlines())) >= 400}
+    assert not long, long
+
+
+def _exit_mappings(path):
+    """``except`` clauses that turn an exception into an exit status: their body returns or exits with
+    an ``ExitCode`` member, an exception's ``exit_code`` or ``sys.exit(...)``. A ``KeyboardInterrupt``
+    clause is not one: a stop signal's status is the signal's (tools.signals), not an error's. A
+    command returning a result's status (replay's 1 for differences) is no ``except`` clause."""
+    for node in ast.walk(ast.parse(path.read_text())):
+        if not isinstance(node, ast.ExceptHandler):
+            continue
+        t = node.type
+        names = [getattr(e, "id", getattr(e, "attr", "")) for e in (t.elts if isinstance(t, ast.Tuple) else [t])]
+        if names == ["KeyboardInterrupt"]:
+            continue
+        for sub in ast.walk(node):
+            exit_attr = isinstance(sub, ast.Attribute) and (sub.attr == "exit_code"
+                                                            or getattr(sub.value, "id", "") == "ExitCode")
+            if exit_attr or isinstance(sub, ast.Call) and getattr(sub.func, "attr", "") == "exit":
+                yield node.lineno
+                break
+
+
+def test_ARCH_018_errors_map_to_exit_codes_only_in_cli_main(tmp_path):
+    bad = [f"{f.relative_to(ROOT)}:{line}" for pkg in PACKAGES for f in _files(pkg)
+           if f.relative_to(ROOT).as_posix() != "tools/cli.py" for line in _exit_mappings(f)]
+    assert not bad, bad
+    assert list(_exit_mappings(ROOT / "tools" / "cli.py")), "cli.main maps the errors"
+    # the rule has teeth: a command's own mapping is found
+    sample = tmp_path / "command.py"
+    sample.write_text("def main(a):\n    try:\n        run(a)\n    except LogError as e:\n"
+                      "        print(e)\n        return ExitCode.BAD_INPUT\n    except KeyboardInterrupt:\n"
+                      "        return stop.exit_code()\n")
+    assert list(_exit_mappings(sample)) == [4]
+
+
+def test_ARCH_019_flight_telemetry_imports_stdlib_and_fsw_only():
+    bad = []
+    for f in _files("fsw/telemetry"):
+        for mod, line in _imports(f):
+            own = _own(mod) if mod != "<relative>" else ["<relative>"]
+            if not (own is None and _stdlib(mod) or own is not None and own[0] == "fsw"):
+                bad.append(f"{f.relative_to(ROOT)}:{line} imports {mod}")
+    assert not bad, bad

@@ -99,10 +99,10 @@ def _coast_series(t_end_s: float = 20.0):
 
 
 def test_WAF_003_bench_coastdown_figure_says_measured_and_stays_within_the_data(tmp_path, figures):
-    from rwdither.tools import bench as tb
+    from rwdither.tools import bench_plots as tb
     t, w, tr, m = _coast_series()
     args = argparse.Namespace(experiment="coastdown")
-    made = tb._figures({"loop": object(), "series": (t, w, tr, m)}, FLIGHT, args, tmp_path)
+    made = tb.figures({"loop": object(), "series": (t, w, tr, m)}, FLIGHT, args, tmp_path)
     assert made == [str(tmp_path / "bench_coastdown.png")]
     fig = figures[-1]
     labels = [lbl for a in fig.axes for lbl in a.get_legend_handles_labels()[1]]
@@ -124,13 +124,13 @@ def _line_keys(ax):
 
 
 def test_WAF_004_bench_reversal_cases_that_coincide_stay_apart(tmp_path, figures):
-    from rwdither.tools import bench as tb
+    from rwdither.tools import bench_plots as tb
     ramp = np.linspace(0.5, -2.0, 400)
     loops = {"uncompensated": _Phase(np.linspace(0.5, -0.5, 400)), "offset": _Phase(ramp),
              "offset_dither": _Phase(ramp)}
     cases = {k: {"stuck_s": 0.1} for k in loops}
     res = {"loop": loops, "metrics": {"cases": cases}}
-    tb._figures(res, FLIGHT, argparse.Namespace(experiment="reversal"), tmp_path)
+    tb.figures(res, FLIGHT, argparse.Namespace(experiment="reversal"), tmp_path)
     fig = figures[-1]
     for ax in fig.axes:
         keys = _line_keys(ax)

@@ -284,39 +284,6 @@ def _table(res: IdentResult) -> str:
     return "\n".join(lines)
 
 
-def _plot(res: IdentResult, path: str, title: str) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    m = res.model
-    t = m["t_s"]
-    has_t = "torque_nm" in res.residuals
-    fig, ax = plt.subplots(4 if has_t else 2, 1, figsize=(9, 10 if has_t else 5.5), sharex=True)
-    ax = np.atleast_1d(ax)
-    ax[0].plot(t, m["rate_meas_rad_s"], ".", ms=2, label="measured")
-    ax[0].plot(t, m["rate_rad_s"], "-", lw=1, label="model")
-    ax[0].set_ylabel("rate [rad/s]")
-    ax[0].legend(loc="upper right")
-    i = 1
-    if has_t:
-        meas = m["reaction_torque_nm"] + res.residuals["torque_nm"]
-        ax[1].plot(t, meas, ".", ms=2, label="measured")
-        ax[1].plot(t, m["reaction_torque_nm"], "-", lw=1, label="model")
-        ax[1].set_ylabel("reaction torque [N-m]")
-        ax[1].legend(loc="upper right")
-        ax[2].plot(t, res.residuals["torque_nm"], ".", ms=2)
-        ax[2].set_ylabel("torque residual [N-m]")
-        i = 3
-    ax[i].plot(t, res.residuals["rate_rad_s"], ".", ms=2)
-    ax[i].set_ylabel("rate residual [rad/s]")
-    ax[-1].set_xlabel("t [s] from the first sample")
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
 def _write_config(cfg, res: IdentResult, out: str, source: str) -> None:
     raw = copy.deepcopy(cfg.raw)
     wheel = raw["wheel"]
@@ -338,51 +305,45 @@ def _write_config(cfg, res: IdentResult, out: str, source: str) -> None:
 
 def run(args) -> int:
     prog = "rwdither identify"
-    try:
-        fit = [f.strip() for f in args.fit.split(",") if f.strip()]
-        bad = [f for f in fit if f not in ALL_PARAMS]
-        if bad or not fit:
-            print(f"{prog}: --fit {args.fit!r}: choose from {', '.join(ALL_PARAMS)}", file=sys.stderr)
-            return ExitCode.BAD_INPUT
-        # the outputs checked before the fit: a bad path fails now, not after it (UsageError, exit 2)
-        from rwdither.tools.cliutil import output_file
-        for target, option in ((args.write_config, "--write-config"), (args.plot, "--plot")):
-            if target:
-                output_file(target, option, overwrite=True, protect=[args.log, args.config])
-        data, kind = _load_any(args.log)
-        notes: list[str] = []
-        if kind == "log" and _flight_wheels(data):
-            cfg, cfg_source = _pick_config(args, data.meta)
-            inp, cols, notes = _flight_inputs(data, args.wheel, cfg, args.window)
-            t, rate, torque, motor = inp["t"], inp["rate"], inp["torque"], inp["motor"]
-            extra = {"dither": inp["dither"], "motor_torque_at_sample_nm": inp["motor_at"]}
+    # a bad log, bad data or a bad config raises: tools.cli.main prints its one line (exit 2)
+    fit = [f.strip() for f in args.fit.split(",") if f.strip()]
+    bad = [f for f in fit if f not in ALL_PARAMS]
+    if bad or not fit:
+        print(f"{prog}: --fit {args.fit!r}: choose from {', '.join(ALL_PARAMS)}", file=sys.stderr)
+        return ExitCode.BAD_INPUT
+    # the outputs checked before the fit: a bad path fails now, not after it (UsageError, exit 2)
+    from rwdither.tools.cliutil import output_file
+    for target, option in ((args.write_config, "--write-config"), (args.plot, "--plot")):
+        if target:
+            output_file(target, option, overwrite=True, protect=[args.log, args.config])
+    data, kind = _load_any(args.log)
+    notes: list[str] = []
+    if kind == "log" and _flight_wheels(data):
+        cfg, cfg_source = _pick_config(args, data.meta)
+        inp, cols, notes = _flight_inputs(data, args.wheel, cfg, args.window)
+        t, rate, torque, motor = inp["t"], inp["rate"], inp["torque"], inp["motor"]
+        extra = {"dither": inp["dither"], "motor_torque_at_sample_nm": inp["motor_at"]}
+    else:
+        cols = _columns(data, kind, args.wheel)
+        _no_hr_dither(data, data.meta)
+        cfg, cfg_source = _pick_config(args, data.meta)
+        sel = _window(args.window, data[cols["t"]])
+        t = data[cols["t"]][sel]
+        if cols["rate"] is None:
+            rate = (data[cols["counts"]][sel], data[cols["sign"]][sel], cfg.tach_format())
         else:
-            cols = _columns(data, kind, args.wheel)
-            _no_hr_dither(data, data.meta)
-            cfg, cfg_source = _pick_config(args, data.meta)
-            sel = _window(args.window, data[cols["t"]])
-            t = data[cols["t"]][sel]
-            if cols["rate"] is None:
-                rate = (data[cols["counts"]][sel], data[cols["sign"]][sel], cfg.tach_format())
-            else:
-                rate = data[cols["rate"]][sel]
-            torque = data[cols["torque"]][sel] if cols["torque"] else None
-            motor = data[cols["motor"]][sel] if cols["motor"] else None
-            if motor is None:
-                notes.append("no motor_torque_nm column: motor torque taken as zero (a coast-down)")
-            extra = {}
-        try:
-            res = identify(t, rate, torque, motor, cfg.wheel, fit, **extra)
-        except IdentError as e:
-            raise IdentError(f"{args.log}: {e}"
-                             + ("" if args.wheel is None else f" (wheel {args.wheel})")) from None
-        res.notes.extend(notes)
-    except (LogError, IdentError) as e:
-        print(f"{prog}: {e}", file=sys.stderr)
-        return ExitCode.BAD_INPUT
-    except ConfigError as e:
-        print(f"{prog}: config error: {e}", file=sys.stderr)
-        return ExitCode.BAD_INPUT
+            rate = data[cols["rate"]][sel]
+        torque = data[cols["torque"]][sel] if cols["torque"] else None
+        motor = data[cols["motor"]][sel] if cols["motor"] else None
+        if motor is None:
+            notes.append("no motor_torque_nm column: motor torque taken as zero (a coast-down)")
+        extra = {}
+    try:
+        res = identify(t, rate, torque, motor, cfg.wheel, fit, **extra)
+    except IdentError as e:
+        raise IdentError(f"{args.log}: {e}"
+                         + ("" if args.wheel is None else f" (wheel {args.wheel})")) from None
+    res.notes.extend(notes)
     for w in data.warnings:
         print(f"{prog}: warning: {w}", file=sys.stderr)
     # the results first: a file that then fails to be written leaves them on stdout
@@ -397,12 +358,12 @@ def run(args) -> int:
         print(_table(res))
     sys.stdout.flush()
     if args.plot:
-        _plot(res, args.plot, f"{Path(args.log).name}"
+        from rwdither.tools import identify_plots
+        identify_plots.plot(res, args.plot, f"{Path(args.log).name}"
               + ("" if args.wheel is None else f" wheel {args.wheel}"))
     if args.write_config:
         try:
             _write_config(cfg, res, args.write_config, Path(args.log).name)
         except ConfigError as e:
-            print(f"{prog}: identified values do not make a valid config: {e}", file=sys.stderr)
-            return ExitCode.BAD_INPUT
+            raise IdentError(f"identified values do not make a valid config: {e}") from None
     return 0
