@@ -13,7 +13,7 @@ from pathlib import Path
 from rwdither.drivers.base import DriverError
 from rwdither.fsw import config as cfgmod
 from rwdither.fsw.config import ConfigError, build_table
-from rwdither.fsw.errors import ExitCode
+from rwdither.fsw.errors import BenchFault, ExitCode
 from rwdither.fsw.interfaces import Mode
 from rwdither.harness import bench as hb
 from rwdither.harness import sensors
@@ -266,13 +266,13 @@ def main(args) -> int:
     if lost is not None:
         where = next((lp.phase for lp in [*cal_loops, *loops] if lp.backend_fault is not None), "-")
         kind = "device lost" if lost in hb.LOST_FAULTS else "the run ended in a fault: backend fault"
-        print(f"rwdither bench: {kind}: {lost} in phase {where!r}; the experiment ended there (torque zeroed, "
-              f"drive disabled; metrics not measured); logs: {', '.join(all_logs) or 'none'}", file=sys.stderr)
-        return ExitCode.DEVICE_ERROR if lost in hb.LOST_FAULTS else ExitCode.FAULT
+        msg = (f"{kind}: {lost} in phase {where!r}; the experiment ended there (torque zeroed, "
+               f"drive disabled; metrics not measured); logs: {', '.join(all_logs) or 'none'}")
+        # the metrics are printed; cli.main says the one line and maps the error to its exit code
+        raise DriverError(msg) if lost in hb.LOST_FAULTS else BenchFault(msg)
     if safe or metrics.get("faults"):
-        print(f"rwdither bench: the run ended in a fault ({metrics.get('faults', 0)} faulted cycles; SAFE in: "
-              f"{', '.join(safe) or '-'})", file=sys.stderr)
-        return ExitCode.FAULT
+        raise BenchFault(f"the run ended in a fault ({metrics.get('faults', 0)} faulted cycles; SAFE in: "
+                         f"{', '.join(safe) or '-'})")
     return 0
 
 
