@@ -41,3 +41,27 @@ def test_CLI_025_the_tests_write_no_cache_where_they_run(tmp_path):
     assert r.returncode == 0, r.stdout + r.stderr
     assert not (proj / ".hypothesis").exists() and not (proj / ".pytest_cache").exists()
     assert not (proj / "tests" / ".hypothesis").exists()
+
+
+def test_TLM_LOG_008_a_status_beyond_64_bits_is_logged_as_rejected_and_reads_back(tmp_path):
+    """A sample status the log cannot hold (an integer beyond int64) is written as ERROR, so the log
+    the recorder wrote reads back (the reader refuses out-of-range integers)."""
+    from rwdither.fsw import config
+    from rwdither.fsw.app import FlightSoftware, FlightTables
+    from rwdither.fsw.interfaces import AttitudeSample, CycleInputs, SampleStatus, TachSample, TorqueSample
+    from rwdither.fsw.telemetry.channels import record_columns
+    from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta
+    from rwdither.fsw.telemetry.recorder import record_row
+    from rwdither.ground.logs import read_log
+    cfg = config.load()
+    fsw = FlightSoftware(FlightTables.from_config(cfg), 3)
+    inp = CycleInputs(0.0, [TachSample(0.0, 3, 0, 1)] * 3,
+                      AttitudeSample(0.0, (0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0), 0, status=2 ** 63),
+                      TorqueSample(0.0, 0.0, 0, status=2 ** 64))
+    row = record_row(inp, fsw.step(inp), 3)
+    cols = dict(zip(record_columns(3), row, strict=True))
+    assert cols["att_status"] == int(SampleStatus.ERROR) and cols["torque_sensor_status"] == int(SampleStatus.ERROR)
+    p = tmp_path / "r.log.csv"
+    with TelemetryLogWriter(p, make_meta(cfg, kind="sim"), record_columns(3)) as w:
+        w.write_row(row)
+    assert read_log(p).data["att_status"][0] == int(SampleStatus.ERROR)

@@ -62,7 +62,7 @@ def _torque_row(tq) -> tuple:
     t, seq, v, st = tq.t_s, tq.seq, tq.torque_nm, tq.status
     if type(t) is float and type(v) is float and t - t == 0.0 and v - v == 0.0 and type(seq) is int \
             and _I64_MIN <= seq <= _I64_MAX:
-        return (t, seq, v, st if type(st) is int else _i(st, _ERROR))
+        return (t, seq, v, st if type(st) is int and _I64_MIN <= st <= _I64_MAX else _i(st, _ERROR))
     r = (_f(t, -1.0), _i(seq, -1), _f(v, 0.0), _i(st, _ERROR))
     if r[0] != t or r[1] != seq or r[2] != v or type(seq) is bool:
         r = r[:3] + (_ERROR,)                 # a value replaced: the sample is logged as rejected
@@ -92,7 +92,8 @@ def record_row(inp: CycleInputs, out: CycleOutputs, n_wheels: int) -> tuple:
         try:
             x = att.t_s + q[0] + q[1] + q[2] + q[3] + w[0] + w[1] + w[2]
             plain = type(x) is float and x - x == 0.0 and type(att.seq) is int and \
-                _I64_MIN <= att.seq <= _I64_MAX and type(st) in (int, SampleStatus) and len(q) == 4 and len(w) == 3
+                _I64_MIN <= att.seq <= _I64_MAX and type(st) in (int, SampleStatus) and _I64_MIN <= st <= _I64_MAX \
+                and len(q) == 4 and len(w) == 3
         except (TypeError, OverflowError, IndexError, KeyError):
             plain = False
         a = (att.t_s, att.seq, int(st), q[0], q[1], q[2], q[3], w[0], w[1], w[2]) if plain else _attitude_row(att)
