@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import logging
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -540,7 +540,3 @@ class HilBackend:
                      brate=brate[None, :], wrate=wrate[None, :], wmean=wm[None, :], trm=st[:, 6:9].copy(),
                      modal=modal, cmd=cmd)
         self.samples.append(tr_mean)
-
-
-def phases_of(rig: Any) -> Sequence[BenchPhase]:
-    return list(rig.loops or [])
