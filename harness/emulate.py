@@ -22,7 +22,6 @@ serial side only while the channel is open.
 """
 from __future__ import annotations
 
-import argparse
 import logging
 import math
 import os
@@ -340,24 +339,78 @@ def serial_link_settings(baudrate: int) -> dict[str, float]:
                      f"{1e3 / slowest:.0f} ms period ({slowest:g} Hz, the slowest poll)")
 
 
-def parse_baudrate(text: str) -> int:
-    """``--baudrate``: a whole number of baud that the backend accepts and a bench poll fits."""
+def describe_fault(spec) -> str:
+    """A ``FaultSpec`` as the ``--fault`` token that makes it (fields at their defaults left out)."""
+    parts = [spec.kind.value]
+    if spec.start_s:
+        parts.append(f"start_s={spec.start_s:g}")
+    if math.isfinite(spec.end_s):
+        parts.append(f"end_s={spec.end_s:g}")
+    if spec.count is not None:
+        parts.append(f"count={spec.count}")
+    if spec.delay_s:
+        parts.append(f"delay_s={spec.delay_s:g}")
+    if spec.commands is not None:
+        parts.append("commands=" + ",".join(spec.commands))
+    return ":".join(parts)
+
+
+def bench_config(wheel_bus: str, port: str, torque_port: str | None, can_section: dict[str, Any],
+                 torque_limit_nm: float | None = None, baudrate: int = SERIAL_BAUDRATE,
+                 torque_section: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The bench config mapping that connects to this emulator (``baudrate``: the serial wheel's
+    link; below ~80 kbaud it also sets the poll rate and reply timeout that fit it;
+    ``torque_section``: the emulated sensor's ``torque_sensor`` section, else a native sensor on
+    ``torque_port``)."""
+    out: dict[str, Any] = {"bench": {"wheel_bus": wheel_bus}}
+    if wheel_bus == "can":
+        out["can"] = can_section
+    else:
+        out["serial_wheel"] = {"port": port, "baudrate": int(baudrate), **serial_link_settings(int(baudrate))}
+        if torque_limit_nm is not None:
+            # the wheel's motor limit; a pty and two processes in between: a relaxed silence timeout
+            out["serial_wheel"].update({"torque_limit_nm": float(torque_limit_nm), "silent_timeout_s": 0.5,
+                                        "max_consecutive_errors": 10})
+    if torque_section is not None:
+        out["torque_sensor"] = dict(torque_section)
+    elif torque_port is not None:
+        out["torque_sensor"] = {"port": torque_port, "baudrate": 115200}
+    return out
+
+
+def _start_torque_sensor(source, kind: str = "native", can_channel: str | None = None):
+    """The emulated sensor of ``kind`` (``harness.sensors``), sampling in real time at 100 Hz:
+    (device, its config section), or (None, None) if it cannot be emulated here."""
+    from rwdither.harness import sensors
+    try:
+        emu = sensors.emulate(kind, sensors.EmulatorContext(source=source, rate_hz=100.0, noise_nm=0.0, seed=1,
+                                                            lockstep=False, can_channel=can_channel))
+    except ImportError as e:
+        print(f"note: no torque sensor emulated ({e})", flush=True)
+        return None, None
+    emu.device.start()
+    return emu.device, emu.section
+
+
+def baudrate_value(text: str) -> int:
+    """``--baudrate``: a whole number of baud that the backend accepts and a bench poll fits (else
+    ValueError naming the text)."""
     try:
         n = int(text.strip(), 10)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: not a whole number of baud") from None
+        raise ValueError(f"{text!r}: not a whole number of baud") from None
     lo, hi = _baudrate_bounds()
     if not lo <= n <= hi:
-        raise argparse.ArgumentTypeError(f"{text!r}: must be {lo}..{hi} baud")
+        raise ValueError(f"{text!r}: must be {lo}..{hi} baud")
     try:
         serial_link_settings(n)
     except ValueError as e:
-        raise argparse.ArgumentTypeError(f"{text!r}: {e}") from None
+        raise ValueError(f"{text!r}: {e}") from None
     return n
 
 
-def parse_fault(token: str):
-    """``--fault KIND[:NAME=VALUE...]`` -> ``sim.nsp_wheel_device.FaultSpec``.
+def fault_spec(token: str):
+    """``--fault KIND[:NAME=VALUE...]`` -> ``sim.nsp_wheel_device.FaultSpec`` (ValueError naming the token).
 
     KIND is a ``FaultKind`` value; the NAMEs are the ``FaultSpec`` fields: ``start_s`` and
     ``end_s`` (device seconds since the emulator started), ``count`` (requests affected),
@@ -369,8 +422,8 @@ def parse_fault(token: str):
     from rwdither.drivers.nsp import NspTable
     from rwdither.sim.nsp_wheel_device import FaultKind, FaultSpec
 
-    def bad(msg: str) -> argparse.ArgumentTypeError:
-        return argparse.ArgumentTypeError(f"{token!r}: {msg}")
+    def bad(msg: str) -> ValueError:
+        return ValueError(f"{token!r}: {msg}")
 
     kinds = [k.value for k in FaultKind]
     names = [f.name for f in fields(FaultSpec) if f.name != "kind"]
@@ -426,60 +479,7 @@ def parse_fault(token: str):
     return FaultSpec(kind, **kw)
 
 
-def describe_fault(spec) -> str:
-    """A ``FaultSpec`` as the ``--fault`` token that makes it (fields at their defaults left out)."""
-    parts = [spec.kind.value]
-    if spec.start_s:
-        parts.append(f"start_s={spec.start_s:g}")
-    if math.isfinite(spec.end_s):
-        parts.append(f"end_s={spec.end_s:g}")
-    if spec.count is not None:
-        parts.append(f"count={spec.count}")
-    if spec.delay_s:
-        parts.append(f"delay_s={spec.delay_s:g}")
-    if spec.commands is not None:
-        parts.append("commands=" + ",".join(spec.commands))
-    return ":".join(parts)
-
-
-def bench_config(wheel_bus: str, port: str, torque_port: str | None, can_section: dict[str, Any],
-                 torque_limit_nm: float | None = None, baudrate: int = SERIAL_BAUDRATE,
-                 torque_section: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The bench config mapping that connects to this emulator (``baudrate``: the serial wheel's
-    link; below ~80 kbaud it also sets the poll rate and reply timeout that fit it;
-    ``torque_section``: the emulated sensor's ``torque_sensor`` section, else a native sensor on
-    ``torque_port``)."""
-    out: dict[str, Any] = {"bench": {"wheel_bus": wheel_bus}}
-    if wheel_bus == "can":
-        out["can"] = can_section
-    else:
-        out["serial_wheel"] = {"port": port, "baudrate": int(baudrate), **serial_link_settings(int(baudrate))}
-        if torque_limit_nm is not None:
-            # the wheel's motor limit; a pty and two processes in between: a relaxed silence timeout
-            out["serial_wheel"].update({"torque_limit_nm": float(torque_limit_nm), "silent_timeout_s": 0.5,
-                                        "max_consecutive_errors": 10})
-    if torque_section is not None:
-        out["torque_sensor"] = dict(torque_section)
-    elif torque_port is not None:
-        out["torque_sensor"] = {"port": torque_port, "baudrate": 115200}
-    return out
-
-
-def _start_torque_sensor(source, kind: str = "native", can_channel: str | None = None):
-    """The emulated sensor of ``kind`` (``harness.sensors``), sampling in real time at 100 Hz:
-    (device, its config section), or (None, None) if it cannot be emulated here."""
-    from rwdither.harness import sensors
-    try:
-        emu = sensors.emulate(kind, sensors.EmulatorContext(source=source, rate_hz=100.0, noise_nm=0.0, seed=1,
-                                                            lockstep=False, can_channel=can_channel))
-    except ImportError as e:
-        print(f"note: no torque sensor emulated ({e})", flush=True)
-        return None, None
-    emu.device.start()
-    return emu.device, emu.section
-
-
-def run(args: argparse.Namespace) -> int:
+def run(args: Any) -> int:
 
     from rwdither.drivers.canopen_wheel import can_params
     from rwdither.fsw import config

@@ -12,7 +12,6 @@ Every driver has the surface of ``drivers.serial_sensor.SerialTorqueSensor``: ``
 """
 from __future__ import annotations
 
-import argparse
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -75,13 +74,6 @@ def get(name: str, path: str = "torque_sensor.kind") -> SensorKind:
     if k is None:
         raise ConfigError(f"{path}: sensor kind {name!r} is not available (kinds: {', '.join(KINDS)})")
     return k
-
-
-def kind_arg(text: str) -> str:
-    """argparse ``type=`` for ``--sensor KIND``."""
-    if text not in KINDS:
-        raise argparse.ArgumentTypeError(f"sensor kind {text!r} is not available (kinds: {', '.join(KINDS)})")
-    return text
 
 
 def split(section: Mapping[str, Any], path: str = "torque_sensor") -> tuple[SensorKind, dict]:

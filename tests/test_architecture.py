@@ -305,7 +305,7 @@ def test_ARCH_014_every_loop_backend_lives_in_backends():
 
 #: harness modules that still parse command-line values (argparse ``type=`` helpers and
 #: ``emulate.run(args)``): the emulators' options belong in tools/emulate.py. The list may only shrink.
-HARNESS_ARGPARSE_LEFT = {"harness/emulate.py", "harness/sensors.py"}
+HARNESS_ARGPARSE_LEFT: set[str] = set()
 
 
 def test_ARCH_015_harness_has_no_argparse():

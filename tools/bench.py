@@ -30,7 +30,17 @@ from rwdither.harness.bench import (
 )
 from rwdither.harness.calibration import calibrate
 from rwdither.tools import bench_plots
-from rwdither.tools.cliutil import dumps, fmt_value, held_log_records, input_file, number, out_dir, output_file, release
+from rwdither.tools.cliutil import (
+    dumps,
+    fmt_value,
+    held_log_records,
+    input_file,
+    number,
+    out_dir,
+    output_file,
+    release,
+    sensor_kind_arg,
+)
 from rwdither.tools.signals import EXIT_CODES, deferred, signal_name, stop_signals
 
 
@@ -55,7 +65,7 @@ def register(sub) -> None:
     p.add_argument("--emulated", choices=("can", "serial"), help="lockstep against an in-process emulator")
     p.add_argument("--eds", metavar="FILE", default=None,
                    help="--emulated can: the drive's EDS; the emulated drive presents it with its defaults")
-    p.add_argument("--sensor", type=sensors.kind_arg, default=None, metavar="KIND",
+    p.add_argument("--sensor", type=sensor_kind_arg, default=None, metavar="KIND",
                    help=f"with --emulated: the emulated torque sensor's kind ({', '.join(sensors.names())}; "
                         f"default {sensors.DEFAULT_KIND}); a real bench reads torque_sensor.kind from its config")
     p.add_argument("--out", default="rwdither-out",

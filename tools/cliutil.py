@@ -163,3 +163,13 @@ def release(records: list[logging.LogRecord]) -> None:
     """Emit held records as if they had not been held."""
     for r in records:
         logging.getLogger(r.name).handle(r)
+
+
+def sensor_kind_arg(text: str) -> str:
+    """argparse ``type=`` for ``--sensor KIND`` (the kinds ``harness.sensors`` registers)."""
+    import argparse
+
+    from rwdither.harness.sensors import KINDS
+    if text not in KINDS:
+        raise argparse.ArgumentTypeError(f"sensor kind {text!r} is not available (kinds: {', '.join(KINDS)})")
+    return text

@@ -4,17 +4,20 @@ The command line; the emulators and their composition are in ``rwdither.harness.
 """
 from __future__ import annotations
 
+import argparse
+
 from rwdither.harness import sensors
 from rwdither.harness.emulate import (  # noqa: F401
     SERIAL_BAUDRATE,
     SlcanBridge,
+    baudrate_value,
     bench_config,
     describe_fault,
-    parse_baudrate,
-    parse_fault,
+    fault_spec,
     run,
     serial_link_settings,
 )
+from rwdither.tools.cliutil import sensor_kind_arg
 
 
 def register(subparsers) -> None:
@@ -38,7 +41,7 @@ def register(subparsers) -> None:
                         "e.g. --fault delay:0.03 --fault nack:start_s=5:count=3 --fault stuck:start_s=10")
     p.add_argument("--eds", default=None, metavar="FILE",
                    help="CAN wheel: the drive's EDS; the emulated drive presents it with its defaults")
-    p.add_argument("--sensor", type=sensors.kind_arg, default=sensors.DEFAULT_KIND, metavar="KIND",
+    p.add_argument("--sensor", type=sensor_kind_arg, default=sensors.DEFAULT_KIND, metavar="KIND",
                    help=f"the torque sensor's kind: {', '.join(sensors.names())} (default {sensors.DEFAULT_KIND})")
     p.add_argument("--write-config", default=None, metavar="FILE", help="write a bench config that connects here")
     p.add_argument("--duration", type=float, default=0.0,
@@ -64,3 +67,19 @@ def main(args) -> int:
         # the bench config of the previous emulator run is replaced: its pty paths are stale
         output_file(args.write_config, "--write-config", overwrite=True, protect=[args.config])
     return run(args)
+
+
+def parse_baudrate(text: str) -> int:
+    """argparse ``type=`` for ``--baudrate`` (``harness.emulate.baudrate_value``)."""
+    try:
+        return baudrate_value(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def parse_fault(token: str):
+    """argparse ``type=`` for ``--fault KIND[:NAME=VALUE...]`` (``harness.emulate.fault_spec``)."""
+    try:
+        return fault_spec(token)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
