@@ -245,3 +245,26 @@ def test_sim_stopped_while_drawing_reaps_the_figure_child(tmp_path, sig):
     (line,) = _stop_lines(stderr, "sim")
     assert f"({sig.name}) while drawing the figures" in line, stderr
     assert kids and not _none_alive(kids, timeout_s=2.0), "the figure child left running"
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+def test_a_stop_whose_raise_was_swallowed_is_raised_at_the_next_check():
+    """A SIGTERM that lands inside code that ignores exceptions (here a ``__del__``; in CI it was the
+    Dask garbage-collector callback) loses the handler's ``KeyboardInterrupt``: ``check()`` raises it
+    again, so the command still stops at its next progress step."""
+    from rwdither.tools.signals import stop_signals
+
+    class Finalized:
+        def __del__(self):
+            signal.raise_signal(signal.SIGTERM)   # the handler runs here; its raise is "ignored"
+            for _ in range(10):                   # the eval loop's next check runs the handler here
+                pass
+
+    with stop_signals() as stop:
+        stop.check()                              # no signal yet: nothing raised
+        obj = Finalized()
+        del obj                                   # prints "Exception ignored in ... __del__"
+        assert stop.signum == signal.SIGTERM
+        with pytest.raises(KeyboardInterrupt, match="SIGTERM"):
+            stop.check()
+    assert stop.exit_code() == ExitCode.TERMINATED

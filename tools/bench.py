@@ -186,6 +186,7 @@ def main(args) -> int:
     from rwdither.tools.progress import Progress
     bar = Progress(f"bench {args.experiment}", None, unit="s")
     state = {"phase": None, "base": 0.0, "last": 0.0}
+    stops: list = []                      # the run's StopSignal, once its block is entered
 
     def prog(s: dict) -> None:
         # one counter of bench seconds over all phases; the phase's state beside it
@@ -196,12 +197,15 @@ def main(args) -> int:
         state["last"] = state["base"] + s["t_s"]
         bar.update_to(state["last"], phase=phase, rate=f"{s['rate_rad_s']:+.3f} rad/s",
                       torque=f"{s['torque_nm'] * 1e3:+.2f} mN-m", mode=s["mode"], fault=s["fault"] or "-")
+        for st in stops:
+            st.check()                    # a stop whose own raise was lost (tools.signals.StopSignal.check)
     res = None
     calibration = None
     device_error = None
     stopped: int | None = None            # the signal that stopped the run (SIGINT, SIGTERM, SIGHUP)
     logs: list[str] = []
     with stop_signals() as stop, hb.throttled_warnings():
+        stops.append(stop)
         try:
             # a device that fails to start is the one `device error` line below, not its log lines too
             with held_log_records() as held:

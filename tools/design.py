@@ -169,7 +169,7 @@ def main(args) -> int:
                 res = dz.design(cfg, disp, n=args.n, trials=args.trials, generation=args.generation,
                                 objective=args.objective, seed=args.seed, client=client, start=not args.no_start,
                                 seeds=[] if args.no_start else dz.KNOWN,
-                                progress=lambda s: print(s, file=sys.stderr))
+                                progress=lambda s: (print(s, file=sys.stderr), stop.check()))
         except KeyboardInterrupt as e:
             with deferred():            # the best so far, reported and written whole
                 return _report(args, cfg, disp, source, ident, getattr(e, "partial", None), workers,

@@ -149,8 +149,9 @@ def main(args) -> int:
                 workers = mc.n_workers_of(client)
                 mc.warm_up(client)
                 t0 = time.monotonic()
+                shown = Progress(f"montecarlo {len(raws)} case(s) x {args.n}")
                 rows = mc.execute(specs, client=client, batch=args.batch,
-                                  progress=Progress(f"montecarlo {len(raws)} case(s) x {args.n}"))
+                                  progress=lambda done, total: (shown(done, total), stop.check()))
         except KeyboardInterrupt as e:
             rows = getattr(e, "rows", [])
             with deferred():

@@ -37,6 +37,14 @@ class StopSignal:
     def exit_code(self) -> ExitCode:
         return EXIT_CODES[self.which()]
 
+    def check(self) -> None:
+        """Raise ``KeyboardInterrupt`` again if a stop signal came: the handler's own raise is lost
+        when the signal lands inside code that ignores exceptions (a garbage-collector callback, a
+        ``__del__``, a weakref finalizer: Python prints "Exception ignored" and runs on). Long work
+        calls this at each progress step, so such a stop still ends it there."""
+        if self.signum is not None:
+            raise KeyboardInterrupt(signal_name(self.signum))
+
 
 def signal_name(signum: int) -> str:
     return signal.Signals(signum).name

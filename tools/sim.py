@@ -131,7 +131,8 @@ def main(args) -> int:
         bar = Progress(f"sim {len(cases)} case(s)", base.scenario.duration_s, unit="s simulated")
         with stop_signals() as stop:      # Ctrl-C, SIGTERM, SIGHUP: stop, close (fsync) the logs, one line
             try:
-                results = simulation.run(cfgs, progress=bar, sinks=[[s] if s else [] for s in log_sinks])
+                results = simulation.run(cfgs, progress=lambda t, total: (bar(t, total), stop.check()),
+                                         sinks=[[s] if s else [] for s in log_sinks])
             except KeyboardInterrupt:
                 stopped = stop
         sim_wall = time.monotonic() - t0
