@@ -63,6 +63,7 @@ class CanBusParams:
     """The CAN wheel bus and the CiA 402 drive on it (config section ``can``)."""
 
     interface: str = text(doc="python-can interface: virtual, socketcan, slcan, pcan, ...")
+    profile: str = text(doc="the wheel product on the bus (harness.wheels, docs/wheels.md): cia402, oresat")
     channel: str = text(doc="python-can channel: vcan0, /dev/ttyACM0, PCAN_USBBUS1, ...")
     bitrate: int = integer(ge=10_000, le=1_000_000, doc="CAN bit rate, bit/s")
     node_id: int = integer(ge=1, le=127, doc="drive node id")
@@ -111,6 +112,7 @@ class CanBusParams:
 #: A complete ``can`` section for the emulated drive (``rwdither emulate``) on a virtual bus.
 DEFAULT_CAN: dict[str, Any] = {
     "interface": "virtual",
+    "profile": "cia402",
     "channel": "rwdither",
     "bitrate": 500_000,
     "node_id": 5,

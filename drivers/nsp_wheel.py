@@ -54,6 +54,8 @@ class SerialWheelParams:
     """Serial wheel link and supervision settings (validated table, section ``serial_wheel``)."""
 
     port: str = text(doc="pyserial URL: /dev/ttyUSB0, a pty path, socket://127.0.0.1:PORT, rfc2217://...")
+    profile: str = text(doc="the wheel product on the line (harness.wheels, docs/wheels.md): rw4-12, nrwa-t6, "
+                            "rwdither-nsp")
     baudrate: int = integer(ge=1200, le=4_000_000, doc="UART rate, 8N1")
     address: int = integer(ge=0, le=255, doc="NSP address of this wheel")
     poll_hz: float = num(ge=20, le=100, doc="poll cycle rate")
@@ -64,8 +66,8 @@ class SerialWheelParams:
     max_consecutive_errors: int = integer(ge=1, le=10_000, doc="failed cycles in a row -> fault 'errors'")
     silent_timeout_s: float = num(gt=0, doc="no byte from the wheel this long -> fault 'silent'")
 
-    DEFAULTS = {"baudrate": 115200, "address": 0x20, "poll_hz": 50.0, "reply_timeout_s": 0.008,
-                "max_consecutive_errors": 5, "silent_timeout_s": 0.1}
+    DEFAULTS = {"profile": "rwdither-nsp", "baudrate": 115200, "address": 0x20, "poll_hz": 50.0,
+                "reply_timeout_s": 0.008, "max_consecutive_errors": 5, "silent_timeout_s": 0.1}
 
     def validate(self, path: str) -> None:
         period = 1.0 / self.poll_hz

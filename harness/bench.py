@@ -250,9 +250,26 @@ class Rig:
                     self.sensor.stop()
 
 
+def _implemented(name: str) -> None:
+    """Refuse, in one line, a profile whose driver this build does not have."""
+    if name not in ("rwdither-nsp", "cia402"):
+        raise ConfigError(f"wheel profile {name}: no driver for it in this build")
+
+
+def _profile_of(raw: dict, bus: str) -> str:
+    """The bench config's wheel profile for ``bus`` (its section's ``profile``), checked."""
+    from rwdither.harness import wheels
+    key = "can" if bus == "can" else "serial_wheel"
+    section = raw.get(key)
+    name = wheels.profile(section.get("profile") if isinstance(section, dict) else None, bus, f"{key}.profile")
+    _implemented(name)
+    return name
+
+
 class RealRig(Rig):
     def __init__(self, bench: dict, out: Path) -> None:
         raw = bench["raw"]
+        self.wheel_profile = _profile_of(raw, bench["bench"].wheel_bus)
         fmt = bench["flight"].tach_format()
         self.clock = MonotonicClock()
         self.lockstep = False
@@ -290,15 +307,20 @@ class EmulatedRig(Rig):
     def __init__(self, flight: cfgmod.Config, wheel_bus: str = "can", *, sensor: bool = True,
                  sensor_noise_nm: float = 0.0, drive_hz: float | None = None, rate_rad_s: float = 0.0,
                  can_log_path: str = "", eds_path: str = "", sensor_kind: str = "native",
-                 sensor_gain: float = 1.0, sensor_offset_nm: float = 0.0) -> None:
+                 sensor_gain: float = 1.0, sensor_offset_nm: float = 0.0,
+                 wheel_profile: str | None = None) -> None:
         """``can_log_path``: raw CAN log of the emulated bus (``.asc``, ``.blf``, ...; '' = none).
         ``eds_path``: CAN: the EDS the emulated drive presents (with its defaults) and the driver
         reads ('' = the project's).
         ``sensor_kind``: the torque sensor's kind (``harness.sensors``); ``cia404`` is a CANopen node
         beside the drive on the CAN bus (``harness.cia404``).
         ``sensor_gain``, ``sensor_offset_nm``: the simulated sensor reports ``gain * T_r + offset``
-        (a reversed, mis-scaled or offset sensor for the calibration's tests)."""
-        from rwdither.harness import sensors
+        (a reversed, mis-scaled or offset sensor for the calibration's tests).
+        ``wheel_profile``: the wheel product emulated and driven (``harness.wheels``; None: the
+        bus's default)."""
+        from rwdither.harness import sensors, wheels
+        self.wheel_profile = wheels.profile(wheel_profile, wheel_bus, "--wheel")
+        _implemented(self.wheel_profile)
         sensors.get(sensor_kind, "sensor kind")
         if sensor_kind == "cia404" and wheel_bus != "can":
             raise ConfigError("sensor kind cia404: needs the CAN wheel bus")

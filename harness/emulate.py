@@ -357,11 +357,11 @@ def describe_fault(spec) -> str:
 
 def bench_config(wheel_bus: str, port: str, torque_port: str | None, can_section: dict[str, Any],
                  torque_limit_nm: float | None = None, baudrate: int = SERIAL_BAUDRATE,
-                 torque_section: dict[str, Any] | None = None) -> dict[str, Any]:
+                 torque_section: dict[str, Any] | None = None, profile: str | None = None) -> dict[str, Any]:
     """The bench config mapping that connects to this emulator (``baudrate``: the serial wheel's
     link; below ~80 kbaud it also sets the poll rate and reply timeout that fit it;
     ``torque_section``: the emulated sensor's ``torque_sensor`` section, else a native sensor on
-    ``torque_port``)."""
+    ``torque_port``; ``profile``: the wheel profile, written as the section's ``profile``)."""
     out: dict[str, Any] = {"bench": {"wheel_bus": wheel_bus}}
     if wheel_bus == "can":
         out["can"] = can_section
@@ -371,6 +371,8 @@ def bench_config(wheel_bus: str, port: str, torque_port: str | None, can_section
             # the wheel's motor limit; a pty and two processes in between: a relaxed silence timeout
             out["serial_wheel"].update({"torque_limit_nm": float(torque_limit_nm), "silent_timeout_s": 0.5,
                                         "max_consecutive_errors": 10})
+    if profile is not None:
+        out["can" if wheel_bus == "can" else "serial_wheel"]["profile"] = profile
     if torque_section is not None:
         out["torque_sensor"] = dict(torque_section)
     elif torque_port is not None:
@@ -494,6 +496,10 @@ def run(args: Any) -> int:
             verb = "apply" if len(extra) > 1 else "applies"
             print(f"rwdither emulate: {' and '.join(extra)} {verb} to --wheel-bus serial only", file=sys.stderr)
             return ExitCode.BAD_INPUT
+    from rwdither.harness import wheels
+    from rwdither.harness.bench import _implemented
+    profile = wheels.profile(getattr(args, "wheel", None), args.wheel_bus, "--wheel")
+    _implemented(profile)
     baudrate = getattr(args, "baudrate", None) or SERIAL_BAUDRATE
     faults = list(getattr(args, "fault", None) or [])
     cfg = config.load(args.config)
@@ -576,7 +582,7 @@ def run(args: Any) -> int:
         if args.write_config:
             doc = bench_config(args.wheel_bus, port, tport, dict(can_section),
                                torque_limit_nm=wheel_params.motor_torque_limit_nm, baudrate=baudrate,
-                               torque_section=tsec)
+                               torque_section=tsec, profile=profile)
             if node is not None:
                 from rwdither.harness.cia404 import emulated_section
                 # a pty and two processes in between (as for the drive): a relaxed silence bound

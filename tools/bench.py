@@ -16,7 +16,7 @@ from rwdither.fsw.config import ConfigError, build_table
 from rwdither.fsw.errors import BenchFault, ExitCode
 from rwdither.fsw.interfaces import Mode
 from rwdither.harness import bench as hb
-from rwdither.harness import sensors
+from rwdither.harness import sensors, wheels
 from rwdither.harness.bench import (
     EXPERIMENTS,
     START_RATE_RAD_S,
@@ -63,6 +63,10 @@ def register(sub) -> None:
                         "crossing (default 700)")
     p.add_argument("--case", default="offset_dither", help="zero-crossing: compensation case")
     p.add_argument("--emulated", choices=("can", "serial"), help="lockstep against an in-process emulator")
+    p.add_argument("--wheel", default=None, metavar="PROFILE",
+                   help="--emulated: the wheel product to emulate and drive (default: the config's "
+                        "serial_wheel.profile / can.profile, else rwdither-nsp on serial, cia402 on can); "
+                        "a real bench names it in its config")
     p.add_argument("--eds", metavar="FILE", default=None,
                    help="--emulated can: the drive's EDS; the emulated drive presents it with its defaults")
     p.add_argument("--sensor", type=sensor_kind_arg, default=None, metavar="KIND",
@@ -169,10 +173,17 @@ def main(args) -> int:
                                                              "flight": cfgmod.load(), "raw": {}}
         _check_args(args, bench["flight"])
         eds = getattr(args, "eds", None) or ((bench["raw"].get("can") or {}).get("eds") or "")
-        rig: Rig = EmulatedRig(bench["flight"], args.emulated,
+        section = bench["raw"].get("can" if args.emulated == "can" else "serial_wheel") or {}
+        profile = wheels.profile(getattr(args, "wheel", None) or section.get("profile"), args.emulated,
+                                 "--wheel" if getattr(args, "wheel", None) else
+                                 ("can.profile" if args.emulated == "can" else "serial_wheel.profile"))
+        rig: Rig = EmulatedRig(bench["flight"], args.emulated, wheel_profile=profile,
                                can_log_path=bench["bench"].can_log or str(out / "bench_can.asc"), eds_path=eds,
                                sensor_kind=getattr(args, "sensor", None) or sensors.DEFAULT_KIND)
     else:
+        if getattr(args, "wheel", None):
+            raise ConfigError("--wheel: applies to --emulated; a real bench names its wheel in its config "
+                              "(serial_wheel.profile, can.profile)")
         if getattr(args, "sensor", None):
             raise ConfigError("--sensor: applies to --emulated; a real bench takes torque_sensor.kind from its config")
         if not args.config:

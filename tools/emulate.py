@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import argparse
 
-from rwdither.harness import sensors
+from rwdither.harness import sensors, wheels
 from rwdither.harness.emulate import (  # noqa: F401
     SERIAL_BAUDRATE,
     SlcanBridge,
@@ -25,7 +25,11 @@ def register(subparsers) -> None:
         "emulate", help="emulate the bench hardware (CAN wheel drive behind an SLCAN pty, torque sensor pty)",
         description="Emulate the bench: a CiA 402 wheel drive behind an SLCAN adapter on a pty "
                     "(or an NSP serial wheel) and a reaction-torque sensor on a second pty.")
-    p.add_argument("--wheel-bus", choices=("can", "serial"), default="can")
+    p.add_argument("--wheel-bus", choices=("can", "serial"), default=None,
+                   help="the wheel's bus (default: the bus of --wheel, else can)")
+    p.add_argument("--wheel", default=None, metavar="PROFILE",
+                   help=f"the wheel product to emulate (default: rwdither-nsp on serial, cia402 on can): "
+                        f"{wheels.help_text()}")
     p.add_argument("--node-id", type=int, default=5, help="CANopen node id of the drive")
     p.add_argument("--cycle-hz", type=float, default=100.0, help="drive period until the master sets 0x1006")
     p.add_argument("--rate-rpm", type=float, default=0.0, help="initial wheel speed")
@@ -53,6 +57,7 @@ def register(subparsers) -> None:
 def main(args) -> int:
     """Check the arguments before anything starts (one line and exit 2), then emulate."""
     from rwdither.tools.cliutil import UsageError, input_file, number, output_file
+    resolve_wheel(args)
     number(args.cycle_hz, "--cycle-hz", lo=0.0, lo_open=True, hi=10000.0)
     number(args.rate_rpm, "--rate-rpm", lo=-20000.0, hi=20000.0)
     number(args.duration, "--duration", lo=0.0, hi=1e7)
@@ -83,3 +88,12 @@ def parse_fault(token: str):
         return fault_spec(token)
     except ValueError as e:
         raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def resolve_wheel(args) -> None:
+    """``--wheel`` and ``--wheel-bus`` made one choice: ``args.wheel_bus`` the bus, ``args.wheel``
+    the profile on it (a profile of the other bus than ``--wheel-bus`` names: one line, exit 2)."""
+    name = getattr(args, "wheel", None)
+    if args.wheel_bus is None:
+        args.wheel_bus = wheels.bus_of(name) if name in wheels.PROFILES else "can"
+    args.wheel = wheels.profile(name, args.wheel_bus, "--wheel")

@@ -1,0 +1,62 @@
+"""Wheel profiles: one per real product family, each naming the bus it speaks on.
+
+A profile is selected in the bench config (``serial_wheel.profile``, ``can.profile``) and on the
+command line (``--wheel PROFILE`` for ``rwdither emulate`` and ``rwdither bench --emulated``). The
+profile names the driver the bench builds and the emulator that speaks the same dialect byte for
+byte around the Dahl wheel model (docs/wheels.md has one section per profile).
+
+This module is the table of names: what each profile's driver and emulator are lives with the bus
+code that builds them (``harness.bench`` for the rigs, ``harness.emulate`` for ``rwdither emulate``),
+which asks ``profile()`` for a checked name.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from rwdither.fsw.config import ConfigError
+
+
+@dataclass(frozen=True)
+class WheelProfile:
+    name: str
+    bus: str            # "serial" | "can"
+    summary: str
+
+
+PROFILES: dict[str, WheelProfile] = {p.name: p for p in (
+    WheelProfile("rw4-12", "serial", "Rocket Lab (Sinclair) RW4-12, NSP per Software ICD E400281"),
+    WheelProfile("nrwa-t6", "serial", "NewSpace Systems NRWA-T6, NSP per its ICD"),
+    WheelProfile("rwdither-nsp", "serial", "this project's own NSP dialect (configs/nsp.yaml), for existing logs"),
+    WheelProfile("cia402", "can", "a CiA 402 drive described by its EDS"),
+    WheelProfile("oresat", "can", "the OreSat reaction wheel (CANopen, manufacturer objects 0x4000..)"),
+)}
+
+# the profile a bus gets when neither the config nor the command line names one
+DEFAULT_PROFILE = {"serial": "rwdither-nsp", "can": "cia402"}
+
+
+def names(bus: str | None = None) -> list[str]:
+    return [n for n, p in PROFILES.items() if bus is None or p.bus == bus]
+
+
+def profile(name: str | None, bus: str, where: str = "--wheel") -> str:
+    """``name`` checked for ``bus`` (None: the bus's default) -> the profile name; a ConfigError in
+    one line naming the choices otherwise."""
+    if name is None or name == "":
+        return DEFAULT_PROFILE[bus]
+    if not isinstance(name, str) or name not in PROFILES:
+        raise ConfigError(f"{where}: unknown wheel profile {name!r} (known: {', '.join(PROFILES)})")
+    p = PROFILES[name]
+    if p.bus != bus:
+        raise ConfigError(f"{where}: wheel profile {name!r} speaks {p.bus}, not {bus} "
+                          f"({bus} profiles: {', '.join(names(bus))})")
+    return name
+
+
+def bus_of(name: str) -> str:
+    """The bus the profile speaks on (``name`` must be a profile)."""
+    return PROFILES[name].bus
+
+
+def help_text() -> str:
+    return "; ".join(f"{p.name} ({p.bus}): {p.summary}" for p in PROFILES.values())

@@ -1,0 +1,60 @@
+"""Wheel profiles (harness.wheels): the names, the bus each speaks on, and how a profile is chosen on
+the command line and in the bench config."""
+from __future__ import annotations
+
+import argparse
+
+import pytest
+from rwdither.fsw.config import ConfigError
+from rwdither.harness import wheels
+
+
+def test_every_profile_names_its_bus_and_each_bus_has_a_default():
+    assert set(wheels.names("serial")) == {"rw4-12", "nrwa-t6", "rwdither-nsp"}
+    assert set(wheels.names("can")) == {"cia402", "oresat"}
+    for bus, name in wheels.DEFAULT_PROFILE.items():
+        assert wheels.bus_of(name) == bus
+
+
+@pytest.mark.parametrize("name,bus,msg", [
+    ("rw4-13", "serial", "unknown wheel profile 'rw4-13'"),
+    ("oresat", "serial", "speaks can, not serial"),
+    ("nrwa-t6", "can", "speaks serial, not can"),
+])
+def test_a_profile_of_the_wrong_bus_or_unknown_is_one_line(name, bus, msg):
+    with pytest.raises(ConfigError, match=msg) as e:
+        wheels.profile(name, bus, "serial_wheel.profile")
+    assert "\n" not in str(e.value) and str(e.value).startswith("serial_wheel.profile:")
+
+
+def test_emulate_wheel_option_picks_the_bus_and_refuses_a_contradiction():
+    from rwdither.tools.emulate import resolve_wheel
+    a = argparse.Namespace(wheel="oresat", wheel_bus=None)
+    resolve_wheel(a)
+    assert (a.wheel_bus, a.wheel) == ("can", "oresat")
+    a = argparse.Namespace(wheel=None, wheel_bus="serial")
+    resolve_wheel(a)
+    assert a.wheel == wheels.DEFAULT_PROFILE["serial"]
+    a = argparse.Namespace(wheel="rw4-12", wheel_bus="can")
+    with pytest.raises(ConfigError, match="speaks serial, not can"):
+        resolve_wheel(a)
+
+
+def test_the_bench_config_names_its_profile_and_the_params_keep_it():
+    from rwdither.drivers.canopen_wheel import can_params
+    from rwdither.drivers.nsp_wheel import SerialWheelParams
+    from rwdither.harness.emulate import bench_config
+    doc = bench_config("serial", "/dev/pts/3", None, {}, torque_limit_nm=0.5, profile="rwdither-nsp")
+    assert SerialWheelParams.from_mapping(doc["serial_wheel"]).profile == "rwdither-nsp"
+    doc = bench_config("can", "/dev/pts/3", None, {"channel": "x"}, profile="cia402")
+    assert can_params(doc["can"]).profile == "cia402"
+    assert can_params({}).profile == wheels.DEFAULT_PROFILE["can"]
+
+
+def test_a_real_bench_config_with_a_wrong_bus_profile_is_refused_before_any_device_opens(tmp_path):
+    from rwdither.harness.bench import RealRig, load_bench
+    p = tmp_path / "b.yaml"
+    p.write_text("bench: {wheel_bus: serial}\nserial_wheel: {port: /dev/null, torque_limit_nm: 0.5, "
+                 "profile: oresat}\n")
+    with pytest.raises(ConfigError, match="serial_wheel.profile: wheel profile 'oresat' speaks can"):
+        RealRig(load_bench(str(p)), tmp_path)
