@@ -252,7 +252,8 @@ class Rig:
 
 def _implemented(name: str) -> None:
     """Refuse, in one line, a profile whose driver this build does not have."""
-    if name not in ("rwdither-nsp", "cia402"):
+    from rwdither.harness import wheels
+    if name != "cia402" and not wheels.has_module(name):
         raise ConfigError(f"wheel profile {name}: no driver for it in this build")
 
 
@@ -288,12 +289,12 @@ class RealRig(Rig):
             self.backend = CanopenWheel(p, fmt, self.clock, threaded=False, lockstep=False)
             self.drive_hz = p.cycle_hz
         else:
-            from rwdither.drivers.nsp import NspTable
-            from rwdither.drivers.nsp_wheel import NspWheel, SerialWheelParams
+            from rwdither.harness import wheels
             if "serial_wheel" not in raw:
                 raise ConfigError("serial_wheel: missing section (bench.wheel_bus is serial)")
-            p = SerialWheelParams.from_mapping(raw["serial_wheel"])
-            self.backend = NspWheel(p, NspTable.load(), fmt, self.clock, threaded=False)
+            profile = wheels.serial_module(self.wheel_profile)
+            p = profile.params(raw["serial_wheel"])
+            self.backend = profile.driver(p, fmt, self.clock, threaded=False)
             self.drive_hz = p.poll_hz
         if raw.get("torque_sensor"):
             from rwdither.harness import sensors
@@ -363,15 +364,13 @@ class EmulatedRig(Rig):
             self.backend = CanopenWheel(p, fmt, self.clock, threaded=False)
             self.truth = self.drive.wheel
         else:
-            from rwdither.drivers.nsp import NspTable
-            from rwdither.drivers.nsp_wheel import NspWheel, SerialWheelParams
-            from rwdither.sim.nsp_wheel_device import NspWheelDevice
+            profile = wheels.serial_module(self.wheel_profile)
             self.drive_hz = drive_hz or 50.0
-            self.device = NspWheelDevice(None, wp, rate_rad_s=rate_rad_s)
-            p = SerialWheelParams.from_mapping({"port": "loopback", "torque_limit_nm": wp.motor_torque_limit_nm,
-                                                "poll_hz": self.drive_hz})
-            self.backend = NspWheel(p, NspTable.load(), fmt, self.clock, threaded=False,
-                                    transport=self.device.loopback(self.clock))
+            self.device = profile.emulated(wp, rate_rad_s=rate_rad_s)
+            p = profile.params({"port": "loopback", "torque_limit_nm": wp.motor_torque_limit_nm,
+                                "poll_hz": self.drive_hz, "profile": self.wheel_profile})
+            self.backend = profile.driver(p, fmt, self.clock, threaded=False,
+                                          transport=self.device.loopback(self.clock))
             self.truth = self.device.wheel
         self.sensor = None
         self.sensor_device = None

@@ -366,7 +366,9 @@ def bench_config(wheel_bus: str, port: str, torque_port: str | None, can_section
     if wheel_bus == "can":
         out["can"] = can_section
     else:
-        out["serial_wheel"] = {"port": port, "baudrate": int(baudrate), **serial_link_settings(int(baudrate))}
+        from rwdither.harness import wheels
+        link = wheels.serial_module(profile or wheels.DEFAULT_PROFILE["serial"]).link_settings(int(baudrate))
+        out["serial_wheel"] = {"port": port, "baudrate": int(baudrate), **link}
         if torque_limit_nm is not None:
             # the wheel's motor limit; a pty and two processes in between: a relaxed silence timeout
             out["serial_wheel"].update({"torque_limit_nm": float(torque_limit_nm), "silent_timeout_s": 0.5,
@@ -561,13 +563,13 @@ def run(args: Any) -> int:
             print(f"bus tap (listen only): {tap_port}  e.g. python -m can.viewer -i slcan -c {tap_port} -b 500000",
                   flush=True)
         else:
-            from rwdither.sim.nsp_wheel_device import NspWheelDevice
-            dev, port = NspWheelDevice.open_pty(wheel_params, baudrate=baudrate, faults=faults)
+            dev, port = wheels.serial_module(profile).open_pty(wheel_params, rate_rad_s=rate0, baudrate=baudrate,
+                                                               faults=faults)
             dev.start()
             cleanups.append(dev.stop)
             wheel = dev.wheel
             can_section = {}
-            print(f"serial wheel (NSP, {baudrate} baud): {port}", flush=True)
+            print(f"serial wheel ({profile}, {baudrate} baud): {port}", flush=True)
             print("faults: " + (", ".join(describe_fault(f) for f in faults) or "none"), flush=True)
         kind = getattr(args, "sensor", None) or "native"
         if node is not None:

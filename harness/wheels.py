@@ -5,13 +5,16 @@ command line (``--wheel PROFILE`` for ``rwdither emulate`` and ``rwdither bench 
 profile names the driver the bench builds and the emulator that speaks the same dialect byte for
 byte around the Dahl wheel model (docs/wheels.md has one section per profile).
 
-This module is the table of names: what each profile's driver and emulator are lives with the bus
-code that builds them (``harness.bench`` for the rigs, ``harness.emulate`` for ``rwdither emulate``),
-which asks ``profile()`` for a checked name.
+This module is the table of names. A serial profile's driver and emulator are reached through its
+module ``harness/wheel_<profile>.py`` (``serial_module``; the functions every such module offers are
+listed in ``harness/wheel_rwdither_nsp.py``); the CAN profiles are built by the CAN rigs themselves.
 """
 from __future__ import annotations
 
+import importlib
+import importlib.util
 from dataclasses import dataclass
+from types import ModuleType
 
 from rwdither.fsw.config import ConfigError
 
@@ -60,3 +63,20 @@ def bus_of(name: str) -> str:
 
 def help_text() -> str:
     return "; ".join(f"{p.name} ({p.bus}): {p.summary}" for p in PROFILES.values())
+
+
+def module_name(name: str) -> str:
+    return "rwdither.harness.wheel_" + name.replace("-", "_")
+
+
+def has_module(name: str) -> bool:
+    return importlib.util.find_spec(module_name(name)) is not None
+
+
+def serial_module(name: str) -> ModuleType:
+    """The module of serial profile ``name`` (a ConfigError in one line when this build has none)."""
+    if bus_of(name) != "serial":
+        raise ConfigError(f"wheel profile {name}: not a serial profile")
+    if not has_module(name):
+        raise ConfigError(f"wheel profile {name}: no driver for it in this build")
+    return importlib.import_module(module_name(name))

@@ -56,7 +56,7 @@ def test_bench_reversal_against_emulator_process(tmp_path):
     cfg_path = tmp_path / "bench.yaml"
     proc, lines = _start_emulator(cfg_path)
     try:
-        assert any(line.startswith("serial wheel (NSP, 115200 baud): /dev/") for line in lines), lines
+        assert any(line.startswith("serial wheel (rwdither-nsp, 115200 baud): /dev/") for line in lines), lines
         assert "faults: none\n" in lines
         doc = yaml.safe_load(cfg_path.read_text())
         assert doc["bench"]["wheel_bus"] == "serial" and doc["serial_wheel"]["baudrate"] == 115200
