@@ -309,7 +309,7 @@ class EmulatedRig(Rig):
                  sensor_noise_nm: float = 0.0, drive_hz: float | None = None, rate_rad_s: float = 0.0,
                  can_log_path: str = "", eds_path: str = "", sensor_kind: str = "native",
                  sensor_gain: float = 1.0, sensor_offset_nm: float = 0.0,
-                 wheel_profile: str | None = None) -> None:
+                 wheel_profile: str | None = None, plant_wheel: Any = None) -> None:
         """``can_log_path``: raw CAN log of the emulated bus (``.asc``, ``.blf``, ...; '' = none).
         ``eds_path``: CAN: the EDS the emulated drive presents (with its defaults) and the driver
         reads ('' = the project's).
@@ -318,7 +318,9 @@ class EmulatedRig(Rig):
         ``sensor_gain``, ``sensor_offset_nm``: the simulated sensor reports ``gain * T_r + offset``
         (a reversed, mis-scaled or offset sensor for the calibration's tests).
         ``wheel_profile``: the wheel product emulated and driven (``harness.wheels``; None: the
-        bus's default)."""
+        bus's default).
+        ``plant_wheel``: the emulated wheel's parameters when they differ from the flight config's
+        (``--plant-set``; None: the flight config's wheel)."""
         from rwdither.harness import sensors, wheels
         self.wheel_profile = wheels.profile(wheel_profile, wheel_bus, "--wheel")
         _implemented(self.wheel_profile)
@@ -330,7 +332,7 @@ class EmulatedRig(Rig):
         self.clock = SimClock(0.0)
         self.lockstep = True
         fmt = flight.tach_format()
-        wp = flight.wheel
+        wp = plant_wheel if plant_wheel is not None else flight.wheel
         self._closers: list[Callable[[], None]] = []
         if wheel_bus == "can":
             import can

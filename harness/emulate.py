@@ -507,7 +507,7 @@ def run(args: Any) -> int:
     cfg = config.load(args.config)
     if args.set:
         cfg = cfg.with_overrides(config.parse_set(args.set))
-    wheel_params = cfg.wheel
+    wheel_params = wheels.plant_config(cfg, list(getattr(args, "plant_set", None) or [])).wheel
     rate0 = args.rate_rpm * 2.0 * 3.141592653589793 / 60.0
     sensor_kind = getattr(args, "sensor", None) or "native"
     if sensor_kind == "cia404" and args.wheel_bus != "can":

@@ -80,3 +80,23 @@ def serial_module(name: str) -> ModuleType:
     if not has_module(name):
         raise ConfigError(f"wheel profile {name}: no driver for it in this build")
     return importlib.import_module(module_name(name))
+
+
+def plant_config(cfg, items: list[str]):
+    """``--plant-set wheel.KEY=VALUE ...`` over the flight config ``cfg`` -> the plant's config (a
+    ``fsw.config.Config``; the flight code keeps ``cfg``); a ConfigError in one line naming the option
+    for a bad item or a section other than ``wheel``."""
+    from rwdither.fsw.config import ConfigError, parse_set
+    if not items:
+        return cfg
+    try:
+        over = parse_set(items)
+    except ConfigError as e:
+        raise ConfigError("--plant-set" + str(e)[len("--set"):] if str(e).startswith("--set") else str(e)) from None
+    other = sorted(k for k in over if k != "wheel")
+    if other:
+        raise ConfigError(f"--plant-set: only the emulated wheel's table (wheel.KEY) can differ, not {other[0]}.*")
+    try:
+        return cfg.with_overrides(over)
+    except ConfigError as e:
+        raise ConfigError(f"--plant-set: {e}") from None

@@ -58,3 +58,46 @@ def test_a_real_bench_config_with_a_wrong_bus_profile_is_refused_before_any_devi
                  "profile: oresat}\n")
     with pytest.raises(ConfigError, match="serial_wheel.profile: wheel profile 'oresat' speaks can"):
         RealRig(load_bench(str(p)), tmp_path)
+
+
+def test_plant_set_changes_the_emulated_wheel_only():
+    """``--plant-set``: the emulated wheel's table differs from the flight config's; the flight
+    config is untouched (the flight code keeps what it was designed with)."""
+    from rwdither.fsw import config as cfgmod
+    from rwdither.harness.bench import EmulatedRig
+    flight = cfgmod.load()
+    plant = wheels.plant_config(flight, ["wheel.beta2_nm=0.0168", "wheel.viscous_nm_s_rad=0.0072"])
+    assert (plant.wheel.beta2_nm, plant.wheel.viscous_nm_s_rad) == (0.0168, 0.0072)
+    assert (flight.wheel.beta2_nm, flight.wheel.viscous_nm_s_rad) == (0.014, 0.009)
+    for bus in ("serial", "can"):
+        rig = EmulatedRig(flight, bus, sensor=False, plant_wheel=plant.wheel)
+        try:
+            assert rig.truth.params.beta2_nm == 0.0168 and rig.truth.params.viscous_nm_s_rad == 0.0072
+        finally:
+            rig.close()
+        rig = EmulatedRig(flight, bus, sensor=False)
+        try:
+            assert rig.truth.params.beta2_nm == 0.014
+        finally:
+            rig.close()
+
+
+@pytest.mark.parametrize("items,msg", [
+    (["vehicle.inertia_kg_m2=[1,1,1]"], "--plant-set: only the emulated wheel's table (wheel.KEY) can differ"),
+    (["wheel.beta2_nm"], "--plant-set 'wheel.beta2_nm': expected section.key=value"),
+    (["wheel.beta2_nm=-1"], "--plant-set: wheel.beta2_nm"),
+    (["wheel.no_such_key=1"], "--plant-set: wheel.no_such_key"),
+])
+def test_plant_set_bad_items_are_one_line(items, msg):
+    from rwdither.fsw import config as cfgmod
+    with pytest.raises(ConfigError) as e:
+        wheels.plant_config(cfgmod.load(), items)
+    assert str(e.value).startswith(msg) and "\n" not in str(e.value), str(e.value)
+
+
+def test_plant_set_on_a_real_bench_is_refused(tmp_path, capsys):
+    from rwdither.tools.cli import main
+    p = tmp_path / "b.yaml"
+    p.write_text("bench: {wheel_bus: serial}\nserial_wheel: {port: /dev/null, torque_limit_nm: 0.5}\n")
+    assert main(["bench", str(p), "--plant-set", "wheel.beta2_nm=0.02", "--out", str(tmp_path / "o")]) == 2
+    assert "--plant-set: applies to --emulated" in capsys.readouterr().err

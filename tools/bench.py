@@ -31,6 +31,7 @@ from rwdither.harness.bench import (
 from rwdither.harness.calibration import calibrate
 from rwdither.tools import bench_plots
 from rwdither.tools.cliutil import (
+    PLANT_SET_HELP,
     dumps,
     fmt_value,
     held_log_records,
@@ -63,6 +64,8 @@ def register(sub) -> None:
                         "crossing (default 700)")
     p.add_argument("--case", default="offset_dither", help="zero-crossing: compensation case")
     p.add_argument("--emulated", choices=("can", "serial"), help="lockstep against an in-process emulator")
+    p.add_argument("--plant-set", action="append", default=[], metavar="wheel.KEY=VALUE",
+                   help="--emulated: " + PLANT_SET_HELP)
     p.add_argument("--wheel", default=None, metavar="PROFILE",
                    help="--emulated: the wheel product to emulate and drive (default: the config's "
                         "serial_wheel.profile / can.profile, else rwdither-nsp on serial, cia402 on can); "
@@ -177,10 +180,14 @@ def main(args) -> int:
         profile = wheels.profile(getattr(args, "wheel", None) or section.get("profile"), args.emulated,
                                  "--wheel" if getattr(args, "wheel", None) else
                                  ("can.profile" if args.emulated == "can" else "serial_wheel.profile"))
+        plant = wheels.plant_config(bench["flight"], args.plant_set)
         rig: Rig = EmulatedRig(bench["flight"], args.emulated, wheel_profile=profile,
+                               plant_wheel=plant.wheel if args.plant_set else None,
                                can_log_path=bench["bench"].can_log or str(out / "bench_can.asc"), eds_path=eds,
                                sensor_kind=getattr(args, "sensor", None) or sensors.DEFAULT_KIND)
     else:
+        if args.plant_set:
+            raise ConfigError("--plant-set: applies to --emulated (a real bench's wheel is what it is)")
         if getattr(args, "wheel", None):
             raise ConfigError("--wheel: applies to --emulated; a real bench names its wheel in its config "
                               "(serial_wheel.profile, can.profile)")

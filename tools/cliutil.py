@@ -173,3 +173,8 @@ def sensor_kind_arg(text: str) -> str:
     if text not in KINDS:
         raise argparse.ArgumentTypeError(f"sensor kind {text!r} is not available (kinds: {', '.join(KINDS)})")
     return text
+
+
+PLANT_SET_HELP = ("the emulated wheel differs from the flight config: override its wheel table, e.g. "
+                  "--plant-set wheel.beta2_nm=0.0168 (repeatable; wheel.* only; the flight code keeps its config)")
+

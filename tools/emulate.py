@@ -17,7 +17,7 @@ from rwdither.harness.emulate import (  # noqa: F401
     run,
     serial_link_settings,
 )
-from rwdither.tools.cliutil import sensor_kind_arg
+from rwdither.tools.cliutil import PLANT_SET_HELP, sensor_kind_arg
 
 
 def register(subparsers) -> None:
@@ -36,6 +36,7 @@ def register(subparsers) -> None:
     p.add_argument("--config", default=None, help="config file for the wheel table (default: embedded paper)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override a config value, e.g. --set wheel.alpha=0.9")
+    p.add_argument("--plant-set", action="append", default=[], metavar="wheel.KEY=VALUE", help=PLANT_SET_HELP)
     p.add_argument("--baudrate", type=parse_baudrate, default=None, metavar="N",
                    help=f"serial wheel: link rate for the reply timing and the written config "
                         f"(default {SERIAL_BAUDRATE})")
