@@ -154,7 +154,7 @@ def steady_state_plan(params: WheelParams, gammas: np.ndarray, dt_s: float) -> d
             "decay_time_s": tau, "record_every_s": rec_every * dt_s, "dt_s": dt_s}
 
 
-def run_grid(params: WheelParams, amps_nm: Sequence[float], gammas_rad_s: Sequence[float],
+def run_grid(params: WheelParams, amps_nm: Sequence[float] | np.ndarray, gammas_rad_s: Sequence[float] | np.ndarray,
              dt_s: float = 2.5e-3, settle_s: float | None = None,
              average_s: float | None = None) -> tuple[list[dict[str, float]], dict[str, float]]:
     """Steady response to fixed-frequency dither for every (C2, gamma) pair, in ONE batch run.

@@ -114,7 +114,7 @@ class IdentResult:
     model: dict[str, np.ndarray]
     params: WheelParams
     initial: dict[str, float]
-    channel_sigma: dict[str, float]
+    channel_sigma: dict[str, float | None]     # None: a channel the record does not have
     rate_weighting: str
     notes: list[str] = field(default_factory=list)
     alpha_unit: str = "rpm"
@@ -174,6 +174,11 @@ class _Data:
     lsb: float | None
     quantized: bool
     fmt: TachFormat | None = None     # the tach format of a quantized rate
+
+    def bins(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """(lo, hi, lsb) of a quantized rate (``quantized`` must be true)."""
+        assert self.lo is not None and self.hi is not None and self.lsb is not None, "not a quantized rate"
+        return self.lo, self.hi, self.lsb
 
 
 def alpha_convert(alpha: float, from_unit: str, to_unit: str) -> float:
@@ -364,11 +369,11 @@ def check_torque_sensor(d: _Data, p0: WheelParams) -> float | None:
         return None
     m = np.abs(d.w_meas) > _slide_rate(d, p0)
     if d.quantized:
-        m &= d.hi < np.inf
+        m &= d.bins()[1] < np.inf
     # windows of at least 3 tach LSB of rate change: the quantization error of the two end
     # readings (LSB/sqrt(6)) stays under 14 % of each window's rate change, which would pull
     # the gain toward zero by its square (2 %)
-    dw = 3.0 * d.lsb if d.quantized else 10.0 * max(_noise_sigma(d.w_meas), 0.0)
+    dw = 3.0 * d.bins()[2] if d.quantized else 10.0 * max(_noise_sigma(d.w_meas), 0.0)
     g = torque_balance_gain(d.t, d.w_meas, d.tr, p0.inertia_kg_m2, m, min_rate_change_rad_s=dw)
     if g is None:
         return None
@@ -386,7 +391,7 @@ def initial_guess(d: _Data, p0: WheelParams, notes: list[str]) -> tuple[dict[str
     w = d.w_meas
     m = (np.abs(w) > w_slide) & np.isfinite(f)
     if d.quantized:
-        m &= d.hi < np.inf
+        m &= d.bins()[1] < np.inf
     # the stop: first sample the rate reading reaches zero / changes sign
     zero_like = d.zero | (np.abs(w) < (d.lsb or 0.0)) | (np.sign(w) != np.sign(w[0]))
     if not d.quantized:
@@ -527,8 +532,8 @@ def _batch_residuals(model: _Model, names: Sequence[str], fixed: dict[str, float
     d = model.d
     tr = d.tr[:n_samples] if d.tr is not None else None
     tr_ok = np.isfinite(tr) if tr is not None else None
-    lo = d.lo[:n_samples] if d.quantized else None
-    hi = d.hi[:n_samples] if d.quantized else None
+    lo = d.bins()[0][:n_samples] if d.quantized else None
+    hi = d.bins()[1][:n_samples] if d.quantized else None
     nz = ~d.zero[:n_samples]
     wm = d.w_meas[:n_samples]
 
@@ -538,7 +543,7 @@ def _batch_residuals(model: _Model, names: Sequence[str], fixed: dict[str, float
         if tr is not None:
             T = model.torque(plist, W, Y)
             parts.append(((T - tr[:, None]) / sig_t)[tr_ok])
-        if d.quantized:
+        if lo is not None and hi is not None:
             # interval distance (zero inside the reading's quantization bin); without a torque
             # sensor, nonzero readings are compared at their bin centre instead
             r = W - np.clip(W, lo[:, None], hi[:, None])
@@ -549,7 +554,7 @@ def _batch_residuals(model: _Model, names: Sequence[str], fixed: dict[str, float
             parts.append((W - wm[:, None]) / sig_w)
         return np.concatenate(parts, axis=0).T
 
-    batch.n_torque = int(tr_ok.sum()) if tr is not None else 0  # type: ignore[attr-defined]
+    batch.n_torque = int(tr_ok.sum()) if tr_ok is not None else 0  # type: ignore[attr-defined]
     return batch
 
 
@@ -674,8 +679,8 @@ def _bootstrap_cov(model: _Model, names: list[str], x: np.ndarray, fixed: dict[s
             for k, g in enumerate(G):
                 out[b0 + k] = _boot_solve(Ht, g, *sub)
             pred = r0_far + out[b0:b0 + len(G)] @ Aw_far.T
-            for k in np.flatnonzero(np.any((pred < lo_far) | (pred > hi_far), axis=1)):
-                out[b0 + k] = _boot_solve(Ht, G[k], Aw, r0, lo, hi)     # a far row bites: all rows
+            for kf in np.flatnonzero(np.any((pred < lo_far) | (pred > hi_far), axis=1)):
+                out[b0 + kf] = _boot_solve(Ht, G[kf], Aw, r0, lo, hi)     # a far row bites: all rows
     except np.linalg.LinAlgError:
         return None
     return np.atleast_2d(np.cov(out, rowvar=False))
@@ -741,7 +746,7 @@ def _refuse_unsupported(d: _Data, p0: WheelParams, fit: Sequence[str], i_stop: i
     w_slide = _slide_rate(d, p0)
     at_speed = np.abs(d.w_meas) > w_slide
     if d.quantized:
-        at_speed &= d.hi < np.inf
+        at_speed &= d.bins()[1] < np.inf
     if ("beta2" in fit or "D" in fit) and at_speed.sum() < 10:
         raise IdentError(f"the wheel never slides: {int(at_speed.sum())} of {d.t.size} samples have "
                          f"|w| > {w_slide:.3g} rad/s (3 tanh widths, 5 tach LSB); beta2 and D need a "
@@ -815,7 +820,7 @@ def identify(t_s: Sequence[float], rate: Any, reaction_torque_nm: Sequence[float
     if d.tr is not None and guess["D"] > 0 and abs(w0_guess) > 3.0 / k:
         # the torque sensor pins the first rate better than one quantized reading
         w_tr = (d.tr[0] + d.tm_at[0] - guess["beta2"] * math.copysign(1.0, w0_guess)) / guess["D"]
-        if d.quantized and d.lo[0] <= w_tr <= d.hi[0]:
+        if d.quantized and d.bins()[0][0] <= w_tr <= d.bins()[1][0]:
             w0_guess = float(w_tr)
     initial = dict(guess, w0=w0_guess)
 
@@ -825,7 +830,7 @@ def identify(t_s: Sequence[float], rate: Any, reaction_torque_nm: Sequence[float
         s = _noise_sigma(d.tr)
         sig_t = s if s > 0 else 1e-6 * float(np.nanmax(np.abs(d.tr)) or 1.0)
     if d.quantized:
-        sig_w = d.lsb / math.sqrt(12.0)
+        sig_w = d.bins()[2] / math.sqrt(12.0)
         if d.tr is not None:
             rate_weighting = ("tach interval: distance of the model outside each reading's "
                               "quantization bin, over LSB/sqrt(12) (the torque sensor carries the noise)")
@@ -863,6 +868,7 @@ def identify(t_s: Sequence[float], rate: Any, reaction_torque_nm: Sequence[float
             nfev += int(r1.nfev)
             if best is None or r1.cost < best[0].cost:
                 best = (r1, ch1)
+        assert best is not None, "no start"        # _grid_start gives at least one
         res, channels = best
         x = res.x
         for n_s in stages[1:]:

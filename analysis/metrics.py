@@ -140,13 +140,14 @@ def coastdown_metrics(t, w, tr, beta2_nm: float, threshold: float = 0.03) -> dic
     a = np.abs(tr[k0:])
     pk = np.nonzero((a[1:-1] >= a[:-2]) & (a[1:-1] > a[2:]))[0] + 1
     big = pk[a[pk] >= threshold * beta2_nm]
-    decay: float | None = float(t[k0 + big[-1]] - t[k0]) if len(big) else 0.0
-    after = float(t[-1] - t[k0]) - decay
-    need = max(DECAY_SETTLE_S, DECAY_SETTLE_FRACTION * decay)
+    decayed = float(t[k0 + big[-1]] - t[k0]) if len(big) else 0.0
+    after = float(t[-1] - t[k0]) - decayed
+    need = max(DECAY_SETTLE_S, DECAY_SETTLE_FRACTION * decayed)
     reason = None
+    decay: float | None = decayed
     if after < need:
         reason = (f"the record ends {after:.2f} s after the last peak above {threshold:.0%} of beta2 "
-                  f"({decay:.2f} s after the stop); telling that it decayed there needs {need:.1f} s of record "
+                  f"({decayed:.2f} s after the stop); telling that it decayed there needs {need:.1f} s of record "
                   "below the threshold after it (a longer --duration)")
         decay = None
     x = tr[k0:]
