@@ -78,12 +78,11 @@ def wheel_count(log_data: LogData) -> int:
     return n
 
 
-def _int_list(log_data: LogData, name: str, *, as_list: bool = True) -> list[int] | None:
-    """An integer column as Python ints; a non-integer value raises naming its record.
-    ``as_list=False`` only checks (and returns None)."""
+def _check_int(log_data: LogData, name: str) -> np.ndarray:
+    """An integer column, checked (a non-integer value raises naming its record) -> its array."""
     a = log_data.data[name]
     if a.dtype.kind == "i":
-        return a.tolist() if as_list else None
+        return a
     if a.dtype.kind != "f":
         raise ReplayError(f"{where(log_data.path, 0)}: column {name!r} must be numeric")
     # -2**63 <= a < 2**63 (float(INT64_MAX) is 2**63): a value beyond int64 would wrap in the cast
@@ -92,7 +91,12 @@ def _int_list(log_data: LogData, name: str, *, as_list: bool = True) -> list[int
         k = int(np.argmax(bad))
         raise ReplayError(f"{where(log_data.path, k)}: column {name!r} must hold integers of int64, "
                           f"got {a[k].item()!r}")
-    return a.astype(np.int64).tolist() if as_list else None
+    return a
+
+
+def _int_list(log_data: LogData, name: str) -> list[int]:
+    """An integer column as Python ints (checked as by ``_check_int``)."""
+    return _check_int(log_data, name).astype(np.int64).tolist()
 
 
 def _float_list(log_data: LogData, name: str) -> list[float]:
@@ -193,7 +197,7 @@ class ReplayBackend:
             raise ReplayError(f"{where(self.path, k)}: t_s not increasing ({self._t[k]!r} after "
                               f"{self._t[k - 1]!r})")
         if "cycle" in L.data:
-            _int_list(L, "cycle", as_list=False)       # integral (raises naming the record)
+            _check_int(L, "cycle")                      # integral (raises naming the record)
             cyc = L.data["cycle"].astype(np.int64)
             exp = np.arange(cyc[0], cyc[0] + len(cyc))
             bad = cyc != exp
