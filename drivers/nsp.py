@@ -54,6 +54,7 @@ _END_B = bytes((END,))
 
 POLL_BIT = 0x80
 ACK_BIT = 0x40
+ACK_BITS = (0x40, 0x20)     # this project's dialect acks in bit 6, Sinclair's NSP (RW4-12) in bit 5
 COMMAND_MASK = 0x1F
 
 HEADER_BYTES = 3            # destination, source, control
@@ -78,30 +79,36 @@ class Packet:
     poll: bool
     ack: bool
     data: bytes = b""
+    ack_bit: int = ACK_BIT      # the dialect's ACK bit (0x40 here; 0x20 in Sinclair's NSP, drivers/rw4_12.py)
+    spare: int = 0              # the control bits that are neither poll, ACK nor command (the other ACK bit)
 
     @property
     def control(self) -> int:
-        return (POLL_BIT if self.poll else 0) | (ACK_BIT if self.ack else 0) | self.command
+        return (POLL_BIT if self.poll else 0) | (self.ack_bit if self.ack else 0) | self.spare | self.command
 
 
-def packet_body(dest: int, src: int, command: int, poll: bool, ack: bool, data: bytes = b"") -> bytes:
-    """Unframed packet: header + data + CRC (little-endian). Raises ValueError on out-of-range fields."""
+def packet_body(dest: int, src: int, command: int, poll: bool, ack: bool, data: bytes = b"", *,
+                ack_bit: int = ACK_BIT) -> bytes:
+    """Unframed packet: header + data + CRC (little-endian). Raises ValueError on out-of-range fields.
+    ``ack_bit``: the dialect's ACK bit (0x40 or 0x20, the two bits between poll and the command)."""
     for name, v, hi in (("dest", dest, 0xFF), ("src", src, 0xFF), ("command", command, COMMAND_MASK)):
         if not isinstance(v, int) or not 0 <= v <= hi:
             raise ValueError(f"NSP {name} {v!r} outside 0..{hi:#x}")
-    control = (POLL_BIT if poll else 0) | (ACK_BIT if ack else 0) | command
+    if ack_bit not in ACK_BITS:
+        raise ValueError(f"NSP ack_bit {ack_bit!r} is not one of {', '.join(hex(b) for b in ACK_BITS)}")
+    control = (POLL_BIT if poll else 0) | (ack_bit if ack else 0) | command
     body = bytes((dest, src, control)) + bytes(data)
     return body + crc16(body).to_bytes(2, "little")
 
 
 def encode_packet(dest: int, src: int, command: int, poll: bool = True, ack: bool = False,
-                  data: bytes = b"") -> bytes:
+                  data: bytes = b"", *, ack_bit: int = ACK_BIT) -> bytes:
     """NSP-001..003: a complete SLIP-framed packet, ``END + escaped(body + crc) + END``."""
-    return _END_B + sliplib.encode(packet_body(dest, src, command, poll, ack, data)) + _END_B
+    return _END_B + sliplib.encode(packet_body(dest, src, command, poll, ack, data, ack_bit=ack_bit)) + _END_B
 
 
 def encode(pkt: Packet) -> bytes:
-    return encode_packet(pkt.dest, pkt.src, pkt.command, pkt.poll, pkt.ack, pkt.data)
+    return encode_packet(pkt.dest, pkt.src, pkt.command, pkt.poll, pkt.ack, pkt.data, ack_bit=pkt.ack_bit)
 
 
 class NspDecoder:
@@ -118,12 +125,18 @@ class NspDecoder:
     The limit is on the escaped frame (the bytes between two ENDs) and does not depend on how the
     stream is read: a frame longer than ``max_frame_bytes`` is dropped whether it arrives in one
     read or in many, with the same counters.
+
+    ``ack_bit``: the dialect's ACK bit (``ACK_BITS``); the other of the two is kept in ``Packet.spare``.
     """
 
     COUNTERS = ("frames", "crc_errors", "short_frames", "slip_errors", "oversize_frames",
                 "garbage_bytes", "internal_errors")
 
-    def __init__(self, max_frame_bytes: int = 512) -> None:
+    def __init__(self, max_frame_bytes: int = 512, *, ack_bit: int = ACK_BIT) -> None:
+        if ack_bit not in ACK_BITS:
+            raise ValueError(f"NSP ack_bit {ack_bit!r} is not one of {', '.join(hex(b) for b in ACK_BITS)}")
+        self.ack_bit = ack_bit
+        self._spare_mask = 0xFF & ~(POLL_BIT | ack_bit | COMMAND_MASK)
         self.max_frame_bytes = int(max_frame_bytes)
         self.counters: dict[str, int] = {k: 0 for k in self.COUNTERS}
         self._buf = b""
@@ -197,7 +210,8 @@ class NspDecoder:
         c["frames"] += 1
         ctrl = body[2]
         return Packet(dest=body[0], src=body[1], command=ctrl & COMMAND_MASK,
-                      poll=bool(ctrl & POLL_BIT), ack=bool(ctrl & ACK_BIT), data=bytes(body[3:-2]))
+                      poll=bool(ctrl & POLL_BIT), ack=bool(ctrl & self.ack_bit), data=bytes(body[3:-2]),
+                      ack_bit=self.ack_bit, spare=ctrl & self._spare_mask)
 
 
 # --------------------------------------------------------------------------------------------
@@ -449,4 +463,4 @@ def describe(pkt: Packet, table: NspTable | None = None) -> str:
 
 __all__ = ["crc16", "encode_packet", "encode", "packet_body", "Packet", "NspDecoder", "NspTable",
            "NspField", "NspSetpoint", "NspAddresses", "describe", "END", "ESC", "ESC_END", "ESC_ESC",
-           "POLL_BIT", "ACK_BIT", "COMMAND_MASK"]
+           "POLL_BIT", "ACK_BIT", "ACK_BITS", "COMMAND_MASK"]
