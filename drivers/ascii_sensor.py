@@ -199,8 +199,8 @@ def nested_quantifier(pattern: str) -> bool:
     outside possessive quantifiers and atomic groups: the shape (``(a+)+``, ``(\\d{1,3},?)*``) whose
     backtracking grows exponentially with the line. Unparsable patterns are left to ``re.compile``."""
     try:
-        from re import _constants as k
-        from re import _parser
+        from re import _constants as k  # type: ignore[attr-defined]
+        from re import _parser  # type: ignore[attr-defined]
         tree = _parser.parse(pattern)
     except Exception:        # noqa: BLE001 - a private module of re; re.compile reports real errors
         return False
@@ -330,11 +330,11 @@ class AsciiTorqueSensor(SerialTorqueSensor):
     DECODER_ERRORS = ("garbage_lines", "partial_lines", "bad_values", "unit_errors")
     TRACKS_SEQ = False
 
-    params: AsciiSensorParams      # type: ignore[assignment]
+    params: AsciiSensorParams
 
     def __init__(self, params: AsciiSensorParams, clock: Any, threaded: bool = True,
                  *, reopen_interval_s: float = 0.5) -> None:
-        super().__init__(params, clock, threaded, reopen_interval_s=reopen_interval_s)  # type: ignore[arg-type]
+        super().__init__(params, clock, threaded, reopen_interval_s=reopen_interval_s)
         self._window_start_s: float | None = None
         self._window_lines = 0
         self._off_rate = False

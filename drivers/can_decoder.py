@@ -489,7 +489,8 @@ class ReceiveOnlyBus(can.BusABC):
         self._rx = bus
         self._own = own
         self.channel_info = f"receive-only {getattr(bus, 'channel_info', '')}".strip()
-        super().__init__(channel=getattr(bus, "channel", None))
+        channel: Any = getattr(bus, "channel", None)
+        super().__init__(channel=channel)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         return self._rx.recv(timeout), True          # the wrapped bus applied its own filters

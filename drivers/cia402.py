@@ -871,7 +871,7 @@ def _eds_sections(text: str) -> list[str]:
 def _eds_problem(text: str, path: str) -> str | None:
     """Why canopen could not read ``text``: the line, section and key where that can be said."""
     parser = configparser.RawConfigParser(inline_comment_prefixes=(";",))
-    parser.optionxform = str          # as canopen reads it
+    parser.optionxform = str          # type: ignore[assignment,method-assign]  # as canopen reads it
     try:
         parser.read_string(text, source=path)
     except configparser.DuplicateSectionError as e:
@@ -915,7 +915,8 @@ def load_eds(path: str | Path, node_id: int) -> Any:
             index = entry[0]
             hint = ""
             if problem.startswith("lacks") and index == TARGET_TORQUE and SUPPORTED_DRIVE_MODES in od:
-                modes = od[SUPPORTED_DRIVE_MODES].default
+                var = od[SUPPORTED_DRIVE_MODES]
+                modes = var.default if isinstance(var, canopen.objectdictionary.ODVariable) else None
                 if isinstance(modes, int) and not modes & SUPPORTED_MODES_BITS:
                     hint = (f": no torque mode (its 0x6502 supported drive modes default 0x{modes:08X} has "
                             f"neither profile torque, bit 3, nor cyclic synchronous torque, bit 9)")

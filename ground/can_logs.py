@@ -437,7 +437,7 @@ class CanLogPlayer:
         self.bus = bus if bus is not None else can.Bus(interface="virtual", channel=channel,
                                                        receive_own_messages=False, preserve_timestamps=True)
         self.realtime = realtime
-        self._wall = None
+        self._wall: Any = None          # a MonotonicClock, made at the first paced frame
         self.k = 0
         self.stats = CanReplayStats(self.path, channel, reordered=reordered)
 

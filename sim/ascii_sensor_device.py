@@ -55,4 +55,4 @@ class AsciiSensorDevice(TorqueSensorDevice):
     def open_pty(cls, source: Callable[[], float], rate_hz: float = 100.0, noise_nm: float = 0.0,
                  seed: int = 1, **kw: Any) -> tuple[AsciiSensorDevice, str]:
         dev, path = super().open_pty(source, rate_hz, noise_nm, seed, **kw)
-        return dev, path  # type: ignore[return-value]
+        return dev, path

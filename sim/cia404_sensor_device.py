@@ -74,7 +74,7 @@ def _var(name: str, index: int, sub: int, data_type: int, default: int | float, 
          mappable: bool = False) -> ODVariable:
     v = ODVariable(name, index, sub)
     v.data_type = data_type
-    v.default = default
+    v.default = default        # type: ignore[assignment]  # canopen types it int; a REAL32's is a float
     v.access_type = access
     v.pdo_mappable = mappable
     return v

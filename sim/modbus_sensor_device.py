@@ -197,6 +197,7 @@ class ModbusSensorDevice(PeriodicDevice):
         async def main() -> None:
             try:
                 device = SimDevice(id=lay.unit_id, simdata=simdata, action=action)
+                assert self.server_path is not None, "start() opens the pty first"
                 self._server = ModbusSerialServer(device, framer=FramerType.RTU, port=self.server_path,
                                                   baudrate=lay.baudrate, parity=lay.parity, stopbits=lay.stopbits)
                 await self._server.serve_forever(background=True)
@@ -508,7 +509,7 @@ def scripted_line(line: ScriptedModbusLine, clock: Any) -> Iterator[str]:
         return real_for_url(url, *args, **kw)
 
     vt = _VirtualTime(clock)
-    serial.serial_for_url, client_serial.time, transaction.monotonic = for_url, vt, vt.time
+    serial.serial_for_url, client_serial.time, transaction.monotonic = for_url, vt, vt.time  # type: ignore[assignment]
     try:
         yield "scripted://modbus"
     finally:

@@ -28,9 +28,8 @@ def figures(res, flight, args, out: Path) -> list[str]:
         # code's command to the bench drive is in the phase's records
         lp = res["loop"]
         r = res["result"]
-        cmd = np.array([rec["cmd_torque_nm_1"] for rec in lp.records][:len(r.t_s)])
-        if len(cmd) != len(r.t_s):
-            cmd = None
+        sent = np.array([rec["cmd_torque_nm_1"] for rec in lp.records][:len(r.t_s)])
+        cmd = sent if len(sent) == len(r.t_s) else None
         return [str(f) for f in plots.case_figure(r, f"bench HIL {res['metrics']['case']}", path,
                                                    command_nm=cmd, command_label="flight command to the drive")]
     fig, ax = plt.subplots(2, 1, figsize=(9, 6.5), sharex=args.experiment == "reversal")

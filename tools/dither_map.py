@@ -61,7 +61,7 @@ def _plt():
 def _colored_line(ax, x, y, c, cmap="viridis", norm=None):
     from matplotlib.collections import LineCollection
     pts = np.column_stack([x, y]).reshape(-1, 1, 2)
-    lc = LineCollection(np.concatenate([pts[:-1], pts[1:]], axis=1), cmap=cmap, norm=norm,
+    lc = LineCollection(list(np.concatenate([pts[:-1], pts[1:]], axis=1)), cmap=cmap, norm=norm,
                         linewidths=0.8)
     lc.set_array(c[:-1])
     ax.add_collection(lc)

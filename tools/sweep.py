@@ -14,7 +14,7 @@ COMP_CASES = ["offset", "offset_dither", "offset_dither_fsw"]
 ALL_CASES = ["uncompensated"] + COMP_CASES
 
 # parameter -> (config path, values, cases); names are plain identifiers (``--param NAME``)
-GRID = {
+GRID: dict[str, tuple[str, list, list[str]]] = {
     "alpha": ("wheel.alpha", [0.88, 0.95, 0.98, 0.99], ALL_CASES),
     "bandwidth_rad_s": ("controller.bandwidth_rad_s", [0.05, 0.1, 0.15, 0.2, 0.3], ALL_CASES),
     "damping_ratio": ("controller.damping_ratio", [0.5, 0.7, 1.0], ALL_CASES),
