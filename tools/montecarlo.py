@@ -150,8 +150,11 @@ def main(args) -> int:
                 mc.warm_up(client)
                 t0 = time.monotonic()
                 shown = Progress(f"montecarlo {len(raws)} case(s) x {args.n}")
-                rows = mc.execute(specs, client=client, batch=args.batch,
-                                  progress=lambda done, total: (shown(done, total), stop.check()))
+
+                def progress(done: int, total: int) -> None:
+                    shown(done, total)
+                    stop.check()            # a stop whose own raise was lost ends the runs here
+                rows = mc.execute(specs, client=client, batch=args.batch, progress=progress)
         except KeyboardInterrupt as e:
             rows = getattr(e, "rows", [])
             with deferred():
