@@ -104,9 +104,13 @@ def load_bench(path: str | None) -> dict:
         eds = Path(path).parent / can_sec["eds"]
         if not eds.is_file():
             raise ConfigError(f"can.eds: no such EDS file {str(eds)!r}")
-        from rwdither.drivers.cia402 import load_eds
         node_id = can_sec.get("node_id")
-        load_eds(eds, node_id if isinstance(node_id, int) and 1 <= node_id <= 127 else 5)   # EdsError: exit 2
+        if can_sec.get("profile") == "oresat":
+            from rwdither.drivers.oresat_wheel import load_oresat_eds
+            load_oresat_eds(eds, node_id if isinstance(node_id, int) and 1 <= node_id <= 127 else 0x3C)
+        else:
+            from rwdither.drivers.cia402 import load_eds
+            load_eds(eds, node_id if isinstance(node_id, int) and 1 <= node_id <= 127 else 5)   # EdsError: exit 2
         data = {**data, "can": {**can_sec, "eds": str(eds)}}
     return {"bench": bench, "flight": flight, "raw": data}
 
@@ -253,7 +257,7 @@ class Rig:
 def _implemented(name: str) -> None:
     """Refuse, in one line, a profile whose driver this build does not have."""
     from rwdither.harness import wheels
-    if name != "cia402" and not wheels.has_module(name):
+    if name not in ("cia402", "oresat") and not wheels.has_module(name):
         raise ConfigError(f"wheel profile {name}: no driver for it in this build")
 
 
@@ -284,9 +288,15 @@ class RealRig(Rig):
             can_raw = dict(raw.get("can") or {})
             if not can_raw.get("can_log_path"):
                 can_raw["can_log_path"] = bench["bench"].can_log or str(out / "bench_can.asc")
-            p = can_params(can_raw)
+            if self.wheel_profile == "oresat":
+                from rwdither.drivers.oresat_wheel import OresatWheel, oresat_params
+                p = oresat_params(can_raw)
+                self.backend = OresatWheel(p, fmt, self.clock, threaded=False, lockstep=False,
+                                           torque_constant_nm_per_a=p.torque_constant_nm_per_a)
+            else:
+                p = can_params(can_raw)
+                self.backend = CanopenWheel(p, fmt, self.clock, threaded=False, lockstep=False)
             self.can_log_path = p.can_log_path or None
-            self.backend = CanopenWheel(p, fmt, self.clock, threaded=False, lockstep=False)
             self.drive_hz = p.cycle_hz
         else:
             from rwdither.harness import wheels
@@ -334,7 +344,10 @@ class EmulatedRig(Rig):
         fmt = flight.tach_format()
         wp = plant_wheel if plant_wheel is not None else flight.wheel
         self._closers: list[Callable[[], None]] = []
-        if wheel_bus == "can":
+        self.wheel_node = None           # the emulated OreSat wheel (stepped by the rig's tick)
+        if wheel_bus == "can" and self.wheel_profile == "oresat":
+            ch = self._oresat(wp, fmt, drive_hz, rate_rad_s, can_log_path, eds_path)
+        elif wheel_bus == "can":
             import can
             import canopen
             from rwdither.drivers.canopen_wheel import CanopenWheel, can_params
@@ -392,6 +405,46 @@ class EmulatedRig(Rig):
 
     def _tick_sensor(self, t_s: float) -> None:
         if self.sensor_device is not None:
+    def _oresat(self, wp, fmt, drive_hz, rate_rad_s: float, can_log_path: str, eds_path: str) -> str:
+        """The emulated OreSat wheel (``sim.oresat_node``) and its driver on a virtual bus: the wheel's
+        time is the rig's tick (``tick`` steps it, then waits until the driver has its frames)."""
+        import can
+        import canopen
+        from rwdither.drivers.oresat_wheel import OresatWheel, dictionary, oresat_params
+        from rwdither.sim.oresat_node import SimOresatWheel
+        canopen.Network.NOTIFIER_CYCLE = 0.01
+        ch = f"rwdither-bench-{uuid.uuid4().hex[:10]}"
+        self.drive_hz = drive_hz or 100.0
+        node_id = 0x3C
+        od = dictionary(eds_path, node_id)                 # EdsError before any bus opens
+        self._drive_bus = can.Bus(interface="virtual", channel=ch, receive_own_messages=False)
+        self.drive = self.wheel_node = SimOresatWheel(self._drive_bus, node_id, wp, od, rate_rad_s=rate_rad_s)
+        self.drive.start()
+        self._closers += [self.drive.stop, self._drive_bus.shutdown]
+        p = oresat_params({"channel": ch, "node_id": node_id, "cycle_hz": self.drive_hz,
+                           "torque_limit_nm": wp.motor_torque_limit_nm, "can_log_path": can_log_path,
+                           "eds": eds_path, "torque_constant_nm_per_a": self.drive.torque_constant_nm_per_a})
+        self.can_log_path = p.can_log_path or None
+        self.backend = OresatWheel(p, fmt, self.clock, threaded=False,
+                                   torque_constant_nm_per_a=p.torque_constant_nm_per_a)
+        self.truth = self.drive.wheel
+        self._frames_base = 0
+        return ch
+
+    def start(self) -> None:
+        super().start()
+        if self.wheel_node is not None:      # the frames the node sent before the driver listened
+            self._frames_base = self.wheel_node.counters["frames_out"] - self.backend.counters["node_frames_rx"]
+
+    def tick(self, t_s: float) -> None:
+        node = self.wheel_node
+        if node is not None:
+            # the wheel's time to this tick, then the driver's cycle once it has what the wheel sent
+            self.clock.sleep_until(t_s)
+            node.advance_to(t_s)
+            self.backend.wait_node_frames(node.counters["frames_out"] - self._frames_base)
+        super().tick(t_s)
+
             self.sensor_device.emit_once(t_s)
             self.sensor.poll()
         elif self.node_device is not None and self.sensor is not None:
