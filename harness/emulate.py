@@ -502,7 +502,9 @@ def run(args: Any) -> int:
     from rwdither.harness.bench import _implemented
     profile = wheels.profile(getattr(args, "wheel", None), args.wheel_bus, "--wheel")
     _implemented(profile)
-    baudrate = getattr(args, "baudrate", None) or SERIAL_BAUDRATE
+    baudrate = getattr(args, "baudrate", None) or (        # else the profile's own (nrwa-t6: 460800)
+        getattr(wheels.serial_module(profile), "DEFAULT_BAUDRATE", SERIAL_BAUDRATE) if args.wheel_bus == "serial"
+        else SERIAL_BAUDRATE)
     faults = list(getattr(args, "fault", None) or [])
     cfg = config.load(args.config)
     if args.set:
