@@ -1,8 +1,10 @@
 """The OreSat reaction wheel, emulated: its CANopen node around the Dahl wheel model.
 
-``SimOresatWheel`` is an ``sim.canopen_node.EmulatedNode`` (a canopen ``LocalNode`` on the
-dictionary of ``drivers.oresat_wheel``: the maker's EDS as ``oresat-configs`` writes it, or the same
-objects built in) speaking the wheel's dialect byte for byte (docs/wheels.md, ``oresat``):
+``SimOresatWheel`` is an ``sim.canopen_node.EmulatedNode`` (a canopen ``LocalNode`` on the wheel's
+dictionary, which the caller gives: ``drivers.oresat_wheel.dictionary``, the maker's EDS as
+``oresat-configs`` writes it or the same objects built in) speaking the wheel's dialect byte for byte
+(docs/wheels.md, ``oresat``); its frame layouts are written here again, from the wheel's side, so
+that the driver's decoding is checked against an encoding of its own:
 
 * SDO server: 0x4000 ctrl_stat and 0x4001 motor read live; 0x4004:01 requested state (1 idle, 4
   torque control, 13 clear errors; any other value is refused with abort 0x06090030, where the
@@ -39,7 +41,6 @@ import can
 import canopen
 from canopen.sdo import SdoAbortedError
 from rwdither.drivers import cia402 as C
-from rwdither.drivers import oresat_wheel as W
 from rwdither.fsw.config import WheelParams
 from rwdither.sim.canopen_node import EmulatedNode
 from rwdither.sim.wheel import WheelModel
@@ -50,18 +51,31 @@ ABORT_VALUE_RANGE = 0x06090030
 ABORT_TRANSFER = 0x08000020
 
 
+class W:
+    """The wheel's side of its dialect: objects, states, frames, timers."""
+
+    CTRL_STAT, MOTOR, REQUESTED, SIGNALS, REBOOT = 0x4000, 0x4001, 0x4004, 0x4005, 0x4007
+    STATE_IDLE, STATE_CONTROLLER_ERROR, STATE_TORQUE_CONTROL, STATE_CLEAR_ERRORS = 1, 3, 4, 13
+    COB_TPDO = (0x180, 0x280, 0x380, 0x480)
+    TPDO1 = struct.Struct("<BBI")            # current_state, procedure_result, errors
+    TPDO2 = struct.Struct("<ff")             # velocity rev/s, motor current A
+    TPDO3 = struct.Struct("<ff")             # bus voltage V, bus current A
+    TPDO4 = struct.Struct("<hhh")            # temperatures, 0.01 degC
+    TPDO_PERIOD_CONTROL_S, TPDO_PERIOD_IDLE_S = 0.1, 5.0
+    SETPOINT_MAX = 1e5
+    TWO_PI = 2.0 * math.pi
+
+
 class SimOresatWheel(EmulatedNode):
-    """The emulated OreSat wheel (module docstring). ``od``: an ``ObjectDictionary`` (e.g.
-    ``drivers.oresat_wheel.load_oresat_eds``), a path to the wheel's EDS, or None for the built-in one.
+    """The emulated OreSat wheel (module docstring). ``od``: the wheel's ``ObjectDictionary``
+    (``drivers.oresat_wheel.dictionary``).
     ``torque_constant_nm_per_a``: the motor current TPDO2 reports is the motor torque over it."""
 
     kind = "wheel"
 
     def __init__(self, network_or_bus: canopen.Network | can.BusABC, node_id: int, wheel_params: WheelParams,
-                 od: Any = None, *, rate_rad_s: float = 0.0, wheel_dt_s: float = 1e-3,
+                 od: canopen.ObjectDictionary, *, rate_rad_s: float = 0.0, wheel_dt_s: float = 1e-3,
                  heartbeat_clock: str = "sync", torque_constant_nm_per_a: float = 0.01) -> None:
-        if not isinstance(od, canopen.objectdictionary.ObjectDictionary):
-            od = W.dictionary(od, int(node_id))
         super().__init__(network_or_bus, node_id, canopen.LocalNode(int(node_id), od),
                          heartbeat_clock=heartbeat_clock,
                          counters=("sdo_rx", "setpoints", "setpoints_ignored", "state_requests", "frames_out",
