@@ -483,6 +483,16 @@ def fault_spec(token: str):
     return FaultSpec(kind, **kw)
 
 
+def _oresat_section(args: Any, port: str, eds: str, wheel_params: Any, node: Any) -> dict[str, Any]:
+    """The ``can`` section of a bench config that drives the emulated OreSat wheel."""
+    from rwdither.drivers.oresat_wheel import oresat_params
+    # a pty and two processes in between, often on a loaded host: 10 TPDO periods, not a flight margin
+    return oresat_params({"interface": "slcan", "channel": port, "node_id": args.node_id, "cycle_hz": args.cycle_hz,
+                          "torque_limit_nm": wheel_params.motor_torque_limit_nm,
+                          "eds": str(Path(eds).resolve()) if eds else "", "tpdo_timeout_s": 1.0,
+                          "torque_constant_nm_per_a": node.torque_constant_nm_per_a}).__dict__
+
+
 def run(args: Any) -> int:
 
     from rwdither.drivers.canopen_wheel import can_params
@@ -522,14 +532,23 @@ def run(args: Any) -> int:
         if args.wheel_bus == "can":
             from rwdither.drivers.cia402 import default_eds_path, load_eds
             eds = getattr(args, "eds", None) or ""
-            od = load_eds(eds or default_eds_path(), args.node_id)     # EdsError (exit 2) before any bus
+            if profile == "oresat":
+                from rwdither.drivers.oresat_wheel import dictionary
+                od = dictionary(eds, args.node_id)                      # EdsError (exit 2) before any bus
+            else:
+                od = load_eds(eds or default_eds_path(), args.node_id)  # EdsError (exit 2) before any bus
             channel = f"rwdither-emulate-{os.getpid()}-{uuid.uuid4().hex[:6]}"
             drive_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
             bridge_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
             cleanups += [drive_bus.shutdown, bridge_bus.shutdown]
-            drive = SimCia402Drive(drive_bus, args.node_id, wheel_params, cycle_hz=args.cycle_hz,
-                                   rate_rad_s=rate0, velocity_unit="rpm", velocity_scale=100.0,
-                                   heartbeat_clock="wall", eds_path=od)
+            if profile == "oresat":
+                from rwdither.sim.oresat_node import SimOresatWheel
+                drive = SimOresatWheel(drive_bus, args.node_id, wheel_params, od, rate_rad_s=rate0,
+                                       heartbeat_clock="wall")
+            else:
+                drive = SimCia402Drive(drive_bus, args.node_id, wheel_params, cycle_hz=args.cycle_hz,
+                                       rate_rad_s=rate0, velocity_unit="rpm", velocity_scale=100.0,
+                                       heartbeat_clock="wall", eds_path=od)
             drive.start()
             cleanups.append(drive.stop)
             if sensor_kind == "cia404":
@@ -551,7 +570,7 @@ def run(args: Any) -> int:
             tap.start()
             cleanups.append(tap.stop)
             wheel = drive.wheel
-            can_section = can_params({
+            can_section = _oresat_section(args, port, eds, wheel_params, drive) if profile == "oresat" else can_params({
                 "interface": "slcan", "channel": port, "node_id": args.node_id,
                 "cycle_hz": args.cycle_hz, "mode": drive.torque_mode, "rated_torque_nm": drive.rated_torque_nm,
                 "torque_limit_nm": min(wheel_params.motor_torque_limit_nm, drive.rated_torque_nm),
@@ -561,7 +580,8 @@ def run(args: Any) -> int:
                 # A pty and two processes sit between master and drive, often on a shared host
                 # that stalls threads for tens of ms: 25 cycles and 1 s, not a flight margin.
                 "tpdo_timeout_s": 25.0 / args.cycle_hz, "heartbeat_timeout_s": 1.0}).__dict__
-            print(f"CAN wheel (SLCAN adapter, node {args.node_id}): {port}", flush=True)
+            print(f"CAN wheel ({profile + ', ' if profile != 'cia402' else ''}SLCAN adapter, node {args.node_id}): "
+                  f"{port}", flush=True)
             print(f"bus tap (listen only): {tap_port}  e.g. python -m can.viewer -i slcan -c {tap_port} -b 500000",
                   flush=True)
         else:

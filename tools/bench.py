@@ -161,8 +161,12 @@ def main(args) -> int:
         input_file(args.eds, "--eds")
         if args.emulated != "can":
             raise ConfigError("--eds: applies to --emulated can (a real drive's EDS goes in the config's can.eds)")
-        from rwdither.drivers.cia402 import load_eds
-        load_eds(args.eds, 5)                     # the emulated drive's node; EdsError: one line, exit 2
+        if getattr(args, "wheel", None) == "oresat":
+            from rwdither.drivers.oresat_wheel import load_oresat_eds
+            load_oresat_eds(args.eds, 0x3C)       # the emulated wheel's node; EdsError: one line, exit 2
+        else:
+            from rwdither.drivers.cia402 import load_eds
+            load_eds(args.eds, 5)                 # the emulated drive's node; EdsError: one line, exit 2
     if args.log:
         output_file(args.log, "--log", overwrite=args.overwrite, protect=[args.config])
         from rwdither.fsw.telemetry.checkpoints import checkpoints_path_for

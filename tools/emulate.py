@@ -30,7 +30,8 @@ def register(subparsers) -> None:
     p.add_argument("--wheel", default=None, metavar="PROFILE",
                    help=f"the wheel product to emulate (default: rwdither-nsp on serial, cia402 on can): "
                         f"{wheels.help_text()}")
-    p.add_argument("--node-id", type=int, default=5, help="CANopen node id of the drive")
+    p.add_argument("--node-id", type=int, default=None,
+                   help="CANopen node id of the drive (default 5; oresat: 0x3C = 60)")
     p.add_argument("--cycle-hz", type=float, default=100.0, help="drive period until the master sets 0x1006")
     p.add_argument("--rate-rpm", type=float, default=0.0, help="initial wheel speed")
     p.add_argument("--config", default=None, help="config file for the wheel table (default: embedded paper)")
@@ -59,6 +60,8 @@ def main(args) -> int:
     """Check the arguments before anything starts (one line and exit 2), then emulate."""
     from rwdither.tools.cliutil import UsageError, input_file, number, output_file
     resolve_wheel(args)
+    if args.node_id is None:
+        args.node_id = 0x3C if args.wheel == "oresat" else 5
     number(args.cycle_hz, "--cycle-hz", lo=0.0, lo_open=True, hi=10000.0)
     number(args.rate_rpm, "--rate-rpm", lo=-20000.0, hi=20000.0)
     number(args.duration, "--duration", lo=0.0, hi=1e7)
@@ -66,7 +69,10 @@ def main(args) -> int:
         raise UsageError(f"--node-id: a CANopen node id is 1..127, got {args.node_id}")
     input_file(args.config, "--config")
     input_file(getattr(args, "eds", None), "--eds")
-    if getattr(args, "eds", None) and args.wheel_bus == "can":
+    if getattr(args, "eds", None) and args.wheel == "oresat":
+        from rwdither.drivers.oresat_wheel import load_oresat_eds
+        load_oresat_eds(args.eds, args.node_id)   # EdsError: one line naming the file, exit 2
+    elif getattr(args, "eds", None) and args.wheel_bus == "can":
         from rwdither.drivers.cia402 import load_eds
         load_eds(args.eds, args.node_id)          # EdsError: one line naming the file, exit 2
     if args.write_config:
