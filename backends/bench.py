@@ -269,6 +269,10 @@ class BenchPhase:
         self._logs: tuple | None = None
         self._sink: LogSink | None = None
         self._keep = RecordSink(fsw.n, events=False)
+        # the rig's further sinks (a live view): each cycle before the log drains its events, each tick's
+        # high-rate sample to those with on_high_rate
+        self._live = tuple(getattr(rig, "sinks", ()))
+        self._live_hr = tuple(s for s in self._live if hasattr(s, "on_high_rate"))
         self.records = self._keep.records
         self.log_paths: list[str] = []
         self.event_log_path: str | None = None
@@ -377,7 +381,9 @@ class BenchPhase:
             self._fault_period_end = True
 
     def on_cycle(self, fsw: FlightSoftware, inp: CycleInputs, out: CycleOutputs) -> None:
-        """Sink: the record to the phase's log (and kept in ``records``)."""
+        """Sink: the record to the rig's further sinks, the phase's log (and kept in ``records``)."""
+        for s in self._live:
+            s.on_cycle(fsw, inp, out)
         if self._sink is not None:
             self._sink.on_cycle(fsw, inp, out)
         self._keep.on_cycle(fsw, inp, out)
@@ -403,6 +409,8 @@ class BenchPhase:
                         "fault": 1 if be.fault else 0})
         if self._logs:
             self._logs[1].write(self.hr[-1])
+        for s in self._live_hr:
+            s.on_high_rate(self.hr[-1])
         self.k += 1
         stop = self._stop_when is not None and self._stop_when(lt.t_s, lt.rate_rad_s)
         period_end = self.k % self.decim == 0

@@ -192,6 +192,8 @@ class Rig:
                                       # the meta of every later phase's logs records it
     calibration_loops: list | None = None   # its phases (BenchPhase), apart from the experiment's loops
     session: BenchSession | None = None     # the rig's one tick driver and flight loop (first phase on)
+    sinks: tuple = ()                 # further sinks of every phase made from then on (a live view:
+                                      # ground.foxglove.FoxgloveSink); on_high_rate, if any, gets each tick's sample
 
     @property
     def backend_fault(self) -> str | None:

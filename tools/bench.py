@@ -5,6 +5,7 @@ are in ``rwdither.harness.bench`` (its docstring describes each experiment).
 """
 from __future__ import annotations
 
+import argparse
 import math
 import signal
 import sys
@@ -86,6 +87,12 @@ def register(sub) -> None:
                    help="skip the torque sensor's tare and sign/scale check before the experiment (its "
                         "offset and scale are then taken as configured; the logs' meta says so)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON on stdout (every digit)")
+    p.add_argument("--foxglove", nargs="?", type=int, const=8765, default=None, metavar="PORT",
+                   help="publish every cycle live on a Foxglove WebSocket server at ws://HOST:PORT (default 8765; "
+                        "0: any free port); --foxglove-host HOST (default 127.0.0.1), --foxglove-wait S: wait up to "
+                        "S s for a client before the run and for the clients to leave after it (docs/viewing.md)")
+    p.add_argument("--foxglove-host", default="127.0.0.1", metavar="HOST", help=argparse.SUPPRESS)
+    p.add_argument("--foxglove-wait", type=float, default=0.0, metavar="S", help=argparse.SUPPRESS)
     p.set_defaults(func=main)
 
 
@@ -111,6 +118,7 @@ def _check_args(args, flight) -> None:
     """Numbers the experiments can use (one line and exit 2 otherwise, never a traceback)."""
     period = 1.0 / flight.controller.rate_hz
     number(args.duration, "--duration", lo=2 * period, hi=MAX_DURATION_S)
+    number(getattr(args, "foxglove_wait", 0.0), "--foxglove-wait", lo=0.0, hi=MAX_DURATION_S)
     if args.rate is not None:
         top, why = max_start_rate_rad_s(flight)
         if not args.rate <= top:
@@ -205,6 +213,14 @@ def main(args) -> int:
     flight = bench["flight"]
     rig.log_files_for = (_checked_log_paths(log_paths_at(args.log), args.overwrite, [args.config]) if args.log
                          else default_log_paths(out, args.experiment))
+    live = None
+    if args.foxglove is not None:         # the live view: every phase's cycles and ticks (OSError: exit 2)
+        from rwdither.ground.foxglove import bench_view
+        try:
+            live = bench_view(rig, args.foxglove_host, args.foxglove, hb.HR_COLUMNS, "rwdither bench")
+        except OSError:
+            rig.close()
+            raise
     from rwdither.tools.progress import Progress
     bar = Progress(f"bench {args.experiment}", None, unit="s")
     state = {"phase": None, "base": 0.0, "last": 0.0}
@@ -230,6 +246,8 @@ def main(args) -> int:
         stops.append(stop)
         try:
             # a device that fails to start is the one `device error` line below, not its log lines too
+            if live is not None:
+                live.await_client(args.foxglove_wait, "rwdither bench")
             with held_log_records() as held:
                 rig.start()
             release(held)
@@ -262,6 +280,8 @@ def main(args) -> int:
                     lp.close_logs()
                     logs += getattr(lp, "log_paths", [])
                 bar.close()
+                if live is not None:          # what is queued, then the clients' time to leave
+                    live.close(linger_s=0.0 if stopped is not None else args.foxglove_wait)
     cal_loops = getattr(rig, "calibration_loops", None) or []
     all_logs = [p for lp in cal_loops for p in lp.log_paths] + logs
     if stopped is not None:
