@@ -29,8 +29,8 @@ flight code sees a new sample only when the wheel sent one.
 Supervision (each a latched fault, the first kept in ``fault``): ``heartbeat_lost``,
 ``tpdo_timeout`` (no TPDO2 for ``tpdo_timeout_s``), ``wheel_error`` (a non-zero error word in TPDO1
 or an EMCY), ``wheel_state`` (TPDO1 shows the wheel out of torque control), ``wheel_reset`` (a
-boot-up frame), ``wheel_not_operational`` (heartbeat not operational), ``sdo_failed`` (three
-setpoint writes in a row aborted or unanswered), ``malformed_frames`` and ``bus_error``. On a fault
+boot-up frame), ``wheel_not_operational`` (heartbeat not operational), ``silent`` (three setpoint writes in a
+row unanswered), ``sdo_failed`` (three in a row aborted), ``malformed_frames`` and ``bus_error``. On a fault
 the driver writes setpoint 0, then idle, once each.
 """
 from __future__ import annotations
@@ -240,6 +240,8 @@ def load_oresat_eds(path: str | Path, node_id: int) -> Any:
         raise C.EdsError(f"EDS {path}: no object sections: not an EDS")
     for index, sub, name, typ, access in EDS_OBJECTS:
         problem = C._eds_check_object(od, index, sub, name, (typ,), access, True)
+        if problem and typ == _F32 and "DefaultValue" in problem:
+            problem = None                      # a REAL32's default is a float (its fit: _eds_check_defaults)
         if problem:
             hint = ""
             if problem.startswith("lacks") and index >= CTRL_STAT:
@@ -343,6 +345,7 @@ class OresatWheel(PeriodicDevice):
         self._hb_rx_t_s = 0.0
         self._last_sent: float | None = None       # the float32 setpoint the wheel acknowledged last
         self._sdo_fail_row = 0
+        self._sdo_unanswered = self._sdo_fail_unanswered = False
         self._cob_tpdo1 = COB_TPDO[0] + self.params.node_id
         self._cob_tpdo2 = COB_TPDO[1] + self.params.node_id
         self._hb_period_s = HEARTBEAT_PERIOD_S
@@ -523,6 +526,7 @@ class OresatWheel(PeriodicDevice):
             return True
         except (SdoAbortedError, SdoCommunicationError, can.CanError, RuntimeError, OSError) as e:
             self.counters["sdo_errors"] += 1
+            self._sdo_unanswered = isinstance(e, SdoCommunicationError)
             if required:
                 raise DriverError(f"OreSat wheel node 0x{self.params.node_id:02X}: SDO write 0x{index:04X}:{sub:02X} "
                                   f"failed: {e}") from e
@@ -645,9 +649,11 @@ class OresatWheel(PeriodicDevice):
                 self._last_sent = v
                 self._sdo_fail_row = 0
                 return
+            self._sdo_fail_unanswered = self._sdo_unanswered and (self._sdo_fail_row == 0 or self._sdo_fail_unanswered)
             self._sdo_fail_row += 1
             if self._sdo_fail_row >= _SDO_FAIL_LIMIT:
-                self._set_fault("sdo_failed")
+                # no answer at all: the wheel is gone (silent); answered with aborts: it refuses them
+                self._set_fault("silent" if self._sdo_fail_unanswered else "sdo_failed")
 
     def _cycle(self, t_s: float) -> None:
         if self._stamp is not None:
@@ -753,10 +759,10 @@ class OresatWheel(PeriodicDevice):
         except ValueError:
             self._malformed_frame("TPDO2", data)
             return
-        self.counters["tpdo2_rx"] += 1
         if not (math.isfinite(rev_s) and math.isfinite(amps)):
             self._malformed_frame("TPDO2 (not finite)", data)
             return
+        self.counters["tpdo2_rx"] += 1
         now = self._now_s()
         seq = self._sample[3] + 1 if self._sample is not None else 1
         self._sample = (now, rev_s, amps, seq)
