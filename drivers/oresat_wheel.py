@@ -313,7 +313,10 @@ class OresatWheel(PeriodicDevice):
         self._bus_in = bus
         self._od = dictionary(eds_path if eds_path is not None else params.eds, params.node_id)
         self._boot_timeout_s = float(boot_timeout_s)
-        self._sdo_timeout_s = float(lockstep_wait_s if self.lockstep else sdo_timeout_s)
+        # real time: the larger of sdo_timeout_s and a tenth of the TPDO timeout (a config written for a pty and
+        # two processes relaxes the latter); lockstep: lockstep_wait_s, a stalled host's bound
+        rt_s = max(sdo_timeout_s, params.tpdo_timeout_s / 10)
+        self._sdo_timeout_s = float(lockstep_wait_s if self.lockstep else rt_s)
         self._sdo_timeout_short_s = min(_MISSED_SDO_TIMEOUT_S, self._sdo_timeout_s)
         self.torque_constant_nm_per_a = float(torque_constant_nm_per_a)
         self.counters: dict[str, int] = {k: 0 for k in (
