@@ -456,6 +456,8 @@ class NrwaT6Wheel(PeriodicDevice):
                 outcome, pkt = self._transact(name, data, timeout_s)
                 if outcome == "ok":
                     return pkt
+                if pkt is not None:
+                    break                       # an answer, but not an ACK: no second try
             if pkt is not None:
                 raise DriverError(f"{self._where()}: {name} {self._foreign(pkt)}")
             hint = " (wrong port, address pins or baud rate?)" if name == "ping" else ""
@@ -591,9 +593,10 @@ class NrwaT6Wheel(PeriodicDevice):
         self.counters["polls"] += 1
         rx_before = self._rx_marker()
         failure: str | None = None
-        mode = "current" if self._fault is None else "idle"
-        tq = self.setpoint_nm(t_s) if self._fault is None else 0.0
         kt = self.kt_nm_per_a
+        mode = "current" if self._fault is None and kt > 0 else "idle"      # (kt: read at boot)
+        tq = self.setpoint_nm(t_s) if mode == "current" else 0.0
+        kt = kt if kt > 0 else 1.0
         out, pkt = self._transact("application_command",
                                   pack_command(mode, tq / kt, self.params.torque_limit_nm / kt))
         self.last_setpoint_nm = tq

@@ -37,19 +37,23 @@ def open_pty(wheel_params, *, rate_rad_s: float = 0.0, baudrate: int = DEFAULT_B
 
 def link_settings(baudrate: int) -> dict[str, float]:
     """The poll settings at ``baudrate``: the longest exchange of a poll (STANDARD telemetry,
-    request + reply, SLIP framed, 8N1) plus a margin within the reply timeout, and the poll's
-    three exchanges within one period. Empty when the defaults (50 Hz, 8 ms) fit (460800 baud:
-    0.9 ms per exchange); ``ValueError`` naming the rate when not even a 20 Hz poll fits."""
+    request + reply, SLIP framed, 8N1) plus a margin within the reply timeout, and two timeouts
+    within one period (the rule ``serial_wheel`` checks; the third exchange, DIAGNOSTIC-GENERAL,
+    comes every 0.1 s only). Empty when the defaults (50 Hz, 8 ms) fit (460800 baud: 0.9 ms per
+    exchange); a ``ConfigError`` (a ``ValueError``: exit 2) naming the rate when not even a 20 Hz
+    poll fits."""
     from rwdither.drivers.nrwa_t6 import exchanges
     from rwdither.drivers.nsp_wheel import BITS_PER_BYTE, SerialWheelParams
+    from rwdither.fsw.config import ConfigError
     longest = max(req + rep + 4 for req, rep in exchanges().values())
     wire_s = longest * BITS_PER_BYTE / baudrate
     need_s = wire_s + _SLACK_S
-    if need_s <= SerialWheelParams.DEFAULTS["reply_timeout_s"] and 3 * need_s < 1.0 / _POLL_HZ[0]:
+    if need_s <= SerialWheelParams.DEFAULTS["reply_timeout_s"]:
         return {}
     timeout_s = math.ceil(need_s * 1e4) / 1e4
     for hz in _POLL_HZ:
-        if 3.0 * timeout_s < 1.0 / hz:
+        if 2.0 * timeout_s < 1.0 / hz:
             return {"poll_hz": hz, "reply_timeout_s": timeout_s}
-    raise ValueError(f"{baudrate} baud is too slow for the NRWA-T6 poll: one exchange takes {wire_s * 1e3:.1f} ms "
-                     f"on the wire, and three of them must fit a {1e3 / _POLL_HZ[-1]:.0f} ms period")
+    raise ConfigError(f"{baudrate} baud is too slow for the NRWA-T6 poll: one exchange takes {wire_s * 1e3:.1f} ms "
+                      f"on the wire, and two of them must fit a {1e3 / _POLL_HZ[-1]:.0f} ms period (the wheel's "
+                      f"nominal rate is {DEFAULT_BAUDRATE})")
