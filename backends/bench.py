@@ -347,6 +347,9 @@ class BenchPhase:
         if not self._started:
             self._started = True
             self.t0 = t0
+            for s in self._live:                 # a live view names the phase it now shows
+                if hasattr(s, "phase_started"):
+                    s.phase_started(self.phase)
         self._k_start = k0 - self.k          # a second run goes on counting the phase's ticks
         self._driver_slips0 = driver_slips
         self.done = self.k >= self._n_ticks

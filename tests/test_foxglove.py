@@ -125,7 +125,9 @@ def test_FGX_001_a_client_of_a_running_bench_receives_every_cycle(live_bench):
     hil = next(r for r in recs if r.meta["phase"].startswith("hil"))
     assert len(m["/wheel/1"]) == hil.n_records            # the roll wheel flies in the HIL phase only
     assert len(m["/bench/high_rate"]) == sum(h.n_records for h in hrs)
-    assert len(m["/events"]) == len(events)
+    assert len(m["/events"]) == len(events) > 0            # the spin-up's mode changes
+    assert sorted((x["t_s"], x["cycle"], x["id"], x["name"]) for _, x in m["/events"]) == \
+        sorted((e[1], e[0], e[2], e[3]) for e in events)
     # wheel 1's messages are the HIL log's columns, value for value (floats bit for bit)
     for f in m["/wheel/1"][0][1]:
         col = f if f in ("cycle", "t_s") else f"{f}_1"

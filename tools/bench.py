@@ -44,6 +44,7 @@ from rwdither.tools.cliutil import (
     sensor_kind_arg,
 )
 from rwdither.tools.signals import EXIT_CODES, deferred, signal_name, stop_signals
+from rwdither.tools.view import add_view_args, browser_view
 
 
 def register(sub) -> None:
@@ -93,6 +94,7 @@ def register(sub) -> None:
                         "S s for a client before the run and for the clients to leave after it (docs/viewing.md)")
     p.add_argument("--foxglove-host", default="127.0.0.1", metavar="HOST", help=argparse.SUPPRESS)
     p.add_argument("--foxglove-wait", type=float, default=0.0, metavar="S", help=argparse.SUPPRESS)
+    add_view_args(p, "--view")
     p.set_defaults(func=main)
 
 
@@ -221,6 +223,8 @@ def main(args) -> int:
         except OSError:
             rig.close()
             raise
+    # the browser view (a port in use: the rig closed, one line, exit 2)
+    view = browser_view(rig, args.view_host, args.view, f"bench {args.experiment}") if args.view is not None else None
     from rwdither.tools.progress import Progress
     bar = Progress(f"bench {args.experiment}", None, unit="s")
     state = {"phase": None, "base": 0.0, "last": 0.0}
@@ -282,6 +286,8 @@ def main(args) -> int:
                 bar.close()
                 if live is not None:          # what is queued, then the clients' time to leave
                     live.close(linger_s=0.0 if stopped is not None else args.foxglove_wait)
+                if view is not None:
+                    view.close()
     cal_loops = getattr(rig, "calibration_loops", None) or []
     all_logs = [p for lp in cal_loops for p in lp.log_paths] + logs
     if stopped is not None:

@@ -18,7 +18,7 @@ from rwdither.fsw.errors import ExitCode, RwditherError
 STARTED_S = time.monotonic()      # the command's wall time is reported from here (imports included)
 
 COMMANDS = ["sim", "sweep", "coastdown", "dither_map", "bench", "emulate", "replay", "identify", "montecarlo",
-            "design", "export"]
+            "design", "export", "view"]
 
 
 def _chosen_module(argv: list[str] | None) -> str | None:
