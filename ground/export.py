@@ -233,11 +233,12 @@ class Export:
     sources: list[str] = field(default_factory=list)
 
 
-def load(path: str | os.PathLike) -> Export:
-    """The log at ``path`` (a torn or corrupt one is ``LogError``), the event log beside it when there
-    is one, and for a bench record log the high-rate stream beside it when there is one."""
+def load(path: str | os.PathLike, *, allow_truncated: bool = False) -> Export:
+    """The log at ``path`` (a corrupt one is ``LogError``, and a torn one unless ``allow_truncated``),
+    the event log beside it when there is one, and for a bench record log the high-rate stream beside
+    it when there is one."""
     p = Path(path)
-    log = read_log(p, allow_truncated=False)
+    log = read_log(p, allow_truncated=allow_truncated)
     ex = Export(log, sources=[str(p)])
     kind = log.meta.get("kind")
     if kind == HIGH_RATE_KIND:
@@ -248,10 +249,10 @@ def load(path: str | os.PathLike) -> Export:
         ex.sources.append(str(ev))
     hr = sidecar_path(p, ".hr.csv")
     if kind == "bench" and hr.exists() and hr != p:
-        h = read_log(hr, allow_truncated=False)
+        h = read_log(hr, allow_truncated=allow_truncated)
         if h.meta.get("kind") != HIGH_RATE_KIND:
             raise LogError(f"{hr}:2: beside the bench log {p.name} but not its high-rate stream "
-                              f"(meta kind {h.meta.get('kind')!r}, expected {HIGH_RATE_KIND!r})")
+                           f"(meta kind {h.meta.get('kind')!r}, expected {HIGH_RATE_KIND!r})")
         ex.high_rate = h
         ex.sources.append(str(hr))
     return ex
@@ -301,15 +302,66 @@ def _atomic(out: Path, write: Callable[[Any], None]) -> None:
 # ------------------------------------------------------------------------------------------------
 # MCAP
 # ------------------------------------------------------------------------------------------------
-def _stream(channel_ids: Sequence[int], groups: Sequence[Group], data: Mapping[str, Any], n: int,
+def _stream(groups: Sequence[int], members: Sequence[Group], data: Mapping[str, Any], n: int,
             times: Sequence[int], order: int) -> Iterator[tuple[int, int, int, int, int, bytes]]:
-    """(log time, stream order, record, member, channel, message) of one stream, in record order."""
+    """(log time, stream order, record, member, group index, message) of one stream, in record order."""
     for a in range(0, n, _ROWS_PER_CHUNK):
         b = min(n, a + _ROWS_PER_CHUNK)
-        msgs = [encode_rows(g, data, a, b) for g in groups]
+        msgs = [encode_rows(g, data, a, b) for g in members]
         for k in range(b - a):
-            for j, ch in enumerate(channel_ids):
-                yield times[a + k], order, a + k, j, ch, msgs[j][k]
+            for j, gi in enumerate(groups):
+                yield times[a + k], order, a + k, j, gi, msgs[j][k]
+
+
+@dataclass
+class Plan:
+    """The channels of an export and its messages: ``groups`` in channel order, ``origin_s`` the
+    log-time origin (0 unless a time is negative)."""
+
+    ex: Export
+    groups: list[Group]
+    origin_s: float
+
+    def messages(self) -> Iterator[tuple[int, int, int, bytes]]:
+        """``(log time ns, group index, record index, JSON message)`` of every record, event and
+        high-rate sample, in log-time order (a record's groups in channel order)."""
+        ex, origin = self.ex, self.origin_s
+        log, hr = ex.log, ex.high_rate
+        n_rec = len(record_groups(log.columns, _types(log), log.meta.get("kind")))
+        t = _times_of(log)
+        streams = [_stream(range(n_rec), self.groups[:n_rec], log.data, log.n_records,
+                           log_times_ns(t, origin) if t is not None else list(range(log.n_records)), 0)]
+        k = n_rec
+        if ex.events is not None:
+            ev = _events_columns(ex.events)
+            streams.append(_stream([k], [self.groups[k]], ev, len(ex.events), log_times_ns(ev["t_s"], origin), 1))
+            k += 1
+        if hr is not None:
+            ht = _times_of(hr)
+            streams.append(_stream([k], [self.groups[k]], hr.data, hr.n_records,
+                                   log_times_ns(ht, origin) if ht is not None else list(range(hr.n_records)), 2))
+        for ts, _, rec, _, gi, msg in heapq.merge(*streams):
+            yield ts, gi, rec, msg
+
+
+def _times_of(log: LogData) -> np.ndarray | None:
+    t = log.data.get("t_s")
+    return t if t is not None and t.dtype.kind in "if" else None
+
+
+def plan(ex: Export) -> Plan:
+    """The channels (the record's groups, then ``/events`` and ``/bench/high_rate`` when ``ex`` has
+    them) and the log-time origin of an export."""
+    log = ex.log
+    groups = record_groups(log.columns, _types(log), log.meta.get("kind"))
+    ev_t = None
+    if ex.events is not None:
+        groups.append(events_group())
+        ev_t = np.asarray(_events_columns(ex.events)["t_s"], dtype=np.float64)
+    if ex.high_rate is not None:
+        groups.append(high_rate_group(ex.high_rate.columns, _types(ex.high_rate)))
+    hr_t = _times_of(ex.high_rate) if ex.high_rate is not None else None
+    return Plan(ex, groups, log_time_origin_s(_times_of(log), ev_t, hr_t))
 
 
 def write_mcap(ex: Export, out: str | os.PathLike) -> dict:
@@ -317,42 +369,21 @@ def write_mcap(ex: Export, out: str | os.PathLike) -> dict:
     ``rwdither``, messages in log-time order); -> counts (messages per topic)."""
     from mcap.writer import CompressionType, Writer
 
-    log = ex.log
-    groups = record_groups(log.columns, _types(log), log.meta.get("kind"))
-    t = log.data["t_s"] if "t_s" in log.data and log.data["t_s"].dtype.kind in "if" else None
-    ev = _events_columns(ex.events) if ex.events is not None else None
-    hr = ex.high_rate
-    hr_t = hr.data.get("t_s") if hr is not None else None
-    origin = log_time_origin_s(t, None if ev is None else np.asarray(ev["t_s"], dtype=np.float64), hr_t)
-    counts: dict[str, int] = {}
-    topic_of: dict[int, str] = {}
+    pl = plan(ex)
+    counts = {g.topic: 0 for g in pl.groups}
 
     def write(f: Any) -> None:
         w = Writer(f, compression=CompressionType.ZSTD)
         w.start(profile="", library="rwdither export")
-        w.add_metadata(META_NAME, _meta_strings(ex, origin, groups))
-
-        def channels(gs: Sequence[Group]) -> list[int]:
-            ids = []
-            for g in gs:
-                sid = w.register_schema(g.schema_name, "jsonschema", json.dumps(g.schema()).encode())
-                ids.append(w.register_channel(g.topic, "json", sid, {"columns": json.dumps(list(g.columns))}))
-                topic_of[ids[-1]] = g.topic
-                counts[g.topic] = 0
-            return ids
-
-        rec_times = log_times_ns(t, origin) if t is not None else list(range(log.n_records))
-        streams = [_stream(channels(groups), groups, log.data, log.n_records, rec_times, 0)]
-        if ev is not None:
-            eg = events_group()
-            streams.append(_stream(channels([eg]), [eg], ev, len(ex.events or ()), log_times_ns(ev["t_s"], origin), 1))
-        if hr is not None:
-            hg = high_rate_group(hr.columns, _types(hr))
-            hr_times = log_times_ns(hr_t, origin) if hr_t is not None else list(range(hr.n_records))
-            streams.append(_stream(channels([hg]), [hg], hr.data, hr.n_records, hr_times, 2))
-        for ts, _, rec, _, ch, msg in heapq.merge(*streams):
-            w.add_message(ch, ts, msg, ts, rec & 0xFFFFFFFF)
-            counts[topic_of[ch]] += 1
+        w.add_metadata(META_NAME, _meta_strings(ex, pl.origin_s, pl.groups))
+        ids = []
+        for g in pl.groups:
+            sid = w.register_schema(g.schema_name, "jsonschema", json.dumps(g.schema()).encode())
+            ids.append(w.register_channel(g.topic, "json", sid, {"columns": json.dumps(list(g.columns))}))
+        topics = [g.topic for g in pl.groups]
+        for ts, gi, rec, msg in pl.messages():
+            w.add_message(ids[gi], ts, msg, ts, rec & 0xFFFFFFFF)
+            counts[topics[gi]] += 1
         w.finish()
 
     _atomic(Path(out), write)
@@ -533,7 +564,7 @@ def export(ex: Export, fmt: str, out: str | os.PathLike) -> dict:
     raise ValueError(f"export format {fmt!r}: one of {', '.join(FORMATS)}")
 
 
-__all__ = ["FORMATS", "Export", "Group", "McapLog", "load", "export", "write_mcap", "read_mcap",
+__all__ = ["FORMATS", "Export", "Group", "McapLog", "Plan", "plan", "load", "export", "write_mcap", "read_mcap",
            "write_parquet", "read_parquet", "parquet_paths", "default_output", "outputs_of", "record_groups",
            "live_record_groups", "events_group", "high_rate_group", "encode_rows", "message_template",
            "log_times_ns", "log_time_origin_s", "unit_of"]
