@@ -194,7 +194,7 @@ def test_T6_004_emulator_and_driver_survive_any_bytes_and_count_them(chunks):
         dev.handle_bytes(c, 0.001 * k)
     d = dev.decoder
     assert d.counters["internal_errors"] == 0
-    assert d.counters["frames"] == dev.counters["requests"] + dev.counters["foreign"]
+    assert d.counters["frames"] == dev.counters["requests"] + dev.counters["foreign"] + dev.counters["unpowered"]
     clk = SimClock()
 
     class Garbage:
