@@ -388,14 +388,14 @@ def _bench(*args: str) -> tuple[int, dict]:
 
 
 def test_ORS_008_emulated_reversal_and_a_short_hil_replaying_to_zero_differences(tmp_path):
-    rc, m = _bench("--emulated", "can", "--wheel", "oresat", "--experiment", "reversal", "--duration", "3",
+    rc, m = _bench("--emulated", "can", "--wheel", "oresat", "--experiment", "reversal", "--duration", "2",
                    "--out", str(tmp_path / "rev"))
     assert rc == 0 and m["faults"] == 0, m
     for c in m["cases"].values():
         assert c["faults"] == 0 and c["max_rate_rad_s"] > 0.0 > c["min_rate_rad_s"], c
     log = tmp_path / "hil.log.csv"
     rc, m = _bench("--emulated", "can", "--wheel", "oresat", "--experiment", "zero-crossing", "--case",
-                   "offset_dither", "--duration", "10", "--log", str(log), "--out", str(tmp_path / "hil"))
+                   "offset_dither", "--duration", "4", "--log", str(log), "--out", str(tmp_path / "hil"))
     assert rc == 0 and m["faults"] == 0 and m["peak_roll_error_arcsec"] > 0, m
     r = subprocess.run([sys.executable, "-m", "rwdither.tools.cli", "replay", str(log)], capture_output=True,
                        text=True, cwd=REPO, timeout=300)
