@@ -417,3 +417,14 @@ def test_VIEW_004_frames_json_never_carries_nan():
     d = json.loads(server.encode({"rows": {"hr": [[float("nan"), float("inf"), np.int64(3), np.float32(0.5), 1]]}}))
     assert d == {"rows": {"hr": [[None, None, 3, 0.5, 1]]}}
     assert Path(server.STATIC_DIR / "uPlot.LICENSE").read_text().startswith("The MIT License")
+
+
+def test_VIEW_008_view_foxglove_plays_the_log_to_foxglove(bench_run, capsys):
+    """``rwdither view LOG --foxglove PORT`` plays the log through ``ground.foxglove.play_log`` (its
+    address and what it played said on stderr) instead of serving the page."""
+    log = bench_run["out"] / "bench_coastdown_1.log.csv"
+    assert main(["view", str(log), "--foxglove", "0", "--speed", "1000"]) == 0
+    err = capsys.readouterr().err
+    from rwdither.ground.logs import read_log
+    assert f"rwdither view: playing {log} to Foxglove at ws://127.0.0.1:" in err
+    assert f"{log}: {read_log(log).n_records} records" in err

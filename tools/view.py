@@ -126,7 +126,11 @@ def _foxglove(args) -> int:
     with stop_signals() as stop:
         try:
             for path in expand(args.logs):
-                foxglove.play_log(str(path), args.host, args.foxglove, args.speed)
+                def ready(url: str, p=path) -> None:
+                    print(f"rwdither view: playing {p} to Foxglove at {url}", file=sys.stderr, flush=True)
+                res = foxglove.play_log(str(path), args.host, args.foxglove, args.speed, on_ready=ready)
+                print(f"rwdither view: {path}: {res.records} records, {sum(res.messages.values())} messages",
+                      file=sys.stderr)
         except KeyboardInterrupt:
             print(stop_line("view", stop, "Foxglove player closed"), file=sys.stderr)
             return int(stop.exit_code())
