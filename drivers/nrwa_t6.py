@@ -142,9 +142,10 @@ class QFormat:
         lo, hi = self.raw_range
         if value != value:
             return 0
-        if math.isinf(value):
-            return hi if value > 0 else lo
-        return int(min(max(round(value * (1 << self.frac_bits)), lo), hi))
+        scaled = value * (1 << self.frac_bits)
+        if math.isinf(scaled):                  # an infinity, or a finite value beyond any word
+            return hi if scaled > 0 else lo
+        return int(min(max(round(scaled), lo), hi))
 
     def from_raw(self, raw: int) -> float:
         return raw / float(1 << self.frac_bits)

@@ -18,7 +18,7 @@ import pytest
 import sliplib
 import yaml
 from emulator_proc import REPO, start_emulator
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from rwdither.drivers import nrwa_t6 as t6
 from rwdither.drivers.base import DriverError
@@ -176,6 +176,7 @@ def test_T6_003_payload_parsers_take_any_bytes(data):
 @given(st.sampled_from(["torque", "speed", "current", "idle"]),
        st.floats(allow_nan=True, allow_infinity=True, width=64),
        st.one_of(st.none(), st.floats(min_value=0.0, max_value=1e6)))
+@example("torque", 1e308, None)          # finite, but beyond any word once scaled: saturates
 def test_T6_003_pack_command_never_raises_and_never_exceeds_the_limit(mode, si, limit):
     data = t6.pack_command(mode, si, limit)
     got_mode, back, _ = t6.unpack_command(data)
