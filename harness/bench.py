@@ -405,8 +405,6 @@ class EmulatedRig(Rig):
             self.sensor = sensors.build(emu.section, self.clock, threaded=False,
                                         ctx=sensors.SensorContext(backend=self.backend))
 
-    def _tick_sensor(self, t_s: float) -> None:
-        if self.sensor_device is not None:
     def _oresat(self, wp, fmt, drive_hz, rate_rad_s: float, can_log_path: str, eds_path: str) -> str:
         """The emulated OreSat wheel (``sim.oresat_node``) and its driver on a virtual bus: the wheel's
         time is the rig's tick (``tick`` steps it, then waits until the driver has its frames)."""
@@ -447,6 +445,8 @@ class EmulatedRig(Rig):
             self.backend.wait_node_frames(node.counters["frames_out"] - self._frames_base)
         super().tick(t_s)
 
+    def _tick_sensor(self, t_s: float) -> None:
+        if self.sensor_device is not None:
             self.sensor_device.emit_once(t_s)
             self.sensor.poll()
         elif self.node_device is not None and self.sensor is not None:
