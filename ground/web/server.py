@@ -30,6 +30,7 @@ import logging
 import math
 import socket
 import threading
+import time
 from collections import deque
 from collections.abc import Iterable
 from pathlib import Path
@@ -236,6 +237,7 @@ class ViewServer:
         self._error: BaseException | None = None
         self._stop: asyncio.Event | None = None
         self._sock: socket.socket | None = None
+        self.cpu_s = 0.0               # CPU time of the server's thread so far (its pump, its sockets)
 
     @property
     def url(self) -> str:
@@ -269,7 +271,8 @@ class ViewServer:
         feed = getattr(self.source, "feed", None)
         return {"type": "stats", "viewers": [{"id": c.id, "dropped": c.dropped, "sent": c.sent,
                                               "queued": len(c.pending)} for c in list(self.clients.values())],
-                "feed_overflow": getattr(feed, "overflow", 0), "published": getattr(feed, "published", 0)}
+                "feed_overflow": getattr(feed, "overflow", 0), "published": getattr(feed, "published", 0),
+                "server_cpu_s": self.cpu_s}
 
     # --- the server's thread -------------------------------------------------------------------
     def _run(self) -> None:
@@ -333,6 +336,7 @@ class ViewServer:
                 self.source.pump(clients)
             except Exception:  # noqa: BLE001 - a bad frame must not end the view
                 log.exception("live view: frames could not be sent")
+            self.cpu_s = time.thread_time()
             if loop.time() >= next_stats:
                 next_stats = loop.time() + STATS_S
                 st = self.stats()
