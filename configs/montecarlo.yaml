@@ -21,6 +21,16 @@ montecarlo:
       wheel.viscous_nm_s_rad: {relative: 0.20}
       wheel.beta1_per_nm_rad: {relative: 0.30}
       wheel.alpha: {uniform: [0.95, 0.999]}
+    # ageing wheels: the `wheel` spread, and beta2 and D changing linearly over the run by up to +-30 % end
+    # to end (wheel.beta2_drift, wheel.viscous_drift: the simulated plant's friction is not constant;
+    # the flight code's configured values stay those of the run's start)
+    drift:
+      wheel.beta2_nm: {relative: 0.20}
+      wheel.viscous_nm_s_rad: {relative: 0.20}
+      wheel.beta1_per_nm_rad: {relative: 0.30}
+      wheel.alpha: {uniform: [0.95, 0.999]}
+      wheel.beta2_drift: {uniform: [-0.3, 0.3]}
+      wheel.viscous_drift: {uniform: [-0.3, 0.3]}
     # after identification (rwdither identify: beta2 and D to ~1 %; docs/montecarlo.md): beta2 and D
     # within +-3 % (identification error and some drift), beta1 and alpha as uncertain as ever
     identified:

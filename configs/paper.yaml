@@ -15,6 +15,8 @@ wheel:                         # Table 1, GE small reaction wheel
   # and sizes the motor for the drag (docs/physics.md, "Drag at speed").
   motor_torque_limit_nm: 0.5
   max_speed_rpm: 6000.0
+  beta2_drift: 0.0             # ageing over the run (simulated plant only; the Monte Carlo set `drift`)
+  viscous_drift: 0.0
 
 tach:                          # 12 bits magnitude + sign over +/-6000 rpm: 1 LSB = 0.1534 rad/s
   magnitude_bits: 12
@@ -55,6 +57,19 @@ compensation:                  # the compensated baseline; cases below switch pa
   dither_amplitude_nm: 0.014   # C2 = beta2
   dither_freq_rad_s: 22.0      # 3 x the rest frequency
   dither_placement: electronics
+  adaptive:                    # beyond the paper: learn beta2 and D in flight (docs/adaptive.md); case adaptive
+    enabled: false
+    block_s: 10.0              # one measurement: J dw over >= 10 s (a 12-bit count every ~5 s on the ramp)
+    drift_sd_rel_per_hour: 0.25  # forgetting: beta2 and D random walks of 25 % per sqrt(hour) (a 30 % drift over
+                                 # 1,500 s is 2 sigma; docs/adaptive.md)
+    prior_sd_rel: 0.3          # 1-sigma of coulomb_nm and viscous_nm_s_rad: the starting covariance
+    min_rate_rad_s: 0.4602     # 3 tach LSBs: learn only while sliding, well outside the window
+    coulomb_min_nm: 0.007      # bounds: 0.5-2 x the configured values
+    coulomb_max_nm: 0.028
+    viscous_min_nm_s_rad: 0.0045
+    viscous_max_nm_s_rad: 0.018
+    converged_sd_rel: 0.02
+    on_fault: hold
 
 plant:
   dt_s: 0.02                   # RK4; convergence table in docs/physics.md (tests/test_vehicle.py)
@@ -82,3 +97,11 @@ cases:
     compensation: {offset: true, dither: true, dither_placement: electronics}
   offset_dither_fsw:
     compensation: {offset: true, dither: true, dither_placement: fsw}
+  adaptive:                     # beyond the paper: configs/robust.yaml's design (case robust) with the coulomb
+    compensation:               # level, C1 (0.94 of it) and D learned in flight (docs/adaptive.md)
+      offset_nm: 0.013125699811239787
+      window_rad_s: 0.14756236487720975
+      rate_estimator: true
+      sign_rule: estimate
+      dither: false
+      adaptive: {enabled: true}

@@ -37,6 +37,7 @@ from typing import Any
 
 from rwdither.fsw import events as ev
 from rwdither.fsw.config import CompensationParams, ControllerParams, VehicleParams, short_repr
+from rwdither.fsw.control import adaptive as adp
 from rwdither.fsw.control.attitude import AttitudeGains, AttitudeState, allocate, attitude_step
 from rwdither.fsw.control.compensation import CompState, compensation_step
 from rwdither.fsw.control.limiter import limit_torque
@@ -177,6 +178,16 @@ class FlightSoftware:
         self.clamps = 0
         self.events = ev.EventLog()
         self._tach_bias = 0.5 * tables.tach.lsb_rad_s if tables.tach.quantization == "truncate" else 0.0
+        comp = tables.compensation
+        a = comp.adaptive
+        # the in-flight friction estimator (fsw.control.adaptive), one per compensated wheel
+        self.adapt_prior = (adp.make_prior(a, comp, tables.wheel_inertia_kg_m2, tables.tach.lsb_rad_s,
+                                           tables.tach.quantization == "truncate", self.period_s)
+                            if a.enabled else None)
+        self.adapt_state = [adp.initial_state(self.adapt_prior) for _ in range(n_wheels)] \
+            if self.adapt_prior is not None else []
+        self._adapt_delay = c.command_delay == "one_cycle"
+        self._fixed_ff = (comp.coulomb_nm, comp.viscous_nm_s_rad, 0.0, 0.0, 0)
 
     def set_mode(self, t_s: float, mode: Mode, why: str) -> None:
         if mode != self.mode:
@@ -185,8 +196,9 @@ class FlightSoftware:
 
     # --- state hand-over (warm starts, replay) ---------------------------------------------
     def snapshot(self) -> dict:
-        """The state carried between cycles as plain JSON values (floats round-trip exactly)."""
-        return {"mode": int(self.mode), "cycle": self.cycle, "tach_rejects": self.tach_rejects,
+        """The state carried between cycles as plain JSON values (floats round-trip exactly); with
+        ``compensation.adaptive`` on, ``adapt`` holds each wheel's estimator state."""
+        snap = {"mode": int(self.mode), "cycle": self.cycle, "tach_rejects": self.tach_rejects,
                 "clamps": self.clamps, "last_att_seq": self.last_att_seq,
                 "att_integral_rad_s": list(self.att_state.integral_rad_s),
                 "comp": [list(st) for st in self.comp_state],
@@ -194,6 +206,29 @@ class FlightSoftware:
                 "last_verdict": [int(v) for v in self.last_verdict],
                 "event_counts": {str(k): v for k, v in self.events.counts.items()},
                 "events_total": self.events.total, "last_t_s": self.last_t_s}
+        if self.adapt_prior is not None:
+            snap["adapt"] = [list(st) for st in self.adapt_state]
+        return snap
+
+    def _restore_adapt(self, state: dict) -> list:
+        """The estimator states of ``state["adapt"]`` (checked), or fresh ones when the state has
+        none (a snapshot of a flight code without the estimator)."""
+        if self.adapt_prior is None:
+            return []
+        if "adapt" not in state:
+            return [adp.initial_state(self.adapt_prior) for _ in range(self.n)]
+        out = []
+        fields = adp.AdaptState._fields
+        ints = {"status": 3, "converged": 1, "updates": _INT64_MAX, "bound_hits": _INT64_MAX, "chain": 1,
+                "cmd_ok": 1, "cmd2_ok": 1}
+        for i, a in enumerate(_st_list(state, "adapt", self.n)):
+            if not isinstance(a, (list, tuple)) or len(a) != len(fields):
+                raise StateError(f"{_NO_RESTORE}: 'adapt[{i}]': not a list of {len(fields)} values "
+                                 f"({', '.join(fields)}), got {short_repr(a, 60)}")
+            vals = [_st_int(v, f"adapt[{i}].{k}", 0, ints[k]) if k in ints else _st_float(v, f"adapt[{i}].{k}")
+                    for k, v in zip(fields, a, strict=True)]
+            out.append(adp.AdaptState(*vals))
+        return out
 
     def restore(self, state: dict) -> None:
         """Take over a ``snapshot()`` (of a flight code with the same number of wheels).
@@ -243,7 +278,9 @@ class FlightSoftware:
             counts[eid] = _st_int(v, f"event_counts[{k}]", 0, _INT64_MAX)
         total = _st_int(_st_get(state, "events_total"), "events_total", 0, _INT64_MAX)
         last_t_s = _st_float(state["last_t_s"], "last_t_s") if "last_t_s" in state else 0.0
+        adapt = self._restore_adapt(state)
         # every field checked: take them over
+        self.adapt_state = adapt
         self.mode, self.cycle, self.tach_rejects, self.clamps = mode, cycle, tach_rejects, clamps
         self.last_att_seq, self.att_state, self.comp_state, self.val_state = last_att_seq, att, comp, val
         self.last_verdict = verdicts
@@ -372,6 +409,30 @@ class FlightSoftware:
             out[i] = r
         return out
 
+    def _adapt_event(self, t_s: float, i: int, what: str, st: adp.AdaptState) -> None:
+        """The event of an estimator step's outcome (``adaptive.adapt_step``)."""
+        b2, d = st.coulomb_nm, st.viscous_nm_s_rad
+        emit = self.events.emit
+        if what in ("start", "resume"):
+            emit(t_s, ev.ADAPT_START, wheel=i, how="starts" if what == "start" else "resumes", b2=b2, d=d)
+        elif what == "converged":
+            s1, s2 = adp.sd(st)
+            emit(t_s, ev.ADAPT_CONVERGED, wheel=i, b2=b2, sb2=s1, d=d, sd=s2)
+        elif what == "frozen:rate":
+            emit(t_s, ev.ADAPT_FROZEN, wheel=i, why="tach below min_rate_rad_s", b2=b2, d=d)
+        elif what == "frozen:interval":
+            emit(t_s, ev.ADAPT_FROZEN, wheel=i, why="an interval not learnable: clamped, dithered, disabled, "
+                                                    "a gap or a sign change", b2=b2, d=d)
+        elif what == "bound":
+            emit(t_s, ev.ADAPT_BOUND, wheel=i, b2=b2, d=d)
+        elif what == "reset":
+            emit(t_s, ev.ADAPT_FAULT, wheel=i, what="estimates reset to the configured values on a fault "
+                                                   "(tach rejected or drive disabled)")
+        elif what == "fault":
+            emit(t_s, ev.ADAPT_FAULT, wheel=i, what="estimates held on a fault (tach rejected or drive disabled)")
+        else:  # rejected
+            emit(t_s, ev.ADAPT_FAULT, wheel=i, what="update rejected (covariance not positive definite)")
+
     def _wheels(self, t_s: float, requests: list, rates: list, valid: list, signs: list,
                 verdicts: list) -> tuple[tuple, tuple]:
         """Compensation, limiter and failsafe per wheel; -> commands and per-wheel status."""
@@ -383,11 +444,23 @@ class FlightSoftware:
         comp, wheels_on, bias, limit = tb.compensation, tb.compensation.wheels, self._tach_bias, \
             tb.controller.torque_limit_nm
         cycle = self.cycle
+        prior = self.adapt_prior
         for i in range(self.n):
             st = self.comp_state[i]
             was_in = st.in_window
-            st, co = compensation_step(st, comp, wheels_on[i] if i < 3 else True, rates[i], signs[i],
-                                       requests[i], t_s, bias)
+            on = wheels_on[i] if i < 3 else True
+            learned = None
+            adapt = self._fixed_ff
+            if prior is not None and on:
+                ast, what = adp.adapt_step(self.adapt_state[i], comp.adaptive, prior, rates[i], valid[i], gate_mode,
+                                           t_s, self._adapt_delay)
+                if what:
+                    self._adapt_event(t_s, i, what, ast)
+                b2, d = ast.coulomb_nm, ast.viscous_nm_s_rad
+                learned = (b2, d, comp.offset_nm * (b2 / comp.coulomb_nm))
+                s1, s2 = adp.sd(ast)
+                adapt = (b2, d, s1, s2, ast.status)
+            st, co = compensation_step(st, comp, on, rates[i], signs[i], requests[i], t_s, bias, learned)
             self.comp_state[i] = st
             (visc, coul, off, dfsw, in_win, sgn, d_req, d_amp, d_freq, d_t0, est) = co
             if in_win != was_in:
@@ -407,6 +480,9 @@ class FlightSoftware:
             else:
                 cmds.append(_tn(WheelCommand, (t_s, tq, cycle, gate, False, 0.0, 0.0, 0.0)))
                 d_on, amp, d_freq, d_t0 = _DISABLED
+            if learned is not None:
+                # what the drive holds until the next cycle: the torque the estimator learns from next
+                self.adapt_state[i] = adp.record_command(ast, tq, gate and not clamped and not d_on)
             status.append(_tn(WheelStatus, (verdicts[i], rates[i], est, req, visc, coul, off, dfsw, 1 if in_win else 0,
-                                             sgn, d_on, amp, d_freq, d_t0, tq, 1 if gate else 0)))
+                                             sgn, d_on, amp, d_freq, d_t0, tq, 1 if gate else 0) + adapt))
         return tuple(cmds), tuple(status)

@@ -12,6 +12,7 @@ validation, so the result is always a complete, validated table.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import functools
 import hashlib
 import json
@@ -105,6 +106,12 @@ def vec(n: int, *, gt: float | None = None, ge: float | None = None, le: float |
     return _field(default, kind="vec", n=n, gt=gt, ge=ge, le=le, doc=doc)
 
 
+def table(cls: type, doc: str = "") -> Any:
+    """A nested table (a section inside a section), optional: absent, it is ``cls()`` (every field of
+    ``cls`` has its default); given, it is validated as a table of its own (``section.sub.key``)."""
+    return field(default_factory=cls, metadata=_spec(kind="table", cls=cls, doc=doc))
+
+
 def flags(n: int, doc: str = "", default: Any = MISSING) -> Any:
     return _field(default, kind="flags", n=n, doc=doc)
 
@@ -175,6 +182,9 @@ def _check(path: str, v: Any, s: Mapping[str, Any]) -> Any:
         if not isinstance(v, str):
             raise ConfigError(f"{path}: must be a string, got {short_repr(v)}")
         return v
+    if kind == "table":
+        cls = s["cls"]
+        return v if isinstance(v, cls) else build_table(cls, v, path)
     if kind in ("vec", "flags"):
         n = s["n"]
         if not isinstance(v, (list, tuple)) or len(v) != n:
@@ -199,6 +209,8 @@ def build_table(cls: type, data: Any, path: str) -> Any:
             v = data[name]
         elif f.default is not MISSING:
             v = f.default                 # the field's own default (``default=`` of its helper)
+        elif f.default_factory is not MISSING:
+            v = f.default_factory()       # a nested table left out: its defaults
         else:
             raise ConfigError(f"{path}.{name}: missing")
         kwargs[name] = _check(f"{path}.{name}", v, f.metadata["spec"])
@@ -255,6 +267,12 @@ class WheelParams:
     motor_torque_limit_nm: float = num(gt=0, ge=1e-6, le=100.0, doc="motor torque capacity, 1 uN-m to 100 N-m")
     max_speed_rpm: float = num(gt=0, ge=1.0, le=1e5, doc="speed limit, 1 to 1e5 rpm; the drive removes torque "
                                                         "that would exceed it")
+    beta2_drift: float = num(ge=-0.9, le=1.0, default=0.0, doc=(
+        "ageing of the simulated vehicle's wheels (sim.vehicle): beta2 changes linearly over the run, by this "
+        "fraction of beta2_nm from scenario.t0_s to the end of scenario.duration_s (0.3: 30 % higher at the "
+        "end); -0.9 to 1. The bench emulators' wheels keep beta2_nm"))
+    viscous_drift: float = num(ge=-0.9, le=1.0, default=0.0, doc=(
+        "the same for D (viscous_nm_s_rad), -0.9 to 1"))
 
     @property
     def signum_scale(self) -> float:
@@ -346,6 +364,47 @@ class ControllerParams:
 
 
 @dataclass(frozen=True)
+class AdaptiveParams:
+    """In-flight friction estimation (``compensation.adaptive``; fsw.control.adaptive, docs/adaptive.md).
+    Optional: a config without it flies the fixed feed-forwards (``enabled: false``)."""
+
+    enabled: bool = flag(default=False, doc="learn beta2 and D in flight and feed them to the coulomb "
+                                             "feed-forward, the offset C1 (same ratio to beta2 as designed) and "
+                                             "the viscous feed-forward")
+    block_s: float = num(ge=0.5, le=3600.0, default=10.0,
+                         doc="one measurement integrates J dw = (T - beta2 sign(w) - D w) dt over at least "
+                             "this long (the 12-bit tach's count steps are seconds apart); 0.5 s to 1 h")
+    drift_sd_rel_per_hour: float = num(ge=0.0, le=100.0, default=0.25,
+                                       doc="forgetting: each estimate is taken as a random walk of this 1-sigma "
+                                           "per sqrt(hour), relative to its configured value (0: constant "
+                                           "friction, no forgetting); 0 to 100")
+    prior_sd_rel: float = num(gt=0, le=10.0, default=0.3,
+                              doc="1-sigma of the configured coulomb_nm and viscous_nm_s_rad, relative: the "
+                                  "starting covariance, and the largest it may grow to")
+    min_rate_rad_s: float = num(gt=0, le=1e4, default=0.46,
+                                doc="minimum excitation: learn only while |tach| >= this (sliding, the sign of "
+                                    "w known); at least compensation.window_rad_s")
+    coulomb_min_nm: float = num(ge=0, le=10.0, default=0.0, doc="lower bound of the beta2 estimate")
+    coulomb_max_nm: float = num(ge=0, le=10.0, default=10.0, doc="upper bound of the beta2 estimate")
+    viscous_min_nm_s_rad: float = num(ge=0, le=10.0, default=0.0, doc="lower bound of the D estimate")
+    viscous_max_nm_s_rad: float = num(ge=0, le=10.0, default=10.0, doc="upper bound of the D estimate")
+    converged_sd_rel: float = num(gt=0, le=1.0, default=0.02,
+                                  doc="converged (event ADAPT_CONVERGED) once both 1-sigma are below this "
+                                      "fraction of their estimates")
+    on_fault: str = choice("hold", "reset", default="hold",
+                           doc="a tach rejection or a disabled drive: hold the estimates, or reset them to "
+                               "the configured values")
+
+    def validate(self, path: str) -> None:
+        if not self.coulomb_min_nm <= self.coulomb_max_nm:
+            raise ConfigError(f"{path}.coulomb_min_nm: must be <= coulomb_max_nm = {self.coulomb_max_nm:g}, "
+                              f"got {self.coulomb_min_nm:g}")
+        if not self.viscous_min_nm_s_rad <= self.viscous_max_nm_s_rad:
+            raise ConfigError(f"{path}.viscous_min_nm_s_rad: must be <= viscous_max_nm_s_rad = "
+                              f"{self.viscous_max_nm_s_rad:g}, got {self.viscous_min_nm_s_rad:g}")
+
+
+@dataclass(frozen=True)
 class CompensationParams:
     """Friction compensation (the paper's offset + dither, plus feed-forwards)."""
 
@@ -365,6 +424,26 @@ class CompensationParams:
     dither_amplitude_nm: float = num(ge=0, le=10.0, doc="C2, at most 10 N-m")
     dither_freq_rad_s: float = num(gt=0, ge=1e-3, le=1e5, doc="gamma, 1e-3 to 1e5 rad/s")
     dither_placement: str = choice("electronics", "fsw")
+    adaptive: AdaptiveParams = table(AdaptiveParams, doc="in-flight friction estimation (optional)")
+
+    def validate(self, path: str) -> None:
+        a = self.adaptive
+        if not a.enabled:
+            return
+        where = f"{path}.adaptive"
+        if not self.coulomb_nm > 0.0:
+            raise ConfigError(f"{where}.enabled: needs coulomb_nm > 0 (the starting beta2 estimate, and the offset's "
+                              f"ratio offset_nm / coulomb_nm), got {self.coulomb_nm:g}")
+        if not a.coulomb_min_nm <= self.coulomb_nm <= a.coulomb_max_nm:
+            raise ConfigError(f"{where}: {path}.coulomb_nm = {self.coulomb_nm:g} must be within coulomb_min_nm.."
+                              f"coulomb_max_nm = [{a.coulomb_min_nm:g}, {a.coulomb_max_nm:g}]")
+        if not a.viscous_min_nm_s_rad <= self.viscous_nm_s_rad <= a.viscous_max_nm_s_rad:
+            raise ConfigError(f"{where}: {path}.viscous_nm_s_rad = {self.viscous_nm_s_rad:g} must be within "
+                              f"viscous_min_nm_s_rad..viscous_max_nm_s_rad = [{a.viscous_min_nm_s_rad:g}, "
+                              f"{a.viscous_max_nm_s_rad:g}]")
+        if not a.min_rate_rad_s >= self.window_rad_s:
+            raise ConfigError(f"{where}.min_rate_rad_s: must be >= {path}.window_rad_s = {self.window_rad_s:g} "
+                              f"(never learn inside the zero-rate window), got {a.min_rate_rad_s:g}")
 
 
 @dataclass(frozen=True)
@@ -492,7 +571,12 @@ def _check_tables(t: Mapping[str, Any]) -> None:
         if not abs(v) <= vmax:
             raise ConfigError(f"scenario.wheel_speed_rpm[{i}]: must be within +/- wheel.max_speed_rpm "
                               f"= {vmax:g}, got {v:g}")
-    lam = wheel_mode_rad_s(t["wheel"])
+    w = t["wheel"]
+    if w.beta2_drift > 0.0 or w.viscous_drift > 0.0:
+        # an ageing wheel's stiffest point is its end: check the plant step there
+        w = dataclasses.replace(w, beta2_nm=w.beta2_nm * (1.0 + max(w.beta2_drift, 0.0)),
+                                viscous_nm_s_rad=w.viscous_nm_s_rad * (1.0 + max(w.viscous_drift, 0.0)))
+    lam = wheel_mode_rad_s(w)
     dt = t["plant"].dt_s
     if not lam * dt < RK4_STABLE_LAMBDA_DT:
         raise ConfigError(f"plant.dt_s: too long for the wheel's friction dynamics: dt * |lambda| = "
@@ -507,7 +591,6 @@ def _check_tables(t: Mapping[str, Any]) -> None:
         raise ConfigError(f"plant.dt_s: too long for the vehicle's flexible mode: dt * w_mode = {dt:g} s * "
                           f"{mode:.4g} rad/s = {mode * dt:.3g} must be < {RK4_STABLE_LAMBDA_DT} (RK4 stability); "
                           f"use dt_s < {RK4_STABLE_LAMBDA_DT / mode:.3g} or a lower vehicle.mode_frequency_rad_s")
-    w = t["wheel"]
     if w.friction_model == "coulomb":
         # the plant sub-steps the coulomb model's stiff tanh (sim.kernels.substeps: h * lambda <= 0.5)
         stiff = (w.beta2_nm / w.coulomb_smoothing_rad_s + w.viscous_nm_s_rad) / w.inertia_kg_m2

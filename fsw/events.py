@@ -35,9 +35,23 @@ WINDOW_EXIT = EventDef(6, "WINDOW_EXIT", Severity.DIAGNOSTIC, "wheel {wheel}: le
 ATT_REJECTED = EventDef(7, "ATT_REJECTED", Severity.WARNING_HI, "attitude sample rejected ({reason}); holding torque zero")
 DRIVE_FAULT = EventDef(8, "DRIVE_FAULT", Severity.WARNING_HI, "wheel {wheel}: drive fault {fault}; SAFE")
 INPUT_REJECTED = EventDef(9, "INPUT_REJECTED", Severity.WARNING_HI, "{what} rejected ({reason}); {action}")
+# the in-flight friction estimator (fsw.control.adaptive)
+ADAPT_START = EventDef(10, "ADAPT_START", Severity.ACTIVITY,
+                       "wheel {wheel}: friction estimator {how} learning (beta2 {b2:.6g} N-m, D {d:.6g} N-m-s/rad)",
+                       throttle=50)
+ADAPT_CONVERGED = EventDef(11, "ADAPT_CONVERGED", Severity.ACTIVITY,
+                           "wheel {wheel}: friction estimator converged: beta2 {b2:.6g} +/- {sb2:.2g} N-m, "
+                           "D {d:.6g} +/- {sd:.2g} N-m-s/rad")
+ADAPT_FROZEN = EventDef(12, "ADAPT_FROZEN", Severity.DIAGNOSTIC,
+                        "wheel {wheel}: friction estimator frozen ({why}): beta2 {b2:.6g} N-m, D {d:.6g} N-m-s/rad held",
+                        throttle=50)
+ADAPT_BOUND = EventDef(13, "ADAPT_BOUND", Severity.WARNING_LO,
+                       "wheel {wheel}: friction estimate clipped at a bound: beta2 {b2:.6g} N-m, D {d:.6g} N-m-s/rad")
+ADAPT_FAULT = EventDef(14, "ADAPT_FAULT", Severity.WARNING_LO,
+                       "wheel {wheel}: friction estimator: {what}")
 
 ALL = [TACH_REJECTED, TACH_RECOVERED, CMD_CLAMPED, MODE_CHANGE, WINDOW_ENTER, WINDOW_EXIT, ATT_REJECTED, DRIVE_FAULT,
-       INPUT_REJECTED]
+       INPUT_REJECTED, ADAPT_START, ADAPT_CONVERGED, ADAPT_FROZEN, ADAPT_BOUND, ADAPT_FAULT]
 
 
 @dataclass

@@ -225,6 +225,11 @@ class WheelStatus(NamedTuple):
     dither_t0_s: float
     cmd_torque_nm: float
     enable: int
+    adapt_coulomb_nm: float = 0.0
+    adapt_viscous_nm_s_rad: float = 0.0
+    adapt_coulomb_sd_nm: float = 0.0
+    adapt_viscous_sd_nm_s_rad: float = 0.0
+    adapt_status: int = 0
 
 
 class CycleOutputs(NamedTuple):

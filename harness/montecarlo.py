@@ -262,8 +262,15 @@ def _rng(seed: int, index: int, path: str) -> np.random.Generator:
 
 
 def _nominal(raw: Mapping[str, Any], path: str) -> Any:
+    """The value at ``path`` in ``raw``; a field the config leaves out has its table's default
+    (``wheel.beta2_drift``: 0)."""
     sec, key, idx = _split_path(path)
-    v = raw[sec][key]
+    section = raw.get(sec)
+    if isinstance(section, Mapping) and key in section:
+        v = section[key]
+    else:
+        f = next(f for f in dataclasses.fields(cfgmod.SECTIONS[sec]) if f.name == key)
+        v = f.default if f.default is not dataclasses.MISSING else None
     return v[idx] if idx is not None else v
 
 
@@ -338,6 +345,9 @@ def run_batch(specs: Sequence[RunSpec]) -> list[dict]:
         row = {"case": s.case, "index": s.index, "seed": s.seed}
         row.update(s.values)
         row.update({k: r.metrics[k] for k in METRICS})
+        if s.raw["compensation"].get("adaptive", {}).get("enabled"):
+            # the in-flight estimates (a case without the estimator has none: empty in the CSV)
+            row.update({k: r.metrics[k] for k in simulation.ADAPT_METRICS})
         rows.append(row)
     return rows
 
@@ -595,11 +605,26 @@ def stats(values: Iterable[float]) -> dict:
 
 
 def summarize(rows: Sequence[dict], cases: Sequence[str]) -> dict:
-    return {c: {m: stats(r[m] for r in rows if r["case"] == c) for m in STATS} for c in cases}
+    """Per case: median, p95 and max of each ``STATS`` metric; for a case that flies the in-flight
+    estimator (finite ``adapt_*`` columns) also those of its estimates' relative errors, in absolute
+    value, at the crossing and at the end (``adapt_abs_err``: {coulomb, viscous} x {at_crossing, final})."""
+    out = {}
+    for c in cases:
+        mine = [r for r in rows if r["case"] == c]
+        s: dict[str, Any] = {m: stats(r[m] for r in mine) for m in STATS}
+        errs = {f"{p}_{tag}": [abs(r[f"adapt_{p}_err_{tag}"]) for r in mine
+                               if math.isfinite(r.get(f"adapt_{p}_err_{tag}", math.nan))]
+                for p in ("coulomb", "viscous") for tag in ("at_crossing", "final")}
+        if any(errs.values()):
+            s["adapt_abs_err"] = {k: stats(v) for k, v in errs.items()}
+        out[c] = s
+    return out
 
 
 def write_table(rows: Sequence[dict], path: str | Path) -> Path:
-    """One CSV row per run (``pandas.read_csv`` loads it): case, index, seed, dispersed values, metrics."""
+    """One CSV row per run (``pandas.read_csv`` loads it): case, index, seed, dispersed values, metrics,
+    and for a case with the in-flight estimator its estimates and their errors (``adapt_*``; empty,
+    NaN to pandas, in the rows of other cases)."""
     import csv
     p = Path(path)
     cols: list[str] = []
@@ -624,6 +649,8 @@ def read_table(path: str | Path) -> list[dict]:
             for k, v in r.items():
                 if k == "case":
                     row[k] = v
+                elif v == "":
+                    continue            # a column this run does not have (adapt_*: no estimator)
                 elif v in ("True", "False"):
                     row[k] = v == "True"
                 else:

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 
+import numpy as np
 from rwdither.analysis.metrics import crossing_metrics
 from rwdither.backends.sim import SimulationBackend
 from rwdither.fsw.app import FlightSoftware, FlightTables
@@ -11,6 +12,49 @@ from rwdither.fsw.config import Config
 from rwdither.fsw.loop import FlightLoop, paused_gc
 from rwdither.fsw.telemetry.recorder import RecordSink, record_columns, record_row
 from rwdither.sim.truth import RunResult
+
+#: the per-run columns of an adaptive case (``adaptive_metrics``; NaN for a case without the estimator)
+ADAPT_METRICS = ("adapt_coulomb_nm_at_crossing", "adapt_viscous_nm_s_rad_at_crossing", "adapt_coulomb_err_at_crossing",
+                 "adapt_viscous_err_at_crossing", "adapt_coulomb_nm_final", "adapt_viscous_nm_s_rad_final",
+                 "adapt_coulomb_err_final", "adapt_viscous_err_final")
+ADAPT_WHEEL = 1                     # the roll wheel: the one that crosses zero
+_ADAPT_FIELDS = slice(16, 21)       # WheelStatus: adapt_coulomb_nm .. adapt_status
+
+
+class _AdaptSink:
+    """Keeps the roll wheel's estimator channels of every cycle (estimates, 1-sigma, status)."""
+
+    def __init__(self) -> None:
+        self.rows: list[tuple] = []
+
+    def on_cycle(self, fsw, inp, out) -> None:
+        self.rows.append(out.wheels[ADAPT_WHEEL][_ADAPT_FIELDS])
+
+
+def true_friction(cfg: Config, t_s) -> tuple:
+    """The simulated wheel's beta2 and D at ``t_s`` (with ``wheel.beta2_drift`` / ``viscous_drift``:
+    linear over the run, as ``sim.vehicle.VehiclePlant`` applies them)."""
+    w, sc = cfg.wheel, cfg.scenario
+    x = (np.asarray(t_s, float) - sc.t0_s) / sc.duration_s
+    return w.beta2_nm * (1.0 + w.beta2_drift * x), w.viscous_nm_s_rad * (1.0 + w.viscous_drift * x)
+
+
+def adaptive_metrics(r: RunResult, rows: list[tuple] | None) -> dict:
+    """The estimates at the crossing (the values frozen through it) and at the end, and their
+    relative errors against the simulated wheel's truth at those times; NaN without the estimator."""
+    if not rows:
+        return dict.fromkeys(ADAPT_METRICS, float("nan"))
+    a = np.asarray(rows, float)
+    tc = r.metrics.get("crossing_t_s")
+    k = min(int(np.searchsorted(r.t_s, tc)), len(a) - 1) if tc is not None else len(a) - 1
+    out = {}
+    for tag, j in (("at_crossing", k), ("final", len(a) - 1)):
+        b2, d = true_friction(r.config, r.t_s[j])
+        out[f"adapt_coulomb_nm_{tag}"] = float(a[j, 0])
+        out[f"adapt_viscous_nm_s_rad_{tag}"] = float(a[j, 1])
+        out[f"adapt_coulomb_err_{tag}"] = float(a[j, 0] / b2 - 1.0)
+        out[f"adapt_viscous_err_{tag}"] = float(a[j, 1] / d - 1.0) if d > 0 else float("nan")
+    return out
 
 
 class _DictSink:
@@ -57,7 +101,10 @@ def run(configs: Config | list[Config], *, keep_records: bool = False,
     n = len(cl)
     per = [list(s) for s in sinks] if sinks is not None else [[] for _ in range(n)]
     keepers = []
+    adapt = [_AdaptSink() if c.compensation.adaptive.enabled else None for c in cl]
     for i in range(n):
+        if adapt[i] is not None:
+            per[i].append(adapt[i])
         if record_sink:
             per[i].append(_DictSink(record_sink[i]))
         if keep_records:
@@ -77,6 +124,10 @@ def run(configs: Config | list[Config], *, keep_records: bool = False,
     rec = be.recorder()
     results = [rec.result(i, cl[i], keepers[i].records if keep_records else [], loop.fsws[i].events.drain())
                for i in range(n)]
-    for r in results:
+    for r, a in zip(results, adapt, strict=True):
         r.metrics = crossing_metrics(r)
+        r.metrics.update(adaptive_metrics(r, a.rows if a is not None else None))
+        if a is not None and a.rows:
+            # the roll wheel's estimator channels per cycle, for the figures (tools.plots)
+            r.metrics["adaptive_series"] = np.asarray(a.rows, float)
     return results

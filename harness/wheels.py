@@ -35,7 +35,7 @@ PROFILES: dict[str, WheelProfile] = {p.name: p for p in (
 )}
 
 # the profile a bus gets when neither the config nor the command line names one
-DEFAULT_PROFILE = {"serial": "rwdither-nsp", "can": "cia402"}
+DEFAULT_PROFILE = {"serial": "rw4-12", "can": "cia402"}
 
 
 def names(bus: str | None = None) -> list[str]:

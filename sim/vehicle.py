@@ -75,6 +75,16 @@ def dcm_bl(q) -> np.ndarray:
     return (s * s - v @ v) * np.eye(3) + 2.0 * np.outer(v, v) - 2.0 * s * vx
 
 
+def drift_rates(configs: list[Config]) -> np.ndarray | None:
+    """(N, 3): per vehicle the relative rates of change of beta2 and D [1/s] and the time they start
+    from (scenario.t0_s), from ``wheel.beta2_drift`` / ``viscous_drift`` (fractions over the run);
+    None when no vehicle's wheel drifts (the constant-friction plant)."""
+    if not any(c.wheel.beta2_drift or c.wheel.viscous_drift for c in configs):
+        return None
+    return np.array([[c.wheel.beta2_drift / c.scenario.duration_s, c.wheel.viscous_drift / c.scenario.duration_s,
+                      c.scenario.t0_s] for c in configs])
+
+
 class VehiclePlant:
     """N independent copies of the spacecraft (batched), each with its own config if given a list."""
 
@@ -101,6 +111,9 @@ class VehiclePlant:
                 self.x[i, K.FY0 + j] = initial_friction_nm(w, c.wheel)
         self.t_s = cl[0].scenario.t0_s
         self.stats = np.zeros((self.n, 12))
+        # ageing friction (wheel.beta2_drift, wheel.viscous_drift): linear in time over the run
+        self.drift = drift_rates(cl)
+        self._drift_factor = np.ones((self.n, 2))
 
     # --- truth accessors -------------------------------------------------------------------
     @property
@@ -167,9 +180,26 @@ class VehiclePlant:
         nsteps = max(1, math.ceil(duration_s / self.dt_s - 1e-9))
         return nsteps, duration_s / nsteps
 
+    def friction_factors(self, t_s: float) -> np.ndarray:
+        """(N, 2): beta2 and D of each vehicle's wheels at ``t_s`` over their configured values."""
+        if self.drift is None:
+            return np.ones((self.n, 2))
+        return 1.0 + self.drift[:, :2] * (t_s - self.drift[:, 2:3])
+
     def run_steps(self, nsteps: int, h_s: float, u: np.ndarray) -> np.ndarray:
         """``advance`` without argument conversion: ``u`` is the C-contiguous float (N, 4, 3) input
-        array (motor setpoints, dither amplitude, frequency, phase reference time)."""
+        array (motor setpoints, dither amplitude, frequency, phase reference time).
+
+        Ageing wheels (``drift_rates``) have their beta2 and D set, before the interval, to their
+        values at its midpoint (piecewise constant over one control period: at the drift set's
+        +-30 % over 1,500 s a period changes them by 4e-5 of their value); without drift nothing
+        changes and the step is the constant-friction one, bit for bit."""
+        if self.drift is not None:
+            f = self.friction_factors(self.t_s + 0.5 * nsteps * h_s)
+            ratio = f / self._drift_factor          # relative: a wheel made frictionless stays so
+            self.wp[:, :, K.WP_B2] *= ratio[:, 0:1]
+            self.wp[:, :, K.WP_D] *= ratio[:, 1:2]
+            self._drift_factor = f
         K.run_vehicles(self.x, self.t_s, h_s, nsteps, u, self.vp, self.wp, self.stats)
         self.t_s += nsteps * h_s
         return self.stats

@@ -392,8 +392,10 @@ SERIAL_SAFE_CYCLES = 2
 def test_BEN_013_nsp_wheel_fault_puts_flight_code_in_safe_wheel_idle(kind):
     """The serial twin of test_BEN_005: an NSP emulator fault during a bench run ends in SAFE mode,
     zero torque and the wheel idle within SERIAL_SAFE_CYCLES control cycles, and the loop keeps
-    running (every later cycle recorded, still SAFE, still zero torque)."""
-    r = rig("serial")
+    running (every later cycle recorded, still SAFE, still zero torque). This project's NSP dialect: its
+    emulator's command watchdog idles a wheel the host can no longer reach (the rw4-12 default has none)."""
+    r = bench.EmulatedRig(FLIGHT, "serial", wheel_profile="rwdither-nsp")
+    r.start()
     try:
         loop = bench.BenchPhase(r, bench._phase_config(FLIGHT, "offset_dither"))
         loop.run(1.0, lambda t, w: 0.05)

@@ -24,8 +24,10 @@ from rwdither.tools.emulate import bench_config, describe_fault, parse_fault, se
 
 
 def _start_emulator(cfg_path: Path, *extra: str, duration_s: float = 60.0):
-    """Start the serial emulator; return (process, its start-up lines) once it says it is emulating."""
-    return start_emulator(cfg_path, "--wheel-bus", "serial", *extra, duration_s=duration_s)
+    """Start the serial emulator of this project's NSP dialect (``--wheel rwdither-nsp``; the serial
+    default is rw4-12, tests/test_wheel_rw4_12.py); return (process, its start-up lines) once it says
+    it is emulating."""
+    return start_emulator(cfg_path, "--wheel", "rwdither-nsp", *extra, duration_s=duration_s)
 
 
 def _stop_emulator(proc) -> tuple[int, str, dict]:
@@ -130,7 +132,7 @@ def test_silent_wheel_at_start_up_is_one_message_not_a_traceback(tmp_path):
 
 def test_baudrate_reaches_written_config(tmp_path):
     cfg_path = tmp_path / "bench.yaml"
-    r = subprocess.run([sys.executable, "-m", "rwdither.tools.cli", "emulate", "--wheel-bus", "serial", "--baudrate", "57600",
+    r = subprocess.run([sys.executable, "-m", "rwdither.tools.cli", "emulate", "--wheel", "rwdither-nsp", "--baudrate", "57600",
                         "--duration", "0.2", "--write-config", str(cfg_path)],
                        capture_output=True, text=True, cwd=REPO, timeout=60)
     assert r.returncode == 0, r.stdout + r.stderr
@@ -150,7 +152,8 @@ def test_link_settings_fit_the_wire(baud):
     exchange = (len(encode_packet(wheel, host, tlm, True, False, b""))
                 + len(encode_packet(host, wheel, tlm, False, True, bytes(t.telemetry_bytes))))
     wire_s = exchange * 10 / baud
-    sec = bench_config("serial", "/dev/pts/7", None, {}, torque_limit_nm=0.5, baudrate=baud)["serial_wheel"]
+    sec = bench_config("serial", "/dev/pts/7", None, {}, torque_limit_nm=0.5, baudrate=baud,
+                       profile="rwdither-nsp")["serial_wheel"]
     assert sec["baudrate"] == baud
     p = SerialWheelParams.from_mapping(sec)
     assert p.reply_timeout_s > wire_s and 2 * p.reply_timeout_s < 1.0 / p.poll_hz

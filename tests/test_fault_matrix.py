@@ -2,7 +2,7 @@
 control period, ends in SAFE within the stated number of control cycles, with zero torque on the wire
 from then on.
 
-Lockstep against the in-process emulators: the NSP wheel (every ``FaultKind``, from ``start_s`` on)
+Lockstep against the in-process emulators: the NSP wheel (``rwdither-nsp``; every ``FaultKind``, from ``start_s`` on)
 and the CiA 402 drive (each injectable fault, scheduled at a drive time). "Within N cycles" counts
 control cycles from the first one at or after the onset: 1 = that very cycle is already SAFE. The
 wire: every NSP ``write_mode`` request the wheel received, and every RPDO1 in the raw CAN log, after
@@ -67,7 +67,10 @@ def _wire_torques_after(rig, bus: str, t_s: float, asc: Path) -> list[float]:
 @pytest.mark.parametrize("bus,kind", sorted(STATED))
 def test_fault_ends_in_safe_within_the_stated_cycles_with_zero_torque(tmp_path, bus, kind, frac):
     asc = tmp_path / "bus.asc"
-    rig = bench.EmulatedRig(FLIGHT, bus, can_log_path=str(asc) if bus == "can" else "")
+    # serial: this project's NSP dialect, whose telemetry counter makes a stuck wheel visible (the rw4-12
+    # default has none: docs/wheels.md)
+    rig = bench.EmulatedRig(FLIGHT, bus, can_log_path=str(asc) if bus == "can" else "",
+                            wheel_profile="rwdither-nsp" if bus == "serial" else None)
     rig.start()
     try:
         loop = bench.BenchPhase(rig, bench._phase_config(FLIGHT, "offset_dither"))

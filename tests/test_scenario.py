@@ -47,8 +47,8 @@ def test_E2E_005_sim_cli_json_contract(tmp_path, capsys):
                "--out", str(tmp_path), "--json"])
     assert rc == 0
     d = json.loads(capsys.readouterr().out)
-    # the paper's cases and the designed one (configs/robust.yaml), with the same keys
-    assert set(d["cases"]) == set(CASES) | {"robust"}
+    # the paper's cases, the designed one (configs/robust.yaml) and it learning beta2 and D in flight
+    assert set(d["cases"]) == set(CASES) | {"robust", "adaptive"}
     assert d["cases"]["robust"]["peak_roll_error_arcsec"] < d["cases"]["offset_dither"]["peak_roll_error_arcsec"]
     for v in d["cases"].values():
         assert set(v) >= {"peak_roll_error_arcsec", "stuck_s", "crossing_t_s"}

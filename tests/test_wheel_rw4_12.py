@@ -430,5 +430,12 @@ def test_RW4_013_bench_reversal_against_the_emulator_process(tmp_path):
     assert counters["requests"] > 0 and counters["replies"] == counters["requests"] and counters["nacks"] == 0
 
 
-def test_RW4_014_the_profile_is_live():
+def test_RW4_014_the_profile_is_live_and_the_serial_default():
     assert wheels.has_module("rw4-12") and wheels.serial_module("rw4-12") is wheel_rw4_12
+    assert wheels.DEFAULT_PROFILE["serial"] == "rw4-12" and wheels.profile(None, "serial") == "rw4-12"
+    from rwdither.harness.bench import EmulatedRig
+    rig = EmulatedRig(CFG, "serial", sensor=False)
+    try:
+        assert isinstance(rig.backend, rw.Rw412Wheel) and isinstance(rig.device, Rw412WheelDevice)
+    finally:
+        rig.close()

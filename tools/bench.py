@@ -70,7 +70,7 @@ def register(sub) -> None:
                    help="--emulated: " + PLANT_SET_HELP)
     p.add_argument("--wheel", default=None, metavar="PROFILE",
                    help="--emulated: the wheel product to emulate and drive (default: the config's "
-                        "serial_wheel.profile / can.profile, else rwdither-nsp on serial, cia402 on can); "
+                        "serial_wheel.profile / can.profile, else rw4-12 on serial, cia402 on can); "
                         "a real bench names it in its config")
     p.add_argument("--eds", metavar="FILE", default=None,
                    help="--emulated can: the drive's EDS; the emulated drive presents it with its defaults")

@@ -28,7 +28,7 @@ def register(subparsers) -> None:
     p.add_argument("--wheel-bus", choices=("can", "serial"), default=None,
                    help="the wheel's bus (default: the bus of --wheel, else can)")
     p.add_argument("--wheel", default=None, metavar="PROFILE",
-                   help=f"the wheel product to emulate (default: rwdither-nsp on serial, cia402 on can): "
+                   help=f"the wheel product to emulate (default: rw4-12 on serial, cia402 on can): "
                         f"{wheels.help_text()}")
     p.add_argument("--node-id", type=int, default=None,
                    help="CANopen node id of the drive (default 5; oresat: 0x3C = 60)")

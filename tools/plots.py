@@ -184,7 +184,8 @@ def case_figure(r, name: str, path: Path, paper: dict | None = None, span_s: flo
     t = r.t_s
     sel = t >= min(settle_s, t[0] + 0.5 * (t[-1] - t[0]))     # a short (bench) run is shown whole
     marks = crossing_marks(r)
-    fig, ax = plt.subplots(4, 1, figsize=(9, 10.5), sharex=True)
+    series = m.get("adaptive_series")          # the roll wheel's in-flight estimates (compensation.adaptive)
+    fig, ax = plt.subplots(4 if series is None else 5, 1, figsize=(9, 10.5 if series is None else 12.5), sharex=True)
     lab = ["yaw x", "roll y", "pitch z"]
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for j in range(3):
@@ -211,7 +212,9 @@ def case_figure(r, name: str, path: Path, paper: dict | None = None, span_s: flo
     ax[2].set_ylabel("wheel speed [rpm]")
     ax[3].plot(t[sel], r.modal[sel], lw=1, color="k")
     ax[3].set_ylabel("modal coord. [sqrt(kg m^2)]")
-    ax[3].set_xlabel("time [s]")
+    ax[-1].set_xlabel("time [s]")
+    if series is not None:
+        adaptive_panel(ax[4], r, series, sel)
     if t[-1] - t[0] > 1000.0:
         ax[3].text(0.01, 0.97, "away from the crossing: the yaw wheel's tach ripple sweeping through the "
                    "0.25 rad/s mode (docs/physics.md)", transform=ax[3].transAxes, fontsize=7, va="top")
@@ -229,12 +232,33 @@ def case_figure(r, name: str, path: Path, paper: dict | None = None, span_s: flo
     if paper:
         title += f"\npaper: {paper['peak_roll_error_arcsec']} arcsec, stuck ~{paper['stuck_s']} s"
     fig.suptitle(title, fontsize=10)
-    _layout(fig, top=0.925 if paper else 0.945)
+    _layout(fig, top=(0.925 if paper else 0.945) + (0.012 if series is not None else 0.0))
     fig.savefig(path, dpi=90)
     plt.close(fig)
     zoom = path.with_name(path.stem + "_zoom.png")
     _zoom_figure(r, name, zoom, span_s, marks, command_nm, command_label)
     return [path, zoom]
+
+
+def adaptive_panel(ax, r, series: np.ndarray, sel: np.ndarray) -> None:
+    """The roll wheel's in-flight estimates of beta2 and D against the simulated wheel's (drifting)
+    truth, in percent, with their 1-sigma as bands (telemetry ``adapt_*_1``; docs/adaptive.md)."""
+    from rwdither.harness.simulation import true_friction
+    t = r.t_s
+    b2, d = true_friction(r.config, t)
+    for k, (truth, name, col) in enumerate(((b2, "beta2", "C0"), (d, "D", "C3"))):
+        est, sd = series[:, k], series[:, k + 2]
+        err = (est / truth - 1.0) * 100.0
+        band = sd / truth * 100.0
+        ax.plot(t[sel], err[sel], lw=1, color=col, label=f"{name} estimate - truth")
+        ax.fill_between(t[sel], (err - band)[sel], (err + band)[sel], color=col, alpha=0.15, lw=0,
+                        label=f"{name} +/- 1 sigma")
+    lo = min(-2.0, float(np.nanmin((series[:, 0] / b2 - 1.0)[sel] * 100.0)) - 0.5)
+    hi = max(2.0, float(np.nanmax((series[:, 0] / b2 - 1.0)[sel] * 100.0)) + 0.5)
+    ax.set_ylim(max(lo, -10.0), min(hi, 10.0))
+    ax.axhline(0.0, color="k", lw=0.5)
+    ax.set_ylabel("roll wheel estimate\nerror [%]")
+    ax.legend(loc="upper right", fontsize=7, ncol=2)
 
 
 def _zoom_figure(r, name: str, path: Path, span_s: float, marks: dict, command_nm=None,
@@ -282,7 +306,7 @@ def comparison_figure(results: dict, path: Path, span_s: float = 300.0) -> Path:
     for k, (name, r) in enumerate(results.items()):
         col = f"C{k}"                               # one colour per case in every panel
         sel = (r.t_s > tc - span_s / 3) & (r.t_s < tc + 2 * span_s / 3)
-        lw = 2.0 if name == "robust" else 1.0      # the designed compensation (rwdither design)
+        lw = 2.0 if name in ("robust", "adaptive") else 1.0      # the designed compensation, and it learning
         st = styles[name]
         lbl = (f"{name} (peak {r.metrics['peak_roll_error_arcsec']:.2f}\", stuck {r.metrics['stuck_s']:.1f} s)"
                + same_note(st))

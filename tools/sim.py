@@ -15,6 +15,7 @@ PAPER = {
     "offset_dither": {"peak_roll_error_arcsec": 1.8, "stuck_s": 2.0, "crossing_t_s": 620.0},
     "offset_dither_fsw": None,
     "robust": None,                # beyond the paper: configs/robust.yaml, from `rwdither design`
+    "adaptive": None,              # beyond the paper: robust's design with beta2 and D learned in flight
 }
 PAPER_RATIOS = {"uncompensated_over_offset": 61.0 / 3.6, "uncompensated_over_offset_dither": 34.0,
                 "offset_over_offset_dither": 2.0}

@@ -23,7 +23,10 @@ Pure step function, one wheel (REQ COMP-001..008):
   ``t0`` the cycle time at which the wheel entered the window, so every value is a function of
   logged state (COMP-006). Placement ``fsw``: sampled at the control instant and held; placement
   ``electronics``: the flight code only sends amplitude, frequency and t0 to the drive, which runs
-  the generator continuously (COMP-007).
+  the generator continuously (COMP-007);
+- with ``compensation.adaptive`` (COMP-010, docs/adaptive.md) the coulomb level, the viscous
+  coefficient and the offset (at its designed ratio to the coulomb level) come from the in-flight
+  estimator instead of the table.
 """
 from __future__ import annotations
 
@@ -69,10 +72,14 @@ def _sgn(x: float) -> int:
 
 
 def compensation_step(state: CompState, p, enabled: bool, rate_meas_rad_s: float, tach_sign_bit: int,
-                      request_nm: float, t_s: float, tach_bias_rad_s: float = 0.0) -> tuple[CompState, CompOut]:
+                      request_nm: float, t_s: float, tach_bias_rad_s: float = 0.0,
+                      learned: tuple[float, float, float] | None = None) -> tuple[CompState, CompOut]:
     """One cycle for one wheel. ``p`` is a ``CompensationParams`` table; ``request_nm`` the
     controller's motor torque request before compensation; ``tach_bias_rad_s`` how far below the
-    true rate a reading lies on average (half an LSB for a truncating tach, 0 when rounding)."""
+    true rate a reading lies on average (half an LSB for a truncating tach, 0 when rounding);
+    ``learned``: the in-flight estimates (``fsw.control.adaptive``) as (coulomb feed-forward level,
+    viscous coefficient, offset C1) in place of the table's ``coulomb_nm``, ``viscous_nm_s_rad`` and
+    ``offset_nm`` (COMP-010); the dither, window and sign rule stay the table's."""
     tsign = 1 if rate_meas_rad_s > 0.0 else (-1 if rate_meas_rad_s < 0.0 else 0)
     last_tach = tsign if tsign != 0 else state.last_tach_sign
     window = p.window_rad_s
@@ -98,7 +105,11 @@ def compensation_step(state: CompState, p, enabled: bool, rate_meas_rad_s: float
             est = last_tach * (p.window_rad_s - (t_s - edge_t) * slope)
         est = max(-p.window_rad_s, min(p.window_rad_s, est))
         rate = est
-    viscous = p.viscous_nm_s_rad * rate if p.viscous_ff else 0.0
+    if learned is None:
+        coulomb_nm, viscous_k, offset_nm = p.coulomb_nm, p.viscous_nm_s_rad, p.offset_nm
+    else:
+        coulomb_nm, viscous_k, offset_nm = learned
+    viscous = viscous_k * rate if p.viscous_ff else 0.0
     coulomb = 0.0
     offset = 0.0
     dither_fsw = 0.0
@@ -107,7 +118,7 @@ def compensation_step(state: CompState, p, enabled: bool, rate_meas_rad_s: float
     t0 = state.dither_t0_s
     if not in_window:
         if p.coulomb_ff:
-            coulomb = p.coulomb_nm * tsign
+            coulomb = coulomb_nm * tsign
         sign = tsign
     else:
         if p.sign_rule == "estimate" and p.rate_estimator and est != 0.0:
@@ -119,7 +130,7 @@ def compensation_step(state: CompState, p, enabled: bool, rate_meas_rad_s: float
         else:  # sign_bit
             sign = -1 if tach_sign_bit else 1
         if p.offset:
-            offset = p.offset_nm * sign
+            offset = offset_nm * sign
         if p.dither and p.dither_amplitude_nm > 0.0:
             if not state.in_window:
                 t0 = t_s

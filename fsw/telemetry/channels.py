@@ -89,6 +89,14 @@ WHEEL: tuple[Channel, ...] = (
     _c("dither_t0_s", "s", float, "output", "electronics dither phase reference time"),
     _c("cmd_torque_nm", "N-m", float, "output", "motor torque command (after the limiter)"),
     _c("enable", "-", int, "output", "1 = drive enabled (mode and validity gate)"),
+    _c("adapt_coulomb_nm", "N-m", float, "output", "coulomb level the feed-forward and C1 use: the in-flight "
+       "beta2 estimate (compensation.adaptive), else compensation.coulomb_nm"),
+    _c("adapt_viscous_nm_s_rad", "N-m-s/rad", float, "output", "viscous coefficient the feed-forward uses: the "
+       "in-flight D estimate, else compensation.viscous_nm_s_rad"),
+    _c("adapt_coulomb_sd_nm", "N-m", float, "output", "1-sigma of the beta2 estimate (0 without adaptive)"),
+    _c("adapt_viscous_sd_nm_s_rad", "N-m-s/rad", float, "output", "1-sigma of the D estimate (0 without adaptive)"),
+    _c("adapt_status", "-", int, "output", "estimator: 0 idle, 1 learning, 2 frozen, 3 fault "
+       "(fsw.control.adaptive)"),
 )
 
 #: the per-wheel channels that are the flight code's status (``fsw.interfaces.WheelStatus`` order)
