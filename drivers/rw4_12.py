@@ -99,8 +99,9 @@ class File(IntEnum):
     INERTIA = 0x28
 
 
-class PayloadError(ValueError):
-    """A request or reply payload that is not the RW4-12 layout (one line naming what is wrong)."""
+# A request or reply payload that is not the RW4-12 layout, one line naming what is wrong: a ValueError
+# (never out of the driver, which counts it in ``bad_payloads``), so no class of its own (fsw/errors.py).
+PayloadError = ValueError
 
 
 # ------------------------------------------------------------------------------------------------
