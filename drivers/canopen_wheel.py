@@ -296,6 +296,8 @@ class CanopenWheel(DriveReceiver, PeriodicDevice):
     Reception, supervision and ``read_tach`` / ``read_drive_torque`` are ``DriveReceiver``'s.
     """
 
+    params: CanBusParams            # set by DriveReceiver (declared here for the type checker)
+    _t_now_s: float | None
     _fault_action = " (zero torque, then disable)"
     device_name = "canopen-wheel"
 
@@ -364,7 +366,11 @@ class CanopenWheel(DriveReceiver, PeriodicDevice):
         Raises DriverError (cause kept) and releases the bus on failure.
         """
         self._reset_state()
-        self._guarded(lambda: (self._open_bus(), self._boot(), self._check_boot_emcy()), "CAN wheel boot failed")
+        def boot() -> None:
+            self._open_bus()
+            self._boot()
+            self._check_boot_emcy()
+        self._guarded(boot, "CAN wheel boot failed")
         self._started = True
         self._cycling = True
 
@@ -438,11 +444,11 @@ class CanopenWheel(DriveReceiver, PeriodicDevice):
         p = self.params
         self._bus = self._bus_in if self._bus_in is not None else open_can_bus(p)
         net = _MasterNetwork(self._bus)
-        net.listeners.append(_FrameListener(self))
+        net.listeners.append(_FrameListener(self))  # type: ignore[arg-type]  # a can.Listener is called the same
         if p.can_log_path:
             self._stamp = _ClockStamp(self.clock) if self.lockstep else None
             self._can_log = _LockedLogger(p.can_log_path, self._stamp)
-            net.listeners.append(self._can_log)
+            net.listeners.append(self._can_log)  # type: ignore[arg-type]
             net.tx_listener = self._can_log
         self.node = canopen.RemoteNode(p.node_id, self._od)
         net.add_node(self.node)
@@ -529,7 +535,7 @@ class CanopenWheel(DriveReceiver, PeriodicDevice):
         if not isinstance(obj, canopen.objectdictionary.ODVariable):
             obj = obj[sub]
         lo, hi = {0x02: (-128, 127), 0x03: (-32768, 32767), 0x04: (C.INT32_MIN, C.INT32_MAX),
-                  0x05: (0, 0xFF), 0x06: (0, 0xFFFF), 0x07: (0, 0xFFFFFFFF)}.get(obj.data_type, (C.INT32_MIN,
+                  0x05: (0, 0xFF), 0x06: (0, 0xFFFF), 0x07: (0, 0xFFFFFFFF)}.get(obj.data_type or 0, (C.INT32_MIN,
                                                                                               C.INT32_MAX))
         if obj.min is not None:
             lo = max(lo, int(obj.min))
@@ -641,7 +647,7 @@ class CanopenWheel(DriveReceiver, PeriodicDevice):
             period_s = 1.0 / p.cycle_hz
             exp = -3
             if self._has(C.INTERPOLATION_PERIOD, 2):
-                if self.node.object_dictionary[C.INTERPOLATION_PERIOD][2].writable:
+                if self.node.object_dictionary[C.INTERPOLATION_PERIOD][2].writable:  # type: ignore[index]
                     self._sdo_write(C.INTERPOLATION_PERIOD, struct.pack("<b", exp), sub=2, required=False)
                 exp = self._sdo_read(C.INTERPOLATION_PERIOD, 2)
                 exp = exp - 256 if exp > 127 else exp

@@ -58,7 +58,7 @@ class EmulatedNode:
             node._write_callbacks.remove(node.nmt.on_write)
         self._lock = threading.RLock()
         self.counters: dict[str, int] = {k: 0 for k in dict.fromkeys(BASE_COUNTERS + counters)}
-        self._nmt = C.NMT_BOOTUP
+        self._nmt: int = C.NMT_BOOTUP
         self._hb_stopped = False
         self._tpdo_stopped = False
         self._started = False

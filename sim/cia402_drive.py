@@ -71,6 +71,7 @@ class SimCia402Drive(EmulatedNode):
     ``rpdo_miss_limit`` SYNCs (0: off); a miss faults the drive (EMCY 0x8250).
     """
 
+    _nmt: int                       # set by EmulatedNode (declared here for the type checker)
     kind = "drive"
 
     def __init__(self, network_or_bus: canopen.Network | can.BusABC, node_id: int,
@@ -588,7 +589,8 @@ class SimCia402Drive(EmulatedNode):
             inhibit_s = (tpdo.inhibit_time or 0) * 1e-4
             timer_s = (tpdo.event_timer or 0) * 1e-3
             due = last is None or (last[0] != data and now_s - last[1] >= inhibit_s - 1e-9)
-            if not due and not changed_only and timer_s > 0 and now_s - last[1] >= timer_s - 1e-9:
+            if (not due and last is not None and not changed_only and timer_s > 0
+                    and now_s - last[1] >= timer_s - 1e-9):
                 due = True
             if due:
                 self._tpdo_last[key] = (data, now_s)

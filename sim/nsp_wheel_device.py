@@ -190,9 +190,11 @@ class NspWheelDevice(PeriodicDevice):
 
     def _advance_to(self, t_s: float) -> None:
         target = self._wheel_time(t_s)
+        origin_s = self._origin_s
+        assert origin_s is not None          # set by _wheel_time
         half = 0.5 * self.dt_s
         for _ in range(1_000_000):
-            wd_s = self._last_accept_s + self.command_timeout_s - self._origin_s
+            wd_s = self._last_accept_s + self.command_timeout_s - origin_s
             if self.mode != "idle" and wd_s <= target:
                 if wd_s - self.wheel.t_s < half:
                     self._watchdog_trip()
@@ -283,7 +285,7 @@ class NspWheelDevice(PeriodicDevice):
         if wire_delay:
             release += wire_time_s(len(encode_packet(pkt.dest, pkt.src, pkt.command, True, False, pkt.data))
                                    + len(wire), self.baudrate)
-        if kind is FaultKind.DELAY:
+        if kind is FaultKind.DELAY and fault is not None:
             release += fault.delay_s
             self.counters["delayed"] += 1
         self._held.append((release, wire))
