@@ -483,7 +483,7 @@ class NrwaT6Wheel(PeriodicDevice):
         step("configure_protection", pack_mask(0))
         outcome, kt = self._transact("peek", pack_peek(PEEK_KT), timeout_s)
         self.kt_nm_per_a = 0.0
-        if outcome == "ok":
+        if outcome == "ok" and kt is not None:
             try:
                 mA_per_mNm = Q24_8.from_raw(unpack_word(kt.data))
                 self.kt_nm_per_a = 1.0 / mA_per_mNm if mA_per_mNm > 0 else 0.0
@@ -601,7 +601,7 @@ class NrwaT6Wheel(PeriodicDevice):
         out, pkt = self._transact("application_command",
                                   pack_command(mode, tq / kt, self.params.torque_limit_nm / kt))
         self.last_setpoint_nm = tq
-        if out == "ok" and len(pkt.data) == 1 and pkt.data[0] & MODE_ID_MASK != MODES[mode]:
+        if out == "ok" and pkt is not None and len(pkt.data) == 1 and pkt.data[0] & MODE_ID_MASK != MODES[mode]:
             self.counters["mode_mismatches"] += 1
         if out != "ok":
             failure = out

@@ -195,7 +195,8 @@ def object_dictionary(node_id: int = 0x3C) -> Any:
                                       (C.HEARTBEAT_PRODUCER, "producer_heartbeat_time", _U16,
                                        int(HEARTBEAT_PERIOD_S * 1000))):
         od.add_object(_var(name, index, 0, typ, "rw" if index == C.HEARTBEAT_PRODUCER else "ro", default))
-    records = [
+    # (index, name, [(member name or None for a gap, data type, access, default), ...])
+    records: list[tuple[int, str, list[tuple[str | None, int, str, float]]]] = [
         (CTRL_STAT, "ctrl_stat", [("current_state", _U8, "ro", 0), ("procedure_result", _U8, "ro", 0),
                                   ("errors", _U32, "ro", 0)]),
         (MOTOR, "motor", [("velocity", _F32, "ro", 0.0), ("current", _F32, "ro", 0.0)]),
@@ -217,9 +218,9 @@ def object_dictionary(node_id: int = 0x3C) -> Any:
     for index, name, members in records:
         rec = canopen.objectdictionary.ODRecord(name, index)
         rec.add_member(_var("highest_index_supported", index, 0, _U8, "const", len(members)))
-        for sub, (mname, typ, access, default) in enumerate(members, start=1):
+        for sub, (mname, typ, access, value) in enumerate(members, start=1):
             if mname is not None:
-                rec.add_member(_var(mname, index, sub, typ, access, default))
+                rec.add_member(_var(mname, index, sub, typ, access, value))
         od.add_object(rec)
     return od
 
@@ -249,7 +250,7 @@ def load_oresat_eds(path: str | Path, node_id: int) -> Any:
                                                                  if 0x6040 in od else "")
             raise C.EdsError(f"EDS {path}: {problem}{hint}")
     for mp, want in ((0x1A00, TPDO1_MAPPING), (0x1A01, TPDO2_MAPPING)):
-        got = tuple(od[mp][k].default for k in range(1, len(want) + 1))
+        got = tuple(od[mp][k].default for k in range(1, len(want) + 1))  # type: ignore[index]
         if got != want:
             raise C.EdsError(f"EDS {path}: 0x{mp:04X} maps {', '.join(f'0x{g:08X}' for g in got)}, the wheel's "
                              f"TPDO{mp - 0x19FF} is {', '.join(f'0x{w:08X}' for w in want)}")
@@ -418,7 +419,7 @@ class OresatWheel(PeriodicDevice):
             self.counters["commands"] += 1
             now = self._t_now_s
             send = not self.threaded and self._cycling and now is not None and self._fault is None
-        if send:
+        if send and now is not None:
             self._send_setpoint(self._torque_for(now))
 
     def wait_node_frames(self, n: int, timeout_s: float = 2.0) -> bool:
@@ -588,6 +589,7 @@ class OresatWheel(PeriodicDevice):
                         error_names(errors))
             self._sdo_write(REQUESTED, 1, bytes([STATE_CLEAR_ERRORS]))
             state, errors = self._wait_state(lambda s, e: s == STATE_IDLE and not e, "idle with no errors")
+        assert self._network is not None                                        # opened above
         self._network.send_message(C.COB_NMT, C.encode_nmt(C.NMT_START, nid))     # TPDOs flow from here
         try:
             self.node.sdo.download(REQUESTED, 1, bytes([STATE_TORQUE_CONTROL]))

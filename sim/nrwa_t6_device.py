@@ -218,6 +218,7 @@ class NrwaT6Device(NspWheelDevice):
         if kind is FaultKind.DROP:
             self.counters["dropped"] += 1
             return
+        ack: bool | None
         if kind is FaultKind.NACK:
             ack, data = False, b""
         else:
