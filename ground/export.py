@@ -205,7 +205,7 @@ def encode_rows(g: Group, data: Mapping[str, Any], start: int = 0, stop: int | N
     return [(tmpl % parts).encode() for parts in zip(*cols, strict=True)]
 
 
-def log_time_origin_s(*times: np.ndarray) -> float:
+def log_time_origin_s(*times: np.ndarray | None) -> float:
     """0, or the earliest time when a stream holds a negative one (MCAP's log time is unsigned)."""
     firsts = [float(np.nanmin(t)) for t in times if t is not None and np.size(t) and not np.isnan(t).all()]
     lo = min(firsts, default=0.0)

@@ -100,7 +100,8 @@ class LiveServer:
         self._listener = _Listener()
         try:
             self._server = foxglove.start_server(name=name, host=host, port=port, context=self._ctx,
-                                                 server_listener=self._listener, capabilities=[Capability.Time],
+                                                 server_listener=self._listener,  # type: ignore[arg-type]
+                                                 capabilities=[Capability.Time],
                                                  message_backlog_size=backlog)
         except (RuntimeError, OverflowError, TypeError, ValueError) as e:
             why = str(e).removeprefix("FoxgloveError: ")
@@ -235,7 +236,7 @@ class FoxgloveSink:
         """Sink: the cycle's record and the events emitted in it, queued for the publisher."""
         self.cycles += 1
         recs = fsw.events.records
-        if recs is self._ev_list:
+        if self._ev_list is not None and recs is self._ev_list:
             new = recs[self._ev_seen:]
         else:                                     # drained since the last cycle: all of it is new
             new = list(recs)
