@@ -53,10 +53,14 @@ def _val(s: TorqueSample | None) -> float:
 
 
 class BenchSession:
-    """A rig's one tick driver and one flight loop (created with the first phase, kept to the end)."""
+    """A rig's one tick driver and one flight loop (created with the first phase, kept to the end).
 
-    def __init__(self, rig: Any) -> None:
+    ``make_loop(fsw, backend, clock, rate_hz, t0_s, sinks)`` builds that loop: the composition
+    (``harness.bench``) owns how a flight loop is made; the session only flies it."""
+
+    def __init__(self, rig: Any, make_loop: Callable[..., FlightLoop]) -> None:
         self.rig = rig
+        self._make_loop = make_loop
         self.driver: RateGroupDriver | None = None
         self.loop: FlightLoop | None = None
         self.phase: BenchPhase | None = None
@@ -122,8 +126,8 @@ class BenchSession:
         """Fly ``ph`` from the next tick until it ends (its ticks, its stop rule, or a fault)."""
         d = self._ensure_driver(ph.t0)
         if self.loop is None:
-            self.loop = FlightLoop(ph.fsw, ph.backend(), self.rig.clock, ph.cfg.controller.rate_hz, t0_s=ph.t0,
-                                   sinks=[ph])
+            self.loop = self._make_loop(ph.fsw, ph.backend(), self.rig.clock, ph.cfg.controller.rate_hz,
+                                        t0_s=ph.t0, sinks=[ph])
         if self._rt is not None:
             self._rt.hand_over(ph, self._switch_in)
             return
@@ -253,7 +257,7 @@ class BenchPhase:
         self.phase = phase
         self.k = 0                   # ticks of this phase so far
         if rig.session is None:
-            rig.session = BenchSession(rig)
+            rig.session = rig.new_session()
         nxt = rig.session.next_tick_s()
         # first tick: the session's next (a new phase never repeats a drive cycle)
         self.t0 = nxt if nxt is not None else (rig.next_tick_s() if t0_s is None else t0_s)

@@ -207,6 +207,11 @@ class Rig:
             return now
         return max(now, self.last_tick_s + 1.0 / self.drive_hz)
 
+    def new_session(self) -> BenchSession:
+        """The rig's one bench session (its tick driver and flight loop, built here)."""
+        from rwdither.fsw.loop import FlightLoop
+        return BenchSession(self, FlightLoop)
+
     def start(self) -> None:
         self.backend.start()
         if self.sensor is not None:
@@ -214,7 +219,7 @@ class Rig:
         if not self.lockstep:
             # real time: the devices cycle on the session's tick from now on, phase or not
             if self.session is None:
-                self.session = BenchSession(self)
+                self.session = self.new_session()
             self.session.start_ticks()
 
     def tick(self, t_s: float) -> None:

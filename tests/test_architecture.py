@@ -323,9 +323,8 @@ def _constructions(path, name):
                 yield node.lineno
 
 
-#: the bench session's one long-lived loop, built at its first phase (backends/bench.py's BenchSession):
-#: the last ``FlightLoop(`` outside harness/; it may only go.
-FLIGHT_LOOP_BUILT_OUTSIDE_HARNESS = {"backends/bench.py"}
+#: none left: the bench session's loop is built by the factory harness/bench.py hands it
+FLIGHT_LOOP_BUILT_OUTSIDE_HARNESS: set[str] = set()
 
 
 def test_ARCH_016_flight_loops_are_built_in_harness_only():
@@ -337,7 +336,6 @@ def test_ARCH_016_flight_loops_are_built_in_harness_only():
         if lines and not rel.startswith("harness/"):
             places[rel] = lines
     assert set(places) <= FLIGHT_LOOP_BUILT_OUTSIDE_HARNESS, places
-    assert set(places) == FLIGHT_LOOP_BUILT_OUTSIDE_HARNESS, "built in harness now: drop it from the list"
     assert any(True for f in _files("harness") for _ in _constructions(f, "FlightLoop"))
 
 
