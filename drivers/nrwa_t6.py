@@ -168,7 +168,7 @@ _DIAG_GENERAL = struct.Struct(">IIIII")      # Table 12-19, 20 bytes
 assert _STANDARD.size == BLOCK_SIZES[0] and _DIAG_GENERAL.size == BLOCK_SIZES[4]
 
 
-class T6ProtocolError(ValueError):
+class T6ProtocolError(DriverError, ValueError):
     """A payload that is not what the ICD lays out (length, mode code): counted by the driver."""
 
 

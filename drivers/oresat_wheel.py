@@ -810,7 +810,7 @@ class OresatWheel(PeriodicDevice):
             self._set_fault("wheel_error", f"EMCY 0x{code:04X}, error word 0x{mask:08X} ({error_names(mask)})")
 
 
-class _Aborted(Exception):
+class _Aborted(DriverError):
     """An SDO the node aborted (the object missing, most often): where and the abort code."""
 
     def __init__(self, index: int, sub: int, code: int) -> None:

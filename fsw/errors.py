@@ -23,6 +23,8 @@ class                                           raised for                      
 ``tools.design.IdentifyFailed``                 ``design --from-log`` that cannot identify    BAD_INPUT
 ``drivers.base.DriverError``                    a device that failed or was lost              DEVICE_ERROR
 ``drivers.cia404_sensor.PdoError``              a CiA 404 PDO layout the driver cannot use    DEVICE_ERROR
+``drivers.nrwa_t6.T6ProtocolError``             an NRWA-T6 payload not as the ICD lays it out DEVICE_ERROR
+``drivers.oresat_wheel._Aborted``               an SDO the OreSat wheel aborted (internal)    DEVICE_ERROR
 :class:`BenchFault`                             a bench run that ended in a fault (SAFE)      FAULT
 ==============================================  ============================================  ============
 
