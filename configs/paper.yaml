@@ -68,7 +68,7 @@ compensation:                  # the compensated baseline; cases below switch pa
     coulomb_max_nm: 0.028
     viscous_min_nm_s_rad: 0.0045
     viscous_max_nm_s_rad: 0.018
-    converged_sd_rel: 0.02
+    converged_sd_rel: 0.05      # ADAPT_CONVERGED once both 1-sigma < 5 % (conservative: docs/adaptive.md)
     on_fault: hold
 
 plant:

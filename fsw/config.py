@@ -388,7 +388,7 @@ class AdaptiveParams:
     coulomb_max_nm: float = num(ge=0, le=10.0, default=10.0, doc="upper bound of the beta2 estimate")
     viscous_min_nm_s_rad: float = num(ge=0, le=10.0, default=0.0, doc="lower bound of the D estimate")
     viscous_max_nm_s_rad: float = num(ge=0, le=10.0, default=10.0, doc="upper bound of the D estimate")
-    converged_sd_rel: float = num(gt=0, le=1.0, default=0.02,
+    converged_sd_rel: float = num(gt=0, le=1.0, default=0.05,
                                   doc="converged (event ADAPT_CONVERGED) once both 1-sigma are below this "
                                       "fraction of their estimates")
     on_fault: str = choice("hold", "reset", default="hold",

@@ -47,7 +47,7 @@ def test_ADP_001_converges_on_a_noiseless_sliding_wheel_to_the_analytic_values()
     1e-4 (measured 1e-5: the prior's residual weight) and the converged event's 1-sigma is reached.
     With the default forgetting (D may drift, and at 20 rad/s a drift of D hides beta2 20 times over)
     beta2 becomes observable only as the rate nears zero: within 0.5 % by the reversal (measured
-    0.10 %), through the 12-bit tach within 1 % (measured 0.54 %; D 0.1 %)."""
+    0.10 %), through the 12-bit tach within 1 % (measured 0.54 %, D 0.52 %)."""
     b2, d = 0.014 * 1.1, 0.009 * 0.9
     still = A.__class__(**{**A.__dict__, "drift_sd_rel_per_hour": 0.0})
     s, _ = _fly(b2, d, quantized=False, p=still)
@@ -249,3 +249,26 @@ def test_ADP_008_the_montecarlo_table_has_the_estimates_and_their_errors(tmp_pat
     assert ad[0]["adapt_coulomb_err_final"] == pytest.approx(ad[0]["adapt_coulomb_nm_final"] / b2_end - 1, rel=1e-9)
     s = mc.summarize(rows, ["adaptive", "offset"])
     assert "adapt_abs_err" in s["adaptive"] and "adapt_abs_err" not in s["offset"]
+
+
+_values = st.one_of(st.none(), st.booleans(), st.integers(-10, 10 ** 6), st.floats(allow_nan=True),
+                    st.text(max_size=8), st.lists(st.floats(), max_size=3))
+_keys = st.sampled_from(sorted(config.AdaptiveParams.__dataclass_fields__) + ["memory_s", "gain"])
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.one_of(st.dictionaries(_keys, _values, max_size=6), _values))
+def test_ADP_006_any_adaptive_section_loads_or_is_one_line(section):
+    """Any value for compensation.adaptive (any mapping of its keys and others, any scalar) gives a
+    config whose estimator bounds hold the configured values, or one ConfigError line naming it."""
+    raw = config.paper_mapping()
+    raw["cases"]["adaptive"]["compensation"]["adaptive"] = section
+    try:
+        cfg = config.from_mapping(raw).with_case("adaptive")
+    except ConfigError as e:
+        assert "\n" not in str(e) and "adaptive" in str(e) and len(str(e)) < 400
+        return
+    a, c = cfg.compensation.adaptive, cfg.compensation
+    assert a.coulomb_min_nm <= a.coulomb_max_nm and a.viscous_min_nm_s_rad <= a.viscous_max_nm_s_rad
+    if a.enabled:
+        assert a.coulomb_min_nm <= c.coulomb_nm <= a.coulomb_max_nm and a.min_rate_rad_s >= c.window_rad_s

@@ -153,6 +153,10 @@ def main(args) -> int:
     res = dict(zip(cases, results, strict=False))
     metrics = {k: {kk: r.metrics[kk] for kk in ("peak_roll_error_arcsec", "stuck_s", "crossing_t_s")}
                for k, r in res.items()}
+    from rwdither.harness.simulation import ADAPT_METRICS
+    for k, r in res.items():
+        if "adaptive_series" in r.metrics:      # the roll wheel's in-flight estimates (docs/adaptive.md)
+            metrics[k]["adaptive"] = {kk[len("adapt_"):]: r.metrics[kk] for kk in ADAPT_METRICS}
     rat = ratios(metrics)
     figs = []
     if not args.no_plots:
@@ -196,6 +200,12 @@ def main(args) -> int:
         print(f"{name:<20}{m['peak_roll_error_arcsec']:>12.2f}{f(p.get('peak_roll_error_arcsec'), '{:.1f}'):>12}"
               f"{m['stuck_s']:>8.1f}{f(p.get('stuck_s'), '{:.0f}'):>8}"
               f"{m['crossing_t_s']:>9.1f}{f(p.get('crossing_t_s'), '{:.0f}'):>9}")
+    for name, m in metrics.items():
+        a = m.get("adaptive")
+        if a:
+            print(f"{name}: roll wheel's in-flight estimates at the crossing: beta2 "
+                  f"{a['coulomb_nm_at_crossing'] * 1e3:.4f} mN-m ({a['coulomb_err_at_crossing']:+.2%} of the truth), "
+                  f"D {a['viscous_nm_s_rad_at_crossing']:.6f} N-m-s/rad ({a['viscous_err_at_crossing']:+.2%})")
     print()
     print(f"{'ratio':<36}{'ours':>10}{'paper':>10}")
     on_paper = {name for name, c in zip(cases, cfgs, strict=True) if paper_row(name, c)}
