@@ -191,6 +191,7 @@ class NspWheel(PeriodicDevice):
         self.counters: dict[str, int] = {k: 0 for k in COUNTERS}
         super().__init__(clock, 1.0 / params.poll_hz, threaded=threaded)
         self.decoder = NspDecoder()
+        self._other_dialect: Packet | None = None     # a reply of our wheel in another NSP dialect (boot)
         self.telemetry: dict[str, float] | None = None      # latest fresh telemetry (SI)
         self.last_setpoint_nm = 0.0                          # last torque setpoint encoded
         self.max_lag_s = 0.0                                 # worst cycle start lateness (threaded)
@@ -251,7 +252,8 @@ class NspWheel(PeriodicDevice):
                 outcome, pkt = self._transact(name, data, timeout_s)
                 if outcome == "ok":
                     return pkt
-            raise DriverError(f"NSP wheel {self.params.address:#04x}: {name} failed ({outcome})")
+            raise DriverError(f"NSP wheel {self.params.address:#04x}: {name} failed ({outcome})"
+                              f"{self._dialect_hint()}")
 
         ident = step("ping", tries=3)
         log.info("NSP wheel %#04x: %s", self.params.address, ident.data.decode("ascii", "replace"))
@@ -500,7 +502,20 @@ class NspWheel(PeriodicDevice):
                 reply = p
             else:
                 self.counters["late_replies"] += 1
+                if (code is not None and p.command == code and p.src == self.params.address
+                        and p.dest == self._host and (p.poll or p.spare)):
+                    self._other_dialect = p          # our wheel answering, in another NSP dialect
         return reply
+
+    def _dialect_hint(self) -> str:
+        """Why boot failed when the wheel answered in another NSP dialect ('' when it did not)."""
+        p = self._other_dialect
+        if p is None:
+            return ""
+        how = [w for w, on in (("the poll bit echoed", p.poll), ("ACK in bit 5", p.spare & 0x20)) if on]
+        return (f": the wheel answers in another NSP dialect (control byte {p.control:#04x}: {', '.join(how)}), "
+                f"not this project's own (profile rwdither-nsp, ACK in bit 6); name its profile in "
+                f"serial_wheel.profile (e.g. rw4-12)")
 
     def _sync_decoder_counters(self) -> None:
         for k, v in self.decoder.counters.items():

@@ -329,7 +329,9 @@ def test_RW4_004_refuses_the_rwdither_nsp_wheel_in_one_line_and_the_reverse():
                    transport=dev.loopback(clk))
     with pytest.raises(DriverError) as e:
         nw.start()
-    assert "\n" not in str(e.value) and "ping failed" in str(e.value)
+    msg = str(e.value)
+    assert "\n" not in msg and "ping failed" in msg and "another NSP dialect" in msg, msg
+    assert "the poll bit echoed, ACK in bit 5" in msg and "serial_wheel.profile" in msg, msg
     assert dev.mode == "idle" and dev.counters["requests"] == 3
 
 
