@@ -13,8 +13,14 @@ percentage of one core over its wall time), and with the view the server thread'
 and the frames dropped for the stalled one. The sink's own cost in the loop's thread is timed apart
 (``on_high_rate`` and ``on_cycle`` per call, as a share of one core at 100 Hz and 5 Hz).
 
+With ``--memory-hours H`` it measures instead whether the view's memory stays flat: H hours of the
+bench's streams (100 Hz high-rate samples, a record every 20th) published through a ``LiveSink`` to a
+``ViewServer`` in this process, as fast as a reading viewer takes them, with a stalled viewer beside
+it; the resident set size is sampled every simulated 10 minutes.
+
     python benchmarks/bench_view.py                       # 60 s HIL runs, 3 of each
     python benchmarks/bench_view.py --duration 20 --repeats 1 --json
+    python benchmarks/bench_view.py --memory-hours 2
 """
 from __future__ import annotations
 
@@ -150,11 +156,60 @@ def run_once(duration_s: float, view: bool) -> dict:
         shutil.rmtree(scratch, ignore_errors=True)
 
 
-def sink_cost() -> dict:
-    """The sink's cost in the loop's thread, per call (a real cycle of a lockstep bench run)."""
+def rss_kib() -> int:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    return -1
+
+
+def memory(hours: float) -> dict:
+    """``hours`` of the bench's streams through the view (see the module's docstring)."""
     from rwdither.backends.bench import HR_COLUMNS
-    from rwdither.fsw import config as cfgmod
     from rwdither.ground.live import LiveFeed, LiveSink
+    from rwdither.ground.web.server import LiveSource, ViewServer
+    fsw, inp, out, rate_hz = real_cycle()
+    feed = LiveFeed()
+    sink = LiveSink(feed)
+    srv = ViewServer(LiveSource(feed, "memory"), "127.0.0.1", 0).start()
+    stuck = stalled(srv.port)
+    reader = Reader(f"ws://127.0.0.1:{srv.port}/ws")
+    reader.start()
+    while len(srv.clients) < 2:
+        time.sleep(0.05)
+    reading = srv.clients[max(srv.clients)]
+    sink.phase_started("memory")
+    ticks = int(hours * 3600 * 100)
+    every = int(round(100 / rate_hz))
+    samples, t0 = [], time.monotonic()
+    sample = dict.fromkeys(HR_COLUMNS, 0.0)
+    try:
+        for k in range(ticks):
+            sample["t_s"] = k * 0.01
+            sink.on_high_rate(sample)
+            if k % every == 0:
+                sink.on_cycle(fsw, inp, out)
+            if k % 2000 == 1999:
+                while len(feed) > 2000 or len(reading.pending) > 16:      # as fast as the reader takes them
+                    time.sleep(0.01)
+            if k % 60_000 == 0:
+                samples.append((k / 100.0, rss_kib()))
+        samples.append((ticks / 100.0, rss_kib()))
+        st = srv.stats()
+    finally:
+        reader.stop.set()
+        stuck.close()
+        srv.close()
+    after_10_min = samples[1][1] if len(samples) > 1 else samples[0][1]
+    return {"hours": hours, "wall_s": time.monotonic() - t0, "rss_kib": samples, "rss_after_10_min_kib": after_10_min,
+            "rss_end_kib": samples[-1][1], "growth_kib": samples[-1][1] - after_10_min,
+            "reader_frames": reader.rows, "viewers": st["viewers"], "feed_overflow": st["feed_overflow"]}
+
+
+def real_cycle():
+    """One real cycle's (fsw, inputs, outputs) of a short lockstep bench phase, and the control rate."""
+    from rwdither.fsw import config as cfgmod
     from rwdither.harness import bench as hb
     from rwdither.harness.bench import EmulatedRig
     kept = {}
@@ -171,7 +226,14 @@ def sink_cost() -> dict:
         ph.run(0.5, lambda t, w: 0.01)
     finally:
         rig.close()
-    fsw, inp, out = kept["c"]
+    return (*kept["c"], flight.controller.rate_hz)
+
+
+def sink_cost() -> dict:
+    """The sink's cost in the loop's thread, per call (a real cycle of a lockstep bench run)."""
+    from rwdither.backends.bench import HR_COLUMNS
+    from rwdither.ground.live import LiveFeed, LiveSink
+    fsw, inp, out, rate_hz = real_cycle()
     sink = LiveSink(LiveFeed(capacity=4096))
     sample = dict(zip(HR_COLUMNS, [1.0, 0.5, 12, 0, 0.01, 0.01, 0.01, 0], strict=True))
     n = 100_000
@@ -185,15 +247,27 @@ def sink_cost() -> dict:
         sink.on_cycle(fsw, inp, out)
     cyc_us = (time.perf_counter() - t) / n * 1e6
     return {"on_high_rate_us": hr_us, "on_cycle_us": cyc_us,
-            "loop_thread_pct_of_core": (hr_us * 100 + cyc_us * flight.controller.rate_hz) * 1e-6 * 100}
+            "loop_thread_pct_of_core": (hr_us * 100 + cyc_us * rate_hz) * 1e-6 * 100}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=60.0, help="the HIL run's length (s), default 60")
     ap.add_argument("--repeats", type=int, default=3, help="runs of each configuration (default 3)")
+    ap.add_argument("--memory-hours", type=float, default=None, metavar="H",
+                    help="measure the view's memory over H hours of streams instead (see above)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
+    if a.memory_hours is not None:
+        m = memory(a.memory_hours)
+        if a.json:
+            print(json.dumps(m, indent=2))
+        else:
+            print(f"{m['hours']:g} h of the bench's streams through the view in {m['wall_s']:.0f} s: resident set "
+                  f"{m['rss_after_10_min_kib'] / 1024:.1f} MiB after 10 min, {m['rss_end_kib'] / 1024:.1f} MiB at the "
+                  f"end ({m['growth_kib'] / 1024:+.1f} MiB); the reader got {m['reader_frames']} frames; "
+                  + ", ".join(f"viewer {v['id']}: {v['dropped']} dropped" for v in m["viewers"]))
+        return
     runs = []
     for k in range(a.repeats):
         for view in (False, True):

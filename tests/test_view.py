@@ -428,3 +428,34 @@ def test_VIEW_008_view_foxglove_plays_the_log_to_foxglove(bench_run, capsys):
     from rwdither.ground.logs import read_log
     assert f"rwdither view: playing {log} to Foxglove at ws://127.0.0.1:" in err
     assert f"{log}: {read_log(log).n_records} records" in err
+
+
+def test_VIEW_009_a_page_opened_late_gets_the_recent_rows_in_order_then_the_new_ones():
+    """A page that connects during a run first gets the streams' recent history (in messages of a few
+    hundred rows: no long encode holds up the loop's thread), in order, then every new row after it."""
+    feed = live.LiveFeed()
+    sink = live.LiveSink(feed)
+    srv = server.ViewServer(server.LiveSource(feed), "127.0.0.1", 0).start()
+    sink.phase_started("late")
+    for k in range(1500):
+        sink.on_high_rate({"t_s": k * 0.01, "reaction_torque_nm": float(k)})
+    assert _until(lambda: len(feed) == 0)
+
+    async def late() -> tuple[list, int]:
+        ts, sizes = [], []
+        async with aiohttp.ClientSession() as s, s.ws_connect(f"ws://127.0.0.1:{srv.port}/ws") as ws:
+            while len(ts) < 1510:
+                m = json.loads((await ws.receive(timeout=30)).data)
+                if m["type"] == "data" and m["rows"].get("hr"):
+                    ts += [r[0] for r in m["rows"]["hr"]]
+                    sizes.append(len(m["rows"]["hr"]))
+                    if len(ts) == 1500:
+                        for k in range(1500, 1510):
+                            sink.on_high_rate({"t_s": k * 0.01, "reaction_torque_nm": float(k)})
+        return ts, max(sizes)
+    try:
+        ts, biggest = asyncio.run(late())
+    finally:
+        srv.close()
+    assert ts == [k * 0.01 for k in range(1510)]
+    assert biggest <= server.HISTORY_CHUNK["hr"]

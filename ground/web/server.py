@@ -48,6 +48,7 @@ SEND_BUFFER_BYTES = 256 * 1024  # kernel send buffer of a viewer's socket
 MAX_CLIENT_MESSAGE = 4096      # bytes of a message from a page (read and discarded)
 HISTORY = {"cycle": 600, "hr": 6000}   # rows a newly connected page receives first (60 s of each stream)
 EVENT_HISTORY = 200
+HISTORY_CHUNK = {"cycle": 50, "hr": 500}   # rows per message of that history (about 80 KB each)
 LOOPBACK = ("127.0.0.1", "::1", "localhost")
 CSP = ("default-src 'self'; script-src 'self'; style-src 'self'; img-src 'self' data:; connect-src 'self'; "
        "base-uri 'none'; form-action 'none'; frame-ancestors 'none'")
@@ -169,10 +170,15 @@ class LiveSource:
         client.push(encode({"type": "phase", "phase": self.phase}), keep=True)
         for s, cols in self.schemas.items():
             client.push(encode(schema_message(s, cols, self.phase)), keep=True)
-        rows = {s: list(h) for s, h in self.history.items() if h}
-        n = sum(len(r) for r in rows.values()) + len(self.events)
-        if n:
-            client.push(encode({"type": "data", "rows": rows, "events": list(self.events)}), n)
+        # the history in small messages (no await between them: the pump's next rows come after): one
+        # large encode would hold the interpreter's lock for tens of milliseconds, delaying the loop's thread
+        if self.events:
+            client.push(encode({"type": "data", "rows": {}, "events": list(self.events)}), len(self.events))
+        for s, h in list(self.history.items()):
+            rows, step = list(h), HISTORY_CHUNK.get(s, 200)
+            for i in range(0, len(rows), step):
+                client.push(encode({"type": "data", "rows": {s: rows[i:i + step]}, "events": []}),
+                            len(rows[i:i + step]))
 
     def pump(self, clients: Iterable[Client]) -> None:
         frames = self.feed.take()

@@ -71,7 +71,7 @@
     for (const r of rows) {
       const t = r[ti];
       const xs = s.data[ti];
-      if (xs.length && t <= xs[xs.length - 1]) s.data = s.data.map(() => []);  // time went back: a new run
+      if (xs.length && t < xs[xs.length - 1]) s.data = s.data.map(() => []);   // time went back: another run
       const dd = s.data;
       if (name === "hr") {
         const fi = s.columns.indexOf("fault");
