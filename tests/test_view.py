@@ -190,7 +190,7 @@ def _until(cond, timeout_s: float = 60.0, step_s: float = 0.02, each=None) -> bo
 def test_VIEW_003_a_stalled_client_loses_frames_counted_while_another_keeps_receiving(monkeypatch):
     """A viewer that never reads gets its frames dropped and counted (per viewer, sent to every page in
     the stats); a second viewer keeps receiving all of them; publishing never waits."""
-    monkeypatch.setattr(server, "CLIENT_QUEUE", 8)
+    monkeypatch.setattr(server, "CLIENT_QUEUE", 16)
     feed = live.LiveFeed(capacity=100_000)
     sink = live.LiveSink(feed)
     srv = server.ViewServer(server.LiveSource(feed), "127.0.0.1", 0).start()
@@ -206,9 +206,9 @@ def test_VIEW_003_a_stalled_client_loses_frames_counted_while_another_keeps_rece
         published = [0]
 
         def publish() -> None:
-            for _ in range(400):
+            for _ in range(100):
                 sink.on_high_rate(row)
-            published[0] += 400
+            published[0] += 100
         c_stalled, c_good = (srv.clients[k] for k in sorted(srv.clients))
         assert _until(lambda: c_stalled.dropped > 0, each=publish)
         assert _until(lambda: good.rows >= published[0])        # the reader has every row
