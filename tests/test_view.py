@@ -459,3 +459,14 @@ def test_VIEW_009_a_page_opened_late_gets_the_recent_rows_in_order_then_the_new_
         srv.close()
     assert ts == [k * 0.01 for k in range(1510)]
     assert biggest <= server.HISTORY_CHUNK["hr"]
+
+
+def test_VIEW_004_only_a_loopback_address_goes_unwarned(capsys):
+    """``--view-host``: an address beyond this machine is said on stderr; a loopback one is not."""
+    from rwdither.tools.view import is_loopback, start_view
+    assert is_loopback("127.0.0.1") and is_loopback("127.0.0.2") and is_loopback("::1") and is_loopback("localhost")
+    assert not is_loopback("0.0.0.0") and not is_loopback("192.0.2.1") and not is_loopback("bench.example")
+    srv = start_view(server.LiveSource(live.LiveFeed()), "127.0.0.2", 0, "bench")
+    srv.close()
+    err = capsys.readouterr().err
+    assert "WARNING" not in err and f"rwdither bench: view at http://127.0.0.2:{srv.port}/" in err

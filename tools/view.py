@@ -46,15 +46,26 @@ def add_view_args(p, flag: str) -> None:
                         "machines watch, and is said on stderr)")
 
 
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` is this machine only (127.0.0.0/8, ::1, localhost)."""
+    import ipaddress
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
 def start_view(source, host: str, port: int, command: str):
     """A started ``ViewServer`` for ``source``; its address on stderr (loudly when not loopback).
     A port that cannot be bound is one line, exit 2."""
-    from rwdither.ground.web.server import LOOPBACK, ViewServer
+    from rwdither.ground.web.server import ViewServer
     try:
         srv = ViewServer(source, host, port).start()
     except OSError as e:
         raise UsageError(f"cannot serve the view on {host}:{port}: {e.strerror or e}") from e
-    if host not in LOOPBACK:
+    if not is_loopback(host):
         print(f"rwdither {command}: WARNING: the view listens on {host}, not on the loopback address: any "
               f"machine that reaches this one can watch this run (read-only)", file=sys.stderr)
     print(f"rwdither {command}: view at {srv.url}", file=sys.stderr, flush=True)

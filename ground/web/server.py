@@ -49,7 +49,6 @@ MAX_CLIENT_MESSAGE = 4096      # bytes of a message from a page (read and discar
 HISTORY = {"cycle": 600, "hr": 6000}   # rows a newly connected page receives first (60 s of each stream)
 EVENT_HISTORY = 200
 HISTORY_CHUNK = {"cycle": 50, "hr": 500}   # rows per message of that history (about 80 KB each)
-LOOPBACK = ("127.0.0.1", "::1", "localhost")
 CSP = ("default-src 'self'; script-src 'self'; style-src 'self'; img-src 'self' data:; connect-src 'self'; "
        "base-uri 'none'; form-action 'none'; frame-ancestors 'none'")
 
