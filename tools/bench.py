@@ -10,6 +10,7 @@ import math
 import signal
 import sys
 from pathlib import Path
+from typing import Any
 
 from rwdither.drivers.base import DriverError
 from rwdither.fsw import config as cfgmod
@@ -227,7 +228,7 @@ def main(args) -> int:
     view = browser_view(rig, args.view_host, args.view, f"bench {args.experiment}") if args.view is not None else None
     from rwdither.tools.progress import Progress
     bar = Progress(f"bench {args.experiment}", None, unit="s")
-    state = {"phase": None, "base": 0.0, "last": 0.0}
+    state: dict[str, Any] = {"phase": None, "base": 0.0, "last": 0.0}
     stops: list = []                      # the run's StopSignal, once its block is entered
 
     def prog(s: dict) -> None:
