@@ -60,7 +60,8 @@ def _on_alarm(signum, frame):
 
 BASE = cfgmod.load().with_overrides({"scenario": {"duration_s": 300.0}})
 RAWS = {c: mc.case_raw(BASE, c) for c in ("uncompensated", "offset")}
-PATHS = [f"{sec}.{k}" for sec, t in RAWS["offset"].items() for k in t]
+# the fields a dispersion can name: a section's values (a nested table, compensation.adaptive, is not one)
+PATHS = [f"{sec}.{k}" for sec, t in RAWS["offset"].items() for k, v in t.items() if not isinstance(v, dict)]
 KINDS = list(mc.KINDS) + ["none", "wobble", "", "Relative", "uniform ", "choice:"]
 WORDS = ["dahl", "coulomb", "rpm", "rad_s", "truncate", "round", "free", "fixed_base", "command", "estimate",
          "electronics", "fsw", "none", "one_cycle", "true", "false", "yes", "no", "~", "null", "x", ""]
