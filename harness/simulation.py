@@ -48,12 +48,10 @@ def adaptive_metrics(r: RunResult, rows: list[tuple] | None) -> dict:
     tc = r.metrics.get("crossing_t_s")
     k = min(int(np.searchsorted(r.t_s, tc)), len(a) - 1) if tc is not None else len(a) - 1
     out = {}
-    for tag, j in (("at_crossing", k), ("final", len(a) - 1)):
+    for keys, j in ((ADAPT_METRICS[:4], k), (ADAPT_METRICS[4:], len(a) - 1)):     # at the crossing, at the end
         b2, d = true_friction(r.config, r.t_s[j])
-        out[f"adapt_coulomb_nm_{tag}"] = float(a[j, 0])
-        out[f"adapt_viscous_nm_s_rad_{tag}"] = float(a[j, 1])
-        out[f"adapt_coulomb_err_{tag}"] = float(a[j, 0] / b2 - 1.0)
-        out[f"adapt_viscous_err_{tag}"] = float(a[j, 1] / d - 1.0) if d > 0 else float("nan")
+        out.update(zip(keys, (float(a[j, 0]), float(a[j, 1]), float(a[j, 0] / b2 - 1.0),
+                              float(a[j, 1] / d - 1.0) if d > 0 else float("nan")), strict=True))
     return out
 
 
