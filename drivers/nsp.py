@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 import crcmod.predefined
+import numpy as np
 import sliplib
 from rwdither.fsw.config import (
     ConfigError,
@@ -292,6 +293,15 @@ def _pack_value(type_: str, raw: float) -> bytes:
     return struct.pack(fmt, int(min(max(round(raw), lo), hi)))
 
 
+def _f32_within(raw: float, lim: float) -> float:
+    """``raw`` as the float32 nearest it that is not beyond ``+/-lim`` (float32 rounding of a large
+    count can step past the limit: 3e10 is sent as 30000001024)."""
+    f = np.float32(min(max(raw, -F32_MAX), F32_MAX))
+    while abs(float(f)) > lim:
+        f = np.nextafter(f, np.float32(0.0))
+    return float(f)
+
+
 @dataclass(frozen=True)
 class NspTable:
     """The validated ``configs/nsp.yaml``: addresses, command/mode codes, setpoint and telemetry layout."""
@@ -399,6 +409,8 @@ class NspTable:
             if math.isfinite(lim):        # an infinite limit is no limit: the wire type saturates
                 lim = math.floor(lim)
                 raw = round(min(max(raw, -lim), lim))
+                if self.setpoint.type == "f32":
+                    raw = _f32_within(raw, lim)
         return bytes((self.modes[mode_name],)) + _pack_value(self.setpoint.type, raw)
 
     def setpoint_range_si(self, mode_name: str) -> float:

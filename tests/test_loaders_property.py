@@ -425,3 +425,13 @@ def test_PRP_008_nsp_scaling(type_, lsb, field_lsb, setpoint, limit):
         assert abs(v) <= abs(limit)
     speed = t.unpack_telemetry(t.pack_telemetry({"speed": setpoint if math.isfinite(setpoint) else 0.0}))["speed"]
     assert math.isfinite(speed)
+
+
+def test_PRP_008_an_f32_setpoint_never_rounds_past_its_limit():
+    """float32 rounding of a large count (3e10 LSB -> 30000001024) stepped past the limit: the packed
+    value is held at the nearest float32 within it (found by test_PRP_008_nsp_scaling)."""
+    d = copy.deepcopy(NSP_TABLE)
+    d["setpoint"].update(type="f32", torque_nm_per_lsb=1e-10)
+    t = NspTable.from_mapping(d)
+    mode, v = t.unpack_mode(t.pack_mode("torque", 3.0, 3.0))
+    assert mode == "torque" and abs(v) <= 3.0 and v > 3.0 * (1 - 1e-6)
