@@ -173,8 +173,12 @@ def test_bench_config_shapes():
     d = bench_config("can", "/dev/pts/9", "/dev/pts/10", dict(can_sec))
     assert d["bench"] == {"wheel_bus": "can"} and d["can"]["channel"] == "/dev/pts/9"
     assert d["torque_sensor"] == {"port": "/dev/pts/10", "baudrate": 115200}
+    s = bench_config("serial", "/dev/pts/3", None, {}, profile="rwdither-nsp")
+    assert s == {"bench": {"wheel_bus": "serial"},
+                 "serial_wheel": {"port": "/dev/pts/3", "baudrate": 115200, "profile": "rwdither-nsp"}}
+    # the default serial profile (rw4-12) polls three exchanges: 40 Hz at 115200 (docs/wheels.md)
     s = bench_config("serial", "/dev/pts/3", None, {})
-    assert s == {"bench": {"wheel_bus": "serial"}, "serial_wheel": {"port": "/dev/pts/3", "baudrate": 115200}}
+    assert s["serial_wheel"] == {"port": "/dev/pts/3", "baudrate": 115200, "poll_hz": 40.0, "reply_timeout_s": 0.0073}
     s = bench_config("serial", "/dev/pts/3", None, {}, torque_limit_nm=0.5)
     from rwdither.drivers.nsp_wheel import SerialWheelParams
     assert SerialWheelParams.from_mapping(s["serial_wheel"]).torque_limit_nm == 0.5
