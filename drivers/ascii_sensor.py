@@ -18,7 +18,7 @@ import logging
 import math
 import re
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass
 from typing import Any
 
 from rwdither.drivers.serial_sensor import COUNTER_NAMES as NATIVE_COUNTERS
@@ -233,10 +233,6 @@ def nested_quantifier(pattern: str) -> bool:
     return walk(tree, False)
 
 
-def _default(f: Any, value: Any) -> Any:
-    return field(default=value, metadata=f.metadata)
-
-
 @dataclass(frozen=True)
 class AsciiSensorParams:
     """An ASCII streaming torque sensor (config section ``torque_sensor`` with ``kind: ascii``).
@@ -245,23 +241,23 @@ class AsciiSensorParams:
     """
 
     port: str = text(doc="pyserial URL: /dev/ttyUSB0, a pty path, socket://host:port")
-    baudrate: int = _default(integer(ge=1200, le=4_000_000, doc="line rate, bit/s"), 115200)
-    pattern: str = _default(text(doc="regular expression of one line: a named group value; optional unit, status"),
-                            DEFAULT_PATTERN)
-    terminator: str = _default(choice(*TERMINATORS, doc="line end: crlf, lf or cr"), "crlf")
-    unit: str = _default(text(doc="the unit the unit group must show ('' = not checked)"), "")
-    ok_status: str = _default(text(doc="comma-separated status words meaning valid ('' = not checked)"), "OK")
-    max_line_bytes: int = _default(integer(ge=4, le=4096, doc="a longer line is partial (dropped); at most "
-                                                          "256 with a custom pattern"), 64)
-    scale: float = _default(num(doc="N-m per value unit"), 1.0)
-    offset_nm: float = _default(num(doc="zero-torque reading (after scaling), subtracted"), 0.0)
-    timeout_s: float = _default(num(gt=0, le=5, doc="threaded: the longest the port goes unread (the read "
-                                                    "period is the smaller of this and 5 ms)"), 0.05)
-    stale_after_s: float = _default(num(gt=0, le=60, doc="no line for this long -> silent"), 0.1)
-    rate_hz: float = _default(num(ge=0, le=100_000, doc="expected line rate (0 = not checked)"), 100.0)
-    rate_tolerance: float = _default(num(gt=0, lt=1, doc="a window's rate off by more than this fraction is a "
-                                                         "rate change"), 0.2)
-    rate_window_s: float = _default(num(gt=0, le=60, doc="the rate is measured over windows this long"), 1.0)
+    baudrate: int = integer(ge=1200, le=4_000_000, doc="line rate, bit/s", default=115200)
+    pattern: str = text(doc="regular expression of one line: a named group value; optional unit, status",
+                         default=DEFAULT_PATTERN)
+    terminator: str = choice(*TERMINATORS, doc="line end: crlf, lf or cr", default="crlf")
+    unit: str = text(doc="the unit the unit group must show ('' = not checked)", default="")
+    ok_status: str = text(doc="comma-separated status words meaning valid ('' = not checked)", default="OK")
+    max_line_bytes: int = integer(ge=4, le=4096, doc="a longer line is partial (dropped); at most "
+                                                     "256 with a custom pattern", default=64)
+    scale: float = num(doc="N-m per value unit", default=1.0)
+    offset_nm: float = num(doc="zero-torque reading (after scaling), subtracted", default=0.0)
+    timeout_s: float = num(gt=0, le=5, doc="threaded: the longest the port goes unread (the read "
+                                           "period is the smaller of this and 5 ms)", default=0.05)
+    stale_after_s: float = num(gt=0, le=60, doc="no line for this long -> silent", default=0.1)
+    rate_hz: float = num(ge=0, le=100_000, doc="expected line rate (0 = not checked)", default=100.0)
+    rate_tolerance: float = num(gt=0, lt=1, doc="a window's rate off by more than this fraction is a "
+                                                "rate change", default=0.2)
+    rate_window_s: float = num(gt=0, le=60, doc="the rate is measured over windows this long", default=1.0)
 
     @property
     def ok_words(self) -> tuple[str, ...]:
@@ -300,14 +296,11 @@ class AsciiSensorParams:
                               f"need {self.rate_hz * line_bits:.0f} bit/s, more than baudrate {self.baudrate}")
 
 
-DEFAULTS: dict[str, Any] = {f.name: f.default for f in fields(AsciiSensorParams) if f.name != "port"}
-
-
 def load_params(data: Mapping[str, Any], path: str = "torque_sensor") -> AsciiSensorParams:
-    """Validate a ``torque_sensor`` mapping (without its ``kind``); absent keys take ``DEFAULTS``."""
+    """Validate a ``torque_sensor`` mapping (without its ``kind``); absent keys take their fields' defaults."""
     if not isinstance(data, Mapping):
         raise ConfigError(f"{path}: must be a mapping, got {type(data).__name__}")
-    return build_table(AsciiSensorParams, {**DEFAULTS, **dict(data)}, path)
+    return build_table(AsciiSensorParams, data, path)
 
 
 def decoder_for(p: AsciiSensorParams, synced: bool = True) -> LineDecoder:

@@ -60,7 +60,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass
 from typing import Any
 
 import can
@@ -95,25 +95,22 @@ PV_OBJECTS: dict[int, tuple[str, int, bool]] = {
 SEQ_MODULUS = 1 << 16
 
 
-def _default(f: Any, value: Any) -> Any:
-    return field(default=value, metadata=f.metadata)
-
-
 @dataclass(frozen=True)
 class Cia404SensorParams:
     """CiA 404 reaction-torque sensor (config section ``torque_sensor`` with ``kind: cia404``)."""
 
-    kind: str = _default(choice("cia404", doc="sensor kind"), "cia404")
-    node_id: int = _default(integer(ge=1, le=127, doc="the sensor's node id (not the drive's)"), 6)
-    pv_object: int = _default(integer(ge=0, le=0xFFFF, doc="process value: 0x6130 (REAL32), 0x7130 "
-                                                          "(INTEGER16) or 0x9130 (INTEGER32)"), AI_INPUT_PV_INT32)
-    channel: int = _default(integer(ge=1, le=254, doc="analogue input channel = sub-index"), 1)
-    status: bool = _default(flag(doc="map AI status 0x6150 behind the PV (overload -> sample error)"), True)
-    scale: float = _default(num(doc="N-m per raw PV count; 0 = from 0x6131 prefix and 0x6132 digits"), 0.0)
-    offset_nm: float = _default(num(doc="zero-torque reading (N-m, after scaling), subtracted"), 0.0)
-    heartbeat_period_s: float = _default(num(ge=0.01, le=10, doc="sensor heartbeat producer time 0x1017"), 0.1)
-    heartbeat_timeout_s: float = _default(num(gt=0, le=60, doc="no heartbeat for this long -> fault"), 0.35)
-    stale_cycles: int = _default(integer(ge=1, le=1000, doc="SYNC cycles without a TPDO -> silent"), 3)
+    kind: str = choice("cia404", doc="sensor kind", default="cia404")
+    node_id: int = integer(ge=1, le=127, doc="the sensor's node id (not the drive's)", default=6)
+    pv_object: int = integer(ge=0, le=0xFFFF, doc="process value: 0x6130 (REAL32), 0x7130 "
+                                                  "(INTEGER16) or 0x9130 (INTEGER32)",
+                              default=AI_INPUT_PV_INT32)
+    channel: int = integer(ge=1, le=254, doc="analogue input channel = sub-index", default=1)
+    status: bool = flag(doc="map AI status 0x6150 behind the PV (overload -> sample error)", default=True)
+    scale: float = num(doc="N-m per raw PV count; 0 = from 0x6131 prefix and 0x6132 digits", default=0.0)
+    offset_nm: float = num(doc="zero-torque reading (N-m, after scaling), subtracted", default=0.0)
+    heartbeat_period_s: float = num(ge=0.01, le=10, doc="sensor heartbeat producer time 0x1017", default=0.1)
+    heartbeat_timeout_s: float = num(gt=0, le=60, doc="no heartbeat for this long -> fault", default=0.35)
+    stale_cycles: int = integer(ge=1, le=1000, doc="SYNC cycles without a TPDO -> silent", default=3)
 
     def validate(self, path: str) -> None:
         if self.pv_object not in PV_OBJECTS:
@@ -126,14 +123,11 @@ class Cia404SensorParams:
                               f"({self.heartbeat_period_s:g}), got {self.heartbeat_timeout_s:g}")
 
 
-DEFAULTS: dict[str, Any] = {f.name: f.default for f in fields(Cia404SensorParams)}
-
-
 def load_params(data: Mapping[str, Any], path: str = "torque_sensor") -> Cia404SensorParams:
-    """Validate a ``torque_sensor`` mapping of kind cia404; absent keys take ``DEFAULTS``."""
+    """Validate a ``torque_sensor`` mapping of kind cia404; absent keys take their fields' defaults."""
     if not isinstance(data, Mapping):
         raise ConfigError(f"{path}: must be a mapping, got {type(data).__name__}")
-    return build_table(Cia404SensorParams, {**DEFAULTS, **dict(data)}, path)
+    return build_table(Cia404SensorParams, data, path)
 
 
 # ------------------------------------------------------------------------------------------------

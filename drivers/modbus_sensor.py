@@ -27,7 +27,7 @@ import struct
 import threading
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass
 from typing import Any
 
 import crcmod.predefined
@@ -152,10 +152,6 @@ def int_limits(data_type: str) -> tuple[int, int]:
     return {"int16": (-32768, 32767), "uint16": (0, 65535), "int32": (-(1 << 31), (1 << 31) - 1)}[data_type]
 
 
-def _default(f: Any, value: Any) -> Any:
-    return field(default=value, metadata=f.metadata)
-
-
 @dataclass(frozen=True)
 class ModbusSensorParams:
     """A Modbus RTU torque sensor (config section ``torque_sensor`` with ``kind: modbus``).
@@ -164,28 +160,27 @@ class ModbusSensorParams:
     """
 
     port: str = text(doc="pyserial URL of the RS-485 adapter: /dev/ttyUSB0, a pty path")
-    baudrate: int = _default(integer(ge=1200, le=4_000_000, doc="line rate, bit/s"), 115200)
-    parity: str = _default(choice("N", "E", "O", doc="parity (Modbus default E; many sensors N)"), "N")
-    stopbits: int = _default(integer(ge=1, le=2, doc="stop bits"), 1)
-    unit_id: int = _default(integer(ge=1, le=247, doc="Modbus slave address of the sensor"), 1)
-    function: str = _default(choice("holding", "input", doc="holding registers (0x03) or input registers (0x04)"),
-                             "holding")
-    register: int = _default(integer(ge=0, le=65535, doc="address of the value's first register (0-based, "
-                                                         "as on the wire: register 40001 is 0)"), 0)
-    data_type: str = _default(choice(*DATA_TYPES, doc="type of the value"), "float32")
-    word_order: str = _default(choice("big", "little", doc="32-bit types: big = first register most significant"),
-                               "big")
-    byte_order: str = _default(choice("big", "little", doc="bytes within a register: big is the standard"), "big")
-    scale: float = _default(num(doc="N-m per raw unit"), 1.0)
-    offset_nm: float = _default(num(doc="zero-torque reading (after scaling), subtracted"), 0.0)
-    status_register: int = _default(integer(ge=-1, le=65535, doc="register holding status bits; -1 = none"), -1)
-    status_mask: int = _default(integer(ge=1, le=0xFFFF, doc="status bits meaning overrange / not valid"), 0xFFFF)
-    saturation_is_overrange: bool = _default(flag(doc="integer types: a raw value at the type's limit is an "
-                                                      "overrange (ADC modules saturate there)"), True)
-    poll_hz: float = _default(num(gt=0, le=1000, doc="polls per second"), 100.0)
-    timeout_s: float = _default(num(gt=0, le=5, doc="wait for a reply this long"), 0.05)
-    stale_after_s: float = _default(num(gt=0, le=60, doc="no valid reading for this long -> silent"), 0.1)
-    turnaround_s: float = _default(num(ge=0, le=1, doc="the sensor's reply delay, for the bus budget"), 0.002)
+    baudrate: int = integer(ge=1200, le=4_000_000, doc="line rate, bit/s", default=115200)
+    parity: str = choice("N", "E", "O", doc="parity (Modbus default E; many sensors N)", default="N")
+    stopbits: int = integer(ge=1, le=2, doc="stop bits", default=1)
+    unit_id: int = integer(ge=1, le=247, doc="Modbus slave address of the sensor", default=1)
+    function: str = choice("holding", "input", doc="holding registers (0x03) or input registers (0x04)",
+                           default="holding")
+    register: int = integer(ge=0, le=65535, doc="address of the value's first register (0-based, "
+                                                "as on the wire: register 40001 is 0)", default=0)
+    data_type: str = choice(*DATA_TYPES, doc="type of the value", default="float32")
+    word_order: str = choice("big", "little", doc="32-bit types: big = first register most significant", default="big")
+    byte_order: str = choice("big", "little", doc="bytes within a register: big is the standard", default="big")
+    scale: float = num(doc="N-m per raw unit", default=1.0)
+    offset_nm: float = num(doc="zero-torque reading (after scaling), subtracted", default=0.0)
+    status_register: int = integer(ge=-1, le=65535, doc="register holding status bits; -1 = none", default=-1)
+    status_mask: int = integer(ge=1, le=0xFFFF, doc="status bits meaning overrange / not valid", default=0xFFFF)
+    saturation_is_overrange: bool = flag(doc="integer types: a raw value at the type's limit is an "
+                                             "overrange (ADC modules saturate there)", default=True)
+    poll_hz: float = num(gt=0, le=1000, doc="polls per second", default=100.0)
+    timeout_s: float = num(gt=0, le=5, doc="wait for a reply this long", default=0.05)
+    stale_after_s: float = num(gt=0, le=60, doc="no valid reading for this long -> silent", default=0.1)
+    turnaround_s: float = num(ge=0, le=1, doc="the sensor's reply delay, for the bus budget", default=0.002)
 
     @property
     def function_code(self) -> int:
@@ -251,14 +246,11 @@ def bus_budget(p: ModbusSensorParams) -> BusBudget:
     return BusBudget(char_bits, req, resp, gap_s, t, BUS_LOAD_LIMIT / t, t * p.poll_hz)
 
 
-DEFAULTS: dict[str, Any] = {f.name: f.default for f in fields(ModbusSensorParams) if f.name != "port"}
-
-
 def load_params(data: Mapping[str, Any], path: str = "torque_sensor") -> ModbusSensorParams:
-    """Validate a ``torque_sensor`` mapping (without its ``kind``); absent keys take ``DEFAULTS``."""
+    """Validate a ``torque_sensor`` mapping (without its ``kind``); absent keys take their fields' defaults."""
     if not isinstance(data, Mapping):
         raise ConfigError(f"{path}: must be a mapping, got {type(data).__name__}")
-    return build_table(ModbusSensorParams, {**DEFAULTS, **dict(data)}, path)
+    return build_table(ModbusSensorParams, data, path)
 
 
 COUNTER_NAMES = (

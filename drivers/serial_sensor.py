@@ -17,7 +17,7 @@ import logging
 import math
 import threading
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass
 from typing import Any
 
 import serial
@@ -27,11 +27,6 @@ from rwdither.fsw.config import ConfigError, build_table, integer, num, text
 from rwdither.fsw.interfaces import SampleStatus, TorqueSample
 
 log = logging.getLogger(__name__)
-
-
-def _default(f: Any, value: Any) -> Any:
-    """A ``fsw.config`` field spec with a dataclass default (build_table still validates it)."""
-    return field(default=value, metadata=f.metadata)
 
 
 @dataclass(frozen=True)
@@ -44,13 +39,12 @@ class TorqueSensorParams:
     """
 
     port: str = text(doc="pyserial URL: /dev/ttyUSB0, a pty path, socket://127.0.0.1:5000, loop://")
-    baudrate: int = _default(integer(ge=1200, le=4_000_000, doc="line rate, bit/s (ignored by socket://)"),
-                             115200)
-    timeout_s: float = _default(num(gt=0, le=5, doc="threaded: the longest the port goes unread (the read "
-                                                    "period is the smaller of this and 5 ms)"), 0.05)
-    stale_after_s: float = _default(num(gt=0, le=60, doc="no frame for this long -> silent"), 0.1)
-    scale: float = _default(num(doc="N-m per sensor unit"), 1.0)
-    offset_nm: float = _default(num(doc="zero-torque reading, subtracted"), 0.0)
+    baudrate: int = integer(ge=1200, le=4_000_000, doc="line rate, bit/s (ignored by socket://)", default=115200)
+    timeout_s: float = num(gt=0, le=5, doc="threaded: the longest the port goes unread (the read "
+                                           "period is the smaller of this and 5 ms)", default=0.05)
+    stale_after_s: float = num(gt=0, le=60, doc="no frame for this long -> silent", default=0.1)
+    scale: float = num(doc="N-m per sensor unit", default=1.0)
+    offset_nm: float = num(doc="zero-torque reading, subtracted", default=0.0)
 
     def validate(self, path: str) -> None:
         if not self.port.strip():
@@ -59,18 +53,14 @@ class TorqueSensorParams:
             raise ConfigError(f"{path}.scale: must be non-zero")
 
 
-DEFAULTS: dict[str, Any] = {f.name: f.default for f in fields(TorqueSensorParams)
-                            if f.name != "port"}
-
-
 def load_params(data: Mapping[str, Any], path: str = "torque_sensor") -> TorqueSensorParams:
-    """Validate a ``torque_sensor`` mapping; absent optional keys take ``DEFAULTS``.
+    """Validate a ``torque_sensor`` mapping; absent optional keys take their fields' defaults.
 
     Raises ``ConfigError`` naming the field (``torque_sensor.baudrate: must be >= 1200, got 9``).
     """
     if not isinstance(data, Mapping):
         raise ConfigError(f"{path}: must be a mapping, got {type(data).__name__}")
-    return build_table(TorqueSensorParams, {**DEFAULTS, **dict(data)}, path)
+    return build_table(TorqueSensorParams, data, path)
 
 
 COUNTER_NAMES = (

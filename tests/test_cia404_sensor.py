@@ -14,6 +14,7 @@
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import random
 import struct
@@ -371,7 +372,7 @@ def test_C404_004_bench_ends_in_safe_with_zero_torque(inject):
 VALUES = st.one_of(st.none(), st.booleans(), st.integers(-2**40, 2**40), st.floats(allow_nan=True),
                    st.text(max_size=12), st.lists(st.integers(), max_size=3),
                    st.dictionaries(st.text(max_size=4), st.integers(), max_size=2))
-KEYS = st.sampled_from(sorted(S.DEFAULTS) + ["bogus", "port"])
+KEYS = st.sampled_from(sorted(f.name for f in dataclasses.fields(S.Cia404SensorParams)) + ["bogus", "port"])
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
