@@ -229,6 +229,14 @@ def field_spec(cls: type, name: str) -> Mapping[str, Any] | None:
     return None
 
 
+def field_default(cls: type, name: str) -> Any:
+    """The default of field ``name`` of table ``cls`` (``default=`` of its helper); KeyError if it has none."""
+    for f in fields(cls):
+        if f.name == name and f.default is not MISSING:
+            return f.default
+    raise KeyError(f"{cls.__name__}.{name} has no default")
+
+
 def check_value(path: str, v: Any, spec: Mapping[str, Any]) -> Any:
     """``v`` as a field of ``spec`` loads it (a number as float, a list as tuple), or ConfigError naming ``path``."""
     return _check(path, v, spec)
