@@ -53,7 +53,7 @@ from rwdither.drivers.base import DriverError, PeriodicDevice
 from rwdither.drivers.nsp import NspDecoder, Packet, encode_packet
 from rwdither.drivers.nsp_wheel import BITS_PER_BYTE, NspTransport, SerialTransport, SerialWheelParams
 from rwdither.fsw.clock import Clock
-from rwdither.fsw.config import ConfigError
+from rwdither.fsw.config import ConfigError, integer, text
 from rwdither.fsw.interfaces import SampleStatus, TachFormat, TachSample, TorqueSample, WheelCommand
 
 log = logging.getLogger(__name__)
@@ -327,7 +327,13 @@ def describe(pkt: Packet) -> str:
 # --------------------------------------------------------------------------------------------
 # parameters and bus budget
 # --------------------------------------------------------------------------------------------
-DEFAULTS = {"profile": "nrwa-t6", "baudrate": BAUDRATE, "address": DEFAULT_ADDRESS}
+@dataclass(frozen=True, kw_only=True)
+class NrwaT6Params(SerialWheelParams):
+    """``SerialWheelParams`` with an NRWA-T6's defaults: profile nrwa-t6, 460800 baud, address 0x01."""
+
+    profile: str = text(doc="the wheel product on the line (nrwa-t6)", default="nrwa-t6")
+    baudrate: int = integer(ge=1200, le=4_000_000, doc="UART rate, 8N1 (the wheel's: 460800)", default=BAUDRATE)
+    address: int = integer(ge=0, le=255, doc="NSP address of this wheel (the ADDR pins)", default=DEFAULT_ADDRESS)
 
 
 def params(section: Mapping[str, Any], path: str = "serial_wheel") -> SerialWheelParams:
@@ -336,7 +342,7 @@ def params(section: Mapping[str, Any], path: str = "serial_wheel") -> SerialWhee
     (the torque limit is checked against the current word at boot, once the wheel's Kt is known)."""
     if not isinstance(section, Mapping):
         raise ConfigError(f"{path}: must be a mapping")
-    p = SerialWheelParams.from_mapping({**DEFAULTS, **section}, path)
+    p = NrwaT6Params.from_mapping(section, path)
     if p.address & ~(REDUNDANT_OFFSET | 0x07):
         raise ConfigError(f"{path}.address: {p.address:#04x} is no NRWA-T6 address (the ADDR pins set 0x00-0x07, "
                           f"the redundant port 0x80-0x87)")
@@ -768,5 +774,5 @@ def _text(data: bytes) -> str:
 
 __all__ = ["NrwaT6Wheel", "QFormat", "Standard", "T6ProtocolError", "bus_budget", "pack_command", "unpack_command",
            "unpack_standard", "pack_standard", "unpack_diag_general", "pack_mask", "unpack_mask", "pack_peek",
-           "pack_poke", "unpack_word", "params", "encode", "decoder", "COMMANDS", "MODES", "BLOCKS",
+           "pack_poke", "unpack_word", "params", "NrwaT6Params", "encode", "decoder", "COMMANDS", "MODES", "BLOCKS",
            "FAULT_BITS", "STATUS_BITS", "TRIP_FAULTS", "A_BIT", "B_BIT", "BAUDRATE", "HOST_ADDRESS"]

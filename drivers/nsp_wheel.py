@@ -49,25 +49,23 @@ log = logging.getLogger(__name__)
 BITS_PER_BYTE = 10  # 8N1
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class SerialWheelParams:
-    """Serial wheel link and supervision settings (validated table, section ``serial_wheel``)."""
+    """Serial wheel link and supervision settings (validated table, section ``serial_wheel``); ``port`` and
+    ``torque_limit_nm`` have no default."""
 
     port: str = text(doc="pyserial URL: /dev/ttyUSB0, a pty path, socket://127.0.0.1:PORT, rfc2217://...")
     profile: str = text(doc="the wheel product on the line (harness.wheels, docs/wheels.md): rw4-12, nrwa-t6, "
-                            "rwdither-nsp")
-    baudrate: int = integer(ge=1200, le=4_000_000, doc="UART rate, 8N1")
-    address: int = integer(ge=0, le=255, doc="NSP address of this wheel")
-    poll_hz: float = num(ge=20, le=100, doc="poll cycle rate")
-    reply_timeout_s: float = num(gt=0, le=0.5, doc="wait for each reply")
+                            "rwdither-nsp", default="rwdither-nsp")
+    baudrate: int = integer(ge=1200, le=4_000_000, doc="UART rate, 8N1", default=115200)
+    address: int = integer(ge=0, le=255, doc="NSP address of this wheel", default=0x20)
+    poll_hz: float = num(ge=20, le=100, doc="poll cycle rate", default=50.0)
+    reply_timeout_s: float = num(gt=0, le=0.5, doc="wait for each reply", default=0.008)
     torque_limit_nm: float = num(gt=0, ge=1e-6, le=100.0, doc="driver clamp on |setpoint| before encoding, 1 uN-m "
                                                               "to 100 N-m; at least one torque LSB and within "
                                                               "the setpoint's wire range (NspWheel checks)")
-    max_consecutive_errors: int = integer(ge=1, le=10_000, doc="failed cycles in a row -> fault 'errors'")
-    silent_timeout_s: float = num(gt=0, doc="no byte from the wheel this long -> fault 'silent'")
-
-    DEFAULTS = {"profile": "rwdither-nsp", "baudrate": 115200, "address": 0x20, "poll_hz": 50.0,
-                "reply_timeout_s": 0.008, "max_consecutive_errors": 5, "silent_timeout_s": 0.1}
+    max_consecutive_errors: int = integer(ge=1, le=10_000, doc="failed cycles in a row -> fault 'errors'", default=5)
+    silent_timeout_s: float = num(gt=0, doc="no byte from the wheel this long -> fault 'silent'", default=0.1)
 
     def validate(self, path: str) -> None:
         period = 1.0 / self.poll_hz
@@ -79,10 +77,10 @@ class SerialWheelParams:
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any], path: str = "serial_wheel") -> SerialWheelParams:
-        """Validate ``data`` over DEFAULTS (``port`` and ``torque_limit_nm`` have no default)."""
+        """Validate ``data``; absent keys take their fields' defaults (``port`` and ``torque_limit_nm`` have none)."""
         if not isinstance(data, Mapping):
             raise ConfigError(f"{path}: must be a mapping")
-        return build_table(cls, {**cls.DEFAULTS, **data}, path)
+        return build_table(cls, data, path)
 
 
 def check_torque_scaling(params: SerialWheelParams, table: NspTable, path: str = "serial_wheel") -> None:

@@ -203,27 +203,23 @@ def describe(pkt: Packet) -> str:
 # ------------------------------------------------------------------------------------------------
 # parameters
 # ------------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class Rw412Params:
     """The ``serial_wheel`` section of a bench with an RW4-12 (profile ``rw4-12``)."""
 
     port: str = text(doc="pyserial URL: /dev/ttyUSB0, a pty path, socket://127.0.0.1:PORT")
-    profile: str = text(doc="the wheel profile (rw4-12)")
-    baudrate: int = integer(ge=1200, le=4_000_000, doc="UART rate, 8N1 (the wheel's: 115200)")
-    address: int = integer(ge=0, le=255, doc="NSP address of the wheel")
-    host_address: int = integer(ge=0, le=255, doc="NSP address of this host")
-    init_address: int = integer(ge=0, le=0xFFFFFFFF, doc="INIT's application start address")
-    poll_hz: float = num(ge=20, le=100, doc="poll cycle rate")
-    reply_timeout_s: float = num(gt=0, le=0.5, doc="wait for each reply")
+    profile: str = text(doc="the wheel profile (rw4-12)", default="rw4-12")
+    baudrate: int = integer(ge=1200, le=4_000_000, doc="UART rate, 8N1 (the wheel's: 115200)", default=115200)
+    address: int = integer(ge=0, le=255, doc="NSP address of the wheel", default=WHEEL_ADDRESS)
+    host_address: int = integer(ge=0, le=255, doc="NSP address of this host", default=HOST_ADDRESS)
+    init_address: int = integer(ge=0, le=0xFFFFFFFF, doc="INIT's application start address", default=INIT_ADDRESS)
+    poll_hz: float = num(ge=20, le=100, doc="poll cycle rate", default=50.0)
+    reply_timeout_s: float = num(gt=0, le=0.5, doc="wait for each reply", default=0.006)
     torque_limit_nm: float = num(gt=0, ge=1e-6, le=100.0, doc="driver clamp on |setpoint| before encoding")
     torque_per_amp_nm_a: float = num(ge=0, le=100.0, doc="N-m per A of the measured current (the drive torque "
-                                                         "reported); 0 = current not read")
-    max_consecutive_errors: int = integer(ge=1, le=10_000, doc="failed cycles in a row -> fault 'errors'")
-    silent_timeout_s: float = num(gt=0, doc="no byte from the wheel this long -> fault 'silent'")
-
-    DEFAULTS = {"profile": "rw4-12", "baudrate": 115200, "address": WHEEL_ADDRESS, "host_address": HOST_ADDRESS,
-                "init_address": INIT_ADDRESS, "poll_hz": 50.0, "reply_timeout_s": 0.006,
-                "torque_per_amp_nm_a": 0.05, "max_consecutive_errors": 5, "silent_timeout_s": 0.1}
+                                                         "reported); 0 = current not read", default=0.05)
+    max_consecutive_errors: int = integer(ge=1, le=10_000, doc="failed cycles in a row -> fault 'errors'", default=5)
+    silent_timeout_s: float = num(gt=0, doc="no byte from the wheel this long -> fault 'silent'", default=0.1)
 
     @property
     def exchanges_per_poll(self) -> int:
@@ -244,10 +240,10 @@ class Rw412Params:
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any], path: str = "serial_wheel") -> Rw412Params:
-        """Validate ``data`` over DEFAULTS (``port`` and ``torque_limit_nm`` have no default)."""
+        """Validate ``data``; absent keys take their fields' defaults (``port`` and ``torque_limit_nm`` have none)."""
         if not isinstance(data, Mapping):
             raise ConfigError(f"{path}: must be a mapping")
-        return build_table(cls, {**cls.DEFAULTS, **data}, path)
+        return build_table(cls, data, path)
 
 
 def exchange_bytes(torque_per_amp_nm_a: float = 0.05) -> dict[str, int]:

@@ -322,12 +322,13 @@ def serial_link_settings(baudrate: int) -> dict[str, float]:
     """
     from rwdither.drivers.nsp import NspTable
     from rwdither.drivers.nsp_wheel import SerialWheelParams
+    from rwdither.fsw.config import field_default
     t = NspTable.load()
     frames = {"write_mode": (3 + t.mode_payload_bytes + 2 + 2) + (3 + 2 + 2),
               "read_telemetry": (3 + 2 + 2) + (3 + t.telemetry_bytes + 2 + 2)}
     wire_s = max(frames.values()) * 10 / baudrate
     need_s = wire_s + _SLACK_S
-    if need_s <= SerialWheelParams.DEFAULTS["reply_timeout_s"]:
+    if need_s <= field_default(SerialWheelParams, "reply_timeout_s"):
         return {}
     timeout_s = math.ceil(need_s * 1e4) / 1e4
     for hz in _POLL_HZ:

@@ -42,13 +42,13 @@ def link_settings(baudrate: int) -> dict[str, float]:
     comes every 0.1 s only). Empty when the defaults (50 Hz, 8 ms) fit (460800 baud: 0.9 ms per
     exchange); a ``ConfigError`` (a ``ValueError``: exit 2) naming the rate when not even a 20 Hz
     poll fits."""
-    from rwdither.drivers.nrwa_t6 import exchanges
-    from rwdither.drivers.nsp_wheel import BITS_PER_BYTE, SerialWheelParams
-    from rwdither.fsw.config import ConfigError
+    from rwdither.drivers.nrwa_t6 import NrwaT6Params, exchanges
+    from rwdither.drivers.nsp_wheel import BITS_PER_BYTE
+    from rwdither.fsw.config import ConfigError, field_default
     longest = max(req + rep + 4 for req, rep in exchanges().values())
     wire_s = longest * BITS_PER_BYTE / baudrate
     need_s = wire_s + _SLACK_S
-    if need_s <= SerialWheelParams.DEFAULTS["reply_timeout_s"]:
+    if need_s <= field_default(NrwaT6Params, "reply_timeout_s"):
         return {}
     timeout_s = math.ceil(need_s * 1e4) / 1e4
     for hz in _POLL_HZ:

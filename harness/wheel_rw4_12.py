@@ -38,7 +38,8 @@ def link_settings(baudrate: int) -> dict[str, float]:
     fastest of 50, 40, 30, 20 Hz that fits); below that, two exchanges without the current read
     (``torque_per_amp_nm_a: 0``). ValueError naming the rate when not even that fits at 20 Hz."""
     from rwdither.drivers.rw4_12 import Rw412Params, exchange_bytes
-    d = Rw412Params.DEFAULTS
+    from rwdither.fsw.config import field_default
+    d = {name: field_default(Rw412Params, name) for name in ("torque_per_amp_nm_a", "reply_timeout_s", "poll_hz")}
     ex = exchange_bytes(d["torque_per_amp_nm_a"])
     wire_s = max(ex.values()) * 10 / baudrate
     need_s = max(wire_s + _SLACK_S, d["reply_timeout_s"])
