@@ -414,6 +414,35 @@ def read_log(path: str | os.PathLike, *, allow_truncated: bool = True) -> LogDat
 MAX_META_DEPTH = 64
 
 
+#: per-wheel output channels added after the record's first layout, with the value the flight code
+#: records for each while its feature is off (the in-flight friction estimator: fsw.app, channels.py)
+LATER_WHEEL_CHANNELS = {
+    "adapt_coulomb_nm": lambda cfg: cfg.compensation.coulomb_nm,
+    "adapt_viscous_nm_s_rad": lambda cfg: cfg.compensation.viscous_nm_s_rad,
+    "adapt_coulomb_sd_nm": lambda cfg: 0.0,
+    "adapt_viscous_sd_nm_s_rad": lambda cfg: 0.0,
+    "adapt_status": lambda cfg: 0,
+}
+
+
+def fill_later_columns(log_data: LogData, cfg: Any, n_wheels: int) -> list[str]:
+    """A log written before the adaptive estimator's channels existed: its ``adapt_*`` columns are
+    what the flight code records with ``compensation.adaptive`` off (a function of the config), so
+    they are filled in from ``cfg`` (the logged config) and the log replays as it did. Only when
+    every one of them is missing and the estimator is off in ``cfg``; -> the names filled (none
+    otherwise, and a partial set stays missing: that log was edited, not old)."""
+    names = [f"{c}_{i}" for i in range(n_wheels) for c in LATER_WHEEL_CHANNELS]
+    if any(nm in log_data.data for nm in names) or cfg.compensation.adaptive.enabled:
+        return []
+    n = log_data.n_records
+    for i in range(n_wheels):
+        for c, value in LATER_WHEEL_CHANNELS.items():
+            v = value(cfg)
+            log_data.data[f"{c}_{i}"] = np.full(n, v, dtype=np.int64 if isinstance(v, int) else np.float64)
+    log_data.columns = list(log_data.columns) + names
+    return names
+
+
 def _key_name(k: str) -> str:
     return k if k.isprintable() and 0 < len(k) <= 40 and "." not in k else short_repr(k, 40)
 

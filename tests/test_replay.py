@@ -569,3 +569,25 @@ def test_RPL_006_bad_can_logs(tmp_path, capsys):
     assert rc == 2 and "empty.blf" in err
     rc, _, err = run_cli(capsys, p, "--diff")
     assert rc == 2 and "telemetry logs" in err
+
+
+def test_RPL_LATER_a_log_written_before_the_estimator_channels_replays_with_zero_differences(tmp_path, capsys):
+    """tests/data/logs/v_before_adaptive.log.csv was written by the release before the adaptive
+    estimator (its record has no adapt_* columns): it replays, the 15 columns taken as the flight code
+    records them with the estimator off, with 0 differences; a partial set is not filled."""
+    from rwdither.fsw import config as cfgmod
+    from rwdither.ground.logs import fill_later_columns, read_log
+    from rwdither.tools.cli import main
+    src = Path(__file__).parent / "data" / "logs"
+    for f in src.glob("v_before_adaptive.*"):
+        shutil.copy(f, tmp_path / f.name)
+    log = tmp_path / "v_before_adaptive.log.csv"
+    assert not any(c.startswith("adapt_") for c in read_log(log).columns)
+    assert main(["replay", str(log), "--diff"]) == 0
+    err = capsys.readouterr().err
+    assert "written before the adaptive estimator's channels" in err and "15 adapt_* columns" in err, err
+    data = read_log(log)
+    cfg = cfgmod.from_mapping(data.meta["config"])
+    del data.data["tach_t_s_0"]                       # unrelated: untouched
+    data.data["adapt_status_1"] = data.data["cycle"]   # one of them present: an edited log, not an old one
+    assert fill_later_columns(data, cfg, 3) == []

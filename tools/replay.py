@@ -160,7 +160,7 @@ def _main_telemetry(args) -> int:
     )
     from rwdither.fsw.telemetry.events_log import event_rows, events_path_for, read_events
     from rwdither.fsw.telemetry.log import make_meta
-    from rwdither.ground.logs import read_log
+    from rwdither.ground.logs import fill_later_columns, read_log
     from rwdither.tools.cliutil import held_log_records
     with held_log_records():            # a torn last line is reported once, below, not also by the reader
         log_data = read_log(args.log)
@@ -185,6 +185,11 @@ def _main_telemetry(args) -> int:
     n = wheel_count(log_data)
     if n < 1:
         raise ReplayInputError(f"{path}:3: no tach_t_s_0 column: not a flight-software telemetry log")
+    filled = fill_later_columns(log_data, log_cfg, n)
+    if filled:
+        print(f"rwdither replay: note: {path} was written before the adaptive estimator's channels: its "
+              f"{len(filled)} adapt_* columns are taken as the flight code records them with the estimator "
+              f"off (from its config)", file=sys.stderr)
     missing = [c for c in record_columns(n) if c not in log_data.data]
     if missing:
         raise ReplayInputError(f"{path}:3: column(s) missing for a {n}-wheel record: {', '.join(missing)}")
