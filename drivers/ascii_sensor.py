@@ -24,6 +24,7 @@ from typing import Any
 from rwdither.drivers.serial_sensor import COUNTER_NAMES as NATIVE_COUNTERS
 from rwdither.drivers.serial_sensor import SerialTorqueSensor
 from rwdither.drivers.torque_protocol import DecodedSample
+from rwdither.fsw.clock import Clock
 from rwdither.fsw.config import ConfigError, build_table, choice, integer, num, text
 
 log = logging.getLogger(__name__)
@@ -325,7 +326,7 @@ class AsciiTorqueSensor(SerialTorqueSensor):
 
     params: AsciiSensorParams
 
-    def __init__(self, params: AsciiSensorParams, clock: Any, threaded: bool = True,
+    def __init__(self, params: AsciiSensorParams, clock: Clock, threaded: bool = True,
                  *, reopen_interval_s: float = 0.5) -> None:
         super().__init__(params, clock, threaded, reopen_interval_s=reopen_interval_s)
         self._window_start_s: float | None = None

@@ -45,6 +45,7 @@ from typing import TYPE_CHECKING, Any
 import can
 from rwdither.drivers import cia402 as C
 from rwdither.drivers.base import DriverError
+from rwdither.fsw.clock import Clock
 from rwdither.fsw.interfaces import SampleStatus, TachFormat, TachSample, TorqueSample, WheelCommand
 
 if TYPE_CHECKING:
@@ -101,7 +102,7 @@ class DriveReceiver:
     #: Appended to the log line of a latched fault: what the owner does about it.
     _fault_action = ""
 
-    def __init__(self, params: CanBusParams, tach_format: TachFormat, clock: Any = None, *,
+    def __init__(self, params: CanBusParams, tach_format: TachFormat, clock: Clock | None = None, *,
                  malformed_limit: int = 5, unexpected_limit: int = 50,
                  counter_names: tuple[str, ...] = RECEIVE_COUNTERS) -> None:
         missing = set(RECEIVE_COUNTERS) - set(counter_names)
@@ -386,7 +387,7 @@ class CanFrameDecoder(DriveReceiver):
 
     _fault_action = " (decoded)"
 
-    def __init__(self, params: CanBusParams, tach_format: TachFormat, clock: Any = None, *,
+    def __init__(self, params: CanBusParams, tach_format: TachFormat, clock: Clock | None = None, *,
                  malformed_limit: int = 5, unexpected_limit: int = 50,
                  counter_names: tuple[str, ...] = RECEIVE_COUNTERS) -> None:
         if not (params.rated_torque_nm > 0 and math.isfinite(params.rated_torque_nm)):
@@ -519,7 +520,7 @@ class ListenOnlyCanWheel(CanFrameDecoder):
     ``stop()``). The bus is only ever held behind a ``ReceiveOnlyBus``.
     """
 
-    def __init__(self, params: CanBusParams, tach_format: TachFormat, clock: Any, bus: can.BusABC | None = None,
+    def __init__(self, params: CanBusParams, tach_format: TachFormat, clock: Clock, bus: can.BusABC | None = None,
                  *, malformed_limit: int = 5, unexpected_limit: int = 50) -> None:
         super().__init__(params, tach_format, clock, malformed_limit=malformed_limit,
                          unexpected_limit=unexpected_limit, counter_names=RECEIVE_COUNTERS + ("commands",))

@@ -50,6 +50,7 @@ from canopen.sdo import SdoAbortedError, SdoCommunicationError
 from rwdither.drivers import cia402 as C
 from rwdither.drivers.base import DriverError, PeriodicDevice
 from rwdither.drivers.can_decoder import DriveReceiver, open_can_bus
+from rwdither.fsw.clock import Clock
 from rwdither.fsw.config import ConfigError, build_table, choice, integer, num, text
 from rwdither.fsw.interfaces import TachFormat, WheelCommand
 
@@ -149,7 +150,7 @@ class _ClockStamp:
     thread still lands in its own cycle. Before the first cycle (boot), frames get the clock's time.
     """
 
-    def __init__(self, clock: Any) -> None:
+    def __init__(self, clock: Clock) -> None:
         self._clock = clock
         self._marks: deque[tuple[float, float]] = deque(maxlen=256)
         self._n: dict[float, int] = {}
@@ -301,7 +302,7 @@ class CanopenWheel(DriveReceiver, PeriodicDevice):
     _fault_action = " (zero torque, then disable)"
     device_name = "canopen-wheel"
 
-    def __init__(self, params: CanBusParams, tach_format: TachFormat, clock: Any, threaded: bool = True,
+    def __init__(self, params: CanBusParams, tach_format: TachFormat, clock: Clock, threaded: bool = True,
                  bus: can.BusABC | None = None, *, eds_path: str | None = None, malformed_limit: int = 5,
                  unexpected_limit: int = 50, boot_timeout_s: float = 2.0,
                  lockstep_wait_s: float | None = None, lockstep: bool | None = None) -> None:

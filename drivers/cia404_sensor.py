@@ -68,6 +68,7 @@ import canopen
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 from rwdither.drivers import cia402 as C
 from rwdither.drivers.base import DriverError, PeriodicDevice
+from rwdither.fsw.clock import Clock
 from rwdither.fsw.config import ConfigError, build_table, choice, flag, integer, num
 from rwdither.fsw.interfaces import SampleStatus, TorqueSample
 
@@ -249,7 +250,7 @@ class Cia404TorqueSensor(PeriodicDevice):
 
     device_name = "cia404-sensor"
 
-    def __init__(self, params: Cia404SensorParams, wheel: Any, clock: Any, threaded: bool = True, *,
+    def __init__(self, params: Cia404SensorParams, wheel: Any, clock: Clock, threaded: bool = True, *,
                  cycle_hz: float | None = None, lockstep_wait_s: float = 2.0, malformed_limit: int = 5,
                  sdo_timeout_s: float = 0.3, lockstep: bool | None = None) -> None:
         self.params = params

@@ -33,6 +33,7 @@ from typing import Any
 import crcmod.predefined
 from rwdither.drivers.base import DriverError
 from rwdither.drivers.serial_sensor import SensorSupervision
+from rwdither.fsw.clock import Clock
 from rwdither.fsw.config import ConfigError, build_table, choice, flag, integer, num, text
 from rwdither.fsw.interfaces import SampleStatus, TorqueSample
 
@@ -282,7 +283,7 @@ class ModbusTorqueSensor(SensorSupervision):
     _SILENCE = "no valid reading"
     device_name = "modbus-sensor"
 
-    def __init__(self, params: ModbusSensorParams, clock: Any, threaded: bool = True,
+    def __init__(self, params: ModbusSensorParams, clock: Clock, threaded: bool = True,
                  *, reopen_interval_s: float = 0.5) -> None:
         self.params = params
         self.reopen_interval_s = float(reopen_interval_s)

@@ -51,6 +51,7 @@ from rwdither.drivers import cia402 as C
 from rwdither.drivers.base import DriverError, PeriodicDevice
 from rwdither.drivers.can_decoder import _Density, open_can_bus
 from rwdither.drivers.canopen_wheel import DEFAULT_CAN, CanBusParams, _ClockStamp, _LockedLogger, _MasterNetwork
+from rwdither.fsw.clock import Clock
 from rwdither.fsw.config import build_table
 from rwdither.fsw.interfaces import SampleStatus, TachFormat, TachSample, TorqueSample, WheelCommand
 
@@ -304,7 +305,7 @@ class OresatWheel(PeriodicDevice):
 
     device_name = "oresat-wheel"
 
-    def __init__(self, params: CanBusParams, tach_format: TachFormat, clock: Any, threaded: bool = True,
+    def __init__(self, params: CanBusParams, tach_format: TachFormat, clock: Clock, threaded: bool = True,
                  bus: can.BusABC | None = None, *, eds_path: str | None = None, malformed_limit: int = 5,
                  boot_timeout_s: float = 2.0, sdo_timeout_s: float = 0.02, lockstep: bool | None = None,
                  lockstep_wait_s: float = 2.0, torque_constant_nm_per_a: float = 0.0) -> None:

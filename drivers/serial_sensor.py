@@ -23,6 +23,7 @@ from typing import Any
 import serial
 from rwdither.drivers.base import DriverError, PeriodicDevice
 from rwdither.drivers.torque_protocol import SEQ_MODULUS, DecodedSample, FrameDecoder
+from rwdither.fsw.clock import Clock
 from rwdither.fsw.config import ConfigError, build_table, integer, num, text
 from rwdither.fsw.interfaces import SampleStatus, TorqueSample
 
@@ -194,7 +195,7 @@ class SerialTorqueSensor(SensorSupervision):
 
     device_name = "torque-sensor"
 
-    def __init__(self, params: TorqueSensorParams, clock: Any, threaded: bool = True,
+    def __init__(self, params: TorqueSensorParams, clock: Clock, threaded: bool = True,
                  *, reopen_interval_s: float = 0.5) -> None:
         self.params = params
         self.reopen_interval_s = float(reopen_interval_s)

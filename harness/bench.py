@@ -44,7 +44,7 @@ from rwdither.analysis.metrics import reach_zero_time_s, stuck_time_s
 from rwdither.backends.bench import HR_COLUMNS, BenchPhase, BenchSession, HilBackend  # noqa: F401 (re-exported)
 from rwdither.fsw import config as cfgmod
 from rwdither.fsw.app import FlightSoftware
-from rwdither.fsw.clock import MonotonicClock, SimClock
+from rwdither.fsw.clock import Clock, MonotonicClock, SimClock
 from rwdither.fsw.config import ConfigError, build_table, choice, text
 from rwdither.fsw.health.validator import ValidatorState
 from rwdither.fsw.interfaces import Mode, TorqueSample
@@ -178,7 +178,7 @@ class Rig:
 
     backend: Any
     sensor: Any
-    clock: Any
+    clock: Clock
     drive_hz: float
     lockstep: bool
     truth: Any = None            # WheelModel of an emulated wheel (tests only read it)

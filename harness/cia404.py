@@ -14,6 +14,7 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 from typing import Any
 
+from rwdither.fsw.clock import Clock
 from rwdither.fsw.config import ConfigError
 
 KIND = "cia404"
@@ -21,7 +22,7 @@ KIND = "cia404"
 EMULATED_NODE_ID = 6
 
 
-def build_cia404(section: Mapping[str, Any], wheel: Any, clock: Any, threaded: bool, **kw: Any) -> Any:
+def build_cia404(section: Mapping[str, Any], wheel: Any, clock: Clock, threaded: bool, **kw: Any) -> Any:
     """The ``Cia404TorqueSensor`` of a ``torque_sensor`` section (``kind: cia404``) on ``wheel``'s
     bus. ``ConfigError`` naming the key when the section is invalid or the wheel is not on CAN."""
     from rwdither.drivers.canopen_wheel import CanopenWheel

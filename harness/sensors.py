@@ -16,6 +16,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from rwdither.fsw.clock import Clock
 from rwdither.fsw.config import ConfigError
 
 DEFAULT_KIND = "native"
@@ -89,7 +90,7 @@ def load(section: Mapping[str, Any], path: str = "torque_sensor") -> tuple[Senso
     return kind, kind.load(rest, path)
 
 
-def build(section: Mapping[str, Any], clock: Any, threaded: bool = True, ctx: SensorContext | None = None) -> Any:
+def build(section: Mapping[str, Any], clock: Clock, threaded: bool = True, ctx: SensorContext | None = None) -> Any:
     """The driver for a ``torque_sensor`` section (not started)."""
     kind, params = load(section)
     return kind.driver(params, clock, threaded, ctx or SensorContext())
@@ -108,7 +109,7 @@ def _native_load(data: Mapping[str, Any], path: str) -> Any:
     return load_params(data, path)
 
 
-def _native_driver(params: Any, clock: Any, threaded: bool, ctx: SensorContext) -> Any:
+def _native_driver(params: Any, clock: Clock, threaded: bool, ctx: SensorContext) -> Any:
     from rwdither.drivers.serial_sensor import SerialTorqueSensor
     return SerialTorqueSensor(params, clock, threaded=threaded)
 
@@ -147,7 +148,7 @@ def _modbus_load(data: Mapping[str, Any], path: str) -> Any:
     return load_params(data, path)
 
 
-def _modbus_driver(params: Any, clock: Any, threaded: bool, ctx: SensorContext) -> Any:
+def _modbus_driver(params: Any, clock: Clock, threaded: bool, ctx: SensorContext) -> Any:
     from rwdither.drivers.modbus_sensor import ModbusTorqueSensor
     return ModbusTorqueSensor(params, clock, threaded=threaded)
 
@@ -181,7 +182,7 @@ def _ascii_load(data: Mapping[str, Any], path: str) -> Any:
     return load_params(data, path)
 
 
-def _ascii_driver(params: Any, clock: Any, threaded: bool, ctx: SensorContext) -> Any:
+def _ascii_driver(params: Any, clock: Clock, threaded: bool, ctx: SensorContext) -> Any:
     from rwdither.drivers.ascii_sensor import AsciiTorqueSensor
     return AsciiTorqueSensor(params, clock, threaded=threaded)
 
@@ -209,7 +210,7 @@ def _cia404_load(data: Mapping[str, Any], path: str) -> Any:
     return load_params(data, path)
 
 
-def _cia404_driver(params: Any, clock: Any, threaded: bool, ctx: SensorContext) -> Any:
+def _cia404_driver(params: Any, clock: Clock, threaded: bool, ctx: SensorContext) -> Any:
     from rwdither.drivers.canopen_wheel import CanopenWheel
     from rwdither.drivers.cia404_sensor import Cia404TorqueSensor
     if not isinstance(ctx.backend, CanopenWheel):

@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 from rwdither.drivers.base import PeriodicDevice
-from rwdither.fsw.clock import MonotonicClock
+from rwdither.fsw.clock import Clock, MonotonicClock
 from rwdither.sim.serial_pty import close_fds, open_raw_pty
 
 log = logging.getLogger(__name__)
@@ -410,7 +410,7 @@ class ScriptedModbusLine:
     pymodbus's serial client on the same clock.
     """
 
-    def __init__(self, clock: Any, respond: Callable[[bytes, float], list[tuple[float, bytes]]]) -> None:
+    def __init__(self, clock: Clock, respond: Callable[[bytes, float], list[tuple[float, bytes]]]) -> None:
         self.clock = clock
         self.respond = respond
         self.timeout: float | None = 0.05
@@ -479,7 +479,7 @@ class ScriptedModbusLine:
 class _VirtualTime:
     """The part of the ``time`` module pymodbus's serial client uses, on a ``SimClock``."""
 
-    def __init__(self, clock: Any) -> None:
+    def __init__(self, clock: Clock) -> None:
         self._clock = clock
 
     def time(self) -> float:
@@ -492,7 +492,7 @@ class _VirtualTime:
 
 
 @contextlib.contextmanager
-def scripted_line(line: ScriptedModbusLine, clock: Any) -> Iterator[str]:
+def scripted_line(line: ScriptedModbusLine, clock: Clock) -> Iterator[str]:
     """Within the block, opening the port ``scripted://`` gives ``line``, and pymodbus's serial
     client waits on ``clock`` (its sleeps advance it); yields the URL."""
     import serial

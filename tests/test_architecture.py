@@ -13,7 +13,9 @@
 - every class with the loop backend's ``sample`` / ``apply`` / ``advance`` lives in backends/;
 - harness composes: no argparse; ``FlightLoop(`` is built only in harness/;
 - tools is commands: each module under 400 lines; the error -> exit-code mapping only in tools/cli.py;
-- fsw/telemetry (writer, channels, recorder, events, checkpoints) imports the standard library and fsw only.
+- fsw/telemetry (writer, channels, recorder, events, checkpoints) imports the standard library and fsw only;
+- a params table's defaults are its field helpers' ``default=`` (no ``DEFAULTS`` dict, no ``_default`` wrapper);
+- a clock (``clock``, ``*_clock``) is typed ``fsw.clock.Clock``, never ``Any``.
 """
 import ast
 import pathlib
@@ -385,3 +387,78 @@ def test_ARCH_019_flight_telemetry_imports_stdlib_and_fsw_only():
             if not (own is None and _stdlib(mod) or own is not None and own[0] == "fsw"):
                 bad.append(f"{f.relative_to(ROOT)}:{line} imports {mod}")
     assert not bad, bad
+
+
+ALL_PACKAGES = PACKAGES + ("ground",)
+
+
+def _defaults_conventions(source: str):
+    """A params table's defaults belong in its field helpers (``num(..., default=...)``): a ``DEFAULTS``
+    (or ``*_DEFAULTS``) mapping bound in a module or class, or a ``_default(`` field wrapper, is the old way."""
+    tree = ast.parse(source)
+    scopes = [tree] + [n for n in ast.walk(tree) if isinstance(n, ast.ClassDef)]
+    for scope in scopes:
+        for node in scope.body:
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target] \
+                if isinstance(node, ast.AnnAssign) else []
+            for t in targets:
+                if isinstance(t, ast.Name) and (t.id == "DEFAULTS" or t.id.endswith("_DEFAULTS")):
+                    yield f"{t.id} at line {node.lineno}"
+    for node in ast.walk(tree):
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef) and node.name == "_default":
+            yield f"def _default at line {node.lineno}"
+        elif isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "_default":
+            yield f"_default( at line {node.lineno}"
+
+
+def test_ARCH_020_params_defaults_live_in_the_field_helpers():
+    bad = {f.relative_to(ROOT).as_posix(): found for pkg in ALL_PACKAGES for f in _files(pkg)
+           if (found := list(_defaults_conventions(f.read_text())))}
+    assert not bad, bad
+    sample = ("class P:\n    DEFAULTS = {'a': 1}\n\n\nSENSOR_DEFAULTS: dict = {}\nDEFAULT_PORT = 1\n\n\n"
+              "def _default(f, v):\n    return f\n\n\nx = _default(1, 2)\n")
+    assert len(list(_defaults_conventions(sample))) == 4
+
+
+def _mentions_any(annotation) -> bool:
+    """``Any`` anywhere in an annotation: ``Any``, ``typing.Any``, ``Any | None``, ``"Any"``."""
+    for n in ast.walk(annotation):
+        if isinstance(n, ast.Name) and n.id == "Any" or isinstance(n, ast.Attribute) and n.attr == "Any":
+            return True
+        if isinstance(n, ast.Constant) and isinstance(n.value, str):
+            try:
+                if _mentions_any(ast.parse(n.value, mode="eval").body):
+                    return True
+            except SyntaxError:
+                pass
+    return False
+
+
+def _is_clock_name(name: str) -> bool:
+    return name == "clock" or name.endswith("_clock")
+
+
+def _clocks_typed_any(source: str):
+    """Parameters and attributes named ``clock`` / ``*_clock`` annotated ``Any`` (they are ``fsw.clock.Clock``)."""
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.Lambda):
+            a = node.args
+            for arg in a.posonlyargs + a.args + a.kwonlyargs + [x for x in (a.vararg, a.kwarg) if x]:
+                if _is_clock_name(arg.arg) and arg.annotation is not None and _mentions_any(arg.annotation):
+                    yield f"parameter {arg.arg} at line {arg.lineno}"
+        elif isinstance(node, ast.AnnAssign):
+            t = node.target
+            name = t.id if isinstance(t, ast.Name) else t.attr if isinstance(t, ast.Attribute) else ""
+            if _is_clock_name(name) and _mentions_any(node.annotation):
+                yield f"attribute {name} at line {node.lineno}"
+
+
+def test_ARCH_021_clocks_are_typed_clock_not_any():
+    bad = {f.relative_to(ROOT).as_posix(): found for pkg in ALL_PACKAGES for f in _files(pkg)
+           if (found := list(_clocks_typed_any(f.read_text())))}
+    assert not bad, bad
+    sample = ("class S:\n    clock: Any\n\n"
+              "    def __init__(self, clock: Any | None = None, *, wall_clock: 'Any') -> None:\n"
+              "        self._clock: typing.Any = clock\n\n\n"
+              "def f(clock: Clock, sim_clock: Clock | None, clocks: Any):\n    pass\n")
+    assert len(list(_clocks_typed_any(sample))) == 4
