@@ -100,12 +100,9 @@ def initial_state(pr: Prior) -> AdaptState:
     return AdaptState(pr.coulomb_nm, pr.viscous_nm_s_rad, pr.p11, 0.0, pr.p22)
 
 
-_NO_BLOCK = {"block": 0, "acc_tq_nm_s": 0.0}
-
-
 def _reset(st: AdaptState, pr: Prior, status: int) -> AdaptState:
     return st._replace(coulomb_nm=pr.coulomb_nm, viscous_nm_s_rad=pr.viscous_nm_s_rad, p11=pr.p11, p12=0.0,
-                       p22=pr.p22, status=status, converged=0, updates=0, chain=0, **_NO_BLOCK)
+                       p22=pr.p22, status=status, converged=0, updates=0, chain=0, block=0, acc_tq_nm_s=0.0)
 
 
 def sd(st: AdaptState) -> tuple[float, float]:
@@ -168,16 +165,16 @@ def adapt_step(st: AdaptState, p, pr: Prior, rate_meas_rad_s: float, valid: bool
             return st, ""
         if p.on_fault == "reset":
             return _reset(st, pr, FAULT), "reset"
-        return st._replace(status=FAULT, chain=0, **_NO_BLOCK), "fault"
+        return st._replace(status=FAULT, chain=0, block=0, acc_tq_nm_s=0.0), "fault"
     w = rate_meas_rad_s
     s = 1 if w > 0.0 else -1
     held = st.status if st.status != FAULT else (FROZEN if st.updates else IDLE)   # a fault cleared
     if not ((w >= p.min_rate_rad_s or w <= -p.min_rate_rad_s) and w - w == 0.0):
         # not learnable (near zero rate, or not a number): the estimates are held
         if st.status == LEARNING:
-            return st._replace(status=FROZEN, chain=0, **_NO_BLOCK), "frozen:rate"
+            return st._replace(status=FROZEN, chain=0, block=0, acc_tq_nm_s=0.0), "frozen:rate"
         if st.chain or held != st.status:
-            return st._replace(status=held, chain=0, **_NO_BLOCK), ""
+            return st._replace(status=held, chain=0, block=0, acc_tq_nm_s=0.0), ""
         return st, ""
     dt = t_s - st.last_t_s
     tq, ok = (st.cmd2_nm, st.cmd2_ok) if delay else (st.cmd_nm, st.cmd_ok)
@@ -187,7 +184,7 @@ def adapt_step(st: AdaptState, p, pr: Prior, rate_meas_rad_s: float, valid: bool
         ev = ""
         if held == LEARNING and st.chain:
             held, ev = FROZEN, "frozen:interval"
-        return st._replace(status=held, chain=1, last_t_s=t_s, last_rate_rad_s=w, **_NO_BLOCK), ev
+        return st._replace(status=held, chain=1, last_t_s=t_s, last_rate_rad_s=w, block=0, acc_tq_nm_s=0.0), ev
     acc_tq = st.acc_tq_nm_s + tq * dt
     j = pr.inertia_kg_m2
     if st.block:
@@ -197,7 +194,7 @@ def adapt_step(st: AdaptState, p, pr: Prior, rate_meas_rad_s: float, valid: bool
         model_int = st.model_int_rad + 0.5 * (wm0 + wm1) * dt
         x = acc_tq + wm1 + model_int
         if not x - x == 0.0:    # sums beyond float range (absurd torques or times): the block is dropped
-            return st._replace(chain=1, last_t_s=t_s, last_rate_rad_s=w, **_NO_BLOCK), ""
+            return st._replace(chain=1, last_t_s=t_s, last_rate_rad_s=w, block=0, acc_tq_nm_s=0.0), ""
     if w == lw:                 # no count edge in this interval
         if not st.block:
             return _tn(AdaptState, st[:10] + (t_s, w) + st[12:]), ""
