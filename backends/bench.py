@@ -27,7 +27,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from rwdither.fsw.app import FlightSoftware, FlightTables
 from rwdither.fsw.config import Config, ConfigError
-from rwdither.fsw.interfaces import CycleInputs, CycleOutputs, SampleStatus, TorqueSample, WheelCommand
+from rwdither.fsw.interfaces import CycleInputs, CycleOutputs, CycleRecord, SampleStatus, TorqueSample, WheelCommand
 from rwdither.fsw.loop import FlightLoop
 from rwdither.fsw.scheduler import RateGroupDriver
 from rwdither.fsw.telemetry.channels import record_columns
@@ -387,13 +387,13 @@ class BenchPhase:
         if self._backend_fault_seen and self.end_on_fault and self.rig.backend_fault is not None:
             self._fault_period_end = True
 
-    def on_cycle(self, fsw: FlightSoftware, inp: CycleInputs, out: CycleOutputs) -> None:
+    def on_cycle(self, rec: CycleRecord) -> None:
         """Sink: the record to the rig's further sinks, the phase's log (and kept in ``records``)."""
         for s in self._live:
-            s.on_cycle(fsw, inp, out)
+            s.on_cycle(rec)
         if self._sink is not None:
-            self._sink.on_cycle(fsw, inp, out)
-        self._keep.on_cycle(fsw, inp, out)
+            self._sink.on_cycle(rec)
+        self._keep.on_cycle(rec)
 
     def _record_tick(self, k: int, lt: TickLatch | None) -> None:
         """The high-rate sample of tick ``k`` (a tick sink), then the phase's end rules."""
@@ -457,10 +457,10 @@ class BenchBackend:
     def __init__(self, phase: BenchPhase) -> None:
         self.phase = phase
 
-    def sample(self, i: int, t_k: float, slips: int, lag_s: float) -> CycleInputs:
+    def sample(self, i: int, t_k: float) -> CycleInputs:
         ph = self.phase
         tach, tq, fault, rate = ph.sample_bench(t_k)
-        return CycleInputs(t_k, [tach], None, tq, [ph._request(t_k, rate)], [fault], slips, lag_s)
+        return CycleInputs(t_k, [tach], None, tq, [ph._request(t_k, rate)], [fault])
 
     def apply(self, i: int, out: CycleOutputs) -> None:
         self.phase.apply_roll(out.commands[0])
@@ -497,7 +497,7 @@ class HilBackend:
         self.phase: BenchPhase | None = None
         self.period_s = 0.0
 
-    def sample(self, i: int, t_k: float, slips: int, lag_s: float) -> CycleInputs:
+    def sample(self, i: int, t_k: float) -> CycleInputs:
         ph = self.phase
         assert ph is not None
         if self._k0 is not None:
@@ -510,7 +510,7 @@ class HilBackend:
         tachs[ROLL] = tach
         self._att = sc.plant.attitude_error_rad()[0].copy()
         self._t = t_k
-        return CycleInputs(t_k, tachs, att, tq, None, [None, fault, None], slips, lag_s)
+        return CycleInputs(t_k, tachs, att, tq, None, [None, fault, None])
 
     def apply(self, i: int, out: CycleOutputs) -> None:
         assert self.phase is not None

@@ -314,16 +314,20 @@ class ReplayBackend:
         n = k1 - k0
         reqs = map(list, zip(*[r[sl] for r in self._req], strict=False)) if self._req is not None else [None] * n
         faults = map(list, zip(*[x[sl] for x in self._faults], strict=False)) if self._faults is not None else [None] * n
-        self._chunk = list(map(_tn, repeat(CycleInputs), zip(self._t[sl], map(list, zip(*wheels, strict=False)), atts, tqs, reqs,
-                                                             faults, self._slips[sl], self._lag[sl], strict=False)))
+        self._chunk = list(map(_tn, repeat(CycleInputs), zip(self._t[sl], map(list, zip(*wheels, strict=False)), atts,
+                                                             tqs, reqs, faults, strict=False)))
         self._chunk0 = k0
 
     # -- the loop's backend interface (fsw.loop.Backend) -----------------------------------------
-    def sample(self, i: int, t_s: float, slips: int, lag_s: float) -> CycleInputs:
-        """The next logged cycle's inputs (its logged time, slips and lag: the loop only paces)."""
+    def sample(self, i: int, t_s: float) -> CycleInputs:
+        """The next logged cycle's inputs (at its logged time: the loop only paces)."""
         if self.wall is not None:
             self.wall.sleep_until(self._t[self.k + 1] - self._t[0])
         return self.next_inputs()
+
+    def timing(self, i: int, slips: int, lag_s: float) -> tuple[int, float]:
+        """The logged cycle's slips and lag (the rate group's of the logged run), not the replay's."""
+        return self._slips[self.k], self._lag[self.k]
 
     def apply(self, i: int, out: CycleOutputs) -> None:
         self.write(out.commands)
@@ -407,12 +411,16 @@ class CsvTachReplay:
     done = False
     wall: Any = None
 
-    def sample(self, i: int, t_s: float, slips: int, lag_s: float) -> CycleInputs:
+    def sample(self, i: int, t_s: float) -> CycleInputs:
         """Row k as one wheel's cycle: its sample and request, at the row's own time."""
         if self.wall is not None:
             self.wall.sleep_until(self.times_s[self.k + 1] - self.times_s[0])
         t, s, req = self.next_sample()
-        return CycleInputs(t, [s], None, None, [req], None, 0, 0.0)
+        return CycleInputs(t, [s], None, None, [req], None)
+
+    def timing(self, i: int, slips: int, lag_s: float) -> tuple[int, float]:
+        """A tach CSV has no timing of its own: none is recorded."""
+        return 0, 0.0
 
     def apply(self, i: int, out: CycleOutputs) -> None:
         pass
@@ -456,13 +464,17 @@ class CanLogBackend:
             self.complete = False
             self.done = True
 
-    def sample(self, i: int, t_s: float, slips: int, lag_s: float) -> CycleInputs:
+    def sample(self, i: int, t_s: float) -> CycleInputs:
         t_j = self.t_cycle_s(self.j)
         self.clock.sleep_until(t_j)
         w = self.wheel
         fault = w.fault
         req = 0.0 if self.request is None else float(self.request(t_j))
-        return CycleInputs(t_j, [w.read_tach()], None, w.read_drive_torque(), [req], [fault], 0, 0.0)
+        return CycleInputs(t_j, [w.read_tach()], None, w.read_drive_torque(), [req], [fault])
+
+    def timing(self, i: int, slips: int, lag_s: float) -> tuple[int, float]:
+        """The cycles follow the log's SYNCs, not a clock: none slips, none is late."""
+        return 0, 0.0
 
     def apply(self, i: int, out: CycleOutputs) -> None:
         self.wheel.write_command(out.commands[0])

@@ -53,7 +53,7 @@ class SimulationBackend:
             b[:len(a)] = a
             setattr(self, name, b)
 
-    def sample(self, i: int, t_s: float, slips: int, lag_s: float) -> CycleInputs:
+    def sample(self, i: int, t_s: float) -> CycleInputs:
         sc = self.sc
         if i == 0 and self.keep_truth:
             k = self._k
@@ -61,7 +61,7 @@ class SimulationBackend:
                 self._grow()
             self._t[k] = t_s
             self._x[k] = sc.plant.x
-        return CycleInputs(t_s, sc.read_tachs(i), sc.read_attitude(i), None, None, None, slips, lag_s)
+        return CycleInputs(t_s, sc.read_tachs(i), sc.read_attitude(i), None, None, None)
 
     def apply(self, i: int, out: CycleOutputs) -> None:
         cmds = out.commands

@@ -76,7 +76,7 @@ class SolveIvpBackend:
         self.vp, self.wp = self.sc.plant.vp[0], self.sc.plant.wp[0]
         self.done = False
 
-    def sample(self, i, t_s, slips, lag_s):
+    def sample(self, i, t_s):
         sc = self.sc
         sc.plant.x[0] = self.x
         sc.plant.t_s = t_s

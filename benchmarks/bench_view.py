@@ -169,7 +169,7 @@ def memory(hours: float) -> dict:
     from rwdither.backends.bench import HR_COLUMNS
     from rwdither.ground.live import LiveFeed, LiveSink
     from rwdither.ground.web.server import LiveSource, ViewServer
-    fsw, inp, out, rate_hz = real_cycle()
+    rec, rate_hz = real_cycle()
     feed = LiveFeed()
     sink = LiveSink(feed)
     srv = ViewServer(LiveSource(feed, "memory"), "127.0.0.1", 0).start()
@@ -189,7 +189,7 @@ def memory(hours: float) -> dict:
             sample["t_s"] = k * 0.01
             sink.on_high_rate(sample)
             if k % every == 0:
-                sink.on_cycle(fsw, inp, out)
+                sink.on_cycle(rec)
             if k % 2000 == 1999:
                 while len(feed) > 2000 or len(reading.pending) > 16:      # as fast as the reader takes them
                     time.sleep(0.01)
@@ -208,15 +208,15 @@ def memory(hours: float) -> dict:
 
 
 def real_cycle():
-    """One real cycle's (fsw, inputs, outputs) of a short lockstep bench phase, and the control rate."""
+    """One real cycle's record (``CycleRecord``) of a short lockstep bench phase, and the control rate."""
     from rwdither.fsw import config as cfgmod
     from rwdither.harness import bench as hb
     from rwdither.harness.bench import EmulatedRig
     kept = {}
 
     class Keep:
-        def on_cycle(self, fsw, inp, out):
-            kept.setdefault("c", (fsw, inp, out))
+        def on_cycle(self, rec):
+            kept.setdefault("c", rec)
     flight = cfgmod.load()
     rig = EmulatedRig(flight, "can")
     rig.sinks = (Keep(),)
@@ -226,14 +226,14 @@ def real_cycle():
         ph.run(0.5, lambda t, w: 0.01)
     finally:
         rig.close()
-    return (*kept["c"], flight.controller.rate_hz)
+    return kept["c"], flight.controller.rate_hz
 
 
 def sink_cost() -> dict:
     """The sink's cost in the loop's thread, per call (a real cycle of a lockstep bench run)."""
     from rwdither.backends.bench import HR_COLUMNS
     from rwdither.ground.live import LiveFeed, LiveSink
-    fsw, inp, out, rate_hz = real_cycle()
+    rec, rate_hz = real_cycle()
     sink = LiveSink(LiveFeed(capacity=4096))
     sample = dict(zip(HR_COLUMNS, [1.0, 0.5, 12, 0, 0.01, 0.01, 0.01, 0], strict=True))
     n = 100_000
@@ -244,7 +244,7 @@ def sink_cost() -> dict:
     n = 20_000
     t = time.perf_counter()
     for _ in range(n):
-        sink.on_cycle(fsw, inp, out)
+        sink.on_cycle(rec)
     cyc_us = (time.perf_counter() - t) / n * 1e6
     return {"on_high_rate_us": hr_us, "on_cycle_us": cyc_us,
             "loop_thread_pct_of_core": (hr_us * 100 + cyc_us * rate_hz) * 1e-6 * 100}

@@ -12,9 +12,10 @@ wheel toward positive rate; the vehicle feels the reaction ``T_r = -J * d(rate)/
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import NamedTuple, Protocol, runtime_checkable
+from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 
 class SampleStatus(IntEnum):
@@ -192,7 +193,8 @@ class CycleInputs(NamedTuple):
     A backend builds one per cycle (``fsw.loop.Backend.sample``); the telemetry record logs it whole
     and a replay serves it back. ``tachs[i]`` is wheel ``i``'s sample or ``None`` (absent);
     ``request_nm`` (bench torque profiles) replaces the attitude controller's requests;
-    ``drive_faults[i]`` is a backend's supervision verdict (any fault -> SAFE, latched).
+    ``drive_faults[i]`` is a backend's supervision verdict (any fault -> SAFE, latched). HAL
+    samples only: the cycle's timing (slips, lag) is the rate group's, in ``CycleRecord``.
     """
 
     t_s: float
@@ -201,8 +203,6 @@ class CycleInputs(NamedTuple):
     torque: TorqueSample | None = None
     request_nm: tuple | list | None = None     # of float, one per wheel
     drive_faults: tuple | list | None = None   # of str | None, one per wheel
-    slips: int = 0
-    lag_s: float = 0.0
 
 
 class WheelStatus(NamedTuple):
@@ -243,3 +243,20 @@ class CycleOutputs(NamedTuple):
     tach_rejects: int
     clamps: int
     events: int                                # events emitted since reset (throttled included)
+
+
+class CycleRecord(NamedTuple):
+    """One cycle as the loop hands it to its sinks (``fsw.loop.Sink``), never the flight code itself.
+
+    ``slips`` and ``lag_s`` are the rate group's: cycles skipped so far and how late this one started
+    (a replay serves the logged ones); ``events`` are the event tuples ``(t_s, id, name, severity,
+    text)`` the flight code emitted in this cycle, in order, drained by the loop (every sink sees
+    them all); ``state()`` is the flight state after the cycle as a snapshot (a checkpoint writer's
+    only way in: it reads, it cannot change the flight code)."""
+
+    inputs: CycleInputs
+    outputs: CycleOutputs
+    slips: int
+    lag_s: float
+    events: tuple
+    state: Callable[[], dict[str, Any]]

@@ -6,14 +6,19 @@ never a new loop. One cycle::
 
     k, t_k = rate_group.wait_next()                   # absolute deadline; slips counted, never burst
     for each flight instance i (a simulation batch flies N vehicles, each its own flight code):
-        inputs  = backend.sample(i, t_k, slips, lag)  # CycleInputs: tach, attitude, torque, faults
+        inputs  = backend.sample(i, t_k)               # CycleInputs: tach, attitude, torque, faults
         outputs = fsw[i].step(inputs)                  # CycleOutputs: commands + status
         backend.apply(i, outputs)                      # commands to the drives (clamped again there)
-        sink.on_cycle(fsw[i], inputs, outputs)         # telemetry, events, metrics (none: nothing built)
+        record  = CycleRecord(inputs, outputs, slips, lag, events drained, state)   # the loop's own
+        sink.on_cycle(record)                          # telemetry, events, metrics (none: nothing built)
     backend.advance(t_k, period)                       # lockstep: step the plant / devices; real time: wait
 
 A backend may serve its own cycle time in ``inputs.t_s`` (a replay serves the logged one, a bench its
-drive-tick time); the rate group only paces the loop. ``backend.done`` ends the run early (end of a
+drive-tick time), and its own timing (``timing(i, slips, lag_s)``: a replay serves the logged slips and
+lag); the rate group only paces the loop. Sinks never see the flight code: the record the loop builds
+carries the cycle's events (drained from the flight code by the loop, so every sink sees all of them)
+and a read-only snapshot accessor for checkpoints. An instance without sinks keeps its events in the
+flight code (nothing is built). ``backend.done`` ends the run early (end of a
 log, a stop condition, a latched backend fault).
 """
 from __future__ import annotations
@@ -25,7 +30,7 @@ from typing import Any, Protocol
 
 from rwdither.fsw.app import FlightSoftware
 from rwdither.fsw.clock import Clock
-from rwdither.fsw.interfaces import CycleInputs, CycleOutputs
+from rwdither.fsw.interfaces import CycleInputs, CycleOutputs, CycleRecord
 from rwdither.fsw.scheduler import RateGroup
 
 
@@ -34,7 +39,7 @@ class Backend(Protocol):
 
     done: bool
 
-    def sample(self, i: int, t_s: float, slips: int, lag_s: float) -> CycleInputs: ...
+    def sample(self, i: int, t_s: float) -> CycleInputs: ...
 
     def apply(self, i: int, outputs: CycleOutputs) -> None: ...
 
@@ -42,9 +47,12 @@ class Backend(Protocol):
 
 
 class Sink(Protocol):
-    """Observes every cycle (telemetry recorder, event writer, metrics)."""
+    """Observes every cycle (telemetry recorder, event writer, metrics) through the loop's record."""
 
-    def on_cycle(self, fsw: FlightSoftware, inputs: CycleInputs, outputs: CycleOutputs) -> None: ...
+    def on_cycle(self, record: CycleRecord) -> None: ...
+
+
+_tn: Any = tuple.__new__     # a NamedTuple built in C from all its fields in order (fsw.app, "Speed")
 
 
 class FlightLoop:
@@ -77,6 +85,8 @@ class FlightLoop:
         if len(self.sinks) != n:
             raise ValueError(f"{len(self.sinks)} sink lists for {n} flight instances")
         self.last_outputs: list[CycleOutputs | None] = [None] * n
+        # a backend that serves logged timing (a replay): timing(i, slips, lag_s) -> (slips, lag_s)
+        self._timing: Callable[[int, int, float], tuple[int, float]] | None = getattr(backend, "timing", None)
 
     def cycle(self) -> float:
         """One control cycle of every flight instance, then the world over one period; -> t_k."""
@@ -89,14 +99,20 @@ class FlightLoop:
         """The cycle due at ``t_k`` when a tick source outside the loop keeps the time (the bench's
         ``RateGroupDriver`` calls it every N-th drive tick): ``slips`` and ``lag_s`` are its count."""
         be = self.backend
-        sample, apply = be.sample, be.apply
+        sample, apply, timing = be.sample, be.apply, self._timing
         for i, fsw in enumerate(self.fsws):
-            inp = sample(i, t_k, slips, lag_s)
+            inp = sample(i, t_k)
             out = fsw.step(inp)
             apply(i, out)
             self.last_outputs[i] = out
-            for s in self.sinks[i]:
-                s.on_cycle(fsw, inp, out)
+            sinks = self.sinks[i]
+            if sinks:
+                ev = fsw.events
+                evs = tuple(ev.drain()) if ev.records else ()
+                sl, lag = timing(i, slips, lag_s) if timing is not None else (slips, lag_s)
+                rec = _tn(CycleRecord, (inp, out, sl, lag, evs, fsw.snapshot))
+                for s in sinks:
+                    s.on_cycle(rec)
         be.advance(t_k, self.period_s)
         self.cycles += 1
 

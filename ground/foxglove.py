@@ -8,7 +8,7 @@ base). ``/rwdither/session`` says ``running`` at the first cycle and ``ended`` a
 what was published and dropped.
 
 - :class:`FoxgloveSink` is a flight-loop sink (``fsw.loop.Sink``): ``on_cycle`` builds the cycle's
-  record (``record_row``) and hands it to a bounded queue, never waiting: when the queue is full (the
+  record (``cycle_row``) and hands it to a bounded queue, never waiting: when the queue is full (the
   publisher thread behind) the cycle is dropped and counted (``dropped``, a warning at the 1st, 10th,
   100th, ...). The publisher thread encodes and publishes; the SDK keeps a backlog of
   ``backlog`` messages per client (16,384: a lockstep bench run outpaces any client) and drops a
@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from rwdither.fsw.telemetry.channels import record_columns
-from rwdither.fsw.telemetry.recorder import record_row
+from rwdither.fsw.telemetry.recorder import cycle_row
 from rwdither.ground import export as ge
 
 log = logging.getLogger(__name__)
@@ -214,8 +214,6 @@ class FoxgloveSink:
             self._hr_group = ge.high_rate_group(cols, types)
             server.add(self._hr_group)
         self._q: queue.Queue = queue.Queue(maxsize=queue_max)
-        self._ev_list: list | None = None
-        self._ev_seen = 0
         self._started = False
         self._closed = False
         self._last_ns = 0
@@ -232,17 +230,13 @@ class FoxgloveSink:
             if d & (d - 1) == 0 or d % 1000 == 0:      # 1, 2, 4, ... then every 1000th
                 log.warning("Foxglove live: %d item(s) dropped so far (the publisher is behind)", d)
 
-    def on_cycle(self, fsw: Any, inputs: Any, outputs: Any) -> None:
-        """Sink: the cycle's record and the events emitted in it, queued for the publisher."""
+    def on_cycle(self, rec: Any) -> None:
+        """Sink: the cycle's record and the events emitted in it (``CycleRecord``), queued for the
+        publisher."""
         self.cycles += 1
-        recs = fsw.events.records
-        if self._ev_list is not None and recs is self._ev_list:
-            new = recs[self._ev_seen:]
-        else:                                     # drained since the last cycle: all of it is new
-            new = list(recs)
-            self._ev_list = recs
-        self._ev_seen = len(recs)
-        self._put(("cycle", fsw.n, record_row(inputs, outputs, fsw.n), outputs.cycle, tuple(new)))
+        out = rec.outputs
+        n = len(out.wheels)
+        self._put(("cycle", n, cycle_row(rec, n), out.cycle, rec.events))
 
     def on_high_rate(self, sample: Mapping[str, Any]) -> None:
         """A high-rate bench sample (``BenchPhase.hr`` row), queued for the publisher."""

@@ -26,7 +26,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from rwdither.fsw.telemetry.channels import ATTITUDE_COLUMNS, record_columns
-from rwdither.fsw.telemetry.recorder import record_row
+from rwdither.fsw.telemetry.recorder import cycle_row
 
 log = logging.getLogger("rwdither.live")
 
@@ -81,10 +81,8 @@ class LiveSink:
         self.feed = feed if feed is not None else LiveFeed()
         self.phase = ""
         self.errors = 0
-        self._fsw: Any = None
+        self._fsw: Any = None              # set once the phase's schema went out
         self._hr_keys: tuple | None = None
-        self._ev_list: list | None = None
-        self._ev_n = 0
 
     def phase_started(self, phase: str) -> None:
         self.phase = phase
@@ -92,21 +90,20 @@ class LiveSink:
         self._hr_keys = None
         self.feed.put(("phase", phase, None))
 
-    def on_cycle(self, fsw: Any, inp: Any, out: Any) -> None:
+    def on_cycle(self, rec: Any) -> None:
         try:
             put = self.feed.put
-            if fsw is not self._fsw:
-                self._fsw = fsw
-                cols = record_columns(fsw.n)
-                hide = ATTITUDE_ONLY if getattr(fsw.tables, "vehicle", None) is None else frozenset()
+            out = rec.outputs
+            n = len(out.wheels)
+            if self._fsw is None:             # the phase's first cycle: its schema
+                self._fsw = True
+                cols = record_columns(n)
+                # a phase without attitude (the bench alone, no simulated vehicle) hides those channels
+                hide = ATTITUDE_ONLY if rec.inputs.att is None else frozenset()
                 put(("schema", "cycle", (cols, [k for k, c in enumerate(cols) if c not in hide])))
-            put(("row", "cycle", record_row(inp, out, fsw.n)))
-            evs = fsw.events.records          # peeked, never drained: the event log drains them
-            if evs:
-                new = evs[self._ev_n:] if evs is self._ev_list else evs
-                if new:
-                    put(("events", out.cycle, tuple(new)))
-            self._ev_list, self._ev_n = evs, len(evs)
+            put(("row", "cycle", cycle_row(rec, n)))
+            if rec.events:
+                put(("events", out.cycle, rec.events))
         except Exception:                     # noqa: BLE001 - the view must never stop the loop
             self._failed()
 

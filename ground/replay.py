@@ -91,10 +91,10 @@ class CheckpointSink:
         self.records = 0
         self.points: list[tuple[int, float, dict]] = []
 
-    def on_cycle(self, fsw, inp, out) -> None:
+    def on_cycle(self, rec) -> None:
         self.records += 1
         if self.records % self.every == 0:
-            self.points.append((self.records, inp.t_s, fsw.snapshot()))
+            self.points.append((self.records, rec.inputs.t_s, rec.state()))
 
     def write(self, path: str | os.PathLike) -> Path:
         """The checkpoints file at ``path``, atomically (a temporary file beside it, then renamed)."""

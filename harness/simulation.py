@@ -10,7 +10,7 @@ from rwdither.fsw.app import FlightSoftware, FlightTables
 from rwdither.fsw.clock import SimClock
 from rwdither.fsw.config import Config
 from rwdither.fsw.loop import FlightLoop, paused_gc
-from rwdither.fsw.telemetry.recorder import RecordSink, record_columns, record_row
+from rwdither.fsw.telemetry.recorder import RecordSink, cycle_row, record_columns
 from rwdither.sim.truth import RunResult
 
 #: the per-run columns of an adaptive case (``adaptive_metrics``; NaN for a case without the estimator)
@@ -27,8 +27,8 @@ class _AdaptSink:
     def __init__(self) -> None:
         self.rows: list[tuple] = []
 
-    def on_cycle(self, fsw, inp, out) -> None:
-        self.rows.append(out.wheels[ADAPT_WHEEL][_ADAPT_FIELDS])
+    def on_cycle(self, rec) -> None:
+        self.rows.append(rec.outputs.wheels[ADAPT_WHEEL][_ADAPT_FIELDS])
 
 
 def true_friction(cfg: Config, t_s) -> tuple:
@@ -47,12 +47,23 @@ def adaptive_metrics(r: RunResult, rows: list[tuple] | None) -> dict:
     a = np.asarray(rows, float)
     tc = r.metrics.get("crossing_t_s")
     k = min(int(np.searchsorted(r.t_s, tc)), len(a) - 1) if tc is not None else len(a) - 1
-    out = {}
+    out: dict[str, float] = {}
     for keys, j in ((ADAPT_METRICS[:4], k), (ADAPT_METRICS[4:], len(a) - 1)):     # at the crossing, at the end
         b2, d = true_friction(r.config, r.t_s[j])
         out.update(zip(keys, (float(a[j, 0]), float(a[j, 1]), float(a[j, 0] / b2 - 1.0),
                               float(a[j, 1] / d - 1.0) if d > 0 else float("nan")), strict=True))
     return out
+
+
+class _EventSink:
+    """Keeps every event of a vehicle's run (each cycle's, as the loop hands them on)."""
+
+    def __init__(self) -> None:
+        self.events: list[tuple] = []
+
+    def on_cycle(self, rec) -> None:
+        if rec.events:
+            self.events += rec.events
 
 
 class _DictSink:
@@ -63,8 +74,8 @@ class _DictSink:
         self.n = n_wheels
         self.columns = record_columns(n_wheels)
 
-    def on_cycle(self, fsw, inp, out) -> None:
-        self.fn(dict(zip(self.columns, record_row(inp, out, self.n), strict=False)))
+    def on_cycle(self, rec) -> None:
+        self.fn(dict(zip(self.columns, cycle_row(rec, self.n), strict=False)))
 
 
 def simulation_loop(configs: Config | list[Config], sinks: Sequence[Sequence] | None = None,
@@ -92,15 +103,17 @@ def run(configs: Config | list[Config], *, keep_records: bool = False,
     """Run N scenarios in lockstep (all must share rate, duration and plant step) -> one result each.
 
     ``sinks[i]``: loop sinks of vehicle ``i`` (e.g. a ``LogSink``); ``record_sink[i]``: a callable given
-    each record as a dict; ``keep_records``: keep every record in the result. Events are kept in the
-    result unless a sink drains them (a ``LogSink`` with an event writer).
+    each record as a dict; ``keep_records``: keep every record in the result. Every event is kept
+    in the result (the loop hands each cycle's events to all of a vehicle's sinks; one keeps them).
     """
     cl = configs if isinstance(configs, list) else [configs]
     n = len(cl)
     per = [list(s) for s in sinks] if sinks is not None else [[] for _ in range(n)]
     keepers = []
     adapt = [_AdaptSink() if c.compensation.adaptive.enabled else None for c in cl]
+    events = [_EventSink() for _ in range(n)]
     for i in range(n):
+        per[i].append(events[i])
         if adapt[i] is not None:
             per[i].append(adapt[i])
         if record_sink:
@@ -120,7 +133,7 @@ def run(configs: Config | list[Config], *, keep_records: bool = False,
     with paused_gc():
         loop.run(be.n_cycles, tick if progress else None)
     rec = be.recorder()
-    results = [rec.result(i, cl[i], keepers[i].records if keep_records else [], loop.fsws[i].events.drain())
+    results = [rec.result(i, cl[i], keepers[i].records if keep_records else [], events[i].events)
                for i in range(n)]
     for r, a in zip(results, adapt, strict=True):
         r.metrics = crossing_metrics(r)

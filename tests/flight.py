@@ -7,6 +7,6 @@ from rwdither.fsw.telemetry.recorder import record_dict
 
 def fsw_step(fs, t_s, tachs, att=None, torque=None, request_nm=None, drive_faults=None, slips=0, lag_s=0.0):
     """One ``FlightSoftware.step`` from loose arguments -> (commands, record dict)."""
-    inp = CycleInputs(t_s, tachs, att, torque, request_nm, drive_faults, slips, lag_s)
+    inp = CycleInputs(t_s, tachs, att, torque, request_nm, drive_faults)
     out = fs.step(inp)
-    return list(out.commands), record_dict(inp, out, fs.n)
+    return list(out.commands), record_dict(inp, out, fs.n, slips=slips, lag=lag_s)

@@ -462,3 +462,25 @@ def test_ARCH_021_clocks_are_typed_clock_not_any():
               "        self._clock: typing.Any = clock\n\n\n"
               "def f(clock: Clock, sim_clock: Clock | None, clocks: Any):\n    pass\n")
     assert len(list(_clocks_typed_any(sample))) == 4
+
+
+def test_ARCH_022_sinks_get_the_loops_cycle_record_never_the_flight_code():
+    """``CycleInputs`` carries HAL samples only (the timing is the loop's ``CycleRecord``'s); every
+    ``on_cycle`` in the packages (and ground/) takes one record, no parameter is the flight code; no
+    sink's module outside fsw/ drains or peeks at the flight code's event buffer (the loop hands the
+    events on; the composition that owns a flight instance, harness/, may clear a warm start's)."""
+    from rwdither.fsw.interfaces import CycleInputs, CycleRecord
+    assert not {"slips", "lag_s"} & set(CycleInputs._fields)
+    assert {"slips", "lag_s", "events", "state"} <= set(CycleRecord._fields)
+    bad, peeks = [], []
+    for f in [g for pkg in PACKAGES + ("ground",) for g in _files(pkg)]:
+        rel = f.relative_to(ROOT).as_posix()
+        src = f.read_text()
+        sinks = [n for n in ast.walk(ast.parse(src)) if isinstance(n, ast.FunctionDef) and n.name == "on_cycle"]
+        for node in sinks:
+            names = [a.arg for a in node.args.args if a.arg != "self"]
+            if len(names) != 1 or names[0] in ("fsw", "fs"):
+                bad.append(f"{rel}:{node.lineno} on_cycle({', '.join(names)})")
+        if sinks and not rel.startswith("fsw/") and (".events.drain()" in src or ".events.records" in src):
+            peeks.append(rel)
+    assert bad == [] and peeks == [], (bad, peeks)

@@ -20,7 +20,7 @@ import pytest
 import websockets
 from rwdither.fsw import config as cfgmod
 from rwdither.fsw.app import FlightSoftware, FlightTables
-from rwdither.fsw.interfaces import CycleInputs, TachSample
+from rwdither.fsw.interfaces import CycleInputs, CycleRecord, TachSample
 from rwdither.fsw.telemetry.events_log import events_path_for, read_events
 from rwdither.ground import foxglove as gf
 from rwdither.ground.logs import read_log
@@ -141,9 +141,11 @@ def test_FGX_001_a_client_of_a_running_bench_receives_every_cycle(live_bench):
     assert props["tach_counts"]["type"] == "integer" and "[N-m]" in props["cmd_torque_nm"]["description"]
 
 
-def _cycle(fs, k: int):
+def _record(fs, k: int) -> CycleRecord:
+    """Cycle ``k`` of ``fs`` as the loop hands it to its sinks (its events drained into the record)."""
     inp = CycleInputs(0.2 * k, [TachSample(0.2 * k, 40, 0, k)])
-    return inp, fs.step(inp)
+    out = fs.step(inp)
+    return CycleRecord(inp, out, 0, 0.0, tuple(fs.events.drain()), fs.snapshot)
 
 
 def test_FGX_002_the_sink_never_waits_a_full_queue_drops_and_counts(caplog):
@@ -161,11 +163,11 @@ def test_FGX_002_the_sink_never_waits_a_full_queue_drops_and_counts(caplog):
     server.publish_values = stalled
     sink = gf.FoxgloveSink(server, n_wheels=1, queue_max=8)
     fs = FlightSoftware(FlightTables.from_config(cfgmod.load(), attitude=False), 1)
-    sink.on_cycle(fs, *_cycle(fs, 0))
+    sink.on_cycle(_record(fs, 0))
     assert entered.wait(60)                           # the publisher holds cycle 0
     with caplog.at_level(logging.WARNING, logger="rwdither.ground.foxglove"):
         for k in range(1, 41):
-            sink.on_cycle(fs, *_cycle(fs, k))
+            sink.on_cycle(_record(fs, k))
     assert sink.cycles == 41 and sink.dropped == 40 - 8
     assert any("dropped" in r.getMessage() for r in caplog.records)
     server.publish_values = real
@@ -199,30 +201,45 @@ def test_FGX_003_play_log_plays_a_recorded_log_in_its_time_base(live_bench):
         gf.play_log(str(d / "hil.log.csv"), speed=0.0)
 
 
-def test_FGX_004_events_reach_the_live_view_whoever_drains_them():
-    """The sink publishes each cycle's new events once, whether a log sink drains them after it
-    every cycle or nothing drains them at all."""
-    server = gf.LiveServer("127.0.0.1", 0)
-    sent: list[tuple] = []
-    server.publish_values = lambda topic, values, ns: sent.append((topic, tuple(values)))
-    sink = gf.FoxgloveSink(server, n_wheels=1)
-    fs = FlightSoftware(FlightTables.from_config(cfgmod.load(), attitude=False), 1)
-    emitted = []
-    seen = 0
-    for k in range(30):
-        inp, out = _cycle(fs, k)
-        if k % 3 == 0:                        # an event of this cycle besides the flight code's own
-            fs.events.records.append((inp.t_s, 99, "TEST_EVENT", 0, f"cycle {k}"))
-        recs = fs.events.records
-        emitted += [(out.cycle, *e) for e in recs[seen:]]
-        sink.on_cycle(fs, inp, out)
-        if k >= 15:
-            fs.events.drain()                 # a log sink after it, from cycle 15 on
-        seen = len(fs.events.records)
-    sink.close()
-    server.close()
-    got = [v for t, v in sent if t == "/events"]
-    assert len(emitted) >= 10 and emitted == got
+def test_FGX_004_every_sink_of_the_loop_sees_each_cycles_events_once():
+    """The loop drains the flight code's events into each cycle's record: the Foxglove sink and a
+    record-keeping sink beside it (in either order) both get every event of every cycle, once."""
+    from rwdither.fsw.clock import SimClock
+    from rwdither.fsw.loop import FlightLoop
+    from rwdither.fsw.telemetry.recorder import RecordSink
+
+    class Backend:
+        done = False
+
+        def __init__(self, fs) -> None:
+            self.fs, self.k = fs, 0
+
+        def sample(self, i, t_s):
+            return CycleInputs(t_s, [TachSample(t_s, 40, 0, self.k)])
+
+        def apply(self, i, out):
+            if self.k % 3 == 0:              # an event of this cycle besides the flight code's own
+                self.fs.events.records.append((out.commands[0].t_s, 99, "TEST_EVENT", 0, f"cycle {self.k}"))
+            self.k += 1
+
+        def advance(self, t_s, period_s):
+            pass
+
+    for keep_first in (True, False):
+        server = gf.LiveServer("127.0.0.1", 0)
+        sent: list[tuple] = []
+        server.publish_values = lambda topic, values, ns, sent=sent: sent.append((topic, tuple(values)))
+        sink = gf.FoxgloveSink(server, n_wheels=1)
+        keep = RecordSink(1)
+        fs = FlightSoftware(FlightTables.from_config(cfgmod.load(), attitude=False), 1)
+        loop = FlightLoop(fs, Backend(fs), SimClock(0.0), 5.0, sinks=[keep, sink] if keep_first else [sink, keep])
+        loop.run(30)
+        sink.close()
+        server.close()
+        got = [v for t, v in sent if t == "/events"]
+        assert len(keep.events) >= 10 and sum(e[2] == "TEST_EVENT" for e in keep.events) == 10
+        assert got == [(c, *e) for c, e in keep.cycle_events], keep_first
+        assert fs.events.records == []         # nothing left behind in the flight code
 
 
 def test_FGX_005_a_port_in_use_is_one_line_exit_2(tmp_path, capsys):

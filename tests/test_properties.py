@@ -65,11 +65,12 @@ def cycles(draw, n_wheels: int):
         ts = draw(st.one_of(st.just(t), number))
         tachs = draw(st.lists(st.one_of(st.none(), tach, tach.map(lambda s, ts=ts: s._replace(t_s=ts))),
                               max_size=n_wheels + 2))
-        out.append(CycleInputs(ts, tachs, draw(st.one_of(st.none(), att)), draw(st.one_of(st.none(), torque)),
-                               draw(maybe_list(number, n_wheels + 2)),
-                               draw(maybe_list(st.one_of(st.none(), st.sampled_from(["", "fault", "x y"])),
-                                               n_wheels + 2)),
-                               draw(st.one_of(st.integers(0, 10), st.integers())), draw(number)))
+        inp = CycleInputs(ts, tachs, draw(st.one_of(st.none(), att)), draw(st.one_of(st.none(), torque)),
+                          draw(maybe_list(number, n_wheels + 2)),
+                          draw(maybe_list(st.one_of(st.none(), st.sampled_from(["", "fault", "x y"])),
+                                          n_wheels + 2)))
+        # the rate group's timing of the cycle (CycleRecord.slips, lag_s): any the recorder is given
+        out.append((inp, draw(st.one_of(st.integers(0, 10), st.integers())), draw(number)))
     return out
 
 
@@ -120,10 +121,10 @@ def _run(name, inputs, tmp_path):
     tables, n = FLIGHTS[name]
     fs = FlightSoftware(tables, n)
     rows = []
-    for inp in inputs:
+    for inp, slips, lag in inputs:
         out = fs.step(inp)
         _check_outputs(out, n)
-        rows.append(record_row(inp, out, n))
+        rows.append(record_row(inp, out, n, slips, lag))
         fs.events.drain()
     _write_and_read(tmp_path, n, rows)
     assert math.isfinite(fs.last_t_s)

@@ -37,10 +37,10 @@ def tach(t, counts=5, sign=0, seq=1, status=SampleStatus.OK):
     return TachSample(t, counts, sign, seq, status)
 
 
-def _write_and_read(tmp_path, fs, inp, out, name="x.log.csv"):
+def _write_and_read(tmp_path, fs, inp, out, name="x.log.csv", lag=0.0):
     """The record through the project's writer and reader; -> the row as a dict of read values."""
     w = TelemetryLogWriter(tmp_path / name, {"kind": "test"}, record_columns(fs.n))
-    w.write_row(record_row(inp, out, fs.n))
+    w.write_row(record_row(inp, out, fs.n, 0, lag))
     w.close()
     ld = read_log(tmp_path / name)
     return {c: ld.data[c][0].item() for c in ld.columns}
@@ -115,9 +115,9 @@ def test_nonfinite_request_is_taken_as_zero_and_reported(tmp_path, req):
 @pytest.mark.parametrize("lag", [NAN, INF])
 def test_nonfinite_lag_is_logged_as_zero(tmp_path, lag):
     fs = bench_fsw()
-    inp = CycleInputs(1.0, [tach(1.0)], None, None, [0.0], [None], 0, lag)
+    inp = CycleInputs(1.0, [tach(1.0)], None, None, [0.0], [None])
     out = fs.step(inp)
-    assert _write_and_read(tmp_path, fs, inp, out)["lag_s"] == 0.0
+    assert _write_and_read(tmp_path, fs, inp, out, lag=lag)["lag_s"] == 0.0
 
 
 def test_bench_survives_a_crc_valid_nan_torque_frame(tmp_path):

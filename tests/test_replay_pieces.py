@@ -117,9 +117,9 @@ def test_CKP_003_output_row_is_the_record_row_on_the_output_columns(ck_log):
     run = replay_log(ld, case_config())
     sink: CycleSink = run.sink
     idx = [record_columns(3).index(c) for c in output_columns(3)]
-    for inp, out in sink.cycles[::7]:
-        row = record_row(inp, out, 3)
-        assert output_row(out) == tuple(row[k] for k in idx)
+    for rec in sink.cycles[::7]:
+        row = record_row(rec.inputs, rec.outputs, 3, rec.slips, rec.lag_s)
+        assert output_row(rec.outputs) == tuple(row[k] for k in idx)
 
 
 # --- pieces give the replay from the start ---------------------------------------------------------
@@ -422,17 +422,16 @@ def test_CKP_005_a_checkpoint_the_disk_refuses_is_counted_not_raised(tmp_path, c
     """A lost checkpoint costs a replay time, never the loop: the write error is counted and logged."""
     import os
 
-    class _Fsw:
-        def snapshot(self):
-            return {"cycle": 1}
+    def state():                             # CycleRecord.state: the flight state's snapshot
+        return {"cycle": 1}
 
     w = CheckpointWriter(tmp_path / "x.checkpoints.jsonl", every=2)
-    w.on_record(_Fsw(), 0.2)
-    w.on_record(_Fsw(), 0.4)
+    w.on_record(state, 0.2)
+    w.on_record(state, 0.4)
     assert (w.count, w.errors) == (1, 0)
     os.close(w._fd)                          # the file system goes away under the writer
-    w.on_record(_Fsw(), 0.6)
-    w.on_record(_Fsw(), 0.8)                 # record 4: not written
+    w.on_record(state, 0.6)
+    w.on_record(state, 0.8)                  # record 4: not written
     assert (w.count, w.errors) == (1, 1)
     w.close()                                # fsync and close fail too: counted
     assert w.errors == 3

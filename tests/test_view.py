@@ -51,7 +51,7 @@ class RecordingFeed(live.LiveFeed):
 @pytest.fixture(scope="module")
 def bench_run(tmp_path_factory):
     """A short coastdown with ``--view 0``: (logs directory, every frame published, one real cycle's
-    (fsw, inputs, outputs), the command's stderr)."""
+    (its CycleRecord), the command's stderr)."""
     out = tmp_path_factory.mktemp("bench")
     kept: dict = {}
 
@@ -60,9 +60,9 @@ def bench_run(tmp_path_factory):
             super().__init__(RecordingFeed())
             kept["sink"] = self
 
-        def on_cycle(self, fsw, inp, outp) -> None:
-            kept.setdefault("cycle", (fsw, inp, outp))
-            super().on_cycle(fsw, inp, outp)
+        def on_cycle(self, rec) -> None:
+            kept.setdefault("cycle", rec)
+            super().on_cycle(rec)
 
     err, sout = io.StringIO(), io.StringIO()
     with pytest.MonkeyPatch.context() as mp, contextlib.redirect_stderr(err), contextlib.redirect_stdout(sout):
@@ -102,7 +102,7 @@ def test_VIEW_001_bench_view_publishes_every_phase_cycle_and_tick(bench_run):
 def test_VIEW_002_on_cycle_never_blocks_with_the_queue_full(bench_run):
     """The sink's ``on_cycle`` and ``on_high_rate`` return at once with the ring full and the server's
     loop stuck: the oldest frames are overwritten and counted, the ring stays at its capacity."""
-    fsw, inp, outp = bench_run["cycle"]
+    rec = bench_run["cycle"]
     feed = live.LiveFeed(capacity=16)
     sink = live.LiveSink(feed)
     srv = server.ViewServer(server.LiveSource(feed), "127.0.0.1", 0).start()
@@ -115,7 +115,7 @@ def test_VIEW_002_on_cycle_never_blocks_with_the_queue_full(bench_run):
 
         def publish() -> None:
             for _ in range(2000):
-                sink.on_cycle(fsw, inp, outp)
+                sink.on_cycle(rec)
                 sink.on_high_rate(sample)
             done.set()
         t = threading.Thread(target=publish, daemon=True)

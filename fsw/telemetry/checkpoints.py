@@ -23,9 +23,9 @@ from __future__ import annotations
 import json
 import logging
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 from rwdither.fsw.telemetry.log import LogError, read_sidecar_text, sidecar_path
 
@@ -62,10 +62,12 @@ class CheckpointWriter:
         self.count = 0
         self.errors = 0
 
-    def on_record(self, fsw: Any, t_s: float) -> None:
+    def on_record(self, state: Callable[[], dict], t_s: float) -> None:
+        """One more record at ``t_s``; every ``every``-th writes ``state()`` (the flight state's
+        snapshot, ``CycleRecord.state``)."""
         self.records += 1
         if self.records % self.every == 0:
-            self.write(self.records, t_s, fsw.snapshot())
+            self.write(self.records, t_s, state())
 
     def write(self, record: int, t_s: float, state: dict) -> None:
         """One checkpoint line. A file-system error is counted in ``errors`` and logged, not raised:

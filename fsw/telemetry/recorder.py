@@ -1,11 +1,12 @@
-"""Telemetry sinks: a cycle's ``CycleInputs`` + ``CycleOutputs`` -> one record of the channel dictionary.
+"""Telemetry sinks: a cycle's ``CycleRecord`` (inputs, outputs, the rate group's timing, the cycle's
+events) -> one record of the channel dictionary.
 
-``record_row(inputs, outputs, n)`` gives the values of ``channels.record_columns(n)`` in order (a
+``record_row(inputs, outputs, n, slips, lag_s)`` gives the values of ``channels.record_columns(n)`` in order (a
 tuple: cheaper than a dict, and the log writer takes it as is); ``record_dict`` the same as a mapping
 for tools that index by column name. Sinks (``fsw.loop.Sink``) see every cycle of the loop; with no
 sink nothing is recorded and nothing is built.
 
-- ``LogSink``: streams rows to a ``TelemetryLogWriter``, the drained events to an
+- ``LogSink``: streams rows to a ``TelemetryLogWriter``, the cycle's events to an
   ``EventLogWriter`` beside it (``<log>.events.csv``) and, every few thousand records, the flight
   state to a ``CheckpointWriter`` (``<log>.checkpoints.jsonl``);
 - ``ColumnSink``: keeps chosen columns as lists (a replay's comparison, metrics);
@@ -19,7 +20,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from rwdither.fsw.health.validator import as_finite_float, as_int
-from rwdither.fsw.interfaces import CycleInputs, CycleOutputs, SampleStatus
+from rwdither.fsw.interfaces import CycleInputs, CycleOutputs, CycleRecord, SampleStatus
 from rwdither.fsw.telemetry.channels import ABSENT_ATTITUDE, ABSENT_TACH, ABSENT_TORQUE, WHEEL_STATUS, record_columns
 
 _OK = SampleStatus.OK
@@ -78,8 +79,9 @@ def _tach_row(s) -> tuple:
     return (_f(t, -1.0), _i(c, -1), _i(sg, -1), _i(q, -1), _i(st, _ERROR))
 
 
-def record_row(inp: CycleInputs, out: CycleOutputs, n_wheels: int) -> tuple:
-    """The record of one cycle, in ``record_columns(n_wheels)`` order.
+def record_row(inp: CycleInputs, out: CycleOutputs, n_wheels: int, slips: Any = 0, lag: Any = 0.0) -> tuple:
+    """The record of one cycle, in ``record_columns(n_wheels)`` order (``slips``, ``lag``: the rate
+    group's timing of the cycle, ``CycleRecord.slips`` / ``lag_s``).
 
     Inputs the log cannot hold (NaN, infinities, numbers beyond 64 bits, non-numbers) are logged as
     finite placeholders: time -1, value 0, counts/sign/seq -1; an attitude or torque sample with such
@@ -101,7 +103,7 @@ def record_row(inp: CycleInputs, out: CycleOutputs, n_wheels: int) -> tuple:
         a = ABSENT_ATTITUDE
     tq = inp.torque
     tqr = _torque_row(tq) if tq is not None else ABSENT_TORQUE
-    t, lag, slips = inp.t_s, inp.lag_s, inp.slips
+    t = inp.t_s
     if not (type(t) is float and t - t == 0.0):
         t = _f(t, -1.0)
     lag = float(lag) if type(lag) is float and lag - lag == 0.0 else _f(lag, 0.0)
@@ -128,9 +130,15 @@ def output_row(out: CycleOutputs) -> tuple:
     return row
 
 
-def record_dict(inp: CycleInputs, out: CycleOutputs, n_wheels: int, columns: Sequence[str] | None = None) -> dict:
+def record_dict(inp: CycleInputs, out: CycleOutputs, n_wheels: int, columns: Sequence[str] | None = None,
+                slips: int = 0, lag: float = 0.0) -> dict:
     """The record of one cycle as ``{column: value}``."""
-    return dict(zip(columns or record_columns(n_wheels), record_row(inp, out, n_wheels), strict=False))
+    return dict(zip(columns or record_columns(n_wheels), record_row(inp, out, n_wheels, slips, lag), strict=False))
+
+
+def cycle_row(rec: CycleRecord, n_wheels: int) -> tuple:
+    """``record_row`` of a loop's ``CycleRecord``."""
+    return record_row(rec.inputs, rec.outputs, n_wheels, rec.slips, rec.lag_s)
 
 
 class _KeepingSink:
@@ -143,16 +151,16 @@ class _KeepingSink:
         self.cycle_events: list = []        # (cycle, event tuple) pairs, in emission order
         self._events = events
 
-    def _keep(self, inp: CycleInputs, out: CycleOutputs) -> None:
+    def _keep(self, rec: CycleRecord) -> None:
         raise NotImplementedError
 
-    def on_cycle(self, fsw: Any, inp: CycleInputs, out: CycleOutputs) -> None:
-        self._keep(inp, out)
-        if self._events and fsw.events.records:
-            evs = fsw.events.drain()
-            if evs:
-                self.events += evs
-                self.cycle_events += [(out.cycle, e) for e in evs]
+    def on_cycle(self, rec: CycleRecord) -> None:
+        self._keep(rec)
+        evs = rec.events
+        if self._events and evs:
+            self.events += evs
+            cycle = rec.outputs.cycle
+            self.cycle_events += [(cycle, e) for e in evs]
 
     def close(self) -> None:
         pass
@@ -165,8 +173,8 @@ class RecordSink(_KeepingSink):
         super().__init__(n_wheels, events)
         self.records: list[dict] = []
 
-    def _keep(self, inp: CycleInputs, out: CycleOutputs) -> None:
-        self.records.append(dict(zip(self.columns, record_row(inp, out, self.n), strict=False)))
+    def _keep(self, rec: CycleRecord) -> None:
+        self.records.append(dict(zip(self.columns, cycle_row(rec, self.n), strict=False)))
 
 
 class ColumnSink(_KeepingSink):
@@ -176,8 +184,8 @@ class ColumnSink(_KeepingSink):
         super().__init__(n_wheels, events)
         self.rows: list[tuple] = []
 
-    def _keep(self, inp: CycleInputs, out: CycleOutputs) -> None:
-        self.rows.append(record_row(inp, out, self.n))
+    def _keep(self, rec: CycleRecord) -> None:
+        self.rows.append(cycle_row(rec, self.n))
 
     def column_lists(self, names: Sequence[str]) -> dict[str, list]:
         idx = {c: k for k, c in enumerate(self.columns)}
@@ -196,8 +204,8 @@ class OutputSink(_KeepingSink):
         super().__init__(n_wheels, events)
         self.rows: list[tuple] = []
 
-    def _keep(self, inp: CycleInputs, out: CycleOutputs) -> None:
-        self.rows.append(output_row(out))
+    def _keep(self, rec: CycleRecord) -> None:
+        self.rows.append(output_row(rec.outputs))
 
 
 class LogSink:
@@ -214,17 +222,15 @@ class LogSink:
         self.records: list[dict] = []
         self.columns = record_columns(n_wheels)
 
-    def on_cycle(self, fsw: Any, inp: CycleInputs, out: CycleOutputs) -> None:
-        row = record_row(inp, out, self.n)
+    def on_cycle(self, rec: CycleRecord) -> None:
+        row = cycle_row(rec, self.n)
         self.writer.write_row(row)
         if self.keep:
             self.records.append(dict(zip(self.columns, row, strict=False)))
-        if self.event_writer is not None:
-            evs = fsw.events.drain()
-            if evs:
-                self.event_writer.write_events(out.cycle, evs)
+        if self.event_writer is not None and rec.events:
+            self.event_writer.write_events(rec.outputs.cycle, list(rec.events))
         if self.checkpoint_writer is not None:
-            self.checkpoint_writer.on_record(fsw, row[1])
+            self.checkpoint_writer.on_record(rec.state, row[1])
 
     def close(self) -> None:
         try:
@@ -239,27 +245,27 @@ class LogSink:
 
 
 class CycleSink(_KeepingSink):
-    """Keeps each cycle's ``(inputs, outputs)`` as they are (no row is built while the loop runs);
+    """Keeps each cycle's record as it is (no row is built while the loop runs);
     ``column_lists`` reads output channels straight from the outputs, ``rows`` builds whole records
     on first use. What a replay keeps: its comparison reads only outputs."""
 
     def __init__(self, n_wheels: int, events: bool = True) -> None:
         super().__init__(n_wheels, events)
-        self.cycles: list[tuple] = []
+        self.cycles: list[CycleRecord] = []
         self._rows: list[tuple] | None = None
 
-    def _keep(self, inp: CycleInputs, out: CycleOutputs) -> None:
-        self.cycles.append((inp, out))
+    def _keep(self, rec: CycleRecord) -> None:
+        self.cycles.append(rec)
 
     @property
     def rows(self) -> list[tuple]:
         if self._rows is None or len(self._rows) != len(self.cycles):
             n = self.n
-            self._rows = [record_row(i, o, n) for i, o in self.cycles]
+            self._rows = [cycle_row(r, n) for r in self.cycles]
         return self._rows
 
     def column_lists(self, names: Sequence[str]) -> dict[str, list]:
-        outs = [o for _, o in self.cycles]
+        outs = [r.outputs for r in self.cycles]
         have: dict[str, Any] = {}
         if not outs:
             return {c: [] for c in names}
