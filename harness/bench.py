@@ -350,6 +350,7 @@ class EmulatedRig(Rig):
         self.lockstep = True
         fmt = flight.tach_format()
         wp = plant_wheel if plant_wheel is not None else flight.wheel
+        self.plant_wheel = plant_wheel         # the HIL's warm start simulates this wheel too
         self._closers: list[Callable[[], None]] = []
         self.wheel_node = None           # the emulated OreSat wheel (stepped by the rig's tick)
         if wheel_bus == "can" and self.wheel_profile == "oresat":
@@ -688,10 +689,20 @@ def experiment_dither_sweep(rig, flight, args, prog) -> dict:
     return {"loop": all_loops, "metrics": m, "backend_fault": fault}
 
 
-def warm_start(cfg: cfgmod.Config, t_start_s: float) -> tuple[Any, FlightSoftware]:
-    """The pure simulation (one vehicle, the one loop) up to mission time ``t_start_s``."""
+def warm_start(cfg: cfgmod.Config, t_start_s: float, plant_wheel: Any = None) -> tuple[Any, FlightSoftware]:
+    """The pure simulation (one vehicle, the one loop) up to mission time ``t_start_s``.
+
+    ``plant_wheel``: the wheels' parameters when they differ from ``cfg``'s (``--plant-set``): the
+    simulated vehicle flies those wheels, the flight code ``cfg``'s tables, so at hand-over the flight
+    code has met the wheel the bench emulates (an in-flight estimator has learned it)."""
+    import dataclasses
+
+    from rwdither.fsw.app import FlightTables
     from rwdither.harness.simulation import simulation_loop
-    loop, be = simulation_loop(cfg, keep_truth=False)
+    plant = cfg if plant_wheel is None else cfg.with_overrides({"wheel": dataclasses.asdict(plant_wheel)})
+    loop, be = simulation_loop(plant, keep_truth=False)
+    if plant is not cfg:
+        loop.switch(FlightSoftware(FlightTables.from_config(cfg), 3), be, [[]])
     while be.sc.t_s < t_start_s - 1e-9:
         loop.cycle()
     return be.sc, loop.fsws[0]
@@ -705,7 +716,8 @@ def experiment_zero_crossing(rig, flight, args, prog, case: str = "offset_dither
     from rwdither.analysis.metrics import crossing_metrics
     cfg = flight.with_case(case)
     t_start = args.start
-    sc, fs = warm_start(cfg, t_start)            # warm start: the pure simulation up to --start
+    # warm start: the pure simulation up to --start (of the emulated wheel, when --plant-set makes it differ)
+    sc, fs = warm_start(cfg, t_start, getattr(rig, "plant_wheel", None))
     fs.events.drain()                            # the warm start's events stay with it
     # the roll wheel's tach comes from the bench drive from now on: a new source, whose sequence
     # numbers start afresh (the validator takes any first seq of a source)

@@ -101,3 +101,19 @@ def test_plant_set_on_a_real_bench_is_refused(tmp_path, capsys):
     p.write_text("bench: {wheel_bus: serial}\nserial_wheel: {port: /dev/null, torque_limit_nm: 0.5}\n")
     assert main(["bench", str(p), "--plant-set", "wheel.beta2_nm=0.02", "--out", str(tmp_path / "o")]) == 2
     assert "--plant-set: applies to --emulated" in capsys.readouterr().err
+
+
+def test_plant_set_reaches_the_hil_warm_start_the_flight_code_keeps_its_tables():
+    """A HIL run's warm start simulates the wheel ``--plant-set`` describes (so an in-flight estimator
+    has met it by the hand-over), while the flight code keeps the config's tables."""
+    from rwdither.fsw import config as cfgmod
+    from rwdither.harness.bench import warm_start
+    from rwdither.sim import kernels as K
+    cfg = cfgmod.load().with_case("adaptive")
+    plant = wheels.plant_config(cfg, ["wheel.beta2_nm=0.0168"])
+    sc, fs = warm_start(cfg, 1.0, plant.wheel)
+    assert sc.t_s >= 1.0 - 1e-9
+    assert (sc.plant.wp[0, :, K.WP_B2] == 0.0168).all()
+    assert fs.tables.compensation.coulomb_nm == cfg.compensation.coulomb_nm != 0.0168
+    sc0, _ = warm_start(cfg, 1.0)
+    assert (sc0.plant.wp[0, :, K.WP_B2] == cfg.wheel.beta2_nm).all()
