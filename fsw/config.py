@@ -440,8 +440,8 @@ class CompensationParams:
             return
         where = f"{path}.adaptive"
         if not self.coulomb_nm > 0.0:
-            raise ConfigError(f"{where}.enabled: needs coulomb_nm > 0 (the starting beta2 estimate, and the offset's "
-                              f"ratio offset_nm / coulomb_nm), got {self.coulomb_nm:g}")
+            raise ConfigError(f"{where}.enabled: needs {path}.coulomb_nm > 0 (the starting beta2 estimate, and "
+                              f"the offset's ratio offset_nm / coulomb_nm), got {self.coulomb_nm:g}")
         if not a.coulomb_min_nm <= self.coulomb_nm <= a.coulomb_max_nm:
             raise ConfigError(f"{where}: {path}.coulomb_nm = {self.coulomb_nm:g} must be within coulomb_min_nm.."
                               f"coulomb_max_nm = [{a.coulomb_min_nm:g}, {a.coulomb_max_nm:g}]")

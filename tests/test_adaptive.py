@@ -195,7 +195,8 @@ def test_ADP_006_config_errors_are_one_line_naming_the_field(over, pattern):
 def test_ADP_006_a_case_that_cannot_fly_the_estimator_is_refused_naming_the_case():
     raw = config.paper_mapping()
     raw["cases"]["adaptive"]["compensation"]["coulomb_nm"] = 0.0
-    with pytest.raises(ConfigError, match=r"^cases\.adaptive\.compensation\.adaptive\.enabled: needs coulomb_nm > 0"):
+    with pytest.raises(ConfigError,
+                       match=r"^cases\.adaptive\.compensation\.adaptive\.enabled: needs compensation\.coulomb_nm > 0"):
         config.from_mapping(raw)
     assert config.load().compensation.adaptive.enabled is False        # the paper's own cases: off
 

@@ -396,7 +396,13 @@ def test_PRP_007_any_float_in_any_number_field(changes):
             cfg = config.from_mapping(d)
     except ConfigError as e:
         one_line(e)
-        assert str(e).split(":")[0].split("[")[0] in {f"{s}.{k}" for s, k in FIELDS}, str(e)
+        head = str(e).split(":")[0].split("[")[0]
+        if head.startswith("cases."):
+            # a case built over the changed base (e.g. the adaptive case's estimator bounds around the
+            # base's viscous_nm_s_rad): its message names the base field it cannot take
+            assert any(f"{s}.{k}" in str(e) for (s, k), _, _ in changes), str(e)
+        else:
+            assert head in {f"{s}.{k}" for s, k in FIELDS}, str(e)
     else:
         # what loads is usable: the derived quantities are finite numbers
         assert math.isfinite(cfg.wheel.rest_stiffness_nm_rad) and math.isfinite(cfg.wheel.rest_frequency_rad_s)
