@@ -20,7 +20,7 @@ import struct
 import time
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from rwdither.drivers.base import DriverError
 from rwdither.drivers.modbus_sensor import (
@@ -512,7 +512,12 @@ class ScriptedSensor:
                         drv.poll()
                         if drv.counters["requests"] == k:
                             self.clock.advance(0.001)
-                    out.append((action, drv.read_torque()))
+                    # the served sample, taken without read_torque()'s own lockstep poll: that poll
+                    # would send one more request whenever the last one has timed out (a late reply
+                    # that kept the scripted clock past its timeout), one more than the actions
+                    with drv._lock:
+                        s, drv._latest = drv._latest, None
+                    out.append((action, s))
             finally:
                 drv.stop()
         return out, drv
@@ -558,6 +563,7 @@ _ACTIONS = st.one_of(
 
 @settings(max_examples=150, deadline=None)
 @given(st.lists(_ACTIONS, min_size=1, max_size=12))
+@example([("good", 0), ("late", 1.75), ("late", 1.99)])     # the rig's read once polled a 4th time here
 def test_MBS_007_property_any_sequence_of_replies_serves_only_own_replies(actions):
     """Any sequence of good, missing, mismatched, late and truncated replies: nothing escapes, a
     reading is served only from the good reply to its own poll, and every good reply to a poll the
