@@ -475,7 +475,7 @@ class Rw412Wheel(PeriodicDevice):
         files = [("speed", File.SPEED)] + ([("current", File.CURRENT)] if self.params.torque_per_amp_nm_a > 0 else [])
         for name, file in files:
             out, pkt = self._transact(Command.READ_FILE, read_file_data(file))
-            if out == "ok":
+            if out == "ok" and pkt is not None:
                 try:
                     values[name] = parse_file_reply(pkt.data, file)
                 except PayloadError as e:

@@ -129,7 +129,7 @@ def make_dispersion(path: str, spec: Any) -> Dispersion:
                           f"or give whole lists with choice")
     if fkind != "num":
         what = {"int": "an integer", "bool": "true or false", "str": "a string",
-                "choice": "one of " + ", ".join(target.get("options", ()))}.get(fkind, "not a number")
+                "choice": "one of " + ", ".join(target.get("options", ()))}.get(fkind or "", "not a number")
         raise ConfigError(f"dispersion {path}: {kind} draws numbers but the field is {what}: use choice")
     if any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in args):
         raise ConfigError(f"dispersion {path}: {kind} values must be numbers, got {cfgmod.short_repr(a)}")
@@ -465,8 +465,8 @@ class LocalDask:
     def __init__(self, workers: int = 0, scheduler: str | None = None) -> None:
         self.workers = workers
         self.scheduler = scheduler
-        self.cluster = None
-        self.client = None
+        self.cluster: Any = None        # a distributed.LocalCluster once entered (none with a scheduler)
+        self.client: Any = None
 
     def __enter__(self):
         import warnings

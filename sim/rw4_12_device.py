@@ -93,6 +93,8 @@ FAULT_NAMES = {Command.PING: "ping", Command.INIT: "init", Command.PEEK: "peek",
 class Rw412WheelDevice(NspWheelDevice):
     """Simulated RW4-12 (``wheel``: the truth model; ``counters`` as ``NspWheelDevice``'s)."""
 
+    booted: bool                    # the application runs (INIT taken), else the bootloader answers
+
     BOOTLOADER_ID = b"Sinclair Interplanetary Bootloader 1.0.159 RW4-12 Reaction Wheel"
     ID_STRING = b"rwdither RW4-12 emulator (application)"
     device_name = "rw4-12-device"
@@ -166,7 +168,7 @@ class Rw412WheelDevice(NspWheelDevice):
         w = self.wheel
         j = self.wheel_params.inertia_kg_m2
         kt = self.torque_per_amp_nm_a
-        values = {
+        values: dict[int, float] = {
             File.COMMAND_VALUE: self.command_value,
             File.VBUS: self.bus_voltage_v,
             File.VCC: self.vcc_v,

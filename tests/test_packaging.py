@@ -134,6 +134,9 @@ def test_PKG_001_wheel_in_a_fresh_venv(tmp_path):
     # pip from the parent's site-packages, run by the venv's interpreter, installs into the venv
     _run([py, "-m", "pip", "install", "-q", "--no-deps", "--no-index", whl], work, env)
     assert (site_dir / "rwdither" / "fsw" / "errors.py").is_file()
+    # PEP 561: every package of the project ships its type information
+    for pkg in ("fsw", "drivers", "sim", "backends", "analysis", "ground", "harness", "tools"):
+        assert (site_dir / "rwdither" / pkg / "py.typed").is_file(), pkg
 
     info = json.loads(_run([py, "-c", _PROBE], work, env))
     # `import rwdither` resolves to the venv's own copy, not to an editable checkout

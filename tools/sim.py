@@ -162,7 +162,7 @@ def main(args) -> int:
     if not args.no_plots:
         from rwdither.tools import plots
         # on both cores: the figures were a third of the command's wall time (docs/montecarlo.md, "Speed")
-        tasks = [(2.0, plots.case_figure, (r, name, out / f"{name}.png", paper_row(name, c)))
+        tasks: list = [(2.0, plots.case_figure, (r, name, out / f"{name}.png", paper_row(name, c)))
                  for (name, r), c in zip(res.items(), cfgs, strict=True)]
         tasks += [(1.0, plots.comparison_figure, (res, out / "comparison.png")),
                   (1.0, plots.aliasing_figure, (base, out / "dither_aliasing.png"))]

@@ -306,6 +306,7 @@ class ViewServer:
         runner = web.AppRunner(app, handle_signals=False, access_log=None, shutdown_timeout=1.0)
         await runner.setup()
         try:
+            assert self._sock is not None, "bound in start()"
             await web.SockSite(runner, self._sock).start()
             self._ready.set()
             pump = asyncio.create_task(self._pump())
