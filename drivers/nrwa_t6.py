@@ -49,9 +49,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from rwdither.drivers.base import DriverError, PeriodicDevice
+from rwdither.drivers.base import DriverError
 from rwdither.drivers.nsp import NspDecoder, Packet, encode_packet
-from rwdither.drivers.nsp_wheel import BITS_PER_BYTE, NspTransport, SerialTransport, SerialWheelParams
+from rwdither.drivers.nsp_wheel import BITS_PER_BYTE, NspTransport, SerialTransport, SerialWheelCycle, SerialWheelParams
 from rwdither.fsw.clock import Clock
 from rwdither.fsw.config import ConfigError, integer, text
 from rwdither.fsw.interfaces import SampleStatus, TachFormat, TachSample, TorqueSample, WheelCommand
@@ -389,7 +389,7 @@ COUNTERS = ("polls", "poll_slips", "requests", "replies", "acks", "nacks", "time
             "frames", "crc_errors", "short_frames", "slip_errors", "oversize_frames", "garbage_bytes")
 
 
-class NrwaT6Wheel(PeriodicDevice):
+class NrwaT6Wheel(SerialWheelCycle):
     """NRWA-T6 backend (``WheelBackend``): ``_open`` boots the wheel, ``_cycle`` is one poll,
     ``_close`` commands 0 mA then IDLE and closes the port. ``transport``: a byte link to use
     instead of opening ``params.port`` (lockstep: ``sim.nrwa_t6_device.NrwaT6Device.loopback``)."""
@@ -428,10 +428,6 @@ class NrwaT6Wheel(PeriodicDevice):
         self._lock = threading.Lock()
 
     # -- WheelBackend -----------------------------------------------------------------------
-    @property
-    def fault(self) -> str | None:
-        return self._fault
-
     def _where(self) -> str:
         return f"NRWA-T6 {self.params.address:#04x} on {self.params.port}"
 
@@ -538,17 +534,9 @@ class NrwaT6Wheel(PeriodicDevice):
             if self._own_transport:
                 self._transport = None
 
-    def read_tach(self) -> TachSample:
-        return self._tach
-
     def read_drive_torque(self) -> TorqueSample | None:
         """Measured current x Kt (the wheel's Kt parameter, read at boot)."""
         return self._torque if self.kt_nm_per_a > 0 else None
-
-    def write_command(self, cmd: WheelCommand) -> None:
-        with self._lock:
-            self._cmd = cmd
-        self.counters["commands"] += 1
 
     def clear_fault(self) -> None:
         """The operator's clear: CLEAR-FAULT for the latched bits (if the wheel faulted), then resume."""
@@ -568,34 +556,6 @@ class NrwaT6Wheel(PeriodicDevice):
         self._uptime = None
 
     # -- cycle -------------------------------------------------------------------------------
-    def setpoint_nm(self, t_s: float) -> float:
-        """The torque to encode at ``t_s``: held command + electronics dither, clamped (0 when faulted)."""
-        if self._fault is not None:
-            return 0.0
-        with self._lock:
-            cmd = self._cmd
-        if cmd is None or not cmd.enable:
-            return 0.0
-        tq = cmd.torque_nm + cmd.electronics_dither_nm(t_s)
-        if not math.isfinite(tq):
-            self.counters["nonfinite_commands"] += 1
-            return 0.0
-        lim = self.params.torque_limit_nm
-        if abs(tq) > lim:
-            self.counters["torque_clamps"] += 1
-            tq = math.copysign(lim, tq)
-        return tq
-
-    def _cycle(self, t_s: float) -> None:
-        self.clock.sleep_until(t_s)
-        self.max_lag_s = max(self.max_lag_s, self.clock.now_s() - t_s)
-        self.counters["poll_slips"] = self.counters["overruns"]
-        try:
-            self._cycle_inner(t_s)
-        except Exception:
-            self.counters["internal_errors"] += 1
-            raise
-
     def _cycle_inner(self, t_s: float) -> None:
         self.counters["polls"] += 1
         rx_before = self._rx_marker()
@@ -629,10 +589,6 @@ class NrwaT6Wheel(PeriodicDevice):
         if heard:
             self._last_rx_s = t_s
         self._supervise(t_s, failure, heard)
-
-    def _rx_marker(self) -> int:
-        c = self.decoder.counters
-        return c["frames"] + self.decoder.bad_frames + c["garbage_bytes"]
 
     def _take_diag(self, pkt: Packet, t_s: float) -> str:
         try:
@@ -683,21 +639,6 @@ class NrwaT6Wheel(PeriodicDevice):
             self.latched_faults = trip
             self.counters["wheel_faults"] += 1
             self._trip("wheel_fault", bit_names(trip, FAULT_BITS), t_s)
-
-    def _supervise(self, t_s: float, failure: str | None, heard: bool) -> None:
-        if failure is None:
-            self._consecutive = 0
-            self._heard_in_run = False
-            return
-        self._consecutive += 1
-        self._heard_in_run = self._heard_in_run or heard
-        if self._fault is not None:
-            return
-        if t_s - self._last_rx_s >= self.params.silent_timeout_s - 1e-9:
-            self._trip("silent", failure, t_s)
-        elif self._consecutive >= self.params.max_consecutive_errors:
-            self._trip("port_lost" if failure == "io" else ("errors" if self._heard_in_run else "silent"),
-                       failure, t_s)
 
     def _trip(self, reason: str, detail: str, t_s: float) -> None:
         self._fault = reason

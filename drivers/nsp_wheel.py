@@ -169,7 +169,111 @@ COUNTERS = ("polls", "poll_slips", "requests", "replies", "acks", "nacks", "time
             "frames", "crc_errors", "short_frames", "slip_errors", "oversize_frames", "garbage_bytes")
 
 
-class NspWheel(PeriodicDevice):
+class SerialWheelCycle(PeriodicDevice):
+    """What every serial wheel driver's cycle shares (``NspWheel``, ``drivers.rw4_12.Rw412Wheel``,
+    ``drivers.nrwa_t6.NrwaT6Wheel``), on the device base: the held command, the
+    torque it sends (dither added, limited again here), one poll cycle around the dialect's own
+    ``_cycle_inner``, the receive marker of the shared NSP decoder, and the supervision that latches
+    ``silent``, ``errors`` or ``port_lost`` through the dialect's ``_trip``. The driver provides
+    ``_lock``, ``_cmd``, ``_fault``, ``_tach``, ``decoder``, ``counters``, ``clock``, ``params``
+    (``torque_limit_nm``, ``silent_timeout_s``, ``max_consecutive_errors``), ``max_lag_s`` and the
+    supervision state (``_consecutive``, ``_heard_in_run``, ``_last_rx_s``)."""
+
+    _lock: Any
+    _cmd: WheelCommand | None
+    _fault: str | None
+    _tach: TachSample
+    _consecutive: int
+    _heard_in_run: bool
+    _last_rx_s: float
+    fault_detail: str | None
+    decoder: NspDecoder
+    params: Any
+    max_lag_s: float
+
+    def _cycle_inner(self, t_s: float) -> None:
+        raise NotImplementedError
+
+    def _trip(self, reason: str, detail: str, t_s: float) -> None:
+        raise NotImplementedError
+
+    @property
+    def fault(self) -> str | None:
+        return self._fault
+
+    def read_tach(self) -> TachSample:
+        return self._tach
+
+    def write_command(self, cmd: WheelCommand) -> None:
+        with self._lock:
+            self._cmd = cmd
+        self.counters["commands"] += 1
+
+    def clear_fault(self) -> None:
+        """Release a latched fault; the next cycle resumes torque mode."""
+        self._fault = None
+        self.fault_detail = None
+        self._consecutive = 0
+        self._heard_in_run = False
+        self._last_rx_s = self.clock.now_s()
+
+    def setpoint_nm(self, t_s: float) -> float:
+        """NSW-002/003: the torque to encode at ``t_s``: held command + electronics dither, clamped."""
+        if self._fault is not None:
+            return 0.0
+        with self._lock:
+            cmd = self._cmd
+        if cmd is None or not cmd.enable:
+            return 0.0
+        tq = cmd.torque_nm + cmd.electronics_dither_nm(t_s)
+        if not math.isfinite(tq):
+            self.counters["nonfinite_commands"] += 1
+            return 0.0
+        lim = self.params.torque_limit_nm
+        if abs(tq) > lim:
+            self.counters["torque_clamps"] += 1
+            tq = math.copysign(lim, tq)
+        return tq
+
+    def _cycle(self, t_s: float) -> None:
+        """One poll cycle at mission time ``t_s``; the clock is first brought to ``t_s`` (lockstep; on
+        the own thread it is already there). An exception is counted in ``internal_errors`` here and
+        in ``cycle_errors`` (and logged) by the base: NSW-005, the poll loop never raises."""
+        self.clock.sleep_until(t_s)
+        self.max_lag_s = max(self.max_lag_s, self.clock.now_s() - t_s)
+        self.counters["poll_slips"] = self.counters["overruns"]
+        try:
+            self._cycle_inner(t_s)
+        except Exception:
+            self.counters["internal_errors"] += 1
+            raise
+
+    def _rx_marker(self) -> int:
+        c = self.decoder.counters
+        return c["frames"] + self.decoder.bad_frames + c["garbage_bytes"]
+
+    def _supervise(self, t_s: float, failure: str | None, heard: bool) -> None:
+        """NSW-006. ``heard``: some byte arrived from the wheel in this cycle."""
+        if failure is None:
+            self._consecutive = 0
+            self._heard_in_run = False
+            return
+        self._consecutive += 1
+        self._heard_in_run = self._heard_in_run or heard
+        if self._fault is not None:
+            return
+        # small epsilon so that k whole periods compare as intended despite float sums
+        if t_s - self._last_rx_s >= self.params.silent_timeout_s - 1e-9:
+            self._trip("silent", failure, t_s)
+        elif self._consecutive >= self.params.max_consecutive_errors:
+            # A run of failed cycles in which the wheel said nothing at all is silence, whichever
+            # limit is reached first (in real time the two race when they are equal).
+            # a run ending in I/O errors is the port gone (a lost device), not a faulty wheel
+            self._trip("port_lost" if failure == "io" else ("errors" if self._heard_in_run else "silent"),
+                       failure, t_s)
+
+
+class NspWheel(SerialWheelCycle):
     """NSP serial wheel backend (``WheelBackend``). See the module docstring for the contract.
 
     A ``PeriodicDevice``: ``_open`` boots the wheel, ``_cycle`` is one poll, ``_close`` commands zero
@@ -215,10 +319,6 @@ class NspWheel(PeriodicDevice):
     # ---------------------------------------------------------------------------------------
     # WheelBackend
     # ---------------------------------------------------------------------------------------
-    @property
-    def fault(self) -> str | None:
-        return self._fault
-
     def _open(self) -> None:
         """NSW-001: open the port, PING, INIT, read + clear errors, torque mode at 0 N-m."""
         try:
@@ -285,60 +385,13 @@ class NspWheel(PeriodicDevice):
             if self._own_transport:
                 self._transport = None
 
-    def read_tach(self) -> TachSample:
-        return self._tach
-
     def read_drive_torque(self) -> TorqueSample | None:
         """Motor torque from telemetry current x ``torque_per_amp_nm_a``; None if the table maps none."""
         return self._torque if self._kt > 0 else None
 
-    def write_command(self, cmd: WheelCommand) -> None:
-        with self._lock:
-            self._cmd = cmd
-        self.counters["commands"] += 1
-
-    def clear_fault(self) -> None:
-        """Release a latched fault; the next cycle resumes torque mode."""
-        self._fault = None
-        self.fault_detail = None
-        self._consecutive = 0
-        self._heard_in_run = False
-        self._last_rx_s = self.clock.now_s()
-
     # ---------------------------------------------------------------------------------------
     # cycle
     # ---------------------------------------------------------------------------------------
-    def setpoint_nm(self, t_s: float) -> float:
-        """NSW-002/003: the torque to encode at ``t_s``: held command + electronics dither, clamped."""
-        if self._fault is not None:
-            return 0.0
-        with self._lock:
-            cmd = self._cmd
-        if cmd is None or not cmd.enable:
-            return 0.0
-        tq = cmd.torque_nm + cmd.electronics_dither_nm(t_s)
-        if not math.isfinite(tq):
-            self.counters["nonfinite_commands"] += 1
-            return 0.0
-        lim = self.params.torque_limit_nm
-        if abs(tq) > lim:
-            self.counters["torque_clamps"] += 1
-            tq = math.copysign(lim, tq)
-        return tq
-
-    def _cycle(self, t_s: float) -> None:
-        """One poll cycle at mission time ``t_s``; the clock is first brought to ``t_s`` (lockstep; on
-        the own thread it is already there). An exception is counted in ``internal_errors`` here and
-        in ``cycle_errors`` (and logged) by the base: NSW-005, the poll loop never raises."""
-        self.clock.sleep_until(t_s)
-        self.max_lag_s = max(self.max_lag_s, self.clock.now_s() - t_s)
-        self.counters["poll_slips"] = self.counters["overruns"]
-        try:
-            self._cycle_inner(t_s)
-        except Exception:
-            self.counters["internal_errors"] += 1
-            raise
-
     def _cycle_inner(self, t_s: float) -> None:
         self.counters["polls"] += 1
         rx_before = self._rx_marker()
@@ -365,10 +418,6 @@ class NspWheel(PeriodicDevice):
         if heard:
             self._last_rx_s = t_s
         self._supervise(t_s, failure, heard)
-
-    def _rx_marker(self) -> int:
-        c = self.decoder.counters
-        return c["frames"] + self.decoder.bad_frames + c["garbage_bytes"]
 
     def _take_telemetry(self, pkt: Packet, t_s: float) -> str:
         try:
@@ -403,26 +452,6 @@ class NspWheel(PeriodicDevice):
                 log.warning("NSP wheel %#04x reports errors: %s", self.params.address, self._error_names(errs))
             self._last_errors = errs
         return "ok"
-
-    def _supervise(self, t_s: float, failure: str | None, heard: bool) -> None:
-        """NSW-006. ``heard``: some byte arrived from the wheel in this cycle."""
-        if failure is None:
-            self._consecutive = 0
-            self._heard_in_run = False
-            return
-        self._consecutive += 1
-        self._heard_in_run = self._heard_in_run or heard
-        if self._fault is not None:
-            return
-        # small epsilon so that k whole periods compare as intended despite float sums
-        if t_s - self._last_rx_s >= self.params.silent_timeout_s - 1e-9:
-            self._trip("silent", failure, t_s)
-        elif self._consecutive >= self.params.max_consecutive_errors:
-            # A run of failed cycles in which the wheel said nothing at all is silence, whichever
-            # limit is reached first (in real time the two race when they are equal).
-            # a run ending in I/O errors is the port gone (a lost device), not a faulty wheel
-            self._trip("port_lost" if failure == "io" else ("errors" if self._heard_in_run else "silent"),
-                       failure, t_s)
 
     def _trip(self, reason: str, detail: str, t_s: float) -> None:
         self._fault = reason

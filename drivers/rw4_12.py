@@ -48,9 +48,9 @@ from enum import IntEnum
 from typing import Any
 
 import numpy as np
-from rwdither.drivers.base import DriverError, PeriodicDevice
+from rwdither.drivers.base import DriverError
 from rwdither.drivers.nsp import POLL_BIT, NspDecoder, Packet, encode_packet
-from rwdither.drivers.nsp_wheel import NspTransport, SerialTransport
+from rwdither.drivers.nsp_wheel import NspTransport, SerialTransport, SerialWheelCycle
 from rwdither.fsw.clock import Clock
 from rwdither.fsw.config import ConfigError, build_table, integer, num, text
 from rwdither.fsw.interfaces import SampleStatus, TachFormat, TachSample, TorqueSample, WheelCommand
@@ -273,7 +273,7 @@ COUNTERS = ("polls", "poll_slips", "requests", "replies", "acks", "nacks", "time
             "oversize_frames", "garbage_bytes")
 
 
-class Rw412Wheel(PeriodicDevice):
+class Rw412Wheel(SerialWheelCycle):
     """RW4-12 backend (``WheelBackend``); see the module docstring. ``transport``: a byte link to use
     instead of opening ``params.port`` (lockstep: ``sim.rw4_12_device.Rw412WheelDevice.loopback``)."""
 
@@ -308,10 +308,6 @@ class Rw412Wheel(PeriodicDevice):
     # ---------------------------------------------------------------------------------------
     # WheelBackend
     # ---------------------------------------------------------------------------------------
-    @property
-    def fault(self) -> str | None:
-        return self._fault
-
     def _where(self) -> str:
         return f"RW4-12 wheel {self.params.address:#04x} on {self.params.port}"
 
@@ -408,56 +404,13 @@ class Rw412Wheel(PeriodicDevice):
             if self._own_transport:
                 self._transport = None
 
-    def read_tach(self) -> TachSample:
-        return self._tach
-
     def read_drive_torque(self) -> TorqueSample | None:
         """Motor torque = measured current x ``torque_per_amp_nm_a`` (None when the current is not read)."""
         return self._torque if self.params.torque_per_amp_nm_a > 0 else None
 
-    def write_command(self, cmd: WheelCommand) -> None:
-        with self._lock:
-            self._cmd = cmd
-        self.counters["commands"] += 1
-
-    def clear_fault(self) -> None:
-        self._fault = None
-        self.fault_detail = None
-        self._consecutive = 0
-        self._heard_in_run = False
-        self._last_rx_s = self.clock.now_s()
-
     # ---------------------------------------------------------------------------------------
     # cycle
     # ---------------------------------------------------------------------------------------
-    def setpoint_nm(self, t_s: float) -> float:
-        """The torque to send at ``t_s``: held command + electronics dither, clamped (0 when faulted)."""
-        if self._fault is not None:
-            return 0.0
-        with self._lock:
-            cmd = self._cmd
-        if cmd is None or not cmd.enable:
-            return 0.0
-        tq = cmd.torque_nm + cmd.electronics_dither_nm(t_s)
-        if not math.isfinite(tq):
-            self.counters["nonfinite_commands"] += 1
-            return 0.0
-        lim = self.params.torque_limit_nm
-        if abs(tq) > lim:
-            self.counters["torque_clamps"] += 1
-            tq = math.copysign(lim, tq)
-        return tq
-
-    def _cycle(self, t_s: float) -> None:
-        self.clock.sleep_until(t_s)
-        self.max_lag_s = max(self.max_lag_s, self.clock.now_s() - t_s)
-        self.counters["poll_slips"] = self.counters["overruns"]
-        try:
-            self._cycle_inner(t_s)
-        except Exception:
-            self.counters["internal_errors"] += 1
-            raise
-
     def _cycle_inner(self, t_s: float) -> None:
         self.counters["polls"] += 1
         rx_before = self._rx_marker()
@@ -505,26 +458,6 @@ class Rw412Wheel(PeriodicDevice):
         self.telemetry = {**(self.telemetry or {}), "speed": speed_rad_s}
         counts, sign = self.tach_format.encode(speed_rad_s)
         self._tach = TachSample(t_s, counts, sign, self._seq, SampleStatus.OK)
-
-    def _rx_marker(self) -> int:
-        c = self.decoder.counters
-        return c["frames"] + self.decoder.bad_frames + c["garbage_bytes"]
-
-    def _supervise(self, t_s: float, failure: str | None, heard: bool) -> None:
-        """RW4-006. ``heard``: some byte arrived from the wheel in this cycle."""
-        if failure is None:
-            self._consecutive = 0
-            self._heard_in_run = False
-            return
-        self._consecutive += 1
-        self._heard_in_run = self._heard_in_run or heard
-        if self._fault is not None:
-            return
-        if t_s - self._last_rx_s >= self.params.silent_timeout_s - 1e-9:
-            self._trip("silent", failure, t_s)
-        elif self._consecutive >= self.params.max_consecutive_errors:
-            self._trip("port_lost" if failure == "io" else ("errors" if self._heard_in_run else "silent"),
-                       failure, t_s)
 
     def _trip(self, reason: str, detail: str, t_s: float) -> None:
         self._fault = reason

@@ -276,7 +276,7 @@ def test_ARCH_012_every_one_cycle_verb_in_drivers_and_sim_is_the_device_base():
                 if not issubclass(cls, PeriodicDevice):
                     bad.append(f"{f.relative_to(ROOT)}: {name}")
     assert not bad, bad
-    assert {"NspWheel", "CanopenWheel", "SensorSupervision", "SerialTorqueSensor", "ModbusTorqueSensor",
+    assert {"SerialWheelCycle", "CanopenWheel", "SensorSupervision", "SerialTorqueSensor", "ModbusTorqueSensor",
             "Cia404TorqueSensor", "TorqueSensorDevice", "NspWheelDevice", "ModbusSensorDevice"} <= checked, checked
 
 
