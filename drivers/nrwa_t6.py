@@ -51,7 +51,7 @@ from typing import Any
 
 from rwdither.drivers.base import DriverError
 from rwdither.drivers.nsp import NspDecoder, Packet, encode_packet
-from rwdither.drivers.nsp_wheel import BITS_PER_BYTE, NspTransport, SerialTransport, SerialWheelCycle, SerialWheelParams
+from rwdither.drivers.nsp_wheel import BITS_PER_BYTE, NspTransport, SerialWheelCycle, SerialWheelParams
 from rwdither.fsw.clock import Clock
 from rwdither.fsw.config import ConfigError, integer, text
 from rwdither.fsw.interfaces import SampleStatus, TachFormat, TachSample, TorqueSample, WheelCommand
@@ -431,23 +431,7 @@ class NrwaT6Wheel(SerialWheelCycle):
     def _where(self) -> str:
         return f"NRWA-T6 {self.params.address:#04x} on {self.params.port}"
 
-    def _open(self) -> None:
-        try:
-            if self._transport is None:
-                self._transport = SerialTransport(self.params.port, self.params.baudrate)
-        except Exception as e:  # noqa: BLE001 - serial raises SerialException, OSError, ValueError
-            self.counters["io_errors"] += 1
-            raise DriverError(f"{self._where()}: cannot open the port: {e}") from e
-        try:
-            self._boot()
-        except DriverError:
-            self._close_transport()
-            raise
-        self._fault = None
-        self.fault_detail = None
-        self._consecutive = 0
-        self._heard_in_run = False
-        self._last_rx_s = self.clock.now_s()
+    def _opened(self) -> None:
         log.info("%s: CURRENT mode", self._where())
 
     def _boot(self) -> None:
@@ -524,15 +508,6 @@ class NrwaT6Wheel(SerialWheelCycle):
             self.last_setpoint_nm = 0.0
         self._close_transport()
         self.counters["poll_slips"] = self.counters["overruns"]
-
-    def _close_transport(self) -> None:
-        if self._transport is not None:
-            try:
-                self._transport.close()
-            except Exception as e:  # noqa: BLE001
-                log.warning("NRWA-T6: close failed: %s", e)
-            if self._own_transport:
-                self._transport = None
 
     def read_drive_torque(self) -> TorqueSample | None:
         """Measured current x Kt (the wheel's Kt parameter, read at boot)."""

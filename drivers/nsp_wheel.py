@@ -191,6 +191,48 @@ class SerialWheelCycle(PeriodicDevice):
     params: Any
     max_lag_s: float
 
+    _transport: Any
+    _own_transport: bool
+
+    def _where(self) -> str:
+        raise NotImplementedError
+
+    def _boot(self) -> None:
+        raise NotImplementedError
+
+    def _opened(self) -> None:
+        """Log what the boot found (the driver's own line)."""
+
+    def _open(self) -> None:
+        """Open the port (unless a transport was given), boot the dialect (a DriverError closes the
+        port again and goes on up), start supervising from now."""
+        try:
+            if self._transport is None:
+                self._transport = SerialTransport(self.params.port, self.params.baudrate)
+        except Exception as e:  # noqa: BLE001 - serial raises SerialException, OSError, ValueError
+            self.counters["io_errors"] += 1
+            raise DriverError(f"{self._where()}: cannot open the port: {e}") from e
+        try:
+            self._boot()
+        except DriverError:
+            self._close_transport()
+            raise
+        self._fault = None
+        self.fault_detail = None
+        self._consecutive = 0
+        self._heard_in_run = False
+        self._last_rx_s = self.clock.now_s()
+        self._opened()
+
+    def _close_transport(self) -> None:
+        if self._transport is not None:
+            try:
+                self._transport.close()
+            except Exception as e:  # noqa: BLE001
+                log.warning("%s: close failed: %s", self._where(), e)
+            if self._own_transport:
+                self._transport = None
+
     def _cycle_inner(self, t_s: float) -> None:
         raise NotImplementedError
 
@@ -319,25 +361,11 @@ class NspWheel(SerialWheelCycle):
     # ---------------------------------------------------------------------------------------
     # WheelBackend
     # ---------------------------------------------------------------------------------------
-    def _open(self) -> None:
-        """NSW-001: open the port, PING, INIT, read + clear errors, torque mode at 0 N-m."""
-        try:
-            if self._transport is None:
-                self._transport = SerialTransport(self.params.port, self.params.baudrate)
-        except Exception as e:  # noqa: BLE001 - serial raises SerialException, OSError, ValueError
-            self.counters["io_errors"] += 1
-            raise DriverError(f"NSP wheel {self.params.address:#04x}: cannot open {self.params.port!r}: {e}") from e
-        try:
-            self._boot()
-        except DriverError:
-            self._close_transport()
-            raise
-        self._fault = None
-        self.fault_detail = None
-        self._consecutive = 0
-        self._heard_in_run = False
-        self._last_rx_s = self.clock.now_s()
-        log.info("NSP wheel %#04x on %s: torque mode", self.params.address, self.params.port)
+    def _where(self) -> str:
+        return f"NSP wheel {self.params.address:#04x} on {self.params.port}"
+
+    def _opened(self) -> None:
+        log.info("%s: torque mode", self._where())
 
     def _boot(self) -> None:
         # Boot is not time-critical: allow a wheel that is still coming up ten reply timeouts
@@ -375,15 +403,6 @@ class NspWheel(SerialWheelCycle):
             self.last_setpoint_nm = 0.0
         self._close_transport()
         self.counters["poll_slips"] = self.counters["overruns"]
-
-    def _close_transport(self) -> None:
-        if self._transport is not None:
-            try:
-                self._transport.close()
-            except Exception as e:  # noqa: BLE001
-                log.warning("NSP wheel: close failed: %s", e)
-            if self._own_transport:
-                self._transport = None
 
     def read_drive_torque(self) -> TorqueSample | None:
         """Motor torque from telemetry current x ``torque_per_amp_nm_a``; None if the table maps none."""

@@ -50,7 +50,7 @@ from typing import Any
 import numpy as np
 from rwdither.drivers.base import DriverError
 from rwdither.drivers.nsp import POLL_BIT, NspDecoder, Packet, encode_packet
-from rwdither.drivers.nsp_wheel import NspTransport, SerialTransport, SerialWheelCycle
+from rwdither.drivers.nsp_wheel import NspTransport, SerialWheelCycle
 from rwdither.fsw.clock import Clock
 from rwdither.fsw.config import ConfigError, build_table, integer, num, text
 from rwdither.fsw.interfaces import SampleStatus, TachFormat, TachSample, TorqueSample, WheelCommand
@@ -311,23 +311,7 @@ class Rw412Wheel(SerialWheelCycle):
     def _where(self) -> str:
         return f"RW4-12 wheel {self.params.address:#04x} on {self.params.port}"
 
-    def _open(self) -> None:
-        try:
-            if self._transport is None:
-                self._transport = SerialTransport(self.params.port, self.params.baudrate)
-        except Exception as e:  # noqa: BLE001 - serial raises SerialException, OSError, ValueError
-            self.counters["io_errors"] += 1
-            raise DriverError(f"{self._where()}: cannot open the port: {e}") from e
-        try:
-            self._boot()
-        except DriverError:
-            self._close_transport()
-            raise
-        self._fault = None
-        self.fault_detail = None
-        self._consecutive = 0
-        self._heard_in_run = False
-        self._last_rx_s = self.clock.now_s()
+    def _opened(self) -> None:
         log.info("%s: %r, inertia %.4g kg m^2, torque mode", self._where(), self.identity, self.inertia_kg_m2)
 
     def _boot(self) -> None:
@@ -394,15 +378,6 @@ class Rw412Wheel(SerialWheelCycle):
             self.last_setpoint_nm = 0.0
         self._close_transport()
         self.counters["poll_slips"] = self.counters["overruns"]
-
-    def _close_transport(self) -> None:
-        if self._transport is not None:
-            try:
-                self._transport.close()
-            except Exception as e:  # noqa: BLE001
-                log.warning("RW4-12 wheel: close failed: %s", e)
-            if self._own_transport:
-                self._transport = None
 
     def read_drive_torque(self) -> TorqueSample | None:
         """Motor torque = measured current x ``torque_per_amp_nm_a`` (None when the current is not read)."""
