@@ -274,6 +274,33 @@ _MISSED_BEFORE_NO_WAIT = 3
 _MISSED_WAIT_S = 0.25            # lockstep wait bound after an unanswered cycle
 
 
+def close_master_bus(dev: Any) -> None:
+    """Release a CANopen master's bus (CanopenWheel, drivers.oresat_wheel.OresatWheel): the notifier
+    stopped, the node's handlers back and the node removed from the network, the raw CAN log
+    closed, the bus shut down unless it was the caller's."""
+    net, dev._network = dev._network, None
+    if net is not None:
+        if net.notifier is not None:
+            net.notifier.stop(canopen.Network.NOTIFIER_SHUTDOWN_TIMEOUT)   # stops the log too
+        # RemoteNode.remove_network unsubscribes the handlers _open() took off.
+        nid = dev.params.node_id
+        net.subscribe(C.COB_HEARTBEAT + nid, dev.node.nmt.on_heartbeat)
+        net.subscribe(C.COB_EMCY + nid, dev.node.emcy.on_emcy)
+        try:
+            del net[nid]
+        except (KeyError, ValueError):
+            pass
+    if dev._can_log is not None:
+        dev._can_log.stop()
+        dev._can_log = None
+    if dev._bus is not None and dev._bus is not dev._bus_in:
+        try:
+            dev._bus.shutdown()
+        except Exception as e:       # closing a dead adapter
+            log.debug("bus shutdown: %s", e)
+    dev._bus = None
+
+
 class CanopenWheel(DriveReceiver, PeriodicDevice):
     """A CiA 402 torque drive as a ``drivers.base.WheelBackend``, on ``drivers.base.PeriodicDevice``:
     ``_open`` boots the drive, ``_cycle`` is one SYNC cycle, ``_close`` zeroes torque and disables;
@@ -919,24 +946,4 @@ class CanopenWheel(DriveReceiver, PeriodicDevice):
 
     # ----------------------------------------------------------------------------------------
     def _close_bus(self) -> None:
-        net, self._network = self._network, None
-        if net is not None:
-            if net.notifier is not None:
-                net.notifier.stop(canopen.Network.NOTIFIER_SHUTDOWN_TIMEOUT)   # stops the log too
-            # RemoteNode.remove_network unsubscribes the handlers _open() took off.
-            nid = self.params.node_id
-            net.subscribe(C.COB_HEARTBEAT + nid, self.node.nmt.on_heartbeat)
-            net.subscribe(C.COB_EMCY + nid, self.node.emcy.on_emcy)
-            try:
-                del net[nid]
-            except (KeyError, ValueError):
-                pass
-        if self._can_log is not None:
-            self._can_log.stop()
-            self._can_log = None
-        if self._bus is not None and self._bus is not self._bus_in:
-            try:
-                self._bus.shutdown()
-            except Exception as e:       # closing a dead adapter
-                log.debug("bus shutdown: %s", e)
-        self._bus = None
+        close_master_bus(self)

@@ -50,7 +50,14 @@ from canopen.sdo import SdoAbortedError, SdoCommunicationError
 from rwdither.drivers import cia402 as C
 from rwdither.drivers.base import DriverError, PeriodicDevice
 from rwdither.drivers.can_decoder import _Density, open_can_bus
-from rwdither.drivers.canopen_wheel import DEFAULT_CAN, CanBusParams, _ClockStamp, _LockedLogger, _MasterNetwork
+from rwdither.drivers.canopen_wheel import (
+    DEFAULT_CAN,
+    CanBusParams,
+    _ClockStamp,
+    _LockedLogger,
+    _MasterNetwork,
+    close_master_bus,
+)
 from rwdither.fsw.clock import Clock
 from rwdither.fsw.config import build_table
 from rwdither.fsw.interfaces import SampleStatus, TachFormat, TachSample, TorqueSample, WheelCommand
@@ -483,26 +490,7 @@ class OresatWheel(PeriodicDevice):
         net.connect()
 
     def _close_bus(self) -> None:
-        net, self._network = self._network, None
-        if net is not None:
-            if net.notifier is not None:
-                net.notifier.stop(canopen.Network.NOTIFIER_SHUTDOWN_TIMEOUT)
-            nid = self.params.node_id
-            net.subscribe(C.COB_HEARTBEAT + nid, self.node.nmt.on_heartbeat)
-            net.subscribe(C.COB_EMCY + nid, self.node.emcy.on_emcy)
-            try:
-                del net[nid]
-            except (KeyError, ValueError):
-                pass
-        if self._can_log is not None:
-            self._can_log.stop()
-            self._can_log = None
-        if self._bus is not None and self._bus is not self._bus_in:
-            try:
-                self._bus.shutdown()
-            except Exception as e:       # a dead adapter
-                log.debug("bus shutdown: %s", e)
-        self._bus = None
+        close_master_bus(self)
 
     # ------------------------------------------------------------------------------------ SDO
     def _sdo_read(self, index: int, sub: int, fmt: str) -> Any:
