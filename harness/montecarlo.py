@@ -16,6 +16,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import functools
+import logging
 import math
 import re
 import zlib
@@ -478,8 +479,13 @@ class LocalDask:
         if self.scheduler:
             self.client = connect(self.scheduler)
         else:
+            # silence_logs: the cluster's own processes log only CRITICAL. A run's errors come back to
+            # the client as the task's exception; what a worker logged was its shutdown racing the
+            # scheduler's after a stop (a "failed to communicate with scheduler during heartbeat"
+            # traceback on stderr after Ctrl-C or SIGTERM)
             self.cluster = LocalCluster(n_workers=self.workers, processes=True, threads_per_worker=1,
-                                        host="127.0.0.1", dashboard_address=None)
+                                        host="127.0.0.1", dashboard_address=None,
+                                        silence_logs=logging.CRITICAL)
             self.client = Client(self.cluster)
         return self.client
 
