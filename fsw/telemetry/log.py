@@ -22,7 +22,10 @@ other column is numeric. Non-finite floats are refused by the writer and by the 
 
 Crash safety (TLM-LOG-001): each row is encoded completely in memory and handed to the kernel with
 one ``os.write`` call, so after the writing process is killed (even by SIGKILL) the file holds
-every row whose write returned plus at most one torn last line (the write in progress). The
+every row whose write returned plus at most one torn last line (the write in progress). A block
+of rows encoded beforehand (``write_encoded``, e.g. from ``ground.encode.encode_rows``) goes with
+one ``os.write`` too, so a kill leaves every block whose write returned plus at most one torn last
+line (the block in progress may have reached the file in part). The
 kernel keeps written data across a process kill; ``fsync`` every ``fsync_every`` rows and on
 close bounds what a power loss can take. ``ground.logs.read_log`` returns every complete record and
 reports the torn last line (``truncated``, ``warnings``) instead of failing.
@@ -289,6 +292,41 @@ class TelemetryLogWriter:
     def write(self, record: Mapping[str, Any]) -> None:
         """Validate and append one record (whole row, one write call)."""
         self._append(self.encode, record)
+
+    def write_encoded(self, data: bytes, n_rows: int) -> None:
+        """Append ``n_rows`` complete rows already encoded (``ground.encode.encode_rows``, or
+        ``encode_row`` joined) with one write: ``records`` grows by ``n_rows``; one ``fsync`` (at
+        most) when the rows since the last reach ``fsync_every``.
+
+        ``data`` must end with ``\\n`` and hold exactly ``n_rows`` lines (and, in a log without
+        text columns, ``n_rows * (columns - 1)`` commas), else ``ValueError``, counted as
+        ``rejected``, and nothing is written. ``b""`` with ``n_rows == 0`` writes nothing.
+        """
+        if self._fd is None:
+            raise ValueError(f"{self.path}: log is closed")
+        problem = None
+        if not isinstance(data, (bytes, bytearray)):
+            problem = f"data must be bytes, got {type(data).__name__}"
+        elif isinstance(n_rows, bool) or not isinstance(n_rows, int) or n_rows < 0:
+            problem = f"n_rows must be an integer >= 0, got {n_rows!r}"
+        elif not data:
+            problem = None if n_rows == 0 else f"no data for {n_rows} rows"
+        elif not data.endswith(b"\n"):
+            problem = "the block does not end with a line end (a torn last row)"
+        elif (lines := data.count(b"\n")) != n_rows:
+            problem = f"the block holds {lines} lines, not the {n_rows} rows given"
+        elif not self.text_columns and data.count(b",") != n_rows * (len(self.columns) - 1):
+            problem = f"the block's rows do not hold {len(self.columns)} fields each"
+        if problem is not None:
+            self.counters["rejected"] += 1
+            raise ValueError(f"log block: {problem}")
+        if n_rows == 0:
+            return
+        self._write_bytes(bytes(data))
+        self.counters["records"] += n_rows
+        self._since_sync += n_rows
+        if self._since_sync >= self.fsync_every:
+            self._fsync()
 
     def _append(self, encode: Any, values: Any) -> None:
         if self._fd is None:
