@@ -44,8 +44,8 @@ _INT64_MAX = 2 ** 63 - 1
 _FEW_DISTINCT = 32
 #: a column (or a run of columns) with more than 1/_GROUP_SHARE of its rows distinct is formatted row by row
 _GROUP_SHARE = 8
-#: rows of a column sampled first: more than half of them distinct -> the column is taken as all distinct
-_SAMPLE = 512
+#: rows of a column sampled first: more than 3/4 of them distinct -> the column is taken as mostly distinct
+_SAMPLE = 64
 _STR = pa.large_string()
 _COMMA = pa.scalar(",", _STR)
 _NEWLINE = pa.scalar("\n", _STR)
@@ -117,8 +117,8 @@ def _arrow_repr(v: np.ndarray) -> pa.Array:
     special = integral | small | one_digit | big
     if not special.any():
         return s
-    sel = pa.array(special)
-    t = s.filter(sel)  # the special entries only; each class is rewritten within them
+    every = bool(special.all())
+    t = s if every else s.filter(pa.array(special))  # the special entries only; each class is rewritten there
     t = _fix(t, integral[special], lambda x: pc.binary_join_element_wise(x, _POINT0, _EMPTY))
     e5 = (a >= 1e-5) & (a < 1e-4)
     t = _fix(t, e5[special], lambda x: pc.replace_substring(pc.replace_substring_regex(
@@ -129,7 +129,12 @@ def _arrow_repr(v: np.ndarray) -> pa.Array:
     t = _fix(t, one_digit[special], lambda x: pc.replace_substring(x, "e-", "e-0"))
     if big.any():  # rare in a log: repr itself
         t = _fix(t, big[special], lambda x: pa.array([repr(y) for y in v[big].tolist()], _STR))
-    return pc.replace_with_mask(s, sel, t)
+    if every:
+        return t
+    # put the rewritten entries back: a take from [s, t] (cheaper than replace_with_mask)
+    index = np.arange(len(v))
+    index[special] = len(v) + np.arange(len(t))
+    return pc.take(pa.concat_arrays([s, t]), pa.array(index))
 
 
 def _arrow_str(v: np.ndarray) -> pa.Array:
@@ -229,7 +234,7 @@ def _parts(cols: list[np.ndarray], kinds: list[bool]) -> tuple[list[pa.Array | p
         if (keys == keys[0]).all():
             strs = [_py_format(integer)(col[0].item())]
         else:
-            distinct = n >= 2 * _SAMPLE and pc.count_distinct(pa.array(keys[:_SAMPLE])).as_py() > _SAMPLE // 2
+            distinct = n >= 4 * _SAMPLE and len(set(keys[:_SAMPLE].tolist())) > _SAMPLE * 3 // 4
             enc = None if distinct else pc.dictionary_encode(pa.array(keys))
             if enc is None or len(enc.dictionary) > limit:  # mostly distinct: format the column itself
                 if group.members:

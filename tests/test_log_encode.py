@@ -83,14 +83,15 @@ def test_hand_picked_values_match_encode_row(writers):
 
 def test_every_layout_class_and_column_shape_match_encode_row(writers):
     """The probe values (every decimal exponent, both signs, class edges, subnormals) as a
-    mostly-distinct column, and columns of 1, 2, 32, 33, 64 and 600 distinct values (repr'd
-    uniques, Arrow-formatted uniques, a run of columns whose combinations overflow a group)."""
+    mostly-distinct column, a column of values all in one class Arrow writes otherwise, and columns
+    of 1, 2, 32, 33, 64 and 600 distinct values (repr'd uniques, Arrow-formatted uniques, a run of
+    columns whose combinations overflow a group)."""
     v = encode._probe_values()
     rng = np.random.default_rng(7)
     n = len(v)
     pool = rng.permutation(v)
-    cols: list[np.ndarray] = [v]
-    integer = [False]
+    cols: list[np.ndarray] = [v, rng.uniform(1e-9, 9.9e-7, n) * rng.choice([-1.0, 1.0], n)]  # every value rewritten
+    integer = [False, False]
     for k in (1, 2, 32, 33, 64, 600):
         cols.append(pool[rng.integers(0, k, n)])
         integer.append(False)
