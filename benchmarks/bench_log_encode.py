@@ -11,8 +11,9 @@ otherwise). Timed, median of ``--repeat`` runs each, side by side, writing into 
 (a) ``rows``: ``TelemetryLogWriter.write_row`` per row (``encode_row`` + one ``os.write`` a row);
 (b) ``arrays``: ``ground.encode.encode_rows`` + one ``write_encoded``.
 
-Also the encoding alone (``encode_row`` joined against ``encode_rows``, no file), the ratio, and
-whether the two files are byte-identical (exit 1 if not). ``--json`` prints the figures as JSON.
+Also the encoding alone (``encode_row`` joined against ``encode_rows``, no file), one block's
+``write_encoded`` without its fsync (the page-cache write), the ratios, and whether the two files
+are byte-identical (exit 1 if not). ``--json`` prints the figures as JSON.
 """
 from __future__ import annotations
 
@@ -83,9 +84,11 @@ def main(argv: list[str] | None = None) -> int:
             with TelemetryLogWriter(b_path, meta, columns, overwrite=True) as w:
                 w.write_encoded(encode.encode_rows(arrays, integer), len(rows))
 
-        w0 = TelemetryLogWriter(Path(d) / "enc.log.csv", meta, columns)
+        w0 = TelemetryLogWriter(Path(d) / "enc.log.csv", meta, columns, fsync_every=1 << 40)
         enc_rows_s = median_s(lambda: b"".join(w0.encode_row(r) for r in rows), args.repeat)
         enc_arrays_s = median_s(lambda: encode.encode_rows(arrays, integer), args.repeat)
+        block = encode.encode_rows(arrays, integer)
+        os_write_s = median_s(lambda: w0.write_encoded(block, len(rows)), args.repeat)  # no fsync
         w0.close()
         rows_s = median_s(write_rows, args.repeat)
         arrays_write_s = median_s(write_arrays, args.repeat)
@@ -102,6 +105,7 @@ def main(argv: list[str] | None = None) -> int:
         "write_rows_ms": round(rows_s * 1e3, 2),
         "write_arrays_ms": round(arrays_write_s * 1e3, 2),
         "write_ratio": round(rows_s / arrays_write_s, 2),
+        "write_encoded_without_fsync_ms": round(os_write_s * 1e3, 2),
         "arrow_path": encode._arrow_exact(),
         "byte_identical": identical,
     }
@@ -117,6 +121,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  log written  rows (write_row)         {fig['write_rows_ms']:8.1f} ms")
         print(f"               arrays (write_encoded)   {fig['write_arrays_ms']:8.1f} ms"
               f"   ratio {fig['write_ratio']:.1f}x")
+        print(f"  of which the block's os.write (no fsync) {fig['write_encoded_without_fsync_ms']:5.1f} ms;"
+              f" the rest is open, header, fsyncs, close")
         print(f"  Arrow path: {fig['arrow_path']}; files byte-identical: {identical}")
     return 0 if identical else 1
 
