@@ -10,8 +10,9 @@ How it is fast and still exact:
 
 - Most columns of a simulation log repeat few distinct values (counts, signs, statuses, flags,
   dither constants, zeros). A constant column is formatted once; a column of few distinct values is
-  formatted once per distinct value (``np.unique`` on the bit patterns, so ``-0.0`` and ``0.0``
-  stay two strings) and mapped back with Arrow's ``take``.
+  formatted once per distinct value (Arrow's ``dictionary_encode`` of the bit patterns, so ``-0.0``
+  and ``0.0`` stay two strings), and a run of adjacent such columns once per distinct combination
+  (``a,b,c``, one field of the row), mapped back with Arrow's ``take``.
 - The other values are formatted by Arrow's cast to string (shortest round-trip digits, the same
   digits as Python's ``repr``) and brought to ``repr``'s layout class by class: Arrow writes
   positional notation for decimal exponents -6..9 and ``1e-7``-style exponents, ``repr`` writes
