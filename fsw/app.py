@@ -35,14 +35,14 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+from rwdither.fsw import cycle as cy
 from rwdither.fsw import events as ev
 from rwdither.fsw.config import CompensationParams, ControllerParams, VehicleParams, short_repr
 from rwdither.fsw.control import adaptive as adp
-from rwdither.fsw.control.attitude import AttitudeGains, AttitudeState, allocate, attitude_step
-from rwdither.fsw.control.compensation import CompState, compensation_step
-from rwdither.fsw.control.limiter import limit_torque
+from rwdither.fsw.control.attitude import AttitudeGains, AttitudeState
+from rwdither.fsw.control.compensation import CompState
 from rwdither.fsw.errors import ExitCode, RwditherError
-from rwdither.fsw.health.validator import SEQ_MAX, ValidatorState, Verdict, as_int, seq_advanced, validate_tach
+from rwdither.fsw.health.validator import SEQ_MAX, ValidatorState, Verdict, as_int, plain_tach
 from rwdither.fsw.health.validator import as_finite_float as _finite
 from rwdither.fsw.interfaces import CycleInputs, CycleOutputs, Mode, SampleStatus, TachFormat, WheelCommand, WheelStatus
 from rwdither.fsw.telemetry.channels import output_columns, record_columns  # noqa: F401 (re-exported)
@@ -156,38 +156,111 @@ class FlightSoftware:
     ``tables`` holds the validated configuration it flies; the state it carries between cycles is
     exactly what ``snapshot()`` returns and ``restore()`` takes (a warm start handed from one backend
     to another is logged with it, so a replay starts where the flight code started).
+
+    The cycle's arithmetic is ``fsw.cycle.vehicle_cycle`` on plain numbers (the one source the
+    compiled populations run too); this class makes any input plain (type checks, the events of
+    inputs it cannot take), keeps the state list ``S`` and turns the outputs and events into messages.
     """
 
     def __init__(self, tables: FlightTables, n_wheels: int = 3, mode: Mode = Mode.CONTROL) -> None:
         self.tables = tables
         self.n = n_wheels
-        self.mode = mode
         c = tables.controller
         self.period_s = 1.0 / c.rate_hz
+        gains = None
         if tables.vehicle is not None:
-            self.gains = AttitudeGains.from_bandwidth(tables.vehicle.inertia_kg_m2, c.bandwidth_rad_s,
-                                                      c.damping_ratio, c.integral_time_s)
-        self.att_state = AttitudeState()
-        self.comp_state = [CompState() for _ in range(n_wheels)]
-        self.val_state = [ValidatorState() for _ in range(n_wheels)]
-        self.last_verdict = [Verdict.OK] * n_wheels
-        self.last_att_seq: int | None = None
-        self.last_t_s = 0.0                 # the last finite cycle time (stands in for a non-finite one)
-        self.cycle = 0
-        self.tach_rejects = 0
-        self.clamps = 0
-        self.events = ev.EventLog()
-        self._tach_bias = 0.5 * tables.tach.lsb_rad_s if tables.tach.quantization == "truncate" else 0.0
+            gains = self.gains = AttitudeGains.from_bandwidth(tables.vehicle.inertia_kg_m2, c.bandwidth_rad_s,
+                                                              c.damping_ratio, c.integral_time_s)
         comp = tables.compensation
         a = comp.adaptive
         # the in-flight friction estimator (fsw.control.adaptive), one per compensated wheel
         self.adapt_prior = (adp.make_prior(a, comp, tables.wheel_inertia_kg_m2, tables.tach.lsb_rad_s,
                                            tables.tach.quantization == "truncate", self.period_s)
                             if a.enabled else None)
-        self.adapt_state = [adp.initial_state(self.adapt_prior) for _ in range(n_wheels)] \
-            if self.adapt_prior is not None else []
-        self._adapt_delay = c.command_delay == "one_cycle"
-        self._fixed_ff = (comp.coulomb_nm, comp.viscous_nm_s_rad, 0.0, 0.0, 0)
+        self.P = cy.params(tables, n_wheels, gains)
+        self.S = self.initial_state_list()
+        self.S[cy.S_MODE] = int(mode)
+        self.events = ev.EventLog()
+        self._I = [0.0] * cy.input_len(n_wheels)
+        self._O = [0.0] * cy.output_len(n_wheels)
+        self._E = [0.0] * (cy.EV_LEN * cy.event_capacity(n_wheels))
+        self._reasons: list = [None] * n_wheels      # a rejected request's reason, per wheel (events)
+
+    def initial_state_list(self) -> list:
+        """The state ``S`` of a flight code that has flown no cycle (``fsw.cycle`` layout)."""
+        s: list = [int(Mode.CONTROL), 0, 0, 0, -1, 0.0, 0.0, 0.0, 0.0]
+        prior = self.adapt_prior if self.adapt_prior is not None else adp.make_prior(
+            self.tables.compensation.adaptive, self.tables.compensation, self.tables.wheel_inertia_kg_m2,
+            self.tables.tach.lsb_rad_s, self.tables.tach.quantization == "truncate", self.period_s)
+        for _ in range(self.n):
+            s += list(CompState()) + [-1, 0] + list(adp.initial_state(prior))
+        return s
+
+    # --- the state, by name (views of S) -----------------------------------------------------------
+    @property
+    def mode(self) -> Mode:
+        return Mode(self.S[cy.S_MODE])
+
+    @mode.setter
+    def mode(self, m: Mode) -> None:
+        self.S[cy.S_MODE] = int(m)
+
+    @property
+    def cycle(self) -> int:
+        return self.S[cy.S_CYCLE]
+
+    @property
+    def tach_rejects(self) -> int:
+        return self.S[cy.S_TACH_REJECTS]
+
+    @property
+    def clamps(self) -> int:
+        return self.S[cy.S_CLAMPS]
+
+    @property
+    def last_t_s(self) -> float:
+        """The last finite cycle time (stands in for a non-finite one)."""
+        return self.S[cy.S_LAST_T]
+
+    @property
+    def last_att_seq(self) -> int | None:
+        q = self.S[cy.S_LAST_ATT_SEQ]
+        return None if q < 0 else q
+
+    @property
+    def att_state(self) -> AttitudeState:
+        return AttitudeState(tuple(self.S[cy.S_INT:cy.S_INT + 3]))
+
+    def _wheel(self, i: int) -> int:
+        return cy.S_WHEELS + i * cy.W_LEN
+
+    @property
+    def comp_state(self) -> list[CompState]:
+        return [_tn(CompState, self.S[self._wheel(i) + cy.W_COMP:self._wheel(i) + cy.W_COMP + 7]) for i in range(self.n)]
+
+    @property
+    def val_state(self) -> list[ValidatorState]:
+        return [ValidatorState(self._seq_or_none(self.S[self._wheel(i) + cy.W_VAL_SEQ])) for i in range(self.n)]
+
+    @staticmethod
+    def _seq_or_none(q: int) -> int | None:
+        return None if q < 0 else q
+
+    @property
+    def last_verdict(self) -> list[Verdict]:
+        return [Verdict(self.S[self._wheel(i) + cy.W_VERDICT]) for i in range(self.n)]
+
+    @property
+    def adapt_state(self) -> list[adp.AdaptState]:
+        """Each wheel's estimator state (empty without ``compensation.adaptive``)."""
+        if self.adapt_prior is None:
+            return []
+        return [_tn(adp.AdaptState, self.S[self._wheel(i) + cy.W_ADAPT:self._wheel(i) + cy.W_ADAPT + adp.N_AS])
+                for i in range(self.n)]
+
+    def forget_seq(self, i: int) -> None:
+        """Wheel ``i``'s tach becomes a new source: the validator takes any first sequence number."""
+        self.S[self._wheel(i) + cy.W_VAL_SEQ] = -1
 
     def set_mode(self, t_s: float, mode: Mode, why: str) -> None:
         if mode != self.mode:
@@ -198,16 +271,18 @@ class FlightSoftware:
     def snapshot(self) -> dict:
         """The state carried between cycles as plain JSON values (floats round-trip exactly); with
         ``compensation.adaptive`` on, ``adapt`` holds each wheel's estimator state."""
-        snap = {"mode": int(self.mode), "cycle": self.cycle, "tach_rejects": self.tach_rejects,
-                "clamps": self.clamps, "last_att_seq": self.last_att_seq,
-                "att_integral_rad_s": list(self.att_state.integral_rad_s),
-                "comp": [list(st) for st in self.comp_state],
-                "val_last_seq": [st.last_seq for st in self.val_state],
-                "last_verdict": [int(v) for v in self.last_verdict],
+        S = self.S
+        snap = {"mode": int(S[cy.S_MODE]), "cycle": S[cy.S_CYCLE], "tach_rejects": S[cy.S_TACH_REJECTS],
+                "clamps": S[cy.S_CLAMPS], "last_att_seq": self.last_att_seq,
+                "att_integral_rad_s": list(S[cy.S_INT:cy.S_INT + 3]),
+                "comp": [S[self._wheel(i) + cy.W_COMP:self._wheel(i) + cy.W_COMP + 7] for i in range(self.n)],
+                "val_last_seq": [self._seq_or_none(S[self._wheel(i) + cy.W_VAL_SEQ]) for i in range(self.n)],
+                "last_verdict": [int(S[self._wheel(i) + cy.W_VERDICT]) for i in range(self.n)],
                 "event_counts": {str(k): v for k, v in self.events.counts.items()},
-                "events_total": self.events.total, "last_t_s": self.last_t_s}
+                "events_total": self.events.total, "last_t_s": S[cy.S_LAST_T]}
         if self.adapt_prior is not None:
-            snap["adapt"] = [list(st) for st in self.adapt_state]
+            snap["adapt"] = [S[self._wheel(i) + cy.W_ADAPT:self._wheel(i) + cy.W_ADAPT + adp.N_AS]
+                             for i in range(self.n)]
         return snap
 
     def _restore_adapt(self, state: dict) -> list:
@@ -253,7 +328,7 @@ class FlightSoftware:
                 _st_int(c[0], f"{key}.last_tach_sign", -1, 1), _st_int(c[1], f"{key}.last_sign", -1, 1),
                 _st_bool(c[2], f"{key}.in_window"),
                 *(_st_float(v, f"{key}.{k}") for k, v in zip(CompState._fields[3:], c[3:], strict=True))))
-        val = [ValidatorState(_st_int(v, f"val_last_seq[{i}]", 0, SEQ_MAX, none=True))
+        val = [_st_int(v, f"val_last_seq[{i}]", 0, SEQ_MAX, none=True)
                for i, v in enumerate(_st_list(state, "val_last_seq", n))]
         verdicts = [_st_enum(v, f"last_verdict[{i}]", Verdict)
                     for i, v in enumerate(_st_list(state, "last_verdict", n))]
@@ -263,7 +338,7 @@ class FlightSoftware:
         clamps = _st_int(_st_get(state, "clamps"), "clamps", 0, _INT64_MAX)
         last_att_seq = _st_int(_st_get(state, "last_att_seq"), "last_att_seq", 0, SEQ_MAX, none=True)
         integral = _st_list(state, "att_integral_rad_s", 3, "component")
-        att = AttitudeState(tuple(_st_float(v, f"att_integral_rad_s[{i}]") for i, v in enumerate(integral)))
+        att = [_st_float(v, f"att_integral_rad_s[{i}]") for i, v in enumerate(integral)]
         counts_raw = _st_get(state, "event_counts")
         if not isinstance(counts_raw, dict):
             raise StateError(f"{_NO_RESTORE}: 'event_counts': not an object of event id -> count, "
@@ -280,12 +355,14 @@ class FlightSoftware:
         last_t_s = _st_float(state["last_t_s"], "last_t_s") if "last_t_s" in state else 0.0
         adapt = self._restore_adapt(state)
         # every field checked: take them over
-        self.adapt_state = adapt
-        self.mode, self.cycle, self.tach_rejects, self.clamps = mode, cycle, tach_rejects, clamps
-        self.last_att_seq, self.att_state, self.comp_state, self.val_state = last_att_seq, att, comp, val
-        self.last_verdict = verdicts
+        s = [int(mode), cycle, tach_rejects, clamps, -1 if last_att_seq is None else last_att_seq, last_t_s, *att]
+        kept = self.initial_state_list()
+        for i in range(n):
+            w = self._wheel(i)
+            a = list(adapt[i]) if adapt else kept[w + cy.W_ADAPT:w + cy.W_LEN]
+            s += list(comp[i]) + [-1 if val[i] is None else val[i], int(verdicts[i])] + a
+        self.S = s
         self.events.counts, self.events.total = counts, total
-        self.last_t_s = last_t_s
 
     # --- the cycle ---------------------------------------------------------------------------
     def step(self, inputs: CycleInputs) -> CycleOutputs:
@@ -296,20 +373,111 @@ class FlightSoftware:
             t = _finite(t_s)
             time_ok = t is not None
             if t is None:
-                t = self.last_t_s
+                t = self.S[cy.S_LAST_T]
                 self.events.emit(t, ev.INPUT_REJECTED, what="cycle time", reason=f"{t_s!r}",
                                  action="every sample of the cycle rejected")
             t_s = t
-        self.last_t_s = t_s
         if inputs.drive_faults:
             self._supervise(t_s, inputs.drive_faults)
-        rates, valid, signs, verdicts = self._read_tachs(t_s, inputs.tachs, time_ok)
-        requests, err = self._attitude(t_s, inputs, rates, time_ok)
-        cmds, wheels = self._wheels(t_s, requests, rates, valid, signs, verdicts)
-        out = _tn(CycleOutputs, (self.cycle, cmds, wheels, int(self.mode), err, self.tach_rejects, self.clamps,
-                                 self.events.total))
-        self.cycle += 1
-        return out
+        IN = self._I
+        IN[cy.I_T] = t_s
+        IN[cy.I_TIME_OK] = time_ok
+        self._plain_tachs(IN, inputs.tachs, t_s)
+        self._plain_attitude(IN, inputs.att, t_s, time_ok)
+        request_nm = inputs.request_nm
+        if request_nm is not None:
+            self._plain_requests(IN, request_nm)
+        else:
+            IN[cy.I_REQ] = False
+        ne = cy.vehicle_cycle(self.S, self.P, IN, self._O, self._E)
+        if ne:
+            self._events(t_s, ne)
+        OUT = self._O
+        n = self.n
+        if n == 3:
+            cmds = (_tn(WheelCommand, OUT[7:15]), _tn(WheelCommand, OUT[36:44]), _tn(WheelCommand, OUT[65:73]))
+            wheels = (_tn(WheelStatus, OUT[15:36]), _tn(WheelStatus, OUT[44:65]), _tn(WheelStatus, OUT[73:94]))
+        else:
+            a = cy.O_WHEELS
+            cmds = tuple(_tn(WheelCommand, OUT[a + i * cy.OW_LEN:a + i * cy.OW_LEN + cy.N_CMD]) for i in range(n))
+            wheels = tuple(_tn(WheelStatus, OUT[a + i * cy.OW_LEN + cy.OW_STATUS:a + (i + 1) * cy.OW_LEN])
+                           for i in range(n))
+        return _tn(CycleOutputs, (OUT[cy.O_CYCLE], cmds, wheels, OUT[cy.O_MODE], (OUT[2], OUT[3], OUT[4]),
+                                  OUT[cy.O_TACH_REJECTS], OUT[cy.O_CLAMPS], self.events.total))
+
+    def _plain_tachs(self, IN: list, tachs, t_s: float) -> None:
+        """Each wheel's tach sample into ``IN`` as ``validator.plain_tach`` makes it."""
+        n = self.n
+        if tachs is None:
+            tachs = ()
+        ntach = len(tachs)
+        timeout_s = self.tables.controller.tach_timeout_s
+        b = cy.I_WHEELS
+        S = self.S
+        for i in range(n):
+            s = tachs[i] if i < ntach else None
+            if s is None:
+                IN[b] = False
+            else:
+                t, c, sg, q, st = s
+                if type(t) is float and type(c) is int and type(sg) is int and type(q) is int:
+                    IN[b:b + 6] = (True, 0 if st is _SAT_OK else (0 if st == _SAT_OK else 1), t, c, sg, q)
+                else:
+                    last = S[cy.S_WHEELS + i * cy.W_LEN + cy.W_VAL_SEQ]
+                    IN[b] = True
+                    IN[b + 1:b + 6] = plain_tach(s, None if last < 0 else last, t_s, timeout_s)
+            b += cy.IW_LEN
+
+    def _plain_attitude(self, IN: list, att, t_s: float, time_ok: bool) -> None:
+        """The attitude sample into ``IN``: its status, stamp and seq as plain numbers, and whether its
+        quaternion (4) and rate (3) are that many numbers (then as floats)."""
+        if att is None:
+            IN[cy.I_ATT] = False
+            return
+        IN[cy.I_ATT] = True
+        IN[cy.I_ATT_OK] = att.status == _SAT_OK
+        at = att.t_s
+        if type(at) is not float:
+            try:
+                fresh = time_ok and t_s - at <= self.tables.controller.tach_timeout_s
+            except (TypeError, OverflowError):
+                fresh = False
+            at = t_s if fresh else math.nan
+        IN[cy.I_ATT_T] = at
+        seq = att.seq
+        if type(seq) is not int:
+            q = as_int(seq)
+            seq = -1 if q is None else q
+        IN[cy.I_ATT_SEQ] = seq
+        q, w = att.q_bl, att.rate_rad_s
+        try:
+            if len(q) != 4 or len(w) != 3:
+                raise TypeError
+            IN[cy.I_Q:cy.I_Q + 7] = (float(q[0]), float(q[1]), float(q[2]), float(q[3]), float(w[0]), float(w[1]),
+                                    float(w[2]))
+            IN[cy.I_ATT_SHAPE] = True
+        except (TypeError, ValueError, OverflowError):
+            IN[cy.I_ATT_SHAPE] = False
+
+    def _plain_requests(self, IN: list, request_nm) -> None:
+        """An external request per wheel; a missing or non-finite one is taken as zero (and reported)."""
+        IN[cy.I_REQ] = True
+        try:
+            nr = len(request_nm)
+        except TypeError:
+            request_nm, nr = (), 0
+        b = cy.I_WHEELS
+        for i in range(self.n):
+            r = _finite(request_nm[i]) if i < nr else None
+            if r is None:
+                self._reasons[i] = "missing" if i >= nr else f"{request_nm[i]!r}"
+            IN[b + cy.IW_REQ] = 0.0 if r is None else r
+            IN[b + cy.IW_REQ_OK] = r is not None
+            b += cy.IW_LEN
+
+    def _events(self, t_s: float, ne: int) -> None:
+        """The events ``vehicle_cycle`` wrote, as messages, in order."""
+        emit_core_events(self.events, t_s, self._E, ne, self.tables.controller.torque_limit_nm, self._reasons)
 
     def _supervise(self, t_s: float, drive_faults) -> None:
         """A backend's drive-fault verdicts -> SAFE (latched)."""
@@ -318,171 +486,52 @@ class FlightSoftware:
                 self.events.emit(t_s, ev.DRIVE_FAULT, wheel=i, fault=f)
                 self.set_mode(t_s, Mode.SAFE, f"wheel {i}: {f}")
 
-    def _read_tachs(self, t_s: float, tachs, time_ok: bool = True) -> tuple[list, list, list, list]:
-        """Validate and decode each wheel's tach sample; -> rates, validity, sign bits, verdicts.
-        Without a usable cycle time (``time_ok`` False) no sample can be shown fresh: TIMEOUT."""
-        n = self.n
-        rates = [0.0] * n
-        valid = [False] * n
-        signs = [0] * n
-        verdicts = [0] * n
-        fmt, timeout_s, emit = self.tables.tach, self.tables.controller.tach_timeout_s, self.events.emit
-        if tachs is None:
-            tachs = ()
-        ntach = len(tachs)
-        for i in range(n):
-            s = tachs[i] if i < ntach else None
-            if time_ok:
-                self.val_state[i], verdict, rate = validate_tach(self.val_state[i], s, t_s, timeout_s, fmt)
-            else:
-                verdict, rate = (_TIMEOUT if s is not None else Verdict.MISSING), 0.0
-            ok = verdict is _V_OK
-            valid[i] = ok
-            rates[i] = rate
-            if not ok:
-                self.tach_rejects += 1
-                emit(t_s, ev.TACH_REJECTED, wheel=i, reason=verdict.name)
-                verdicts[i] = int(verdict)
-            else:
-                assert s is not None        # an OK verdict has a sample
-                signs[i] = s.sign
-                if self.last_verdict[i] is not _V_OK:
-                    emit(t_s, ev.TACH_RECOVERED, wheel=i)
-            self.last_verdict[i] = verdict
-        return rates, valid, signs, verdicts
 
-    def _attitude(self, t_s: float, inputs: CycleInputs, rates: list, time_ok: bool = True) -> tuple[list, tuple]:
-        """The wheels' torque requests: the attitude controller's, or an external request."""
-        n = self.n
-        tb = self.tables
-        att = inputs.att
-        att_ok = False
-        err = (0.0, 0.0, 0.0)
-        if att is not None:
-            seq = seq_advanced(att.seq, self.last_att_seq)
-            try:
-                fresh = time_ok and t_s - att.t_s <= tb.controller.tach_timeout_s    # False for NaN
-            except (TypeError, OverflowError):
-                fresh = False
-            att_ok = att.status == _SAT_OK and fresh and seq is not None and _usable_attitude(att)
-            if not att_ok:
-                self.events.emit(t_s, ev.ATT_REJECTED, reason="status/age/seq/finite")
-            if seq is not None:
-                self.last_att_seq = seq
-        request_nm = inputs.request_nm
-        if request_nm is not None:
-            requests = self._requests(t_s, request_nm)
-        elif att_ok and tb.vehicle is not None:
-            c = tb.controller
-            jw = tb.wheel_inertia_kg_m2
-            h = (jw * rates[0], jw * rates[1], jw * rates[2]) if n == 3 else \
-                tuple([jw * rates[i] for i in range(n)] + [0.0] * (3 - n))
-            self.att_state, tau, err = attitude_step(
-                self.att_state, att.q_bl, att.rate_rad_s, h, self.period_s, self.gains,
-                tb.vehicle.inertia_kg_m2, tb.vehicle.orbit_rate_rad_s, c.gyroscopic_ff, c.torque_limit_nm)
-            requests = list(allocate(tau)) if n == 3 else list(allocate(tau))[:n]
-            if not math.isfinite(sum(requests) + err[0] + err[1] + err[2]):
-                # cannot happen for inputs in range; a controller that overflows commands nothing
-                self.events.emit(t_s, ev.INPUT_REJECTED, what="attitude torque", reason="not finite",
-                                 action="torque requests zeroed")
-                requests = [r if math.isfinite(r) else 0.0 for r in requests]
-                err = (err[0] if math.isfinite(err[0]) else 0.0, err[1] if math.isfinite(err[1]) else 0.0,
-                       err[2] if math.isfinite(err[2]) else 0.0)
-        else:
-            requests = [0.0] * n
-        return requests, err
+_FROZEN_WHY = {adp.W_FROZEN_RATE: "tach below min_rate_rad_s",
+               adp.W_FROZEN_INTERVAL: "an interval not learnable: clamped, dithered, disabled, a gap or a sign change"}
 
-    def _requests(self, t_s: float, request_nm) -> list:
-        """An external request per wheel; a missing or non-finite one is taken as zero (and reported)."""
-        n = self.n
-        try:
-            nr = len(request_nm)
-        except TypeError:
-            request_nm, nr = (), 0
-        out = [0.0] * n
-        for i in range(n):
-            r = _finite(request_nm[i]) if i < nr else None
-            if r is None:
-                self.events.emit(t_s, ev.INPUT_REJECTED, what=f"wheel {i}: torque request",
-                                 reason="missing" if i >= nr else f"{request_nm[i]!r}", action="taken as zero")
-                r = 0.0
-            out[i] = r
-        return out
 
-    def _adapt_event(self, t_s: float, i: int, what: str, st: adp.AdaptState) -> None:
-        """The event of an estimator step's outcome (``adaptive.adapt_step``)."""
-        b2, d = st.coulomb_nm, st.viscous_nm_s_rad
-        emit = self.events.emit
-        if what in ("start", "resume"):
-            emit(t_s, ev.ADAPT_START, wheel=i, how="starts" if what == "start" else "resumes", b2=b2, d=d)
-        elif what == "converged":
-            s1, s2 = adp.sd(st)
-            emit(t_s, ev.ADAPT_CONVERGED, wheel=i, b2=b2, sb2=s1, d=d, sd=s2)
-        elif what == "frozen:rate":
-            emit(t_s, ev.ADAPT_FROZEN, wheel=i, why="tach below min_rate_rad_s", b2=b2, d=d)
-        elif what == "frozen:interval":
-            emit(t_s, ev.ADAPT_FROZEN, wheel=i, why="an interval not learnable: clamped, dithered, disabled, "
-                                                    "a gap or a sign change", b2=b2, d=d)
-        elif what == "bound":
-            emit(t_s, ev.ADAPT_BOUND, wheel=i, b2=b2, d=d)
-        elif what == "reset":
-            emit(t_s, ev.ADAPT_FAULT, wheel=i, what="estimates reset to the configured values on a fault "
-                                                   "(tach rejected or drive disabled)")
-        elif what == "fault":
-            emit(t_s, ev.ADAPT_FAULT, wheel=i, what="estimates held on a fault (tach rejected or drive disabled)")
-        else:  # rejected
-            emit(t_s, ev.ADAPT_FAULT, wheel=i, what="update rejected (covariance not positive definite)")
-
-    def _wheels(self, t_s: float, requests: list, rates: list, valid: list, signs: list,
-                verdicts: list) -> tuple[tuple, tuple]:
-        """Compensation, limiter and failsafe per wheel; -> commands and per-wheel status."""
-        tb = self.tables
-        emit = self.events.emit
-        cmds: list[WheelCommand] = []
-        status: list[WheelStatus] = []
-        gate_mode = self.mode == Mode.CONTROL
-        comp, wheels_on, bias, limit = tb.compensation, tb.compensation.wheels, self._tach_bias, \
-            tb.controller.torque_limit_nm
-        cycle = self.cycle
-        prior = self.adapt_prior
-        for i in range(self.n):
-            st = self.comp_state[i]
-            was_in = st.in_window
-            on = wheels_on[i] if i < 3 else True
-            learned = None
-            adapt = self._fixed_ff
-            if prior is not None and on:
-                ast, what = adp.adapt_step(self.adapt_state[i], comp.adaptive, prior, rates[i], valid[i], gate_mode,
-                                           t_s, self._adapt_delay)
-                if what:
-                    self._adapt_event(t_s, i, what, ast)
-                b2, d = ast.coulomb_nm, ast.viscous_nm_s_rad
-                learned = (b2, d, comp.offset_nm * (b2 / comp.coulomb_nm))
-                s1, s2 = adp.sd(ast)
-                adapt = (b2, d, s1, s2, ast.status)
-            st, co = compensation_step(st, comp, on, rates[i], signs[i], requests[i], t_s, bias, learned)
-            self.comp_state[i] = st
-            (visc, coul, off, dfsw, in_win, sgn, d_req, d_amp, d_freq, d_t0, est) = co
-            if in_win != was_in:
-                if in_win:
-                    emit(t_s, ev.WINDOW_ENTER, wheel=i, sign=sgn)
-                else:
-                    emit(t_s, ev.WINDOW_EXIT, wheel=i)
-            gate = valid[i] and gate_mode
-            req = requests[i]
-            tq, amp, clamped = limit_torque(req + (visc + coul + off + dfsw), d_amp, limit, gate)
-            if clamped:
-                self.clamps += 1
-                emit(t_s, ev.CMD_CLAMPED, wheel=i, limit=limit)
-            if gate and d_req and amp > 0.0:
-                cmds.append(_tn(WheelCommand, (t_s, tq, cycle, gate, True, amp, d_freq, d_t0)))
-                d_on = 1
-            else:
-                cmds.append(_tn(WheelCommand, (t_s, tq, cycle, gate, False, 0.0, 0.0, 0.0)))
-                d_on, amp, d_freq, d_t0 = _DISABLED
-            if learned is not None:
-                # what the drive holds until the next cycle: the torque the estimator learns from next
-                self.adapt_state[i] = adp.record_command(ast, tq, gate and not clamped and not d_on)
-            status.append(_tn(WheelStatus, (verdicts[i], rates[i], est, req, visc, coul, off, dfsw, 1 if in_win else 0,
-                                             sgn, d_on, amp, d_freq, d_t0, tq, 1 if gate else 0) + adapt))
-        return tuple(cmds), tuple(status)
+def emit_core_events(log: ev.EventLog, t_s: float, E, ne: int, limit_nm: float, reasons=None) -> None:
+    """Emit the ``ne`` events of ``fsw.cycle``'s buffer ``E`` (``EV_LEN`` numbers each) into ``log``:
+    the same events, with the same texts, the flight code has always emitted. ``reasons[i]``: why
+    wheel ``i``'s external request was rejected. A compiled population's events go through here too."""
+    emit = log.emit
+    L = cy.EV_LEN
+    for k in range(ne):
+        code, wheel = int(E[k * L]), int(E[k * L + 1])
+        a, b, c, d, e = E[k * L + 2:k * L + 7]
+        if code == cy.EV_TACH_REJECTED:
+            emit(t_s, ev.TACH_REJECTED, wheel=wheel, reason=Verdict(int(a)).name)
+        elif code == cy.EV_TACH_RECOVERED:
+            emit(t_s, ev.TACH_RECOVERED, wheel=wheel)
+        elif code == cy.EV_ATT_REJECTED:
+            emit(t_s, ev.ATT_REJECTED, reason="status/age/seq/finite")
+        elif code == cy.EV_REQUEST_REJECTED:
+            emit(t_s, ev.INPUT_REJECTED, what=f"wheel {wheel}: torque request",
+                 reason=reasons[wheel] if reasons is not None else "?", action="taken as zero")
+        elif code == cy.EV_ATT_TORQUE:
+            emit(t_s, ev.INPUT_REJECTED, what="attitude torque", reason="not finite", action="torque requests zeroed")
+        elif code == cy.EV_ADAPT:
+            what = int(a)
+            if what in (adp.W_START, adp.W_RESUME):
+                emit(t_s, ev.ADAPT_START, wheel=wheel, how="starts" if what == adp.W_START else "resumes", b2=b, d=c)
+            elif what == adp.W_CONVERGED:
+                emit(t_s, ev.ADAPT_CONVERGED, wheel=wheel, b2=b, sb2=d, d=c, sd=e)
+            elif what in _FROZEN_WHY:
+                emit(t_s, ev.ADAPT_FROZEN, wheel=wheel, why=_FROZEN_WHY[what], b2=b, d=c)
+            elif what == adp.W_BOUND:
+                emit(t_s, ev.ADAPT_BOUND, wheel=wheel, b2=b, d=c)
+            elif what == adp.W_RESET:
+                emit(t_s, ev.ADAPT_FAULT, wheel=wheel, what="estimates reset to the configured values on a fault "
+                                                          "(tach rejected or drive disabled)")
+            elif what == adp.W_FAULT:
+                emit(t_s, ev.ADAPT_FAULT, wheel=wheel,
+                     what="estimates held on a fault (tach rejected or drive disabled)")
+            else:  # rejected
+                emit(t_s, ev.ADAPT_FAULT, wheel=wheel, what="update rejected (covariance not positive definite)")
+        elif code == cy.EV_WINDOW_ENTER:
+            emit(t_s, ev.WINDOW_ENTER, wheel=wheel, sign=int(a))
+        elif code == cy.EV_WINDOW_EXIT:
+            emit(t_s, ev.WINDOW_EXIT, wheel=wheel)
+        else:  # EV_CLAMPED
+            emit(t_s, ev.CMD_CLAMPED, wheel=wheel, limit=limit_nm)

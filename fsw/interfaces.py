@@ -68,27 +68,7 @@ class TachFormat:
         ``decode`` uses, so ``encode(decode(k)) == k`` for every code. Infinite rates saturate;
         NaN raises ValueError.
         """
-        if rate_rad_s != rate_rad_s:
-            raise ValueError("tach rate is NaN")
-        sign = 1 if rate_rad_s < 0.0 else 0
-        a = abs(rate_rad_s)
-        lsb = self.lsb_rad_s
-        mc = self.max_counts
-        if a >= (mc + 1) * lsb:
-            return mc, sign
-        if self.quantization == "round":
-            counts = int(math.floor(a / lsb + 0.5))
-            while counts > 0 and a < (counts - 0.5) * lsb:
-                counts -= 1
-            while a >= (counts + 0.5) * lsb:
-                counts += 1
-        else:
-            counts = int(math.floor(a / lsb))
-            while counts > 0 and a < counts * lsb:
-                counts -= 1
-            while a >= (counts + 1) * lsb:
-                counts += 1
-        return (counts if counts < mc else mc), sign
+        return encode_tach(rate_rad_s, self.lsb_rad_s, self.max_counts, self.quantization == "round")
 
     def decode(self, counts: int, sign: int) -> float:
         """(magnitude counts, sign bit) -> rate in rad/s. A zero magnitude decodes to 0.0."""
@@ -96,6 +76,31 @@ class TachFormat:
             raise ValueError(f"tach magnitude {counts} outside 0..{self.max_counts}")
         rate = counts * self.lsb_rad_s
         return -rate if sign else rate
+
+
+def encode_tach(rate_rad_s: float, lsb_rad_s: float, max_counts: int, rounding: bool) -> tuple[int, int]:
+    """``TachFormat.encode`` on plain numbers (the simulated tach of a compiled population runs it)."""
+    if rate_rad_s != rate_rad_s:
+        raise ValueError("tach rate is NaN")
+    sign = 1 if rate_rad_s < 0.0 else 0
+    a = abs(rate_rad_s)
+    lsb = lsb_rad_s
+    mc = max_counts
+    if a >= (mc + 1) * lsb:
+        return mc, sign
+    if rounding:
+        counts = int(math.floor(a / lsb + 0.5))
+        while counts > 0 and a < (counts - 0.5) * lsb:
+            counts -= 1
+        while a >= (counts + 0.5) * lsb:
+            counts += 1
+    else:
+        counts = int(math.floor(a / lsb))
+        while counts > 0 and a < counts * lsb:
+            counts -= 1
+        while a >= (counts + 1) * lsb:
+            counts += 1
+    return (counts if counts < mc else mc), sign
 
 
 class TachSample(NamedTuple):

@@ -46,7 +46,6 @@ from rwdither.fsw import config as cfgmod
 from rwdither.fsw.app import FlightSoftware
 from rwdither.fsw.clock import Clock, MonotonicClock, SimClock
 from rwdither.fsw.config import ConfigError, build_table, choice, text
-from rwdither.fsw.health.validator import ValidatorState
 from rwdither.fsw.interfaces import Mode, TorqueSample
 
 EXPERIMENTS = ("coastdown", "reversal", "dither-sweep", "zero-crossing")
@@ -721,7 +720,7 @@ def experiment_zero_crossing(rig, flight, args, prog, case: str = "offset_dither
     fs.events.drain()                            # the warm start's events stay with it
     # the roll wheel's tach comes from the bench drive from now on: a new source, whose sequence
     # numbers start afresh (the validator takes any first seq of a source)
-    fs.val_state[ROLL] = ValidatorState()
+    fs.forget_seq(ROLL)
     hand_over = fs.snapshot()
     w_roll = float(sc.plant.wheel_rate_rad_s[0, ROLL])
     # bench wheel to the roll wheel's rate, the spacecraft frozen meanwhile

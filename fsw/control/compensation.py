@@ -67,6 +67,24 @@ class CompOut(NamedTuple):
         return self.viscous_nm + self.coulomb_nm + self.offset_nm + self.dither_fsw_nm
 
 
+#: ``compensation.sign_rule`` as the number the cycle's parameter block holds (``comp_params``)
+SIGN_RULES = ("command", "last_nonzero", "sign_bit", "estimate")
+# the compensation block of a flight instance's parameter list (``comp_params``), at P[q + k]
+(CP_WINDOW, CP_RATE_EST, CP_COUL_FF, CP_VISC_FF, CP_OFFSET, CP_DITHER, CP_AMP, CP_FREQ, CP_FSW, CP_SIGN_RULE,
+ CP_COULOMB, CP_VISCOUS, CP_OFFSET_NM) = range(13)
+N_CP = 13
+# the CompState fields of a wheel, at S[o + k]
+_LT, _LS, _IW, _T0, _LR, _ET, _EDT = range(7)
+
+
+def comp_params(p) -> list:
+    """The ``CompensationParams`` table as the numbers ``comp_core`` reads (flags as bools, the sign
+    rule as its index in ``SIGN_RULES``, the placement as "is fsw")."""
+    return [p.window_rad_s, p.rate_estimator, p.coulomb_ff, p.viscous_ff, p.offset, p.dither, p.dither_amplitude_nm,
+            p.dither_freq_rad_s, p.dither_placement == "fsw", SIGN_RULES.index(p.sign_rule), p.coulomb_nm,
+            p.viscous_nm_s_rad, p.offset_nm]
+
+
 def _sgn(x: float) -> int:
     return 1 if x > 0 else (-1 if x < 0 else 0)
 
@@ -79,69 +97,100 @@ def compensation_step(state: CompState, p, enabled: bool, rate_meas_rad_s: float
     true rate a reading lies on average (half an LSB for a truncating tach, 0 when rounding);
     ``learned``: the in-flight estimates (``fsw.control.adaptive``) as (coulomb feed-forward level,
     viscous coefficient, offset C1) in place of the table's ``coulomb_nm``, ``viscous_nm_s_rad`` and
-    ``offset_nm`` (COMP-010); the dither, window and sign rule stay the table's."""
+    ``offset_nm`` (COMP-010); the dither, window and sign rule stay the table's.
+
+    The arithmetic is ``comp_core``'s (what the flight cycle runs); this is its form on messages."""
+    s = list(state)
+    lb2, ld, loff = learned if learned is not None else (0.0, 0.0, 0.0)
+    out = comp_core(s, 0, comp_params(p), 0, enabled, rate_meas_rad_s, tach_sign_bit, request_nm, t_s,
+                    tach_bias_rad_s, learned is not None, lb2, ld, loff)
+    return _tn(CompState, s), _tn(CompOut, out)
+
+
+def comp_core(S, o, P, q, enabled, rate_meas_rad_s, tach_sign_bit, request_nm, t_s, tach_bias_rad_s, learned,
+              learned_coulomb_nm, learned_viscous_nm_s_rad, learned_offset_nm):
+    """``compensation_step`` on plain numbers: the wheel's ``CompState`` at ``S[o:o + 7]`` (updated in
+    place), the ``comp_params`` block at ``P[q:]``; -> the ``CompOut`` values as a tuple.
+
+    Written in the subset of Python that numba compiles (numbers, indexing, no objects): the
+    compiled populations (``rwdither.backends.population``) run this very function."""
     tsign = 1 if rate_meas_rad_s > 0.0 else (-1 if rate_meas_rad_s < 0.0 else 0)
-    last_tach = tsign if tsign != 0 else state.last_tach_sign
-    window = p.window_rad_s
+    last_tach = tsign if tsign != 0 else S[o + _LT]
+    window = P[q + CP_WINDOW]
     in_window = -window < rate_meas_rad_s < window
-    edge_t, edge_dt = state.edge_t_s, state.edge_dt_s
-    if rate_meas_rad_s != state.last_rate_rad_s:
-        edge_dt = t_s - state.edge_t_s if state.edge_t_s > 0.0 or state.last_rate_rad_s != 0.0 else 0.0
+    edge_t = S[o + _ET]
+    edge_dt = S[o + _EDT]
+    last_rate = S[o + _LR]
+    if rate_meas_rad_s != last_rate:
+        edge_dt = t_s - edge_t if edge_t > 0.0 or last_rate != 0.0 else 0.0
         edge_t = t_s
+    S[o + _LT] = last_tach
+    S[o + _LR] = rate_meas_rad_s
+    S[o + _ET] = edge_t
+    S[o + _EDT] = edge_dt
     if not enabled:
-        return (_tn(CompState, (last_tach, state.last_sign, in_window, state.dither_t0_s, rate_meas_rad_s, edge_t,
-                                edge_dt)),
-                _tn(CompOut, (0.0, 0.0, 0.0, 0.0, in_window, 0, False, 0.0, 0.0, 0.0, rate_meas_rad_s)))
+        S[o + _IW] = in_window
+        return 0.0, 0.0, 0.0, 0.0, in_window, 0, False, 0.0, 0.0, 0.0, rate_meas_rad_s
+    rate_est = P[q + CP_RATE_EST]
     rate = rate_meas_rad_s
     est = rate_meas_rad_s
-    if p.rate_estimator and not in_window and tach_bias_rad_s > 0.0:
+    if rate_est and not in_window and tach_bias_rad_s > 0.0:
         # a truncating tach reads low by half an LSB on average: the bin centre is the unbiased rate
         est = rate_meas_rad_s + tach_bias_rad_s * tsign
         rate = est
-    if in_window and p.rate_estimator:
+    if in_window and rate_est:
         est = 0.0
         if edge_dt > 0.0 and last_tach != 0:
-            slope = p.window_rad_s / edge_dt          # one reading step (the window) per edge interval
-            est = last_tach * (p.window_rad_s - (t_s - edge_t) * slope)
-        est = max(-p.window_rad_s, min(p.window_rad_s, est))
+            slope = window / edge_dt          # one reading step (the window) per edge interval
+            est = last_tach * (window - (t_s - edge_t) * slope)
+        est = max(-window, min(window, est))
         rate = est
-    if learned is None:
-        coulomb_nm, viscous_k, offset_nm = p.coulomb_nm, p.viscous_nm_s_rad, p.offset_nm
+    if learned:
+        coulomb_nm, viscous_k, offset_nm = learned_coulomb_nm, learned_viscous_nm_s_rad, learned_offset_nm
     else:
-        coulomb_nm, viscous_k, offset_nm = learned
-    viscous = viscous_k * rate if p.viscous_ff else 0.0
+        coulomb_nm, viscous_k, offset_nm = P[q + CP_COULOMB], P[q + CP_VISCOUS], P[q + CP_OFFSET_NM]
+    viscous = viscous_k * rate if P[q + CP_VISC_FF] else 0.0
     coulomb = 0.0
     offset = 0.0
     dither_fsw = 0.0
     sign = 0
     d_on = False
-    t0 = state.dither_t0_s
+    was_in = S[o + _IW]
+    t0 = S[o + _T0]
+    last_sign = S[o + _LS]
+    amp = P[q + CP_AMP]
     if not in_window:
-        if p.coulomb_ff:
+        if P[q + CP_COUL_FF]:
             coulomb = coulomb_nm * tsign
         sign = tsign
     else:
-        if p.sign_rule == "estimate" and p.rate_estimator and est != 0.0:
-            sign = _sgn(est)
-        elif p.sign_rule in ("command", "estimate"):
-            sign = _sgn(request_nm) or state.last_sign or last_tach
-        elif p.sign_rule == "last_nonzero":
+        rule = P[q + CP_SIGN_RULE]
+        if rule == 3 and rate_est and est != 0.0:                 # estimate
+            sign = 1 if est > 0 else (-1 if est < 0 else 0)
+        elif rule == 0 or rule == 3:                                # command (and estimate without one)
+            sign = 1 if request_nm > 0 else (-1 if request_nm < 0 else 0)
+            if sign == 0:
+                sign = last_sign
+            if sign == 0:
+                sign = last_tach
+        elif rule == 1:                                             # last_nonzero
             sign = last_tach
-        else:  # sign_bit
+        else:                                                       # sign_bit
             sign = -1 if tach_sign_bit else 1
-        if p.offset:
+        if P[q + CP_OFFSET]:
             offset = offset_nm * sign
-        if p.dither and p.dither_amplitude_nm > 0.0:
-            if not state.in_window:
+        if P[q + CP_DITHER] and amp > 0.0:
+            if not was_in:
                 t0 = t_s
-            if p.dither_placement == "fsw":
-                ph = p.dither_freq_rad_s * (t_s - t0)
+            if P[q + CP_FSW]:
+                ph = P[q + CP_FREQ] * (t_s - t0)
                 # a phase beyond any float (t and t0 of opposite huge signs) has no sine: no dither
-                dither_fsw = p.dither_amplitude_nm * math.sin(ph) if ph - ph == 0.0 else 0.0
+                dither_fsw = amp * math.sin(ph) if ph - ph == 0.0 else 0.0
             else:
                 d_on = True
-    out = _tn(CompOut, (viscous, coulomb, offset, dither_fsw, in_window, sign, d_on,
-                        p.dither_amplitude_nm if d_on else 0.0, p.dither_freq_rad_s if d_on else 0.0,
-                        t0 if d_on else 0.0, est))
-    return _tn(CompState, (last_tach, sign if sign != 0 else state.last_sign, in_window, t0, rate_meas_rad_s,
-                           edge_t, edge_dt)), out
+    S[o + _LS] = sign if sign != 0 else last_sign
+    S[o + _IW] = in_window
+    S[o + _T0] = t0
+    if d_on:
+        return viscous, coulomb, offset, dither_fsw, in_window, sign, d_on, amp, P[q + CP_FREQ], t0, est
+    return viscous, coulomb, offset, dither_fsw, in_window, sign, d_on, 0.0, 0.0, 0.0, est

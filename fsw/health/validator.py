@@ -11,6 +11,7 @@ Every check is total: any value of any field gives a verdict, never an exception
 """
 from __future__ import annotations
 
+import math
 from enum import IntEnum
 from typing import Any, NamedTuple
 
@@ -81,36 +82,71 @@ def seq_advanced(seq, last_seq: int | None, wrap: int = SEQ_WRAP) -> int | None:
     return s if 0 < d < (wrap >> 1) else None
 
 
+_VERDICTS = tuple(Verdict)
+
+
+def _fresh(t_s: Any, t_now_s: float, timeout_s: float) -> bool:
+    """Whether a stamp that is not a float is fresh (False for NaN, non-numbers and ints beyond a float)."""
+    try:
+        return bool(t_now_s - t_s <= timeout_s and t_s <= t_now_s + 1e-9)
+    except (TypeError, OverflowError):
+        return False
+
+
+def plain_tach(sample: TachSample, last_seq: int | None, t_now_s: float, timeout_s: float) -> tuple:
+    """A tach sample's fields as the plain numbers ``validate_core`` judges, with the verdict any
+    value would get: (status 0/1, stamp, counts, sign bit, seq). A value that is not what its field
+    holds becomes one that fails the same check: a stamp that is not a float is ``t_now_s`` when it is
+    fresh and NaN when not; counts, a sign or a seq that is not an integer (or a sign not 0/1) are -1,
+    2 and -1 (RANGE), and a seq equal to the last one is the last one (STALE)."""
+    t_s, counts, sign, seq, status = sample
+    if type(t_s) is not float:
+        t_s = t_now_s if _fresh(t_s, t_now_s, timeout_s) else math.nan
+    if type(seq) is not int:
+        if seq == last_seq and last_seq is not None:
+            seq = last_seq
+        else:
+            s = as_int(seq)
+            seq = -1 if s is None else s
+    c = counts if type(counts) is int else as_int(counts)
+    if type(sign) is not int:
+        s = as_int(sign)
+        sign = 2 if s is None else s
+    return (0 if status == _OK else 1), t_s, (-1 if c is None else c), sign, seq
+
+
 def validate_tach(state: ValidatorState, sample: TachSample | None, t_now_s: float, timeout_s: float,
                   fmt: TachFormat, seq_wrap: int = SEQ_WRAP) -> tuple[ValidatorState, Verdict, float]:
-    """-> (state, verdict, decoded rate rad/s or 0.0 when rejected)."""
+    """-> (state, verdict, decoded rate rad/s or 0.0 when rejected); ``validate_core`` on the
+    sample's ``plain_tach`` numbers."""
     if sample is None:
         return state, Verdict.MISSING, 0.0
-    t_s, counts, sign, seq, status = sample
-    if status != _OK:
-        return state, Verdict.DEVICE_STATUS, 0.0
-    try:
-        fresh = t_now_s - t_s <= timeout_s and t_s <= t_now_s + 1e-9     # False for NaN anywhere
-    except (TypeError, OverflowError):      # not a number at all, or an int beyond any float
-        fresh = False
-    if not fresh:
-        return state, Verdict.TIMEOUT, 0.0
     last = state.last_seq
-    if type(seq) is int and last is not None and 0 < seq - last < (seq_wrap >> 1) and seq <= SEQ_MAX:
-        s = seq                                         # the common case: a small advance
-    else:
-        if seq == last and last is not None:
-            return state, Verdict.STALE_SEQ, 0.0
-        s2 = as_int(seq)
-        if s2 is None or s2 < 0 or s2 > SEQ_MAX:
-            return state, Verdict.RANGE, 0.0            # not a sequence number: nothing to advance to
-        s3 = seq_advanced(s2, last, seq_wrap)
-        if s3 is None:
-            return state, Verdict.STALE_SEQ, 0.0
-        s = s3
-    c = counts if type(counts) is int else as_int(counts)
-    if c is None or not (0 <= c <= fmt.max_counts) or type(sign) is not int and as_int(sign) is None \
-            or (sign != 0 and sign != 1):
-        return _tn(ValidatorState, (s,)), Verdict.RANGE, 0.0
-    rate = c * fmt.lsb_rad_s                            # fmt.decode, range already checked
-    return _tn(ValidatorState, (s,)), _V_OK, (-rate if sign else rate)
+    s = [-1 if last is None else last]
+    st, t, c, sg, q = plain_tach(sample, last, t_now_s, timeout_s)
+    v, rate = validate_core(s, 0, st, t, c, sg, q, t_now_s, timeout_s, fmt.max_counts, fmt.lsb_rad_s, seq_wrap)
+    return (state if s[0] == (-1 if last is None else last) else _tn(ValidatorState, (s[0],))), _VERDICTS[v], rate
+
+
+def validate_core(S, o, status, t_s, counts, sign, seq, t_now_s, timeout_s, max_counts, lsb_rad_s, seq_wrap):
+    """The checks of one plain tach sample (``plain_tach``) against the wheel's last accepted seq at
+    ``S[o]`` (-1: none yet; updated in place when the seq advanced); -> (``Verdict`` value, rate).
+    Written in the subset of Python that numba compiles (the compiled populations run it)."""
+    if status != 0:
+        return 1, 0.0                                   # DEVICE_STATUS
+    if not (t_now_s - t_s <= timeout_s and t_s <= t_now_s + 1e-9):     # False for NaN anywhere
+        return 2, 0.0                                   # TIMEOUT
+    last = S[o]
+    if last >= 0 and seq == last:
+        return 3, 0.0                                   # STALE_SEQ
+    if seq < 0 or seq > SEQ_MAX:
+        return 4, 0.0                                   # RANGE: not a sequence number
+    if last >= 0:
+        d = (seq - last) % seq_wrap
+        if not (0 < d < seq_wrap // 2):
+            return 3, 0.0                               # STALE_SEQ: older, or too far ahead
+    S[o] = seq
+    if not (0 <= counts <= max_counts) or (sign != 0 and sign != 1):
+        return 4, 0.0                                   # RANGE
+    rate = counts * lsb_rad_s                           # fmt.decode, range already checked
+    return 0, (-rate if sign else rate)
