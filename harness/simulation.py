@@ -10,7 +10,7 @@ from rwdither.fsw.app import FlightSoftware, FlightTables
 from rwdither.fsw.clock import SimClock
 from rwdither.fsw.config import Config
 from rwdither.fsw.loop import FlightLoop, paused_gc
-from rwdither.fsw.telemetry.recorder import RecordSink, cycle_row, record_columns
+from rwdither.fsw.telemetry.recorder import LogSink, RecordSink, cycle_row, record_columns
 from rwdither.sim.truth import RunResult
 
 #: the per-run columns of an adaptive case (``adaptive_metrics``; NaN for a case without the estimator)
@@ -96,18 +96,37 @@ def flight_loop(cfg: Config, backend, t0_s: float = 0.0, sinks: Sequence | None 
                       cfg.controller.rate_hz, t0_s=t0_s, sinks=sinks)
 
 
+def compilable(sinks: Sequence[Sequence] | None, keep_records: bool = False, record_sink=None) -> bool:
+    """Whether ``run`` flies a batch with these sinks compiled (``backends.population``): nothing kept
+    per record, and at most one ``LogSink`` (keeping no records) per vehicle; any other sink needs
+    the cycle-by-cycle loop."""
+    if keep_records or record_sink:
+        return False
+    return all(len(p) <= 1 and all(type(s) is LogSink and not s.keep for s in p) for p in (sinks or ()))
+
+
 def run(configs: Config | list[Config], *, keep_records: bool = False,
         progress: Callable[[float, float], None] | None = None,
         record_sink: list[Callable[[dict], None]] | None = None,
-        sinks: Sequence[Sequence] | None = None) -> list[RunResult]:
+        sinks: Sequence[Sequence] | None = None, compiled: bool | None = None) -> list[RunResult]:
     """Run N scenarios in lockstep (all must share rate, duration and plant step) -> one result each.
 
     ``sinks[i]``: loop sinks of vehicle ``i`` (e.g. a ``LogSink``); ``record_sink[i]``: a callable given
     each record as a dict; ``keep_records``: keep every record in the result. Every event is kept
     in the result (the loop hands each cycle's events to all of a vehicle's sinks; one keeps them).
+
+    ``compiled``: fly the batch compiled (``backends.population``: the same flight code, bit for
+    bit, many cycles per call) or through ``FlightLoop`` cycle by cycle; None (the default): compiled
+    whenever the sinks allow it (``compilable``).
     """
     cl = configs if isinstance(configs, list) else [configs]
     n = len(cl)
+    if compiled is None:
+        compiled = compilable(sinks, keep_records, record_sink)
+    elif compiled and not compilable(sinks, keep_records, record_sink):
+        raise ValueError("a compiled population takes at most one LogSink per vehicle and keeps no records")
+    if compiled:
+        return _run_compiled(cl, sinks, progress)
     per = [list(s) for s in sinks] if sinks is not None else [[] for _ in range(n)]
     keepers = []
     adapt = [_AdaptSink() if c.compensation.adaptive.enabled else None for c in cl]
@@ -135,10 +154,31 @@ def run(configs: Config | list[Config], *, keep_records: bool = False,
     rec = be.recorder()
     results = [rec.result(i, cl[i], keepers[i].records if keep_records else [], events[i].events)
                for i in range(n)]
-    for r, a in zip(results, adapt, strict=True):
+    return _finish(results, [a.rows if a is not None else None for a in adapt])
+
+
+def _finish(results: list[RunResult], adapt_rows: list) -> list[RunResult]:
+    for r, rows in zip(results, adapt_rows, strict=True):
         r.metrics = crossing_metrics(r)
-        r.metrics.update(adaptive_metrics(r, a.rows if a is not None else None))
-        if a is not None and a.rows:
+        r.metrics.update(adaptive_metrics(r, rows if rows is not None and len(rows) else None))
+        if rows is not None and len(rows):
             # the roll wheel's estimator channels per cycle, for the figures (tools.plots)
-            r.metrics["adaptive_series"] = np.asarray(a.rows, float)
+            r.metrics["adaptive_series"] = np.asarray(rows, float)
     return results
+
+
+def _run_compiled(cl: list[Config], sinks: Sequence[Sequence] | None,
+                  progress: Callable[[float, float], None] | None) -> list[RunResult]:
+    """``run`` of a batch flown compiled (``backends.population.fly``)."""
+    from rwdither.backends import population
+    n = len(cl)
+    be = SimulationBackend(cl)
+    fsws = [FlightSoftware(FlightTables.from_config(c), 3) for c in cl]
+    logs = [(list(sinks[i])[0] if sinks is not None and list(sinks[i]) else None) for i in range(n)]
+    duration_s = cl[0].scenario.duration_s
+    period = 1.0 / be.rate_hz
+    tick = (lambda k: progress(k * period, duration_s)) if progress else None
+    events, rows = population.fly(be, fsws, logs, [c.compensation.adaptive.enabled for c in cl], progress=tick)
+    rec = be.recorder()
+    results = [rec.result(i, cl[i], [], events[i]) for i in range(n)]
+    return _finish(results, [list(map(tuple, r.tolist())) if r is not None else None for r in rows])

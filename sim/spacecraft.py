@@ -12,11 +12,13 @@ kernel evaluates at every integration stage).
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from rwdither.fsw.config import Config
 from rwdither.fsw.interfaces import AttitudeSample, SampleStatus, TachSample, WheelCommand
 from rwdither.sim import kernels as K
-from rwdither.sim.vehicle import VehiclePlant, small_angle_quaternion
+from rwdither.sim.vehicle import VehiclePlant, small_angle_q
 
 
 class SimSpacecraft:
@@ -69,19 +71,15 @@ class SimSpacecraft:
             xi = self.plant.x[i]
             return AttitudeSample(self.plant.t_s, tuple(xi[K.QX:K.QW + 1].tolist()),
                                   tuple(xi[K.WX:K.WZ + 1].tolist()), self.seq, SampleStatus.OK)
-        q = self.plant.q_bl[i].copy()
-        w = self.plant.body_rate_rad_s[i].copy()
-        if s.attitude_noise_rad > 0 or s.attitude_quantum_rad > 0:
-            err = 2.0 * q[:3] * (1.0 if q[3] >= 0 else -1.0)
-            if s.attitude_noise_rad > 0:
-                err = err + self.rng[i].normal(0.0, s.attitude_noise_rad, 3)
-            if s.attitude_quantum_rad > 0:
-                err = np.round(err / s.attitude_quantum_rad) * s.attitude_quantum_rad
-            q = small_angle_quaternion(err)
-        if s.rate_noise_rad_s > 0:
-            w = w + self.rng[i].normal(0.0, s.rate_noise_rad_s, 3)
-        return AttitudeSample(self.t_s, (float(q[0]), float(q[1]), float(q[2]), float(q[3])),
-                              (float(w[0]), float(w[1]), float(w[2])), self.seq, SampleStatus.OK)
+        xi = self.plant.x[i]
+        rng = self.rng[i]
+        n_att = rng.normal(0.0, s.attitude_noise_rad, 3).tolist() if s.attitude_noise_rad > 0 else [0.0] * 3
+        n_rate = rng.normal(0.0, s.rate_noise_rad_s, 3).tolist() if s.rate_noise_rad_s > 0 else [0.0] * 3
+        qx, qy, qz, qw, wx, wy, wz = xi[K.QX:K.WZ + 1].tolist()
+        q0, q1, q2, q3, w0, w1, w2 = measured_attitude(qx, qy, qz, qw, wx, wy, wz, s.attitude_noise_rad > 0,
+                                                       s.attitude_quantum_rad, s.rate_noise_rad_s > 0, n_att[0],
+                                                       n_att[1], n_att[2], n_rate[0], n_rate[1], n_rate[2])
+        return AttitudeSample(self.t_s, (q0, q1, q2, q3), (w0, w1, w2), self.seq, SampleStatus.OK)
 
     # --- actuators --------------------------------------------------------------------------
     def write_command(self, i: int, j: int, cmd: WheelCommand) -> None:
@@ -133,3 +131,33 @@ class SimSpacecraft:
         st = self.plant.run_steps(nh[0], nh[1], self.u)
         self.seq += 1
         return st
+
+
+def round_half_even(v: float) -> float:
+    """``np.round(v)`` of one float (ties to even), in plain arithmetic."""
+    f = math.floor(v)
+    d = v - f
+    if d > 0.5 or (d == 0.5 and f % 2.0 != 0.0):
+        return f + 1.0
+    return f
+
+
+def measured_attitude(qx: float, qy: float, qz: float, qw: float, wx: float, wy: float, wz: float, att_noisy: bool,
+                      quantum_rad: float, rate_noisy: bool, n0: float, n1: float, n2: float, r0: float, r1: float,
+                      r2: float) -> tuple[float, float, float, float, float, float, float]:
+    """The attitude sensor's reading of the true ``q_BL`` and body rate: the small-angle error with
+    its noise ``n`` (drawn N(0, attitude_noise_rad)) and quantum, and the rate with its noise ``r``
+    (the population kernel runs this same function on its pre-drawn normals)."""
+    if att_noisy or quantum_rad > 0:
+        sg = 1.0 if qw >= 0 else -1.0
+        e0, e1, e2 = 2.0 * qx * sg, 2.0 * qy * sg, 2.0 * qz * sg
+        if att_noisy:
+            e0, e1, e2 = e0 + n0, e1 + n1, e2 + n2
+        if quantum_rad > 0:
+            e0 = round_half_even(e0 / quantum_rad) * quantum_rad
+            e1 = round_half_even(e1 / quantum_rad) * quantum_rad
+            e2 = round_half_even(e2 / quantum_rad) * quantum_rad
+        qx, qy, qz, qw = small_angle_q(e0, e1, e2)
+    if rate_noisy:
+        wx, wy, wz = wx + r0, wy + r1, wz + r2
+    return qx, qy, qz, qw, wx, wy, wz

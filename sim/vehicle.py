@@ -60,11 +60,17 @@ def vehicle_param_row(v: VehicleParams) -> np.ndarray:
 def small_angle_quaternion(theta_rad) -> np.ndarray:
     """Scalar-last quaternion for a rotation vector theta (exact axis-angle)."""
     th = np.asarray(theta_rad, float)
-    a = float(np.linalg.norm(th))
+    return np.array(small_angle_q(float(th[0]), float(th[1]), float(th[2])))
+
+
+def small_angle_q(t0: float, t1: float, t2: float) -> tuple[float, float, float, float]:
+    """``small_angle_quaternion`` on three numbers (the simulated attitude sensor of a compiled
+    population runs it: plain arithmetic, no BLAS call, so both paths give the same bits)."""
+    a = math.sqrt(t0 * t0 + t1 * t1 + t2 * t2)
     if a < 1e-300:
-        return np.array([0.0, 0.0, 0.0, 1.0])
-    v = th / a * math.sin(a / 2)
-    return np.array([v[0], v[1], v[2], math.cos(a / 2)])
+        return 0.0, 0.0, 0.0, 1.0
+    s = math.sin(a / 2)
+    return t0 / a * s, t1 / a * s, t2 / a * s, math.cos(a / 2)
 
 
 def dcm_bl(q) -> np.ndarray:
