@@ -77,6 +77,7 @@ for _c in reversed(_LOCATORS):
     caching.CacheImpl._locator_classes.insert(0, _c)  # type: ignore[arg-type]
 
 _ECAP = cy.event_capacity(3)
+LOG_CHUNK = 8192                # ticks of a logged vehicle's rows held before they are written
 EV_ROW = 3 + cy.EV_LEN          # vehicle, tick, t_s, then the event's numbers
 ADAPT_WHEEL = 1
 _ADAPT_AT = cy.O_WHEELS + ADAPT_WHEEL * cy.OW_LEN + cy.OW_STATUS + 16
@@ -287,9 +288,9 @@ def fly(be, fsws: Sequence[FlightSoftware], logs: Sequence, adapt: Sequence[bool
     tt, tx, tst, tcmd = (be._t, be._x, be._st, be._cmd) if keep else (np.zeros(1), np.zeros((1, n, 15)),
                                                                         np.zeros((1, n, 12)), np.zeros((1, n, 3)))
     # chunks end where a log's checkpoint is due (its snapshot is the flight state after that record)
-    step = chunk if chunk > 0 else max(1, -(-n_cycles // 10))
-    if rec:
-        step = min(step, 2048)
+    # a few chunks a run (progress between them); a logged run in chunks of up to LOG_CHUNK ticks (its
+    # rows are kept for a chunk, then written as one block)
+    step = chunk if chunk > 0 else (min(n_cycles, LOG_CHUNK) if rec else max(1, -(-n_cycles // 10)))
     evb = np.zeros((max(4096, 4 * n * cy.event_capacity(3)), EV_ROW))
     base_cycle = [f.cycle for f in fsws]
     cps = [(i, s.checkpoint_writer) for i, s in enumerate(logs) if s is not None and s.checkpoint_writer is not None]

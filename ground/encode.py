@@ -229,6 +229,9 @@ def _parts(cols: list[np.ndarray], kinds: list[bool]) -> tuple[list[pa.Array | p
     limit = max(_FEW_DISTINCT, n // _GROUP_SHARE)
     parts: list[pa.Array | pa.Scalar] = []
     group = _Group()
+    # a mostly-distinct column the same, bit for bit, as one already formatted (a simulation log's
+    # attitude and tach stamps, its seqs and cycle) reuses that column's strings
+    formatted: dict[tuple[bool, bytes], pa.Array] = {}
     for col, integer in zip(cols, kinds, strict=True):
         keys = col if integer else col.view(np.int64)  # bit patterns: -0.0 and 0.0 stay apart
         codes: np.ndarray | None = None
@@ -241,7 +244,11 @@ def _parts(cols: list[np.ndarray], kinds: list[bool]) -> tuple[list[pa.Array | p
                 if group.members:
                     parts.append(group.part())
                     group = _Group()
-                parts.append(_arrow_str(col) if integer else _arrow_repr(col))
+                key = (integer, col.tobytes())
+                done = formatted.get(key)
+                if done is None:
+                    done = formatted[key] = _arrow_str(col) if integer else _arrow_repr(col)
+                parts.append(done)
                 continue
             codes = enc.indices.to_numpy().astype(np.int64)
             uniq = enc.dictionary.to_numpy()

@@ -177,6 +177,21 @@ def test_zero_and_negative_zero_stay_apart(writers, n):
     assert out.startswith(b"0.0,0,0.0,2\n-0.0,1,-0.0,2\n")
 
 
+def test_identical_distinct_columns_are_formatted_once_and_still_exact(writers):
+    """A mostly-distinct column the same bit for bit as an earlier one reuses its strings; the same
+    numbers as an integer column, or differing in one bit, are formatted on their own."""
+    n = 600
+    t = np.arange(n) * 0.2
+    other = t.copy()
+    other[-1] = np.nextafter(other[-1], 1e9)
+    cols = [t, np.arange(n, dtype=np.int64), t.copy(), other, np.arange(n, dtype=np.int64), np.arange(n) * 1.0]
+    integer = [False, True, False, False, True, False]
+    out = both_paths(cols, integer)
+    assert out == reference(writers(6), cols, integer)
+    last = out.splitlines()[-1].split(b",")
+    assert last[0] == last[2] != last[3] and last[1] == last[4] == b"599" and last[5] == b"599.0"
+
+
 def test_no_rows_give_no_bytes():
     assert encode_rows([np.zeros(0), np.zeros(0, dtype=np.int64)], [False, True]) == b""
 
