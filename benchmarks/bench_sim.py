@@ -1,10 +1,12 @@
 """Benchmark: simulated seconds per wall second of the scenario, compiled kernels vs solve_ivp.
 
 Measured side by side in one run, medians of --repeat:
-  1. plant kernel alone (3 wheels + flexible vehicle, RK4 at plant.dt_s = 20 ms), commands held;
-  2. one full case: flight code at 5 Hz + plant through the one loop (harness.simulation.run), no sink:
-     the sweeps' unit of work; and the same case with a telemetry + event log + checkpoint sink (what
-     `sim` writes);
+  1. plant kernel alone (3 wheels + flexible vehicle, RK4 at plant.dt_s = 20 ms), commands held,
+     one ``VehiclePlant.advance`` call per 0.2 s period;
+  2. one full case (harness.simulation.run), no sink: the sweeps' unit of work, flown compiled
+     (backends.population: sensors, flight code, drives and plant in one kernel) and, beside it,
+     through ``FlightLoop`` cycle by cycle (``compiled=False``); and each with a telemetry + event log
+     + checkpoint sink (what `sim` writes), the writers closed inside the timing;
   3. the whole default `rwdither sim` (four cases, figures, logs) wall time;
   4. baseline: the same model (electronics dither, motor and speed limits included) with a
      plain-Python right-hand side integrated by scipy.integrate.solve_ivp (RK45, rtol 1e-8) over each
@@ -113,8 +115,9 @@ def agreement(cfg, sim_s, x_baseline) -> float:
     return float(np.max(np.abs(be.sc.plant.x[0] - x_baseline)))
 
 
-def case_with_log(cfg) -> float:
-    """One full case with a telemetry log, event log and checkpoint sink (what ``rwdither sim`` writes)."""
+def case_with_log(cfg, compiled: bool = True) -> float:
+    """One full case with a telemetry log, event log and checkpoint sink (what ``rwdither sim`` writes),
+    until the log is closed."""
     from rwdither.fsw.telemetry.checkpoints import CheckpointWriter
     from rwdither.fsw.telemetry.events_log import EventLogWriter
     from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta
@@ -124,10 +127,16 @@ def case_with_log(cfg) -> float:
         sink = LogSink(w, 3, EventLogWriter(f"{d}/c.events.csv"),
                        checkpoint_writer=CheckpointWriter(f"{d}/c.checkpoints.jsonl"))
         t0 = time.perf_counter()
-        run(cfg, sinks=[[sink]])
-        dt = time.perf_counter() - t0
+        run(cfg, sinks=[[sink]], compiled=compiled)
         sink.close()
+        dt = time.perf_counter() - t0
     return cfg.scenario.duration_s / dt
+
+
+def timed_case(cfg, compiled: bool) -> float:
+    t0 = time.perf_counter()
+    run(cfg, compiled=compiled)
+    return cfg.scenario.duration_s / (time.perf_counter() - t0)
 
 
 def main():
@@ -138,18 +147,19 @@ def main():
     a = ap.parse_args()
     c = config.load()
     cfg = c.with_case("offset_dither")
-    run(cfg.with_overrides({"scenario": {"duration_s": 2.0}}))   # compile
-    plant, case, logged, whole = [], [], [], []
+    run(cfg.with_overrides({"scenario": {"duration_s": 2.0}}))   # compile / load the kernels
+    case_with_log(cfg.with_overrides({"scenario": {"duration_s": 2.0}}))
+    plant, case, logged, loop, loop_logged, whole = [], [], [], [], [], []
     for _ in range(a.repeat):
         p = VehiclePlant(cfg)
         t0 = time.perf_counter()
         for _ in range(1500):
             p.advance(0.2, [0.01, -0.01, 0.0])
         plant.append(300.0 / (time.perf_counter() - t0))
-        t0 = time.perf_counter()
-        run(cfg)
-        case.append(cfg.scenario.duration_s / (time.perf_counter() - t0))
-        logged.append(case_with_log(cfg))
+        case.append(timed_case(cfg, True))
+        logged.append(case_with_log(cfg, True))
+        loop.append(timed_case(cfg, False))
+        loop_logged.append(case_with_log(cfg, False))
         with tempfile.TemporaryDirectory() as d:
             t0 = time.perf_counter()
             subprocess.run([sys.executable, "-m", "rwdither.tools.cli", "sim", "--out", d], check=True,
@@ -157,19 +167,27 @@ def main():
             whole.append(time.perf_counter() - t0)
     runs = [baseline(cfg, a.baseline_s) for _ in range(max(1, a.repeat // 2))]
     base = [r[0] for r in runs]
+    med = statistics.median
     res = {"baseline_max_state_diff": agreement(cfg, a.baseline_s, runs[0][1]),
-           "plant_sim_s_per_wall_s": statistics.median(plant),
-           "case_sim_s_per_wall_s": statistics.median(case),
-           "case_with_log_sim_s_per_wall_s": statistics.median(logged),
-           "solve_ivp_sim_s_per_wall_s": statistics.median(base),
-           "speedup_case_over_solve_ivp": statistics.median(case) / statistics.median(base),
-           "rwdither_sim_wall_s": statistics.median(whole), "repeat": a.repeat}
+           "plant_sim_s_per_wall_s": med(plant),
+           "case_sim_s_per_wall_s": med(case),
+           "case_with_log_sim_s_per_wall_s": med(logged),
+           "loop_case_sim_s_per_wall_s": med(loop),
+           "loop_case_with_log_sim_s_per_wall_s": med(loop_logged),
+           "case_over_plant": med(case) / med(plant),
+           "case_over_loop_case": med(case) / med(loop),
+           "log_cost_ratio": med(case) / med(logged),
+           "loop_log_cost_ratio": med(loop) / med(loop_logged),
+           "solve_ivp_sim_s_per_wall_s": med(base),
+           "speedup_case_over_solve_ivp": med(case) / med(base),
+           "rwdither_sim_wall_s": med(whole), "repeat": a.repeat}
     if a.json:
         print(json.dumps(res, indent=2))
         return
     print(f"{'measure':<44}{'median':>14}")
     for k, v in res.items():
-        print(f"{k:<44}{v:>14.3g}" if k == "baseline_max_state_diff" else f"{k:<44}{v:>14.1f}")
+        print(f"{k:<44}{v:>14.3g}" if k == "baseline_max_state_diff" or "ratio" in k or "_over_" in k
+              else f"{k:<44}{v:>14.1f}")
 
 
 if __name__ == "__main__":

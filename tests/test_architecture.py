@@ -484,3 +484,26 @@ def test_ARCH_022_sinks_get_the_loops_cycle_record_never_the_flight_code():
         if sinks and not rel.startswith("fsw/") and (".events.drain()" in src or ".events.records" in src):
             peeks.append(rel)
     assert bad == [] and peeks == [], (bad, peeks)
+
+
+def test_ARCH_023_the_cycle_on_plain_numbers_has_two_callers_and_fsw_imports_no_compiler():
+    """``fsw.cycle.vehicle_cycle`` is called by ``FlightSoftware.step`` (CPython, every backend of
+    the loop) and by the compiled populations' kernel, nowhere else; no flight-code module imports
+    numba (the compiled path registers fsw's functions from outside, backends/population.py)."""
+    callers = set()
+    for pkg in PACKAGES:
+        for path in sorted((ROOT / pkg).rglob("*.py")):
+            tree = ast.parse(path.read_text())
+            for node in ast.walk(tree):
+                if isinstance(node, ast.Call):
+                    f = node.func
+                    name = f.attr if isinstance(f, ast.Attribute) else (f.id if isinstance(f, ast.Name) else None)
+                    if name == "vehicle_cycle":
+                        callers.add(str(path.relative_to(ROOT)))
+            if pkg == "fsw":
+                bad = [(m, n) for m, n in _imports(path) if m.split(".")[0] == "numba"]
+                assert not bad, f"{path.relative_to(ROOT)} imports numba: {bad}"
+    assert callers == {"fsw/app.py", "backends/population.py"}, callers
+    from rwdither.backends import population
+    from rwdither.fsw import cycle
+    assert cycle.vehicle_cycle in cycle.CORE and population._fly.py_func.__module__ == "rwdither.backends.population"
