@@ -16,7 +16,7 @@ final state, the events they emitted (through ``fsw.app.emit_core_events``: the 
 and throttles), and a ``LogSink``'s writers get the same rows, events and checkpoints.
 
 Compiled once per machine: the kernel is cached on disk (numba ``cache=True``), and the cache is
-keyed on the source of every module it compiles (``_SourcesLocator``), so a change to the flight
+keyed on the source of every module it compiles (``_SourcesStamp``), so a change to the flight
 code recompiles it. With ``NUMBA_DISABLE_JIT=1`` the same functions run as Python, slowly, with
 the same results.
 """
@@ -287,9 +287,9 @@ def fly(be, fsws: Sequence[FlightSoftware], logs: Sequence, adapt: Sequence[bool
             be._grow()
     tt, tx, tst, tcmd = (be._t, be._x, be._st, be._cmd) if keep else (np.zeros(1), np.zeros((1, n, 15)),
                                                                         np.zeros((1, n, 12)), np.zeros((1, n, 3)))
-    # chunks end where a log's checkpoint is due (its snapshot is the flight state after that record)
     # a few chunks a run (progress between them); a logged run in chunks of up to LOG_CHUNK ticks (its
-    # rows are kept for a chunk, then written as one block)
+    # rows are kept for a chunk, then written as one block); a chunk also ends where a log's checkpoint
+    # is due (its snapshot is the flight state after that record)
     step = chunk if chunk > 0 else (min(n_cycles, LOG_CHUNK) if rec else max(1, -(-n_cycles // 10)))
     evb = np.zeros((max(4096, 4 * n * cy.event_capacity(3)), EV_ROW))
     base_cycle = [f.cycle for f in fsws]
@@ -332,7 +332,7 @@ def fly(be, fsws: Sequence[FlightSoftware], logs: Sequence, adapt: Sequence[bool
     pl.t_s = float(plant_t[0])
     sc.seq = int(seq[0])
     be._k = n_cycles
-    be.clock._t_s = float(clk[0])
+    be.clock.sleep_until(float(clk[0]))         # the SimClock where the loop's rate group leaves it
     return events, [arows[:, adapt_idx[i]].copy() if adapt[i] else None for i in range(n)]
 
 
