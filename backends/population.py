@@ -41,7 +41,7 @@ from rwdither.sim import vehicle as vmod
 for _f in (*cy.CORE, encode_tach, scm.measured_attitude, scm.round_half_even, vmod.small_angle_q):
     register_jitable(_f)
 
-_DEPENDENCIES = [Path(m.__file__) for m in (cy, cy.adp, K, scm, vmod)] + [
+_DEPENDENCIES = [Path(__file__)] + [Path(m.__file__) for m in (cy, cy.adp, K, scm, vmod)] + [
     Path(cy.__file__).parent / "control" / f for f in ("attitude.py", "compensation.py", "limiter.py")] + [
     Path(cy.__file__).parent / "health" / "validator.py", Path(cy.__file__).parent / "interfaces.py"]
 

@@ -196,7 +196,8 @@ def test_SIM_POP_006_the_kernel_cache_is_keyed_on_the_flight_code_source(tmp_pat
     b = population._sources_stamp()
     f.write_text("x = 2\n")
     assert len({a, b, population._sources_stamp()}) == 3
-    assert str(ROOT / "fsw" / "cycle.py") in {str(p) for p in population._DEPENDENCIES}
+    deps = {str(p) for p in population._DEPENDENCIES}
+    assert {str(ROOT / "fsw" / "cycle.py"), str(ROOT / "backends" / "population.py")} <= deps
 
 
 def test_SIM_POP_007_without_compilation_the_same_functions_give_the_same_flight(tmp_path):
