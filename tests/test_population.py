@@ -154,11 +154,13 @@ def test_SIM_POP_002_the_compiled_logs_carry_windows_dither_and_the_estimator(em
 def test_SIM_POP_003_a_compiled_log_replays_with_zero_differences(embedded_runs, tmp_path):
     names, _, _, _, pa, _ = embedded_runs[0]
     log = pa[names.index("paper.yaml:adaptive")]
-    out = subprocess.run([sys.executable, "-m", "rwdither.tools.cli", "replay", str(log), "--diff", "--json"],
-                         capture_output=True, text=True, timeout=300)
-    assert out.returncode == 0, out.stderr[-2000:]
-    res = json.loads(out.stdout)
-    assert res["differences"] == 0 and res["event_differences"] == 0 and res["cycles"] == 1500
+    for jit in ("0", "1"):          # the replay flies the flight code in CPython: compiled or not, the same
+        env = dict(os.environ, NUMBA_DISABLE_JIT=jit)
+        out = subprocess.run([sys.executable, "-m", "rwdither.tools.cli", "replay", str(log), "--diff", "--json"],
+                             capture_output=True, text=True, timeout=300, env=env)
+        assert out.returncode == 0, out.stderr[-2000:]
+        res = json.loads(out.stdout)
+        assert res["differences"] == 0 and res["event_differences"] == 0 and res["cycles"] == 1500
 
 
 def test_SIM_POP_004_the_flight_codes_end_in_the_loops_state():
