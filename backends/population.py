@@ -362,8 +362,9 @@ def _hand_events(fsws, evb: np.ndarray, nev: int, events: list[list], logs: Sequ
 
 
 def _write_rows(sink, rin: np.ndarray, rout: np.ndarray, rtot: np.ndarray, rlag: np.ndarray) -> None:
-    """A log sink's rows of the ticks flown, as ``fsw.telemetry.recorder.record_row`` makes them."""
+    """A log sink's rows of the ticks flown, as ``fsw.telemetry.recorder.record_row`` makes them:
+    written now, or held for the caller to write (``population_log.held_rows``)."""
     if not len(rin):
         return
-    from rwdither.backends.population_log import write_rows
-    write_rows(sink, rin, rout, rtot, rlag)
+    from rwdither.backends.population_log import hand_rows
+    hand_rows(sink, rin, rout, rtot, rlag)

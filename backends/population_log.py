@@ -1,6 +1,14 @@
 """A compiled population's telemetry rows: the columns ``fsw.telemetry.recorder.record_row`` writes,
-built from the flight cycle's plain input and output arrays (``fsw.cycle`` layout) of many ticks."""
+built from the flight cycle's plain input and output arrays (``fsw.cycle`` layout) of many ticks.
+
+``held_rows()``: while its block runs, the blocks a compiled flight hands its sinks are kept, not
+encoded, and ``HeldRows.write()`` writes them later, in order (``rwdither sim`` writes its logs while
+its figures are drawn)."""
 from __future__ import annotations
+
+import contextvars
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import numpy as np
 from rwdither.fsw import cycle as cy
@@ -36,3 +44,60 @@ def write_rows(sink, rin: np.ndarray, rout: np.ndarray, rtot: np.ndarray, rlag: 
     from rwdither.ground.encode import encode_rows
     cols = columns(rin, rout, rtot, rlag)
     sink.writer.write_encoded(encode_rows(cols, _INTEGER), len(rin))
+
+
+class HeldRows:
+    """Row blocks handed to log sinks and not written yet (``held_rows``), oldest first."""
+
+    def __init__(self) -> None:
+        self.blocks: list[tuple] = []
+        self.failed: set[int] = set()        # id() of the sinks whose writer raised
+
+    def add(self, sink, rin: np.ndarray, rout: np.ndarray, rtot: np.ndarray, rlag: np.ndarray) -> None:
+        self.blocks.append((sink, rin, rout, rtot, rlag))
+
+    @property
+    def rows(self) -> int:
+        return sum(len(b[1]) for b in self.blocks)
+
+    def write(self) -> None:
+        """Write every block held, in the order they came, each to its sink. A sink whose writer
+        raises gets no later block (its log ends with the rows before the failed block, no gap);
+        the other sinks' blocks are still written, then the first error is raised."""
+        error: Exception | None = None
+        while self.blocks:
+            sink, rin, rout, rtot, rlag = self.blocks.pop(0)
+            if id(sink) in self.failed:
+                continue
+            try:
+                write_rows(sink, rin, rout, rtot, rlag)
+            except Exception as e:      # raised below, once the other logs are written
+                self.failed.add(id(sink))
+                error = error or e
+        if error is not None:
+            raise error
+
+
+_HOLDER: contextvars.ContextVar[HeldRows | None] = contextvars.ContextVar("rwdither_held_rows", default=None)
+
+
+@contextmanager
+def held_rows(held: HeldRows | None = None) -> Iterator[HeldRows]:
+    """Within the block, a compiled flight's log rows (``hand_rows``) are held in ``held`` (default:
+    a new ``HeldRows``), yielded, instead of being written; the caller writes them (``write()``)
+    before it closes the logs. Its events and checkpoints are written as they come."""
+    held = held if held is not None else HeldRows()
+    token = _HOLDER.set(held)
+    try:
+        yield held
+    finally:
+        _HOLDER.reset(token)
+
+
+def hand_rows(sink, rin: np.ndarray, rout: np.ndarray, rtot: np.ndarray, rlag: np.ndarray) -> None:
+    """A block of ``sink``'s rows from a compiled flight: written now, or held (``held_rows``)."""
+    held = _HOLDER.get()
+    if held is not None:
+        held.add(sink, rin, rout, rtot, rlag)
+    else:
+        write_rows(sink, rin, rout, rtot, rlag)

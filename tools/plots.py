@@ -91,7 +91,7 @@ def same_note(st: dict) -> str:
 _CHILD_TIMEOUT_S = 300.0
 
 
-def render(tasks: list, workers: int | None = None) -> list:
+def render(tasks: list, workers: int | None = None, first: tuple | None = None) -> list:
     """Draw figures, each task ``(cost, function, args)``, on up to ``workers`` processes (default:
     two where the machine has two cores, on Linux; figures are CPU-bound and the GIL keeps threads
     from helping) -> each task's return value, in order.
@@ -99,7 +99,11 @@ def render(tasks: list, workers: int | None = None) -> list:
     The tasks are split by cost (largest first, each to the lighter side); one forked child draws
     its share while this process draws the rest. A child that fails, is killed or hangs (no answer
     within ``_CHILD_TIMEOUT_S`` of this process finishing its own share) leaves its share to this
-    process, so an error surfaces here, with its traceback, as in a serial run."""
+    process, so an error surfaces here, with its traceback, as in a serial run.
+
+    ``first``: ``(cost, function)``, other work of this process (``rwdither sim``'s logs), called
+    with no arguments once the child is drawing and before this process's own share; its cost
+    counts on this side of the split, and an error it raises ends the child and comes out here."""
     import multiprocessing as mp
     import os
     import sys
@@ -109,11 +113,13 @@ def render(tasks: list, workers: int | None = None) -> list:
     # fork only where it is safe with the libraries loaded (not macOS: its system frameworks abort
     # in a forked child); elsewhere the figures are drawn here, one after another
     if workers < 2 or len(tasks) < 2 or not sys.platform.startswith("linux"):
+        if first is not None:
+            first[1]()
         return [fn(*args) for _, fn, args in tasks]
     order = sorted(range(len(tasks)), key=lambda k: -tasks[k][0])
     mine: list[int] = []
     theirs: list[int] = []
-    load = [0.0, 0.0]
+    load = [first[0] if first is not None else 0.0, 0.0]
     for k in order:
         side = 0 if load[0] <= load[1] else 1
         (mine if side == 0 else theirs).append(k)
@@ -126,6 +132,8 @@ def render(tasks: list, workers: int | None = None) -> list:
     send.close()
     done: dict = {}                 # bound before anything can interrupt: the finally below reads it
     try:
+        if first is not None:
+            first[1]()
         for k in mine:
             out[k] = tasks[k][1](*tasks[k][2])
         try:

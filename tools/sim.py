@@ -2,8 +2,10 @@
 from __future__ import annotations
 
 import json
+import signal
 import sys
 import time
+from contextlib import nullcontext
 from pathlib import Path
 
 from rwdither.fsw import config as cfgmod
@@ -17,6 +19,9 @@ PAPER = {
     "robust": None,                # beyond the paper: configs/robust.yaml, from `rwdither design`
     "adaptive": None,              # beyond the paper: robust's design with beta2 and D learned in flight
 }
+#: what writing one held log row costs against the figures (``plots.render``'s task costs: a case's two
+#: figures are 2.0, ~0.5 s on one core): 45,000 rows, six cases' logs, ~1.2 s
+LOG_COST_PER_ROW = 1e-4
 PAPER_RATIOS = {"uncompensated_over_offset": 61.0 / 3.6, "uncompensated_over_offset_dither": 34.0,
                 "offset_over_offset_dither": 2.0}
 
@@ -82,6 +87,7 @@ def log_path_for(args, out: Path, case: str, n_cases: int) -> Path | None:
 
 
 def main(args) -> int:
+    from rwdither.backends.population_log import HeldRows, held_rows
     from rwdither.fsw.telemetry.checkpoints import CheckpointWriter, checkpoints_path_for
     from rwdither.fsw.telemetry.events_log import EventLogWriter, events_path_for
     from rwdither.fsw.telemetry.log import TelemetryLogWriter, make_meta
@@ -117,6 +123,20 @@ def main(args) -> int:
     log_sinks: list = []
     bar = None
     stopped = None
+    drawing = False
+    drawn: list = []
+    # with figures to draw, the logs' rows are written while the figure child draws (held until then;
+    # events and checkpoints are written as they come); without, as they are flown
+    held = HeldRows() if not args.no_plots else None
+
+    def write_held() -> None:
+        # whole blocks: a stop that comes meanwhile takes effect once the rows held are written
+        with deferred() as got:
+            if held is not None:
+                held.write()
+        if got:
+            signal.raise_signal(got[0])
+
     try:
         for c, name, lp in zip(cfgs, cases, targets, strict=False):
             # every record reaches the kernel with one write (a killed run keeps all complete rows);
@@ -130,27 +150,49 @@ def main(args) -> int:
                 log_sinks.append(None)
         t0 = time.monotonic()
         bar = Progress(f"sim {len(cases)} case(s)", base.scenario.duration_s, unit="s simulated")
-        with stop_signals() as stop:      # Ctrl-C, SIGTERM, SIGHUP: stop, close (fsync) the logs, one line
+        # Ctrl-C, SIGTERM, SIGHUP until the last figure: stop, write and close (fsync) the logs, one line
+        with stop_signals(sigint=True) as stop:
             try:
-                results = simulation.run(cfgs, progress=lambda t, total: (bar(t, total), stop.check()),
-                                         sinks=[[s] if s else [] for s in log_sinks])
-            except KeyboardInterrupt:
+                with held_rows(held) if held is not None else nullcontext():
+                    results = simulation.run(cfgs, progress=lambda t, total: (bar(t, total), stop.check()),
+                                             sinks=[[s] if s else [] for s in log_sinks])
+                sim_wall = time.monotonic() - t0
+                bar.close()
+                res = dict(zip(cases, results, strict=False))
+                if not args.no_plots:
+                    drawing = True
+                    from rwdither.tools import plots
+                    # on both cores: the figures were a third of the command's wall time (docs/montecarlo.md,
+                    # "Speed"); this process writes the logs while the child draws its share
+                    tasks: list = [(2.0, plots.case_figure, (r, name, out / f"{name}.png", paper_row(name, c)))
+                                   for (name, r), c in zip(res.items(), cfgs, strict=True)]
+                    tasks += [(1.0, plots.comparison_figure, (res, out / "comparison.png")),
+                              (1.0, plots.aliasing_figure, (base, out / "dither_aliasing.png"))]
+                    # a stop while drawing: the figure child killed and reaped, the logs written, one line
+                    with own_children():
+                        drawn = plots.render(tasks, first=(LOG_COST_PER_ROW * (held.rows if held else 0),
+                                                           write_held))
+            except BaseException:
+                if stop.signum is None:
+                    raise                 # an error (of the run, the figures or a log), not a stop
                 stopped = stop
-        sim_wall = time.monotonic() - t0
     finally:
         if bar is not None:
             bar.close()
         with deferred():
-            for s in log_sinks:
-                if s:
-                    s.close()             # the final fsync
+            try:
+                if held is not None:
+                    held.write()          # the rows flown and not yet written (a stop, an error)
+            finally:
+                for s in log_sinks:
+                    if s:
+                        s.close()         # the final fsync
     if stopped is not None:
-        logs = [str(s.writer.path) for s in log_sinks if s]
-        print(f"rwdither sim: stopped ({signal_name(stopped.which())}); logs closed: {', '.join(logs) or 'none'}",
-              file=sys.stderr)
+        logs = ", ".join(str(s.writer.path) for s in log_sinks if s) or "none"
+        where = " while drawing the figures" if drawing else ""
+        print(f"rwdither sim: stopped ({signal_name(stopped.which())}){where}; logs closed: {logs}", file=sys.stderr)
         return stopped.exit_code()
     writers = [s.writer for s in log_sinks if s]
-    res = dict(zip(cases, results, strict=False))
     metrics = {k: {kk: r.metrics[kk] for kk in ("peak_roll_error_arcsec", "stuck_s", "crossing_t_s")}
                for k, r in res.items()}
     from rwdither.harness.simulation import ADAPT_METRICS
@@ -159,28 +201,8 @@ def main(args) -> int:
             metrics[k]["adaptive"] = {kk[len("adapt_"):]: r.metrics[kk] for kk in ADAPT_METRICS}
     rat = ratios(metrics)
     figs = []
-    if not args.no_plots:
-        from rwdither.tools import plots
-        # on both cores: the figures were a third of the command's wall time (docs/montecarlo.md, "Speed")
-        tasks: list = [(2.0, plots.case_figure, (r, name, out / f"{name}.png", paper_row(name, c)))
-                 for (name, r), c in zip(res.items(), cfgs, strict=True)]
-        tasks += [(1.0, plots.comparison_figure, (res, out / "comparison.png")),
-                  (1.0, plots.aliasing_figure, (base, out / "dither_aliasing.png"))]
-        # a stop while drawing: the figure child killed and reaped, the logs (closed above) kept, one line
-        with own_children(), stop_signals(sigint=True) as stop:
-            try:
-                drawn = plots.render(tasks)
-            except BaseException:
-                if stop.signum is None:
-                    raise                 # an error of the figures, not a stop
-                stopped = stop
-        if stopped is not None:
-            logs = [str(w.path) for w in writers]
-            print(f"rwdither sim: stopped ({signal_name(stopped.which())}) while drawing the figures; "
-                  f"logs closed: {', '.join(logs) or 'none'}", file=sys.stderr)
-            return stopped.exit_code()
-        for made in drawn:
-            figs += [str(f) for f in (made if isinstance(made, list) else [made])]
+    for made in drawn:
+        figs += [str(f) for f in (made if isinstance(made, list) else [made])]
     wall = time.monotonic() - cli.STARTED_S       # the whole command: start-up, run, logs, figures
     if args.json:
         print(json.dumps({"cases": metrics, "ratios": rat, "config_hash": base.hash, "wall_s": wall,
