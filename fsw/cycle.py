@@ -24,7 +24,17 @@ from __future__ import annotations
 import math
 
 from rwdither.fsw.control import adaptive as adp
-from rwdither.fsw.control.adaptive import N_ADP, N_AS, adapt_core, adapt_params, record_command_core, sd_core
+from rwdither.fsw.control.adaptive import (
+    A_B2,
+    A_D,
+    A_STATUS,
+    N_ADP,
+    N_AS,
+    adapt_core,
+    adapt_params,
+    record_command_core,
+    sd_core,
+)
 from rwdither.fsw.control.attitude import N_AP, attitude_core, attitude_params
 from rwdither.fsw.control.compensation import CP_COULOMB, CP_OFFSET_NM, CP_VISCOUS, N_CP, comp_core, comp_params
 from rwdither.fsw.control.limiter import limit_torque
@@ -49,6 +59,7 @@ P_ATT = P_ON + 3
 P_COMP = P_ATT + N_AP
 P_ADP = P_COMP + N_CP
 P_LEN = P_ADP + N_ADP
+_P_COULOMB, _P_VISCOUS, _P_OFFSET_NM = P_COMP + CP_COULOMB, P_COMP + CP_VISCOUS, P_COMP + CP_OFFSET_NM
 
 # --- inputs IN ----------------------------------------------------------------------------------
 (I_T, I_TIME_OK, I_ATT, I_ATT_OK, I_ATT_T, I_ATT_SEQ, I_ATT_SHAPE, I_Q, _, _, _, I_W, _, _, I_REQ) = range(15)
@@ -144,6 +155,9 @@ def seq_advanced_core(seq, last_seq, wrap):
 
 def vehicle_cycle(S, P, IN, OUT, E):
     """One cycle (see the module doc); -> the number of events written to ``E``."""
+    # the layout's bases as locals (CPython reads a local faster than a module constant; compiled,
+    # they are constants either way)
+    sw, wl, iw, il, ow, ol = S_WHEELS, W_LEN, I_WHEELS, IW_LEN, O_WHEELS, OW_LEN
     n = int(P[P_N])
     t_s = IN[I_T]
     time_ok = IN[I_TIME_OK]
@@ -152,9 +166,9 @@ def vehicle_cycle(S, P, IN, OUT, E):
     S[S_LAST_T] = t_s
     # --- tachs: validate and decode
     for i in range(n):
-        o = S_WHEELS + i * W_LEN
-        b = I_WHEELS + i * IW_LEN
-        st = O_WHEELS + i * OW_LEN + OW_STATUS
+        o = sw + i * wl
+        b = iw + i * il
+        st = ow + i * ol + OW_STATUS
         if not IN[b + IW_PRESENT]:
             v, rate = 5, 0.0                                            # MISSING
         elif time_ok:
@@ -188,16 +202,16 @@ def vehicle_cycle(S, P, IN, OUT, E):
             S[S_LAST_ATT_SEQ] = seq
     if IN[I_REQ]:
         for i in range(n):
-            b = I_WHEELS + i * IW_LEN
+            b = iw + i * il
             if not IN[b + IW_REQ_OK]:
                 ne = _emit(E, ne, EV_REQUEST_REJECTED, i, 0.0, 0.0, 0.0, 0.0, 0.0)
-            OUT[O_WHEELS + i * OW_LEN + OW_STATUS + ST_REQ] = IN[b + IW_REQ]
+            OUT[ow + i * ol + OW_STATUS + ST_REQ] = IN[b + IW_REQ]
     elif att_ok and P[P_HAS_VEHICLE]:
         jw = P[P_JW]
-        rb = O_WHEELS + OW_STATUS + ST_RATE
+        rb = ow + OW_STATUS + ST_RATE
         h0 = jw * OUT[rb] if n > 0 else 0.0
-        h1 = jw * OUT[rb + OW_LEN] if n > 1 else 0.0
-        h2 = jw * OUT[rb + 2 * OW_LEN] if n > 2 else 0.0
+        h1 = jw * OUT[rb + ol] if n > 1 else 0.0
+        h2 = jw * OUT[rb + 2 * ol] if n > 2 else 0.0
         t0, t1, t2, e0, e1, e2 = attitude_core(S, S_INT, P, P_ATT, IN[I_Q], IN[I_Q + 1], IN[I_Q + 2], IN[I_Q + 3],
                                                IN[I_W], IN[I_W + 1], IN[I_W + 2], h0, h1, h2)
         r0, r1, r2 = -t0, -t1, -t2                                      # attitude.allocate
@@ -217,19 +231,19 @@ def vehicle_cycle(S, P, IN, OUT, E):
             e2 = e2 if math.isfinite(e2) else 0.0
         for i in range(n):
             r = r0 if i == 0 else (r1 if i == 1 else (r2 if i == 2 else 0.0))
-            OUT[O_WHEELS + i * OW_LEN + OW_STATUS + ST_REQ] = r
+            OUT[ow + i * ol + OW_STATUS + ST_REQ] = r
     else:
         for i in range(n):
-            OUT[O_WHEELS + i * OW_LEN + OW_STATUS + ST_REQ] = 0.0
+            OUT[ow + i * ol + OW_STATUS + ST_REQ] = 0.0
     # --- wheels: estimator, compensation, limiter and failsafe gate
     gate_mode = S[S_MODE] == MODE_CONTROL
     limit = P[P_LIMIT]
     cycle = S[S_CYCLE]
     adapt_on = P[P_ADAPT]
     for i in range(n):
-        o = S_WHEELS + i * W_LEN
-        b = I_WHEELS + i * IW_LEN
-        oc = O_WHEELS + i * OW_LEN
+        o = sw + i * wl
+        b = iw + i * il
+        oc = ow + i * ol
         st = oc + OW_STATUS
         v = OUT[st + ST_VERDICT]
         rate = OUT[st + ST_RATE]
@@ -239,17 +253,17 @@ def vehicle_cycle(S, P, IN, OUT, E):
         on = P[P_ON + i] if i < 3 else True
         learned = False
         lb2 = ld = loff = 0.0
-        ab2, ad, as1, as2, ast = P[P_COMP + CP_COULOMB], P[P_COMP + CP_VISCOUS], 0.0, 0.0, 0
+        ab2, ad, as1, as2, ast = P[_P_COULOMB], P[_P_VISCOUS], 0.0, 0.0, 0
         if adapt_on and on:
             oa = o + W_ADAPT
             what = adapt_core(S, oa, P, P_ADP, rate, valid, gate_mode, t_s, P[P_DELAY])
-            lb2, ld = S[oa + adp.A_B2], S[oa + adp.A_D]
+            lb2, ld = S[oa + A_B2], S[oa + A_D]
             as1, as2 = sd_core(S, oa)
             if what:
                 ne = _emit(E, ne, EV_ADAPT, i, what, lb2, ld, as1, as2)
             learned = True
-            loff = P[P_COMP + CP_OFFSET_NM] * (lb2 / P[P_COMP + CP_COULOMB])
-            ab2, ad, ast = lb2, ld, S[oa + adp.A_STATUS]
+            loff = P[_P_OFFSET_NM] * (lb2 / P[_P_COULOMB])
+            ab2, ad, ast = lb2, ld, S[oa + A_STATUS]
         visc, coul, off, dfsw, in_win, sgn, d_req, d_amp, d_freq, d_t0, est = comp_core(
             S, o + W_COMP, P, P_COMP, on, rate, IN[b + IW_SIGN] if valid else 0, req, t_s, P[P_BIAS], learned, lb2, ld,
             loff)
