@@ -7,6 +7,11 @@ by ``fsw.loop.FlightLoop`` (tests/test_architecture.py). Four short stages::
     allocation, or an external torque request) -> wheels (compensation: viscous/coulomb FF,
     offset, dither; limiter + failsafe) -> CycleOutputs (commands + status)
 
+The first is this module's; the other three are ``fsw.cycle.vehicle_cycle``, the cycle on plain
+numbers that the compiled populations run too. ``step`` makes the inputs plain for it (any value of
+any field: a type it cannot take becomes the value that fails the same check) and builds the
+messages and the events' texts from what it returns.
+
 ``step`` builds no record: a telemetry sink (``fsw.telemetry.recorder``) turns the cycle's
 ``CycleInputs`` and ``CycleOutputs`` into one row of the channel dictionary when there is one.
 
@@ -41,36 +46,19 @@ from rwdither.fsw.config import CompensationParams, ControllerParams, VehiclePar
 from rwdither.fsw.control import adaptive as adp
 from rwdither.fsw.control.attitude import AttitudeGains, AttitudeState
 from rwdither.fsw.control.compensation import CompState
+from rwdither.fsw.cycle import ATT_Q_MAX, ATT_RATE_MAX_RAD_S  # noqa: F401 (re-exported)
 from rwdither.fsw.errors import ExitCode, RwditherError
 from rwdither.fsw.health.validator import SEQ_MAX, ValidatorState, Verdict, as_int, plain_tach
 from rwdither.fsw.health.validator import as_finite_float as _finite
 from rwdither.fsw.interfaces import CycleInputs, CycleOutputs, Mode, SampleStatus, TachFormat, WheelCommand, WheelStatus
 from rwdither.fsw.telemetry.channels import output_columns, record_columns  # noqa: F401 (re-exported)
 
-_V_OK = Verdict.OK
-_DISABLED = (0, 0.0, 0.0, 0.0)     # dither_enabled, amplitude, frequency, t0 of a command without dither
-_TIMEOUT = Verdict.TIMEOUT
-ATT_Q_MAX = 1.0 + 1e-6             # |quaternion component| of a usable attitude sample
-ATT_RATE_MAX_RAD_S = 100.0         # |body rate| of a usable attitude sample (far beyond any slew)
 _SAT_OK = SampleStatus.OK
 # A message type's instance built without the generated ``__new__`` (a Python-level call costing
 # ~0.3 us): ``_tn(Cls, (every field, in order))`` is the same NamedTuple, made in C. Only where every
 # field is given, on the per-cycle path. Keyword construction of the same messages would cost about a
 # quarter of a step (benchmarks/bench_named_tuples.py, measured side by side), so it stays positional.
 _tn: Any = tuple.__new__
-
-
-def _usable_attitude(att) -> bool:
-    """Quaternion of 4 and rate of 3 components, each finite and in the physical range."""
-    q, w = att.q_bl, att.rate_rad_s
-    try:
-        if len(q) != 4 or len(w) != 3:
-            return False
-        qm, wm = ATT_Q_MAX, ATT_RATE_MAX_RAD_S
-        return (abs(q[0]) <= qm and abs(q[1]) <= qm and abs(q[2]) <= qm and abs(q[3]) <= qm
-                and abs(w[0]) <= wm and abs(w[1]) <= wm and abs(w[2]) <= wm)
-    except TypeError:
-        return False
 
 
 @dataclass(frozen=True)
