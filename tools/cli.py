@@ -4,6 +4,8 @@ Each subcommand lives in its own module ``tools/<name>.py`` exposing ``register(
 which adds its parser and sets ``func`` (called with the parsed args, returns an exit code).
 An error derived from ``RwditherError`` that a command raises ends it with one line on stderr,
 ``rwdither <command>: <message>``, and the error's ``exit_code`` (``rwdither.fsw.errors.ExitCode``).
+A command whose parser sets ``quick_exit`` (``sim``), run from the command line, ends its process as
+soon as it returns (``_quick_exit``).
 """
 from __future__ import annotations
 
@@ -11,11 +13,16 @@ import argparse
 import importlib
 import sys
 import time
+from typing import NoReturn
 
 from rwdither.fsw.config import ConfigError
 from rwdither.fsw.errors import ExitCode, RwditherError
 
 STARTED_S = time.monotonic()      # the command's wall time is reported from here (imports included)
+if __name__ == "__main__":
+    # ``python -m rwdither.tools.cli``: the commands' ``from rwdither.tools import cli`` finds this
+    # module (its STARTED_S) rather than importing a second copy when the command starts
+    sys.modules.setdefault("rwdither.tools.cli", sys.modules[__name__])
 
 COMMANDS = ["sim", "sweep", "coastdown", "dither_map", "bench", "emulate", "replay", "identify", "montecarlo",
             "design", "export", "view"]
@@ -65,13 +72,44 @@ def _one_line(e: BaseException) -> str:
     return text or type(e).__name__
 
 
+def _quick_exit(code: int) -> NoReturn:
+    """End this process with ``code`` now: the atexit handlers run and stdout and stderr are
+    flushed, the interpreter's own teardown is skipped (freeing every object and module one by one,
+    the JIT compiler's and the plotting library's C++ state: ~0.5 s after a ``rwdither sim``, whose
+    files are all written and closed by the time it returns)."""
+    import atexit
+    import os
+    atexit._run_exitfuncs()
+    for f in (sys.stdout, sys.stderr):
+        try:
+            f.flush()
+        except (OSError, ValueError):     # a closed pipe, a closed stream: nothing more to say there
+            pass
+    os._exit(code)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Run one command; its return value, or the exit code of the error it raised (see ExitCode)."""
+    """Run one command; its return value, or the exit code of the error it raised (see ExitCode).
+    ``argv`` None: this process's command line; a command that sets ``quick_exit`` then ends the
+    process when it returns, with that code (``_quick_exit``), unless threads of its own still run."""
     parser = build_parser(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()
         return ExitCode.BAD_INPUT
+    code = _run(args)
+    if argv is None and getattr(args, "quick_exit", False) and not _other_threads():
+        _quick_exit(code)
+    return code
+
+
+def _other_threads() -> bool:
+    """Whether a thread other than this one, not a daemon, is running (the interpreter waits for it)."""
+    import threading
+    return any(t is not threading.current_thread() and not t.daemon and t.is_alive() for t in threading.enumerate())
+
+
+def _run(args) -> int:
     try:
         return int(args.func(args) or ExitCode.SUCCESS)
     except ConfigError as e:

@@ -45,7 +45,7 @@ def register(sub) -> None:
     p.add_argument("--no-logs", action="store_true",
                    help="skip the per-case telemetry logs in --out (~6 MB per case)")
     p.add_argument("--json", action="store_true", help="print machine-readable results on stdout")
-    p.set_defaults(func=main)
+    p.set_defaults(func=main, quick_exit=True)     # every file closed when it returns (cli._quick_exit)
 
 
 def ratios(metrics: dict) -> dict:
