@@ -244,6 +244,7 @@ def test_fsync_cadence_counts_rows_one_fsync_per_block_at_most(tmp_path):
     (b"0.0,1,0.0,0.0\n", 2, "1 lines"),
     (b"0.0,1,0.0,0.0\n0.2,2,0.1,0.0\n", 1, "2 lines"),
     (b"0.0,1,0.0\n", 1, "4 fields"),
+    (b"0.0,1,0.0,0.0\n0.2,2,0.1\n", 2, "4 fields"),
     (b"", 1, "no data"),
     (b"0.0,1,0.0,0.0\n", True, "n_rows"),
     ("0.0,1,0.0,0.0\n", 1, "bytes"),
