@@ -37,6 +37,10 @@ def _mark(ax, marks, label: bool = False) -> None:
                    label="crossing (roll wheel reaches zero)" if label else None)
 
 
+#: the sim's PNGs: zlib level 3 instead of PIL's 6, the same pixels in files ~3 % larger, the
+#: compression 40 % cheaper (it was an eighth of the figures' time)
+PNG = {"compress_level": 3}
+
 LINESTYLES = ("-", "--", "-.", ":")
 MARKERS = ("o", "s", "^", "v", "D", "x")
 
@@ -241,7 +245,7 @@ def case_figure(r, name: str, path: Path, paper: dict | None = None, span_s: flo
         title += f"\npaper: {paper['peak_roll_error_arcsec']} arcsec, stuck ~{paper['stuck_s']} s"
     fig.suptitle(title, fontsize=10)
     _layout(fig, top=(0.925 if paper else 0.945) + (0.012 if series is not None else 0.0))
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=90, pil_kwargs=PNG)
     plt.close(fig)
     zoom = path.with_name(path.stem + "_zoom.png")
     _zoom_figure(r, name, zoom, span_s, marks, command_nm, command_label)
@@ -295,7 +299,7 @@ def _zoom_figure(r, name: str, path: Path, span_s: float, marks: dict, command_n
     ax[2].legend(fontsize=8, loc="upper right")
     fig.suptitle(f"{name}: around the roll wheel crossing (stuck {m['stuck_s']:.1f} s)", fontsize=10)
     _layout(fig, top=0.94)
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=90, pil_kwargs=PNG)
     plt.close(fig)
 
 
@@ -335,7 +339,7 @@ def comparison_figure(results: dict, path: Path, span_s: float = 300.0) -> Path:
             a.legend(fontsize=8, loc="lower right")
     fig.suptitle("Roll wheel zero crossing: all cases", fontsize=10)
     _layout(fig, top=0.94)
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=90, pil_kwargs=PNG)
     plt.close(fig)
     return path
 
@@ -377,6 +381,6 @@ def aliasing_figure(cfg, path: Path) -> Path:
         a.grid(alpha=0.3)
     fig.suptitle("Dither synthesized by the flight computer aliases below the rest frequency at 2 Hz", fontsize=10)
     _layout(fig, top=0.93, hspace=0.3)
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=90, pil_kwargs=PNG)
     plt.close(fig)
     return path
