@@ -108,6 +108,7 @@ def render(tasks: list, workers: int | None = None, first: tuple | None = None) 
     ``first``: ``(cost, function)``, other work of this process (``rwdither sim``'s logs), called
     with no arguments once the child is drawing and before this process's own share; its cost
     counts on this side of the split, and an error it raises ends the child and comes out here."""
+    import gc
     import multiprocessing as mp
     import os
     import sys
@@ -132,7 +133,16 @@ def render(tasks: list, workers: int | None = None, first: tuple | None = None) 
     ctx = mp.get_context("fork")
     recv, send = ctx.Pipe(duplex=False)
     child = ctx.Process(target=_render_share, args=(tasks, theirs, send), daemon=True)
-    child.start()
+    # the objects this process holds (the run's, the libraries') are left out of the collector's
+    # passes while both draw: the child copies fewer of their pages, both sides' passes are shorter
+    thaw = gc.get_freeze_count() == 0
+    gc.freeze()
+    try:
+        child.start()
+    except BaseException:
+        if thaw:
+            gc.unfreeze()
+        raise
     send.close()
     done: dict = {}                 # bound before anything can interrupt: the finally below reads it
     try:
@@ -154,6 +164,8 @@ def render(tasks: list, workers: int | None = None, first: tuple | None = None) 
         if child.is_alive() and not done:
             child.kill()            # SIGKILL: a handler the child inherited cannot keep it alive
         child.join()
+        if thaw:
+            gc.unfreeze()
     for k in theirs:
         out[k] = done[k] if k in done else tasks[k][1](*tasks[k][2])
     return out
