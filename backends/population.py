@@ -83,7 +83,7 @@ ADAPT_WHEEL = 1
 _ADAPT_AT = cy.O_WHEELS + ADAPT_WHEEL * cy.OW_LEN + cy.OW_STATUS + 16
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)       # other threads run while it flies (``rwdither sim`` imports its figures' library)
 def _fly(kc0, k0, k1, t0_s, period_s, nsteps, h_s, x, plant_t, seq, vp, wp, u, stats, drift, drift_on,
          drift_factor, S, P, delay, pend, pend_ok, tach_sd, att_noisy, att_sd, quantum, rate_noisy, rate_sd, lsb, maxc,
          rounding, z, zp, keep_truth, tt, tx, tst, tcmd, rec_idx, rin, rout, rtot, rlag, adapt_idx, arows, evb, nev,

@@ -122,3 +122,29 @@ def test_held_rows_a_failing_log_leaves_the_others_whole_and_raises_once():
     assert good.writer.blocks == [4, 3, 5, 2]
     assert held.rows == 0
     held.write()                                           # nothing left; the failed log is not retried
+
+
+def test_import_while_flying_waits_for_the_kernel_then_imports(tmp_path, monkeypatch):
+    import sys
+
+    from rwdither.tools.sim import ImportWhileFlying
+    (tmp_path / "figlib_ok.py").write_text("import threading\nTHREAD = threading.current_thread().name\n")
+    (tmp_path / "figlib_bad.py").write_text("raise ImportError('no figures library here')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+
+    class Kernel:                      # a numba dispatcher: no signature until it is loaded
+        signatures: list = []
+    kernel = Kernel()
+    pre = ImportWhileFlying("figlib_ok", kernel)
+    pre.thread.join(0.1)
+    assert pre.thread.is_alive() and "figlib_ok" not in sys.modules      # still waiting for the kernel
+    kernel.signatures = ["(float64, ...)"]
+    pre.join()
+    assert sys.modules["figlib_ok"].THREAD == "import figlib_ok"         # imported in the thread
+    bad = ImportWhileFlying("figlib_bad", kernel)
+    bad.join()                                                            # its error is not raised here
+    with pytest.raises(ImportError, match="no figures library here"):
+        __import__("figlib_bad")                                          # but where it is needed
+    idle = ImportWhileFlying("figlib_never", Kernel())
+    idle.join()                                                           # a kernel never loaded: no import
+    assert "figlib_never" not in sys.modules

@@ -86,6 +86,42 @@ def log_path_for(args, out: Path, case: str, n_cases: int) -> Path | None:
     return out / f"{case}.log.csv"
 
 
+class ImportWhileFlying:
+    """Imports ``module`` in a thread while the compiled kernel ``kernel`` flies (it runs without the
+    GIL): the thread waits for the kernel to be loaded (its first compiled signature: loading it
+    holds the GIL and imports numba's own modules), then imports. ``join()`` before forking (a fork
+    must not copy an import in progress); a failed import is left to the code that needs the module,
+    which imports it again and gets the error there."""
+
+    def __init__(self, module: str, kernel) -> None:
+        import threading
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, args=(module, kernel), daemon=True,
+                                       name=f"import {module}")
+        self.thread.start()
+
+    def _run(self, module: str, kernel) -> None:
+        import importlib
+        loaded = lambda: bool(getattr(kernel, "signatures", True))  # noqa: E731 (no signatures: not compiled)
+        while not loaded() and not self._stop.wait(0.005):
+            pass
+        if not loaded():
+            return                        # stopped before the kernel was loaded
+        try:
+            importlib.import_module(module)
+        except BaseException:             # raised again where the module is imported
+            pass
+
+    def join(self) -> None:
+        """Stop waiting for the kernel; wait for the import to end (none if the kernel never loaded)."""
+        self.cancel()
+        self.thread.join()
+
+    def cancel(self) -> None:
+        """Stop waiting for the kernel (an import under way ends in its own time)."""
+        self._stop.set()
+
+
 def main(args) -> int:
     from rwdither.backends.population_log import HeldRows, held_rows
     from rwdither.fsw.telemetry.checkpoints import CheckpointWriter, checkpoints_path_for
@@ -122,6 +158,7 @@ def main(args) -> int:
         targets.append(lp)
     log_sinks: list = []
     bar = None
+    prefetch: ImportWhileFlying | None = None
     stopped = None
     drawing = False
     drawn: list = []
@@ -148,6 +185,9 @@ def main(args) -> int:
                                          checkpoint_writer=CheckpointWriter(checkpoints_path_for(lp), overwrite=True)))
             else:
                 log_sinks.append(None)
+        if not args.no_plots:
+            from rwdither.backends import population
+            prefetch = ImportWhileFlying("rwdither.tools.plots", population._fly)
         t0 = time.monotonic()
         bar = Progress(f"sim {len(cases)} case(s)", base.scenario.duration_s, unit="s simulated")
         # Ctrl-C, SIGTERM, SIGHUP until the last figure: stop, write and close (fsync) the logs, one line
@@ -161,6 +201,8 @@ def main(args) -> int:
                 res = dict(zip(cases, results, strict=False))
                 if not args.no_plots:
                     drawing = True
+                    if prefetch is not None:
+                        prefetch.join()
                     from rwdither.tools import plots
                     # on both cores: the figures were a third of the command's wall time (docs/montecarlo.md,
                     # "Speed"); this process writes the logs while the child draws its share
@@ -177,6 +219,8 @@ def main(args) -> int:
                     raise                 # an error (of the run, the figures or a log), not a stop
                 stopped = stop
     finally:
+        if prefetch is not None:
+            prefetch.cancel()
         if bar is not None:
             bar.close()
         with deferred():
