@@ -199,6 +199,7 @@ def main(args) -> int:
                 sim_wall = time.monotonic() - t0
                 bar.close()
                 res = dict(zip(cases, results, strict=False))
+                papers = {name: paper_row(name, c) for name, c in zip(cases, cfgs, strict=True)}
                 if not args.no_plots:
                     drawing = True
                     if prefetch is not None:
@@ -206,8 +207,8 @@ def main(args) -> int:
                     from rwdither.tools import plots
                     # on both cores: the figures were a third of the command's wall time (docs/montecarlo.md,
                     # "Speed"); this process writes the logs while the child draws its share
-                    tasks: list = [(2.0, plots.case_figure, (r, name, out / f"{name}.png", paper_row(name, c)))
-                                   for (name, r), c in zip(res.items(), cfgs, strict=True)]
+                    tasks: list = [(2.0, plots.case_figure, (r, name, out / f"{name}.png", papers[name]))
+                                   for name, r in res.items()]
                     tasks += [(1.0, plots.comparison_figure, (res, out / "comparison.png")),
                               (1.0, plots.aliasing_figure, (base, out / "dither_aliasing.png"))]
                     # a stop while drawing: the figure child killed and reaped, the logs written, one line
@@ -260,8 +261,8 @@ def main(args) -> int:
     print()
     print(f"{'case':<20}{'peak roll err [arcsec]':>24}{'stuck [s]':>16}{'crossing [s]':>18}")
     print(f"{'':<20}{'ours':>12}{'paper':>12}{'ours':>8}{'paper':>8}{'ours':>9}{'paper':>9}")
-    for (name, m), c in zip(metrics.items(), cfgs, strict=True):
-        p = paper_row(name, c) or {}       # "-": not the paper's scenario for this case
+    for name, m in metrics.items():
+        p = papers[name] or {}             # "-": not the paper's scenario for this case
         f = lambda v, fmt: (fmt.format(v) if v is not None else "-")  # noqa: E731
         print(f"{name:<20}{m['peak_roll_error_arcsec']:>12.2f}{f(p.get('peak_roll_error_arcsec'), '{:.1f}'):>12}"
               f"{m['stuck_s']:>8.1f}{f(p.get('stuck_s'), '{:.0f}'):>8}"
@@ -274,7 +275,7 @@ def main(args) -> int:
                   f"D {a['viscous_nm_s_rad_at_crossing']:.6f} N-m-s/rad ({a['viscous_err_at_crossing']:+.2%})")
     print()
     print(f"{'ratio':<36}{'ours':>10}{'paper':>10}")
-    on_paper = {name for name, c in zip(cases, cfgs, strict=True) if paper_row(name, c)}
+    on_paper = {name for name in cases if papers[name]}
     for k, v in rat.items():
         pr = PAPER_RATIOS[k] if set(k.split("_over_")) <= on_paper else None
         print(f"{k:<36}{(f'{v:.1f}' if v is not None else '-'):>10}{(f'{pr:.1f}' if pr else '-'):>10}")
