@@ -205,8 +205,8 @@ def main(args) -> int:
                     if prefetch is not None:
                         prefetch.join()
                     from rwdither.tools import plots
-                    # on both cores: the figures were a third of the command's wall time (docs/montecarlo.md,
-                    # "Speed"); this process writes the logs while the child draws its share
+                    # on both cores (docs/architecture.md, "Speed"): this process writes the logs while the
+                    # figure child draws its share, then draws the rest
                     tasks: list = [(2.0, plots.case_figure, (r, name, out / f"{name}.png", papers[name]))
                                    for name, r in res.items()]
                     tasks += [(1.0, plots.comparison_figure, (res, out / "comparison.png")),
@@ -233,9 +233,9 @@ def main(args) -> int:
                     if s:
                         s.close()         # the final fsync
     if stopped is not None:
-        logs = ", ".join(str(s.writer.path) for s in log_sinks if s) or "none"
+        closed = ", ".join(str(s.writer.path) for s in log_sinks if s) or "none"
         where = " while drawing the figures" if drawing else ""
-        print(f"rwdither sim: stopped ({signal_name(stopped.which())}){where}; logs closed: {logs}", file=sys.stderr)
+        print(f"rwdither sim: stopped ({signal_name(stopped.which())}){where}; logs closed: {closed}", file=sys.stderr)
         return stopped.exit_code()
     writers = [s.writer for s in log_sinks if s]
     metrics = {k: {kk: r.metrics[kk] for kk in ("peak_roll_error_arcsec", "stuck_s", "crossing_t_s")}
