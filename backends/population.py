@@ -31,6 +31,7 @@ import numpy as np
 from numba import njit
 from numba.core import caching
 from numba.extending import register_jitable
+from rwdither.backends import population_log as plog
 from rwdither.fsw import cycle as cy
 from rwdither.fsw.app import FlightSoftware, emit_core_events
 from rwdither.fsw.interfaces import encode_tach
@@ -78,6 +79,8 @@ for _c in reversed(_LOCATORS):
 
 _ECAP = cy.event_capacity(3)
 LOG_CHUNK = 8192                # ticks of a logged vehicle's rows held before they are written
+PIPE_CHUNK = 3000               # ticks per kernel call while a thread writes the logs (the two overlap; a block
+#                                 costs the encoder ~8 ms besides its rows, so not much smaller)
 EV_ROW = 3 + cy.EV_LEN          # vehicle, tick, t_s, then the event's numbers
 ADAPT_WHEEL = 1
 _ADAPT_AT = cy.O_WHEELS + ADAPT_WHEEL * cy.OW_LEN + cy.OW_STATUS + 16
@@ -295,8 +298,39 @@ def fly(be, fsws: Sequence[FlightSoftware], logs: Sequence, adapt: Sequence[bool
     base_cycle = [f.cycle for f in fsws]
     cps = [(i, s.checkpoint_writer) for i, s in enumerate(logs) if s is not None and s.checkpoint_writer is not None]
     cp0 = {i: cw.records for i, cw in cps}
+    # a logged flight whose rows are not held writes its files on a thread of their own while the kernel
+    # flies on, in smaller chunks so that the two overlap
+    bw = plog.BlockWriter() if rec and not plog.holding() else None
+    if bw is not None and chunk <= 0:
+        step = min(step, PIPE_CHUNK)
     k = 0
+    try:
+        k = _chunks(k, n_cycles, step, cps, cp0, n, per_tick, sc, rec, be, period_s, nsteps, h_s, pl, plant_t,
+                    seq, drift, drift_on, S, P, delay, pend, pend_ok, tach_sd, att_sd, quantum, rate_sd, lsb, maxc,
+                    rounding, keep, tt, tx, tst, tcmd, rec_idx, adapt_idx, arows, evb, ev_total, clk, fsws, events,
+                    logs, base_cycle, bw, progress)
+    except BaseException:
+        if bw is not None:
+            bw.close(raise_error=False)     # the rows flown are written; the error on its way stays the one raised
+        raise
+    if bw is not None:
+        bw.close()
+    pl.t_s = float(plant_t[0])
+    sc.seq = int(seq[0])
+    be._k = n_cycles
+    be.clock.sleep_until(float(clk[0]))         # the SimClock where the loop's rate group leaves it
+    return events, [arows[:, adapt_idx[i]].copy() if adapt[i] else None for i in range(n)]
+
+
+def _chunks(k, n_cycles, step, cps, cp0, n, per_tick, sc, rec, be, period_s, nsteps, h_s, pl, plant_t, seq, drift,
+            drift_on, S, P, delay, pend, pend_ok, tach_sd, att_sd, quantum, rate_sd, lsb, maxc, rounding, keep, tt,
+            tx, tst, tcmd, rec_idx, adapt_idx, arows, evb, ev_total, clk, fsws, events, logs, base_cycle, bw,
+            progress) -> int:
+    """``fly``'s chunks of ticks from ``k`` to ``n_cycles``: the kernel, then the chunk's events, rows
+    and checkpoints handed to the flight codes and the logs (through ``bw``, when given) -> ticks flown."""
     while k < n_cycles:
+        if bw is not None:
+            bw.raise_error()                # a log that cannot be written stops the run, as in the loop
         k1 = min(n_cycles, k + step)
         for i, cw in cps:
             r = cp0[i] + k
@@ -312,35 +346,51 @@ def fly(be, fsws: Sequence[FlightSoftware], logs: Sequence, adapt: Sequence[bool
         rtot = np.zeros((nk, len(rec)), np.int64)
         rlag = np.zeros(nk)
         kc0 = k
+        ticks_handed = [0] * len(rec)
         while k < k1:
             nev = np.zeros(1, np.int64)
             k = _fly(kc0, k, k1, be.t0_s, period_s, nsteps, h_s, pl.x, plant_t, seq, pl.vp, pl.wp, sc.u, pl.stats,
                      drift, drift_on, pl._drift_factor, S, P, delay, pend, pend_ok, tach_sd, att_sd > 0.0, att_sd,
                      quantum, rate_sd > 0.0, rate_sd, lsb, maxc, rounding, z, zp, keep, tt, tx, tst, tcmd, rec_idx,
                      rin, rout, rtot, rlag, adapt_idx, arows, evb, nev, ev_total, clk)
-            _hand_events(fsws, evb, int(nev[0]), events, logs, base_cycle)
-        for r, i in enumerate(rec):
-            _write_rows(logs[i], rin[:, r], rout[:, r], rtot[:, r], rlag)
+            evw = _hand_events(fsws, evb, int(nev[0]), events, logs, base_cycle)
+            for r, i in enumerate(rec):         # the rows of the ticks the events belong to come first
+                if bw is not None and k - kc0 > ticks_handed[r]:
+                    a = ticks_handed[r]
+                    bw.submit(logs[i], plog.write_rows, logs[i], rin[a:k - kc0, r], rout[a:k - kc0, r],
+                              rtot[a:k - kc0, r], rlag[a:k - kc0])
+                    ticks_handed[r] = k - kc0
+            for i, cycle, recs in evw:
+                ew = logs[i].event_writer
+                if bw is not None:
+                    bw.submit(logs[i], ew.write_events, cycle, recs)
+                else:
+                    ew.write_events(cycle, recs)
+        if bw is None:
+            for r, i in enumerate(rec):
+                _write_rows(logs[i], rin[:, r], rout[:, r], rtot[:, r], rlag)
         for i in range(n):
             take_state(fsws[i], S[i])
         for i, cw in cps:
             cw.records = cp0[i] + k
             if cw.records % cw.every == 0:
-                cw.write(cw.records, be.t0_s + (k - 1) * period_s, fsws[i].snapshot())
+                args = (cw.records, be.t0_s + (k - 1) * period_s, fsws[i].snapshot())
+                if bw is not None:
+                    bw.submit(logs[i], cw.write, *args)
+                else:
+                    cw.write(*args)
         if progress is not None:
             progress(k)
-    pl.t_s = float(plant_t[0])
-    sc.seq = int(seq[0])
-    be._k = n_cycles
-    be.clock.sleep_until(float(clk[0]))         # the SimClock where the loop's rate group leaves it
-    return events, [arows[:, adapt_idx[i]].copy() if adapt[i] else None for i in range(n)]
+    return k
 
 
-def _hand_events(fsws, evb: np.ndarray, nev: int, events: list[list], logs: Sequence, base_cycle: list) -> None:
+def _hand_events(fsws, evb: np.ndarray, nev: int, events: list[list], logs: Sequence, base_cycle: list) -> list:
     """The compiled flight's events into each flight code's event log (counts and throttles as the
-    flight code keeps them), then to the vehicle's event list and its log's event writer, per tick."""
+    flight code keeps them), then to the vehicle's event list; -> what the logs' event writers are to
+    write, per tick: (vehicle, cycle, event records)."""
+    out: list = []
     if not nev:
-        return
+        return out
     rows = evb[:nev]
     for i, f in enumerate(fsws):
         mine = rows[rows[:, 0] == i]
@@ -348,7 +398,7 @@ def _hand_events(fsws, evb: np.ndarray, nev: int, events: list[list], logs: Sequ
             continue
         log = f.events
         limit = f.tables.controller.torque_limit_nm
-        ew = logs[i].event_writer if logs[i] is not None else None
+        ew = logs[i] is not None and logs[i].event_writer is not None
         ticks = mine[:, 1]
         starts = np.flatnonzero(np.r_[True, ticks[1:] != ticks[:-1]])
         for a, b in zip(starts, [*starts[1:], len(mine)], strict=True):
@@ -357,8 +407,9 @@ def _hand_events(fsws, evb: np.ndarray, nev: int, events: list[list], logs: Sequ
             recs = log.drain()
             if recs:
                 events[i] += recs
-                if ew is not None:
-                    ew.write_events(base_cycle[i] + int(these[0, 1]), recs)
+                if ew:
+                    out.append((i, base_cycle[i] + int(these[0, 1]), recs))
+    return out
 
 
 def _write_rows(sink, rin: np.ndarray, rout: np.ndarray, rtot: np.ndarray, rlag: np.ndarray) -> None:

@@ -101,3 +101,57 @@ def hand_rows(sink, rin: np.ndarray, rout: np.ndarray, rtot: np.ndarray, rlag: n
         held.add(sink, rin, rout, rtot, rlag)
     else:
         write_rows(sink, rin, rout, rtot, rlag)
+
+
+def holding() -> bool:
+    """Whether the rows handed now are held (inside ``held_rows``)."""
+    return _HOLDER.get() is not None
+
+
+class BlockWriter:
+    """Writes a compiled flight's log files on one thread of its own while the kernel flies the
+    next ticks (the kernel holds no GIL): each sink's rows, events and checkpoints in the order
+    they were handed over, as the cycle-by-cycle loop writes them. A sink whose writer raises gets
+    nothing more (its files end before the failed block, no gap); ``raise_error`` and ``close``
+    raise the first error once, in the caller's thread."""
+
+    def __init__(self) -> None:
+        import queue
+        import threading
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._failed: set[int] = set()
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="rwdither-log-writer", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            item = self._q.get()
+            if item is None:
+                return
+            sink, fn, args = item
+            if id(sink) in self._failed:
+                continue
+            try:
+                fn(*args)
+            except BaseException as e:      # handed to the caller's thread (raise_error, close)
+                self._failed.add(id(sink))
+                if self._error is None:
+                    self._error = e
+
+    def submit(self, sink, fn, *args) -> None:
+        """Call ``fn(*args)`` for ``sink``'s files after everything submitted before it."""
+        self._q.put((sink, fn, args))
+
+    def raise_error(self) -> None:
+        """The first error a write raised so far, raised here (once)."""
+        e, self._error = self._error, None
+        if e is not None:
+            raise e
+
+    def close(self, raise_error: bool = True) -> None:
+        """Wait until every block submitted is written, end the thread, then ``raise_error``."""
+        self._q.put(None)
+        self._thread.join()
+        if raise_error:
+            self.raise_error()

@@ -220,3 +220,54 @@ def test_SIM_POP_007_without_compilation_the_same_functions_give_the_same_flight
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     assert json.loads(out.stdout.strip().splitlines()[-1]) == {"same": True, "jit": False}
+
+
+def _one_log(tmp_path, cfg):
+    w = TelemetryLogWriter(tmp_path / "a.log.csv", make_meta(cfg), record_columns(3), fsync_every=10_000)
+    return LogSink(w, 3, EventLogWriter(tmp_path / "a.events.csv"),
+                   checkpoint_writer=CheckpointWriter(tmp_path / "a.checkpoints.jsonl", every=400))
+
+
+def test_SIM_POP_008_a_log_that_fails_on_its_writer_thread_stops_the_run_with_its_error(tmp_path, monkeypatch):
+    """The logs are written on a thread of their own while the kernel flies on: a write error still
+    reaches the caller (the run stops with it), and the log ends with the rows before the failed
+    block, no gap and nothing after it."""
+    cfg = _with(config.load().with_case("offset_dither"), 1200.0)       # 6,000 ticks: blocks of 400
+    sink = _one_log(tmp_path, cfg)
+    real = TelemetryLogWriter.write_encoded
+    calls = []
+
+    def failing(self, data, n_rows):
+        calls.append(n_rows)
+        if len(calls) == 2:
+            raise OSError(28, "No space left on device")
+        return real(self, data, n_rows)
+
+    monkeypatch.setattr(TelemetryLogWriter, "write_encoded", failing)
+    with pytest.raises(OSError, match="No space left"):
+        sim.run(cfg, sinks=[[sink]])
+    sink.close()
+    from rwdither.ground.logs import read_log
+    log = read_log(tmp_path / "a.log.csv")
+    assert len(calls) == 2 and len(log.data["cycle"]) == calls[0] == 400
+    assert np.array_equal(log.data["cycle"], np.arange(400))
+
+
+def test_SIM_POP_009_a_stop_between_chunks_leaves_every_row_flown_in_the_log(tmp_path):
+    cfg = _with(config.load().with_case("offset_dither"), 1200.0)
+    sink = _one_log(tmp_path, cfg)
+    seen = []
+
+    def stop(t_s, total_s):
+        seen.append(t_s)
+        if len(seen) == 3:
+            raise KeyboardInterrupt
+    with pytest.raises(KeyboardInterrupt):
+        sim.run(cfg, sinks=[[sink]], progress=stop)
+    sink.close()
+    from rwdither.ground.logs import read_log
+    log = read_log(tmp_path / "a.log.csv")
+    flown = round(seen[-1] * cfg.controller.rate_hz)
+    assert flown == 1200 and len(log.data["cycle"]) == flown and not log.truncated
+    cps = (tmp_path / "a.checkpoints.jsonl").read_text().splitlines()[1:]      # after the magic line
+    assert [json.loads(c)["record"] for c in cps] == [400, 800, 1200]
