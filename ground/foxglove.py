@@ -84,6 +84,10 @@ class _Listener:
             self.cv.notify_all()
 
 
+#: how long a first subscription waits for a client's further ones (``LiveServer.wait_for_subscriber``)
+SUBSCRIBE_SETTLE_S = 0.3
+
+
 class LiveServer:
     """A Foxglove WebSocket server on ``host:port`` (port 0: any free port) with its own SDK context,
     publishing the project's channels (``add``, ``publish``). A port that cannot be bound is an
@@ -145,20 +149,31 @@ class LiveServer:
             ids = {c for _, c in self._listener.subs}
         return {t for t, (ch, _, _) in self._channels.items() if ch.id() in ids}
 
-    def wait_for_subscriber(self, timeout_s: float, topics: Callable[[str], bool] | None = None) -> bool:
+    def wait_for_subscriber(self, timeout_s: float, topics: Callable[[str], bool] | None = None,
+                            settle_s: float = SUBSCRIBE_SETTLE_S) -> bool:
         """Wait up to ``timeout_s`` for a client to subscribe to a channel (one ``topics`` accepts);
-        -> whether one did."""
+        -> whether one did. Once one has, wait until no further subscription has come for
+        ``settle_s`` (a client subscribes to its channels one after another: the first alone must
+        not start what the others would miss, e.g. the session's end)."""
         pick = topics or (lambda t: True)
         end = time.monotonic() + max(0.0, timeout_s)
         with self._listener.cv:
             while True:
                 ids = {c for _, c in self._listener.subs}
                 if any(pick(t) and ch.id() in ids for t, (ch, _, _) in self._channels.items()):
-                    return True
+                    break
                 left = end - time.monotonic()
                 if left <= 0:
                     return False
                 self._listener.cv.wait(min(left, 0.25))
+            seen = len(self._listener.subs)
+            quiet_until = time.monotonic() + settle_s
+            while (left := quiet_until - time.monotonic()) > 0:
+                self._listener.cv.wait(left)
+                if len(self._listener.subs) != seen:
+                    seen = len(self._listener.subs)
+                    quiet_until = time.monotonic() + settle_s
+            return True
 
     def wait_until_unsubscribed(self, timeout_s: float) -> bool:
         """Wait up to ``timeout_s`` for every client to leave (each has had what was sent to it)."""

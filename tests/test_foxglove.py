@@ -15,6 +15,7 @@ import math
 import socket
 import struct
 import threading
+import time
 
 import pytest
 import websockets
@@ -252,3 +253,42 @@ def test_FGX_005_a_port_in_use_is_one_line_exit_2(tmp_path, capsys):
         other.close()
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and f"cannot listen on 127.0.0.1:{other.port}" in err[0], err
+
+
+def test_FGX_009_a_first_subscription_waits_for_the_clients_further_ones():
+    """A client subscribes to its channels one after another: waiting for a subscriber returns only
+    once no further subscription has come for a moment, so a run started then misses none of them
+    (a play started on the first alone lost the session's end under load)."""
+    server = gf.LiveServer("127.0.0.1", 0)
+    try:
+        lis = server._listener
+        ch = [type("SdkChannel", (), {"id": k})() for k in (1, 2, 3)]        # what the SDK's callbacks get
+
+        class ServerChannel:                                                   # what the server keeps
+            def __init__(self, k):
+                self.k = k
+
+            def id(self):
+                return self.k
+
+            def close(self):
+                pass
+        cl = type("SdkClient", (), {"id": 7})()
+        saved = server._channels
+        server._channels = {f"/t{k}": (ServerChannel(k), None, None) for k in (1, 2, 3)}
+        done = []
+
+        def subscribe_slowly():
+            for c in ch:
+                lis.on_subscribe(cl, c)
+                time.sleep(0.1)
+        t = threading.Thread(target=subscribe_slowly)
+        t.start()
+        assert server.wait_for_subscriber(10.0)
+        done.append(len(lis.subs))
+        t.join()
+        assert done == [3]
+        assert not server.wait_for_subscriber(0.0, lambda topic: topic == "/none")
+        server._channels = saved
+    finally:
+        server.close()

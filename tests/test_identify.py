@@ -502,8 +502,7 @@ def _coverage_z(seeds) -> dict:
     return out
 
 
-@pytest.fixture(scope="module")
-def coverage_fits():
+def _coverage_fits_computed() -> dict:
     import multiprocessing as mp
     import sys
     from concurrent.futures import ProcessPoolExecutor
@@ -516,6 +515,29 @@ def coverage_fits():
     else:
         parts = [_coverage_z(s) for s in shares]
     return {u: np.array(parts[0][u] + parts[1][u]) for u in COVERAGE_TRUTH}
+
+
+@pytest.fixture(scope="module")
+def coverage_fits(tmp_path_factory):
+    """The coverage fits (two minutes of CPU), computed once per test session: the pytest-xdist
+    workers that run this module's tests share them through a file in their common temporary root
+    (the first computes them under a lock, the others wait for it and read them)."""
+    import fcntl
+    import pickle
+    import os
+    base = tmp_path_factory.getbasetemp()
+    root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base     # this session's own root
+    path = root / "id_coverage_fits.pkl"
+    with open(root / "id_coverage_fits.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            if path.exists():
+                return pickle.loads(path.read_bytes())
+            fits = _coverage_fits_computed()
+            path.write_bytes(pickle.dumps(fits))
+            return fits
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
 
 
 def _coverage(z):
