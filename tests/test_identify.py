@@ -523,8 +523,8 @@ def coverage_fits(tmp_path_factory):
     workers that run this module's tests share them through a file in their common temporary root
     (the first computes them under a lock, the others wait for it and read them)."""
     import fcntl
-    import pickle
     import os
+    import pickle
     base = tmp_path_factory.getbasetemp()
     root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base     # this session's own root
     path = root / "id_coverage_fits.pkl"
