@@ -356,7 +356,9 @@ def test_VIEW_006_rwdither_view_page_in_headless_chromium(bench_run, tmp_path):
               return n; });""")
         assert colored and max(colored) > 50, colored
         assert _until(lambda: driver.find_elements("css selector", "#events li"), timeout_s=30, step_s=0.2)
-        assert driver.find_element("id", "viewers").text.startswith("viewers 1")
+        # the count comes with the server's next status message: wait for it, do not race it
+        assert _until(lambda: driver.find_element("id", "viewers").text.startswith("viewers 1"), timeout_s=30,
+                      step_s=0.2), driver.find_element("id", "viewers").text
         shot = tmp_path / "view.png"
         assert driver.save_screenshot(str(shot)) and shot.stat().st_size > 10_000
         if os.environ.get("RWDITHER_VIEW_SCREENSHOT"):
