@@ -7,7 +7,7 @@ Measured side by side in one run, medians of --repeat:
      (backends.population: sensors, flight code, drives and plant in one kernel) and, beside it,
      through ``FlightLoop`` cycle by cycle (``compiled=False``); and each with a telemetry + event log
      + checkpoint sink (what `sim` writes), the writers closed inside the timing;
-  3. the whole default `rwdither sim` (four cases, figures, logs) wall time;
+  3. the whole default `rwdither sim` (six cases, fourteen figures, six logs) wall time;
   4. baseline: the same model (electronics dither, motor and speed limits included) with a
      plain-Python right-hand side integrated by scipy.integrate.solve_ivp (RK45, rtol 1e-8) over each
      0.2 s control period, the same flight code in the loop; ``baseline_max_state_diff`` is the largest
