@@ -324,4 +324,5 @@ def vehicle_cycle(S, P, IN, OUT, E):
 
 #: every function ``vehicle_cycle`` runs: what a compiler of the flight cycle compiles
 CORE = (vehicle_cycle, _emit, seq_advanced_core, validate_core, attitude_core, comp_core, limit_torque, adapt_core,
-        adp._rls_core, adp._reset_core, adp._shape, adp.noise_var_core, adp.sd_core, record_command_core)
+        adp._rls_core, adp._reset_core, adp._chain_anew, adp._shape, adp.noise_var_core, adp.sd_core,
+        record_command_core)

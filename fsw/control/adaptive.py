@@ -234,6 +234,15 @@ def _rls_core(S, o, P, r, s, t_s, w_s, tq_s, dw, dt_s):
     return what
 
 
+def _chain_anew(S, o, t_s, w):
+    """This sample (``t_s``, reading ``w``) starts the chain of learnable samples again, no block open."""
+    S[o + A_CHAIN] = 1
+    S[o + A_LAST_T] = t_s
+    S[o + A_LAST_RATE] = w
+    S[o + A_BLOCK] = 0
+    S[o + A_ACC_TQ] = 0.0
+
+
 def adapt_core(S, o, P, r, rate_meas_rad_s, valid, enabled, t_s, delay):
     """``adapt_step`` on plain numbers: the wheel's ``AdaptState`` at ``S[o:o + 24]`` (updated in
     place), the ``adapt_params`` block at ``P[r:]``; -> what happened (an index into ``WHATS``).
@@ -281,11 +290,7 @@ def adapt_core(S, o, P, r, rate_meas_rad_s, valid, enabled, t_s, delay):
         if held == LEARNING and chain:
             held, ev = FROZEN, W_FROZEN_INTERVAL
         S[o + A_STATUS] = held
-        S[o + A_CHAIN] = 1
-        S[o + A_LAST_T] = t_s
-        S[o + A_LAST_RATE] = w
-        S[o + A_BLOCK] = 0
-        S[o + A_ACC_TQ] = 0.0
+        _chain_anew(S, o, t_s, w)
         return ev
     acc_tq = S[o + A_ACC_TQ] + tq * dt
     j = P[r + PR_J]
@@ -299,11 +304,7 @@ def adapt_core(S, o, P, r, rate_meas_rad_s, valid, enabled, t_s, delay):
         model_int = S[o + A_MODEL_INT] + 0.5 * (wm0 + wm1) * dt
         x = acc_tq + wm1 + model_int
         if not x - x == 0.0:    # sums beyond float range (absurd torques or times): the block is dropped
-            S[o + A_CHAIN] = 1
-            S[o + A_LAST_T] = t_s
-            S[o + A_LAST_RATE] = w
-            S[o + A_BLOCK] = 0
-            S[o + A_ACC_TQ] = 0.0
+            _chain_anew(S, o, t_s, w)
             return W_NONE
     if w == lw:                 # no count edge in this interval
         S[o + A_LAST_T] = t_s
