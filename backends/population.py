@@ -34,7 +34,7 @@ from numba.extending import register_jitable
 from rwdither.backends import population_log as plog
 from rwdither.fsw import cycle as cy
 from rwdither.fsw.app import FlightSoftware, emit_core_events
-from rwdither.fsw.interfaces import encode_tach
+from rwdither.fsw.interfaces import WheelStatus, encode_tach
 from rwdither.sim import kernels as K
 from rwdither.sim import spacecraft as scm
 from rwdither.sim import vehicle as vmod
@@ -82,8 +82,8 @@ LOG_CHUNK = 8192                # ticks of a logged vehicle's rows held before t
 PIPE_CHUNK = 3000               # ticks per kernel call while a thread writes the logs (the two overlap; a block
 #                                 costs the encoder ~8 ms besides its rows, so not much smaller)
 EV_ROW = 3 + cy.EV_LEN          # vehicle, tick, t_s, then the event's numbers
-ADAPT_WHEEL = 1
-_ADAPT_AT = cy.O_WHEELS + ADAPT_WHEEL * cy.OW_LEN + cy.OW_STATUS + 16
+ADAPT_WHEEL = 1                 # the roll wheel (harness.simulation.ADAPT_WHEEL): its estimator channels are kept
+_ADAPT_AT = cy.O_WHEELS + ADAPT_WHEEL * cy.OW_LEN + cy.OW_STATUS + WheelStatus._fields.index("adapt_coulomb_nm")
 
 
 @njit(cache=True, nogil=True)       # other threads run while it flies (``rwdither sim`` imports its figures' library)
@@ -415,7 +415,5 @@ def _hand_events(fsws, evb: np.ndarray, nev: int, events: list[list], logs: Sequ
 def _write_rows(sink, rin: np.ndarray, rout: np.ndarray, rtot: np.ndarray, rlag: np.ndarray) -> None:
     """A log sink's rows of the ticks flown, as ``fsw.telemetry.recorder.record_row`` makes them:
     written now, or held for the caller to write (``population_log.held_rows``)."""
-    if not len(rin):
-        return
-    from rwdither.backends.population_log import hand_rows
-    hand_rows(sink, rin, rout, rtot, rlag)
+    if len(rin):
+        plog.hand_rows(sink, rin, rout, rtot, rlag)

@@ -9,6 +9,7 @@ from rwdither.backends.sim import SimulationBackend
 from rwdither.fsw.app import FlightSoftware, FlightTables
 from rwdither.fsw.clock import SimClock
 from rwdither.fsw.config import Config
+from rwdither.fsw.interfaces import WheelStatus
 from rwdither.fsw.loop import FlightLoop, paused_gc
 from rwdither.fsw.telemetry.recorder import LogSink, RecordSink, cycle_row, record_columns
 from rwdither.sim.truth import RunResult
@@ -18,7 +19,9 @@ ADAPT_METRICS = ("adapt_coulomb_nm_at_crossing", "adapt_viscous_nm_s_rad_at_cros
                  "adapt_viscous_err_at_crossing", "adapt_coulomb_nm_final", "adapt_viscous_nm_s_rad_final",
                  "adapt_coulomb_err_final", "adapt_viscous_err_final")
 ADAPT_WHEEL = 1                     # the roll wheel: the one that crosses zero
-_ADAPT_FIELDS = slice(16, 21)       # WheelStatus: adapt_coulomb_nm .. adapt_status
+_A0 = WheelStatus._fields.index("adapt_coulomb_nm")
+# WheelStatus: adapt_coulomb_nm .. adapt_status (backends.population keeps the same channels)
+_ADAPT_FIELDS = slice(_A0, _A0 + 5)
 
 
 class _AdaptSink:
